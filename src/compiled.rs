@@ -1,0 +1,425 @@
+//! The compact sparse form every solver sweeps over.
+//!
+//! A model is read once into flat arrays: for each state a range of *rows* (one per admissible
+//! action), for each row a range of *entries* `(s', p(s'|s,a), c(s,a,s'))`. Per row the engine
+//! caches `Σ p c` and `Σ p log p`, so the soft Bellman operator at any β is
+//!
+//! $$\Lambda(s,a) = \underbrace{\textstyle\sum_{s'} p\,c}_{\text{row cost}}
+//!   + \frac{\gamma}{\beta}\underbrace{\textstyle\sum_{s'} p\log p}_{\text{row entropy}}
+//!   + \gamma \textstyle\sum_{s'} p\,V(s'),$$
+//!
+//! one multiply-add per entry. Costs are re-evaluated only by
+//! [`set_parameters`](CompiledModel::set_parameters).
+
+use crate::error::{Error, Result};
+use crate::model::ParaSdm;
+use crate::params::{CostGradient, Parameters};
+
+/// Tolerance on `|Σ_s' p(s'|s,a) - 1|`.
+pub const PROBABILITY_SUM_TOLERANCE: f64 = 1e-9;
+
+/// A model compiled into flat sparse arrays (see the module docs).
+pub struct CompiledModel<'m> {
+    model: &'m dyn ParaSdm,
+    gamma: f64,
+    terminal: Vec<bool>,
+    weights: Vec<f64>,
+    /// Rows of state `s` are `state_rows[s]..state_rows[s+1]`.
+    state_rows: Vec<u32>,
+    row_state: Vec<u32>,
+    row_action: Vec<u32>,
+    /// Entries of row `r` are `row_entries[r]..row_entries[r+1]`.
+    row_entries: Vec<u32>,
+    succ: Vec<u32>,
+    prob: Vec<f64>,
+    cost: Vec<f64>,
+    row_cost: Vec<f64>,
+    row_plogp: Vec<f64>,
+    params: Parameters,
+}
+
+impl std::fmt::Debug for CompiledModel<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("CompiledModel")
+            .field("states", &self.num_states())
+            .field("rows", &self.num_rows())
+            .field("entries", &self.num_entries())
+            .field("gamma", &self.gamma)
+            .finish()
+    }
+}
+
+fn check_index(what: &'static str, index: usize, len: usize) -> Result<()> {
+    if index < len {
+        Ok(())
+    } else {
+        Err(Error::IndexOutOfRange { what, index, len })
+    }
+}
+
+fn to_u32(n: usize) -> Result<u32> {
+    u32::try_from(n).map_err(|_| Error::InvalidSetting {
+        name: "model size",
+        reason: format!("{n} rows or entries exceed the 32-bit index range"),
+    })
+}
+
+impl<'m> CompiledModel<'m> {
+    /// Reads and validates `model` at its own [`parameters`](ParaSdm::parameters).
+    pub fn new(model: &'m dyn ParaSdm) -> Result<Self> {
+        let n = model.num_states();
+        let m = model.num_actions();
+        if n == 0 {
+            return Err(Error::Empty);
+        }
+        let gamma = model.discount();
+        if !(gamma > 0.0 && gamma <= 1.0) {
+            return Err(Error::InvalidDiscount { gamma });
+        }
+        let params = model.parameters();
+        if params.num_states() != n || params.num_actions() != m {
+            return Err(Error::ParameterMismatch {
+                reason: format!(
+                    "model has {n} states and {m} actions, its parameters are laid out for {} and {}",
+                    params.num_states(),
+                    params.num_actions()
+                ),
+            });
+        }
+        params.check_same_layout(&params)?;
+
+        let mut terminal = Vec::with_capacity(n);
+        let mut weights = Vec::with_capacity(n);
+        let mut state_rows = Vec::with_capacity(n + 1);
+        let mut row_state = Vec::new();
+        let mut row_action = Vec::new();
+        let mut row_entries = vec![0u32];
+        let mut succ = Vec::new();
+        let mut prob = Vec::new();
+        let mut actions = Vec::new();
+        let mut row = Vec::new();
+        let mut seen_action = vec![usize::MAX; m];
+        let mut slot_of_succ = vec![usize::MAX; n];
+        state_rows.push(0);
+        for s in 0..n {
+            let w = model.state_weight(s);
+            if !(w.is_finite() && w >= 0.0) {
+                return Err(Error::InvalidSetting {
+                    name: "state weight",
+                    reason: format!("ρ({s}) = {w} must be finite and non-negative"),
+                });
+            }
+            weights.push(w);
+            let is_terminal = model.is_terminal(s);
+            terminal.push(is_terminal);
+            if !is_terminal {
+                actions.clear();
+                model.admissible_actions(s, &mut actions);
+                if actions.is_empty() {
+                    return Err(Error::NoAdmissibleAction { state: s });
+                }
+                for &a in &actions {
+                    check_index("action", a, m)?;
+                    if seen_action[a] == s {
+                        return Err(Error::DuplicateAction {
+                            state: s,
+                            action: a,
+                        });
+                    }
+                    seen_action[a] = s;
+                    row.clear();
+                    model.transitions(s, a, &params, &mut row);
+                    let first = succ.len();
+                    let mut sum = 0.0;
+                    for &(next, p) in &row {
+                        check_index("state", next, n)?;
+                        if !(p.is_finite() && p >= 0.0) {
+                            return Err(Error::InvalidProbability {
+                                state: s,
+                                action: a,
+                                next,
+                                prob: p,
+                            });
+                        }
+                        sum += p;
+                        if p == 0.0 {
+                            continue;
+                        }
+                        // merge repeated successors
+                        let slot = slot_of_succ[next];
+                        if slot != usize::MAX && slot >= first && succ[slot] as usize == next {
+                            prob[slot] += p;
+                        } else {
+                            slot_of_succ[next] = succ.len();
+                            succ.push(next as u32);
+                            prob.push(p);
+                        }
+                    }
+                    if (sum - 1.0).abs() > PROBABILITY_SUM_TOLERANCE {
+                        return Err(Error::ProbabilitiesDoNotSumToOne {
+                            state: s,
+                            action: a,
+                            sum,
+                        });
+                    }
+                    row_state.push(s as u32);
+                    row_action.push(a as u32);
+                    row_entries.push(to_u32(succ.len())?);
+                }
+            }
+            state_rows.push(to_u32(row_action.len())?);
+        }
+        let rows = row_action.len();
+        let mut compiled = Self {
+            model,
+            gamma,
+            terminal,
+            weights,
+            state_rows,
+            row_state,
+            row_action,
+            row_entries,
+            cost: vec![0.0; succ.len()],
+            succ,
+            prob,
+            row_cost: vec![0.0; rows],
+            row_plogp: vec![0.0; rows],
+            params,
+        };
+        compiled.fill_row_entropy();
+        compiled.evaluate_costs()?;
+        if gamma == 1.0 {
+            compiled.check_terminal_reachable()?;
+        }
+        Ok(compiled)
+    }
+
+    fn fill_row_entropy(&mut self) {
+        for r in 0..self.num_rows() {
+            self.row_plogp[r] = self
+                .entries(r)
+                .map(|k| self.prob[k] * self.prob[k].ln())
+                .sum();
+        }
+    }
+
+    /// `cost[k] = c(s,a,s')` and `row_cost[r] = Σ p c` at the current parameters.
+    fn evaluate_costs(&mut self) -> Result<()> {
+        for r in 0..self.num_rows() {
+            let (s, a) = (self.row_state[r] as usize, self.row_action[r] as usize);
+            let mut acc = 0.0;
+            for k in self.entries(r) {
+                let next = self.succ[k] as usize;
+                let c = self.model.cost(s, a, next, &self.params);
+                if !c.is_finite() {
+                    return Err(Error::NonFiniteCost {
+                        state: s,
+                        action: a,
+                        next,
+                        value: c,
+                    });
+                }
+                self.cost[k] = c;
+                acc += self.prob[k] * c;
+            }
+            self.row_cost[r] = acc;
+        }
+        Ok(())
+    }
+
+    /// With γ = 1 every non-terminal state must reach a terminal state under some policy.
+    fn check_terminal_reachable(&self) -> Result<()> {
+        let n = self.num_states();
+        // reverse adjacency over all admissible rows
+        let mut indeg_start = vec![0u32; n + 1];
+        for &t in &self.succ {
+            indeg_start[t as usize + 1] += 1;
+        }
+        for i in 0..n {
+            indeg_start[i + 1] += indeg_start[i];
+        }
+        let mut fill = indeg_start.clone();
+        let mut preds = vec![0u32; self.succ.len()];
+        for r in 0..self.num_rows() {
+            for k in self.entries(r) {
+                let t = self.succ[k] as usize;
+                preds[fill[t] as usize] = self.row_state[r];
+                fill[t] += 1;
+            }
+        }
+        let mut reached = self.terminal.clone();
+        let mut stack: Vec<usize> = (0..n).filter(|&s| self.terminal[s]).collect();
+        while let Some(t) = stack.pop() {
+            for &p in &preds[indeg_start[t] as usize..indeg_start[t + 1] as usize] {
+                if !reached[p as usize] {
+                    reached[p as usize] = true;
+                    stack.push(p as usize);
+                }
+            }
+        }
+        match reached.iter().position(|&r| !r) {
+            Some(state) => Err(Error::TerminalUnreachable { state }),
+            None => Ok(()),
+        }
+    }
+
+    /// Replaces the parameters (same layout) and re-evaluates every cost.
+    pub fn set_parameters(&mut self, params: &Parameters) -> Result<()> {
+        self.params.check_same_layout(params)?;
+        let previous = std::mem::replace(&mut self.params, params.clone());
+        if let Err(e) = self.evaluate_costs() {
+            self.params = previous;
+            self.evaluate_costs()?;
+            return Err(e);
+        }
+        Ok(())
+    }
+
+    /// The model this was compiled from.
+    pub fn model(&self) -> &'m dyn ParaSdm {
+        self.model
+    }
+
+    /// Current parameters.
+    pub fn parameters(&self) -> &Parameters {
+        &self.params
+    }
+
+    /// Discount γ.
+    pub fn gamma(&self) -> f64 {
+        self.gamma
+    }
+
+    /// Number of states.
+    pub fn num_states(&self) -> usize {
+        self.terminal.len()
+    }
+
+    /// Number of actions.
+    pub fn num_actions(&self) -> usize {
+        self.params.num_actions()
+    }
+
+    /// Number of admissible `(s, a)` rows.
+    pub fn num_rows(&self) -> usize {
+        self.row_action.len()
+    }
+
+    /// Number of transition entries `(s, a, s')` with `p > 0`.
+    pub fn num_entries(&self) -> usize {
+        self.succ.len()
+    }
+
+    /// Whether `s` is terminal.
+    pub fn is_terminal(&self, s: usize) -> bool {
+        self.terminal[s]
+    }
+
+    /// Weights ρ.
+    pub fn weights(&self) -> &[f64] {
+        &self.weights
+    }
+
+    /// Rows of state `s`.
+    #[inline]
+    pub fn rows(&self, s: usize) -> std::ops::Range<usize> {
+        self.state_rows[s] as usize..self.state_rows[s + 1] as usize
+    }
+
+    /// Entries of row `r`.
+    #[inline]
+    pub fn entries(&self, r: usize) -> std::ops::Range<usize> {
+        self.row_entries[r] as usize..self.row_entries[r + 1] as usize
+    }
+
+    /// State of row `r`.
+    #[inline]
+    pub fn row_state(&self, r: usize) -> usize {
+        self.row_state[r] as usize
+    }
+
+    /// Action of row `r`.
+    #[inline]
+    pub fn row_action(&self, r: usize) -> usize {
+        self.row_action[r] as usize
+    }
+
+    /// The row of `(s, a)`, if `a` is admissible in `s`.
+    pub fn row_of(&self, s: usize, a: usize) -> Option<usize> {
+        self.rows(s).find(|&r| self.row_action[r] as usize == a)
+    }
+
+    /// Successor of entry `k`.
+    #[inline]
+    pub fn successor(&self, k: usize) -> usize {
+        self.succ[k] as usize
+    }
+
+    /// Probability of entry `k`.
+    #[inline]
+    pub fn probability(&self, k: usize) -> f64 {
+        self.prob[k]
+    }
+
+    /// Cost of entry `k` at the current parameters.
+    #[inline]
+    pub fn cost(&self, k: usize) -> f64 {
+        self.cost[k]
+    }
+
+    /// `Σ_s' p c` of row `r`.
+    #[inline]
+    pub fn row_cost(&self, r: usize) -> f64 {
+        self.row_cost[r]
+    }
+
+    /// `Σ_s' p log p ≤ 0` of row `r`.
+    #[inline]
+    pub fn row_plogp(&self, r: usize) -> f64 {
+        self.row_plogp[r]
+    }
+
+    /// Raw arrays for the hot loops: `(state_rows, row_entries, succ, prob, row_cost, row_plogp)`.
+    #[allow(clippy::type_complexity)]
+    pub(crate) fn arrays(&self) -> (&[u32], &[u32], &[u32], &[f64], &[f64], &[f64]) {
+        (
+            &self.state_rows,
+            &self.row_entries,
+            &self.succ,
+            &self.prob,
+            &self.row_cost,
+            &self.row_plogp,
+        )
+    }
+
+    /// Calls the model's cost gradient for every entry, with weight `row_weight(r) · p`:
+    /// the sink accumulates `Σ_r row_weight(r) Σ_k p_k ∂c_k/∂θ`.
+    pub(crate) fn for_each_cost_gradient(
+        &self,
+        sink: &mut CostGradient,
+        mut row_weight: impl FnMut(usize) -> f64,
+        mut after_row: impl FnMut(usize, &mut CostGradient),
+    ) -> Result<()> {
+        for r in 0..self.num_rows() {
+            let w = row_weight(r);
+            if w != 0.0 {
+                let (s, a) = (self.row_state(r), self.row_action(r));
+                for k in self.entries(r) {
+                    let next = self.successor(k);
+                    sink.set_weight(w * self.prob[k]);
+                    self.model.cost_gradient(s, a, next, &self.params, sink);
+                    if let Some(reason) = sink.take_fault() {
+                        return Err(Error::BadGradient {
+                            state: s,
+                            action: a,
+                            next,
+                            reason,
+                        });
+                    }
+                }
+            }
+            after_row(r, sink);
+        }
+        Ok(())
+    }
+}

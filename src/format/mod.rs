@@ -1,0 +1,312 @@
+//! The JSON model format `parasdm/1`, its JSON Schema, and solve reports.
+//!
+//! A model file is a JSON object with a `"format": "parasdm/1"` field and a `"kind"` that
+//! selects its shape; the [`ModelFile`] enum has one variant per kind. Today there is the
+//! generic [`tabular`](TabularModel) kind; the bundled models (UAV network, small cells,
+//! clustering) add their own variants. The JSON Schema ([`schema`]) is generated from these
+//! same serde types, so it cannot drift from the parser.
+//!
+//! Reading a file happens in two steps, each reporting problems with their JSON path:
+//!
+//! 1. [`parse`] turns text into a [`ModelFile`]; a syntax error, wrong type, unknown field or
+//!    missing field stops it with one [`Problem`] carrying the path and line/column;
+//! 2. [`ModelFile::build`] validates the model, collecting **every** problem (unknown names,
+//!    probabilities that do not sum to 1, dimension mismatches, ...), and compiles it into an
+//!    engine model ([`crate::ParaSdm`]).
+//!
+//! ```
+//! use parasdm::format::{self, FormatError};
+//!
+//! // a → b (terminal), unit cost: V(a) = 1 at any β (one action, deterministic)
+//! let text = r#"{
+//!   "format": "parasdm/1", "kind": "tabular", "discount": 1.0,
+//!   "states": [{"name": "a"}, {"name": "b", "terminal": true}],
+//!   "actions": [{"name": "go"}],
+//!   "transitions": [{"from": "a", "action": "go", "to": [{"state": "b", "prob": 1.0}],
+//!                    "cost": [{"constant": 1.0}]}]
+//! }"#;
+//! let model = format::parse(text)?.build()?;
+//! let report = format::solve_report(model.as_ref(), Default::default())?;
+//! assert!((report.free_energy - 1.0).abs() < 1e-12);
+//!
+//! // every problem is reported with its path
+//! let bad = text.replace(r#""prob": 1.0"#, r#""prob": 0.97"#).replace(r#""from": "a""#, r#""from": "c""#);
+//! let err = format::parse(&bad)?.build().unwrap_err();
+//! let paths: Vec<_> = err.problems().iter().map(|p| p.path.as_str()).collect();
+//! assert_eq!(paths, ["transitions[0].from", "transitions[0].to", "states[0]"]);
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
+
+mod error;
+mod report;
+mod sdm;
+mod settings;
+mod tabular;
+
+use std::path::Path;
+
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+pub use error::{FormatError, Problem};
+pub use report::{solve_report, NamedMap, SolveReport};
+pub use sdm::{ModelSummary, TabularSdm};
+pub use settings::{AnnealingSpec, MethodSpec, SolverSection};
+pub use tabular::{
+    ActionSpec, CostTerm, DistanceTerm, Dynamics, Endpoint, ParameterRole, SquaredDistanceTerm,
+    StateSpec, Successor, TabularKind, TabularModel, TransitionSpec, Waypoint, DEFAULT_EPSILON,
+};
+
+use crate::{Owner, ParaSdm};
+
+/// The format identifier this build reads and writes.
+pub const FORMAT: &str = "parasdm/1";
+
+/// The model kinds this build knows, as written in the `"kind"` field.
+pub const KINDS: &[&str] = &["tabular"];
+
+/// The format version tag: `"format": "parasdm/1"`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema)]
+pub enum FormatVersion {
+    /// Version 1.
+    #[default]
+    #[serde(rename = "parasdm/1")]
+    V1,
+}
+
+/// A parsed model file of any kind (selected by its `"kind"` field).
+///
+/// New kinds (the bundled UAV network, small-cell and clustering models) are added as
+/// variants; each variant's struct holds its own `format` and `kind` fields.
+#[derive(Debug, Clone, PartialEq, Serialize, JsonSchema)]
+#[serde(untagged)]
+#[non_exhaustive]
+pub enum ModelFile {
+    /// `"kind": "tabular"`: a generic model written out state by state.
+    Tabular(TabularModel),
+}
+
+impl<'de> Deserialize<'de> for ModelFile {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        use serde::de::Error as _;
+        let value = serde_json::Value::deserialize(d)?;
+        match value.get("kind").and_then(|k| k.as_str()) {
+            Some("tabular") => TabularModel::deserialize(value)
+                .map(ModelFile::Tabular)
+                .map_err(D::Error::custom),
+            Some(other) => Err(D::Error::custom(format!(
+                "unknown model kind `{other}`; known kinds: {}",
+                KINDS.join(", ")
+            ))),
+            None => Err(D::Error::custom(format!(
+                "missing string field `kind` (one of {})",
+                KINDS.join(", ")
+            ))),
+        }
+    }
+}
+
+impl From<TabularModel> for ModelFile {
+    fn from(m: TabularModel) -> Self {
+        ModelFile::Tabular(m)
+    }
+}
+
+impl ModelFile {
+    /// The `"kind"` string of this file.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            ModelFile::Tabular(_) => "tabular",
+        }
+    }
+
+    /// The file's `name`, if any.
+    pub fn name(&self) -> Option<&str> {
+        match self {
+            ModelFile::Tabular(m) => m.name.as_deref(),
+        }
+    }
+
+    /// The file's `description`, if any.
+    pub fn description(&self) -> Option<&str> {
+        match self {
+            ModelFile::Tabular(m) => m.description.as_deref(),
+        }
+    }
+
+    /// The file's `"solver"` section, if any.
+    pub fn solver(&self) -> Option<&SolverSection> {
+        match self {
+            ModelFile::Tabular(m) => m.solver.as_ref(),
+        }
+    }
+
+    /// Validates the model (collecting every problem) and compiles it for the engine.
+    pub fn build(&self) -> Result<Box<dyn NamedModel>, FormatError> {
+        match self {
+            ModelFile::Tabular(m) => Ok(Box::new(m.compile()?)),
+        }
+    }
+
+    /// Serialises the file as pretty-printed JSON.
+    pub fn to_json(&self) -> String {
+        // serialising these plain data types cannot fail (no maps with non-string keys)
+        serde_json::to_string_pretty(self).unwrap_or_default()
+    }
+}
+
+/// A compiled model that also knows the names of its states and actions.
+pub trait NamedModel: ParaSdm {
+    /// The model as a plain engine model.
+    fn as_sdm(&self) -> &dyn ParaSdm;
+    /// Name of state `s`.
+    fn state_name(&self, s: usize) -> &str;
+    /// Name of action `a`.
+    fn action_name(&self, a: usize) -> &str;
+    /// Name of a parameter block's owner.
+    fn owner_name(&self, owner: Owner) -> &str {
+        match owner {
+            Owner::State(s) => self.state_name(s),
+            Owner::Action(a) => self.action_name(a),
+        }
+    }
+    /// Counts of states, actions, transitions and parameters.
+    fn summary(&self) -> ModelSummary {
+        ModelSummary::of(self.as_sdm())
+    }
+}
+
+impl NamedModel for TabularSdm {
+    fn as_sdm(&self) -> &dyn ParaSdm {
+        self
+    }
+    fn state_name(&self, s: usize) -> &str {
+        self.state_names().get(s).map_or("?", |n| n.as_str())
+    }
+    fn action_name(&self, a: usize) -> &str {
+        self.action_names().get(a).map_or("?", |n| n.as_str())
+    }
+}
+
+/// The JSON Schema (draft 2020-12) of model files, generated from [`ModelFile`].
+pub fn schema() -> serde_json::Value {
+    let schema = schemars::schema_for!(ModelFile);
+    serde_json::to_value(&schema).unwrap_or_default()
+}
+
+/// The schema as pretty-printed JSON with a trailing newline (what `parasdm schema` prints).
+pub fn schema_json() -> String {
+    let mut s = serde_json::to_string_pretty(&schema()).unwrap_or_default();
+    s.push('\n');
+    s
+}
+
+/// Strips serde_json's " at line L column C" suffix from a message.
+fn bare_message(e: &serde_json::Error) -> String {
+    let msg = e.to_string();
+    let suffix = format!(" at line {} column {}", e.line(), e.column());
+    msg.strip_suffix(&suffix).unwrap_or(&msg).to_string()
+}
+
+fn json_problem(path: String, e: &serde_json::Error) -> Problem {
+    Problem {
+        path,
+        location: (e.line() > 0).then(|| (e.line(), e.column())),
+        message: bare_message(e),
+    }
+}
+
+/// Parses model-file text. Stops at the first syntax or shape problem (with its JSON path and
+/// line/column); semantic checks happen in [`ModelFile::build`].
+pub fn parse(text: &str) -> Result<ModelFile, FormatError> {
+    let value: serde_json::Value = serde_json::from_str(text)
+        .map_err(|e| FormatError::Parse(json_problem(String::new(), &e)))?;
+    let Some(object) = value.as_object() else {
+        return Err(FormatError::Parse(Problem::new(
+            "",
+            "a model file is a JSON object with `format` and `kind` fields",
+        )));
+    };
+    match object.get("format") {
+        None => {
+            return Err(FormatError::Parse(Problem::new(
+                "format",
+                format!("missing field `format` (write \"format\": \"{FORMAT}\")"),
+            )))
+        }
+        Some(f) if f.as_str() != Some(FORMAT) => {
+            return Err(FormatError::Parse(Problem::new(
+                "format",
+                format!("unsupported format {f}: this build reads \"{FORMAT}\""),
+            )))
+        }
+        Some(_) => {}
+    }
+    let kind = match object.get("kind") {
+        None => {
+            return Err(FormatError::Parse(Problem::new(
+                "kind",
+                format!("missing field `kind` (one of: {})", KINDS.join(", ")),
+            )))
+        }
+        Some(k) => k,
+    };
+    let mut de = serde_json::Deserializer::from_str(text);
+    let typed = |e: serde_path_to_error::Error<serde_json::Error>| {
+        let path = e.path().to_string();
+        let path = if path == "." { String::new() } else { path };
+        FormatError::Parse(json_problem(path, e.inner()))
+    };
+    match kind.as_str() {
+        Some("tabular") => serde_path_to_error::deserialize::<_, TabularModel>(&mut de)
+            .map(ModelFile::Tabular)
+            .map_err(typed),
+        _ => Err(FormatError::Parse(Problem::new(
+            "kind",
+            format!(
+                "unknown model kind {kind}; known kinds: {}",
+                KINDS.join(", ")
+            ),
+        ))),
+    }
+}
+
+/// Reads and [`parse`]s a model file.
+pub fn load(path: impl AsRef<Path>) -> Result<ModelFile, FormatError> {
+    let path = path.as_ref();
+    let text = std::fs::read_to_string(path).map_err(|source| FormatError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    parse(&text)
+}
+
+/// Soft solver settings from a file's `"solver"` section (defaults where absent).
+pub fn settings_from(section: Option<&SolverSection>) -> crate::SoftSettings {
+    let mut s = crate::SoftSettings::default();
+    if let Some(sec) = section {
+        if let Some(b) = sec.beta {
+            s.beta = b;
+        }
+        if let Some(t) = sec.tolerance {
+            s.tolerance = t;
+        }
+        if let Some(m) = sec.max_iterations {
+            s.max_iterations = m;
+        }
+        if let Some(m) = sec.method {
+            s.method = m.into();
+        }
+    }
+    s
+}
+
+impl From<MethodSpec> for crate::Method {
+    fn from(m: MethodSpec) -> Self {
+        match m {
+            MethodSpec::Auto => crate::Method::Auto,
+            MethodSpec::ValueIteration => crate::Method::ValueIteration,
+            MethodSpec::PolicyIteration => crate::Method::PolicyIteration,
+        }
+    }
+}

@@ -1,0 +1,155 @@
+//! The optional `"solver"` section: default solver settings stored with a model.
+
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+use super::error::Problem;
+
+/// The soft Bellman solver to use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum MethodSpec {
+    /// Let the engine choose.
+    #[default]
+    Auto,
+    /// Soft value iteration.
+    ValueIteration,
+    /// Soft policy iteration (Newton).
+    PolicyIteration,
+}
+
+/// A geometric annealing schedule `β ← τ β` from `beta_start` to `beta_end` (MATH.md §6).
+///
+/// Reserved for the static annealing issue: it is validated and stored, but `parasdm solve`
+/// solves at one fixed β until that issue lands.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct AnnealingSpec {
+    /// First β (> 0).
+    pub beta_start: f64,
+    /// Last β (≥ `beta_start`).
+    pub beta_end: f64,
+    /// Growth factor τ > 1.
+    pub factor: f64,
+    /// Size of the random perturbation added to the manipulable parameters after each β step
+    /// (≥ 0). Default: none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub perturbation: Option<f64>,
+}
+
+/// Default solver settings stored in a model file; command-line flags override each one.
+///
+/// `annealing`, `k0`, `time_step` and `horizon` are reserved for the annealing and feedback
+/// control issues: they are validated but not used by `parasdm solve` yet.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct SolverSection {
+    /// Inverse temperature β > 0.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub beta: Option<f64>,
+    /// Tolerance on the Bellman residual (> 0).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tolerance: Option<f64>,
+    /// Iteration cap (≥ 1).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_iterations: Option<usize>,
+    /// Solver method.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub method: Option<MethodSpec>,
+    /// Annealing schedule (reserved).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub annealing: Option<AnnealingSpec>,
+    /// Gain K0 > 0 of the feedback law u(F) (reserved).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub k0: Option<f64>,
+    /// Initial time step Δt > 0 of the closed-loop simulation (reserved).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub time_step: Option<f64>,
+    /// Simulated time horizon T > 0 (reserved).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub horizon: Option<f64>,
+}
+
+fn positive(problems: &mut Vec<Problem>, path: &str, what: &str, value: Option<f64>) {
+    if let Some(v) = value {
+        if !(v.is_finite() && v > 0.0) {
+            problems.push(Problem::new(
+                path,
+                format!("{what} must be a positive finite number, got {v}"),
+            ));
+        }
+    }
+}
+
+impl SolverSection {
+    /// Appends every problem of this section to `problems`; `path` is the section's path.
+    pub fn validate(&self, path: &str, problems: &mut Vec<Problem>) {
+        positive(problems, &format!("{path}.beta"), "β", self.beta);
+        positive(
+            problems,
+            &format!("{path}.tolerance"),
+            "the tolerance",
+            self.tolerance,
+        );
+        if self.max_iterations == Some(0) {
+            problems.push(Problem::new(
+                format!("{path}.max_iterations"),
+                "the iteration cap must be at least 1",
+            ));
+        }
+        positive(problems, &format!("{path}.k0"), "K0", self.k0);
+        positive(
+            problems,
+            &format!("{path}.time_step"),
+            "the time step",
+            self.time_step,
+        );
+        positive(
+            problems,
+            &format!("{path}.horizon"),
+            "the horizon",
+            self.horizon,
+        );
+        if let Some(a) = &self.annealing {
+            let p = format!("{path}.annealing");
+            positive(
+                problems,
+                &format!("{p}.beta_start"),
+                "beta_start",
+                Some(a.beta_start),
+            );
+            positive(
+                problems,
+                &format!("{p}.beta_end"),
+                "beta_end",
+                Some(a.beta_end),
+            );
+            if a.beta_end < a.beta_start {
+                problems.push(Problem::new(
+                    format!("{p}.beta_end"),
+                    format!(
+                        "beta_end = {} is below beta_start = {}",
+                        a.beta_end, a.beta_start
+                    ),
+                ));
+            }
+            if !(a.factor.is_finite() && a.factor > 1.0) {
+                problems.push(Problem::new(
+                    format!("{p}.factor"),
+                    format!(
+                        "the growth factor τ must be finite and > 1, got {}",
+                        a.factor
+                    ),
+                ));
+            }
+            if let Some(x) = a.perturbation {
+                if !(x.is_finite() && x >= 0.0) {
+                    problems.push(Problem::new(
+                        format!("{p}.perturbation"),
+                        format!("the perturbation must be finite and ≥ 0, got {x}"),
+                    ));
+                }
+            }
+        }
+    }
+}

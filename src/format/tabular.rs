@@ -1,0 +1,428 @@
+//! The `tabular` kind: a generic para-SDM written out state by state.
+//!
+//! States and actions are named; transitions are sparse rows
+//! `(from, action) → [(to, prob)]`, each with a cost built from [`CostTerm`]s. The actions
+//! admissible in a state are exactly those that appear in a transition from it.
+
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+use super::settings::SolverSection;
+use super::FormatVersion;
+
+/// The tag of the tabular kind: `"kind": "tabular"`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum TabularKind {
+    /// A generic model written out state by state.
+    #[default]
+    Tabular,
+}
+
+/// A generic para-SDM written out state by state (`"kind": "tabular"`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct TabularModel {
+    /// Optional URI or path of the JSON Schema, for editors; ignored by the parser.
+    #[serde(rename = "$schema", default, skip_serializing_if = "Option::is_none")]
+    pub schema: Option<String>,
+    /// The format version, always `"parasdm/1"`.
+    pub format: FormatVersion,
+    /// The model kind, `"tabular"`.
+    pub kind: TabularKind,
+    /// A short name for listings.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub name: Option<String>,
+    /// A one-line description.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub description: Option<String>,
+    /// Discount factor γ, with 0 < γ ≤ 1. With γ = 1 every state must be able to reach a
+    /// terminal state.
+    pub discount: f64,
+    /// The states, in order. Every state carries a parameter vector ζ of the same length
+    /// (possibly empty).
+    #[schemars(length(min = 1))]
+    pub states: Vec<StateSpec>,
+    /// The actions, in order. Either every action carries a parameter vector η of one common
+    /// length, or none does.
+    pub actions: Vec<ActionSpec>,
+    /// Sparse transition rows, one per admissible `(from, action)` pair.
+    pub transitions: Vec<TransitionSpec>,
+    /// Default solver settings; command-line flags override them.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub solver: Option<SolverSection>,
+}
+
+impl TabularModel {
+    /// An empty model (no states, actions or transitions) with discount `discount`; fill the
+    /// public fields to complete it.
+    pub fn new(discount: f64) -> Self {
+        Self {
+            schema: None,
+            format: FormatVersion::V1,
+            kind: TabularKind::Tabular,
+            name: None,
+            description: None,
+            discount,
+            states: Vec::new(),
+            actions: Vec::new(),
+            transitions: Vec::new(),
+            solver: None,
+        }
+    }
+}
+
+/// How a parameter block evolves (maps to `parasdm::Role`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum ParameterRole {
+    /// Constant.
+    #[default]
+    Fixed,
+    /// Moves on its own along the block's `dynamics`.
+    Prescribed,
+    /// Chosen and steered by the engine; `parasdm solve` reports its gradient.
+    Manipulable,
+}
+
+impl ParameterRole {
+    /// Whether this is the default role ([`ParameterRole::Fixed`]).
+    pub fn is_fixed(&self) -> bool {
+        *self == ParameterRole::Fixed
+    }
+}
+
+impl From<ParameterRole> for crate::Role {
+    fn from(role: ParameterRole) -> Self {
+        match role {
+            ParameterRole::Fixed => crate::Role::Fixed,
+            ParameterRole::Prescribed => crate::Role::Prescribed,
+            ParameterRole::Manipulable => crate::Role::Manipulable,
+        }
+    }
+}
+
+fn is_false(b: &bool) -> bool {
+    !*b
+}
+
+/// One state.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct StateSpec {
+    /// Unique, non-empty name.
+    pub name: String,
+    /// The state's parameter vector ζ_s (e.g. a position). Default: empty.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub parameters: Vec<f64>,
+    /// Role of ζ_s. Default: `fixed`.
+    #[serde(default, skip_serializing_if = "ParameterRole::is_fixed")]
+    pub role: ParameterRole,
+    /// Dynamics of ζ_s; required when the role is `prescribed`, forbidden otherwise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dynamics: Option<Dynamics>,
+    /// Whether this is a cost-free terminal state (value 0, no outgoing transitions).
+    #[serde(default, skip_serializing_if = "is_false")]
+    pub terminal: bool,
+    /// Weight ρ_s ≥ 0 of the state in 𝒱 = Σ_s ρ_s V*(s). Default: 1.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub weight: Option<f64>,
+}
+
+impl StateSpec {
+    /// A fixed, non-terminal state without parameters.
+    pub fn new(name: impl Into<String>) -> Self {
+        Self {
+            name: name.into(),
+            parameters: Vec::new(),
+            role: ParameterRole::Fixed,
+            dynamics: None,
+            terminal: false,
+            weight: None,
+        }
+    }
+
+    /// Sets the parameter vector and its role.
+    pub fn with_parameters(mut self, parameters: Vec<f64>, role: ParameterRole) -> Self {
+        self.parameters = parameters;
+        self.role = role;
+        self
+    }
+
+    /// Marks the state terminal.
+    pub fn terminal(mut self) -> Self {
+        self.terminal = true;
+        self
+    }
+}
+
+/// One action.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ActionSpec {
+    /// Unique, non-empty name.
+    pub name: String,
+    /// The action's parameter vector η_a. Default: empty.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub parameters: Vec<f64>,
+    /// Role of η_a. Default: `fixed`.
+    #[serde(default, skip_serializing_if = "ParameterRole::is_fixed")]
+    pub role: ParameterRole,
+    /// Dynamics of η_a; required when the role is `prescribed`, forbidden otherwise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dynamics: Option<Dynamics>,
+}
+
+impl ActionSpec {
+    /// A fixed action without parameters.
+    pub fn new(name: impl Into<String>) -> Self {
+        Self {
+            name: name.into(),
+            parameters: Vec::new(),
+            role: ParameterRole::Fixed,
+            dynamics: None,
+        }
+    }
+}
+
+/// The transition row of one admissible `(from, action)` pair.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct TransitionSpec {
+    /// Source state (a non-terminal state's name).
+    pub from: String,
+    /// Action name; the pair `(from, action)` appears at most once.
+    pub action: String,
+    /// Successors with probabilities `p(to | from, action)`, non-negative, summing to 1
+    /// (within 1e-9), each successor listed once.
+    #[schemars(length(min = 1))]
+    pub to: Vec<Successor>,
+    /// The cost `c(from, action, to)` is the sum of these terms (empty: cost 0).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub cost: Vec<CostTerm>,
+}
+
+impl TransitionSpec {
+    /// A row with the given successors `(state, prob)` and cost terms.
+    pub fn new(
+        from: impl Into<String>,
+        action: impl Into<String>,
+        to: &[(&str, f64)],
+        cost: Vec<CostTerm>,
+    ) -> Self {
+        Self {
+            from: from.into(),
+            action: action.into(),
+            to: to
+                .iter()
+                .map(|&(state, prob)| Successor {
+                    state: state.to_string(),
+                    prob,
+                })
+                .collect(),
+            cost,
+        }
+    }
+}
+
+/// One successor of a transition row.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Successor {
+    /// The successor state's name.
+    pub state: String,
+    /// Its probability, in [0, 1].
+    #[schemars(range(min = 0.0, max = 1.0))]
+    pub prob: f64,
+}
+
+/// Whose parameter vector a cost term reads: the row's source state (ζ_from), its action
+/// (η_action) or the successor (ζ_to).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum Endpoint {
+    /// ζ of the source state.
+    From,
+    /// η of the action.
+    Action,
+    /// ζ of the successor state.
+    To,
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+fn is_one(w: &f64) -> bool {
+    *w == 1.0
+}
+
+/// Default smoothing length ε of [`CostTerm::Distance`].
+pub const DEFAULT_EPSILON: f64 = 1e-6;
+
+fn default_epsilon() -> f64 {
+    DEFAULT_EPSILON
+}
+
+fn is_default_epsilon(e: &f64) -> bool {
+    *e == DEFAULT_EPSILON
+}
+
+/// A squared-distance term `w ‖x − y‖²` between two parameter vectors.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct SquaredDistanceTerm {
+    /// The two parameter vectors `x`, `y` (they must have the same length).
+    pub between: [Endpoint; 2],
+    /// The weight `w` (finite). Default: 1.
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub weight: f64,
+}
+
+/// A smoothed distance term `w √(‖x − y‖² + ε²)` between two parameter vectors.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct DistanceTerm {
+    /// The two parameter vectors `x`, `y` (they must have the same length).
+    pub between: [Endpoint; 2],
+    /// The weight `w` (finite). Default: 1.
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub weight: f64,
+    /// The smoothing length ε > 0, in the units of the parameters; it keeps the gradient
+    /// defined where `x = y`, at the price of a cost `w ε` there. Default: 1e-6.
+    #[serde(
+        default = "default_epsilon",
+        skip_serializing_if = "is_default_epsilon"
+    )]
+    pub epsilon: f64,
+}
+
+/// One additive term of a transition cost `c(s, a, s'; ζ, η)`.
+///
+/// With `x`, `y` the parameter vectors of the two [`Endpoint`]s named in `between`:
+///
+/// | term | cost | gradient |
+/// |---|---|---|
+/// | `{"constant": c}` | `c` | 0 |
+/// | `{"squared_distance": {"between": [X, Y], "weight": w}}` | `w ‖x − y‖²` | `∂/∂x = 2w (x − y)`, `∂/∂y = −2w (x − y)` |
+/// | `{"distance": {"between": [X, Y], "weight": w, "epsilon": ε}}` | `w √(‖x − y‖² + ε²)` | `∂/∂x = w (x − y) / √(‖x − y‖² + ε²)`, `∂/∂y = −∂/∂x` |
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum CostTerm {
+    /// A constant cost `c` (finite).
+    Constant(f64),
+    /// `w ‖x − y‖²`.
+    SquaredDistance(SquaredDistanceTerm),
+    /// `w √(‖x − y‖² + ε²)`.
+    Distance(DistanceTerm),
+}
+
+impl CostTerm {
+    /// `w ‖x − y‖²` between two endpoints.
+    pub fn squared_distance(x: Endpoint, y: Endpoint, weight: f64) -> Self {
+        CostTerm::SquaredDistance(SquaredDistanceTerm {
+            between: [x, y],
+            weight,
+        })
+    }
+
+    /// `w √(‖x − y‖² + ε²)` between two endpoints.
+    pub fn distance(x: Endpoint, y: Endpoint, weight: f64, epsilon: f64) -> Self {
+        CostTerm::Distance(DistanceTerm {
+            between: [x, y],
+            weight,
+            epsilon,
+        })
+    }
+}
+
+/// One waypoint of [`Dynamics::Waypoints`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Waypoint {
+    /// Time `t_k`; strictly increasing along the list.
+    pub t: f64,
+    /// Position `p_k` (the block's length).
+    pub position: Vec<f64>,
+}
+
+/// The velocity law `ẋ = φ(x, t)` of a prescribed parameter block `x`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum Dynamics {
+    /// `ẋ = v`.
+    ConstantVelocity {
+        /// The velocity `v` (the block's length).
+        velocity: Vec<f64>,
+    },
+    /// `ẋ = A x + b`.
+    Linear {
+        /// The matrix `A`, row by row (d × d for a block of length d).
+        a: Vec<Vec<f64>>,
+        /// The offset `b` (length d). Default: zero.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        b: Option<Vec<f64>>,
+    },
+    /// Rotation about `c` in the plane of the first two components:
+    /// `ẋ₀ = −ω (x₁ − c₁)`, `ẋ₁ = ω (x₀ − c₀)`, other components still. Needs d ≥ 2.
+    Circular {
+        /// The center `(c₀, c₁)`.
+        center: [f64; 2],
+        /// The angular speed ω in radians per unit time (positive: counter-clockwise).
+        angular_speed: f64,
+    },
+    /// Piecewise-linear motion through waypoints: on `[t_k, t_{k+1})` the velocity is
+    /// `(p_{k+1} − p_k) / (t_{k+1} − t_k)`; before the first and from the last waypoint on it
+    /// is zero. Only the velocity is prescribed: start the block at the position the
+    /// waypoints give for the start time.
+    Waypoints {
+        /// At least two waypoints, with strictly increasing times.
+        points: Vec<Waypoint>,
+    },
+}
+
+impl Dynamics {
+    /// Writes `ẋ = φ(x, t)` into `out` (same length as `x`). The dynamics must have been
+    /// validated for `x.len()` (as [`TabularModel`] validation does).
+    pub fn velocity(&self, x: &[f64], t: f64, out: &mut [f64]) {
+        match self {
+            Dynamics::ConstantVelocity { velocity } => {
+                for (o, v) in out.iter_mut().zip(velocity) {
+                    *o = *v;
+                }
+            }
+            Dynamics::Linear { a, b } => {
+                for (i, o) in out.iter_mut().enumerate() {
+                    let row = a.get(i).map(|r| r.as_slice()).unwrap_or(&[]);
+                    let ax: f64 = row.iter().zip(x).map(|(aij, xj)| aij * xj).sum();
+                    let bi = b.as_ref().and_then(|b| b.get(i)).copied().unwrap_or(0.0);
+                    *o = ax + bi;
+                }
+            }
+            Dynamics::Circular {
+                center,
+                angular_speed,
+            } => {
+                out.iter_mut().for_each(|o| *o = 0.0);
+                if x.len() >= 2 && out.len() >= 2 {
+                    out[0] = -angular_speed * (x[1] - center[1]);
+                    out[1] = angular_speed * (x[0] - center[0]);
+                }
+            }
+            Dynamics::Waypoints { points } => {
+                out.iter_mut().for_each(|o| *o = 0.0);
+                let segment = points
+                    .windows(2)
+                    .find(|w| w[0].t <= t && t < w[1].t && w[1].t > w[0].t);
+                if let Some(w) = segment {
+                    let dt = w[1].t - w[0].t;
+                    for (o, (p1, p0)) in
+                        out.iter_mut().zip(w[1].position.iter().zip(&w[0].position))
+                    {
+                        *o = (p1 - p0) / dt;
+                    }
+                }
+            }
+        }
+    }
+}

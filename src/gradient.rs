@@ -1,0 +1,152 @@
+//! Gradients of the soft fixed point with respect to the parameters (MATH.md §3).
+//!
+//! With `P_μ(s,s'') = Σ_a μ(a|s) p(s''|s,a)` and
+//! `b_θ(s) = Σ_{a,s''} μ(a|s) p(s''|s,a) ∂c(s,a,s'')/∂θ`, the envelope theorem gives
+//!
+//! $$(I - \gamma P_\mu)\, G_\theta = b_\theta, \qquad G_\theta(s) = \partial V^*(s)/\partial\theta .$$
+//!
+//! Three routes share the factorization of `I - γP_μ`:
+//! * [`gradient`](SoftSolver::gradient), the **adjoint**: one transposed solve
+//!   `(I - γP_μ)ᵀ w = ρ`, then `∂𝒱/∂θ = Σ_s w(s) b_θ(s)` for every θ at once;
+//! * [`gradient_per_parameter`](SoftSolver::gradient_per_parameter), the paper's recursion:
+//!   one solve per component (the reference route);
+//! * [`directional_derivative`](SoftSolver::directional_derivative): `δV` for a direction
+//!   `δθ`, one solve of `(I - γP_μ) δV = Σ_θ b_θ δθ`.
+
+use crate::error::{Error, Result};
+use crate::params::CostGradient;
+use crate::solver::{linear_tolerance, SoftSolution, SoftSolver};
+use faer::Mat;
+
+/// Per-component derivatives from [`SoftSolver::gradient_per_parameter`].
+#[derive(Debug, Clone)]
+pub struct ParameterSensitivity {
+    /// `∂𝒱/∂θ` for every component θ.
+    pub gradient: Vec<f64>,
+    /// `G[(s, θ)] = ∂V*(s)/∂θ`.
+    pub value_jacobian: Mat<f64>,
+}
+
+impl SoftSolver<'_> {
+    fn check_solution(&self, sol: &SoftSolution) -> Result<()> {
+        let m = self.model();
+        if sol.values.len() != m.num_states() || sol.policy.len() != m.num_rows() {
+            return Err(Error::InvalidSetting {
+                name: "solution",
+                reason: "it does not belong to this solver's model".into(),
+            });
+        }
+        Ok(())
+    }
+
+    /// Assembles `I - γ P_μ` for the solution's policy.
+    fn assemble_policy(&mut self, sol: &SoftSolution) -> Result<()> {
+        self.check_solution(sol)?;
+        let policy = &sol.policy;
+        let (model, evaluator) = self.model_and_evaluator()?;
+        evaluator.assemble(model, policy)
+    }
+
+    /// `∂𝒱/∂θ` for every component of θ by the adjoint: one transposed solve.
+    ///
+    /// `sol` must come from this solver at its current parameters.
+    pub fn gradient(&mut self, sol: &SoftSolution) -> Result<Vec<f64>> {
+        self.assemble_policy(sol)?;
+        let rho = self.model().weights().to_vec();
+        let mut w = rho.clone();
+        let tol = linear_tolerance(self.settings().tolerance, self.model().gamma(), &rho);
+        let (_, evaluator) = self.model_and_evaluator()?;
+        evaluator.solve(&rho, &mut w, true, tol)?;
+        let model = self.model();
+        let layout = model.parameters();
+        let mut grad = vec![0.0; layout.len()];
+        let mut sink = CostGradient::accumulate(layout, &mut grad);
+        model.for_each_cost_gradient(
+            &mut sink,
+            |r| w[model.row_state(r)] * sol.policy[r],
+            |_, _| {},
+        )?;
+        Ok(grad)
+    }
+
+    /// The paper's per-parameter recursion: one solve of `(I - γP_μ) G_θ = b_θ` per component.
+    /// Costs a dense `N × P` right-hand side; kept as the reference for [`gradient`](Self::gradient).
+    pub fn gradient_per_parameter(&mut self, sol: &SoftSolution) -> Result<ParameterSensitivity> {
+        self.assemble_policy(sol)?;
+        let model = self.model();
+        let (n, p) = (model.num_states(), model.parameters().len());
+        let mut b = Mat::<f64>::zeros(n, p);
+        let mut state_grad = vec![0.0; p];
+        {
+            let layout = model.parameters();
+            let mut sink = CostGradient::accumulate(layout, &mut state_grad);
+            model.for_each_cost_gradient(
+                &mut sink,
+                |r| sol.policy[r],
+                |r, sink| {
+                    // after the last row of a state, move its b(s, ·) into the matrix
+                    let s = model.row_state(r);
+                    if r + 1 == model.rows(s).end {
+                        sink.drain_into(|theta, value| b[(s, theta)] = value);
+                    }
+                },
+            )?;
+        }
+        let tol = linear_tolerance(self.settings().tolerance, self.model().gamma(), &[]);
+        let weights = self.model().weights().to_vec();
+        let (_, evaluator) = self.model_and_evaluator()?;
+        let mut jac = Mat::<f64>::zeros(n, p);
+        let mut rhs = vec![0.0; n];
+        let mut x = vec![0.0; n];
+        let mut gradient = vec![0.0; p];
+        for theta in 0..p {
+            for s in 0..n {
+                rhs[s] = b[(s, theta)];
+            }
+            x.copy_from_slice(&rhs);
+            evaluator.solve(&rhs, &mut x, false, tol)?;
+            for s in 0..n {
+                jac[(s, theta)] = x[s];
+            }
+            gradient[theta] = x.iter().zip(&weights).map(|(g, w)| g * w).sum();
+        }
+        Ok(ParameterSensitivity {
+            gradient,
+            value_jacobian: jac,
+        })
+    }
+
+    /// `δV(s) = Σ_θ ∂V*(s)/∂θ · direction[θ]` for every state: one forward solve.
+    pub fn directional_derivative(
+        &mut self,
+        sol: &SoftSolution,
+        direction: &[f64],
+    ) -> Result<Vec<f64>> {
+        if direction.len() != self.model().parameters().len() {
+            return Err(Error::ParameterMismatch {
+                reason: format!(
+                    "direction has {} components, θ has {}",
+                    direction.len(),
+                    self.model().parameters().len()
+                ),
+            });
+        }
+        self.assemble_policy(sol)?;
+        let model = self.model();
+        let n = model.num_states();
+        let mut rhs = vec![0.0; n];
+        {
+            let mut sink = CostGradient::directional(model.parameters(), direction);
+            model.for_each_cost_gradient(
+                &mut sink,
+                |r| sol.policy[r],
+                |r, sink| rhs[model.row_state(r)] += sink.take_directional(),
+            )?;
+        }
+        let tol = linear_tolerance(self.settings().tolerance, self.model().gamma(), &rhs);
+        let mut dv = rhs.clone();
+        let (_, evaluator) = self.model_and_evaluator()?;
+        evaluator.solve(&rhs, &mut dv, false, tol)?;
+        Ok(dv)
+    }
+}

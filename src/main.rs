@@ -1,0 +1,294 @@
+//! `parasdm`: validate and solve parameterized Markov decision problems described in JSON.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand, ValueEnum};
+use parasdm::format::{self, FormatError, ModelFile};
+
+const EXIT_CODES: &str = "\
+Exit codes:
+  0  success
+  1  invalid model file (not JSON, wrong shape, or failed validation)
+  2  usage error (unknown command or flag, bad flag value)
+  3  solver failure (e.g. the free energy diverges at this β, no convergence)
+  4  I/O error (a file could not be read or written)";
+
+/// Parameterized MDPs solved with maximum-entropy (soft) Bellman iteration.
+#[derive(Debug, Parser)]
+#[command(name = "parasdm", version, about, after_help = EXIT_CODES)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum MethodArg {
+    /// Let the engine choose (policy iteration with a fallback)
+    Auto,
+    /// Soft value iteration
+    ValueIteration,
+    /// Soft policy iteration (Newton)
+    PolicyIteration,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Print the JSON Schema (draft 2020-12) of model files
+    #[command(after_help = EXIT_CODES)]
+    Schema,
+    /// Check model files; print a one-line summary per valid file, every problem otherwise
+    #[command(after_help = EXIT_CODES)]
+    Validate {
+        /// Model files (JSON)
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+    },
+    /// Solve a model at one β and write the result as JSON
+    #[command(after_help = EXIT_CODES)]
+    Solve {
+        /// Model file (JSON)
+        file: PathBuf,
+        /// Inverse temperature β (overrides the file's solver.beta; default 1)
+        #[arg(long)]
+        beta: Option<f64>,
+        /// Tolerance on the Bellman residual (overrides solver.tolerance)
+        #[arg(long)]
+        tolerance: Option<f64>,
+        /// Iteration cap (overrides solver.max_iterations)
+        #[arg(long)]
+        max_iterations: Option<usize>,
+        /// Fixed-point method (overrides solver.method)
+        #[arg(long, value_enum)]
+        method: Option<MethodArg>,
+        /// Write the result here instead of standard output
+        #[arg(long, short)]
+        out: Option<PathBuf>,
+    },
+    /// List the bundled model files (models/*.json), one line each
+    #[command(after_help = EXIT_CODES)]
+    Models {
+        /// Directory to list (default: ./models if it exists, else the crate's models/)
+        #[arg(long)]
+        dir: Option<PathBuf>,
+    },
+}
+
+/// A failure with its exit code; the message is already printed.
+struct Failure(u8);
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Schema => {
+            print!("{}", format::schema_json());
+            Ok(())
+        }
+        Command::Validate { files } => validate(&files),
+        Command::Solve {
+            file,
+            beta,
+            tolerance,
+            max_iterations,
+            method,
+            out,
+        } => solve(
+            &file,
+            Overrides {
+                beta,
+                tolerance,
+                max_iterations,
+                method,
+            },
+            out.as_deref(),
+        ),
+        Command::Models { dir } => models(dir),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(Failure(code)) => ExitCode::from(code),
+    }
+}
+
+/// Prints a format error to stderr, one line per problem, and returns its exit code.
+fn report_format_error(file: &Path, e: &FormatError) -> Failure {
+    match e {
+        FormatError::Io { .. } => {
+            eprintln!("error: {e}");
+            Failure(4)
+        }
+        _ => {
+            let problems = e.problems();
+            eprintln!(
+                "error: {} is invalid ({} problem{}):",
+                file.display(),
+                problems.len(),
+                if problems.len() == 1 { "" } else { "s" }
+            );
+            for p in problems {
+                eprintln!("  {p}");
+            }
+            Failure(1)
+        }
+    }
+}
+
+fn load_and_build(file: &Path) -> Result<(ModelFile, Box<dyn format::NamedModel>), Failure> {
+    let parsed = format::load(file).map_err(|e| report_format_error(file, &e))?;
+    let built = parsed.build().map_err(|e| report_format_error(file, &e))?;
+    Ok((parsed, built))
+}
+
+fn validate(files: &[PathBuf]) -> Result<(), Failure> {
+    let mut worst = 0u8;
+    for file in files {
+        match load_and_build(file) {
+            Ok((parsed, built)) => println!(
+                "ok: {} ({}): {}",
+                file.display(),
+                parsed.kind(),
+                built.summary()
+            ),
+            Err(Failure(code)) => worst = worst.max(code),
+        }
+    }
+    if worst == 0 {
+        Ok(())
+    } else {
+        Err(Failure(worst))
+    }
+}
+
+struct Overrides {
+    beta: Option<f64>,
+    tolerance: Option<f64>,
+    max_iterations: Option<usize>,
+    method: Option<MethodArg>,
+}
+
+fn solve(file: &Path, o: Overrides, out: Option<&Path>) -> Result<(), Failure> {
+    let (parsed, built) = load_and_build(file)?;
+    let mut settings = format::settings_from(parsed.solver());
+    if let Some(b) = o.beta {
+        settings.beta = b;
+    }
+    if let Some(t) = o.tolerance {
+        settings.tolerance = t;
+    }
+    if let Some(m) = o.max_iterations {
+        settings.max_iterations = m;
+    }
+    if let Some(m) = o.method {
+        settings.method = match m {
+            MethodArg::Auto => parasdm::Method::Auto,
+            MethodArg::ValueIteration => parasdm::Method::ValueIteration,
+            MethodArg::PolicyIteration => parasdm::Method::PolicyIteration,
+        };
+    }
+    let mut report = match format::solve_report(built.as_ref(), settings) {
+        Ok(r) => r,
+        Err(e) => {
+            let code = match e {
+                parasdm::Error::InvalidBeta { .. } | parasdm::Error::InvalidSetting { .. } => 2,
+                _ => 3,
+            };
+            eprintln!("error: solving {} failed: {e}", file.display());
+            return Err(Failure(code));
+        }
+    };
+    report.model = parsed.name().map(str::to_string);
+    if parsed.solver().and_then(|s| s.annealing.as_ref()).is_some() && o.beta.is_none() {
+        report.warnings.push(
+            "the file's annealing schedule is not run yet: solved at one fixed β".to_string(),
+        );
+    }
+    for w in &report.warnings {
+        eprintln!("warning: {w}");
+    }
+    let mut text = match serde_json::to_string_pretty(&report) {
+        Ok(t) => t,
+        Err(e) => {
+            eprintln!("error: cannot serialise the result: {e}");
+            return Err(Failure(3));
+        }
+    };
+    text.push('\n');
+    match out {
+        Some(path) => std::fs::write(path, text).map_err(|e| {
+            eprintln!("error: cannot write {}: {e}", path.display());
+            Failure(4)
+        }),
+        None => {
+            print!("{text}");
+            Ok(())
+        }
+    }
+}
+
+fn models(dir: Option<PathBuf>) -> Result<(), Failure> {
+    let dir = dir.unwrap_or_else(|| {
+        let local = PathBuf::from("models");
+        if local.is_dir() {
+            local
+        } else {
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("models")
+        }
+    });
+    let entries = std::fs::read_dir(&dir).map_err(|e| {
+        eprintln!("error: cannot list {}: {e}", dir.display());
+        Failure(4)
+    })?;
+    let mut files: Vec<PathBuf> = entries
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "json"))
+        .collect();
+    files.sort();
+    if files.is_empty() {
+        eprintln!("no model files (*.json) in {}", dir.display());
+    }
+    let width = files
+        .iter()
+        .filter_map(|f| f.file_stem().map(|s| s.to_string_lossy().chars().count()))
+        .max()
+        .unwrap_or(0);
+    let mut worst = 0u8;
+    for file in &files {
+        let stem = file
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        match format::load(file) {
+            Ok(parsed) => match parsed.build() {
+                Ok(built) => {
+                    let description = parsed
+                        .description()
+                        .map(|d| format!(" — {d}"))
+                        .unwrap_or_default();
+                    println!(
+                        "{stem:width$}  {:8}  {}{description}",
+                        parsed.kind(),
+                        built.summary()
+                    );
+                }
+                Err(e) => {
+                    println!(
+                        "{stem:width$}  {:8}  INVALID ({} problems; run `parasdm validate {}`)",
+                        parsed.kind(),
+                        e.problems().len(),
+                        file.display()
+                    );
+                    worst = worst.max(1);
+                }
+            },
+            Err(e) => {
+                println!("{stem:width$}  {:8}  INVALID: {e}", "?");
+                worst = worst.max(1);
+            }
+        }
+    }
+    if worst == 0 {
+        Ok(())
+    } else {
+        Err(Failure(worst))
+    }
+}

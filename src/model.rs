@@ -1,0 +1,90 @@
+//! The [`ParaSdm`] trait: what a user implements to describe a model.
+
+use crate::params::{CostGradient, Parameters};
+
+/// A parameterized sequential decision-making problem (MATH.md §1).
+///
+/// States are `0..num_states()`, actions `0..num_actions()`. The engine reads the structure
+/// (admissible actions, transitions) once, when it [compiles](crate::CompiledModel::new)
+/// the model, and re-evaluates [`cost`](Self::cost) only when the parameters change.
+///
+/// A three-state chain `0 → 1 → 2 (terminal)` with unit costs:
+///
+/// ```
+/// use parasdm::{CostGradient, ParaSdm, Parameters};
+///
+/// struct Chain;
+/// impl ParaSdm for Chain {
+///     fn num_states(&self) -> usize { 3 }
+///     fn num_actions(&self) -> usize { 1 }
+///     fn discount(&self) -> f64 { 1.0 }
+///     fn is_terminal(&self, s: usize) -> bool { s == 2 }
+///     fn admissible_actions(&self, _s: usize, out: &mut Vec<usize>) { out.push(0) }
+///     fn transitions(&self, s: usize, _a: usize, _p: &Parameters, out: &mut Vec<(usize, f64)>) {
+///         out.push((s + 1, 1.0))
+///     }
+///     fn cost(&self, _s: usize, _a: usize, _next: usize, _p: &Parameters) -> f64 { 1.0 }
+///     fn cost_gradient(&self, _s: usize, _a: usize, _n: usize, _p: &Parameters, _g: &mut CostGradient) {}
+/// }
+///
+/// let solution = parasdm::SoftSolver::new(&Chain, Default::default())?.solve()?;
+/// assert!((solution.values[0] - 2.0).abs() < 1e-9);
+/// # Ok::<(), parasdm::Error>(())
+/// ```
+pub trait ParaSdm {
+    /// Number of states `N`.
+    fn num_states(&self) -> usize;
+
+    /// Number of actions `M`.
+    fn num_actions(&self) -> usize;
+
+    /// Discount factor `0 < γ ≤ 1`.
+    fn discount(&self) -> f64;
+
+    /// Whether `s` is a cost-free terminal state δ: `V(δ) = 0`, nothing leaves it.
+    fn is_terminal(&self, s: usize) -> bool;
+
+    /// Pushes the admissible actions `A(s)` of a non-terminal state onto `out` (given empty).
+    fn admissible_actions(&self, s: usize, out: &mut Vec<usize>);
+
+    /// Pushes the successors `(s', p(s'|s,a))` with `p > 0` of an admissible pair onto `out`
+    /// (given empty). Each row must sum to one.
+    ///
+    /// The parameters are passed so that parameter-dependent transitions (the paper's Ξ) can
+    /// be added later without changing this signature; today the engine reads the
+    /// transitions once, at the parameters of [`parameters`](Self::parameters).
+    fn transitions(&self, s: usize, a: usize, params: &Parameters, out: &mut Vec<(usize, f64)>);
+
+    /// Layout, roles and initial values of the parameters. Default: none.
+    fn parameters(&self) -> Parameters {
+        Parameters::none(self.num_states(), self.num_actions())
+    }
+
+    /// Transition cost `c(s, a, s'; ζ, η)`.
+    fn cost(&self, s: usize, a: usize, next: usize, params: &Parameters) -> f64;
+
+    /// Adds `∂c(s, a, s'; ζ, η)/∂θ` to `grad` through [`CostGradient::add_zeta`] and
+    /// [`CostGradient::add_eta`], one call per block the cost depends on. A model without
+    /// prescribed or manipulable parameters leaves this empty.
+    fn cost_gradient(
+        &self,
+        s: usize,
+        a: usize,
+        next: usize,
+        params: &Parameters,
+        grad: &mut CostGradient,
+    );
+
+    /// Writes the prescribed velocities `θ̇ = [φ₁; ψ₁](ζ, η, t)` into `velocity` (zeroed, laid
+    /// out like `params`); only components of [`Role::Prescribed`](crate::Role::Prescribed)
+    /// blocks are read. Default: nothing moves.
+    fn prescribed_velocity(&self, params: &Parameters, t: f64, velocity: &mut [f64]) {
+        let _ = (params, t, velocity);
+    }
+
+    /// Weight `ρ_s ≥ 0` of state `s` in the Lyapunov function `𝒱 = Σ_s ρ_s V*(s)`. Default 1.
+    fn state_weight(&self, s: usize) -> f64 {
+        let _ = s;
+        1.0
+    }
+}

@@ -1,0 +1,364 @@
+//! Parameters of a para-SDM: per-state blocks ζ_s ∈ ℝ^{dζ} and per-action blocks η_a ∈ ℝ^{dη}.
+//!
+//! All components live in one flat vector θ = [ζ_0, …, ζ_{N-1}, η_0, …, η_{M-1}], so a
+//! gradient ∂𝒱/∂θ, a velocity θ̇ and a finite-difference perturbation all share one shape.
+
+use crate::error::{Error, Result};
+
+/// How a parameter block evolves.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub enum Role {
+    /// Constant: neither prescribed nor chosen.
+    #[default]
+    Fixed,
+    /// Moves on its own: `ζ̇₁ = φ₁(ζ, η, t)` or `η̇₁ = ψ₁(ζ, η, t)`, given by the model.
+    Prescribed,
+    /// Chosen and steered by the engine (`ζ₂`, `η₂`).
+    Manipulable,
+}
+
+/// Who owns a parameter block.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Owner {
+    /// The block ζ_s of state `s`.
+    State(usize),
+    /// The block η_a of action `a`.
+    Action(usize),
+}
+
+/// The values and roles of all parameters of a model.
+///
+/// ```
+/// use parasdm::{Parameters, Role};
+/// // three states with 2-d positions, no action parameters
+/// let mut p = Parameters::new(3, 2, 0, 0);
+/// p.zeta_mut(1).copy_from_slice(&[1.0, 2.0]);
+/// p.set_state_role(1, Role::Manipulable);
+/// assert_eq!(p.zeta(1), &[1.0, 2.0]);
+/// assert_eq!(p.len(), 6);
+/// assert_eq!(p.components_with(Role::Manipulable), vec![2, 3]);
+/// ```
+#[derive(Debug, Clone, PartialEq)]
+pub struct Parameters {
+    num_states: usize,
+    state_dim: usize,
+    num_actions: usize,
+    action_dim: usize,
+    values: Vec<f64>,
+    state_roles: Vec<Role>,
+    action_roles: Vec<Role>,
+}
+
+impl Parameters {
+    /// Parameters for `num_states` states with blocks of `state_dim` and `num_actions` actions
+    /// with blocks of `action_dim`, all zero and [`Role::Fixed`].
+    pub fn new(num_states: usize, state_dim: usize, num_actions: usize, action_dim: usize) -> Self {
+        Self {
+            num_states,
+            state_dim,
+            num_actions,
+            action_dim,
+            values: vec![0.0; num_states * state_dim + num_actions * action_dim],
+            state_roles: vec![Role::Fixed; num_states],
+            action_roles: vec![Role::Fixed; num_actions],
+        }
+    }
+
+    /// No parameters at all (a plain MDP).
+    pub fn none(num_states: usize, num_actions: usize) -> Self {
+        Self::new(num_states, 0, num_actions, 0)
+    }
+
+    /// Number of states the layout is for.
+    pub fn num_states(&self) -> usize {
+        self.num_states
+    }
+
+    /// Number of actions the layout is for.
+    pub fn num_actions(&self) -> usize {
+        self.num_actions
+    }
+
+    /// Dimension dζ of each state block.
+    pub fn state_dim(&self) -> usize {
+        self.state_dim
+    }
+
+    /// Dimension dη of each action block.
+    pub fn action_dim(&self) -> usize {
+        self.action_dim
+    }
+
+    /// Total number of components.
+    pub fn len(&self) -> usize {
+        self.values.len()
+    }
+
+    /// Whether there are no components.
+    pub fn is_empty(&self) -> bool {
+        self.values.is_empty()
+    }
+
+    /// The flat vector θ.
+    pub fn as_slice(&self) -> &[f64] {
+        &self.values
+    }
+
+    /// The flat vector θ, mutable.
+    pub fn as_mut_slice(&mut self) -> &mut [f64] {
+        &mut self.values
+    }
+
+    /// Offset of state `s`'s block in θ.
+    pub fn zeta_offset(&self, s: usize) -> usize {
+        s * self.state_dim
+    }
+
+    /// Offset of action `a`'s block in θ.
+    pub fn eta_offset(&self, a: usize) -> usize {
+        self.num_states * self.state_dim + a * self.action_dim
+    }
+
+    /// ζ_s.
+    pub fn zeta(&self, s: usize) -> &[f64] {
+        let o = self.zeta_offset(s);
+        &self.values[o..o + self.state_dim]
+    }
+
+    /// ζ_s, mutable.
+    pub fn zeta_mut(&mut self, s: usize) -> &mut [f64] {
+        let o = self.zeta_offset(s);
+        &mut self.values[o..o + self.state_dim]
+    }
+
+    /// η_a.
+    pub fn eta(&self, a: usize) -> &[f64] {
+        let o = self.eta_offset(a);
+        &self.values[o..o + self.action_dim]
+    }
+
+    /// η_a, mutable.
+    pub fn eta_mut(&mut self, a: usize) -> &mut [f64] {
+        let o = self.eta_offset(a);
+        &mut self.values[o..o + self.action_dim]
+    }
+
+    /// Role of state `s`'s block.
+    pub fn state_role(&self, s: usize) -> Role {
+        self.state_roles[s]
+    }
+
+    /// Role of action `a`'s block.
+    pub fn action_role(&self, a: usize) -> Role {
+        self.action_roles[a]
+    }
+
+    /// Sets the role of state `s`'s block.
+    pub fn set_state_role(&mut self, s: usize, role: Role) {
+        self.state_roles[s] = role;
+    }
+
+    /// Sets the role of action `a`'s block.
+    pub fn set_action_role(&mut self, a: usize, role: Role) {
+        self.action_roles[a] = role;
+    }
+
+    /// The owner and role of every block that has at least one component, in θ order.
+    pub fn blocks(&self) -> impl Iterator<Item = (Owner, Role, std::ops::Range<usize>)> + '_ {
+        let states = (0..self.num_states)
+            .filter(|_| self.state_dim > 0)
+            .map(|s| {
+                let o = self.zeta_offset(s);
+                (Owner::State(s), self.state_roles[s], o..o + self.state_dim)
+            });
+        let actions = (0..self.num_actions)
+            .filter(|_| self.action_dim > 0)
+            .map(|a| {
+                let o = self.eta_offset(a);
+                (
+                    Owner::Action(a),
+                    self.action_roles[a],
+                    o..o + self.action_dim,
+                )
+            });
+        states.chain(actions)
+    }
+
+    /// Indices in θ of every component whose block has `role`.
+    pub fn components_with(&self, role: Role) -> Vec<usize> {
+        self.blocks()
+            .filter(|(_, r, _)| *r == role)
+            .flat_map(|(_, _, range)| range)
+            .collect()
+    }
+
+    /// Number of components whose block has `role`.
+    pub fn count_with(&self, role: Role) -> usize {
+        self.blocks()
+            .filter(|(_, r, _)| *r == role)
+            .map(|(_, _, range)| range.len())
+            .sum()
+    }
+
+    /// Checks that `other` has the same layout (sizes and roles) as `self`.
+    pub fn check_same_layout(&self, other: &Parameters) -> Result<()> {
+        let same = self.num_states == other.num_states
+            && self.state_dim == other.state_dim
+            && self.num_actions == other.num_actions
+            && self.action_dim == other.action_dim;
+        if !same {
+            return Err(Error::ParameterMismatch {
+                reason: format!(
+                    "expected {} states × {} and {} actions × {}, got {} × {} and {} × {}",
+                    self.num_states,
+                    self.state_dim,
+                    self.num_actions,
+                    self.action_dim,
+                    other.num_states,
+                    other.state_dim,
+                    other.num_actions,
+                    other.action_dim
+                ),
+            });
+        }
+        if let Some(i) = other.values.iter().position(|v| !v.is_finite()) {
+            return Err(Error::ParameterMismatch {
+                reason: format!("component {i} is not finite ({})", other.values[i]),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// Where a model's [`cost_gradient`](crate::ParaSdm::cost_gradient) puts `∂c/∂θ`.
+///
+/// The engine hands one of these to the model with a weight `w` already set; the model calls
+/// [`add_zeta`](Self::add_zeta) / [`add_eta`](Self::add_eta) once per block its cost touches,
+/// and the sink adds `w · ∂c/∂(block)` to whatever the engine is accumulating (a full gradient
+/// or a directional derivative), so a cost touching two blocks costs one call.
+#[derive(Debug)]
+pub struct CostGradient<'a> {
+    weight: f64,
+    target: Target<'a>,
+    layout: &'a Parameters,
+    fault: Option<String>,
+}
+
+#[derive(Debug)]
+enum Target<'a> {
+    /// `grad[θ] += w ∂c/∂θ`.
+    Accumulate(&'a mut [f64]),
+    /// `acc += w ∂c/∂θ · dθ`.
+    Directional { direction: &'a [f64], acc: f64 },
+}
+
+impl<'a> CostGradient<'a> {
+    /// A sink adding `weight · ∂c/∂θ` into `grad` (laid out like `layout`).
+    pub(crate) fn accumulate(layout: &'a Parameters, grad: &'a mut [f64]) -> Self {
+        debug_assert_eq!(grad.len(), layout.len());
+        Self {
+            weight: 1.0,
+            target: Target::Accumulate(grad),
+            layout,
+            fault: None,
+        }
+    }
+
+    /// A sink accumulating the directional derivative `Σ_θ weight · ∂c/∂θ · direction[θ]`.
+    pub(crate) fn directional(layout: &'a Parameters, direction: &'a [f64]) -> Self {
+        debug_assert_eq!(direction.len(), layout.len());
+        Self {
+            weight: 1.0,
+            target: Target::Directional {
+                direction,
+                acc: 0.0,
+            },
+            layout,
+            fault: None,
+        }
+    }
+
+    pub(crate) fn set_weight(&mut self, weight: f64) {
+        self.weight = weight;
+    }
+
+    /// Takes the directional sum accumulated so far and resets it.
+    pub(crate) fn take_directional(&mut self) -> f64 {
+        match &mut self.target {
+            Target::Directional { acc, .. } => std::mem::take(acc),
+            Target::Accumulate(_) => 0.0,
+        }
+    }
+
+    /// Calls `f(θ, value)` for every non-zero accumulated component and zeroes it.
+    pub(crate) fn drain_into(&mut self, mut f: impl FnMut(usize, f64)) {
+        if let Target::Accumulate(grad) = &mut self.target {
+            for (theta, g) in grad.iter_mut().enumerate() {
+                if *g != 0.0 {
+                    f(theta, std::mem::take(g));
+                }
+            }
+        }
+    }
+
+    /// Takes the first fault (bad length or non-finite value) the model produced, if any.
+    pub(crate) fn take_fault(&mut self) -> Option<String> {
+        self.fault.take()
+    }
+
+    /// Adds `∂c/∂ζ_s = g` (length dζ).
+    pub fn add_zeta(&mut self, s: usize, g: &[f64]) {
+        if s >= self.layout.num_states() {
+            self.note_fault(format!("state {s} out of range in add_zeta"));
+            return;
+        }
+        let offset = self.layout.zeta_offset(s);
+        self.add(offset, self.layout.state_dim(), g);
+    }
+
+    /// Adds `∂c/∂η_a = g` (length dη).
+    pub fn add_eta(&mut self, a: usize, g: &[f64]) {
+        if a >= self.layout.num_actions() {
+            self.note_fault(format!("action {a} out of range in add_eta"));
+            return;
+        }
+        let offset = self.layout.eta_offset(a);
+        self.add(offset, self.layout.action_dim(), g);
+    }
+
+    fn note_fault(&mut self, reason: String) {
+        if self.fault.is_none() {
+            self.fault = Some(reason);
+        }
+    }
+
+    fn add(&mut self, offset: usize, dim: usize, g: &[f64]) {
+        if g.len() != dim {
+            self.note_fault(format!(
+                "block gradient has length {}, expected {dim}",
+                g.len()
+            ));
+            return;
+        }
+        if let Some(v) = g.iter().find(|v| !v.is_finite()) {
+            self.note_fault(format!("non-finite gradient component {v}"));
+            return;
+        }
+        let w = self.weight;
+        match &mut self.target {
+            Target::Accumulate(grad) => {
+                for (dst, gi) in grad[offset..offset + dim].iter_mut().zip(g) {
+                    *dst += w * gi;
+                }
+            }
+            Target::Directional { direction, acc } => {
+                let dot: f64 = direction[offset..offset + dim]
+                    .iter()
+                    .zip(g)
+                    .map(|(d, gi)| d * gi)
+                    .sum();
+                *acc += w * dot;
+            }
+        }
+    }
+}

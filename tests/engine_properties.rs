@@ -1,0 +1,155 @@
+//! Property tests over random small models: each compares two independent routes.
+
+use parasdm::random::{RandomModel, RandomModelSpec};
+use parasdm::{
+    solve_hard, CompiledModel, HardMethod, HardSettings, LinearSolver, Method, ParaSdm,
+    SoftSettings, SoftSolver,
+};
+use proptest::prelude::*;
+
+fn spec() -> impl Strategy<Value = RandomModelSpec> {
+    (
+        5usize..40,
+        1usize..4,
+        1usize..4,
+        prop_oneof![Just(0.5), Just(0.9), Just(0.99), Just(1.0)],
+        any::<u64>(),
+    )
+        .prop_map(|(states, k, m, discount, seed)| RandomModelSpec {
+            states,
+            actions_per_state: k,
+            actions: k + 1,
+            successors_per_row: m,
+            terminal_states: 1 + states / 10,
+            discount,
+            distance_weight: 0.3,
+            seed,
+        })
+}
+
+fn settings(beta: f64, method: Method, linear: LinearSolver) -> SoftSettings {
+    SoftSettings {
+        beta,
+        tolerance: 1e-12,
+        method,
+        linear_solver: linear,
+        ..Default::default()
+    }
+}
+
+/// β large enough for γ = 1 random models (all costs ≥ 0.1) to keep the free energy finite.
+const BETA: f64 = 8.0;
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 48, ..ProptestConfig::default() })]
+
+    #[test]
+    fn policy_rows_sum_to_one(spec in spec(), beta in 1.0f64..200.0) {
+        let model = RandomModel::new(spec);
+        let mut solver = SoftSolver::new(&model, settings(beta, Method::PolicyIteration, LinearSolver::Auto)).unwrap();
+        let sol = solver.solve().unwrap();
+        let compiled = solver.model();
+        for s in 0..compiled.num_states() {
+            let rows = compiled.rows(s);
+            if rows.is_empty() { continue; }
+            let sum: f64 = rows.clone().map(|r| sol.policy[r]).sum();
+            prop_assert!((sum - 1.0).abs() < 1e-12, "state {s}: Σμ = {sum}");
+            prop_assert!(rows.clone().all(|r| sol.policy[r] >= 0.0 && sol.policy[r] <= 1.0));
+        }
+        prop_assert!(sol.values.iter().all(|v| v.is_finite()));
+    }
+
+    #[test]
+    fn value_and_policy_iteration_agree(spec in spec()) {
+        let model = RandomModel::new(spec);
+        let vi = SoftSolver::new(&model, settings(BETA, Method::ValueIteration, LinearSolver::Auto)).unwrap().solve().unwrap();
+        for linear in [LinearSolver::SparseLu, LinearSolver::Krylov] {
+            let pi = SoftSolver::new(&model, settings(BETA, Method::PolicyIteration, linear)).unwrap().solve().unwrap();
+            for (a, b) in vi.values.iter().zip(&pi.values) {
+                prop_assert!((a - b).abs() <= 1e-9 * (1.0 + a.abs()), "VI {a} vs PI ({linear:?}) {b}");
+            }
+            prop_assert!(pi.iterations < vi.iterations.max(2));
+        }
+    }
+
+    #[test]
+    fn adjoint_matches_per_parameter_and_finite_differences(spec in spec()) {
+        let model = RandomModel::new(spec);
+        let mut solver = SoftSolver::new(&model, settings(BETA, Method::PolicyIteration, LinearSolver::SparseLu)).unwrap();
+        let sol = solver.solve().unwrap();
+        let adjoint = solver.gradient(&sol).unwrap();
+        let reference = solver.gradient_per_parameter(&sol).unwrap();
+        let scale = adjoint.iter().fold(0.0f64, |m, g| m.max(g.abs())).max(1e-300);
+        for (a, r) in adjoint.iter().zip(&reference.gradient) {
+            prop_assert!((a - r).abs() <= 1e-8 * scale, "adjoint {a} vs per-parameter {r}");
+        }
+        // central finite differences of 𝒱 on a few components
+        let base = model.parameters();
+        let h = 1e-5;
+        for theta in (0..base.len()).step_by(1 + base.len() / 6) {
+            let mut plus = base.clone();
+            plus.as_mut_slice()[theta] += h;
+            let mut minus = base.clone();
+            minus.as_mut_slice()[theta] -= h;
+            solver.set_parameters(&plus).unwrap();
+            let fp = solver.solve().unwrap().free_energy;
+            solver.set_parameters(&minus).unwrap();
+            let fm = solver.solve().unwrap().free_energy;
+            let fd = (fp - fm) / (2.0 * h);
+            prop_assert!((fd - adjoint[theta]).abs() <= 1e-5 * (1.0 + adjoint[theta].abs()),
+                "θ{theta}: finite difference {fd} vs adjoint {}", adjoint[theta]);
+        }
+    }
+
+    #[test]
+    fn directional_derivative_matches_value_jacobian(spec in spec(), seed in any::<u64>()) {
+        let model = RandomModel::new(spec);
+        let mut solver = SoftSolver::new(&model, settings(BETA, Method::PolicyIteration, LinearSolver::Auto)).unwrap();
+        let sol = solver.solve().unwrap();
+        let p = model.parameters().len();
+        let direction: Vec<f64> = (0..p).map(|i| ((i as u64 + 1).wrapping_mul(seed | 1) % 1000) as f64 / 500.0 - 1.0).collect();
+        let dv = solver.directional_derivative(&sol, &direction).unwrap();
+        let jac = solver.gradient_per_parameter(&sol).unwrap().value_jacobian;
+        for s in 0..dv.len() {
+            let expected: f64 = (0..p).map(|t| jac[(s, t)] * direction[t]).sum();
+            prop_assert!((dv[s] - expected).abs() <= 1e-8 * (1.0 + expected.abs()));
+        }
+    }
+
+    #[test]
+    fn large_beta_approaches_the_hard_optimum(spec in spec()) {
+        let model = RandomModel::new(spec);
+        let compiled = CompiledModel::new(&model).unwrap();
+        let hard = solve_hard(&compiled, &HardSettings::default()).unwrap();
+        let hard_vi = solve_hard(&compiled, &HardSettings { method: HardMethod::ValueIteration, tolerance: 1e-12, ..Default::default() }).unwrap();
+        let mut previous_gap = f64::INFINITY;
+        for beta in [1e2, 1e3, 1e4] {
+            let mut solver = SoftSolver::new(&model, SoftSettings { tolerance: 1e-10, ..settings(beta, Method::PolicyIteration, LinearSolver::Auto) }).unwrap();
+            let sol = solver.solve().unwrap();
+            let gap = sol.values.iter().zip(&hard.evaluation.values).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+            // V_soft ≤ V_hard, and the gap shrinks like 1/β
+            prop_assert!(sol.values.iter().zip(&hard.evaluation.values).all(|(a, b)| *a <= b + 1e-9));
+            prop_assert!(gap <= previous_gap + 1e-12, "gap {gap} did not shrink (was {previous_gap})");
+            previous_gap = gap;
+            if beta == 1e4 {
+                let eval = solver.hard_evaluation(&sol).unwrap();
+                prop_assert!((eval.cost - hard.evaluation.cost).abs() <= 1e-6 * (1.0 + hard.evaluation.cost.abs()));
+                // μ* is nearly deterministic where the optimal action is unique by a margin
+                let c = solver.model();
+                for s in 0..c.num_states() {
+                    let rows: Vec<_> = c.rows(s).collect();
+                    if rows.len() < 2 { continue; }
+                    let mut q: Vec<f64> = rows.iter().map(|&r| sol.lambda[r]).collect();
+                    q.sort_by(f64::total_cmp);
+                    if q[1] - q[0] > 1e-2 {
+                        let best = rows.iter().copied().min_by(|&a, &b| sol.lambda[a].total_cmp(&sol.lambda[b])).unwrap();
+                        prop_assert!(sol.policy[best] > 1.0 - 1e-6);
+                    }
+                }
+            }
+        }
+        for (a, b) in hard.evaluation.values.iter().zip(&hard_vi.evaluation.values) {
+            prop_assert!((a - b).abs() <= 1e-8 * (1.0 + a.abs()), "hard PI {a} vs hard VI {b}");
+        }
+    }
+}
