@@ -1,1 +1,560 @@
-fn main() {}
+//! Benchmark harness of the engine (issue 2): prints markdown tables.
+//!
+//! ```text
+//! cargo bench --bench engine                      # every section, default sizes
+//! cargo bench --bench engine -- sweep parallel    # some sections
+//! cargo bench --bench engine -- sweep --sizes=1e4 # a quick run
+//! cargo bench --bench engine -- --quick           # small sizes everywhere
+//! ```
+//!
+//! Sections: `sweep` (ns per transition entry of one soft backup, against a plain loop over
+//! the same flat arrays), `solve` (value vs policy iteration to residual 1e-9), `gradient`
+//! (adjoint vs per-parameter gradient), `parallel` (rayon vs serial sweep over sizes).
+//! `--sizes=a,b,…` replaces the state counts of `sweep`, `solve` and `parallel`;
+//! `--components=a,b,…` the parameter counts of `gradient`. The environment variable
+//! `PARASDM_BENCH_ARGS` is read as extra arguments. Every figure is the median of repeated runs.
+
+use parasdm::random::{RandomModel, RandomModelSpec};
+use parasdm::{
+    CostGradient, LinearSolver, Method, ParaSdm, Parameters, Role, SoftSettings, SoftSolver,
+};
+use std::hint::black_box;
+use std::time::{Duration, Instant};
+
+/// Inverse temperature of every benchmark.
+const BETA: f64 = 10.0;
+/// Target wall time of one timed batch of sweeps.
+const BATCH: Duration = Duration::from_millis(40);
+
+struct Options {
+    sections: Vec<String>,
+    sizes: Option<Vec<usize>>,
+    components: Option<Vec<usize>>,
+    quick: bool,
+}
+
+fn parse_list(value: &str) -> Vec<usize> {
+    value
+        .split(',')
+        .map(|x| {
+            x.trim()
+                .parse::<f64>()
+                .unwrap_or_else(|_| panic!("not a number: {x}")) as usize
+        })
+        .collect()
+}
+
+fn options() -> Options {
+    let mut args: Vec<String> = std::env::args().skip(1).collect();
+    if let Ok(extra) = std::env::var("PARASDM_BENCH_ARGS") {
+        args.extend(extra.split_whitespace().map(String::from));
+    }
+    let mut o = Options {
+        sections: Vec::new(),
+        sizes: None,
+        components: None,
+        quick: false,
+    };
+    for a in args {
+        if let Some(v) = a.strip_prefix("--sizes=") {
+            o.sizes = Some(parse_list(v));
+        } else if let Some(v) = a.strip_prefix("--components=") {
+            o.components = Some(parse_list(v));
+        } else if a == "--quick" {
+            o.quick = true;
+        } else if a.starts_with('-') {
+            // cargo passes `--bench`; ignore other flags
+        } else if ["sweep", "solve", "gradient", "parallel"].contains(&a.as_str()) {
+            o.sections.push(a);
+        } else {
+            panic!("unknown section {a:?} (sweep, solve, gradient, parallel)");
+        }
+    }
+    if o.sections.is_empty() {
+        o.sections = ["sweep", "parallel", "solve", "gradient"]
+            .map(String::from)
+            .to_vec();
+    }
+    o
+}
+
+fn median(mut xs: Vec<f64>) -> f64 {
+    xs.sort_by(f64::total_cmp);
+    let n = xs.len();
+    if n % 2 == 1 {
+        xs[n / 2]
+    } else {
+        0.5 * (xs[n / 2 - 1] + xs[n / 2])
+    }
+}
+
+/// Median seconds per call of each of `fs`, over `reps` rounds; a round times one batch of
+/// calls (lasting about [`BATCH`]) of every function in turn, so that load from other
+/// processes hits all of them alike.
+fn time_per_call(reps: usize, fs: &mut [&mut dyn FnMut()]) -> Vec<f64> {
+    let batches: Vec<usize> = fs
+        .iter_mut()
+        .map(|f| {
+            f(); // warm up caches and lazily built state
+            let start = Instant::now();
+            f();
+            let once = start.elapsed().as_secs_f64().max(1e-9);
+            ((BATCH.as_secs_f64() / once).ceil() as usize).max(1)
+        })
+        .collect();
+    let mut samples = vec![Vec::with_capacity(reps); fs.len()];
+    for _ in 0..reps {
+        for ((f, &batch), out) in fs.iter_mut().zip(&batches).zip(&mut samples) {
+            let start = Instant::now();
+            for _ in 0..batch {
+                f();
+            }
+            out.push(start.elapsed().as_secs_f64() / batch as f64);
+        }
+    }
+    samples.into_iter().map(median).collect()
+}
+
+/// Median seconds of `reps` runs of `f` (which may be expensive), with its last result.
+fn time_runs<T>(reps: usize, mut f: impl FnMut() -> T) -> (f64, T) {
+    let mut samples = Vec::with_capacity(reps);
+    let mut last = None;
+    for _ in 0..reps.max(1) {
+        let start = Instant::now();
+        let out = black_box(f());
+        samples.push(start.elapsed().as_secs_f64());
+        last = Some(out);
+    }
+    (median(samples), last.expect("at least one run"))
+}
+
+/// The random sparse model of every section: 4 of 4 actions per state, 4 successors per row.
+fn random_model(states: usize, discount: f64, terminal_states: usize) -> RandomModel {
+    RandomModel::new(RandomModelSpec {
+        states,
+        actions_per_state: 4,
+        actions: 4,
+        successors_per_row: 4,
+        terminal_states,
+        discount,
+        distance_weight: 0.1,
+        seed: 2026,
+    })
+}
+
+fn settings(method: Method, parallel: bool) -> SoftSettings {
+    SoftSettings {
+        beta: BETA,
+        tolerance: 1e-9,
+        max_iterations: 1_000_000,
+        method,
+        linear_solver: LinearSolver::Auto,
+        parallel,
+    }
+}
+
+/// The compiled model's arrays, copied through its public accessors, for the baseline.
+struct Flat {
+    state_rows: Vec<u32>,
+    row_entries: Vec<u32>,
+    succ: Vec<u32>,
+    prob: Vec<f64>,
+    row_cost: Vec<f64>,
+    row_plogp: Vec<f64>,
+}
+
+impl Flat {
+    fn of(m: &parasdm::CompiledModel) -> Self {
+        let mut state_rows = vec![0u32];
+        let mut row_entries = vec![0u32];
+        let (mut succ, mut prob, mut row_cost, mut row_plogp) = (vec![], vec![], vec![], vec![]);
+        for s in 0..m.num_states() {
+            for r in m.rows(s) {
+                for k in m.entries(r) {
+                    succ.push(m.successor(k) as u32);
+                    prob.push(m.probability(k));
+                }
+                row_entries.push(succ.len() as u32);
+                row_cost.push(m.row_cost(r));
+                row_plogp.push(m.row_plogp(r));
+            }
+            state_rows.push(row_cost.len() as u32);
+        }
+        Self {
+            state_rows,
+            row_entries,
+            succ,
+            prob,
+            row_cost,
+            row_plogp,
+        }
+    }
+
+    /// The plain single-threaded soft backup (libm `exp`/`ln`, bounds-checked indexing):
+    /// the baseline every sweep figure is compared with. Returns `‖T(v) - v‖_∞`.
+    fn soft_sweep(&self, gamma: f64, v: &[f64], tv: &mut [f64], lambda: &mut [f64]) -> f64 {
+        let (gob, bog) = (gamma / BETA, BETA / gamma);
+        let mut residual = 0.0f64;
+        for s in 0..v.len() {
+            let (r0, r1) = (self.state_rows[s] as usize, self.state_rows[s + 1] as usize);
+            if r0 == r1 {
+                tv[s] = 0.0;
+                continue;
+            }
+            let mut m = f64::INFINITY;
+            for (r, out) in (r0..r1).zip(&mut lambda[r0..r1]) {
+                let mut acc = 0.0;
+                for k in self.row_entries[r] as usize..self.row_entries[r + 1] as usize {
+                    acc += self.prob[k] * v[self.succ[k] as usize];
+                }
+                let q = self.row_cost[r] + gob * self.row_plogp[r] + gamma * acc;
+                *out = q;
+                m = m.min(q);
+            }
+            let mut z = 0.0;
+            for &q in &lambda[r0..r1] {
+                z += (-bog * (q - m)).exp();
+            }
+            tv[s] = m - gob * z.ln();
+            residual = residual.max((tv[s] - v[s]).abs());
+        }
+        residual
+    }
+}
+
+fn machine() {
+    let cpu = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|t| {
+            t.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split(':').nth(1))
+                .map(|x| x.trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown".into());
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    println!(
+        "machine: {cpu}, {cores} hardware threads, rayon pool of {} threads; β = {BETA}",
+        rayon::current_num_threads()
+    );
+    load_average("at start");
+}
+
+/// Prints the 1-minute load average: other processes on the machine skew every figure, the
+/// parallel ones most.
+fn load_average(when: &str) {
+    if let Some(load) = std::fs::read_to_string("/proc/loadavg")
+        .ok()
+        .and_then(|t| t.split_whitespace().next().map(String::from))
+    {
+        println!("load average {when}: {load}");
+    }
+}
+
+/// One sweep figure: entries, ns/entry of (plain, serial, parallel), and the largest
+/// relative difference of one engine backup from the plain loop's.
+fn sweep_figures(states: usize, reps: usize) -> (usize, [f64; 3], f64) {
+    let model = random_model(states, 0.95, 1);
+    let mut serial = SoftSolver::new(&model, settings(Method::ValueIteration, false)).unwrap();
+    let flat = Flat::of(serial.model());
+    let (n, rows, entries) = (states, flat.row_cost.len(), flat.succ.len());
+    let gamma = model.discount();
+
+    // agreement: one engine backup T(v) (a value-iteration solve with a tolerance it meets
+    // at once) against the plain loop's, at the plain loop's iterate after 5 sweeps
+    let (mut v, mut tv, mut lambda) = (vec![0.0; n], vec![0.0; n], vec![0.0; rows]);
+    for _ in 0..5 {
+        flat.soft_sweep(gamma, &v, &mut tv, &mut lambda);
+        std::mem::swap(&mut v, &mut tv);
+    }
+    flat.soft_sweep(gamma, &v, &mut tv, &mut lambda);
+    let mut probe = SoftSolver::new(
+        &model,
+        SoftSettings {
+            tolerance: 1e300,
+            ..settings(Method::ValueIteration, true)
+        },
+    )
+    .unwrap();
+    probe.set_warm_start(&v).unwrap();
+    let engine_tv = probe.solve().unwrap().values;
+    drop(probe);
+    let diff = engine_tv
+        .iter()
+        .zip(&tv)
+        .map(|(a, b)| (a - b).abs() / b.abs().max(1.0))
+        .fold(0.0, f64::max);
+
+    let per_entry = |secs: f64| secs * 1e9 / entries as f64;
+    let mut par = SoftSolver::new(&model, settings(Method::ValueIteration, true)).unwrap();
+    let t = time_per_call(
+        reps,
+        &mut [
+            &mut || {
+                black_box(flat.soft_sweep(gamma, &v, &mut tv, &mut lambda));
+                std::mem::swap(&mut v, &mut tv);
+            },
+            &mut || {
+                black_box(serial.sweep_once());
+            },
+            &mut || {
+                black_box(par.sweep_once());
+            },
+        ],
+    );
+    let [plain, ser, par_ns] = [t[0], t[1], t[2]].map(per_entry);
+    (entries, [plain, ser, par_ns], diff)
+}
+
+fn sweep_section(o: &Options) {
+    let sizes = o.sizes.clone().unwrap_or(if o.quick {
+        vec![10_000, 100_000]
+    } else {
+        vec![10_000, 100_000, 1_000_000]
+    });
+    println!("\n### Soft Bellman sweep (4 actions × 4 successors per state, γ = 0.95)\n");
+    println!("ns per transition entry, median of 7 interleaved batches; *plain* is a single-threaded loop over the");
+    println!("same flat arrays with libm `exp` (built in this run); ratios are plain / engine.\n");
+    println!("| states | entries | plain ns/entry | engine 1 thread | engine parallel | plain/1-thread | plain/parallel | max rel. ΔT(V) |");
+    println!("|---:|---:|---:|---:|---:|---:|---:|---:|");
+    for &n in &sizes {
+        let (entries, [plain, ser, par], diff) = sweep_figures(n, 7);
+        println!(
+            "| {n} | {entries} | {plain:.2} | {ser:.2} | {par:.2} | {:.2}× | {:.2}× | {diff:.1e} |",
+            plain / ser,
+            plain / par
+        );
+    }
+}
+
+fn parallel_section(o: &Options) {
+    let sizes = o.sizes.clone().unwrap_or(if o.quick {
+        vec![1_000, 4_000, 16_000]
+    } else {
+        vec![500, 1_000, 2_000, 4_000, 8_000, 16_000, 64_000, 256_000]
+    });
+    println!("\n### Rayon: parallel vs serial sweep\n");
+    println!("Same model family (γ = 0.95); median of 9 interleaved batches.\n");
+    println!("| states | serial µs/sweep | parallel µs/sweep | speed-up |");
+    println!("|---:|---:|---:|---:|");
+    for &n in &sizes {
+        let model = random_model(n, 0.95, 1);
+        let mut serial = SoftSolver::new(&model, settings(Method::ValueIteration, false)).unwrap();
+        let mut parallel = SoftSolver::new(&model, settings(Method::ValueIteration, true)).unwrap();
+        let t = time_per_call(
+            9,
+            &mut [
+                &mut || {
+                    black_box(serial.sweep_once());
+                },
+                &mut || {
+                    black_box(parallel.sweep_once());
+                },
+            ],
+        );
+        let (ser, par) = (t[0], t[1]);
+        println!(
+            "| {n} | {:.1} | {:.1} | {:.2}× |",
+            ser * 1e6,
+            par * 1e6,
+            ser / par
+        );
+    }
+}
+
+fn solve_section(o: &Options) {
+    let sizes = o.sizes.clone().unwrap_or(if o.quick {
+        vec![1_000]
+    } else {
+        vec![1_000, 10_000, 100_000]
+    });
+    println!("\n### Value vs policy iteration to residual 1e-9 (β = {BETA}, from V = 0)\n");
+    println!(
+        "Stopping rule of `SoftSolver`: `‖T(V) - V‖_∞ ≤ 1e-9 · max(1, ‖T(V)‖_∞)`; both on both"
+    );
+    println!("cores. Times include compiling the policy-evaluation pattern (and, for LU, its");
+    println!("symbolic factorization); median of 3 runs (1 for value iteration above 10⁴ states).");
+    println!("With 0 terminal states nothing is absorbed and value iteration contracts at rate γ;");
+    println!("with 1, probability leaks into the terminal state and it contracts faster.\n");
+    println!("| states | terminal states | γ | VI sweeps | VI time | PI steps (sweeps, Krylov its) | PI time | linear solver (Auto) | speed-up VI/PI | PI time, Krylov forced | max abs ΔV |");
+    println!("|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|");
+    for &n in &sizes {
+        for terminal in [1, 0] {
+            for gamma in [0.95, 0.99] {
+                solve_row(n, terminal, gamma);
+            }
+        }
+    }
+}
+
+fn solve_row(n: usize, terminal: usize, gamma: f64) {
+    let model = random_model(n, gamma, terminal);
+    let reps = if n > 10_000 { 1 } else { 3 };
+    let (t_vi, vi) = time_runs(reps, || {
+        SoftSolver::new(&model, settings(Method::ValueIteration, true))
+            .unwrap()
+            .solve()
+            .unwrap()
+    });
+    let (t_pi, pi) = time_runs(3, || {
+        SoftSolver::new(&model, settings(Method::PolicyIteration, true))
+            .unwrap()
+            .solve()
+            .unwrap()
+    });
+    // the same with Krylov forced: no fill analysis (the rest of the difference is noise)
+    let (t_krylov, _) = time_runs(3, || {
+        let forced = SoftSettings {
+            linear_solver: LinearSolver::Krylov,
+            ..settings(Method::PolicyIteration, true)
+        };
+        SoftSolver::new(&model, forced).unwrap().solve().unwrap()
+    });
+    let dv = vi
+        .values
+        .iter()
+        .zip(&pi.values)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f64::max);
+    let choice = pi
+        .linear_solver
+        .expect("policy iteration solves linear systems");
+    let fill = choice
+        .predicted_fill
+        .map_or(String::new(), |f| format!(", predicted fill {f:.1}×"));
+    println!(
+        "| {n} | {terminal} | {gamma} | {} | {:.3} s | {} ({}, {}) | {:.3} s | {:?}{fill} | {:.1}× | {t_krylov:.3} s | {dv:.1e} |",
+        vi.iterations,
+        t_vi,
+        pi.iterations,
+        pi.sweeps,
+        pi.linear_iterations,
+        t_pi,
+        choice.solver,
+        t_vi / t_pi
+    );
+}
+
+/// A random sparse model whose only parameters are `components` scalar action parameters
+/// `θ_a`: `c(s,a,s') = c_random(s,a,s') + θ_a²`, so `∂c/∂θ_a = 2θ_a`. Each state admits 4 of
+/// the `components` actions; the structure (states, rows, entries) does not depend on the
+/// number of components.
+struct ActionKnobs {
+    inner: RandomModel,
+    inner_params: Parameters,
+    params: Parameters,
+}
+
+impl ActionKnobs {
+    fn new(states: usize, components: usize) -> Self {
+        let inner = RandomModel::new(RandomModelSpec {
+            states,
+            actions_per_state: 4,
+            actions: components.max(4),
+            successors_per_row: 4,
+            terminal_states: 1,
+            discount: 0.95,
+            distance_weight: 0.1,
+            seed: 7,
+        });
+        let inner_params = inner.parameters();
+        let mut params = Parameters::new(states, 0, components.max(4), 1);
+        for a in 0..params.num_actions() {
+            params.eta_mut(a)[0] = 0.1 + 0.4 * (a as f64 * 0.61).sin().abs();
+            params.set_action_role(a, Role::Manipulable);
+        }
+        Self {
+            inner,
+            inner_params,
+            params,
+        }
+    }
+}
+
+impl ParaSdm for ActionKnobs {
+    fn num_states(&self) -> usize {
+        self.inner.num_states()
+    }
+    fn num_actions(&self) -> usize {
+        self.inner.num_actions()
+    }
+    fn discount(&self) -> f64 {
+        self.inner.discount()
+    }
+    fn is_terminal(&self, s: usize) -> bool {
+        self.inner.is_terminal(s)
+    }
+    fn admissible_actions(&self, s: usize, out: &mut Vec<usize>) {
+        self.inner.admissible_actions(s, out)
+    }
+    fn transitions(&self, s: usize, a: usize, _p: &Parameters, out: &mut Vec<(usize, f64)>) {
+        self.inner.transitions(s, a, &self.inner_params, out)
+    }
+    fn parameters(&self) -> Parameters {
+        self.params.clone()
+    }
+    fn cost(&self, s: usize, a: usize, next: usize, p: &Parameters) -> f64 {
+        self.inner.cost(s, a, next, &self.inner_params) + p.eta(a)[0].powi(2)
+    }
+    fn cost_gradient(&self, _s: usize, a: usize, _n: usize, p: &Parameters, g: &mut CostGradient) {
+        g.add_eta(a, &[2.0 * p.eta(a)[0]]);
+    }
+}
+
+fn gradient_section(o: &Options) {
+    let components = o.components.clone().unwrap_or(if o.quick {
+        vec![10, 100]
+    } else {
+        vec![10, 100, 1000]
+    });
+    let states = 2_000;
+    println!("\n### Adjoint vs per-parameter gradient of 𝒱 ({states} states, γ = 0.95)\n");
+    println!("Model: 4 admissible actions per state out of P, one scalar parameter per action");
+    println!("(`c = c_random + θ_a²`); the structure is the same for every P. Median of 5 runs");
+    println!(
+        "(3 for the per-parameter route); both include assembling and factoring `I - γP_μ`.\n"
+    );
+    println!("| components P | linear solver | adjoint | per-parameter | per-parameter / adjoint | max rel. diff |");
+    println!("|---:|---|---:|---:|---:|---:|");
+    for &p in &components {
+        let model = ActionKnobs::new(states, p);
+        let mut solver = SoftSolver::new(&model, settings(Method::PolicyIteration, true)).unwrap();
+        let sol = solver.solve().unwrap();
+        let (t_adj, adj) = time_runs(5, || solver.gradient(&sol).unwrap());
+        let (t_per, per) = time_runs(3, || solver.gradient_per_parameter(&sol).unwrap());
+        let scale = adj.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+        let diff = adj
+            .iter()
+            .zip(&per.gradient)
+            .map(|(a, b)| (a - b).abs() / scale)
+            .fold(0.0, f64::max);
+        let choice = sol
+            .linear_solver
+            .expect("policy iteration solves linear systems");
+        println!(
+            "| {} | {:?} | {:.2} ms | {:.2} ms | {:.1}× | {diff:.1e} |",
+            adj.len(),
+            choice.solver,
+            t_adj * 1e3,
+            t_per * 1e3,
+            t_per / t_adj
+        );
+    }
+}
+
+fn main() {
+    let o = options();
+    machine();
+    let start = Instant::now();
+    for section in &o.sections {
+        match section.as_str() {
+            "sweep" => sweep_section(&o),
+            "parallel" => parallel_section(&o),
+            "solve" => solve_section(&o),
+            "gradient" => gradient_section(&o),
+            _ => unreachable!("checked by options()"),
+        }
+    }
+    println!("\n(total {:.1} s)", start.elapsed().as_secs_f64());
+    load_average("at end");
+}

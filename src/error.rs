@@ -148,6 +148,60 @@ pub enum Error {
         /// What the linear solver reported.
         reason: String,
     },
+    /// A policy constraint is malformed (MATH.md §7): an index out of range, an action not
+    /// admissible in its state, or a coefficient or bound that is not finite.
+    #[error("policy constraint {index} is invalid: {reason}")]
+    InvalidConstraint {
+        /// Position of the constraint in the list given.
+        index: usize,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// No policy satisfies the constraints: even the least achievable load exceeds the bound.
+    #[error("the policy constraints are infeasible ({constraints}): the least achievable load exceeds the bound by {excess:.3e}")]
+    InfeasibleConstraints {
+        /// The constraints involved, by name (e.g. `capacity of state 3 (c = 1)`).
+        constraints: String,
+        /// By how much the least achievable load exceeds the bound (in the constraint's units,
+        /// after normalising each row to unit largest coefficient).
+        excess: f64,
+    },
+    /// The constraints admit (almost) no strictly feasible policy: the prices would be
+    /// unbounded and the Gibbs form cannot represent the optimum.
+    #[error("the policy constraints are nearly infeasible ({constraints}): the largest achievable slack is {margin:.3e}, below the minimum {min_margin:.1e}")]
+    NearlyInfeasibleConstraints {
+        /// The constraints involved, by name.
+        constraints: String,
+        /// The largest achievable least slack `max_μ min_j (b_j - g_j μ)` (normalised rows).
+        margin: f64,
+        /// The setting it fell below.
+        min_margin: f64,
+    },
+    /// The conic solver (Clarabel) stopped without a solution of the required accuracy.
+    #[error("Clarabel stopped with status {status} after {iterations} iterations on the constrained-policy program ({states} coupled states, {rows} policy variables, {constraints} constraints)")]
+    ConicSolver {
+        /// Clarabel's status (`InsufficientProgress`, `NumericalError`, `MaxIterations`, ...).
+        status: String,
+        /// Interior-point iterations performed.
+        iterations: u32,
+        /// Coupled states in the program.
+        states: usize,
+        /// Policy variables μ(a|s) in the program.
+        rows: usize,
+        /// Linear constraint rows in the program.
+        constraints: usize,
+    },
+    /// The dual Newton method for the constrained policy stopped before the KKT residual
+    /// reached the tolerance.
+    #[error("the dual Newton method for the constrained policy stalled after {iterations} iterations: KKT residual {residual:.3e} > tolerance {tolerance:.1e}")]
+    DualNotConverged {
+        /// Newton iterations performed.
+        iterations: usize,
+        /// The last KKT residual (largest constraint violation or complementarity gap).
+        residual: f64,
+        /// The requested tolerance.
+        tolerance: f64,
+    },
 }
 
 /// Shorthand for results of this crate.

@@ -109,8 +109,8 @@ impl Precond<f64> for Jacobi<'_> {
 
 enum Backend {
     Lu {
-        symbolic: SymbolicLu<u32>,
-        numeric: NumericLu<u32, f64>,
+        symbolic: Box<SymbolicLu<u32>>,
+        numeric: Box<NumericLu<u32, f64>>,
         scratch: MemBuffer,
     },
     Krylov {
@@ -204,8 +204,8 @@ impl PolicyEvaluator {
                     .factorize_numeric_lu_scratch::<f64>(Par::Seq, Default::default())
                     .or(symbolic.solve_in_place_scratch::<f64>(1, Par::Seq));
                 Backend::Lu {
-                    symbolic,
-                    numeric: NumericLu::new(),
+                    symbolic: Box::new(symbolic),
+                    numeric: Box::new(NumericLu::new()),
                     scratch: MemBuffer::try_new(req).map_err(lu_failure)?,
                 }
             }
@@ -247,8 +247,8 @@ impl PolicyEvaluator {
         for &d in &self.diag_pos {
             self.values[d as usize] = 1.0;
         }
-        for r in 0..model.num_rows() {
-            let w = self.gamma * row_weight[r];
+        for (r, &weight) in row_weight.iter().enumerate().take(model.num_rows()) {
+            let w = self.gamma * weight;
             for k in model.entries(r) {
                 self.values[self.entry_pos[k] as usize] -= w * model.probability(k);
             }
@@ -355,24 +355,54 @@ impl PolicyEvaluator {
                     reason: format!("BiCGSTAB did not converge: {e:?}"),
                 })?;
                 check_finite(x)?;
+                // BiCGSTAB's recursive residual can drift from the true one after a
+                // near-breakdown: confirm ‖rhs - A x‖₂ before trusting the solution
+                let true_residual = residual_norm(
+                    a,
+                    rhs.col(0).try_as_col_major().map(|c| c.as_slice()),
+                    x,
+                    transpose,
+                );
+                let norm = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
+                let floor = 1e-12 * (norm(x) + rhs.col(0).norm_l2());
+                if !(true_residual <= (100.0 * abs_tol).max(floor)) {
+                    return Err(Error::LinearSolve {
+                        reason: format!(
+                            "BiCGSTAB stagnated: true residual {true_residual:.3e} > {abs_tol:.1e}"
+                        ),
+                    });
+                }
                 Ok(info.iter_count)
             }
         }
     }
+}
 
-    /// `y = A x` (for residual checks in tests and the Krylov warm start).
-    #[cfg(test)]
-    pub fn apply(&self, x: &[f64], y: &mut [f64]) {
-        let a = SparseRowMatRef::new(self.pattern.as_ref(), &self.values);
-        let mut out = ColMut::from_slice_mut(y).as_mat_mut();
-        let stack = &mut MemStack::new(&mut []);
-        a.apply(
-            out.as_mut(),
-            faer::ColRef::from_slice(x).as_mat(),
-            Par::Seq,
-            stack,
-        );
+/// `‖b - A x‖₂` (or with `Aᵀ`), computed row by row from the CSR arrays.
+fn residual_norm(
+    a: SparseRowMatRef<'_, u32, f64>,
+    b: Option<&[f64]>,
+    x: &[f64],
+    transpose: bool,
+) -> f64 {
+    let Some(b) = b else { return f64::INFINITY };
+    let mut ax = vec![0.0; x.len()];
+    let (row_ptr, col_idx, values) = (a.symbolic().row_ptr(), a.symbolic().col_idx(), a.val());
+    for i in 0..x.len() {
+        for k in row_ptr[i] as usize..row_ptr[i + 1] as usize {
+            let j = col_idx[k] as usize;
+            if transpose {
+                ax[j] += values[k] * x[i];
+            } else {
+                ax[i] += values[k] * x[j];
+            }
+        }
     }
+    b.iter()
+        .zip(&ax)
+        .map(|(bi, ai)| (bi - ai).powi(2))
+        .sum::<f64>()
+        .sqrt()
 }
 
 fn check_finite(x: &[f64]) -> Result<()> {

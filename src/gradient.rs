@@ -51,12 +51,7 @@ impl SoftSolver<'_> {
     ///
     /// `sol` must come from this solver at its current parameters.
     pub fn gradient(&mut self, sol: &SoftSolution) -> Result<Vec<f64>> {
-        self.assemble_policy(sol)?;
-        let rho = self.model().weights().to_vec();
-        let mut w = rho.clone();
-        let tol = linear_tolerance(self.settings().tolerance, self.model().gamma(), &rho);
-        let (_, evaluator) = self.model_and_evaluator()?;
-        evaluator.solve(&rho, &mut w, true, tol)?;
+        let w = self.occupancy(sol)?;
         let model = self.model();
         let layout = model.parameters();
         let mut grad = vec![0.0; layout.len()];
@@ -67,6 +62,28 @@ impl SoftSolver<'_> {
             |_, _| {},
         )?;
         Ok(grad)
+    }
+
+    /// The discounted state occupancy `w = (I - γP_μ)⁻ᵀ ρ` of the solution's policy: `𝒱 = Σ_s
+    /// w(s) r_μ(s)`, so `w(s) μ(a|s) p(s'|s,a)` is the flow through each transition.
+    pub fn occupancy(&mut self, sol: &SoftSolution) -> Result<Vec<f64>> {
+        self.assemble_policy(sol)?;
+        let rho = self.model().weights().to_vec();
+        let mut w = rho.clone();
+        let tol = linear_tolerance(self.settings().tolerance, self.model().gamma(), &rho);
+        let (_, evaluator) = self.model_and_evaluator()?;
+        evaluator.solve(&rho, &mut w, true, tol)?;
+        // an occupancy is non-negative; rounding in a nearly singular system (γ = 1 close to
+        // a critical β) can break that, and every gradient built on it would be garbage
+        let scale = w.iter().fold(1.0f64, |m, x| m.max(x.abs()));
+        if let Some(state) = w.iter().position(|x| !(*x >= -1e-9 * scale)) {
+            return Err(Error::Divergence {
+                beta: sol.beta,
+                state,
+                value: sol.values[state],
+            });
+        }
+        Ok(w)
     }
 
     /// The paper's per-parameter recursion: one solve of `(I - γP_μ) G_θ = b_θ` per component.

@@ -104,6 +104,36 @@ fn check_proper(model: &CompiledModel, rows: &[Option<usize>]) -> Result<()> {
     }
 }
 
+/// A proper deterministic policy: each state takes an action with a successor one level
+/// closer to a terminal state (levels by breadth-first search backwards from the terminals).
+fn rows_towards_terminal(model: &CompiledModel) -> Vec<Option<usize>> {
+    let n = model.num_states();
+    let mut preds: Vec<Vec<usize>> = vec![Vec::new(); n];
+    for r in 0..model.num_rows() {
+        for k in model.entries(r) {
+            preds[model.successor(k)].push(r);
+        }
+    }
+    let mut rows = vec![None; n];
+    let mut done: Vec<bool> = (0..n).map(|s| model.is_terminal(s)).collect();
+    let mut frontier: Vec<usize> = (0..n).filter(|&s| done[s]).collect();
+    while !frontier.is_empty() {
+        let mut next = Vec::new();
+        for &t in &frontier {
+            for &r in &preds[t] {
+                let s = model.row_state(r);
+                if !done[s] {
+                    done[s] = true;
+                    rows[s] = Some(r);
+                    next.push(s);
+                }
+            }
+        }
+        frontier = next;
+    }
+    rows
+}
+
 /// Exact cost of the deterministic policy given by one row per state.
 fn evaluate_rows(
     model: &CompiledModel,
@@ -155,6 +185,19 @@ impl SoftSolver<'_> {
 
 /// Solves the classical (hard) MDP of `model`: `V*(s) = min_a Σ p (c + γ V*)`.
 pub fn solve_hard(model: &CompiledModel, settings: &HardSettings) -> Result<HardSolution> {
+    let mut evaluator = match settings.method {
+        HardMethod::PolicyIteration => Some(PolicyEvaluator::new(model, settings.linear_solver)?),
+        HardMethod::ValueIteration => None,
+    };
+    solve_hard_with(model, evaluator.as_mut(), settings)
+}
+
+/// [`solve_hard`] reusing a policy evaluator of the same model (required for policy iteration).
+pub(crate) fn solve_hard_with(
+    model: &CompiledModel,
+    evaluator: Option<&mut PolicyEvaluator>,
+    settings: &HardSettings,
+) -> Result<HardSolution> {
     let n = model.num_states();
     let mut v = vec![0.0; n];
     let mut tv = vec![0.0; n];
@@ -197,18 +240,28 @@ pub fn solve_hard(model: &CompiledModel, settings: &HardSettings) -> Result<Hard
             unreachable!("the loop returns at its last iteration")
         }
         HardMethod::PolicyIteration => {
-            let mut evaluator = PolicyEvaluator::new(model, settings.linear_solver)?;
-            // start from the greedy policy of V = 0 (the cheapest first step)
-            bellman::hard_backup(model, &v, &mut tv, &mut q, settings.parallel);
-            let mut rows = bellman::argmin_rows(model, &q);
+            let Some(evaluator) = evaluator else {
+                return Err(Error::InvalidSetting {
+                    name: "method",
+                    reason: "hard policy iteration needs a policy evaluator".into(),
+                });
+            };
+            // discounted: start from the greedy policy of V = 0; γ = 1: from a policy that
+            // heads for a terminal state (Howard's iteration keeps a proper policy proper)
+            let mut rows = if model.gamma() < 1.0 {
+                bellman::hard_backup(model, &v, &mut tv, &mut q, settings.parallel);
+                bellman::argmin_rows(model, &q)
+            } else {
+                rows_towards_terminal(model)
+            };
             for it in 1..=settings.max_iterations {
                 let evaluation =
-                    evaluate_rows(model, &mut evaluator, &rows, settings.tolerance, &mut v)?;
+                    evaluate_rows(model, evaluator, &rows, settings.tolerance, &mut v)?;
                 let residual = bellman::hard_backup(model, &v, &mut tv, &mut q, settings.parallel);
                 // keep the current action unless another is strictly better (no cycling on ties)
                 let mut changed = false;
-                for s in 0..n {
-                    if let Some(cur) = rows[s] {
+                for (s, row) in rows.iter_mut().enumerate() {
+                    if let Some(cur) = *row {
                         let best = model.rows(s).fold(cur, |b, r| {
                             if q[r] < q[b] - 1e-12 * (1.0 + q[b].abs()) {
                                 r
@@ -217,7 +270,7 @@ pub fn solve_hard(model: &CompiledModel, settings: &HardSettings) -> Result<Hard
                             }
                         });
                         if best != cur {
-                            rows[s] = Some(best);
+                            *row = Some(best);
                             changed = true;
                         }
                     }

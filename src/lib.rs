@@ -1,10 +1,13 @@
 //! parasdm
+// `!(x <= y)` is used on purpose throughout: it is also true when x is NaN.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
 mod bellman;
 pub mod compiled;
 pub mod error;
 pub mod evaluation;
 pub mod model;
 pub mod params;
+mod partition;
 
 pub use compiled::CompiledModel;
 pub use error::{Error, Result};
@@ -17,5 +20,12 @@ pub mod gradient;
 pub use gradient::ParameterSensitivity;
 pub mod hard;
 pub use hard::{solve_hard, HardEvaluation, HardMethod, HardSettings, HardSolution};
+pub mod anneal;
+pub mod capacity;
 pub mod format;
+pub mod models;
 pub mod random;
+pub use capacity::{
+    ConstrainedPolicy, ConstrainedPolicySolver, ConstrainedSettings, ConstrainedSolution,
+    ConstrainedSolver, Constraint, PolicyRoute, PolicySettings,
+};

@@ -189,7 +189,11 @@ fn solve(file: &Path, o: Overrides, out: Option<&Path>) -> Result<(), Failure> {
         Ok(r) => r,
         Err(e) => {
             let code = match e {
-                parasdm::Error::InvalidBeta { .. } | parasdm::Error::InvalidSetting { .. } => 2,
+                parasdm::Error::InvalidBeta { .. }
+                | parasdm::Error::InvalidSetting {
+                    name: "tolerance" | "max_iterations",
+                    ..
+                } => 2,
                 _ => 3,
             };
             eprintln!("error: solving {} failed: {e}", file.display());

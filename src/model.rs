@@ -1,6 +1,6 @@
 //! The [`ParaSdm`] trait: what a user implements to describe a model.
 
-use crate::params::{CostGradient, Parameters};
+use crate::params::{CostGradient, Owner, Parameters};
 
 /// A parameterized sequential decision-making problem (MATH.md §1).
 ///
@@ -80,6 +80,21 @@ pub trait ParaSdm {
     /// blocks are read. Default: nothing moves.
     fn prescribed_velocity(&self, params: &Parameters, t: f64, velocity: &mut [f64]) {
         let _ = (params, t, velocity);
+    }
+
+    /// If the cost is `c(s,a,s') = c₀(s,a,s') + Σ_i w_i ‖θ_{A_i} - θ_{B_i}‖²` with `c₀` free of
+    /// manipulable parameters, pushes the terms `(A_i, B_i, w_i)` onto `out` and returns `true`.
+    /// Annealing then moves manipulable blocks by the exact weighted-centroid update instead
+    /// of gradient steps. Default: `false` (no such structure is claimed).
+    fn squared_distance_terms(
+        &self,
+        s: usize,
+        a: usize,
+        next: usize,
+        out: &mut Vec<(Owner, Owner, f64)>,
+    ) -> bool {
+        let _ = (s, a, next, out);
+        false
     }
 
     /// Weight `ρ_s ≥ 0` of state `s` in the Lyapunov function `𝒱 = Σ_s ρ_s V*(s)`. Default 1.

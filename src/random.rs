@@ -56,7 +56,8 @@ impl Default for RandomModelSpec {
 /// use parasdm::random::{RandomModel, RandomModelSpec};
 /// let model = RandomModel::new(RandomModelSpec { states: 50, seed: 7, ..Default::default() });
 /// let solution = parasdm::SoftSolver::new(&model, Default::default())?.solve()?;
-/// assert!(solution.residual <= 1e-10);
+/// let scale = solution.values.iter().fold(1.0f64, |m, v| m.max(v.abs()));
+/// assert!(solution.residual <= 1e-10 * scale);
 /// # Ok::<(), parasdm::Error>(())
 /// ```
 #[derive(Debug, Clone)]

@@ -17,18 +17,23 @@ use crate::bellman::{self, Temperature};
 use crate::compiled::CompiledModel;
 use crate::error::{Error, Result};
 use crate::evaluation::{LinearSolver, LinearSolverChoice, PolicyEvaluator};
+use crate::hard::{solve_hard_with, HardSettings};
 use crate::model::ParaSdm;
 use crate::params::Parameters;
+use crate::partition;
 
 /// Which fixed-point method [`SoftSolver`] runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Method {
-    /// Soft policy iteration, falling back to value iteration if a linear solve fails.
+    /// Soft policy iteration (today's best choice everywhere measured).
     #[default]
     Auto,
     /// `V ← T(V)` until the residual is small.
     ValueIteration,
-    /// Newton's method: Gibbs improvement plus exact evaluation.
+    /// Newton's method: Gibbs improvement plus exact evaluation. If an evaluation is ill posed
+    /// (a failed linear solve, or with γ = 1 a policy that numerically never terminates) the
+    /// solve continues by value iteration from the same start and reports
+    /// [`Method::ValueIteration`] in [`SoftSolution::method`].
     PolicyIteration,
 }
 
@@ -52,7 +57,8 @@ impl Method {
 pub struct SoftSettings {
     /// Inverse temperature β > 0 (β → ∞ recovers the hard MDP).
     pub beta: f64,
-    /// Stop when `‖T(V) - V‖_∞ ≤ tolerance`.
+    /// Stop when `‖T(V) - V‖_∞ ≤ tolerance · max(1, ‖T(V)‖_∞)` (absolute for values of
+    /// order one, relative for large ones, whose rounding floor scales with them).
     pub tolerance: f64,
     /// Cap on value-iteration sweeps or policy-iteration steps.
     pub max_iterations: usize,
@@ -161,6 +167,10 @@ pub struct SoftSolver<'m> {
     policy: Vec<f64>,
     rhs: Vec<f64>,
     checkpoint: Vec<f64>,
+    /// γ = 1 and one successor per row: existence is decided exactly ([`crate::partition`]).
+    exact_existence: bool,
+    /// The current solve has proved that a finite fixed point exists.
+    known_to_exist: bool,
 }
 
 impl std::fmt::Debug for SoftSolver<'_> {
@@ -174,6 +184,8 @@ impl std::fmt::Debug for SoftSolver<'_> {
 
 /// Sweeps between two divergence checks of value iteration at γ = 1.
 const DRIFT_WINDOW: usize = 200;
+/// Expected steps to termination per state beyond which a γ = 1 solution counts as divergent.
+const MAX_EXPECTED_STEPS: f64 = 1e4;
 /// Policy-iteration steps without a smaller residual before the solver gives up.
 const STALL_STEPS: usize = 8;
 
@@ -188,7 +200,6 @@ impl<'m> SoftSolver<'m> {
         settings.check()?;
         let (n, rows) = (model.num_states(), model.num_rows());
         Ok(Self {
-            model,
             settings,
             evaluator: None,
             warm: None,
@@ -198,6 +209,9 @@ impl<'m> SoftSolver<'m> {
             policy: vec![0.0; rows],
             rhs: vec![0.0; n],
             checkpoint: Vec::new(),
+            exact_existence: model.gamma() == 1.0 && partition::is_deterministic(&model),
+            known_to_exist: false,
+            model,
         })
     }
 
@@ -286,21 +300,17 @@ impl<'m> SoftSolver<'m> {
         1e6 * (1.0 + n * (max_cost + t.gamma_over_beta * max_actions.ln()))
     }
 
+    /// The runaway error, naming the first non-finite state or else the largest |V|.
     fn divergence(&self, v: &[f64]) -> Error {
-        let (state, value) = v
-            .iter()
-            .enumerate()
-            .fold((0, f64::INFINITY), |(bs, bv), (s, &x)| {
-                if !(x >= bv) {
-                    (s, x)
-                } else {
-                    (bs, bv)
-                }
-            });
+        let state = v.iter().position(|x| !x.is_finite()).unwrap_or_else(|| {
+            (0..v.len())
+                .max_by(|&i, &j| v[i].abs().total_cmp(&v[j].abs()))
+                .unwrap_or(0)
+        });
         Error::Divergence {
             beta: self.settings.beta,
             state,
-            value,
+            value: v[state],
         }
     }
 
@@ -310,28 +320,45 @@ impl<'m> SoftSolver<'m> {
     }
 
     /// Solves for the soft fixed point at the current β and parameters.
+    ///
+    /// Policy iteration starts from the warm start if there is one; otherwise (and whenever
+    /// the warm start's Gibbs policy gives an ill-posed evaluation, as happens with γ = 1
+    /// when it barely ever reaches a terminal state) from the value of the uniform policy,
+    /// which is proper whenever the model is. If the free energy runs away from that proper
+    /// start, it diverges. Value iteration is the last resort if a linear solve fails.
     pub fn solve(&mut self) -> Result<SoftSolution> {
-        let n = self.model.num_states();
-        match self.warm.take() {
-            Some(w) => self.v.copy_from_slice(&w),
-            None => self.v.iter_mut().for_each(|x| *x = 0.0),
+        let mut warm = self.warm.take();
+        let mut exact = false;
+        self.known_to_exist = false;
+        if self.exact_existence {
+            // decides divergence exactly and hands both methods a start at the fixed point
+            match self.partition_values(warm.as_deref()) {
+                Ok(values) => (warm, exact, self.known_to_exist) = (Some(values), true, true),
+                Err(Error::LinearSolve { .. }) => {}
+                Err(e) => return Err(e),
+            }
         }
         let result = match self.settings.method {
-            Method::ValueIteration => self.value_iteration(0),
-            Method::PolicyIteration => self.policy_iteration(),
-            Method::Auto => match self.policy_iteration() {
-                Err(Error::LinearSolve { .. }) => {
-                    // restart from the last finite iterate with value iteration
-                    if self.ran_away(&self.v, f64::INFINITY) {
-                        self.v.iter_mut().for_each(|x| *x = 0.0);
-                    }
-                    self.value_iteration(0)
+            Method::ValueIteration => {
+                match &warm {
+                    Some(w) => self.v.copy_from_slice(w),
+                    None => self.v.fill(0.0),
                 }
-                other => other,
-            },
+                self.value_iteration()
+            }
+            // from the exact fixed point Newton only polishes; if even that stalls (a nearly
+            // critical, ill-conditioned β), no restart would do better
+            Method::PolicyIteration | Method::Auto if exact => {
+                if let Some(w) = &warm {
+                    self.v.copy_from_slice(w);
+                }
+                self.policy_iteration()
+            }
+            Method::PolicyIteration | Method::Auto => {
+                self.policy_iteration_with_restarts(warm.as_deref())
+            }
         };
         let mut solution = result?;
-        debug_assert_eq!(solution.values.len(), n);
         solution.free_energy = solution
             .values
             .iter()
@@ -340,6 +367,108 @@ impl<'m> SoftSolver<'m> {
             .sum();
         self.warm = Some(solution.values.clone());
         Ok(solution)
+    }
+
+    fn policy_iteration_with_restarts(&mut self, warm: Option<&[f64]>) -> Result<SoftSolution> {
+        let undiscounted = self.model.gamma() == 1.0;
+        // Newton from a start whose Gibbs policy barely terminates, or near a critical β, can
+        // stall or meet a singular evaluation: such failures restart, they are not verdicts
+        let restart = |e: &Error| match e {
+            Error::LinearSolve { .. } => true,
+            Error::NotConverged { .. } => undiscounted,
+            _ => false,
+        };
+        if let Some(w) = warm {
+            self.v.copy_from_slice(w);
+            match self.policy_iteration() {
+                Err(e) if restart(&e) || matches!(e, Error::Divergence { .. }) => {}
+                other => return other,
+            }
+        }
+        let started = if undiscounted {
+            self.evaluate_uniform_policy()
+        } else {
+            self.v.fill(0.0);
+            Ok(())
+        };
+        match started.and_then(|_| self.policy_iteration()) {
+            Err(e) if restart(&e) => {
+                self.v.fill(0.0);
+                self.value_iteration()
+            }
+            other => other,
+        }
+    }
+
+    /// Exact values of a deterministic γ = 1 model from its partition function. The scaling
+    /// reference is the warm start when there is one (cheap, and well scaled after small
+    /// changes), else, or if that overflows, the hard optimum (or zero if the hard problem has
+    /// no proper optimum). In exact arithmetic the scaling changes nothing; in floating point
+    /// only the hard reference (weights ≤ 1) is trusted to declare a divergence.
+    fn partition_values(&mut self, warm: Option<&[f64]>) -> Result<Vec<f64>> {
+        let beta = self.settings.beta;
+        let hard_settings = HardSettings {
+            linear_solver: self.settings.linear_solver,
+            parallel: self.settings.parallel,
+            ..HardSettings::default()
+        };
+        let (model, evaluator) = self.model_and_evaluator()?;
+        if let Some(h) = warm {
+            // only a verdict under the well-scaled hard reference is trusted for divergence
+            if let Ok(values) = partition::partition_values(model, evaluator, beta, h) {
+                return Ok(values);
+            }
+        }
+        let h = match solve_hard_with(model, Some(&mut *evaluator), &hard_settings) {
+            Ok(hard) => hard.evaluation.values,
+            Err(_) => vec![0.0; model.num_states()],
+        };
+        partition::partition_values(model, evaluator, beta, &h)
+    }
+
+    /// `v ← V_μ` for the uniform policy `μ(a|s) = 1/|A(s)|`.
+    fn evaluate_uniform_policy(&mut self) -> Result<()> {
+        for s in 0..self.model.num_states() {
+            let rows = self.model.rows(s);
+            let share = 1.0 / rows.len().max(1) as f64;
+            for r in rows {
+                self.policy[r] = share.ln();
+            }
+        }
+        self.v.fill(0.0);
+        self.evaluate_log_policy().map(|_| ())
+    }
+
+    /// Evaluates the policy whose logarithm is in `self.policy` (turned into μ in place):
+    /// `(I - γ P_μ) v = r_μ`, warm-started from `v`. Returns Krylov iterations.
+    fn evaluate_log_policy(&mut self) -> Result<usize> {
+        let t = self.temperature();
+        for st in 0..self.model.num_states() {
+            let mut r_mu = 0.0;
+            for r in self.model.rows(st) {
+                let log_mu = self.policy[r];
+                let mu = log_mu.exp();
+                self.policy[r] = mu;
+                r_mu += mu
+                    * (self.model.row_cost(r)
+                        + t.gamma_over_beta * (self.model.row_plogp(r) + log_mu));
+            }
+            self.rhs[st] = r_mu;
+        }
+        let abs_tol = linear_tolerance(self.settings.tolerance, self.model.gamma(), &self.rhs);
+        let evaluator = match &mut self.evaluator {
+            Some(e) => e,
+            slot => slot.insert(PolicyEvaluator::new(
+                &self.model,
+                self.settings.linear_solver,
+            )?),
+        };
+        evaluator.assemble(&self.model, &self.policy)?;
+        let iterations = evaluator.solve(&self.rhs, &mut self.v, false, abs_tol)?;
+        if self.ran_away(&self.v, self.runaway_bound()) {
+            return Err(self.divergence(&self.v));
+        }
+        Ok(iterations)
     }
 
     /// `tv = T(v)`, `lambda = Λ(v)`; returns the residual.
@@ -355,7 +484,28 @@ impl<'m> SoftSolver<'m> {
         )
     }
 
-    /// Packs `T(v)`, `Λ(v)` and the Gibbs policy into a solution.
+    /// One value-iteration sweep `V ← T(V)` of the solver's internal iterate, where
+    ///
+    /// `T(V)(s) = -(γ/β) log Σ_{a∈A(s)} exp(-(β/γ) Λ(s,a))`,
+    /// `Λ(s,a) = Σ_{s'} p (c + (γ/β) log p) + γ Σ_{s'} p V(s')`,
+    ///
+    /// on all rayon threads when [`SoftSettings::parallel`] is set. Returns the residual
+    /// `‖T(V) - V‖_∞`. The iterate is `V = 0` for a fresh solver (or what the last
+    /// [`solve`](Self::solve) left); the warm start is not touched and nothing is checked for
+    /// divergence. Meant for benchmarks of the soft backup (`benches/engine.rs`).
+    pub fn sweep_once(&mut self) -> f64 {
+        let residual = self.backup();
+        std::mem::swap(&mut self.v, &mut self.tv);
+        residual
+    }
+
+    /// The stopping threshold `tolerance · max(1, ‖T(V)‖_∞)`.
+    fn threshold(&self) -> f64 {
+        self.settings.tolerance * self.tv.iter().fold(1.0f64, |m, v| m.max(v.abs()))
+    }
+
+    /// Packs `T(v)`, `Λ(v)` and the Gibbs policy into a solution; with γ = 1 first checks
+    /// that the policy terminates in a sane expected number of steps.
     fn finish(
         &mut self,
         method: Method,
@@ -363,11 +513,14 @@ impl<'m> SoftSolver<'m> {
         sweeps: usize,
         residual: f64,
         linear_iterations: usize,
-    ) -> SoftSolution {
+    ) -> Result<SoftSolution> {
         let t = self.temperature();
         bellman::gibbs_log_policy(&self.model, t, &self.lambda, &self.tv, &mut self.policy);
         self.policy.iter_mut().for_each(|x| *x = x.exp());
-        SoftSolution {
+        if self.model.gamma() == 1.0 {
+            self.check_terminates()?;
+        }
+        Ok(SoftSolution {
             beta: self.settings.beta,
             values: self.tv.clone(),
             lambda: self.lambda.clone(),
@@ -382,10 +535,42 @@ impl<'m> SoftSolver<'m> {
                 Method::ValueIteration => None,
                 _ => self.evaluator.as_ref().map(|e| e.choice()),
             },
+        })
+    }
+
+    /// With γ = 1 and no finite fixed point, `V → -∞` while `T(V) - V → 0` (the exits' Gibbs
+    /// weights vanish): the residual test alone is fooled. A genuine fixed point's policy
+    /// reaches a terminal state in a moderate expected number of steps `L = (I - P_μ)⁻¹ 1`;
+    /// more than [`MAX_EXPECTED_STEPS`] per state means V is running away.
+    fn check_terminates(&mut self) -> Result<()> {
+        let n = self.model.num_states();
+        let ones: Vec<f64> = (0..n)
+            .map(|s| if self.model.is_terminal(s) { 0.0 } else { 1.0 })
+            .collect();
+        let mut steps = ones.clone();
+        let tol = linear_tolerance(self.settings.tolerance, 1.0, &ones);
+        let evaluator = match &mut self.evaluator {
+            Some(e) => e,
+            slot => slot.insert(PolicyEvaluator::new(
+                &self.model,
+                self.settings.linear_solver,
+            )?),
+        };
+        let solved = evaluator
+            .assemble(&self.model, &self.policy)
+            .and_then(|_| evaluator.solve(&ones, &mut steps, false, tol));
+        let limit = MAX_EXPECTED_STEPS * n as f64;
+        let worst = match solved {
+            Ok(_) => (0..n).find(|&s| !(steps[s].abs() <= limit)),
+            Err(_) => Some(0),
+        };
+        match worst {
+            None => Ok(()),
+            Some(_) => Err(self.divergence(&self.tv)),
         }
     }
 
-    fn value_iteration(&mut self, prior_sweeps: usize) -> Result<SoftSolution> {
+    fn value_iteration(&mut self) -> Result<SoftSolution> {
         let s = self.settings;
         let bound = self.runaway_bound();
         let undiscounted = self.model.gamma() == 1.0;
@@ -398,11 +583,11 @@ impl<'m> SoftSolver<'m> {
             if self.ran_away(&self.tv, bound) {
                 return Err(self.divergence(&self.tv));
             }
-            if residual <= s.tolerance {
-                return Ok(self.finish(Method::ValueIteration, it, prior_sweeps + it, residual, 0));
+            if residual <= self.threshold() {
+                return self.finish(Method::ValueIteration, it, it, residual, 0);
             }
             std::mem::swap(&mut self.v, &mut self.tv);
-            if undiscounted && it % DRIFT_WINDOW == 0 {
+            if undiscounted && !self.known_to_exist && it % DRIFT_WINDOW == 0 {
                 // a divergent γ = 1 iteration drifts down at a constant rate: the residual
                 // stops shrinking while V keeps falling by about one residual per sweep
                 let drift = self
@@ -437,21 +622,20 @@ impl<'m> SoftSolver<'m> {
         let bound = self.runaway_bound();
         let undiscounted = self.model.gamma() == 1.0;
         let mut residual = self.backup();
-        let mut sweeps = 1;
         let mut linear_iterations = 0;
         let (mut best, mut stalled) = (f64::INFINITY, 0);
         for it in 0..=s.max_iterations {
             if self.ran_away(&self.tv, bound) {
                 return Err(self.divergence(&self.tv));
             }
-            if residual <= s.tolerance {
-                return Ok(self.finish(
+            if residual <= self.threshold() {
+                return self.finish(
                     Method::PolicyIteration,
                     it,
-                    sweeps,
+                    it + 1,
                     residual,
                     linear_iterations,
-                ));
+                );
             }
             // Newton converges quadratically: steps that stop improving mean the tolerance is
             // below what rounding allows at this β (or, with γ = 1, that V is running away)
@@ -461,55 +645,28 @@ impl<'m> SoftSolver<'m> {
                 stalled += 1;
             }
             if it == s.max_iterations || stalled >= STALL_STEPS {
-                return Err(if undiscounted && residual > 1e3 * s.tolerance {
-                    self.divergence(&self.tv)
-                } else {
-                    Error::NotConverged {
-                        method: Method::PolicyIteration.name(),
-                        iterations: it,
+                // with γ = 1 a stall is usually V running away: the termination check tells
+                if undiscounted {
+                    self.finish(
+                        Method::PolicyIteration,
+                        it,
+                        it + 1,
                         residual,
-                        tolerance: s.tolerance,
-                    }
+                        linear_iterations,
+                    )?;
+                }
+                return Err(Error::NotConverged {
+                    method: Method::PolicyIteration.name(),
+                    iterations: it,
+                    residual,
+                    tolerance: s.tolerance,
                 });
             }
-            // improvement: μ = Gibbs(Λ(v)), with log μ exact
+            // improvement μ = Gibbs(Λ(v)) (log μ exact), then evaluation from T(v)
             bellman::gibbs_log_policy(&self.model, t, &self.lambda, &self.tv, &mut self.policy);
-            for st in 0..self.model.num_states() {
-                let mut r_mu = 0.0;
-                for r in self.model.rows(st) {
-                    let log_mu = self.policy[r];
-                    let mu = log_mu.exp();
-                    self.policy[r] = mu;
-                    r_mu += mu
-                        * (self.model.row_cost(r)
-                            + t.gamma_over_beta * (self.model.row_plogp(r) + log_mu));
-                }
-                self.rhs[st] = r_mu;
-            }
-            // evaluation: (I - γ P_μ) v = r_μ, warm-started from T(v)
-            let abs_tol = linear_tolerance(s.tolerance, self.model.gamma(), &self.rhs);
             self.v.copy_from_slice(&self.tv);
-            let evaluated = {
-                let evaluator = match &mut self.evaluator {
-                    Some(e) => e,
-                    slot => slot.insert(PolicyEvaluator::new(&self.model, s.linear_solver)?),
-                };
-                evaluator
-                    .assemble(&self.model, &self.policy)
-                    .and_then(|_| evaluator.solve(&self.rhs, &mut self.v, false, abs_tol))
-            };
-            match evaluated {
-                Ok(k) => linear_iterations += k,
-                Err(Error::LinearSolve { .. }) if undiscounted => {
-                    return Err(self.divergence(&self.tv))
-                }
-                Err(e) => return Err(e),
-            }
-            if self.ran_away(&self.v, bound) {
-                return Err(self.divergence(&self.v));
-            }
+            linear_iterations += self.evaluate_log_policy()?;
             residual = self.backup();
-            sweeps += 1;
         }
         unreachable!("the loop returns at its last iteration")
     }

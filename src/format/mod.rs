@@ -156,7 +156,7 @@ impl ModelFile {
 }
 
 /// A compiled model that also knows the names of its states and actions.
-pub trait NamedModel: ParaSdm {
+pub trait NamedModel: ParaSdm + std::fmt::Debug {
     /// The model as a plain engine model.
     fn as_sdm(&self) -> &dyn ParaSdm;
     /// Name of state `s`.

@@ -28,6 +28,8 @@ enum Term {
 /// One admissible `(from, action)` row.
 #[derive(Debug, Clone, PartialEq)]
 struct Row {
+    /// Index of the row in the file's `transitions` list.
+    file_index: usize,
     to: Vec<(usize, f64)>,
     terms: Vec<Term>,
 }
@@ -367,7 +369,7 @@ fn unknown(what: &str, name: &str, known: &[String]) -> String {
         .map(|k| (levenshtein(name, k), k))
         .min_by_key(|(d, _)| *d);
     match best {
-        Some((d, k)) if d <= 2.max(name.chars().count() / 3) => {
+        Some((d, k)) if d <= 1.max(name.chars().count() / 3) && d < name.chars().count() => {
             format!("unknown {what} `{name}` (did you mean `{k}`?)")
         }
         _ if known.is_empty() => format!("unknown {what} `{name}` (the model has no {what}s)"),
@@ -398,7 +400,7 @@ fn check_len(problems: &mut Vec<Problem>, path: &str, what: &str, len: usize, di
     } else {
         problems.push(Problem::new(
             path,
-            format!("{what} has {len} components, the block has {dim}"),
+            format!("{what} has {len} entries but the block has {dim} components"),
         ));
         false
     }
@@ -769,7 +771,11 @@ impl TabularModel {
                     row_at.insert((s, a), j);
                 } else {
                     state_rows[s].push((a, rows.len()));
-                    rows.push(Row { to, terms });
+                    rows.push(Row {
+                        file_index: k,
+                        to,
+                        terms,
+                    });
                 }
             }
         }
@@ -930,6 +936,25 @@ pub(crate) fn engine_problem(sdm: &TabularSdm, e: &Error) -> Problem {
                 state(*s)
             ),
         ),
+        Error::NonFiniteCost {
+            state: s,
+            action: a,
+            next,
+            value,
+        } => {
+            let k = sdm
+                .row(*s, *a)
+                .map_or_else(|| "?".to_string(), |r| r.file_index.to_string());
+            let action = sdm.action_names.get(*a).map_or("?", |n| n.as_str());
+            Problem::new(
+                format!("transitions[{k}].cost"),
+                format!(
+                    "the cost from {} with `{action}` to {} is {value}, not a finite number (parameters too large?)",
+                    state(*s),
+                    state(*next)
+                ),
+            )
+        }
         Error::Empty => Problem::new("states", "a model needs at least one state"),
         Error::InvalidDiscount { gamma } => Problem::new(
             "discount",

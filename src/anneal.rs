@@ -1,0 +1,598 @@
+//! Deterministic annealing for static para-SDMs (MATH.md §6).
+//!
+//! Minimise `𝒱(θ₂) = Σ_s ρ_s V*_β(s; θ)` over the manipulable parameters θ₂ while β grows
+//! geometrically, `β ← τβ` from `beta_min` to `beta_max`. At every β:
+//!
+//! 1. solve the soft fixed point (warm-started from the previous β);
+//! 2. move θ₂ to a stationary point of `𝒱` at that β, by one of
+//!    * the **centroid** update, for costs that are sums of weighted squared distances
+//!      ([`ParaSdm::squared_distance_terms`]): with the flows
+//!      `ν(s,a,s') = w(s) μ(a|s) p(s'|s,a)` (`w` the occupancy, [`SoftSolver::occupancy`])
+//!      held fixed, `𝒱` is the quadratic `Σ ν c(θ) + const`, minimised block by block by
+//!      `θ_j ← Σ_i ν_i w_i θ_{other(i)} / Σ_i ν_i w_i` (Gauss–Seidel), then the policy is
+//!      re-solved; each round cannot increase `𝒱` since `𝒱(θ') = min_μ F(μ, θ') ≤ F(μ, θ')
+//!      ≤ F(μ, θ) = 𝒱(θ)`;
+//!    * the **gradient** route, for any model: steepest descent on the adjoint gradient
+//!      with an Armijo backtracking line search (so `𝒱` decreases at every accepted step);
+//! 3. record β, 𝒱, the hard cost, `‖∂𝒱/∂θ₂‖`, the parameter move and the number of distinct
+//!    manipulable positions (a change marks a phase transition);
+//! 4. perturb θ₂ by a small seeded amount so coincident facilities can split.
+//!
+//! With γ = 1 a too small β makes the free energy diverge; the driver then raises β by τ
+//! until the fixed point is finite, and says so in [`AnnealResult::notes`].
+
+use crate::error::{Error, Result};
+use crate::hard::HardEvaluation;
+use crate::model::ParaSdm;
+use crate::params::{Owner, Parameters, Role};
+use crate::solver::{SoftSettings, SoftSolution, SoftSolver};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// How the manipulable parameters move at each β.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ParameterUpdate {
+    /// Centroid if the model declares squared-distance costs, else gradient.
+    #[default]
+    Auto,
+    /// Steepest descent with backtracking on the adjoint gradient.
+    Gradient,
+    /// Exact weighted-centroid minimisation (needs [`ParaSdm::squared_distance_terms`]).
+    Centroid,
+}
+
+/// Settings of [`anneal`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AnnealSettings {
+    /// First β (raised automatically if the free energy diverges there).
+    pub beta_min: f64,
+    /// Last β.
+    pub beta_max: f64,
+    /// Growth factor τ > 1 of β per step.
+    pub growth: f64,
+    /// Size of the seeded perturbation after each β step, relative to the spread of the
+    /// parameters (0 disables it).
+    pub perturbation: f64,
+    /// Seed of the perturbation.
+    pub seed: u64,
+    /// Parameter update rule.
+    pub update: ParameterUpdate,
+    /// Cap on parameter rounds (centroid) or line-search steps (gradient) per β.
+    pub max_parameter_iterations: usize,
+    /// Stop the rounds at a β when the parameters move less than this, relative to their spread.
+    pub parameter_tolerance: f64,
+    /// Two manipulable blocks closer than this (relative to the spread) count as one position.
+    pub distinct_tolerance: f64,
+    /// Bellman solver settings (its β is overwritten).
+    pub soft: SoftSettings,
+}
+
+impl Default for AnnealSettings {
+    fn default() -> Self {
+        Self {
+            beta_min: 1e-2,
+            beta_max: 1e4,
+            growth: 1.5,
+            perturbation: 1e-3,
+            seed: 0,
+            update: ParameterUpdate::Auto,
+            max_parameter_iterations: 100,
+            parameter_tolerance: 1e-7,
+            distinct_tolerance: 1e-3,
+            // near a critical β (γ = 1) value iteration crawls: give up early, back off instead
+            soft: SoftSettings {
+                max_iterations: 20_000,
+                ..SoftSettings::default()
+            },
+        }
+    }
+}
+
+impl AnnealSettings {
+    fn check(&self) -> Result<()> {
+        let bad = |name: &'static str, reason: &str| {
+            Err(Error::InvalidSetting {
+                name,
+                reason: reason.to_string(),
+            })
+        };
+        if !(self.beta_min > 0.0 && self.beta_min.is_finite()) {
+            return bad("beta_min", "must be positive and finite");
+        }
+        if !(self.beta_max >= self.beta_min && self.beta_max.is_finite()) {
+            return bad("beta_max", "must be finite and at least beta_min");
+        }
+        if !(self.growth > 1.0 && self.growth.is_finite()) {
+            return bad("growth", "τ must be greater than 1");
+        }
+        if !(self.perturbation >= 0.0 && self.perturbation.is_finite()) {
+            return bad("perturbation", "must be non-negative");
+        }
+        if self.max_parameter_iterations == 0 {
+            return bad("max_parameter_iterations", "must be at least 1");
+        }
+        if !(self.parameter_tolerance > 0.0 && self.distinct_tolerance > 0.0) {
+            return bad("parameter_tolerance", "tolerances must be positive");
+        }
+        Ok(())
+    }
+}
+
+/// One line of the per-β log.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AnnealStep {
+    /// β of this step.
+    pub beta: f64,
+    /// `𝒱` at this β before the parameter update.
+    pub free_energy_start: f64,
+    /// `𝒱` after the parameter update.
+    pub free_energy: f64,
+    /// Hard cost of the arg-min policy (`None` where it cycles forever, γ = 1).
+    pub hard_cost: Option<f64>,
+    /// `‖∂𝒱/∂θ₂‖₂` after the update (`None` where the occupancy cannot be resolved because
+    /// the parameters sit at a critical point of γ = 1 relay cycles).
+    pub gradient_norm: Option<f64>,
+    /// `‖Δθ₂‖₂` over this β's rounds.
+    pub parameter_move: f64,
+    /// Parameter rounds or line-search steps taken.
+    pub parameter_iterations: usize,
+    /// Distinct manipulable positions.
+    pub distinct_positions: usize,
+}
+
+/// A change in the number of distinct manipulable positions.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PhaseTransition {
+    /// β at which the new count was first seen.
+    pub beta: f64,
+    /// Count before.
+    pub from: usize,
+    /// Count after.
+    pub to: usize,
+}
+
+/// Result of [`anneal`].
+#[derive(Debug, Clone)]
+pub struct AnnealResult {
+    /// Final parameters.
+    pub parameters: Parameters,
+    /// Soft solution at `beta_max` and the final parameters.
+    pub solution: SoftSolution,
+    /// The deterministic policy (routes) and its hard cost at the final parameters.
+    pub hard: HardEvaluation,
+    /// Per-β log.
+    pub log: Vec<AnnealStep>,
+    /// Where the number of distinct positions changed.
+    pub phase_transitions: Vec<PhaseTransition>,
+    /// The β annealing actually started from.
+    pub beta_start: f64,
+    /// The update rule used.
+    pub update: ParameterUpdate,
+    /// Things the driver decided on its own (e.g. a raised starting β).
+    pub notes: Vec<String>,
+}
+
+/// Runs deterministic annealing on `model` (see the module docs).
+///
+/// ```
+/// use parasdm::anneal::{anneal, AnnealSettings};
+/// use parasdm::models::clustering::Clustering;
+/// // two well separated pairs of points, two facilities
+/// let model = Clustering::new(&[[0.0, 0.0], [0.0, 1.0], [10.0, 0.0], [10.0, 1.0]], 2)?;
+/// let result = anneal(&model, &AnnealSettings::default())?;
+/// let mut centres: Vec<f64> = (0..2).map(|a| result.parameters.eta(a)[0]).collect();
+/// centres.sort_by(f64::total_cmp);
+/// assert!((centres[0] - 0.0).abs() < 1e-3 && (centres[1] - 10.0).abs() < 1e-3);
+/// assert!((result.hard.cost - 4.0 * 0.25).abs() < 1e-6);
+/// # Ok::<(), parasdm::Error>(())
+/// ```
+pub fn anneal(model: &dyn ParaSdm, settings: &AnnealSettings) -> Result<AnnealResult> {
+    anneal_with_observer(model, settings, &mut |_| {})
+}
+
+/// [`anneal`], calling `observer` after every β step (for progress bars and logs).
+pub fn anneal_with_observer(
+    model: &dyn ParaSdm,
+    settings: &AnnealSettings,
+    observer: &mut dyn FnMut(&AnnealStep),
+) -> Result<AnnealResult> {
+    settings.check()?;
+    let soft = SoftSettings {
+        beta: settings.beta_min,
+        ..settings.soft
+    };
+    let mut solver = SoftSolver::new(model, soft)?;
+    let mut params = solver.model().parameters().clone();
+    let manipulable = params.components_with(Role::Manipulable);
+    let scale = spread(&params);
+    let update = match settings.update {
+        ParameterUpdate::Auto if declares_squared_distances(&solver) => ParameterUpdate::Centroid,
+        ParameterUpdate::Auto => ParameterUpdate::Gradient,
+        ParameterUpdate::Centroid if !declares_squared_distances(&solver) => {
+            return Err(Error::InvalidSetting {
+                name: "update",
+                reason: "the centroid update needs a model that implements squared_distance_terms for every transition".into(),
+            })
+        }
+        other => other,
+    };
+    let mut notes = Vec::new();
+    let mut beta = settings.beta_min;
+    let mut solution = loop {
+        solver.set_beta(beta)?;
+        match solver.solve() {
+            Ok(sol) => break sol,
+            Err(Error::Divergence { .. }) if beta * settings.growth <= settings.beta_max => {
+                solver.clear_warm_start();
+                beta *= settings.growth;
+            }
+            Err(e) => return Err(e),
+        }
+    };
+    if beta > settings.beta_min {
+        notes.push(format!(
+            "the free energy diverges at β_min = {:.3e} (γ = 1 with cycles); annealing started at the smallest usable β = {beta:.3e}",
+            settings.beta_min
+        ));
+    }
+    let beta_start = beta;
+    let mut rng = ChaCha8Rng::seed_from_u64(settings.seed);
+    let mut log: Vec<AnnealStep> = Vec::new();
+    let mut phase_transitions = Vec::new();
+    loop {
+        let before = params.clone();
+        let free_energy_start = solution.free_energy;
+        let (sol, iterations) = match update {
+            ParameterUpdate::Centroid => centroid_rounds(
+                &mut solver,
+                &mut params,
+                &manipulable,
+                solution,
+                settings,
+                scale,
+            )?,
+            _ => gradient_descent(
+                &mut solver,
+                &mut params,
+                &manipulable,
+                solution,
+                settings,
+                scale,
+            )?,
+        };
+        solution = sol;
+        let gradient_norm = match solver.gradient(&solution) {
+            Ok(g) => Some(norm(manipulable.iter().map(|&i| g[i]))),
+            Err(e) if near_critical(&e) => None,
+            Err(e) => return Err(e),
+        };
+        let step = AnnealStep {
+            beta,
+            free_energy_start,
+            free_energy: solution.free_energy,
+            hard_cost: match solver.hard_evaluation(&solution) {
+                Ok(h) => Some(h.cost),
+                Err(Error::HardPolicyCycles { .. }) => None,
+                Err(e) => return Err(e),
+            },
+            gradient_norm,
+            parameter_move: norm(
+                manipulable
+                    .iter()
+                    .map(|&i| params.as_slice()[i] - before.as_slice()[i]),
+            ),
+            parameter_iterations: iterations,
+            distinct_positions: distinct_positions(&params, settings.distinct_tolerance * scale),
+        };
+        if let Some(prev) = log.last() {
+            if prev.distinct_positions != step.distinct_positions {
+                phase_transitions.push(PhaseTransition {
+                    beta,
+                    from: prev.distinct_positions,
+                    to: step.distinct_positions,
+                });
+            }
+        }
+        observer(&step);
+        log.push(step);
+        if beta >= settings.beta_max {
+            break;
+        }
+        beta = (beta * settings.growth).min(settings.beta_max);
+        solver.set_beta(beta)?;
+        let unperturbed = params.clone();
+        if settings.perturbation > 0.0 {
+            let size = settings.perturbation * scale;
+            for &i in &manipulable {
+                params.as_mut_slice()[i] += size * (2.0 * rng.random::<f64>() - 1.0);
+            }
+            solver.set_parameters(&params)?;
+        }
+        solution = match solver.solve() {
+            Ok(sol) => sol,
+            // the kick pushed relays past the critical point: anneal on without it
+            Err(e) if near_critical(&e) && settings.perturbation > 0.0 => {
+                params = unperturbed;
+                solver.set_parameters(&params)?;
+                solver.clear_warm_start();
+                solver.solve()?
+            }
+            Err(e) => return Err(e),
+        };
+    }
+    let hard = solver.hard_evaluation(&solution)?;
+    Ok(AnnealResult {
+        parameters: params,
+        solution,
+        hard,
+        log,
+        phase_transitions,
+        beta_start,
+        update,
+        notes,
+    })
+}
+
+/// A solve that failed because the parameters sit at or past the critical point of γ = 1
+/// relay cycles (the free energy diverges, or the fixed point is too flat to resolve).
+fn near_critical(e: &Error) -> bool {
+    matches!(e, Error::Divergence { .. } | Error::NotConverged { .. })
+}
+
+fn norm(x: impl Iterator<Item = f64>) -> f64 {
+    x.map(|v| v * v).sum::<f64>().sqrt()
+}
+
+/// Largest range of any coordinate over all blocks (1 if everything coincides).
+fn spread(params: &Parameters) -> f64 {
+    let mut ranges: Vec<(f64, f64)> = Vec::new();
+    for (_, _, range) in params.blocks() {
+        for (d, &x) in params.as_slice()[range].iter().enumerate() {
+            if ranges.len() <= d {
+                ranges.push((x, x));
+            }
+            ranges[d] = (ranges[d].0.min(x), ranges[d].1.max(x));
+        }
+    }
+    let s = ranges.iter().map(|(lo, hi)| hi - lo).fold(0.0, f64::max);
+    if s > 0.0 {
+        s
+    } else {
+        1.0
+    }
+}
+
+/// Number of manipulable blocks that are not within `tol` (max norm) of an earlier one.
+fn distinct_positions(params: &Parameters, tol: f64) -> usize {
+    let blocks: Vec<&[f64]> = params
+        .blocks()
+        .filter(|(_, role, _)| *role == Role::Manipulable)
+        .map(|(_, _, range)| &params.as_slice()[range])
+        .collect();
+    let mut representatives: Vec<&[f64]> = Vec::new();
+    for b in blocks {
+        let close = representatives
+            .iter()
+            .any(|r| r.iter().zip(b).all(|(x, y)| (x - y).abs() <= tol));
+        if !close {
+            representatives.push(b);
+        }
+    }
+    representatives.len()
+}
+
+fn declares_squared_distances(solver: &SoftSolver) -> bool {
+    let model = solver.model();
+    let mut terms = Vec::new();
+    (0..model.num_rows()).all(|r| {
+        model.entries(r).all(|k| {
+            terms.clear();
+            model.model().squared_distance_terms(
+                model.row_state(r),
+                model.row_action(r),
+                model.successor(k),
+                &mut terms,
+            )
+        })
+    })
+}
+
+fn block_offset(params: &Parameters, owner: Owner) -> Result<(usize, usize)> {
+    match owner {
+        Owner::State(s) if s < params.num_states() => {
+            Ok((params.zeta_offset(s), params.state_dim()))
+        }
+        Owner::Action(a) if a < params.num_actions() => {
+            Ok((params.eta_offset(a), params.action_dim()))
+        }
+        other => Err(Error::ParameterMismatch {
+            reason: format!("squared-distance term names {other:?}, which is out of range"),
+        }),
+    }
+}
+
+fn is_manipulable(params: &Parameters, owner: Owner) -> bool {
+    match owner {
+        Owner::State(s) => params.state_role(s) == Role::Manipulable,
+        Owner::Action(a) => params.action_role(a) == Role::Manipulable,
+    }
+}
+
+/// Centroid rounds at one β: flows → exact block minimisation → re-solve, until θ₂ settles.
+fn centroid_rounds(
+    solver: &mut SoftSolver,
+    params: &mut Parameters,
+    manipulable: &[usize],
+    mut solution: SoftSolution,
+    settings: &AnnealSettings,
+    scale: f64,
+) -> Result<(SoftSolution, usize)> {
+    let mut terms = Vec::new();
+    for round in 1..=settings.max_parameter_iterations {
+        let w = match solver.occupancy(&solution) {
+            Ok(w) => w,
+            Err(e) if near_critical(&e) => return Ok((solution, round)),
+            Err(e) => return Err(e),
+        };
+        // neighbours[j] = (offset of the other block, coefficient) for manipulable block j
+        let mut neighbours: std::collections::BTreeMap<usize, Vec<(usize, f64)>> =
+            Default::default();
+        let mut dim = 0;
+        let model = solver.model();
+        for r in 0..model.num_rows() {
+            let flow_row = w[model.row_state(r)] * solution.policy[r];
+            if flow_row == 0.0 {
+                continue;
+            }
+            for k in model.entries(r) {
+                terms.clear();
+                model.model().squared_distance_terms(
+                    model.row_state(r),
+                    model.row_action(r),
+                    model.successor(k),
+                    &mut terms,
+                );
+                for &(a, b, weight) in &terms {
+                    let coef = flow_row * model.probability(k) * weight;
+                    if a == b || coef == 0.0 {
+                        continue;
+                    }
+                    let ((oa, da), (ob, db)) = (block_offset(params, a)?, block_offset(params, b)?);
+                    if da != db {
+                        return Err(Error::ParameterMismatch {
+                            reason: format!(
+                                "squared distance between {a:?} (dim {da}) and {b:?} (dim {db})"
+                            ),
+                        });
+                    }
+                    dim = da;
+                    if is_manipulable(params, a) {
+                        neighbours.entry(oa).or_default().push((ob, coef));
+                    }
+                    if is_manipulable(params, b) {
+                        neighbours.entry(ob).or_default().push((oa, coef));
+                    }
+                }
+            }
+        }
+        let before: Vec<f64> = manipulable.iter().map(|&i| params.as_slice()[i]).collect();
+        // Gauss–Seidel on the quadratic: each block update is its exact minimiser
+        for _ in 0..200 {
+            let mut change = 0.0f64;
+            for (&j, list) in &neighbours {
+                let total: f64 = list.iter().map(|(_, c)| c).sum();
+                if total <= 0.0 {
+                    continue;
+                }
+                for d in 0..dim {
+                    let x = list
+                        .iter()
+                        .map(|&(o, c)| c * params.as_slice()[o + d])
+                        .sum::<f64>()
+                        / total;
+                    change = change.max((x - params.as_slice()[j + d]).abs());
+                    params.as_mut_slice()[j + d] = x;
+                }
+            }
+            if change <= 1e-3 * settings.parameter_tolerance * scale {
+                break;
+            }
+        }
+        // With γ = 1, relays pulled together can close a cycle whose path entropy beats its
+        // cost (𝒱 = -∞, see [`near_critical`]). Every point between the old and new θ₂ still satisfies
+        // F(μ, θ) ≤ F(μ, θ_old) (Q is convex), so halving the step keeps 𝒱 non-increasing.
+        let target: Vec<f64> = manipulable.iter().map(|&i| params.as_slice()[i]).collect();
+        let mut fraction = 1.0;
+        let next = loop {
+            for ((&i, b), t) in manipulable.iter().zip(&before).zip(&target) {
+                params.as_mut_slice()[i] = b + fraction * (t - b);
+            }
+            solver.set_parameters(params)?;
+            match solver.solve() {
+                Ok(sol) => break Some(sol),
+                Err(e) if near_critical(&e) && fraction > 1e-6 => fraction *= 0.5,
+                Err(e) if near_critical(&e) => break None,
+                Err(e) => return Err(e),
+            }
+        };
+        let Some(next) = next else {
+            // no finite move: stay put at this β
+            for (&i, b) in manipulable.iter().zip(&before) {
+                params.as_mut_slice()[i] = *b;
+            }
+            solver.set_parameters(params)?;
+            return Ok((solver.solve()?, round));
+        };
+        solution = next;
+        let moved = norm(
+            manipulable
+                .iter()
+                .zip(&before)
+                .map(|(&i, b)| params.as_slice()[i] - b),
+        );
+        if moved <= settings.parameter_tolerance * scale {
+            return Ok((solution, round));
+        }
+    }
+    Ok((solution, settings.max_parameter_iterations))
+}
+
+/// Steepest descent with Armijo backtracking at one β.
+fn gradient_descent(
+    solver: &mut SoftSolver,
+    params: &mut Parameters,
+    manipulable: &[usize],
+    mut solution: SoftSolution,
+    settings: &AnnealSettings,
+    scale: f64,
+) -> Result<(SoftSolution, usize)> {
+    let mut step = scale;
+    for it in 1..=settings.max_parameter_iterations {
+        let gradient = match solver.gradient(&solution) {
+            Ok(g) => g,
+            Err(e) if near_critical(&e) => return Ok((solution, it)),
+            Err(e) => return Err(e),
+        };
+        let g: Vec<f64> = manipulable.iter().map(|&i| gradient[i]).collect();
+        let g2: f64 = g.iter().map(|x| x * x).sum();
+        if g2 == 0.0 {
+            return Ok((solution, it));
+        }
+        // start from a step that moves θ₂ by at most the spread, then halve until Armijo holds
+        step = (2.0 * step).min(scale / g2.sqrt());
+        let current = params.clone();
+        let mut accepted = None;
+        for _ in 0..60 {
+            let mut trial = current.clone();
+            for (&i, gi) in manipulable.iter().zip(&g) {
+                trial.as_mut_slice()[i] -= step * gi;
+            }
+            solver.set_parameters(&trial)?;
+            match solver.solve() {
+                Ok(sol) if sol.free_energy <= solution.free_energy - 1e-4 * step * g2 => {
+                    accepted = Some((trial, sol));
+                    break;
+                }
+                Ok(_) => step *= 0.5,
+                Err(e) if near_critical(&e) => step *= 0.5,
+                Err(e) => return Err(e),
+            }
+        }
+        match accepted {
+            Some((trial, sol)) => {
+                *params = trial;
+                solution = sol;
+                if step * g2.sqrt() <= settings.parameter_tolerance * scale {
+                    return Ok((solution, it));
+                }
+            }
+            None => {
+                // no decrease representable: θ₂ is stationary to rounding
+                solver.set_parameters(&current)?;
+                *params = current;
+                return Ok((solver.solve()?, it));
+            }
+        }
+    }
+    Ok((solution, settings.max_parameter_iterations))
+}

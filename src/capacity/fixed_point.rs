@@ -1,0 +1,548 @@
+//! The constrained soft Bellman fixed point and the gradient of its free energy.
+
+use super::constraints::Constraint;
+use super::policy::{ConstrainedPolicySolver, PolicyRoute, PolicySettings};
+use crate::bellman::{self, Temperature};
+use crate::error::{Error, Result};
+use crate::model::ParaSdm;
+use crate::params::{CostGradient, Parameters};
+use crate::solver::{linear_tolerance, SoftSettings, SoftSolver};
+
+/// Settings of a [`ConstrainedSolver`]: the soft solver's (β, tolerance on
+/// `‖V_{k+1} - V_k‖_∞`, iteration cap, linear solver) and the policy solver's.
+///
+/// ```
+/// use parasdm::capacity::{ConstrainedSettings, PolicyRoute};
+/// let s = ConstrainedSettings::default();
+/// assert_eq!(s.policy.route, PolicyRoute::Fast);
+/// ```
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ConstrainedSettings {
+    /// β, tolerance, iteration cap (of the outer iteration), linear solver, parallelism.
+    pub soft: SoftSettings,
+    /// How each constrained policy is computed.
+    pub policy: PolicySettings,
+}
+
+impl Default for ConstrainedSettings {
+    fn default() -> Self {
+        Self {
+            soft: SoftSettings {
+                max_iterations: 500,
+                ..SoftSettings::default()
+            },
+            policy: PolicySettings::default(),
+        }
+    }
+}
+
+/// The constrained soft fixed point at one β and one parameter vector.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ConstrainedSolution {
+    /// The β it was solved at.
+    pub beta: f64,
+    /// `V(s)`: the value of `policy`, from `(I - γP_μ)V = r_μ` (0 at terminal states).
+    pub values: Vec<f64>,
+    /// `Λ(s,a)` per row, at the previous iterate (the one `policy` was computed from).
+    pub lambda: Vec<f64>,
+    /// The constrained policy `μ(a|s)` per row.
+    pub policy: Vec<f64>,
+    /// Prices `λ_j ≥ 0` per constraint (see [`ConstrainedPolicy::prices`](super::ConstrainedPolicy::prices)).
+    pub prices: Vec<f64>,
+    /// Loads `Σ g_j μ` per constraint.
+    pub loads: Vec<f64>,
+    /// `𝒱 = Σ_s ρ_s V(s)`.
+    pub free_energy: f64,
+    /// Outer iterations (constrained policy + evaluation).
+    pub iterations: usize,
+    /// Dual Newton or Clarabel iterations over all outer iterations.
+    pub policy_iterations: usize,
+    /// The last `‖V_{k+1} - V_k‖_∞`.
+    pub residual: f64,
+    /// The policy route used.
+    pub route: PolicyRoute,
+}
+
+/// Outer iterations without a smaller residual before the solver gives up.
+const STALL_STEPS: usize = 30;
+/// A residual this many times the best so far drops the Anderson secant.
+const BLOWUP: f64 = 10.0;
+/// Largest extrapolation `-θ` of the Anderson(1) step.
+const MAX_EXTRAPOLATION: f64 = 10.0;
+/// Smallest step of the damped outer iteration.
+const MIN_DAMPING: f64 = 1.0 / 64.0;
+
+/// Solves the capacity-constrained soft Bellman fixed point
+///
+/// $$\mu_k = \arg\min_{\mu\in\mathcal C}\ \sum_{s,a}\mu(a|s)\big[\Lambda_{V_k}(s,a)
+///   + \tfrac\gamma\beta\log\mu(a|s)\big],\qquad (I-\gamma P_{\mu_k})V_{k+1} = r_{\mu_k},$$
+///
+/// with `r_μ(s) = Σ_a μ(a|s)[Σ_{s'} p (c + (γ/β) log p) + (γ/β) log μ(a|s)]`, until
+/// `‖V_{k+1} - V_k‖_∞ ≤ tolerance`, starting from the unconstrained soft fixed point (or the
+/// last solution) and warm-starting the prices. It reuses a [`SoftSolver`] for the compiled
+/// model, the unconstrained start and the policy-evaluation factorization.
+///
+/// ```
+/// use parasdm::capacity::{Constraint, ConstrainedSettings, ConstrainedSolver};
+/// use parasdm::{CostGradient, ParaSdm, Parameters};
+/// // two users (0, 1): a relay 2 (cost 1, then 0.5 to the base) or the base 3 (cost 3)
+/// struct Tiny;
+/// impl ParaSdm for Tiny {
+///     fn num_states(&self) -> usize { 4 }
+///     fn num_actions(&self) -> usize { 2 }
+///     fn discount(&self) -> f64 { 1.0 }
+///     fn is_terminal(&self, s: usize) -> bool { s == 3 }
+///     fn admissible_actions(&self, s: usize, out: &mut Vec<usize>) {
+///         if s < 2 { out.extend([0, 1]) } else { out.push(1) }
+///     }
+///     fn transitions(&self, _s: usize, a: usize, _p: &Parameters, out: &mut Vec<(usize, f64)>) {
+///         out.push((if a == 0 { 2 } else { 3 }, 1.0))
+///     }
+///     fn cost(&self, s: usize, a: usize, _n: usize, _p: &Parameters) -> f64 {
+///         if s == 2 { 0.5 } else if a == 0 { 1.0 } else { 3.0 }
+///     }
+///     fn cost_gradient(&self, _: usize, _: usize, _: usize, _: &Parameters, _: &mut CostGradient) {}
+/// }
+/// let mut settings = ConstrainedSettings::default();
+/// settings.soft.beta = 20.0;
+/// let caps = [Constraint::Capacity { state: 2, capacity: 1.0 }];
+/// let sol = ConstrainedSolver::new(&Tiny, settings, &caps)?.solve()?;
+/// assert!((sol.loads[0] - 1.0).abs() < 1e-9);     // the relay is full
+/// assert!((sol.prices[0] - 1.5).abs() < 1e-9);    // Λ(base) - Λ(relay) = 3 - 1.5
+/// assert!((sol.policy[0] - 0.5).abs() < 1e-9);
+/// # Ok::<(), parasdm::Error>(())
+/// ```
+pub struct ConstrainedSolver<'m> {
+    soft: SoftSolver<'m>,
+    policy: ConstrainedPolicySolver,
+    warm: Option<Vec<f64>>,
+}
+
+impl std::fmt::Debug for ConstrainedSolver<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ConstrainedSolver")
+            .field("soft", &self.soft)
+            .field("policy", &self.policy)
+            .finish()
+    }
+}
+
+impl<'m> ConstrainedSolver<'m> {
+    /// Compiles `model`, checks the settings, and compiles and checks the constraints (see
+    /// [`ConstrainedPolicySolver::new`]).
+    pub fn new(
+        model: &'m dyn ParaSdm,
+        settings: ConstrainedSettings,
+        constraints: &[Constraint],
+    ) -> Result<Self> {
+        let soft = SoftSolver::new(model, settings.soft)?;
+        let policy = ConstrainedPolicySolver::new(soft.model(), constraints, settings.policy)?;
+        Ok(Self {
+            soft,
+            policy,
+            warm: None,
+        })
+    }
+
+    /// The underlying soft solver (compiled model, settings).
+    pub fn soft_solver(&self) -> &SoftSolver<'m> {
+        &self.soft
+    }
+
+    /// The constrained-policy solver (feasibility margin, settings).
+    pub fn policy_solver(&self) -> &ConstrainedPolicySolver {
+        &self.policy
+    }
+
+    /// Changes β; the next solve warm-starts from the last solution.
+    pub fn set_beta(&mut self, beta: f64) -> Result<()> {
+        self.soft.set_beta(beta)
+    }
+
+    /// Moves the parameters (re-evaluating costs); the next solve warm-starts.
+    pub fn set_parameters(&mut self, params: &Parameters) -> Result<()> {
+        self.soft.set_parameters(params)
+    }
+
+    /// Replaces the policy settings (route, tolerances).
+    pub fn set_policy_settings(&mut self, settings: PolicySettings) -> Result<()> {
+        self.policy.set_settings(settings)
+    }
+
+    /// Forgets the warm start (values and prices).
+    pub fn clear_warm_start(&mut self) {
+        self.warm = None;
+        self.policy.clear_warm_start();
+    }
+
+    /// Solves for the constrained fixed point at the current β and parameters.
+    pub fn solve(&mut self) -> Result<ConstrainedSolution> {
+        let mut v = match self.warm.take() {
+            Some(w) => w,
+            None => {
+                self.soft.clear_warm_start();
+                self.soft.solve()?.values
+            }
+        };
+        let settings = *self.soft.settings();
+        let model = self.soft.model();
+        let (n, rows) = (model.num_states(), model.num_rows());
+        let t = Temperature::new(model.gamma(), settings.beta);
+        let mut lambda = vec![0.0; rows];
+        let mut tv = vec![0.0; n];
+        let mut rhs = vec![0.0; n];
+        let mut next = vec![0.0; n];
+        let mut policy = vec![0.0; rows];
+        let (mut best, mut stalled, mut policy_iterations) = (f64::INFINITY, 0, 0);
+        let mut damping = 1.0f64;
+        let mut memory: Option<(Vec<f64>, Vec<f64>)> = None;
+        for it in 1..=settings.max_iterations {
+            let (model, evaluator) = self.soft.model_and_evaluator()?;
+            bellman::soft_backup(model, t, &v, &mut tv, &mut lambda, settings.parallel);
+            let stats = self.policy.solve_log(model, &lambda, settings.beta)?;
+            policy_iterations += stats.iterations + stats.polish_iterations;
+            let log_mu = self.policy.log_policy();
+            for (s, rhs_s) in rhs.iter_mut().enumerate() {
+                let mut r_mu = 0.0;
+                for r in model.rows(s) {
+                    let mu = log_mu[r].exp();
+                    policy[r] = mu;
+                    if mu > 0.0 {
+                        r_mu += mu
+                            * (model.row_cost(r)
+                                + t.gamma_over_beta * (model.row_plogp(r) + log_mu[r]));
+                    }
+                }
+                *rhs_s = r_mu;
+            }
+            let tol = linear_tolerance(settings.tolerance, model.gamma(), &rhs);
+            next.copy_from_slice(&v);
+            evaluator.assemble(model, &policy)?;
+            evaluator.solve(&rhs, &mut next, false, tol)?;
+            let residual = next
+                .iter()
+                .zip(&v)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f64::max);
+            if residual <= settings.tolerance {
+                let free_energy = next.iter().zip(model.weights()).map(|(v, w)| v * w).sum();
+                let solution = ConstrainedSolution {
+                    beta: settings.beta,
+                    prices: self.policy.prices(t.gamma_over_beta),
+                    loads: self.policy.loads(&policy),
+                    values: next.clone(),
+                    lambda,
+                    policy,
+                    free_energy,
+                    iterations: it,
+                    policy_iterations,
+                    residual,
+                    route: self.policy.settings().route,
+                };
+                self.warm = Some(next);
+                return Ok(solution);
+            }
+            // Anderson(1) on g(V) = F(V) - V: V ← (1-θ)F(V_k) + θF(V_{k-1}) with θ minimising
+            // ‖(1-θ)g_k + θg_{k-1}‖₂, a secant step that is exact for one dominant linear mode
+            // (the coupled improvement makes the plain iteration oscillate along one); after a
+            // blow-up the secant is dropped for a damped plain step
+            if residual < best {
+                damping = (2.0 * damping).min(1.0);
+                (best, stalled) = (residual, 0);
+            } else {
+                stalled += 1;
+            }
+            if stalled >= STALL_STEPS || it == settings.max_iterations {
+                return Err(Error::NotConverged {
+                    method: "constrained policy iteration",
+                    iterations: it,
+                    residual,
+                    tolerance: settings.tolerance,
+                });
+            }
+            if residual > BLOWUP * best {
+                memory = None;
+                damping = (0.5 * damping).max(MIN_DAMPING);
+            }
+            let g: Vec<f64> = next.iter().zip(&v).map(|(f, x)| f - x).collect();
+            let theta = memory
+                .as_ref()
+                .and_then(|(_, g_prev): &(Vec<f64>, Vec<f64>)| {
+                    let (mut num, mut den) = (0.0, 0.0);
+                    for (a, b) in g.iter().zip(g_prev) {
+                        num += a * (a - b);
+                        den += (a - b) * (a - b);
+                    }
+                    (den > 0.0).then(|| (num / den).clamp(-MAX_EXTRAPOLATION, 1.0))
+                });
+            match (theta, &memory) {
+                (Some(theta), Some((f_prev, _))) => v
+                    .iter_mut()
+                    .zip(next.iter().zip(f_prev))
+                    .for_each(|(x, (f, fp))| *x = (1.0 - theta) * f + theta * fp),
+                _ => v.iter_mut().zip(&g).for_each(|(x, d)| *x += damping * d),
+            }
+            memory = Some((next.clone(), g));
+        }
+        Err(Error::InvalidSetting {
+            name: "max_iterations",
+            reason: "must be at least 1".into(),
+        })
+    }
+
+    /// `∂𝒱/∂θ` at the constrained fixed point `sol` (from this solver, at its current
+    /// parameters), by implicit differentiation of the fixed point (see the module docs):
+    /// `|A| + 1` transposed solves with the factorization of `I - γ Σ_r ω_r p(·|r)`, where
+    /// `A` is the set of constraints with a positive price.
+    pub fn gradient(&mut self, sol: &ConstrainedSolution) -> Result<Vec<f64>> {
+        let beta = self.soft.settings().beta;
+        let tolerance = self.soft.settings().tolerance;
+        let model = self.soft.model();
+        let (n, rows) = (model.num_states(), model.num_rows());
+        if sol.values.len() != n
+            || sol.policy.len() != rows
+            || sol.prices.len() != self.policy.num_constraints()
+            || sol.beta != beta
+        {
+            return Err(Error::InvalidSetting {
+                name: "solution",
+                reason: "it does not belong to this solver's model, constraints and β".into(),
+            });
+        }
+        let tau = model.gamma() / beta;
+        let gamma = model.gamma();
+        let cm = self.policy.matrix();
+        let active: Vec<usize> = (0..cm.num_constraints())
+            .filter(|&j| sol.prices[j] > 0.0)
+            .collect();
+        let na = active.len();
+        let mu = &sol.policy;
+        // K v = (1/τ) μ (v - Σ_s μ v) per coupled state, for v = q and v = g_j (j active)
+        let mut q = vec![0.0; rows];
+        let mut g = vec![vec![0.0; rows]; na];
+        for (l, &r) in cm.rows.iter().enumerate() {
+            for (j, gj) in cm.row_entries(l) {
+                let value = gj * cm.scale[j];
+                q[r] += sol.prices[j] * value;
+                if let Some(i) = active.iter().position(|&a| a == j) {
+                    g[i][r] = value;
+                }
+            }
+        }
+        let apply_k = |v: &[f64]| -> Vec<f64> {
+            let mut out = vec![0.0; rows];
+            for i in 0..cm.num_states() {
+                let local = cm.state_ptr[i]..cm.state_ptr[i + 1];
+                let mean: f64 = local.clone().map(|l| mu[cm.rows[l]] * v[cm.rows[l]]).sum();
+                for l in local {
+                    let r = cm.rows[l];
+                    out[r] = mu[r] * (v[r] - mean) / tau;
+                }
+            }
+            out
+        };
+        let kq = apply_k(&q);
+        let kg: Vec<Vec<f64>> = g.iter().map(|gj| apply_k(gj)).collect();
+        // A11 = I - γ Σ_r ω_r E_r, ω = μ + Kq
+        let omega: Vec<f64> = mu.iter().zip(&kq).map(|(m, k)| m + k).collect();
+        // A12[:, j] = -S diag(q) K g_j ; A21[j, :] = -γ (K g_j)ᵀ E ; A22 = -G_A K G_Aᵀ
+        let mut a12 = vec![vec![0.0; n]; na];
+        let mut a21 = vec![vec![0.0; n]; na];
+        let mut a22 = vec![0.0; na * na];
+        for i in 0..na {
+            for r in 0..rows {
+                let k = kg[i][r];
+                if k == 0.0 {
+                    continue;
+                }
+                a12[i][model.row_state(r)] -= q[r] * k;
+                for e in model.entries(r) {
+                    a21[i][model.successor(e)] -= gamma * k * model.probability(e);
+                }
+                for (row, gj) in g.iter().enumerate() {
+                    a22[row * na + i] -= gj[r] * k;
+                }
+            }
+        }
+        let rho = model.weights().to_vec();
+        let tol = linear_tolerance(tolerance, gamma, &rho);
+        let (model, evaluator) = self.soft.model_and_evaluator()?;
+        evaluator.assemble(model, &omega)?;
+        let mut w0 = rho.clone();
+        evaluator.solve(&rho, &mut w0, true, tol)?;
+        let mut y_cols = Vec::with_capacity(na);
+        for row in &a21 {
+            let mut y = row.clone();
+            evaluator.solve(row, &mut y, true, tol)?;
+            y_cols.push(y);
+        }
+        // Schur complement: (A22ᵀ - A12ᵀ A11⁻ᵀ A21ᵀ) y = -A12ᵀ A11⁻ᵀ ρ
+        let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
+        let mut schur = vec![0.0; na * na];
+        let mut y = vec![0.0; na];
+        for i in 0..na {
+            for j in 0..na {
+                schur[i * na + j] = a22[j * na + i] - dot(&a12[i], &y_cols[j]);
+            }
+            y[i] = -dot(&a12[i], &w0);
+        }
+        if !solve_dense(&mut schur, na, &mut y) {
+            return Err(Error::LinearSolve {
+                reason: "the price block of the constrained fixed point is singular \
+                         (degenerate active set)"
+                    .into(),
+            });
+        }
+        // w = A11⁻ᵀ (ρ - A21ᵀ y)
+        let mut w = w0;
+        for (yc, yi) in y_cols.iter().zip(&y) {
+            w.iter_mut().zip(yc).for_each(|(a, b)| *a -= yi * b);
+        }
+        let weight: Vec<f64> = (0..rows)
+            .map(|r| {
+                let mut x = w[model.row_state(r)] * omega[r];
+                for (kgj, yj) in kg.iter().zip(&y) {
+                    x += yj * kgj[r];
+                }
+                x
+            })
+            .collect();
+        let layout = model.parameters();
+        let mut grad = vec![0.0; layout.len()];
+        let mut sink = CostGradient::accumulate(layout, &mut grad);
+        model.for_each_cost_gradient(&mut sink, |r| weight[r], |_, _| {})?;
+        Ok(grad)
+    }
+}
+
+/// Gaussian elimination with partial pivoting on the `n × n` row-major `a`; `false` if
+/// singular.
+fn solve_dense(a: &mut [f64], n: usize, b: &mut [f64]) -> bool {
+    for c in 0..n {
+        let p = (c..n)
+            .max_by(|&i, &j| a[i * n + c].abs().total_cmp(&a[j * n + c].abs()))
+            .unwrap_or(c);
+        let scale = (0..n).map(|j| a[p * n + j].abs()).fold(0.0, f64::max);
+        let pivot = a[p * n + c].abs();
+        if pivot.is_nan() || pivot <= 1e-14 * scale {
+            return false;
+        }
+        if p != c {
+            for j in 0..n {
+                a.swap(p * n + j, c * n + j);
+            }
+            b.swap(p, c);
+        }
+        for i in c + 1..n {
+            let f = a[i * n + c] / a[c * n + c];
+            for j in c..n {
+                a[i * n + j] -= f * a[c * n + j];
+            }
+            b[i] -= f * b[c];
+        }
+    }
+    for i in (0..n).rev() {
+        let s: f64 = (i + 1..n).map(|j| a[i * n + j] * b[j]).sum();
+        b[i] = (b[i] - s) / a[i * n + i];
+    }
+    true
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::random::{RandomModel, RandomModelSpec};
+
+    /// The envelope gradient: `Σ_s w(s) Σ_a μ Σ_s' p ∂c/∂θ` with `(I - γP_μ)ᵀ w = ρ`, μ held
+    /// fixed (what the unconstrained engine uses).
+    fn envelope(solver: &mut ConstrainedSolver, sol: &ConstrainedSolution) -> Vec<f64> {
+        let (model, evaluator) = solver.soft.model_and_evaluator().unwrap();
+        evaluator.assemble(model, &sol.policy).unwrap();
+        let rho = model.weights().to_vec();
+        let mut w = rho.clone();
+        evaluator.solve(&rho, &mut w, true, 1e-14).unwrap();
+        let layout = model.parameters();
+        let mut grad = vec![0.0; layout.len()];
+        let mut sink = CostGradient::accumulate(layout, &mut grad);
+        model
+            .for_each_cost_gradient(
+                &mut sink,
+                |r| w[model.row_state(r)] * sol.policy[r],
+                |_, _| {},
+            )
+            .unwrap();
+        grad
+    }
+
+    #[test]
+    fn envelope_fails_where_the_exact_gradient_holds() {
+        let model = RandomModel::new(RandomModelSpec {
+            states: 12,
+            actions_per_state: 3,
+            actions: 4,
+            successors_per_row: 2,
+            terminal_states: 2,
+            discount: 0.9,
+            seed: 11,
+            ..Default::default()
+        });
+        let settings = ConstrainedSettings {
+            soft: SoftSettings {
+                beta: 6.0,
+                tolerance: 1e-11,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        // cap the two busiest states at 60% of their unconstrained inflow
+        let mut soft = SoftSolver::new(&model, settings.soft).unwrap();
+        let free = soft.solve().unwrap();
+        let compiled = soft.model();
+        let mut inflow = vec![0.0; compiled.num_states()];
+        for r in 0..compiled.num_rows() {
+            for k in compiled.entries(r) {
+                inflow[compiled.successor(k)] += free.policy[r] * compiled.probability(k);
+            }
+        }
+        let mut busy: Vec<usize> = (0..compiled.num_states())
+            .filter(|&s| !compiled.is_terminal(s))
+            .collect();
+        busy.sort_by(|a, b| inflow[*b].total_cmp(&inflow[*a]));
+        let caps: Vec<Constraint> = busy[..2]
+            .iter()
+            .map(|&s| Constraint::Capacity {
+                state: s,
+                capacity: 0.6 * inflow[s],
+            })
+            .collect();
+        let mut solver = ConstrainedSolver::new(&model, settings, &caps).unwrap();
+        let sol = solver.solve().unwrap();
+        assert!(sol.prices.iter().all(|&p| p > 0.0), "{:?}", sol.prices);
+        let exact = solver.gradient(&sol).unwrap();
+        let env = envelope(&mut solver, &sol);
+        let base = model.parameters();
+        let h = 1e-5;
+        let (mut exact_err, mut env_err, mut scale) = (0.0f64, 0.0f64, 1.0f64);
+        for theta in 0..base.len() {
+            let mut f = [0.0; 2];
+            for (i, sign) in [1.0, -1.0].into_iter().enumerate() {
+                let mut p = base.clone();
+                p.as_mut_slice()[theta] += sign * h;
+                solver.set_parameters(&p).unwrap();
+                f[i] = solver.solve().unwrap().free_energy;
+            }
+            let fd = (f[0] - f[1]) / (2.0 * h);
+            scale = scale.max(fd.abs());
+            exact_err = exact_err.max((exact[theta] - fd).abs());
+            env_err = env_err.max((env[theta] - fd).abs());
+        }
+        assert!(
+            exact_err <= 1e-6 * scale,
+            "exact gradient off by {exact_err:e}"
+        );
+        assert!(
+            env_err >= 1e-3 * scale,
+            "envelope unexpectedly exact ({env_err:e})"
+        );
+    }
+}

@@ -1,0 +1,145 @@
+//! Facility location / clustering as a one-hop para-SDM with **action** parameters.
+//!
+//! States are the points `x_i` (fixed ζ) and one terminal δ; actions are the K facilities with
+//! manipulable positions `η_a`. Every point takes one hop to δ through a facility:
+//!
+//! $$c(i, a, \delta) = \lVert x_i - \eta_a \rVert^2, \qquad
+//!   V^*(i) = -\tfrac{1}{\beta}\log\textstyle\sum_a e^{-\beta \lVert x_i - \eta_a\rVert^2},$$
+//!
+//! so `𝒱 = Σ_i V*(i)` is the deterministic-annealing free energy of clustering (γ = 1).
+
+use crate::error::{Error, Result};
+use crate::models::instances::centroid;
+use crate::params::{CostGradient, Owner, Parameters, Role};
+use crate::ParaSdm;
+
+/// Points and K facilities (see the module docs).
+#[derive(Debug, Clone)]
+pub struct Clustering {
+    points: Vec<[f64; 2]>,
+    facilities: Vec<[f64; 2]>,
+}
+
+impl Clustering {
+    /// `k` facilities, all starting at the centroid of `points` (annealing splits them).
+    pub fn new(points: &[[f64; 2]], k: usize) -> Result<Self> {
+        Self::with_facilities(points, vec![centroid(points); k])
+    }
+
+    /// Facilities starting at the given positions.
+    pub fn with_facilities(points: &[[f64; 2]], facilities: Vec<[f64; 2]>) -> Result<Self> {
+        if points.is_empty() || facilities.is_empty() {
+            return Err(Error::InvalidSetting {
+                name: "clustering",
+                reason: "needs at least one point and one facility".into(),
+            });
+        }
+        if let Some(i) = points
+            .iter()
+            .chain(&facilities)
+            .position(|p| !(p[0].is_finite() && p[1].is_finite()))
+        {
+            return Err(Error::InvalidSetting {
+                name: "clustering",
+                reason: format!("coordinate {i} is not finite"),
+            });
+        }
+        Ok(Self {
+            points: points.to_vec(),
+            facilities,
+        })
+    }
+
+    /// The points.
+    pub fn points(&self) -> &[[f64; 2]] {
+        &self.points
+    }
+
+    /// Number of facilities.
+    pub fn num_facilities(&self) -> usize {
+        self.facilities.len()
+    }
+
+    /// Facility positions in a parameter vector of this model.
+    pub fn facility_positions(&self, params: &Parameters) -> Vec<[f64; 2]> {
+        (0..self.facilities.len())
+            .map(|a| [params.eta(a)[0], params.eta(a)[1]])
+            .collect()
+    }
+
+    /// `Σ_i min_a ‖x_i - y_a‖²` for facility positions `y`.
+    pub fn hard_cost(&self, facilities: &[[f64; 2]]) -> f64 {
+        self.points
+            .iter()
+            .map(|x| {
+                facilities
+                    .iter()
+                    .map(|y| (x[0] - y[0]).powi(2) + (x[1] - y[1]).powi(2))
+                    .fold(f64::INFINITY, f64::min)
+            })
+            .sum()
+    }
+
+    fn terminal(&self) -> usize {
+        self.points.len()
+    }
+}
+
+impl ParaSdm for Clustering {
+    fn num_states(&self) -> usize {
+        self.points.len() + 1
+    }
+    fn num_actions(&self) -> usize {
+        self.facilities.len()
+    }
+    fn discount(&self) -> f64 {
+        1.0
+    }
+    fn is_terminal(&self, s: usize) -> bool {
+        s == self.terminal()
+    }
+    fn admissible_actions(&self, _s: usize, out: &mut Vec<usize>) {
+        out.extend(0..self.facilities.len());
+    }
+    fn transitions(&self, _s: usize, _a: usize, _p: &Parameters, out: &mut Vec<(usize, f64)>) {
+        out.push((self.terminal(), 1.0));
+    }
+    fn parameters(&self) -> Parameters {
+        let mut p = Parameters::new(self.num_states(), 2, self.num_actions(), 2);
+        for (i, x) in self.points.iter().enumerate() {
+            p.zeta_mut(i).copy_from_slice(x);
+        }
+        for (a, y) in self.facilities.iter().enumerate() {
+            p.eta_mut(a).copy_from_slice(y);
+            p.set_action_role(a, Role::Manipulable);
+        }
+        p
+    }
+    fn cost(&self, s: usize, a: usize, _next: usize, p: &Parameters) -> f64 {
+        let (x, y) = (p.zeta(s), p.eta(a));
+        (x[0] - y[0]).powi(2) + (x[1] - y[1]).powi(2)
+    }
+    fn cost_gradient(
+        &self,
+        s: usize,
+        a: usize,
+        _next: usize,
+        p: &Parameters,
+        grad: &mut CostGradient,
+    ) {
+        let (x, y) = (p.zeta(s), p.eta(a));
+        let g = [2.0 * (y[0] - x[0]), 2.0 * (y[1] - x[1])];
+        grad.add_eta(a, &g);
+        grad.add_zeta(s, &[-g[0], -g[1]]);
+    }
+    fn squared_distance_terms(
+        &self,
+        s: usize,
+        a: usize,
+        _next: usize,
+        out: &mut Vec<(Owner, Owner, f64)>,
+    ) -> bool {
+        out.push((Owner::State(s), Owner::Action(a), 1.0));
+        true
+    }
+}

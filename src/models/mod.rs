@@ -1,0 +1,9 @@
+//! Bundled models, each a [`ParaSdm`](crate::ParaSdm) implementation.
+//!
+//! * [`relay`]: users that route packets through relays (small cells, UAVs) to a base station;
+//! * [`clustering`]: points served by facilities (deterministic-annealing clustering);
+//! * [`instances`]: seeded instance generators for both.
+
+pub mod clustering;
+pub mod instances;
+pub mod relay;

@@ -1,0 +1,187 @@
+//! Deterministic annealing on instances with known answers.
+
+use parasdm::anneal::{anneal, AnnealSettings, ParameterUpdate};
+use parasdm::models::clustering::Clustering;
+use parasdm::models::instances::gaussian_clusters;
+use parasdm::models::relay::RelayNetwork;
+use parasdm::{ParaSdm, Role};
+
+#[test]
+fn two_far_clusters_get_one_facility_each() {
+    let mut points = Vec::new();
+    for i in 0..10 {
+        let t = i as f64 / 10.0;
+        points.push([t, 0.5 * t]);
+        points.push([20.0 + t, 5.0 - 0.5 * t]);
+    }
+    let model = Clustering::new(&points, 2).unwrap();
+    let result = anneal(&model, &AnnealSettings::default()).unwrap();
+    let mut centres = model.facility_positions(&result.parameters);
+    centres.sort_by(|a, b| a[0].total_cmp(&b[0]));
+    let mean = |off: f64, sign: f64| {
+        let xs: Vec<f64> = (0..10).map(|i| off + i as f64 / 10.0).collect();
+        let ys: Vec<f64> = (0..10)
+            .map(|i| {
+                if sign > 0.0 {
+                    0.5 * i as f64 / 10.0
+                } else {
+                    5.0 - 0.5 * i as f64 / 10.0
+                }
+            })
+            .collect();
+        [xs.iter().sum::<f64>() / 10.0, ys.iter().sum::<f64>() / 10.0]
+    };
+    for (c, m) in centres.iter().zip([mean(0.0, 1.0), mean(20.0, -1.0)]) {
+        assert!(
+            (c[0] - m[0]).abs() < 1e-6 && (c[1] - m[1]).abs() < 1e-6,
+            "{c:?} vs {m:?}"
+        );
+    }
+    assert!((result.hard.cost - model.hard_cost(&centres)).abs() < 1e-9);
+    assert_eq!(result.log.last().unwrap().distinct_positions, 2);
+}
+
+#[test]
+fn one_user_one_cell_sits_at_the_midpoint() {
+    let model = RelayNetwork::small_cells(&[[0.0, 0.0]], [2.0, 0.0], 1).unwrap();
+    let result = anneal(&model, &AnnealSettings::default()).unwrap();
+    let y = model.relay_positions(&result.parameters)[0];
+    assert!((y[0] - 1.0).abs() < 1e-3 && y[1].abs() < 1e-3, "{y:?}");
+    assert!((result.hard.cost - 2.0).abs() < 1e-3);
+    // the user hops through the cell, which hops to the base
+    assert_eq!(result.hard.policy[0], Some(0));
+    assert_eq!(
+        result.hard.policy[model.relay_state(0)],
+        Some(model.base_action())
+    );
+    // a single cell has no relay cycle: annealing starts at β_min
+    assert_eq!(result.beta_start, 1e-2);
+}
+
+#[test]
+fn undiscounted_relay_cycles_raise_the_starting_beta() {
+    // two cells 1 apart: the cycle between them has path entropy beating its cost when
+    // e^{-β·1} ≥ 1, never, but with three cells each has two exits: 2 e^{-β} ≥ 1 for β ≤ ln 2
+    let users = [[0.0, 0.0], [1.0, 0.0], [0.5, 0.8]];
+    let model = RelayNetwork::new(&users, users.to_vec(), [0.5, 10.0], 0.0, Role::Fixed).unwrap();
+    let result = anneal(
+        &model,
+        &AnnealSettings {
+            beta_min: 0.1,
+            growth: 1.1,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert!(
+        result.beta_start > 0.1 && result.beta_start < 3.0,
+        "started at {}",
+        result.beta_start
+    );
+    assert!(
+        result.notes[0].contains("smallest usable β"),
+        "{:?}",
+        result.notes
+    );
+}
+
+#[test]
+fn the_parameter_step_never_increases_the_free_energy() {
+    let users = gaussian_clusters(40, 4, 10.0, 0.7, 3);
+    for update in [ParameterUpdate::Centroid, ParameterUpdate::Gradient] {
+        let model = RelayNetwork::small_cells(&users, [5.0, -3.0], 4).unwrap();
+        let settings = AnnealSettings {
+            update,
+            beta_max: 100.0,
+            max_parameter_iterations: 30,
+            ..Default::default()
+        };
+        let result = anneal(&model, &settings).unwrap();
+        assert_eq!(result.update, update);
+        for step in &result.log {
+            assert!(
+                step.free_energy
+                    <= step.free_energy_start + 1e-9 * step.free_energy_start.abs().max(1.0),
+                "{update:?} β={}: {} > {}",
+                step.beta,
+                step.free_energy,
+                step.free_energy_start
+            );
+        }
+    }
+}
+
+#[test]
+fn centroid_and_gradient_reach_the_same_stationary_point() {
+    let users = [[0.0, 0.0], [1.0, 3.0], [4.0, 1.0], [5.0, 4.0]];
+    let relays = vec![[1.0, 1.0], [4.0, 3.0]];
+    let model = RelayNetwork::new(&users, relays, [2.5, 8.0], 0.0, Role::Fixed).unwrap();
+    let at_beta = |update| {
+        let settings = AnnealSettings {
+            beta_min: 2.0,
+            beta_max: 2.0,
+            perturbation: 0.0,
+            update,
+            max_parameter_iterations: 5000,
+            parameter_tolerance: 1e-12,
+            ..Default::default()
+        };
+        anneal(&model, &settings).unwrap()
+    };
+    let (c, g) = (
+        at_beta(ParameterUpdate::Centroid),
+        at_beta(ParameterUpdate::Gradient),
+    );
+    for (a, b) in c.parameters.as_slice().iter().zip(g.parameters.as_slice()) {
+        assert!((a - b).abs() < 1e-5, "centroid {a} vs gradient {b}");
+    }
+    assert!((c.solution.free_energy - g.solution.free_energy).abs() < 1e-9);
+    assert!(
+        c.log[0].gradient_norm.unwrap() < 1e-6 && g.log[0].gradient_norm.unwrap() < 1e-4,
+        "{:?} {:?}",
+        c.log[0].gradient_norm,
+        g.log[0].gradient_norm
+    );
+}
+
+#[test]
+fn symmetric_data_splits_only_with_a_perturbation_at_the_critical_beta() {
+    // points at x = ±1: variance 1 along x, so deterministic annealing's critical β is 1/(2·1)
+    let points: Vec<[f64; 2]> = (0..8)
+        .map(|i| [if i % 2 == 0 { -1.0 } else { 1.0 }, 0.0])
+        .collect();
+    let model = Clustering::new(&points, 2).unwrap();
+    let growth = 1.2;
+    let base = AnnealSettings {
+        beta_min: 0.05,
+        beta_max: 20.0,
+        growth,
+        ..Default::default()
+    };
+    let still = anneal(
+        &model,
+        &AnnealSettings {
+            perturbation: 0.0,
+            ..base
+        },
+    )
+    .unwrap();
+    assert!(still.log.iter().all(|s| s.distinct_positions == 1));
+    assert!(still.phase_transitions.is_empty());
+    let split = anneal(&model, &base).unwrap();
+    let first = split
+        .phase_transitions
+        .first()
+        .expect("facilities must split");
+    assert_eq!((first.from, first.to), (1, 2));
+    assert!(
+        first.beta > 0.5 / growth && first.beta < 0.5 * growth.powi(3),
+        "split at β = {}",
+        first.beta
+    );
+    let centres = model.facility_positions(&split.parameters);
+    assert!(
+        (centres[0][0].abs() - 1.0).abs() < 1e-6 && (centres[0][0] + centres[1][0]).abs() < 1e-6
+    );
+    assert!(!model.parameters().is_empty());
+}

@@ -1,0 +1,247 @@
+//! Every error the engine reports, triggered by a model built to cause it.
+
+mod common;
+
+use common::Table;
+use parasdm::{CompiledModel, Error, Method, SoftSettings, SoftSolver};
+
+fn compile_error(model: &Table) -> Error {
+    CompiledModel::new(model).expect_err("the model must be rejected")
+}
+
+#[test]
+fn negative_probability() {
+    let m = Table::new(3, 1, 0.9, &[2])
+        .row(0, 0, &[(1, 1.5), (2, -0.5)], 1.0)
+        .row(1, 0, &[(2, 1.0)], 1.0);
+    assert!(matches!(
+        compile_error(&m),
+        Error::InvalidProbability {
+            state: 0,
+            action: 0,
+            next: 2,
+            ..
+        }
+    ));
+}
+
+#[test]
+fn probabilities_not_summing_to_one() {
+    let m = Table::new(3, 1, 0.9, &[2])
+        .row(0, 0, &[(1, 0.5), (2, 0.47)], 1.0)
+        .row(1, 0, &[(2, 1.0)], 1.0);
+    let e = compile_error(&m);
+    assert!(
+        matches!(e, Error::ProbabilitiesDoNotSumToOne { state: 0, action: 0, sum } if (sum - 0.97).abs() < 1e-12)
+    );
+    assert!(e.to_string().contains("0.97"), "{e}");
+}
+
+#[test]
+fn non_terminal_state_without_actions() {
+    let m = Table::new(3, 1, 0.9, &[2]).row(0, 0, &[(2, 1.0)], 1.0);
+    assert_eq!(compile_error(&m), Error::NoAdmissibleAction { state: 1 });
+}
+
+#[test]
+fn out_of_range_successor_and_duplicate_action() {
+    let m = Table::new(2, 1, 0.9, &[1]).row(0, 0, &[(5, 1.0)], 1.0);
+    assert!(matches!(
+        compile_error(&m),
+        Error::IndexOutOfRange {
+            what: "state",
+            index: 5,
+            len: 2
+        }
+    ));
+    let m = Table::new(2, 1, 0.9, &[1])
+        .row(0, 0, &[(1, 1.0)], 1.0)
+        .row(0, 0, &[(1, 1.0)], 1.0);
+    assert_eq!(
+        compile_error(&m),
+        Error::DuplicateAction {
+            state: 0,
+            action: 0
+        }
+    );
+}
+
+#[test]
+fn invalid_discount_and_beta() {
+    for gamma in [0.0, -0.5, 1.5, f64::NAN] {
+        let m = Table::new(2, 1, gamma, &[1]).row(0, 0, &[(1, 1.0)], 1.0);
+        assert!(matches!(compile_error(&m), Error::InvalidDiscount { .. }));
+    }
+    let m = Table::new(2, 1, 0.9, &[1]).row(0, 0, &[(1, 1.0)], 1.0);
+    for beta in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+        let e = SoftSolver::new(
+            &m,
+            SoftSettings {
+                beta,
+                ..Default::default()
+            },
+        )
+        .unwrap_err();
+        assert!(matches!(e, Error::InvalidBeta { .. }));
+    }
+}
+
+#[test]
+fn undiscounted_state_that_cannot_reach_a_terminal() {
+    // states 0 and 1 only hop between each other
+    let m = Table::new(3, 1, 1.0, &[2])
+        .row(0, 0, &[(1, 1.0)], 1.0)
+        .row(1, 0, &[(0, 1.0)], 1.0);
+    assert!(matches!(
+        compile_error(&m),
+        Error::TerminalUnreachable { state: 0 | 1 }
+    ));
+    // discounted, the same model is fine
+    let mut d = m.clone();
+    d.gamma = 0.9;
+    assert!(CompiledModel::new(&d).is_ok());
+}
+
+#[test]
+fn non_finite_cost_and_gradient() {
+    let mut m = Table::new(2, 1, 0.9, &[1]).row(0, 0, &[(1, 1.0)], 1.0);
+    m.cost_override = Some(f64::NAN);
+    assert!(matches!(
+        compile_error(&m),
+        Error::NonFiniteCost {
+            state: 0,
+            action: 0,
+            next: 1,
+            ..
+        }
+    ));
+
+    let mut m = Table::new(2, 1, 0.9, &[1]).row(0, 0, &[(1, 1.0)], 1.0);
+    m.gradient_override = Some(vec![f64::INFINITY]);
+    let mut solver = SoftSolver::new(&m, SoftSettings::default()).unwrap();
+    let sol = solver.solve().unwrap();
+    assert!(matches!(
+        solver.gradient(&sol),
+        Err(Error::BadGradient { state: 0, .. })
+    ));
+}
+
+/// Two parallel relay hops between states 0 and 1 (cost 0.1 each) and an exit of cost 1:
+/// the path entropy outweighs the cost when 2 e^{-0.1 β} ≥ 1, i.e. β ≤ 10 ln 2 ≈ 6.93.
+fn relay_cycle() -> Table {
+    Table::new(3, 3, 1.0, &[2])
+        .row(0, 0, &[(1, 1.0)], 0.1)
+        .row(0, 1, &[(1, 1.0)], 0.1)
+        .row(0, 2, &[(2, 1.0)], 1.0)
+        .row(1, 0, &[(0, 1.0)], 0.1)
+        .row(1, 1, &[(0, 1.0)], 0.1)
+        .row(1, 2, &[(2, 1.0)], 1.0)
+}
+
+#[test]
+fn divergence_at_small_beta_names_beta_and_state() {
+    let m = relay_cycle();
+    for method in [
+        Method::Auto,
+        Method::ValueIteration,
+        Method::PolicyIteration,
+    ] {
+        let settings = SoftSettings {
+            beta: 1.0,
+            method,
+            ..Default::default()
+        };
+        let e = SoftSolver::new(&m, settings).unwrap().solve().unwrap_err();
+        match &e {
+            Error::Divergence { beta, state, value } => {
+                assert_eq!(*beta, 1.0);
+                assert!(*state < 2);
+                assert!(*value < -10.0, "{method:?}: {e}");
+            }
+            other => panic!("{method:?}: expected divergence, got {other}"),
+        }
+        assert!(e.to_string().contains("β = 1"), "{e}");
+    }
+    // above the critical β the same model converges
+    let settings = SoftSettings {
+        beta: 20.0,
+        ..Default::default()
+    };
+    let sol = SoftSolver::new(&m, settings).unwrap().solve().unwrap();
+    assert!(sol.values.iter().all(|v| v.is_finite()));
+}
+
+#[test]
+fn hard_policy_that_cycles_forever() {
+    // one relay hop each way (cost 0.1) and exits of cost 1: at β = 1 the soft values are far
+    // below 1, so the arg-min of Λ hops around the cycle and never exits
+    let m = Table::new(3, 2, 1.0, &[2])
+        .row(0, 0, &[(1, 1.0)], 0.1)
+        .row(0, 1, &[(2, 1.0)], 1.0)
+        .row(1, 0, &[(0, 1.0)], 0.1)
+        .row(1, 1, &[(2, 1.0)], 1.0);
+    let mut solver = SoftSolver::new(
+        &m,
+        SoftSettings {
+            beta: 1.0,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let sol = solver.solve().unwrap();
+    let e = solver.hard_evaluation(&sol).unwrap_err();
+    assert!(matches!(e, Error::HardPolicyCycles { .. }), "{e}");
+    // at large β the arg-min exits and the hard cost is 1 per user
+    solver.set_beta(1e3).unwrap();
+    let sol = solver.solve().unwrap();
+    let hard = solver.hard_evaluation(&sol).unwrap();
+    assert!((hard.cost - 2.0).abs() < 1e-12);
+}
+
+#[test]
+fn iteration_cap_is_reported() {
+    let mut m = relay_cycle();
+    m.gamma = 0.99;
+    let settings = SoftSettings {
+        beta: 20.0,
+        method: Method::ValueIteration,
+        max_iterations: 3,
+        ..Default::default()
+    };
+    let e = SoftSolver::new(&m, settings).unwrap().solve().unwrap_err();
+    assert!(
+        matches!(e, Error::NotConverged { iterations: 3, .. }),
+        "{e}"
+    );
+}
+
+#[test]
+fn free_self_loop_diverges_even_though_the_residual_vanishes() {
+    // V(a) = -(1/β) log(e^{-β V(a)} + e^{-β}) has no solution: T(V) - V → 0 as V → -∞
+    let m = Table::new(2, 2, 1.0, &[1])
+        .row(0, 0, &[(0, 1.0)], 0.0)
+        .row(0, 1, &[(1, 1.0)], 1.0);
+    for method in [
+        Method::Auto,
+        Method::ValueIteration,
+        Method::PolicyIteration,
+    ] {
+        for beta in [0.5, 50.0] {
+            let e = SoftSolver::new(
+                &m,
+                SoftSettings {
+                    beta,
+                    method,
+                    ..Default::default()
+                },
+            )
+            .unwrap()
+            .solve()
+            .unwrap_err();
+            assert!(
+                matches!(e, Error::Divergence { state: 0, .. }),
+                "{method:?} β={beta}: {e}"
+            );
+        }
+    }
+}
