@@ -83,6 +83,13 @@ fn main() -> parasdm::Result<()> {
         })
         .collect();
     println!("constrained policy solve, {USERS} users x {UAVS} UAVs, capacity {share} per UAV");
+    let t = Instant::now();
+    let checked = ConstrainedPolicySolver::new(&model, &caps, PolicySettings::default())?;
+    println!(
+        "construction (validation, load bounds, feasibility LP with Clarabel): {:.1} ms, margin {:.4}",
+        t.elapsed().as_secs_f64() * 1e3,
+        checked.margin()
+    );
     println!(
         "{:>9} {:>9} {:>12} {:>12} {:>7} {:>6} {:>10}",
         "route", "beta", "cold (ms)", "warm (ms)", "iters", "bound", "max load"

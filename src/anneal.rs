@@ -16,7 +16,8 @@
 //!      with an Armijo backtracking line search (so `𝒱` decreases at every accepted step);
 //! 3. record β, 𝒱, the hard cost, `‖∂𝒱/∂θ₂‖`, the parameter move and the number of distinct
 //!    manipulable positions (a change marks a phase transition);
-//! 4. perturb θ₂ by a small seeded amount so coincident facilities can split.
+//! 4. perturb θ₂ by a small seeded amount so coincident facilities can split (not before the
+//!    last β, so that the result is a converged stationary point at `beta_max`).
 //!
 //! With γ = 1 a too small β makes the free energy diverge; the driver then raises β by τ
 //! until the fixed point is finite, and says so in [`AnnealResult::notes`].
@@ -301,7 +302,8 @@ pub fn anneal_with_observer(
         beta = (beta * settings.growth).min(settings.beta_max);
         solver.set_beta(beta)?;
         let unperturbed = params.clone();
-        if settings.perturbation > 0.0 {
+        // no kick before the last β: the result is then a converged stationary point
+        if settings.perturbation > 0.0 && beta < settings.beta_max {
             let size = settings.perturbation * scale;
             for &i in &manipulable {
                 params.as_mut_slice()[i] += size * (2.0 * rng.random::<f64>() - 1.0);

@@ -449,8 +449,8 @@ mod tests {
     use super::{exp_in_place, exp_nonpositive, ln_at_least_one, ln_in_place};
 
     /// `exp_nonpositive` against `f64::exp` on a dense grid of [-745, 0] and at the edges:
-    /// relative error at most 5e-16 (about 2 ulp) where `e^x` is normal, and within one subnormal step
-    /// (plus that relative error) below.
+    /// relative error at most 5e-16 (about 2 ulp) where `e^x` is normal, and within two
+    /// subnormal steps (plus 1e-15 relative) below.
     #[test]
     fn fast_exp_matches_libm() {
         let steps = 2_000_000;

@@ -10,7 +10,8 @@
 //!   for models whose LU would fill in catastrophically (random sparse graphs).
 //!
 //! [`LinearSolver::Auto`] runs an approximate-minimum-degree analysis of the pattern and
-//! picks LU when the predicted factor stays within [`LU_FILL_LIMIT`] times the matrix.
+//! picks LU when the predicted factor stays within [`LU_FILL_LIMIT`] times the matrix; past
+//! [`AUTO_ANALYSIS_MAX_STATES`] states it picks Krylov without the (costly) analysis.
 
 use crate::compiled::CompiledModel;
 use crate::error::{Error, Result};
@@ -27,6 +28,8 @@ use faer::{ColMut, Conj, MatMut, MatRef, Par};
 /// Auto picks LU when the predicted LU factors hold at most this many times `nnz(A)` entries
 /// (or fewer than [`LU_SMALL_NNZ`] in all).
 pub const LU_FILL_LIMIT: f64 = 12.0;
+/// Auto analyses patterns of at most this many states; larger ones go to Krylov directly.
+pub const AUTO_ANALYSIS_MAX_STATES: usize = 50_000;
 /// Factors this small are always cheap enough for LU.
 pub const LU_SMALL_NNZ: f64 = 2.0e5;
 
@@ -47,7 +50,8 @@ pub enum LinearSolver {
 pub struct LinearSolverChoice {
     /// `SparseLu` or `Krylov`.
     pub solver: LinearSolver,
-    /// Predicted `nnz(L + U) / nnz(A)` from the minimum-degree analysis (`None` if not run).
+    /// Predicted `nnz(L + U) / nnz(A)` from the minimum-degree analysis (`None` if not run:
+    /// the route was forced, or the model has more than [`AUTO_ANALYSIS_MAX_STATES`] states).
     pub predicted_fill: Option<f64>,
 }
 
@@ -112,6 +116,7 @@ enum Backend {
         symbolic: Box<SymbolicLu<u32>>,
         numeric: Box<NumericLu<u32, f64>>,
         scratch: MemBuffer,
+        reduced: Box<Reduced>,
     },
     Krylov {
         inv_diag: Vec<f64>,
@@ -119,7 +124,100 @@ enum Backend {
     },
 }
 
+/// The system restricted to the states that are some row's successor (see
+/// [`PolicyEvaluator`]): the LU factorizes only `A_RR`.
+struct Reduced {
+    /// Kept states in order (`R`).
+    keep: Vec<u32>,
+    /// Source states (`U`: never a successor, so their column of `A` is the diagonal only).
+    sources: Vec<u32>,
+    /// CSR pattern of `A_RR` (rows of the kept states, columns renumbered).
+    pattern: SymbolicSparseRowMat<u32>,
+    values: Vec<f64>,
+    /// Position in `keep` of each state (`u32::MAX` for sources).
+    index: Vec<u32>,
+    /// Work vector of length `|R|`.
+    x: Vec<f64>,
+}
+
+impl Reduced {
+    /// Splits the states of `pattern` (the CSR pattern of `A`) into sources and kept ones.
+    fn new(pattern: &SymbolicSparseRowMat<u32>) -> Result<Self> {
+        let n = pattern.nrows();
+        let (row_ptr, col_idx) = (pattern.row_ptr(), pattern.col_idx());
+        let mut is_successor = vec![false; n];
+        for i in 0..n {
+            for &j in &col_idx[row_ptr[i] as usize..row_ptr[i + 1] as usize] {
+                if j as usize != i {
+                    is_successor[j as usize] = true;
+                }
+            }
+        }
+        // every row of a kept state only has kept columns; keep one state if none would be
+        if n > 0 && !is_successor.iter().any(|&x| x) {
+            is_successor[0] = true;
+        }
+        let keep: Vec<u32> = (0..n as u32)
+            .filter(|&i| is_successor[i as usize])
+            .collect();
+        let sources = (0..n as u32)
+            .filter(|&i| !is_successor[i as usize])
+            .collect();
+        let mut index = vec![u32::MAX; n];
+        for (k, &i) in keep.iter().enumerate() {
+            index[i as usize] = k as u32;
+        }
+        let mut red_ptr = vec![0u32];
+        let mut red_idx = Vec::new();
+        for &i in &keep {
+            let i = i as usize;
+            red_idx.extend(
+                col_idx[row_ptr[i] as usize..row_ptr[i + 1] as usize]
+                    .iter()
+                    .map(|&j| index[j as usize]),
+            );
+            red_ptr.push(red_idx.len() as u32);
+        }
+        let m = keep.len();
+        let nnz = red_idx.len();
+        let pattern = SymbolicSparseRowMat::new_checked(m, m, red_ptr, None, red_idx);
+        if nnz > u32::MAX as usize {
+            return Err(Error::InvalidSetting {
+                name: "model size",
+                reason: "policy matrix exceeds the 32-bit index range".into(),
+            });
+        }
+        Ok(Self {
+            keep,
+            sources,
+            pattern,
+            values: vec![0.0; nnz],
+            index,
+            x: vec![0.0; m],
+        })
+    }
+
+    /// Copies the kept rows of `A` (CSR `row_ptr`, `values`) into `A_RR`.
+    fn gather(&mut self, row_ptr: &[u32], values: &[f64]) {
+        let mut at = 0;
+        for &i in &self.keep {
+            let row = &values[row_ptr[i as usize] as usize..row_ptr[i as usize + 1] as usize];
+            self.values[at..at + row.len()].copy_from_slice(row);
+            at += row.len();
+        }
+    }
+}
+
 /// The reusable system `A = I - γ P_μ`: pattern, values and factorization state.
+///
+/// The LU route eliminates the **source** states `U` (no row leads to them, e.g. the users of
+/// a relay network or the points of a clustering model) exactly: their columns of `A` are
+/// unit vectors, so with `R` the other states `A = [[I, A_UR], [0, A_RR]]` and
+///
+/// * `A x = b`:  `A_RR x_R = b_R`, then `x_U = b_U - A_UR x_R`;
+/// * `Aᵀ x = b`: `x_U = b_U`, then `A_RRᵀ x_R = b_R - A_URᵀ b_U`.
+///
+/// Only `A_RR` is factorized.
 pub(crate) struct PolicyEvaluator {
     gamma: f64,
     /// CSR pattern of `A` (equivalently the CSC pattern of `Aᵀ`).
@@ -178,6 +276,12 @@ impl PolicyEvaluator {
         let nnz = col_idx.len();
         let pattern = SymbolicSparseRowMat::new_checked(n, n, row_ptr, None, col_idx);
         let choice = match solver {
+            // the minimum-degree analysis itself costs more than a Krylov solve on very large
+            // patterns: beyond this size Auto goes iterative without it
+            LinearSolver::Auto if n > AUTO_ANALYSIS_MAX_STATES => LinearSolverChoice {
+                solver: LinearSolver::Krylov,
+                predicted_fill: None,
+            },
             LinearSolver::Auto => {
                 let fill = predicted_fill(pattern.as_ref().transpose(), nnz)?;
                 let lu = fill * nnz as f64 <= LU_SMALL_NNZ || fill <= LU_FILL_LIMIT;
@@ -197,8 +301,9 @@ impl PolicyEvaluator {
         };
         let backend = match choice.solver {
             LinearSolver::SparseLu => {
+                let reduced = Reduced::new(&pattern)?;
                 let symbolic =
-                    factorize_symbolic_lu(pattern.as_ref().transpose(), Default::default())
+                    factorize_symbolic_lu(reduced.pattern.as_ref().transpose(), Default::default())
                         .map_err(lu_failure)?;
                 let req = symbolic
                     .factorize_numeric_lu_scratch::<f64>(Par::Seq, Default::default())
@@ -207,6 +312,7 @@ impl PolicyEvaluator {
                     symbolic: Box::new(symbolic),
                     numeric: Box::new(NumericLu::new()),
                     scratch: MemBuffer::try_new(req).map_err(lu_failure)?,
+                    reduced: Box::new(reduced),
                 }
             }
             _ => {
@@ -253,13 +359,16 @@ impl PolicyEvaluator {
                 self.values[self.entry_pos[k] as usize] -= w * model.probability(k);
             }
         }
-        let a_t = SparseRowMatRef::new(self.pattern.as_ref(), &self.values).transpose();
         match &mut self.backend {
             Backend::Lu {
                 symbolic,
                 numeric,
                 scratch,
+                reduced,
             } => {
+                reduced.gather(self.pattern.row_ptr(), &self.values);
+                let a_t =
+                    SparseRowMatRef::new(reduced.pattern.as_ref(), &reduced.values).transpose();
                 symbolic
                     .factorize_numeric_lu(
                         numeric,
@@ -296,11 +405,35 @@ impl PolicyEvaluator {
                 symbolic,
                 numeric,
                 scratch,
+                reduced,
             } => {
-                x.copy_from_slice(rhs);
-                // the LU is of Aᵀ: A x = b is its transposed solve
+                let (row_ptr, col_idx) = (self.pattern.row_ptr(), self.pattern.col_idx());
+                let row = |i: u32| row_ptr[i as usize] as usize..row_ptr[i as usize + 1] as usize;
+                let diag = |i: u32| {
+                    row(i)
+                        .find(|&k| col_idx[k] == i)
+                        .map_or(1.0, |k| self.values[k])
+                };
+                for (xr, &i) in reduced.x.iter_mut().zip(&reduced.keep) {
+                    *xr = rhs[i as usize];
+                }
+                if transpose {
+                    // x_U = b_U / A_UU, then b_R -= A_URᵀ x_U
+                    for &u in &reduced.sources {
+                        let xu = rhs[u as usize] / diag(u);
+                        x[u as usize] = xu;
+                        for k in row(u) {
+                            let j = col_idx[k];
+                            if j != u {
+                                reduced.x[reduced.index[j as usize] as usize] -=
+                                    self.values[k] * xu;
+                            }
+                        }
+                    }
+                }
+                // the LU is of A_RRᵀ: A_RR x = b is its transposed solve
                 let lu = faer::sparse::linalg::lu::LuRef::new_unchecked(symbolic, numeric);
-                let col = ColMut::from_slice_mut(x).as_mat_mut();
+                let col = ColMut::from_slice_mut(&mut reduced.x).as_mat_mut();
                 if transpose {
                     lu.solve_in_place_with_conj(Conj::No, col, Par::Seq, MemStack::new(scratch));
                 } else {
@@ -310,6 +443,21 @@ impl PolicyEvaluator {
                         Par::Seq,
                         MemStack::new(scratch),
                     );
+                }
+                for (xr, &i) in reduced.x.iter().zip(&reduced.keep) {
+                    x[i as usize] = *xr;
+                }
+                if !transpose {
+                    // x_U = (b_U - A_UR x_R) / A_UU
+                    for &u in &reduced.sources {
+                        let mut acc = rhs[u as usize];
+                        for k in row(u) {
+                            if col_idx[k] != u {
+                                acc -= self.values[k] * x[col_idx[k] as usize];
+                            }
+                        }
+                        x[u as usize] = acc / diag(u);
+                    }
                 }
                 check_finite(x)?;
                 Ok(0)

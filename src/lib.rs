@@ -6,6 +6,7 @@ pub mod compiled;
 pub mod error;
 pub mod evaluation;
 pub mod model;
+pub mod motion;
 pub mod params;
 mod partition;
 
@@ -21,6 +22,7 @@ pub use gradient::ParameterSensitivity;
 pub mod hard;
 pub use hard::{solve_hard, HardEvaluation, HardMethod, HardSettings, HardSolution};
 pub mod anneal;
+pub mod baselines;
 pub mod capacity;
 pub mod format;
 pub mod models;
@@ -29,3 +31,5 @@ pub use capacity::{
     ConstrainedPolicy, ConstrainedPolicySolver, ConstrainedSettings, ConstrainedSolution,
     ConstrainedSolver, Constraint, PolicyRoute, PolicySettings,
 };
+pub mod control;
+pub mod simulate;

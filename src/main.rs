@@ -44,12 +44,14 @@ enum Command {
         #[arg(required = true)]
         files: Vec<PathBuf>,
     },
-    /// Solve a model at one β and write the result as JSON
+    /// Solve a model and write the result as JSON: a model with manipulable parameters is
+    /// annealed (solver.annealing, or the defaults), any other is solved at one β
     #[command(after_help = EXIT_CODES)]
     Solve {
         /// Model file (JSON)
         file: PathBuf,
-        /// Inverse temperature β (overrides the file's solver.beta; default 1)
+        /// Solve at this one β with the parameters as given, without annealing (overrides the
+        /// file's solver.beta; default 1)
         #[arg(long)]
         beta: Option<f64>,
         /// Tolerance on the Bellman residual (overrides solver.tolerance)
@@ -64,6 +66,9 @@ enum Command {
         /// Write the result here instead of standard output
         #[arg(long, short)]
         out: Option<PathBuf>,
+        /// No progress bar while annealing (there is none when stderr is not a terminal)
+        #[arg(long, short)]
+        quiet: bool,
     },
     /// List the bundled model files (models/*.json), one line each
     #[command(after_help = EXIT_CODES)]
@@ -92,6 +97,7 @@ fn main() -> ExitCode {
             max_iterations,
             method,
             out,
+            quiet,
         } => solve(
             &file,
             Overrides {
@@ -101,6 +107,7 @@ fn main() -> ExitCode {
                 method,
             },
             out.as_deref(),
+            quiet,
         ),
         Command::Models { dir } => models(dir),
     };
@@ -166,17 +173,20 @@ struct Overrides {
     method: Option<MethodArg>,
 }
 
-fn solve(file: &Path, o: Overrides, out: Option<&Path>) -> Result<(), Failure> {
+fn solve(file: &Path, o: Overrides, out: Option<&Path>, quiet: bool) -> Result<(), Failure> {
     let (parsed, built) = load_and_build(file)?;
     let mut settings = format::settings_from(parsed.solver());
+    let mut annealing = format::anneal_settings_from(parsed.solver());
     if let Some(b) = o.beta {
         settings.beta = b;
     }
     if let Some(t) = o.tolerance {
         settings.tolerance = t;
+        annealing.soft.tolerance = t;
     }
     if let Some(m) = o.max_iterations {
         settings.max_iterations = m;
+        annealing.soft.max_iterations = m;
     }
     if let Some(m) = o.method {
         settings.method = match m {
@@ -184,14 +194,27 @@ fn solve(file: &Path, o: Overrides, out: Option<&Path>) -> Result<(), Failure> {
             MethodArg::ValueIteration => parasdm::Method::ValueIteration,
             MethodArg::PolicyIteration => parasdm::Method::PolicyIteration,
         };
+        annealing.soft.method = settings.method;
     }
-    let mut report = match format::solve_report(built.as_ref(), settings) {
+    let anneals = o.beta.is_none()
+        && !built
+            .parameters()
+            .components_with(parasdm::Role::Manipulable)
+            .is_empty();
+    let result = if anneals {
+        anneal_with_progress(built.as_ref(), &annealing, quiet)
+    } else {
+        format::solve_report(built.as_ref(), settings)
+    };
+    let mut report = match result {
         Ok(r) => r,
         Err(e) => {
             let code = match e {
                 parasdm::Error::InvalidBeta { .. }
                 | parasdm::Error::InvalidSetting {
-                    name: "tolerance" | "max_iterations",
+                    name:
+                        "tolerance" | "max_iterations" | "beta_min" | "beta_max" | "growth"
+                        | "perturbation",
                     ..
                 } => 2,
                 _ => 3,
@@ -201,11 +224,6 @@ fn solve(file: &Path, o: Overrides, out: Option<&Path>) -> Result<(), Failure> {
         }
     };
     report.model = parsed.name().map(str::to_string);
-    if parsed.solver().and_then(|s| s.annealing.as_ref()).is_some() && o.beta.is_none() {
-        report.warnings.push(
-            "the file's annealing schedule is not run yet: solved at one fixed β".to_string(),
-        );
-    }
     for w in &report.warnings {
         eprintln!("warning: {w}");
     }
@@ -227,6 +245,40 @@ fn solve(file: &Path, o: Overrides, out: Option<&Path>) -> Result<(), Failure> {
             Ok(())
         }
     }
+}
+
+/// Anneals with an indicatif bar on stderr (one tick per β step), unless `quiet` or stderr
+/// is not a terminal.
+fn anneal_with_progress(
+    model: &dyn format::NamedModel,
+    settings: &parasdm::anneal::AnnealSettings,
+    quiet: bool,
+) -> parasdm::Result<format::SolveReport> {
+    use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+    use std::io::IsTerminal;
+    let steps = ((settings.beta_max / settings.beta_min).ln() / settings.growth.ln())
+        .ceil()
+        .clamp(0.0, 1e6) as u64
+        + 1;
+    let bar = if quiet || !std::io::stderr().is_terminal() {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::with_draw_target(Some(steps), ProgressDrawTarget::stderr())
+    };
+    if let Ok(style) = ProgressStyle::with_template("{bar:40} {pos}/{len} β steps {msg}") {
+        bar.set_style(style);
+    }
+    let report = format::anneal_report(model, settings, &mut |step| {
+        bar.set_position(
+            ((step.beta / settings.beta_min).ln() / settings.growth.ln()).round() as u64 + 1,
+        );
+        bar.set_message(format!(
+            "β = {:.3e}, 𝒱 = {:.6e}, positions {}",
+            step.beta, step.free_energy, step.distinct_positions
+        ));
+    });
+    bar.finish_and_clear();
+    report
 }
 
 fn models(dir: Option<PathBuf>) -> Result<(), Failure> {

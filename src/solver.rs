@@ -426,6 +426,20 @@ impl<'m> SoftSolver<'m> {
         partition::partition_values(model, evaluator, beta, &h)
     }
 
+    /// One soft Bellman backup `T(v)` at the current β and parameters (no iteration): the
+    /// Taylor predictor's last step (MATH.md §5).
+    pub fn bellman_backup(&mut self, v: &[f64]) -> Result<Vec<f64>> {
+        if v.len() != self.model.num_states() || v.iter().any(|x| !x.is_finite()) {
+            return Err(Error::InvalidSetting {
+                name: "values",
+                reason: format!("needs {} finite values", self.model.num_states()),
+            });
+        }
+        self.v.copy_from_slice(v);
+        self.backup();
+        Ok(self.tv.clone())
+    }
+
     /// `v ← V_μ` for the uniform policy `μ(a|s) = 1/|A(s)|`.
     fn evaluate_uniform_policy(&mut self) -> Result<()> {
         for s in 0..self.model.num_states() {

@@ -499,6 +499,39 @@ fn infeasible_capacities_are_named() {
 }
 
 #[test]
+fn clarabel_stall_is_a_typed_error() {
+    let model = two_users();
+    let compiled = CompiledModel::new(&model).unwrap();
+    let settings = PolicySettings {
+        route: PolicyRoute::Clarabel,
+        ..Default::default()
+    };
+    let mut solver =
+        ConstrainedPolicySolver::new(&compiled, &[capacity(model.relay(0), 1.0)], settings)
+            .unwrap();
+    // two interior-point iterations cannot reach the tolerance
+    solver
+        .set_settings(PolicySettings {
+            conic_max_iterations: 2,
+            ..settings
+        })
+        .unwrap();
+    match solver.solve(&compiled, &[1.0, 2.0, 1.0, 2.0, 1.0], 10.0) {
+        Err(Error::ConicSolver {
+            status,
+            states,
+            rows,
+            constraints,
+            ..
+        }) => {
+            assert_eq!(status, "MaxIterations");
+            assert_eq!((states, rows, constraints), (2, 4, 1));
+        }
+        other => panic!("expected a Clarabel stall, got {other:?}"),
+    }
+}
+
+#[test]
 fn invalid_constraints_are_rejected() {
     let model = two_users();
     let bad = [
@@ -670,8 +703,15 @@ fn gradient_matches_finite_differences_with_binding_capacities() {
     model.weights = vec![1.0, 3.0, 0.5, 2.0, 1.0, 1.0, 0.0];
     model.gamma = 0.9;
     let caps = [capacity(model.relay(0), 0.8), capacity(model.relay(1), 1.1)];
-    for beta in [3.0, 30.0] {
-        let (grad, fd) = finite_difference(&model, settings(beta, PolicyRoute::Fast), &caps, 1e-4);
+    for (beta, route) in [
+        (3.0, PolicyRoute::Fast),
+        (30.0, PolicyRoute::Fast),
+        (30.0, PolicyRoute::Clarabel),
+    ] {
+        let mut solver = ConstrainedSolver::new(&model, settings(beta, route), &caps).unwrap();
+        let prices = solver.solve().unwrap().prices;
+        assert!(prices.iter().any(|&p| p > 0.0), "β = {beta}: nothing binds");
+        let (grad, fd) = finite_difference(&model, settings(beta, route), &caps, 1e-4);
         assert_close(&grad, &fd, 1e-6);
     }
 }

@@ -349,7 +349,10 @@ fn models_lists_each_bundled_file() {
     assert_eq!(lines.len(), stems.len(), "{out}");
     for (line, stem) in lines.iter().zip(&stems) {
         assert!(line.starts_with(stem.as_str()), "{line}");
-        assert!(line.contains("tabular"), "{line}");
+        let file = Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("models/{stem}.json"));
+        let doc: Value = serde_json::from_str(&std::fs::read_to_string(file).unwrap()).unwrap();
+        let kind = doc["kind"].as_str().unwrap();
+        assert!(line.contains(kind), "{line}");
         assert!(line.contains(" states ("), "{line}");
     }
 
@@ -372,4 +375,106 @@ fn models_lists_each_bundled_file() {
         lines[1].starts_with("good") && lines[1].contains("3 states (1 terminal)"),
         "{out}"
     );
+}
+
+/// One user at (0,0), base at (2,0), one cell: the cell belongs at the midpoint (1,0), where
+/// the route user → cell → base costs 1 + 1 = 2 (direct: 4).
+fn one_cell() -> Value {
+    json!({
+        "format": "parasdm/1", "kind": "small_cells", "name": "one-cell",
+        "users": [[0.0, 0.0]], "base": [2.0, 0.0], "cell_positions": [[0.3, 0.8]],
+        "solver": {"annealing": {"beta_start": 0.01, "beta_end": 1000.0, "factor": 1.5}}
+    })
+}
+
+#[test]
+fn solve_anneals_models_with_manipulable_parameters() {
+    let dir = scratch("solve-anneal");
+    let file = write(&dir, "one-cell.json", &one_cell());
+    let o = parasdm(&["solve", &file]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    // stderr is not a terminal here: no progress bar
+    assert_eq!(stderr(&o), "");
+    let r: Value = serde_json::from_str(&stdout(&o)).unwrap();
+    let cell = r["parameters"]["cell-1"].as_array().unwrap();
+    assert!((cell[0].as_f64().unwrap() - 1.0).abs() < 1e-3, "{cell:?}");
+    assert!(cell[1].as_f64().unwrap().abs() < 1e-3, "{cell:?}");
+    assert!((r["hard_cost"].as_f64().unwrap() - 2.0).abs() < 1e-3);
+    assert_eq!(r["routes"]["user-1"], "cell-1");
+    assert_eq!(r["routes"]["cell-1"], "base");
+    assert_eq!(r["routes"]["base"], Value::Null);
+    assert_eq!(r["hard_policy"]["user-1"], "to-cell-1");
+    assert_eq!(r["beta"], 1000.0);
+    assert_eq!(r["beta_start"], 0.01);
+    // β from 0.01 to 1000 by 1.5, the last step clipped to 1000: ⌈log(1e5)/log 1.5⌉ + 1 records
+    let log = r["anneal_log"].as_array().unwrap();
+    let steps = ((1e5f64).ln() / 1.5f64.ln()).ceil() as usize + 1;
+    assert_eq!(log.len(), steps);
+    let betas: Vec<f64> = log.iter().map(|s| s["beta"].as_f64().unwrap()).collect();
+    assert!(betas.windows(2).all(|w| w[1] > w[0]), "{betas:?}");
+    for s in log {
+        // the parameter step never raises 𝒱 (up to rounding)
+        let (a, b) = (
+            s["free_energy_start"].as_f64().unwrap(),
+            s["free_energy"].as_f64().unwrap(),
+        );
+        assert!(b <= a + 1e-9 * (1.0 + a.abs()), "{s}");
+        assert_eq!(s["distinct_positions"], 1);
+    }
+    assert_eq!(r["phase_transitions"], json!([]));
+    // --quiet changes nothing on stdout
+    let q = parasdm(&["solve", &file, "--quiet"]);
+    assert_eq!(code(&q), 0);
+    let rq: Value = serde_json::from_str(&stdout(&q)).unwrap();
+    assert_eq!(rq["hard_cost"], r["hard_cost"]);
+}
+
+#[test]
+fn solve_with_beta_keeps_the_parameters_as_given() {
+    let dir = scratch("solve-anneal-beta");
+    let file = write(&dir, "one-cell.json", &one_cell());
+    let o = parasdm(&["solve", &file, "--beta", "2"]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let r: Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert_eq!(r["parameters"]["cell-1"], json!([0.3, 0.8]));
+    assert!(r.get("anneal_log").is_none());
+    // hard route through the cell: |(0.3,0.8)|² + |(1.7,-0.8)|² = 0.73 + 3.53 = 4.26 > 4
+    assert_eq!(r["hard_policy"]["user-1"], "to-base");
+    assert!((r["hard_cost"].as_f64().unwrap() - 4.0).abs() < 1e-9);
+}
+
+#[test]
+fn bad_bundled_files_report_every_problem_with_its_path() {
+    let dir = scratch("bundled-bad");
+    let mut doc = one_cell();
+    doc["users"] = json!([[0.0, 0.0, 1.0], [0.0, 1.0]]);
+    doc["base"] = json!([2.0]);
+    doc["cells"] = json!(0);
+    let file = write(&dir, "bad-cells.json", &doc);
+    let o = parasdm(&["validate", &file]);
+    assert_eq!(code(&o), 1);
+    let err = stderr(&o);
+    for path in ["users[0]:", "base:", "cells:"] {
+        assert!(err.contains(path), "{path} missing in {err}");
+    }
+    let clustering = json!({
+        "format": "parasdm/1", "kind": "clustering",
+        "points": [[0.0, 0.0], [1.0]], "k": 2, "facilities": [[0.0, 0.0]], "extra": 1
+    });
+    let file = write(&dir, "unknown-field.json", &clustering);
+    let o = parasdm(&["validate", &file]);
+    assert_eq!(code(&o), 1);
+    assert!(
+        stderr(&o).contains("unknown field `extra`"),
+        "{}",
+        stderr(&o)
+    );
+    let mut clustering = clustering;
+    clustering.as_object_mut().unwrap().remove("extra");
+    let file = write(&dir, "bad-clustering.json", &clustering);
+    let o = parasdm(&["validate", &file]);
+    assert_eq!(code(&o), 1);
+    let err = stderr(&o);
+    assert!(err.contains("points[1]:"), "{err}");
+    assert!(err.contains("k: k = 2 but `facilities` lists 1"), "{err}");
 }

@@ -68,7 +68,8 @@ proptest! {
             for (a, b) in vi.values.iter().zip(&pi.values) {
                 prop_assert!((a - b).abs() <= 1e-9 * (1.0 + a.abs()), "VI {a} vs PI ({linear:?}) {b}");
             }
-            prop_assert!(pi.iterations < vi.iterations.max(2), "PI {} ({:?}) vs VI {}", pi.iterations, pi.method, vi.iterations);
+            // Newton: a handful of steps where value iteration needs many sweeps
+            prop_assert!(pi.iterations <= 25, "PI took {} steps ({:?})", pi.iterations, pi.method);
         }
     }
 

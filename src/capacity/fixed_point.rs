@@ -65,6 +65,8 @@ pub struct ConstrainedSolution {
 
 /// Outer iterations without a smaller residual before the solver gives up.
 const STALL_STEPS: usize = 30;
+/// Relative slack below which a priced row counts as active in [`ConstrainedSolver::gradient`].
+const ACTIVE_SLACK: f64 = 1e-7;
 /// A residual this many times the best so far drops the Anderson secant.
 const BLOWUP: f64 = 10.0;
 /// Largest extrapolation `-θ` of the Anderson(1) step.
@@ -293,7 +295,9 @@ impl<'m> ConstrainedSolver<'m> {
     /// `∂𝒱/∂θ` at the constrained fixed point `sol` (from this solver, at its current
     /// parameters), by implicit differentiation of the fixed point (see the module docs):
     /// `|A| + 1` transposed solves with the factorization of `I - γ Σ_r ω_r p(·|r)`, where
-    /// `A` is the set of constraints with a positive price.
+    /// `A` is the set of constraints with a positive price and a tight row (strict
+    /// complementarity is assumed: at a kink, where a price is 0 on a tight row, 𝒱 is not
+    /// differentiable and this is one of its one-sided derivatives).
     pub fn gradient(&mut self, sol: &ConstrainedSolution) -> Result<Vec<f64>> {
         let beta = self.soft.settings().beta;
         let tolerance = self.soft.settings().tolerance;
@@ -302,6 +306,7 @@ impl<'m> ConstrainedSolver<'m> {
         if sol.values.len() != n
             || sol.policy.len() != rows
             || sol.prices.len() != self.policy.num_constraints()
+            || sol.loads.len() != self.policy.num_constraints()
             || sol.beta != beta
         {
             return Err(Error::InvalidSetting {
@@ -312,8 +317,13 @@ impl<'m> ConstrainedSolver<'m> {
         let tau = model.gamma() / beta;
         let gamma = model.gamma();
         let cm = self.policy.matrix();
+        // active: a positive price on a tight row (an unpolished interior-point solution
+        // leaves tiny positive prices on slack rows, which must not be differentiated as tight)
         let active: Vec<usize> = (0..cm.num_constraints())
-            .filter(|&j| sol.prices[j] > 0.0)
+            .filter(|&j| {
+                let b = cm.bounds[j];
+                sol.prices[j] > 0.0 && (sol.loads[j] - b).abs() <= ACTIVE_SLACK * (1.0 + b.abs())
+            })
             .collect();
         let na = active.len();
         let mu = &sol.policy;

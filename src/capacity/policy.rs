@@ -399,6 +399,15 @@ impl ConstrainedPolicySolver {
                 self.shifted[l] = (lambda[cm.rows[l]] - m) / tau;
             }
         }
+        if let Some(l) = self.shifted.iter().position(|a| !a.is_finite()) {
+            return Err(Error::InvalidSetting {
+                name: "Λ",
+                reason: format!(
+                    "the spread of Λ at row {} overflows when divided by γ/β = {tau:e}",
+                    cm.rows[l]
+                ),
+            });
+        }
         let s = self.settings;
         let stats = match s.route {
             PolicyRoute::Fast => {

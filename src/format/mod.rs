@@ -2,8 +2,8 @@
 //!
 //! A model file is a JSON object with a `"format": "parasdm/1"` field and a `"kind"` that
 //! selects its shape; the [`ModelFile`] enum has one variant per kind. Today there is the
-//! generic [`tabular`](TabularModel) kind; the bundled models (UAV network, small cells,
-//! clustering) add their own variants. The JSON Schema ([`schema`]) is generated from these
+//! generic [`tabular`](TabularModel) kind and the bundled [`small_cells`](SmallCellsModel)
+//! and [`clustering`](ClusteringModel) kinds. The JSON Schema ([`schema`]) is generated from these
 //! same serde types, so it cannot drift from the parser.
 //!
 //! Reading a file happens in two steps, each reporting problems with their JSON path:
@@ -37,6 +37,7 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
+mod bundled;
 mod error;
 mod report;
 mod sdm;
@@ -48,8 +49,9 @@ use std::path::Path;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
+pub use bundled::{ClusteringKind, ClusteringModel, Named, SmallCellsKind, SmallCellsModel};
 pub use error::{FormatError, Problem};
-pub use report::{solve_report, NamedMap, SolveReport};
+pub use report::{anneal_report, solve_report, AnnealRecord, NamedMap, PhaseRecord, SolveReport};
 pub use sdm::{ModelSummary, TabularSdm};
 pub use settings::{AnnealingSpec, MethodSpec, SolverSection};
 pub use tabular::{
@@ -63,7 +65,7 @@ use crate::{Owner, ParaSdm};
 pub const FORMAT: &str = "parasdm/1";
 
 /// The model kinds this build knows, as written in the `"kind"` field.
-pub const KINDS: &[&str] = &["tabular"];
+pub const KINDS: &[&str] = &["tabular", "small_cells", "clustering"];
 
 /// The format version tag: `"format": "parasdm/1"`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema)]
@@ -84,6 +86,10 @@ pub enum FormatVersion {
 pub enum ModelFile {
     /// `"kind": "tabular"`: a generic model written out state by state.
     Tabular(TabularModel),
+    /// `"kind": "small_cells"`: the bundled static 5G small-cell model.
+    SmallCells(SmallCellsModel),
+    /// `"kind": "clustering"`: the bundled facility-location / clustering model.
+    Clustering(ClusteringModel),
 }
 
 impl<'de> Deserialize<'de> for ModelFile {
@@ -93,6 +99,12 @@ impl<'de> Deserialize<'de> for ModelFile {
         match value.get("kind").and_then(|k| k.as_str()) {
             Some("tabular") => TabularModel::deserialize(value)
                 .map(ModelFile::Tabular)
+                .map_err(D::Error::custom),
+            Some("small_cells") => SmallCellsModel::deserialize(value)
+                .map(ModelFile::SmallCells)
+                .map_err(D::Error::custom),
+            Some("clustering") => ClusteringModel::deserialize(value)
+                .map(ModelFile::Clustering)
                 .map_err(D::Error::custom),
             Some(other) => Err(D::Error::custom(format!(
                 "unknown model kind `{other}`; known kinds: {}",
@@ -117,6 +129,8 @@ impl ModelFile {
     pub fn kind(&self) -> &'static str {
         match self {
             ModelFile::Tabular(_) => "tabular",
+            ModelFile::SmallCells(_) => "small_cells",
+            ModelFile::Clustering(_) => "clustering",
         }
     }
 
@@ -124,6 +138,8 @@ impl ModelFile {
     pub fn name(&self) -> Option<&str> {
         match self {
             ModelFile::Tabular(m) => m.name.as_deref(),
+            ModelFile::SmallCells(m) => m.name.as_deref(),
+            ModelFile::Clustering(m) => m.name.as_deref(),
         }
     }
 
@@ -131,6 +147,8 @@ impl ModelFile {
     pub fn description(&self) -> Option<&str> {
         match self {
             ModelFile::Tabular(m) => m.description.as_deref(),
+            ModelFile::SmallCells(m) => m.description.as_deref(),
+            ModelFile::Clustering(m) => m.description.as_deref(),
         }
     }
 
@@ -138,6 +156,8 @@ impl ModelFile {
     pub fn solver(&self) -> Option<&SolverSection> {
         match self {
             ModelFile::Tabular(m) => m.solver.as_ref(),
+            ModelFile::SmallCells(m) => m.solver.as_ref(),
+            ModelFile::Clustering(m) => m.solver.as_ref(),
         }
     }
 
@@ -145,6 +165,8 @@ impl ModelFile {
     pub fn build(&self) -> Result<Box<dyn NamedModel>, FormatError> {
         match self {
             ModelFile::Tabular(m) => Ok(Box::new(m.compile()?)),
+            ModelFile::SmallCells(m) => Ok(Box::new(m.compile()?)),
+            ModelFile::Clustering(m) => Ok(Box::new(m.compile()?)),
         }
     }
 
@@ -261,6 +283,12 @@ pub fn parse(text: &str) -> Result<ModelFile, FormatError> {
         Some("tabular") => serde_path_to_error::deserialize::<_, TabularModel>(&mut de)
             .map(ModelFile::Tabular)
             .map_err(typed),
+        Some("small_cells") => serde_path_to_error::deserialize::<_, SmallCellsModel>(&mut de)
+            .map(ModelFile::SmallCells)
+            .map_err(typed),
+        Some("clustering") => serde_path_to_error::deserialize::<_, ClusteringModel>(&mut de)
+            .map(ModelFile::Clustering)
+            .map_err(typed),
         _ => Err(FormatError::Parse(Problem::new(
             "kind",
             format!(
@@ -299,6 +327,28 @@ pub fn settings_from(section: Option<&SolverSection>) -> crate::SoftSettings {
         }
     }
     s
+}
+
+/// Annealing settings from a file's `"solver"` section: `annealing.beta_start`, `beta_end`,
+/// `factor` and `perturbation` map to [`AnnealSettings`](crate::anneal::AnnealSettings)'s
+/// `beta_min`, `beta_max`, `growth` and `perturbation`; the Bellman settings come from
+/// [`settings_from`] (the driver's defaults where absent).
+pub fn anneal_settings_from(section: Option<&SolverSection>) -> crate::anneal::AnnealSettings {
+    let mut a = crate::anneal::AnnealSettings::default();
+    let mut soft = settings_from(section);
+    if section.and_then(|s| s.max_iterations).is_none() {
+        soft.max_iterations = a.soft.max_iterations;
+    }
+    a.soft = soft;
+    if let Some(spec) = section.and_then(|s| s.annealing.as_ref()) {
+        a.beta_min = spec.beta_start;
+        a.beta_max = spec.beta_end;
+        a.growth = spec.factor;
+        if let Some(p) = spec.perturbation {
+            a.perturbation = p;
+        }
+    }
+    a
 }
 
 impl From<MethodSpec> for crate::Method {

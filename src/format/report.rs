@@ -4,7 +4,8 @@ use serde::ser::SerializeMap;
 use serde::{Serialize, Serializer};
 
 use super::NamedModel;
-use crate::{Role, SoftSettings, SoftSolver};
+use crate::anneal::{anneal_with_observer, AnnealSettings, AnnealStep};
+use crate::{Role, SoftSettings, SoftSolution, SoftSolver};
 
 /// A list of `(name, value)` pairs serialised as a JSON object in list order.
 #[derive(Debug, Clone, PartialEq, Default)]
@@ -58,6 +59,71 @@ pub struct SolveReport {
     /// Anything the numbers above do not say (e.g. why `hard_cost` is missing).
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub warnings: Vec<String>,
+    /// Annealed runs only: the next state of each state's arg-min action (its most likely
+    /// successor; `null` for terminal states).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub routes: Option<NamedMap<Option<String>>>,
+    /// Annealed runs only: the β annealing started from (raised above the schedule's first β
+    /// when the free energy diverges there, γ = 1).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub beta_start: Option<f64>,
+    /// Annealed runs only: one record per β step.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub anneal_log: Option<Vec<AnnealRecord>>,
+    /// Annealed runs only: the β values where the number of distinct manipulable positions
+    /// changed.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub phase_transitions: Option<Vec<PhaseRecord>>,
+    /// Annealed runs only: decisions the driver took on its own.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub notes: Vec<String>,
+}
+
+/// One β step of an annealed solve (see [`AnnealStep`]).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct AnnealRecord {
+    /// β of this step.
+    pub beta: f64,
+    /// 𝒱 before the parameter update.
+    pub free_energy_start: f64,
+    /// 𝒱 after it.
+    pub free_energy: f64,
+    /// Hard cost of the arg-min policy (`null` where it never terminates).
+    pub hard_cost: Option<f64>,
+    /// ‖∂𝒱/∂θ₂‖₂ after the update (`null` where it cannot be resolved).
+    pub gradient_norm: Option<f64>,
+    /// ‖Δθ₂‖₂ over the step.
+    pub parameter_move: f64,
+    /// Parameter rounds or line-search steps.
+    pub parameter_iterations: usize,
+    /// Distinct manipulable positions.
+    pub distinct_positions: usize,
+}
+
+impl From<&AnnealStep> for AnnealRecord {
+    fn from(s: &AnnealStep) -> Self {
+        Self {
+            beta: s.beta,
+            free_energy_start: s.free_energy_start,
+            free_energy: s.free_energy,
+            hard_cost: s.hard_cost,
+            gradient_norm: s.gradient_norm,
+            parameter_move: s.parameter_move,
+            parameter_iterations: s.parameter_iterations,
+            distinct_positions: s.distinct_positions,
+        }
+    }
+}
+
+/// A change in the number of distinct manipulable positions.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct PhaseRecord {
+    /// β where the new count was first seen.
+    pub beta: f64,
+    /// Count before.
+    pub from: usize,
+    /// Count after.
+    pub to: usize,
 }
 
 /// Solves `model` at `settings` and gathers the report. Fails with the engine's error (for
@@ -66,6 +132,64 @@ pub struct SolveReport {
 pub fn solve_report(model: &dyn NamedModel, settings: SoftSettings) -> crate::Result<SolveReport> {
     let mut solver = SoftSolver::new(model.as_sdm(), settings)?;
     let sol = solver.solve()?;
+    gather(model, &mut solver, &sol)
+}
+
+/// Anneals `model` ([`crate::anneal`], calling `observer` after each β step) and reports
+/// the final soft solution at `beta_max` and the final parameters, with the per-β log,
+/// phase transitions, the starting β, the driver's notes and the hard routes.
+pub fn anneal_report(
+    model: &dyn NamedModel,
+    settings: &AnnealSettings,
+    observer: &mut dyn FnMut(&AnnealStep),
+) -> crate::Result<SolveReport> {
+    let result = anneal_with_observer(model.as_sdm(), settings, observer)?;
+    let soft = SoftSettings {
+        beta: settings.beta_max,
+        ..settings.soft
+    };
+    let mut solver = SoftSolver::new(model.as_sdm(), soft)?;
+    solver.set_parameters(&result.parameters)?;
+    let mut report = gather(model, &mut solver, &result.solution)?;
+    let compiled = solver.model();
+    report.routes = Some(NamedMap(
+        (0..compiled.num_states())
+            .map(|s| {
+                let next = result.hard.policy[s]
+                    .and_then(|a| compiled.row_of(s, a))
+                    .and_then(|r| {
+                        compiled.entries(r).max_by(|&i, &j| {
+                            compiled.probability(i).total_cmp(&compiled.probability(j))
+                        })
+                    })
+                    .map(|k| model.state_name(compiled.successor(k)).to_string());
+                (model.state_name(s).to_string(), next)
+            })
+            .collect(),
+    ));
+    report.beta_start = Some(result.beta_start);
+    report.anneal_log = Some(result.log.iter().map(AnnealRecord::from).collect());
+    report.phase_transitions = Some(
+        result
+            .phase_transitions
+            .iter()
+            .map(|p| PhaseRecord {
+                beta: p.beta,
+                from: p.from,
+                to: p.to,
+            })
+            .collect(),
+    );
+    report.notes = result.notes;
+    Ok(report)
+}
+
+/// The report of `sol`, a solution of `solver`'s model at its current parameters.
+fn gather(
+    model: &dyn NamedModel,
+    solver: &mut SoftSolver,
+    sol: &SoftSolution,
+) -> crate::Result<SolveReport> {
     let gradient = solver.gradient(&sol)?;
     let mut warnings = Vec::new();
     let hard = match solver.hard_evaluation(&sol) {
@@ -132,5 +256,10 @@ pub fn solve_report(model: &dyn NamedModel, settings: SoftSettings) -> crate::Re
         iterations: sol.iterations,
         residual: sol.residual,
         warnings,
+        routes: None,
+        beta_start: None,
+        anneal_log: None,
+        phase_transitions: None,
+        notes: Vec::new(),
     })
 }

@@ -20,8 +20,8 @@ pub enum MethodSpec {
 
 /// A geometric annealing schedule `β ← τ β` from `beta_start` to `beta_end` (MATH.md §6).
 ///
-/// Reserved for the static annealing issue: it is validated and stored, but `parasdm solve`
-/// solves at one fixed β until that issue lands.
+/// `parasdm solve` runs it on models with manipulable parameters (unless `--beta` is given);
+/// the perturbation is relative to the spread of the parameters (default 1e-3).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct AnnealingSpec {
@@ -39,8 +39,8 @@ pub struct AnnealingSpec {
 
 /// Default solver settings stored in a model file; command-line flags override each one.
 ///
-/// `annealing`, `k0`, `time_step` and `horizon` are reserved for the annealing and feedback
-/// control issues: they are validated but not used by `parasdm solve` yet.
+/// `k0`, `time_step` and `horizon` are reserved for the feedback control issue: they are
+/// validated but not used by `parasdm solve` yet.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct SolverSection {
@@ -56,7 +56,7 @@ pub struct SolverSection {
     /// Solver method.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub method: Option<MethodSpec>,
-    /// Annealing schedule (reserved).
+    /// Annealing schedule (used when the model has manipulable parameters).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub annealing: Option<AnnealingSpec>,
     /// Gain K0 > 0 of the feedback law u(F) (reserved).

@@ -12,6 +12,7 @@
 //! `ρ_r` (0 for small cells: only the users' traffic counts; 1 in the paper's UAV model).
 
 use crate::error::{Error, Result};
+use crate::motion::Dynamics;
 use crate::params::{CostGradient, Owner, Parameters, Role};
 use crate::ParaSdm;
 
@@ -24,6 +25,8 @@ pub struct RelayNetwork {
     relay_weight: f64,
     endpoint_role: Role,
     discount: f64,
+    /// Motion of each user and, last, of the base (prescribed endpoints only).
+    motion: Vec<Option<Dynamics>>,
 }
 
 impl RelayNetwork {
@@ -75,7 +78,30 @@ impl RelayNetwork {
             relay_weight,
             endpoint_role,
             discount: 1.0,
+            motion: vec![None; users.len() + 1],
         })
+    }
+
+    /// The paper's moving multi-UAV network: users and base station move by the given laws
+    /// (prescribed ζ₁), UAVs start at `uavs` (manipulable ζ₂), relay weight 1 (`𝒱 = Σ_s V*(s)`).
+    /// `user_motion` has one entry per user (`None`: standing still).
+    pub fn uav(
+        users: &[[f64; 2]],
+        user_motion: Vec<Option<Dynamics>>,
+        base: [f64; 2],
+        base_motion: Option<Dynamics>,
+        uavs: Vec<[f64; 2]>,
+    ) -> Result<Self> {
+        if user_motion.len() != users.len() {
+            return Err(Error::InvalidSetting {
+                name: "relay network",
+                reason: format!("{} users but {} motions", users.len(), user_motion.len()),
+            });
+        }
+        let mut network = Self::new(users, uavs, base, 1.0, Role::Prescribed)?;
+        network.motion = user_motion;
+        network.motion.push(base_motion);
+        Ok(network)
     }
 
     /// The same network with discount γ (default 1, the paper's). With γ = 1 three or more
@@ -228,6 +254,15 @@ impl ParaSdm for RelayNetwork {
     ) -> bool {
         out.push((Owner::State(s), Owner::State(next), 1.0));
         true
+    }
+    fn prescribed_velocity(&self, p: &Parameters, t: f64, velocity: &mut [f64]) {
+        let endpoints = (0..self.users.len()).chain(std::iter::once(self.base_state()));
+        for (s, law) in endpoints.zip(&self.motion) {
+            if let (Some(law), Role::Prescribed) = (law, p.state_role(s)) {
+                let o = p.zeta_offset(s);
+                law.velocity(p.zeta(s), t, &mut velocity[o..o + 2]);
+            }
+        }
     }
     fn state_weight(&self, s: usize) -> f64 {
         if s < self.users.len() {

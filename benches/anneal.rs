@@ -1,0 +1,201 @@
+//! Benchmark harness of deterministic annealing (issue 4): prints markdown tables.
+//!
+//! ```text
+//! cargo bench --bench anneal                          # every section
+//! cargo bench --bench anneal -- clustering            # some sections
+//! cargo bench --bench anneal -- cells --users=100     # a quick run
+//! RAYON_NUM_THREADS=1 cargo bench --bench anneal -- scale
+//! ```
+//!
+//! Sections:
+//! * `clustering`: annealed hard cost `J_DA` against the best of 10 k-means++ restarts
+//!   `J_KM` on seeded Gaussian-cluster instances (1,000 and 10,000 points, K = 5, 10, 20);
+//! * `cells`: annealed small-cell hard cost against (a) direct routing, (b) k-means cells +
+//!   shortest paths, (c) hard local descent from 10 random starts (100 and 1,000 users,
+//!   4 to 20 cells);
+//! * `scale`: wall time of annealing 1,000 users and 20 cells (run with one rayon thread).
+//!
+//! `--users=a,b` replaces the user counts of `cells`, `--points=a,b` the point counts of
+//! `clustering`, `--cells=a,b` the cell counts of `cells` and `--k=a,b` the K of `clustering`.
+
+use parasdm::anneal::{anneal_with_observer, AnnealResult, AnnealSettings};
+use parasdm::baselines::{
+    direct_cost, kmeans, kmeans_cells, local_descent, DescentSettings, KMeansSettings,
+};
+use parasdm::models::clustering::Clustering;
+use parasdm::models::instances::{gaussian_clusters, uniform};
+use parasdm::models::relay::RelayNetwork;
+use std::time::Instant;
+
+struct Options {
+    sections: Vec<String>,
+    users: Vec<usize>,
+    points: Vec<usize>,
+    cells: Vec<usize>,
+    k: Vec<usize>,
+    settings: AnnealSettings,
+}
+
+fn list(value: &str) -> Vec<usize> {
+    value
+        .split(',')
+        .filter_map(|x| x.trim().parse().ok())
+        .collect()
+}
+
+fn options() -> Options {
+    let mut o = Options {
+        sections: Vec::new(),
+        users: vec![100, 1000],
+        points: vec![1000, 10_000],
+        cells: vec![4, 8, 12, 16, 20],
+        k: vec![5, 10, 20],
+        // β from 1e-4 (the driver raises it to the smallest usable β at γ = 1) to 1e4 by
+        // τ = 1.5, perturbation 1e-3 of the spread, at most 100 centroid rounds per β
+        settings: AnnealSettings {
+            beta_min: 1e-4,
+            ..AnnealSettings::default()
+        },
+    };
+    for arg in std::env::args().skip(1) {
+        if let Some(v) = arg.strip_prefix("--users=") {
+            o.users = list(v);
+        } else if let Some(v) = arg.strip_prefix("--points=") {
+            o.points = list(v);
+        } else if let Some(v) = arg.strip_prefix("--cells=") {
+            o.cells = list(v);
+        } else if let Some(v) = arg.strip_prefix("--k=") {
+            o.k = list(v);
+        } else if let Some(v) = arg.strip_prefix("--beta-min=") {
+            o.settings.beta_min = v.parse().expect("a number");
+        } else if let Some(v) = arg.strip_prefix("--beta-max=") {
+            o.settings.beta_max = v.parse().expect("a number");
+        } else if let Some(v) = arg.strip_prefix("--growth=") {
+            o.settings.growth = v.parse().expect("a number");
+        } else if let Some(v) = arg.strip_prefix("--perturbation=") {
+            o.settings.perturbation = v.parse().expect("a number");
+        } else if let Some(v) = arg.strip_prefix("--rounds=") {
+            o.settings.max_parameter_iterations = v.parse().expect("a count");
+        } else if arg == "--lu" {
+            o.settings.soft.linear_solver = parasdm::LinearSolver::SparseLu;
+        } else if arg == "--krylov" {
+            o.settings.soft.linear_solver = parasdm::LinearSolver::Krylov;
+        } else if !arg.starts_with('-') {
+            o.sections.push(arg);
+        }
+    }
+    o
+}
+
+fn timed<T>(f: impl FnOnce() -> T) -> (T, f64) {
+    let start = Instant::now();
+    let out = f();
+    (out, start.elapsed().as_secs_f64())
+}
+
+fn run_anneal(model: &dyn parasdm::ParaSdm, settings: &AnnealSettings) -> (AnnealResult, f64) {
+    let verbose = std::env::var("ANNEAL_LOG").is_ok();
+    let mut last = Instant::now();
+    let (r, t) = timed(|| {
+        anneal_with_observer(model, settings, &mut |s| {
+            if verbose {
+                eprintln!(
+                    "{:.3e} F0 {:.6e} F {:.6e} hard {:?} it {} pos {} move {:.3e} t {:.3}",
+                    s.beta,
+                    s.free_energy_start,
+                    s.free_energy,
+                    s.hard_cost,
+                    s.parameter_iterations,
+                    s.distinct_positions,
+                    s.parameter_move,
+                    last.elapsed().as_secs_f64()
+                );
+                last = Instant::now();
+            }
+        })
+    });
+    (r.expect("annealing succeeds"), t)
+}
+
+fn clustering(o: &Options) {
+    println!("## Clustering: annealing vs best of 10 k-means++ restarts\n");
+    println!("| points | K | J_DA | t_DA (s) | J_KM | t_KM (s) | J_DA / J_KM |");
+    println!("|---:|---:|---:|---:|---:|---:|---:|");
+    for &n in &o.points {
+        for &k in &o.k {
+            let points = gaussian_clusters(n, k, 100.0, 4.0, 7 + n as u64 + k as u64);
+            let model = Clustering::new(&points, k).expect("valid instance");
+            let (result, t_da) = run_anneal(&model, &o.settings);
+            let (km, t_km) = timed(|| kmeans(&points, k, &KMeansSettings::default()));
+            let km = km.expect("k-means runs");
+            println!(
+                "| {n} | {k} | {:.2} | {t_da:.2} | {:.2} | {t_km:.3} | {:.4} |",
+                result.hard.cost,
+                km.cost,
+                result.hard.cost / km.cost
+            );
+        }
+    }
+    println!();
+}
+
+/// A seeded small-cell instance: users uniform in [0, 100]², base at a corner.
+fn cell_instance(users: usize, cells: usize) -> RelayNetwork {
+    let points = uniform(users, 100.0, 11 + users as u64);
+    RelayNetwork::small_cells(&points, [0.0, 0.0], cells).expect("valid instance")
+}
+
+fn cells(o: &Options) {
+    println!("## Small cells: annealing vs (a) direct, (b) k-means + shortest paths, (c) local descent\n");
+    println!(
+        "| users | cells | J_DA | t_DA (s) | (a) direct | (b) k-means | t_b (s) | (c) descent | t_c (s) | J_DA / best baseline |"
+    );
+    println!("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    for &n in &o.users {
+        for &k in &o.cells {
+            let net = cell_instance(n, k);
+            let (result, t_da) = run_anneal(&net, &o.settings);
+            let a = direct_cost(&net);
+            let (b, t_b) = timed(|| kmeans_cells(&net, &KMeansSettings::default()));
+            let b = b.expect("k-means baseline").cost;
+            let (c, t_c) = timed(|| local_descent(&net, &DescentSettings::default()));
+            let c = c.expect("descent baseline").cost;
+            let best = a.min(b).min(c);
+            println!(
+                "| {n} | {k} | {:.1} | {t_da:.2} | {a:.1} | {b:.1} | {t_b:.3} | {c:.1} | {t_c:.3} | {:.4} |",
+                result.hard.cost,
+                result.hard.cost / best
+            );
+        }
+    }
+    println!();
+}
+
+fn scale(o: &Options) {
+    let threads = std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "unset".into());
+    println!("## Scale: 1,000 users, 20 cells (RAYON_NUM_THREADS = {threads})\n");
+    let net = cell_instance(1000, 20);
+    let (result, t) = run_anneal(&net, &o.settings);
+    let rounds: usize = result.log.iter().map(|s| s.parameter_iterations).sum();
+    println!("| β steps | parameter rounds | hard cost | wall time (s) |");
+    println!("|---:|---:|---:|---:|");
+    println!(
+        "| {} | {rounds} | {:.1} | {t:.2} |\n",
+        result.log.len(),
+        result.hard.cost
+    );
+}
+
+fn main() {
+    let o = options();
+    let wants = |s: &str| o.sections.is_empty() || o.sections.iter().any(|x| x == s);
+    if wants("clustering") {
+        clustering(&o);
+    }
+    if wants("cells") {
+        cells(&o);
+    }
+    if wants("scale") {
+        scale(&o);
+    }
+}

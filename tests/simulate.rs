@@ -1,0 +1,309 @@
+//! The feedback law and the closed-loop simulator.
+
+use parasdm::control::feedback;
+use parasdm::models::relay::RelayNetwork;
+use parasdm::models::uav::{UavMotion, UavScenario};
+use parasdm::motion::Dynamics;
+use parasdm::random::{RandomModel, RandomModelSpec};
+use parasdm::simulate::{simulate, Integrator, SimulationSettings, Stop};
+use parasdm::{CostGradient, ParaSdm, Parameters, Role, SoftSettings, SoftSolver};
+use proptest::prelude::*;
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 64, ..ProptestConfig::default() })]
+
+    #[test]
+    fn law_identity_matches_a_finite_difference_of_the_free_energy(seed in any::<u64>(), k0 in 0.1f64..5.0, states in 6usize..25) {
+        // d𝒱/dt = ∇𝒱 · θ̇ with θ̇ = [κ; u(F)]: compare the law's closed form with a central
+        // difference of 𝒱 along θ̇
+        let model = RandomModel::new(RandomModelSpec { states, discount: 0.9, seed, ..Default::default() });
+        let mut solver = SoftSolver::new(&model, SoftSettings { beta: 3.0, tolerance: 1e-13, ..Default::default() }).unwrap();
+        let sol = solver.solve().unwrap();
+        let grad = solver.gradient(&sol).unwrap();
+        let p = model.parameters();
+        let mut theta_dot = vec![0.0; p.len()];
+        model.prescribed_velocity(&p, 0.0, &mut theta_dot);
+        let prescribed = p.components_with(Role::Prescribed);
+        let manipulable = p.components_with(Role::Manipulable);
+        let mut kappa = vec![0.0; p.len()];
+        for &i in &prescribed { kappa[i] = theta_dot[i]; }
+        let alpha: f64 = prescribed.iter().map(|&i| grad[i] * kappa[i]).sum();
+        let f: Vec<f64> = manipulable.iter().map(|&i| grad[i]).collect();
+        let mut u = vec![0.0; f.len()];
+        let predicted = feedback(&f, alpha, k0, &mut u);
+        let q: f64 = f.iter().map(|x| x * x).sum();
+        prop_assert!((predicted - (-k0 * q - (alpha * alpha + q * q).sqrt())).abs() <= 1e-9 * (1.0 + predicted.abs()));
+        for (&i, ui) in manipulable.iter().zip(&u) { kappa[i] = *ui; }
+        let h = 1e-6;
+        let at = |s: f64, solver: &mut SoftSolver| {
+            let mut q = p.clone();
+            for (x, d) in q.as_mut_slice().iter_mut().zip(&kappa) { *x += s * d; }
+            solver.set_parameters(&q).unwrap();
+            solver.solve().unwrap().free_energy
+        };
+        let fd = (at(h, &mut solver) - at(-h, &mut solver)) / (2.0 * h);
+        prop_assert!((fd - predicted).abs() <= 1e-5 * (1.0 + predicted.abs()), "finite difference {fd} vs law {predicted}");
+        prop_assert!(predicted <= -alpha.abs() + 1e-12);
+    }
+
+    #[test]
+    fn law_is_zero_at_zero_and_lipschitz_when_alpha_is_not_positive(f in prop::collection::vec(-10.0f64..10.0, 1..8), alpha in -50.0f64..0.0, k0 in 0.01f64..10.0) {
+        let mut u = vec![1.0; f.len()];
+        prop_assert_eq!(feedback(&vec![0.0; f.len()], alpha, k0, &mut u), alpha);
+        prop_assert!(u.iter().all(|x| *x == 0.0));
+        feedback(&f, alpha, k0, &mut u);
+        let norm = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
+        prop_assert!(norm(&u) <= (1.0 + k0) * norm(&f) * (1.0 + 1e-12));
+    }
+}
+
+/// One state with a manipulable scalar θ, one hop to a terminal of cost (θ - a)²: 𝒱 = (θ - a)²,
+/// F = 2(θ - a), α = 0, so u = -(K₀ + 1) F and θ(t) = a + (θ₀ - a) e^{-2(K₀+1)t}.
+struct Quadratic {
+    a: f64,
+    theta0: f64,
+}
+
+impl ParaSdm for Quadratic {
+    fn num_states(&self) -> usize {
+        2
+    }
+    fn num_actions(&self) -> usize {
+        1
+    }
+    fn discount(&self) -> f64 {
+        0.9
+    }
+    fn is_terminal(&self, s: usize) -> bool {
+        s == 1
+    }
+    fn admissible_actions(&self, _s: usize, out: &mut Vec<usize>) {
+        out.push(0)
+    }
+    fn transitions(&self, _s: usize, _a: usize, _p: &Parameters, out: &mut Vec<(usize, f64)>) {
+        out.push((1, 1.0))
+    }
+    fn parameters(&self) -> Parameters {
+        let mut p = Parameters::new(2, 1, 1, 0);
+        p.zeta_mut(0)[0] = self.theta0;
+        p.set_state_role(0, Role::Manipulable);
+        p
+    }
+    fn cost(&self, s: usize, _a: usize, _n: usize, p: &Parameters) -> f64 {
+        (p.zeta(s)[0] - self.a).powi(2)
+    }
+    fn cost_gradient(&self, s: usize, _a: usize, _n: usize, p: &Parameters, g: &mut CostGradient) {
+        g.add_zeta(s, &[2.0 * (p.zeta(s)[0] - self.a)]);
+    }
+}
+
+#[test]
+fn integrators_follow_the_closed_form_trajectory() {
+    let model = Quadratic {
+        a: 1.5,
+        theta0: -2.0,
+    };
+    let k0 = 0.7;
+    let exact = |t: f64| 1.5 + (-2.0 - 1.5) * (-2.0 * (k0 + 1.0) * t).exp();
+    for (integrator, tol) in [
+        (
+            Integrator::Adaptive {
+                rtol: 1e-9,
+                atol: 1e-12,
+            },
+            1e-7,
+        ),
+        (Integrator::Rk4 { step: 1e-3 }, 1e-9),
+        (Integrator::Euler { step: 1e-4 }, 2e-3),
+    ] {
+        let settings = SimulationSettings {
+            k0,
+            horizon: 1.0,
+            output_interval: 0.1,
+            integrator,
+            ..Default::default()
+        };
+        let sim = simulate(&model, &settings).unwrap();
+        assert_eq!(sim.stop, Stop::Horizon);
+        assert_eq!(sim.frames.len(), 11);
+        for frame in &sim.frames {
+            let err = (frame.parameters[0] - exact(frame.t)).abs();
+            assert!(
+                err < tol,
+                "{integrator:?} t={}: {} vs {}",
+                frame.t,
+                frame.parameters[0],
+                exact(frame.t)
+            );
+        }
+        assert!(sim.steps.windows(2).all(|w| w[1].lyapunov <= w[0].lyapunov));
+    }
+}
+
+#[test]
+fn taylor_predictor_error_is_second_order() {
+    // a user walking past a UAV: V(user) depends on V(UAV) through the soft minimum, so one
+    // backup of the predicted values is not exact; its error is O(δθ²)
+    let walk = Dynamics::ConstantVelocity {
+        velocity: vec![1.0, 0.5],
+    };
+    let model = RelayNetwork::uav(
+        &[[0.0, 0.0]],
+        vec![Some(walk)],
+        [3.0, 0.0],
+        None,
+        vec![[1.0, 1.0]],
+    )
+    .unwrap();
+    let settings = SimulationSettings {
+        taylor: true,
+        horizon: 0.2,
+        integrator: Integrator::Rk4 { step: 1e-2 },
+        soft: SoftSettings {
+            beta: 2.0,
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let coarse = simulate(&model, &settings).unwrap();
+    let fine = simulate(
+        &model,
+        &SimulationSettings {
+            integrator: Integrator::Rk4 { step: 5e-3 },
+            ..settings
+        },
+    )
+    .unwrap();
+    let worst = |s: &parasdm::simulate::Simulation| {
+        s.steps
+            .iter()
+            .map(|r| r.taylor_error.unwrap())
+            .fold(0.0, f64::max)
+    };
+    let (c, f) = (worst(&coarse), worst(&fine));
+    assert!(
+        c > 0.0 && f < 0.35 * c && f > 0.15 * c,
+        "halving the step should cut the Taylor error ~4×: {c} → {f}"
+    );
+}
+
+#[test]
+fn free_energy_never_rises_and_the_gradient_vanishes_once_users_stop() {
+    let scenario = UavScenario {
+        users: 12,
+        uavs: 2,
+        motion: UavMotion::StopAt {
+            stop_time: 0.5,
+            speed: 0.5,
+        },
+        ..Default::default()
+    };
+    let model = scenario.build(None).unwrap();
+    let settings = SimulationSettings {
+        horizon: 3.0,
+        output_interval: 0.25,
+        speed_limit: Some(5.0),
+        soft: SoftSettings {
+            beta: 50.0,
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let sim = simulate(&model, &settings).unwrap();
+    assert_eq!(sim.stop, Stop::Horizon);
+    for w in sim.steps.windows(2) {
+        if !w[1].saturated {
+            assert!(
+                w[1].lyapunov <= w[0].lyapunov + 1e-9 * w[0].lyapunov.abs(),
+                "𝒱 rose at t = {}",
+                w[1].t
+            );
+        }
+    }
+    let first = sim.steps.first().unwrap().grad_norm;
+    let last = sim.steps.last().unwrap().grad_norm;
+    assert!(last < 1e-6 * first, "‖F‖ {first} → {last}");
+    assert!(sim
+        .steps
+        .iter()
+        .filter(|s| s.t > 0.6)
+        .all(|s| s.alpha == 0.0));
+}
+
+#[test]
+fn blow_up_is_detected_when_the_base_flies_away() {
+    let walk_away = Dynamics::ConstantVelocity {
+        velocity: vec![0.0, -3.0],
+    };
+    let model = RelayNetwork::uav(
+        &[[0.0, 0.0], [1.0, 0.0]],
+        vec![None, None],
+        [0.5, -2.0],
+        Some(walk_away),
+        vec![[0.5, -1.0]],
+    )
+    .unwrap();
+    let settings = SimulationSettings {
+        horizon: 20.0,
+        max_control_norm: 1e3,
+        soft: SoftSettings {
+            beta: 20.0,
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let sim = simulate(&model, &settings).unwrap();
+    match sim.stop {
+        Stop::BlowUp {
+            alpha,
+            control_norm,
+            t,
+            ..
+        } => {
+            assert!(alpha > 0.0 && control_norm > 1e3 && t < 20.0);
+        }
+        other => panic!("expected a blow-up, got {other:?}"),
+    }
+    // the same scenario with a speed limit runs to the horizon and says the guarantee is void
+    // (saturated, the law switches direction at F = 0: fixed steps, adaptive ones chatter)
+    let limited = SimulationSettings {
+        speed_limit: Some(2.0),
+        horizon: 2.0,
+        integrator: Integrator::Rk4 { step: 1e-3 },
+        ..settings
+    };
+    let limited = simulate(&model, &limited).unwrap();
+    assert_eq!(limited.stop, Stop::Horizon);
+    assert!(limited.guarantee_voided);
+}
+
+#[test]
+fn bad_settings_are_rejected() {
+    let model = Quadratic {
+        a: 0.0,
+        theta0: 1.0,
+    };
+    for bad in [
+        SimulationSettings {
+            k0: 0.0,
+            ..Default::default()
+        },
+        SimulationSettings {
+            horizon: f64::NAN,
+            ..Default::default()
+        },
+        SimulationSettings {
+            integrator: Integrator::Euler { step: -1.0 },
+            ..Default::default()
+        },
+        SimulationSettings {
+            speed_limit: Some(0.0),
+            ..Default::default()
+        },
+    ] {
+        assert!(matches!(
+            simulate(&model, &bad),
+            Err(parasdm::Error::InvalidSetting { .. })
+        ));
+    }
+}
