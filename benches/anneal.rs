@@ -17,6 +17,12 @@
 //!
 //! `--users=a,b` replaces the user counts of `cells`, `--points=a,b` the point counts of
 //! `clustering`, `--cells=a,b` the cell counts of `cells` and `--k=a,b` the K of `clustering`.
+//! Annealing settings: `--beta-min=`, `--beta-max=`, `--growth=`, `--perturbation=`,
+//! `--rounds=` (centroid rounds per β), `--lu` / `--krylov` (policy-evaluation solver);
+//! `--seeds=N` keeps the best of N clustering runs with perturbation seeds 0..N (the
+//! counterpart of k-means' restarts); `--spread-init` starts the facilities at
+//! farthest-point positions instead of the centroid. `ANNEAL_LOG=1` prints every β step of
+//! every run on stderr.
 
 use parasdm::anneal::{anneal_with_observer, AnnealResult, AnnealSettings};
 use parasdm::baselines::{
@@ -24,7 +30,7 @@ use parasdm::baselines::{
 };
 use parasdm::models::clustering::Clustering;
 use parasdm::models::instances::{gaussian_clusters, uniform};
-use parasdm::models::relay::RelayNetwork;
+use parasdm::models::relay::{spread_out, RelayNetwork};
 use std::time::Instant;
 
 struct Options {
@@ -34,6 +40,8 @@ struct Options {
     cells: Vec<usize>,
     k: Vec<usize>,
     settings: AnnealSettings,
+    spread_init: bool,
+    seeds: u64,
 }
 
 fn list(value: &str) -> Vec<usize> {
@@ -56,6 +64,8 @@ fn options() -> Options {
             beta_min: 1e-4,
             ..AnnealSettings::default()
         },
+        spread_init: false,
+        seeds: 1,
     };
     for arg in std::env::args().skip(1) {
         if let Some(v) = arg.strip_prefix("--users=") {
@@ -76,6 +86,10 @@ fn options() -> Options {
             o.settings.perturbation = v.parse().expect("a number");
         } else if let Some(v) = arg.strip_prefix("--rounds=") {
             o.settings.max_parameter_iterations = v.parse().expect("a count");
+        } else if let Some(v) = arg.strip_prefix("--seeds=") {
+            o.seeds = v.parse().expect("a count");
+        } else if arg == "--spread-init" {
+            o.spread_init = true;
         } else if arg == "--lu" {
             o.settings.soft.linear_solver = parasdm::LinearSolver::SparseLu;
         } else if arg == "--krylov" {
@@ -117,6 +131,22 @@ fn run_anneal(model: &dyn parasdm::ParaSdm, settings: &AnnealSettings) -> (Annea
     (r.expect("annealing succeeds"), t)
 }
 
+/// The best (lowest hard cost) of `o.seeds` runs with perturbation seeds 0, 1, …, and the
+/// total wall time.
+fn best_anneal(model: &dyn parasdm::ParaSdm, o: &Options) -> (AnnealResult, f64) {
+    let mut best: Option<AnnealResult> = None;
+    let mut total = 0.0;
+    for seed in 0..o.seeds.max(1) {
+        let settings = AnnealSettings { seed, ..o.settings };
+        let (r, t) = run_anneal(model, &settings);
+        total += t;
+        if best.as_ref().is_none_or(|b| r.hard.cost < b.hard.cost) {
+            best = Some(r);
+        }
+    }
+    (best.expect("at least one run"), total)
+}
+
 fn clustering(o: &Options) {
     println!("## Clustering: annealing vs best of 10 k-means++ restarts\n");
     println!("| points | K | J_DA | t_DA (s) | J_KM | t_KM (s) | J_DA / J_KM |");
@@ -124,8 +154,13 @@ fn clustering(o: &Options) {
     for &n in &o.points {
         for &k in &o.k {
             let points = gaussian_clusters(n, k, 100.0, 4.0, 7 + n as u64 + k as u64);
-            let model = Clustering::new(&points, k).expect("valid instance");
-            let (result, t_da) = run_anneal(&model, &o.settings);
+            let model = if o.spread_init {
+                Clustering::with_facilities(&points, spread_out(&points, k))
+            } else {
+                Clustering::new(&points, k)
+            }
+            .expect("valid instance");
+            let (result, t_da) = best_anneal(&model, o);
             let (km, t_km) = timed(|| kmeans(&points, k, &KMeansSettings::default()));
             let km = km.expect("k-means runs");
             println!(

@@ -29,7 +29,7 @@ use faer::{ColMut, Conj, MatMut, MatRef, Par};
 /// (or fewer than [`LU_SMALL_NNZ`] in all).
 pub const LU_FILL_LIMIT: f64 = 12.0;
 /// Auto analyses patterns of at most this many states; larger ones go to Krylov directly.
-pub const AUTO_ANALYSIS_MAX_STATES: usize = 50_000;
+pub const AUTO_ANALYSIS_MAX_STATES: usize = 5_000;
 /// Factors this small are always cheap enough for LU.
 pub const LU_SMALL_NNZ: f64 = 2.0e5;
 

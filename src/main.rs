@@ -6,6 +6,8 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand, ValueEnum};
 use parasdm::format::{self, FormatError, ModelFile};
 
+mod cli_simulate;
+
 const EXIT_CODES: &str = "\
 Exit codes:
   0  success
@@ -70,6 +72,28 @@ enum Command {
         #[arg(long, short)]
         quiet: bool,
     },
+    /// Simulate a `uav_network` file in closed loop (the feedback law u(F)) and write the
+    /// step records and trajectory as JSON; a blow-up of the law is a flagged stop (exit 0)
+    #[command(after_help = EXIT_CODES)]
+    Simulate {
+        /// Model file (JSON, kind `uav_network`)
+        file: PathBuf,
+        /// Write the JSON result here instead of standard output
+        #[arg(long, short)]
+        out: Option<PathBuf>,
+        /// Write the step records as CSV here
+        #[arg(long)]
+        csv: Option<PathBuf>,
+        /// Write the network picture here, and 𝒱(t), ‖F(t)‖ next to it (NAME-lyapunov.svg)
+        #[arg(long)]
+        svg: Option<PathBuf>,
+        /// Final time (overrides solver.horizon)
+        #[arg(long)]
+        horizon: Option<f64>,
+        /// No progress messages on stderr (warnings are still printed)
+        #[arg(long, short)]
+        quiet: bool,
+    },
     /// List the bundled model files (models/*.json), one line each
     #[command(after_help = EXIT_CODES)]
     Models {
@@ -110,6 +134,21 @@ fn main() -> ExitCode {
             quiet,
         ),
         Command::Models { dir } => models(dir),
+        Command::Simulate {
+            file,
+            out,
+            csv,
+            svg,
+            horizon,
+            quiet,
+        } => cli_simulate::run(cli_simulate::SimulateArgs {
+            file,
+            out,
+            csv,
+            svg,
+            horizon,
+            quiet,
+        }),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -531,9 +531,9 @@ const PARSE: &[(&str, TextDefect, &str, &str, Option<&str>)] = &[
     ),
     (
         "unknown kind",
-        |t| t.replacen("\"tabular\"", "\"uav_network\"", 1),
+        |t| t.replacen("\"tabular\"", "\"zeppelin_fleet\"", 1),
         "kind",
-        "unknown model kind \"uav_network\"; known kinds: tabular",
+        "unknown model kind \"zeppelin_fleet\"; known kinds: tabular",
         None,
     ),
     (

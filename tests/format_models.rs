@@ -268,7 +268,7 @@ impl Reference {
         let mut choice = vec![None; n];
         for (r, row) in self.rows.iter().enumerate() {
             let s = row.0;
-            if choice[s].map_or(true, |q: usize| lam[r] < lam[q]) {
+            if choice[s].is_none_or(|q: usize| lam[r] < lam[q]) {
                 choice[s] = Some(r);
             }
         }

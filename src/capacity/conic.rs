@@ -127,7 +127,7 @@ pub(crate) fn solve_entropy(
     let kappa = a.iter().copied().fold(1.0, f64::max);
     let mut q = Vec::with_capacity(2 * nl);
     q.extend(a.iter().map(|x| x / kappa));
-    q.extend(std::iter::repeat(1.0 / kappa).take(nl));
+    q.extend(std::iter::repeat_n(1.0 / kappa, nl));
     let cone0 = ns + nc;
     let m = cone0 + 3 * nl;
     let mut cols = Columns::new();
@@ -154,7 +154,7 @@ pub(crate) fn solve_entropy(
     if nc > 0 {
         cones.push(SupportedConeT::NonnegativeConeT(nc));
     }
-    cones.extend(std::iter::repeat(SupportedConeT::ExponentialConeT()).take(nl));
+    cones.extend(std::iter::repeat_n(SupportedConeT::ExponentialConeT(), nl));
     let p = CscMatrix::zeros((2 * nl, 2 * nl));
     let mut solver = DefaultSolver::new(
         &p,

@@ -296,8 +296,7 @@ impl ConstraintMatrix {
         let mut worst: Option<(usize, f64)> = None;
         for (j, (l, h)) in least.iter().zip(&self.rhs).enumerate() {
             let excess = l - h;
-            if excess > LOAD_TOLERANCE * (1.0 + h.abs()) && worst.map_or(true, |(_, e)| excess > e)
-            {
+            if excess > LOAD_TOLERANCE * (1.0 + h.abs()) && worst.is_none_or(|(_, e)| excess > e) {
                 worst = Some((j, excess));
             }
         }

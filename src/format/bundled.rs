@@ -179,7 +179,7 @@ impl<M: ParaSdm + std::fmt::Debug> NamedModel for Named<M> {
 
 /// Reads `[x, y]` at `path`, recording a problem (and returning `None`) for a wrong length or
 /// a non-finite coordinate.
-fn point(problems: &mut Vec<Problem>, path: String, p: &[f64]) -> Option<[f64; 2]> {
+pub(super) fn point(problems: &mut Vec<Problem>, path: String, p: &[f64]) -> Option<[f64; 2]> {
     if p.len() != 2 {
         problems.push(Problem::new(
             path,
@@ -236,7 +236,7 @@ fn count_or_positions(
     (problems.len() == before).then_some(given)
 }
 
-fn finish<M: ParaSdm>(
+pub(super) fn finish<M: ParaSdm>(
     problems: Vec<Problem>,
     model: crate::Result<M>,
     states: Vec<String>,

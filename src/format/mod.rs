@@ -43,6 +43,7 @@ mod report;
 mod sdm;
 mod settings;
 mod tabular;
+mod uav;
 
 use std::path::Path;
 
@@ -53,10 +54,15 @@ pub use bundled::{ClusteringKind, ClusteringModel, Named, SmallCellsKind, SmallC
 pub use error::{FormatError, Problem};
 pub use report::{anneal_report, solve_report, AnnealRecord, NamedMap, PhaseRecord, SolveReport};
 pub use sdm::{ModelSummary, TabularSdm};
-pub use settings::{AnnealingSpec, MethodSpec, SolverSection};
+pub use settings::{AnnealingSpec, IntegratorSpec, MethodSpec, SolverSection};
 pub use tabular::{
     ActionSpec, CostTerm, DistanceTerm, Dynamics, Endpoint, ParameterRole, SquaredDistanceTerm,
     StateSpec, Successor, TabularKind, TabularModel, TransitionSpec, Waypoint, DEFAULT_EPSILON,
+};
+pub use uav::{
+    network_frames, simulation_report, simulation_settings_from, steps_csv, FrameRow, GenerateSpec,
+    MotionSpec, MovingPoint, Placement, SimulationReport, StepRow, StopRow, UavNetworkKind,
+    UavNetworkModel,
 };
 
 use crate::{Owner, ParaSdm};
@@ -65,7 +71,7 @@ use crate::{Owner, ParaSdm};
 pub const FORMAT: &str = "parasdm/1";
 
 /// The model kinds this build knows, as written in the `"kind"` field.
-pub const KINDS: &[&str] = &["tabular", "small_cells", "clustering"];
+pub const KINDS: &[&str] = &["tabular", "small_cells", "clustering", "uav_network"];
 
 /// The format version tag: `"format": "parasdm/1"`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema)]
@@ -90,6 +96,8 @@ pub enum ModelFile {
     SmallCells(SmallCellsModel),
     /// `"kind": "clustering"`: the bundled facility-location / clustering model.
     Clustering(ClusteringModel),
+    /// `"kind": "uav_network"`: the bundled moving multi-UAV network.
+    UavNetwork(UavNetworkModel),
 }
 
 impl<'de> Deserialize<'de> for ModelFile {
@@ -105,6 +113,9 @@ impl<'de> Deserialize<'de> for ModelFile {
                 .map_err(D::Error::custom),
             Some("clustering") => ClusteringModel::deserialize(value)
                 .map(ModelFile::Clustering)
+                .map_err(D::Error::custom),
+            Some("uav_network") => UavNetworkModel::deserialize(value)
+                .map(ModelFile::UavNetwork)
                 .map_err(D::Error::custom),
             Some(other) => Err(D::Error::custom(format!(
                 "unknown model kind `{other}`; known kinds: {}",
@@ -131,6 +142,7 @@ impl ModelFile {
             ModelFile::Tabular(_) => "tabular",
             ModelFile::SmallCells(_) => "small_cells",
             ModelFile::Clustering(_) => "clustering",
+            ModelFile::UavNetwork(_) => "uav_network",
         }
     }
 
@@ -140,6 +152,7 @@ impl ModelFile {
             ModelFile::Tabular(m) => m.name.as_deref(),
             ModelFile::SmallCells(m) => m.name.as_deref(),
             ModelFile::Clustering(m) => m.name.as_deref(),
+            ModelFile::UavNetwork(m) => m.name.as_deref(),
         }
     }
 
@@ -149,6 +162,7 @@ impl ModelFile {
             ModelFile::Tabular(m) => m.description.as_deref(),
             ModelFile::SmallCells(m) => m.description.as_deref(),
             ModelFile::Clustering(m) => m.description.as_deref(),
+            ModelFile::UavNetwork(m) => m.description.as_deref(),
         }
     }
 
@@ -158,6 +172,7 @@ impl ModelFile {
             ModelFile::Tabular(m) => m.solver.as_ref(),
             ModelFile::SmallCells(m) => m.solver.as_ref(),
             ModelFile::Clustering(m) => m.solver.as_ref(),
+            ModelFile::UavNetwork(m) => m.solver.as_ref(),
         }
     }
 
@@ -167,6 +182,7 @@ impl ModelFile {
             ModelFile::Tabular(m) => Ok(Box::new(m.compile()?)),
             ModelFile::SmallCells(m) => Ok(Box::new(m.compile()?)),
             ModelFile::Clustering(m) => Ok(Box::new(m.compile()?)),
+            ModelFile::UavNetwork(m) => Ok(Box::new(m.compile()?)),
         }
     }
 
@@ -288,6 +304,9 @@ pub fn parse(text: &str) -> Result<ModelFile, FormatError> {
             .map_err(typed),
         Some("clustering") => serde_path_to_error::deserialize::<_, ClusteringModel>(&mut de)
             .map(ModelFile::Clustering)
+            .map_err(typed),
+        Some("uav_network") => serde_path_to_error::deserialize::<_, UavNetworkModel>(&mut de)
+            .map(ModelFile::UavNetwork)
             .map_err(typed),
         _ => Err(FormatError::Parse(Problem::new(
             "kind",

@@ -190,9 +190,9 @@ fn gather(
     solver: &mut SoftSolver,
     sol: &SoftSolution,
 ) -> crate::Result<SolveReport> {
-    let gradient = solver.gradient(&sol)?;
+    let gradient = solver.gradient(sol)?;
     let mut warnings = Vec::new();
-    let hard = match solver.hard_evaluation(&sol) {
+    let hard = match solver.hard_evaluation(sol) {
         Ok(h) => Some(h),
         Err(e) => {
             warnings.push(format!("hard cost not evaluated: {e}"));

@@ -407,7 +407,7 @@ fn check_len(problems: &mut Vec<Problem>, path: &str, what: &str, len: usize, di
 }
 
 /// Checks dynamics `d` of a block of length `dim` at `path`.
-fn check_dynamics(problems: &mut Vec<Problem>, path: &str, d: &Dynamics, dim: usize) {
+pub(super) fn check_dynamics(problems: &mut Vec<Problem>, path: &str, d: &Dynamics, dim: usize) {
     match d {
         Dynamics::ConstantVelocity { velocity } => {
             let p = format!("{path}.constant_velocity.velocity");

@@ -39,8 +39,8 @@ pub struct AnnealingSpec {
 
 /// Default solver settings stored in a model file; command-line flags override each one.
 ///
-/// `k0`, `time_step` and `horizon` are reserved for the feedback control issue: they are
-/// validated but not used by `parasdm solve` yet.
+/// `k0`, `time_step`, `horizon`, `integrator`, `output_interval` and `speed_limit` are read by
+/// `parasdm simulate` (`uav_network` files); `parasdm solve` ignores them.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct SolverSection {
@@ -59,15 +59,37 @@ pub struct SolverSection {
     /// Annealing schedule (used when the model has manipulable parameters).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub annealing: Option<AnnealingSpec>,
-    /// Gain K0 > 0 of the feedback law u(F) (reserved).
+    /// Gain K0 > 0 of the feedback law u(F).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub k0: Option<f64>,
-    /// Initial time step Δt > 0 of the closed-loop simulation (reserved).
+    /// Step Δt > 0 of the fixed-step integrators (`euler`, `rk4`) of `parasdm simulate`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub time_step: Option<f64>,
-    /// Simulated time horizon T > 0 (reserved).
+    /// Simulated time horizon T > 0 of `parasdm simulate`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub horizon: Option<f64>,
+    /// Time integrator of `parasdm simulate` (default `adaptive`; `euler` and `rk4` use
+    /// `time_step`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub integrator: Option<IntegratorSpec>,
+    /// Interval > 0 between recorded frames of `parasdm simulate` (default horizon / 20).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub output_interval: Option<f64>,
+    /// Bound > 0 on each UAV's speed in `parasdm simulate`; voids the decrease guarantee.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub speed_limit: Option<f64>,
+}
+
+/// The time integrator of a closed-loop simulation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum IntegratorSpec {
+    /// Bogacki–Shampine 3(2) with error control.
+    Adaptive,
+    /// Explicit Euler with step `time_step`.
+    Euler,
+    /// Classical Runge–Kutta 4 with step `time_step`.
+    Rk4,
 }
 
 fn positive(problems: &mut Vec<Problem>, path: &str, what: &str, value: Option<f64>) {
@@ -109,6 +131,18 @@ impl SolverSection {
             &format!("{path}.horizon"),
             "the horizon",
             self.horizon,
+        );
+        positive(
+            problems,
+            &format!("{path}.output_interval"),
+            "the output interval",
+            self.output_interval,
+        );
+        positive(
+            problems,
+            &format!("{path}.speed_limit"),
+            "the speed limit",
+            self.speed_limit,
         );
         if let Some(a) = &self.annealing {
             let p = format!("{path}.annealing");

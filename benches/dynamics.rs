@@ -1,0 +1,332 @@
+//! Benchmark harness of the dynamic para-SDM (issue 5): prints markdown tables.
+//!
+//! ```text
+//! cargo bench --bench dynamics                    # every section, full size
+//! cargo bench --bench dynamics -- --quick         # every section, small (< 1 minute)
+//! cargo bench --bench dynamics -- compare step    # some sections
+//! RAYON_NUM_THREADS=1 cargo bench --bench dynamics -- step
+//! ```
+//!
+//! Sections:
+//! * `compare`: the control law against the frame-by-frame baseline on the UAV scenario
+//!   (40 users, 4 UAVs, seeded random walks, UAVs from the annealed t = 0 solution, speed
+//!   limit 2, RK4 with Δt = 0.01, 200 output times 0.02 apart): wall time, hard cost at every
+//!   output time, largest per-frame UAV jump;
+//! * `monotone`: the adaptive simulation of the StopAt scenario (users stop at t = 0.5, UAVs
+//!   away from the optimum, speed limit 5 while they walk): accepted steps where 𝒱 rose (relative
+//!   tolerance 1e-9) and ‖F‖ final / initial;
+//! * `step`: one control step (warm-started Bellman solve, adjoint, u) for 1,000 users and
+//!   20 UAVs.
+//!
+//! `--quick` uses 20 output times in `compare`, a horizon of 2 in `monotone` and 5 repetitions
+//! in `step`.
+
+use parasdm::anneal::AnnealSettings;
+use parasdm::control::feedback;
+use parasdm::frame_by_frame::{frame_by_frame, hard_cost_at, matched_jump};
+use parasdm::models::uav::{UavMotion, UavScenario};
+use parasdm::simulate::{simulate, Integrator, SimulationSettings, Stop};
+use parasdm::{ParaSdm, Role, SoftSettings, SoftSolver};
+use std::time::Instant;
+
+struct Options {
+    sections: Vec<String>,
+    quick: bool,
+}
+
+fn options() -> Options {
+    let mut o = Options {
+        sections: Vec::new(),
+        quick: false,
+    };
+    for arg in std::env::args().skip(1) {
+        match arg.as_str() {
+            "--quick" => o.quick = true,
+            "--bench" => {}
+            s if !s.starts_with('-') => o.sections.push(s.to_string()),
+            other => eprintln!("ignoring unknown argument {other}"),
+        }
+    }
+    o
+}
+
+fn stats(x: &[f64]) -> (f64, f64, f64) {
+    let mean = x.iter().sum::<f64>() / x.len().max(1) as f64;
+    let min = x.iter().copied().fold(f64::INFINITY, f64::min);
+    let max = x.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    (mean, min, max)
+}
+
+/// One control-law run of `compare`.
+struct LawRun {
+    name: String,
+    wall: f64,
+    steps: usize,
+    solves: usize,
+    frames: Vec<(f64, Vec<f64>)>,
+    voided: bool,
+}
+
+fn compare(o: &Options) -> parasdm::Result<()> {
+    let outputs = if o.quick { 20 } else { 200 };
+    let interval = 0.02;
+    let anneal_settings = AnnealSettings::default();
+    let scenario = UavScenario::default(); // 40 users, 4 UAVs, random walks ≤ 0.5, seed 1
+    let model = scenario.build(Some(&anneal_settings))?;
+    let speed_limit = 2.0;
+    let mut runs = Vec::new();
+    for (name, integrator) in [
+        ("RK4, Δt = 0.01", Integrator::Rk4 { step: 0.01 }),
+        ("Euler, Δt = Δt_out", Integrator::Euler { step: interval }),
+    ] {
+        let settings = SimulationSettings {
+            k0: 1.0,
+            horizon: outputs as f64 * interval,
+            output_interval: interval,
+            integrator,
+            speed_limit: Some(speed_limit),
+            soft: SoftSettings {
+                beta: 10.0,
+                ..SoftSettings::default()
+            },
+            ..SimulationSettings::default()
+        };
+        let clock = Instant::now();
+        let sim = simulate(&model, &settings)?;
+        let wall = clock.elapsed().as_secs_f64();
+        if sim.stop != Stop::Horizon {
+            println!("control law ({name}) stopped early: {:?}", sim.stop);
+        }
+        runs.push(LawRun {
+            name: name.to_string(),
+            wall,
+            steps: sim.steps.len(),
+            solves: sim.evaluations,
+            frames: sim
+                .frames
+                .iter()
+                .map(|f| (f.t, f.parameters.clone()))
+                .collect(),
+            voided: sim.guarantee_voided,
+        });
+    }
+    // users and base move at constant velocity: every integrator gives the same snapshots
+    let clock = Instant::now();
+    let baseline = frame_by_frame(&model, &runs[0].frames, &anneal_settings)?;
+    let fbf_time = clock.elapsed().as_secs_f64();
+    // hard cost of both, evaluated the same way: arg-min policy of the soft solution at β_max
+    let hard = SoftSettings {
+        beta: anneal_settings.beta_max,
+        ..anneal_settings.soft
+    };
+    let fbf_cost = baseline
+        .iter()
+        .map(|b| hard_cost_at(&model, &b.parameters, hard))
+        .collect::<parasdm::Result<Vec<f64>>>()?;
+    let fbf_jump = baseline.iter().map(|b| b.jump).fold(0.0, f64::max);
+    let blocks: Vec<std::ops::Range<usize>> = model
+        .parameters()
+        .blocks()
+        .filter(|(_, r, _)| *r == Role::Manipulable)
+        .map(|(_, _, r)| r)
+        .collect();
+    let positions =
+        |p: &[f64]| -> Vec<Vec<f64>> { blocks.iter().map(|b| p[b.clone()].to_vec()).collect() };
+    println!(
+        "\n### Control law vs frame-by-frame (40 users, 4 UAVs, {outputs} output times, Δt_out = {interval}, speed limit {speed_limit})\n"
+    );
+    println!("| method | wall time (s) | Bellman solves | wall-time ratio frame-by-frame / this | mean hard cost | hard-cost ratio to frame-by-frame: mean | worst (at t) | largest per-frame UAV jump |");
+    println!("|---|---|---|---|---|---|---|---|");
+    println!(
+        "| frame-by-frame (annealing) | {fbf_time:.3} | {} annealing runs | 1 | {:.4} | 1 | 1 | {fbf_jump:.4} |",
+        baseline.len(),
+        stats(&fbf_cost).0
+    );
+    for run in &runs {
+        let cost = run
+            .frames
+            .iter()
+            .map(|f| hard_cost_at(&model, &f.1, hard))
+            .collect::<parasdm::Result<Vec<f64>>>()?;
+        let ratio: Vec<f64> = cost.iter().zip(&fbf_cost).map(|(a, b)| a / b).collect();
+        let worst = (0..ratio.len())
+            .max_by(|&i, &j| ratio[i].total_cmp(&ratio[j]))
+            .unwrap_or(0);
+        // the control law keeps UAV labels: plain max_j ‖Δy_j‖ (checked against the matching)
+        let jump = run
+            .frames
+            .windows(2)
+            .map(|w| {
+                let (a, b) = (positions(&w[0].1), positions(&w[1].1));
+                a.iter()
+                    .zip(&b)
+                    .map(|(x, y)| ((x[0] - y[0]).powi(2) + (x[1] - y[1]).powi(2)).sqrt())
+                    .fold(0.0, f64::max)
+            })
+            .fold(0.0, f64::max);
+        let matched = run
+            .frames
+            .windows(2)
+            .map(|w| matched_jump(&positions(&w[0].1), &positions(&w[1].1)))
+            .fold(0.0, f64::max);
+        println!(
+            "| control law, {} | {:.4} | {} ({} steps) | {:.0} | {:.4} | {:.4} | {:.4} (t = {:.2}) | {jump:.4} (matched {matched:.4}; bound ‖u‖Δt_out = {:.4}) |",
+            run.name,
+            run.wall,
+            run.solves,
+            run.steps,
+            fbf_time / run.wall,
+            stats(&cost).0,
+            stats(&ratio).0,
+            ratio[worst],
+            run.frames[worst].0,
+            speed_limit * interval
+        );
+        if !run.voided {
+            println!("(the speed limit never bound in the run above)");
+        }
+    }
+    println!("\nThe speed limit voids the decrease guarantee in both control-law runs (it binds: the UAVs start at the static optimum, F = 0, while α > 0).");
+    Ok(())
+}
+
+fn monotone(o: &Options) -> parasdm::Result<()> {
+    let horizon = if o.quick { 2.0 } else { 6.0 };
+    let scenario = UavScenario {
+        motion: UavMotion::StopAt {
+            stop_time: 0.5,
+            speed: 0.5,
+        },
+        ..UavScenario::default()
+    };
+    let model = scenario.build(None)?;
+    let settings = SimulationSettings {
+        horizon,
+        output_interval: 0.25,
+        // while the users walk α > 0 and F → 0 would demand unbounded speed (MATH.md §4)
+        speed_limit: Some(5.0),
+        soft: SoftSettings {
+            beta: 10.0,
+            ..SoftSettings::default()
+        },
+        ..SimulationSettings::default()
+    };
+    let clock = Instant::now();
+    let sim = simulate(&model, &settings)?;
+    let wall = clock.elapsed().as_secs_f64();
+    let rose = |filter: &dyn Fn(&parasdm::simulate::StepRecord) -> bool| {
+        let mut count = 0;
+        let mut total = 0;
+        let mut prev: Option<f64> = None;
+        for s in &sim.steps {
+            if let Some(p) = prev {
+                if filter(s) {
+                    total += 1;
+                    if s.lyapunov > p + 1e-9 * p.abs() {
+                        count += 1;
+                    }
+                }
+            }
+            prev = Some(s.lyapunov);
+        }
+        (count, total)
+    };
+    let (all_rose, all) = rose(&|_| true);
+    let (free_rose, free) = rose(&|s| !s.saturated);
+    let (calm_rose, calm) = rose(&|s| s.alpha <= 0.0 && !s.saturated);
+    let f0 = sim.steps.first().map_or(f64::NAN, |s| s.grad_norm);
+    let f1 = sim.steps.last().map_or(f64::NAN, |s| s.grad_norm);
+    println!("\n### Monotone 𝒱 (StopAt: 40 users, 4 UAVs, users stop at t = 0.5, adaptive, horizon {horizon})\n");
+    println!("| accepted steps | 𝒱 rose (all) | 𝒱 rose (unsaturated) | 𝒱 rose (unsaturated, α ≤ 0) | rejected | ‖F‖ initial | ‖F‖ final | final / initial | wall time (s) | stop |");
+    println!("|---|---|---|---|---|---|---|---|---|---|");
+    println!(
+        "| {} | {all_rose} of {all} | {free_rose} of {free} | {calm_rose} of {calm} | {} | {f0:.3e} | {f1:.3e} | {:.2e} | {wall:.3} | {:?} |",
+        sim.steps.len(),
+        sim.rejected,
+        f1 / f0,
+        sim.stop
+    );
+    Ok(())
+}
+
+fn step(o: &Options) -> parasdm::Result<()> {
+    let reps = if o.quick { 5 } else { 30 };
+    let scenario = UavScenario {
+        users: 1000,
+        uavs: 20,
+        motion: UavMotion::Random { speed: 0.5 },
+        ..UavScenario::default()
+    };
+    let model = scenario.build(None)?;
+    let mut solver = SoftSolver::new(
+        &model,
+        SoftSettings {
+            beta: 10.0,
+            ..SoftSettings::default()
+        },
+    )?;
+    let mut params = model.parameters();
+    let manipulable = params.components_with(Role::Manipulable);
+    let prescribed = params.components_with(Role::Prescribed);
+    let mut theta_dot = vec![0.0; params.len()];
+    let dt = 1e-3;
+    let mut times = Vec::new();
+    let mut sweeps = Vec::new();
+    for rep in 0..=reps {
+        let clock = Instant::now();
+        solver.set_parameters(&params)?;
+        let sol = solver.solve()?;
+        let grad = solver.gradient(&sol)?;
+        theta_dot.iter_mut().for_each(|v| *v = 0.0);
+        model.prescribed_velocity(&params, rep as f64 * dt, &mut theta_dot);
+        let alpha: f64 = prescribed.iter().map(|&i| grad[i] * theta_dot[i]).sum();
+        let f: Vec<f64> = manipulable.iter().map(|&i| grad[i]).collect();
+        let mut u = vec![0.0; f.len()];
+        feedback(&f, alpha, 1.0, &mut u);
+        let elapsed = clock.elapsed().as_secs_f64();
+        for (&i, ui) in manipulable.iter().zip(&u) {
+            theta_dot[i] = *ui;
+        }
+        for (x, v) in params.as_mut_slice().iter_mut().zip(&theta_dot) {
+            *x += dt * v;
+        }
+        if rep > 0 {
+            // the first solve is cold
+            times.push(elapsed);
+            sweeps.push(sol.sweeps as f64);
+        }
+    }
+    times.sort_by(f64::total_cmp);
+    let (mean, min, max) = stats(&times);
+    println!(
+        "\n### One control step (1,000 users, 20 UAVs, β = 10, warm-started, Euler Δt = {dt}, {} threads)\n",
+        rayon::current_num_threads()
+    );
+    println!("| steps | median (ms) | mean (ms) | min (ms) | max (ms) | mean Bellman backups |");
+    println!("|---|---|---|---|---|---|");
+    println!(
+        "| {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.1} |",
+        times.len(),
+        1e3 * times[times.len() / 2],
+        1e3 * mean,
+        1e3 * min,
+        1e3 * max,
+        stats(&sweeps).0
+    );
+    Ok(())
+}
+
+fn main() {
+    let o = options();
+    let wants = |s: &str| o.sections.is_empty() || o.sections.iter().any(|x| x == s);
+    type Section = fn(&Options) -> parasdm::Result<()>;
+    let sections: [(&str, Section); 3] =
+        [("compare", compare), ("monotone", monotone), ("step", step)];
+    for (name, run) in sections {
+        if wants(name) {
+            if let Err(e) = run(&o) {
+                println!("\n{name}: failed: {e}");
+            }
+        }
+    }
+}

@@ -1,0 +1,264 @@
+//! Exports seeded random sparse MDPs for the peer comparison in `bench/` and times parasdm's
+//! own solvers on them.
+//!
+//! For every size `N` (env `PARASDM_EXPORT_SIZES`, comma separated, default `1000`) it draws a
+//! [`RandomModel`] (4 actions per state, 4 successors per row, γ = 0.95, one terminal state),
+//! and writes into `PARASDM_EXPORT_DIR/n{N}/` (default: a directory under the system temp dir):
+//!
+//! * `s.u32`, `a.u32`: state and action of each of the `L` state-action rows;
+//! * `ptr.u64` (`L + 1`), `succ.u32`, `prob.f64`: the rows of `p(s'|s,a)` in CSR form;
+//! * `reward.f64`: `-Σ_s' p(s'|s,a) c(s,a,s')` per row (the peers maximise reward);
+//! * `v_ref.f64`: parasdm's hard policy-iteration values (the reference);
+//! * `header.json`: sizes, file names and parasdm's timings.
+//!
+//! All arrays are raw little-endian. The terminal state (absorbing, zero cost in parasdm) is
+//! exported with every action as a zero-reward self-loop, so every state has the same actions
+//! (pymdptoolbox needs that) and its value is 0 for every peer as well.
+//!
+//! A parasdm method that fails or misses the reference by more than 1e-6 makes the program
+//! fail, unless `PARASDM_EXPORT_KEEP_GOING` is set (the bench script sets it, and reports the
+//! failure in its table).
+//!
+//! Run: `cargo run --release --example export_mdp` (the bench script sets the env vars).
+// `!(x <= y)` is used on purpose (as in the crate): it is also true when x is NaN.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
+use parasdm::random::{RandomModel, RandomModelSpec};
+use parasdm::{
+    solve_hard, CompiledModel, HardMethod, HardSettings, Method, SoftSettings, SoftSolver,
+};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// β of the "soft policy iteration at large β" row: the soft values are within
+/// `(γ/β) log(4·4) / (1 - γ) ≈ 5e-8` of the hard ones.
+const LARGE_BETA: f64 = 1e9;
+
+/// One timed parasdm run, as recorded in the header.
+struct Run {
+    method: &'static str,
+    seconds: f64,
+    iterations: usize,
+    max_abs_diff: f64,
+    /// Why the run failed (its other fields are then meaningless).
+    error: Option<String>,
+}
+
+impl Run {
+    fn failed(method: &'static str, seconds: f64, error: parasdm::Error) -> Self {
+        Run {
+            method,
+            seconds,
+            iterations: 0,
+            max_abs_diff: f64::NAN,
+            error: Some(error.to_string()),
+        }
+    }
+}
+
+fn write_raw<T: Copy>(
+    dir: &Path,
+    name: &str,
+    data: &[T],
+    to_le: impl Fn(T) -> Vec<u8>,
+) -> std::io::Result<()> {
+    let mut f = std::io::BufWriter::new(std::fs::File::create(dir.join(name))?);
+    for &x in data {
+        f.write_all(&to_le(x))?;
+    }
+    f.flush()
+}
+
+fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max)
+}
+
+/// Draws, solves and exports the model with `n` states; returns parasdm's timed runs.
+fn export(n: usize, dir: &Path) -> Result<Vec<Run>, Box<dyn std::error::Error>> {
+    let spec = RandomModelSpec {
+        states: n,
+        actions_per_state: 4,
+        actions: 4,
+        successors_per_row: 4,
+        terminal_states: 1,
+        discount: 0.95,
+        distance_weight: 0.1,
+        seed: 2024 + n as u64,
+    };
+    let model = RandomModel::new(spec);
+    let t = Instant::now();
+    let compiled = CompiledModel::new(&model)?;
+    let compile_seconds = t.elapsed().as_secs_f64();
+
+    let mut runs = Vec::new();
+    let hard = |method, parallel| HardSettings {
+        method,
+        parallel,
+        tolerance: 1e-9,
+        ..Default::default()
+    };
+    let t = Instant::now();
+    let pi = solve_hard(&compiled, &hard(HardMethod::PolicyIteration, true))?;
+    let pi_seconds = t.elapsed().as_secs_f64();
+    let reference = pi.evaluation.values.clone();
+    runs.push(Run {
+        method: "parasdm hard PI",
+        seconds: pi_seconds,
+        iterations: pi.iterations,
+        max_abs_diff: 0.0,
+        error: None,
+    });
+    for (method, settings) in [
+        (
+            "parasdm hard PI (1 thread)",
+            hard(HardMethod::PolicyIteration, false),
+        ),
+        ("parasdm hard VI", hard(HardMethod::ValueIteration, true)),
+    ] {
+        let t = Instant::now();
+        runs.push(match solve_hard(&compiled, &settings) {
+            Ok(sol) => Run {
+                method,
+                seconds: t.elapsed().as_secs_f64(),
+                iterations: sol.iterations,
+                max_abs_diff: max_abs_diff(&sol.evaluation.values, &reference),
+                error: None,
+            },
+            Err(e) => Run::failed(method, t.elapsed().as_secs_f64(), e),
+        });
+    }
+    let mut soft = SoftSolver::from_compiled(
+        CompiledModel::new(&model)?,
+        SoftSettings {
+            beta: LARGE_BETA,
+            method: Method::PolicyIteration,
+            tolerance: 1e-9,
+            ..Default::default()
+        },
+    )?;
+    let t = Instant::now();
+    let method = "parasdm soft PI (beta=1e9)";
+    runs.push(match soft.solve() {
+        Ok(sol) => Run {
+            method,
+            seconds: t.elapsed().as_secs_f64(),
+            iterations: sol.iterations,
+            max_abs_diff: max_abs_diff(&sol.values, &reference),
+            error: None,
+        },
+        Err(e) => Run::failed(method, t.elapsed().as_secs_f64(), e),
+    });
+
+    // the state-action rows, terminal states as zero-reward self-loops under every action
+    let actions = model.spec().actions;
+    let (mut s_idx, mut a_idx, mut ptr) = (Vec::new(), Vec::new(), vec![0u64]);
+    let (mut succ, mut prob, mut reward) = (Vec::new(), Vec::new(), Vec::new());
+    for s in 0..n {
+        if compiled.is_terminal(s) {
+            for a in 0..actions {
+                s_idx.push(s as u32);
+                a_idx.push(a as u32);
+                succ.push(s as u32);
+                prob.push(1.0f64);
+                reward.push(0.0f64);
+                ptr.push(succ.len() as u64);
+            }
+            continue;
+        }
+        for r in compiled.rows(s) {
+            s_idx.push(s as u32);
+            a_idx.push(compiled.row_action(r) as u32);
+            for k in compiled.entries(r) {
+                succ.push(compiled.successor(k) as u32);
+                prob.push(compiled.probability(k));
+            }
+            reward.push(-compiled.row_cost(r));
+            ptr.push(succ.len() as u64);
+        }
+    }
+    std::fs::create_dir_all(dir)?;
+    write_raw(dir, "s.u32", &s_idx, |x| x.to_le_bytes().to_vec())?;
+    write_raw(dir, "a.u32", &a_idx, |x| x.to_le_bytes().to_vec())?;
+    write_raw(dir, "ptr.u64", &ptr, |x| x.to_le_bytes().to_vec())?;
+    write_raw(dir, "succ.u32", &succ, |x| x.to_le_bytes().to_vec())?;
+    write_raw(dir, "prob.f64", &prob, |x| x.to_le_bytes().to_vec())?;
+    write_raw(dir, "reward.f64", &reward, |x| x.to_le_bytes().to_vec())?;
+    write_raw(dir, "v_ref.f64", &reference, |x| x.to_le_bytes().to_vec())?;
+    let header = serde_json::json!({
+        "states": n,
+        "actions": actions,
+        "rows": s_idx.len(),
+        "entries": succ.len(),
+        "discount": spec.discount,
+        "seed": spec.seed,
+        "compile_seconds": compile_seconds,
+        "parasdm": runs.iter().map(|r| serde_json::json!({
+            "method": r.method,
+            "seconds": r.seconds,
+            "iterations": r.iterations,
+            "max_abs_diff": if r.error.is_some() { None } else { Some(r.max_abs_diff) },
+            "error": r.error,
+        })).collect::<Vec<_>>(),
+    });
+    std::fs::write(
+        dir.join("header.json"),
+        serde_json::to_string_pretty(&header)?,
+    )?;
+    Ok(runs)
+}
+
+/// Exports the sizes in `PARASDM_EXPORT_SIZES` and prints parasdm's timings.
+pub fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let sizes: Vec<usize> = std::env::var("PARASDM_EXPORT_SIZES")
+        .unwrap_or_else(|_| "1000".into())
+        .split(',')
+        .map(|s| s.trim().parse())
+        .collect::<Result<_, _>>()?;
+    let given = std::env::var_os("PARASDM_EXPORT_DIR").map(PathBuf::from);
+    let temporary = given.is_none();
+    let keep_going = std::env::var_os("PARASDM_EXPORT_KEEP_GOING").is_some();
+    let root = given.unwrap_or_else(|| {
+        std::env::temp_dir().join(format!("parasdm-export-{}", std::process::id()))
+    });
+    println!(
+        "{:>9}  {:<28} {:>10} {:>6} {:>12}",
+        "states", "method", "seconds", "iters", "max|V-Vref|"
+    );
+    for n in sizes {
+        let dir = root.join(format!("n{n}"));
+        let runs = export(n, &dir)?;
+        for r in &runs {
+            match &r.error {
+                None => println!(
+                    "{n:>9}  {:<28} {:>10.4} {:>6} {:>12.2e}",
+                    r.method, r.seconds, r.iterations, r.max_abs_diff
+                ),
+                Some(e) => println!("{n:>9}  {:<28} {:>10.4} failed: {e}", r.method, r.seconds),
+            }
+        }
+        // a run that fails or disagrees with the reference is an error, unless the caller
+        // (the bench script) asked to record it and go on
+        for r in &runs {
+            if r.error.is_some() || !(r.max_abs_diff <= 1e-6) {
+                let message = format!(
+                    "{} at {n} states failed or is {} off the reference",
+                    r.method, r.max_abs_diff
+                );
+                if keep_going {
+                    println!("warning: {message}");
+                } else {
+                    return Err(message.into());
+                }
+            }
+        }
+        println!("{n:>9}  exported to {}", dir.display());
+    }
+    if temporary {
+        std::fs::remove_dir_all(&root)?;
+    }
+    Ok(())
+}

@@ -1,0 +1,582 @@
+//! The `uav_network` kind: the paper's moving multi-UAV network ([`RelayNetwork::uav`]) and
+//! what `parasdm simulate` writes about it.
+//!
+//! Users `x_i` and the aerial base `z` move by prescribed laws ([`Dynamics`]), the UAVs `y_j`
+//! are steered by the feedback law `u(F)` (MATH.md §4); every hop costs `‖ζ_s - ζ_{s'}‖²` and
+//! `𝒱 = Σ_s V*(s)` (users and UAVs). A file lists the users and the base, or asks for a
+//! seeded scenario (`"generate"`, [`UavScenario`]). The UAVs start at explicit
+//! `uav_positions` or, given a count, at the static annealed solution of the frozen t = 0
+//! snapshot (`"placement": "anneal"`, the default and the paper's) or spread over the users
+//! by farthest-point sampling (`"placement": "spread"`). Started at the annealed optimum,
+//! `F = 0` while the users move (α > 0): such runs need `solver.speed_limit` (and a fixed-step
+//! integrator), otherwise they stop at once with the law's blow-up.
+//!
+//! States are `user-1…`, `uav-1…` and the terminal `base`; actions `to-uav-1…`, `to-base`.
+//!
+//! ```
+//! use parasdm::format::{self, ModelFile};
+//! let text = r#"{"format": "parasdm/1", "kind": "uav_network",
+//!   "users": [{"position": [0, 0], "dynamics": {"constant_velocity": {"velocity": [0.5, 0]}}},
+//!             {"position": [2, 0]}],
+//!   "base": {"position": [1, -2]}, "uav_positions": [[0.5, -1]],
+//!   "solver": {"beta": 10, "horizon": 0.2, "output_interval": 0.1}}"#;
+//! let ModelFile::UavNetwork(file) = format::parse(text)? else { unreachable!() };
+//! let model = file.compile()?;
+//! let settings = format::simulation_settings_from(file.solver.as_ref());
+//! let sim = parasdm::simulate::simulate(&model, &settings)?;
+//! let report = format::simulation_report(&model, &sim);
+//! assert_eq!(report.frames.len(), 3);
+//! assert_eq!(report.frames[0].routes.get("user-1").map(String::as_str), Some("uav-1"));
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
+
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+use super::bundled::{finish, point, Named};
+use super::error::{FormatError, Problem};
+use super::report::NamedMap;
+use super::sdm::check_dynamics;
+use super::settings::{IntegratorSpec, SolverSection};
+use super::{FormatVersion, NamedModel};
+use crate::models::relay::{spread_out, RelayNetwork};
+use crate::models::uav::{UavMotion, UavScenario};
+use crate::motion::Dynamics;
+use crate::params::Role;
+use crate::simulate::{Integrator, Simulation, SimulationSettings, Stop};
+use crate::svg::NetworkFrame;
+use crate::ParaSdm;
+
+/// The tag of the UAV kind: `"kind": "uav_network"`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum UavNetworkKind {
+    /// The moving multi-UAV network.
+    #[default]
+    UavNetwork,
+}
+
+/// A user or the base: a position and an optional motion law (default: standing still).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct MovingPoint {
+    /// Position `[x, y]` at t = 0.
+    pub position: Vec<f64>,
+    /// Motion law `ẋ = φ(x, t)`. Default: none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dynamics: Option<Dynamics>,
+}
+
+/// How UAVs given by a count start.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum Placement {
+    /// At the static annealed solution of the frozen t = 0 snapshot (`solver.annealing`).
+    #[default]
+    Anneal,
+    /// At users picked by farthest-point sampling (away from the optimum: F ≠ 0).
+    Spread,
+}
+
+/// The motion of a generated scenario ([`UavMotion`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum MotionSpec {
+    /// Users walk with seeded constant velocities of at most `speed`; the base drifts.
+    Random {
+        /// Largest user speed (≥ 0).
+        speed: f64,
+    },
+    /// Users walk to seeded waypoints, arriving at `stop_time`, then stand still.
+    StopAt {
+        /// Time (> 0) at which every user has stopped.
+        stop_time: f64,
+        /// Largest user speed (≥ 0) before that.
+        speed: f64,
+    },
+    /// Users still; the base flies away at `speed` (the law's blow-up).
+    BaseFliesAway {
+        /// Speed of the base (≥ 0).
+        speed: f64,
+    },
+}
+
+/// A seeded scenario ([`UavScenario`]): users uniform in `[0, side]²`, base below the square.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct GenerateSpec {
+    /// Number of users (≥ 1).
+    pub users: usize,
+    /// Number of UAVs (≥ 1).
+    pub uavs: usize,
+    /// Seed of the positions and motions.
+    pub seed: u64,
+    /// Side of the square (> 0). Default 10.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub side: Option<f64>,
+    /// Motion law.
+    pub motion: MotionSpec,
+}
+
+/// The moving multi-UAV network (`"kind": "uav_network"`), see the module docs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct UavNetworkModel {
+    /// Optional URI or path of the JSON Schema, for editors; ignored by the parser.
+    #[serde(rename = "$schema", default, skip_serializing_if = "Option::is_none")]
+    pub schema: Option<String>,
+    /// The format version, always `"parasdm/1"`.
+    pub format: FormatVersion,
+    /// The model kind, `"uav_network"`.
+    pub kind: UavNetworkKind,
+    /// A short name for listings.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub name: Option<String>,
+    /// A one-line description.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub description: Option<String>,
+    /// The users (at least one), unless `generate` is given.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub users: Vec<MovingPoint>,
+    /// The aerial base station (terminal), unless `generate` is given.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub base: Option<MovingPoint>,
+    /// Number of UAVs (≥ 1), placed by `placement`. Give this or `uav_positions`
+    /// (with `generate`: neither).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub uavs: Option<usize>,
+    /// Explicit initial UAV positions `[x, y]`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub uav_positions: Option<Vec<Vec<f64>>>,
+    /// Where UAVs given by a count start. Default: `anneal`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub placement: Option<Placement>,
+    /// A seeded scenario instead of `users`, `base` and the UAVs.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub generate: Option<GenerateSpec>,
+    /// Solver and simulation settings (β, `k0`, `integrator`, `time_step`, `horizon`,
+    /// `output_interval`, `speed_limit`, `annealing` for the placement).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub solver: Option<SolverSection>,
+}
+
+fn names(users: usize, uavs: usize) -> (Vec<String>, Vec<String>) {
+    let mut states: Vec<String> = (1..=users).map(|i| format!("user-{i}")).collect();
+    states.extend((1..=uavs).map(|j| format!("uav-{j}")));
+    states.push("base".into());
+    let mut actions: Vec<String> = (1..=uavs).map(|j| format!("to-uav-{j}")).collect();
+    actions.push("to-base".into());
+    (states, actions)
+}
+
+fn non_negative(problems: &mut Vec<Problem>, path: &str, v: f64) {
+    if !(v.is_finite() && v >= 0.0) {
+        problems.push(Problem::new(
+            path,
+            format!("must be a finite number ≥ 0, got {v}"),
+        ));
+    }
+}
+
+impl UavNetworkModel {
+    /// Validates the file (every problem with its JSON path) and compiles it; UAVs given by a
+    /// count with `placement: anneal` are placed by annealing the t = 0 snapshot here.
+    pub fn compile(&self) -> Result<Named<RelayNetwork>, FormatError> {
+        let mut problems = Vec::new();
+        if let Some(s) = &self.solver {
+            s.validate("solver", &mut problems);
+        }
+        let anneal_settings = super::anneal_settings_from(self.solver.as_ref());
+        let placement = self.placement.unwrap_or_default();
+        let anneal_problem = |e: crate::Error| {
+            FormatError::Invalid(vec![Problem::new(
+                "placement",
+                format!("annealing the t = 0 snapshot failed: {e}"),
+            )])
+        };
+        if let Some(g) = &self.generate {
+            for (given, field) in [
+                (!self.users.is_empty(), "users"),
+                (self.base.is_some(), "base"),
+                (self.uavs.is_some(), "uavs"),
+                (self.uav_positions.is_some(), "uav_positions"),
+            ] {
+                if given {
+                    problems.push(Problem::new(
+                        field,
+                        "not allowed with `generate` (the scenario makes it)",
+                    ));
+                }
+            }
+            if g.users == 0 {
+                problems.push(Problem::new(
+                    "generate.users",
+                    "at least one user is needed",
+                ));
+            }
+            if g.uavs == 0 {
+                problems.push(Problem::new("generate.uavs", "at least one UAV is needed"));
+            }
+            let side = g.side.unwrap_or(10.0);
+            if !(side.is_finite() && side > 0.0) {
+                problems.push(Problem::new(
+                    "generate.side",
+                    format!("the side must be a positive finite number, got {side}"),
+                ));
+            }
+            let motion = match g.motion {
+                MotionSpec::Random { speed } => {
+                    non_negative(&mut problems, "generate.motion.random.speed", speed);
+                    UavMotion::Random { speed }
+                }
+                MotionSpec::StopAt { stop_time, speed } => {
+                    non_negative(&mut problems, "generate.motion.stop_at.speed", speed);
+                    if !(stop_time.is_finite() && stop_time > 0.0) {
+                        problems.push(Problem::new(
+                            "generate.motion.stop_at.stop_time",
+                            format!("must be a positive finite time, got {stop_time}"),
+                        ));
+                    }
+                    UavMotion::StopAt { stop_time, speed }
+                }
+                MotionSpec::BaseFliesAway { speed } => {
+                    non_negative(
+                        &mut problems,
+                        "generate.motion.base_flies_away.speed",
+                        speed,
+                    );
+                    UavMotion::BaseFliesAway { speed }
+                }
+            };
+            if !problems.is_empty() {
+                return Err(FormatError::Invalid(problems));
+            }
+            let scenario = UavScenario {
+                users: g.users,
+                uavs: g.uavs,
+                side,
+                seed: g.seed,
+                motion,
+            };
+            let settings = (placement == Placement::Anneal).then_some(&anneal_settings);
+            let model = match scenario.build(settings) {
+                Err(e) if settings.is_some() => return Err(anneal_problem(e)),
+                other => other,
+            };
+            let (states, actions) = names(g.users, g.uavs);
+            return finish(problems, model, states, actions);
+        }
+        if self.users.is_empty() {
+            problems.push(Problem::new(
+                "users",
+                "at least one user is needed (or give `generate`)",
+            ));
+        }
+        let mut users = Vec::new();
+        let mut motion = Vec::new();
+        for (i, u) in self.users.iter().enumerate() {
+            if let Some(p) = point(&mut problems, format!("users[{i}].position"), &u.position) {
+                users.push(p);
+            }
+            if let Some(d) = &u.dynamics {
+                check_dynamics(&mut problems, &format!("users[{i}].dynamics"), d, 2);
+            }
+            motion.push(u.dynamics.clone());
+        }
+        let base = match &self.base {
+            None => {
+                problems.push(Problem::new(
+                    "base",
+                    "the base station is needed (or give `generate`)",
+                ));
+                None
+            }
+            Some(b) => {
+                if let Some(d) = &b.dynamics {
+                    check_dynamics(&mut problems, "base.dynamics", d, 2);
+                }
+                point(&mut problems, "base.position".into(), &b.position)
+            }
+        };
+        let explicit = self.uav_positions.as_ref().map(|list| {
+            list.iter()
+                .enumerate()
+                .filter_map(|(j, p)| point(&mut problems, format!("uav_positions[{j}]"), p))
+                .collect::<Vec<_>>()
+        });
+        match (self.uavs, &self.uav_positions) {
+            (None, None) => problems.push(Problem::new(
+                "",
+                "give `uavs` (a count) or `uav_positions` (initial positions)",
+            )),
+            (Some(0), _) => problems.push(Problem::new("uavs", "at least one UAV is needed")),
+            (_, Some(l)) if l.is_empty() => problems.push(Problem::new(
+                "uav_positions",
+                "at least one position is needed",
+            )),
+            (Some(k), Some(l)) if k != l.len() => problems.push(Problem::new(
+                "uavs",
+                format!("uavs = {k} but `uav_positions` lists {} positions", l.len()),
+            )),
+            _ => {}
+        }
+        let Some(base) = base else {
+            return Err(FormatError::Invalid(problems));
+        };
+        if !problems.is_empty() {
+            return Err(FormatError::Invalid(problems));
+        }
+        let k = self.uavs.or(explicit.as_ref().map(Vec::len)).unwrap_or(1);
+        let start = match explicit {
+            Some(positions) => positions,
+            None if placement == Placement::Anneal => {
+                let snapshot =
+                    RelayNetwork::new(&users, spread_out(&users, k), base, 1.0, Role::Fixed)
+                        .map_err(|e| FormatError::Invalid(vec![Problem::new("", e.to_string())]))?;
+                let result =
+                    crate::anneal::anneal(&snapshot, &anneal_settings).map_err(anneal_problem)?;
+                snapshot.relay_positions(&result.parameters)
+            }
+            None => spread_out(&users, k),
+        };
+        let model = RelayNetwork::uav(&users, motion, base, base_dynamics(self), start);
+        let (states, actions) = names(users.len(), k);
+        finish(problems, model, states, actions)
+    }
+}
+
+fn base_dynamics(m: &UavNetworkModel) -> Option<Dynamics> {
+    m.base.as_ref().and_then(|b| b.dynamics.clone())
+}
+
+/// Simulation settings from a file's `"solver"` section (defaults of
+/// [`SimulationSettings`] where absent): `k0`, `horizon`, `output_interval` (default
+/// horizon / 20), `speed_limit`, `integrator` with `time_step` (default 1e-2) for `euler` and
+/// `rk4`, and the Bellman settings of [`settings_from`](super::settings_from) (β default 10).
+pub fn simulation_settings_from(section: Option<&SolverSection>) -> SimulationSettings {
+    let mut s = SimulationSettings::default();
+    let mut soft = super::settings_from(section);
+    if section.and_then(|x| x.beta).is_none() {
+        soft.beta = s.soft.beta;
+    }
+    s.soft = soft;
+    let Some(sec) = section else {
+        s.output_interval = s.horizon / 20.0;
+        return s;
+    };
+    if let Some(k0) = sec.k0 {
+        s.k0 = k0;
+    }
+    if let Some(h) = sec.horizon {
+        s.horizon = h;
+    }
+    s.output_interval = sec.output_interval.unwrap_or(s.horizon / 20.0);
+    s.speed_limit = sec.speed_limit;
+    let step = sec.time_step.unwrap_or(1e-2);
+    match sec.integrator {
+        Some(IntegratorSpec::Euler) => s.integrator = Integrator::Euler { step },
+        Some(IntegratorSpec::Rk4) => s.integrator = Integrator::Rk4 { step },
+        Some(IntegratorSpec::Adaptive) | None => {}
+    }
+    s
+}
+
+/// One accepted step of the closed loop (a [`crate::simulate::StepRecord`]).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct StepRow {
+    /// Time at the end of the step.
+    pub t: f64,
+    /// Step size.
+    pub step: f64,
+    /// `𝒱` at the end of the step.
+    pub lyapunov: f64,
+    /// `‖F‖`.
+    pub grad_norm: f64,
+    /// `α = Gᵀκ`.
+    pub alpha: f64,
+    /// `‖u‖`.
+    pub control_norm: f64,
+    /// `d𝒱/dt` predicted by the law at the start of the step.
+    pub vdot_predicted: f64,
+    /// `Δ𝒱/Δt` realised over the step.
+    pub vdot_realised: f64,
+    /// Bellman backups spent on the step.
+    pub sweeps: usize,
+    /// Wall time of the step in seconds.
+    pub wall_time: f64,
+    /// Whether the speed limit cut `u`.
+    pub saturated: bool,
+}
+
+/// The network at an output time, by name.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FrameRow {
+    /// Time.
+    pub t: f64,
+    /// `𝒱`.
+    pub lyapunov: f64,
+    /// UAV positions, `uav-1` first.
+    pub uavs: Vec<[f64; 2]>,
+    /// User positions, `user-1` first.
+    pub users: Vec<[f64; 2]>,
+    /// Base position.
+    pub base: [f64; 2],
+    /// Next hop (state name) of every non-terminal state under the arg-min policy.
+    pub routes: NamedMap<String>,
+}
+
+/// Why the run ended.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum StopRow {
+    /// The horizon was reached.
+    Horizon,
+    /// The law demanded unbounded speed (α > 0 while ‖F‖ → 0) or the step collapsed.
+    BlowUp {
+        /// Time of the stop.
+        t: f64,
+        /// α there.
+        alpha: f64,
+        /// ‖F‖ there.
+        grad_norm: f64,
+        /// ‖u‖ there.
+        control_norm: f64,
+        /// What tripped.
+        reason: String,
+    },
+}
+
+/// What `parasdm simulate` writes.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SimulationReport {
+    /// The file's `name`.
+    pub model: Option<String>,
+    /// Why the run ended.
+    pub stop: StopRow,
+    /// True if the speed limit ever cut `u`: `d𝒱/dt ≤ 0` is then not guaranteed.
+    pub guarantee_voided: bool,
+    /// Right-hand-side evaluations (Bellman solve + adjoint each).
+    pub evaluations: usize,
+    /// Rejected adaptive steps.
+    pub rejected: usize,
+    /// Accepted steps.
+    pub steps: Vec<StepRow>,
+    /// The trajectory: frames at t = 0 and every output interval.
+    pub frames: Vec<FrameRow>,
+}
+
+/// The frames of `sim` as plain positions and next states (for [`crate::svg`]).
+pub fn network_frames(model: &Named<RelayNetwork>, sim: &Simulation) -> Vec<NetworkFrame> {
+    let net = model.inner();
+    let mut params = net.parameters();
+    let len = params.len();
+    sim.frames
+        .iter()
+        .filter(|f| f.parameters.len() == len)
+        .map(|f| {
+            params.as_mut_slice().copy_from_slice(&f.parameters);
+            let at = |s: usize| {
+                let z = params.zeta(s);
+                [z[0], z[1]]
+            };
+            NetworkFrame {
+                t: f.t,
+                users: (0..net.num_users()).map(at).collect(),
+                uavs: (0..net.num_relays())
+                    .map(|j| at(net.relay_state(j)))
+                    .collect(),
+                base: at(net.base_state()),
+                next: f.routes.iter().map(|r| r.map(|a| net.target(a))).collect(),
+                lyapunov: f.lyapunov,
+            }
+        })
+        .collect()
+}
+
+/// The JSON result of `parasdm simulate` (model name left empty: the caller sets it).
+pub fn simulation_report(model: &Named<RelayNetwork>, sim: &Simulation) -> SimulationReport {
+    let frames = network_frames(model, sim)
+        .into_iter()
+        .map(|f| FrameRow {
+            t: f.t,
+            lyapunov: f.lyapunov,
+            routes: NamedMap(
+                f.next
+                    .iter()
+                    .enumerate()
+                    .filter_map(|(s, n)| {
+                        n.map(|n| (model.state_name(s).to_string(), model.state_name(n).into()))
+                    })
+                    .collect(),
+            ),
+            uavs: f.uavs,
+            users: f.users,
+            base: f.base,
+        })
+        .collect();
+    let stop = match &sim.stop {
+        Stop::Horizon => StopRow::Horizon,
+        Stop::BlowUp {
+            t,
+            alpha,
+            grad_norm,
+            control_norm,
+            reason,
+        } => StopRow::BlowUp {
+            t: *t,
+            alpha: *alpha,
+            grad_norm: *grad_norm,
+            control_norm: *control_norm,
+            reason: reason.clone(),
+        },
+    };
+    SimulationReport {
+        model: None,
+        stop,
+        guarantee_voided: sim.guarantee_voided,
+        evaluations: sim.evaluations,
+        rejected: sim.rejected,
+        steps: sim
+            .steps
+            .iter()
+            .map(|s| StepRow {
+                t: s.t,
+                step: s.step,
+                lyapunov: s.lyapunov,
+                grad_norm: s.grad_norm,
+                alpha: s.alpha,
+                control_norm: s.control_norm,
+                vdot_predicted: s.vdot_predicted,
+                vdot_realised: s.vdot_realised,
+                sweeps: s.sweeps,
+                wall_time: s.wall_time,
+                saturated: s.saturated,
+            })
+            .collect(),
+        frames,
+    }
+}
+
+/// The step records as CSV (header line, then one row per accepted step).
+pub fn steps_csv(report: &SimulationReport) -> String {
+    let mut out = String::from(
+        "t,step,lyapunov,grad_norm,alpha,control_norm,vdot_predicted,vdot_realised,sweeps,wall_time,saturated\n",
+    );
+    for s in &report.steps {
+        out.push_str(&format!(
+            "{},{},{},{},{},{},{},{},{},{},{}\n",
+            s.t,
+            s.step,
+            s.lyapunov,
+            s.grad_norm,
+            s.alpha,
+            s.control_norm,
+            s.vdot_predicted,
+            s.vdot_realised,
+            s.sweeps,
+            s.wall_time,
+            s.saturated
+        ));
+    }
+    out
+}

@@ -1,0 +1,46 @@
+//! Runs every example program's `main` inside the test suite.
+
+#[path = "../examples/capacity.rs"]
+mod capacity;
+#[path = "../examples/clustering.rs"]
+mod clustering;
+#[path = "../examples/export_mdp.rs"]
+mod export_mdp;
+#[path = "../examples/lossy_relay.rs"]
+mod lossy_relay;
+#[path = "../examples/moving_uavs.rs"]
+mod moving_uavs;
+#[path = "../examples/small_cells.rs"]
+mod small_cells;
+
+#[test]
+fn lossy_relay_example() {
+    lossy_relay::main().unwrap();
+}
+
+#[test]
+fn small_cells_example() {
+    small_cells::main().unwrap();
+}
+
+#[test]
+fn moving_uavs_example() {
+    moving_uavs::main().unwrap();
+}
+
+#[test]
+fn clustering_example() {
+    clustering::main().unwrap();
+}
+
+#[test]
+fn capacity_example() {
+    capacity::main().unwrap();
+}
+
+#[test]
+fn export_mdp_example() {
+    // writes a 1000-state model into a fresh temporary directory and checks parasdm's
+    // solvers against each other
+    export_mdp::main().unwrap();
+}
