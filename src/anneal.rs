@@ -71,7 +71,7 @@ pub struct AnnealSettings {
 impl Default for AnnealSettings {
     fn default() -> Self {
         Self {
-            beta_min: 1e-2,
+            beta_min: 1e-4,
             beta_max: 1e4,
             growth: 1.5,
             perturbation: 1e-3,

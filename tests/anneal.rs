@@ -55,7 +55,7 @@ fn one_user_one_cell_sits_at_the_midpoint() {
         Some(model.base_action())
     );
     // a single cell has no relay cycle: annealing starts at β_min
-    assert_eq!(result.beta_start, 1e-2);
+    assert_eq!(result.beta_start, AnnealSettings::default().beta_min);
 }
 
 #[test]
