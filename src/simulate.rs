@@ -17,11 +17,13 @@
 //! saturated law switches direction as `F` crosses 0, so an error-controlled step chatters
 //! there: use a fixed-step integrator with a speed limit.
 
+use crate::capacity::{ConstrainedSettings, ConstrainedSolver, Constraint};
+use crate::compiled::CompiledModel;
 use crate::control;
 use crate::error::{Error, Result};
 use crate::model::ParaSdm;
 use crate::params::{Parameters, Role};
-use crate::solver::{SoftSettings, SoftSolution, SoftSolver};
+use crate::solver::{Method, SoftSettings, SoftSolution, SoftSolver};
 use std::time::Instant;
 
 /// Time integrator of [`simulate`].
@@ -157,6 +159,9 @@ pub struct StepRecord {
     pub saturated: bool,
     /// `‖T(V + δV) - V*‖_∞` of the Taylor predictor, if requested.
     pub taylor_error: Option<f64>,
+    /// With capacity constraints ([`simulate_constrained`]): `max_j (load_j - c_j)` at the
+    /// end of the step (≤ 0 when every capacity holds).
+    pub constraint_excess: Option<f64>,
 }
 
 /// The state of the network at an output time.
@@ -166,7 +171,7 @@ pub struct Frame {
     pub t: f64,
     /// Full parameter vector θ.
     pub parameters: Vec<f64>,
-    /// Next action of every state under the arg-min policy (`None` at terminals).
+    /// Most likely next action of every state (`None` at terminals).
     pub routes: Vec<Option<usize>>,
     /// `𝒱`.
     pub lyapunov: f64,
@@ -219,11 +224,69 @@ struct Rate {
     control_norm: f64,
     predicted: f64,
     saturated: bool,
+    constraint_excess: Option<f64>,
+}
+
+/// The fixed point the field is built on: the plain soft one, or the capacity-constrained
+/// one of [`crate::capacity`] (with the constraints' bounds, to report their excess).
+enum FixedPoint<'m> {
+    Soft(Box<SoftSolver<'m>>),
+    Constrained {
+        solver: Box<ConstrainedSolver<'m>>,
+        bounds: Vec<f64>,
+    },
+}
+
+impl<'m> FixedPoint<'m> {
+    fn model(&self) -> &CompiledModel<'m> {
+        match self {
+            FixedPoint::Soft(s) => s.model(),
+            FixedPoint::Constrained { solver, .. } => solver.soft_solver().model(),
+        }
+    }
+
+    /// Solves at `params`; returns the solution (a soft-solution view of a constrained one),
+    /// `∂𝒱/∂θ` and the largest constraint excess `max_j (load_j - bound_j)`.
+    fn solve(&mut self, params: &Parameters) -> Result<(SoftSolution, Vec<f64>, Option<f64>)> {
+        match self {
+            FixedPoint::Soft(solver) => {
+                solver.set_parameters(params)?;
+                let solution = solver.solve()?;
+                let gradient = solver.gradient(&solution)?;
+                Ok((solution, gradient, None))
+            }
+            FixedPoint::Constrained { solver, bounds } => {
+                solver.set_parameters(params)?;
+                let c = solver.solve()?;
+                let gradient = solver.gradient(&c)?;
+                let excess = c
+                    .loads
+                    .iter()
+                    .zip(bounds.iter())
+                    .map(|(l, b)| l - b)
+                    .fold(f64::NEG_INFINITY, f64::max);
+                let view = SoftSolution {
+                    beta: c.beta,
+                    values: c.values,
+                    lambda: c.lambda,
+                    policy: c.policy,
+                    free_energy: c.free_energy,
+                    iterations: c.iterations,
+                    sweeps: c.iterations,
+                    linear_iterations: 0,
+                    residual: c.residual,
+                    method: Method::PolicyIteration,
+                    linear_solver: None,
+                };
+                Ok((view, gradient, excess.is_finite().then_some(excess)))
+            }
+        }
+    }
 }
 
 /// Evaluates `θ̇ = [φ₁; ψ₁; u(F)]`.
 struct Field<'m> {
-    solver: SoftSolver<'m>,
+    solver: FixedPoint<'m>,
     params: Parameters,
     manipulable: Vec<usize>,
     prescribed: Vec<usize>,
@@ -235,8 +298,37 @@ struct Field<'m> {
 }
 
 impl<'m> Field<'m> {
-    fn new(model: &'m dyn ParaSdm, settings: &SimulationSettings) -> Result<Self> {
-        let solver = SoftSolver::new(model, settings.soft)?;
+    fn new(
+        model: &'m dyn ParaSdm,
+        settings: &SimulationSettings,
+        constraints: &[Constraint],
+    ) -> Result<Self> {
+        let solver = if constraints.is_empty() {
+            FixedPoint::Soft(Box::new(SoftSolver::new(model, settings.soft)?))
+        } else {
+            if settings.taylor {
+                return Err(Error::InvalidSetting {
+                    name: "taylor",
+                    reason: "the Taylor predictor is not available with capacity constraints"
+                        .into(),
+                });
+            }
+            let constrained = ConstrainedSettings {
+                soft: settings.soft,
+                ..ConstrainedSettings::default()
+            };
+            let bounds = constraints
+                .iter()
+                .map(|c| match c {
+                    Constraint::Capacity { capacity, .. } => *capacity,
+                    Constraint::Linear { bound, .. } => *bound,
+                })
+                .collect();
+            FixedPoint::Constrained {
+                solver: Box::new(ConstrainedSolver::new(model, constrained, constraints)?),
+                bounds,
+            }
+        };
         let params = solver.model().parameters().clone();
         let blocks = params
             .blocks()
@@ -257,11 +349,9 @@ impl<'m> Field<'m> {
 
     fn rate(&mut self, theta: &[f64], t: f64) -> Result<Rate> {
         self.params.as_mut_slice().copy_from_slice(theta);
-        self.solver.set_parameters(&self.params)?;
-        let solution = self.solver.solve()?;
+        let (solution, gradient, constraint_excess) = self.solver.solve(&self.params)?;
         self.evaluations += 1;
         self.sweeps += solution.sweeps;
-        let gradient = self.solver.gradient(&solution)?;
         let mut theta_dot = vec![0.0; theta.len()];
         self.solver
             .model()
@@ -322,18 +412,20 @@ impl<'m> Field<'m> {
             alpha,
             predicted,
             saturated,
+            constraint_excess,
         })
     }
 
     fn frame(&mut self, t: f64, theta: &[f64], rate: &Rate) -> Result<Frame> {
-        // routes are the arg-min of Λ at θ (the rate was evaluated there)
+        // routes: the most likely action at θ (the rate was evaluated there); unconstrained this
+        // is the arg-min of Λ, with capacities it is the constrained policy's choice
         let routes = {
             let m = self.solver.model();
             (0..m.num_states())
                 .map(|s| {
                     m.rows(s)
-                        .min_by(|&a, &b| {
-                            rate.solution.lambda[a].total_cmp(&rate.solution.lambda[b])
+                        .max_by(|&a, &b| {
+                            rate.solution.policy[a].total_cmp(&rate.solution.policy[b])
                         })
                         .map(|r| m.row_action(r))
                 })
@@ -355,12 +447,16 @@ impl<'m> Field<'m> {
         new: &[f64],
         new_solution: &SoftSolution,
     ) -> Result<f64> {
+        let FixedPoint::Soft(solver) = &mut self.solver else {
+            return Err(Error::InvalidSetting {
+                name: "taylor",
+                reason: "the Taylor predictor needs the unconstrained fixed point".into(),
+            });
+        };
         self.params.as_mut_slice().copy_from_slice(old);
-        self.solver.set_parameters(&self.params)?;
+        solver.set_parameters(&self.params)?;
         let direction: Vec<f64> = new.iter().zip(old).map(|(a, b)| a - b).collect();
-        let dv = self
-            .solver
-            .directional_derivative(old_solution, &direction)?;
+        let dv = solver.directional_derivative(old_solution, &direction)?;
         let predicted: Vec<f64> = old_solution
             .values
             .iter()
@@ -368,8 +464,8 @@ impl<'m> Field<'m> {
             .map(|(v, d)| v + d)
             .collect();
         self.params.as_mut_slice().copy_from_slice(new);
-        self.solver.set_parameters(&self.params)?;
-        let backed_up = self.solver.bellman_backup(&predicted)?;
+        solver.set_parameters(&self.params)?;
+        let backed_up = solver.bellman_backup(&predicted)?;
         Ok(backed_up
             .iter()
             .zip(&new_solution.values)
@@ -403,8 +499,20 @@ fn axpy(y: &[f64], h: f64, terms: &[(f64, &[f64])]) -> Vec<f64> {
 /// # Ok::<(), parasdm::Error>(())
 /// ```
 pub fn simulate(model: &dyn ParaSdm, settings: &SimulationSettings) -> Result<Simulation> {
+    simulate_constrained(model, settings, &[])
+}
+
+/// [`simulate`] with capacity (or general linear) constraints on the policy: every stage
+/// solves the constrained fixed point of [`crate::capacity::ConstrainedSolver`] and takes its
+/// exact gradient, and each [`StepRecord::constraint_excess`] reports how well the
+/// constraints hold. With no constraints this is [`simulate`].
+pub fn simulate_constrained(
+    model: &dyn ParaSdm,
+    settings: &SimulationSettings,
+    constraints: &[Constraint],
+) -> Result<Simulation> {
     settings.check()?;
-    let mut field = Field::new(model, settings)?;
+    let mut field = Field::new(model, settings, constraints)?;
     let mut theta = field.params.as_slice().to_vec();
     let mut t = 0.0;
     let mut rate = field.rate(&theta, t)?;
@@ -559,6 +667,7 @@ pub fn simulate(model: &dyn ParaSdm, settings: &SimulationSettings) -> Result<Si
             wall_time: clock.elapsed().as_secs_f64(),
             saturated: new_rate.saturated,
             taylor_error,
+            constraint_excess: new_rate.constraint_excess,
         });
         t += used;
         theta = new_theta;

@@ -307,3 +307,74 @@ fn bad_settings_are_rejected() {
         ));
     }
 }
+
+#[test]
+fn constrained_uav_simulation_keeps_every_capacity_at_every_step() {
+    use parasdm::capacity::Constraint;
+    // six users, two UAVs of capacity 1.5 each (the rest must hop to the base directly)
+    let users = [
+        [0.0, 0.0],
+        [1.0, 0.2],
+        [0.5, 1.0],
+        [1.5, 1.0],
+        [0.2, 1.8],
+        [4.0, 0.5],
+    ];
+    let walk = |vx: f64| {
+        Some(Dynamics::ConstantVelocity {
+            velocity: vec![vx, 0.0],
+        })
+    };
+    let motion = vec![walk(0.3), walk(0.3), walk(0.2), None, None, walk(-0.2)];
+    let model = RelayNetwork::uav(
+        &users,
+        motion,
+        [2.0, -4.0],
+        None,
+        vec![[0.8, 0.8], [3.5, 0.0]],
+    )
+    .unwrap();
+    let caps: Vec<Constraint> = (0..2)
+        .map(|j| Constraint::Capacity {
+            state: model.relay_state(j),
+            capacity: 1.5,
+        })
+        .collect();
+    let settings = SimulationSettings {
+        horizon: 0.5,
+        output_interval: 0.1,
+        integrator: Integrator::Rk4 { step: 1e-2 },
+        speed_limit: Some(3.0),
+        soft: SoftSettings {
+            beta: 5.0,
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let free = simulate(&model, &settings).unwrap();
+    let limited = parasdm::simulate::simulate_constrained(&model, &settings, &caps).unwrap();
+    assert_eq!(limited.stop, Stop::Horizon);
+    assert!(!limited.steps.is_empty());
+    for step in &limited.steps {
+        let excess = step
+            .constraint_excess
+            .expect("constrained runs report the excess");
+        assert!(
+            excess <= 1e-6,
+            "capacity exceeded by {excess} at t = {}",
+            step.t
+        );
+    }
+    assert!(free.steps.iter().all(|s| s.constraint_excess.is_none()));
+    // the limit binds: the constrained free energy is above the unconstrained one
+    assert!(limited.steps[0].lyapunov > free.steps[0].lyapunov + 1e-6);
+    // the Taylor predictor is refused with constraints rather than silently wrong
+    let taylor = SimulationSettings {
+        taylor: true,
+        ..settings
+    };
+    assert!(matches!(
+        parasdm::simulate::simulate_constrained(&model, &taylor, &caps),
+        Err(parasdm::Error::InvalidSetting { .. })
+    ));
+}
