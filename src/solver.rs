@@ -1,7 +1,7 @@
 //! The soft Bellman solver: value iteration and soft policy iteration (MATH.md §2).
 //!
-//! Both find the fixed point of the soft Bellman operator `T` (see [`crate::bellman`]-level
-//! docs in [`CompiledModel`]):
+//! Both find the fixed point of the soft Bellman operator `T` over a [`CompiledModel`]
+//! (MATH.md §2: `Λ = Σ p (c + (γ/β) log p + γV)`, `T(V) = -(γ/β) log Σ_a e^{-(β/γ)Λ}`):
 //!
 //! * **value iteration** repeats `V ← T(V)` (a γ-contraction; rate γ);
 //! * **soft policy iteration** (Newton's method on `V = T(V)`) alternates the Gibbs policy
@@ -450,12 +450,15 @@ impl<'m> SoftSolver<'m> {
             }
         }
         self.v.fill(0.0);
-        self.evaluate_log_policy().map(|_| ())
+        self.evaluate_log_policy(0.0).map(|_| ())
     }
 
     /// Evaluates the policy whose logarithm is in `self.policy` (turned into μ in place):
     /// `(I - γ P_μ) v = r_μ`, warm-started from `v`. Returns Krylov iterations.
-    fn evaluate_log_policy(&mut self) -> Result<usize> {
+    ///
+    /// `forcing` is an absolute ℓ2 accuracy the Krylov route may stop at when it is looser
+    /// than the final tolerance's (inexact Newton: early steps need not be solved exactly).
+    fn evaluate_log_policy(&mut self, forcing: f64) -> Result<usize> {
         let t = self.temperature();
         for st in 0..self.model.num_states() {
             let mut r_mu = 0.0;
@@ -469,7 +472,8 @@ impl<'m> SoftSolver<'m> {
             }
             self.rhs[st] = r_mu;
         }
-        let abs_tol = linear_tolerance(self.settings.tolerance, self.model.gamma(), &self.rhs);
+        let abs_tol =
+            linear_tolerance(self.settings.tolerance, self.model.gamma(), &self.rhs).max(forcing);
         let evaluator = match &mut self.evaluator {
             Some(e) => e,
             slot => slot.insert(PolicyEvaluator::new(
@@ -679,7 +683,10 @@ impl<'m> SoftSolver<'m> {
             // improvement μ = Gibbs(Λ(v)) (log μ exact), then evaluation from T(v)
             bellman::gibbs_log_policy(&self.model, t, &self.lambda, &self.tv, &mut self.policy);
             self.v.copy_from_slice(&self.tv);
-            linear_iterations += self.evaluate_log_policy()?;
+            // inexact Newton: solve each evaluation only as well as the current residual
+            // warrants (the forcing term ~ residual keeps the convergence quadratic)
+            linear_iterations +=
+                self.evaluate_log_policy(1e-2 * residual * (1.0 - self.model.gamma()).max(1e-3))?;
             residual = self.backup();
         }
         unreachable!("the loop returns at its last iteration")
