@@ -272,13 +272,11 @@ impl<'m> SoftSolver<'m> {
     pub(crate) fn model_and_evaluator(
         &mut self,
     ) -> Result<(&CompiledModel<'m>, &mut PolicyEvaluator)> {
-        let evaluator = match &mut self.evaluator {
-            Some(e) => e,
-            slot => slot.insert(PolicyEvaluator::new(
-                &self.model,
-                self.settings.linear_solver,
-            )?),
-        };
+        let evaluator = evaluator_in(
+            &mut self.evaluator,
+            &self.model,
+            self.settings.linear_solver,
+        )?;
         Ok((&self.model, evaluator))
     }
 
@@ -474,13 +472,11 @@ impl<'m> SoftSolver<'m> {
         }
         let abs_tol =
             linear_tolerance(self.settings.tolerance, self.model.gamma(), &self.rhs).max(forcing);
-        let evaluator = match &mut self.evaluator {
-            Some(e) => e,
-            slot => slot.insert(PolicyEvaluator::new(
-                &self.model,
-                self.settings.linear_solver,
-            )?),
-        };
+        let evaluator = evaluator_in(
+            &mut self.evaluator,
+            &self.model,
+            self.settings.linear_solver,
+        )?;
         evaluator.assemble(&self.model, &self.policy)?;
         let iterations = evaluator.solve(&self.rhs, &mut self.v, false, abs_tol)?;
         if self.ran_away(&self.v, self.runaway_bound()) {
@@ -567,13 +563,11 @@ impl<'m> SoftSolver<'m> {
             .collect();
         let mut steps = ones.clone();
         let tol = linear_tolerance(self.settings.tolerance, 1.0, &ones);
-        let evaluator = match &mut self.evaluator {
-            Some(e) => e,
-            slot => slot.insert(PolicyEvaluator::new(
-                &self.model,
-                self.settings.linear_solver,
-            )?),
-        };
+        let evaluator = evaluator_in(
+            &mut self.evaluator,
+            &self.model,
+            self.settings.linear_solver,
+        )?;
         let solved = evaluator
             .assemble(&self.model, &self.policy)
             .and_then(|_| evaluator.solve(&ones, &mut steps, false, tol));
@@ -691,6 +685,19 @@ impl<'m> SoftSolver<'m> {
         }
         unreachable!("the loop returns at its last iteration")
     }
+}
+
+/// The policy evaluator kept in `slot`, built for `model` on first use (a free function so
+/// that callers can borrow the solver's other fields alongside).
+fn evaluator_in<'a>(
+    slot: &'a mut Option<PolicyEvaluator>,
+    model: &CompiledModel,
+    solver: LinearSolver,
+) -> Result<&'a mut PolicyEvaluator> {
+    Ok(match slot {
+        Some(e) => e,
+        slot => slot.insert(PolicyEvaluator::new(model, solver)?),
+    })
 }
 
 /// Absolute ℓ2 target for a Krylov policy evaluation: well below the Bellman tolerance once
