@@ -184,6 +184,8 @@ impl std::fmt::Debug for SoftSolver<'_> {
 
 /// Sweeps between two divergence checks of value iteration at γ = 1.
 const DRIFT_WINDOW: usize = 200;
+/// Inexact-Newton forcing: an evaluation may stop at `FORCING · (1-γ) · ‖T(V) - V‖_∞`.
+const FORCING: f64 = 0.1;
 /// Expected steps to termination per state beyond which a γ = 1 solution counts as divergent.
 const MAX_EXPECTED_STEPS: f64 = 1e4;
 /// Policy-iteration steps without a smaller residual before the solver gives up.
@@ -679,8 +681,8 @@ impl<'m> SoftSolver<'m> {
             self.v.copy_from_slice(&self.tv);
             // inexact Newton: solve each evaluation only as well as the current residual
             // warrants (the forcing term ~ residual keeps the convergence quadratic)
-            linear_iterations +=
-                self.evaluate_log_policy(1e-2 * residual * (1.0 - self.model.gamma()).max(1e-3))?;
+            linear_iterations += self
+                .evaluate_log_policy(FORCING * residual * (1.0 - self.model.gamma()).max(1e-3))?;
             residual = self.backup();
         }
         unreachable!("the loop returns at its last iteration")
