@@ -64,6 +64,9 @@ pub struct AnnealSettings {
     pub parameter_tolerance: f64,
     /// Two manipulable blocks closer than this (relative to the spread) count as one position.
     pub distinct_tolerance: f64,
+    /// After `beta_max`, polish the parameters on the hard objective with the routes held
+    /// fixed (centroid models only; kept only where the hard cost falls).
+    pub hard_polish: bool,
     /// Bellman solver settings (its β is overwritten).
     pub soft: SoftSettings,
 }
@@ -80,6 +83,7 @@ impl Default for AnnealSettings {
             max_parameter_iterations: 100,
             parameter_tolerance: 1e-7,
             distinct_tolerance: 1e-3,
+            hard_polish: true,
             // near a critical β (γ = 1) value iteration crawls: give up early, back off instead
             soft: SoftSettings {
                 max_iterations: 20_000,
@@ -322,7 +326,18 @@ pub fn anneal_with_observer(
             Err(e) => return Err(e),
         };
     }
-    let hard = solver.hard_evaluation(&solution)?;
+    let mut hard = solver.hard_evaluation(&solution)?;
+    if update == ParameterUpdate::Centroid && settings.hard_polish {
+        (solution, hard) = hard_polish(
+            &mut solver,
+            &mut params,
+            solution,
+            hard,
+            settings,
+            scale,
+            &mut notes,
+        )?;
+    }
     Ok(AnnealResult {
         parameters: params,
         solution,
@@ -436,70 +451,15 @@ fn centroid_rounds(
             Err(e) if near_critical(&e) => return Ok((solution, round)),
             Err(e) => return Err(e),
         };
-        // neighbours[j] = (offset of the other block, coefficient) for manipulable block j
-        let mut neighbours: std::collections::BTreeMap<usize, Vec<(usize, f64)>> =
-            Default::default();
-        let mut dim = 0;
-        let model = solver.model();
-        for r in 0..model.num_rows() {
-            let flow_row = w[model.row_state(r)] * solution.policy[r];
-            if flow_row == 0.0 {
-                continue;
-            }
-            for k in model.entries(r) {
-                terms.clear();
-                model.model().squared_distance_terms(
-                    model.row_state(r),
-                    model.row_action(r),
-                    model.successor(k),
-                    &mut terms,
-                );
-                for &(a, b, weight) in &terms {
-                    let coef = flow_row * model.probability(k) * weight;
-                    if a == b || coef == 0.0 {
-                        continue;
-                    }
-                    let ((oa, da), (ob, db)) = (block_offset(params, a)?, block_offset(params, b)?);
-                    if da != db {
-                        return Err(Error::ParameterMismatch {
-                            reason: format!(
-                                "squared distance between {a:?} (dim {da}) and {b:?} (dim {db})"
-                            ),
-                        });
-                    }
-                    dim = da;
-                    if is_manipulable(params, a) {
-                        neighbours.entry(oa).or_default().push((ob, coef));
-                    }
-                    if is_manipulable(params, b) {
-                        neighbours.entry(ob).or_default().push((oa, coef));
-                    }
-                }
-            }
-        }
         let before: Vec<f64> = manipulable.iter().map(|&i| params.as_slice()[i]).collect();
-        // Gauss–Seidel on the quadratic: each block update is its exact minimiser
-        for _ in 0..200 {
-            let mut change = 0.0f64;
-            for (&j, list) in &neighbours {
-                let total: f64 = list.iter().map(|(_, c)| c).sum();
-                if total <= 0.0 {
-                    continue;
-                }
-                for d in 0..dim {
-                    let x = list
-                        .iter()
-                        .map(|&(o, c)| c * params.as_slice()[o + d])
-                        .sum::<f64>()
-                        / total;
-                    change = change.max((x - params.as_slice()[j + d]).abs());
-                    params.as_mut_slice()[j + d] = x;
-                }
-            }
-            if change <= 1e-3 * settings.parameter_tolerance * scale {
-                break;
-            }
-        }
+        minimise_quadratic(
+            solver.model(),
+            &w,
+            &solution.policy,
+            params,
+            settings.parameter_tolerance * scale,
+            &mut terms,
+        )?;
         // With γ = 1, relays pulled together can close a cycle whose path entropy beats its
         // cost (𝒱 = -∞, see [`near_critical`]). Every point between the old and new θ₂ still satisfies
         // F(μ, θ) ≤ F(μ, θ_old) (Q is convex), so halving the step keeps 𝒱 non-increasing.
@@ -537,6 +497,151 @@ fn centroid_rounds(
         }
     }
     Ok((solution, settings.max_parameter_iterations))
+}
+
+/// Moves the manipulable blocks to the exact minimiser of the quadratic
+/// `Σ ν(s,a,s') Σ_i w_i ‖θ_{A_i} - θ_{B_i}‖²` with the flows `ν = w(s) μ(a|s) p(s'|s,a)` held
+/// fixed (Gauss–Seidel over blocks, each update `θ_j ← Σ c θ_other / Σ c` exact), to `tolerance`.
+fn minimise_quadratic(
+    model: &crate::compiled::CompiledModel,
+    w: &[f64],
+    policy: &[f64],
+    params: &mut Parameters,
+    tolerance: f64,
+    terms: &mut Vec<(Owner, Owner, f64)>,
+) -> Result<()> {
+    // neighbours[j] = (offset of the other block, coefficient) for manipulable block j
+    let mut neighbours: std::collections::BTreeMap<usize, Vec<(usize, f64)>> = Default::default();
+    let mut dim = 0;
+    for r in 0..model.num_rows() {
+        let flow_row = w[model.row_state(r)] * policy[r];
+        if flow_row == 0.0 {
+            continue;
+        }
+        for k in model.entries(r) {
+            terms.clear();
+            model.model().squared_distance_terms(
+                model.row_state(r),
+                model.row_action(r),
+                model.successor(k),
+                terms,
+            );
+            for &(a, b, weight) in terms.iter() {
+                let coef = flow_row * model.probability(k) * weight;
+                if a == b || coef == 0.0 {
+                    continue;
+                }
+                let ((oa, da), (ob, db)) = (block_offset(params, a)?, block_offset(params, b)?);
+                if da != db {
+                    return Err(Error::ParameterMismatch {
+                        reason: format!(
+                            "squared distance between {a:?} (dim {da}) and {b:?} (dim {db})"
+                        ),
+                    });
+                }
+                dim = da;
+                if is_manipulable(params, a) {
+                    neighbours.entry(oa).or_default().push((ob, coef));
+                }
+                if is_manipulable(params, b) {
+                    neighbours.entry(ob).or_default().push((oa, coef));
+                }
+            }
+        }
+    }
+    // Gauss–Seidel on the quadratic: each block update is its exact minimiser
+    for _ in 0..200 {
+        let mut change = 0.0f64;
+        for (&j, list) in &neighbours {
+            let total: f64 = list.iter().map(|(_, c)| c).sum();
+            if total <= 0.0 {
+                continue;
+            }
+            for d in 0..dim {
+                let x = list
+                    .iter()
+                    .map(|&(o, c)| c * params.as_slice()[o + d])
+                    .sum::<f64>()
+                    / total;
+                change = change.max((x - params.as_slice()[j + d]).abs());
+                params.as_mut_slice()[j + d] = x;
+            }
+        }
+        if change <= 1e-3 * tolerance {
+            break;
+        }
+    }
+    Ok(())
+}
+
+/// Lloyd-style rounds on the **hard** objective after the last β: with the deterministic
+/// routes `π` held fixed their cost `Σ_s ρ_s V_π(s)` is the quadratic of
+/// [`minimise_quadratic`] with the flows of `π`; move there, re-route (arg-min of Λ at
+/// `beta_max`), and keep the move only if the hard cost fell.
+fn hard_polish(
+    solver: &mut SoftSolver,
+    params: &mut Parameters,
+    mut solution: SoftSolution,
+    mut hard: HardEvaluation,
+    settings: &AnnealSettings,
+    scale: f64,
+    notes: &mut Vec<String>,
+) -> Result<(SoftSolution, HardEvaluation)> {
+    let start = hard.cost;
+    let mut terms = Vec::new();
+    for _ in 0..settings.max_parameter_iterations {
+        let model = solver.model();
+        let routes: Vec<f64> = (0..model.num_rows())
+            .map(|r| {
+                f64::from(u8::from(
+                    hard.policy[model.row_state(r)] == Some(model.row_action(r)),
+                ))
+            })
+            .collect();
+        let deterministic = SoftSolution {
+            policy: routes.clone(),
+            ..solution.clone()
+        };
+        let w = solver.occupancy(&deterministic)?;
+        let before = params.clone();
+        minimise_quadratic(
+            solver.model(),
+            &w,
+            &routes,
+            params,
+            settings.parameter_tolerance * scale,
+            &mut terms,
+        )?;
+        solver.set_parameters(params)?;
+        let candidate = solver
+            .solve()
+            .and_then(|sol| Ok((solver.hard_evaluation(&sol)?, sol)));
+        match candidate {
+            Ok((h, sol)) if h.cost < hard.cost - 1e-12 * hard.cost.abs() => {
+                (hard, solution) = (h, sol);
+            }
+            Ok(_) | Err(Error::HardPolicyCycles { .. }) => {
+                *params = before;
+                solver.set_parameters(params)?;
+                solution = solver.solve()?;
+                break;
+            }
+            Err(e) if near_critical(&e) => {
+                *params = before;
+                solver.set_parameters(params)?;
+                solution = solver.solve()?;
+                break;
+            }
+            Err(e) => return Err(e),
+        }
+    }
+    if hard.cost < start {
+        notes.push(format!(
+            "hard polish after β_max lowered the hard cost from {start} to {}",
+            hard.cost
+        ));
+    }
+    Ok((solution, hard))
 }
 
 /// Steepest descent with Armijo backtracking at one β.

@@ -122,6 +122,7 @@ fn centroid_and_gradient_reach_the_same_stationary_point() {
             beta_max: 2.0,
             perturbation: 0.0,
             update,
+            hard_polish: false,
             max_parameter_iterations: 5000,
             parameter_tolerance: 1e-12,
             ..Default::default()
