@@ -201,12 +201,26 @@ pub fn anneal_with_observer(
     settings: &AnnealSettings,
     observer: &mut dyn FnMut(&AnnealStep),
 ) -> Result<AnnealResult> {
+    anneal_from(model, None, settings, observer)
+}
+
+/// [`anneal_with_observer`] starting from `start` (same layout as the model's parameters)
+/// instead of the model's own parameters, e.g. a frame of a simulation.
+pub fn anneal_from(
+    model: &dyn ParaSdm,
+    start: Option<&Parameters>,
+    settings: &AnnealSettings,
+    observer: &mut dyn FnMut(&AnnealStep),
+) -> Result<AnnealResult> {
     settings.check()?;
     let soft = SoftSettings {
         beta: settings.beta_min,
         ..settings.soft
     };
     let mut solver = SoftSolver::new(model, soft)?;
+    if let Some(start) = start {
+        solver.set_parameters(start)?;
+    }
     let mut params = solver.model().parameters().clone();
     let manipulable = params.components_with(Role::Manipulable);
     let scale = spread(&params);

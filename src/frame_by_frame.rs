@@ -29,10 +29,10 @@
 //! # Ok::<(), parasdm::Error>(())
 //! ```
 
-use crate::anneal::{anneal, AnnealSettings};
+use crate::anneal::{anneal_from, AnnealSettings};
 use crate::error::{Error, Result};
 use crate::model::ParaSdm;
-use crate::params::{CostGradient, Owner, Parameters, Role};
+use crate::params::{Parameters, Role};
 use crate::solver::{SoftSettings, SoftSolver};
 use std::time::Instant;
 
@@ -55,56 +55,8 @@ pub struct FrameSolve {
     pub jump: f64,
 }
 
-/// `model` with its parameters replaced by a given vector and nothing moving.
-struct Snapshot<'m> {
-    model: &'m dyn ParaSdm,
-    params: Parameters,
-}
-
-impl ParaSdm for Snapshot<'_> {
-    fn num_states(&self) -> usize {
-        self.model.num_states()
-    }
-    fn num_actions(&self) -> usize {
-        self.model.num_actions()
-    }
-    fn discount(&self) -> f64 {
-        self.model.discount()
-    }
-    fn is_terminal(&self, s: usize) -> bool {
-        self.model.is_terminal(s)
-    }
-    fn admissible_actions(&self, s: usize, out: &mut Vec<usize>) {
-        self.model.admissible_actions(s, out)
-    }
-    fn transitions(&self, s: usize, a: usize, p: &Parameters, out: &mut Vec<(usize, f64)>) {
-        self.model.transitions(s, a, p, out)
-    }
-    fn parameters(&self) -> Parameters {
-        self.params.clone()
-    }
-    fn cost(&self, s: usize, a: usize, next: usize, p: &Parameters) -> f64 {
-        self.model.cost(s, a, next, p)
-    }
-    fn cost_gradient(&self, s: usize, a: usize, next: usize, p: &Parameters, g: &mut CostGradient) {
-        self.model.cost_gradient(s, a, next, p, g)
-    }
-    fn squared_distance_terms(
-        &self,
-        s: usize,
-        a: usize,
-        next: usize,
-        out: &mut Vec<(Owner, Owner, f64)>,
-    ) -> bool {
-        self.model.squared_distance_terms(s, a, next, out)
-    }
-    fn state_weight(&self, s: usize) -> f64 {
-        self.model.state_weight(s)
-    }
-    // prescribed_velocity: the default (nothing moves) — the snapshot is frozen
-}
-
-fn with_parameters<'m>(model: &'m dyn ParaSdm, theta: &[f64]) -> Result<Snapshot<'m>> {
+/// `model`'s parameters with the values `theta` (checked against the layout).
+fn with_parameters(model: &dyn ParaSdm, theta: &[f64]) -> Result<Parameters> {
     let mut params = model.parameters();
     if params.len() != theta.len() {
         return Err(Error::ParameterMismatch {
@@ -116,14 +68,15 @@ fn with_parameters<'m>(model: &'m dyn ParaSdm, theta: &[f64]) -> Result<Snapshot
         });
     }
     params.as_mut_slice().copy_from_slice(theta);
-    Ok(Snapshot { model, params })
+    Ok(params)
 }
 
 /// Hard cost (expected cumulative cost of the arg-min policy of the soft solution at
 /// `settings.beta`) of `model` at parameters `theta`.
 pub fn hard_cost_at(model: &dyn ParaSdm, theta: &[f64], settings: SoftSettings) -> Result<f64> {
-    let snapshot = with_parameters(model, theta)?;
-    let mut solver = SoftSolver::new(&snapshot, settings)?;
+    let params = with_parameters(model, theta)?;
+    let mut solver = SoftSolver::new(model, settings)?;
+    solver.set_parameters(&params)?;
     let solution = solver.solve()?;
     Ok(solver.hard_evaluation(&solution)?.cost)
 }
@@ -212,7 +165,7 @@ pub fn frame_by_frame(
         }
         let snapshot = with_parameters(model, &from_scratch)?;
         let clock = Instant::now();
-        let result = anneal(&snapshot, settings)?;
+        let result = anneal_from(model, Some(&snapshot), settings, &mut |_| {})?;
         let wall_time = clock.elapsed().as_secs_f64();
         let parameters = result.parameters.as_slice().to_vec();
         let positions =
