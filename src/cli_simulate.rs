@@ -1,27 +1,44 @@
-//! `parasdm simulate`: the closed loop of a `uav_network` file (see docs/cli.md).
+//! `parasdm simulate`: the closed loop of a `uav_network` file, or of a `clustering` file whose
+//! points move (dynamic clustering / coverage); see docs/cli.md.
 
 use std::path::{Path, PathBuf};
 
-use parasdm::format::{self, ModelFile};
-use parasdm::simulate::simulate;
+use parasdm::format::{self, ModelFile, SimulationReport, StopRow};
+use parasdm::simulate::{simulate, Simulation, SimulationSettings};
+use parasdm::svg::{Labels, NetworkFrame};
+use parasdm::ParaSdm;
+use serde::Serialize;
 
-use super::{report_format_error, Failure};
+use super::{report_format_error, write_or_emit, Failure};
 
 /// Flags of `parasdm simulate`.
+#[derive(Debug, clap::Args)]
 pub struct SimulateArgs {
+    /// Model file (JSON, kind `uav_network`, or `clustering` with moving points)
     pub file: PathBuf,
+    /// Write the JSON result here instead of standard output
+    #[arg(long, short)]
     pub out: Option<PathBuf>,
+    /// Write the step records as CSV here
+    #[arg(long)]
     pub csv: Option<PathBuf>,
+    /// Write the network picture here, and 𝒱(t), ‖F(t)‖ next to it (NAME-lyapunov.svg)
+    #[arg(long)]
     pub svg: Option<PathBuf>,
+    /// Times of the picture's panels, comma separated, each drawn at the nearest output
+    /// frame (default: first, middle and last frame)
+    #[arg(long, value_delimiter = ',', value_name = "T1,T2,...")]
+    pub times: Vec<f64>,
+    /// Final time (overrides solver.horizon)
+    #[arg(long)]
     pub horizon: Option<f64>,
+    /// No progress messages on stderr (warnings are still printed)
+    #[arg(long, short)]
     pub quiet: bool,
 }
 
 fn write(path: &Path, text: &str) -> Result<(), Failure> {
-    std::fs::write(path, text).map_err(|e| {
-        eprintln!("error: cannot write {}: {e}", path.display());
-        Failure(4)
-    })
+    write_or_emit(Some(path), text)
 }
 
 /// `out.svg` → `out-lyapunov.svg`.
@@ -33,31 +50,64 @@ fn companion(path: &Path) -> PathBuf {
     path.with_file_name(format!("{stem}-lyapunov.svg"))
 }
 
-pub fn run(args: SimulateArgs) -> Result<(), Failure> {
-    let file = &args.file;
-    let parsed = format::load(file).map_err(|e| report_format_error(file, &e))?;
-    let ModelFile::UavNetwork(spec) = &parsed else {
-        eprintln!(
-            "error: `parasdm simulate` needs a file of kind `uav_network`; {} is `{}`",
-            file.display(),
-            parsed.kind()
-        );
-        return Err(Failure(1));
-    };
-    let model = spec.compile().map_err(|e| report_format_error(file, &e))?;
-    let mut settings = format::simulation_settings_from(spec.solver.as_ref());
+/// The file's simulation settings with the command line's horizon.
+fn settings(args: &SimulateArgs, parsed: &ModelFile) -> Result<SimulationSettings, Failure> {
+    let section = parsed.solver();
+    let mut settings = format::simulation_settings_from(section);
     if let Some(h) = args.horizon {
-        let interval_given = spec
-            .solver
-            .as_ref()
-            .and_then(|s| s.output_interval)
-            .is_some();
         settings.horizon = h;
-        if !interval_given {
+        if section.and_then(|s| s.output_interval).is_none() {
             settings.output_interval = h / 20.0;
         }
         settings.output_interval = settings.output_interval.min(h);
     }
+    if let Some(t) = args
+        .times
+        .iter()
+        .find(|t| !(t.is_finite() && **t >= 0.0 && **t <= settings.horizon))
+    {
+        eprintln!(
+            "error: --times: {t} is outside the simulated interval [0, {}]",
+            settings.horizon
+        );
+        return Err(Failure(2));
+    }
+    Ok(settings)
+}
+
+/// Indices of the frames nearest to `times` (default: first, middle, last); a time after the
+/// last frame (the run stopped early) is skipped with a warning.
+fn panels(frames: &[NetworkFrame], times: &[f64]) -> Vec<usize> {
+    let last = frames.len().saturating_sub(1);
+    if times.is_empty() {
+        return if last == 0 {
+            vec![0]
+        } else {
+            vec![0, last / 2, last]
+        };
+    }
+    let end = frames.last().map_or(0.0, |f| f.t);
+    let tolerance = frames.get(1).map_or(0.0, |f| 0.5 * f.t);
+    times
+        .iter()
+        .filter_map(|&t| {
+            if t > end + tolerance {
+                eprintln!("warning: no frame near t = {t}: the run ended at t = {end}");
+                return None;
+            }
+            (0..frames.len())
+                .min_by(|&i, &j| (frames[i].t - t).abs().total_cmp(&(frames[j].t - t).abs()))
+        })
+        .collect()
+}
+
+/// Runs the closed loop.
+fn run_loop(
+    args: &SimulateArgs,
+    model: &dyn ParaSdm,
+    settings: &SimulationSettings,
+) -> Result<Simulation, Failure> {
+    let file = &args.file;
     if !args.quiet {
         eprintln!(
             "simulating {} to t = {} (β = {}, K0 = {}) ...",
@@ -67,7 +117,7 @@ pub fn run(args: SimulateArgs) -> Result<(), Failure> {
             settings.k0
         );
     }
-    let sim = simulate(&model, &settings).map_err(|e| {
+    let sim = simulate(model, settings).map_err(|e| {
         let code = match e {
             parasdm::Error::InvalidSetting { .. } => 2,
             _ => 3,
@@ -75,9 +125,19 @@ pub fn run(args: SimulateArgs) -> Result<(), Failure> {
         eprintln!("error: simulating {} failed: {e}", file.display());
         Failure(code)
     })?;
-    let mut report = format::simulation_report(&model, &sim);
-    report.model = parsed.name().map(str::to_string);
-    if let format::StopRow::BlowUp { t, reason, .. } = &report.stop {
+    Ok(sim)
+}
+
+/// Writes the CSV, the pictures and the JSON report.
+fn write_outputs<F: Serialize>(
+    args: &SimulateArgs,
+    mut report: SimulationReport<F>,
+    frames: &[NetworkFrame],
+    labels: Labels,
+    name: Option<&str>,
+) -> Result<(), Failure> {
+    report.model = name.map(str::to_string);
+    if let StopRow::BlowUp { t, reason, .. } = &report.stop {
         eprintln!("warning: the run stopped at t = {t} before the horizon: {reason}");
     }
     if report.guarantee_voided {
@@ -89,14 +149,11 @@ pub fn run(args: SimulateArgs) -> Result<(), Failure> {
         write(path, &format::steps_csv(&report))?;
     }
     if let Some(path) = &args.svg {
-        let frames = format::network_frames(&model, &sim);
-        let last = frames.len().saturating_sub(1);
-        let panels = if last == 0 {
-            vec![0]
-        } else {
-            vec![0, last / 2, last]
-        };
-        write(path, &parasdm::svg::network_svg(&frames, &panels))?;
+        let shown = panels(frames, &args.times);
+        write(
+            path,
+            &parasdm::svg::network_svg_labelled(frames, &shown, labels),
+        )?;
         let t: Vec<f64> = report.steps.iter().map(|s| s.t).collect();
         let v: Vec<f64> = report.steps.iter().map(|s| s.lyapunov).collect();
         let f: Vec<f64> = report.steps.iter().map(|s| s.grad_norm).collect();
@@ -111,11 +168,35 @@ pub fn run(args: SimulateArgs) -> Result<(), Failure> {
         Failure(3)
     })?;
     text.push('\n');
-    match &args.out {
-        Some(path) => write(path, &text),
-        None => {
-            print!("{text}");
-            Ok(())
+    write_or_emit(args.out.as_deref(), &text)
+}
+
+pub fn run(args: SimulateArgs) -> Result<(), Failure> {
+    let file = &args.file;
+    let parsed = format::load(file).map_err(|e| report_format_error(file, &e))?;
+    let settings = settings(&args, &parsed)?;
+    match &parsed {
+        ModelFile::UavNetwork(spec) => {
+            let model = spec.compile().map_err(|e| report_format_error(file, &e))?;
+            let sim = run_loop(&args, &model, &settings)?;
+            let report = format::simulation_report(&model, &sim);
+            let frames = format::network_frames(&model, &sim);
+            write_outputs(&args, report, &frames, Labels::UAV, parsed.name())
+        }
+        ModelFile::Clustering(spec) => {
+            let model = spec.compile().map_err(|e| report_format_error(file, &e))?;
+            let sim = run_loop(&args, &model, &settings)?;
+            let report = format::coverage_report(&model, &sim);
+            let frames = format::coverage_frames(&model, &sim);
+            write_outputs(&args, report, &frames, Labels::CLUSTERING, parsed.name())
+        }
+        _ => {
+            eprintln!(
+                "error: `parasdm simulate` needs a file of kind `uav_network` or `clustering`; {} is `{}`",
+                file.display(),
+                parsed.kind()
+            );
+            Err(Failure(1))
         }
     }
 }

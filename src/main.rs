@@ -72,28 +72,11 @@ enum Command {
         #[arg(long, short)]
         quiet: bool,
     },
-    /// Simulate a `uav_network` file in closed loop (the feedback law u(F)) and write the
-    /// step records and trajectory as JSON; a blow-up of the law is a flagged stop (exit 0)
+    /// Simulate a `uav_network` file, or a `clustering` file with moving points, in closed
+    /// loop (the feedback law u(F)) and write the step records and trajectory as JSON; a
+    /// blow-up of the law is a flagged stop (exit 0)
     #[command(after_help = EXIT_CODES)]
-    Simulate {
-        /// Model file (JSON, kind `uav_network`)
-        file: PathBuf,
-        /// Write the JSON result here instead of standard output
-        #[arg(long, short)]
-        out: Option<PathBuf>,
-        /// Write the step records as CSV here
-        #[arg(long)]
-        csv: Option<PathBuf>,
-        /// Write the network picture here, and 𝒱(t), ‖F(t)‖ next to it (NAME-lyapunov.svg)
-        #[arg(long)]
-        svg: Option<PathBuf>,
-        /// Final time (overrides solver.horizon)
-        #[arg(long)]
-        horizon: Option<f64>,
-        /// No progress messages on stderr (warnings are still printed)
-        #[arg(long, short)]
-        quiet: bool,
-    },
+    Simulate(cli_simulate::SimulateArgs),
     /// List the bundled model files (models/*.json), one line each
     #[command(after_help = EXIT_CODES)]
     Models {
@@ -109,10 +92,7 @@ struct Failure(u8);
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
-        Command::Schema => {
-            print!("{}", format::schema_json());
-            Ok(())
-        }
+        Command::Schema => emit(&format::schema_json()),
         Command::Validate { files } => validate(&files),
         Command::Solve {
             file,
@@ -134,21 +114,7 @@ fn main() -> ExitCode {
             quiet,
         ),
         Command::Models { dir } => models(dir),
-        Command::Simulate {
-            file,
-            out,
-            csv,
-            svg,
-            horizon,
-            quiet,
-        } => cli_simulate::run(cli_simulate::SimulateArgs {
-            file,
-            out,
-            csv,
-            svg,
-            horizon,
-            quiet,
-        }),
+        Command::Simulate(args) => cli_simulate::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -189,12 +155,12 @@ fn validate(files: &[PathBuf]) -> Result<(), Failure> {
     let mut worst = 0u8;
     for file in files {
         match load_and_build(file) {
-            Ok((parsed, built)) => println!(
-                "ok: {} ({}): {}",
+            Ok((parsed, built)) => emit(&format!(
+                "ok: {} ({}): {}\n",
                 file.display(),
                 parsed.kind(),
                 built.summary()
-            ),
+            ))?,
             Err(Failure(code)) => worst = worst.max(code),
         }
     }
@@ -274,15 +240,34 @@ fn solve(file: &Path, o: Overrides, out: Option<&Path>, quiet: bool) -> Result<(
         }
     };
     text.push('\n');
-    match out {
+    write_or_emit(out, &text)
+}
+
+/// Writes `text` to standard output; a closed pipe (e.g. `parasdm schema | head`) ends the
+/// output quietly instead of panicking.
+fn emit(text: &str) -> Result<(), Failure> {
+    use std::io::Write;
+    let mut stdout = std::io::stdout().lock();
+    match stdout
+        .write_all(text.as_bytes())
+        .and_then(|()| stdout.flush())
+    {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => {
+            eprintln!("error: cannot write to standard output: {e}");
+            Err(Failure(4))
+        }
+        _ => Ok(()),
+    }
+}
+
+/// Writes `text` to the file `path`, or to standard output without one.
+fn write_or_emit(path: Option<&Path>, text: &str) -> Result<(), Failure> {
+    match path {
         Some(path) => std::fs::write(path, text).map_err(|e| {
             eprintln!("error: cannot write {}: {e}", path.display());
             Failure(4)
         }),
-        None => {
-            print!("{text}");
-            Ok(())
-        }
+        None => emit(text),
     }
 }
 
@@ -359,24 +344,24 @@ fn models(dir: Option<PathBuf>) -> Result<(), Failure> {
                         .description()
                         .map(|d| format!(" — {d}"))
                         .unwrap_or_default();
-                    println!(
-                        "{stem:width$}  {:8}  {}{description}",
+                    emit(&format!(
+                        "{stem:width$}  {:8}  {}{description}\n",
                         parsed.kind(),
                         built.summary()
-                    );
+                    ))?;
                 }
                 Err(e) => {
-                    println!(
-                        "{stem:width$}  {:8}  INVALID ({} problems; run `parasdm validate {}`)",
+                    emit(&format!(
+                        "{stem:width$}  {:8}  INVALID ({} problems; run `parasdm validate {}`)\n",
                         parsed.kind(),
                         e.problems().len(),
                         file.display()
-                    );
+                    ))?;
                     worst = worst.max(1);
                 }
             },
             Err(e) => {
-                println!("{stem:width$}  {:8}  INVALID: {e}", "?");
+                emit(&format!("{stem:width$}  {:8}  INVALID: {e}\n", "?"))?;
                 worst = worst.max(1);
             }
         }

@@ -65,6 +65,9 @@ pub struct SimulationSettings {
     pub max_control_norm: f64,
     /// An adaptive step below this is reported as the law's blow-up.
     pub min_step: f64,
+    /// More accepted steps than this end the run with a flagged stop: the adaptive step has
+    /// stalled, typically because the law slides along `F ≈ 0` while `α > 0` (MATH.md §4).
+    pub max_steps: usize,
     /// Report the Taylor predictor's error at every accepted step (MATH.md §5).
     pub taylor: bool,
     /// Bellman solver settings (β included).
@@ -84,6 +87,7 @@ impl Default for SimulationSettings {
             speed_limit: None,
             max_control_norm: 1e6,
             min_step: 1e-12,
+            max_steps: 200_000,
             taylor: false,
             soft: SoftSettings {
                 beta: 10.0,
@@ -125,7 +129,7 @@ impl SimulationSettings {
                 return bad("speed_limit", "must be positive");
             }
         }
-        if !(self.max_control_norm > 0.0 && self.min_step > 0.0) {
+        if !(self.max_control_norm > 0.0 && self.min_step > 0.0 && self.max_steps > 0) {
             return bad("max_control_norm", "blow-up thresholds must be positive");
         }
         Ok(())
@@ -518,7 +522,9 @@ pub fn simulate_constrained(
     let mut rate = field.rate(&theta, t)?;
     let mut frames = vec![field.frame(t, &theta, &rate)?];
     let mut steps = Vec::new();
-    let mut next_output = settings.output_interval;
+    // output times k·Δ_out, computed from k (not accumulated) so frames land on them exactly
+    let output_time = |k: usize| (k as f64 * settings.output_interval).min(settings.horizon);
+    let mut next_output = output_time(1);
     let mut guarantee_voided = rate.saturated;
     let mut rejected = 0;
     let mut h = match settings.integrator {
@@ -532,6 +538,20 @@ pub fn simulate_constrained(
         }
         if t >= end - 1e-12 * end {
             break Stop::Horizon;
+        }
+        if steps.len() >= settings.max_steps {
+            break Stop::BlowUp {
+                t,
+                alpha: rate.alpha,
+                grad_norm: rate.grad_norm,
+                control_norm: rate.control_norm,
+                reason: format!(
+                    "{} steps (the cap max_steps) reached t = {t:.6e} only: the step stalled, as when the law slides along ‖F‖ ≈ 0 while α > 0 (α = {:.3e}, ‖F‖ = {:.3e}); use a fixed-step integrator, a speed limit or a larger max_steps",
+                    steps.len(),
+                    rate.alpha,
+                    rate.grad_norm
+                ),
+            };
         }
         let clock = Instant::now();
         let sweeps_before = field.sweeps;
@@ -654,8 +674,15 @@ pub fn simulate_constrained(
             None
         };
         guarantee_voided |= new_rate.saturated;
+        // a step that ends within rounding of the output time ends on it
+        let reached_output = t + used >= next_output - 1e-12 * end.max(1.0);
+        let t_new = if reached_output {
+            next_output
+        } else {
+            t + used
+        };
         steps.push(StepRecord {
-            t: t + used,
+            t: t_new,
             step: used,
             lyapunov: new_rate.solution.free_energy,
             grad_norm: new_rate.grad_norm,
@@ -669,15 +696,15 @@ pub fn simulate_constrained(
             taylor_error,
             constraint_excess: new_rate.constraint_excess,
         });
-        t += used;
+        t = t_new;
         theta = new_theta;
         rate = new_rate;
         if matches!(settings.integrator, Integrator::Adaptive { .. }) {
             h = accepted_next_h;
         }
-        if t >= next_output - 1e-12 * end.max(1.0) {
+        if reached_output {
             frames.push(field.frame(t, &theta, &rate)?);
-            next_output += settings.output_interval;
+            next_output = output_time(frames.len());
         }
     };
     Ok(Simulation {

@@ -3,6 +3,8 @@
 //! [`network_svg`] draws one panel per chosen frame: users as triangles coloured by the UAV
 //! they first hop to (grey: straight to the base), the base station as a black square, each
 //! UAV's path from t = 0 to the panel's time, and the routes `s → next(s)` as arrows.
+//! [`network_svg_labelled`] draws the same picture with other names, e.g. for dynamic
+//! clustering (points, facilities, no base).
 //! [`lyapunov_svg`] plots `𝒱(t)` (linear axis) above `‖F(t)‖` (log axis, decades).
 //! Both return a complete, standalone SVG document.
 //!
@@ -10,7 +12,7 @@
 //! use parasdm::svg::{lyapunov_svg, network_svg, NetworkFrame};
 //! // one user → UAV → base, two frames
 //! let frame = |t: f64| NetworkFrame {
-//!     t, users: vec![[0.0, 0.0]], uavs: vec![[t, 1.0]], base: [0.0, 3.0],
+//!     t, users: vec![[0.0, 0.0]], uavs: vec![[t, 1.0]], base: Some([0.0, 3.0]),
 //!     next: vec![Some(1), Some(2), None], lyapunov: 2.0 - t,
 //! };
 //! let svg = network_svg(&[frame(0.0), frame(1.0)], &[0, 1]);
@@ -31,12 +33,34 @@ pub struct NetworkFrame {
     pub users: Vec<[f64; 2]>,
     /// UAV positions (states `n..n+k`).
     pub uavs: Vec<[f64; 2]>,
-    /// Base position (state `n+k`).
-    pub base: [f64; 2],
+    /// Base position (state `n+k`); `None` draws no base (e.g. clustering's sink).
+    pub base: Option<[f64; 2]>,
     /// Next state of every state (`None` at the base).
     pub next: Vec<Option<usize>>,
     /// `𝒱` at this time.
     pub lyapunov: f64,
+}
+
+/// What the two kinds of marker of [`network_svg_labelled`] are called in its legend.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Labels {
+    /// The sources (triangles), e.g. "user".
+    pub source: &'static str,
+    /// The relays (numbered circles), e.g. "UAV".
+    pub relay: &'static str,
+}
+
+impl Labels {
+    /// Users, UAVs and a base station ([`network_svg`]).
+    pub const UAV: Labels = Labels {
+        source: "user",
+        relay: "UAV",
+    };
+    /// Points and facilities (dynamic clustering / coverage).
+    pub const CLUSTERING: Labels = Labels {
+        source: "point",
+        relay: "facility",
+    };
 }
 
 /// Colours of UAV 1, 2, … (cycled).
@@ -172,6 +196,11 @@ fn first_uav(frame: &NetworkFrame, s: usize) -> Option<usize> {
 /// One panel per entry of `panels` (indices into `frames`, out-of-range ones skipped), all on
 /// the same axes, plus a legend. See the module docs.
 pub fn network_svg(frames: &[NetworkFrame], panels: &[usize]) -> String {
+    network_svg_labelled(frames, panels, Labels::UAV)
+}
+
+/// [`network_svg`] with the legend's names taken from `labels`.
+pub fn network_svg_labelled(frames: &[NetworkFrame], panels: &[usize], labels: Labels) -> String {
     let shown: Vec<usize> = panels
         .iter()
         .copied()
@@ -181,12 +210,7 @@ pub fn network_svg(frames: &[NetworkFrame], panels: &[usize]) -> String {
     let mut lo = [f64::INFINITY; 2];
     let mut hi = [f64::NEG_INFINITY; 2];
     for f in frames {
-        for p in f
-            .users
-            .iter()
-            .chain(&f.uavs)
-            .chain(std::iter::once(&f.base))
-        {
+        for p in f.users.iter().chain(&f.uavs).chain(f.base.as_ref()) {
             for d in 0..2 {
                 if p[d].is_finite() {
                     lo[d] = lo[d].min(p[d]);
@@ -247,7 +271,7 @@ pub fn network_svg(frames: &[NetworkFrame], panels: &[usize]) -> String {
             } else if s < n + f.uavs.len() {
                 Some(f.uavs[s - n])
             } else if s == n + f.uavs.len() {
-                Some(f.base)
+                f.base
             } else {
                 None
             }
@@ -303,19 +327,33 @@ pub fn network_svg(frames: &[NetworkFrame], panels: &[usize]) -> String {
                 j + 1
             );
         }
-        let (x, y) = axes.px(f.base);
-        let _ = write!(
-            body,
-            r##"<rect class="base" x="{:.1}" y="{:.1}" width="12" height="12" fill="#000"/>"##,
-            x - 6.0,
-            y - 6.0
-        );
+        if let Some(base) = f.base {
+            let (x, y) = axes.px(base);
+            let _ = write!(
+                body,
+                r##"<rect class="base" x="{:.1}" y="{:.1}" width="12" height="12" fill="#000"/>"##,
+                x - 6.0,
+                y - 6.0
+            );
+        }
     }
     // legend
     let ly = 30.0 + PANEL + 52.0;
+    let Labels { source, relay } = labels;
+    let has_base = frames.iter().any(|f| f.base.is_some());
+    let source_note = if has_base {
+        format!("{source} (colour: first-hop {relay}; grey: direct to base)")
+    } else {
+        format!("{source} (colour: its {relay})")
+    };
+    let base_entry = if has_base {
+        r##"<rect x="470" y="-6" width="12" height="12" fill="#000"/><text x="488" y="4">base station</text>"##
+    } else {
+        ""
+    };
     let _ = write!(
         body,
-        r##"<g transform="translate({MARGIN:.0},{ly:.0})"><polygon points="0,-5 -4.5,3.5 4.5,3.5" fill="#1f77b4"/><text x="10" y="4">user (colour: first-hop UAV; grey: direct to base)</text><circle cx="290" cy="0" r="6" fill="#d62728" stroke="#000"/><text x="300" y="4">UAV (dashed: its path so far)</text><rect x="470" y="-6" width="12" height="12" fill="#000"/><text x="488" y="4">base station</text><line x1="570" y1="0" x2="600" y2="0" stroke="#555" stroke-width="2" marker-end="url(#arrow-k)"/><text x="606" y="4">next hop</text></g>"##
+        r##"<g transform="translate({MARGIN:.0},{ly:.0})"><polygon points="0,-5 -4.5,3.5 4.5,3.5" fill="#1f77b4"/><text x="10" y="4">{source_note}</text><circle cx="290" cy="0" r="6" fill="#d62728" stroke="#000"/><text x="300" y="4">{relay} (dashed: its path so far)</text>{base_entry}<line x1="570" y1="0" x2="600" y2="0" stroke="#555" stroke-width="2" marker-end="url(#arrow-k)"/><text x="606" y="4">next hop</text></g>"##
     );
     let width = MARGIN + shown.len().max(1) as f64 * (PANEL + MARGIN);
     document(width.max(720.0), ly + 20.0, &body)

@@ -4,16 +4,20 @@
 //! Both are written with coordinates only; the engine model (states, actions, costs) follows
 //! from the Rust type. A small-cell file compiles to users `user-1…`, cells `cell-1…` and the
 //! terminal `base`, with actions `to-cell-1…`, `to-base`; a clustering file to points
-//! `point-1…` and the terminal `sink`, with actions (the facilities) `facility-1…`.
+//! `point-1…` and the terminal `sink`, with actions (the facilities) `facility-1…`; a
+//! clustering file whose points carry `dynamics` is a dynamic clustering / coverage model that
+//! `parasdm simulate` runs.
 
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use super::error::{FormatError, Problem};
+use super::sdm::check_dynamics;
 use super::settings::SolverSection;
 use super::{FormatVersion, NamedModel};
 use crate::models::clustering::Clustering;
 use crate::models::relay::{spread_out, RelayNetwork};
+use crate::motion::Dynamics;
 use crate::params::{CostGradient, Owner, Parameters};
 use crate::ParaSdm;
 
@@ -100,6 +104,11 @@ pub struct ClusteringModel {
     /// Initial facility positions `[x, y]`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub facilities: Option<Vec<Vec<f64>>>,
+    /// Motion laws of the points, one per point (`null`: standing still), for dynamic
+    /// clustering / coverage with `parasdm simulate`: the facilities follow the moving points
+    /// under the feedback law. Default: every point still.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dynamics: Option<Vec<Option<Dynamics>>>,
     /// Default solver settings; command-line flags override them.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub solver: Option<SolverSection>,
@@ -315,12 +324,33 @@ impl ClusteringModel {
         if let Some(s) = &self.solver {
             s.validate("solver", &mut problems);
         }
+        if let Some(laws) = &self.dynamics {
+            if laws.len() != self.points.len() {
+                problems.push(Problem::new(
+                    "dynamics",
+                    format!(
+                        "{} motion laws for {} points: give one per point (`null` for a still one)",
+                        laws.len(),
+                        self.points.len()
+                    ),
+                ));
+            }
+            for (i, law) in laws.iter().enumerate() {
+                if let Some(d) = law {
+                    check_dynamics(&mut problems, &format!("dynamics[{i}]"), d, 2);
+                }
+            }
+        }
         let Some(facilities) = facilities else {
             return Err(FormatError::Invalid(problems));
         };
         let model = match facilities {
             Some(f) => Clustering::with_facilities(&pts, f),
             None => Clustering::new(&pts, self.k.unwrap_or(1)),
+        };
+        let model = match &self.dynamics {
+            Some(laws) => model.and_then(|m| m.with_motion(laws.clone())),
+            None => model,
         };
         let k = model.as_ref().map_or(0, |m| m.num_facilities());
         let mut states: Vec<String> = (1..=pts.len()).map(|i| format!("point-{i}")).collect();

@@ -38,6 +38,7 @@
 //! ```
 
 mod bundled;
+mod coverage;
 mod error;
 mod report;
 mod sdm;
@@ -51,6 +52,7 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 pub use bundled::{ClusteringKind, ClusteringModel, Named, SmallCellsKind, SmallCellsModel};
+pub use coverage::{coverage_frames, coverage_report, CoverageFrameRow};
 pub use error::{FormatError, Problem};
 pub use report::{anneal_report, solve_report, AnnealRecord, NamedMap, PhaseRecord, SolveReport};
 pub use sdm::{ModelSummary, TabularSdm};
@@ -60,9 +62,9 @@ pub use tabular::{
     StateSpec, Successor, TabularKind, TabularModel, TransitionSpec, Waypoint, DEFAULT_EPSILON,
 };
 pub use uav::{
-    network_frames, simulation_report, simulation_settings_from, steps_csv, FrameRow, GenerateSpec,
-    MotionSpec, MovingPoint, Placement, SimulationReport, StepRow, StopRow, UavNetworkKind,
-    UavNetworkModel,
+    network_frames, report_with_frames, simulation_report, simulation_settings_from, steps_csv,
+    FrameRow, GenerateSpec, MotionSpec, MovingPoint, Placement, SimulationReport, StepRow, StopRow,
+    UavNetworkKind, UavNetworkModel,
 };
 
 use crate::{Owner, ParaSdm};

@@ -420,7 +420,8 @@ pub struct FrameRow {
     /// User positions, `user-1` first.
     pub users: Vec<[f64; 2]>,
     /// Base position.
-    pub base: [f64; 2],
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub base: Option<[f64; 2]>,
     /// Next hop (state name) of every non-terminal state under the arg-min policy.
     pub routes: NamedMap<String>,
 }
@@ -446,9 +447,10 @@ pub enum StopRow {
     },
 }
 
-/// What `parasdm simulate` writes.
+/// What `parasdm simulate` writes; `F` is the kind's frame row ([`FrameRow`] for the UAV
+/// network, [`super::CoverageFrameRow`] for dynamic clustering).
 #[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct SimulationReport {
+pub struct SimulationReport<F = FrameRow> {
     /// The file's `name`.
     pub model: Option<String>,
     /// Why the run ended.
@@ -462,7 +464,7 @@ pub struct SimulationReport {
     /// Accepted steps.
     pub steps: Vec<StepRow>,
     /// The trajectory: frames at t = 0 and every output interval.
-    pub frames: Vec<FrameRow>,
+    pub frames: Vec<F>,
 }
 
 /// The frames of `sim` as plain positions and next states (for [`crate::svg`]).
@@ -485,7 +487,7 @@ pub fn network_frames(model: &Named<RelayNetwork>, sim: &Simulation) -> Vec<Netw
                 uavs: (0..net.num_relays())
                     .map(|j| at(net.relay_state(j)))
                     .collect(),
-                base: at(net.base_state()),
+                base: Some(at(net.base_state())),
                 next: f.routes.iter().map(|r| r.map(|a| net.target(a))).collect(),
                 lyapunov: f.lyapunov,
             }
@@ -514,6 +516,11 @@ pub fn simulation_report(model: &Named<RelayNetwork>, sim: &Simulation) -> Simul
             base: f.base,
         })
         .collect();
+    report_with_frames(sim, frames)
+}
+
+/// The kind-independent part of a simulation report (stop, steps, counters) around `frames`.
+pub fn report_with_frames<F>(sim: &Simulation, frames: Vec<F>) -> SimulationReport<F> {
     let stop = match &sim.stop {
         Stop::Horizon => StopRow::Horizon,
         Stop::BlowUp {
@@ -558,7 +565,7 @@ pub fn simulation_report(model: &Named<RelayNetwork>, sim: &Simulation) -> Simul
 }
 
 /// The step records as CSV (header line, then one row per accepted step).
-pub fn steps_csv(report: &SimulationReport) -> String {
+pub fn steps_csv<F>(report: &SimulationReport<F>) -> String {
     let mut out = String::from(
         "t,step,lyapunov,grad_norm,alpha,control_norm,vdot_predicted,vdot_realised,sweeps,wall_time,saturated\n",
     );

@@ -7,9 +7,14 @@
 //!   V^*(i) = -\tfrac{1}{\beta}\log\textstyle\sum_a e^{-\beta \lVert x_i - \eta_a\rVert^2},$$
 //!
 //! so `𝒱 = Σ_i V*(i)` is the deterministic-annealing free energy of clustering (γ = 1).
+//!
+//! **Dynamic clustering / coverage.** With [`Clustering::with_motion`] points move by prescribed
+//! laws `ẋ_i = φ_i(x_i, t)` ([`Dynamics`]; their ζ blocks become prescribed) and the feedback
+//! law `u(F)` of [`crate::simulate`] steers the facilities so that they keep covering them.
 
 use crate::error::{Error, Result};
 use crate::models::instances::centroid;
+use crate::motion::Dynamics;
 use crate::params::{CostGradient, Owner, Parameters, Role};
 use crate::ParaSdm;
 
@@ -18,6 +23,8 @@ use crate::ParaSdm;
 pub struct Clustering {
     points: Vec<[f64; 2]>,
     facilities: Vec<[f64; 2]>,
+    /// Motion law of each point (empty: all points still).
+    motion: Vec<Option<Dynamics>>,
 }
 
 impl Clustering {
@@ -47,7 +54,40 @@ impl Clustering {
         Ok(Self {
             points: points.to_vec(),
             facilities,
+            motion: Vec::new(),
         })
+    }
+
+    /// Lets point `i` move by `motion[i]` (`None`: it stands still); such points' ζ blocks
+    /// become [`Role::Prescribed`]. Every law must be two-dimensional (as the JSON format
+    /// checks), and `motion` needs one entry per point.
+    ///
+    /// ```
+    /// use parasdm::models::clustering::Clustering;
+    /// use parasdm::motion::Dynamics;
+    /// use parasdm::ParaSdm;
+    /// let walk = Dynamics::ConstantVelocity { velocity: vec![1.0, 0.0] };
+    /// let model = Clustering::with_facilities(&[[0.0, 0.0], [4.0, 0.0]], vec![[1.0, 0.0]])?
+    ///     .with_motion(vec![Some(walk), None])?;
+    /// let params = model.parameters();
+    /// let mut velocity = vec![0.0; params.len()];
+    /// model.prescribed_velocity(&params, 0.0, &mut velocity);
+    /// assert_eq!(&velocity[..4], &[1.0, 0.0, 0.0, 0.0]);
+    /// # Ok::<(), parasdm::Error>(())
+    /// ```
+    pub fn with_motion(mut self, motion: Vec<Option<Dynamics>>) -> Result<Self> {
+        if motion.len() != self.points.len() {
+            return Err(Error::InvalidSetting {
+                name: "clustering motion",
+                reason: format!(
+                    "{} motion laws for {} points (give one per point, `None` for a still one)",
+                    motion.len(),
+                    self.points.len()
+                ),
+            });
+        }
+        self.motion = motion;
+        Ok(self)
     }
 
     /// The points.
@@ -108,12 +148,23 @@ impl ParaSdm for Clustering {
         let mut p = Parameters::new(self.num_states(), 2, self.num_actions(), 2);
         for (i, x) in self.points.iter().enumerate() {
             p.zeta_mut(i).copy_from_slice(x);
+            if matches!(self.motion.get(i), Some(Some(_))) {
+                p.set_state_role(i, Role::Prescribed);
+            }
         }
         for (a, y) in self.facilities.iter().enumerate() {
             p.eta_mut(a).copy_from_slice(y);
             p.set_action_role(a, Role::Manipulable);
         }
         p
+    }
+    fn prescribed_velocity(&self, p: &Parameters, t: f64, velocity: &mut [f64]) {
+        for (s, law) in self.motion.iter().enumerate() {
+            if let (Some(law), Role::Prescribed) = (law, p.state_role(s)) {
+                let o = p.zeta_offset(s);
+                law.velocity(p.zeta(s), t, &mut velocity[o..o + 2]);
+            }
+        }
     }
     fn cost(&self, s: usize, a: usize, _next: usize, p: &Parameters) -> f64 {
         let (x, y) = (p.zeta(s), p.eta(a));
