@@ -77,6 +77,7 @@ fn compare(o: &Options) -> parasdm::Result<()> {
     let mut runs = Vec::new();
     for (name, integrator) in [
         ("RK4, Δt = 0.01", Integrator::Rk4 { step: 0.01 }),
+        ("RK4, Δt = Δt_out", Integrator::Rk4 { step: interval }),
         ("Euler, Δt = Δt_out", Integrator::Euler { step: interval }),
     ] {
         let settings = SimulationSettings {
