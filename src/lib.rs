@@ -68,7 +68,7 @@
 //! constrained fixed point with an exact implicit gradient.
 //!
 //! Bundled models live in [`models`] (small cells and UAV relays, clustering with **action**
-//! parameters, seeded instances), random sparse models in [`random`], a JSON model and
+//! parameters, also with moving points for dynamic clustering / coverage, seeded instances), random sparse models in [`random`], a JSON model and
 //! settings format in [`format`](mod@format), reference implementations for testing in
 //! [`baselines`].
 //!
@@ -160,6 +160,10 @@
 //!   away). Set [`simulate::SimulationSettings::speed_limit`] (this voids the decrease
 //!   guarantee, reported in [`simulate::Simulation::guarantee_voided`]) or start the
 //!   manipulable parameters away from a stationary point.
+//! * **The law sliding** (a flagged [`simulate::Stop::BlowUp`] after
+//!   [`simulate::SimulationSettings::max_steps`] steps): when the manipulable parameters track
+//!   moving ones exactly (e.g. a facility following a walking blob), α flips sign around 0 as
+//!   `F ≈ 0` and adaptive steps shrink to ~1e-7. Use a fixed-step integrator there.
 //! * **Capacity infeasibility** ([`Error::InfeasibleConstraints`],
 //!   [`Error::NearlyInfeasibleConstraints`]): the total capacity is below the demand that must
 //!   flow, or no strictly feasible policy exists. The error names the constraints: raise them
