@@ -22,6 +22,11 @@
 //! With γ = 1 a too small β makes the free energy diverge; the driver then raises β by τ
 //! until the fixed point is finite, and says so in [`AnnealResult::notes`].
 
+use crate::annealable::Annealable;
+use crate::capacity::{
+    ConstrainedSettings, ConstrainedSolution, ConstrainedSolver, Constraint, PolicySettings,
+};
+use crate::compiled::CompiledModel;
 use crate::error::{Error, Result};
 use crate::hard::HardEvaluation;
 use crate::model::ParaSdm;
@@ -156,13 +161,14 @@ pub struct PhaseTransition {
     pub to: usize,
 }
 
-/// Result of [`anneal`].
+/// Result of [`anneal`] (`S` = [`SoftSolution`]) or [`anneal_constrained`]
+/// (`S` = [`ConstrainedSolution`]).
 #[derive(Debug, Clone)]
-pub struct AnnealResult {
+pub struct AnnealResult<S = SoftSolution> {
     /// Final parameters.
     pub parameters: Parameters,
-    /// Soft solution at `beta_max` and the final parameters.
-    pub solution: SoftSolution,
+    /// The fixed point at `beta_max` and the final parameters.
+    pub solution: S,
     /// The deterministic policy (routes) and its hard cost at the final parameters.
     pub hard: HardEvaluation,
     /// Per-β log.
@@ -217,17 +223,78 @@ pub fn anneal_from(
         beta: settings.beta_min,
         ..settings.soft
     };
-    let mut solver = SoftSolver::new(model, soft)?;
+    anneal_solver(SoftSolver::new(model, soft)?, start, settings, observer)
+}
+
+/// Deterministic annealing on the **capacity-constrained** fixed point of
+/// [`ConstrainedSolver`] (MATH.md §7): at every β the constrained soft fixed point replaces
+/// the soft one, the gradient route uses its exact implicit gradient, and the centroid
+/// update uses the flows of the constrained policy (with the constraint set fixed, a round
+/// still cannot increase the constrained `𝒱`: `𝒱(θ') = min_{μ∈C} F(μ, θ') ≤ F(μ, θ') ≤
+/// F(μ, θ)`). The hard cost is that of the most probable action of the constrained policy
+/// in every state. `start` as in [`anneal_from`]; `policy` chooses the route (fast or
+/// Clarabel) of the constrained policies. Infeasible constraints fail before annealing,
+/// naming them. With constraints that never bind the run equals [`anneal_from`].
+///
+/// ```
+/// use parasdm::anneal::{anneal_constrained, AnnealSettings};
+/// use parasdm::capacity::{Constraint, LinearTerm, PolicySettings};
+/// use parasdm::models::clustering::Clustering;
+/// // four points on the y axis, one at (10, 0), two facilities (the actions), each
+/// // serving at most three points: Σ_i μ(a|i) ≤ 3
+/// let points = [[0.0, 0.0], [0.0, 1.0], [0.0, 2.0], [0.0, 3.5], [10.0, 0.0]];
+/// let model = Clustering::new(&points, 2)?;
+/// let caps: Vec<Constraint> = (0..2)
+///     .map(|a| Constraint::Linear {
+///         terms: (0..5).map(|i| LinearTerm { state: i, action: a, weight: 1.0 }).collect(),
+///         bound: 3.0,
+///     })
+///     .collect();
+/// let settings = AnnealSettings::default();
+/// let result =
+///     anneal_constrained(&model, None, &caps, PolicySettings::default(), &settings, &mut |_| {})?;
+/// assert!(result.solution.loads.iter().all(|&l| l <= 3.0 + 1e-6));
+/// // best split: {(0,0), (10,0)} and {(0,1), (0,2), (0,3.5)}: 100/2 + 19/6
+/// assert!((result.hard.cost - (50.0 + 19.0 / 6.0)).abs() < 1e-6, "{}", result.hard.cost);
+/// # Ok::<(), parasdm::Error>(())
+/// ```
+pub fn anneal_constrained(
+    model: &dyn ParaSdm,
+    start: Option<&Parameters>,
+    constraints: &[Constraint],
+    policy: PolicySettings,
+    settings: &AnnealSettings,
+    observer: &mut dyn FnMut(&AnnealStep),
+) -> Result<AnnealResult<ConstrainedSolution>> {
+    settings.check()?;
+    let constrained = ConstrainedSettings {
+        soft: SoftSettings {
+            beta: settings.beta_min,
+            ..settings.soft
+        },
+        policy,
+    };
+    let solver = ConstrainedSolver::new(model, constrained, constraints)?;
+    anneal_solver(solver, start, settings, observer)
+}
+
+/// The annealing loop on any [`Annealable`] fixed point.
+fn anneal_solver<'m, S: Annealable<'m>>(
+    mut solver: S,
+    start: Option<&Parameters>,
+    settings: &AnnealSettings,
+    observer: &mut dyn FnMut(&AnnealStep),
+) -> Result<AnnealResult<S::Solution>> {
     if let Some(start) = start {
         solver.set_parameters(start)?;
     }
-    let mut params = solver.model().parameters().clone();
+    let mut params = solver.compiled().parameters().clone();
     let manipulable = params.components_with(Role::Manipulable);
     let scale = spread(&params);
     let update = match settings.update {
-        ParameterUpdate::Auto if declares_squared_distances(&solver) => ParameterUpdate::Centroid,
+        ParameterUpdate::Auto if declares_squared_distances(solver.compiled()) => ParameterUpdate::Centroid,
         ParameterUpdate::Auto => ParameterUpdate::Gradient,
-        ParameterUpdate::Centroid if !declares_squared_distances(&solver) => {
+        ParameterUpdate::Centroid if !declares_squared_distances(solver.compiled()) => {
             return Err(Error::InvalidSetting {
                 name: "update",
                 reason: "the centroid update needs a model that implements squared_distance_terms for every transition".into(),
@@ -260,7 +327,7 @@ pub fn anneal_from(
     let mut phase_transitions = Vec::new();
     loop {
         let before = params.clone();
-        let free_energy_start = solution.free_energy;
+        let free_energy_start = S::free_energy(&solution);
         let (sol, iterations) = match update {
             ParameterUpdate::Centroid => centroid_rounds(
                 &mut solver,
@@ -288,7 +355,7 @@ pub fn anneal_from(
         let step = AnnealStep {
             beta,
             free_energy_start,
-            free_energy: solution.free_energy,
+            free_energy: S::free_energy(&solution),
             hard_cost: match solver.hard_evaluation(&solution) {
                 Ok(h) => Some(h.cost),
                 Err(Error::HardPolicyCycles { .. }) => None,
@@ -412,8 +479,7 @@ fn distinct_positions(params: &Parameters, tol: f64) -> usize {
     representatives.len()
 }
 
-fn declares_squared_distances(solver: &SoftSolver) -> bool {
-    let model = solver.model();
+fn declares_squared_distances(model: &CompiledModel) -> bool {
     let mut terms = Vec::new();
     (0..model.num_rows()).all(|r| {
         model.entries(r).all(|k| {
@@ -450,26 +516,26 @@ fn is_manipulable(params: &Parameters, owner: Owner) -> bool {
 }
 
 /// Centroid rounds at one β: flows → exact block minimisation → re-solve, until θ₂ settles.
-fn centroid_rounds(
-    solver: &mut SoftSolver,
+fn centroid_rounds<'m, S: Annealable<'m>>(
+    solver: &mut S,
     params: &mut Parameters,
     manipulable: &[usize],
-    mut solution: SoftSolution,
+    mut solution: S::Solution,
     settings: &AnnealSettings,
     scale: f64,
-) -> Result<(SoftSolution, usize)> {
+) -> Result<(S::Solution, usize)> {
     let mut terms = Vec::new();
     for round in 1..=settings.max_parameter_iterations {
-        let w = match solver.occupancy(&solution) {
+        let w = match solver.occupancy(&solution, S::policy(&solution)) {
             Ok(w) => w,
             Err(e) if near_critical(&e) => return Ok((solution, round)),
             Err(e) => return Err(e),
         };
         let before: Vec<f64> = manipulable.iter().map(|&i| params.as_slice()[i]).collect();
         minimise_quadratic(
-            solver.model(),
+            solver.compiled(),
             &w,
-            &solution.policy,
+            S::policy(&solution),
             params,
             settings.parameter_tolerance * scale,
             &mut terms,
@@ -592,19 +658,19 @@ fn minimise_quadratic(
 /// routes `π` held fixed their cost `Σ_s ρ_s V_π(s)` is the quadratic of
 /// [`minimise_quadratic`] with the flows of `π`; move there, re-route (arg-min of Λ at
 /// `beta_max`), and keep the move only if the hard cost fell.
-fn hard_polish(
-    solver: &mut SoftSolver,
+fn hard_polish<'m, S: Annealable<'m>>(
+    solver: &mut S,
     params: &mut Parameters,
-    mut solution: SoftSolution,
+    mut solution: S::Solution,
     mut hard: HardEvaluation,
     settings: &AnnealSettings,
     scale: f64,
     notes: &mut Vec<String>,
-) -> Result<(SoftSolution, HardEvaluation)> {
+) -> Result<(S::Solution, HardEvaluation)> {
     let start = hard.cost;
     let mut terms = Vec::new();
     for _ in 0..settings.max_parameter_iterations {
-        let model = solver.model();
+        let model = solver.compiled();
         let routes: Vec<f64> = (0..model.num_rows())
             .map(|r| {
                 f64::from(u8::from(
@@ -612,14 +678,10 @@ fn hard_polish(
                 ))
             })
             .collect();
-        let deterministic = SoftSolution {
-            policy: routes.clone(),
-            ..solution.clone()
-        };
-        let w = solver.occupancy(&deterministic)?;
+        let w = solver.occupancy(&solution, &routes)?;
         let before = params.clone();
         minimise_quadratic(
-            solver.model(),
+            solver.compiled(),
             &w,
             &routes,
             params,
@@ -659,14 +721,14 @@ fn hard_polish(
 }
 
 /// Steepest descent with Armijo backtracking at one β.
-fn gradient_descent(
-    solver: &mut SoftSolver,
+fn gradient_descent<'m, S: Annealable<'m>>(
+    solver: &mut S,
     params: &mut Parameters,
     manipulable: &[usize],
-    mut solution: SoftSolution,
+    mut solution: S::Solution,
     settings: &AnnealSettings,
     scale: f64,
-) -> Result<(SoftSolution, usize)> {
+) -> Result<(S::Solution, usize)> {
     let mut step = scale;
     for it in 1..=settings.max_parameter_iterations {
         let gradient = match solver.gradient(&solution) {
@@ -690,7 +752,7 @@ fn gradient_descent(
             }
             solver.set_parameters(&trial)?;
             match solver.solve() {
-                Ok(sol) if sol.free_energy <= solution.free_energy - 1e-4 * step * g2 => {
+                Ok(sol) if S::free_energy(&sol) <= S::free_energy(&solution) - 1e-4 * step * g2 => {
                     accepted = Some((trial, sol));
                     break;
                 }

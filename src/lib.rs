@@ -193,6 +193,7 @@ pub use gradient::ParameterSensitivity;
 pub mod hard;
 pub use hard::{solve_hard, HardEvaluation, HardMethod, HardSettings, HardSolution};
 pub mod anneal;
+mod annealable;
 pub mod baselines;
 pub mod capacity;
 pub mod format;

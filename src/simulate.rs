@@ -23,7 +23,7 @@ use crate::control;
 use crate::error::{Error, Result};
 use crate::model::ParaSdm;
 use crate::params::{Parameters, Role};
-use crate::solver::{Method, SoftSettings, SoftSolution, SoftSolver};
+use crate::solver::{SoftSettings, SoftSolution, SoftSolver};
 use std::time::Instant;
 
 /// Time integrator of [`simulate`].
@@ -265,19 +265,7 @@ impl<'m> FixedPoint<'m> {
                     .zip(bounds.iter())
                     .map(|(l, b)| l - b)
                     .fold(f64::NEG_INFINITY, f64::max);
-                let view = SoftSolution {
-                    beta: c.beta,
-                    values: c.values,
-                    lambda: c.lambda,
-                    policy: c.policy,
-                    free_energy: c.free_energy,
-                    iterations: c.iterations,
-                    sweeps: c.iterations,
-                    linear_iterations: 0,
-                    residual: c.residual,
-                    method: Method::PolicyIteration,
-                    linear_solver: None,
-                };
+                let view = c.to_soft();
                 Ok((view, gradient, excess.is_finite().then_some(excess)))
             }
         }

@@ -6,7 +6,7 @@ use crate::bellman::{self, Temperature};
 use crate::error::{Error, Result};
 use crate::model::ParaSdm;
 use crate::params::{CostGradient, Parameters};
-use crate::solver::{linear_tolerance, SoftSettings, SoftSolver};
+use crate::solver::{linear_tolerance, Method, SoftSettings, SoftSolution, SoftSolver};
 
 /// Settings of a [`ConstrainedSolver`]: the soft solver's (β, tolerance on
 /// `‖V_{k+1} - V_k‖_∞`, iteration cap, linear solver) and the policy solver's.
@@ -63,10 +63,33 @@ pub struct ConstrainedSolution {
     pub route: PolicyRoute,
 }
 
+impl ConstrainedSolution {
+    /// The solution as a [`SoftSolution`] (values, Λ, policy, 𝒱, residual; outer iterations
+    /// as sweeps, method [`Method::PolicyIteration`]) for code written against the soft one.
+    pub fn to_soft(&self) -> SoftSolution {
+        SoftSolution {
+            beta: self.beta,
+            values: self.values.clone(),
+            lambda: self.lambda.clone(),
+            policy: self.policy.clone(),
+            free_energy: self.free_energy,
+            iterations: self.iterations,
+            sweeps: self.iterations,
+            linear_iterations: 0,
+            residual: self.residual,
+            method: Method::PolicyIteration,
+            linear_solver: None,
+        }
+    }
+}
+
 /// Outer iterations without a smaller residual before the solver gives up.
 const STALL_STEPS: usize = 30;
 /// Relative slack below which a priced row counts as active in [`ConstrainedSolver::gradient`].
 const ACTIVE_SLACK: f64 = 1e-7;
+/// Relative variance `Σ_s Var_{μ_s} g_j / ‖g_j‖²` below which an active row counts as
+/// frozen by a deterministic policy in [`ConstrainedSolver::gradient`].
+const DETERMINISTIC_VARIANCE: f64 = 1e-13;
 /// A residual this many times the best so far drops the Anderson secant.
 const BLOWUP: f64 = 10.0;
 /// Largest extrapolation `-θ` of the Anderson(1) step.
@@ -149,6 +172,12 @@ impl<'m> ConstrainedSolver<'m> {
     /// The underlying soft solver (compiled model, settings).
     pub fn soft_solver(&self) -> &SoftSolver<'m> {
         &self.soft
+    }
+
+    /// The underlying soft solver, mutably (occupancies, hard evaluations of views of a
+    /// constrained solution).
+    pub(crate) fn soft_solver_mut(&mut self) -> &mut SoftSolver<'m> {
+        &mut self.soft
     }
 
     /// The constrained-policy solver (feasibility margin, settings).
@@ -325,11 +354,10 @@ impl<'m> ConstrainedSolver<'m> {
                 sol.prices[j] > 0.0 && (sol.loads[j] - b).abs() <= ACTIVE_SLACK * (1.0 + b.abs())
             })
             .collect();
-        let na = active.len();
         let mu = &sol.policy;
         // K v = (1/τ) μ (v - Σ_s μ v) per coupled state, for v = q and v = g_j (j active)
         let mut q = vec![0.0; rows];
-        let mut g = vec![vec![0.0; rows]; na];
+        let mut g = vec![vec![0.0; rows]; active.len()];
         for (l, &r) in cm.rows.iter().enumerate() {
             for (j, gj) in cm.row_entries(l) {
                 let value = gj * cm.scale[j];
@@ -353,6 +381,19 @@ impl<'m> ConstrainedSolver<'m> {
         };
         let kq = apply_k(&q);
         let kg: Vec<Vec<f64>> = g.iter().map(|gj| apply_k(gj)).collect();
+        // a row whose coupled states are all deterministic to rounding cannot move its load
+        // (`τ g_jᵀK g_j = Σ_s Var_{μ_s} g_j ≈ 0`, the price block is singular): it constrains
+        // no dμ, so it leaves the active set (the limit of large β, where dμ → 0)
+        let (g, kg): (Vec<Vec<f64>>, Vec<Vec<f64>>) = g
+            .into_iter()
+            .zip(kg)
+            .filter(|(gj, kgj)| {
+                let spread: f64 = gj.iter().zip(kgj).map(|(a, b)| a * b).sum::<f64>() * tau;
+                let size: f64 = gj.iter().map(|a| a * a).sum();
+                spread > DETERMINISTIC_VARIANCE * size
+            })
+            .unzip();
+        let na = g.len();
         // A11 = I - γ Σ_r ω_r E_r, ω = μ + Kq
         let omega: Vec<f64> = mu.iter().zip(&kq).map(|(m, k)| m + k).collect();
         // A12[:, j] = -S diag(q) K g_j ; A21[j, :] = -γ (K g_j)ᵀ E ; A22 = -G_A K G_Aᵀ

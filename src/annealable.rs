@@ -1,0 +1,122 @@
+//! The fixed-point solvers annealing ([`crate::anneal`]) can drive: the plain soft one
+//! ([`SoftSolver`]) and the capacity-constrained one ([`ConstrainedSolver`]).
+//!
+//! Annealing needs, at one β and one θ: the fixed point (warm-started), its free energy `𝒱`
+//! and policy μ, `∂𝒱/∂θ`, the occupancy `w = (I - γP_π)⁻ᵀ ρ` of a given policy π (the flows
+//! of the centroid update), and the hard cost of the solution's deterministic policy.
+
+use crate::capacity::{ConstrainedSolution, ConstrainedSolver};
+use crate::compiled::CompiledModel;
+use crate::error::Result;
+use crate::hard::HardEvaluation;
+use crate::params::Parameters;
+use crate::solver::{SoftSolution, SoftSolver};
+
+/// A fixed-point solver for annealing (crate-internal).
+pub(crate) trait Annealable<'m> {
+    /// The solution at one β and one θ.
+    type Solution: Clone;
+    /// The compiled model (parameters, rows, weights).
+    fn compiled(&self) -> &CompiledModel<'m>;
+    /// Changes β (the next solve warm-starts).
+    fn set_beta(&mut self, beta: f64) -> Result<()>;
+    /// Moves θ (the next solve warm-starts).
+    fn set_parameters(&mut self, params: &Parameters) -> Result<()>;
+    /// Forgets the warm start.
+    fn clear_warm_start(&mut self);
+    /// Solves at the current β and θ.
+    fn solve(&mut self) -> Result<Self::Solution>;
+    /// `𝒱 = Σ_s ρ_s V(s)` of a solution.
+    fn free_energy(sol: &Self::Solution) -> f64;
+    /// The policy μ(a|s) per row of a solution.
+    fn policy(sol: &Self::Solution) -> &[f64];
+    /// `∂𝒱/∂θ` at a solution of this solver at its current θ.
+    fn gradient(&mut self, sol: &Self::Solution) -> Result<Vec<f64>>;
+    /// The occupancy `(I - γP_π)⁻ᵀ ρ` of the row policy `policy` (`sol` names the β and
+    /// supplies the values quoted if it diverges).
+    fn occupancy(&mut self, sol: &Self::Solution, policy: &[f64]) -> Result<Vec<f64>>;
+    /// The solution's deterministic policy and its exact (hard) cost.
+    fn hard_evaluation(&mut self, sol: &Self::Solution) -> Result<HardEvaluation>;
+}
+
+impl<'m> Annealable<'m> for SoftSolver<'m> {
+    type Solution = SoftSolution;
+    fn compiled(&self) -> &CompiledModel<'m> {
+        self.model()
+    }
+    fn set_beta(&mut self, beta: f64) -> Result<()> {
+        SoftSolver::set_beta(self, beta)
+    }
+    fn set_parameters(&mut self, params: &Parameters) -> Result<()> {
+        SoftSolver::set_parameters(self, params)
+    }
+    fn clear_warm_start(&mut self) {
+        SoftSolver::clear_warm_start(self)
+    }
+    fn solve(&mut self) -> Result<SoftSolution> {
+        SoftSolver::solve(self)
+    }
+    fn free_energy(sol: &SoftSolution) -> f64 {
+        sol.free_energy
+    }
+    fn policy(sol: &SoftSolution) -> &[f64] {
+        &sol.policy
+    }
+    fn gradient(&mut self, sol: &SoftSolution) -> Result<Vec<f64>> {
+        SoftSolver::gradient(self, sol)
+    }
+    fn occupancy(&mut self, sol: &SoftSolution, policy: &[f64]) -> Result<Vec<f64>> {
+        SoftSolver::occupancy(
+            self,
+            &SoftSolution {
+                policy: policy.to_vec(),
+                ..sol.clone()
+            },
+        )
+    }
+    /// The arg-min policy `argmin_a Λ(s,a)`.
+    fn hard_evaluation(&mut self, sol: &SoftSolution) -> Result<HardEvaluation> {
+        SoftSolver::hard_evaluation(self, sol)
+    }
+}
+
+impl<'m> Annealable<'m> for ConstrainedSolver<'m> {
+    type Solution = ConstrainedSolution;
+    fn compiled(&self) -> &CompiledModel<'m> {
+        self.soft_solver().model()
+    }
+    fn set_beta(&mut self, beta: f64) -> Result<()> {
+        ConstrainedSolver::set_beta(self, beta)
+    }
+    fn set_parameters(&mut self, params: &Parameters) -> Result<()> {
+        ConstrainedSolver::set_parameters(self, params)
+    }
+    fn clear_warm_start(&mut self) {
+        ConstrainedSolver::clear_warm_start(self)
+    }
+    fn solve(&mut self) -> Result<ConstrainedSolution> {
+        ConstrainedSolver::solve(self)
+    }
+    fn free_energy(sol: &ConstrainedSolution) -> f64 {
+        sol.free_energy
+    }
+    fn policy(sol: &ConstrainedSolution) -> &[f64] {
+        &sol.policy
+    }
+    fn gradient(&mut self, sol: &ConstrainedSolution) -> Result<Vec<f64>> {
+        ConstrainedSolver::gradient(self, sol)
+    }
+    fn occupancy(&mut self, sol: &ConstrainedSolution, policy: &[f64]) -> Result<Vec<f64>> {
+        let mut view = sol.to_soft();
+        view.policy = policy.to_vec();
+        self.soft_solver_mut().occupancy(&view)
+    }
+    /// The most probable action of the constrained policy, `argmax_a μ(a|s)` (the arg-min of
+    /// the price-shifted costs `Λ + Σ_j λ_j g_j` at coupled states, of `Λ` elsewhere): the
+    /// β → ∞ limit of the constrained policy where that limit is deterministic.
+    fn hard_evaluation(&mut self, sol: &ConstrainedSolution) -> Result<HardEvaluation> {
+        let mut view = sol.to_soft();
+        view.lambda = sol.policy.iter().map(|mu| -mu).collect();
+        self.soft_solver_mut().hard_evaluation(&view)
+    }
+}
