@@ -2,8 +2,9 @@
 
 use std::path::{Path, PathBuf};
 
+use parasdm::capacity::PolicyRoute;
 use parasdm::format::{self, ModelFile};
-use parasdm::simulate::simulate;
+use parasdm::simulate::simulate_constrained;
 
 use super::{report_format_error, Failure};
 
@@ -14,6 +15,7 @@ pub struct SimulateArgs {
     pub csv: Option<PathBuf>,
     pub svg: Option<PathBuf>,
     pub horizon: Option<f64>,
+    pub route: Option<PolicyRoute>,
     pub quiet: bool,
 }
 
@@ -46,6 +48,9 @@ pub fn run(args: SimulateArgs) -> Result<(), Failure> {
     };
     let model = spec.compile().map_err(|e| report_format_error(file, &e))?;
     let mut settings = format::simulation_settings_from(spec.solver.as_ref());
+    if let Some(route) = args.route {
+        settings.policy.route = route;
+    }
     if let Some(h) = args.horizon {
         let interval_given = spec
             .solver
@@ -67,7 +72,14 @@ pub fn run(args: SimulateArgs) -> Result<(), Failure> {
             settings.k0
         );
     }
-    let sim = simulate(&model, &settings).map_err(|e| {
+    if !args.quiet && !model.constraints().is_empty() {
+        eprintln!(
+            "with {} capacity constraints ({:?} route)",
+            model.constraints().len(),
+            settings.policy.route
+        );
+    }
+    let sim = simulate_constrained(&model, &settings, model.constraints()).map_err(|e| {
         let code = match e {
             parasdm::Error::InvalidSetting { .. } => 2,
             _ => 3,
@@ -79,6 +91,9 @@ pub fn run(args: SimulateArgs) -> Result<(), Failure> {
     report.model = parsed.name().map(str::to_string);
     if let format::StopRow::BlowUp { t, reason, .. } = &report.stop {
         eprintln!("warning: the run stopped at t = {t} before the horizon: {reason}");
+    }
+    if let Some(excess) = report.max_constraint_excess.filter(|&e| e > 1e-6) {
+        eprintln!("warning: a capacity was exceeded by up to {excess:.3e} on some step");
     }
     if report.guarantee_voided {
         eprintln!(

@@ -34,6 +34,24 @@ enum MethodArg {
     PolicyIteration,
 }
 
+/// How constrained policies are computed (files with constraints or capacities).
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum RouteArg {
+    /// Projected Newton on the dual prices
+    Fast,
+    /// Clarabel's exponential-cone program (prices polished by the dual Newton method)
+    Clarabel,
+}
+
+impl From<RouteArg> for parasdm::capacity::PolicyRoute {
+    fn from(r: RouteArg) -> Self {
+        match r {
+            RouteArg::Fast => parasdm::capacity::PolicyRoute::Fast,
+            RouteArg::Clarabel => parasdm::capacity::PolicyRoute::Clarabel,
+        }
+    }
+}
+
 #[derive(Debug, Subcommand)]
 enum Command {
     /// Print the JSON Schema (draft 2020-12) of model files
@@ -65,6 +83,10 @@ enum Command {
         /// Fixed-point method (overrides solver.method)
         #[arg(long, value_enum)]
         method: Option<MethodArg>,
+        /// Route of the constrained policy solves, for files with constraints (overrides
+        /// solver.route; default fast)
+        #[arg(long, value_enum)]
+        route: Option<RouteArg>,
         /// Write the result here instead of standard output
         #[arg(long, short)]
         out: Option<PathBuf>,
@@ -90,6 +112,10 @@ enum Command {
         /// Final time (overrides solver.horizon)
         #[arg(long)]
         horizon: Option<f64>,
+        /// Route of the constrained policy solves, for files with a `capacity` (overrides
+        /// solver.route; default fast)
+        #[arg(long, value_enum)]
+        route: Option<RouteArg>,
         /// No progress messages on stderr (warnings are still printed)
         #[arg(long, short)]
         quiet: bool,
@@ -120,6 +146,7 @@ fn main() -> ExitCode {
             tolerance,
             max_iterations,
             method,
+            route,
             out,
             quiet,
         } => solve(
@@ -129,6 +156,7 @@ fn main() -> ExitCode {
                 tolerance,
                 max_iterations,
                 method,
+                route,
             },
             out.as_deref(),
             quiet,
@@ -140,6 +168,7 @@ fn main() -> ExitCode {
             csv,
             svg,
             horizon,
+            route,
             quiet,
         } => cli_simulate::run(cli_simulate::SimulateArgs {
             file,
@@ -147,6 +176,7 @@ fn main() -> ExitCode {
             csv,
             svg,
             horizon,
+            route: route.map(Into::into),
             quiet,
         }),
     };
@@ -210,12 +240,17 @@ struct Overrides {
     tolerance: Option<f64>,
     max_iterations: Option<usize>,
     method: Option<MethodArg>,
+    route: Option<RouteArg>,
 }
 
 fn solve(file: &Path, o: Overrides, out: Option<&Path>, quiet: bool) -> Result<(), Failure> {
     let (parsed, built) = load_and_build(file)?;
     let mut settings = format::settings_from(parsed.solver());
     let mut annealing = format::anneal_settings_from(parsed.solver());
+    let mut policy = format::policy_settings_from(parsed.solver());
+    if let Some(r) = o.route {
+        policy.route = r.into();
+    }
     if let Some(b) = o.beta {
         settings.beta = b;
     }
@@ -241,9 +276,9 @@ fn solve(file: &Path, o: Overrides, out: Option<&Path>, quiet: bool) -> Result<(
             .components_with(parasdm::Role::Manipulable)
             .is_empty();
     let result = if anneals {
-        anneal_with_progress(built.as_ref(), &annealing, quiet)
+        anneal_with_progress(built.as_ref(), &annealing, policy, quiet)
     } else {
-        format::solve_report(built.as_ref(), settings)
+        format::solve_report_with(built.as_ref(), settings, policy)
     };
     let mut report = match result {
         Ok(r) => r,
@@ -291,6 +326,7 @@ fn solve(file: &Path, o: Overrides, out: Option<&Path>, quiet: bool) -> Result<(
 fn anneal_with_progress(
     model: &dyn format::NamedModel,
     settings: &parasdm::anneal::AnnealSettings,
+    policy: parasdm::capacity::PolicySettings,
     quiet: bool,
 ) -> parasdm::Result<format::SolveReport> {
     use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
@@ -307,7 +343,7 @@ fn anneal_with_progress(
     if let Ok(style) = ProgressStyle::with_template("{bar:40} {pos}/{len} β steps {msg}") {
         bar.set_style(style);
     }
-    let report = format::anneal_report(model, settings, &mut |step| {
+    let report = format::anneal_report_with(model, settings, policy, &mut |step| {
         bar.set_position(
             ((step.beta / settings.beta_min).ln() / settings.growth.ln()).round() as u64 + 1,
         );

@@ -17,7 +17,7 @@
 //! saturated law switches direction as `F` crosses 0, so an error-controlled step chatters
 //! there: use a fixed-step integrator with a speed limit.
 
-use crate::capacity::{ConstrainedSettings, ConstrainedSolver, Constraint};
+use crate::capacity::{ConstrainedSettings, ConstrainedSolver, Constraint, PolicySettings};
 use crate::compiled::CompiledModel;
 use crate::control;
 use crate::error::{Error, Result};
@@ -69,6 +69,9 @@ pub struct SimulationSettings {
     pub taylor: bool,
     /// Bellman solver settings (β included).
     pub soft: SoftSettings,
+    /// How the constrained policies of [`simulate_constrained`] are computed (route, tolerances);
+    /// unused without constraints.
+    pub policy: PolicySettings,
 }
 
 impl Default for SimulationSettings {
@@ -89,6 +92,7 @@ impl Default for SimulationSettings {
                 beta: 10.0,
                 ..SoftSettings::default()
             },
+            policy: PolicySettings::default(),
         }
     }
 }
@@ -175,6 +179,11 @@ pub struct Frame {
     pub routes: Vec<Option<usize>>,
     /// `𝒱`.
     pub lyapunov: f64,
+    /// With constraints ([`simulate_constrained`]): the load `Σ g_j μ` of every constraint
+    /// (for a capacity, the expected inflow into its state); empty without.
+    pub loads: Vec<f64>,
+    /// With constraints: the price `λ_j ≥ 0` of every constraint; empty without.
+    pub prices: Vec<f64>,
 }
 
 /// Why a simulation ended.
@@ -224,7 +233,15 @@ struct Rate {
     control_norm: f64,
     predicted: f64,
     saturated: bool,
-    constraint_excess: Option<f64>,
+    constraint: Option<ConstraintState>,
+}
+
+/// The constraints at one point: loads `Σ g_j μ`, prices `λ_j` and `max_j (load_j - bound_j)`.
+#[derive(Debug, Clone)]
+struct ConstraintState {
+    loads: Vec<f64>,
+    prices: Vec<f64>,
+    excess: f64,
 }
 
 /// The fixed point the field is built on: the plain soft one, or the capacity-constrained
@@ -246,8 +263,12 @@ impl<'m> FixedPoint<'m> {
     }
 
     /// Solves at `params`; returns the solution (a soft-solution view of a constrained one),
-    /// `∂𝒱/∂θ` and the largest constraint excess `max_j (load_j - bound_j)`.
-    fn solve(&mut self, params: &Parameters) -> Result<(SoftSolution, Vec<f64>, Option<f64>)> {
+    /// `∂𝒱/∂θ` and, with constraints, their loads, prices and the largest excess
+    /// `max_j (load_j - bound_j)`.
+    fn solve(
+        &mut self,
+        params: &Parameters,
+    ) -> Result<(SoftSolution, Vec<f64>, Option<ConstraintState>)> {
         match self {
             FixedPoint::Soft(solver) => {
                 solver.set_parameters(params)?;
@@ -266,7 +287,12 @@ impl<'m> FixedPoint<'m> {
                     .map(|(l, b)| l - b)
                     .fold(f64::NEG_INFINITY, f64::max);
                 let view = c.to_soft();
-                Ok((view, gradient, excess.is_finite().then_some(excess)))
+                let constraint = excess.is_finite().then(|| ConstraintState {
+                    loads: c.loads,
+                    prices: c.prices,
+                    excess,
+                });
+                Ok((view, gradient, constraint))
             }
         }
     }
@@ -303,7 +329,7 @@ impl<'m> Field<'m> {
             }
             let constrained = ConstrainedSettings {
                 soft: settings.soft,
-                ..ConstrainedSettings::default()
+                policy: settings.policy,
             };
             let bounds = constraints
                 .iter()
@@ -337,7 +363,7 @@ impl<'m> Field<'m> {
 
     fn rate(&mut self, theta: &[f64], t: f64) -> Result<Rate> {
         self.params.as_mut_slice().copy_from_slice(theta);
-        let (solution, gradient, constraint_excess) = self.solver.solve(&self.params)?;
+        let (solution, gradient, constraint) = self.solver.solve(&self.params)?;
         self.evaluations += 1;
         self.sweeps += solution.sweeps;
         let mut theta_dot = vec![0.0; theta.len()];
@@ -400,7 +426,7 @@ impl<'m> Field<'m> {
             alpha,
             predicted,
             saturated,
-            constraint_excess,
+            constraint,
         })
     }
 
@@ -424,6 +450,14 @@ impl<'m> Field<'m> {
             parameters: theta.to_vec(),
             routes,
             lyapunov: rate.solution.free_energy,
+            loads: rate
+                .constraint
+                .as_ref()
+                .map_or_else(Vec::new, |c| c.loads.clone()),
+            prices: rate
+                .constraint
+                .as_ref()
+                .map_or_else(Vec::new, |c| c.prices.clone()),
         })
     }
 
@@ -655,7 +689,7 @@ pub fn simulate_constrained(
             wall_time: clock.elapsed().as_secs_f64(),
             saturated: new_rate.saturated,
             taylor_error,
-            constraint_excess: new_rate.constraint_excess,
+            constraint_excess: new_rate.constraint.as_ref().map(|c| c.excess),
         });
         t += used;
         theta = new_theta;

@@ -2,7 +2,9 @@
 //!
 //! [`network_svg`] draws one panel per chosen frame: users as triangles coloured by the UAV
 //! they first hop to (grey: straight to the base), the base station as a black square, each
-//! UAV's path from t = 0 to the panel's time, and the routes `s → next(s)` as arrows.
+//! UAV's path from t = 0 to the panel's time, and the routes `s → next(s)` as arrows. With
+//! capacities ([`NetworkFrame::capacities`]) each UAV is labelled `load/capacity` and ringed
+//! in red where it is full.
 //! [`lyapunov_svg`] plots `𝒱(t)` (linear axis) above `‖F(t)‖` (log axis, decades).
 //! Both return a complete, standalone SVG document.
 //!
@@ -11,11 +13,12 @@
 //! // one user → UAV → base, two frames
 //! let frame = |t: f64| NetworkFrame {
 //!     t, users: vec![[0.0, 0.0]], uavs: vec![[t, 1.0]], base: [0.0, 3.0],
-//!     next: vec![Some(1), Some(2), None], lyapunov: 2.0 - t,
+//!     next: vec![Some(1), Some(2), None], lyapunov: 2.0 - t, capacities: vec![[1.0, 1.0]],
 //! };
 //! let svg = network_svg(&[frame(0.0), frame(1.0)], &[0, 1]);
 //! assert!(svg.starts_with("<svg") && svg.trim_end().ends_with("</svg>"));
 //! assert_eq!(svg.matches("class=\"user\"").count(), 2); // one user, two panels
+//! assert_eq!(svg.matches("class=\"full\"").count(), 2); // the UAV is full in both
 //! let plot = lyapunov_svg(&[0.0, 1.0], &[2.0, 1.0], &[1.0, 1e-3]);
 //! assert!(plot.contains("‖F(t)‖"));
 //! ```
@@ -37,7 +40,13 @@ pub struct NetworkFrame {
     pub next: Vec<Option<usize>>,
     /// `𝒱` at this time.
     pub lyapunov: f64,
+    /// `[load, capacity]` of every UAV (expected inflow and its bound), or empty without
+    /// capacities.
+    pub capacities: Vec<[f64; 2]>,
 }
+
+/// A UAV counts as full when its load is within this fraction of its capacity.
+const FULL: f64 = 1e-3;
 
 /// Colours of UAV 1, 2, … (cycled).
 const PALETTE: [&str; 8] = [
@@ -49,6 +58,12 @@ const MARGIN: f64 = 48.0;
 
 fn colour(j: usize) -> &'static str {
     PALETTE[j % PALETTE.len()]
+}
+
+/// `x` with one decimal, without a trailing `.0`.
+fn label_1(x: f64) -> String {
+    let s = format!("{x:.1}");
+    s.strip_suffix(".0").map_or(s.clone(), str::to_string)
 }
 
 /// About 5 "nice" ticks covering `[lo, hi]` (steps of 1, 2 or 5 × 10ᵏ).
@@ -294,13 +309,24 @@ pub fn network_svg(frames: &[NetworkFrame], panels: &[usize]) -> String {
         }
         for (j, p) in f.uavs.iter().enumerate() {
             let (x, y) = axes.px(*p);
+            let tag = match f.capacities.get(j) {
+                Some(&[load, cap]) => {
+                    if load >= cap - FULL * cap.abs().max(1.0) {
+                        let _ = write!(
+                            body,
+                            r##"<circle class="full" cx="{x:.1}" cy="{y:.1}" r="10" fill="none" stroke="#d00" stroke-width="2"/>"##
+                        );
+                    }
+                    format!("{}: {}/{}", j + 1, label_1(load), label_1(cap))
+                }
+                _ => format!("{}", j + 1),
+            };
             let _ = write!(
                 body,
-                r##"<circle class="uav" cx="{x:.1}" cy="{y:.1}" r="6" fill="{}" stroke="#000"/><text x="{:.1}" y="{:.1}" font-weight="bold">{}</text>"##,
+                r##"<circle class="uav" cx="{x:.1}" cy="{y:.1}" r="6" fill="{}" stroke="#000"/><text x="{:.1}" y="{:.1}" font-weight="bold" paint-order="stroke" stroke="#fff" stroke-width="3">{tag}</text>"##,
                 colour(j),
-                x + 8.0,
-                y - 6.0,
-                j + 1
+                x + 10.0,
+                y - 8.0,
             );
         }
         let (x, y) = axes.px(f.base);
@@ -317,8 +343,17 @@ pub fn network_svg(frames: &[NetworkFrame], panels: &[usize]) -> String {
         body,
         r##"<g transform="translate({MARGIN:.0},{ly:.0})"><polygon points="0,-5 -4.5,3.5 4.5,3.5" fill="#1f77b4"/><text x="10" y="4">user (colour: first-hop UAV; grey: direct to base)</text><circle cx="290" cy="0" r="6" fill="#d62728" stroke="#000"/><text x="300" y="4">UAV (dashed: its path so far)</text><rect x="470" y="-6" width="12" height="12" fill="#000"/><text x="488" y="4">base station</text><line x1="570" y1="0" x2="600" y2="0" stroke="#555" stroke-width="2" marker-end="url(#arrow-k)"/><text x="606" y="4">next hop</text></g>"##
     );
+    let mut height = ly + 20.0;
+    if frames.iter().any(|f| !f.capacities.is_empty()) {
+        let ly = ly + 22.0;
+        let _ = write!(
+            body,
+            r##"<g transform="translate({MARGIN:.0},{ly:.0})"><circle cx="0" cy="0" r="10" fill="none" stroke="#d00" stroke-width="2"/><circle cx="0" cy="0" r="6" fill="#2ca02c" stroke="#000"/><text x="16" y="4">UAV at capacity; label j: load/capacity (expected inflow per step, users and UAVs)</text></g>"##
+        );
+        height += 22.0;
+    }
     let width = MARGIN + shown.len().max(1) as f64 * (PANEL + MARGIN);
-    document(width.max(720.0), ly + 20.0, &body)
+    document(width.max(720.0), height, &body)
 }
 
 /// `𝒱(t)` above `‖F(t)‖` on a log axis (non-positive or non-finite values skipped).

@@ -103,7 +103,7 @@ const MIN_DAMPING: f64 = 1.0 / 64.0;
 ///   + \tfrac\gamma\beta\log\mu(a|s)\big],\qquad (I-\gamma P_{\mu_k})V_{k+1} = r_{\mu_k},$$
 ///
 /// with `r_μ(s) = Σ_a μ(a|s)[Σ_{s'} p (c + (γ/β) log p) + (γ/β) log μ(a|s)]`, until
-/// `‖V_{k+1} - V_k‖_∞ ≤ tolerance`, starting from the unconstrained soft fixed point (or the
+/// `‖V_{k+1} - V_k‖_∞ ≤ tolerance · max(1, ‖V_{k+1}‖_∞)` (relative, as [`SoftSolver`]'s), starting from the unconstrained soft fixed point (or the
 /// last solution) and warm-starting the prices. It reuses a [`SoftSolver`] for the compiled
 /// model, the unconstrained start and the policy-evaluation factorization.
 ///
@@ -208,8 +208,9 @@ impl<'m> ConstrainedSolver<'m> {
 
     /// Solves for the constrained fixed point at the current β and parameters.
     pub fn solve(&mut self) -> Result<ConstrainedSolution> {
-        let mut v = match self.warm.take() {
-            Some(w) => w,
+        // a failed solve (e.g. a trial point past a critical β) keeps the last warm start
+        let mut v = match &self.warm {
+            Some(w) => w.clone(),
             None => {
                 self.soft.clear_warm_start();
                 self.soft.solve()?.values
@@ -249,13 +250,17 @@ impl<'m> ConstrainedSolver<'m> {
             let tol = linear_tolerance(settings.tolerance, model.gamma(), &rhs);
             next.copy_from_slice(&v);
             evaluator.assemble(model, &policy)?;
-            evaluator.solve(&rhs, &mut next, false, tol)?;
+            evaluator
+                .solve(&rhs, &mut next, false, tol)
+                .map_err(|e| critical(e, model.gamma(), settings.beta, &next))?;
             let residual = next
                 .iter()
                 .zip(&v)
                 .map(|(a, b)| (a - b).abs())
                 .fold(0.0, f64::max);
-            if residual <= settings.tolerance {
+            // relative, as the soft solver's: ‖F(V) - V‖_∞ ≤ tolerance · max(1, ‖F(V)‖_∞)
+            let threshold = settings.tolerance * next.iter().fold(1.0f64, |m, x| m.max(x.abs()));
+            if residual <= threshold {
                 let free_energy = next.iter().zip(model.weights()).map(|(v, w)| v * w).sum();
                 let solution = ConstrainedSolution {
                     beta: settings.beta,
@@ -420,11 +425,15 @@ impl<'m> ConstrainedSolver<'m> {
         let (model, evaluator) = self.soft.model_and_evaluator()?;
         evaluator.assemble(model, &omega)?;
         let mut w0 = rho.clone();
-        evaluator.solve(&rho, &mut w0, true, tol)?;
+        evaluator
+            .solve(&rho, &mut w0, true, tol)
+            .map_err(|e| critical(e, gamma, beta, &sol.values))?;
         let mut y_cols = Vec::with_capacity(na);
         for row in &a21 {
             let mut y = row.clone();
-            evaluator.solve(row, &mut y, true, tol)?;
+            evaluator
+                .solve(row, &mut y, true, tol)
+                .map_err(|e| critical(e, gamma, beta, &sol.values))?;
             y_cols.push(y);
         }
         // Schur complement: (A22ᵀ - A12ᵀ A11⁻ᵀ A21ᵀ) y = -A12ᵀ A11⁻ᵀ ρ
@@ -463,6 +472,24 @@ impl<'m> ConstrainedSolver<'m> {
         let mut sink = CostGradient::accumulate(layout, &mut grad);
         model.for_each_cost_gradient(&mut sink, |r| weight[r], |_, _| {})?;
         Ok(grad)
+    }
+}
+
+/// With γ = 1 a singular policy-evaluation system means the constrained policy never
+/// terminates from some state (a relay cycle whose path entropy is unbounded): the free
+/// energy has no finite value there, [`Error::Divergence`] (which annealing and the simulator
+/// back off from), naming the first non-finite entry of `values`.
+fn critical(e: Error, gamma: f64, beta: f64, values: &[f64]) -> Error {
+    match e {
+        Error::LinearSolve { .. } if gamma == 1.0 => {
+            let state = values.iter().position(|x| !x.is_finite()).unwrap_or(0);
+            Error::Divergence {
+                beta,
+                state,
+                value: values.get(state).copied().unwrap_or(f64::NEG_INFINITY),
+            }
+        }
+        e => e,
     }
 }
 

@@ -12,6 +12,7 @@ use serde::{Deserialize, Serialize};
 use super::error::{FormatError, Problem};
 use super::settings::SolverSection;
 use super::{FormatVersion, NamedModel};
+use crate::capacity::Constraint;
 use crate::models::clustering::Clustering;
 use crate::models::relay::{spread_out, RelayNetwork};
 use crate::params::{CostGradient, Owner, Parameters};
@@ -111,12 +112,26 @@ pub struct Named<M> {
     model: M,
     states: Vec<String>,
     actions: Vec<String>,
+    /// Policy constraints (e.g. per-UAV capacities) with a label each.
+    constraints: Vec<Constraint>,
+    labels: Vec<String>,
 }
 
 impl<M> Named<M> {
     /// The wrapped model.
     pub fn inner(&self) -> &M {
         &self.model
+    }
+
+    /// The policy constraints (empty if the file has none).
+    pub fn constraints(&self) -> &[Constraint] {
+        &self.constraints
+    }
+
+    /// The same model with `constraints`, labelled for reports.
+    pub(super) fn with_constraints(mut self, constraints: Vec<(Constraint, String)>) -> Self {
+        (self.constraints, self.labels) = constraints.into_iter().unzip();
+        self
     }
 }
 
@@ -174,6 +189,15 @@ impl<M: ParaSdm + std::fmt::Debug> NamedModel for Named<M> {
     }
     fn action_name(&self, a: usize) -> &str {
         self.actions.get(a).map_or("?", |n| n.as_str())
+    }
+    fn constraints(&self) -> &[Constraint] {
+        &self.constraints
+    }
+    fn constraint_label(&self, j: usize) -> String {
+        self.labels
+            .get(j)
+            .cloned()
+            .unwrap_or_else(|| format!("#{j}"))
     }
 }
 
@@ -253,6 +277,8 @@ pub(super) fn finish<M: ParaSdm>(
         model,
         states,
         actions,
+        constraints: Vec::new(),
+        labels: Vec::new(),
     })
 }
 

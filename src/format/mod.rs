@@ -38,6 +38,7 @@
 //! ```
 
 mod bundled;
+mod constraints;
 mod error;
 mod report;
 mod sdm;
@@ -51,10 +52,16 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 pub use bundled::{ClusteringKind, ClusteringModel, Named, SmallCellsKind, SmallCellsModel};
+pub use constraints::{
+    CapacitySpec, ConstraintsSection, LinearRowSpec, LinearTermSpec, StateRef, UavCapacity,
+};
 pub use error::{FormatError, Problem};
-pub use report::{anneal_report, solve_report, AnnealRecord, NamedMap, PhaseRecord, SolveReport};
+pub use report::{
+    anneal_report, anneal_report_with, solve_report, solve_report_with, AnnealRecord,
+    ConstraintRecord, NamedMap, PhaseRecord, SolveReport,
+};
 pub use sdm::{ModelSummary, TabularSdm};
-pub use settings::{AnnealingSpec, IntegratorSpec, MethodSpec, SolverSection};
+pub use settings::{AnnealingSpec, IntegratorSpec, MethodSpec, RouteSpec, SolverSection};
 pub use tabular::{
     ActionSpec, CostTerm, DistanceTerm, Dynamics, Endpoint, ParameterRole, SquaredDistanceTerm,
     StateSpec, Successor, TabularKind, TabularModel, TransitionSpec, Waypoint, DEFAULT_EPSILON,
@@ -65,6 +72,7 @@ pub use uav::{
     UavNetworkModel,
 };
 
+use crate::capacity::Constraint;
 use crate::{Owner, ParaSdm};
 
 /// The format identifier this build reads and writes.
@@ -212,6 +220,14 @@ pub trait NamedModel: ParaSdm + std::fmt::Debug {
     fn summary(&self) -> ModelSummary {
         ModelSummary::of(self.as_sdm())
     }
+    /// The file's policy constraints (capacities, linear rows); empty if it has none.
+    fn constraints(&self) -> &[Constraint] {
+        &[]
+    }
+    /// A label of constraint `j` for reports: its JSON path, or the constrained UAV's name.
+    fn constraint_label(&self, j: usize) -> String {
+        format!("#{j}")
+    }
 }
 
 impl NamedModel for TabularSdm {
@@ -223,6 +239,15 @@ impl NamedModel for TabularSdm {
     }
     fn action_name(&self, a: usize) -> &str {
         self.action_names().get(a).map_or("?", |n| n.as_str())
+    }
+    fn constraints(&self) -> &[Constraint] {
+        TabularSdm::constraints(self)
+    }
+    fn constraint_label(&self, j: usize) -> String {
+        self.constraint_paths()
+            .get(j)
+            .cloned()
+            .unwrap_or_else(|| format!("#{j}"))
     }
 }
 
@@ -368,6 +393,25 @@ pub fn anneal_settings_from(section: Option<&SolverSection>) -> crate::anneal::A
         }
     }
     a
+}
+
+/// Constrained-policy settings from a file's `"solver"` section: the `route` (default fast),
+/// the engine's defaults otherwise.
+pub fn policy_settings_from(section: Option<&SolverSection>) -> crate::capacity::PolicySettings {
+    let mut p = crate::capacity::PolicySettings::default();
+    if let Some(route) = section.and_then(|s| s.route) {
+        p.route = route.into();
+    }
+    p
+}
+
+impl From<RouteSpec> for crate::capacity::PolicyRoute {
+    fn from(r: RouteSpec) -> Self {
+        match r {
+            RouteSpec::Fast => crate::capacity::PolicyRoute::Fast,
+            RouteSpec::Clarabel => crate::capacity::PolicyRoute::Clarabel,
+        }
+    }
 }
 
 impl From<MethodSpec> for crate::Method {

@@ -4,7 +4,15 @@ use serde::ser::SerializeMap;
 use serde::{Serialize, Serializer};
 
 use super::NamedModel;
-use crate::anneal::{anneal_with_observer, AnnealSettings, AnnealStep};
+use crate::anneal::{
+    anneal_constrained, anneal_with_observer, AnnealResult, AnnealSettings, AnnealStep,
+};
+use crate::annealable::Annealable;
+use crate::capacity::{
+    ConstrainedSettings, ConstrainedSolution, ConstrainedSolver, Constraint, PolicySettings,
+};
+use crate::compiled::CompiledModel;
+use crate::hard::HardEvaluation;
 use crate::{Role, SoftSettings, SoftSolution, SoftSolver};
 
 /// A list of `(name, value)` pairs serialised as a JSON object in list order.
@@ -77,6 +85,57 @@ pub struct SolveReport {
     /// Annealed runs only: decisions the driver took on its own.
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub notes: Vec<String>,
+    /// Files with constraints only: every constraint at the constrained fixed point, in file
+    /// order (capacities first).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub constraints: Option<Vec<ConstraintRecord>>,
+}
+
+/// One policy constraint at a constrained fixed point.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ConstraintRecord {
+    /// Its label: the JSON path (`constraints.capacities[0]`) or the constrained UAV.
+    pub name: String,
+    /// For a capacity, the constrained state's name (`null` for a linear row).
+    pub state: Option<String>,
+    /// The bound: the capacity `c_r` or the row's `b`.
+    pub bound: f64,
+    /// The load `Σ g μ` (for a capacity, the expected inflow into its state).
+    pub load: f64,
+    /// The price `λ ≥ 0` (positive only where the constraint binds).
+    pub price: f64,
+    /// `load - bound` (≤ 0 when the constraint holds).
+    pub excess: f64,
+}
+
+/// The records of `constraints` at `loads` and `prices`.
+pub(super) fn constraint_records(
+    model: &dyn NamedModel,
+    loads: &[f64],
+    prices: &[f64],
+) -> Vec<ConstraintRecord> {
+    model
+        .constraints()
+        .iter()
+        .zip(loads.iter().zip(prices))
+        .enumerate()
+        .map(|(j, (c, (&load, &price)))| {
+            let (state, bound) = match c {
+                Constraint::Capacity { state, capacity } => {
+                    (Some(model.state_name(*state).to_string()), *capacity)
+                }
+                Constraint::Linear { bound, .. } => (None, *bound),
+            };
+            ConstraintRecord {
+                name: model.constraint_label(j),
+                state,
+                bound,
+                load,
+                price,
+                excess: load - bound,
+            }
+        })
+        .collect()
 }
 
 /// One β step of an annealed solve (see [`AnnealStep`]).
@@ -129,29 +188,127 @@ pub struct PhaseRecord {
 /// Solves `model` at `settings` and gathers the report. Fails with the engine's error (for
 /// example [`crate::Error::Divergence`] for γ = 1 and too small a β); a failure of the hard
 /// evaluation alone only leaves `hard_cost` empty with a warning.
+///
+/// A model with constraints ([`NamedModel::constraints`]) is solved on the constrained fixed
+/// point ([`ConstrainedSolver`], fast route) and its report lists them; see
+/// [`solve_report_with`] to choose the route.
 pub fn solve_report(model: &dyn NamedModel, settings: SoftSettings) -> crate::Result<SolveReport> {
-    let mut solver = SoftSolver::new(model.as_sdm(), settings)?;
+    solve_report_with(model, settings, PolicySettings::default())
+}
+
+/// [`solve_report`] with the constrained policies computed by `policy` (route, tolerances).
+pub fn solve_report_with(
+    model: &dyn NamedModel,
+    settings: SoftSettings,
+    policy: PolicySettings,
+) -> crate::Result<SolveReport> {
+    if model.constraints().is_empty() {
+        let mut solver = SoftSolver::new(model.as_sdm(), settings)?;
+        let sol = solver.solve()?;
+        return gather_from(model, &mut solver, &sol, sol.clone());
+    }
+    let mut solver = constrained_solver(model, settings, policy)?;
     let sol = solver.solve()?;
-    gather(model, &mut solver, &sol)
+    gather_constrained(model, &mut solver, &sol)
+}
+
+fn constrained_solver<'m>(
+    model: &'m dyn NamedModel,
+    soft: SoftSettings,
+    policy: PolicySettings,
+) -> crate::Result<ConstrainedSolver<'m>> {
+    let settings = ConstrainedSettings { soft, policy };
+    ConstrainedSolver::new(model.as_sdm(), settings, model.constraints())
+}
+
+/// The report of a constrained solution, with its constraint records.
+fn gather_constrained(
+    model: &dyn NamedModel,
+    solver: &mut ConstrainedSolver,
+    sol: &ConstrainedSolution,
+) -> crate::Result<SolveReport> {
+    let mut report = gather_from(model, solver, sol, sol.to_soft())?;
+    report.constraints = Some(constraint_records(model, &sol.loads, &sol.prices));
+    Ok(report)
+}
+
+/// [`gather`] for any fixed point: the gradient and the hard evaluation from `solver`, the
+/// rest from `view` (the soft-solution form of `sol`).
+fn gather_from<'m, S: Annealable<'m>>(
+    model: &dyn NamedModel,
+    solver: &mut S,
+    sol: &S::Solution,
+    view: SoftSolution,
+) -> crate::Result<SolveReport> {
+    let gradient = solver.gradient(sol)?;
+    let hard = solver.hard_evaluation(sol);
+    gather(model, solver.compiled(), &view, gradient, hard)
 }
 
 /// Anneals `model` ([`crate::anneal`], calling `observer` after each β step) and reports
 /// the final soft solution at `beta_max` and the final parameters, with the per-β log,
 /// phase transitions, the starting β, the driver's notes and the hard routes.
+///
+/// A model with constraints is annealed on the constrained fixed point
+/// ([`anneal_constrained`], fast route; see [`anneal_report_with`]).
 pub fn anneal_report(
     model: &dyn NamedModel,
     settings: &AnnealSettings,
     observer: &mut dyn FnMut(&AnnealStep),
 ) -> crate::Result<SolveReport> {
-    let result = anneal_with_observer(model.as_sdm(), settings, observer)?;
+    anneal_report_with(model, settings, PolicySettings::default(), observer)
+}
+
+/// [`anneal_report`] with the constrained policies computed by `policy`.
+pub fn anneal_report_with(
+    model: &dyn NamedModel,
+    settings: &AnnealSettings,
+    policy: PolicySettings,
+    observer: &mut dyn FnMut(&AnnealStep),
+) -> crate::Result<SolveReport> {
     let soft = SoftSettings {
         beta: settings.beta_max,
         ..settings.soft
     };
-    let mut solver = SoftSolver::new(model.as_sdm(), soft)?;
+    if model.constraints().is_empty() {
+        let result = anneal_with_observer(model.as_sdm(), settings, observer)?;
+        let mut solver = SoftSolver::new(model.as_sdm(), soft)?;
+        solver.set_parameters(&result.parameters)?;
+        let report = gather_from(
+            model,
+            &mut solver,
+            &result.solution,
+            result.solution.clone(),
+        )?;
+        return Ok(annealed(report, model, solver.model(), result));
+    }
+    let constraints = model.constraints();
+    let result = anneal_constrained(
+        model.as_sdm(),
+        None,
+        constraints,
+        policy,
+        settings,
+        observer,
+    )?;
+    let mut solver = constrained_solver(model, soft, policy)?;
     solver.set_parameters(&result.parameters)?;
-    let mut report = gather(model, &mut solver, &result.solution)?;
-    let compiled = solver.model();
+    let report = gather_constrained(model, &mut solver, &result.solution)?;
+    Ok(annealed(
+        report,
+        model,
+        solver.soft_solver().model(),
+        result,
+    ))
+}
+
+/// Adds an annealing run's routes, log, phase transitions, starting β and notes to `report`.
+fn annealed<S>(
+    mut report: SolveReport,
+    model: &dyn NamedModel,
+    compiled: &CompiledModel,
+    result: AnnealResult<S>,
+) -> SolveReport {
     report.routes = Some(NamedMap(
         (0..compiled.num_states())
             .map(|s| {
@@ -181,25 +338,26 @@ pub fn anneal_report(
             .collect(),
     );
     report.notes = result.notes;
-    Ok(report)
+    report
 }
 
-/// The report of `sol`, a solution of `solver`'s model at its current parameters.
+/// The report of `sol` (a solution of `compiled` at its current parameters) with its gradient
+/// and hard evaluation.
 fn gather(
     model: &dyn NamedModel,
-    solver: &mut SoftSolver,
+    compiled: &CompiledModel,
     sol: &SoftSolution,
+    gradient: Vec<f64>,
+    hard: crate::Result<HardEvaluation>,
 ) -> crate::Result<SolveReport> {
-    let gradient = solver.gradient(sol)?;
     let mut warnings = Vec::new();
-    let hard = match solver.hard_evaluation(sol) {
+    let hard = match hard {
         Ok(h) => Some(h),
         Err(e) => {
             warnings.push(format!("hard cost not evaluated: {e}"));
             None
         }
     };
-    let compiled = solver.model();
     let n = compiled.num_states();
     let value = NamedMap(
         (0..n)
@@ -261,5 +419,6 @@ fn gather(
         anneal_log: None,
         phase_transitions: None,
         notes: Vec::new(),
+        constraints: None,
     })
 }

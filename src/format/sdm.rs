@@ -3,8 +3,10 @@
 use std::collections::HashMap;
 use std::fmt;
 
+use super::constraints::check_feasible;
 use super::error::{FormatError, Problem};
 use super::tabular::{CostTerm, Dynamics, Endpoint, ParameterRole, TabularModel};
+use crate::capacity::Constraint;
 use crate::compiled::PROBABILITY_SUM_TOLERANCE;
 use crate::{CompiledModel, CostGradient, Error, Owner, ParaSdm, Parameters, Role};
 
@@ -52,6 +54,9 @@ pub struct TabularSdm {
     params: Parameters,
     state_dynamics: Vec<Option<Dynamics>>,
     action_dynamics: Vec<Option<Dynamics>>,
+    /// The file's constraints and their JSON paths.
+    constraints: Vec<Constraint>,
+    constraint_paths: Vec<String>,
 }
 
 /// Counts of a model's parts, for one-line summaries.
@@ -149,6 +154,17 @@ impl TabularSdm {
     /// Action names, by index.
     pub fn action_names(&self) -> &[String] {
         &self.action_names
+    }
+
+    /// The file's policy constraints (capacities first, then linear rows); empty without a
+    /// `constraints` section.
+    pub fn constraints(&self) -> &[Constraint] {
+        &self.constraints
+    }
+
+    /// The JSON path of each constraint (e.g. `constraints.capacities[0]`).
+    pub fn constraint_paths(&self) -> &[String] {
+        &self.constraint_paths
     }
 
     /// Index of the state called `name`.
@@ -585,6 +601,13 @@ impl TabularModel {
         if let Err(e) = CompiledModel::new(&sdm) {
             return Err(FormatError::Invalid(vec![engine_problem(&sdm, &e)]));
         }
+        let pairs: Vec<(Constraint, String)> = sdm
+            .constraints
+            .iter()
+            .cloned()
+            .zip(sdm.constraint_paths.iter().cloned())
+            .collect();
+        check_feasible(&sdm, &pairs, |s| sdm.state_names[s].clone())?;
         Ok(sdm)
     }
 
@@ -794,6 +817,17 @@ impl TabularModel {
         if let Some(solver) = &self.solver {
             solver.validate("solver", problems);
         }
+        let (constraints, constraint_paths): (Vec<Constraint>, Vec<String>) = self
+            .constraints
+            .as_ref()
+            .map(|c| {
+                c.resolve(problems, &state_names, &action_names, |s, a| {
+                    state_rows[s].iter().any(|&(b, _)| b == a)
+                })
+            })
+            .unwrap_or_default()
+            .into_iter()
+            .unzip();
 
         let mut params = Parameters::new(n, state_dim, self.actions.len(), action_dim);
         for (i, s) in self.states.iter().enumerate() {
@@ -824,6 +858,8 @@ impl TabularModel {
             params,
             state_dynamics: self.states.iter().map(|s| s.dynamics.clone()).collect(),
             action_dynamics: self.actions.iter().map(|a| a.dynamics.clone()).collect(),
+            constraints,
+            constraint_paths,
         }
     }
 }

@@ -18,6 +18,17 @@ pub enum MethodSpec {
     PolicyIteration,
 }
 
+/// How constrained policies are computed (files with constraints, MATH.md §7).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum RouteSpec {
+    /// Projected Newton on the dual prices (milliseconds).
+    #[default]
+    Fast,
+    /// Clarabel's exponential-cone program, prices polished by the dual Newton method.
+    Clarabel,
+}
+
 /// A geometric annealing schedule `β ← τ β` from `beta_start` to `beta_end` (MATH.md §6).
 ///
 /// `parasdm solve` runs it on models with manipulable parameters (unless `--beta` is given);
@@ -78,6 +89,9 @@ pub struct SolverSection {
     /// Bound > 0 on each UAV's speed in `parasdm simulate`; voids the decrease guarantee.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub speed_limit: Option<f64>,
+    /// Route of the constrained policy solves (files with constraints). Default: `fast`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub route: Option<RouteSpec>,
 }
 
 /// The time integrator of a closed-loop simulation.

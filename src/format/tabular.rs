@@ -7,6 +7,7 @@
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
+use super::constraints::ConstraintsSection;
 use super::settings::SolverSection;
 use super::FormatVersion;
 
@@ -48,6 +49,10 @@ pub struct TabularModel {
     pub actions: Vec<ActionSpec>,
     /// Sparse transition rows, one per admissible `(from, action)` pair.
     pub transitions: Vec<TransitionSpec>,
+    /// Linear constraints on the policy (capacities, general rows); with any, `parasdm solve`
+    /// uses the constrained fixed point (MATH.md §7).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub constraints: Option<ConstraintsSection>,
     /// Default solver settings; command-line flags override them.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub solver: Option<SolverSection>,
@@ -67,6 +72,7 @@ impl TabularModel {
             states: Vec::new(),
             actions: Vec::new(),
             transitions: Vec::new(),
+            constraints: None,
             solver: None,
         }
     }

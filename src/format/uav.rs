@@ -34,11 +34,14 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use super::bundled::{finish, point, Named};
+use super::constraints::{check_feasible, UavCapacity};
 use super::error::{FormatError, Problem};
-use super::report::NamedMap;
+use super::report::{constraint_records, ConstraintRecord, NamedMap};
 use super::sdm::check_dynamics;
 use super::settings::{IntegratorSpec, SolverSection};
 use super::{FormatVersion, NamedModel};
+use crate::anneal::AnnealSettings;
+use crate::capacity::{Constraint, PolicySettings};
 use crate::models::relay::{spread_out, RelayNetwork};
 use crate::models::uav::{UavMotion, UavScenario};
 use crate::motion::Dynamics;
@@ -154,6 +157,12 @@ pub struct UavNetworkModel {
     /// A seeded scenario instead of `users`, `base` and the UAVs.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub generate: Option<GenerateSpec>,
+    /// Capacity of each UAV: a bound `c_j ≥ 0` on its expected inflow of traffic
+    /// `Σ_{s,a} p(uav-j|s,a) μ(a|s)` (from users and other UAVs), one number for every UAV or
+    /// one per UAV. With it the placement annealing and the simulation use the
+    /// capacity-constrained fixed point (MATH.md §7). Default: none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub capacity: Option<UavCapacity>,
     /// Solver and simulation settings (β, `k0`, `integrator`, `time_step`, `horizon`,
     /// `output_interval`, `speed_limit`, `annealing` for the placement).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -187,6 +196,7 @@ impl UavNetworkModel {
             s.validate("solver", &mut problems);
         }
         let anneal_settings = super::anneal_settings_from(self.solver.as_ref());
+        let policy = super::policy_settings_from(self.solver.as_ref());
         let placement = self.placement.unwrap_or_default();
         let anneal_problem = |e: crate::Error| {
             FormatError::Invalid(vec![Problem::new(
@@ -248,6 +258,7 @@ impl UavNetworkModel {
                     UavMotion::BaseFliesAway { speed }
                 }
             };
+            let caps = self.capacities(&mut problems, g.users, g.uavs);
             if !problems.is_empty() {
                 return Err(FormatError::Invalid(problems));
             }
@@ -258,13 +269,27 @@ impl UavNetworkModel {
                 seed: g.seed,
                 motion,
             };
-            let settings = (placement == Placement::Anneal).then_some(&anneal_settings);
-            let model = match scenario.build(settings) {
+            // with capacities the scenario's (unconstrained) placement is replaced below
+            let settings =
+                (placement == Placement::Anneal && caps.is_empty()).then_some(&anneal_settings);
+            let mut model = match scenario.build(settings) {
                 Err(e) if settings.is_some() => return Err(anneal_problem(e)),
                 other => other,
             };
+            if let (Ok(net), Placement::Anneal, false) = (&model, placement, caps.is_empty()) {
+                let snapshot = RelayNetwork::new(
+                    net.users(),
+                    spread_out(net.users(), g.uavs),
+                    net.base(),
+                    1.0,
+                    Role::Fixed,
+                )
+                .map_err(|e| FormatError::Invalid(vec![Problem::new("", e.to_string())]))?;
+                let start = anneal_snapshot(&snapshot, &caps, &anneal_settings, policy)?;
+                model = Ok(net.clone().with_relays(start));
+            }
             let (states, actions) = names(g.users, g.uavs);
-            return finish(problems, model, states, actions);
+            return constrained(finish(problems, model, states, actions)?, caps);
         }
         if self.users.is_empty() {
             problems.push(Problem::new(
@@ -323,26 +348,87 @@ impl UavNetworkModel {
         let Some(base) = base else {
             return Err(FormatError::Invalid(problems));
         };
+        let k = self.uavs.or(explicit.as_ref().map(Vec::len)).unwrap_or(1);
+        let caps = self.capacities(&mut problems, users.len(), k);
         if !problems.is_empty() {
             return Err(FormatError::Invalid(problems));
         }
-        let k = self.uavs.or(explicit.as_ref().map(Vec::len)).unwrap_or(1);
         let start = match explicit {
             Some(positions) => positions,
             None if placement == Placement::Anneal => {
                 let snapshot =
                     RelayNetwork::new(&users, spread_out(&users, k), base, 1.0, Role::Fixed)
                         .map_err(|e| FormatError::Invalid(vec![Problem::new("", e.to_string())]))?;
-                let result =
-                    crate::anneal::anneal(&snapshot, &anneal_settings).map_err(anneal_problem)?;
-                snapshot.relay_positions(&result.parameters)
+                anneal_snapshot(&snapshot, &caps, &anneal_settings, policy)?
             }
             None => spread_out(&users, k),
         };
         let model = RelayNetwork::uav(&users, motion, base, base_dynamics(self), start);
         let (states, actions) = names(users.len(), k);
-        finish(problems, model, states, actions)
+        constrained(finish(problems, model, states, actions)?, caps)
     }
+
+    /// The file's per-UAV capacities as constraints on the UAV states (with JSON paths).
+    fn capacities(
+        &self,
+        problems: &mut Vec<Problem>,
+        users: usize,
+        uavs: usize,
+    ) -> Vec<(Constraint, String)> {
+        let states: Vec<usize> = (users..users + uavs).collect();
+        self.capacity
+            .as_ref()
+            .map(|c| c.resolve(problems, &states))
+            .unwrap_or_default()
+    }
+}
+
+/// UAV start positions from annealing the frozen t = 0 `snapshot` (users and base fixed), on
+/// the capacity-constrained fixed point when `caps` is non-empty (checked feasible first).
+fn anneal_snapshot(
+    snapshot: &RelayNetwork,
+    caps: &[(Constraint, String)],
+    settings: &AnnealSettings,
+    policy: PolicySettings,
+) -> Result<Vec<[f64; 2]>, FormatError> {
+    let problem = |e: crate::Error| {
+        FormatError::Invalid(vec![Problem::new(
+            "placement",
+            format!("annealing the t = 0 snapshot failed: {e}"),
+        )])
+    };
+    let parameters = if caps.is_empty() {
+        crate::anneal::anneal(snapshot, settings)
+            .map_err(problem)?
+            .parameters
+    } else {
+        let (states, _) = names(snapshot.num_users(), snapshot.num_relays());
+        check_feasible(snapshot, caps, |s| states[s].clone())?;
+        let list: Vec<Constraint> = caps.iter().map(|(c, _)| c.clone()).collect();
+        crate::anneal::anneal_constrained(snapshot, None, &list, policy, settings, &mut |_| {})
+            .map_err(problem)?
+            .parameters
+    };
+    Ok(snapshot.relay_positions(&parameters))
+}
+
+/// `model` with the capacities `caps` (checked feasible), labelled by their UAVs' names.
+fn constrained(
+    model: Named<RelayNetwork>,
+    caps: Vec<(Constraint, String)>,
+) -> Result<Named<RelayNetwork>, FormatError> {
+    check_feasible(&model, &caps, |s| model.state_name(s).to_string())?;
+    let labelled = caps
+        .into_iter()
+        .map(|(c, path)| match c {
+            Constraint::Capacity { state, .. } => {
+                let name = model.state_name(state).to_string();
+                (c, name)
+            }
+            Constraint::Linear { .. } => (c, path),
+        })
+        .collect();
+    Ok(model.with_constraints(labelled))
 }
 
 fn base_dynamics(m: &UavNetworkModel) -> Option<Dynamics> {
@@ -372,6 +458,7 @@ pub fn simulation_settings_from(section: Option<&SolverSection>) -> SimulationSe
     }
     s.output_interval = sec.output_interval.unwrap_or(s.horizon / 20.0);
     s.speed_limit = sec.speed_limit;
+    s.policy = super::policy_settings_from(Some(sec));
     let step = sec.time_step.unwrap_or(1e-2);
     match sec.integrator {
         Some(IntegratorSpec::Euler) => s.integrator = Integrator::Euler { step },
@@ -406,6 +493,10 @@ pub struct StepRow {
     pub wall_time: f64,
     /// Whether the speed limit cut `u`.
     pub saturated: bool,
+    /// With capacities: the worst `load - capacity` over the UAVs at the end of the step
+    /// (≤ 0 when every capacity holds).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub constraint_excess: Option<f64>,
 }
 
 /// The network at an output time, by name.
@@ -421,8 +512,12 @@ pub struct FrameRow {
     pub users: Vec<[f64; 2]>,
     /// Base position.
     pub base: [f64; 2],
-    /// Next hop (state name) of every non-terminal state under the arg-min policy.
+    /// Next hop (state name) of every non-terminal state: its most probable action (the
+    /// arg-min of Λ; with capacities, of the constrained policy).
     pub routes: NamedMap<String>,
+    /// With capacities: each UAV's capacity, load (expected inflow) and price λ here.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub constraints: Option<Vec<ConstraintRecord>>,
 }
 
 /// Why the run ended.
@@ -459,6 +554,10 @@ pub struct SimulationReport {
     pub evaluations: usize,
     /// Rejected adaptive steps.
     pub rejected: usize,
+    /// With capacities: the worst `load - capacity` over all UAVs and steps (≤ 0: every
+    /// capacity held throughout).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub max_constraint_excess: Option<f64>,
     /// Accepted steps.
     pub steps: Vec<StepRow>,
     /// The trajectory: frames at t = 0 and every output interval.
@@ -488,16 +587,41 @@ pub fn network_frames(model: &Named<RelayNetwork>, sim: &Simulation) -> Vec<Netw
                 base: at(net.base_state()),
                 next: f.routes.iter().map(|r| r.map(|a| net.target(a))).collect(),
                 lyapunov: f.lyapunov,
+                capacities: uav_capacities(model, &f.loads),
             }
         })
         .collect()
 }
 
+/// `[load, capacity]` of every UAV at `loads` (empty unless every UAV has a capacity).
+fn uav_capacities(model: &Named<RelayNetwork>, loads: &[f64]) -> Vec<[f64; 2]> {
+    let net = model.inner();
+    let mut out = vec![[f64::NAN; 2]; net.num_relays()];
+    for (c, &load) in model.constraints().iter().zip(loads) {
+        if let Constraint::Capacity { state, capacity } = c {
+            if let Some(j) = (0..net.num_relays()).find(|&j| net.relay_state(j) == *state) {
+                out[j] = [load, *capacity];
+            }
+        }
+    }
+    if out.iter().any(|x| x[1].is_nan()) {
+        return Vec::new();
+    }
+    out
+}
+
 /// The JSON result of `parasdm simulate` (model name left empty: the caller sets it).
 pub fn simulation_report(model: &Named<RelayNetwork>, sim: &Simulation) -> SimulationReport {
+    let len = model.inner().parameters().len();
+    let records = sim
+        .frames
+        .iter()
+        .filter(|f| f.parameters.len() == len)
+        .map(|f| (!f.loads.is_empty()).then(|| constraint_records(model, &f.loads, &f.prices)));
     let frames = network_frames(model, sim)
         .into_iter()
-        .map(|f| FrameRow {
+        .zip(records)
+        .map(|(f, constraints)| FrameRow {
             t: f.t,
             lyapunov: f.lyapunov,
             routes: NamedMap(
@@ -512,6 +636,7 @@ pub fn simulation_report(model: &Named<RelayNetwork>, sim: &Simulation) -> Simul
             uavs: f.uavs,
             users: f.users,
             base: f.base,
+            constraints,
         })
         .collect();
     let stop = match &sim.stop {
@@ -536,6 +661,11 @@ pub fn simulation_report(model: &Named<RelayNetwork>, sim: &Simulation) -> Simul
         guarantee_voided: sim.guarantee_voided,
         evaluations: sim.evaluations,
         rejected: sim.rejected,
+        max_constraint_excess: sim
+            .steps
+            .iter()
+            .filter_map(|s| s.constraint_excess)
+            .reduce(f64::max),
         steps: sim
             .steps
             .iter()
@@ -551,6 +681,7 @@ pub fn simulation_report(model: &Named<RelayNetwork>, sim: &Simulation) -> Simul
                 sweeps: s.sweeps,
                 wall_time: s.wall_time,
                 saturated: s.saturated,
+                constraint_excess: s.constraint_excess,
             })
             .collect(),
         frames,
