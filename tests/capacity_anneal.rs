@@ -192,3 +192,84 @@ fn infeasible_capacities_fail_before_annealing_naming_them() {
     let text = err.to_string();
     assert!(text.contains("#0") && text.contains("#1"), "{text}");
 }
+
+/// At the constrained annealed placement of a UAV snapshot (several full UAVs, prices that
+/// need not be unique), the exact implicit gradient matches central differences of 𝒱.
+#[test]
+fn gradient_at_an_annealed_capacity_limited_placement_matches_finite_differences() {
+    use parasdm::capacity::{ConstrainedSettings, ConstrainedSolver};
+    use parasdm::models::uav::UavScenario;
+    let net = UavScenario {
+        users: 12,
+        uavs: 3,
+        seed: 2,
+        ..Default::default()
+    }
+    .build(None)
+    .unwrap();
+    let snapshot = RelayNetwork::new(
+        net.users(),
+        spread_out(net.users(), 3),
+        net.base(),
+        1.0,
+        Role::Fixed,
+    )
+    .unwrap();
+    let caps: Vec<Constraint> = (0..3)
+        .map(|j| Constraint::Capacity {
+            state: snapshot.relay_state(j),
+            capacity: 3.5,
+        })
+        .collect();
+    let settings = AnnealSettings {
+        beta_min: 1.0,
+        beta_max: 1e3,
+        ..AnnealSettings::default()
+    };
+    let placed = anneal_constrained(
+        &snapshot,
+        None,
+        &caps,
+        PolicySettings::default(),
+        &settings,
+        &mut |_| {},
+    )
+    .unwrap();
+    let mut solver = ConstrainedSolver::new(
+        &snapshot,
+        ConstrainedSettings {
+            soft: parasdm::SoftSettings {
+                beta: 10.0,
+                tolerance: 1e-14,
+                ..Default::default()
+            },
+            ..Default::default()
+        },
+        &caps,
+    )
+    .unwrap();
+    solver.set_parameters(&placed.parameters).unwrap();
+    let sol = solver.solve().unwrap();
+    let binding = sol.prices.iter().filter(|&&p| p > 0.0).count();
+    assert!(binding >= 2, "{:?} {:?}", sol.loads, sol.prices);
+    let grad = solver.gradient(&sol).unwrap();
+    let h = 1e-4;
+    let mut scale = 1.0f64;
+    let mut err = 0.0f64;
+    for i in placed.parameters.components_with(Role::Manipulable) {
+        let mut f = [0.0; 2];
+        for (k, sign) in [1.0, -1.0].into_iter().enumerate() {
+            let mut p = placed.parameters.clone();
+            p.as_mut_slice()[i] += sign * h;
+            solver.set_parameters(&p).unwrap();
+            f[k] = solver.solve().unwrap().free_energy;
+        }
+        let fd = (f[0] - f[1]) / (2.0 * h);
+        scale = scale.max(fd.abs());
+        err = err.max((fd - grad[i]).abs());
+    }
+    assert!(
+        err <= 1e-5 * scale,
+        "gradient off by {err:e} (scale {scale:e})"
+    );
+}

@@ -90,6 +90,9 @@ const ACTIVE_SLACK: f64 = 1e-7;
 /// Relative variance `Σ_s Var_{μ_s} g_j / ‖g_j‖²` below which an active row counts as
 /// frozen by a deterministic policy in [`ConstrainedSolver::gradient`].
 const DETERMINISTIC_VARIANCE: f64 = 1e-13;
+/// Fraction of its own `K`-norm² an active row must keep after projecting out the rows
+/// before it to count as independent in [`ConstrainedSolver::gradient`].
+const INDEPENDENT: f64 = 1e-9;
 /// A residual this many times the best so far drops the Anderson secant.
 const BLOWUP: f64 = 10.0;
 /// Largest extrapolation `-θ` of the Anderson(1) step.
@@ -386,18 +389,13 @@ impl<'m> ConstrainedSolver<'m> {
         };
         let kq = apply_k(&q);
         let kg: Vec<Vec<f64>> = g.iter().map(|gj| apply_k(gj)).collect();
-        // a row whose coupled states are all deterministic to rounding cannot move its load
-        // (`τ g_jᵀK g_j = Σ_s Var_{μ_s} g_j ≈ 0`, the price block is singular): it constrains
-        // no dμ, so it leaves the active set (the limit of large β, where dμ → 0)
-        let (g, kg): (Vec<Vec<f64>>, Vec<Vec<f64>>) = g
-            .into_iter()
-            .zip(kg)
-            .filter(|(gj, kgj)| {
-                let spread: f64 = gj.iter().zip(kgj).map(|(a, b)| a * b).sum::<f64>() * tau;
-                let size: f64 = gj.iter().map(|a| a * a).sum();
-                spread > DETERMINISTIC_VARIANCE * size
-            })
-            .unzip();
+        // Rows that cannot move a load of their own leave the active set: a row whose coupled
+        // states are all deterministic to rounding (`τ g_jᵀK g_j = Σ_s Var_{μ_s} g_j ≈ 0`, the
+        // limit of large β), and a row whose `K g_j` lies in the span of rows kept before it
+        // (e.g. two full UAVs sharing one undecided user): `G_A dμ = 0` then already implies
+        // its own condition and `K G_Aᵀ dλ` spans the same directions, so dμ and dV are
+        // unchanged while the price block stays regular. Greedy Cholesky on `G_A K G_Aᵀ`.
+        let (g, kg) = independent_rows(g, kg, tau);
         let na = g.len();
         // A11 = I - γ Σ_r ω_r E_r, ω = μ + Kq
         let omega: Vec<f64> = mu.iter().zip(&kq).map(|(m, k)| m + k).collect();
@@ -473,6 +471,45 @@ impl<'m> ConstrainedSolver<'m> {
         model.for_each_cost_gradient(&mut sink, |r| weight[r], |_, _| {})?;
         Ok(grad)
     }
+}
+
+/// The rows `g_j` (with `K g_j`) kept by [`ConstrainedSolver::gradient`]: in order, each
+/// whose `K`-norm left after projecting out the rows kept before it is a fair fraction of
+/// its own and not rounding (`τ · residual > DETERMINISTIC_VARIANCE ‖g_j‖²`).
+#[allow(clippy::type_complexity)]
+fn independent_rows(
+    g: Vec<Vec<f64>>,
+    kg: Vec<Vec<f64>>,
+    tau: f64,
+) -> (Vec<Vec<f64>>, Vec<Vec<f64>>) {
+    let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
+    // the Cholesky factor rows of the kept rows' Gram matrix, against every candidate
+    let mut factor: Vec<Vec<f64>> = Vec::new();
+    let mut keep = Vec::new();
+    for (i, (gi, kgi)) in g.iter().zip(&kg).enumerate() {
+        let diag = dot(gi, kgi);
+        let column: Vec<f64> = keep.iter().map(|&j: &usize| dot(&g[j], kgi)).collect();
+        // forward substitution L l = column
+        let mut l = Vec::with_capacity(keep.len());
+        for (k, row) in factor.iter().enumerate() {
+            let s: f64 = row.iter().zip(&l).map(|(a, b)| a * b).sum();
+            l.push((column[k] - s) / row[k]);
+        }
+        let residual = diag - l.iter().map(|x| x * x).sum::<f64>();
+        let size = dot(gi, gi);
+        if residual * tau > DETERMINISTIC_VARIANCE * size && residual > INDEPENDENT * diag {
+            l.push(residual.sqrt());
+            factor.push(l);
+            keep.push(i);
+        }
+    }
+    let mut flags = vec![false; g.len()];
+    keep.iter().for_each(|&i| flags[i] = true);
+    g.into_iter()
+        .zip(kg)
+        .zip(flags)
+        .filter_map(|(pair, kept)| kept.then_some(pair))
+        .unzip()
 }
 
 /// With γ = 1 a singular policy-evaluation system means the constrained policy never
