@@ -2,6 +2,8 @@
 
 #[path = "../examples/capacity.rs"]
 mod capacity;
+#[path = "../examples/capacity_uav.rs"]
+mod capacity_uav;
 #[path = "../examples/clustering.rs"]
 mod clustering;
 #[path = "../examples/export_mdp.rs"]
@@ -43,4 +45,9 @@ fn export_mdp_example() {
     // writes a 1000-state model into a fresh temporary directory and checks parasdm's
     // solvers against each other
     export_mdp::main().unwrap();
+}
+
+#[test]
+fn capacity_uav_example() {
+    capacity_uav::main().unwrap();
 }
