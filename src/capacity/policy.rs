@@ -33,7 +33,10 @@ pub struct PolicySettings {
     pub tolerance: f64,
     /// Cap on dual Newton iterations.
     pub max_newton_iterations: usize,
-    /// Clarabel's gap and feasibility tolerances.
+    /// Clarabel's gap and feasibility tolerances on the entropy program (default 1e-6: with
+    /// the polish on, the dual Newton method refines Clarabel's prices to `tolerance`, and
+    /// each decade tighter costs about two interior-point iterations; for the raw Clarabel μ,
+    /// `polish: false`, set 1e-8 or tighter). The feasibility LP uses at most 1e-9.
     pub conic_tolerance: f64,
     /// Cap on Clarabel's interior-point iterations.
     pub conic_max_iterations: u32,
@@ -54,7 +57,7 @@ impl Default for PolicySettings {
             route: PolicyRoute::Fast,
             tolerance: 1e-11,
             max_newton_iterations: 200,
-            conic_tolerance: 1e-8,
+            conic_tolerance: 1e-6,
             conic_max_iterations: 200,
             polish: true,
             min_margin: 1e-9,
