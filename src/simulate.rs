@@ -287,7 +287,7 @@ impl<'m> FixedPoint<'m> {
                     .map(|(l, b)| l - b)
                     .fold(f64::NEG_INFINITY, f64::max);
                 let view = c.to_soft();
-                let constraint = excess.is_finite().then(|| ConstraintState {
+                let constraint = excess.is_finite().then_some(ConstraintState {
                     loads: c.loads,
                     prices: c.prices,
                     excess,

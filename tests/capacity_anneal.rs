@@ -1,6 +1,8 @@
 //! Annealing on the capacity-constrained fixed point (`anneal_constrained`): monotone at
 //! every β, capacities held at the result, and equal to plain annealing where nothing binds.
 
+mod common;
+
 use parasdm::anneal::{
     anneal, anneal_constrained, AnnealResult, AnnealSettings, AnnealStep, ParameterUpdate,
 };
@@ -24,6 +26,23 @@ fn facility_caps(points: usize, facilities: usize, cap: f64) -> Vec<Constraint> 
             bound: cap,
         })
         .collect()
+}
+
+/// `anneal_constrained` from the model's own parameters, fast route.
+fn constrained(
+    model: &dyn ParaSdm,
+    caps: &[Constraint],
+    settings: &AnnealSettings,
+) -> AnnealResult<ConstrainedSolution> {
+    anneal_constrained(
+        model,
+        None,
+        caps,
+        PolicySettings::default(),
+        settings,
+        &mut |_| {},
+    )
+    .unwrap()
 }
 
 /// Every step of the log: the parameter update does not raise the constrained 𝒱.
@@ -52,15 +71,7 @@ fn assert_constraints_hold(
     for (j, c) in constraints.iter().enumerate() {
         let (load, bound) = match c {
             Constraint::Capacity { state, capacity } => {
-                let mut load = 0.0;
-                for r in 0..compiled.num_rows() {
-                    for k in compiled.entries(r) {
-                        if compiled.successor(k) == *state {
-                            load += compiled.probability(k) * mu[r];
-                        }
-                    }
-                }
-                (load, *capacity)
+                (common::inflow(&compiled, mu, *state), *capacity)
             }
             Constraint::Linear { terms, bound } => {
                 let mut load = 0.0;
@@ -87,15 +98,7 @@ fn constrained_clustering_is_monotone_and_feasible() {
     let caps = facility_caps(points.len(), 3, 8.4);
     let settings = AnnealSettings::default();
     let free = anneal(&model, &settings).unwrap();
-    let result = anneal_constrained(
-        &model,
-        None,
-        &caps,
-        PolicySettings::default(),
-        &settings,
-        &mut |_| {},
-    )
-    .unwrap();
+    let result = constrained(&model, &caps, &settings);
     assert_monotone(&result.log);
     assert_constraints_hold(&model, &result, &caps);
     assert!(
@@ -126,15 +129,7 @@ fn constrained_relay_gradient_route_is_monotone_and_feasible() {
         max_parameter_iterations: 30,
         ..AnnealSettings::default()
     };
-    let result = anneal_constrained(
-        &model,
-        None,
-        &caps,
-        PolicySettings::default(),
-        &settings,
-        &mut |_| {},
-    )
-    .unwrap();
+    let result = constrained(&model, &caps, &settings);
     assert_eq!(result.update, ParameterUpdate::Gradient);
     assert_monotone(&result.log);
     assert_constraints_hold(&model, &result, &caps);
@@ -149,15 +144,7 @@ fn non_binding_capacities_anneal_like_the_unconstrained_problem() {
     let caps = facility_caps(points.len(), 3, 25.0);
     let settings = AnnealSettings::default();
     let free = anneal(&model, &settings).unwrap();
-    let result = anneal_constrained(
-        &model,
-        None,
-        &caps,
-        PolicySettings::default(),
-        &settings,
-        &mut |_| {},
-    )
-    .unwrap();
+    let result = constrained(&model, &caps, &settings);
     assert!(result.solution.prices.iter().all(|&p| p == 0.0));
     assert_eq!(result.log.len(), free.log.len());
     let scale = 10.0;
@@ -226,15 +213,7 @@ fn gradient_at_an_annealed_capacity_limited_placement_matches_finite_differences
         beta_max: 1e3,
         ..AnnealSettings::default()
     };
-    let placed = anneal_constrained(
-        &snapshot,
-        None,
-        &caps,
-        PolicySettings::default(),
-        &settings,
-        &mut |_| {},
-    )
-    .unwrap();
+    let placed = constrained(&snapshot, &caps, &settings);
     let mut solver = ConstrainedSolver::new(
         &snapshot,
         ConstrainedSettings {

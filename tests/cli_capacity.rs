@@ -2,6 +2,8 @@
 //! the bundled capacity-limited UAV network keeps every capacity at every step, reports
 //! prices and loads, and re-assigns users compared with the same network without capacities.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -187,22 +189,13 @@ fn both_routes_agree_on_the_bundled_model() {
     }
 }
 
-/// Two users share a relay of capacity 1 or go directly to the base (cost 3 against 1 + 0.5).
+/// Two users share a relay of capacity `capacity` or go directly to the base (cost 3
+/// against 1 + 0.5); the base takes at most 3.
 fn two_users(capacity: f64) -> Value {
-    json!({
-        "format": "parasdm/1", "kind": "tabular", "name": "two-users", "discount": 1.0,
-        "states": [{"name": "u1"}, {"name": "u2"}, {"name": "relay"}, {"name": "base", "terminal": true}],
-        "actions": [{"name": "via-relay"}, {"name": "direct"}],
-        "transitions": [
-            {"from": "u1", "action": "via-relay", "to": [{"state": "relay", "prob": 1.0}], "cost": [{"constant": 1.0}]},
-            {"from": "u1", "action": "direct", "to": [{"state": "base", "prob": 1.0}], "cost": [{"constant": 3.0}]},
-            {"from": "u2", "action": "via-relay", "to": [{"state": "relay", "prob": 1.0}], "cost": [{"constant": 1.0}]},
-            {"from": "u2", "action": "direct", "to": [{"state": "base", "prob": 1.0}], "cost": [{"constant": 3.0}]},
-            {"from": "relay", "action": "direct", "to": [{"state": "base", "prob": 1.0}], "cost": [{"constant": 0.5}]}
-        ],
-        "constraints": {"capacities": [{"state": "relay", "capacity": capacity}, {"state": "base", "capacity": 3.0}]},
-        "solver": {"beta": 20.0}
-    })
+    let mut doc = common::two_users_json();
+    doc["constraints"] = json!({"capacities": [
+        {"state": "relay", "capacity": capacity}, {"state": "base", "capacity": 3.0}]});
+    doc
 }
 
 #[test]

@@ -2,8 +2,10 @@
 //! `capacity` of `uav_network` files — hand-checked solves, one-defect files with their JSON
 //! paths, infeasible sets named, round trips, and the constrained UAV simulation from JSON.
 
+mod common;
+
 use parasdm::capacity::{ConstrainedSettings, ConstrainedSolver, Constraint, PolicyRoute};
-use parasdm::format::{self, FormatError, ModelFile, NamedModel, Problem};
+use parasdm::format::{self, FormatError, ModelFile, Problem};
 use parasdm::simulate::simulate_constrained;
 use parasdm::{CompiledModel, ParaSdm, Parameters};
 use serde_json::{json, Value};
@@ -12,23 +14,12 @@ use serde_json::{json, Value};
 /// 3); the relay has capacity 1. Hand-solved at any β: the relay is full, each user sends half
 /// its traffic through it, the price is `Λ(direct) - Λ(relay) = 3 - 1.5`.
 fn tabular() -> Value {
-    json!({
-        "format": "parasdm/1", "kind": "tabular", "name": "two-users", "discount": 1.0,
-        "states": [{"name": "u1"}, {"name": "u2"}, {"name": "relay"}, {"name": "base", "terminal": true}],
-        "actions": [{"name": "via-relay"}, {"name": "direct"}],
-        "transitions": [
-            {"from": "u1", "action": "via-relay", "to": [{"state": "relay", "prob": 1.0}], "cost": [{"constant": 1.0}]},
-            {"from": "u1", "action": "direct", "to": [{"state": "base", "prob": 1.0}], "cost": [{"constant": 3.0}]},
-            {"from": "u2", "action": "via-relay", "to": [{"state": "relay", "prob": 1.0}], "cost": [{"constant": 1.0}]},
-            {"from": "u2", "action": "direct", "to": [{"state": "base", "prob": 1.0}], "cost": [{"constant": 3.0}]},
-            {"from": "relay", "action": "direct", "to": [{"state": "base", "prob": 1.0}], "cost": [{"constant": 0.5}]}
-        ],
-        "constraints": {
-            "capacities": [{"state": "relay", "capacity": 1.0}],
-            "linear": [{"terms": [{"state": "u1", "action": "direct"}, {"state": 1, "action": "direct"}], "bound": 1.5}]
-        },
-        "solver": {"beta": 20.0}
-    })
+    let mut doc = common::two_users_json();
+    doc["constraints"] = json!({
+        "capacities": [{"state": "relay", "capacity": 1.0}],
+        "linear": [{"terms": [{"state": "u1", "action": "direct"}, {"state": 1, "action": "direct"}], "bound": 1.5}]
+    });
+    doc
 }
 
 fn uav() -> Value {
@@ -186,13 +177,12 @@ const DEFECTS: &[(&str, Defect, &str, &str)] = &[
     ),
 ];
 
-#[test]
-fn each_tabular_defect_is_reported_at_its_path() {
-    assert_eq!(problems_of(&tabular()), Vec::new());
-    for (what, defect, path, words) in DEFECTS {
-        let mut doc = tabular();
-        defect(&mut doc);
-        let problems = problems_of(&doc);
+/// Applies each defect to a fresh `doc()` and checks the single problem it must produce.
+fn assert_defects(doc: impl Fn() -> Value, defects: &[(&str, Defect, &str, &str)]) {
+    for (what, defect, path, words) in defects {
+        let mut d = doc();
+        defect(&mut d);
+        let problems = problems_of(&d);
         assert_eq!(problems.len(), 1, "{what}: {problems:?}");
         assert_eq!(problems[0].path, *path, "{what}: {}", problems[0]);
         assert!(
@@ -201,6 +191,12 @@ fn each_tabular_defect_is_reported_at_its_path() {
             problems[0].message
         );
     }
+}
+
+#[test]
+fn each_tabular_defect_is_reported_at_its_path() {
+    assert_eq!(problems_of(&tabular()), Vec::new());
+    assert_defects(tabular, DEFECTS);
 }
 
 #[test]
@@ -246,19 +242,13 @@ const UAV_DEFECTS: &[(&str, Defect, &str, &str)] = &[
 
 #[test]
 fn each_uav_capacity_defect_is_reported_at_its_path() {
-    for (what, defect, path, words) in UAV_DEFECTS {
+    let spread = || {
         let mut doc = uav();
         set(&mut doc, "/placement", json!("spread"));
-        defect(&mut doc);
-        let problems = problems_of(&doc);
-        assert_eq!(problems.len(), 1, "{what}: {problems:?}");
-        assert_eq!(problems[0].path, *path, "{what}: {}", problems[0]);
-        assert!(
-            problems[0].message.contains(words),
-            "{what}: `{}` lacks `{words}`",
-            problems[0].message
-        );
-    }
+        doc
+    };
+    assert_eq!(problems_of(&spread()), Vec::new());
+    assert_defects(spread, UAV_DEFECTS);
 }
 
 #[test]
@@ -288,11 +278,7 @@ fn inflows(
             let Constraint::Capacity { state, .. } = c else {
                 panic!("capacities only")
             };
-            (0..compiled.num_rows())
-                .flat_map(|r| compiled.entries(r).map(move |k| (r, k)))
-                .filter(|&(_, k)| compiled.successor(k) == *state)
-                .map(|(r, k)| compiled.probability(k) * policy[r])
-                .sum()
+            common::inflow(&compiled, policy, *state)
         })
         .collect()
 }

@@ -476,7 +476,6 @@ impl<'m> ConstrainedSolver<'m> {
 /// The rows `g_j` (with `K g_j`) kept by [`ConstrainedSolver::gradient`]: in order, each
 /// whose `K`-norm left after projecting out the rows kept before it is a fair fraction of
 /// its own and not rounding (`τ · residual > DETERMINISTIC_VARIANCE ‖g_j‖²`).
-#[allow(clippy::type_complexity)]
 fn independent_rows(
     g: Vec<Vec<f64>>,
     kg: Vec<Vec<f64>>,

@@ -98,3 +98,31 @@ impl ParaSdm for Table {
         }
     }
 }
+
+/// The expected one-step inflow `Σ_{s,a} p(state|s,a) μ(a|s)` into `state` under the row
+/// policy `policy` of `compiled` (a capacity's load, recomputed independently of the engine).
+pub fn inflow(compiled: &parasdm::CompiledModel, policy: &[f64], state: usize) -> f64 {
+    (0..compiled.num_rows())
+        .flat_map(|r| compiled.entries(r).map(move |k| (r, k)))
+        .filter(|&(_, k)| compiled.successor(k) == state)
+        .map(|(r, k)| compiled.probability(k) * policy[r])
+        .sum()
+}
+
+/// A `parasdm/1` tabular file, without constraints: two users (`u1`, `u2`) reach the base
+/// through a relay (cost 1, then 0.5) or directly (cost 3), β = 20.
+pub fn two_users_json() -> serde_json::Value {
+    serde_json::json!({
+        "format": "parasdm/1", "kind": "tabular", "name": "two-users", "discount": 1.0,
+        "states": [{"name": "u1"}, {"name": "u2"}, {"name": "relay"}, {"name": "base", "terminal": true}],
+        "actions": [{"name": "via-relay"}, {"name": "direct"}],
+        "transitions": [
+            {"from": "u1", "action": "via-relay", "to": [{"state": "relay", "prob": 1.0}], "cost": [{"constant": 1.0}]},
+            {"from": "u1", "action": "direct", "to": [{"state": "base", "prob": 1.0}], "cost": [{"constant": 3.0}]},
+            {"from": "u2", "action": "via-relay", "to": [{"state": "relay", "prob": 1.0}], "cost": [{"constant": 1.0}]},
+            {"from": "u2", "action": "direct", "to": [{"state": "base", "prob": 1.0}], "cost": [{"constant": 3.0}]},
+            {"from": "relay", "action": "direct", "to": [{"state": "base", "prob": 1.0}], "cost": [{"constant": 0.5}]}
+        ],
+        "solver": {"beta": 20.0}
+    })
+}
