@@ -65,7 +65,8 @@
 //! expected inflow `Σ_{s,a} p(r|s,a) μ(a|s) ≤ c_r`; the constrained policy solves
 //! `min_μ Σ μΛ + (γ/β) Σ μ log μ` subject to them (dual Newton or Clarabel's exponential cone),
 //! has the Gibbs form with price-shifted costs, and [`ConstrainedSolver`] iterates it to a
-//! constrained fixed point with an exact implicit gradient.
+//! constrained fixed point with an exact implicit gradient, on which
+//! [`anneal::anneal_constrained`] and [`simulate::simulate_constrained`] run.
 //!
 //! Bundled models live in [`models`] (small cells and UAV relays, clustering with **action**
 //! parameters, seeded instances), random sparse models in [`random`], a JSON model and

@@ -2,8 +2,10 @@
 //!
 //! A model file is a JSON object with a `"format": "parasdm/1"` field and a `"kind"` that
 //! selects its shape; the [`ModelFile`] enum has one variant per kind. Today there is the
-//! generic [`tabular`](TabularModel) kind and the bundled [`small_cells`](SmallCellsModel)
-//! and [`clustering`](ClusteringModel) kinds. The JSON Schema ([`schema`]) is generated from these
+//! generic [`tabular`](TabularModel) kind and the bundled [`small_cells`](SmallCellsModel),
+//! [`clustering`](ClusteringModel) and [`uav_network`](UavNetworkModel) kinds. Tabular files
+//! may carry policy constraints ([`ConstraintsSection`]) and UAV files a per-UAV capacity
+//! ([`UavCapacity`]); models with constraints are solved on the constrained fixed point. The JSON Schema ([`schema`]) is generated from these
 //! same serde types, so it cannot drift from the parser.
 //!
 //! Reading a file happens in two steps, each reporting problems with their JSON path:

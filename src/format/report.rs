@@ -53,7 +53,8 @@ pub struct SolveReport {
     pub policy: NamedMap<NamedMap<f64>>,
     /// `∂𝒱/∂θ` of each manipulable block, by owner name.
     pub gradient: NamedMap<Vec<f64>>,
-    /// The expected cumulative cost Σ_s ρ_s V_π(s) of the arg-min policy π; `null` when it
+    /// The expected cumulative cost Σ_s ρ_s V_π(s) of the arg-min policy π (with constraints:
+    /// of the constrained policy's most probable action in every state); `null` when it
     /// could not be evaluated (see `warnings`).
     pub hard_cost: Option<f64>,
     /// The arg-min action of each state (`null` for terminal states).
