@@ -432,9 +432,13 @@ fn anneal_solver<'m, S: Annealable<'m>>(
 }
 
 /// A solve that failed because the parameters sit at or past the critical point of γ = 1
-/// relay cycles (the free energy diverges, or the fixed point is too flat to resolve).
+/// relay cycles (the free energy diverges, or the fixed point is too flat to resolve; with
+/// constraints, the prices of such a point cannot be resolved either).
 fn near_critical(e: &Error) -> bool {
-    matches!(e, Error::Divergence { .. } | Error::NotConverged { .. })
+    matches!(
+        e,
+        Error::Divergence { .. } | Error::NotConverged { .. } | Error::DualNotConverged { .. }
+    )
 }
 
 fn norm(x: impl Iterator<Item = f64>) -> f64 {

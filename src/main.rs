@@ -219,12 +219,20 @@ fn validate(files: &[PathBuf]) -> Result<(), Failure> {
     let mut worst = 0u8;
     for file in files {
         match load_and_build(file) {
-            Ok((parsed, built)) => println!(
-                "ok: {} ({}): {}",
-                file.display(),
-                parsed.kind(),
-                built.summary()
-            ),
+            Ok((parsed, built)) => {
+                let n = built.constraints().len();
+                let constraints = match n {
+                    0 => String::new(),
+                    1 => "; 1 policy constraint".into(),
+                    n => format!("; {n} policy constraints"),
+                };
+                println!(
+                    "ok: {} ({}): {}{constraints}",
+                    file.display(),
+                    parsed.kind(),
+                    built.summary()
+                )
+            }
             Err(Failure(code)) => worst = worst.max(code),
         }
     }

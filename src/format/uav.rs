@@ -392,9 +392,16 @@ fn anneal_snapshot(
     policy: PolicySettings,
 ) -> Result<Vec<[f64; 2]>, FormatError> {
     let problem = |e: crate::Error| {
+        // the constrained fixed point has no exact divergence test (γ = 1): from a small β
+        // the UAVs can be pulled into a near-critical cluster, where solves fail
+        let hint = if caps.is_empty() {
+            ""
+        } else {
+            "; with capacities, start solver.annealing.beta_start above the critical β (e.g. 1)"
+        };
         FormatError::Invalid(vec![Problem::new(
             "placement",
-            format!("annealing the t = 0 snapshot failed: {e}"),
+            format!("annealing the t = 0 snapshot failed: {e}{hint}"),
         )])
     };
     let parameters = if caps.is_empty() {
