@@ -3,13 +3,12 @@
 
 use std::path::{Path, PathBuf};
 
-use parasdm::format::{self, ModelFile, SimulationReport, StopRow};
-use parasdm::simulate::{simulate, Simulation, SimulationSettings};
+use parasdm::format::{self, ModelFile, NamedModel, SimulationReport, StopRow};
+use parasdm::simulate::{simulate_constrained, Simulation, SimulationSettings};
 use parasdm::svg::{Labels, NetworkFrame};
-use parasdm::ParaSdm;
 use serde::Serialize;
 
-use super::{report_format_error, write_or_emit, Failure};
+use super::{report_format_error, write_or_emit, Failure, RouteArg};
 
 /// Flags of `parasdm simulate`.
 #[derive(Debug, clap::Args)]
@@ -32,6 +31,10 @@ pub struct SimulateArgs {
     /// Final time (overrides solver.horizon)
     #[arg(long)]
     pub horizon: Option<f64>,
+    /// Route of the constrained policy solves, for files with a `capacity` (overrides
+    /// solver.route; default fast)
+    #[arg(long, value_enum)]
+    pub route: Option<RouteArg>,
     /// No progress messages on stderr (warnings are still printed)
     #[arg(long, short)]
     pub quiet: bool,
@@ -54,6 +57,9 @@ fn companion(path: &Path) -> PathBuf {
 fn settings(args: &SimulateArgs, parsed: &ModelFile) -> Result<SimulationSettings, Failure> {
     let section = parsed.solver();
     let mut settings = format::simulation_settings_from(section);
+    if let Some(route) = args.route {
+        settings.policy.route = route.into();
+    }
     if let Some(h) = args.horizon {
         settings.horizon = h;
         if section.and_then(|s| s.output_interval).is_none() {
@@ -104,7 +110,7 @@ fn panels(frames: &[NetworkFrame], times: &[f64]) -> Vec<usize> {
 /// Runs the closed loop.
 fn run_loop(
     args: &SimulateArgs,
-    model: &dyn ParaSdm,
+    model: &dyn NamedModel,
     settings: &SimulationSettings,
 ) -> Result<Simulation, Failure> {
     let file = &args.file;
@@ -117,7 +123,15 @@ fn run_loop(
             settings.k0
         );
     }
-    let sim = simulate(model, settings).map_err(|e| {
+    let constraints = model.constraints();
+    if !args.quiet && !constraints.is_empty() {
+        eprintln!(
+            "with {} capacity constraints ({:?} route)",
+            constraints.len(),
+            settings.policy.route
+        );
+    }
+    let sim = simulate_constrained(model.as_sdm(), settings, constraints).map_err(|e| {
         let code = match e {
             parasdm::Error::InvalidSetting { .. } => 2,
             _ => 3,
@@ -139,6 +153,12 @@ fn write_outputs<F: Serialize>(
     report.model = name.map(str::to_string);
     if let StopRow::BlowUp { t, reason, .. } = &report.stop {
         eprintln!("warning: the run stopped at t = {t} before the horizon: {reason}");
+    }
+    if let Some(excess) = report.max_constraint_excess.filter(|&e| e > 1e-6) {
+        eprintln!("warning: a capacity was exceeded by up to {excess:.3e} on some step");
+    }
+    if let Some(excess) = report.max_constraint_excess.filter(|&e| e > 1e-6) {
+        eprintln!("warning: a capacity was exceeded by up to {excess:.3e} on some step");
     }
     if report.guarantee_voided {
         eprintln!(

@@ -34,6 +34,24 @@ enum MethodArg {
     PolicyIteration,
 }
 
+/// How constrained policies are computed (files with constraints or capacities).
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub(crate) enum RouteArg {
+    /// Projected Newton on the dual prices
+    Fast,
+    /// Clarabel's exponential-cone program (prices polished by the dual Newton method)
+    Clarabel,
+}
+
+impl From<RouteArg> for parasdm::capacity::PolicyRoute {
+    fn from(r: RouteArg) -> Self {
+        match r {
+            RouteArg::Fast => parasdm::capacity::PolicyRoute::Fast,
+            RouteArg::Clarabel => parasdm::capacity::PolicyRoute::Clarabel,
+        }
+    }
+}
+
 #[derive(Debug, Subcommand)]
 enum Command {
     /// Print the JSON Schema (draft 2020-12) of model files
@@ -65,6 +83,10 @@ enum Command {
         /// Fixed-point method (overrides solver.method)
         #[arg(long, value_enum)]
         method: Option<MethodArg>,
+        /// Route of the constrained policy solves, for files with constraints (overrides
+        /// solver.route; default fast)
+        #[arg(long, value_enum)]
+        route: Option<RouteArg>,
         /// Write the result here instead of standard output
         #[arg(long, short)]
         out: Option<PathBuf>,
@@ -100,6 +122,7 @@ fn main() -> ExitCode {
             tolerance,
             max_iterations,
             method,
+            route,
             out,
             quiet,
         } => solve(
@@ -109,6 +132,7 @@ fn main() -> ExitCode {
                 tolerance,
                 max_iterations,
                 method,
+                route,
             },
             out.as_deref(),
             quiet,
@@ -155,12 +179,20 @@ fn validate(files: &[PathBuf]) -> Result<(), Failure> {
     let mut worst = 0u8;
     for file in files {
         match load_and_build(file) {
-            Ok((parsed, built)) => emit(&format!(
-                "ok: {} ({}): {}\n",
-                file.display(),
-                parsed.kind(),
-                built.summary()
-            ))?,
+            Ok((parsed, built)) => {
+                let n = built.constraints().len();
+                let constraints = match n {
+                    0 => String::new(),
+                    1 => "; 1 policy constraint".into(),
+                    n => format!("; {n} policy constraints"),
+                };
+                emit(&format!(
+                    "ok: {} ({}): {}{constraints}\n",
+                    file.display(),
+                    parsed.kind(),
+                    built.summary()
+                ))?
+            }
             Err(Failure(code)) => worst = worst.max(code),
         }
     }
@@ -176,12 +208,17 @@ struct Overrides {
     tolerance: Option<f64>,
     max_iterations: Option<usize>,
     method: Option<MethodArg>,
+    route: Option<RouteArg>,
 }
 
 fn solve(file: &Path, o: Overrides, out: Option<&Path>, quiet: bool) -> Result<(), Failure> {
     let (parsed, built) = load_and_build(file)?;
     let mut settings = format::settings_from(parsed.solver());
     let mut annealing = format::anneal_settings_from(parsed.solver());
+    let mut policy = format::policy_settings_from(parsed.solver());
+    if let Some(r) = o.route {
+        policy.route = r.into();
+    }
     if let Some(b) = o.beta {
         settings.beta = b;
     }
@@ -207,9 +244,9 @@ fn solve(file: &Path, o: Overrides, out: Option<&Path>, quiet: bool) -> Result<(
             .components_with(parasdm::Role::Manipulable)
             .is_empty();
     let result = if anneals {
-        anneal_with_progress(built.as_ref(), &annealing, quiet)
+        anneal_with_progress(built.as_ref(), &annealing, policy, quiet)
     } else {
-        format::solve_report(built.as_ref(), settings)
+        format::solve_report_with(built.as_ref(), settings, policy)
     };
     let mut report = match result {
         Ok(r) => r,
@@ -276,6 +313,7 @@ fn write_or_emit(path: Option<&Path>, text: &str) -> Result<(), Failure> {
 fn anneal_with_progress(
     model: &dyn format::NamedModel,
     settings: &parasdm::anneal::AnnealSettings,
+    policy: parasdm::capacity::PolicySettings,
     quiet: bool,
 ) -> parasdm::Result<format::SolveReport> {
     use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
@@ -292,7 +330,7 @@ fn anneal_with_progress(
     if let Ok(style) = ProgressStyle::with_template("{bar:40} {pos}/{len} β steps {msg}") {
         bar.set_style(style);
     }
-    let report = format::anneal_report(model, settings, &mut |step| {
+    let report = format::anneal_report_with(model, settings, policy, &mut |step| {
         bar.set_position(
             ((step.beta / settings.beta_min).ln() / settings.growth.ln()).round() as u64 + 1,
         );

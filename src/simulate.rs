@@ -17,13 +17,13 @@
 //! saturated law switches direction as `F` crosses 0, so an error-controlled step chatters
 //! there: use a fixed-step integrator with a speed limit.
 
-use crate::capacity::{ConstrainedSettings, ConstrainedSolver, Constraint};
+use crate::capacity::{ConstrainedSettings, ConstrainedSolver, Constraint, PolicySettings};
 use crate::compiled::CompiledModel;
 use crate::control;
 use crate::error::{Error, Result};
 use crate::model::ParaSdm;
 use crate::params::{Parameters, Role};
-use crate::solver::{Method, SoftSettings, SoftSolution, SoftSolver};
+use crate::solver::{SoftSettings, SoftSolution, SoftSolver};
 use std::time::Instant;
 
 /// Time integrator of [`simulate`].
@@ -72,6 +72,9 @@ pub struct SimulationSettings {
     pub taylor: bool,
     /// Bellman solver settings (β included).
     pub soft: SoftSettings,
+    /// How the constrained policies of [`simulate_constrained`] are computed (route, tolerances);
+    /// unused without constraints.
+    pub policy: PolicySettings,
 }
 
 impl Default for SimulationSettings {
@@ -93,6 +96,7 @@ impl Default for SimulationSettings {
                 beta: 10.0,
                 ..SoftSettings::default()
             },
+            policy: PolicySettings::default(),
         }
     }
 }
@@ -179,6 +183,11 @@ pub struct Frame {
     pub routes: Vec<Option<usize>>,
     /// `𝒱`.
     pub lyapunov: f64,
+    /// With constraints ([`simulate_constrained`]): the load `Σ g_j μ` of every constraint
+    /// (for a capacity, the expected inflow into its state); empty without.
+    pub loads: Vec<f64>,
+    /// With constraints: the price `λ_j ≥ 0` of every constraint; empty without.
+    pub prices: Vec<f64>,
 }
 
 /// Why a simulation ended.
@@ -228,7 +237,15 @@ struct Rate {
     control_norm: f64,
     predicted: f64,
     saturated: bool,
-    constraint_excess: Option<f64>,
+    constraint: Option<ConstraintState>,
+}
+
+/// The constraints at one point: loads `Σ g_j μ`, prices `λ_j` and `max_j (load_j - bound_j)`.
+#[derive(Debug, Clone)]
+struct ConstraintState {
+    loads: Vec<f64>,
+    prices: Vec<f64>,
+    excess: f64,
 }
 
 /// The fixed point the field is built on: the plain soft one, or the capacity-constrained
@@ -250,8 +267,12 @@ impl<'m> FixedPoint<'m> {
     }
 
     /// Solves at `params`; returns the solution (a soft-solution view of a constrained one),
-    /// `∂𝒱/∂θ` and the largest constraint excess `max_j (load_j - bound_j)`.
-    fn solve(&mut self, params: &Parameters) -> Result<(SoftSolution, Vec<f64>, Option<f64>)> {
+    /// `∂𝒱/∂θ` and, with constraints, their loads, prices and the largest excess
+    /// `max_j (load_j - bound_j)`.
+    fn solve(
+        &mut self,
+        params: &Parameters,
+    ) -> Result<(SoftSolution, Vec<f64>, Option<ConstraintState>)> {
         match self {
             FixedPoint::Soft(solver) => {
                 solver.set_parameters(params)?;
@@ -269,20 +290,13 @@ impl<'m> FixedPoint<'m> {
                     .zip(bounds.iter())
                     .map(|(l, b)| l - b)
                     .fold(f64::NEG_INFINITY, f64::max);
-                let view = SoftSolution {
-                    beta: c.beta,
-                    values: c.values,
-                    lambda: c.lambda,
-                    policy: c.policy,
-                    free_energy: c.free_energy,
-                    iterations: c.iterations,
-                    sweeps: c.iterations,
-                    linear_iterations: 0,
-                    residual: c.residual,
-                    method: Method::PolicyIteration,
-                    linear_solver: None,
-                };
-                Ok((view, gradient, excess.is_finite().then_some(excess)))
+                let view = c.to_soft();
+                let constraint = excess.is_finite().then_some(ConstraintState {
+                    loads: c.loads,
+                    prices: c.prices,
+                    excess,
+                });
+                Ok((view, gradient, constraint))
             }
         }
     }
@@ -319,7 +333,7 @@ impl<'m> Field<'m> {
             }
             let constrained = ConstrainedSettings {
                 soft: settings.soft,
-                ..ConstrainedSettings::default()
+                policy: settings.policy,
             };
             let bounds = constraints
                 .iter()
@@ -353,7 +367,7 @@ impl<'m> Field<'m> {
 
     fn rate(&mut self, theta: &[f64], t: f64) -> Result<Rate> {
         self.params.as_mut_slice().copy_from_slice(theta);
-        let (solution, gradient, constraint_excess) = self.solver.solve(&self.params)?;
+        let (solution, gradient, constraint) = self.solver.solve(&self.params)?;
         self.evaluations += 1;
         self.sweeps += solution.sweeps;
         let mut theta_dot = vec![0.0; theta.len()];
@@ -416,7 +430,7 @@ impl<'m> Field<'m> {
             alpha,
             predicted,
             saturated,
-            constraint_excess,
+            constraint,
         })
     }
 
@@ -440,6 +454,14 @@ impl<'m> Field<'m> {
             parameters: theta.to_vec(),
             routes,
             lyapunov: rate.solution.free_energy,
+            loads: rate
+                .constraint
+                .as_ref()
+                .map_or_else(Vec::new, |c| c.loads.clone()),
+            prices: rate
+                .constraint
+                .as_ref()
+                .map_or_else(Vec::new, |c| c.prices.clone()),
         })
     }
 
@@ -694,7 +716,7 @@ pub fn simulate_constrained(
             wall_time: clock.elapsed().as_secs_f64(),
             saturated: new_rate.saturated,
             taylor_error,
-            constraint_excess: new_rate.constraint_excess,
+            constraint_excess: new_rate.constraint.as_ref().map(|c| c.excess),
         });
         t = t_new;
         theta = new_theta;

@@ -6,7 +6,7 @@ use crate::bellman::{self, Temperature};
 use crate::error::{Error, Result};
 use crate::model::ParaSdm;
 use crate::params::{CostGradient, Parameters};
-use crate::solver::{linear_tolerance, SoftSettings, SoftSolver};
+use crate::solver::{linear_tolerance, Method, SoftSettings, SoftSolution, SoftSolver};
 
 /// Settings of a [`ConstrainedSolver`]: the soft solver's (β, tolerance on
 /// `‖V_{k+1} - V_k‖_∞`, iteration cap, linear solver) and the policy solver's.
@@ -63,10 +63,36 @@ pub struct ConstrainedSolution {
     pub route: PolicyRoute,
 }
 
+impl ConstrainedSolution {
+    /// The solution as a [`SoftSolution`] (values, Λ, policy, 𝒱, residual; outer iterations
+    /// as sweeps, method [`Method::PolicyIteration`]) for code written against the soft one.
+    pub fn to_soft(&self) -> SoftSolution {
+        SoftSolution {
+            beta: self.beta,
+            values: self.values.clone(),
+            lambda: self.lambda.clone(),
+            policy: self.policy.clone(),
+            free_energy: self.free_energy,
+            iterations: self.iterations,
+            sweeps: self.iterations,
+            linear_iterations: 0,
+            residual: self.residual,
+            method: Method::PolicyIteration,
+            linear_solver: None,
+        }
+    }
+}
+
 /// Outer iterations without a smaller residual before the solver gives up.
 const STALL_STEPS: usize = 30;
 /// Relative slack below which a priced row counts as active in [`ConstrainedSolver::gradient`].
 const ACTIVE_SLACK: f64 = 1e-7;
+/// Relative variance `Σ_s Var_{μ_s} g_j / ‖g_j‖²` below which an active row counts as
+/// frozen by a deterministic policy in [`ConstrainedSolver::gradient`].
+const DETERMINISTIC_VARIANCE: f64 = 1e-13;
+/// Fraction of its own `K`-norm² an active row must keep after projecting out the rows
+/// before it to count as independent in [`ConstrainedSolver::gradient`].
+const INDEPENDENT: f64 = 1e-9;
 /// A residual this many times the best so far drops the Anderson secant.
 const BLOWUP: f64 = 10.0;
 /// Largest extrapolation `-θ` of the Anderson(1) step.
@@ -80,7 +106,7 @@ const MIN_DAMPING: f64 = 1.0 / 64.0;
 ///   + \tfrac\gamma\beta\log\mu(a|s)\big],\qquad (I-\gamma P_{\mu_k})V_{k+1} = r_{\mu_k},$$
 ///
 /// with `r_μ(s) = Σ_a μ(a|s)[Σ_{s'} p (c + (γ/β) log p) + (γ/β) log μ(a|s)]`, until
-/// `‖V_{k+1} - V_k‖_∞ ≤ tolerance`, starting from the unconstrained soft fixed point (or the
+/// `‖V_{k+1} - V_k‖_∞ ≤ tolerance · max(1, ‖V_{k+1}‖_∞)` (relative, as [`SoftSolver`]'s), starting from the unconstrained soft fixed point (or the
 /// last solution) and warm-starting the prices. It reuses a [`SoftSolver`] for the compiled
 /// model, the unconstrained start and the policy-evaluation factorization.
 ///
@@ -151,6 +177,12 @@ impl<'m> ConstrainedSolver<'m> {
         &self.soft
     }
 
+    /// The underlying soft solver, mutably (occupancies, hard evaluations of views of a
+    /// constrained solution).
+    pub(crate) fn soft_solver_mut(&mut self) -> &mut SoftSolver<'m> {
+        &mut self.soft
+    }
+
     /// The constrained-policy solver (feasibility margin, settings).
     pub fn policy_solver(&self) -> &ConstrainedPolicySolver {
         &self.policy
@@ -179,8 +211,9 @@ impl<'m> ConstrainedSolver<'m> {
 
     /// Solves for the constrained fixed point at the current β and parameters.
     pub fn solve(&mut self) -> Result<ConstrainedSolution> {
-        let mut v = match self.warm.take() {
-            Some(w) => w,
+        // a failed solve (e.g. a trial point past a critical β) keeps the last warm start
+        let mut v = match &self.warm {
+            Some(w) => w.clone(),
             None => {
                 self.soft.clear_warm_start();
                 self.soft.solve()?.values
@@ -220,13 +253,17 @@ impl<'m> ConstrainedSolver<'m> {
             let tol = linear_tolerance(settings.tolerance, model.gamma(), &rhs);
             next.copy_from_slice(&v);
             evaluator.assemble(model, &policy)?;
-            evaluator.solve(&rhs, &mut next, false, tol)?;
+            evaluator
+                .solve(&rhs, &mut next, false, tol)
+                .map_err(|e| critical(e, model.gamma(), settings.beta, &next))?;
             let residual = next
                 .iter()
                 .zip(&v)
                 .map(|(a, b)| (a - b).abs())
                 .fold(0.0, f64::max);
-            if residual <= settings.tolerance {
+            // relative, as the soft solver's: ‖F(V) - V‖_∞ ≤ tolerance · max(1, ‖F(V)‖_∞)
+            let threshold = settings.tolerance * next.iter().fold(1.0f64, |m, x| m.max(x.abs()));
+            if residual <= threshold {
                 let free_energy = next.iter().zip(model.weights()).map(|(v, w)| v * w).sum();
                 let solution = ConstrainedSolution {
                     beta: settings.beta,
@@ -325,11 +362,10 @@ impl<'m> ConstrainedSolver<'m> {
                 sol.prices[j] > 0.0 && (sol.loads[j] - b).abs() <= ACTIVE_SLACK * (1.0 + b.abs())
             })
             .collect();
-        let na = active.len();
         let mu = &sol.policy;
         // K v = (1/τ) μ (v - Σ_s μ v) per coupled state, for v = q and v = g_j (j active)
         let mut q = vec![0.0; rows];
-        let mut g = vec![vec![0.0; rows]; na];
+        let mut g = vec![vec![0.0; rows]; active.len()];
         for (l, &r) in cm.rows.iter().enumerate() {
             for (j, gj) in cm.row_entries(l) {
                 let value = gj * cm.scale[j];
@@ -353,6 +389,14 @@ impl<'m> ConstrainedSolver<'m> {
         };
         let kq = apply_k(&q);
         let kg: Vec<Vec<f64>> = g.iter().map(|gj| apply_k(gj)).collect();
+        // Rows that cannot move a load of their own leave the active set: a row whose coupled
+        // states are all deterministic to rounding (`τ g_jᵀK g_j = Σ_s Var_{μ_s} g_j ≈ 0`, the
+        // limit of large β), and a row whose `K g_j` lies in the span of rows kept before it
+        // (e.g. two full UAVs sharing one undecided user): `G_A dμ = 0` then already implies
+        // its own condition and `K G_Aᵀ dλ` spans the same directions, so dμ and dV are
+        // unchanged while the price block stays regular. Greedy Cholesky on `G_A K G_Aᵀ`.
+        let (g, kg) = independent_rows(g, kg, tau);
+        let na = g.len();
         // A11 = I - γ Σ_r ω_r E_r, ω = μ + Kq
         let omega: Vec<f64> = mu.iter().zip(&kq).map(|(m, k)| m + k).collect();
         // A12[:, j] = -S diag(q) K g_j ; A21[j, :] = -γ (K g_j)ᵀ E ; A22 = -G_A K G_Aᵀ
@@ -379,11 +423,15 @@ impl<'m> ConstrainedSolver<'m> {
         let (model, evaluator) = self.soft.model_and_evaluator()?;
         evaluator.assemble(model, &omega)?;
         let mut w0 = rho.clone();
-        evaluator.solve(&rho, &mut w0, true, tol)?;
+        evaluator
+            .solve(&rho, &mut w0, true, tol)
+            .map_err(|e| critical(e, gamma, beta, &sol.values))?;
         let mut y_cols = Vec::with_capacity(na);
         for row in &a21 {
             let mut y = row.clone();
-            evaluator.solve(row, &mut y, true, tol)?;
+            evaluator
+                .solve(row, &mut y, true, tol)
+                .map_err(|e| critical(e, gamma, beta, &sol.values))?;
             y_cols.push(y);
         }
         // Schur complement: (A22ᵀ - A12ᵀ A11⁻ᵀ A21ᵀ) y = -A12ᵀ A11⁻ᵀ ρ
@@ -422,6 +470,62 @@ impl<'m> ConstrainedSolver<'m> {
         let mut sink = CostGradient::accumulate(layout, &mut grad);
         model.for_each_cost_gradient(&mut sink, |r| weight[r], |_, _| {})?;
         Ok(grad)
+    }
+}
+
+/// The rows `g_j` (with `K g_j`) kept by [`ConstrainedSolver::gradient`]: in order, each
+/// whose `K`-norm left after projecting out the rows kept before it is a fair fraction of
+/// its own and not rounding (`τ · residual > DETERMINISTIC_VARIANCE ‖g_j‖²`).
+fn independent_rows(
+    g: Vec<Vec<f64>>,
+    kg: Vec<Vec<f64>>,
+    tau: f64,
+) -> (Vec<Vec<f64>>, Vec<Vec<f64>>) {
+    let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
+    // the Cholesky factor rows of the kept rows' Gram matrix, against every candidate
+    let mut factor: Vec<Vec<f64>> = Vec::new();
+    let mut keep = Vec::new();
+    for (i, (gi, kgi)) in g.iter().zip(&kg).enumerate() {
+        let diag = dot(gi, kgi);
+        let column: Vec<f64> = keep.iter().map(|&j: &usize| dot(&g[j], kgi)).collect();
+        // forward substitution L l = column
+        let mut l = Vec::with_capacity(keep.len());
+        for (k, row) in factor.iter().enumerate() {
+            let s: f64 = row.iter().zip(&l).map(|(a, b)| a * b).sum();
+            l.push((column[k] - s) / row[k]);
+        }
+        let residual = diag - l.iter().map(|x| x * x).sum::<f64>();
+        let size = dot(gi, gi);
+        if residual * tau > DETERMINISTIC_VARIANCE * size && residual > INDEPENDENT * diag {
+            l.push(residual.sqrt());
+            factor.push(l);
+            keep.push(i);
+        }
+    }
+    let mut flags = vec![false; g.len()];
+    keep.iter().for_each(|&i| flags[i] = true);
+    g.into_iter()
+        .zip(kg)
+        .zip(flags)
+        .filter_map(|(pair, kept)| kept.then_some(pair))
+        .unzip()
+}
+
+/// With γ = 1 a singular policy-evaluation system means the constrained policy never
+/// terminates from some state (a relay cycle whose path entropy is unbounded): the free
+/// energy has no finite value there, [`Error::Divergence`] (which annealing and the simulator
+/// back off from), naming the first non-finite entry of `values`.
+fn critical(e: Error, gamma: f64, beta: f64, values: &[f64]) -> Error {
+    match e {
+        Error::LinearSolve { .. } if gamma == 1.0 => {
+            let state = values.iter().position(|x| !x.is_finite()).unwrap_or(0);
+            Error::Divergence {
+                beta,
+                state,
+                value: values.get(state).copied().unwrap_or(f64::NEG_INFINITY),
+            }
+        }
+        e => e,
     }
 }
 

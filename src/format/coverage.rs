@@ -67,6 +67,7 @@ pub fn coverage_frames(model: &Named<Clustering>, sim: &Simulation) -> Vec<Netwo
                 base: None,
                 next: f.routes.iter().map(|r| r.map(|a| n + a)).collect(),
                 lyapunov: f.lyapunov,
+                capacities: Vec::new(),
             }
         })
         .collect()
