@@ -101,21 +101,25 @@ fn export(n: usize, dir: &Path) -> Result<Vec<Run>, Box<dyn std::error::Error>> 
         tolerance: 1e-9,
         ..Default::default()
     };
-    let t = Instant::now();
-    let pi = solve_hard(&compiled, &hard(HardMethod::PolicyIteration, true))?;
-    let pi_seconds = t.elapsed().as_secs_f64();
-    let reference = pi.evaluation.values.clone();
-    runs.push(Run {
-        method: "parasdm hard PI",
-        seconds: pi_seconds,
-        iterations: pi.iterations,
-        max_abs_diff: 0.0,
-        error: None,
-    });
+    // the reference: policy iteration to a Bellman residual of 1e-12 (values within 2e-11)
+    let reference = solve_hard(
+        &compiled,
+        &HardSettings {
+            tolerance: 1e-12,
+            ..hard(HardMethod::PolicyIteration, true)
+        },
+    )?
+    .evaluation
+    .values;
     for (method, settings) in [
+        ("parasdm hard PI", hard(HardMethod::PolicyIteration, true)),
         (
             "parasdm hard PI (1 thread)",
             hard(HardMethod::PolicyIteration, false),
+        ),
+        (
+            "parasdm hard MPI",
+            hard(HardMethod::ModifiedPolicyIteration, true),
         ),
         ("parasdm hard VI", hard(HardMethod::ValueIteration, true)),
     ] {

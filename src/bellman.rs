@@ -10,6 +10,7 @@
 //! then `μ(a|s) = exp(-(β/γ)(Λ(s,a) - (TV)(s)))`, with `log μ` available exactly.
 
 use crate::compiled::CompiledModel;
+use crate::evaluation::NO_ROW;
 use rayon::prelude::*;
 
 /// States per parallel task; below two chunks the sweep runs on the calling thread.
@@ -96,61 +97,6 @@ where
     } else {
         (0..chunks).map(run).fold(0.0, f64::max)
     }
-}
-
-/// Runs `kernel(s, rows_out)` for every state, where `rows_out` is the slice of a row-indexed
-/// output belonging to `s`, and stores its return value in `state_out[s]`; returns the
-/// maximum of `score(s, value)` over states. Runs in parallel over chunks of states.
-fn for_each_state_chunk<K, S>(
-    model: &CompiledModel,
-    state_out: &mut [f64],
-    row_out: &mut [f64],
-    parallel: bool,
-    kernel: K,
-    score: S,
-) -> f64
-where
-    K: Fn(usize, &mut [f64]) -> f64 + Sync,
-    S: Fn(usize, f64) -> f64 + Sync,
-{
-    let (state_rows, ..) = model.arrays();
-    for_each_chunk(
-        model,
-        state_out,
-        row_out,
-        parallel,
-        |lo, hi, out_states, out_rows| {
-            let base = state_rows[lo] as usize;
-            let mut worst = 0.0f64;
-            for s in lo..hi {
-                let (r0, r1) = (
-                    state_rows[s] as usize - base,
-                    state_rows[s + 1] as usize - base,
-                );
-                let value = kernel(s, &mut out_rows[r0..r1]);
-                worst = worst.max(score(s, value));
-                out_states[s - lo] = value;
-            }
-            worst
-        },
-    )
-}
-
-/// `Σ_k p_k V(s'_k)` over the entries of row `r`.
-#[inline(always)]
-fn expected_next_value(
-    row_entries: &[u32],
-    succ: &[u32],
-    prob: &[f64],
-    r: usize,
-    v: &[f64],
-) -> f64 {
-    let (k0, k1) = (row_entries[r] as usize, row_entries[r + 1] as usize);
-    let mut acc = 0.0;
-    for k in k0..k1 {
-        acc += prob[k] * v[succ[k] as usize];
-    }
-    acc
 }
 
 /// `Σ_k p_k V(s'_k)` over one row's entries, with `V(s')` read by `at` and the common width
@@ -391,27 +337,77 @@ fn exp_nonpositive(x: f64) -> f64 {
     p * scale(n1) * scale(n2)
 }
 
-/// One hard backup `tv(s) = min_a Σ p (c + γ v(s'))`, `q = Q(v)`. Returns `‖T(v) - v‖_∞`.
+/// One hard backup `tv(s) = min_a Q(s,a)`, `Q(s,a) = c̄(s,a) + γ Σ_{s'} p(s'|s,a) v(s')`
+/// (`c̄` the expected cost of the row), with the greedy row of each state in `policy`:
+/// the row already there is kept unless another is better by more than `1e-12 (1 + |Q|)` (no
+/// cycling on ties), otherwise the first minimiser; terminal states get [`NO_ROW`] and
+/// `tv = 0`. Returns `‖T(v) - v‖_∞` and the number of states whose row changed. Two chunks of
+/// states or more run in parallel when `parallel` is set.
 pub(crate) fn hard_backup(
     model: &CompiledModel,
     v: &[f64],
     tv: &mut [f64],
-    q: &mut [f64],
+    policy: &mut [u32],
     parallel: bool,
-) -> f64 {
+) -> (f64, usize) {
     let (state_rows, row_entries, succ, prob, row_cost, _) = model.arrays();
+    let n = model.num_states();
+    assert!(v.len() == n && tv.len() == n && policy.len() == n);
     let gamma = model.gamma();
-    let kernel = |s: usize, qs: &mut [f64]| -> f64 {
-        let r0 = state_rows[s] as usize;
-        let mut m = if qs.is_empty() { 0.0 } else { f64::INFINITY };
-        for (i, x) in qs.iter_mut().enumerate() {
-            let r = r0 + i;
-            *x = row_cost[r] + gamma * expected_next_value(row_entries, succ, prob, r, v);
-            m = m.min(*x);
+    // SAFETY: `CompiledModel::new` checks every successor index against the number of
+    // states, which is the length of `v` (asserted above).
+    let at = |next: u32| unsafe { *v.get_unchecked(next as usize) };
+    let kernel = |lo: usize, out_v: &mut [f64], out_policy: &mut [u32]| -> (f64, usize) {
+        let (mut worst, mut changed) = (0.0f64, 0);
+        for (i, (value, row)) in out_v.iter_mut().zip(out_policy.iter_mut()).enumerate() {
+            let s = lo + i;
+            let (r0, r1) = (state_rows[s] as usize, state_rows[s + 1] as usize);
+            if r0 == r1 {
+                *value = 0.0;
+                *row = NO_ROW;
+                worst = worst.max(v[s].abs());
+                continue;
+            }
+            let (mut m, mut best, mut current) = (f64::INFINITY, r0, f64::INFINITY);
+            for r in r0..r1 {
+                let (k0, k1) = (row_entries[r] as usize, row_entries[r + 1] as usize);
+                let q = row_cost[r] + gamma * expected_value(&prob[k0..k1], &succ[k0..k1], at);
+                if q < m {
+                    (m, best) = (q, r);
+                }
+                if r as u32 == *row {
+                    current = q;
+                }
+            }
+            let keep = *row != NO_ROW && !(m < current - 1e-12 * (1.0 + current.abs()));
+            if !keep {
+                changed += usize::from(*row != best as u32);
+                *row = best as u32;
+            }
+            *value = m;
+            // a comparison, not `max`: a NaN value makes the residual NaN
+            let d = (m - v[s]).abs();
+            worst = if d > worst || d.is_nan() { d } else { worst };
         }
-        m
+        (worst, changed)
     };
-    for_each_state_chunk(model, tv, q, parallel, kernel, |s, x| (x - v[s]).abs())
+    let merge = |a: (f64, usize), b: (f64, usize)| {
+        let worst = if b.0 > a.0 || b.0.is_nan() { b.0 } else { a.0 };
+        (worst, a.1 + b.1)
+    };
+    if parallel && n > 2 * CHUNK_STATES {
+        tv.par_chunks_mut(CHUNK_STATES)
+            .zip(policy.par_chunks_mut(CHUNK_STATES))
+            .enumerate()
+            .map(|(i, (out_v, out_policy))| kernel(i * CHUNK_STATES, out_v, out_policy))
+            .reduce(|| (0.0, 0), merge)
+    } else {
+        tv.chunks_mut(CHUNK_STATES)
+            .zip(policy.chunks_mut(CHUNK_STATES))
+            .enumerate()
+            .map(|(i, (out_v, out_policy))| kernel(i * CHUNK_STATES, out_v, out_policy))
+            .fold((0.0, 0), merge)
+    }
 }
 
 /// `log μ(a|s) = -(β/γ)(Λ(s,a) - V(s))` for every row, with `V = T(v)` from the same backup.
@@ -429,17 +425,18 @@ pub(crate) fn gibbs_log_policy(
     }
 }
 
-/// The arg-min row of each non-terminal state (`None` for terminal states); ties go to the
-/// first admissible action.
-pub(crate) fn argmin_rows(model: &CompiledModel, q: &[f64]) -> Vec<Option<usize>> {
+/// The arg-min row of each non-terminal state ([`NO_ROW`] for terminal states); ties go to
+/// the first admissible action.
+pub(crate) fn argmin_rows(model: &CompiledModel, q: &[f64]) -> Vec<u32> {
     (0..model.num_states())
         .map(|s| {
-            model
-                .rows(s)
-                .fold(None, |best: Option<usize>, r| match best {
-                    Some(b) if q[b] <= q[r] => Some(b),
-                    _ => Some(r),
-                })
+            model.rows(s).fold(NO_ROW, |best, r| {
+                if best == NO_ROW || q[r] < q[best as usize] {
+                    r as u32
+                } else {
+                    best
+                }
+            })
         })
         .collect()
 }

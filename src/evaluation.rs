@@ -6,8 +6,11 @@
 //!
 //! * **sparse LU** (faer): the symbolic factorization (fill-reducing ordering, elimination
 //!   structure) is computed once and reused by every numeric refactorization;
-//! * **Krylov** (faer's BiCGSTAB, Jacobi-preconditioned, warm-started from the last solution)
-//!   for models whose LU would fill in catastrophically (random sparse graphs).
+//! * **Krylov**: Jacobi-preconditioned BiCGSTAB, warm-started from the last solution, for
+//!   models whose LU would fill in catastrophically (random sparse graphs). It works on
+//!   `PolicyMatrix`, `M = γ P_μ` with only the rows of nonzero weight (a deterministic policy
+//!   keeps one row per state: 4 entries instead of the 16 of the union pattern on the random
+//!   benchmark models), 32-bit columns, and matrix-vector products parallel over states.
 //!
 //! [`LinearSolver::Auto`] runs an approximate-minimum-degree analysis of the pattern and
 //! picks LU when the predicted factor stays within [`LU_FILL_LIMIT`] times the matrix; past
@@ -15,15 +18,12 @@
 
 use crate::compiled::CompiledModel;
 use crate::error::{Error, Result};
-use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
-use faer::matrix_free::bicgstab::{bicgstab, bicgstab_scratch, BicgParams};
-use faer::matrix_free::{IdentityPrecond, InitialGuessStatus, LinOp, Precond};
+use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::sparse::linalg::amd;
 use faer::sparse::linalg::lu::{factorize_symbolic_lu, NumericLu, SymbolicLu};
-use faer::sparse::{
-    SparseColMatRef, SparseRowMatRef, SymbolicSparseColMatRef, SymbolicSparseRowMat,
-};
-use faer::{ColMut, Conj, MatMut, MatRef, Par};
+use faer::sparse::{SparseRowMatRef, SymbolicSparseColMatRef, SymbolicSparseRowMat};
+use faer::{ColMut, Conj, Par};
+use rayon::prelude::*;
 
 /// Auto picks LU when the predicted LU factors hold at most this many times `nnz(A)` entries
 /// (or fewer than [`LU_SMALL_NNZ`] in all).
@@ -41,7 +41,7 @@ pub enum LinearSolver {
     Auto,
     /// faer sparse LU with the symbolic factorization reused.
     SparseLu,
-    /// Jacobi-preconditioned BiCGSTAB, warm-started.
+    /// Jacobi-preconditioned BiCGSTAB on the compact [`PolicyMatrix`], warm-started.
     Krylov,
 }
 
@@ -53,75 +53,6 @@ pub struct LinearSolverChoice {
     /// Predicted `nnz(L + U) / nnz(A)` from the minimum-degree analysis (`None` if not run:
     /// the route was forced, or the model has more than [`AUTO_ANALYSIS_MAX_STATES`] states).
     pub predicted_fill: Option<f64>,
-}
-
-/// Jacobi (diagonal) preconditioner `x ↦ D⁻¹ x`.
-#[derive(Debug)]
-struct Jacobi<'a> {
-    inv_diag: &'a [f64],
-}
-
-impl LinOp<f64> for Jacobi<'_> {
-    fn apply_scratch(&self, _rhs_ncols: usize, _par: Par) -> StackReq {
-        StackReq::EMPTY
-    }
-    fn nrows(&self) -> usize {
-        self.inv_diag.len()
-    }
-    fn ncols(&self) -> usize {
-        self.inv_diag.len()
-    }
-    fn apply(
-        &self,
-        mut out: MatMut<'_, f64>,
-        rhs: MatRef<'_, f64>,
-        _par: Par,
-        _stack: &mut MemStack,
-    ) {
-        for j in 0..rhs.ncols() {
-            for (i, d) in self.inv_diag.iter().enumerate() {
-                out[(i, j)] = d * rhs[(i, j)];
-            }
-        }
-    }
-    fn conj_apply(
-        &self,
-        out: MatMut<'_, f64>,
-        rhs: MatRef<'_, f64>,
-        par: Par,
-        stack: &mut MemStack,
-    ) {
-        self.apply(out, rhs, par, stack)
-    }
-}
-
-impl Precond<f64> for Jacobi<'_> {
-    fn apply_in_place_scratch(&self, _rhs_ncols: usize, _par: Par) -> StackReq {
-        StackReq::EMPTY
-    }
-    fn apply_in_place(&self, mut rhs: MatMut<'_, f64>, _par: Par, _stack: &mut MemStack) {
-        for j in 0..rhs.ncols() {
-            for (i, d) in self.inv_diag.iter().enumerate() {
-                rhs[(i, j)] *= d;
-            }
-        }
-    }
-    fn conj_apply_in_place(&self, rhs: MatMut<'_, f64>, par: Par, stack: &mut MemStack) {
-        self.apply_in_place(rhs, par, stack)
-    }
-}
-
-enum Backend {
-    Lu {
-        symbolic: Box<SymbolicLu<u32>>,
-        numeric: Box<NumericLu<u32, f64>>,
-        scratch: MemBuffer,
-        reduced: Box<Reduced>,
-    },
-    Krylov {
-        inv_diag: Vec<f64>,
-        scratch: MemBuffer,
-    },
 }
 
 /// The system restricted to the states that are some row's successor (see
@@ -208,18 +139,23 @@ impl Reduced {
     }
 }
 
-/// The reusable system `A = I - γ P_μ`: pattern, values and factorization state.
-///
-/// The LU route eliminates the **source** states `U` (no row leads to them, e.g. the users of
-/// a relay network or the points of a clustering model) exactly: their columns of `A` are
-/// unit vectors, so with `R` the other states `A = [[I, A_UR], [0, A_RR]]` and
-///
-/// * `A x = b`:  `A_RR x_R = b_R`, then `x_U = b_U - A_UR x_R`;
-/// * `Aᵀ x = b`: `x_U = b_U`, then `A_RRᵀ x_R = b_R - A_URᵀ b_U`.
-///
-/// Only `A_RR` is factorized.
-pub(crate) struct PolicyEvaluator {
-    gamma: f64,
+enum Backend {
+    Lu {
+        union: Box<UnionSystem>,
+        symbolic: Box<SymbolicLu<u32>>,
+        numeric: Box<NumericLu<u32, f64>>,
+        scratch: MemBuffer,
+        reduced: Box<Reduced>,
+    },
+    Krylov {
+        matrix: Box<PolicyMatrix>,
+        work: Box<KrylovWork>,
+    },
+}
+
+/// `A = I - γ P_μ` on the union pattern of every state's successors over its admissible
+/// actions (fixed for a compiled model, so the LU's symbolic factorization is reused).
+struct UnionSystem {
     /// CSR pattern of `A` (equivalently the CSC pattern of `Aᵀ`).
     pattern: SymbolicSparseRowMat<u32>,
     values: Vec<f64>,
@@ -227,19 +163,17 @@ pub(crate) struct PolicyEvaluator {
     entry_pos: Vec<u32>,
     /// Position in `values` of each diagonal `(s, s)`.
     diag_pos: Vec<u32>,
-    backend: Backend,
-    choice: LinearSolverChoice,
 }
 
-fn lu_failure(e: impl std::fmt::Debug) -> Error {
-    Error::LinearSolve {
-        reason: format!("sparse LU: {e:?}"),
+fn index_overflow() -> Error {
+    Error::InvalidSetting {
+        name: "model size",
+        reason: "policy matrix exceeds the 32-bit index range".into(),
     }
 }
 
-impl PolicyEvaluator {
-    /// Builds the pattern of `I - γ P_μ` for `model` and sets up the chosen backend.
-    pub fn new(model: &CompiledModel, solver: LinearSolver) -> Result<Self> {
+impl UnionSystem {
+    fn new(model: &CompiledModel) -> Result<Self> {
         let n = model.num_states();
         let mut row_ptr = Vec::with_capacity(n + 1);
         let mut col_idx: Vec<u32> = Vec::with_capacity(model.num_entries() + n);
@@ -267,14 +201,408 @@ impl PolicyEvaluator {
                     entry_pos[k] = slot[model.successor(k)];
                 }
             }
-            let end = u32::try_from(col_idx.len()).map_err(|_| Error::InvalidSetting {
-                name: "model size",
-                reason: "policy matrix exceeds the 32-bit index range".into(),
-            })?;
-            row_ptr.push(end);
+            row_ptr.push(u32::try_from(col_idx.len()).map_err(|_| index_overflow())?);
         }
         let nnz = col_idx.len();
-        let pattern = SymbolicSparseRowMat::new_checked(n, n, row_ptr, None, col_idx);
+        Ok(Self {
+            pattern: SymbolicSparseRowMat::new_checked(n, n, row_ptr, None, col_idx),
+            values: vec![0.0; nnz],
+            entry_pos,
+            diag_pos,
+        })
+    }
+
+    /// `A = I - γ Σ_a w(s,a) p(·|s,a)`.
+    fn assemble(&mut self, model: &CompiledModel, row_weight: &[f64]) {
+        self.values.fill(0.0);
+        for &d in &self.diag_pos {
+            self.values[d as usize] = 1.0;
+        }
+        for (r, &weight) in row_weight.iter().enumerate().take(model.num_rows()) {
+            let w = model.gamma() * weight;
+            for k in model.entries(r) {
+                self.values[self.entry_pos[k] as usize] -= w * model.probability(k);
+            }
+        }
+    }
+}
+
+/// States per parallel task of the [`PolicyMatrix`] kernels.
+const CHUNK: usize = 4096;
+
+/// Runs `f(offset, chunk)` over consecutive chunks of `data` of [`CHUNK`] elements, on all
+/// rayon threads when `parallel` is set and there are at least two chunks.
+fn chunked<T: Send>(parallel: bool, data: &mut [T], f: impl Fn(usize, &mut [T]) + Sync) {
+    if parallel && data.len() > CHUNK {
+        data.par_chunks_mut(CHUNK)
+            .enumerate()
+            .for_each(|(i, c)| f(i * CHUNK, c));
+    } else {
+        data.chunks_mut(CHUNK)
+            .enumerate()
+            .for_each(|(i, c)| f(i * CHUNK, c));
+    }
+}
+
+/// The discounted transition matrix of a (possibly randomised) policy,
+/// `M(s, s') = γ Σ_a w(s,a) p(s'|s,a)`, in CSR form with 32-bit columns and only the rows
+/// `(s,a)` of nonzero weight (entries of different actions to the same successor are kept
+/// apart rather than merged). Policy evaluation solves `(I - M) V = r`; modified policy
+/// iteration sweeps `V ← c + M V`.
+pub(crate) struct PolicyMatrix {
+    row_ptr: Vec<u32>,
+    col: Vec<u32>,
+    val: Vec<f64>,
+    /// `1 / (I - M)(s,s)` (1 where that diagonal vanishes): the Jacobi preconditioner.
+    inv_diag: Vec<f64>,
+    parallel: bool,
+}
+
+impl PolicyMatrix {
+    /// An empty matrix; [`assemble`](Self::assemble) fills it.
+    pub fn new(parallel: bool) -> Self {
+        Self {
+            row_ptr: Vec::new(),
+            col: Vec::new(),
+            val: Vec::new(),
+            inv_diag: Vec::new(),
+            parallel,
+        }
+    }
+
+    /// Number of states.
+    fn dim(&self) -> usize {
+        self.inv_diag.len()
+    }
+
+    /// Sets `M` from `rows_of(s, emit)`, which calls `emit(row, weight)` for the weighted
+    /// rows of state `s` (rows of zero weight are skipped).
+    fn fill<R>(&mut self, model: &CompiledModel, rows_of: R) -> Result<()>
+    where
+        R: Fn(usize, &mut dyn FnMut(usize, f64)) + Sync,
+    {
+        let n = model.num_states();
+        let gamma = model.gamma();
+        let parallel = self.parallel;
+        // the flat arrays only (the model itself need not be `Sync`)
+        let (_, row_entries, succ, prob, ..) = model.arrays();
+        let entries = |r: usize| row_entries[r] as usize..row_entries[r + 1] as usize;
+        // entries per state, then their prefix sums
+        self.row_ptr.resize(n + 1, 0);
+        self.row_ptr[0] = 0;
+        chunked(parallel, &mut self.row_ptr[1..], |lo, out| {
+            for (i, count) in out.iter_mut().enumerate() {
+                let mut c = 0;
+                rows_of(lo + i, &mut |r, w| {
+                    if w != 0.0 {
+                        c += entries(r).len();
+                    }
+                });
+                *count = c as u32;
+            }
+        });
+        let mut total = 0u64;
+        for x in &mut self.row_ptr[1..] {
+            total += u64::from(*x);
+            *x = u32::try_from(total).map_err(|_| index_overflow())?;
+        }
+        let nnz = total as usize;
+        self.col.resize(nnz, 0);
+        self.val.resize(nnz, 0.0);
+        self.inv_diag.resize(n, 1.0);
+        // disjoint slices of the entries and diagonals of each chunk of states
+        let row_ptr = &self.row_ptr;
+        let (mut col, mut val, mut diag) = (&mut self.col[..], &mut self.val[..], &mut self.inv_diag[..]);
+        let mut tasks = Vec::with_capacity(n.div_ceil(CHUNK));
+        for lo in (0..n).step_by(CHUNK) {
+            let hi = (lo + CHUNK).min(n);
+            let len = (row_ptr[hi] - row_ptr[lo]) as usize;
+            let (c, rest) = std::mem::take(&mut col).split_at_mut(len);
+            col = rest;
+            let (v, rest) = std::mem::take(&mut val).split_at_mut(len);
+            val = rest;
+            let (d, rest) = std::mem::take(&mut diag).split_at_mut(hi - lo);
+            diag = rest;
+            tasks.push((lo, c, v, d));
+        }
+        let work = |(lo, c, v, d): (usize, &mut [u32], &mut [f64], &mut [f64])| {
+            let mut at = 0;
+            for (i, inv) in d.iter_mut().enumerate() {
+                let s = lo + i;
+                let mut self_loop = 0.0;
+                rows_of(s, &mut |r, w| {
+                    if w == 0.0 {
+                        return;
+                    }
+                    for k in entries(r) {
+                        let (next, m) = (succ[k] as usize, gamma * w * prob[k]);
+                        c[at] = next as u32;
+                        v[at] = m;
+                        at += 1;
+                        if next == s {
+                            self_loop += m;
+                        }
+                    }
+                });
+                let a = 1.0 - self_loop;
+                *inv = if a.abs() > 1e-300 { 1.0 / a } else { 1.0 };
+            }
+        };
+        if parallel {
+            tasks.into_par_iter().for_each(work);
+        } else {
+            tasks.into_iter().for_each(work);
+        }
+        Ok(())
+    }
+
+    /// `M = γ Σ_a w(s,a) p(·|s,a)` from per-row weights (a policy μ).
+    pub fn assemble(&mut self, model: &CompiledModel, row_weight: &[f64]) -> Result<()> {
+        let (state_rows, ..) = model.arrays();
+        self.fill(model, |s, emit| {
+            for r in state_rows[s] as usize..state_rows[s + 1] as usize {
+                emit(r, row_weight[r]);
+            }
+        })
+    }
+
+    /// `M = γ P_σ` for the deterministic policy taking row `rows[s]` in each state
+    /// ([`NO_ROW`] at terminal states).
+    pub fn assemble_deterministic(&mut self, model: &CompiledModel, rows: &[u32]) -> Result<()> {
+        self.fill(model, |s, emit| {
+            if rows[s] != NO_ROW {
+                emit(rows[s] as usize, 1.0);
+            }
+        })
+    }
+
+    /// `Σ_k M(s, s'_k) x(s'_k)` over the stored entries of state `s`.
+    #[inline(always)]
+    fn row_dot(&self, s: usize, x: &[f64]) -> f64 {
+        let (k0, k1) = (self.row_ptr[s] as usize, self.row_ptr[s + 1] as usize);
+        let (col, val) = (&self.col[k0..k1], &self.val[k0..k1]);
+        // SAFETY: every column is a successor index, checked against the number of states
+        // when the model was compiled, and callers pass `x` of that length (asserted).
+        let at = |j: u32| unsafe { *x.get_unchecked(j as usize) };
+        match (val, col) {
+            (&[v0, v1, v2, v3], &[c0, c1, c2, c3]) => {
+                (v0 * at(c0) + v1 * at(c1)) + (v2 * at(c2) + v3 * at(c3))
+            }
+            _ => val.iter().zip(col).map(|(&v, &j)| v * at(j)).sum(),
+        }
+    }
+
+    /// One sweep of the policy operator, `y = c + M x`.
+    pub fn sweep(&self, c: &[f64], x: &[f64], y: &mut [f64]) {
+        assert!(x.len() == self.dim() && c.len() == self.dim());
+        chunked(self.parallel, y, |lo, out| {
+            for (i, yi) in out.iter_mut().enumerate() {
+                *yi = c[lo + i] + self.row_dot(lo + i, x);
+            }
+        });
+    }
+
+    /// `y = (I - M) x`, or `(I - M)ᵀ x` (serial: a scatter).
+    fn apply(&self, transpose: bool, x: &[f64], y: &mut [f64]) {
+        assert!(x.len() == self.dim() && y.len() == self.dim());
+        if transpose {
+            y.copy_from_slice(x);
+            for (s, &xs) in x.iter().enumerate() {
+                let (k0, k1) = (self.row_ptr[s] as usize, self.row_ptr[s + 1] as usize);
+                for (&j, &v) in self.col[k0..k1].iter().zip(&self.val[k0..k1]) {
+                    y[j as usize] -= v * xs;
+                }
+            }
+        } else {
+            chunked(self.parallel, y, |lo, out| {
+                for (i, yi) in out.iter_mut().enumerate() {
+                    *yi = x[lo + i] - self.row_dot(lo + i, x);
+                }
+            });
+        }
+    }
+}
+
+/// The row index of "no row" (terminal states) in a deterministic policy.
+pub(crate) const NO_ROW: u32 = u32::MAX;
+
+/// The norm a Krylov stopping rule is measured in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Norm {
+    /// `‖r‖₂`.
+    Euclidean,
+    /// `‖r‖_∞`: with a sub-stochastic `P`, `‖V - V_exact‖_∞ ≤ ‖r‖_∞ / (1 - γ)`.
+    Max,
+}
+
+impl Norm {
+    fn of(self, v: &[f64]) -> f64 {
+        match self {
+            Norm::Euclidean => v.iter().map(|x| x * x).sum::<f64>().sqrt(),
+            Norm::Max => v.iter().fold(0.0, |m: f64, x| m.max(x.abs())),
+        }
+    }
+}
+
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+/// Work vectors of [`bicgstab`].
+#[derive(Default)]
+struct KrylovWork {
+    r: Vec<f64>,
+    r_hat: Vec<f64>,
+    p: Vec<f64>,
+    v: Vec<f64>,
+    y: Vec<f64>,
+    s: Vec<f64>,
+    z: Vec<f64>,
+    t: Vec<f64>,
+}
+
+/// Right-Jacobi-preconditioned BiCGSTAB (van der Vorst 1992) for `A x = b`, `A = I - M` or its
+/// transpose, from the initial guess in `x`, until the recursive residual is at most `tol` in
+/// `norm`, a breakdown, or `max_iters`. Returns the iterations. Per iteration: two products
+/// with `A` and three fused vector passes.
+fn bicgstab(
+    m: &PolicyMatrix,
+    transpose: bool,
+    b: &[f64],
+    x: &mut [f64],
+    norm: Norm,
+    tol: f64,
+    max_iters: usize,
+    w: &mut KrylovWork,
+) -> usize {
+    let n = b.len();
+    for buf in [&mut w.r, &mut w.r_hat, &mut w.p, &mut w.v, &mut w.y, &mut w.s, &mut w.z, &mut w.t] {
+        buf.clear();
+        buf.resize(n, 0.0);
+    }
+    let d = &m.inv_diag;
+    m.apply(transpose, x, &mut w.t);
+    for ((r, &bi), &ti) in w.r.iter_mut().zip(b).zip(&w.t) {
+        *r = bi - ti;
+    }
+    if norm.of(&w.r) <= tol {
+        return 0;
+    }
+    w.r_hat.copy_from_slice(&w.r);
+    let (mut rho_old, mut alpha, mut omega) = (1.0, 1.0, 1.0);
+    let mut rho = dot(&w.r_hat, &w.r);
+    for it in 1..=max_iters {
+        if !(rho.abs() > 0.0 && rho.is_finite() && omega != 0.0) {
+            return it - 1;
+        }
+        let beta = (rho / rho_old) * (alpha / omega);
+        // p = r + β (p - ω v), y = D⁻¹ p
+        for i in 0..n {
+            let p = w.r[i] + beta * (w.p[i] - omega * w.v[i]);
+            w.p[i] = p;
+            w.y[i] = d[i] * p;
+        }
+        m.apply(transpose, &w.y, &mut w.v);
+        let rv = dot(&w.r_hat, &w.v);
+        if !(rv.abs() > 0.0 && rv.is_finite()) {
+            return it - 1;
+        }
+        alpha = rho / rv;
+        // s = r - α v, z = D⁻¹ s
+        for i in 0..n {
+            let s = w.r[i] - alpha * w.v[i];
+            w.s[i] = s;
+            w.z[i] = d[i] * s;
+        }
+        if norm.of(&w.s) <= tol {
+            x.iter_mut().zip(&w.y).for_each(|(xi, yi)| *xi += alpha * yi);
+            return it;
+        }
+        m.apply(transpose, &w.z, &mut w.t);
+        let (ts, tt) = (dot(&w.t, &w.s), dot(&w.t, &w.t));
+        omega = if tt > 0.0 { ts / tt } else { 0.0 };
+        // x += α y + ω z, r = s - ω t, and the next ρ = (r̂, r)
+        let mut next_rho = 0.0;
+        for i in 0..n {
+            x[i] += alpha * w.y[i] + omega * w.z[i];
+            let r = w.s[i] - omega * w.t[i];
+            w.r[i] = r;
+            next_rho += w.r_hat[i] * r;
+        }
+        if norm.of(&w.r) <= tol {
+            return it;
+        }
+        (rho_old, rho) = (rho, next_rho);
+    }
+    max_iters
+}
+
+/// BiCGSTAB restarts (from the current iterate, with a fresh shadow residual) after a
+/// breakdown or when the true residual misses the target.
+const KRYLOV_RESTARTS: usize = 4;
+
+/// Solves `A x = b` (or `Aᵀ x = b`), `A = I - M`, to a *true* residual `‖b - A x‖ ≤ tol`
+/// (or the rounding floor `1e-12 (‖x‖ + ‖b‖)`), restarting [`bicgstab`] if needed; accepts
+/// `100 tol` after the last restart. Returns the iterations.
+fn krylov_solve(
+    m: &PolicyMatrix,
+    work: &mut KrylovWork,
+    transpose: bool,
+    b: &[f64],
+    x: &mut [f64],
+    norm: Norm,
+    tol: f64,
+) -> Result<usize> {
+    let max_iters = (20 * x.len().max(50)).min(100_000);
+    let mut iterations = 0;
+    let mut true_residual = f64::INFINITY;
+    for _ in 0..KRYLOV_RESTARTS {
+        iterations += bicgstab(m, transpose, b, x, norm, tol, max_iters, work);
+        check_finite(x)?;
+        // the recursive residual can drift from the true one after a near-breakdown
+        m.apply(transpose, x, &mut work.t);
+        work.t.iter_mut().zip(b).for_each(|(t, &bi)| *t = bi - *t);
+        true_residual = norm.of(&work.t);
+        let floor = 1e-12 * (norm.of(x) + norm.of(b));
+        if true_residual <= tol.max(floor) {
+            return Ok(iterations);
+        }
+    }
+    if true_residual <= 100.0 * tol {
+        return Ok(iterations);
+    }
+    Err(Error::LinearSolve {
+        reason: format!("BiCGSTAB stagnated: true residual {true_residual:.3e} > {tol:.1e}"),
+    })
+}
+
+/// The reusable policy-evaluation system `A = I - γ P_μ` and the backend that solves it.
+///
+/// The LU route eliminates the **source** states `U` (no row leads to them, e.g. the users of
+/// a relay network or the points of a clustering model) exactly: their columns of `A` are
+/// unit vectors, so with `R` the other states `A = [[I, A_UR], [0, A_RR]]` and
+///
+/// * `A x = b`:  `A_RR x_R = b_R`, then `x_U = b_U - A_UR x_R`;
+/// * `Aᵀ x = b`: `x_U = b_U`, then `A_RRᵀ x_R = b_R - A_URᵀ b_U`.
+///
+/// Only `A_RR` is factorized.
+pub(crate) struct PolicyEvaluator {
+    backend: Backend,
+    choice: LinearSolverChoice,
+}
+
+fn lu_failure(e: impl std::fmt::Debug) -> Error {
+    Error::LinearSolve {
+        reason: format!("sparse LU: {e:?}"),
+    }
+}
+
+impl PolicyEvaluator {
+    /// Sets up the chosen backend for `model` (the union pattern and its analysis only for
+    /// LU, or for `Auto` on models of at most [`AUTO_ANALYSIS_MAX_STATES`] states).
+    pub fn new(model: &CompiledModel, solver: LinearSolver) -> Result<Self> {
+        let n = model.num_states();
+        let mut union = None;
         let choice = match solver {
             // the minimum-degree analysis itself costs more than a Krylov solve on very large
             // patterns: beyond this size Auto goes iterative without it
@@ -283,7 +611,9 @@ impl PolicyEvaluator {
                 predicted_fill: None,
             },
             LinearSolver::Auto => {
-                let fill = predicted_fill(pattern.as_ref().transpose(), nnz)?;
+                let system = union.insert(UnionSystem::new(model)?);
+                let nnz = system.values.len();
+                let fill = predicted_fill(system.pattern.as_ref().transpose(), nnz)?;
                 let lu = fill * nnz as f64 <= LU_SMALL_NNZ || fill <= LU_FILL_LIMIT;
                 LinearSolverChoice {
                     solver: if lu {
@@ -301,7 +631,11 @@ impl PolicyEvaluator {
         };
         let backend = match choice.solver {
             LinearSolver::SparseLu => {
-                let reduced = Reduced::new(&pattern)?;
+                let union = match union {
+                    Some(u) => u,
+                    None => UnionSystem::new(model)?,
+                };
+                let reduced = Reduced::new(&union.pattern)?;
                 let symbolic =
                     factorize_symbolic_lu(reduced.pattern.as_ref().transpose(), Default::default())
                         .map_err(lu_failure)?;
@@ -309,37 +643,19 @@ impl PolicyEvaluator {
                     .factorize_numeric_lu_scratch::<f64>(Par::Seq, Default::default())
                     .or(symbolic.solve_in_place_scratch::<f64>(1, Par::Seq));
                 Backend::Lu {
+                    union: Box::new(union),
                     symbolic: Box::new(symbolic),
                     numeric: Box::new(NumericLu::new()),
                     scratch: MemBuffer::try_new(req).map_err(lu_failure)?,
                     reduced: Box::new(reduced),
                 }
             }
-            _ => {
-                let req = bicgstab_scratch::<f64>(
-                    IdentityPrecond { dim: n },
-                    IdentityPrecond { dim: n },
-                    IdentityPrecond { dim: n },
-                    1,
-                    Par::Seq,
-                );
-                Backend::Krylov {
-                    inv_diag: vec![1.0; n],
-                    scratch: MemBuffer::try_new(req).map_err(|e| Error::LinearSolve {
-                        reason: format!("Krylov workspace: {e:?}"),
-                    })?,
-                }
-            }
+            _ => Backend::Krylov {
+                matrix: Box::new(PolicyMatrix::new(true)),
+                work: Box::default(),
+            },
         };
-        Ok(Self {
-            gamma: model.gamma(),
-            values: vec![0.0; nnz],
-            pattern,
-            entry_pos,
-            diag_pos,
-            backend,
-            choice,
-        })
+        Ok(Self { backend, choice })
     }
 
     /// The route in use.
@@ -347,26 +663,25 @@ impl PolicyEvaluator {
         self.choice
     }
 
+    /// Whether the Krylov route's products run on all rayon threads (default: yes).
+    pub fn set_parallel(&mut self, parallel: bool) {
+        if let Backend::Krylov { matrix, .. } = &mut self.backend {
+            matrix.parallel = parallel;
+        }
+    }
+
     /// Sets `A = I - γ Σ_a w(s,a) p(·|s,a)` from per-row weights (the policy μ) and refactors.
     pub fn assemble(&mut self, model: &CompiledModel, row_weight: &[f64]) -> Result<()> {
-        self.values.fill(0.0);
-        for &d in &self.diag_pos {
-            self.values[d as usize] = 1.0;
-        }
-        for (r, &weight) in row_weight.iter().enumerate().take(model.num_rows()) {
-            let w = self.gamma * weight;
-            for k in model.entries(r) {
-                self.values[self.entry_pos[k] as usize] -= w * model.probability(k);
-            }
-        }
         match &mut self.backend {
             Backend::Lu {
+                union,
                 symbolic,
                 numeric,
                 scratch,
                 reduced,
             } => {
-                reduced.gather(self.pattern.row_ptr(), &self.values);
+                union.assemble(model, row_weight);
+                reduced.gather(union.pattern.row_ptr(), &union.values);
                 let a_t =
                     SparseRowMatRef::new(reduced.pattern.as_ref(), &reduced.values).transpose();
                 symbolic
@@ -378,20 +693,30 @@ impl PolicyEvaluator {
                         Default::default(),
                     )
                     .map_err(lu_failure)?;
+                Ok(())
             }
-            Backend::Krylov { inv_diag, .. } => {
-                for (inv, &d) in inv_diag.iter_mut().zip(&self.diag_pos) {
-                    let a = self.values[d as usize];
-                    *inv = if a.abs() > 1e-300 { 1.0 / a } else { 1.0 };
-                }
-            }
+            Backend::Krylov { matrix, .. } => matrix.assemble(model, row_weight),
         }
-        Ok(())
     }
 
-    /// Solves `A x = rhs` (`transpose = false`) or `Aᵀ x = rhs`; `x` holds the warm start on
-    /// entry (used by the Krylov route) and the solution on exit. Returns Krylov iterations
-    /// (0 for LU).
+    /// Sets `A = I - γ P_σ` for the deterministic policy taking row `rows[s]` in state `s`
+    /// ([`NO_ROW`] at terminal states).
+    pub fn assemble_deterministic(&mut self, model: &CompiledModel, rows: &[u32]) -> Result<()> {
+        match &mut self.backend {
+            Backend::Krylov { matrix, .. } => matrix.assemble_deterministic(model, rows),
+            Backend::Lu { .. } => {
+                let mut weights = vec![0.0; model.num_rows()];
+                for &r in rows.iter().filter(|&&r| r != NO_ROW) {
+                    weights[r as usize] = 1.0;
+                }
+                self.assemble(model, &weights)
+            }
+        }
+    }
+
+    /// Solves `A x = rhs` (`transpose = false`) or `Aᵀ x = rhs` to `‖rhs - A x‖₂ ≤ abs_tol`
+    /// (Krylov; LU solves directly); `x` holds the warm start on entry (used by the Krylov
+    /// route) and the solution on exit. Returns Krylov iterations (0 for LU).
     pub fn solve(
         &mut self,
         rhs: &[f64],
@@ -399,20 +724,39 @@ impl PolicyEvaluator {
         transpose: bool,
         abs_tol: f64,
     ) -> Result<usize> {
-        let a = SparseRowMatRef::new(self.pattern.as_ref(), &self.values);
+        self.solve_in(rhs, x, transpose, Norm::Euclidean, abs_tol)
+    }
+
+    /// [`solve`](Self::solve) with the Krylov stopping rule `‖rhs - A x‖_∞ ≤ max_tol`, which
+    /// with `A = I - γP`, `P` sub-stochastic, bounds the error `‖x - A⁻¹ rhs‖_∞` by
+    /// `max_tol / (1 - γ)` (and does not tighten with the number of states as ℓ2 does).
+    pub fn solve_max_norm(&mut self, rhs: &[f64], x: &mut [f64], max_tol: f64) -> Result<usize> {
+        self.solve_in(rhs, x, false, Norm::Max, max_tol)
+    }
+
+    fn solve_in(
+        &mut self,
+        rhs: &[f64],
+        x: &mut [f64],
+        transpose: bool,
+        norm: Norm,
+        tol: f64,
+    ) -> Result<usize> {
         match &mut self.backend {
             Backend::Lu {
+                union,
                 symbolic,
                 numeric,
                 scratch,
                 reduced,
             } => {
-                let (row_ptr, col_idx) = (self.pattern.row_ptr(), self.pattern.col_idx());
+                let values = &union.values;
+                let (row_ptr, col_idx) = (union.pattern.row_ptr(), union.pattern.col_idx());
                 let row = |i: u32| row_ptr[i as usize] as usize..row_ptr[i as usize + 1] as usize;
                 let diag = |i: u32| {
                     row(i)
                         .find(|&k| col_idx[k] == i)
-                        .map_or(1.0, |k| self.values[k])
+                        .map_or(1.0, |k| values[k])
                 };
                 for (xr, &i) in reduced.x.iter_mut().zip(&reduced.keep) {
                     *xr = rhs[i as usize];
@@ -425,8 +769,7 @@ impl PolicyEvaluator {
                         for k in row(u) {
                             let j = col_idx[k];
                             if j != u {
-                                reduced.x[reduced.index[j as usize] as usize] -=
-                                    self.values[k] * xu;
+                                reduced.x[reduced.index[j as usize] as usize] -= values[k] * xu;
                             }
                         }
                     }
@@ -453,7 +796,7 @@ impl PolicyEvaluator {
                         let mut acc = rhs[u as usize];
                         for k in row(u) {
                             if col_idx[k] != u {
-                                acc -= self.values[k] * x[col_idx[k] as usize];
+                                acc -= values[k] * x[col_idx[k] as usize];
                             }
                         }
                         x[u as usize] = acc / diag(u);
@@ -462,95 +805,11 @@ impl PolicyEvaluator {
                 check_finite(x)?;
                 Ok(0)
             }
-            Backend::Krylov { inv_diag, scratch } => {
-                let params = BicgParams {
-                    initial_guess: InitialGuessStatus::MaybeNonZero,
-                    abs_tolerance: abs_tol,
-                    rel_tolerance: 0.0,
-                    max_iters: 20 * x.len().max(50),
-                    ..Default::default()
-                };
-                let rhs = faer::ColRef::from_slice(rhs).as_mat();
-                let out = ColMut::from_slice_mut(x).as_mat_mut();
-                let precond = Jacobi { inv_diag };
-                let stack = MemStack::new(scratch);
-                let result = if transpose {
-                    bicgstab(
-                        out,
-                        IdentityPrecond { dim: rhs.nrows() },
-                        precond,
-                        a.transpose(),
-                        rhs,
-                        params,
-                        |_| {},
-                        Par::Seq,
-                        stack,
-                    )
-                } else {
-                    bicgstab(
-                        out,
-                        IdentityPrecond { dim: rhs.nrows() },
-                        precond,
-                        a,
-                        rhs,
-                        params,
-                        |_| {},
-                        Par::Seq,
-                        stack,
-                    )
-                };
-                let info = result.map_err(|e| Error::LinearSolve {
-                    reason: format!("BiCGSTAB did not converge: {e:?}"),
-                })?;
-                check_finite(x)?;
-                // BiCGSTAB's recursive residual can drift from the true one after a
-                // near-breakdown: confirm ‖rhs - A x‖₂ before trusting the solution
-                let true_residual = residual_norm(
-                    a,
-                    rhs.col(0).try_as_col_major().map(|c| c.as_slice()),
-                    x,
-                    transpose,
-                );
-                let norm = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
-                let floor = 1e-12 * (norm(x) + rhs.col(0).norm_l2());
-                if !(true_residual <= (100.0 * abs_tol).max(floor)) {
-                    return Err(Error::LinearSolve {
-                        reason: format!(
-                            "BiCGSTAB stagnated: true residual {true_residual:.3e} > {abs_tol:.1e}"
-                        ),
-                    });
-                }
-                Ok(info.iter_count)
+            Backend::Krylov { matrix, work } => {
+                krylov_solve(matrix, work, transpose, rhs, x, norm, tol)
             }
         }
     }
-}
-
-/// `‖b - A x‖₂` (or with `Aᵀ`), computed row by row from the CSR arrays.
-fn residual_norm(
-    a: SparseRowMatRef<'_, u32, f64>,
-    b: Option<&[f64]>,
-    x: &[f64],
-    transpose: bool,
-) -> f64 {
-    let Some(b) = b else { return f64::INFINITY };
-    let mut ax = vec![0.0; x.len()];
-    let (row_ptr, col_idx, values) = (a.symbolic().row_ptr(), a.symbolic().col_idx(), a.val());
-    for i in 0..x.len() {
-        for k in row_ptr[i] as usize..row_ptr[i + 1] as usize {
-            let j = col_idx[k] as usize;
-            if transpose {
-                ax[j] += values[k] * x[i];
-            } else {
-                ax[i] += values[k] * x[j];
-            }
-        }
-    }
-    b.iter()
-        .zip(&ax)
-        .map(|(bi, ai)| (bi - ai).powi(2))
-        .sum::<f64>()
-        .sqrt()
 }
 
 fn check_finite(x: &[f64]) -> Result<()> {
@@ -583,5 +842,3 @@ fn predicted_fill(a: SymbolicSparseColMatRef<'_, u32>, nnz: usize) -> Result<f64
     Ok((2.0 * flops.n_div + n as f64) / nnz as f64)
 }
 
-#[allow(dead_code)]
-fn _assert_col_type(_: SparseColMatRef<'_, u32, f64>) {}

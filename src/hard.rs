@@ -11,8 +11,8 @@
 use crate::bellman;
 use crate::compiled::CompiledModel;
 use crate::error::{Error, Result};
-use crate::evaluation::{LinearSolver, PolicyEvaluator};
-use crate::solver::{linear_tolerance, SoftSolution, SoftSolver};
+use crate::evaluation::{LinearSolver, PolicyEvaluator, PolicyMatrix, NO_ROW};
+use crate::solver::{SoftSolution, SoftSolver};
 
 /// A deterministic policy and its exact expected cumulative cost.
 #[derive(Debug, Clone, PartialEq)]
@@ -25,25 +25,38 @@ pub struct HardEvaluation {
     pub cost: f64,
 }
 
-/// Which classical method [`solve_hard`] runs.
+/// Which classical method [`solve_hard`] runs. All three stop when the Bellman residual
+/// `‖T(V) - V‖_∞ ≤ tolerance`, `T(V)(s) = min_a Σ_{s'} p(s'|s,a) (c + γ V(s'))`, which
+/// certifies `‖V - V*‖_∞ ≤ tolerance / (1 - γ)` for γ < 1.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum HardMethod {
-    /// `V ← min_a Σ p (c + γ V)`.
+    /// `V ← T(V)`.
     ValueIteration,
-    /// Howard's policy iteration with exact evaluation.
+    /// Howard's policy iteration: `σ ← argmin_a Q(V)`, then `(I - γ P_σ) V = c_σ`. With the
+    /// Krylov route the evaluations are inexact-Newton solves warm-started from `T(V)`: each
+    /// stops at `‖c_σ - (I - γP_σ) V‖_∞ ≤ max(tolerance / 2, 0.1 (1 - γ) ‖T(V) - V‖_∞)`, and
+    /// the iteration ends when the greedy policy of the last evaluation is unchanged and its
+    /// residual is within the tolerance (with LU every evaluation is exact).
     #[default]
     PolicyIteration,
+    /// Modified policy iteration (Puterman & Shin 1978): after each backup `T(V)` with its
+    /// greedy policy `σ`, [`HardSettings::partial_sweeps`] sweeps `V ← c_σ + γ P_σ V` of the
+    /// policy operator instead of an exact evaluation; reports `T(V)` of the last backup.
+    ModifiedPolicyIteration,
 }
 
 /// Settings of [`solve_hard`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct HardSettings {
-    /// Stop value iteration when `‖T(V) - V‖_∞ ≤ tolerance`.
+    /// Stop when `‖T(V) - V‖_∞ ≤ tolerance`.
     pub tolerance: f64,
     /// Cap on sweeps or policy-iteration steps.
     pub max_iterations: usize,
     /// Method.
     pub method: HardMethod,
+    /// Sweeps of the policy operator per improvement in
+    /// [`HardMethod::ModifiedPolicyIteration`] (0 is value iteration).
+    pub partial_sweeps: usize,
     /// Linear solver for policy evaluation.
     pub linear_solver: LinearSolver,
     /// Parallel sweeps.
@@ -56,6 +69,7 @@ impl Default for HardSettings {
             tolerance: 1e-10,
             max_iterations: 100_000,
             method: HardMethod::PolicyIteration,
+            partial_sweeps: 20,
             linear_solver: LinearSolver::Auto,
             parallel: true,
         }
@@ -67,7 +81,7 @@ impl Default for HardSettings {
 pub struct HardSolution {
     /// Optimal policy and its values.
     pub evaluation: HardEvaluation,
-    /// Sweeps or policy-iteration steps.
+    /// Sweeps (value iteration) or improvement steps (the policy iterations).
     pub iterations: usize,
     /// Final Bellman residual `‖T(V) - V‖_∞`.
     pub residual: f64,
@@ -75,15 +89,15 @@ pub struct HardSolution {
 
 /// With γ = 1, checks that following `rows` (one per non-terminal state) reaches a terminal
 /// state from everywhere.
-fn check_proper(model: &CompiledModel, rows: &[Option<usize>]) -> Result<()> {
+fn check_proper(model: &CompiledModel, rows: &[u32]) -> Result<()> {
     if model.gamma() < 1.0 {
         return Ok(());
     }
     let n = model.num_states();
     let mut preds: Vec<Vec<usize>> = vec![Vec::new(); n];
-    for (s, row) in rows.iter().enumerate() {
-        if let Some(r) = *row {
-            for k in model.entries(r) {
+    for (s, &row) in rows.iter().enumerate() {
+        if row != NO_ROW {
+            for k in model.entries(row as usize) {
                 preds[model.successor(k)].push(s);
             }
         }
@@ -106,7 +120,7 @@ fn check_proper(model: &CompiledModel, rows: &[Option<usize>]) -> Result<()> {
 
 /// A proper deterministic policy: each state takes an action with a successor one level
 /// closer to a terminal state (levels by breadth-first search backwards from the terminals).
-fn rows_towards_terminal(model: &CompiledModel) -> Vec<Option<usize>> {
+fn rows_towards_terminal(model: &CompiledModel) -> Vec<u32> {
     let n = model.num_states();
     let mut preds: Vec<Vec<usize>> = vec![Vec::new(); n];
     for r in 0..model.num_rows() {
@@ -114,7 +128,7 @@ fn rows_towards_terminal(model: &CompiledModel) -> Vec<Option<usize>> {
             preds[model.successor(k)].push(r);
         }
     }
-    let mut rows = vec![None; n];
+    let mut rows = vec![NO_ROW; n];
     let mut done: Vec<bool> = (0..n).map(|s| model.is_terminal(s)).collect();
     let mut frontier: Vec<usize> = (0..n).filter(|&s| done[s]).collect();
     while !frontier.is_empty() {
@@ -124,7 +138,7 @@ fn rows_towards_terminal(model: &CompiledModel) -> Vec<Option<usize>> {
                 let s = model.row_state(r);
                 if !done[s] {
                     done[s] = true;
-                    rows[s] = Some(r);
+                    rows[s] = r as u32;
                     next.push(s);
                 }
             }
@@ -134,42 +148,58 @@ fn rows_towards_terminal(model: &CompiledModel) -> Vec<Option<usize>> {
     rows
 }
 
-/// Exact cost of the deterministic policy given by one row per state.
+/// `c_σ(s)`: the expected cost of the row each state takes (0 at terminal states).
+fn policy_cost(model: &CompiledModel, rows: &[u32], out: &mut [f64]) {
+    for (c, &r) in out.iter_mut().zip(rows) {
+        *c = if r == NO_ROW {
+            0.0
+        } else {
+            model.row_cost(r as usize)
+        };
+    }
+}
+
+/// `warm ← V_σ`, the cost of the deterministic policy `rows`: `(I - γ P_σ) V = c_σ` solved
+/// from the warm start to `‖c_σ - (I - γ P_σ) V‖_∞ ≤ max_residual` (exactly by LU).
 fn evaluate_rows(
     model: &CompiledModel,
     evaluator: &mut PolicyEvaluator,
-    rows: &[Option<usize>],
-    tolerance: f64,
+    rows: &[u32],
+    max_residual: f64,
     warm: &mut [f64],
-) -> Result<HardEvaluation> {
+) -> Result<()> {
     check_proper(model, rows)?;
-    let mut weights = vec![0.0; model.num_rows()];
     let mut rhs = vec![0.0; model.num_states()];
-    for (s, row) in rows.iter().enumerate() {
-        if let Some(r) = *row {
-            weights[r] = 1.0;
-            rhs[s] = model.row_cost(r);
-        }
-    }
-    evaluator.assemble(model, &weights)?;
-    let tol = linear_tolerance(tolerance, model.gamma(), &rhs);
-    evaluator.solve(&rhs, warm, false, tol)?;
-    let values = warm.to_vec();
+    policy_cost(model, rows, &mut rhs);
+    evaluator.assemble_deterministic(model, rows)?;
+    evaluator.solve_max_norm(&rhs, warm, max_residual)?;
+    Ok(())
+}
+
+/// The policy (actions) and `Σ ρ_s V(s)` of a deterministic policy with values `values`.
+fn packed(model: &CompiledModel, rows: &[u32], values: Vec<f64>) -> HardEvaluation {
     let cost = values.iter().zip(model.weights()).map(|(v, w)| v * w).sum();
-    Ok(HardEvaluation {
+    HardEvaluation {
         policy: rows
             .iter()
-            .map(|r| r.map(|r| model.row_action(r)))
+            .map(|&r| (r != NO_ROW).then(|| model.row_action(r as usize)))
             .collect(),
         values,
         cost,
-    })
+    }
+}
+
+/// The ℓ∞ residual an "exact" hard evaluation stops at: `1e-2 · tolerance · (1 - γ)`, an
+/// error of at most `1e-2 · tolerance` (γ = 1 is floored at `1 - γ = 1e-3`, as elsewhere).
+fn exact_residual(tolerance: f64, gamma: f64) -> f64 {
+    1e-2 * tolerance * (1.0 - gamma).max(1e-3)
 }
 
 impl SoftSolver<'_> {
     /// The arg-min policy `π(s) = argmin_a Λ(s,a)` of `sol` and its exact (hard) cost.
     pub fn hard_evaluation(&mut self, sol: &SoftSolution) -> Result<HardEvaluation> {
         let tolerance = self.settings().tolerance;
+        let parallel = self.settings().parallel;
         let (model, evaluator) = self.model_and_evaluator()?;
         if sol.lambda.len() != model.num_rows() {
             return Err(Error::InvalidSetting {
@@ -177,9 +207,12 @@ impl SoftSolver<'_> {
                 reason: "it does not belong to this solver's model".into(),
             });
         }
+        evaluator.set_parallel(parallel);
         let rows = bellman::argmin_rows(model, &sol.lambda);
-        let mut warm = sol.values.clone();
-        evaluate_rows(model, evaluator, &rows, tolerance, &mut warm)
+        let mut values = sol.values.clone();
+        let tol = exact_residual(tolerance, model.gamma());
+        evaluate_rows(model, evaluator, &rows, tol, &mut values)?;
+        Ok(packed(model, &rows, values))
     }
 }
 
@@ -187,10 +220,14 @@ impl SoftSolver<'_> {
 pub fn solve_hard(model: &CompiledModel, settings: &HardSettings) -> Result<HardSolution> {
     let mut evaluator = match settings.method {
         HardMethod::PolicyIteration => Some(PolicyEvaluator::new(model, settings.linear_solver)?),
-        HardMethod::ValueIteration => None,
+        _ => None,
     };
     solve_hard_with(model, evaluator.as_mut(), settings)
 }
+
+/// Inexact-Newton forcing of hard policy iteration: an evaluation may stop at
+/// `FORCING · (1 - γ) · ‖T(V) - V‖_∞`.
+const FORCING: f64 = 0.1;
 
 /// [`solve_hard`] reusing a policy evaluator of the same model (required for policy iteration).
 pub(crate) fn solve_hard_with(
@@ -199,45 +236,56 @@ pub(crate) fn solve_hard_with(
     settings: &HardSettings,
 ) -> Result<HardSolution> {
     let n = model.num_states();
-    let mut v = vec![0.0; n];
-    let mut tv = vec![0.0; n];
-    let mut q = vec![0.0; model.num_rows()];
+    let (mut v, mut tv) = (vec![0.0; n], vec![0.0; n]);
+    let mut policy = vec![NO_ROW; n];
+    let parallel = settings.parallel;
+    let overflow = |v: &[f64]| match v.iter().position(|x| !x.is_finite()) {
+        Some(s) => Err(Error::LinearSolve {
+            reason: format!("hard value iteration overflowed at state {s}"),
+        }),
+        None => Ok(()),
+    };
+    let not_converged = |method, residual| Error::NotConverged {
+        method,
+        iterations: settings.max_iterations,
+        residual,
+        tolerance: settings.tolerance,
+    };
     match settings.method {
-        HardMethod::ValueIteration => {
+        HardMethod::ValueIteration | HardMethod::ModifiedPolicyIteration => {
+            let sweeps = match settings.method {
+                HardMethod::ValueIteration => 0,
+                _ => settings.partial_sweeps,
+            };
+            let (mut matrix, mut cost) = (PolicyMatrix::new(parallel), vec![0.0; n]);
+            let mut residual = f64::INFINITY;
             for it in 1..=settings.max_iterations {
-                let residual = bellman::hard_backup(model, &v, &mut tv, &mut q, settings.parallel);
-                std::mem::swap(&mut v, &mut tv);
-                if let Some(s) = v.iter().position(|x| !x.is_finite()) {
-                    return Err(Error::LinearSolve {
-                        reason: format!("hard value iteration overflowed at state {s}"),
-                    });
-                }
+                residual = bellman::hard_backup(model, &v, &mut tv, &mut policy, parallel).0;
+                overflow(&tv)?;
                 if residual <= settings.tolerance {
-                    let rows = bellman::argmin_rows(model, &q);
-                    let cost = v.iter().zip(model.weights()).map(|(x, w)| x * w).sum();
                     return Ok(HardSolution {
-                        evaluation: HardEvaluation {
-                            policy: rows
-                                .iter()
-                                .map(|r| r.map(|r| model.row_action(r)))
-                                .collect(),
-                            values: v,
-                            cost,
-                        },
+                        evaluation: packed(model, &policy, tv),
                         iterations: it,
                         residual,
                     });
                 }
-                if it == settings.max_iterations {
-                    return Err(Error::NotConverged {
-                        method: "hard value iteration",
-                        iterations: it,
-                        residual,
-                        tolerance: settings.tolerance,
-                    });
+                std::mem::swap(&mut v, &mut tv);
+                if sweeps > 0 {
+                    // V ← T_σ^k V, T_σ V = c_σ + γ P_σ V
+                    matrix.assemble_deterministic(model, &policy)?;
+                    policy_cost(model, &policy, &mut cost);
+                    for _ in 0..sweeps {
+                        matrix.sweep(&cost, &v, &mut tv);
+                        std::mem::swap(&mut v, &mut tv);
+                    }
+                    overflow(&v)?;
                 }
             }
-            unreachable!("the loop returns at its last iteration")
+            let method = match settings.method {
+                HardMethod::ValueIteration => "hard value iteration",
+                _ => "hard modified policy iteration",
+            };
+            Err(not_converged(method, residual))
         }
         HardMethod::PolicyIteration => {
             let Some(evaluator) = evaluator else {
@@ -246,49 +294,45 @@ pub(crate) fn solve_hard_with(
                     reason: "hard policy iteration needs a policy evaluator".into(),
                 });
             };
-            // discounted: start from the greedy policy of V = 0; γ = 1: from a policy that
-            // heads for a terminal state (Howard's iteration keeps a proper policy proper)
-            let mut rows = if model.gamma() < 1.0 {
-                bellman::hard_backup(model, &v, &mut tv, &mut q, settings.parallel);
-                bellman::argmin_rows(model, &q)
+            evaluator.set_parallel(parallel);
+            let gamma = model.gamma();
+            let final_residual = if gamma < 1.0 {
+                0.5 * settings.tolerance
             } else {
-                rows_towards_terminal(model)
+                exact_residual(settings.tolerance, gamma)
+            };
+            // discounted: start from the greedy policy of V = 0 and V = T(0); γ = 1: from a
+            // policy that heads for a terminal state (Howard's iteration keeps a proper
+            // policy proper)
+            let mut residual = if gamma < 1.0 {
+                let r = bellman::hard_backup(model, &v, &mut tv, &mut policy, parallel).0;
+                std::mem::swap(&mut v, &mut tv);
+                r
+            } else {
+                policy = rows_towards_terminal(model);
+                f64::INFINITY
             };
             for it in 1..=settings.max_iterations {
-                let evaluation =
-                    evaluate_rows(model, evaluator, &rows, settings.tolerance, &mut v)?;
-                let residual = bellman::hard_backup(model, &v, &mut tv, &mut q, settings.parallel);
-                // keep the current action unless another is strictly better (no cycling on ties)
-                let mut changed = false;
-                for (s, row) in rows.iter_mut().enumerate() {
-                    if let Some(cur) = *row {
-                        let best = model.rows(s).fold(cur, |b, r| {
-                            if q[r] < q[b] - 1e-12 * (1.0 + q[b].abs()) {
-                                r
-                            } else {
-                                b
-                            }
-                        });
-                        if best != cur {
-                            *row = Some(best);
-                            changed = true;
-                        }
-                    }
-                }
-                if !changed {
+                let target = if gamma < 1.0 {
+                    final_residual.max(FORCING * (1.0 - gamma) * residual)
+                } else {
+                    final_residual
+                };
+                evaluate_rows(model, evaluator, &policy, target, &mut v)?;
+                let changed;
+                (residual, changed) =
+                    bellman::hard_backup(model, &v, &mut tv, &mut policy, parallel);
+                if changed == 0 && (residual <= settings.tolerance || target <= final_residual) {
                     return Ok(HardSolution {
-                        evaluation,
+                        evaluation: packed(model, &policy, v),
                         iterations: it,
                         residual,
                     });
                 }
+                // the next evaluation starts from T(V) = T_σ' V, one sweep closer
+                std::mem::swap(&mut v, &mut tv);
             }
-            Err(Error::NotConverged {
-                method: "hard policy iteration",
-                iterations: settings.max_iterations,
-                residual: f64::NAN.max(0.0),
-                tolerance: settings.tolerance,
-            })
+            Err(not_converged("hard policy iteration", residual))
         }
     }
 }
