@@ -10,7 +10,7 @@
 //! then `μ(a|s) = exp(-(β/γ)(Λ(s,a) - (TV)(s)))`, with `log μ` available exactly.
 
 use crate::compiled::CompiledModel;
-use crate::evaluation::NO_ROW;
+use crate::evaluation::{max_nan, NO_ROW};
 use rayon::prelude::*;
 
 /// States per parallel task; below two chunks the sweep runs on the calling thread.
@@ -365,7 +365,7 @@ pub(crate) fn hard_backup(
             if r0 == r1 {
                 *value = 0.0;
                 *row = NO_ROW;
-                worst = worst.max(v[s].abs());
+                worst = max_nan(worst, v[s].abs());
                 continue;
             }
             let (mut m, mut best, mut current) = (f64::INFINITY, r0, f64::INFINITY);
@@ -385,16 +385,12 @@ pub(crate) fn hard_backup(
                 *row = best as u32;
             }
             *value = m;
-            // a comparison, not `max`: a NaN value makes the residual NaN
-            let d = (m - v[s]).abs();
-            worst = if d > worst || d.is_nan() { d } else { worst };
+            // a NaN value makes the residual NaN
+            worst = max_nan(worst, (m - v[s]).abs());
         }
         (worst, changed)
     };
-    let merge = |a: (f64, usize), b: (f64, usize)| {
-        let worst = if b.0 > a.0 || b.0.is_nan() { b.0 } else { a.0 };
-        (worst, a.1 + b.1)
-    };
+    let merge = |a: (f64, usize), b: (f64, usize)| (max_nan(a.0, b.0), a.1 + b.1);
     if parallel && n > 2 * CHUNK_STATES {
         tv.par_chunks_mut(CHUNK_STATES)
             .zip(policy.par_chunks_mut(CHUNK_STATES))

@@ -233,28 +233,67 @@ const CHUNK: usize = 4096;
 /// Runs `f(offset, chunk)` over consecutive chunks of `data` of [`CHUNK`] elements, on all
 /// rayon threads when `parallel` is set and there are at least two chunks.
 fn chunked<T: Send>(parallel: bool, data: &mut [T], f: impl Fn(usize, &mut [T]) + Sync) {
-    if parallel && data.len() > CHUNK {
+    fold_chunks(parallel, data, f, |(), ()| (), ());
+}
+
+/// Runs `kernel(offset, chunk)` like [`chunked`] and folds the per-chunk results in chunk
+/// order, so that the outcome does not depend on the number of threads.
+fn fold_chunks<T, R>(
+    parallel: bool,
+    data: &mut [T],
+    kernel: impl Fn(usize, &mut [T]) -> R + Sync,
+    merge: impl Fn(R, R) -> R,
+    init: R,
+) -> R
+where
+    T: Send,
+    R: Send,
+{
+    let parts: Vec<R> = if parallel && data.len() > CHUNK {
         data.par_chunks_mut(CHUNK)
             .enumerate()
-            .for_each(|(i, c)| f(i * CHUNK, c));
+            .map(|(i, out)| kernel(i * CHUNK, out))
+            .collect()
     } else {
         data.chunks_mut(CHUNK)
             .enumerate()
-            .for_each(|(i, c)| f(i * CHUNK, c));
+            .map(|(i, out)| kernel(i * CHUNK, out))
+            .collect()
+    };
+    parts.into_iter().fold(init, merge)
+}
+
+/// `max(a, b)` that keeps a NaN of either (a comparison, not `f64::max`).
+#[inline(always)]
+pub(crate) fn max_nan(a: f64, b: f64) -> f64 {
+    if b > a || b.is_nan() {
+        b
+    } else {
+        a
     }
 }
 
 /// The discounted transition matrix of a (possibly randomised) policy,
 /// `M(s, s') = γ Σ_a w(s,a) p(s'|s,a)`, in CSR form with 32-bit columns and only the rows
 /// `(s,a)` of nonzero weight (entries of different actions to the same successor are kept
-/// apart rather than merged). Policy evaluation solves `(I - M) V = r`; modified policy
-/// iteration sweeps `V ← c + M V`.
+/// apart rather than merged). Policy evaluation solves `(I - M) V = r`.
 pub(crate) struct PolicyMatrix {
     row_ptr: Vec<u32>,
     col: Vec<u32>,
     val: Vec<f64>,
     /// `1 / (I - M)(s,s)` (1 where that diagonal vanishes): the Jacobi preconditioner.
     inv_diag: Vec<f64>,
+    /// `q = M u`, `u` the indicator of the states with entries (the non-terminal ones): the
+    /// coarse space of [`evaluate_by_sweeps`](Self::evaluate_by_sweeps).
+    coarse: Vec<f64>,
+    /// `uᵀ (I - M) u = Σ_{s: u(s)=1} (1 - q(s))`.
+    coarse_norm: f64,
+    /// Scratch vector of the sweeps.
+    scratch: Vec<f64>,
+    /// The deterministic policy last assembled (empty after a weighted assembly).
+    rows: Vec<u32>,
+    /// Its cost `c_σ`.
+    cost: Vec<f64>,
     parallel: bool,
 }
 
@@ -266,6 +305,11 @@ impl PolicyMatrix {
             col: Vec::new(),
             val: Vec::new(),
             inv_diag: Vec::new(),
+            coarse: Vec::new(),
+            coarse_norm: 0.0,
+            scratch: Vec::new(),
+            rows: Vec::new(),
+            cost: Vec::new(),
             parallel,
         }
     }
@@ -275,11 +319,13 @@ impl PolicyMatrix {
         self.inv_diag.len()
     }
 
-    /// Sets `M` from `rows_of(s, emit)`, which calls `emit(row, weight)` for the weighted
-    /// rows of state `s` (rows of zero weight are skipped).
-    fn fill<R>(&mut self, model: &CompiledModel, rows_of: R) -> Result<()>
+    /// Sets `M` from `rows_of(s)`, the rows of state `s` with their weights (rows of zero
+    /// weight are skipped), and the coarse vector of
+    /// [`evaluate_by_sweeps`](Self::evaluate_by_sweeps).
+    fn fill<R, I>(&mut self, model: &CompiledModel, rows_of: R) -> Result<()>
     where
-        R: Fn(usize, &mut dyn FnMut(usize, f64)) + Sync,
+        R: Fn(usize) -> I + Sync,
+        I: Iterator<Item = (usize, f64)>,
     {
         let n = model.num_states();
         let gamma = model.gamma();
@@ -292,13 +338,10 @@ impl PolicyMatrix {
         self.row_ptr[0] = 0;
         chunked(parallel, &mut self.row_ptr[1..], |lo, out| {
             for (i, count) in out.iter_mut().enumerate() {
-                let mut c = 0;
-                rows_of(lo + i, &mut |r, w| {
-                    if w != 0.0 {
-                        c += entries(r).len();
-                    }
-                });
-                *count = c as u32;
+                *count = rows_of(lo + i)
+                    .filter(|&(_, w)| w != 0.0)
+                    .map(|(r, _)| entries(r).len() as u32)
+                    .sum();
             }
         });
         let mut total = 0u64;
@@ -310,9 +353,11 @@ impl PolicyMatrix {
         self.col.resize(nnz, 0);
         self.val.resize(nnz, 0.0);
         self.inv_diag.resize(n, 1.0);
-        // disjoint slices of the entries and diagonals of each chunk of states
+        self.coarse.resize(n, 0.0);
+        // disjoint slices of the entries, diagonals and coarse vector of each chunk of states
         let row_ptr = &self.row_ptr;
-        let (mut col, mut val, mut diag) = (&mut self.col[..], &mut self.val[..], &mut self.inv_diag[..]);
+        let (mut col, mut val) = (&mut self.col[..], &mut self.val[..]);
+        let (mut diag, mut coarse) = (&mut self.inv_diag[..], &mut self.coarse[..]);
         let mut tasks = Vec::with_capacity(n.div_ceil(CHUNK));
         for lo in (0..n).step_by(CHUNK) {
             let hi = (lo + CHUNK).min(n);
@@ -323,57 +368,127 @@ impl PolicyMatrix {
             val = rest;
             let (d, rest) = std::mem::take(&mut diag).split_at_mut(hi - lo);
             diag = rest;
-            tasks.push((lo, c, v, d));
+            let (q, rest) = std::mem::take(&mut coarse).split_at_mut(hi - lo);
+            coarse = rest;
+            tasks.push((lo, c, v, d, q));
         }
-        let work = |(lo, c, v, d): (usize, &mut [u32], &mut [f64], &mut [f64])| {
-            let mut at = 0;
-            for (i, inv) in d.iter_mut().enumerate() {
+        // a state with entries is non-terminal (the indicator `u` of the coarse space)
+        let live = |j: usize| row_ptr[j + 1] > row_ptr[j];
+        type Task<'a> = (
+            usize,
+            &'a mut [u32],
+            &'a mut [f64],
+            &'a mut [f64],
+            &'a mut [f64],
+        );
+        let work = |(lo, c, v, d, q): Task| -> f64 {
+            let (mut at, mut norm) = (0, 0.0);
+            for (i, (inv, q)) in d.iter_mut().zip(q.iter_mut()).enumerate() {
                 let s = lo + i;
-                let mut self_loop = 0.0;
-                rows_of(s, &mut |r, w| {
-                    if w == 0.0 {
-                        return;
-                    }
-                    for k in entries(r) {
-                        let (next, m) = (succ[k] as usize, gamma * w * prob[k]);
-                        c[at] = next as u32;
-                        v[at] = m;
-                        at += 1;
-                        if next == s {
-                            self_loop += m;
+                let (mut self_loop, mut to_live) = (0.0, 0.0);
+                for (r, w) in rows_of(s).filter(|&(_, w)| w != 0.0) {
+                    let ks = entries(r);
+                    let (cs, vs) = (&mut c[at..at + ks.len()], &mut v[at..at + ks.len()]);
+                    cs.copy_from_slice(&succ[ks.clone()]);
+                    let gw = gamma * w;
+                    for ((m, &p), &j) in vs.iter_mut().zip(&prob[ks.clone()]).zip(&*cs) {
+                        *m = gw * p;
+                        if j as usize == s {
+                            self_loop += *m;
+                        }
+                        if live(j as usize) {
+                            to_live += *m;
                         }
                     }
-                });
+                    at += ks.len();
+                }
                 let a = 1.0 - self_loop;
                 *inv = if a.abs() > 1e-300 { 1.0 / a } else { 1.0 };
+                *q = to_live;
+                if live(s) {
+                    norm += 1.0 - to_live;
+                }
             }
+            norm
         };
-        if parallel {
-            tasks.into_par_iter().for_each(work);
+        let norms: Vec<f64> = if parallel {
+            tasks.into_par_iter().map(work).collect()
         } else {
-            tasks.into_iter().for_each(work);
-        }
+            tasks.into_iter().map(work).collect()
+        };
+        self.coarse_norm = norms.iter().sum();
         Ok(())
     }
 
     /// `M = γ Σ_a w(s,a) p(·|s,a)` from per-row weights (a policy μ).
     pub fn assemble(&mut self, model: &CompiledModel, row_weight: &[f64]) -> Result<()> {
         let (state_rows, ..) = model.arrays();
-        self.fill(model, |s, emit| {
-            for r in state_rows[s] as usize..state_rows[s + 1] as usize {
-                emit(r, row_weight[r]);
-            }
+        self.rows.clear();
+        self.fill(model, |s| {
+            (state_rows[s] as usize..state_rows[s + 1] as usize).map(|r| (r, row_weight[r]))
         })
     }
 
     /// `M = γ P_σ` for the deterministic policy taking row `rows[s]` in each state
-    /// ([`NO_ROW`] at terminal states).
+    /// ([`NO_ROW`] at terminal states, which keep no entries).
+    ///
+    /// Also sets `c_σ(s) = c̄(s, σ(s))` for [`evaluate_by_sweeps`](Self::evaluate_by_sweeps).
+    /// When the last assembly was of a deterministic policy and every changed row has as
+    /// many entries as the one it replaces, only the changed states are rewritten.
     pub fn assemble_deterministic(&mut self, model: &CompiledModel, rows: &[u32]) -> Result<()> {
-        self.fill(model, |s, emit| {
-            if rows[s] != NO_ROW {
-                emit(rows[s] as usize, 1.0);
+        let (state_rows, row_entries, succ, prob, row_cost, _) = model.arrays();
+        let live_row = |s: usize| rows[s] != NO_ROW && state_rows[s] < state_rows[s + 1];
+        let width = |r: u32| (row_entries[r as usize + 1] - row_entries[r as usize]) as usize;
+        let in_place = self.rows.len() == rows.len()
+            && (0..rows.len()).all(|s| {
+                rows[s] == self.rows[s]
+                    || (live_row(s)
+                        && width(rows[s]) == (self.row_ptr[s + 1] - self.row_ptr[s]) as usize)
+            });
+        if !in_place {
+            self.fill(model, |s| {
+                live_row(s).then(|| (rows[s] as usize, 1.0)).into_iter()
+            })?;
+            self.rows.clear();
+            self.rows.extend_from_slice(rows);
+            self.cost.clear();
+            self.cost.extend((0..rows.len()).map(|s| {
+                if live_row(s) {
+                    row_cost[rows[s] as usize]
+                } else {
+                    0.0
+                }
+            }));
+            return Ok(());
+        }
+        let gamma = model.gamma();
+        for s in 0..rows.len() {
+            if rows[s] == self.rows[s] {
+                continue;
             }
-        })
+            let r = rows[s] as usize;
+            let (k0, k1) = (row_entries[r] as usize, row_entries[r + 1] as usize);
+            let at = self.row_ptr[s] as usize;
+            let (mut self_loop, mut to_live) = (0.0, 0.0);
+            for (i, k) in (k0..k1).enumerate() {
+                let (j, m) = (succ[k], gamma * prob[k]);
+                self.col[at + i] = j;
+                self.val[at + i] = m;
+                if j as usize == s {
+                    self_loop += m;
+                }
+                if self.row_ptr[j as usize + 1] > self.row_ptr[j as usize] {
+                    to_live += m;
+                }
+            }
+            let a = 1.0 - self_loop;
+            self.inv_diag[s] = if a.abs() > 1e-300 { 1.0 / a } else { 1.0 };
+            self.coarse_norm += self.coarse[s] - to_live;
+            self.coarse[s] = to_live;
+            self.cost[s] = row_cost[r];
+            self.rows[s] = rows[s];
+        }
+        Ok(())
     }
 
     /// `Σ_k M(s, s'_k) x(s'_k)` over the stored entries of state `s`.
@@ -392,14 +507,79 @@ impl PolicyMatrix {
         }
     }
 
-    /// One sweep of the policy operator, `y = c + M x`.
-    pub fn sweep(&self, c: &[f64], x: &[f64], y: &mut [f64]) {
-        assert!(x.len() == self.dim() && c.len() == self.dim());
-        chunked(self.parallel, y, |lo, out| {
-            for (i, yi) in out.iter_mut().enumerate() {
-                *yi = c[lo + i] + self.row_dot(lo + i, x);
+    /// Solves `(I - M) x = c_σ` for the deterministic policy last assembled by
+    /// sweeps `y = c + M x` of the policy operator, each followed by a one-dimensional coarse
+    /// correction along `u`, the indicator of the non-terminal states:
+    ///
+    /// $$x \leftarrow c + M(x + \alpha u) = y + \alpha q,\qquad q = M u,\quad
+    /// \alpha = \frac{u^\top r}{u^\top (I - M) u},\quad r = y - x,$$
+    ///
+    /// the Galerkin step that zeroes `uᵀ` of the residual. On random sparse models `M = γP_σ`
+    /// has one eigenvalue near γ with an almost constant eigenvector and the others in a disk
+    /// of radius well below γ: plain sweeps contract at γ, corrected ones at about that radius
+    /// (a Krylov method cannot beat a disk either, and costs two products and several vector
+    /// passes per step). Should the residual grow, the correction is switched off for the
+    /// rest of the call, leaving the plain sweep, a γ-contraction in `‖·‖_∞`; `deflate =
+    /// false` switches it off from the start (modified policy iteration's plain sweeps).
+    ///
+    /// Starts from `x`; stops when `‖y - x‖_∞ ≤ target` (then `x ← y`, whose residual is at
+    /// most `γ ‖y - x‖_∞`) or after `max_sweeps` (at least one). Returns the sweeps and the
+    /// last `‖y - x‖_∞`.
+    pub fn evaluate_by_sweeps(
+        &mut self,
+        x: &mut [f64],
+        target: f64,
+        max_sweeps: usize,
+        deflate: bool,
+    ) -> (usize, f64) {
+        let n = self.dim();
+        assert!(self.cost.len() == n && x.len() == n);
+        let c = &self.cost;
+        let mut y = std::mem::take(&mut self.scratch);
+        y.resize(n, 0.0);
+        let (mut deflate, mut last) = (deflate && self.coarse_norm > 0.0, f64::INFINITY);
+        let row_ptr = &self.row_ptr;
+        let mut sweep = 0;
+        let residual = loop {
+            sweep += 1;
+            // y = c + M x, with max |r| and Σ_u r
+            let x_ref = &*x;
+            let kernel = |lo: usize, out: &mut [f64]| -> (f64, f64) {
+                let (mut worst, mut sum) = (0.0f64, 0.0);
+                for (i, yi) in out.iter_mut().enumerate() {
+                    let s = lo + i;
+                    *yi = c[s] + self.row_dot(s, x_ref);
+                    let r = *yi - x_ref[s];
+                    worst = max_nan(worst, r.abs());
+                    if row_ptr[s + 1] > row_ptr[s] {
+                        sum += r;
+                    }
+                }
+                (worst, sum)
+            };
+            let (worst, sum) = fold_chunks(
+                self.parallel,
+                &mut y,
+                kernel,
+                |(w, t), (pw, ps)| (max_nan(w, pw), t + ps),
+                (0.0, 0.0),
+            );
+            if worst <= target || sweep >= max_sweeps || !worst.is_finite() {
+                x.copy_from_slice(&y);
+                break worst;
             }
-        });
+            deflate &= worst <= last;
+            last = worst;
+            let alpha = if deflate { sum / self.coarse_norm } else { 0.0 };
+            let (y, coarse) = (&y, &self.coarse);
+            chunked(self.parallel, x, |lo, out| {
+                for (i, xi) in out.iter_mut().enumerate() {
+                    *xi = y[lo + i] + alpha * coarse[lo + i];
+                }
+            });
+        };
+        self.scratch = y;
+        (sweep, residual)
     }
 
     /// `y = (I - M) x`, or `(I - M)ᵀ x` (serial: a scatter).
@@ -476,7 +656,16 @@ fn bicgstab(
     w: &mut KrylovWork,
 ) -> usize {
     let n = b.len();
-    for buf in [&mut w.r, &mut w.r_hat, &mut w.p, &mut w.v, &mut w.y, &mut w.s, &mut w.z, &mut w.t] {
+    for buf in [
+        &mut w.r,
+        &mut w.r_hat,
+        &mut w.p,
+        &mut w.v,
+        &mut w.y,
+        &mut w.s,
+        &mut w.z,
+        &mut w.t,
+    ] {
         buf.clear();
         buf.resize(n, 0.0);
     }
@@ -515,7 +704,9 @@ fn bicgstab(
             w.z[i] = d[i] * s;
         }
         if norm.of(&w.s) <= tol {
-            x.iter_mut().zip(&w.y).for_each(|(xi, yi)| *xi += alpha * yi);
+            x.iter_mut()
+                .zip(&w.y)
+                .for_each(|(xi, yi)| *xi += alpha * yi);
             return it;
         }
         m.apply(transpose, &w.z, &mut w.t);
@@ -753,11 +944,7 @@ impl PolicyEvaluator {
                 let values = &union.values;
                 let (row_ptr, col_idx) = (union.pattern.row_ptr(), union.pattern.col_idx());
                 let row = |i: u32| row_ptr[i as usize] as usize..row_ptr[i as usize + 1] as usize;
-                let diag = |i: u32| {
-                    row(i)
-                        .find(|&k| col_idx[k] == i)
-                        .map_or(1.0, |k| values[k])
-                };
+                let diag = |i: u32| row(i).find(|&k| col_idx[k] == i).map_or(1.0, |k| values[k]);
                 for (xr, &i) in reduced.x.iter_mut().zip(&reduced.keep) {
                     *xr = rhs[i as usize];
                 }
@@ -841,4 +1028,3 @@ fn predicted_fill(a: SymbolicSparseColMatRef<'_, u32>, nnz: usize) -> Result<f64
     // n_div counts the strictly lower entries of L; U has the same pattern, plus the diagonal
     Ok((2.0 * flops.n_div + n as f64) / nnz as f64)
 }
-

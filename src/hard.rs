@@ -33,10 +33,14 @@ pub enum HardMethod {
     /// `V ← T(V)`.
     ValueIteration,
     /// Howard's policy iteration: `σ ← argmin_a Q(V)`, then `(I - γ P_σ) V = c_σ`. With the
-    /// Krylov route the evaluations are inexact-Newton solves warm-started from `T(V)`: each
-    /// stops at `‖c_σ - (I - γP_σ) V‖_∞ ≤ max(tolerance / 2, 0.1 (1 - γ) ‖T(V) - V‖_∞)`, and
-    /// the iteration ends when the greedy policy of the last evaluation is unchanged and its
-    /// residual is within the tolerance (with LU every evaluation is exact).
+    /// iterative route (`LinearSolver::Krylov`, or `Auto` on large models) and γ < 1 the
+    /// evaluations are inexact-Newton solves warm-started from `T(V)`: each stops at
+    /// `‖c_σ + γP_σ V - V‖_∞ ≤ max(tolerance / 2, 0.05 ‖T(V) - V‖_∞)` (the Bellman residual
+    /// before it), or at `tolerance / 2` once an improvement left the policy unchanged; the
+    /// iteration ends when the greedy policy of an evaluation is unchanged and the residual is
+    /// within the tolerance. The evaluations are deflated sweeps of the policy operator (see
+    /// the crate's `evaluation` module), handed to BiCGSTAB if 40 sweeps do not suffice. With
+    /// LU every evaluation is exact.
     #[default]
     PolicyIteration,
     /// Modified policy iteration (Puterman & Shin 1978): after each backup `T(V)` with its
@@ -225,9 +229,13 @@ pub fn solve_hard(model: &CompiledModel, settings: &HardSettings) -> Result<Hard
     solve_hard_with(model, evaluator.as_mut(), settings)
 }
 
-/// Inexact-Newton forcing of hard policy iteration: an evaluation may stop at
-/// `FORCING · (1 - γ) · ‖T(V) - V‖_∞`.
-const FORCING: f64 = 0.1;
+/// Inexact-Newton forcing of hard policy iteration: an evaluation may stop at a residual
+/// `‖T_σ V - V‖_∞ ≤ FORCING · ‖T(V) - V‖_∞` of the Bellman residual before it (on the random
+/// benchmark models 0.02–0.1 cost the fewest entry visits; 0.005 and 0.3 about 15 % more).
+const FORCING: f64 = 0.05;
+/// Deflated sweeps per hard policy evaluation before it hands over to BiCGSTAB (on the
+/// random benchmark models 4–10 sweeps reach the forcing target).
+const MAX_SWEEPS: usize = 40;
 
 /// [`solve_hard`] reusing a policy evaluator of the same model (required for policy iteration).
 pub(crate) fn solve_hard_with(
@@ -257,7 +265,7 @@ pub(crate) fn solve_hard_with(
                 HardMethod::ValueIteration => 0,
                 _ => settings.partial_sweeps,
             };
-            let (mut matrix, mut cost) = (PolicyMatrix::new(parallel), vec![0.0; n]);
+            let mut sweeper = (sweeps > 0).then(|| PolicyMatrix::new(parallel));
             let mut residual = f64::INFINITY;
             for it in 1..=settings.max_iterations {
                 residual = bellman::hard_backup(model, &v, &mut tv, &mut policy, parallel).0;
@@ -270,14 +278,10 @@ pub(crate) fn solve_hard_with(
                     });
                 }
                 std::mem::swap(&mut v, &mut tv);
-                if sweeps > 0 {
-                    // V ← T_σ^k V, T_σ V = c_σ + γ P_σ V
+                if let Some(matrix) = sweeper.as_mut() {
+                    // V ← T_σ^k V
                     matrix.assemble_deterministic(model, &policy)?;
-                    policy_cost(model, &policy, &mut cost);
-                    for _ in 0..sweeps {
-                        matrix.sweep(&cost, &v, &mut tv);
-                        std::mem::swap(&mut v, &mut tv);
-                    }
+                    matrix.evaluate_by_sweeps(&mut v, 0.0, sweeps, false);
                     overflow(&v)?;
                 }
             }
@@ -312,13 +316,27 @@ pub(crate) fn solve_hard_with(
                 policy = rows_towards_terminal(model);
                 f64::INFINITY
             };
+            let mut sweeper = (gamma < 1.0 && evaluator.choice().solver == LinearSolver::Krylov)
+                .then(|| PolicyMatrix::new(parallel));
+            let mut stable = false;
             for it in 1..=settings.max_iterations {
-                let target = if gamma < 1.0 {
-                    final_residual.max(FORCING * (1.0 - gamma) * residual)
+                // once the policy stops changing, the next evaluation is the last one
+                let target = if gamma < 1.0 && !stable {
+                    final_residual.max(FORCING * residual)
                 } else {
                     final_residual
                 };
-                evaluate_rows(model, evaluator, &policy, target, &mut v)?;
+                match sweeper.as_mut() {
+                    Some(matrix) => {
+                        // deflated sweeps; BiCGSTAB from where they got if they are slow
+                        matrix.assemble_deterministic(model, &policy)?;
+                        let (_, r) = matrix.evaluate_by_sweeps(&mut v, target, MAX_SWEEPS, true);
+                        if !(r <= target) {
+                            evaluate_rows(model, evaluator, &policy, target, &mut v)?;
+                        }
+                    }
+                    None => evaluate_rows(model, evaluator, &policy, target, &mut v)?,
+                }
                 let changed;
                 (residual, changed) =
                     bellman::hard_backup(model, &v, &mut tv, &mut policy, parallel);
@@ -329,6 +347,7 @@ pub(crate) fn solve_hard_with(
                         residual,
                     });
                 }
+                stable = changed == 0;
                 // the next evaluation starts from T(V) = T_σ' V, one sweep closer
                 std::mem::swap(&mut v, &mut tv);
             }

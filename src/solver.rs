@@ -274,11 +274,7 @@ impl<'m> SoftSolver<'m> {
     pub(crate) fn model_and_evaluator(
         &mut self,
     ) -> Result<(&CompiledModel<'m>, &mut PolicyEvaluator)> {
-        let evaluator = evaluator_in(
-            &mut self.evaluator,
-            &self.model,
-            self.settings.linear_solver,
-        )?;
+        let evaluator = evaluator_in(&mut self.evaluator, &self.model, &self.settings)?;
         Ok((&self.model, evaluator))
     }
 
@@ -474,11 +470,7 @@ impl<'m> SoftSolver<'m> {
         }
         let abs_tol =
             linear_tolerance(self.settings.tolerance, self.model.gamma(), &self.rhs).max(forcing);
-        let evaluator = evaluator_in(
-            &mut self.evaluator,
-            &self.model,
-            self.settings.linear_solver,
-        )?;
+        let evaluator = evaluator_in(&mut self.evaluator, &self.model, &self.settings)?;
         evaluator.assemble(&self.model, &self.policy)?;
         let iterations = evaluator.solve(&self.rhs, &mut self.v, false, abs_tol)?;
         if self.ran_away(&self.v, self.runaway_bound()) {
@@ -565,11 +557,7 @@ impl<'m> SoftSolver<'m> {
             .collect();
         let mut steps = ones.clone();
         let tol = linear_tolerance(self.settings.tolerance, 1.0, &ones);
-        let evaluator = evaluator_in(
-            &mut self.evaluator,
-            &self.model,
-            self.settings.linear_solver,
-        )?;
+        let evaluator = evaluator_in(&mut self.evaluator, &self.model, &self.settings)?;
         let solved = evaluator
             .assemble(&self.model, &self.policy)
             .and_then(|_| evaluator.solve(&ones, &mut steps, false, tol));
@@ -694,12 +682,14 @@ impl<'m> SoftSolver<'m> {
 fn evaluator_in<'a>(
     slot: &'a mut Option<PolicyEvaluator>,
     model: &CompiledModel,
-    solver: LinearSolver,
+    settings: &SoftSettings,
 ) -> Result<&'a mut PolicyEvaluator> {
-    Ok(match slot {
+    let evaluator = match slot {
         Some(e) => e,
-        slot => slot.insert(PolicyEvaluator::new(model, solver)?),
-    })
+        slot => slot.insert(PolicyEvaluator::new(model, settings.linear_solver)?),
+    };
+    evaluator.set_parallel(settings.parallel);
+    Ok(evaluator)
 }
 
 /// Absolute ℓ2 target for a Krylov policy evaluation: well below the Bellman tolerance once

@@ -1,0 +1,159 @@
+//! The hard solvers' routes against each other: value iteration, Howard policy iteration with
+//! exact (LU) evaluations, policy iteration with inexact deflated-sweep evaluations (the
+//! iterative route), modified policy iteration, and the BiCGSTAB policy evaluation (soft
+//! solves and occupancies with `LinearSolver::Krylov` against `SparseLu`).
+
+use parasdm::random::{RandomModel, RandomModelSpec};
+use parasdm::{
+    solve_hard, CompiledModel, HardMethod, HardSettings, LinearSolver, Method, SoftSettings,
+    SoftSolver,
+};
+use proptest::prelude::*;
+
+fn spec() -> impl Strategy<Value = RandomModelSpec> {
+    (
+        20usize..300,
+        1usize..5,
+        1usize..5,
+        prop_oneof![Just(0.5), Just(0.9), Just(0.95), Just(0.99)],
+        0usize..3,
+        any::<u64>(),
+    )
+        .prop_map(
+            |(states, k, m, discount, terminal_states, seed)| RandomModelSpec {
+                states,
+                actions_per_state: k,
+                actions: k + 1,
+                successors_per_row: m,
+                terminal_states,
+                discount,
+                distance_weight: 0.3,
+                seed,
+            },
+        )
+}
+
+fn hard(method: HardMethod, linear_solver: LinearSolver) -> HardSettings {
+    HardSettings {
+        method,
+        linear_solver,
+        tolerance: 1e-12,
+        ..Default::default()
+    }
+}
+
+/// `max_s |a_s - b_s| / (1 + |b_s|)`.
+fn max_rel(a: &[f64], b: &[f64]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs() / (1.0 + y.abs()))
+        .fold(0.0, f64::max)
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 48, ..ProptestConfig::default() })]
+
+    /// Every hard route reaches the same V* (Bellman residual 1e-12, so each is within
+    /// 1e-12 / (1 - γ) ≤ 1e-10 of it) and a policy of the same cost.
+    #[test]
+    fn hard_routes_agree(spec in spec(), sweeps in 1usize..30) {
+        let model = RandomModel::new(spec);
+        let compiled = CompiledModel::new(&model).unwrap();
+        let vi = solve_hard(&compiled, &hard(HardMethod::ValueIteration, LinearSolver::Auto)).unwrap();
+        let exact = solve_hard(&compiled, &hard(HardMethod::PolicyIteration, LinearSolver::SparseLu)).unwrap();
+        let inexact = solve_hard(&compiled, &hard(HardMethod::PolicyIteration, LinearSolver::Krylov)).unwrap();
+        let mpi = solve_hard(&compiled, &HardSettings { partial_sweeps: sweeps, ..hard(HardMethod::ModifiedPolicyIteration, LinearSolver::Auto) }).unwrap();
+        for (name, sol) in [("LU policy iteration", &exact), ("inexact policy iteration", &inexact), ("modified policy iteration", &mpi)] {
+            let d = max_rel(&sol.evaluation.values, &vi.evaluation.values);
+            prop_assert!(d <= 1e-9, "{name} is {d:e} off value iteration");
+            prop_assert!(sol.residual <= 1e-12, "{name}: residual {}", sol.residual);
+            prop_assert!((sol.evaluation.cost - vi.evaluation.cost).abs() <= 1e-9 * (1.0 + vi.evaluation.cost.abs()));
+        }
+        // the inexact evaluations cost no more improvement steps than the text-book count
+        // plus a few for the tolerance, and modified PI no fewer than Howard's
+        prop_assert!(inexact.iterations <= exact.iterations + 6, "{} vs {}", inexact.iterations, exact.iterations);
+        prop_assert!(mpi.iterations + 1 >= exact.iterations);
+    }
+
+    /// Soft policy iteration and the occupancy (a transposed solve) by BiCGSTAB on the compact
+    /// policy matrix agree with the sparse LU.
+    #[test]
+    fn krylov_agrees_with_lu(spec in spec(), beta in 1.0f64..100.0) {
+        let model = RandomModel::new(spec);
+        let run = |linear_solver| {
+            let mut solver = SoftSolver::new(&model, SoftSettings {
+                beta,
+                tolerance: 1e-12,
+                method: Method::PolicyIteration,
+                linear_solver,
+                ..Default::default()
+            }).unwrap();
+            let sol = solver.solve().unwrap();
+            let w = solver.occupancy(&sol).unwrap();
+            let h = solver.hard_evaluation(&sol).unwrap();
+            (sol, w, h)
+        };
+        let (lu, w_lu, h_lu) = run(LinearSolver::SparseLu);
+        let (kr, w_kr, h_kr) = run(LinearSolver::Krylov);
+        prop_assert!(max_rel(&kr.values, &lu.values) <= 1e-9);
+        prop_assert!(max_rel(&w_kr, &w_lu) <= 1e-8);
+        prop_assert!(max_rel(&h_kr.values, &h_lu.values) <= 1e-9);
+    }
+}
+
+/// Large enough for the parallel kernels (several chunks of states): the parallel and serial
+/// solves give bit-identical values (per-chunk partial results are combined in chunk order),
+/// and modified policy iteration with zero partial sweeps is value iteration.
+#[test]
+fn parallel_is_bit_identical_to_serial() {
+    let model = RandomModel::new(RandomModelSpec {
+        states: 20_000,
+        terminal_states: 1,
+        discount: 0.95,
+        seed: 7,
+        ..Default::default()
+    });
+    let compiled = CompiledModel::new(&model).unwrap();
+    for method in [
+        HardMethod::PolicyIteration,
+        HardMethod::ModifiedPolicyIteration,
+        HardMethod::ValueIteration,
+    ] {
+        let run = |parallel| {
+            solve_hard(
+                &compiled,
+                &HardSettings {
+                    method,
+                    parallel,
+                    tolerance: 1e-10,
+                    ..Default::default()
+                },
+            )
+            .unwrap()
+        };
+        let (a, b) = (run(true), run(false));
+        assert_eq!(a.evaluation.values, b.evaluation.values, "{method:?}");
+        assert_eq!(a.iterations, b.iterations);
+    }
+    let vi = solve_hard(
+        &compiled,
+        &HardSettings {
+            method: HardMethod::ValueIteration,
+            tolerance: 1e-10,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let mpi0 = solve_hard(
+        &compiled,
+        &HardSettings {
+            method: HardMethod::ModifiedPolicyIteration,
+            partial_sweeps: 0,
+            tolerance: 1e-10,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert_eq!(vi.evaluation.values, mpi0.evaluation.values);
+    assert_eq!(vi.iterations, mpi0.iterations);
+}
