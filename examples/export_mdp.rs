@@ -1,5 +1,7 @@
 //! Exports seeded random sparse MDPs for the peer comparison in `bench/` and times parasdm's
-//! own solvers on them.
+//! own solvers on them: hard policy iteration (on 2 threads and on 1), hard modified policy
+//! iteration (20 sweeps per improvement), hard value iteration, all to a Bellman residual of
+//! 1e-9, and soft policy iteration at β = 1e9.
 //!
 //! For every size `N` (env `PARASDM_EXPORT_SIZES`, comma separated, default `1000`) it draws a
 //! [`RandomModel`] (4 actions per state, 4 successors per row, γ = 0.95, one terminal state),
@@ -8,7 +10,8 @@
 //! * `s.u32`, `a.u32`: state and action of each of the `L` state-action rows;
 //! * `ptr.u64` (`L + 1`), `succ.u32`, `prob.f64`: the rows of `p(s'|s,a)` in CSR form;
 //! * `reward.f64`: `-Σ_s' p(s'|s,a) c(s,a,s')` per row (the peers maximise reward);
-//! * `v_ref.f64`: parasdm's hard policy-iteration values (the reference);
+//! * `v_ref.f64`: the reference values, parasdm's hard policy iteration run to a Bellman
+//!   residual of 1e-12 (so within 1e-12 / (1 - γ) = 2e-11 of V*);
 //! * `header.json`: sizes, file names and parasdm's timings.
 //!
 //! All arrays are raw little-endian. The terminal state (absorbing, zero cost in parasdm) is

@@ -30,7 +30,10 @@ pub enum Method {
     Auto,
     /// `V ← T(V)` until the residual is small.
     ValueIteration,
-    /// Newton's method: Gibbs improvement plus exact evaluation. If an evaluation is ill posed
+    /// Newton's method: Gibbs improvement plus exact evaluation. With γ < 1, should two steps
+    /// in a row fail to lower the residual (very large β, where Newton's fast region shrinks
+    /// like γ/β), it finishes by value iteration from the best iterate (counted in
+    /// [`SoftSolution::sweeps`]). If an evaluation is ill posed
     /// (a failed linear solve, or with γ = 1 a policy that numerically never terminates) the
     /// solve continues by value iteration from the same start and reports
     /// [`Method::ValueIteration`] in [`SoftSolution::method`].
@@ -190,6 +193,9 @@ const FORCING: f64 = 0.1;
 const MAX_EXPECTED_STEPS: f64 = 1e4;
 /// Policy-iteration steps without a smaller residual before the solver gives up.
 const STALL_STEPS: usize = 8;
+/// With γ < 1, policy-iteration steps without a smaller residual before the solve finishes by
+/// value iteration from the best iterate.
+const DISCOUNTED_STALL_STEPS: usize = 2;
 
 impl<'m> SoftSolver<'m> {
     /// Compiles `model` and checks `settings`.
@@ -452,8 +458,10 @@ impl<'m> SoftSolver<'m> {
     /// Evaluates the policy whose logarithm is in `self.policy` (turned into μ in place):
     /// `(I - γ P_μ) v = r_μ`, warm-started from `v`. Returns Krylov iterations.
     ///
-    /// `forcing` is an absolute ℓ2 accuracy the Krylov route may stop at when it is looser
-    /// than the final tolerance's (inexact Newton: early steps need not be solved exactly).
+    /// The Krylov route stops at `‖r_μ - (I - γP_μ) v‖_∞ ≤ max(forcing, ε)`, `ε = 1e-2 (1-γ) ·
+    /// tolerance · max(1, ‖v‖_∞)` (an error of at most 1e-2 of the stopping threshold; `1 - γ`
+    /// floored at 1e-3): `forcing` is looser in early steps (inexact Newton: they need not be
+    /// solved exactly).
     fn evaluate_log_policy(&mut self, forcing: f64) -> Result<usize> {
         let t = self.temperature();
         for st in 0..self.model.num_states() {
@@ -468,11 +476,12 @@ impl<'m> SoftSolver<'m> {
             }
             self.rhs[st] = r_mu;
         }
-        let abs_tol =
-            linear_tolerance(self.settings.tolerance, self.model.gamma(), &self.rhs).max(forcing);
+        let scale = self.v.iter().fold(1.0f64, |m, x| m.max(x.abs()));
+        let amplification = (1.0 - self.model.gamma()).max(1e-3);
+        let max_tol = (1e-2 * amplification * self.settings.tolerance * scale).max(forcing);
         let evaluator = evaluator_in(&mut self.evaluator, &self.model, &self.settings)?;
         evaluator.assemble(&self.model, &self.policy)?;
-        let iterations = evaluator.solve(&self.rhs, &mut self.v, false, abs_tol)?;
+        let iterations = evaluator.solve_max_norm(&self.rhs, &mut self.v, max_tol)?;
         if self.ran_away(&self.v, self.runaway_bound()) {
             return Err(self.divergence(&self.v));
         }
@@ -641,10 +650,36 @@ impl<'m> SoftSolver<'m> {
             }
             // Newton converges quadratically: steps that stop improving mean the tolerance is
             // below what rounding allows at this β (or, with γ = 1, that V is running away)
-            if residual < best {
+            // (the first Newton step may well raise the residual of the start point: the count
+            // starts after it)
+            if it > 0 && residual < best {
                 (best, stalled) = (residual, 0);
-            } else {
+                if !undiscounted {
+                    self.checkpoint.clone_from(&self.v);
+                }
+            } else if it > 0 {
                 stalled += 1;
+            }
+            if !undiscounted && stalled >= DISCOUNTED_STALL_STEPS {
+                // Newton's region of fast convergence shrinks like γ/β around states whose
+                // best two actions nearly tie: at very large β (1e9) on 10⁶ states its steps
+                // can overshoot for good. Value iteration from the best iterate is a
+                // γ-contraction and finishes the job.
+                // (as many sweeps as a γ-contraction needs from the best residual, twice over)
+                let sweeps = it + 1;
+                let needed = (self.threshold() / best).ln() / self.model.gamma().ln();
+                let cap = (2.0 * needed.max(0.0) + 10.0).min(s.max_iterations as f64) as usize;
+                self.v.clone_from(&self.checkpoint);
+                self.settings.max_iterations = cap;
+                let finished = self.value_iteration();
+                self.settings.max_iterations = s.max_iterations;
+                let mut sol = finished?;
+                sol.method = Method::PolicyIteration;
+                sol.sweeps += sweeps;
+                sol.iterations = it;
+                sol.linear_iterations = linear_iterations;
+                sol.linear_solver = self.evaluator.as_ref().map(|e| e.choice());
+                return Ok(sol);
             }
             if it == s.max_iterations || stalled >= STALL_STEPS {
                 // with γ = 1 a stall is usually V running away: the termination check tells

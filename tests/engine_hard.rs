@@ -157,3 +157,48 @@ fn parallel_is_bit_identical_to_serial() {
     assert_eq!(vi.evaluation.values, mpi0.evaluation.values);
     assert_eq!(vi.iterations, mpi0.iterations);
 }
+
+/// Soft policy iteration at a very large β (where Newton's fast region is only ~γ/β wide and
+/// the solve may finish by value iteration) converges, and its values lie within the
+/// entropy bound `(γ/β) ln|A| / (1 - γ)` below the hard optimum.
+#[test]
+fn soft_policy_iteration_at_huge_beta_meets_the_hard_optimum() {
+    for seed in 0..4 {
+        let model = RandomModel::new(RandomModelSpec {
+            states: 3_000,
+            terminal_states: 1,
+            discount: 0.95,
+            seed,
+            ..Default::default()
+        });
+        let compiled = CompiledModel::new(&model).unwrap();
+        let hard = solve_hard(
+            &compiled,
+            &HardSettings {
+                tolerance: 1e-12,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        let beta = 1e9;
+        let mut solver = SoftSolver::new(
+            &model,
+            SoftSettings {
+                beta,
+                tolerance: 1e-11,
+                method: Method::PolicyIteration,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        let sol = solver.solve().unwrap();
+        assert_eq!(sol.method, Method::PolicyIteration);
+        let bound = 0.95 / beta * 4f64.ln() / 0.05;
+        for (soft, exact) in sol.values.iter().zip(&hard.evaluation.values) {
+            assert!(
+                *soft <= exact + 1e-9 && *soft >= exact - bound - 1e-9,
+                "seed {seed}: soft {soft} vs hard {exact}"
+            );
+        }
+    }
+}
