@@ -462,11 +462,11 @@ impl PolicyMatrix {
             return Ok(());
         }
         let gamma = model.gamma();
-        for s in 0..rows.len() {
-            if rows[s] == self.rows[s] {
+        for (s, &row) in rows.iter().enumerate() {
+            if row == self.rows[s] {
                 continue;
             }
-            let r = rows[s] as usize;
+            let r = row as usize;
             let (k0, k1) = (row_entries[r] as usize, row_entries[r + 1] as usize);
             let at = self.row_ptr[s] as usize;
             let (mut self_loop, mut to_live) = (0.0, 0.0);
@@ -486,7 +486,7 @@ impl PolicyMatrix {
             self.coarse_norm += self.coarse[s] - to_live;
             self.coarse[s] = to_live;
             self.cost[s] = row_cost[r];
-            self.rows[s] = rows[s];
+            self.rows[s] = row;
         }
         Ok(())
     }
@@ -641,20 +641,30 @@ struct KrylovWork {
     t: Vec<f64>,
 }
 
+/// When [`bicgstab`] stops: recursive residual at most `tol` in `norm`, or `max_iters`.
+#[derive(Debug, Clone, Copy)]
+struct Stop {
+    norm: Norm,
+    tol: f64,
+    max_iters: usize,
+}
+
 /// Right-Jacobi-preconditioned BiCGSTAB (van der Vorst 1992) for `A x = b`, `A = I - M` or its
-/// transpose, from the initial guess in `x`, until the recursive residual is at most `tol` in
-/// `norm`, a breakdown, or `max_iters`. Returns the iterations. Per iteration: two products
-/// with `A` and three fused vector passes.
+/// transpose, from the initial guess in `x`, until `stop` or a breakdown. Returns the
+/// iterations. Per iteration: two products with `A` and three fused vector passes.
 fn bicgstab(
     m: &PolicyMatrix,
     transpose: bool,
     b: &[f64],
     x: &mut [f64],
-    norm: Norm,
-    tol: f64,
-    max_iters: usize,
+    stop: Stop,
     w: &mut KrylovWork,
 ) -> usize {
+    let Stop {
+        norm,
+        tol,
+        max_iters,
+    } = stop;
     let n = b.len();
     for buf in [
         &mut w.r,
@@ -686,10 +696,10 @@ fn bicgstab(
         }
         let beta = (rho / rho_old) * (alpha / omega);
         // p = r + β (p - ω v), y = D⁻¹ p
-        for i in 0..n {
-            let p = w.r[i] + beta * (w.p[i] - omega * w.v[i]);
-            w.p[i] = p;
-            w.y[i] = d[i] * p;
+        let rv_pairs = w.r.iter().zip(&w.v).zip(d);
+        for ((p, y), ((&r, &v), &di)) in w.p.iter_mut().zip(w.y.iter_mut()).zip(rv_pairs) {
+            *p = r + beta * (*p - omega * v);
+            *y = di * *p;
         }
         m.apply(transpose, &w.y, &mut w.v);
         let rv = dot(&w.r_hat, &w.v);
@@ -698,10 +708,10 @@ fn bicgstab(
         }
         alpha = rho / rv;
         // s = r - α v, z = D⁻¹ s
-        for i in 0..n {
-            let s = w.r[i] - alpha * w.v[i];
-            w.s[i] = s;
-            w.z[i] = d[i] * s;
+        let rv_pairs = w.r.iter().zip(&w.v).zip(d);
+        for ((s, z), ((&r, &v), &di)) in w.s.iter_mut().zip(w.z.iter_mut()).zip(rv_pairs) {
+            *s = r - alpha * v;
+            *z = di * *s;
         }
         if norm.of(&w.s) <= tol {
             x.iter_mut()
@@ -714,11 +724,13 @@ fn bicgstab(
         omega = if tt > 0.0 { ts / tt } else { 0.0 };
         // x += α y + ω z, r = s - ω t, and the next ρ = (r̂, r)
         let mut next_rho = 0.0;
-        for i in 0..n {
-            x[i] += alpha * w.y[i] + omega * w.z[i];
-            let r = w.s[i] - omega * w.t[i];
-            w.r[i] = r;
-            next_rho += w.r_hat[i] * r;
+        for (xi, (&y, &z)) in x.iter_mut().zip(w.y.iter().zip(&w.z)) {
+            *xi += alpha * y + omega * z;
+        }
+        let st = w.s.iter().zip(&w.t).zip(&w.r_hat);
+        for (r, ((&s, &t), &r_hat)) in w.r.iter_mut().zip(st) {
+            *r = s - omega * t;
+            next_rho += r_hat * *r;
         }
         if norm.of(&w.r) <= tol {
             return it;
@@ -748,7 +760,12 @@ fn krylov_solve(
     let mut iterations = 0;
     let mut true_residual = f64::INFINITY;
     for _ in 0..KRYLOV_RESTARTS {
-        iterations += bicgstab(m, transpose, b, x, norm, tol, max_iters, work);
+        let stop = Stop {
+            norm,
+            tol,
+            max_iters,
+        };
+        iterations += bicgstab(m, transpose, b, x, stop, work);
         check_finite(x)?;
         // the recursive residual can drift from the true one after a near-breakdown
         m.apply(transpose, x, &mut work.t);

@@ -38,7 +38,7 @@
 //! exact **policy evaluation** `(I - γP_μ)V = r_μ` ([`evaluation`], sparse LU or
 //! Jacobi-preconditioned BiCGSTAB, [`LinearSolver`]), then Gibbs improvement. As β → ∞ the
 //! soft fixed point tends to the classical one, computed directly by [`solve_hard`]
-//! ([`hard`]: Howard policy iteration or value iteration).
+//! ([`hard`]: Howard policy iteration, modified policy iteration or value iteration).
 //!
 //! **Gradients** ([`gradient`]): with `b_θ(s) = Σ_{a,s''} μ(a|s) p(s''|s,a) ∂c/∂θ`, the
 //! envelope theorem gives `(I - γP_μ) G_θ = b_θ` for `G_θ = ∂V*/∂θ`; the **adjoint**
