@@ -3,8 +3,8 @@
 
 use std::path::{Path, PathBuf};
 
-use parasdm::format::{self, ModelFile, NamedModel, SimulationReport, StopRow};
-use parasdm::simulate::{simulate_constrained, Simulation, SimulationSettings};
+use parasdm::format::{self, ModelFile, NamedModel, SimulationReport};
+use parasdm::simulate::{simulate_constrained, Simulation, SimulationSettings, Stop};
 use parasdm::svg::{Labels, NetworkFrame};
 use serde::Serialize;
 
@@ -151,7 +151,7 @@ fn write_outputs<F: Serialize>(
     name: Option<&str>,
 ) -> Result<(), Failure> {
     report.model = name.map(str::to_string);
-    if let StopRow::BlowUp { t, reason, .. } = &report.stop {
+    if let Stop::BlowUp { t, reason, .. } = &report.stop {
         eprintln!("warning: the run stopped at t = {t} before the horizon: {reason}");
     }
     if let Some(excess) = report.max_constraint_excess.filter(|&e| e > 1e-6) {

@@ -24,6 +24,7 @@ use crate::error::{Error, Result};
 use crate::model::ParaSdm;
 use crate::params::{Parameters, Role};
 use crate::solver::{SoftSettings, SoftSolution, SoftSolver};
+use serde::Serialize;
 use std::time::Instant;
 
 /// Time integrator of [`simulate`].
@@ -140,8 +141,8 @@ impl SimulationSettings {
     }
 }
 
-/// One accepted integration step.
-#[derive(Debug, Clone, PartialEq)]
+/// One accepted integration step (serialised as a row of `parasdm simulate`'s `steps`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct StepRecord {
     /// Time at the end of the step.
     pub t: f64,
@@ -166,9 +167,11 @@ pub struct StepRecord {
     /// Whether the speed limit cut `u` on this step.
     pub saturated: bool,
     /// `‖T(V + δV) - V*‖_∞` of the Taylor predictor, if requested.
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub taylor_error: Option<f64>,
     /// With capacity constraints ([`simulate_constrained`]): `max_j (load_j - c_j)` at the
     /// end of the step (≤ 0 when every capacity holds).
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub constraint_excess: Option<f64>,
 }
 
@@ -190,8 +193,9 @@ pub struct Frame {
     pub prices: Vec<f64>,
 }
 
-/// Why a simulation ended.
-#[derive(Debug, Clone, PartialEq)]
+/// Why a simulation ended (serialised as `{"kind": "horizon"}` or `{"kind": "blow_up", …}`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
 pub enum Stop {
     /// The horizon was reached.
     Horizon,

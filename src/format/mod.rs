@@ -72,8 +72,8 @@ pub use tabular::{
 };
 pub use uav::{
     network_frames, report_with_frames, simulation_report, simulation_settings_from, steps_csv,
-    FrameRow, GenerateSpec, MotionSpec, MovingPoint, Placement, SimulationReport, StepRow, StopRow,
-    UavNetworkKind, UavNetworkModel,
+    FrameRow, GenerateSpec, MotionSpec, MovingPoint, Placement, SimulationReport, UavNetworkKind,
+    UavNetworkModel,
 };
 
 use crate::capacity::Constraint;

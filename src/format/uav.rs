@@ -46,7 +46,7 @@ use crate::models::relay::{spread_out, RelayNetwork};
 use crate::models::uav::{UavMotion, UavScenario};
 use crate::motion::Dynamics;
 use crate::params::Role;
-use crate::simulate::{Integrator, Simulation, SimulationSettings, Stop};
+use crate::simulate::{Integrator, Simulation, SimulationSettings, StepRecord, Stop};
 use crate::svg::NetworkFrame;
 use crate::ParaSdm;
 
@@ -475,37 +475,6 @@ pub fn simulation_settings_from(section: Option<&SolverSection>) -> SimulationSe
     s
 }
 
-/// One accepted step of the closed loop (a [`crate::simulate::StepRecord`]).
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct StepRow {
-    /// Time at the end of the step.
-    pub t: f64,
-    /// Step size.
-    pub step: f64,
-    /// `𝒱` at the end of the step.
-    pub lyapunov: f64,
-    /// `‖F‖`.
-    pub grad_norm: f64,
-    /// `α = Gᵀκ`.
-    pub alpha: f64,
-    /// `‖u‖`.
-    pub control_norm: f64,
-    /// `d𝒱/dt` predicted by the law at the start of the step.
-    pub vdot_predicted: f64,
-    /// `Δ𝒱/Δt` realised over the step.
-    pub vdot_realised: f64,
-    /// Bellman backups spent on the step.
-    pub sweeps: usize,
-    /// Wall time of the step in seconds.
-    pub wall_time: f64,
-    /// Whether the speed limit cut `u`.
-    pub saturated: bool,
-    /// With capacities: the worst `load - capacity` over the UAVs at the end of the step
-    /// (≤ 0 when every capacity holds).
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub constraint_excess: Option<f64>,
-}
-
 /// The network at an output time, by name.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct FrameRow {
@@ -528,27 +497,6 @@ pub struct FrameRow {
     pub constraints: Option<Vec<ConstraintRecord>>,
 }
 
-/// Why the run ended.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-#[serde(tag = "kind", rename_all = "snake_case")]
-pub enum StopRow {
-    /// The horizon was reached.
-    Horizon,
-    /// The law demanded unbounded speed (α > 0 while ‖F‖ → 0) or the step collapsed.
-    BlowUp {
-        /// Time of the stop.
-        t: f64,
-        /// α there.
-        alpha: f64,
-        /// ‖F‖ there.
-        grad_norm: f64,
-        /// ‖u‖ there.
-        control_norm: f64,
-        /// What tripped.
-        reason: String,
-    },
-}
-
 /// What `parasdm simulate` writes; `F` is the kind's frame row ([`FrameRow`] for the UAV
 /// network, [`super::CoverageFrameRow`] for dynamic clustering).
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -556,7 +504,7 @@ pub struct SimulationReport<F = FrameRow> {
     /// The file's `name`.
     pub model: Option<String>,
     /// Why the run ended.
-    pub stop: StopRow,
+    pub stop: Stop,
     /// True if the speed limit ever cut `u`: `d𝒱/dt ≤ 0` is then not guaranteed.
     pub guarantee_voided: bool,
     /// Right-hand-side evaluations (Bellman solve + adjoint each).
@@ -568,7 +516,7 @@ pub struct SimulationReport<F = FrameRow> {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub max_constraint_excess: Option<f64>,
     /// Accepted steps.
-    pub steps: Vec<StepRow>,
+    pub steps: Vec<StepRecord>,
     /// The trajectory: frames at t = 0 and every output interval.
     pub frames: Vec<F>,
 }
@@ -653,25 +601,9 @@ pub fn simulation_report(model: &Named<RelayNetwork>, sim: &Simulation) -> Simul
 
 /// The kind-independent part of a simulation report (stop, steps, counters) around `frames`.
 pub fn report_with_frames<F>(sim: &Simulation, frames: Vec<F>) -> SimulationReport<F> {
-    let stop = match &sim.stop {
-        Stop::Horizon => StopRow::Horizon,
-        Stop::BlowUp {
-            t,
-            alpha,
-            grad_norm,
-            control_norm,
-            reason,
-        } => StopRow::BlowUp {
-            t: *t,
-            alpha: *alpha,
-            grad_norm: *grad_norm,
-            control_norm: *control_norm,
-            reason: reason.clone(),
-        },
-    };
     SimulationReport {
         model: None,
-        stop,
+        stop: sim.stop.clone(),
         guarantee_voided: sim.guarantee_voided,
         evaluations: sim.evaluations,
         rejected: sim.rejected,
@@ -680,24 +612,7 @@ pub fn report_with_frames<F>(sim: &Simulation, frames: Vec<F>) -> SimulationRepo
             .iter()
             .filter_map(|s| s.constraint_excess)
             .reduce(f64::max),
-        steps: sim
-            .steps
-            .iter()
-            .map(|s| StepRow {
-                t: s.t,
-                step: s.step,
-                lyapunov: s.lyapunov,
-                grad_norm: s.grad_norm,
-                alpha: s.alpha,
-                control_norm: s.control_norm,
-                vdot_predicted: s.vdot_predicted,
-                vdot_realised: s.vdot_realised,
-                sweeps: s.sweeps,
-                wall_time: s.wall_time,
-                saturated: s.saturated,
-                constraint_excess: s.constraint_excess,
-            })
-            .collect(),
+        steps: sim.steps.clone(),
         frames,
     }
 }
