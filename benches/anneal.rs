@@ -8,8 +8,8 @@
 //! ```
 //!
 //! Sections:
-//! * `clustering`: annealed hard cost `J_DA` against the best of 10 k-means++ restarts
-//!   `J_KM` on seeded Gaussian-cluster instances (1,000 and 10,000 points, K = 5, 10, 20);
+//! * `clustering`: the hard cost `J_DA` of single annealing runs against the best of 10
+//!   k-means++ restarts `J_KM` on seeded Gaussian-cluster instances (1,000 and 10,000 points, K = 5, 10, 20);
 //! * `cells`: annealed small-cell hard cost against (a) direct routing, (b) k-means cells +
 //!   shortest paths, (c) hard local descent from 10 random starts (100 and 1,000 users,
 //!   4 to 20 cells);
@@ -19,12 +19,13 @@
 //! `clustering`, `--cells=a,b` the cell counts of `cells` and `--k=a,b` the K of `clustering`.
 //! Annealing settings: `--beta-min=`, `--beta-max=`, `--growth=`, `--perturbation=`,
 //! `--rounds=` (centroid rounds per β), `--lu` / `--krylov` (policy-evaluation solver);
-//! `--seeds=N` keeps the best of N clustering runs with perturbation seeds 0..N (the
-//! counterpart of k-means' restarts); `--spread-init` starts the facilities at
-//! farthest-point positions instead of the centroid. `ANNEAL_LOG=1` prints every β step of
+//! `--seeds=N` runs clustering with perturbation seeds 0..N and reports every single-run
+//! ratio (seed 0, the worst and the best in the table, all of them below it); `--spread-init` starts the facilities at
+//! farthest-point positions instead of the centroid; `--random-split` kicks every
+//! facility at random instead of the mass-constrained splitting (the previous method). `ANNEAL_LOG=1` prints every β step of
 //! every run on stderr.
 
-use parasdm::anneal::{anneal_with_observer, AnnealResult, AnnealSettings};
+use parasdm::anneal::{anneal_with_observer, AnnealResult, AnnealSettings, Splitting};
 use parasdm::baselines::{
     direct_cost, kmeans, kmeans_cells, local_descent, DescentSettings, KMeansSettings,
 };
@@ -88,6 +89,8 @@ fn options() -> Options {
             o.settings.max_parameter_iterations = v.parse().expect("a count");
         } else if let Some(v) = arg.strip_prefix("--seeds=") {
             o.seeds = v.parse().expect("a count");
+        } else if arg == "--random-split" {
+            o.settings.splitting = Splitting::Random;
         } else if arg == "--spread-init" {
             o.spread_init = true;
         } else if arg == "--lu" {
@@ -131,26 +134,27 @@ fn run_anneal(model: &dyn parasdm::ParaSdm, settings: &AnnealSettings) -> (Annea
     (r.expect("annealing succeeds"), t)
 }
 
-/// The best (lowest hard cost) of `o.seeds` runs with perturbation seeds 0, 1, …, and the
-/// total wall time.
-fn best_anneal(model: &dyn parasdm::ParaSdm, o: &Options) -> (AnnealResult, f64) {
-    let mut best: Option<AnnealResult> = None;
-    let mut total = 0.0;
-    for seed in 0..o.seeds.max(1) {
-        let settings = AnnealSettings { seed, ..o.settings };
-        let (r, t) = run_anneal(model, &settings);
-        total += t;
-        if best.as_ref().is_none_or(|b| r.hard.cost < b.hard.cost) {
-            best = Some(r);
-        }
-    }
-    (best.expect("at least one run"), total)
+/// One annealing run per perturbation seed 0, 1, …, `o.seeds - 1`: hard costs and wall times.
+fn seeded_anneals(model: &dyn parasdm::ParaSdm, o: &Options) -> Vec<(f64, f64)> {
+    (0..o.seeds.max(1))
+        .map(|seed| {
+            let settings = AnnealSettings { seed, ..o.settings };
+            let (r, t) = run_anneal(model, &settings);
+            (r.hard.cost, t)
+        })
+        .collect()
 }
 
 fn clustering(o: &Options) {
-    println!("## Clustering: annealing vs best of 10 k-means++ restarts\n");
-    println!("| points | K | J_DA | t_DA (s) | J_KM | t_KM (s) | J_DA / J_KM |");
-    println!("|---:|---:|---:|---:|---:|---:|---:|");
+    let n_seeds = o.seeds.max(1);
+    println!(
+        "## Clustering: single annealing runs (seeds 0..{n_seeds}) vs best of 10 k-means++ restarts\n"
+    );
+    println!(
+        "| points | K | J_KM | t_KM (s) | J_DA seed 0 | mean t_DA (s) | J_DA / J_KM seed 0 | worst | best |"
+    );
+    println!("|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    let mut all = Vec::new();
     for &n in &o.points {
         for &k in &o.k {
             let points = gaussian_clusters(n, k, 100.0, 4.0, 7 + n as u64 + k as u64);
@@ -160,16 +164,24 @@ fn clustering(o: &Options) {
                 Clustering::new(&points, k)
             }
             .expect("valid instance");
-            let (result, t_da) = best_anneal(&model, o);
             let (km, t_km) = timed(|| kmeans(&points, k, &KMeansSettings::default()));
             let km = km.expect("k-means runs");
+            let runs = seeded_anneals(&model, o);
+            let ratios: Vec<f64> = runs.iter().map(|(j, _)| j / km.cost).collect();
+            let worst = ratios.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            let best = ratios.iter().copied().fold(f64::INFINITY, f64::min);
+            let mean_t = runs.iter().map(|(_, t)| t).sum::<f64>() / runs.len() as f64;
             println!(
-                "| {n} | {k} | {:.2} | {t_da:.2} | {:.2} | {t_km:.3} | {:.4} |",
-                result.hard.cost,
-                km.cost,
-                result.hard.cost / km.cost
+                "| {n} | {k} | {:.2} | {t_km:.3} | {:.2} | {mean_t:.2} | {:.4} | {worst:.4} | {best:.4} |",
+                km.cost, runs[0].0, ratios[0]
             );
+            all.push((n, k, ratios));
         }
+    }
+    println!("\nSingle-run ratios J_DA / J_KM by seed:\n");
+    for (n, k, ratios) in all {
+        let list: Vec<String> = ratios.iter().map(|r| format!("{r:.4}")).collect();
+        println!("- {n} points, K = {k}: {}", list.join(", "));
     }
     println!();
 }

@@ -16,8 +16,12 @@
 //!      with an Armijo backtracking line search (so `𝒱` decreases at every accepted step);
 //! 3. record β, 𝒱, the hard cost, `‖∂𝒱/∂θ₂‖`, the parameter move and the number of distinct
 //!    manipulable positions (a change marks a phase transition);
-//! 4. perturb θ₂ by a small seeded amount so coincident facilities can split (not before the
-//!    last β, so that the result is a converged stationary point at `beta_max`).
+//! 4. let coincident facilities split before the next β (not before the last β, so that the
+//!    result is a converged stationary point at `beta_max`): with [`Splitting::MassConstrained`]
+//!    (centroid models) groups of coincident blocks are re-balanced and split along their
+//!    principal direction once past their critical β `1/(2λ_max)` (module `split`), and only
+//!    the blocks standing alone get the small seeded kick; with [`Splitting::Random`] every
+//!    manipulable component gets the kick.
 //!
 //! With γ = 1 a too small β makes the free energy diverge; the driver then raises β by τ
 //! until the fixed point is finite, and says so in [`AnnealResult::notes`].
@@ -30,6 +34,8 @@ use crate::solver::{SoftSettings, SoftSolution, SoftSolver};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+mod split;
+
 /// How the manipulable parameters move at each β.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum ParameterUpdate {
@@ -40,6 +46,19 @@ pub enum ParameterUpdate {
     Gradient,
     /// Exact weighted-centroid minimisation (needs [`ParaSdm::squared_distance_terms`]).
     Centroid,
+}
+
+/// How coincident manipulable blocks split between β steps.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Splitting {
+    /// Track groups of coincident blocks: move copies to groups past their critical β that
+    /// stand alone, split the others along the principal direction of their flow-weighted
+    /// covariance with copies allocated by distortion (see the module docs); kick only the
+    /// blocks that stand alone. Centroid models only (others fall back to `Random`).
+    #[default]
+    MassConstrained,
+    /// Kick every manipulable component by a seeded uniform amount.
+    Random,
 }
 
 /// Settings of [`anneal`].
@@ -56,6 +75,8 @@ pub struct AnnealSettings {
     pub perturbation: f64,
     /// Seed of the perturbation.
     pub seed: u64,
+    /// How coincident blocks split (the size of a split is `perturbation`).
+    pub splitting: Splitting,
     /// Parameter update rule.
     pub update: ParameterUpdate,
     /// Cap on parameter rounds (centroid) or line-search steps (gradient) per β.
@@ -79,6 +100,7 @@ impl Default for AnnealSettings {
             growth: 1.5,
             perturbation: 1e-3,
             seed: 0,
+            splitting: Splitting::MassConstrained,
             update: ParameterUpdate::Auto,
             max_parameter_iterations: 100,
             parameter_tolerance: 1e-7,
@@ -141,8 +163,12 @@ pub struct AnnealStep {
     pub parameter_move: f64,
     /// Parameter rounds or line-search steps taken.
     pub parameter_iterations: usize,
-    /// Distinct manipulable positions.
+    /// Distinct manipulable positions (not counting parked copies).
     pub distinct_positions: usize,
+    /// Coincident copies taken out of play before this β ([`Splitting::MassConstrained`]).
+    pub copies_parked: usize,
+    /// Facilities split with a parked copy before this β ([`Splitting::MassConstrained`]).
+    pub facilities_split: usize,
 }
 
 /// A change in the number of distinct manipulable positions.
@@ -163,7 +189,8 @@ pub struct AnnealResult {
     pub parameters: Parameters,
     /// Soft solution at `beta_max` and the final parameters.
     pub solution: SoftSolution,
-    /// The deterministic policy (routes) and its hard cost at the final parameters.
+    /// The deterministic policy (routes) and its hard cost at the final parameters: the
+    /// arg-min of the soft solution, or with the hard polish the optimal routes there.
     pub hard: HardEvaluation,
     /// Per-β log.
     pub log: Vec<AnnealStep>,
@@ -258,6 +285,8 @@ pub fn anneal_from(
     let mut rng = ChaCha8Rng::seed_from_u64(settings.seed);
     let mut log: Vec<AnnealStep> = Vec::new();
     let mut phase_transitions = Vec::new();
+    let mut split_report = split::SplitReport::default();
+    let mut splitter = split::Splitter::default();
     loop {
         let before = params.clone();
         let free_energy_start = solution.free_energy;
@@ -301,7 +330,13 @@ pub fn anneal_from(
                     .map(|&i| params.as_slice()[i] - before.as_slice()[i]),
             ),
             parameter_iterations: iterations,
-            distinct_positions: distinct_positions(&params, settings.distinct_tolerance * scale),
+            distinct_positions: distinct_positions(
+                &params,
+                settings.distinct_tolerance * scale,
+                &|o| splitter.is_parked(o),
+            ),
+            copies_parked: split_report.parked,
+            facilities_split: split_report.split,
         };
         if let Some(prev) = log.last() {
             if prev.distinct_positions != step.distinct_positions {
@@ -317,14 +352,70 @@ pub fn anneal_from(
         if beta >= settings.beta_max {
             break;
         }
-        beta = (beta * settings.growth).min(settings.beta_max);
+        // mass-constrained splitting: park coincident copies, and shorten the β step to
+        // land just past the next critical β of a facility in use
+        let mut next = (beta * settings.growth).min(settings.beta_max);
+        split_report = split::SplitReport::default();
+        let groups = match (update, settings.splitting) {
+            (ParameterUpdate::Centroid, Splitting::MassConstrained)
+                if settings.perturbation > 0.0 =>
+            {
+                match solver.occupancy(&solution) {
+                    Ok(w) => {
+                        let (neighbours, _) =
+                            flow_neighbours(solver.model(), &w, &solution.policy, &params)?;
+                        // e^{-745} is below the smallest positive double
+                        let far = scale + (scale * scale + 745.0 / beta).sqrt();
+                        let groups = splitter.park(
+                            &mut params,
+                            &neighbours,
+                            settings.distinct_tolerance * scale,
+                            far,
+                            &mut split_report,
+                        );
+                        if let Some(critical) = splitter.next_critical_beta(&groups, beta) {
+                            next = next.min((critical * CRITICAL_STEP).max(beta * CRITICAL_STEP));
+                        }
+                        if split_report.parked > 0 {
+                            solver.set_parameters(&params)?;
+                        }
+                        Some(groups)
+                    }
+                    // no flows at a critical point: kick everything
+                    Err(e) if near_critical(&e) => None,
+                    Err(e) => return Err(e),
+                }
+            }
+            _ => None,
+        };
+        beta = next;
         solver.set_beta(beta)?;
-        let unperturbed = params.clone();
+        let unperturbed = (params.clone(), splitter.clone());
+        let size = settings.perturbation * scale;
+        if let (Some(groups), true) = (&groups, beta >= settings.beta_max && splitter.has_parked()) {
+            // before the last β: no copy may stay parked
+            splitter.split(&mut params, groups, beta, size, true, &mut split_report);
+            solver.set_parameters(&params)?;
+        }
         // no kick before the last β: the result is then a converged stationary point
         if settings.perturbation > 0.0 && beta < settings.beta_max {
-            let size = settings.perturbation * scale;
+            let kicked: std::collections::BTreeSet<usize> = match &groups {
+                Some(groups) => {
+                    splitter.split(&mut params, groups, beta, size, false, &mut split_report);
+                    params
+                        .blocks()
+                        .filter(|(_, _, range)| split_report.singles.contains(&range.start))
+                        .flat_map(|(_, _, range)| range)
+                        .collect()
+                }
+                None => manipulable.iter().copied().collect(),
+            };
+            // one draw per component whether kicked or not: the seed's stream stays the same
             for &i in &manipulable {
-                params.as_mut_slice()[i] += size * (2.0 * rng.random::<f64>() - 1.0);
+                let kick = size * (2.0 * rng.random::<f64>() - 1.0);
+                if kicked.contains(&i) {
+                    params.as_mut_slice()[i] += kick;
+                }
             }
             solver.set_parameters(&params)?;
         }
@@ -332,7 +423,7 @@ pub fn anneal_from(
             Ok(sol) => sol,
             // the kick pushed relays past the critical point: anneal on without it
             Err(e) if near_critical(&e) && settings.perturbation > 0.0 => {
-                params = unperturbed;
+                (params, splitter) = unperturbed;
                 solver.set_parameters(&params)?;
                 solver.clear_warm_start();
                 solver.solve()?
@@ -364,6 +455,10 @@ pub fn anneal_from(
     })
 }
 
+/// With [`Splitting::MassConstrained`], a β step is shortened to land this factor past the
+/// next critical β of a group (and is never shorter than this factor).
+const CRITICAL_STEP: f64 = 1.1;
+
 /// A solve that failed because the parameters sit at or past the critical point of γ = 1
 /// relay cycles (the free energy diverges, or the fixed point is too flat to resolve).
 fn near_critical(e: &Error) -> bool {
@@ -393,11 +488,12 @@ fn spread(params: &Parameters) -> f64 {
     }
 }
 
-/// Number of manipulable blocks that are not within `tol` (max norm) of an earlier one.
-fn distinct_positions(params: &Parameters, tol: f64) -> usize {
+/// Number of manipulable blocks, other than the `parked` ones, that are not within `tol`
+/// (max norm) of an earlier one.
+fn distinct_positions(params: &Parameters, tol: f64, parked: &dyn Fn(usize) -> bool) -> usize {
     let blocks: Vec<&[f64]> = params
         .blocks()
-        .filter(|(_, role, _)| *role == Role::Manipulable)
+        .filter(|(_, role, range)| *role == Role::Manipulable && !parked(range.start))
         .map(|(_, _, range)| &params.as_slice()[range])
         .collect();
     let mut representatives: Vec<&[f64]> = Vec::new();
@@ -458,7 +554,6 @@ fn centroid_rounds(
     settings: &AnnealSettings,
     scale: f64,
 ) -> Result<(SoftSolution, usize)> {
-    let mut terms = Vec::new();
     for round in 1..=settings.max_parameter_iterations {
         let w = match solver.occupancy(&solution) {
             Ok(w) => w,
@@ -471,8 +566,8 @@ fn centroid_rounds(
             &w,
             &solution.policy,
             params,
-            settings.parameter_tolerance * scale,
-            &mut terms,
+            1e-3 * settings.parameter_tolerance * scale,
+            200,
         )?;
         // With γ = 1, relays pulled together can close a cycle whose path entropy beats its
         // cost (𝒱 = -∞, see [`near_critical`]). Every point between the old and new θ₂ still satisfies
@@ -522,10 +617,45 @@ fn minimise_quadratic(
     policy: &[f64],
     params: &mut Parameters,
     tolerance: f64,
-    terms: &mut Vec<(Owner, Owner, f64)>,
+    max_sweeps: usize,
 ) -> Result<()> {
-    // neighbours[j] = (offset of the other block, coefficient) for manipulable block j
-    let mut neighbours: std::collections::BTreeMap<usize, Vec<(usize, f64)>> = Default::default();
+    let (neighbours, dim) = flow_neighbours(model, w, policy, params)?;
+    // Gauss–Seidel on the quadratic: each block update is its exact minimiser
+    for _ in 0..max_sweeps {
+        let mut change = 0.0f64;
+        for (&j, list) in &neighbours {
+            let total: f64 = list.iter().map(|(_, c)| c).sum();
+            if total <= 0.0 {
+                continue;
+            }
+            for d in 0..dim {
+                let x = list
+                    .iter()
+                    .map(|&(o, c)| c * params.as_slice()[o + d])
+                    .sum::<f64>()
+                    / total;
+                change = change.max((x - params.as_slice()[j + d]).abs());
+                params.as_mut_slice()[j + d] = x;
+            }
+        }
+        if change <= tolerance {
+            break;
+        }
+    }
+    Ok(())
+}
+
+/// The coefficients of the quadratic `Σ ν(s,a,s') Σ_i w_i ‖θ_{A_i} - θ_{B_i}‖²` of
+/// [`minimise_quadratic`]: for each manipulable block (by offset) its neighbours
+/// `(offset of the other block, ν w_i)`, and the blocks' dimension.
+fn flow_neighbours(
+    model: &crate::compiled::CompiledModel,
+    w: &[f64],
+    policy: &[f64],
+    params: &Parameters,
+) -> Result<(split::Neighbours, usize)> {
+    let mut terms = Vec::new();
+    let mut neighbours = split::Neighbours::new();
     let mut dim = 0;
     for r in 0..model.num_rows() {
         let flow_row = w[model.row_state(r)] * policy[r];
@@ -538,7 +668,7 @@ fn minimise_quadratic(
                 model.row_state(r),
                 model.row_action(r),
                 model.successor(k),
-                terms,
+                &mut terms,
             );
             for &(a, b, weight) in terms.iter() {
                 let coef = flow_row * model.probability(k) * weight;
@@ -563,99 +693,135 @@ fn minimise_quadratic(
             }
         }
     }
-    // Gauss–Seidel on the quadratic: each block update is its exact minimiser
-    for _ in 0..200 {
-        let mut change = 0.0f64;
-        for (&j, list) in &neighbours {
-            let total: f64 = list.iter().map(|(_, c)| c).sum();
-            if total <= 0.0 {
-                continue;
-            }
-            for d in 0..dim {
-                let x = list
-                    .iter()
-                    .map(|&(o, c)| c * params.as_slice()[o + d])
-                    .sum::<f64>()
-                    / total;
-                change = change.max((x - params.as_slice()[j + d]).abs());
-                params.as_mut_slice()[j + d] = x;
-            }
-        }
-        if change <= 1e-3 * tolerance {
-            break;
-        }
-    }
-    Ok(())
+    Ok((neighbours, dim))
 }
 
-/// Lloyd-style rounds on the **hard** objective after the last β: with the deterministic
-/// routes `π` held fixed their cost `Σ_s ρ_s V_π(s)` is the quadratic of
-/// [`minimise_quadratic`] with the flows of `π`; move there, re-route (arg-min of Λ at
-/// `beta_max`), and keep the move only if the hard cost fell.
+/// Lloyd-style rounds on the **hard** objective after the last β, to a stationary point at
+/// rounding level. With the routes `π` held fixed their cost `Σ_s ρ_s V_π(s)` is the
+/// quadratic of [`minimise_quadratic`] with the flows of `π`: move to its exact minimiser
+/// (Gauss–Seidel until no coordinate changes by more than a few ulps of the spread), then
+/// re-route optimally for the new parameters (classical policy iteration,
+/// [`crate::hard::solve_hard`]). Neither step can raise the hard cost; the rounds stop (and
+/// the last move is undone) when it no longer falls. The routes returned are the optimal
+/// deterministic policy at the final parameters, never worse than the arg-min of the soft
+/// solution. Then facilities are relocated where that lowers the hard cost
+/// ([`split::relocate`]); the soft solution is re-solved at the final parameters.
 fn hard_polish(
     solver: &mut SoftSolver,
     params: &mut Parameters,
-    mut solution: SoftSolution,
-    mut hard: HardEvaluation,
+    solution: SoftSolution,
+    hard: HardEvaluation,
     settings: &AnnealSettings,
     scale: f64,
     notes: &mut Vec<String>,
 ) -> Result<(SoftSolution, HardEvaluation)> {
-    let start = hard.cost;
-    let mut terms = Vec::new();
-    for _ in 0..settings.max_parameter_iterations {
-        let model = solver.model();
-        let routes: Vec<f64> = (0..model.num_rows())
-            .map(|r| {
-                f64::from(u8::from(
-                    hard.policy[model.row_state(r)] == Some(model.row_action(r)),
-                ))
-            })
-            .collect();
-        let deterministic = SoftSolution {
-            policy: routes.clone(),
-            ..solution.clone()
-        };
-        let w = solver.occupancy(&deterministic)?;
+    let start = (params.clone(), solution.clone(), hard.clone());
+    let best = match optimal_routes(solver) {
+        Ok(h) if h.cost <= hard.cost => h,
+        Ok(_) | Err(Error::HardPolicyCycles { .. }) => hard,
+        Err(e) => return Err(e),
+    };
+    let best = lloyd(solver, params, best, &solution, settings, scale)?;
+    let polished = best.cost;
+    let best = split::relocate(solver, params, best, &solution, settings, scale)?;
+    let solution = match solver.solve() {
+        Ok(sol) => sol,
+        Err(e) if near_critical(&e) => {
+            // the soft problem diverges at the polished parameters: keep the annealed ones
+            let (p, sol, h) = start;
+            *params = p;
+            solver.set_parameters(params)?;
+            return Ok((sol, h));
+        }
+        Err(e) => return Err(e),
+    };
+    if polished < start.2.cost {
+        notes.push(format!(
+            "hard polish after β_max lowered the hard cost from {} to {polished}",
+            start.2.cost
+        ));
+    }
+    if best.cost < polished {
+        notes.push(format!(
+            "relocating facilities after the polish lowered the hard cost from {polished} to {}",
+            best.cost
+        ));
+    }
+    Ok((solution, best))
+}
+
+/// The rows of the deterministic policy `best` (1 on the chosen action's rows) and its
+/// occupancy.
+fn route_flows(
+    solver: &mut SoftSolver,
+    best: &HardEvaluation,
+    solution: &SoftSolution,
+) -> Result<(Vec<f64>, Vec<f64>)> {
+    let model = solver.model();
+    let routes: Vec<f64> = (0..model.num_rows())
+        .map(|r| {
+            f64::from(u8::from(
+                best.policy[model.row_state(r)] == Some(model.row_action(r)),
+            ))
+        })
+        .collect();
+    let deterministic = SoftSolution {
+        policy: routes.clone(),
+        ..solution.clone()
+    };
+    let w = solver.occupancy(&deterministic)?;
+    Ok((routes, w))
+}
+
+/// The Lloyd rounds of [`hard_polish`] from the routes `best` (optimal at `params`): returns
+/// the optimal routes at the final parameters.
+fn lloyd(
+    solver: &mut SoftSolver,
+    params: &mut Parameters,
+    mut best: HardEvaluation,
+    solution: &SoftSolution,
+    settings: &AnnealSettings,
+    scale: f64,
+) -> Result<HardEvaluation> {
+    let tolerance = POLISH_ULPS * f64::EPSILON * scale;
+    for _ in 0..settings.max_parameter_iterations.max(POLISH_MIN_ROUNDS) {
+        let (routes, w) = route_flows(solver, &best, solution)?;
         let before = params.clone();
         minimise_quadratic(
             solver.model(),
             &w,
             &routes,
             params,
-            settings.parameter_tolerance * scale,
-            &mut terms,
+            tolerance,
+            POLISH_MAX_SWEEPS,
         )?;
         solver.set_parameters(params)?;
-        let candidate = solver
-            .solve()
-            .and_then(|sol| Ok((solver.hard_evaluation(&sol)?, sol)));
-        match candidate {
-            Ok((h, sol)) if h.cost < hard.cost - 1e-12 * hard.cost.abs() => {
-                (hard, solution) = (h, sol);
-            }
+        match optimal_routes(solver) {
+            Ok(h) if h.cost < best.cost => best = h,
             Ok(_) | Err(Error::HardPolicyCycles { .. }) => {
                 *params = before;
                 solver.set_parameters(params)?;
-                solution = solver.solve()?;
-                break;
-            }
-            Err(e) if near_critical(&e) => {
-                *params = before;
-                solver.set_parameters(params)?;
-                solution = solver.solve()?;
                 break;
             }
             Err(e) => return Err(e),
         }
     }
-    if hard.cost < start {
-        notes.push(format!(
-            "hard polish after β_max lowered the hard cost from {start} to {}",
-            hard.cost
-        ));
-    }
-    Ok((solution, hard))
+    Ok(best)
+}
+
+/// Rounds of [`hard_polish`] allowed at least (raised to `max_parameter_iterations`).
+const POLISH_MIN_ROUNDS: usize = 1000;
+/// Gauss–Seidel sweeps allowed per polish round.
+const POLISH_MAX_SWEEPS: usize = 100_000;
+/// A polish round's Gauss–Seidel stops when no coordinate moves by more than this many ulps
+/// of the spread.
+const POLISH_ULPS: f64 = 8.0;
+
+/// The optimal deterministic routes at the solver's current parameters (classical policy
+/// iteration, reusing the solver's policy evaluator).
+fn optimal_routes(solver: &mut SoftSolver) -> Result<HardEvaluation> {
+    let (model, evaluator) = solver.model_and_evaluator()?;
+    Ok(crate::hard::solve_hard_with(model, Some(evaluator), &crate::hard::HardSettings::default())?.evaluation)
 }
 
 /// Steepest descent with Armijo backtracking at one β.

@@ -186,3 +186,53 @@ fn symmetric_data_splits_only_with_a_perturbation_at_the_critical_beta() {
     );
     assert!(!model.parameters().is_empty());
 }
+
+/// Points on a `side × side` grid of spacing `h` centred at `c`.
+fn grid(c: [f64; 2], side: usize, h: f64) -> Vec<[f64; 2]> {
+    let off = 0.5 * (side - 1) as f64 * h;
+    (0..side * side)
+        .map(|i| {
+            [
+                c[0] - off + h * (i % side) as f64,
+                c[1] - off + h * (i / side) as f64,
+            ]
+        })
+        .collect()
+}
+
+#[test]
+fn splitting_gives_every_blob_a_facility_and_the_wide_blob_the_extra_one() {
+    // a wide blob of 64 points (variance 5.25 per axis) and two tight ones of 16 (0.078):
+    // with K = 4 the best clustering puts two facilities in the wide blob; the wide blob
+    // also has the earliest critical β (1/(2·5.25)), so annealing splits it first
+    let centres = [[0.0, 0.0], [40.0, 0.0], [20.0, 35.0]];
+    let mut points = grid(centres[0], 8, 1.0);
+    points.extend(grid(centres[1], 4, 0.25));
+    points.extend(grid(centres[2], 4, 0.25));
+    let model = Clustering::new(&points, 4).unwrap();
+    for seed in 0..4 {
+        let result = anneal(
+            &model,
+            &AnnealSettings {
+                seed,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        let mut per_blob = [0; 3];
+        for y in model.facility_positions(&result.parameters) {
+            let d = |c: &[f64; 2]| (c[0] - y[0]).powi(2) + (c[1] - y[1]).powi(2);
+            let nearest = (0..3).min_by(|&a, &b| d(&centres[a]).total_cmp(&d(&centres[b])));
+            per_blob[nearest.unwrap()] += 1;
+        }
+        assert_eq!(per_blob, [2, 1, 1], "seed {seed}");
+        // the wide blob's halves are 4 × 8 grids (variances 1.25 and 5.25 about their
+        // centroids), the tight blobs 4 × 4 grids of spacing 1/4 (0.078125 per axis)
+        let by_hand = 64.0 * (1.25 + 5.25) + 32.0 * 2.0 * 0.078125;
+        assert!(
+            (result.hard.cost - by_hand).abs() < 1e-9 * by_hand,
+            "seed {seed}: {} vs {by_hand}",
+            result.hard.cost
+        );
+    }
+}
