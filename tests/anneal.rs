@@ -1,8 +1,11 @@
 //! Deterministic annealing on instances with known answers.
 
-use parasdm::anneal::{anneal, AnnealSettings, ParameterUpdate};
+use parasdm::anneal::{anneal, AnnealSettings, ParameterUpdate, Splitting};
+use parasdm::baselines::{
+    kmeans, local_descent, shortest_path_cost, DescentSettings, KMeansSettings,
+};
 use parasdm::models::clustering::Clustering;
-use parasdm::models::instances::gaussian_clusters;
+use parasdm::models::instances::{gaussian_clusters, uniform};
 use parasdm::models::relay::RelayNetwork;
 use parasdm::{ParaSdm, Role};
 
@@ -235,4 +238,105 @@ fn splitting_gives_every_blob_a_facility_and_the_wide_blob_the_extra_one() {
             result.hard.cost
         );
     }
+}
+
+#[test]
+fn a_single_run_is_no_worse_than_the_best_of_ten_kmeans_restarts() {
+    // 8 Gaussian blobs (σ = 4) in [0, 100]², two of them overlapping: the best of 10
+    // k-means++ restarts settles in a local optimum 4 % above annealing's
+    let points = gaussian_clusters(200, 8, 100.0, 4.0, 101);
+    let model = Clustering::new(&points, 8).unwrap();
+    let km = kmeans(&points, 8, &KMeansSettings::default()).unwrap();
+    let result = anneal(&model, &AnnealSettings::default()).unwrap();
+    let positions = model.facility_positions(&result.parameters);
+    assert!((result.hard.cost - model.hard_cost(&positions)).abs() < 1e-9 * km.cost);
+    assert!(
+        result.hard.cost <= km.cost,
+        "annealing {} vs k-means {}",
+        result.hard.cost,
+        km.cost
+    );
+    // the random kick of the previous method, without the polish and the relocation, does
+    // worse here on seed 0
+    let random = anneal(
+        &model,
+        &AnnealSettings {
+            splitting: Splitting::Random,
+            hard_polish: false,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert!(random.hard.cost > km.cost, "{}", random.hard.cost);
+}
+
+#[test]
+fn the_polished_cells_are_a_stationary_point_of_the_hard_cost() {
+    let users = uniform(100, 100.0, 111);
+    let net = RelayNetwork::small_cells(&users, [0.0, 0.0], 4).unwrap();
+    let result = anneal(&net, &AnnealSettings::default()).unwrap();
+    let cells = net.relay_positions(&result.parameters);
+    // the routes are optimal for the cells: an independent classical solve agrees
+    let classical = shortest_path_cost(&net, &cells).unwrap();
+    assert!(
+        (classical.cost - result.hard.cost).abs() <= 1e-12 * classical.cost,
+        "{} vs {}",
+        classical.cost,
+        result.hard.cost
+    );
+    // and the cells are optimal for the routes: each sits at the flow-weighted centroid of
+    // the nodes it exchanges traffic with (users 1 each, cells their through-flow, the base)
+    let n = users.len();
+    let next = |s: usize| result.hard.policy[s].map(|a| net.target(a));
+    let mut flow = vec![0.0; net.num_states()];
+    for i in 0..n {
+        let mut s = i;
+        flow[s] += 1.0;
+        while let Some(t) = next(s) {
+            if t == net.base_state() {
+                break;
+            }
+            s = t;
+            flow[s] += 1.0;
+        }
+    }
+    let position = |s: usize| {
+        if s < n {
+            users[s]
+        } else if s == net.base_state() {
+            net.base()
+        } else {
+            cells[(0..cells.len()).find(|&j| net.relay_state(j) == s).unwrap()]
+        }
+    };
+    for (j, y) in cells.iter().enumerate() {
+        let sj = net.relay_state(j);
+        let (mut sum, mut weight) = ([0.0, 0.0], 0.0);
+        for s in 0..net.num_states() {
+            if s != sj && next(s) == Some(sj) && flow[s] > 0.0 {
+                let p = position(s);
+                sum = [sum[0] + flow[s] * p[0], sum[1] + flow[s] * p[1]];
+                weight += flow[s];
+            }
+        }
+        if flow[sj] > 0.0 {
+            let p = position(next(sj).unwrap());
+            sum = [sum[0] + flow[sj] * p[0], sum[1] + flow[sj] * p[1]];
+            weight += flow[sj];
+        }
+        assert!(weight > 0.0, "cell {j} carries no traffic");
+        let c = [sum[0] / weight, sum[1] / weight];
+        assert!(
+            (c[0] - y[0]).abs() < 1e-9 && (c[1] - y[1]).abs() < 1e-9,
+            "cell {j} at {y:?}, centroid {c:?}"
+        );
+    }
+    // so the best of 10 hard local descents cannot be ahead of it by more than rounding
+    let descent = local_descent(&net, &DescentSettings::default()).unwrap();
+    assert!(
+        result.hard.cost <= descent.cost * (1.0 + 1e-12),
+        "{} vs {}",
+        result.hard.cost,
+        descent.cost
+    );
 }

@@ -366,7 +366,7 @@ impl Splitter {
 }
 
 /// Relocation trials per round: this many donors times this many receivers.
-const RELOCATION_TRIALS: usize = 3;
+const RELOCATION_TRIALS: usize = 5;
 
 /// Relocation after the hard polish (Rose's re-balancing of codevectors between clusters,
 /// done on the frozen solution): the facility whose removal raises the hard cost least (the
