@@ -172,7 +172,7 @@ fn clustering(o: &Options) {
             let best = ratios.iter().copied().fold(f64::INFINITY, f64::min);
             let mean_t = runs.iter().map(|(_, t)| t).sum::<f64>() / runs.len() as f64;
             println!(
-                "| {n} | {k} | {:.2} | {t_km:.3} | {:.2} | {mean_t:.2} | {:.4} | {worst:.4} | {best:.4} |",
+                "| {n} | {k} | {:.2} | {t_km:.3} | {:.2} | {mean_t:.2} | {:.6} | {worst:.6} | {best:.6} |",
                 km.cost, runs[0].0, ratios[0]
             );
             all.push((n, k, ratios));
@@ -180,7 +180,7 @@ fn clustering(o: &Options) {
     }
     println!("\nSingle-run ratios J_DA / J_KM by seed:\n");
     for (n, k, ratios) in all {
-        let list: Vec<String> = ratios.iter().map(|r| format!("{r:.4}")).collect();
+        let list: Vec<String> = ratios.iter().map(|r| format!("{r:.6}")).collect();
         println!("- {n} points, K = {k}: {}", list.join(", "));
     }
     println!();

@@ -18,10 +18,14 @@
 //!    manipulable positions (a change marks a phase transition);
 //! 4. let coincident facilities split before the next β (not before the last β, so that the
 //!    result is a converged stationary point at `beta_max`): with [`Splitting::MassConstrained`]
-//!    (centroid models) groups of coincident blocks are re-balanced and split along their
-//!    principal direction once past their critical β `1/(2λ_max)` (module `split`), and only
-//!    the blocks standing alone get the small seeded kick; with [`Splitting::Random`] every
-//!    manipulable component gets the kick.
+//!    (centroid models) coincident copies are parked out of play and a facility takes one
+//!    back, split along its principal direction, when it passes its critical β
+//!    `1/(2λ_max)`; the β step is shortened to land just past the next critical β (module
+//!    `split`); only the facilities that stand alone get the small seeded kick. With
+//!    [`Splitting::Random`] every manipulable component gets the kick;
+//! 5. finally, after `beta_max` (centroid models, [`AnnealSettings::hard_polish`]): Lloyd rounds on the
+//!    hard cost to a stationary point at rounding level, then facility relocation
+//!    (`split::relocate`), each move kept only where the hard cost falls.
 //!
 //! With γ = 1 a too small β makes the free energy diverge; the driver then raises β by τ
 //! until the fixed point is finite, and says so in [`AnnealResult::notes`].
@@ -51,10 +55,12 @@ pub enum ParameterUpdate {
 /// How coincident manipulable blocks split between β steps.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Splitting {
-    /// Track groups of coincident blocks: move copies to groups past their critical β that
-    /// stand alone, split the others along the principal direction of their flow-weighted
-    /// covariance with copies allocated by distortion (see the module docs); kick only the
-    /// blocks that stand alone. Centroid models only (others fall back to `Random`).
+    /// Park all but one of each group of coincident blocks out of play; a facility past its
+    /// critical β `1/(2λ_max)` of its flow-weighted covariance takes a parked copy and
+    /// splits along the principal direction, earliest critical β first, with the β step
+    /// shortened to land just past it; kick only the facilities that stand alone (module
+    /// `split`, after Rose's mass-constrained annealing). Centroid models only (others fall
+    /// back to `Random`).
     #[default]
     MassConstrained,
     /// Kick every manipulable component by a seeded uniform amount.
@@ -85,8 +91,10 @@ pub struct AnnealSettings {
     pub parameter_tolerance: f64,
     /// Two manipulable blocks closer than this (relative to the spread) count as one position.
     pub distinct_tolerance: f64,
-    /// After `beta_max`, polish the parameters on the hard objective with the routes held
-    /// fixed (centroid models only; kept only where the hard cost falls).
+    /// After `beta_max`, polish the parameters on the hard objective (alternate optimal
+    /// routes and the exact minimiser for fixed routes, to rounding level), then relocate
+    /// facilities where that lowers the hard cost (centroid models only; every move kept
+    /// only where the hard cost falls).
     pub hard_polish: bool,
     /// Bellman solver settings (its β is overwritten).
     pub soft: SoftSettings,
@@ -721,7 +729,8 @@ fn hard_polish(
         Ok(_) | Err(Error::HardPolicyCycles { .. }) => hard,
         Err(e) => return Err(e),
     };
-    let best = lloyd(solver, params, best, &solution, settings, scale)?;
+    let rounds = settings.max_parameter_iterations.max(POLISH_MIN_ROUNDS);
+    let best = lloyd(solver, params, best, &solution, rounds, scale)?;
     let polished = best.cost;
     let best = split::relocate(solver, params, best, &solution, settings, scale)?;
     let solution = match solver.solve() {
@@ -773,18 +782,18 @@ fn route_flows(
     Ok((routes, w))
 }
 
-/// The Lloyd rounds of [`hard_polish`] from the routes `best` (optimal at `params`): returns
-/// the optimal routes at the final parameters.
+/// At most `rounds` Lloyd rounds of [`hard_polish`] from the routes `best` (optimal at
+/// `params`): returns the optimal routes at the final parameters.
 fn lloyd(
     solver: &mut SoftSolver,
     params: &mut Parameters,
     mut best: HardEvaluation,
     solution: &SoftSolution,
-    settings: &AnnealSettings,
+    rounds: usize,
     scale: f64,
 ) -> Result<HardEvaluation> {
     let tolerance = POLISH_ULPS * f64::EPSILON * scale;
-    for _ in 0..settings.max_parameter_iterations.max(POLISH_MIN_ROUNDS) {
+    for _ in 0..rounds {
         let (routes, w) = route_flows(solver, &best, solution)?;
         let before = params.clone();
         minimise_quadratic(

@@ -367,6 +367,9 @@ impl Splitter {
 
 /// Relocation trials per round: this many donors times this many receivers.
 const RELOCATION_TRIALS: usize = 5;
+/// Lloyd rounds a relocation trial gets before it is judged (a kept move is then polished
+/// to convergence).
+const TRIAL_ROUNDS: usize = 30;
 
 /// Relocation after the hard polish (Rose's re-balancing of codevectors between clusters,
 /// done on the frozen solution): the facility whose removal raises the hard cost least (the
@@ -374,9 +377,10 @@ const RELOCATION_TRIALS: usize = 5;
 /// next to the facility of largest hard distortion `D_g = Σ ν ‖θ_g − θ_k‖²` under the routes'
 /// flows (the **receiver**), the two placed at `θ_g ± ½√λ_max v` along the principal
 /// direction of the receiver's flow covariance, and the Lloyd rounds re-run
-/// ([`super::lloyd`]). The move is kept only if the hard cost falls (by more than 1e-12
-/// relative); [`RELOCATION_TRIALS`]² donor/receiver pairs are tried per round, and rounds go
-/// on while a move is kept. Returns the optimal routes at the final parameters.
+/// ([`super::lloyd`], at most [`TRIAL_ROUNDS`] of them). The move is kept only if the hard
+/// cost falls (by more than 1e-12 relative); [`RELOCATION_TRIALS`]² donor/receiver pairs are
+/// tried per round, and rounds go on while a move is kept; the Lloyd rounds then run to
+/// convergence. Returns the optimal routes at the final parameters.
 pub(super) fn relocate(
     solver: &mut SoftSolver,
     params: &mut Parameters,
@@ -448,7 +452,7 @@ pub(super) fn relocate(
                 }
                 solver.set_parameters(params)?;
                 let trial = match super::optimal_routes(solver) {
-                    Ok(h) => Some(super::lloyd(solver, params, h, solution, settings, scale)?),
+                    Ok(h) => Some(super::lloyd(solver, params, h, solution, TRIAL_ROUNDS, scale)?),
                     Err(Error::HardPolicyCycles { .. }) => None,
                     Err(e) => return Err(e),
                 };
@@ -469,7 +473,8 @@ pub(super) fn relocate(
             break;
         }
     }
-    Ok(best)
+    let rounds = settings.max_parameter_iterations.max(super::POLISH_MIN_ROUNDS);
+    super::lloyd(solver, params, best, solution, rounds, scale)
 }
 
 #[cfg(test)]
