@@ -400,7 +400,8 @@ pub fn anneal_from(
         solver.set_beta(beta)?;
         let unperturbed = (params.clone(), splitter.clone());
         let size = settings.perturbation * scale;
-        if let (Some(groups), true) = (&groups, beta >= settings.beta_max && splitter.has_parked()) {
+        if let (Some(groups), true) = (&groups, beta >= settings.beta_max && splitter.has_parked())
+        {
             // before the last β: no copy may stay parked
             splitter.split(&mut params, groups, beta, size, true, &mut split_report);
             solver.set_parameters(&params)?;
@@ -830,7 +831,12 @@ const POLISH_ULPS: f64 = 8.0;
 /// iteration, reusing the solver's policy evaluator).
 fn optimal_routes(solver: &mut SoftSolver) -> Result<HardEvaluation> {
     let (model, evaluator) = solver.model_and_evaluator()?;
-    Ok(crate::hard::solve_hard_with(model, Some(evaluator), &crate::hard::HardSettings::default())?.evaluation)
+    Ok(crate::hard::solve_hard_with(
+        model,
+        Some(evaluator),
+        &crate::hard::HardSettings::default(),
+    )?
+    .evaluation)
 }
 
 /// Steepest descent with Armijo backtracking at one β.

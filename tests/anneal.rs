@@ -312,11 +312,11 @@ fn the_polished_cells_are_a_stationary_point_of_the_hard_cost() {
     for (j, y) in cells.iter().enumerate() {
         let sj = net.relay_state(j);
         let (mut sum, mut weight) = ([0.0, 0.0], 0.0);
-        for s in 0..net.num_states() {
-            if s != sj && next(s) == Some(sj) && flow[s] > 0.0 {
+        for (s, &f) in flow.iter().enumerate() {
+            if s != sj && next(s) == Some(sj) && f > 0.0 {
                 let p = position(s);
-                sum = [sum[0] + flow[s] * p[0], sum[1] + flow[s] * p[1]];
-                weight += flow[s];
+                sum = [sum[0] + f * p[0], sum[1] + f * p[1]];
+                weight += f;
             }
         }
         if flow[sj] > 0.0 {

@@ -70,10 +70,7 @@ struct Stats {
 }
 
 impl Stats {
-    fn of<'a>(
-        points: impl Iterator<Item = (&'a [f64], f64)>,
-        centre: &[f64],
-    ) -> Self {
+    fn of<'a>(points: impl Iterator<Item = (&'a [f64], f64)>, centre: &[f64]) -> Self {
         let d = centre.len();
         let mut mass = 0.0;
         let mut covariance = vec![0.0; d * d];
@@ -159,8 +156,7 @@ fn groups(params: &Parameters, tol: f64, parked: &BTreeSet<usize>) -> Vec<Group>
         }
         let (o, dim) = (range.start, range.len());
         let found = out.iter_mut().find(|g| {
-            g.dim == dim
-                && (0..dim).all(|d| (x[g.members[0] + d] - x[o + d]).abs() <= tol)
+            g.dim == dim && (0..dim).all(|d| (x[g.members[0] + d] - x[o + d]).abs() <= tol)
         });
         match found {
             Some(g) => g.members.push(o),
@@ -351,9 +347,9 @@ impl Splitter {
             self.parked.remove(&copy);
             let v = &groups.principals[i].1;
             let o = g.members[0];
-            for d in 0..g.dim {
-                params.as_mut_slice()[o + d] = g.centre[d] + 0.5 * size * v[d];
-                params.as_mut_slice()[copy + d] = g.centre[d] - 0.5 * size * v[d];
+            for (d, (c, vd)) in g.centre.iter().zip(v).enumerate() {
+                params.as_mut_slice()[o + d] = c + 0.5 * size * vd;
+                params.as_mut_slice()[copy + d] = c - 0.5 * size * vd;
             }
             split[i] = true;
             report.split += 1;
@@ -445,14 +441,21 @@ pub(super) fn relocate(
                 let ((od, dim), (or, _)) = (blocks[donor], blocks[receiver]);
                 let (lambda, v) = &shapes[receiver].1;
                 let step = 0.5 * lambda.max(0.0).sqrt();
-                for d in 0..dim {
+                for (d, vd) in v.iter().enumerate().take(dim) {
                     let y = params.as_slice()[or + d];
-                    params.as_mut_slice()[od + d] = y + step * v[d];
-                    params.as_mut_slice()[or + d] = y - step * v[d];
+                    params.as_mut_slice()[od + d] = y + step * vd;
+                    params.as_mut_slice()[or + d] = y - step * vd;
                 }
                 solver.set_parameters(params)?;
                 let trial = match super::optimal_routes(solver) {
-                    Ok(h) => Some(super::lloyd(solver, params, h, solution, TRIAL_ROUNDS, scale)?),
+                    Ok(h) => Some(super::lloyd(
+                        solver,
+                        params,
+                        h,
+                        solution,
+                        TRIAL_ROUNDS,
+                        scale,
+                    )?),
                     Err(Error::HardPolicyCycles { .. }) => None,
                     Err(e) => return Err(e),
                 };
@@ -473,7 +476,9 @@ pub(super) fn relocate(
             break;
         }
     }
-    let rounds = settings.max_parameter_iterations.max(super::POLISH_MIN_ROUNDS);
+    let rounds = settings
+        .max_parameter_iterations
+        .max(super::POLISH_MIN_ROUNDS);
     super::lloyd(solver, params, best, solution, rounds, scale)
 }
 
