@@ -151,9 +151,9 @@ fn clustering(o: &Options) {
         "## Clustering: single annealing runs (seeds 0..{n_seeds}) vs best of 10 k-means++ restarts\n"
     );
     println!(
-        "| points | K | J_KM | t_KM (s) | J_DA seed 0 | mean t_DA (s) | J_DA / J_KM seed 0 | worst | best |"
+        "| points | K | J_KM | t_KM (s) | J_DA seed 0 | mean t_DA (s) | J_DA / J_KM seed 0 | worst | best | runs with J_DA > J_KM |"
     );
-    println!("|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    println!("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
     let mut all = Vec::new();
     for &n in &o.points {
         for &k in &o.k {
@@ -171,16 +171,20 @@ fn clustering(o: &Options) {
             let worst = ratios.iter().copied().fold(f64::NEG_INFINITY, f64::max);
             let best = ratios.iter().copied().fold(f64::INFINITY, f64::min);
             let mean_t = runs.iter().map(|(_, t)| t).sum::<f64>() / runs.len() as f64;
+            let above = runs.iter().filter(|(j, _)| *j > km.cost).count();
             println!(
-                "| {n} | {k} | {:.2} | {t_km:.3} | {:.2} | {mean_t:.2} | {:.6} | {worst:.6} | {best:.6} |",
-                km.cost, runs[0].0, ratios[0]
+                "| {n} | {k} | {:.2} | {t_km:.3} | {:.2} | {mean_t:.2} | {:.6} | {worst:.6} | {best:.6} | {above} of {} |",
+                km.cost, runs[0].0, ratios[0], runs.len()
             );
             all.push((n, k, ratios));
         }
     }
-    println!("\nSingle-run ratios J_DA / J_KM by seed:\n");
+    println!("\nSingle-run ratios J_DA / J_KM by seed (1 - ratio in parentheses):\n");
     for (n, k, ratios) in all {
-        let list: Vec<String> = ratios.iter().map(|r| format!("{r:.6}")).collect();
+        let list: Vec<String> = ratios
+            .iter()
+            .map(|r| format!("{r:.6} ({:.1e})", 1.0 - r))
+            .collect();
         println!("- {n} points, K = {k}: {}", list.join(", "));
     }
     println!();

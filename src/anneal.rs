@@ -629,19 +629,39 @@ fn minimise_quadratic(
     max_sweeps: usize,
 ) -> Result<()> {
     let (neighbours, dim) = flow_neighbours(model, w, policy, params)?;
+    // the neighbours that do not move in the sweeps (fixed blocks, or manipulable ones
+    // without terms) enter each update as one constant: Σ c θ_o and Σ c
+    let x = params.as_slice();
+    let reduced: Vec<(usize, f64, Vec<f64>, Vec<(usize, f64)>)> = neighbours
+        .iter()
+        .filter_map(|(&j, list)| {
+            let total: f64 = list.iter().map(|(_, c)| c).sum();
+            if total <= 0.0 {
+                return None;
+            }
+            let mut fixed = vec![0.0; dim];
+            let mut moving = Vec::new();
+            for &(o, c) in list {
+                if neighbours.contains_key(&o) {
+                    moving.push((o, c));
+                } else {
+                    for (d, f) in fixed.iter_mut().enumerate() {
+                        *f += c * x[o + d];
+                    }
+                }
+            }
+            Some((j, total, fixed, moving))
+        })
+        .collect();
     // Gauss–Seidel on the quadratic: each block update is its exact minimiser
     for _ in 0..max_sweeps {
         let mut change = 0.0f64;
-        for (&j, list) in &neighbours {
-            let total: f64 = list.iter().map(|(_, c)| c).sum();
-            if total <= 0.0 {
-                continue;
-            }
-            for d in 0..dim {
-                let x = list
+        for (j, total, fixed, moving) in &reduced {
+            for (d, f) in fixed.iter().enumerate() {
+                let x = (f + moving
                     .iter()
                     .map(|&(o, c)| c * params.as_slice()[o + d])
-                    .sum::<f64>()
+                    .sum::<f64>())
                     / total;
                 change = change.max((x - params.as_slice()[j + d]).abs());
                 params.as_mut_slice()[j + d] = x;
