@@ -199,9 +199,9 @@ fn cell_instance(users: usize, cells: usize) -> RelayNetwork {
 fn cells(o: &Options) {
     println!("## Small cells: annealing vs (a) direct, (b) k-means + shortest paths, (c) local descent\n");
     println!(
-        "| users | cells | J_DA | t_DA (s) | (a) direct | (b) k-means | t_b (s) | (c) descent | t_c (s) | J_DA / best baseline |"
+        "| users | cells | J_DA | t_DA (s) | (a) direct | (b) k-means | t_b (s) | (c) descent | t_c (s) | J_DA / best baseline | J_DA / best − 1 |"
     );
-    println!("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    println!("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
     for &n in &o.users {
         for &k in &o.cells {
             let net = cell_instance(n, k);
@@ -213,9 +213,10 @@ fn cells(o: &Options) {
             let c = c.expect("descent baseline").cost;
             let best = a.min(b).min(c);
             println!(
-                "| {n} | {k} | {:.1} | {t_da:.2} | {a:.1} | {b:.1} | {t_b:.3} | {c:.1} | {t_c:.3} | {:.4} |",
+                "| {n} | {k} | {:.1} | {t_da:.2} | {a:.1} | {b:.1} | {t_b:.3} | {c:.1} | {t_c:.3} | {:.4} | {:.1e} |",
                 result.hard.cost,
-                result.hard.cost / best
+                result.hard.cost / best,
+                result.hard.cost / best - 1.0
             );
         }
     }
