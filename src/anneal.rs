@@ -366,7 +366,7 @@ pub fn anneal_from(
         split_report = split::SplitReport::default();
         let groups = match (update, settings.splitting) {
             (ParameterUpdate::Centroid, Splitting::MassConstrained)
-                if settings.perturbation > 0.0 =>
+                if settings.perturbation > 0.0 && !manipulable.is_empty() =>
             {
                 match solver.occupancy(&solution) {
                     Ok(w) => {
@@ -390,7 +390,7 @@ pub fn anneal_from(
                         Some(groups)
                     }
                     // no flows at a critical point: kick everything
-                    Err(e) if near_critical(&e) => None,
+                    Err(e) if no_routes(&e) => None,
                     Err(e) => return Err(e),
                 }
             }
@@ -431,7 +431,7 @@ pub fn anneal_from(
         solution = match solver.solve() {
             Ok(sol) => sol,
             // the kick pushed relays past the critical point: anneal on without it
-            Err(e) if near_critical(&e) && settings.perturbation > 0.0 => {
+            Err(e) if critical_or_singular(&e) && settings.perturbation > 0.0 => {
                 (params, splitter) = unperturbed;
                 solver.set_parameters(&params)?;
                 solver.clear_warm_start();
@@ -566,7 +566,7 @@ fn centroid_rounds(
     for round in 1..=settings.max_parameter_iterations {
         let w = match solver.occupancy(&solution) {
             Ok(w) => w,
-            Err(e) if near_critical(&e) => return Ok((solution, round)),
+            Err(e) if critical_or_singular(&e) => return Ok((solution, round)),
             Err(e) => return Err(e),
         };
         let before: Vec<f64> = manipulable.iter().map(|&i| params.as_slice()[i]).collect();
@@ -590,8 +590,8 @@ fn centroid_rounds(
             solver.set_parameters(params)?;
             match solver.solve() {
                 Ok(sol) => break Some(sol),
-                Err(e) if near_critical(&e) && fraction > 1e-6 => fraction *= 0.5,
-                Err(e) if near_critical(&e) => break None,
+                Err(e) if critical_or_singular(&e) && fraction > 1e-6 => fraction *= 0.5,
+                Err(e) if critical_or_singular(&e) => break None,
                 Err(e) => return Err(e),
             }
         };
@@ -745,9 +745,13 @@ fn hard_polish(
     notes: &mut Vec<String>,
 ) -> Result<(SoftSolution, HardEvaluation)> {
     let start = (params.clone(), solution.clone(), hard.clone());
+    if params.count_with(Role::Manipulable) == 0 {
+        return Ok((solution, hard));
+    }
     let best = match optimal_routes(solver) {
         Ok(h) if h.cost <= hard.cost => h,
-        Ok(_) | Err(Error::HardPolicyCycles { .. }) => hard,
+        Ok(_) => hard,
+        Err(e) if no_routes(&e) => hard,
         Err(e) => return Err(e),
     };
     let rounds = settings.max_parameter_iterations.max(POLISH_MIN_ROUNDS);
@@ -815,7 +819,11 @@ fn lloyd(
 ) -> Result<HardEvaluation> {
     let tolerance = POLISH_ULPS * f64::EPSILON * scale;
     for _ in 0..rounds {
-        let (routes, w) = route_flows(solver, &best, solution)?;
+        let (routes, w) = match route_flows(solver, &best, solution) {
+            Ok(flows) => flows,
+            Err(e) if no_routes(&e) => break,
+            Err(e) => return Err(e),
+        };
         let before = params.clone();
         minimise_quadratic(
             solver.model(),
@@ -828,7 +836,12 @@ fn lloyd(
         solver.set_parameters(params)?;
         match optimal_routes(solver) {
             Ok(h) if h.cost < best.cost => best = h,
-            Ok(_) | Err(Error::HardPolicyCycles { .. }) => {
+            Ok(_) => {
+                *params = before;
+                solver.set_parameters(params)?;
+                break;
+            }
+            Err(e) if no_routes(&e) => {
                 *params = before;
                 solver.set_parameters(params)?;
                 break;
@@ -837,6 +850,19 @@ fn lloyd(
         }
     }
     Ok(best)
+}
+
+/// A classical route solve or its flows failed because the parameters admit no proper
+/// deterministic routes there (γ = 1: a cycle, possibly of zero cost between coincident
+/// nodes, makes the evaluation singular): the polish stops and keeps what it has.
+fn no_routes(e: &Error) -> bool {
+    matches!(e, Error::HardPolicyCycles { .. }) || critical_or_singular(e)
+}
+
+/// [`near_critical`], or a policy evaluation singular to rounding there (γ = 1, a policy
+/// that barely reaches a terminal state).
+fn critical_or_singular(e: &Error) -> bool {
+    matches!(e, Error::LinearSolve { .. }) || near_critical(e)
 }
 
 /// Rounds of [`hard_polish`] allowed at least (raised to `max_parameter_iterations`).

@@ -34,7 +34,7 @@
 use std::collections::{BTreeMap, BTreeSet};
 
 use super::AnnealSettings;
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::hard::HardEvaluation;
 use crate::params::{Parameters, Role};
 use crate::solver::{SoftSolution, SoftSolver};
@@ -395,7 +395,11 @@ pub(super) fn relocate(
     }
     let far = 10.0 * scale;
     for _ in 0..2 * blocks.len() {
-        let (routes, w) = super::route_flows(solver, &best, solution)?;
+        let (routes, w) = match super::route_flows(solver, &best, solution) {
+            Ok(flows) => flows,
+            Err(e) if super::no_routes(&e) => break,
+            Err(e) => return Err(e),
+        };
         let (neighbours, _) = super::flow_neighbours(solver.model(), &w, &routes, params)?;
         let shapes: Vec<(f64, (f64, Vec<f64>))> = blocks
             .iter()
@@ -420,7 +424,7 @@ pub(super) fn relocate(
             solver.set_parameters(params)?;
             let loss = match super::optimal_routes(solver) {
                 Ok(h) => h.cost - best.cost,
-                Err(Error::HardPolicyCycles { .. }) => f64::INFINITY,
+                Err(e) if super::no_routes(&e) => f64::INFINITY,
                 Err(e) => return Err(e),
             };
             params.as_mut_slice()[o..o + dim].copy_from_slice(&saved);
@@ -456,7 +460,7 @@ pub(super) fn relocate(
                         TRIAL_ROUNDS,
                         scale,
                     )?),
-                    Err(Error::HardPolicyCycles { .. }) => None,
+                    Err(e) if super::no_routes(&e) => None,
                     Err(e) => return Err(e),
                 };
                 match trial {
