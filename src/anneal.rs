@@ -632,7 +632,9 @@ fn minimise_quadratic(
     // the neighbours that do not move in the sweeps (fixed blocks, or manipulable ones
     // without terms) enter each update as one constant: Σ c θ_o and Σ c
     let x = params.as_slice();
-    let reduced: Vec<(usize, f64, Vec<f64>, Vec<(usize, f64)>)> = neighbours
+    // (block, Σ c, Σ_fixed c θ_o, the moving neighbours)
+    type Update = (usize, f64, Vec<f64>, Vec<(usize, f64)>);
+    let reduced: Vec<Update> = neighbours
         .iter()
         .filter_map(|(&j, list)| {
             let total: f64 = list.iter().map(|(_, c)| c).sum();
