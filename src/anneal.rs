@@ -16,8 +16,16 @@
 //!      with an Armijo backtracking line search (so `𝒱` decreases at every accepted step);
 //! 3. record β, 𝒱, the hard cost, `‖∂𝒱/∂θ₂‖`, the parameter move and the number of distinct
 //!    manipulable positions (a change marks a phase transition);
-//! 4. perturb θ₂ by a small seeded amount so coincident facilities can split (not before the
-//!    last β, so that the result is a converged stationary point at `beta_max`).
+//! 4. let coincident facilities split before the next β (not before the last β, so that the
+//!    result is a converged stationary point at `beta_max`): with [`Splitting::MassConstrained`]
+//!    (centroid models) coincident copies are parked out of play and a facility takes one
+//!    back, split along its principal direction, when it passes its critical β
+//!    `1/(2λ_max)`; the β step is shortened to land just past the next critical β (module
+//!    `split`); only the facilities that stand alone get the small seeded kick. With
+//!    [`Splitting::Random`] every manipulable component gets the kick;
+//! 5. finally, after `beta_max` (centroid models, [`AnnealSettings::hard_polish`]): Lloyd rounds on the
+//!    hard cost to a stationary point at rounding level, then facility relocation
+//!    (`split::relocate`), each move kept only where the hard cost falls.
 //!
 //! With γ = 1 a too small β makes the free energy diverge; the driver then raises β by τ
 //! until the fixed point is finite, and says so in [`AnnealResult::notes`].
@@ -35,6 +43,8 @@ use crate::solver::{SoftSettings, SoftSolution, SoftSolver};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+mod split;
+
 /// How the manipulable parameters move at each β.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum ParameterUpdate {
@@ -45,6 +55,21 @@ pub enum ParameterUpdate {
     Gradient,
     /// Exact weighted-centroid minimisation (needs [`ParaSdm::squared_distance_terms`]).
     Centroid,
+}
+
+/// How coincident manipulable blocks split between β steps.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Splitting {
+    /// Park all but one of each group of coincident blocks out of play; a facility past its
+    /// critical β `1/(2λ_max)` of its flow-weighted covariance takes a parked copy and
+    /// splits along the principal direction, earliest critical β first, with the β step
+    /// shortened to land just past it; kick only the facilities that stand alone (module
+    /// `split`, after Rose's mass-constrained annealing). Centroid models only (others fall
+    /// back to `Random`).
+    #[default]
+    MassConstrained,
+    /// Kick every manipulable component by a seeded uniform amount.
+    Random,
 }
 
 /// Settings of [`anneal`].
@@ -61,6 +86,8 @@ pub struct AnnealSettings {
     pub perturbation: f64,
     /// Seed of the perturbation.
     pub seed: u64,
+    /// How coincident blocks split (the size of a split is `perturbation`).
+    pub splitting: Splitting,
     /// Parameter update rule.
     pub update: ParameterUpdate,
     /// Cap on parameter rounds (centroid) or line-search steps (gradient) per β.
@@ -69,8 +96,10 @@ pub struct AnnealSettings {
     pub parameter_tolerance: f64,
     /// Two manipulable blocks closer than this (relative to the spread) count as one position.
     pub distinct_tolerance: f64,
-    /// After `beta_max`, polish the parameters on the hard objective with the routes held
-    /// fixed (centroid models only; kept only where the hard cost falls).
+    /// After `beta_max`, polish the parameters on the hard objective (alternate optimal
+    /// routes and the exact minimiser for fixed routes, to rounding level), then relocate
+    /// facilities where that lowers the hard cost (centroid models only; every move kept
+    /// only where the hard cost falls).
     pub hard_polish: bool,
     /// Bellman solver settings (its β is overwritten).
     pub soft: SoftSettings,
@@ -84,6 +113,7 @@ impl Default for AnnealSettings {
             growth: 1.5,
             perturbation: 1e-3,
             seed: 0,
+            splitting: Splitting::MassConstrained,
             update: ParameterUpdate::Auto,
             max_parameter_iterations: 100,
             parameter_tolerance: 1e-7,
@@ -146,8 +176,12 @@ pub struct AnnealStep {
     pub parameter_move: f64,
     /// Parameter rounds or line-search steps taken.
     pub parameter_iterations: usize,
-    /// Distinct manipulable positions.
+    /// Distinct manipulable positions (not counting parked copies).
     pub distinct_positions: usize,
+    /// Coincident copies taken out of play before this β ([`Splitting::MassConstrained`]).
+    pub copies_parked: usize,
+    /// Facilities split with a parked copy before this β ([`Splitting::MassConstrained`]).
+    pub facilities_split: usize,
 }
 
 /// A change in the number of distinct manipulable positions.
@@ -169,7 +203,9 @@ pub struct AnnealResult<S = SoftSolution> {
     pub parameters: Parameters,
     /// The fixed point at `beta_max` and the final parameters.
     pub solution: S,
-    /// The deterministic policy (routes) and its hard cost at the final parameters.
+    /// The deterministic policy (routes) and its hard cost at the final parameters: the
+    /// solution's arg-min routes, or with the hard polish the best routes found there
+    /// (without constraints: the optimal ones).
     pub hard: HardEvaluation,
     /// Per-β log.
     pub log: Vec<AnnealStep>,
@@ -325,6 +361,8 @@ fn anneal_solver<'m, S: Annealable<'m>>(
     let mut rng = ChaCha8Rng::seed_from_u64(settings.seed);
     let mut log: Vec<AnnealStep> = Vec::new();
     let mut phase_transitions = Vec::new();
+    let mut split_report = split::SplitReport::default();
+    let mut splitter = split::Splitter::default();
     loop {
         let before = params.clone();
         let free_energy_start = S::free_energy(&solution);
@@ -368,7 +406,13 @@ fn anneal_solver<'m, S: Annealable<'m>>(
                     .map(|&i| params.as_slice()[i] - before.as_slice()[i]),
             ),
             parameter_iterations: iterations,
-            distinct_positions: distinct_positions(&params, settings.distinct_tolerance * scale),
+            distinct_positions: distinct_positions(
+                &params,
+                settings.distinct_tolerance * scale,
+                &|o| splitter.is_parked(o),
+            ),
+            copies_parked: split_report.parked,
+            facilities_split: split_report.split,
         };
         if let Some(prev) = log.last() {
             if prev.distinct_positions != step.distinct_positions {
@@ -384,22 +428,79 @@ fn anneal_solver<'m, S: Annealable<'m>>(
         if beta >= settings.beta_max {
             break;
         }
-        beta = (beta * settings.growth).min(settings.beta_max);
+        // mass-constrained splitting: park coincident copies, and shorten the β step to
+        // land just past the next critical β of a facility in use
+        let mut next = (beta * settings.growth).min(settings.beta_max);
+        split_report = split::SplitReport::default();
+        let groups = match (update, settings.splitting) {
+            (ParameterUpdate::Centroid, Splitting::MassConstrained)
+                if settings.perturbation > 0.0 && !manipulable.is_empty() =>
+            {
+                match solver.occupancy(&solution, S::policy(&solution)) {
+                    Ok(w) => {
+                        let (neighbours, _) =
+                            flow_neighbours(solver.compiled(), &w, S::policy(&solution), &params)?;
+                        // e^{-745} is below the smallest positive double
+                        let far = scale + (scale * scale + 745.0 / beta).sqrt();
+                        let groups = splitter.park(
+                            &mut params,
+                            &neighbours,
+                            settings.distinct_tolerance * scale,
+                            far,
+                            &mut split_report,
+                        );
+                        if let Some(critical) = splitter.next_critical_beta(&groups, beta) {
+                            next = next.min((critical * CRITICAL_STEP).max(beta * CRITICAL_STEP));
+                        }
+                        if split_report.parked > 0 {
+                            solver.set_parameters(&params)?;
+                        }
+                        Some(groups)
+                    }
+                    // no flows at a critical point: kick everything
+                    Err(e) if no_routes(&e) => None,
+                    Err(e) => return Err(e),
+                }
+            }
+            _ => None,
+        };
+        beta = next;
         solver.set_beta(beta)?;
-        let unperturbed = params.clone();
+        let unperturbed = (params.clone(), splitter.clone());
+        let size = settings.perturbation * scale;
+        if let (Some(groups), true) = (&groups, beta >= settings.beta_max && splitter.has_parked())
+        {
+            // before the last β: no copy may stay parked
+            splitter.split(&mut params, groups, beta, size, true, &mut split_report);
+            solver.set_parameters(&params)?;
+        }
         // no kick before the last β: the result is then a converged stationary point
         if settings.perturbation > 0.0 && beta < settings.beta_max {
-            let size = settings.perturbation * scale;
+            let kicked: std::collections::BTreeSet<usize> = match &groups {
+                Some(groups) => {
+                    splitter.split(&mut params, groups, beta, size, false, &mut split_report);
+                    params
+                        .blocks()
+                        .filter(|(_, _, range)| split_report.singles.contains(&range.start))
+                        .flat_map(|(_, _, range)| range)
+                        .collect()
+                }
+                None => manipulable.iter().copied().collect(),
+            };
+            // one draw per component whether kicked or not: the seed's stream stays the same
             for &i in &manipulable {
-                params.as_mut_slice()[i] += size * (2.0 * rng.random::<f64>() - 1.0);
+                let kick = size * (2.0 * rng.random::<f64>() - 1.0);
+                if kicked.contains(&i) {
+                    params.as_mut_slice()[i] += kick;
+                }
             }
             solver.set_parameters(&params)?;
         }
         solution = match solver.solve() {
             Ok(sol) => sol,
             // the kick pushed relays past the critical point: anneal on without it
-            Err(e) if near_critical(&e) && settings.perturbation > 0.0 => {
-                params = unperturbed;
+            Err(e) if critical_or_singular(&e) && settings.perturbation > 0.0 => {
+                (params, splitter) = unperturbed;
                 solver.set_parameters(&params)?;
                 solver.clear_warm_start();
                 solver.solve()?
@@ -430,6 +531,10 @@ fn anneal_solver<'m, S: Annealable<'m>>(
         notes,
     })
 }
+
+/// With [`Splitting::MassConstrained`], a β step is shortened to land this factor past the
+/// next critical β of a group (and is never shorter than this factor).
+const CRITICAL_STEP: f64 = 1.1;
 
 /// A solve that failed because the parameters sit at or past the critical point of γ = 1
 /// relay cycles (the free energy diverges, or the fixed point is too flat to resolve; with
@@ -464,11 +569,12 @@ fn spread(params: &Parameters) -> f64 {
     }
 }
 
-/// Number of manipulable blocks that are not within `tol` (max norm) of an earlier one.
-fn distinct_positions(params: &Parameters, tol: f64) -> usize {
+/// Number of manipulable blocks, other than the `parked` ones, that are not within `tol`
+/// (max norm) of an earlier one.
+fn distinct_positions(params: &Parameters, tol: f64, parked: &dyn Fn(usize) -> bool) -> usize {
     let blocks: Vec<&[f64]> = params
         .blocks()
-        .filter(|(_, role, _)| *role == Role::Manipulable)
+        .filter(|(_, role, range)| *role == Role::Manipulable && !parked(range.start))
         .map(|(_, _, range)| &params.as_slice()[range])
         .collect();
     let mut representatives: Vec<&[f64]> = Vec::new();
@@ -528,11 +634,10 @@ fn centroid_rounds<'m, S: Annealable<'m>>(
     settings: &AnnealSettings,
     scale: f64,
 ) -> Result<(S::Solution, usize)> {
-    let mut terms = Vec::new();
     for round in 1..=settings.max_parameter_iterations {
         let w = match solver.occupancy(&solution, S::policy(&solution)) {
             Ok(w) => w,
-            Err(e) if near_critical(&e) => return Ok((solution, round)),
+            Err(e) if critical_or_singular(&e) => return Ok((solution, round)),
             Err(e) => return Err(e),
         };
         let before: Vec<f64> = manipulable.iter().map(|&i| params.as_slice()[i]).collect();
@@ -541,8 +646,8 @@ fn centroid_rounds<'m, S: Annealable<'m>>(
             &w,
             S::policy(&solution),
             params,
-            settings.parameter_tolerance * scale,
-            &mut terms,
+            1e-3 * settings.parameter_tolerance * scale,
+            200,
         )?;
         // With γ = 1, relays pulled together can close a cycle whose path entropy beats its
         // cost (𝒱 = -∞, see [`near_critical`]). Every point between the old and new θ₂ still satisfies
@@ -556,8 +661,8 @@ fn centroid_rounds<'m, S: Annealable<'m>>(
             solver.set_parameters(params)?;
             match solver.solve() {
                 Ok(sol) => break Some(sol),
-                Err(e) if near_critical(&e) && fraction > 1e-6 => fraction *= 0.5,
-                Err(e) if near_critical(&e) => break None,
+                Err(e) if critical_or_singular(&e) && fraction > 1e-6 => fraction *= 0.5,
+                Err(e) if critical_or_singular(&e) => break None,
                 Err(e) => return Err(e),
             }
         };
@@ -592,10 +697,67 @@ fn minimise_quadratic(
     policy: &[f64],
     params: &mut Parameters,
     tolerance: f64,
-    terms: &mut Vec<(Owner, Owner, f64)>,
+    max_sweeps: usize,
 ) -> Result<()> {
-    // neighbours[j] = (offset of the other block, coefficient) for manipulable block j
-    let mut neighbours: std::collections::BTreeMap<usize, Vec<(usize, f64)>> = Default::default();
+    let (neighbours, dim) = flow_neighbours(model, w, policy, params)?;
+    // the neighbours that do not move in the sweeps (fixed blocks, or manipulable ones
+    // without terms) enter each update as one constant: Σ c θ_o and Σ c
+    let x = params.as_slice();
+    // (block, Σ c, Σ_fixed c θ_o, the moving neighbours)
+    type Update = (usize, f64, Vec<f64>, Vec<(usize, f64)>);
+    let reduced: Vec<Update> = neighbours
+        .iter()
+        .filter_map(|(&j, list)| {
+            let total: f64 = list.iter().map(|(_, c)| c).sum();
+            if total <= 0.0 {
+                return None;
+            }
+            let mut fixed = vec![0.0; dim];
+            let mut moving = Vec::new();
+            for &(o, c) in list {
+                if neighbours.contains_key(&o) {
+                    moving.push((o, c));
+                } else {
+                    for (d, f) in fixed.iter_mut().enumerate() {
+                        *f += c * x[o + d];
+                    }
+                }
+            }
+            Some((j, total, fixed, moving))
+        })
+        .collect();
+    // Gauss–Seidel on the quadratic: each block update is its exact minimiser
+    for _ in 0..max_sweeps {
+        let mut change = 0.0f64;
+        for (j, total, fixed, moving) in &reduced {
+            for (d, f) in fixed.iter().enumerate() {
+                let x = (f + moving
+                    .iter()
+                    .map(|&(o, c)| c * params.as_slice()[o + d])
+                    .sum::<f64>())
+                    / total;
+                change = change.max((x - params.as_slice()[j + d]).abs());
+                params.as_mut_slice()[j + d] = x;
+            }
+        }
+        if change <= tolerance {
+            break;
+        }
+    }
+    Ok(())
+}
+
+/// The coefficients of the quadratic `Σ ν(s,a,s') Σ_i w_i ‖θ_{A_i} - θ_{B_i}‖²` of
+/// [`minimise_quadratic`]: for each manipulable block (by offset) its neighbours
+/// `(offset of the other block, ν w_i)`, and the blocks' dimension.
+fn flow_neighbours(
+    model: &crate::compiled::CompiledModel,
+    w: &[f64],
+    policy: &[f64],
+    params: &Parameters,
+) -> Result<(split::Neighbours, usize)> {
+    let mut terms = Vec::new();
+    let mut neighbours = split::Neighbours::new();
     let mut dim = 0;
     for r in 0..model.num_rows() {
         let flow_row = w[model.row_state(r)] * policy[r];
@@ -608,7 +770,7 @@ fn minimise_quadratic(
                 model.row_state(r),
                 model.row_action(r),
                 model.successor(k),
-                terms,
+                &mut terms,
             );
             for &(a, b, weight) in terms.iter() {
                 let coef = flow_row * model.probability(k) * weight;
@@ -633,96 +795,158 @@ fn minimise_quadratic(
             }
         }
     }
-    // Gauss–Seidel on the quadratic: each block update is its exact minimiser
-    for _ in 0..200 {
-        let mut change = 0.0f64;
-        for (&j, list) in &neighbours {
-            let total: f64 = list.iter().map(|(_, c)| c).sum();
-            if total <= 0.0 {
-                continue;
-            }
-            for d in 0..dim {
-                let x = list
-                    .iter()
-                    .map(|&(o, c)| c * params.as_slice()[o + d])
-                    .sum::<f64>()
-                    / total;
-                change = change.max((x - params.as_slice()[j + d]).abs());
-                params.as_mut_slice()[j + d] = x;
-            }
-        }
-        if change <= 1e-3 * tolerance {
-            break;
-        }
-    }
-    Ok(())
+    Ok((neighbours, dim))
 }
 
-/// Lloyd-style rounds on the **hard** objective after the last β: with the deterministic
-/// routes `π` held fixed their cost `Σ_s ρ_s V_π(s)` is the quadratic of
-/// [`minimise_quadratic`] with the flows of `π`; move there, re-route (arg-min of Λ at
-/// `beta_max`), and keep the move only if the hard cost fell.
+/// Lloyd-style rounds on the **hard** objective after the last β, to a stationary point at
+/// rounding level. With the routes `π` held fixed their cost `Σ_s ρ_s V_π(s)` is the
+/// quadratic of [`minimise_quadratic`] with the flows of `π`: move to its exact minimiser
+/// (Gauss–Seidel until no coordinate changes by more than a few ulps of the spread), then
+/// re-route optimally for the new parameters (classical policy iteration,
+/// [`crate::hard::solve_hard`]). Neither step can raise the hard cost; the rounds stop (and
+/// the last move is undone) when it no longer falls. The routes returned are the optimal
+/// deterministic policy at the final parameters, never worse than the arg-min of the soft
+/// solution. (With constraints the routes are the constrained policy's most probable actions,
+/// [`Annealable::best_routes`].) Then facilities are relocated where that lowers the hard
+/// cost ([`split::relocate`], without constraints only: removing a facility can make a
+/// capacity set infeasible); the fixed point is re-solved at the final parameters.
 fn hard_polish<'m, S: Annealable<'m>>(
     solver: &mut S,
     params: &mut Parameters,
-    mut solution: S::Solution,
-    mut hard: HardEvaluation,
+    solution: S::Solution,
+    hard: HardEvaluation,
     settings: &AnnealSettings,
     scale: f64,
     notes: &mut Vec<String>,
 ) -> Result<(S::Solution, HardEvaluation)> {
-    let start = hard.cost;
-    let mut terms = Vec::new();
-    for _ in 0..settings.max_parameter_iterations {
-        let model = solver.compiled();
-        let routes: Vec<f64> = (0..model.num_rows())
-            .map(|r| {
-                f64::from(u8::from(
-                    hard.policy[model.row_state(r)] == Some(model.row_action(r)),
-                ))
-            })
-            .collect();
-        let w = solver.occupancy(&solution, &routes)?;
+    let start = (params.clone(), solution.clone(), hard.clone());
+    if params.count_with(Role::Manipulable) == 0 {
+        return Ok((solution, hard));
+    }
+    let best = match solver.best_routes() {
+        Ok(h) if h.cost <= hard.cost => h,
+        Ok(_) => hard,
+        Err(e) if no_routes(&e) => hard,
+        Err(e) => return Err(e),
+    };
+    let rounds = settings.max_parameter_iterations.max(POLISH_MIN_ROUNDS);
+    let best = lloyd(solver, params, best, &solution, rounds, scale)?;
+    let polished = best.cost;
+    let best = if S::RELOCATABLE {
+        split::relocate(solver, params, best, &solution, settings, scale)?
+    } else {
+        best
+    };
+    let solution = match solver.solve() {
+        Ok(sol) => sol,
+        Err(e) if near_critical(&e) => {
+            // the soft problem diverges at the polished parameters: keep the annealed ones
+            let (p, sol, h) = start;
+            *params = p;
+            solver.set_parameters(params)?;
+            return Ok((sol, h));
+        }
+        Err(e) => return Err(e),
+    };
+    if polished < start.2.cost {
+        notes.push(format!(
+            "hard polish after β_max lowered the hard cost from {} to {polished}",
+            start.2.cost
+        ));
+    }
+    if best.cost < polished {
+        notes.push(format!(
+            "relocating facilities after the polish lowered the hard cost from {polished} to {}",
+            best.cost
+        ));
+    }
+    Ok((solution, best))
+}
+
+/// The rows of the deterministic policy `best` (1 on the chosen action's rows) and its
+/// occupancy.
+fn route_flows<'m, S: Annealable<'m>>(
+    solver: &mut S,
+    best: &HardEvaluation,
+    solution: &S::Solution,
+) -> Result<(Vec<f64>, Vec<f64>)> {
+    let model = solver.compiled();
+    let routes: Vec<f64> = (0..model.num_rows())
+        .map(|r| {
+            f64::from(u8::from(
+                best.policy[model.row_state(r)] == Some(model.row_action(r)),
+            ))
+        })
+        .collect();
+    let w = solver.occupancy(solution, &routes)?;
+    Ok((routes, w))
+}
+
+/// At most `rounds` Lloyd rounds of [`hard_polish`] from the routes `best` (optimal at
+/// `params`): returns the optimal routes at the final parameters.
+fn lloyd<'m, S: Annealable<'m>>(
+    solver: &mut S,
+    params: &mut Parameters,
+    mut best: HardEvaluation,
+    solution: &S::Solution,
+    rounds: usize,
+    scale: f64,
+) -> Result<HardEvaluation> {
+    let tolerance = POLISH_ULPS * f64::EPSILON * scale;
+    for _ in 0..rounds {
+        let (routes, w) = match route_flows(solver, &best, solution) {
+            Ok(flows) => flows,
+            Err(e) if no_routes(&e) => break,
+            Err(e) => return Err(e),
+        };
         let before = params.clone();
         minimise_quadratic(
             solver.compiled(),
             &w,
             &routes,
             params,
-            settings.parameter_tolerance * scale,
-            &mut terms,
+            tolerance,
+            POLISH_MAX_SWEEPS,
         )?;
         solver.set_parameters(params)?;
-        let candidate = solver
-            .solve()
-            .and_then(|sol| Ok((solver.hard_evaluation(&sol)?, sol)));
-        match candidate {
-            Ok((h, sol)) if h.cost < hard.cost - 1e-12 * hard.cost.abs() => {
-                (hard, solution) = (h, sol);
-            }
-            Ok(_) | Err(Error::HardPolicyCycles { .. }) => {
+        match solver.best_routes() {
+            Ok(h) if h.cost < best.cost => best = h,
+            Ok(_) => {
                 *params = before;
                 solver.set_parameters(params)?;
-                solution = solver.solve()?;
                 break;
             }
-            Err(e) if near_critical(&e) => {
+            Err(e) if no_routes(&e) => {
                 *params = before;
                 solver.set_parameters(params)?;
-                solution = solver.solve()?;
                 break;
             }
             Err(e) => return Err(e),
         }
     }
-    if hard.cost < start {
-        notes.push(format!(
-            "hard polish after β_max lowered the hard cost from {start} to {}",
-            hard.cost
-        ));
-    }
-    Ok((solution, hard))
+    Ok(best)
 }
+
+/// A classical route solve or its flows failed because the parameters admit no proper
+/// deterministic routes there (γ = 1: a cycle, possibly of zero cost between coincident
+/// nodes, makes the evaluation singular): the polish stops and keeps what it has.
+fn no_routes(e: &Error) -> bool {
+    matches!(e, Error::HardPolicyCycles { .. }) || critical_or_singular(e)
+}
+
+/// [`near_critical`], or a policy evaluation singular to rounding there (γ = 1, a policy
+/// that barely reaches a terminal state).
+fn critical_or_singular(e: &Error) -> bool {
+    matches!(e, Error::LinearSolve { .. }) || near_critical(e)
+}
+
+/// Rounds of [`hard_polish`] allowed at least (raised to `max_parameter_iterations`).
+const POLISH_MIN_ROUNDS: usize = 1000;
+/// Gauss–Seidel sweeps allowed per polish round.
+const POLISH_MAX_SWEEPS: usize = 100_000;
+/// A polish round's Gauss–Seidel stops when no coordinate moves by more than this many ulps
+/// of the spread.
+const POLISH_ULPS: f64 = 8.0;
 
 /// Steepest descent with Armijo backtracking at one β.
 fn gradient_descent<'m, S: Annealable<'m>>(

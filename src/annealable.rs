@@ -3,12 +3,13 @@
 //!
 //! Annealing needs, at one β and one θ: the fixed point (warm-started), its free energy `𝒱`
 //! and policy μ, `∂𝒱/∂θ`, the occupancy `w = (I - γP_π)⁻ᵀ ρ` of a given policy π (the flows
-//! of the centroid update), and the hard cost of the solution's deterministic policy.
+//! of the centroid update), the hard cost of the solution's deterministic policy, and the
+//! best deterministic routes at θ for the hard polish after the last β.
 
 use crate::capacity::{ConstrainedSolution, ConstrainedSolver};
 use crate::compiled::CompiledModel;
 use crate::error::Result;
-use crate::hard::HardEvaluation;
+use crate::hard::{solve_hard_with, HardEvaluation, HardSettings};
 use crate::params::Parameters;
 use crate::solver::{SoftSolution, SoftSolver};
 
@@ -37,6 +38,12 @@ pub(crate) trait Annealable<'m> {
     fn occupancy(&mut self, sol: &Self::Solution, policy: &[f64]) -> Result<Vec<f64>>;
     /// The solution's deterministic policy and its exact (hard) cost.
     fn hard_evaluation(&mut self, sol: &Self::Solution) -> Result<HardEvaluation>;
+    /// The best deterministic routes this solver can name at its current θ, with their hard
+    /// cost (the re-routing step of annealing's hard polish).
+    fn best_routes(&mut self) -> Result<HardEvaluation>;
+    /// Whether the polish may relocate facilities (park one, split another): not where
+    /// removing one can make the constraints infeasible.
+    const RELOCATABLE: bool;
 }
 
 impl<'m> Annealable<'m> for SoftSolver<'m> {
@@ -78,6 +85,13 @@ impl<'m> Annealable<'m> for SoftSolver<'m> {
     fn hard_evaluation(&mut self, sol: &SoftSolution) -> Result<HardEvaluation> {
         SoftSolver::hard_evaluation(self, sol)
     }
+    /// The optimal deterministic routes (classical policy iteration, reusing the solver's
+    /// policy evaluator).
+    fn best_routes(&mut self) -> Result<HardEvaluation> {
+        let (model, evaluator) = self.model_and_evaluator()?;
+        Ok(solve_hard_with(model, Some(evaluator), &HardSettings::default())?.evaluation)
+    }
+    const RELOCATABLE: bool = true;
 }
 
 impl<'m> Annealable<'m> for ConstrainedSolver<'m> {
@@ -119,4 +133,11 @@ impl<'m> Annealable<'m> for ConstrainedSolver<'m> {
         view.lambda = sol.policy.iter().map(|mu| -mu).collect();
         self.soft_solver_mut().hard_evaluation(&view)
     }
+    /// The most probable actions of the constrained policy at the current θ and β (the
+    /// unconstrained optimal routes could overfill a capacity).
+    fn best_routes(&mut self) -> Result<HardEvaluation> {
+        let sol = ConstrainedSolver::solve(self)?;
+        Annealable::hard_evaluation(self, &sol)
+    }
+    const RELOCATABLE: bool = false;
 }

@@ -1,8 +1,11 @@
 //! Deterministic annealing on instances with known answers.
 
-use parasdm::anneal::{anneal, AnnealSettings, ParameterUpdate};
+use parasdm::anneal::{anneal, AnnealSettings, ParameterUpdate, Splitting};
+use parasdm::baselines::{
+    kmeans, local_descent, shortest_path_cost, DescentSettings, KMeansSettings,
+};
 use parasdm::models::clustering::Clustering;
-use parasdm::models::instances::gaussian_clusters;
+use parasdm::models::instances::{gaussian_clusters, uniform};
 use parasdm::models::relay::RelayNetwork;
 use parasdm::{ParaSdm, Role};
 
@@ -185,4 +188,155 @@ fn symmetric_data_splits_only_with_a_perturbation_at_the_critical_beta() {
         (centres[0][0].abs() - 1.0).abs() < 1e-6 && (centres[0][0] + centres[1][0]).abs() < 1e-6
     );
     assert!(!model.parameters().is_empty());
+}
+
+/// Points on a `side × side` grid of spacing `h` centred at `c`.
+fn grid(c: [f64; 2], side: usize, h: f64) -> Vec<[f64; 2]> {
+    let off = 0.5 * (side - 1) as f64 * h;
+    (0..side * side)
+        .map(|i| {
+            [
+                c[0] - off + h * (i % side) as f64,
+                c[1] - off + h * (i / side) as f64,
+            ]
+        })
+        .collect()
+}
+
+#[test]
+fn splitting_gives_every_blob_a_facility_and_the_wide_blob_the_extra_one() {
+    // a wide blob of 64 points (variance 5.25 per axis) and two tight ones of 16 (0.078):
+    // with K = 4 the best clustering puts two facilities in the wide blob; the wide blob
+    // also has the earliest critical β (1/(2·5.25)), so annealing splits it first
+    let centres = [[0.0, 0.0], [40.0, 0.0], [20.0, 35.0]];
+    let mut points = grid(centres[0], 8, 1.0);
+    points.extend(grid(centres[1], 4, 0.25));
+    points.extend(grid(centres[2], 4, 0.25));
+    let model = Clustering::new(&points, 4).unwrap();
+    for seed in 0..4 {
+        let result = anneal(
+            &model,
+            &AnnealSettings {
+                seed,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        let mut per_blob = [0; 3];
+        for y in model.facility_positions(&result.parameters) {
+            let d = |c: &[f64; 2]| (c[0] - y[0]).powi(2) + (c[1] - y[1]).powi(2);
+            let nearest = (0..3).min_by(|&a, &b| d(&centres[a]).total_cmp(&d(&centres[b])));
+            per_blob[nearest.unwrap()] += 1;
+        }
+        assert_eq!(per_blob, [2, 1, 1], "seed {seed}");
+        // the wide blob's halves are 4 × 8 grids (variances 1.25 and 5.25 about their
+        // centroids), the tight blobs 4 × 4 grids of spacing 1/4 (0.078125 per axis)
+        let by_hand = 64.0 * (1.25 + 5.25) + 32.0 * 2.0 * 0.078125;
+        assert!(
+            (result.hard.cost - by_hand).abs() < 1e-9 * by_hand,
+            "seed {seed}: {} vs {by_hand}",
+            result.hard.cost
+        );
+    }
+}
+
+#[test]
+fn a_single_run_is_no_worse_than_the_best_of_ten_kmeans_restarts() {
+    // 8 Gaussian blobs (σ = 4) in [0, 100]², two of them overlapping: the best of 10
+    // k-means++ restarts settles in a local optimum 4 % above annealing's
+    let points = gaussian_clusters(200, 8, 100.0, 4.0, 101);
+    let model = Clustering::new(&points, 8).unwrap();
+    let km = kmeans(&points, 8, &KMeansSettings::default()).unwrap();
+    let result = anneal(&model, &AnnealSettings::default()).unwrap();
+    let positions = model.facility_positions(&result.parameters);
+    assert!((result.hard.cost - model.hard_cost(&positions)).abs() < 1e-9 * km.cost);
+    assert!(
+        result.hard.cost <= km.cost,
+        "annealing {} vs k-means {}",
+        result.hard.cost,
+        km.cost
+    );
+    // the random kick of the previous method, without the polish and the relocation, does
+    // worse here on seed 0
+    let random = anneal(
+        &model,
+        &AnnealSettings {
+            splitting: Splitting::Random,
+            hard_polish: false,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert!(random.hard.cost > km.cost, "{}", random.hard.cost);
+}
+
+#[test]
+fn the_polished_cells_are_a_stationary_point_of_the_hard_cost() {
+    let users = uniform(100, 100.0, 111);
+    let net = RelayNetwork::small_cells(&users, [0.0, 0.0], 4).unwrap();
+    let result = anneal(&net, &AnnealSettings::default()).unwrap();
+    let cells = net.relay_positions(&result.parameters);
+    // the routes are optimal for the cells: an independent classical solve agrees
+    let classical = shortest_path_cost(&net, &cells).unwrap();
+    assert!(
+        (classical.cost - result.hard.cost).abs() <= 1e-12 * classical.cost,
+        "{} vs {}",
+        classical.cost,
+        result.hard.cost
+    );
+    // and the cells are optimal for the routes: each sits at the flow-weighted centroid of
+    // the nodes it exchanges traffic with (users 1 each, cells their through-flow, the base)
+    let n = users.len();
+    let next = |s: usize| result.hard.policy[s].map(|a| net.target(a));
+    let mut flow = vec![0.0; net.num_states()];
+    for i in 0..n {
+        let mut s = i;
+        flow[s] += 1.0;
+        while let Some(t) = next(s) {
+            if t == net.base_state() {
+                break;
+            }
+            s = t;
+            flow[s] += 1.0;
+        }
+    }
+    let position = |s: usize| {
+        if s < n {
+            users[s]
+        } else if s == net.base_state() {
+            net.base()
+        } else {
+            cells[(0..cells.len()).find(|&j| net.relay_state(j) == s).unwrap()]
+        }
+    };
+    for (j, y) in cells.iter().enumerate() {
+        let sj = net.relay_state(j);
+        let (mut sum, mut weight) = ([0.0, 0.0], 0.0);
+        for (s, &f) in flow.iter().enumerate() {
+            if s != sj && next(s) == Some(sj) && f > 0.0 {
+                let p = position(s);
+                sum = [sum[0] + f * p[0], sum[1] + f * p[1]];
+                weight += f;
+            }
+        }
+        if flow[sj] > 0.0 {
+            let p = position(next(sj).unwrap());
+            sum = [sum[0] + flow[sj] * p[0], sum[1] + flow[sj] * p[1]];
+            weight += flow[sj];
+        }
+        assert!(weight > 0.0, "cell {j} carries no traffic");
+        let c = [sum[0] / weight, sum[1] / weight];
+        assert!(
+            (c[0] - y[0]).abs() < 1e-9 && (c[1] - y[1]).abs() < 1e-9,
+            "cell {j} at {y:?}, centroid {c:?}"
+        );
+    }
+    // so the best of 10 hard local descents cannot be ahead of it by more than rounding
+    let descent = local_descent(&net, &DescentSettings::default()).unwrap();
+    assert!(
+        result.hard.cost <= descent.cost * (1.0 + 1e-12),
+        "{} vs {}",
+        result.hard.cost,
+        descent.cost
+    );
 }
