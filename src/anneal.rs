@@ -42,6 +42,7 @@ use crate::params::{Owner, Parameters, Role};
 use crate::solver::{SoftSettings, SoftSolution, SoftSolver};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
 
 mod split;
 
@@ -158,8 +159,8 @@ impl AnnealSettings {
     }
 }
 
-/// One line of the per-β log.
-#[derive(Debug, Clone, PartialEq)]
+/// One line of the per-β log (serialised as a row of `parasdm solve`'s `anneal_log`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct AnnealStep {
     /// β of this step.
     pub beta: f64,
@@ -185,7 +186,7 @@ pub struct AnnealStep {
 }
 
 /// A change in the number of distinct manipulable positions.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct PhaseTransition {
     /// β at which the new count was first seen.
     pub beta: f64,

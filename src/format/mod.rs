@@ -61,8 +61,8 @@ pub use constraints::{
 pub use coverage::{coverage_frames, coverage_report, CoverageFrameRow};
 pub use error::{FormatError, Problem};
 pub use report::{
-    anneal_report, anneal_report_with, solve_report, solve_report_with, AnnealRecord,
-    ConstraintRecord, NamedMap, PhaseRecord, SolveReport,
+    anneal_report, anneal_report_with, solve_report, solve_report_with, ConstraintRecord, NamedMap,
+    SolveReport,
 };
 pub use sdm::{ModelSummary, TabularSdm};
 pub use settings::{AnnealingSpec, IntegratorSpec, MethodSpec, RouteSpec, SolverSection};

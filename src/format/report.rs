@@ -6,6 +6,7 @@ use serde::{Serialize, Serializer};
 use super::NamedModel;
 use crate::anneal::{
     anneal_constrained, anneal_with_observer, AnnealResult, AnnealSettings, AnnealStep,
+    PhaseTransition,
 };
 use crate::annealable::Annealable;
 use crate::capacity::{
@@ -78,11 +79,11 @@ pub struct SolveReport {
     pub beta_start: Option<f64>,
     /// Annealed runs only: one record per β step.
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub anneal_log: Option<Vec<AnnealRecord>>,
+    pub anneal_log: Option<Vec<AnnealStep>>,
     /// Annealed runs only: the β values where the number of distinct manipulable positions
     /// changed.
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub phase_transitions: Option<Vec<PhaseRecord>>,
+    pub phase_transitions: Option<Vec<PhaseTransition>>,
     /// Annealed runs only: decisions the driver took on its own.
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub notes: Vec<String>,
@@ -137,53 +138,6 @@ pub(super) fn constraint_records(
             }
         })
         .collect()
-}
-
-/// One β step of an annealed solve (see [`AnnealStep`]).
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct AnnealRecord {
-    /// β of this step.
-    pub beta: f64,
-    /// 𝒱 before the parameter update.
-    pub free_energy_start: f64,
-    /// 𝒱 after it.
-    pub free_energy: f64,
-    /// Hard cost of the arg-min policy (`null` where it never terminates).
-    pub hard_cost: Option<f64>,
-    /// ‖∂𝒱/∂θ₂‖₂ after the update (`null` where it cannot be resolved).
-    pub gradient_norm: Option<f64>,
-    /// ‖Δθ₂‖₂ over the step.
-    pub parameter_move: f64,
-    /// Parameter rounds or line-search steps.
-    pub parameter_iterations: usize,
-    /// Distinct manipulable positions.
-    pub distinct_positions: usize,
-}
-
-impl From<&AnnealStep> for AnnealRecord {
-    fn from(s: &AnnealStep) -> Self {
-        Self {
-            beta: s.beta,
-            free_energy_start: s.free_energy_start,
-            free_energy: s.free_energy,
-            hard_cost: s.hard_cost,
-            gradient_norm: s.gradient_norm,
-            parameter_move: s.parameter_move,
-            parameter_iterations: s.parameter_iterations,
-            distinct_positions: s.distinct_positions,
-        }
-    }
-}
-
-/// A change in the number of distinct manipulable positions.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct PhaseRecord {
-    /// β where the new count was first seen.
-    pub beta: f64,
-    /// Count before.
-    pub from: usize,
-    /// Count after.
-    pub to: usize,
 }
 
 /// Solves `model` at `settings` and gathers the report. Fails with the engine's error (for
@@ -326,18 +280,8 @@ fn annealed<S>(
             .collect(),
     ));
     report.beta_start = Some(result.beta_start);
-    report.anneal_log = Some(result.log.iter().map(AnnealRecord::from).collect());
-    report.phase_transitions = Some(
-        result
-            .phase_transitions
-            .iter()
-            .map(|p| PhaseRecord {
-                beta: p.beta,
-                from: p.from,
-                to: p.to,
-            })
-            .collect(),
-    );
+    report.anneal_log = Some(result.log);
+    report.phase_transitions = Some(result.phase_transitions);
     report.notes = result.notes;
     report
 }
