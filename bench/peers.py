@@ -10,6 +10,7 @@ import argparse
 import json
 import multiprocessing as mp
 import os
+import queue as queue_module
 import resource
 import sys
 import time
@@ -92,48 +93,75 @@ PEERS = [
 ]
 
 
-def child(directory, index, memory_bytes, queue):
+def child(directory, index, memory_bytes, repeats, queue):
+    """Runs peer method `index` `repeats` times, putting each run's outcome on `queue`."""
     warnings.simplefilter("ignore")
     try:
         resource.setrlimit(resource.RLIMIT_AS, (memory_bytes, memory_bytes))
         header, data = load(directory)
         _, run, method = PEERS[index]
-        seconds, iterations, values = run(header, data, method)
-        diff = float(np.max(np.abs(values - data["v_ref"])))
-        queue.put(("ok", seconds, iterations, diff))
+        for _ in range(max(1, repeats)):
+            seconds, iterations, values = run(header, data, method)
+            diff = float(np.max(np.abs(values - data["v_ref"])))
+            queue.put(("ok", seconds, iterations, diff))
     except MemoryError:
         queue.put(("error", "out of memory (limit %.0f GB)" % (memory_bytes / 2**30),))
     except Exception as e:  # reported in the table
         queue.put(("error", "%s: %s" % (type(e).__name__, str(e).splitlines()[0][:80] if str(e) else "")))
 
 
-def run_peer(directory, index, timeout, memory_bytes):
+def next_outcome(queue, p, timeout):
+    """The next outcome child `p` puts on `queue`, or why none came within `timeout` s."""
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            return queue.get(timeout=1.0)
+        except queue_module.Empty:
+            if not p.is_alive():
+                try:
+                    return queue.get(timeout=1.0)
+                except queue_module.Empty:
+                    return ("error", "crashed (exit code %s; likely out of memory)" % p.exitcode)
+            if time.monotonic() >= deadline:
+                return ("error", "timed out after %d s" % timeout)
+
+
+def run_peer(directory, index, timeout, memory_bytes, repeats):
+    """The fastest of `repeats` runs of peer method `index`, each allowed `timeout` seconds
+    (a run that times out ends the method; the runs before it still count)."""
     queue = mp.Queue()
-    p = mp.Process(target=child, args=(directory, index, memory_bytes, queue))
+    p = mp.Process(target=child, args=(directory, index, memory_bytes, repeats, queue))
     p.start()
-    p.join(timeout)
+    best = None
+    for _ in range(max(1, repeats)):
+        outcome = next_outcome(queue, p, timeout)
+        if outcome[0] != "ok":
+            best = best or outcome
+            break
+        if best is None or outcome[1] < best[1]:
+            best = outcome
     if p.is_alive():
         p.kill()
-        p.join()
-        return ("error", "timed out after %d s" % timeout)
-    if queue.empty():
-        return ("error", "crashed (exit code %s; likely out of memory)" % p.exitcode)
-    return queue.get()
+    p.join()
+    return best
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--data", default=os.path.join(os.path.dirname(__file__), "data"))
     parser.add_argument("--sizes", default="1000,10000,100000,1000000")
-    parser.add_argument("--timeout", type=float, default=300.0, help="seconds per peer method")
+    parser.add_argument("--timeout", type=float, default=300.0, help="seconds per run of a peer method")
     parser.add_argument("--memory-gb", type=float, default=8.0, help="address-space cap per peer method")
     parser.add_argument("--markdown", help="also write the table as markdown to this file")
+    parser.add_argument("--repeats", type=int, default=1,
+                        help="runs per method; the table gives the shortest")
     args = parser.parse_args()
 
     memory = int(args.memory_gb * 2**30)
     given_up = {}
     lines = []
-    header_line = "| states | method | wall time (s) | iterations | max abs(V - V_ref) | time / fastest peer |"
+    header_line = ("| states | method | wall time (s, best of %d) | iterations | max abs(V - V_ref) | time / fastest peer |"
+                   % max(1, args.repeats))
     lines.append(header_line)
     lines.append("|---:|---|---:|---:|---:|---:|")
     print(header_line)
@@ -155,7 +183,7 @@ def main():
             if name in given_up:
                 results.append((name, ("error", "skipped: %s" % given_up[name]), True))
                 continue
-            outcome = run_peer(directory, index, args.timeout, memory)
+            outcome = run_peer(directory, index, args.timeout, memory, args.repeats)
             if outcome[0] != "ok":
                 given_up[name] = "%s at %d states" % (outcome[1], n)
             results.append((name, outcome, True))

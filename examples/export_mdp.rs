@@ -18,6 +18,8 @@
 //! exported with every action as a zero-reward self-loop, so every state has the same actions
 //! (pymdptoolbox needs that) and its value is 0 for every peer as well.
 //!
+//! Each timing is the shortest of `PARASDM_EXPORT_REPEATS` runs (default 1).
+//!
 //! A parasdm method that fails or misses the reference by more than 1e-6 makes the program
 //! fail, unless `PARASDM_EXPORT_KEEP_GOING` is set (the bench script sets it, and reports the
 //! failure in its table).
@@ -80,8 +82,25 @@ fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {
         .fold(0.0, f64::max)
 }
 
-/// Draws, solves and exports the model with `n` states; returns parasdm's timed runs.
-fn export(n: usize, dir: &Path) -> Result<Vec<Run>, Box<dyn std::error::Error>> {
+/// Runs `solve` `repeats` times (at least once); returns the shortest wall time and the
+/// result of the last run (the peers' times are best-of-repeats as well).
+fn best_of<T>(repeats: usize, mut solve: impl FnMut() -> T) -> (f64, T) {
+    let mut timed = || {
+        let t = Instant::now();
+        let result = solve();
+        (t.elapsed().as_secs_f64(), result)
+    };
+    let (mut best, mut result) = timed();
+    for _ in 1..repeats {
+        let (seconds, again) = timed();
+        (best, result) = (best.min(seconds), again);
+    }
+    (best, result)
+}
+
+/// Draws, solves and exports the model with `n` states; returns parasdm's timed runs, each
+/// the best of `repeats`.
+fn export(n: usize, dir: &Path, repeats: usize) -> Result<Vec<Run>, Box<dyn std::error::Error>> {
     let spec = RandomModelSpec {
         states: n,
         actions_per_state: 4,
@@ -126,17 +145,18 @@ fn export(n: usize, dir: &Path) -> Result<Vec<Run>, Box<dyn std::error::Error>> 
         ),
         ("parasdm hard VI", hard(HardMethod::ValueIteration, true)),
     ] {
-        let t = Instant::now();
-        runs.push(match solve_hard(&compiled, &settings) {
-            Ok(sol) => Run {
-                method,
-                seconds: t.elapsed().as_secs_f64(),
-                iterations: sol.iterations,
-                max_abs_diff: max_abs_diff(&sol.evaluation.values, &reference),
-                error: None,
+        runs.push(
+            match best_of(repeats, || solve_hard(&compiled, &settings)) {
+                (seconds, Ok(sol)) => Run {
+                    method,
+                    seconds,
+                    iterations: sol.iterations,
+                    max_abs_diff: max_abs_diff(&sol.evaluation.values, &reference),
+                    error: None,
+                },
+                (seconds, Err(e)) => Run::failed(method, seconds, e),
             },
-            Err(e) => Run::failed(method, t.elapsed().as_secs_f64(), e),
-        });
+        );
     }
     let mut soft = SoftSolver::from_compiled(
         CompiledModel::new(&model)?,
@@ -147,18 +167,22 @@ fn export(n: usize, dir: &Path) -> Result<Vec<Run>, Box<dyn std::error::Error>> 
             ..Default::default()
         },
     )?;
-    let t = Instant::now();
     let method = "parasdm soft PI (beta=1e9)";
-    runs.push(match soft.solve() {
-        Ok(sol) => Run {
-            method,
-            seconds: t.elapsed().as_secs_f64(),
-            iterations: sol.iterations,
-            max_abs_diff: max_abs_diff(&sol.values, &reference),
-            error: None,
+    runs.push(
+        match best_of(repeats, || {
+            soft.clear_warm_start();
+            soft.solve()
+        }) {
+            (seconds, Ok(sol)) => Run {
+                method,
+                seconds,
+                iterations: sol.iterations,
+                max_abs_diff: max_abs_diff(&sol.values, &reference),
+                error: None,
+            },
+            (seconds, Err(e)) => Run::failed(method, seconds, e),
         },
-        Err(e) => Run::failed(method, t.elapsed().as_secs_f64(), e),
-    });
+    );
 
     // the state-action rows, terminal states as zero-reward self-loops under every action
     let actions = model.spec().actions;
@@ -228,6 +252,12 @@ pub fn main() -> Result<(), Box<dyn std::error::Error>> {
     let given = std::env::var_os("PARASDM_EXPORT_DIR").map(PathBuf::from);
     let temporary = given.is_none();
     let keep_going = std::env::var_os("PARASDM_EXPORT_KEEP_GOING").is_some();
+    let repeats = match std::env::var("PARASDM_EXPORT_REPEATS") {
+        Ok(r) => r
+            .parse::<usize>()
+            .map_err(|e| format!("PARASDM_EXPORT_REPEATS={r:?}: {e}"))?,
+        Err(_) => 1,
+    };
     let root = given.unwrap_or_else(|| {
         std::env::temp_dir().join(format!("parasdm-export-{}", std::process::id()))
     });
@@ -237,7 +267,7 @@ pub fn main() -> Result<(), Box<dyn std::error::Error>> {
     );
     for n in sizes {
         let dir = root.join(format!("n{n}"));
-        let runs = export(n, &dir)?;
+        let runs = export(n, &dir, repeats)?;
         for r in &runs {
             match &r.error {
                 None => println!(

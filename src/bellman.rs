@@ -10,7 +10,7 @@
 //! then `μ(a|s) = exp(-(β/γ)(Λ(s,a) - (TV)(s)))`, with `log μ` available exactly.
 
 use crate::compiled::CompiledModel;
-use crate::evaluation::{max_nan, NO_ROW};
+use crate::evaluation::NO_ROW;
 use rayon::prelude::*;
 
 /// States per parallel task; below two chunks the sweep runs on the calling thread.
@@ -102,7 +102,7 @@ where
 /// `Σ_k p_k V(s'_k)` over one row's entries, with `V(s')` read by `at` and the common width
 /// of four unrolled.
 #[inline(always)]
-fn expected_value(prob: &[f64], succ: &[u32], at: impl Fn(u32) -> f64) -> f64 {
+pub(crate) fn expected_value(prob: &[f64], succ: &[u32], at: impl Fn(u32) -> f64) -> f64 {
     match (prob, succ) {
         (&[p0, p1, p2, p3], &[s0, s1, s2, s3]) => {
             (p0 * at(s0) + p1 * at(s1)) + (p2 * at(s2) + p3 * at(s3))
@@ -335,75 +335,6 @@ fn exp_nonpositive(x: f64) -> f64 {
     let n2 = n_all.wrapping_sub(n1);
     let scale = |k: u64| f64::from_bits(k.wrapping_add(1023) << 52);
     p * scale(n1) * scale(n2)
-}
-
-/// One hard backup `tv(s) = min_a Q(s,a)`, `Q(s,a) = c̄(s,a) + γ Σ_{s'} p(s'|s,a) v(s')`
-/// (`c̄` the expected cost of the row), with the greedy row of each state in `policy`:
-/// the row already there is kept unless another is better by more than `1e-12 (1 + |Q|)` (no
-/// cycling on ties), otherwise the first minimiser; terminal states get [`NO_ROW`] and
-/// `tv = 0`. Returns `‖T(v) - v‖_∞` and the number of states whose row changed. Two chunks of
-/// states or more run in parallel when `parallel` is set.
-pub(crate) fn hard_backup(
-    model: &CompiledModel,
-    v: &[f64],
-    tv: &mut [f64],
-    policy: &mut [u32],
-    parallel: bool,
-) -> (f64, usize) {
-    let (state_rows, row_entries, succ, prob, row_cost, _) = model.arrays();
-    let n = model.num_states();
-    assert!(v.len() == n && tv.len() == n && policy.len() == n);
-    let gamma = model.gamma();
-    // SAFETY: `CompiledModel::new` checks every successor index against the number of
-    // states, which is the length of `v` (asserted above).
-    let at = |next: u32| unsafe { *v.get_unchecked(next as usize) };
-    let kernel = |lo: usize, out_v: &mut [f64], out_policy: &mut [u32]| -> (f64, usize) {
-        let (mut worst, mut changed) = (0.0f64, 0);
-        for (i, (value, row)) in out_v.iter_mut().zip(out_policy.iter_mut()).enumerate() {
-            let s = lo + i;
-            let (r0, r1) = (state_rows[s] as usize, state_rows[s + 1] as usize);
-            if r0 == r1 {
-                *value = 0.0;
-                *row = NO_ROW;
-                worst = max_nan(worst, v[s].abs());
-                continue;
-            }
-            let (mut m, mut best, mut current) = (f64::INFINITY, r0, f64::INFINITY);
-            for r in r0..r1 {
-                let (k0, k1) = (row_entries[r] as usize, row_entries[r + 1] as usize);
-                let q = row_cost[r] + gamma * expected_value(&prob[k0..k1], &succ[k0..k1], at);
-                if q < m {
-                    (m, best) = (q, r);
-                }
-                if r as u32 == *row {
-                    current = q;
-                }
-            }
-            let keep = *row != NO_ROW && !(m < current - 1e-12 * (1.0 + current.abs()));
-            if !keep {
-                changed += usize::from(*row != best as u32);
-                *row = best as u32;
-            }
-            *value = m;
-            // a NaN value makes the residual NaN
-            worst = max_nan(worst, (m - v[s]).abs());
-        }
-        (worst, changed)
-    };
-    let merge = |a: (f64, usize), b: (f64, usize)| (max_nan(a.0, b.0), a.1 + b.1);
-    if parallel && n > 2 * CHUNK_STATES {
-        tv.par_chunks_mut(CHUNK_STATES)
-            .zip(policy.par_chunks_mut(CHUNK_STATES))
-            .enumerate()
-            .map(|(i, (out_v, out_policy))| kernel(i * CHUNK_STATES, out_v, out_policy))
-            .reduce(|| (0.0, 0), merge)
-    } else {
-        tv.chunks_mut(CHUNK_STATES)
-            .zip(policy.chunks_mut(CHUNK_STATES))
-            .enumerate()
-            .map(|(i, (out_v, out_policy))| kernel(i * CHUNK_STATES, out_v, out_policy))
-            .fold((0.0, 0), merge)
-    }
 }
 
 /// `log μ(a|s) = -(β/γ)(Λ(s,a) - V(s))` for every row, with `V = T(v)` from the same backup.

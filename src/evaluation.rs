@@ -321,8 +321,14 @@ impl PolicyMatrix {
 
     /// Sets `M` from `rows_of(s)`, the rows of state `s` with their weights (rows of zero
     /// weight are skipped), and the coarse vector of
-    /// [`evaluate_by_sweeps`](Self::evaluate_by_sweeps).
-    fn fill<R, I>(&mut self, model: &CompiledModel, rows_of: R) -> Result<()>
+    /// [`evaluate_by_sweeps`](Self::evaluate_by_sweeps). State `s` gets `slots(s)` entries
+    /// (at least those of its rows), the spare ones zeros on the diagonal.
+    fn fill<R, I>(
+        &mut self,
+        model: &CompiledModel,
+        rows_of: R,
+        slots: impl Fn(usize) -> usize + Sync,
+    ) -> Result<()>
     where
         R: Fn(usize) -> I + Sync,
         I: Iterator<Item = (usize, f64)>,
@@ -338,10 +344,11 @@ impl PolicyMatrix {
         self.row_ptr[0] = 0;
         chunked(parallel, &mut self.row_ptr[1..], |lo, out| {
             for (i, count) in out.iter_mut().enumerate() {
-                *count = rows_of(lo + i)
+                let used: usize = rows_of(lo + i)
                     .filter(|&(_, w)| w != 0.0)
-                    .map(|(r, _)| entries(r).len() as u32)
+                    .map(|(r, _)| entries(r).len())
                     .sum();
+                *count = used.max(slots(lo + i)) as u32;
             }
         });
         let mut total = 0u64;
@@ -355,33 +362,13 @@ impl PolicyMatrix {
         self.inv_diag.resize(n, 1.0);
         self.coarse.resize(n, 0.0);
         // disjoint slices of the entries, diagonals and coarse vector of each chunk of states
-        let row_ptr = &self.row_ptr;
-        let (mut col, mut val) = (&mut self.col[..], &mut self.val[..]);
-        let (mut diag, mut coarse) = (&mut self.inv_diag[..], &mut self.coarse[..]);
-        let mut tasks = Vec::with_capacity(n.div_ceil(CHUNK));
-        for lo in (0..n).step_by(CHUNK) {
-            let hi = (lo + CHUNK).min(n);
-            let len = (row_ptr[hi] - row_ptr[lo]) as usize;
-            let (c, rest) = std::mem::take(&mut col).split_at_mut(len);
-            col = rest;
-            let (v, rest) = std::mem::take(&mut val).split_at_mut(len);
-            val = rest;
-            let (d, rest) = std::mem::take(&mut diag).split_at_mut(hi - lo);
-            diag = rest;
-            let (q, rest) = std::mem::take(&mut coarse).split_at_mut(hi - lo);
-            coarse = rest;
-            tasks.push((lo, c, v, d, q));
-        }
+        let tasks = self.split(n, CHUNK);
+        let row_ptr = tasks.first().map_or(&[0u32][..], |t| t.row_ptr);
         // a state with entries is non-terminal (the indicator `u` of the coarse space)
         let live = |j: usize| row_ptr[j + 1] > row_ptr[j];
-        type Task<'a> = (
-            usize,
-            &'a mut [u32],
-            &'a mut [f64],
-            &'a mut [f64],
-            &'a mut [f64],
-        );
-        let work = |(lo, c, v, d, q): Task| -> f64 {
+        let work = |task: PolicyRowsMut| -> f64 {
+            let (lo, c, v) = (task.lo, task.col, task.val);
+            let (d, q) = (task.inv_diag, task.coarse);
             let (mut at, mut norm) = (0, 0.0);
             for (i, (inv, q)) in d.iter_mut().zip(q.iter_mut()).enumerate() {
                 let s = lo + i;
@@ -402,6 +389,10 @@ impl PolicyMatrix {
                     }
                     at += ks.len();
                 }
+                let end = (row_ptr[s + 1] - row_ptr[lo]) as usize;
+                c[at..end].fill(s as u32);
+                v[at..end].fill(0.0);
+                at = end;
                 let a = 1.0 - self_loop;
                 *inv = if a.abs() > 1e-300 { 1.0 / a } else { 1.0 };
                 *q = to_live;
@@ -424,87 +415,133 @@ impl PolicyMatrix {
     pub fn assemble(&mut self, model: &CompiledModel, row_weight: &[f64]) -> Result<()> {
         let (state_rows, ..) = model.arrays();
         self.rows.clear();
-        self.fill(model, |s| {
-            (state_rows[s] as usize..state_rows[s + 1] as usize).map(|r| (r, row_weight[r]))
-        })
+        self.fill(
+            model,
+            |s| (state_rows[s] as usize..state_rows[s + 1] as usize).map(|r| (r, row_weight[r])),
+            |_| 0,
+        )
     }
 
     /// `M = γ P_σ` for the deterministic policy taking row `rows[s]` in each state
     /// ([`NO_ROW`] at terminal states, which keep no entries).
     ///
     /// Also sets `c_σ(s) = c̄(s, σ(s))` for [`evaluate_by_sweeps`](Self::evaluate_by_sweeps).
-    /// When the last assembly was of a deterministic policy and every changed row has as
-    /// many entries as the one it replaces, only the changed states are rewritten.
+    /// Each state with a row gets as many entries as its widest row (the spare ones zeros on
+    /// the diagonal), so that when the last assembly was of a deterministic policy of the
+    /// same model only the states whose row changed are rewritten.
     pub fn assemble_deterministic(&mut self, model: &CompiledModel, rows: &[u32]) -> Result<()> {
         let (state_rows, row_entries, succ, prob, row_cost, _) = model.arrays();
-        let live_row = |s: usize| rows[s] != NO_ROW && state_rows[s] < state_rows[s + 1];
-        let width = |r: u32| (row_entries[r as usize + 1] - row_entries[r as usize]) as usize;
-        let in_place = self.rows.len() == rows.len()
-            && (0..rows.len()).all(|s| {
-                rows[s] == self.rows[s]
-                    || (live_row(s)
-                        && width(rows[s]) == (self.row_ptr[s + 1] - self.row_ptr[s]) as usize)
-            });
-        if !in_place {
-            self.fill(model, |s| {
-                live_row(s).then(|| (rows[s] as usize, 1.0)).into_iter()
-            })?;
-            self.rows.clear();
-            self.rows.extend_from_slice(rows);
-            self.cost.clear();
-            self.cost.extend((0..rows.len()).map(|s| {
-                if live_row(s) {
-                    row_cost[rows[s] as usize]
+        if self.rows.len() == rows.len() {
+            let (n, gamma) = (rows.len(), model.gamma());
+            let replace = |chunk: &mut PolicyRowsMut, s: usize| {
+                let r = rows[s] as usize;
+                let live = r != NO_ROW as usize && state_rows[s] < state_rows[s + 1];
+                let k = if live {
+                    row_entries[r] as usize..row_entries[r + 1] as usize
                 } else {
-                    0.0
-                }
-            }));
-            return Ok(());
-        }
-        let gamma = model.gamma();
-        for (s, &row) in rows.iter().enumerate() {
-            if row == self.rows[s] {
-                continue;
+                    0..0
+                };
+                let cost = if live { row_cost[r] } else { 0.0 };
+                live && chunk.replace(s, rows[s], &succ[k.clone()], &prob[k], cost, gamma)
+            };
+            let mut view = self.chunks_mut(n.max(1)).pop();
+            let fits = view
+                .as_mut()
+                .is_some_and(|chunk| (0..n).all(|s| rows[s] == chunk.rows[s] || replace(chunk, s)));
+            let delta = view.map_or(0.0, |chunk| chunk.coarse_delta);
+            self.coarse_norm += delta;
+            if fits {
+                return Ok(());
             }
-            let r = row as usize;
-            let (k0, k1) = (row_entries[r] as usize, row_entries[r + 1] as usize);
-            let at = self.row_ptr[s] as usize;
-            let (mut self_loop, mut to_live) = (0.0, 0.0);
-            for (i, k) in (k0..k1).enumerate() {
-                let (j, m) = (succ[k], gamma * prob[k]);
-                self.col[at + i] = j;
-                self.val[at + i] = m;
-                if j as usize == s {
-                    self_loop += m;
-                }
-                if self.row_ptr[j as usize + 1] > self.row_ptr[j as usize] {
-                    to_live += m;
-                }
-            }
-            let a = 1.0 - self_loop;
-            self.inv_diag[s] = if a.abs() > 1e-300 { 1.0 / a } else { 1.0 };
-            self.coarse_norm += self.coarse[s] - to_live;
-            self.coarse[s] = to_live;
-            self.cost[s] = row_cost[r];
-            self.rows[s] = row;
         }
+        let live_row = |s: usize| rows[s] != NO_ROW && state_rows[s] < state_rows[s + 1];
+        let width = |r: usize| (row_entries[r + 1] - row_entries[r]) as usize;
+        let widest = |s: usize| {
+            (state_rows[s] as usize..state_rows[s + 1] as usize)
+                .map(width)
+                .max()
+                .unwrap_or(0)
+        };
+        self.fill(
+            model,
+            |s| live_row(s).then(|| (rows[s] as usize, 1.0)).into_iter(),
+            |s| if live_row(s) { widest(s) } else { 0 },
+        )?;
+        self.rows.clear();
+        self.rows.extend_from_slice(rows);
+        self.cost.clear();
+        self.cost.extend((0..rows.len()).map(|s| {
+            if live_row(s) {
+                row_cost[rows[s] as usize]
+            } else {
+                0.0
+            }
+        }));
         Ok(())
+    }
+
+    /// The matrix of the deterministic policy last assembled, cut into chunks of
+    /// `chunk_states` states that can be read and rewritten in parallel (empty after a
+    /// weighted assembly). Each chunk's [`coarse_delta`](PolicyRowsMut::coarse_delta) must be
+    /// added to the coarse norm afterwards ([`add_coarse_delta`](Self::add_coarse_delta)).
+    pub fn chunks_mut(&mut self, chunk_states: usize) -> Vec<PolicyRowsMut<'_>> {
+        self.split(self.rows.len(), chunk_states)
+    }
+
+    /// Views of chunks of `chunk_states` of the first `n` states (their costs and rows empty
+    /// unless those hold `n` states).
+    fn split(&mut self, n: usize, chunk_states: usize) -> Vec<PolicyRowsMut<'_>> {
+        let mut chunks = Vec::with_capacity(n.div_ceil(chunk_states));
+        let row_ptr = &self.row_ptr[..];
+        let (mut col, mut val) = (&mut self.col[..], &mut self.val[..]);
+        let (mut inv_diag, mut coarse) = (&mut self.inv_diag[..], &mut self.coarse[..]);
+        let sized = self.rows.len() == n && self.cost.len() == n;
+        let (mut cost, mut rows) = if sized {
+            (&mut self.cost[..], &mut self.rows[..])
+        } else {
+            (&mut [][..], &mut [][..])
+        };
+        for lo in (0..n).step_by(chunk_states) {
+            let hi = (lo + chunk_states).min(n);
+            let len = (row_ptr[hi] - row_ptr[lo]) as usize;
+            let states = if sized { hi - lo } else { 0 };
+            let (c, rest) = std::mem::take(&mut col).split_at_mut(len);
+            col = rest;
+            let (v, rest) = std::mem::take(&mut val).split_at_mut(len);
+            val = rest;
+            let (d, rest) = std::mem::take(&mut inv_diag).split_at_mut(hi - lo);
+            inv_diag = rest;
+            let (q, rest) = std::mem::take(&mut coarse).split_at_mut(hi - lo);
+            coarse = rest;
+            let (k, rest) = std::mem::take(&mut cost).split_at_mut(states);
+            cost = rest;
+            let (r, rest) = std::mem::take(&mut rows).split_at_mut(states);
+            rows = rest;
+            chunks.push(PolicyRowsMut {
+                lo,
+                row_ptr,
+                col: c,
+                val: v,
+                inv_diag: d,
+                coarse: q,
+                cost: k,
+                rows: r,
+                coarse_delta: 0.0,
+            });
+        }
+        chunks
+    }
+
+    /// Adds the coarse-norm changes of rows rewritten through [`chunks_mut`](Self::chunks_mut).
+    pub fn add_coarse_delta(&mut self, delta: f64) {
+        self.coarse_norm += delta;
     }
 
     /// `Σ_k M(s, s'_k) x(s'_k)` over the stored entries of state `s`.
     #[inline(always)]
     fn row_dot(&self, s: usize, x: &[f64]) -> f64 {
         let (k0, k1) = (self.row_ptr[s] as usize, self.row_ptr[s + 1] as usize);
-        let (col, val) = (&self.col[k0..k1], &self.val[k0..k1]);
-        // SAFETY: every column is a successor index, checked against the number of states
-        // when the model was compiled, and callers pass `x` of that length (asserted).
-        let at = |j: u32| unsafe { *x.get_unchecked(j as usize) };
-        match (val, col) {
-            (&[v0, v1, v2, v3], &[c0, c1, c2, c3]) => {
-                (v0 * at(c0) + v1 * at(c1)) + (v2 * at(c2) + v3 * at(c3))
-            }
-            _ => val.iter().zip(col).map(|(&v, &j)| v * at(j)).sum(),
-        }
+        dot_entries(&self.val[k0..k1], &self.col[k0..k1], x)
     }
 
     /// Solves `(I - M) x = c_σ` for the deterministic policy last assembled by
@@ -600,6 +637,98 @@ impl PolicyMatrix {
                 }
             });
         }
+    }
+}
+
+/// `Σ_k val_k x(col_k)`, the common width of four unrolled.
+#[inline(always)]
+fn dot_entries(val: &[f64], col: &[u32], x: &[f64]) -> f64 {
+    // SAFETY: every column is a successor index, checked against the number of states when
+    // the model was compiled, and every caller passes `x` of that length (asserted by each).
+    let at = |j: u32| unsafe { *x.get_unchecked(j as usize) };
+    match (val, col) {
+        (&[v0, v1, v2, v3], &[c0, c1, c2, c3]) => {
+            (v0 * at(c0) + v1 * at(c1)) + (v2 * at(c2) + v3 * at(c3))
+        }
+        _ => val.iter().zip(col).map(|(&v, &j)| v * at(j)).sum(),
+    }
+}
+
+/// States `lo..lo + rows.len()` of a deterministic [`PolicyMatrix`]: their entries, diagonal,
+/// coarse vector, cost and row, to read and rewrite while other chunks do the same.
+pub(crate) struct PolicyRowsMut<'a> {
+    lo: usize,
+    /// The whole matrix's row pointers (entries of state `s`: `row_ptr[s]..row_ptr[s + 1]`).
+    row_ptr: &'a [u32],
+    col: &'a mut [u32],
+    val: &'a mut [f64],
+    inv_diag: &'a mut [f64],
+    coarse: &'a mut [f64],
+    cost: &'a mut [f64],
+    rows: &'a mut [u32],
+    /// The change of `Σ_u (1 - q)` from the rows rewritten.
+    pub coarse_delta: f64,
+}
+
+impl PolicyRowsMut<'_> {
+    /// The entries of state `s` within this chunk's slices.
+    fn entry_range(&self, s: usize) -> std::ops::Range<usize> {
+        let base = self.row_ptr[self.lo] as usize;
+        self.row_ptr[s] as usize - base..self.row_ptr[s + 1] as usize - base
+    }
+
+    /// `c_σ(s) + Σ_k M(s, s'_k) x(s'_k)`, the policy operator at `s`, when the policy takes
+    /// `row` there (`None` otherwise).
+    #[inline]
+    pub fn policy_value(&self, s: usize, row: u32, x: &[f64]) -> Option<f64> {
+        assert_eq!(x.len() + 1, self.row_ptr.len());
+        let i = s - self.lo;
+        (self.rows[i] == row).then(|| {
+            let k = self.entry_range(s);
+            self.cost[i] + dot_entries(&self.val[k.clone()], &self.col[k], x)
+        })
+    }
+
+    /// Makes state `s` take row `row`, with successors `succ`, probabilities `prob` and
+    /// expected cost `cost`, if its entries fit the state's slots and the state had a row
+    /// before; returns whether it did.
+    #[allow(clippy::too_many_arguments)]
+    pub fn replace(
+        &mut self,
+        s: usize,
+        row: u32,
+        succ: &[u32],
+        prob: &[f64],
+        cost: f64,
+        gamma: f64,
+    ) -> bool {
+        let i = s - self.lo;
+        let slots = self.entry_range(s);
+        if row == NO_ROW || self.rows[i] == NO_ROW || succ.len() > slots.len() {
+            return false;
+        }
+        let (mut self_loop, mut to_live) = (0.0, 0.0);
+        let (col, val) = (&mut self.col[slots.clone()], &mut self.val[slots]);
+        for (k, (&j, &p)) in succ.iter().zip(prob).enumerate() {
+            let m = gamma * p;
+            col[k] = j;
+            val[k] = m;
+            if j as usize == s {
+                self_loop += m;
+            }
+            if self.row_ptr[j as usize + 1] > self.row_ptr[j as usize] {
+                to_live += m;
+            }
+        }
+        col[succ.len()..].fill(s as u32);
+        val[succ.len()..].fill(0.0);
+        let a = 1.0 - self_loop;
+        self.inv_diag[i] = if a.abs() > 1e-300 { 1.0 / a } else { 1.0 };
+        self.coarse_delta += self.coarse[i] - to_live;
+        self.coarse[i] = to_live;
+        self.cost[i] = cost;
+        self.rows[i] = row;
+        true
     }
 }
 
@@ -1044,4 +1173,63 @@ fn predicted_fill(a: SymbolicSparseColMatRef<'_, u32>, nnz: usize) -> Result<f64
     .map_err(lu_failure)?;
     // n_div counts the strictly lower entries of L; U has the same pattern, plus the diagonal
     Ok((2.0 * flops.n_div + n as f64) / nnz as f64)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::random::{RandomModel, RandomModelSpec};
+
+    /// On a model whose rows have different widths (few states, so repeated successors are
+    /// merged), re-assembling a changed deterministic policy in place gives the same matrix
+    /// as assembling it afresh: the same policy values and the same sweeps.
+    #[test]
+    fn in_place_reassembly_matches_a_fresh_one() {
+        let random = RandomModel::new(RandomModelSpec {
+            states: 7,
+            actions_per_state: 3,
+            actions: 3,
+            seed: 11,
+            ..Default::default()
+        });
+        let model = CompiledModel::new(&random).unwrap();
+        let widths: Vec<usize> = (0..model.num_rows())
+            .map(|r| model.entries(r).len())
+            .collect();
+        assert!(widths.iter().min() < widths.iter().max(), "{widths:?}");
+        let rows_with = |pick: fn(std::ops::Range<usize>) -> usize| -> Vec<u32> {
+            (0..model.num_states())
+                .map(|s| match model.rows(s) {
+                    r if r.is_empty() => NO_ROW,
+                    r => pick(r) as u32,
+                })
+                .collect()
+        };
+        let (first, last) = (rows_with(|r| r.start), rows_with(|r| r.end - 1));
+        let mut reused = PolicyMatrix::new(false);
+        reused.assemble_deterministic(&model, &first).unwrap();
+        reused.assemble_deterministic(&model, &last).unwrap();
+        let mut fresh = PolicyMatrix::new(false);
+        fresh.assemble_deterministic(&model, &last).unwrap();
+        let x: Vec<f64> = (0..model.num_states()).map(|s| s as f64 - 2.5).collect();
+        let n = model.num_states();
+        {
+            let (a, b) = (reused.chunks_mut(n), fresh.chunks_mut(n));
+            for s in 0..n {
+                let value = a[0].policy_value(s, last[s], &x);
+                assert_eq!(value, b[0].policy_value(s, last[s], &x));
+                assert!(value.is_some() && (last[s] != NO_ROW || value == Some(0.0)));
+                assert_eq!(a[0].policy_value(s, first[s].wrapping_add(1), &x), None);
+            }
+        }
+        let (mut a, mut b) = (x.clone(), x);
+        reused.evaluate_by_sweeps(&mut a, 0.0, 25, true);
+        fresh.evaluate_by_sweeps(&mut b, 0.0, 25, true);
+        // the coarse norm is updated by differences in place: equal up to rounding
+        assert!((reused.coarse_norm - fresh.coarse_norm).abs() <= 1e-14 * fresh.coarse_norm);
+        assert!(a
+            .iter()
+            .zip(&b)
+            .all(|(p, q)| (p - q).abs() <= 1e-12 * (1.0 + q.abs())));
+    }
 }

@@ -10,6 +10,7 @@
 
 use crate::bellman;
 use crate::compiled::CompiledModel;
+use crate::elimination::ActiveRows;
 use crate::error::{Error, Result};
 use crate::evaluation::{LinearSolver, PolicyEvaluator, PolicyMatrix, NO_ROW};
 use crate::solver::{SoftSolution, SoftSolver};
@@ -35,8 +36,10 @@ pub enum HardMethod {
     /// Howard's policy iteration: `σ ← argmin_a Q(V)`, then `(I - γ P_σ) V = c_σ`. With the
     /// iterative route (`LinearSolver::Krylov`, or `Auto` on large models) and γ < 1 the
     /// evaluations are inexact-Newton solves warm-started from `T(V)`: each stops at
-    /// `‖c_σ + γP_σ V - V‖_∞ ≤ max(tolerance / 2, 0.05 ‖T(V) - V‖_∞)` (the Bellman residual
-    /// before it), or at `tolerance / 2` once an improvement left the policy unchanged; the
+    /// `‖c_σ + γP_σ V - V‖_∞ ≤ max(tolerance / 2, η ‖T(V) - V‖_∞)` (the Bellman residual
+    /// before it; `η = min(0.3, 6(1 - γ))`, cut tenfold whenever an improvement step fails to
+    /// reduce that residual), or at `tolerance / 2` once an improvement left the policy
+    /// unchanged; the
     /// iteration ends when the greedy policy of an evaluation is unchanged and the residual is
     /// within the tolerance. The evaluations are deflated sweeps of the policy operator (see
     /// the crate's `evaluation` module), handed to BiCGSTAB if 40 sweeps do not suffice. With
@@ -65,6 +68,13 @@ pub struct HardSettings {
     pub linear_solver: LinearSolver,
     /// Parallel sweeps.
     pub parallel: bool,
+    /// Drop actions as soon as a backup proves them non-optimal (γ < 1 only): with
+    /// `r = T(V) - V`, an action with `Q_V(s,a) - T(V)(s) > γ (max(max r, 0) - min(min r, 0))
+    /// / (1 - γ)` cannot be optimal (MacQueen's bounds on `V*`). A state whose every other
+    /// action goes is settled, and its later backups read one row. The result is the same
+    /// `V*` to the tolerance; the residual is then over the actions in play, which certifies
+    /// the same bound.
+    pub action_elimination: bool,
 }
 
 impl Default for HardSettings {
@@ -76,6 +86,7 @@ impl Default for HardSettings {
             partial_sweeps: 20,
             linear_solver: LinearSolver::Auto,
             parallel: true,
+            action_elimination: true,
         }
     }
 }
@@ -87,8 +98,10 @@ pub struct HardSolution {
     pub evaluation: HardEvaluation,
     /// Sweeps (value iteration) or improvement steps (the policy iterations).
     pub iterations: usize,
-    /// Final Bellman residual `‖T(V) - V‖_∞`.
+    /// Final Bellman residual `‖T(V) - V‖_∞` (over the actions in play).
     pub residual: f64,
+    /// State–action pairs dropped by action elimination.
+    pub eliminated_actions: usize,
 }
 
 /// With γ = 1, checks that following `rows` (one per non-terminal state) reaches a terminal
@@ -230,9 +243,13 @@ pub fn solve_hard(model: &CompiledModel, settings: &HardSettings) -> Result<Hard
 }
 
 /// Inexact-Newton forcing of hard policy iteration: an evaluation may stop at a residual
-/// `‖T_σ V - V‖_∞ ≤ FORCING · ‖T(V) - V‖_∞` of the Bellman residual before it (on the random
-/// benchmark models 0.02–0.1 cost the fewest entry visits; 0.005 and 0.3 about 15 % more).
-const FORCING: f64 = 0.05;
+/// `‖T_σ V - V‖_∞ ≤ FORCING · ‖T(V) - V‖_∞` of the Bellman residual before it. With action
+/// elimination the late improvement steps are cheap, so looser evaluations pay: on the
+/// 10⁵-state benchmark model 0.3 took about 5 % less time than 0.05 (9 steps each), while
+/// 0.5 took 4 more steps and 50 % more time (docs/benchmarks.md §5).
+const FORCING: f64 = 0.3;
+/// The forcing's cap in units of `1 - γ` (0.3 at γ = 0.95, 0.06 at γ = 0.99).
+const FORCING_PER_HORIZON: f64 = 6.0;
 /// Deflated sweeps per hard policy evaluation before it hands over to BiCGSTAB (on the
 /// random benchmark models 4–10 sweeps reach the forcing target).
 const MAX_SWEEPS: usize = 40;
@@ -247,6 +264,7 @@ pub(crate) fn solve_hard_with(
     let (mut v, mut tv) = (vec![0.0; n], vec![0.0; n]);
     let mut policy = vec![NO_ROW; n];
     let parallel = settings.parallel;
+    let mut active = ActiveRows::new(model, settings.action_elimination);
     let overflow = |v: &[f64]| match v.iter().position(|x| !x.is_finite()) {
         Some(s) => Err(Error::LinearSolve {
             reason: format!("hard value iteration overflowed at state {s}"),
@@ -259,6 +277,14 @@ pub(crate) fn solve_hard_with(
         residual,
         tolerance: settings.tolerance,
     };
+    let solved = |policy: &[u32], values, iterations, residual, active: &ActiveRows| {
+        Ok(HardSolution {
+            evaluation: packed(model, policy, values),
+            iterations,
+            residual,
+            eliminated_actions: active.eliminated(),
+        })
+    };
     match settings.method {
         HardMethod::ValueIteration | HardMethod::ModifiedPolicyIteration => {
             let sweeps = match settings.method {
@@ -268,14 +294,15 @@ pub(crate) fn solve_hard_with(
             let mut sweeper = (sweeps > 0).then(|| PolicyMatrix::new(parallel));
             let mut residual = f64::INFINITY;
             for it in 1..=settings.max_iterations {
-                residual = bellman::hard_backup(model, &v, &mut tv, &mut policy, parallel).0;
+                residual = if it == 1 {
+                    active.backup_of_zero(model, &mut tv, &mut policy, parallel)
+                } else {
+                    active.backup(model, sweeper.as_mut(), &v, &mut tv, &mut policy, parallel)
+                }
+                .residual;
                 overflow(&tv)?;
                 if residual <= settings.tolerance {
-                    return Ok(HardSolution {
-                        evaluation: packed(model, &policy, tv),
-                        iterations: it,
-                        residual,
-                    });
+                    return solved(&policy, tv, it, residual, &active);
                 }
                 std::mem::swap(&mut v, &mut tv);
                 if let Some(matrix) = sweeper.as_mut() {
@@ -309,9 +336,9 @@ pub(crate) fn solve_hard_with(
             // policy that heads for a terminal state (Howard's iteration keeps a proper
             // policy proper)
             let mut residual = if gamma < 1.0 {
-                let r = bellman::hard_backup(model, &v, &mut tv, &mut policy, parallel).0;
+                let r = active.backup_of_zero(model, &mut tv, &mut policy, parallel);
                 std::mem::swap(&mut v, &mut tv);
-                r
+                r.residual
             } else {
                 policy = rows_towards_terminal(model);
                 f64::INFINITY
@@ -319,10 +346,15 @@ pub(crate) fn solve_hard_with(
             let mut sweeper = (gamma < 1.0 && evaluator.choice().solver == LinearSolver::Krylov)
                 .then(|| PolicyMatrix::new(parallel));
             let mut stable = false;
+            // inexact evaluations are amplified by up to 1/(1 - γ): the forcing shrinks with
+            // it, and tenfold whenever an improvement step fails to reduce the residual
+            let mut forcing = FORCING.min(FORCING_PER_HORIZON * (1.0 - gamma));
+            // the residual of the last improvement step (that of T(0) is not comparable)
+            let mut last_step = f64::INFINITY;
             for it in 1..=settings.max_iterations {
                 // once the policy stops changing, the next evaluation is the last one
                 let target = if gamma < 1.0 && !stable {
-                    final_residual.max(FORCING * residual)
+                    final_residual.max(forcing * residual)
                 } else {
                     final_residual
                 };
@@ -337,17 +369,17 @@ pub(crate) fn solve_hard_with(
                     }
                     None => evaluate_rows(model, evaluator, &policy, target, &mut v)?,
                 }
-                let changed;
-                (residual, changed) =
-                    bellman::hard_backup(model, &v, &mut tv, &mut policy, parallel);
-                if changed == 0 && (residual <= settings.tolerance || target <= final_residual) {
-                    return Ok(HardSolution {
-                        evaluation: packed(model, &policy, v),
-                        iterations: it,
-                        residual,
-                    });
+                let step =
+                    active.backup(model, sweeper.as_mut(), &v, &mut tv, &mut policy, parallel);
+                if !(step.residual < last_step) {
+                    forcing *= 0.1;
                 }
-                stable = changed == 0;
+                (residual, last_step) = (step.residual, step.residual);
+                if step.changed == 0 && (residual <= settings.tolerance || target <= final_residual)
+                {
+                    return solved(&policy, v, it, residual, &active);
+                }
+                stable = step.changed == 0;
                 // the next evaluation starts from T(V) = T_σ' V, one sweep closer
                 std::mem::swap(&mut v, &mut tv);
             }

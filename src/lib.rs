@@ -38,7 +38,10 @@
 //! exact **policy evaluation** `(I - γP_μ)V = r_μ` ([`evaluation`], sparse LU or
 //! Jacobi-preconditioned BiCGSTAB, [`LinearSolver`]), then Gibbs improvement. As β → ∞ the
 //! soft fixed point tends to the classical one, computed directly by [`solve_hard`]
-//! ([`hard`]: Howard policy iteration, modified policy iteration or value iteration).
+//! ([`hard`]: Howard policy iteration, modified policy iteration or value iteration; with
+//! γ < 1 all three drop the actions that MacQueen's bounds
+//! `V + min(TV - V)/(1-γ) ≤ V* ≤ TV + γ max(TV - V)/(1-γ)` prove non-optimal,
+//! [`HardSettings::action_elimination`]).
 //!
 //! **Gradients** ([`gradient`]): with `b_θ(s) = Σ_{a,s''} μ(a|s) p(s''|s,a) ∂c/∂θ`, the
 //! envelope theorem gives `(I - γP_μ) G_θ = b_θ` for `G_θ = ∂V*/∂θ`; the **adjoint**
@@ -179,6 +182,7 @@
 #![warn(missing_docs)]
 mod bellman;
 pub mod compiled;
+mod elimination;
 pub mod error;
 pub mod evaluation;
 pub mod model;

@@ -1,7 +1,8 @@
 //! The hard solvers' routes against each other: value iteration, Howard policy iteration with
 //! exact (LU) evaluations, policy iteration with inexact deflated-sweep evaluations (the
 //! iterative route), modified policy iteration, and the BiCGSTAB policy evaluation (soft
-//! solves and occupancies with `LinearSolver::Krylov` against `SparseLu`).
+//! solves and occupancies with `LinearSolver::Krylov` against `SparseLu`), with action
+//! elimination against value iteration that keeps every action.
 
 use parasdm::random::{RandomModel, RandomModelSpec};
 use parasdm::{
@@ -59,11 +60,14 @@ proptest! {
     fn hard_routes_agree(spec in spec(), sweeps in 1usize..30) {
         let model = RandomModel::new(spec);
         let compiled = CompiledModel::new(&model).unwrap();
-        let vi = solve_hard(&compiled, &hard(HardMethod::ValueIteration, LinearSolver::Auto)).unwrap();
+        // the reference keeps every action; the others drop the ones proven non-optimal
+        let vi = solve_hard(&compiled, &HardSettings { action_elimination: false, ..hard(HardMethod::ValueIteration, LinearSolver::Auto) }).unwrap();
+        let vi_eliminating = solve_hard(&compiled, &hard(HardMethod::ValueIteration, LinearSolver::Auto)).unwrap();
         let exact = solve_hard(&compiled, &hard(HardMethod::PolicyIteration, LinearSolver::SparseLu)).unwrap();
         let inexact = solve_hard(&compiled, &hard(HardMethod::PolicyIteration, LinearSolver::Krylov)).unwrap();
         let mpi = solve_hard(&compiled, &HardSettings { partial_sweeps: sweeps, ..hard(HardMethod::ModifiedPolicyIteration, LinearSolver::Auto) }).unwrap();
-        for (name, sol) in [("LU policy iteration", &exact), ("inexact policy iteration", &inexact), ("modified policy iteration", &mpi)] {
+        prop_assert_eq!(vi.eliminated_actions, 0);
+        for (name, sol) in [("eliminating value iteration", &vi_eliminating), ("LU policy iteration", &exact), ("inexact policy iteration", &inexact), ("modified policy iteration", &mpi)] {
             let d = max_rel(&sol.evaluation.values, &vi.evaluation.values);
             prop_assert!(d <= 1e-9, "{name} is {d:e} off value iteration");
             prop_assert!(sol.residual <= 1e-12, "{name}: residual {}", sol.residual);
