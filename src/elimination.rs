@@ -244,7 +244,7 @@ impl ActiveRows {
                     if !keep && *row != best as u32 {
                         st.changed += 1;
                         *row = best as u32;
-                        // the new row's entries are in cache now: rewrite the matrix's
+                        // the new row's entries are in cache now: rewrite the policy matrix's row
                         if let Some(mx) = matrix.as_mut() {
                             let (k0, k1) =
                                 (row_entries[best] as usize, row_entries[best + 1] as usize);

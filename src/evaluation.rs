@@ -376,25 +376,14 @@ impl PolicyMatrix {
                 for (r, w) in rows_of(s).filter(|&(_, w)| w != 0.0) {
                     let ks = entries(r);
                     let (cs, vs) = (&mut c[at..at + ks.len()], &mut v[at..at + ks.len()]);
-                    cs.copy_from_slice(&succ[ks.clone()]);
-                    let gw = gamma * w;
-                    for ((m, &p), &j) in vs.iter_mut().zip(&prob[ks.clone()]).zip(&*cs) {
-                        *m = gw * p;
-                        if j as usize == s {
-                            self_loop += *m;
-                        }
-                        if live(j as usize) {
-                            to_live += *m;
-                        }
-                    }
-                    at += ks.len();
+                    let (l, t) =
+                        write_row(cs, vs, &succ[ks.clone()], &prob[ks], gamma * w, s, live);
+                    (self_loop, to_live) = (self_loop + l, to_live + t);
+                    at += cs.len();
                 }
                 let end = (row_ptr[s + 1] - row_ptr[lo]) as usize;
-                c[at..end].fill(s as u32);
-                v[at..end].fill(0.0);
+                *inv = pad_state(&mut c[at..end], &mut v[at..end], s, self_loop);
                 at = end;
-                let a = 1.0 - self_loop;
-                *inv = if a.abs() > 1e-300 { 1.0 / a } else { 1.0 };
                 *q = to_live;
                 if live(s) {
                     norm += 1.0 - to_live;
@@ -640,6 +629,46 @@ impl PolicyMatrix {
     }
 }
 
+/// Writes one row's entries `M(s, j) = scale · p(j)` into `col`/`val` and returns their
+/// self-loop mass and their mass on live (non-terminal) states.
+#[inline]
+fn write_row(
+    col: &mut [u32],
+    val: &mut [f64],
+    succ: &[u32],
+    prob: &[f64],
+    scale: f64,
+    s: usize,
+    live: impl Fn(usize) -> bool,
+) -> (f64, f64) {
+    col.copy_from_slice(succ);
+    let (mut self_loop, mut to_live) = (0.0, 0.0);
+    for ((m, &p), &j) in val.iter_mut().zip(prob).zip(succ) {
+        *m = scale * p;
+        if j as usize == s {
+            self_loop += *m;
+        }
+        if live(j as usize) {
+            to_live += *m;
+        }
+    }
+    (self_loop, to_live)
+}
+
+/// Fills a state's spare slots with zeros on its diagonal and returns its Jacobi entry
+/// `1 / (1 - M(s,s))` (1 where that diagonal vanishes).
+#[inline]
+fn pad_state(col: &mut [u32], val: &mut [f64], s: usize, self_loop: f64) -> f64 {
+    col.fill(s as u32);
+    val.fill(0.0);
+    let a = 1.0 - self_loop;
+    if a.abs() > 1e-300 {
+        1.0 / a
+    } else {
+        1.0
+    }
+}
+
 /// `Σ_k val_k x(col_k)`, the common width of four unrolled.
 #[inline(always)]
 fn dot_entries(val: &[f64], col: &[u32], x: &[f64]) -> f64 {
@@ -707,23 +736,13 @@ impl PolicyRowsMut<'_> {
         if row == NO_ROW || self.rows[i] == NO_ROW || succ.len() > slots.len() {
             return false;
         }
-        let (mut self_loop, mut to_live) = (0.0, 0.0);
+        let row_ptr = self.row_ptr;
+        let live = |j: usize| row_ptr[j + 1] > row_ptr[j];
         let (col, val) = (&mut self.col[slots.clone()], &mut self.val[slots]);
-        for (k, (&j, &p)) in succ.iter().zip(prob).enumerate() {
-            let m = gamma * p;
-            col[k] = j;
-            val[k] = m;
-            if j as usize == s {
-                self_loop += m;
-            }
-            if self.row_ptr[j as usize + 1] > self.row_ptr[j as usize] {
-                to_live += m;
-            }
-        }
-        col[succ.len()..].fill(s as u32);
-        val[succ.len()..].fill(0.0);
-        let a = 1.0 - self_loop;
-        self.inv_diag[i] = if a.abs() > 1e-300 { 1.0 / a } else { 1.0 };
+        let (row_col, pad_col) = col.split_at_mut(succ.len());
+        let (row_val, pad_val) = val.split_at_mut(succ.len());
+        let (self_loop, to_live) = write_row(row_col, row_val, succ, prob, gamma, s, live);
+        self.inv_diag[i] = pad_state(pad_col, pad_val, s, self_loop);
         self.coarse_delta += self.coarse[i] - to_live;
         self.coarse[i] = to_live;
         self.cost[i] = cost;
