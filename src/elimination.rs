@@ -30,7 +30,7 @@ const BOUND_SLACK: f64 = 1e-9;
 
 /// Which states are settled on one action, and the runner-up gaps of the last backup that
 /// may settle the others.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub(crate) struct ActiveRows {
     /// State `s` keeps only its greedy row (all others proven non-optimal).
     settled: Vec<bool>,

@@ -422,16 +422,13 @@ impl PolicyMatrix {
         let (state_rows, row_entries, succ, prob, row_cost, _) = model.arrays();
         if self.rows.len() == rows.len() {
             let (n, gamma) = (rows.len(), model.gamma());
+            // a state without a row (NO_ROW) takes the full refill; any other row fits in place
             let replace = |chunk: &mut PolicyRowsMut, s: usize| {
                 let r = rows[s] as usize;
-                let live = r != NO_ROW as usize && state_rows[s] < state_rows[s + 1];
-                let k = if live {
-                    row_entries[r] as usize..row_entries[r + 1] as usize
-                } else {
-                    0..0
-                };
-                let cost = if live { row_cost[r] } else { 0.0 };
-                live && chunk.replace(s, rows[s], &succ[k.clone()], &prob[k], cost, gamma)
+                rows[s] != NO_ROW && {
+                    let k = row_entries[r] as usize..row_entries[r + 1] as usize;
+                    chunk.replace(s, rows[s], &succ[k.clone()], &prob[k], row_cost[r], gamma)
+                }
             };
             let mut view = self.chunks_mut(n.max(1)).pop();
             let fits = view
