@@ -302,8 +302,8 @@ impl ActiveRows {
             chunks.into_iter().map(kernel).collect()
         };
         let st = stats.into_iter().fold(ChunkStats::EMPTY, ChunkStats::merge);
-        if let Some(mx) = matrix {
-            mx.add_coarse_delta(st.coarse_delta);
+        if let Some(mx) = matrix.filter(|_| st.changed > 0) {
+            mx.rows_replaced(st.coarse_delta);
         }
         self.eliminated += st.eliminated;
         self.max_gap = st.max_gap;

@@ -11,6 +11,10 @@
 //!   `PolicyMatrix`, `M = γ P_μ` with only the rows of nonzero weight (a deterministic policy
 //!   keeps one row per state: 4 entries instead of the 16 of the union pattern on the random
 //!   benchmark models), 32-bit columns, and matrix-vector products parallel over states.
+//!   Hard policy iteration evaluates its deterministic policies on the same matrix by
+//!   deflated sweeps of the policy operator instead: Jacobi sweeps, parallel over states
+//!   (`evaluate_by_sweeps`), or serial Gauss–Seidel sweeps (`evaluate_by_gauss_seidel`),
+//!   each followed by a one-dimensional coarse correction.
 //!
 //! [`LinearSolver::Auto`] runs an approximate-minimum-degree analysis of the pattern and
 //! picks LU when the predicted factor stays within [`LU_FILL_LIMIT`] times the matrix; past
@@ -281,13 +285,18 @@ pub(crate) struct PolicyMatrix {
     row_ptr: Vec<u32>,
     col: Vec<u32>,
     val: Vec<f64>,
-    /// `1 / (I - M)(s,s)` (1 where that diagonal vanishes): the Jacobi preconditioner.
-    inv_diag: Vec<f64>,
     /// `q = M u`, `u` the indicator of the states with entries (the non-terminal ones): the
     /// coarse space of [`evaluate_by_sweeps`](Self::evaluate_by_sweeps).
     coarse: Vec<f64>,
     /// `uᵀ (I - M) u = Σ_{s: u(s)=1} (1 - q(s))`.
     coarse_norm: f64,
+    /// `w(j) = Σ_{s ≤ j} M(s, j)`, which gives `uᵀ r = Σ_j w(j) d(j)` after a Gauss–Seidel
+    /// sweep that changed `x` by `d` (empty until the first such sweep after a full assembly,
+    /// which builds it).
+    upper_mass: Vec<f64>,
+    /// Per chunk of [`chunks_mut`](Self::chunks_mut), the changes `(j, Δw(j))` of the rows
+    /// rewritten there, not yet added to `upper_mass` (kept only while that is built).
+    upper_delta: Vec<Vec<(u32, f64)>>,
     /// Scratch vector of the sweeps.
     scratch: Vec<f64>,
     /// The deterministic policy last assembled (empty after a weighted assembly).
@@ -304,9 +313,10 @@ impl PolicyMatrix {
             row_ptr: Vec::new(),
             col: Vec::new(),
             val: Vec::new(),
-            inv_diag: Vec::new(),
             coarse: Vec::new(),
             coarse_norm: 0.0,
+            upper_mass: Vec::new(),
+            upper_delta: Vec::new(),
             scratch: Vec::new(),
             rows: Vec::new(),
             cost: Vec::new(),
@@ -316,7 +326,25 @@ impl PolicyMatrix {
 
     /// Number of states.
     fn dim(&self) -> usize {
-        self.inv_diag.len()
+        self.coarse.len()
+    }
+
+    /// `1 / (I - M)(s,s)` (1 where that diagonal vanishes), the Jacobi preconditioner of
+    /// [`bicgstab`].
+    fn inverse_diagonal(&self, out: &mut Vec<f64>) {
+        resize_for_overwrite(out, self.dim());
+        chunked(self.parallel, out, |lo, out| {
+            for (i, d) in out.iter_mut().enumerate() {
+                let s = lo + i;
+                let k = self.row_ptr[s] as usize..self.row_ptr[s + 1] as usize;
+                let self_loop: f64 = (self.col[k.clone()].iter().zip(&self.val[k]))
+                    .filter(|&(&j, _)| j as usize == s)
+                    .map(|(_, &m)| m)
+                    .sum();
+                let a = 1.0 - self_loop;
+                *d = if a.abs() > 1e-300 { 1.0 / a } else { 1.0 };
+            }
+        });
     }
 
     /// Sets `M` from `rows_of(s)`, the rows of state `s` with their weights (rows of zero
@@ -340,7 +368,7 @@ impl PolicyMatrix {
         let (_, row_entries, succ, prob, ..) = model.arrays();
         let entries = |r: usize| row_entries[r] as usize..row_entries[r + 1] as usize;
         // entries per state, then their prefix sums
-        self.row_ptr.resize(n + 1, 0);
+        resize_for_overwrite(&mut self.row_ptr, n + 1);
         self.row_ptr[0] = 0;
         chunked(parallel, &mut self.row_ptr[1..], |lo, out| {
             for (i, count) in out.iter_mut().enumerate() {
@@ -357,32 +385,28 @@ impl PolicyMatrix {
             *x = u32::try_from(total).map_err(|_| index_overflow())?;
         }
         let nnz = total as usize;
-        self.col.resize(nnz, 0);
-        self.val.resize(nnz, 0.0);
-        self.inv_diag.resize(n, 1.0);
-        self.coarse.resize(n, 0.0);
-        // disjoint slices of the entries, diagonals and coarse vector of each chunk of states
+        resize_for_overwrite(&mut self.col, nnz);
+        resize_for_overwrite(&mut self.val, nnz);
+        resize_for_overwrite(&mut self.coarse, n);
+        // disjoint slices of the entries and coarse vector of each chunk of states
         let tasks = self.split(n, CHUNK);
         let row_ptr = tasks.first().map_or(&[0u32][..], |t| t.row_ptr);
         // a state with entries is non-terminal (the indicator `u` of the coarse space)
         let live = |j: usize| row_ptr[j + 1] > row_ptr[j];
         let work = |task: PolicyRowsMut| -> f64 {
-            let (lo, c, v) = (task.lo, task.col, task.val);
-            let (d, q) = (task.inv_diag, task.coarse);
+            let (lo, c, v, q) = (task.lo, task.col, task.val, task.coarse);
             let (mut at, mut norm) = (0, 0.0);
-            for (i, (inv, q)) in d.iter_mut().zip(q.iter_mut()).enumerate() {
+            for (i, q) in q.iter_mut().enumerate() {
                 let s = lo + i;
-                let (mut self_loop, mut to_live) = (0.0, 0.0);
+                let mut to_live = 0.0;
                 for (r, w) in rows_of(s).filter(|&(_, w)| w != 0.0) {
                     let ks = entries(r);
                     let (cs, vs) = (&mut c[at..at + ks.len()], &mut v[at..at + ks.len()]);
-                    let (l, t) =
-                        write_row(cs, vs, &succ[ks.clone()], &prob[ks], gamma * w, s, live);
-                    (self_loop, to_live) = (self_loop + l, to_live + t);
+                    to_live += write_row(cs, vs, &succ[ks.clone()], &prob[ks], gamma * w, live);
                     at += cs.len();
                 }
                 let end = (row_ptr[s + 1] - row_ptr[lo]) as usize;
-                *inv = pad_state(&mut c[at..end], &mut v[at..end], s, self_loop);
+                pad_state(&mut c[at..end], &mut v[at..end], s);
                 at = end;
                 *q = to_live;
                 if live(s) {
@@ -397,6 +421,8 @@ impl PolicyMatrix {
             tasks.into_iter().map(work).collect()
         };
         self.coarse_norm = norms.iter().sum();
+        self.upper_mass.clear();
+        self.upper_delta.iter_mut().for_each(Vec::clear);
         Ok(())
     }
 
@@ -431,11 +457,18 @@ impl PolicyMatrix {
                 }
             };
             let mut view = self.chunks_mut(n.max(1)).pop();
-            let fits = view
-                .as_mut()
-                .is_some_and(|chunk| (0..n).all(|s| rows[s] == chunk.rows[s] || replace(chunk, s)));
+            let mut replaced = false;
+            let fits = view.as_mut().is_some_and(|chunk| {
+                (0..n).all(|s| {
+                    let same = rows[s] == chunk.rows[s];
+                    replaced |= !same;
+                    same || replace(chunk, s)
+                })
+            });
             let delta = view.map_or(0.0, |chunk| chunk.coarse_delta);
-            self.coarse_norm += delta;
+            if replaced {
+                self.rows_replaced(delta);
+            }
             if fits {
                 return Ok(());
             }
@@ -453,23 +486,28 @@ impl PolicyMatrix {
             |s| live_row(s).then(|| (rows[s] as usize, 1.0)).into_iter(),
             |s| if live_row(s) { widest(s) } else { 0 },
         )?;
-        self.rows.clear();
-        self.rows.extend_from_slice(rows);
-        self.cost.clear();
-        self.cost.extend((0..rows.len()).map(|s| {
-            if live_row(s) {
-                row_cost[rows[s] as usize]
-            } else {
-                0.0
+        resize_for_overwrite(&mut self.rows, rows.len());
+        chunked(self.parallel, &mut self.rows, |lo, out| {
+            out.copy_from_slice(&rows[lo..lo + out.len()]);
+        });
+        resize_for_overwrite(&mut self.cost, rows.len());
+        chunked(self.parallel, &mut self.cost, |lo, out| {
+            for (i, c) in out.iter_mut().enumerate() {
+                let s = lo + i;
+                *c = if live_row(s) {
+                    row_cost[rows[s] as usize]
+                } else {
+                    0.0
+                };
             }
-        }));
+        });
         Ok(())
     }
 
     /// The matrix of the deterministic policy last assembled, cut into chunks of
     /// `chunk_states` states that can be read and rewritten in parallel (empty after a
     /// weighted assembly). Each chunk's [`coarse_delta`](PolicyRowsMut::coarse_delta) must be
-    /// added to the coarse norm afterwards ([`add_coarse_delta`](Self::add_coarse_delta)).
+    /// reported afterwards ([`rows_replaced`](Self::rows_replaced)) if any row was rewritten.
     pub fn chunks_mut(&mut self, chunk_states: usize) -> Vec<PolicyRowsMut<'_>> {
         self.split(self.rows.len(), chunk_states)
     }
@@ -480,13 +518,19 @@ impl PolicyMatrix {
         let mut chunks = Vec::with_capacity(n.div_ceil(chunk_states));
         let row_ptr = &self.row_ptr[..];
         let (mut col, mut val) = (&mut self.col[..], &mut self.val[..]);
-        let (mut inv_diag, mut coarse) = (&mut self.inv_diag[..], &mut self.coarse[..]);
+        let mut coarse = &mut self.coarse[..];
         let sized = self.rows.len() == n && self.cost.len() == n;
         let (mut cost, mut rows) = if sized {
             (&mut self.cost[..], &mut self.rows[..])
         } else {
             (&mut [][..], &mut [][..])
         };
+        let tracked = sized && self.upper_mass.len() == n;
+        let count = n.div_ceil(chunk_states);
+        if tracked && self.upper_delta.len() < count {
+            self.upper_delta.resize_with(count, Vec::new);
+        }
+        let mut deltas = self.upper_delta.iter_mut().filter(|_| tracked);
         for lo in (0..n).step_by(chunk_states) {
             let hi = (lo + chunk_states).min(n);
             let len = (row_ptr[hi] - row_ptr[lo]) as usize;
@@ -495,8 +539,6 @@ impl PolicyMatrix {
             col = rest;
             let (v, rest) = std::mem::take(&mut val).split_at_mut(len);
             val = rest;
-            let (d, rest) = std::mem::take(&mut inv_diag).split_at_mut(hi - lo);
-            inv_diag = rest;
             let (q, rest) = std::mem::take(&mut coarse).split_at_mut(hi - lo);
             coarse = rest;
             let (k, rest) = std::mem::take(&mut cost).split_at_mut(states);
@@ -508,19 +550,31 @@ impl PolicyMatrix {
                 row_ptr,
                 col: c,
                 val: v,
-                inv_diag: d,
                 coarse: q,
                 cost: k,
                 rows: r,
+                upper_delta: deltas.next(),
                 coarse_delta: 0.0,
             });
         }
         chunks
     }
 
-    /// Adds the coarse-norm changes of rows rewritten through [`chunks_mut`](Self::chunks_mut).
-    pub fn add_coarse_delta(&mut self, delta: f64) {
-        self.coarse_norm += delta;
+    /// Records that rows were rewritten through [`chunks_mut`](Self::chunks_mut): adds their
+    /// coarse-norm change (the sum of the chunks' [`coarse_delta`](PolicyRowsMut::coarse_delta)).
+    pub fn rows_replaced(&mut self, coarse_delta: f64) {
+        self.coarse_norm += coarse_delta;
+    }
+
+    /// Adds the column-weight changes of the rows rewritten since the last Gauss–Seidel
+    /// evaluation, chunk by chunk in order.
+    fn apply_upper_delta(&mut self) {
+        for deltas in &mut self.upper_delta {
+            for &(j, dw) in deltas.iter() {
+                self.upper_mass[j as usize] += dw;
+            }
+            deltas.clear();
+        }
     }
 
     /// `Σ_k M(s, s'_k) x(s'_k)` over the stored entries of state `s`.
@@ -559,7 +613,7 @@ impl PolicyMatrix {
         assert!(self.cost.len() == n && x.len() == n);
         let c = &self.cost;
         let mut y = std::mem::take(&mut self.scratch);
-        y.resize(n, 0.0);
+        resize_for_overwrite(&mut y, n);
         let (mut deflate, mut last) = (deflate && self.coarse_norm > 0.0, f64::INFINITY);
         let row_ptr = &self.row_ptr;
         let mut sweep = 0;
@@ -605,6 +659,81 @@ impl PolicyMatrix {
         (sweep, residual)
     }
 
+    /// Solves `(I - M) x = c_σ` for the deterministic policy last assembled by Gauss–Seidel
+    /// sweeps in state order, `x(s) ← c(s) + Σ_j M(s,j) x(j)` with the values already
+    /// updated, each followed by the coarse correction `x ← x + α u`,
+    /// `α = uᵀ r / uᵀ (I - M) u`, that zeroes `uᵀ` of the residual (as in
+    /// [`evaluate_by_sweeps`](Self::evaluate_by_sweeps), and switched off the same way should
+    /// the change grow, except in the sweep right after the first correction, which spreads
+    /// it). After a sweep that changed `x` by `d` the residual is
+    /// `r(s) = Σ_{j ≥ s} M(s,j) d(j)`, so `uᵀ r = Σ_j w(j) d(j)` with the column weights
+    /// `w(j) = Σ_{s ≤ j} M(s,j)`, and `‖r‖_∞ ≤ γ ‖d‖_∞`. Serial: on random sparse models a
+    /// sweep contracts by about 0.38 against 0.52 for the deflated Jacobi sweep.
+    ///
+    /// Starts from `x`; stops when `‖d‖_∞ ≤ target` or after `max_sweeps` (at least one).
+    /// Returns the sweeps and the last `‖d‖_∞`.
+    pub fn evaluate_by_gauss_seidel(
+        &mut self,
+        x: &mut [f64],
+        target: f64,
+        max_sweeps: usize,
+    ) -> (usize, f64) {
+        let n = self.dim();
+        assert!(self.cost.len() == n && x.len() == n);
+        let rebuild = self.upper_mass.len() != n;
+        if rebuild {
+            self.upper_mass.resize(n, 0.0);
+        } else {
+            self.apply_upper_delta();
+        }
+        let Self {
+            row_ptr,
+            col,
+            val,
+            cost,
+            coarse_norm,
+            upper_mass,
+            ..
+        } = self;
+        // the weights are complete at `j` once rows `0..=j` are in: built during the first sweep
+        let mut rebuild = rebuild;
+        let (mut deflate, mut last) = (*coarse_norm > 0.0, f64::INFINITY);
+        let mut sweep = 0;
+        loop {
+            sweep += 1;
+            let (mut worst, mut u_r) = (0.0f64, 0.0);
+            for s in 0..n {
+                let k = row_ptr[s] as usize..row_ptr[s + 1] as usize;
+                let (col, val) = (&col[k.clone()], &val[k]);
+                if rebuild {
+                    for (&j, &m) in col.iter().zip(val).filter(|&(&j, _)| j as usize >= s) {
+                        upper_mass[j as usize] += m;
+                    }
+                }
+                let new = cost[s] + dot_entries(val, col, x);
+                let d = new - x[s];
+                x[s] = new;
+                worst = max_nan(worst, d.abs());
+                u_r += upper_mass[s] * d;
+            }
+            rebuild = false;
+            if worst <= target || sweep >= max_sweeps || !worst.is_finite() {
+                return (sweep, worst);
+            }
+            // the sweep after the first correction carries it to the neighbours: not compared
+            deflate &= sweep == 2 || worst <= last;
+            last = worst;
+            if deflate {
+                let alpha = u_r / *coarse_norm;
+                for (s, xs) in x.iter_mut().enumerate() {
+                    if row_ptr[s + 1] > row_ptr[s] {
+                        *xs += alpha;
+                    }
+                }
+            }
+        }
+    }
+
     /// `y = (I - M) x`, or `(I - M)ᵀ x` (serial: a scatter).
     fn apply(&self, transpose: bool, x: &[f64], y: &mut [f64]) {
         assert!(x.len() == self.dim() && y.len() == self.dim());
@@ -626,8 +755,8 @@ impl PolicyMatrix {
     }
 }
 
-/// Writes one row's entries `M(s, j) = scale · p(j)` into `col`/`val` and returns their
-/// self-loop mass and their mass on live (non-terminal) states.
+/// Writes one row's entries `M(s, j) = scale · p(j)` into `col`/`val` and returns their mass
+/// on live (non-terminal) states.
 #[inline]
 fn write_row(
     col: &mut [u32],
@@ -635,34 +764,35 @@ fn write_row(
     succ: &[u32],
     prob: &[f64],
     scale: f64,
-    s: usize,
     live: impl Fn(usize) -> bool,
-) -> (f64, f64) {
+) -> f64 {
     col.copy_from_slice(succ);
-    let (mut self_loop, mut to_live) = (0.0, 0.0);
+    let mut to_live = 0.0;
     for ((m, &p), &j) in val.iter_mut().zip(prob).zip(succ) {
         *m = scale * p;
-        if j as usize == s {
-            self_loop += *m;
-        }
         if live(j as usize) {
             to_live += *m;
         }
     }
-    (self_loop, to_live)
+    to_live
 }
 
-/// Fills a state's spare slots with zeros on its diagonal and returns its Jacobi entry
-/// `1 / (1 - M(s,s))` (1 where that diagonal vanishes).
+/// Fills a state's spare slots with zeros on its diagonal.
 #[inline]
-fn pad_state(col: &mut [u32], val: &mut [f64], s: usize, self_loop: f64) -> f64 {
+fn pad_state(col: &mut [u32], val: &mut [f64], s: usize) {
     col.fill(s as u32);
     val.fill(0.0);
-    let a = 1.0 - self_loop;
-    if a.abs() > 1e-300 {
-        1.0 / a
+}
+
+/// Makes `v` `n` long for a pass that writes every element. A buffer too small is replaced by
+/// a zeroed allocation, whose pages the OS maps when they are first written: by that
+/// (parallel) pass rather than by a serial fill here, which on a fresh buffer of a large model
+/// costs more than the pass itself.
+fn resize_for_overwrite<T: Copy + Default>(v: &mut Vec<T>, n: usize) {
+    if v.capacity() < n {
+        *v = vec![T::default(); n];
     } else {
-        1.0
+        v.resize(n, T::default());
     }
 }
 
@@ -688,10 +818,11 @@ pub(crate) struct PolicyRowsMut<'a> {
     row_ptr: &'a [u32],
     col: &'a mut [u32],
     val: &'a mut [f64],
-    inv_diag: &'a mut [f64],
     coarse: &'a mut [f64],
     cost: &'a mut [f64],
     rows: &'a mut [u32],
+    /// Where the column-weight changes of the rows rewritten go, while the matrix keeps them.
+    upper_delta: Option<&'a mut Vec<(u32, f64)>>,
     /// The change of `Σ_u (1 - q)` from the rows rewritten.
     pub coarse_delta: f64,
 }
@@ -736,10 +867,19 @@ impl PolicyRowsMut<'_> {
         let row_ptr = self.row_ptr;
         let live = |j: usize| row_ptr[j + 1] > row_ptr[j];
         let (col, val) = (&mut self.col[slots.clone()], &mut self.val[slots]);
+        // the column weights `w(j) = Σ_{s ≤ j} M(s,j)` lose the old entries, gain the new
+        let mut track = |col: &[u32], val: &[f64], sign: f64| {
+            if let Some(deltas) = self.upper_delta.as_mut() {
+                let upper = col.iter().zip(val).filter(|&(&j, _)| j as usize >= s);
+                deltas.extend(upper.map(|(&j, &m)| (j, sign * m)));
+            }
+        };
+        track(col, val, -1.0);
         let (row_col, pad_col) = col.split_at_mut(succ.len());
         let (row_val, pad_val) = val.split_at_mut(succ.len());
-        let (self_loop, to_live) = write_row(row_col, row_val, succ, prob, gamma, s, live);
-        self.inv_diag[i] = pad_state(pad_col, pad_val, s, self_loop);
+        let to_live = write_row(row_col, row_val, succ, prob, gamma, live);
+        pad_state(pad_col, pad_val, s);
+        track(row_col, row_val, 1.0);
         self.coarse_delta += self.coarse[i] - to_live;
         self.coarse[i] = to_live;
         self.cost[i] = cost;
@@ -784,6 +924,8 @@ struct KrylovWork {
     s: Vec<f64>,
     z: Vec<f64>,
     t: Vec<f64>,
+    /// The Jacobi preconditioner `1 / (I - M)(s,s)`, set by [`krylov_solve`].
+    d: Vec<f64>,
 }
 
 /// When [`bicgstab`] stops: recursive residual at most `tol` in `norm`, or `max_iters`.
@@ -795,8 +937,9 @@ struct Stop {
 }
 
 /// Right-Jacobi-preconditioned BiCGSTAB (van der Vorst 1992) for `A x = b`, `A = I - M` or its
-/// transpose, from the initial guess in `x`, until `stop` or a breakdown. Returns the
-/// iterations. Per iteration: two products with `A` and three fused vector passes.
+/// transpose, from the initial guess in `x`, until `stop` or a breakdown, with the
+/// preconditioner in `w.d`. Returns the iterations. Per iteration: two products with `A` and
+/// three fused vector passes.
 fn bicgstab(
     m: &PolicyMatrix,
     transpose: bool,
@@ -824,7 +967,7 @@ fn bicgstab(
         buf.clear();
         buf.resize(n, 0.0);
     }
-    let d = &m.inv_diag;
+    let d = &w.d;
     m.apply(transpose, x, &mut w.t);
     for ((r, &bi), &ti) in w.r.iter_mut().zip(b).zip(&w.t) {
         *r = bi - ti;
@@ -902,6 +1045,7 @@ fn krylov_solve(
     tol: f64,
 ) -> Result<usize> {
     let max_iters = (20 * x.len().max(50)).min(100_000);
+    m.inverse_diagonal(&mut work.d);
     let mut iterations = 0;
     let mut true_residual = f64::INFINITY;
     for _ in 0..KRYLOV_RESTARTS {
@@ -1213,15 +1357,10 @@ mod tests {
             .map(|r| model.entries(r).len())
             .collect();
         assert!(widths.iter().min() < widths.iter().max(), "{widths:?}");
-        let rows_with = |pick: fn(std::ops::Range<usize>) -> usize| -> Vec<u32> {
-            (0..model.num_states())
-                .map(|s| match model.rows(s) {
-                    r if r.is_empty() => NO_ROW,
-                    r => pick(r) as u32,
-                })
-                .collect()
-        };
-        let (first, last) = (rows_with(|r| r.start), rows_with(|r| r.end - 1));
+        let (first, last) = (
+            policy_rows(&model, |r| r.start),
+            policy_rows(&model, |r| r.end - 1),
+        );
         let mut reused = PolicyMatrix::new(false);
         reused.assemble_deterministic(&model, &first).unwrap();
         reused.assemble_deterministic(&model, &last).unwrap();
@@ -1247,5 +1386,156 @@ mod tests {
             .iter()
             .zip(&b)
             .all(|(p, q)| (p - q).abs() <= 1e-12 * (1.0 + q.abs())));
+    }
+
+    /// A deterministic policy of `model` taking each state's row `pick(rows)`.
+    fn policy_rows(model: &CompiledModel, pick: fn(std::ops::Range<usize>) -> usize) -> Vec<u32> {
+        (0..model.num_states())
+            .map(|s| match model.rows(s) {
+                r if r.is_empty() => NO_ROW,
+                r => pick(r) as u32,
+            })
+            .collect()
+    }
+
+    /// `‖c_σ + M x - x‖_∞` of the deterministic policy assembled in `m`.
+    fn residual(m: &PolicyMatrix, x: &[f64]) -> f64 {
+        (0..x.len())
+            .map(|s| (m.cost[s] + m.row_dot(s, x) - x[s]).abs())
+            .fold(0.0, f64::max)
+    }
+
+    /// Deflated Gauss–Seidel sweeps reach the policy's values (by the sparse LU) and their
+    /// stopping rule certifies the true residual, `‖r‖_∞ ≤ γ ‖d‖_∞`; they need fewer sweeps
+    /// than the deflated Jacobi sweeps (which they would not, were the coarse correction off).
+    #[test]
+    fn gauss_seidel_reaches_the_policy_values_and_certifies_its_residual() {
+        for seed in 0..3 {
+            let random = RandomModel::new(RandomModelSpec {
+                states: 2000,
+                terminal_states: 1,
+                discount: 0.95,
+                seed,
+                ..Default::default()
+            });
+            let model = CompiledModel::new(&random).unwrap();
+            let n = model.num_states();
+            let rows = policy_rows(&model, |r| r.start + r.len() / 2);
+            let mut m = PolicyMatrix::new(false);
+            m.assemble_deterministic(&model, &rows).unwrap();
+            let mut lu = PolicyEvaluator::new(&model, LinearSolver::SparseLu).unwrap();
+            lu.assemble_deterministic(&model, &rows).unwrap();
+            let mut exact = vec![0.0; n];
+            lu.solve_max_norm(&m.cost.clone(), &mut exact, 1e-14)
+                .unwrap();
+            for target in [1e-3, 1e-6, 1e-11] {
+                let mut x = vec![0.0; n];
+                let (sweeps, change) = m.evaluate_by_gauss_seidel(&mut x, target, 500);
+                assert!(change <= target && sweeps < 500);
+                assert!(residual(&m, &x) <= model.gamma() * change * (1.0 + 1e-9) + 1e-13);
+                let mut y = vec![0.0; n];
+                let (jacobi, _) = m.evaluate_by_sweeps(&mut y, target, 500, true);
+                assert!(
+                    sweeps < jacobi,
+                    "seed {seed}: {sweeps} vs {jacobi} sweeps to {target:e}"
+                );
+            }
+            let mut x = vec![0.0; n];
+            m.evaluate_by_gauss_seidel(&mut x, 1e-13, 500);
+            let d = x
+                .iter()
+                .zip(&exact)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f64::max);
+            assert!(d <= 1e-10, "seed {seed}: {d:e}");
+        }
+    }
+
+    /// The column weights of the Gauss–Seidel correction, kept up to date through rows
+    /// rewritten in place (by chunk views, as the backup does, and by an in-place assembly),
+    /// match those built afresh for the new policy.
+    #[test]
+    fn column_weights_follow_rows_rewritten_in_place() {
+        let random = RandomModel::new(RandomModelSpec {
+            states: 50,
+            seed: 9,
+            ..Default::default()
+        });
+        let model = CompiledModel::new(&random).unwrap();
+        let n = model.num_states();
+        let (first, middle, last) = (
+            policy_rows(&model, |r| r.start),
+            policy_rows(&model, |r| r.start + r.len() / 2),
+            policy_rows(&model, |r| r.end - 1),
+        );
+        let mut reused = PolicyMatrix::new(false);
+        reused.assemble_deterministic(&model, &first).unwrap();
+        reused.evaluate_by_gauss_seidel(&mut vec![0.0; n], 0.0, 1);
+        // rewrite every other state's row through views of 7 states
+        let (_, row_entries, succ, prob, row_cost, _) = model.arrays();
+        let mut coarse_delta = 0.0;
+        for mut view in reused.chunks_mut(7) {
+            for s in (view.lo..view.lo + view.rows.len()).filter(|s| s % 2 == 0) {
+                let r = middle[s] as usize;
+                if r != NO_ROW as usize {
+                    let k = row_entries[r] as usize..row_entries[r + 1] as usize;
+                    let (next, p) = (&succ[k.clone()], &prob[k]);
+                    assert!(view.replace(s, middle[s], next, p, row_cost[r], model.gamma()));
+                }
+            }
+            coarse_delta += view.coarse_delta;
+        }
+        reused.rows_replaced(coarse_delta);
+        let mixed: Vec<u32> = (0..n)
+            .map(|s| if s % 2 == 0 { middle[s] } else { first[s] })
+            .collect();
+        assert_eq!(reused.rows, mixed);
+        for rows in [&mixed, &last] {
+            reused.assemble_deterministic(&model, rows).unwrap();
+            let mut x = vec![0.0; n];
+            reused.evaluate_by_gauss_seidel(&mut x, 0.0, 1);
+            let mut fresh = PolicyMatrix::new(false);
+            fresh.assemble_deterministic(&model, rows).unwrap();
+            let mut y = vec![0.0; n];
+            fresh.evaluate_by_gauss_seidel(&mut y, 0.0, 1);
+            let close = |a: &[f64], b: &[f64]| a.iter().zip(b).all(|(p, q)| (p - q).abs() <= 1e-13);
+            assert!(close(&reused.upper_mass, &fresh.upper_mass));
+            assert!(reused.upper_mass.iter().any(|&w| w > 0.0));
+            assert!(close(&x, &y));
+        }
+    }
+
+    /// The Jacobi preconditioner of a randomised policy's matrix, read off its entries, is
+    /// `1 / (1 - γ Σ_a w(s,a) p(s|s,a))` summed straight from the model's rows.
+    #[test]
+    fn inverse_diagonal_sums_the_self_loops_of_every_row() {
+        let random = RandomModel::new(RandomModelSpec {
+            states: 6,
+            seed: 4,
+            ..Default::default()
+        });
+        let model = CompiledModel::new(&random).unwrap();
+        let weights: Vec<f64> = (0..model.num_rows())
+            .map(|r| 1.0 / model.rows(model.row_state(r)).len() as f64)
+            .collect();
+        let mut matrix = PolicyMatrix::new(false);
+        matrix.assemble(&model, &weights).unwrap();
+        let mut d = Vec::new();
+        matrix.inverse_diagonal(&mut d);
+        let mut with_self_loop = 0;
+        for (s, &ds) in d.iter().enumerate() {
+            let self_loop: f64 = model
+                .rows(s)
+                .flat_map(|r| model.entries(r).map(move |k| (r, k)))
+                .filter(|&(_, k)| model.successor(k) == s)
+                .map(|(r, k)| model.gamma() * weights[r] * model.probability(k))
+                .sum();
+            with_self_loop += usize::from(self_loop > 0.0);
+            assert!(
+                (ds - 1.0 / (1.0 - self_loop)).abs() <= 1e-14 * ds,
+                "state {s}"
+            );
+        }
+        assert!(with_self_loop > 0);
     }
 }

@@ -39,11 +39,10 @@ pub enum HardMethod {
     /// `‖c_σ + γP_σ V - V‖_∞ ≤ max(tolerance / 2, η ‖T(V) - V‖_∞)` (the Bellman residual
     /// before it; `η = min(0.3, 6(1 - γ))`, cut tenfold whenever an improvement step fails to
     /// reduce that residual), or at `tolerance / 2` once an improvement left the policy
-    /// unchanged; the
-    /// iteration ends when the greedy policy of an evaluation is unchanged and the residual is
-    /// within the tolerance. The evaluations are deflated sweeps of the policy operator (see
-    /// the crate's `evaluation` module), handed to BiCGSTAB if 40 sweeps do not suffice. With
-    /// LU every evaluation is exact.
+    /// unchanged; the iteration ends when the greedy policy of an evaluation is unchanged and
+    /// the residual is within the tolerance. The evaluations are deflated sweeps of the policy operator, in
+    /// the order of [`HardSettings::sweep_order`] (see the crate's `evaluation` module),
+    /// handed to BiCGSTAB if 40 sweeps do not suffice. With LU every evaluation is exact.
     #[default]
     PolicyIteration,
     /// Modified policy iteration (Puterman & Shin 1978): after each backup `T(V)` with its
@@ -75,6 +74,40 @@ pub struct HardSettings {
     /// `V*` to the tolerance; the residual is then over the actions in play, which certifies
     /// the same bound.
     pub action_elimination: bool,
+    /// How policy iteration's evaluations sweep the policy operator (with
+    /// [`LinearSolver::Krylov`], or `Auto` on large models; γ < 1).
+    pub sweep_order: SweepOrder,
+}
+
+/// The order of the deflated sweeps `V ← c_σ + γ P_σ V` that evaluate a policy in hard policy
+/// iteration (each followed by a one-dimensional coarse correction along the non-terminal
+/// states; see the crate's `evaluation` module).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum SweepOrder {
+    /// [`Jacobi`](Self::Jacobi) when the solve is parallel ([`HardSettings::parallel`], on
+    /// more than one rayon thread), else [`GaussSeidel`](Self::GaussSeidel).
+    #[default]
+    Auto,
+    /// Every state from the previous sweep's values, in parallel over states when
+    /// [`HardSettings::parallel`] is set; on random sparse models a sweep contracts the error
+    /// by about 0.52.
+    Jacobi,
+    /// States in order, each from the values already updated: serial, but a sweep contracts
+    /// by about 0.38, so about a third fewer sweeps reach the same accuracy. On the 10⁵-state
+    /// benchmark model it makes serial policy iteration about 10 % faster; two threads of
+    /// Jacobi sweeps are faster still (docs/benchmarks.md §5).
+    GaussSeidel,
+}
+
+impl SweepOrder {
+    /// The order `Auto` stands for in a solve with `parallel` set or not.
+    fn resolve(self, parallel: bool) -> Self {
+        match self {
+            Self::Auto if parallel && rayon::current_num_threads() > 1 => Self::Jacobi,
+            Self::Auto => Self::GaussSeidel,
+            other => other,
+        }
+    }
 }
 
 impl Default for HardSettings {
@@ -87,6 +120,7 @@ impl Default for HardSettings {
             linear_solver: LinearSolver::Auto,
             parallel: true,
             action_elimination: true,
+            sweep_order: SweepOrder::Auto,
         }
     }
 }
@@ -362,7 +396,12 @@ pub(crate) fn solve_hard_with(
                     Some(matrix) => {
                         // deflated sweeps; BiCGSTAB from where they got if they are slow
                         matrix.assemble_deterministic(model, &policy)?;
-                        let (_, r) = matrix.evaluate_by_sweeps(&mut v, target, MAX_SWEEPS, true);
+                        let (_, r) = match settings.sweep_order.resolve(parallel) {
+                            SweepOrder::GaussSeidel => {
+                                matrix.evaluate_by_gauss_seidel(&mut v, target, MAX_SWEEPS)
+                            }
+                            _ => matrix.evaluate_by_sweeps(&mut v, target, MAX_SWEEPS, true),
+                        };
                         if !(r <= target) {
                             evaluate_rows(model, evaluator, &policy, target, &mut v)?;
                         }

@@ -200,7 +200,7 @@ pub use solver::{Method, SoftSettings, SoftSolution, SoftSolver};
 pub mod gradient;
 pub use gradient::ParameterSensitivity;
 pub mod hard;
-pub use hard::{solve_hard, HardEvaluation, HardMethod, HardSettings, HardSolution};
+pub use hard::{solve_hard, HardEvaluation, HardMethod, HardSettings, HardSolution, SweepOrder};
 pub mod anneal;
 mod annealable;
 pub mod baselines;

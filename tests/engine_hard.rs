@@ -1,13 +1,13 @@
 //! The hard solvers' routes against each other: value iteration, Howard policy iteration with
 //! exact (LU) evaluations, policy iteration with inexact deflated-sweep evaluations (the
-//! iterative route), modified policy iteration, and the BiCGSTAB policy evaluation (soft
+//! iterative route, Jacobi and Gauss–Seidel), modified policy iteration, and the BiCGSTAB policy evaluation (soft
 //! solves and occupancies with `LinearSolver::Krylov` against `SparseLu`), with action
 //! elimination against value iteration that keeps every action.
 
 use parasdm::random::{RandomModel, RandomModelSpec};
 use parasdm::{
     solve_hard, CompiledModel, HardMethod, HardSettings, LinearSolver, Method, SoftSettings,
-    SoftSolver,
+    SoftSolver, SweepOrder,
 };
 use proptest::prelude::*;
 
@@ -64,10 +64,11 @@ proptest! {
         let vi = solve_hard(&compiled, &HardSettings { action_elimination: false, ..hard(HardMethod::ValueIteration, LinearSolver::Auto) }).unwrap();
         let vi_eliminating = solve_hard(&compiled, &hard(HardMethod::ValueIteration, LinearSolver::Auto)).unwrap();
         let exact = solve_hard(&compiled, &hard(HardMethod::PolicyIteration, LinearSolver::SparseLu)).unwrap();
-        let inexact = solve_hard(&compiled, &hard(HardMethod::PolicyIteration, LinearSolver::Krylov)).unwrap();
+        let inexact = solve_hard(&compiled, &HardSettings { sweep_order: SweepOrder::Jacobi, ..hard(HardMethod::PolicyIteration, LinearSolver::Krylov) }).unwrap();
+        let gauss_seidel = solve_hard(&compiled, &HardSettings { sweep_order: SweepOrder::GaussSeidel, ..hard(HardMethod::PolicyIteration, LinearSolver::Krylov) }).unwrap();
         let mpi = solve_hard(&compiled, &HardSettings { partial_sweeps: sweeps, ..hard(HardMethod::ModifiedPolicyIteration, LinearSolver::Auto) }).unwrap();
         prop_assert_eq!(vi.eliminated_actions, 0);
-        for (name, sol) in [("eliminating value iteration", &vi_eliminating), ("LU policy iteration", &exact), ("inexact policy iteration", &inexact), ("modified policy iteration", &mpi)] {
+        for (name, sol) in [("eliminating value iteration", &vi_eliminating), ("LU policy iteration", &exact), ("inexact policy iteration", &inexact), ("Gauss-Seidel policy iteration", &gauss_seidel), ("modified policy iteration", &mpi)] {
             let d = max_rel(&sol.evaluation.values, &vi.evaluation.values);
             prop_assert!(d <= 1e-9, "{name} is {d:e} off value iteration");
             prop_assert!(sol.residual <= 1e-12, "{name}: residual {}", sol.residual);
@@ -75,7 +76,9 @@ proptest! {
         }
         // the inexact evaluations cost no more improvement steps than the text-book count
         // plus a few for the tolerance, and modified PI no fewer than Howard's
-        prop_assert!(inexact.iterations <= exact.iterations + 6, "{} vs {}", inexact.iterations, exact.iterations);
+        for sol in [&inexact, &gauss_seidel] {
+            prop_assert!(sol.iterations <= exact.iterations + 6, "{} vs {}", sol.iterations, exact.iterations);
+        }
         prop_assert!(mpi.iterations + 1 >= exact.iterations);
     }
 
@@ -106,8 +109,9 @@ proptest! {
 }
 
 /// Large enough for the parallel kernels (several chunks of states): the parallel and serial
-/// solves give bit-identical values (per-chunk partial results are combined in chunk order),
-/// and modified policy iteration with zero partial sweeps is value iteration.
+/// solves give bit-identical values (per-chunk partial results are combined in chunk order;
+/// policy iteration with either sweep order), and modified policy iteration with zero partial
+/// sweeps is value iteration.
 #[test]
 fn parallel_is_bit_identical_to_serial() {
     let model = RandomModel::new(RandomModelSpec {
@@ -118,10 +122,11 @@ fn parallel_is_bit_identical_to_serial() {
         ..Default::default()
     });
     let compiled = CompiledModel::new(&model).unwrap();
-    for method in [
-        HardMethod::PolicyIteration,
-        HardMethod::ModifiedPolicyIteration,
-        HardMethod::ValueIteration,
+    for (method, sweep_order) in [
+        (HardMethod::PolicyIteration, SweepOrder::Jacobi),
+        (HardMethod::PolicyIteration, SweepOrder::GaussSeidel),
+        (HardMethod::ModifiedPolicyIteration, SweepOrder::Auto),
+        (HardMethod::ValueIteration, SweepOrder::Auto),
     ] {
         let run = |parallel| {
             solve_hard(
@@ -129,6 +134,7 @@ fn parallel_is_bit_identical_to_serial() {
                 &HardSettings {
                     method,
                     parallel,
+                    sweep_order,
                     tolerance: 1e-10,
                     ..Default::default()
                 },
@@ -136,7 +142,10 @@ fn parallel_is_bit_identical_to_serial() {
             .unwrap()
         };
         let (a, b) = (run(true), run(false));
-        assert_eq!(a.evaluation.values, b.evaluation.values, "{method:?}");
+        assert_eq!(
+            a.evaluation.values, b.evaluation.values,
+            "{method:?} {sweep_order:?}"
+        );
         assert_eq!(a.iterations, b.iterations);
     }
     let vi = solve_hard(
