@@ -302,7 +302,7 @@ impl ActiveRows {
             chunks.into_iter().map(kernel).collect()
         };
         let st = stats.into_iter().fold(ChunkStats::EMPTY, ChunkStats::merge);
-        if let Some(mx) = matrix.filter(|_| st.changed > 0) {
+        if let Some(mx) = matrix {
             mx.rows_replaced(st.coarse_delta);
         }
         self.eliminated += st.eliminated;

@@ -45,7 +45,8 @@ pub enum LinearSolver {
     Auto,
     /// faer sparse LU with the symbolic factorization reused.
     SparseLu,
-    /// Jacobi-preconditioned BiCGSTAB on the compact [`PolicyMatrix`], warm-started.
+    /// Jacobi-preconditioned BiCGSTAB on the compact policy matrix (only the rows of nonzero
+    /// weight), warm-started.
     Krylov,
 }
 
@@ -457,18 +458,11 @@ impl PolicyMatrix {
                 }
             };
             let mut view = self.chunks_mut(n.max(1)).pop();
-            let mut replaced = false;
-            let fits = view.as_mut().is_some_and(|chunk| {
-                (0..n).all(|s| {
-                    let same = rows[s] == chunk.rows[s];
-                    replaced |= !same;
-                    same || replace(chunk, s)
-                })
-            });
+            let fits = view
+                .as_mut()
+                .is_some_and(|chunk| (0..n).all(|s| rows[s] == chunk.rows[s] || replace(chunk, s)));
             let delta = view.map_or(0.0, |chunk| chunk.coarse_delta);
-            if replaced {
-                self.rows_replaced(delta);
-            }
+            self.rows_replaced(delta);
             if fits {
                 return Ok(());
             }
@@ -506,8 +500,8 @@ impl PolicyMatrix {
 
     /// The matrix of the deterministic policy last assembled, cut into chunks of
     /// `chunk_states` states that can be read and rewritten in parallel (empty after a
-    /// weighted assembly). Each chunk's [`coarse_delta`](PolicyRowsMut::coarse_delta) must be
-    /// reported afterwards ([`rows_replaced`](Self::rows_replaced)) if any row was rewritten.
+    /// weighted assembly). The chunks' [`coarse_delta`](PolicyRowsMut::coarse_delta) must be
+    /// reported afterwards ([`rows_replaced`](Self::rows_replaced)).
     pub fn chunks_mut(&mut self, chunk_states: usize) -> Vec<PolicyRowsMut<'_>> {
         self.split(self.rows.len(), chunk_states)
     }

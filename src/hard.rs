@@ -40,9 +40,10 @@ pub enum HardMethod {
     /// before it; `η = min(0.3, 6(1 - γ))`, cut tenfold whenever an improvement step fails to
     /// reduce that residual), or at `tolerance / 2` once an improvement left the policy
     /// unchanged; the iteration ends when the greedy policy of an evaluation is unchanged and
-    /// the residual is within the tolerance. The evaluations are deflated sweeps of the policy operator, in
-    /// the order of [`HardSettings::sweep_order`] (see the crate's `evaluation` module),
-    /// handed to BiCGSTAB if 40 sweeps do not suffice. With LU every evaluation is exact.
+    /// the residual is within the tolerance. The evaluations are deflated sweeps of the
+    /// policy operator, in the order of [`HardSettings::sweep_order`] (see the crate's
+    /// `evaluation` module), handed to BiCGSTAB if 40 sweeps do not suffice. With LU every
+    /// evaluation is exact.
     #[default]
     PolicyIteration,
     /// Modified policy iteration (Puterman & Shin 1978): after each backup `T(V)` with its

@@ -41,7 +41,8 @@
 //! ([`hard`]: Howard policy iteration, modified policy iteration or value iteration; with
 //! γ < 1 all three drop the actions that MacQueen's bounds
 //! `V + min(TV - V)/(1-γ) ≤ V* ≤ TV + γ max(TV - V)/(1-γ)` prove non-optimal,
-//! [`HardSettings::action_elimination`]).
+//! [`HardSettings::action_elimination`]; policy iteration evaluates by deflated Jacobi or
+//! Gauss–Seidel sweeps, [`SweepOrder`]).
 //!
 //! **Gradients** ([`gradient`]): with `b_θ(s) = Σ_{a,s''} μ(a|s) p(s''|s,a) ∂c/∂θ`, the
 //! envelope theorem gives `(I - γP_μ) G_θ = b_θ` for `G_θ = ∂V*/∂θ`; the **adjoint**
