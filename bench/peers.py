@@ -12,6 +12,7 @@ import multiprocessing as mp
 import os
 import queue as queue_module
 import resource
+import subprocess
 import sys
 import time
 import warnings
@@ -146,6 +147,14 @@ def run_peer(directory, index, timeout, memory_bytes, repeats):
     return best
 
 
+def retime(binary, data, n, repeats):
+    """parasdm's runs on the exported model with `n` states, timed again by `binary`."""
+    env = dict(os.environ, PARASDM_EXPORT_RETIME="1", PARASDM_EXPORT_SIZES=str(n),
+               PARASDM_EXPORT_DIR=data, PARASDM_EXPORT_REPEATS=str(repeats))
+    out = subprocess.run([binary], env=env, check=True, capture_output=True, text=True).stdout
+    return json.loads(out.strip().splitlines()[-1])["parasdm"]
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--data", default=os.path.join(os.path.dirname(__file__), "data"))
@@ -154,14 +163,20 @@ def main():
     parser.add_argument("--memory-gb", type=float, default=8.0, help="address-space cap per peer method")
     parser.add_argument("--markdown", help="also write the table as markdown to this file")
     parser.add_argument("--repeats", type=int, default=1,
-                        help="runs per method; the table gives the shortest")
+                        help="runs per method and round; the table gives the shortest")
+    parser.add_argument("--rounds", type=int, default=1,
+                        help="rounds of parasdm's and the peers' runs, interleaved (needs --retime)")
+    parser.add_argument("--retime", help="the export_mdp binary, to re-time parasdm in later rounds")
     args = parser.parse_args()
+    if args.rounds > 1 and not args.retime:
+        parser.error("--rounds > 1 needs --retime")
 
     memory = int(args.memory_gb * 2**30)
     given_up = {}
     lines = []
+    runs = max(1, args.repeats) * max(1, args.rounds)
     header_line = ("| states | method | wall time (s, best of %d) | iterations | max abs(V - V_ref) | time / fastest peer |"
-                   % max(1, args.repeats))
+                   % runs)
     lines.append(header_line)
     lines.append("|---:|---|---:|---:|---:|---:|")
     print(header_line)
@@ -173,20 +188,44 @@ def main():
             continue
         with open(os.path.join(directory, "header.json")) as f:
             header = json.load(f)
-        results = []
-        for r in header["parasdm"]:
-            if r.get("error"):
-                results.append((r["method"], ("error", "failed: %s" % r["error"]), False))
-            else:
-                results.append((r["method"], ("ok", r["seconds"], r["iterations"], r["max_abs_diff"]), False))
-        for index, (name, _, _) in enumerate(PEERS):
-            if name in given_up:
-                results.append((name, ("error", "skipped: %s" % given_up[name]), True))
+        # round 0: parasdm's timings from the export, then the peers; later rounds re-time
+        # both, alternating which goes first, and every method keeps its best round
+        best = {}
+        order = []
+
+        def record(name, outcome, peer):
+            if name not in best:
+                order.append(name)
+                best[name] = (outcome, peer)
+            elif outcome[0] == "ok" and (best[name][0][0] != "ok" or outcome[1] < best[name][0][1]):
+                best[name] = (outcome, peer)
+
+        def parasdm_round(runs):
+            for r in runs:
+                if r.get("error"):
+                    record(r["method"], ("error", "failed: %s" % r["error"]), False)
+                else:
+                    record(r["method"], ("ok", r["seconds"], r["iterations"], r["max_abs_diff"]), False)
+
+        def peers_round():
+            for index, (name, _, _) in enumerate(PEERS):
+                if name in given_up:
+                    record(name, ("error", "skipped: %s" % given_up[name]), True)
+                    continue
+                outcome = run_peer(directory, index, args.timeout, memory, args.repeats)
+                if outcome[0] != "ok":
+                    given_up[name] = "%s at %d states" % (outcome[1], n)
+                record(name, outcome, True)
+
+        for round_index in range(max(1, args.rounds)):
+            if round_index == 0:
+                parasdm_round(header["parasdm"])
+                peers_round()
                 continue
-            outcome = run_peer(directory, index, args.timeout, memory, args.repeats)
-            if outcome[0] != "ok":
-                given_up[name] = "%s at %d states" % (outcome[1], n)
-            results.append((name, outcome, True))
+            steps = [lambda: parasdm_round(retime(args.retime, args.data, n, args.repeats)), peers_round]
+            for step in (steps if round_index % 2 == 0 else steps[::-1]):
+                step()
+        results = [(name, best[name][0], best[name][1]) for name in order]
         peer_times = [o[1] for _, o, peer in results if peer and o[0] == "ok"]
         fastest = min(peer_times) if peer_times else None
         for name, o, _ in results:

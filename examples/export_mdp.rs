@@ -18,7 +18,14 @@
 //! exported with every action as a zero-reward self-loop, so every state has the same actions
 //! (pymdptoolbox needs that) and its value is 0 for every peer as well.
 //!
-//! Each timing is the shortest of `PARASDM_EXPORT_REPEATS` runs (default 1).
+//! Each timing is the shortest of `PARASDM_EXPORT_REPEATS` runs (default 1), each a cold solve
+//! (from `V = 0`) in one reused solver ([`HardSolver`] with its warm start cleared, and
+//! [`SoftSolver`] likewise), as a user solving repeatedly would run them.
+//!
+//! With `PARASDM_EXPORT_RETIME` set, nothing is written: the models already exported to
+//! `PARASDM_EXPORT_DIR` are drawn again and re-timed against their `v_ref.f64`, and each
+//! size's runs are printed as one JSON line `{"states": N, "parasdm": [...]}` (the bench
+//! script interleaves such rounds with the peers' runs).
 //!
 //! A parasdm method that fails or misses the reference by more than 1e-6 makes the program
 //! fail, unless `PARASDM_EXPORT_KEEP_GOING` is set (the bench script sets it, and reports the
@@ -30,7 +37,8 @@
 
 use parasdm::random::{RandomModel, RandomModelSpec};
 use parasdm::{
-    solve_hard, CompiledModel, HardMethod, HardSettings, Method, SoftSettings, SoftSolver,
+    solve_hard, CompiledModel, HardMethod, HardSettings, HardSolver, Method, SoftSettings,
+    SoftSolver,
 };
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -98,10 +106,9 @@ fn best_of<T>(repeats: usize, mut solve: impl FnMut() -> T) -> (f64, T) {
     (best, result)
 }
 
-/// Draws, solves and exports the model with `n` states; returns parasdm's timed runs, each
-/// the best of `repeats`.
-fn export(n: usize, dir: &Path, repeats: usize) -> Result<Vec<Run>, Box<dyn std::error::Error>> {
-    let spec = RandomModelSpec {
+/// The seeded benchmark model with `n` states.
+fn benchmark_model(n: usize) -> RandomModel {
+    RandomModel::new(RandomModelSpec {
         states: n,
         actions_per_state: 4,
         actions: 4,
@@ -110,12 +117,16 @@ fn export(n: usize, dir: &Path, repeats: usize) -> Result<Vec<Run>, Box<dyn std:
         discount: 0.95,
         distance_weight: 0.1,
         seed: 2024 + n as u64,
-    };
-    let model = RandomModel::new(spec);
-    let t = Instant::now();
-    let compiled = CompiledModel::new(&model)?;
-    let compile_seconds = t.elapsed().as_secs_f64();
+    })
+}
 
+/// Times parasdm's methods on `model` (each the best of `repeats` cold solves, in one reused
+/// solver) and compares their values with `reference`.
+fn timed_runs(
+    model: &RandomModel,
+    reference: &[f64],
+    repeats: usize,
+) -> Result<Vec<Run>, Box<dyn std::error::Error>> {
     let mut runs = Vec::new();
     let hard = |method, parallel| HardSettings {
         method,
@@ -123,16 +134,7 @@ fn export(n: usize, dir: &Path, repeats: usize) -> Result<Vec<Run>, Box<dyn std:
         tolerance: 1e-9,
         ..Default::default()
     };
-    // the reference: policy iteration to a Bellman residual of 1e-12 (values within 2e-11)
-    let reference = solve_hard(
-        &compiled,
-        &HardSettings {
-            tolerance: 1e-12,
-            ..hard(HardMethod::PolicyIteration, true)
-        },
-    )?
-    .evaluation
-    .values;
+    let mut solver = HardSolver::new(model, hard(HardMethod::PolicyIteration, true))?;
     for (method, settings) in [
         ("parasdm hard PI", hard(HardMethod::PolicyIteration, true)),
         (
@@ -145,21 +147,24 @@ fn export(n: usize, dir: &Path, repeats: usize) -> Result<Vec<Run>, Box<dyn std:
         ),
         ("parasdm hard VI", hard(HardMethod::ValueIteration, true)),
     ] {
-        runs.push(
-            match best_of(repeats, || solve_hard(&compiled, &settings)) {
-                (seconds, Ok(sol)) => Run {
-                    method,
-                    seconds,
-                    iterations: sol.iterations,
-                    max_abs_diff: max_abs_diff(&sol.evaluation.values, &reference),
-                    error: None,
-                },
-                (seconds, Err(e)) => Run::failed(method, seconds, e),
+        solver.set_settings(settings);
+        let solve = || {
+            solver.clear_warm_start();
+            solver.solve()
+        };
+        runs.push(match best_of(repeats, solve) {
+            (seconds, Ok(sol)) => Run {
+                method,
+                seconds,
+                iterations: sol.iterations,
+                max_abs_diff: max_abs_diff(&sol.evaluation.values, reference),
+                error: None,
             },
-        );
+            (seconds, Err(e)) => Run::failed(method, seconds, e),
+        });
     }
-    let mut soft = SoftSolver::from_compiled(
-        CompiledModel::new(&model)?,
+    let mut soft = SoftSolver::new(
+        model,
         SoftSettings {
             beta: LARGE_BETA,
             method: Method::PolicyIteration,
@@ -177,12 +182,76 @@ fn export(n: usize, dir: &Path, repeats: usize) -> Result<Vec<Run>, Box<dyn std:
                 method,
                 seconds,
                 iterations: sol.iterations,
-                max_abs_diff: max_abs_diff(&sol.values, &reference),
+                max_abs_diff: max_abs_diff(&sol.values, reference),
                 error: None,
             },
             (seconds, Err(e)) => Run::failed(method, seconds, e),
         },
     );
+    Ok(runs)
+}
+
+/// The runs as recorded in the header (and printed by the timing-only mode).
+fn runs_json(runs: &[Run]) -> serde_json::Value {
+    serde_json::Value::Array(
+        runs.iter()
+            .map(|r| {
+                serde_json::json!({
+                    "method": r.method,
+                    "seconds": r.seconds,
+                    "iterations": r.iterations,
+                    "max_abs_diff": if r.error.is_some() { None } else { Some(r.max_abs_diff) },
+                    "error": r.error,
+                })
+            })
+            .collect(),
+    )
+}
+
+/// Re-times parasdm on the model with `n` states exported to `dir` (its reference values
+/// read back from there) and prints the runs as one JSON line.
+fn retime(n: usize, dir: &Path, repeats: usize) -> Result<(), Box<dyn std::error::Error>> {
+    let bytes = std::fs::read(dir.join("v_ref.f64"))
+        .map_err(|e| format!("{}: {e} (export first)", dir.join("v_ref.f64").display()))?;
+    let reference: Vec<f64> = bytes
+        .chunks_exact(8)
+        .map(|b| f64::from_le_bytes(b.try_into().expect("8 bytes")))
+        .collect();
+    if reference.len() != n {
+        return Err(format!(
+            "{} holds {} values, not {n}",
+            dir.display(),
+            reference.len()
+        )
+        .into());
+    }
+    let runs = timed_runs(&benchmark_model(n), &reference, repeats)?;
+    println!(
+        "{}",
+        serde_json::json!({ "states": n, "parasdm": runs_json(&runs) })
+    );
+    Ok(())
+}
+
+/// Draws, solves and exports the model with `n` states; returns parasdm's timed runs, each
+/// the best of `repeats`.
+fn export(n: usize, dir: &Path, repeats: usize) -> Result<Vec<Run>, Box<dyn std::error::Error>> {
+    let model = benchmark_model(n);
+    let spec = *model.spec();
+    let t = Instant::now();
+    let compiled = CompiledModel::new(&model)?;
+    let compile_seconds = t.elapsed().as_secs_f64();
+    // the reference: policy iteration to a Bellman residual of 1e-12 (values within 2e-11)
+    let reference = solve_hard(
+        &compiled,
+        &HardSettings {
+            tolerance: 1e-12,
+            ..Default::default()
+        },
+    )?
+    .evaluation
+    .values;
+    let runs = timed_runs(&model, &reference, repeats)?;
 
     // the state-action rows, terminal states as zero-reward self-loops under every action
     let actions = model.spec().actions;
@@ -227,13 +296,7 @@ fn export(n: usize, dir: &Path, repeats: usize) -> Result<Vec<Run>, Box<dyn std:
         "discount": spec.discount,
         "seed": spec.seed,
         "compile_seconds": compile_seconds,
-        "parasdm": runs.iter().map(|r| serde_json::json!({
-            "method": r.method,
-            "seconds": r.seconds,
-            "iterations": r.iterations,
-            "max_abs_diff": if r.error.is_some() { None } else { Some(r.max_abs_diff) },
-            "error": r.error,
-        })).collect::<Vec<_>>(),
+        "parasdm": runs_json(&runs),
     });
     std::fs::write(
         dir.join("header.json"),
@@ -261,6 +324,12 @@ pub fn main() -> Result<(), Box<dyn std::error::Error>> {
     let root = given.unwrap_or_else(|| {
         std::env::temp_dir().join(format!("parasdm-export-{}", std::process::id()))
     });
+    if std::env::var_os("PARASDM_EXPORT_RETIME").is_some() {
+        for n in sizes {
+            retime(n, &root.join(format!("n{n}")), repeats)?;
+        }
+        return Ok(());
+    }
     println!(
         "{:>9}  {:<28} {:>10} {:>6} {:>12}",
         "states", "method", "seconds", "iters", "max|V-Vref|"

@@ -30,7 +30,7 @@ const BOUND_SLACK: f64 = 1e-9;
 
 /// Which states are settled on one action, and the runner-up gaps of the last backup that
 /// may settle the others.
-#[derive(Debug)]
+#[derive(Debug, Default)]
 pub(crate) struct ActiveRows {
     /// State `s` keeps only its greedy row (all others proven non-optimal).
     settled: Vec<bool>,
@@ -112,16 +112,24 @@ struct Chunk<'a> {
 
 impl ActiveRows {
     /// No state settled; `enabled = false` never settles one.
+    #[cfg(test)]
     pub fn new(model: &CompiledModel, enabled: bool) -> Self {
+        let mut active = Self::default();
+        active.reset(model, enabled);
+        active
+    }
+
+    /// Back to no state settled, for `model` (reusing the buffers).
+    pub fn reset(&mut self, model: &CompiledModel, enabled: bool) {
         let n = model.num_states();
-        Self {
-            settled: vec![false; n],
-            runner_up: vec![0.0; n],
-            bound: f64::INFINITY,
-            max_gap: 0.0,
-            eliminated: 0,
-            enabled: enabled && model.gamma() < 1.0,
-        }
+        self.settled.clear();
+        self.settled.resize(n, false);
+        self.runner_up.clear();
+        self.runner_up.resize(n, 0.0);
+        self.bound = f64::INFINITY;
+        self.max_gap = 0.0;
+        self.eliminated = 0;
+        self.enabled = enabled && model.gamma() < 1.0;
     }
 
     /// Rows dropped so far.

@@ -282,6 +282,7 @@ pub(crate) fn max_nan(a: f64, b: f64) -> f64 {
 /// `M(s, s') = γ Σ_a w(s,a) p(s'|s,a)`, in CSR form with 32-bit columns and only the rows
 /// `(s,a)` of nonzero weight (entries of different actions to the same successor are kept
 /// apart rather than merged). Policy evaluation solves `(I - M) V = r`.
+#[derive(Default)]
 pub(crate) struct PolicyMatrix {
     row_ptr: Vec<u32>,
     col: Vec<u32>,
@@ -311,18 +312,20 @@ impl PolicyMatrix {
     /// An empty matrix; [`assemble`](Self::assemble) fills it.
     pub fn new(parallel: bool) -> Self {
         Self {
-            row_ptr: Vec::new(),
-            col: Vec::new(),
-            val: Vec::new(),
-            coarse: Vec::new(),
-            coarse_norm: 0.0,
-            upper_mass: Vec::new(),
-            upper_delta: Vec::new(),
-            scratch: Vec::new(),
-            rows: Vec::new(),
-            cost: Vec::new(),
             parallel,
+            ..Self::default()
         }
+    }
+
+    /// Makes the next deterministic assembly a full refill (into the buffers kept), as if
+    /// the matrix were new.
+    pub fn forget_policy(&mut self) {
+        self.rows.clear();
+    }
+
+    /// Whether the sweeps and assemblies run in parallel.
+    pub fn set_parallel(&mut self, parallel: bool) {
+        self.parallel = parallel;
     }
 
     /// Number of states.

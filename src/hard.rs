@@ -13,7 +13,9 @@ use crate::compiled::CompiledModel;
 use crate::elimination::ActiveRows;
 use crate::error::{Error, Result};
 use crate::evaluation::{LinearSolver, PolicyEvaluator, PolicyMatrix, NO_ROW};
-use crate::solver::{SoftSolution, SoftSolver};
+use crate::model::ParaSdm;
+use crate::params::Parameters;
+use crate::solver::{check_warm_start, SoftSolution, SoftSolver};
 
 /// A deterministic policy and its exact expected cumulative cost.
 #[derive(Debug, Clone, PartialEq)]
@@ -85,8 +87,11 @@ pub struct HardSettings {
 /// states; see the crate's `evaluation` module).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum SweepOrder {
-    /// [`Jacobi`](Self::Jacobi) when the solve is parallel ([`HardSettings::parallel`], on
-    /// more than one rayon thread), else [`GaussSeidel`](Self::GaussSeidel).
+    /// In a parallel solve ([`HardSettings::parallel`], on more than one rayon thread),
+    /// [`Jacobi`](Self::Jacobi) for the inexact evaluations (which take two or three sweeps)
+    /// and [`GaussSeidel`](Self::GaussSeidel) for the final one (which takes many: on the
+    /// 10⁵-state benchmark model 9 serial sweeps beat 15 parallel ones, and the whole solve
+    /// took 8 % less time); else Gauss–Seidel throughout.
     #[default]
     Auto,
     /// Every state from the previous sweep's values, in parallel over states when
@@ -95,16 +100,17 @@ pub enum SweepOrder {
     Jacobi,
     /// States in order, each from the values already updated: serial, but a sweep contracts
     /// by about 0.38, so about a third fewer sweeps reach the same accuracy. On the 10⁵-state
-    /// benchmark model it makes serial policy iteration about 10 % faster; two threads of
-    /// Jacobi sweeps are faster still (docs/benchmarks.md §5).
+    /// benchmark model it makes serial policy iteration about 10 % faster (docs/benchmarks.md
+    /// §5).
     GaussSeidel,
 }
 
 impl SweepOrder {
-    /// The order `Auto` stands for in a solve with `parallel` set or not.
-    fn resolve(self, parallel: bool) -> Self {
+    /// The order `Auto` stands for in an evaluation of a solve with `parallel` set or not,
+    /// `exact` when it is the final evaluation (to the tolerance rather than the forcing).
+    fn resolve(self, parallel: bool, exact: bool) -> Self {
         match self {
-            Self::Auto if parallel && rayon::current_num_threads() > 1 => Self::Jacobi,
+            Self::Auto if parallel && !exact && rayon::current_num_threads() > 1 => Self::Jacobi,
             Self::Auto => Self::GaussSeidel,
             other => other,
         }
@@ -268,13 +274,152 @@ impl SoftSolver<'_> {
     }
 }
 
-/// Solves the classical (hard) MDP of `model`: `V*(s) = min_a Σ p (c + γ V*)`.
+/// Solves the classical (hard) MDP of `model`: `V*(s) = min_a Σ p (c + γ V*)`, from `V = 0`.
+///
+/// A one-off solve; [`HardSolver`] keeps its buffers and warm-starts from its last solution
+/// when the same model is solved again (after its parameters moved, say).
 pub fn solve_hard(model: &CompiledModel, settings: &HardSettings) -> Result<HardSolution> {
     let mut evaluator = match settings.method {
         HardMethod::PolicyIteration => Some(PolicyEvaluator::new(model, settings.linear_solver)?),
         _ => None,
     };
     solve_hard_with(model, evaluator.as_mut(), settings)
+}
+
+/// A hard solver that owns its compiled model and keeps, between solves, everything a solve
+/// allocates except its result: the iterates, the policy matrix of the sweeps, the action-
+/// elimination state and the policy evaluator (with its LU analysis). Each
+/// [`solve`](Self::solve) starts from the values of the last one (or of
+/// [`set_warm_start`](Self::set_warm_start)) unless [`clear_warm_start`](Self::clear_warm_start)
+/// was called; a cold solve gives exactly what [`solve_hard`] gives.
+///
+/// ```
+/// use parasdm::random::{RandomModel, RandomModelSpec};
+/// use parasdm::{solve_hard, CompiledModel, HardSettings, HardSolver};
+///
+/// let model = RandomModel::new(RandomModelSpec { states: 200, ..Default::default() });
+/// let mut solver = HardSolver::new(&model, HardSettings::default())?;
+/// let first = solver.solve()?;
+/// // the same model again: warm-started from `first`, it is already converged
+/// let again = solver.solve()?;
+/// assert!(again.iterations <= first.iterations);
+/// assert!(again.residual <= solver.settings().tolerance);
+/// // cold, it repeats the one-off solve exactly
+/// solver.clear_warm_start();
+/// let cold = solver.solve()?;
+/// let one_off = solve_hard(&CompiledModel::new(&model)?, &HardSettings::default())?;
+/// assert_eq!(cold, one_off);
+/// # Ok::<(), parasdm::Error>(())
+/// ```
+pub struct HardSolver<'m> {
+    model: CompiledModel<'m>,
+    settings: HardSettings,
+    /// Created by the first policy-iteration solve (dropped when the linear solver changes).
+    evaluator: Option<PolicyEvaluator>,
+    work: HardWork,
+    /// `work.v` holds the values the next solve starts from.
+    warm: bool,
+}
+
+impl std::fmt::Debug for HardSolver<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("HardSolver")
+            .field("model", &self.model)
+            .field("settings", &self.settings)
+            .field("warm", &self.warm)
+            .finish()
+    }
+}
+
+impl<'m> HardSolver<'m> {
+    /// Compiles `model`.
+    pub fn new(model: &'m dyn ParaSdm, settings: HardSettings) -> Result<Self> {
+        Ok(Self::from_compiled(CompiledModel::new(model)?, settings))
+    }
+
+    /// Wraps an already compiled model.
+    pub fn from_compiled(model: CompiledModel<'m>, settings: HardSettings) -> Self {
+        Self {
+            model,
+            settings,
+            evaluator: None,
+            work: HardWork::default(),
+            warm: false,
+        }
+    }
+
+    /// The compiled model.
+    pub fn model(&self) -> &CompiledModel<'m> {
+        &self.model
+    }
+
+    /// Current settings.
+    pub fn settings(&self) -> &HardSettings {
+        &self.settings
+    }
+
+    /// Replaces the settings, keeping the warm start (and the policy evaluator unless the
+    /// linear solver changes).
+    pub fn set_settings(&mut self, settings: HardSettings) {
+        if settings.linear_solver != self.settings.linear_solver {
+            self.evaluator = None;
+        }
+        self.settings = settings;
+    }
+
+    /// Moves the parameters (re-evaluating costs only) and keeps the warm start.
+    pub fn set_parameters(&mut self, params: &Parameters) -> Result<()> {
+        self.model.set_parameters(params)
+    }
+
+    /// Sets the values the next solve starts from.
+    pub fn set_warm_start(&mut self, values: &[f64]) -> Result<()> {
+        check_warm_start(&self.model, values)?;
+        self.work.v.clear();
+        self.work.v.extend_from_slice(values);
+        self.warm = true;
+        Ok(())
+    }
+
+    /// Forgets the warm start: the next solve starts from `V = 0`, as [`solve_hard`] does.
+    pub fn clear_warm_start(&mut self) {
+        self.warm = false;
+    }
+
+    /// Solves the model at its current parameters; on success the next solve warm-starts from
+    /// this one's values. A warm start is used with γ < 1 only (with γ = 1 policy iteration
+    /// must start from a proper policy, which a warm start need not give).
+    pub fn solve(&mut self) -> Result<HardSolution> {
+        let model = &self.model;
+        if self.settings.method == HardMethod::PolicyIteration && self.evaluator.is_none() {
+            self.evaluator = Some(PolicyEvaluator::new(model, self.settings.linear_solver)?);
+        }
+        let warm = self.warm && model.gamma() < 1.0;
+        let solved = solve_in(
+            model,
+            self.evaluator.as_mut(),
+            &self.settings,
+            &mut self.work,
+            warm,
+        );
+        self.warm = solved.is_ok();
+        solved
+    }
+}
+
+/// The buffers of a hard solve, kept by a [`HardSolver`] between solves.
+#[derive(Default)]
+pub(crate) struct HardWork {
+    /// The iterate `V`: on entry the warm start (when one is used), on success the values.
+    v: Vec<f64>,
+    /// `T(V)`.
+    tv: Vec<f64>,
+    /// The greedy row of each state.
+    policy: Vec<u32>,
+    active: ActiveRows,
+    /// The policy matrix of the sweeps (policy iteration with sweeps, modified policy
+    /// iteration).
+    sweeper: PolicyMatrix,
 }
 
 /// Inexact-Newton forcing of hard policy iteration: an evaluation may stop at a residual
@@ -295,11 +440,43 @@ pub(crate) fn solve_hard_with(
     evaluator: Option<&mut PolicyEvaluator>,
     settings: &HardSettings,
 ) -> Result<HardSolution> {
+    solve_in(model, evaluator, settings, &mut HardWork::default(), false)
+}
+
+/// The hard solve in the buffers `work`, from `V = work.v` when `warm` (γ < 1), else from
+/// `V = 0`; on success `work.v` holds the values.
+fn solve_in(
+    model: &CompiledModel,
+    evaluator: Option<&mut PolicyEvaluator>,
+    settings: &HardSettings,
+    work: &mut HardWork,
+    warm: bool,
+) -> Result<HardSolution> {
     let n = model.num_states();
-    let (mut v, mut tv) = (vec![0.0; n], vec![0.0; n]);
-    let mut policy = vec![NO_ROW; n];
     let parallel = settings.parallel;
-    let mut active = ActiveRows::new(model, settings.action_elimination);
+    let HardWork {
+        v,
+        tv,
+        policy,
+        active,
+        sweeper,
+    } = work;
+    v.resize(n, 0.0);
+    tv.resize(n, 0.0);
+    policy.clear();
+    policy.resize(n, NO_ROW);
+    active.reset(model, settings.action_elimination);
+    // the first assembly of a solve refills the matrix (into the kept buffers)
+    sweeper.forget_policy();
+    sweeper.set_parallel(parallel);
+    // the first backup: of the warm start, or of V = 0 (which reads no transition entries)
+    let first_backup = |active: &mut ActiveRows, v: &[f64], tv: &mut [f64], policy: &mut [u32]| {
+        if warm {
+            active.backup(model, None, v, tv, policy, parallel)
+        } else {
+            active.backup_of_zero(model, tv, policy, parallel)
+        }
+    };
     let overflow = |v: &[f64]| match v.iter().position(|x| !x.is_finite()) {
         Some(s) => Err(Error::LinearSolve {
             reason: format!("hard value iteration overflowed at state {s}"),
@@ -312,9 +489,9 @@ pub(crate) fn solve_hard_with(
         residual,
         tolerance: settings.tolerance,
     };
-    let solved = |policy: &[u32], values, iterations, residual, active: &ActiveRows| {
+    let solved = |policy: &[u32], values: &[f64], iterations, residual, active: &ActiveRows| {
         Ok(HardSolution {
-            evaluation: packed(model, policy, values),
+            evaluation: packed(model, policy, values.to_vec()),
             iterations,
             residual,
             eliminated_actions: active.eliminated(),
@@ -326,25 +503,25 @@ pub(crate) fn solve_hard_with(
                 HardMethod::ValueIteration => 0,
                 _ => settings.partial_sweeps,
             };
-            let mut sweeper = (sweeps > 0).then(|| PolicyMatrix::new(parallel));
+            let mut sweeper = (sweeps > 0).then_some(sweeper);
             let mut residual = f64::INFINITY;
             for it in 1..=settings.max_iterations {
                 residual = if it == 1 {
-                    active.backup_of_zero(model, &mut tv, &mut policy, parallel)
+                    first_backup(active, v, tv, policy)
                 } else {
-                    active.backup(model, sweeper.as_mut(), &v, &mut tv, &mut policy, parallel)
+                    active.backup(model, sweeper.as_deref_mut(), v, tv, policy, parallel)
                 }
                 .residual;
-                overflow(&tv)?;
+                overflow(tv)?;
+                std::mem::swap(v, tv);
                 if residual <= settings.tolerance {
-                    return solved(&policy, tv, it, residual, &active);
+                    return solved(policy, v, it, residual, active);
                 }
-                std::mem::swap(&mut v, &mut tv);
-                if let Some(matrix) = sweeper.as_mut() {
+                if let Some(matrix) = sweeper.as_deref_mut() {
                     // V ← T_σ^k V
-                    matrix.assemble_deterministic(model, &policy)?;
-                    matrix.evaluate_by_sweeps(&mut v, 0.0, sweeps, false);
-                    overflow(&v)?;
+                    matrix.assemble_deterministic(model, policy)?;
+                    matrix.evaluate_by_sweeps(v, 0.0, sweeps, false);
+                    overflow(v)?;
                 }
             }
             let method = match settings.method {
@@ -367,19 +544,19 @@ pub(crate) fn solve_hard_with(
             } else {
                 exact_residual(settings.tolerance, gamma)
             };
-            // discounted: start from the greedy policy of V = 0 and V = T(0); γ = 1: from a
-            // policy that heads for a terminal state (Howard's iteration keeps a proper
-            // policy proper)
+            // discounted: start from the greedy policy of V (warm) or V = 0 and V = T(V);
+            // γ = 1: from a policy that heads for a terminal state (Howard's iteration keeps a
+            // proper policy proper)
             let mut residual = if gamma < 1.0 {
-                let r = active.backup_of_zero(model, &mut tv, &mut policy, parallel);
-                std::mem::swap(&mut v, &mut tv);
+                let r = first_backup(active, v, tv, policy);
+                std::mem::swap(v, tv);
                 r.residual
             } else {
-                policy = rows_towards_terminal(model);
+                policy.copy_from_slice(&rows_towards_terminal(model));
                 f64::INFINITY
             };
             let mut sweeper = (gamma < 1.0 && evaluator.choice().solver == LinearSolver::Krylov)
-                .then(|| PolicyMatrix::new(parallel));
+                .then_some(sweeper);
             let mut stable = false;
             // inexact evaluations are amplified by up to 1/(1 - γ): the forcing shrinks with
             // it, and tenfold whenever an improvement step fails to reduce the residual
@@ -393,35 +570,37 @@ pub(crate) fn solve_hard_with(
                 } else {
                     final_residual
                 };
-                match sweeper.as_mut() {
+                match sweeper.as_deref_mut() {
                     Some(matrix) => {
                         // deflated sweeps; BiCGSTAB from where they got if they are slow
-                        matrix.assemble_deterministic(model, &policy)?;
-                        let (_, r) = match settings.sweep_order.resolve(parallel) {
+                        matrix.assemble_deterministic(model, policy)?;
+                        let order = settings
+                            .sweep_order
+                            .resolve(parallel, target <= final_residual);
+                        let (_, r) = match order {
                             SweepOrder::GaussSeidel => {
-                                matrix.evaluate_by_gauss_seidel(&mut v, target, MAX_SWEEPS)
+                                matrix.evaluate_by_gauss_seidel(v, target, MAX_SWEEPS)
                             }
-                            _ => matrix.evaluate_by_sweeps(&mut v, target, MAX_SWEEPS, true),
+                            _ => matrix.evaluate_by_sweeps(v, target, MAX_SWEEPS, true),
                         };
                         if !(r <= target) {
-                            evaluate_rows(model, evaluator, &policy, target, &mut v)?;
+                            evaluate_rows(model, evaluator, policy, target, v)?;
                         }
                     }
-                    None => evaluate_rows(model, evaluator, &policy, target, &mut v)?,
+                    None => evaluate_rows(model, evaluator, policy, target, v)?,
                 }
-                let step =
-                    active.backup(model, sweeper.as_mut(), &v, &mut tv, &mut policy, parallel);
+                let step = active.backup(model, sweeper.as_deref_mut(), v, tv, policy, parallel);
                 if !(step.residual < last_step) {
                     forcing *= 0.1;
                 }
                 (residual, last_step) = (step.residual, step.residual);
                 if step.changed == 0 && (residual <= settings.tolerance || target <= final_residual)
                 {
-                    return solved(&policy, v, it, residual, &active);
+                    return solved(policy, v, it, residual, active);
                 }
                 stable = step.changed == 0;
                 // the next evaluation starts from T(V) = T_σ' V, one sweep closer
-                std::mem::swap(&mut v, &mut tv);
+                std::mem::swap(v, tv);
             }
             Err(not_converged("hard policy iteration", residual))
         }

@@ -42,7 +42,9 @@
 //! γ < 1 all three drop the actions that MacQueen's bounds
 //! `V + min(TV - V)/(1-γ) ≤ V* ≤ TV + γ max(TV - V)/(1-γ)` prove non-optimal,
 //! [`HardSettings::action_elimination`]; policy iteration evaluates by deflated Jacobi or
-//! Gauss–Seidel sweeps, [`SweepOrder`]).
+//! Gauss–Seidel sweeps, [`SweepOrder`]). To solve one model repeatedly (its parameters
+//! moving between solves), [`HardSolver`] keeps the buffers, the policy evaluator and the
+//! last solution as the next warm start, as [`SoftSolver`] does for the soft fixed point.
 //!
 //! **Gradients** ([`gradient`]): with `b_θ(s) = Σ_{a,s''} μ(a|s) p(s''|s,a) ∂c/∂θ`, the
 //! envelope theorem gives `(I - γP_μ) G_θ = b_θ` for `G_θ = ∂V*/∂θ`; the **adjoint**
@@ -201,7 +203,9 @@ pub use solver::{Method, SoftSettings, SoftSolution, SoftSolver};
 pub mod gradient;
 pub use gradient::ParameterSensitivity;
 pub mod hard;
-pub use hard::{solve_hard, HardEvaluation, HardMethod, HardSettings, HardSolution, SweepOrder};
+pub use hard::{
+    solve_hard, HardEvaluation, HardMethod, HardSettings, HardSolution, HardSolver, SweepOrder,
+};
 pub mod anneal;
 mod annealable;
 pub mod baselines;

@@ -185,6 +185,17 @@ impl std::fmt::Debug for SoftSolver<'_> {
     }
 }
 
+/// Checks that `values` can start a solve of `model`: one finite value per state.
+pub(crate) fn check_warm_start(model: &CompiledModel, values: &[f64]) -> Result<()> {
+    if values.len() != model.num_states() || values.iter().any(|v| !v.is_finite()) {
+        return Err(Error::InvalidSetting {
+            name: "warm start",
+            reason: format!("needs {} finite values", model.num_states()),
+        });
+    }
+    Ok(())
+}
+
 /// Sweeps between two divergence checks of value iteration at γ = 1.
 const DRIFT_WINDOW: usize = 200;
 /// Inexact-Newton forcing: an evaluation may stop at `FORCING · (1-γ) · ‖T(V) - V‖_∞`.
@@ -261,12 +272,7 @@ impl<'m> SoftSolver<'m> {
 
     /// Sets the values the next solve starts from (e.g. a Taylor prediction).
     pub fn set_warm_start(&mut self, values: &[f64]) -> Result<()> {
-        if values.len() != self.model.num_states() || values.iter().any(|v| !v.is_finite()) {
-            return Err(Error::InvalidSetting {
-                name: "warm start",
-                reason: format!("needs {} finite values", self.model.num_states()),
-            });
-        }
+        check_warm_start(&self.model, values)?;
         self.warm = Some(values.to_vec());
         Ok(())
     }

@@ -1,13 +1,14 @@
 //! The hard solvers' routes against each other: value iteration, Howard policy iteration with
 //! exact (LU) evaluations, policy iteration with inexact deflated-sweep evaluations (the
-//! iterative route, Jacobi and Gauss–Seidel), modified policy iteration, and the BiCGSTAB policy evaluation (soft
-//! solves and occupancies with `LinearSolver::Krylov` against `SparseLu`), with action
-//! elimination against value iteration that keeps every action.
+//! iterative route, Jacobi, Gauss–Seidel and the two mixed), modified policy iteration, and the
+//! BiCGSTAB policy evaluation (soft solves and occupancies with `LinearSolver::Krylov` against
+//! `SparseLu`), with action elimination against value iteration that keeps every action; and
+//! a reused [`HardSolver`] against one-off solves.
 
 use parasdm::random::{RandomModel, RandomModelSpec};
 use parasdm::{
-    solve_hard, CompiledModel, HardMethod, HardSettings, LinearSolver, Method, SoftSettings,
-    SoftSolver, SweepOrder,
+    solve_hard, CompiledModel, Error, HardMethod, HardSettings, HardSolver, LinearSolver, Method,
+    SoftSettings, SoftSolver, SweepOrder,
 };
 use proptest::prelude::*;
 
@@ -66,9 +67,12 @@ proptest! {
         let exact = solve_hard(&compiled, &hard(HardMethod::PolicyIteration, LinearSolver::SparseLu)).unwrap();
         let inexact = solve_hard(&compiled, &HardSettings { sweep_order: SweepOrder::Jacobi, ..hard(HardMethod::PolicyIteration, LinearSolver::Krylov) }).unwrap();
         let gauss_seidel = solve_hard(&compiled, &HardSettings { sweep_order: SweepOrder::GaussSeidel, ..hard(HardMethod::PolicyIteration, LinearSolver::Krylov) }).unwrap();
+        // Auto: Jacobi for the inexact evaluations and Gauss–Seidel for the final one (on more
+        // than one rayon thread)
+        let mixed = solve_hard(&compiled, &hard(HardMethod::PolicyIteration, LinearSolver::Krylov)).unwrap();
         let mpi = solve_hard(&compiled, &HardSettings { partial_sweeps: sweeps, ..hard(HardMethod::ModifiedPolicyIteration, LinearSolver::Auto) }).unwrap();
         prop_assert_eq!(vi.eliminated_actions, 0);
-        for (name, sol) in [("eliminating value iteration", &vi_eliminating), ("LU policy iteration", &exact), ("inexact policy iteration", &inexact), ("Gauss-Seidel policy iteration", &gauss_seidel), ("modified policy iteration", &mpi)] {
+        for (name, sol) in [("eliminating value iteration", &vi_eliminating), ("LU policy iteration", &exact), ("inexact policy iteration", &inexact), ("Gauss-Seidel policy iteration", &gauss_seidel), ("Auto-order policy iteration", &mixed), ("modified policy iteration", &mpi)] {
             let d = max_rel(&sol.evaluation.values, &vi.evaluation.values);
             prop_assert!(d <= 1e-9, "{name} is {d:e} off value iteration");
             prop_assert!(sol.residual <= 1e-12, "{name}: residual {}", sol.residual);
@@ -76,7 +80,7 @@ proptest! {
         }
         // the inexact evaluations cost no more improvement steps than the text-book count
         // plus a few for the tolerance, and modified PI no fewer than Howard's
-        for sol in [&inexact, &gauss_seidel] {
+        for sol in [&inexact, &gauss_seidel, &mixed] {
             prop_assert!(sol.iterations <= exact.iterations + 6, "{} vs {}", sol.iterations, exact.iterations);
         }
         prop_assert!(mpi.iterations + 1 >= exact.iterations);
@@ -169,6 +173,107 @@ fn parallel_is_bit_identical_to_serial() {
     .unwrap();
     assert_eq!(vi.evaluation.values, mpi0.evaluation.values);
     assert_eq!(vi.iterations, mpi0.iterations);
+}
+
+/// One [`HardSolver`] runs every method in turn, three times each: every cold solve repeats
+/// the one-off `solve_hard` exactly (the buffers it keeps carry nothing from one solve into the
+/// next, whichever method ran before). After the parameters move, a warm solve reaches the
+/// values of a cold one (both within `tolerance / (1 - γ)` of V*) in fewer steps.
+#[test]
+fn a_reused_hard_solver_repeats_one_off_solves_and_warm_starts() {
+    let model = RandomModel::new(RandomModelSpec {
+        states: 20_000,
+        terminal_states: 1,
+        discount: 0.95,
+        seed: 11,
+        ..Default::default()
+    });
+    let compiled = CompiledModel::new(&model).unwrap();
+    let settings = |method| HardSettings {
+        method,
+        tolerance: 1e-10,
+        ..Default::default()
+    };
+    let methods = [
+        HardMethod::PolicyIteration,
+        HardMethod::ModifiedPolicyIteration,
+        HardMethod::ValueIteration,
+    ];
+    let one_off: Vec<_> = methods
+        .iter()
+        .map(|&m| solve_hard(&compiled, &settings(m)).unwrap())
+        .collect();
+    let mut solver = HardSolver::new(&model, settings(HardMethod::PolicyIteration)).unwrap();
+    for _ in 0..3 {
+        for (&method, expected) in methods.iter().zip(&one_off) {
+            solver.set_settings(settings(method));
+            solver.clear_warm_start();
+            assert_eq!(&solver.solve().unwrap(), expected, "{method:?}");
+        }
+    }
+    let mut params = solver.model().parameters().clone();
+    for s in 0..params.num_states() {
+        params.zeta_mut(s)[0] += 0.02;
+    }
+    solver.set_parameters(&params).unwrap();
+    for method in methods {
+        solver.set_settings(settings(method));
+        solver.clear_warm_start();
+        let cold = solver.solve().unwrap();
+        solver
+            .set_warm_start(&one_off[0].evaluation.values)
+            .unwrap();
+        let warm = solver.solve().unwrap();
+        let d = warm
+            .evaluation
+            .values
+            .iter()
+            .zip(&cold.evaluation.values)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        assert!(
+            d <= 2.0 * 1e-10 / 0.05,
+            "{method:?}: warm is {d:e} off cold"
+        );
+        assert!(warm.residual <= 1e-10);
+        assert!(
+            warm.iterations < cold.iterations,
+            "{method:?}: warm {} steps, cold {}",
+            warm.iterations,
+            cold.iterations
+        );
+    }
+    // a warm start of the wrong length or with a NaN is refused
+    for bad in [vec![0.0; 3], vec![f64::NAN; 20_000]] {
+        assert!(matches!(
+            solver.set_warm_start(&bad),
+            Err(Error::InvalidSetting {
+                name: "warm start",
+                ..
+            })
+        ));
+    }
+}
+
+/// With γ = 1 a warm start is ignored (policy iteration starts from a proper policy), so a
+/// warm solve is the cold one.
+#[test]
+fn an_undiscounted_hard_solver_ignores_the_warm_start() {
+    let model = RandomModel::new(RandomModelSpec {
+        states: 500,
+        terminal_states: 2,
+        discount: 1.0,
+        seed: 3,
+        ..Default::default()
+    });
+    let mut solver = HardSolver::new(&model, HardSettings::default()).unwrap();
+    let cold = solver.solve().unwrap();
+    let warm = solver.solve().unwrap();
+    assert_eq!(warm, cold);
+    assert_eq!(
+        cold,
+        solve_hard(solver.model(), &HardSettings::default()).unwrap()
+    );
 }
 
 /// Soft policy iteration at a very large β (where Newton's fast region is only ~γ/β wide and
