@@ -323,6 +323,25 @@ impl PolicyMatrix {
         self.rows.clear();
     }
 
+    /// Re-reads the costs `c_σ` of the deterministic policy held from `model`'s row costs, after
+    /// its parameters moved (the entries depend on the transitions alone, which stay).
+    pub fn refresh_costs(&mut self, model: &CompiledModel) {
+        if self.rows.len() != self.cost.len() {
+            return;
+        }
+        let (_, _, _, _, row_cost, _) = model.arrays();
+        let rows = &self.rows;
+        chunked(self.parallel, &mut self.cost, |lo, out| {
+            for (c, &r) in out.iter_mut().zip(&rows[lo..]) {
+                *c = if r == NO_ROW {
+                    0.0
+                } else {
+                    row_cost[r as usize]
+                };
+            }
+        });
+    }
+
     /// Whether the sweeps and assemblies run in parallel.
     pub fn set_parallel(&mut self, parallel: bool) {
         self.parallel = parallel;

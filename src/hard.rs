@@ -291,7 +291,9 @@ pub fn solve_hard(model: &CompiledModel, settings: &HardSettings) -> Result<Hard
 /// elimination state and the policy evaluator (with its LU analysis). Each
 /// [`solve`](Self::solve) starts from the values of the last one (or of
 /// [`set_warm_start`](Self::set_warm_start)) unless [`clear_warm_start`](Self::clear_warm_start)
-/// was called; a cold solve gives exactly what [`solve_hard`] gives.
+/// was called, and then also keeps the policy matrix of the last solve, rewriting only the
+/// rows whose action changed (and re-reading the costs, which may have moved with the
+/// parameters); a cold solve gives exactly what [`solve_hard`] gives.
 ///
 /// ```
 /// use parasdm::random::{RandomModel, RandomModelSpec};
@@ -466,8 +468,14 @@ fn solve_in(
     policy.clear();
     policy.resize(n, NO_ROW);
     active.reset(model, settings.action_elimination);
-    // the first assembly of a solve refills the matrix (into the kept buffers)
-    sweeper.forget_policy();
+    // a cold solve refills the matrix (into the kept buffers) at its first assembly, as a new
+    // one would; a warm one rewrites in place only the rows whose action changed since the
+    // policy the matrix holds, whose costs may have moved with the parameters
+    if warm {
+        sweeper.refresh_costs(model);
+    } else {
+        sweeper.forget_policy();
+    }
     sweeper.set_parallel(parallel);
     // the first backup: of the warm start, or of V = 0 (which reads no transition entries)
     let first_backup = |active: &mut ActiveRows, v: &[f64], tv: &mut [f64], policy: &mut [u32]| {

@@ -211,31 +211,38 @@ fn a_reused_hard_solver_repeats_one_off_solves_and_warm_starts() {
             assert_eq!(&solver.solve().unwrap(), expected, "{method:?}");
         }
     }
-    let mut params = solver.model().parameters().clone();
-    for s in 0..params.num_states() {
-        params.zeta_mut(s)[0] += 0.02;
+    // every position moves by its own small step (a common shift would leave the costs,
+    // which depend on distances, unchanged)
+    let base = solver.model().parameters().clone();
+    let mut moved = base.clone();
+    for s in 0..moved.num_states() {
+        moved.zeta_mut(s)[0] += 0.02 * ((s % 7) as f64 / 7.0 - 0.5);
     }
-    solver.set_parameters(&params).unwrap();
-    for method in methods {
+    let max_diff = |a: &[f64], b: &[f64]| {
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f64::max)
+    };
+    for (method, before) in methods.into_iter().zip(&one_off) {
         solver.set_settings(settings(method));
+        // solved at the old parameters (the solver's matrix then holds their costs), moved,
+        // solved warm: against a cold solve at the new parameters
+        solver.set_parameters(&base).unwrap();
+        solver.clear_warm_start();
+        solver.solve().unwrap();
+        solver.set_parameters(&moved).unwrap();
+        let warm = solver.solve().unwrap();
         solver.clear_warm_start();
         let cold = solver.solve().unwrap();
-        solver
-            .set_warm_start(&one_off[0].evaluation.values)
-            .unwrap();
-        let warm = solver.solve().unwrap();
-        let d = warm
-            .evaluation
-            .values
-            .iter()
-            .zip(&cold.evaluation.values)
-            .map(|(a, b)| (a - b).abs())
-            .fold(0.0, f64::max);
+        let d = max_diff(&warm.evaluation.values, &cold.evaluation.values);
         assert!(
             d <= 2.0 * 1e-10 / 0.05,
             "{method:?}: warm is {d:e} off cold"
         );
         assert!(warm.residual <= 1e-10);
+        let shift = max_diff(&cold.evaluation.values, &before.evaluation.values);
+        assert!(shift > 1e-4, "the move left the values ({shift:e})");
         assert!(
             warm.iterations < cold.iterations,
             "{method:?}: warm {} steps, cold {}",
