@@ -59,13 +59,24 @@ struct Run {
 }
 
 impl Run {
-    fn failed(method: &'static str, seconds: f64, error: parasdm::Error) -> Self {
+    /// The run of `method` that took `seconds` and ended in `outcome`: its iterations and
+    /// values, compared with `reference`, or its error.
+    fn new(
+        method: &'static str,
+        seconds: f64,
+        outcome: Result<(usize, &[f64]), &parasdm::Error>,
+        reference: &[f64],
+    ) -> Self {
+        let (iterations, max_abs_diff, error) = match outcome {
+            Ok((iterations, values)) => (iterations, max_abs_diff(values, reference), None),
+            Err(e) => (0, f64::NAN, Some(e.to_string())),
+        };
         Run {
             method,
             seconds,
-            iterations: 0,
-            max_abs_diff: f64::NAN,
-            error: Some(error.to_string()),
+            iterations,
+            max_abs_diff,
+            error,
         }
     }
 }
@@ -152,16 +163,11 @@ fn timed_runs(
             solver.clear_warm_start();
             solver.solve()
         };
-        runs.push(match best_of(repeats, solve) {
-            (seconds, Ok(sol)) => Run {
-                method,
-                seconds,
-                iterations: sol.iterations,
-                max_abs_diff: max_abs_diff(&sol.evaluation.values, reference),
-                error: None,
-            },
-            (seconds, Err(e)) => Run::failed(method, seconds, e),
-        });
+        let (seconds, outcome) = best_of(repeats, solve);
+        let outcome = outcome
+            .as_ref()
+            .map(|sol| (sol.iterations, &sol.evaluation.values[..]));
+        runs.push(Run::new(method, seconds, outcome, reference));
     }
     let mut soft = SoftSolver::new(
         model,
@@ -173,21 +179,14 @@ fn timed_runs(
         },
     )?;
     let method = "parasdm soft PI (beta=1e9)";
-    runs.push(
-        match best_of(repeats, || {
-            soft.clear_warm_start();
-            soft.solve()
-        }) {
-            (seconds, Ok(sol)) => Run {
-                method,
-                seconds,
-                iterations: sol.iterations,
-                max_abs_diff: max_abs_diff(&sol.values, reference),
-                error: None,
-            },
-            (seconds, Err(e)) => Run::failed(method, seconds, e),
-        },
-    );
+    let (seconds, outcome) = best_of(repeats, || {
+        soft.clear_warm_start();
+        soft.solve()
+    });
+    let outcome = outcome
+        .as_ref()
+        .map(|sol| (sol.iterations, &sol.values[..]));
+    runs.push(Run::new(method, seconds, outcome, reference));
     Ok(runs)
 }
 

@@ -323,8 +323,9 @@ impl PolicyMatrix {
         self.rows.clear();
     }
 
-    /// Re-reads the costs `c_σ` of the deterministic policy held from `model`'s row costs, after
-    /// its parameters moved (the entries depend on the transitions alone, which stay).
+    /// Reads the costs `c_σ` of the deterministic policy held from `model`'s row costs (0 at
+    /// terminal states): after an assembly, and after the parameters moved (the entries depend
+    /// on the transitions alone, which stay).
     pub fn refresh_costs(&mut self, model: &CompiledModel) {
         if self.rows.len() != self.cost.len() {
             return;
@@ -507,16 +508,7 @@ impl PolicyMatrix {
             out.copy_from_slice(&rows[lo..lo + out.len()]);
         });
         resize_for_overwrite(&mut self.cost, rows.len());
-        chunked(self.parallel, &mut self.cost, |lo, out| {
-            for (i, c) in out.iter_mut().enumerate() {
-                let s = lo + i;
-                *c = if live_row(s) {
-                    row_cost[rows[s] as usize]
-                } else {
-                    0.0
-                };
-            }
-        });
+        self.refresh_costs(model);
         Ok(())
     }
 

@@ -292,8 +292,8 @@ pub fn solve_hard(model: &CompiledModel, settings: &HardSettings) -> Result<Hard
 /// [`solve`](Self::solve) starts from the values of the last one (or of
 /// [`set_warm_start`](Self::set_warm_start)) unless [`clear_warm_start`](Self::clear_warm_start)
 /// was called, and then also keeps the policy matrix of the last solve, rewriting only the
-/// rows whose action changed (and re-reading the costs, which may have moved with the
-/// parameters); a cold solve gives exactly what [`solve_hard`] gives.
+/// rows whose action changed ([`set_parameters`](Self::set_parameters) re-reads its costs);
+/// a cold solve gives exactly what [`solve_hard`] gives.
 ///
 /// ```
 /// use parasdm::random::{RandomModel, RandomModelSpec};
@@ -369,9 +369,12 @@ impl<'m> HardSolver<'m> {
         self.settings = settings;
     }
 
-    /// Moves the parameters (re-evaluating costs only) and keeps the warm start.
+    /// Moves the parameters (re-evaluating costs only, also those of the kept policy matrix)
+    /// and keeps the warm start.
     pub fn set_parameters(&mut self, params: &Parameters) -> Result<()> {
-        self.model.set_parameters(params)
+        self.model.set_parameters(params)?;
+        self.work.sweeper.refresh_costs(&self.model);
+        Ok(())
     }
 
     /// Sets the values the next solve starts from.
@@ -470,10 +473,8 @@ fn solve_in(
     active.reset(model, settings.action_elimination);
     // a cold solve refills the matrix (into the kept buffers) at its first assembly, as a new
     // one would; a warm one rewrites in place only the rows whose action changed since the
-    // policy the matrix holds, whose costs may have moved with the parameters
-    if warm {
-        sweeper.refresh_costs(model);
-    } else {
+    // policy the matrix holds (whose costs `HardSolver::set_parameters` keeps current)
+    if !warm {
         sweeper.forget_policy();
     }
     sweeper.set_parallel(parallel);
