@@ -13,8 +13,9 @@
 //!   benchmark models), 32-bit columns, and matrix-vector products parallel over states.
 //!   Hard policy iteration evaluates its deterministic policies on the same matrix by
 //!   deflated sweeps of the policy operator instead: Jacobi sweeps, parallel over states
-//!   (`evaluate_by_sweeps`), or serial Gauss–Seidel sweeps (`evaluate_by_gauss_seidel`),
-//!   each followed by a one-dimensional coarse correction.
+//!   with a copy of the iterate per thread (`evaluate_by_sweeps`, the `replicated` module),
+//!   or serial Gauss–Seidel sweeps (`evaluate_by_gauss_seidel`), each followed by a
+//!   one-dimensional coarse correction.
 //!
 //! [`LinearSolver::Auto`] runs an approximate-minimum-degree analysis of the pattern and
 //! picks LU when the predicted factor stays within [`LU_FILL_LIMIT`] times the matrix; past
@@ -22,6 +23,7 @@
 
 use crate::compiled::CompiledModel;
 use crate::error::{Error, Result};
+use crate::replicated::ReplicatedSweeps;
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::sparse::linalg::amd;
 use faer::sparse::linalg::lu::{factorize_symbolic_lu, NumericLu, SymbolicLu};
@@ -299,8 +301,8 @@ pub(crate) struct PolicyMatrix {
     /// Per chunk of [`chunks_mut`](Self::chunks_mut), the changes `(j, Δw(j))` of the rows
     /// rewritten there, not yet added to `upper_mass` (kept only while that is built).
     upper_delta: Vec<Vec<(u32, f64)>>,
-    /// Scratch vector of the sweeps.
-    scratch: Vec<f64>,
+    /// The iterates of [`evaluate_by_sweeps`](Self::evaluate_by_sweeps), one copy per thread.
+    sweeps: ReplicatedSweeps,
     /// The deterministic policy last assembled (empty after a weighted assembly).
     rows: Vec<u32>,
     /// Its cost `c_σ`.
@@ -619,51 +621,60 @@ impl PolicyMatrix {
     ) -> (usize, f64) {
         let n = self.dim();
         assert!(self.cost.len() == n && x.len() == n);
-        let c = &self.cost;
-        let mut y = std::mem::take(&mut self.scratch);
-        resize_for_overwrite(&mut y, n);
-        let (mut deflate, mut last) = (deflate && self.coarse_norm > 0.0, f64::INFINITY);
-        let row_ptr = &self.row_ptr;
+        let Self {
+            row_ptr,
+            col,
+            val,
+            cost: c,
+            coarse,
+            coarse_norm,
+            sweeps,
+            parallel,
+            ..
+        } = self;
+        let (mut deflate, mut last) = (deflate && *coarse_norm > 0.0, f64::INFINITY);
+        // x of the sweep: the caller's at the first, then y + α q of the last one's y
+        let mut alpha = None;
         let mut sweep = 0;
         let residual = loop {
             sweep += 1;
+            let x0 = &*x;
+            let refresh = |y: &[f64], x: &mut [f64]| match alpha {
+                None => x.copy_from_slice(x0),
+                Some(alpha) => {
+                    for ((xs, &ys), &qs) in x.iter_mut().zip(y).zip(coarse.iter()) {
+                        *xs = ys + alpha * qs;
+                    }
+                }
+            };
             // y = c + M x, with max |r| and Σ_u r
-            let x_ref = &*x;
-            let kernel = |lo: usize, out: &mut [f64]| -> (f64, f64) {
+            let kernel = |lo: usize, x: &[f64], out: &mut [f64]| -> (f64, f64) {
+                let hi = lo + out.len();
                 let (mut worst, mut sum) = (0.0f64, 0.0);
-                for (i, yi) in out.iter_mut().enumerate() {
-                    let s = lo + i;
-                    *yi = c[s] + self.row_dot(s, x_ref);
-                    let r = *yi - x_ref[s];
+                let rows = row_ptr[lo..=hi].windows(2).zip(&c[lo..hi]).zip(&x[lo..hi]);
+                for (yi, ((k, &cs), &xs)) in out.iter_mut().zip(rows) {
+                    let (k0, k1) = (k[0] as usize, k[1] as usize);
+                    *yi = cs + dot_entries(&val[k0..k1], &col[k0..k1], x);
+                    let r = *yi - xs;
                     worst = max_nan(worst, r.abs());
-                    if row_ptr[s + 1] > row_ptr[s] {
+                    if k1 > k0 {
                         sum += r;
                     }
                 }
                 (worst, sum)
             };
-            let (worst, sum) = fold_chunks(
-                self.parallel,
-                &mut y,
-                kernel,
-                |(w, t), (pw, ps)| (max_nan(w, pw), t + ps),
-                (0.0, 0.0),
-            );
+            let (worst, sum) = sweeps
+                .sweep(n, CHUNK, *parallel, refresh, kernel)
+                .into_iter()
+                .fold((0.0, 0.0), |(w, t), (pw, ps)| (max_nan(w, pw), t + ps));
             if worst <= target || sweep >= max_sweeps || !worst.is_finite() {
-                x.copy_from_slice(&y);
+                x.copy_from_slice(sweeps.last_output());
                 break worst;
             }
             deflate &= worst <= last;
             last = worst;
-            let alpha = if deflate { sum / self.coarse_norm } else { 0.0 };
-            let (y, coarse) = (&y, &self.coarse);
-            chunked(self.parallel, x, |lo, out| {
-                for (i, xi) in out.iter_mut().enumerate() {
-                    *xi = y[lo + i] + alpha * coarse[lo + i];
-                }
-            });
+            alpha = Some(if deflate { sum / *coarse_norm } else { 0.0 });
         };
-        self.scratch = y;
         (sweep, residual)
     }
 
@@ -1416,6 +1427,43 @@ mod tests {
     /// Deflated Gauss–Seidel sweeps reach the policy's values (by the sparse LU) and their
     /// stopping rule certifies the true residual, `‖r‖_∞ ≤ γ ‖d‖_∞`; they need fewer sweeps
     /// than the deflated Jacobi sweeps (which they would not, were the coarse correction off).
+    /// The parallel deflated Jacobi sweeps (a copy of the iterate per thread) give, on any
+    /// number of threads, exactly the serial sweeps, whose residual `(I - M) x - c`, computed
+    /// apart, is within the certified `γ ‖y - x‖_∞`.
+    #[test]
+    fn parallel_jacobi_sweeps_repeat_the_serial_ones_on_any_number_of_threads() {
+        let random = RandomModel::new(RandomModelSpec {
+            states: 3 * CHUNK + 100,
+            terminal_states: 1,
+            discount: 0.95,
+            seed: 5,
+            ..Default::default()
+        });
+        let model = CompiledModel::new(&random).unwrap();
+        let n = model.num_states();
+        let rows = policy_rows(&model, |r| r.end - 1);
+        let solve = |parallel: bool, threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build();
+            pool.unwrap().install(|| {
+                let model = CompiledModel::new(&random).unwrap();
+                let mut m = PolicyMatrix::new(parallel);
+                m.assemble_deterministic(&model, &rows).unwrap();
+                let mut x = vec![0.0; n];
+                // a coarse first evaluation, then on to 1e-11 from where it got
+                let first = m.evaluate_by_sweeps(&mut x, 1e-2, 500, true);
+                let second = m.evaluate_by_sweeps(&mut x, 1e-11, 500, true);
+                let r = residual(&m, &x);
+                (first, second, x, r)
+            })
+        };
+        let serial = solve(false, 1);
+        assert!(serial.1 .1 <= 1e-11 && serial.1 .0 < 500);
+        assert!(serial.3 <= model.gamma() * 1e-11 * (1.0 + 1e-9) + 1e-13);
+        for threads in [2, 3] {
+            assert_eq!(solve(true, threads), serial, "{threads} threads");
+        }
+    }
+
     #[test]
     fn gauss_seidel_reaches_the_policy_values_and_certifies_its_residual() {
         for seed in 0..3 {

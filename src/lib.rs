@@ -192,6 +192,7 @@ pub mod model;
 pub mod motion;
 pub mod params;
 mod partition;
+mod replicated;
 
 pub use compiled::CompiledModel;
 pub use error::{Error, Result};
