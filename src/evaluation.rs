@@ -472,6 +472,10 @@ impl PolicyMatrix {
     /// same model only the states whose row changed are rewritten.
     pub fn assemble_deterministic(&mut self, model: &CompiledModel, rows: &[u32]) -> Result<()> {
         let (state_rows, row_entries, succ, prob, row_cost, _) = model.arrays();
+        // the policy held (the backups rewrite the rows whose action changed in place)
+        if self.rows == rows {
+            return Ok(());
+        }
         if self.rows.len() == rows.len() {
             let (n, gamma) = (rows.len(), model.gamma());
             // a state without a row (NO_ROW) takes the full refill; any other row fits in place

@@ -87,16 +87,16 @@ pub struct HardSettings {
 /// states; see the crate's `evaluation` module).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum SweepOrder {
-    /// In a parallel solve ([`HardSettings::parallel`], on more than one rayon thread),
-    /// [`Jacobi`](Self::Jacobi) for the inexact evaluations (which take two or three sweeps)
-    /// and [`GaussSeidel`](Self::GaussSeidel) for the final one (which takes many: on the
-    /// 10⁵-state benchmark model 9 serial sweeps beat 15 parallel ones, and the whole solve
-    /// took 8 % less time); else Gauss–Seidel throughout.
+    /// In a parallel solve ([`HardSettings::parallel`], on more than one rayon thread)
+    /// [`Jacobi`](Self::Jacobi), else [`GaussSeidel`](Self::GaussSeidel). On the 10⁵-state
+    /// benchmark model the final evaluation (from a residual of about 5e-6 to 5e-10) took
+    /// 5.2–5.6 ms by 15 two-thread Jacobi sweeps against 7.0–7.3 ms by 11 serial Gauss–Seidel
+    /// ones (docs/benchmarks.md §5, session 6).
     #[default]
     Auto,
     /// Every state from the previous sweep's values, in parallel over states when
-    /// [`HardSettings::parallel`] is set; on random sparse models a sweep contracts the error
-    /// by about 0.52.
+    /// [`HardSettings::parallel`] is set (each thread reading its own copy of the values); on
+    /// random sparse models a sweep contracts the error by about 0.52.
     Jacobi,
     /// States in order, each from the values already updated: serial, but a sweep contracts
     /// by about 0.38, so about a third fewer sweeps reach the same accuracy. On the 10⁵-state
@@ -106,11 +106,10 @@ pub enum SweepOrder {
 }
 
 impl SweepOrder {
-    /// The order `Auto` stands for in an evaluation of a solve with `parallel` set or not,
-    /// `exact` when it is the final evaluation (to the tolerance rather than the forcing).
-    fn resolve(self, parallel: bool, exact: bool) -> Self {
+    /// The order `Auto` stands for in a solve with `parallel` set or not.
+    fn resolve(self, parallel: bool) -> Self {
         match self {
-            Self::Auto if parallel && !exact && rayon::current_num_threads() > 1 => Self::Jacobi,
+            Self::Auto if parallel && rayon::current_num_threads() > 1 => Self::Jacobi,
             Self::Auto => Self::GaussSeidel,
             other => other,
         }
@@ -583,9 +582,7 @@ fn solve_in(
                     Some(matrix) => {
                         // deflated sweeps; BiCGSTAB from where they got if they are slow
                         matrix.assemble_deterministic(model, policy)?;
-                        let order = settings
-                            .sweep_order
-                            .resolve(parallel, target <= final_residual);
+                        let order = settings.sweep_order.resolve(parallel);
                         let (_, r) = match order {
                             SweepOrder::GaussSeidel => {
                                 matrix.evaluate_by_gauss_seidel(v, target, MAX_SWEEPS)
