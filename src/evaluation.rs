@@ -305,6 +305,9 @@ pub(crate) struct PolicyMatrix {
     sweeps: ReplicatedSweeps,
     /// The deterministic policy last assembled (empty after a weighted assembly).
     rows: Vec<u32>,
+    /// Whether `row_ptr` gives each state with a row as many slots as its widest row (and
+    /// the others none), the layout of every deterministic assembly.
+    deterministic_layout: bool,
     /// Its cost `c_σ`.
     cost: Vec<f64>,
     parallel: bool,
@@ -381,7 +384,7 @@ impl PolicyMatrix {
         &mut self,
         model: &CompiledModel,
         rows_of: R,
-        slots: impl Fn(usize) -> usize + Sync,
+        slots: Option<&(dyn Fn(usize) -> usize + Sync)>,
     ) -> Result<()>
     where
         R: Fn(usize) -> I + Sync,
@@ -393,24 +396,27 @@ impl PolicyMatrix {
         // the flat arrays only (the model itself need not be `Sync`)
         let (_, row_entries, succ, prob, ..) = model.arrays();
         let entries = |r: usize| row_entries[r] as usize..row_entries[r + 1] as usize;
-        // entries per state, then their prefix sums
-        resize_for_overwrite(&mut self.row_ptr, n + 1);
-        self.row_ptr[0] = 0;
-        chunked(parallel, &mut self.row_ptr[1..], |lo, out| {
-            for (i, count) in out.iter_mut().enumerate() {
-                let used: usize = rows_of(lo + i)
-                    .filter(|&(_, w)| w != 0.0)
-                    .map(|(r, _)| entries(r).len())
-                    .sum();
-                *count = used.max(slots(lo + i)) as u32;
+        // entries per state, then their prefix sums (`slots` minimum slots per state: `None`
+        // keeps the layout the matrix has)
+        if let Some(slots) = slots {
+            resize_for_overwrite(&mut self.row_ptr, n + 1);
+            self.row_ptr[0] = 0;
+            chunked(parallel, &mut self.row_ptr[1..], |lo, out| {
+                for (i, count) in out.iter_mut().enumerate() {
+                    let used: usize = rows_of(lo + i)
+                        .filter(|&(_, w)| w != 0.0)
+                        .map(|(r, _)| entries(r).len())
+                        .sum();
+                    *count = used.max(slots(lo + i)) as u32;
+                }
+            });
+            let mut total = 0u64;
+            for x in &mut self.row_ptr[1..] {
+                total += u64::from(*x);
+                *x = u32::try_from(total).map_err(|_| index_overflow())?;
             }
-        });
-        let mut total = 0u64;
-        for x in &mut self.row_ptr[1..] {
-            total += u64::from(*x);
-            *x = u32::try_from(total).map_err(|_| index_overflow())?;
         }
-        let nnz = total as usize;
+        let nnz = self.row_ptr[n] as usize;
         resize_for_overwrite(&mut self.col, nnz);
         resize_for_overwrite(&mut self.val, nnz);
         resize_for_overwrite(&mut self.coarse, n);
@@ -456,10 +462,11 @@ impl PolicyMatrix {
     pub fn assemble(&mut self, model: &CompiledModel, row_weight: &[f64]) -> Result<()> {
         let (state_rows, ..) = model.arrays();
         self.rows.clear();
+        self.deterministic_layout = false;
         self.fill(
             model,
             |s| (state_rows[s] as usize..state_rows[s + 1] as usize).map(|r| (r, row_weight[r])),
-            |_| 0,
+            Some(&|_| 0),
         )
     }
 
@@ -504,11 +511,20 @@ impl PolicyMatrix {
                 .max()
                 .unwrap_or(0)
         };
+        // the slots depend on which states have a row alone: a layout of a deterministic policy
+        // with the same such states is kept
+        let n = rows.len();
+        let row_ptr = &self.row_ptr;
+        let same_layout = self.deterministic_layout
+            && row_ptr.len() == n + 1
+            && (0..n).all(|s| (row_ptr[s + 1] > row_ptr[s]) == live_row(s));
+        let slots = |s: usize| if live_row(s) { widest(s) } else { 0 };
         self.fill(
             model,
             |s| live_row(s).then(|| (rows[s] as usize, 1.0)).into_iter(),
-            |s| if live_row(s) { widest(s) } else { 0 },
+            (!same_layout).then_some(&slots),
         )?;
+        self.deterministic_layout = true;
         resize_for_overwrite(&mut self.rows, rows.len());
         chunked(self.parallel, &mut self.rows, |lo, out| {
             out.copy_from_slice(&rows[lo..lo + out.len()]);
@@ -618,7 +634,7 @@ impl PolicyMatrix {
     /// last `‖y - x‖_∞`.
     pub fn evaluate_by_sweeps(
         &mut self,
-        x: &mut [f64],
+        x: &mut Vec<f64>,
         target: f64,
         max_sweeps: usize,
         deflate: bool,
@@ -672,7 +688,7 @@ impl PolicyMatrix {
                 .into_iter()
                 .fold((0.0, 0.0), |(w, t), (pw, ps)| (max_nan(w, pw), t + ps));
             if worst <= target || sweep >= max_sweeps || !worst.is_finite() {
-                x.copy_from_slice(sweeps.last_output());
+                sweeps.take_last_output(x);
                 break worst;
             }
             deflate &= worst <= last;
@@ -1366,6 +1382,43 @@ mod tests {
     /// On a model whose rows have different widths (few states, so repeated successors are
     /// merged), re-assembling a changed deterministic policy in place gives the same matrix
     /// as assembling it afresh: the same policy values and the same sweeps.
+    /// A full refill keeps the slot layout of the last deterministic assembly only while the
+    /// same states have a row: after a weighted assembly, after `forget_policy` and with a
+    /// state's row dropped, the matrix is the one a fresh assembly gives.
+    #[test]
+    fn a_refill_keeps_the_slot_layout_only_where_it_holds() {
+        let random = RandomModel::new(RandomModelSpec {
+            states: 9,
+            actions_per_state: 3,
+            actions: 3,
+            seed: 4,
+            ..Default::default()
+        });
+        let model = CompiledModel::new(&random).unwrap();
+        let n = model.num_states();
+        let first = policy_rows(&model, |r| r.start);
+        let mut dropped = policy_rows(&model, |r| r.end - 1);
+        let s = (0..n).find(|&s| dropped[s] != NO_ROW).unwrap();
+        dropped[s] = NO_ROW;
+        let weights = vec![0.5; model.num_rows()];
+        let mut reused = PolicyMatrix::new(false);
+        for rows in [&first, &dropped, &first] {
+            for weighted in [false, true] {
+                if weighted {
+                    reused.assemble(&model, &weights).unwrap();
+                }
+                reused.forget_policy();
+                reused.assemble_deterministic(&model, rows).unwrap();
+                let mut fresh = PolicyMatrix::new(false);
+                fresh.assemble_deterministic(&model, rows).unwrap();
+                assert_eq!(reused.row_ptr, fresh.row_ptr);
+                assert_eq!((&reused.col, &reused.val), (&fresh.col, &fresh.val));
+                assert_eq!((&reused.coarse, &reused.cost), (&fresh.coarse, &fresh.cost));
+                assert_eq!(reused.coarse_norm, fresh.coarse_norm);
+            }
+        }
+    }
+
     #[test]
     fn in_place_reassembly_matches_a_fresh_one() {
         let random = RandomModel::new(RandomModelSpec {

@@ -38,9 +38,9 @@ pub enum HardMethod {
     /// Howard's policy iteration: `σ ← argmin_a Q(V)`, then `(I - γ P_σ) V = c_σ`. With the
     /// iterative route (`LinearSolver::Krylov`, or `Auto` on large models) and γ < 1 the
     /// evaluations are inexact-Newton solves warm-started from `T(V)`: each stops at
-    /// `‖c_σ + γP_σ V - V‖_∞ ≤ max(tolerance / 2, η ‖T(V) - V‖_∞)` (the Bellman residual
+    /// `‖c_σ + γP_σ V - V‖_∞ ≤ max(0.9 tolerance, η ‖T(V) - V‖_∞)` (the Bellman residual
     /// before it; `η = min(0.3, 6(1 - γ))`, cut tenfold whenever an improvement step fails to
-    /// reduce that residual), or at `tolerance / 2` once an improvement left the policy
+    /// reduce that residual), or at `0.9 tolerance` once an improvement left the policy
     /// unchanged; the iteration ends when the greedy policy of an evaluation is unchanged and
     /// the residual is within the tolerance. The evaluations are deflated sweeps of the
     /// policy operator, in the order of [`HardSettings::sweep_order`] (see the crate's
@@ -434,6 +434,11 @@ pub(crate) struct HardWork {
 const FORCING: f64 = 0.3;
 /// The forcing's cap in units of `1 - γ` (0.3 at γ = 0.95, 0.06 at γ = 0.99).
 const FORCING_PER_HORIZON: f64 = 6.0;
+/// The share of the tolerance a final evaluation of hard policy iteration goes to (γ < 1).
+/// Its residual bounds that of the backup after it when the policy holds (by γ, for the
+/// sweeps); 0.9 rather than 0.5 spares one Jacobi sweep of about 15 on the 10⁵-state
+/// benchmark model.
+const FINAL_SHARE: f64 = 0.9;
 /// Deflated sweeps per hard policy evaluation before it hands over to BiCGSTAB (on the
 /// random benchmark models 4–10 sweeps reach the forcing target).
 const MAX_SWEEPS: usize = 40;
@@ -547,8 +552,10 @@ fn solve_in(
             };
             evaluator.set_parallel(parallel);
             let gamma = model.gamma();
+            // the final evaluation's residual, 10 % inside the tolerance for the rounding of
+            // the backup that checks it
             let final_residual = if gamma < 1.0 {
-                0.5 * settings.tolerance
+                FINAL_SHARE * settings.tolerance
             } else {
                 exact_residual(settings.tolerance, gamma)
             };

@@ -31,9 +31,10 @@ pub(crate) struct ReplicatedSweeps {
 }
 
 impl ReplicatedSweeps {
-    /// The output of the last sweep.
-    pub fn last_output(&self) -> &[f64] {
-        &self.outputs[self.last]
+    /// Swaps the output of the last sweep into `x` (whose buffer takes its place, to be
+    /// overwritten by a later sweep).
+    pub fn take_last_output(&mut self, x: &mut Vec<f64>) {
+        std::mem::swap(x, &mut self.outputs[self.last]);
     }
 
     /// One sweep over `n` states in chunks of `chunk`: every thread first sets its copy by
@@ -134,7 +135,9 @@ mod tests {
                 };
                 sums.push(sweeps.sweep(n, 1000, parallel, refresh, kernel));
             }
-            (sums, sweeps.last_output().to_vec())
+            let mut y = Vec::new();
+            sweeps.take_last_output(&mut y);
+            (sums, y)
         };
         let (serial, y) = run(false);
         let pool = rayon::ThreadPoolBuilder::new().num_threads(3).build();
