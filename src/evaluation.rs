@@ -305,11 +305,11 @@ pub(crate) struct PolicyMatrix {
     sweeps: ReplicatedSweeps,
     /// The deterministic policy last assembled (empty after a weighted assembly).
     rows: Vec<u32>,
+    /// Its cost `c_σ`.
+    cost: Vec<f64>,
     /// Whether `row_ptr` gives each state with a row as many slots as its widest row (and
     /// the others none), the layout of every deterministic assembly.
     deterministic_layout: bool,
-    /// Its cost `c_σ`.
-    cost: Vec<f64>,
     parallel: bool,
 }
 
@@ -1379,9 +1379,6 @@ mod tests {
     use super::*;
     use crate::random::{RandomModel, RandomModelSpec};
 
-    /// On a model whose rows have different widths (few states, so repeated successors are
-    /// merged), re-assembling a changed deterministic policy in place gives the same matrix
-    /// as assembling it afresh: the same policy values and the same sweeps.
     /// A full refill keeps the slot layout of the last deterministic assembly only while the
     /// same states have a row: after a weighted assembly, after `forget_policy` and with a
     /// state's row dropped, the matrix is the one a fresh assembly gives.
@@ -1419,6 +1416,9 @@ mod tests {
         }
     }
 
+    /// On a model whose rows have different widths (few states, so repeated successors are
+    /// merged), re-assembling a changed deterministic policy in place gives the same matrix
+    /// as assembling it afresh: the same policy values and the same sweeps.
     #[test]
     fn in_place_reassembly_matches_a_fresh_one() {
         let random = RandomModel::new(RandomModelSpec {
@@ -1481,9 +1481,6 @@ mod tests {
             .fold(0.0, f64::max)
     }
 
-    /// Deflated Gauss–Seidel sweeps reach the policy's values (by the sparse LU) and their
-    /// stopping rule certifies the true residual, `‖r‖_∞ ≤ γ ‖d‖_∞`; they need fewer sweeps
-    /// than the deflated Jacobi sweeps (which they would not, were the coarse correction off).
     /// The parallel deflated Jacobi sweeps (a copy of the iterate per thread) give, on any
     /// number of threads, exactly the serial sweeps, whose residual `(I - M) x - c`, computed
     /// apart, is within the certified `γ ‖y - x‖_∞`.
@@ -1521,6 +1518,9 @@ mod tests {
         }
     }
 
+    /// Deflated Gauss–Seidel sweeps reach the policy's values (by the sparse LU) and their
+    /// stopping rule certifies the true residual, `‖r‖_∞ ≤ γ ‖d‖_∞`; they need fewer sweeps
+    /// than the deflated Jacobi sweeps (which they would not, were the coarse correction off).
     #[test]
     fn gauss_seidel_reaches_the_policy_values_and_certifies_its_residual() {
         for seed in 0..3 {

@@ -100,8 +100,8 @@ pub enum SweepOrder {
     Jacobi,
     /// States in order, each from the values already updated: serial, but a sweep contracts
     /// by about 0.38, so about a third fewer sweeps reach the same accuracy. On the 10⁵-state
-    /// benchmark model it makes serial policy iteration about 10 % faster (docs/benchmarks.md
-    /// §5).
+    /// benchmark model it makes serial policy iteration about 10 % faster; two threads of
+    /// Jacobi sweeps are faster still (docs/benchmarks.md §5).
     GaussSeidel,
 }
 
@@ -589,8 +589,7 @@ fn solve_in(
                     Some(matrix) => {
                         // deflated sweeps; BiCGSTAB from where they got if they are slow
                         matrix.assemble_deterministic(model, policy)?;
-                        let order = settings.sweep_order.resolve(parallel);
-                        let (_, r) = match order {
+                        let (_, r) = match settings.sweep_order.resolve(parallel) {
                             SweepOrder::GaussSeidel => {
                                 matrix.evaluate_by_gauss_seidel(v, target, MAX_SWEEPS)
                             }
