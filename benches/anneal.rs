@@ -26,7 +26,7 @@
 //! every run on stderr.
 
 use parasdm::anneal::{anneal_with_observer, AnnealResult, AnnealSettings, Splitting};
-use parasdm::baselines::{
+use parasdm::models::baselines::{
     direct_cost, kmeans, kmeans_cells, local_descent, DescentSettings, KMeansSettings,
 };
 use parasdm::models::clustering::Clustering;

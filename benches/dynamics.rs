@@ -22,10 +22,10 @@
 //! in `step`.
 
 use parasdm::anneal::AnnealSettings;
-use parasdm::control::feedback;
-use parasdm::frame_by_frame::{frame_by_frame, hard_cost_at, matched_jump};
+use parasdm::dynamics::frame_by_frame::{frame_by_frame, hard_cost_at, matched_jump};
+use parasdm::dynamics::law::feedback;
+use parasdm::dynamics::{simulate, Integrator, SimulationSettings, Stop};
 use parasdm::models::uav::{UavMotion, UavScenario};
-use parasdm::simulate::{simulate, Integrator, SimulationSettings, Stop};
 use parasdm::{ParaSdm, Role, SoftSettings, SoftSolver};
 use std::time::Instant;
 
@@ -215,7 +215,7 @@ fn monotone(o: &Options) -> parasdm::Result<()> {
     let clock = Instant::now();
     let sim = simulate(&model, &settings)?;
     let wall = clock.elapsed().as_secs_f64();
-    let rose = |filter: &dyn Fn(&parasdm::simulate::StepRecord) -> bool| {
+    let rose = |filter: &dyn Fn(&parasdm::dynamics::StepRecord) -> bool| {
         let mut count = 0;
         let mut total = 0;
         let mut prev: Option<f64> = None;

@@ -14,7 +14,7 @@
 //! `--components=a,b,…` the parameter counts of `gradient`. The environment variable
 //! `PARASDM_BENCH_ARGS` is read as extra arguments. Every figure is the median of repeated runs.
 
-use parasdm::random::{RandomModel, RandomModelSpec};
+use parasdm::models::random::{RandomModel, RandomModelSpec};
 use parasdm::{
     CostGradient, LinearSolver, Method, ParaSdm, Parameters, Role, SoftSettings, SoftSolver,
 };

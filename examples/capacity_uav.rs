@@ -12,9 +12,9 @@
 
 use parasdm::anneal::{anneal, anneal_constrained, AnnealSettings};
 use parasdm::capacity::{Constraint, PolicySettings};
+use parasdm::dynamics::{simulate_constrained, Integrator, SimulationSettings};
 use parasdm::models::relay::{spread_out, RelayNetwork};
 use parasdm::models::uav::{UavMotion, UavScenario};
-use parasdm::simulate::{simulate_constrained, Integrator, SimulationSettings};
 use parasdm::{Role, SoftSettings};
 
 /// First hop of every user under the row policy's most probable action.

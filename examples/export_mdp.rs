@@ -35,7 +35,7 @@
 // `!(x <= y)` is used on purpose (as in the crate): it is also true when x is NaN.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
-use parasdm::random::{RandomModel, RandomModelSpec};
+use parasdm::models::random::{RandomModel, RandomModelSpec};
 use parasdm::{
     solve_hard, CompiledModel, HardMethod, HardSettings, HardSolver, Method, SoftSettings,
     SoftSolver,

@@ -9,8 +9,8 @@
 // `!(x <= y)` is used on purpose (as in the crate): it is also true when x is NaN.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
+use parasdm::dynamics::{simulate, SimulationSettings, Stop};
 use parasdm::models::uav::{UavMotion, UavScenario};
-use parasdm::simulate::{simulate, SimulationSettings, Stop};
 use parasdm::SoftSettings;
 
 /// Simulates a 10-user, 2-UAV StopAt scenario and prints the trajectory of 𝒱 and ‖F‖.

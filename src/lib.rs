@@ -8,12 +8,12 @@
 //!
 //! # The model
 //!
-//! You describe a model by implementing [`ParaSdm`] ([`model`]):
+//! You describe a model by implementing [`ParaSdm`] ([`mod@model`]):
 //!
 //! * states `s ∈ 0..N`, some of them **terminal** (cost-free, value 0, nothing leaves them);
 //! * actions `a ∈ 0..M` with an **admissible set** `A(s)` per state;
 //! * sparse transition probabilities `p(s'|s,a)` (each row sums to 1);
-//! * [`Parameters`] ([`params`]): a block `ζ_s` per state and `η_a` per action, each with a
+//! * [`Parameters`] ([`model::params`]): a block `ζ_s` per state and `η_a` per action, each with a
 //!   [`Role`]: `Fixed`, `Prescribed` (moves by a law the model gives,
 //!   [`ParaSdm::prescribed_velocity`]) or `Manipulable` (found by the engine);
 //! * a cost `c(s,a,s'; ζ, η)` and its gradient ([`ParaSdm::cost_gradient`], written into a
@@ -25,7 +25,7 @@
 //!
 //! # What each solver computes
 //!
-//! **Soft Bellman** ([`SoftSolver`], [`solver`]; compiled sparse form in [`compiled`]):
+//! **Soft Bellman** ([`SoftSolver`], [`soft`]; compiled sparse form in [`model::compiled`]):
 //!
 //! $$\Lambda(s,a) = \sum_{s'} p(s'|s,a)\Big[c(s,a,s') + \frac\gamma\beta\log p(s'|s,a) +
 //!   \gamma V(s')\Big],\qquad
@@ -35,7 +35,7 @@
 //! **Gibbs policy** `μ(a|s) ∝ exp(-(β/γ) Λ(s,a))` ([`SoftSolution::policy`], one entry per
 //! admissible row, see [`CompiledModel::rows`]). [`Method::ValueIteration`] iterates the map
 //! (a γ-contraction); [`Method::PolicyIteration`] (the default) is Newton's method on it:
-//! exact **policy evaluation** `(I - γP_μ)V = r_μ` ([`evaluation`], sparse LU or
+//! exact **policy evaluation** `(I - γP_μ)V = r_μ` (sparse LU or
 //! Jacobi-preconditioned BiCGSTAB, [`LinearSolver`]), then Gibbs improvement. As β → ∞ the
 //! soft fixed point tends to the classical one, computed directly by [`solve_hard`]
 //! ([`hard`]: Howard policy iteration, modified policy iteration or value iteration; with
@@ -53,14 +53,14 @@
 //! is the one-solve-per-component reference, and [`SoftSolver::directional_derivative`]
 //! the forward form.
 //!
-//! **Feedback law** ([`control`], [`simulate`]): with `F` the gradient over the manipulable
+//! **Feedback law** ([`dynamics::law`], [`mod@dynamics::simulate`]): with `F` the gradient over the manipulable
 //! blocks, `G` over the prescribed ones, `κ` their prescribed velocities and `α = Gᵀκ`,
 //!
 //! $$u(F) = -\Big[K_0 + \frac{\alpha + \sqrt{\alpha^2 + (F^\top F)^2}}{F^\top F}\Big]F,
 //!   \qquad \frac{d\mathcal V}{dt} = -K_0F^\top F - \sqrt{\alpha^2 + (F^\top F)^2} \le -|\alpha| .$$
 //!
-//! [`simulate::simulate`] integrates `θ̇ = [κ; u(F)]`, re-solving the soft fixed point at every
-//! evaluation ([`motion`] holds the prescribed laws).
+//! [`dynamics::simulate::simulate`] integrates `θ̇ = [κ; u(F)]`, re-solving the soft fixed point at every
+//! evaluation ([`dynamics::motion`] holds the prescribed laws).
 //!
 //! **Annealing** ([`anneal`]): minimise `𝒱` over the manipulable parameters while β grows
 //! geometrically (`β ← τβ`), warm-starting each β, with a weighted-centroid or a gradient
@@ -72,12 +72,12 @@
 //! `min_μ Σ μΛ + (γ/β) Σ μ log μ` subject to them (dual Newton or Clarabel's exponential cone),
 //! has the Gibbs form with price-shifted costs, and [`ConstrainedSolver`] iterates it to a
 //! constrained fixed point with an exact implicit gradient, on which
-//! [`anneal::anneal_constrained`] and [`simulate::simulate_constrained`] run.
+//! [`anneal::anneal_constrained`] and [`dynamics::simulate::simulate_constrained`] run.
 //!
 //! Bundled models live in [`models`] (small cells and UAV relays, clustering with **action**
-//! parameters, also with moving points for dynamic clustering / coverage, seeded instances), random sparse models in [`random`], a JSON model and
+//! parameters, also with moving points for dynamic clustering / coverage, seeded instances), random sparse models in [`models::random`], a JSON model and
 //! settings format in [`format`](mod@format), reference implementations for testing in
-//! [`baselines`].
+//! [`models::baselines`].
 //!
 //! # Quick start
 //!
@@ -148,9 +148,9 @@
 //!   (more β steps, each cheap thanks to warm starts); 2 is faster but can skip a split.
 //!   Start `beta_min` below the first phase transition (≈ `1 / (2 · largest variance)` for
 //!   squared distances) and end `beta_max` where the hard cost no longer changes.
-//! * **K0** ([`simulate::SimulationSettings::k0`]): the decrease rate `d𝒱/dt ≤ -K0 FᵀF`; a
+//! * **K0** ([`dynamics::simulate::SimulationSettings::k0`]): the decrease rate `d𝒱/dt ≤ -K0 FᵀF`; a
 //!   larger K0 converges faster but makes the closed loop stiffer. 1 is a sane default.
-//! * **time step**: the closed loop is stiff. Prefer [`simulate::Integrator::Adaptive`] (error
+//! * **time step**: the closed loop is stiff. Prefer [`dynamics::simulate::Integrator::Adaptive`] (error
 //!   control plus a check that `𝒱` does not rise); a fixed Euler step of 0.01 with K0 = 1
 //!   already chatters on the 40-user UAV model, 1e-4 does not. With a speed limit use a
 //!   fixed-step integrator (the saturated law switches direction as `F` crosses 0).
@@ -162,13 +162,13 @@
 //!   (e.g. [`models::relay::RelayNetwork::with_discount`]); annealing raises its starting β
 //!   on its own and says so in [`anneal::AnnealResult::notes`]. Coincident relays close
 //!   zero-cost cycles that diverge at *every* β: start them apart.
-//! * **The law's blow-up** ([`simulate::Stop::BlowUp`]): when the prescribed motion pushes the
+//! * **The law's blow-up** ([`dynamics::simulate::Stop::BlowUp`]): when the prescribed motion pushes the
 //!   cost up (α > 0) while `F → 0`, `‖u‖ ≈ 2α/‖F‖` grows without bound (e.g. the base flies
-//!   away). Set [`simulate::SimulationSettings::speed_limit`] (this voids the decrease
-//!   guarantee, reported in [`simulate::Simulation::guarantee_voided`]) or start the
+//!   away). Set [`dynamics::simulate::SimulationSettings::speed_limit`] (this voids the decrease
+//!   guarantee, reported in [`dynamics::simulate::Simulation::guarantee_voided`]) or start the
 //!   manipulable parameters away from a stationary point.
-//! * **The law sliding** (a flagged [`simulate::Stop::BlowUp`] after
-//!   [`simulate::SimulationSettings::max_steps`] steps): when the manipulable parameters track
+//! * **The law sliding** (a flagged [`dynamics::simulate::Stop::BlowUp`] after
+//!   [`dynamics::simulate::SimulationSettings::max_steps`] steps): when the manipulable parameters track
 //!   moving ones exactly (e.g. a facility following a walking blob), α flips sign around 0 as
 //!   `F ≈ 0` and adaptive steps shrink to ~1e-7. Use a fixed-step integrator there.
 //! * **Capacity infeasibility** ([`Error::InfeasibleConstraints`],
@@ -183,42 +183,30 @@
 // `!(x <= y)` is used on purpose throughout: it is also true when x is NaN.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 #![warn(missing_docs)]
-mod bellman;
-pub mod compiled;
-mod elimination;
-pub mod error;
-pub mod evaluation;
-pub mod model;
-pub mod motion;
-pub mod params;
-mod partition;
-mod replicated;
-
-pub use compiled::CompiledModel;
-pub use error::{Error, Result};
-pub use evaluation::{LinearSolver, LinearSolverChoice};
-pub use model::ParaSdm;
-pub use params::{CostGradient, Owner, Parameters, Role};
-pub mod solver;
-pub use solver::{Method, SoftSettings, SoftSolution, SoftSolver};
-pub mod gradient;
-pub use gradient::ParameterSensitivity;
-pub mod hard;
-pub use hard::{
-    solve_hard, HardEvaluation, HardMethod, HardSettings, HardSolution, HardSolver, SweepOrder,
-};
 pub mod anneal;
-mod annealable;
-pub mod baselines;
 pub mod capacity;
+pub mod dynamics;
+mod engine;
+pub mod error;
 pub mod format;
+pub mod gradient;
+pub mod hard;
+pub mod model;
 pub mod models;
-pub mod random;
+pub mod render;
+pub mod soft;
+
 pub use capacity::{
     ConstrainedPolicy, ConstrainedPolicySolver, ConstrainedSettings, ConstrainedSolution,
     ConstrainedSolver, Constraint, PolicyRoute, PolicySettings,
 };
-pub mod control;
-pub mod frame_by_frame;
-pub mod simulate;
-pub mod svg;
+pub use engine::evaluation::{LinearSolver, LinearSolverChoice};
+pub use error::{Error, Result};
+pub use gradient::ParameterSensitivity;
+pub use hard::{
+    solve_hard, HardEvaluation, HardMethod, HardSettings, HardSolution, HardSolver, SweepOrder,
+};
+pub use model::compiled::CompiledModel;
+pub use model::params::{CostGradient, Owner, Parameters, Role};
+pub use model::ParaSdm;
+pub use soft::{Method, SoftSettings, SoftSolution, SoftSolver};

@@ -1,7 +1,7 @@
 //! Deterministic annealing on instances with known answers.
 
 use parasdm::anneal::{anneal, AnnealSettings, ParameterUpdate, Splitting};
-use parasdm::baselines::{
+use parasdm::models::baselines::{
     kmeans, local_descent, shortest_path_cost, DescentSettings, KMeansSettings,
 };
 use parasdm::models::clustering::Clustering;

@@ -1,6 +1,6 @@
 //! Classical baselines on instances whose answers are known by hand.
 
-use parasdm::baselines::{
+use parasdm::models::baselines::{
     direct_cost, kmeans, kmeans_cells, kmeans_plus_plus, lloyd, local_descent, shortest_path_cost,
     DescentSettings, KMeansSettings,
 };

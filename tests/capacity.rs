@@ -5,7 +5,7 @@ use parasdm::capacity::{
     ConstrainedPolicySolver, ConstrainedSettings, ConstrainedSolver, Constraint, LinearTerm,
     PolicyRoute, PolicySettings,
 };
-use parasdm::random::{RandomModel, RandomModelSpec};
+use parasdm::models::random::{RandomModel, RandomModelSpec};
 use parasdm::{
     CompiledModel, CostGradient, Error, ParaSdm, Parameters, Role, SoftSettings, SoftSolver,
 };

@@ -4,9 +4,9 @@
 use std::path::PathBuf;
 use std::process::{Command, Output};
 
+use parasdm::dynamics::motion::{Dynamics, Waypoint};
+use parasdm::dynamics::{simulate, Integrator, SimulationSettings, Stop};
 use parasdm::models::clustering::Clustering;
-use parasdm::motion::{Dynamics, Waypoint};
-use parasdm::simulate::{simulate, Integrator, SimulationSettings, Stop};
 use parasdm::{ParaSdm, Role, SoftSettings};
 use serde_json::Value;
 

@@ -5,7 +5,7 @@
 //! `SparseLu`), with action elimination against value iteration that keeps every action; and
 //! a reused [`HardSolver`] against one-off solves.
 
-use parasdm::random::{RandomModel, RandomModelSpec};
+use parasdm::models::random::{RandomModel, RandomModelSpec};
 use parasdm::{
     solve_hard, CompiledModel, Error, HardMethod, HardSettings, HardSolver, LinearSolver, Method,
     SoftSettings, SoftSolver, SweepOrder,

@@ -1,6 +1,6 @@
 //! Property tests over random small models: each compares two independent routes.
 
-use parasdm::random::{RandomModel, RandomModelSpec};
+use parasdm::models::random::{RandomModel, RandomModelSpec};
 use parasdm::{
     solve_hard, CompiledModel, HardMethod, HardSettings, LinearSolver, Method, ParaSdm,
     SoftSettings, SoftSolver,

@@ -5,8 +5,8 @@
 mod common;
 
 use parasdm::capacity::{ConstrainedSettings, ConstrainedSolver, Constraint, PolicyRoute};
+use parasdm::dynamics::simulate_constrained;
 use parasdm::format::{self, FormatError, ModelFile, Problem};
-use parasdm::simulate::simulate_constrained;
 use parasdm::{CompiledModel, ParaSdm, Parameters};
 use serde_json::{json, Value};
 

@@ -1,8 +1,8 @@
 //! The `uav_network` kind: compilation, validation with JSON paths, placement, settings.
 
+use parasdm::dynamics::frame_by_frame::hard_cost_at;
+use parasdm::dynamics::Integrator;
 use parasdm::format::{self, ModelFile, NamedModel, UavNetworkModel};
-use parasdm::frame_by_frame::hard_cost_at;
-use parasdm::simulate::Integrator;
 use parasdm::{ParaSdm, Role, SoftSettings};
 use serde_json::{json, Value};
 

@@ -1,11 +1,11 @@
 //! The feedback law and the closed-loop simulator.
 
-use parasdm::control::feedback;
+use parasdm::dynamics::law::feedback;
+use parasdm::dynamics::motion::Dynamics;
+use parasdm::dynamics::{simulate, Integrator, SimulationSettings, Stop};
+use parasdm::models::random::{RandomModel, RandomModelSpec};
 use parasdm::models::relay::RelayNetwork;
 use parasdm::models::uav::{UavMotion, UavScenario};
-use parasdm::motion::Dynamics;
-use parasdm::random::{RandomModel, RandomModelSpec};
-use parasdm::simulate::{simulate, Integrator, SimulationSettings, Stop};
 use parasdm::{CostGradient, ParaSdm, Parameters, Role, SoftSettings, SoftSolver};
 use proptest::prelude::*;
 
@@ -174,7 +174,7 @@ fn taylor_predictor_error_is_second_order() {
         },
     )
     .unwrap();
-    let worst = |s: &parasdm::simulate::Simulation| {
+    let worst = |s: &parasdm::dynamics::Simulation| {
         s.steps
             .iter()
             .map(|r| r.taylor_error.unwrap())
@@ -352,7 +352,7 @@ fn constrained_uav_simulation_keeps_every_capacity_at_every_step() {
         ..Default::default()
     };
     let free = simulate(&model, &settings).unwrap();
-    let limited = parasdm::simulate::simulate_constrained(&model, &settings, &caps).unwrap();
+    let limited = parasdm::dynamics::simulate_constrained(&model, &settings, &caps).unwrap();
     assert_eq!(limited.stop, Stop::Horizon);
     assert!(!limited.steps.is_empty());
     for step in &limited.steps {
@@ -374,7 +374,7 @@ fn constrained_uav_simulation_keeps_every_capacity_at_every_step() {
         ..settings
     };
     assert!(matches!(
-        parasdm::simulate::simulate_constrained(&model, &taylor, &caps),
+        parasdm::dynamics::simulate_constrained(&model, &taylor, &caps),
         Err(parasdm::Error::InvalidSetting { .. })
     ));
 }

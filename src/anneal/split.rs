@@ -34,10 +34,10 @@
 use std::collections::{BTreeMap, BTreeSet};
 
 use super::AnnealSettings;
-use crate::annealable::Annealable;
+use crate::anneal::annealable::Annealable;
 use crate::error::Result;
 use crate::hard::HardEvaluation;
-use crate::params::{Parameters, Role};
+use crate::model::params::{Parameters, Role};
 
 /// For each manipulable block (by offset), its neighbours `(offset of the other block, ν)`
 /// in the quadratic of the centroid update.

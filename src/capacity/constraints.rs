@@ -1,7 +1,7 @@
 //! Linear constraints on the policy and their compiled (normalised, sparse) form.
 
-use crate::compiled::CompiledModel;
 use crate::error::{Error, Result};
+use crate::model::compiled::CompiledModel;
 
 /// One term `w · μ(a|s)` of a [`Constraint::Linear`] row.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -2,11 +2,11 @@
 
 use super::constraints::Constraint;
 use super::policy::{ConstrainedPolicySolver, PolicyRoute, PolicySettings};
-use crate::bellman::{self, Temperature};
+use crate::engine::bellman::{self, Temperature};
 use crate::error::{Error, Result};
+use crate::model::params::{CostGradient, Parameters};
 use crate::model::ParaSdm;
-use crate::params::{CostGradient, Parameters};
-use crate::solver::{linear_tolerance, Method, SoftSettings, SoftSolution, SoftSolver};
+use crate::soft::{linear_tolerance, Method, SoftSettings, SoftSolution, SoftSolver};
 
 /// Settings of a [`ConstrainedSolver`]: the soft solver's (β, tolerance on
 /// `‖V_{k+1} - V_k‖_∞`, iteration cap, linear solver) and the policy solver's.
@@ -565,7 +565,7 @@ fn solve_dense(a: &mut [f64], n: usize, b: &mut [f64]) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::random::{RandomModel, RandomModelSpec};
+    use crate::models::random::{RandomModel, RandomModelSpec};
 
     /// The envelope gradient: `Σ_s w(s) Σ_a μ Σ_s' p ∂c/∂θ` with `(I - γP_μ)ᵀ w = ρ`, μ held
     /// fixed (what the unconstrained engine uses).

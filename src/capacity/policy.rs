@@ -3,8 +3,8 @@
 use super::conic;
 use super::constraints::{Constraint, ConstraintMatrix};
 use super::dual::{self, DualWork};
-use crate::compiled::CompiledModel;
 use crate::error::{Error, Result};
+use crate::model::compiled::CompiledModel;
 
 /// Which algorithm computes the constrained policy.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]

@@ -16,10 +16,10 @@ use super::sdm::check_dynamics;
 use super::settings::SolverSection;
 use super::{FormatVersion, NamedModel};
 use crate::capacity::Constraint;
+use crate::dynamics::motion::Dynamics;
+use crate::model::params::{CostGradient, Owner, Parameters};
 use crate::models::clustering::Clustering;
 use crate::models::relay::{spread_out, RelayNetwork};
-use crate::motion::Dynamics;
-use crate::params::{CostGradient, Owner, Parameters};
 use crate::ParaSdm;
 
 /// The tag of the small-cell kind: `"kind": "small_cells"`.

@@ -13,7 +13,7 @@
 //! let ModelFile::Clustering(file) = format::parse(text)? else { unreachable!() };
 //! let model = file.compile()?;
 //! let settings = format::simulation_settings_from(file.solver.as_ref());
-//! let sim = parasdm::simulate::simulate(&model, &settings)?;
+//! let sim = parasdm::dynamics::simulate(&model, &settings)?;
 //! let report = format::coverage_report(&model, &sim);
 //! assert_eq!(report.frames.len(), 3);
 //! assert_eq!(report.frames[2].assignment.get("point-4").map(String::as_str), Some("facility-2"));
@@ -26,9 +26,9 @@ use super::bundled::Named;
 use super::report::NamedMap;
 use super::uav::{report_with_frames, SimulationReport};
 use super::NamedModel;
+use crate::dynamics::simulate::Simulation;
 use crate::models::clustering::Clustering;
-use crate::simulate::Simulation;
-use crate::svg::NetworkFrame;
+use crate::render::svg::NetworkFrame;
 use crate::ParaSdm;
 
 /// The points and facilities at an output time, by name.
@@ -46,7 +46,7 @@ pub struct CoverageFrameRow {
     pub assignment: NamedMap<String>,
 }
 
-/// The frames of `sim` for [`crate::svg::network_svg_labelled`]: points as the sources,
+/// The frames of `sim` for [`crate::render::svg::network_svg_labelled`]: points as the sources,
 /// facilities as the relays (state `n + a` stands for facility `a`), no base.
 pub fn coverage_frames(model: &Named<Clustering>, sim: &Simulation) -> Vec<NetworkFrame> {
     let clustering = model.inner();

@@ -4,16 +4,16 @@ use serde::ser::SerializeMap;
 use serde::{Serialize, Serializer};
 
 use super::NamedModel;
+use crate::anneal::annealable::Annealable;
 use crate::anneal::{
     anneal_constrained, anneal_with_observer, AnnealResult, AnnealSettings, AnnealStep,
     PhaseTransition,
 };
-use crate::annealable::Annealable;
 use crate::capacity::{
     ConstrainedSettings, ConstrainedSolution, ConstrainedSolver, Constraint, PolicySettings,
 };
-use crate::compiled::CompiledModel;
 use crate::hard::HardEvaluation;
+use crate::model::compiled::CompiledModel;
 use crate::{Role, SoftSettings, SoftSolution, SoftSolver};
 
 /// A list of `(name, value)` pairs serialised as a JSON object in list order.

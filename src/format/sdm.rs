@@ -7,7 +7,7 @@ use super::constraints::check_feasible;
 use super::error::{FormatError, Problem};
 use super::tabular::{CostTerm, Dynamics, Endpoint, ParameterRole, TabularModel};
 use crate::capacity::Constraint;
-use crate::compiled::PROBABILITY_SUM_TOLERANCE;
+use crate::model::compiled::PROBABILITY_SUM_TOLERANCE;
 use crate::{CompiledModel, CostGradient, Error, Owner, ParaSdm, Parameters, Role};
 
 /// A resolved cost term (indices instead of names).

@@ -342,4 +342,4 @@ impl CostTerm {
     }
 }
 
-pub use crate::motion::{Dynamics, Waypoint};
+pub use crate::dynamics::motion::{Dynamics, Waypoint};

@@ -23,7 +23,7 @@
 //! let ModelFile::UavNetwork(file) = format::parse(text)? else { unreachable!() };
 //! let model = file.compile()?;
 //! let settings = format::simulation_settings_from(file.solver.as_ref());
-//! let sim = parasdm::simulate::simulate(&model, &settings)?;
+//! let sim = parasdm::dynamics::simulate(&model, &settings)?;
 //! let report = format::simulation_report(&model, &sim);
 //! assert_eq!(report.frames.len(), 3);
 //! assert_eq!(report.frames[0].routes.get("user-1").map(String::as_str), Some("uav-1"));
@@ -42,12 +42,12 @@ use super::settings::{IntegratorSpec, SolverSection};
 use super::{FormatVersion, NamedModel};
 use crate::anneal::AnnealSettings;
 use crate::capacity::{Constraint, PolicySettings};
+use crate::dynamics::motion::Dynamics;
+use crate::dynamics::simulate::{Integrator, Simulation, SimulationSettings, StepRecord, Stop};
+use crate::model::params::Role;
 use crate::models::relay::{spread_out, RelayNetwork};
 use crate::models::uav::{UavMotion, UavScenario};
-use crate::motion::Dynamics;
-use crate::params::Role;
-use crate::simulate::{Integrator, Simulation, SimulationSettings, StepRecord, Stop};
-use crate::svg::NetworkFrame;
+use crate::render::svg::NetworkFrame;
 use crate::ParaSdm;
 
 /// The tag of the UAV kind: `"kind": "uav_network"`.
@@ -521,7 +521,7 @@ pub struct SimulationReport<F = FrameRow> {
     pub frames: Vec<F>,
 }
 
-/// The frames of `sim` as plain positions and next states (for [`crate::svg`]).
+/// The frames of `sim` as plain positions and next states (for [`crate::render::svg`]).
 pub fn network_frames(model: &Named<RelayNetwork>, sim: &Simulation) -> Vec<NetworkFrame> {
     let net = model.inner();
     let mut params = net.parameters();

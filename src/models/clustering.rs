@@ -10,12 +10,12 @@
 //!
 //! **Dynamic clustering / coverage.** With [`Clustering::with_motion`] points move by prescribed
 //! laws `ẋ_i = φ_i(x_i, t)` ([`Dynamics`]; their ζ blocks become prescribed) and the feedback
-//! law `u(F)` of [`crate::simulate`] steers the facilities so that they keep covering them.
+//! law `u(F)` of [`mod@crate::dynamics::simulate`] steers the facilities so that they keep covering them.
 
+use crate::dynamics::motion::Dynamics;
 use crate::error::{Error, Result};
+use crate::model::params::{CostGradient, Owner, Parameters, Role};
 use crate::models::instances::centroid;
-use crate::motion::Dynamics;
-use crate::params::{CostGradient, Owner, Parameters, Role};
 use crate::ParaSdm;
 
 /// Points and K facilities (see the module docs).
@@ -64,7 +64,7 @@ impl Clustering {
     ///
     /// ```
     /// use parasdm::models::clustering::Clustering;
-    /// use parasdm::motion::Dynamics;
+    /// use parasdm::dynamics::motion::Dynamics;
     /// use parasdm::ParaSdm;
     /// let walk = Dynamics::ConstantVelocity { velocity: vec![1.0, 0.0] };
     /// let model = Clustering::with_facilities(&[[0.0, 0.0], [4.0, 0.0]], vec![[1.0, 0.0]])?

@@ -5,7 +5,9 @@
 //! * [`instances`]: seeded instance generators for both;
 //! * [`uav`]: seeded moving-UAV scenarios (the paper's Simulation section).
 
+pub mod baselines;
 pub mod clustering;
 pub mod instances;
+pub mod random;
 pub mod relay;
 pub mod uav;

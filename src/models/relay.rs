@@ -11,9 +11,9 @@
 //! prescribed (moving UAV scenario). `𝒱 = Σ_i V*(n_i) + ρ_r Σ_j V*(r_j)` with the relay weight
 //! `ρ_r` (0 for small cells: only the users' traffic counts; 1 in the paper's UAV model).
 
+use crate::dynamics::motion::Dynamics;
 use crate::error::{Error, Result};
-use crate::motion::Dynamics;
-use crate::params::{CostGradient, Owner, Parameters, Role};
+use crate::model::params::{CostGradient, Owner, Parameters, Role};
 use crate::ParaSdm;
 
 /// A relay network (see the module docs).

@@ -5,11 +5,11 @@
 //! base frozen), as in the paper.
 
 use crate::anneal::{anneal, AnnealSettings};
+use crate::dynamics::motion::{Dynamics, Waypoint};
 use crate::error::Result;
+use crate::model::params::Role;
 use crate::models::instances::uniform;
 use crate::models::relay::{spread_out, RelayNetwork};
-use crate::motion::{Dynamics, Waypoint};
-use crate::params::Role;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 

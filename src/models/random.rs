@@ -9,8 +9,8 @@
 //! except that the first successor of every row lies *ahead* (a higher index, terminal states
 //! last): every policy then reaches a terminal state, so models with γ = 1 are proper.
 
+use crate::model::params::{CostGradient, Parameters, Role};
 use crate::model::ParaSdm;
-use crate::params::{CostGradient, Parameters, Role};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -53,7 +53,7 @@ impl Default for RandomModelSpec {
 /// A random sparse para-SDM (see the module docs).
 ///
 /// ```
-/// use parasdm::random::{RandomModel, RandomModelSpec};
+/// use parasdm::models::random::{RandomModel, RandomModelSpec};
 /// let model = RandomModel::new(RandomModelSpec { states: 50, seed: 7, ..Default::default() });
 /// let solution = parasdm::SoftSolver::new(&model, Default::default())?.solve()?;
 /// let scale = solution.values.iter().fold(1.0f64, |m, v| m.max(v.abs()));

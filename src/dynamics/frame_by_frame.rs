@@ -15,7 +15,7 @@
 //!
 //! ```
 //! use parasdm::anneal::AnnealSettings;
-//! use parasdm::frame_by_frame::{frame_by_frame, hard_cost_at};
+//! use parasdm::dynamics::frame_by_frame::{frame_by_frame, hard_cost_at};
 //! use parasdm::models::relay::RelayNetwork;
 //! use parasdm::ParaSdm;
 //! // two users, one UAV, a fixed base; two "frames" with the users at rest
@@ -31,9 +31,9 @@
 
 use crate::anneal::{anneal_from, AnnealSettings};
 use crate::error::{Error, Result};
+use crate::model::params::{Parameters, Role};
 use crate::model::ParaSdm;
-use crate::params::{Parameters, Role};
-use crate::solver::{SoftSettings, SoftSolver};
+use crate::soft::{SoftSettings, SoftSolver};
 use std::time::Instant;
 
 /// Up to this many manipulable blocks the frames are matched by an exhaustive minimal-cost

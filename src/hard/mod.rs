@@ -8,14 +8,14 @@
 //! With γ = 1 a deterministic policy that never reaches a terminal state has an infinite
 //! cost: it is reported as [`Error::HardPolicyCycles`], never as a number.
 
-use crate::bellman;
-use crate::compiled::CompiledModel;
-use crate::elimination::ActiveRows;
+use crate::engine::bellman;
+use crate::engine::elimination::ActiveRows;
+use crate::engine::evaluation::{LinearSolver, PolicyEvaluator, PolicyMatrix, NO_ROW};
 use crate::error::{Error, Result};
-use crate::evaluation::{LinearSolver, PolicyEvaluator, PolicyMatrix, NO_ROW};
+use crate::model::compiled::CompiledModel;
+use crate::model::params::Parameters;
 use crate::model::ParaSdm;
-use crate::params::Parameters;
-use crate::solver::{check_warm_start, SoftSolution, SoftSolver};
+use crate::soft::{check_warm_start, SoftSolution, SoftSolver};
 
 /// A deterministic policy and its exact expected cumulative cost.
 #[derive(Debug, Clone, PartialEq)]
@@ -295,7 +295,7 @@ pub fn solve_hard(model: &CompiledModel, settings: &HardSettings) -> Result<Hard
 /// a cold solve gives exactly what [`solve_hard`] gives.
 ///
 /// ```
-/// use parasdm::random::{RandomModel, RandomModelSpec};
+/// use parasdm::models::random::{RandomModel, RandomModelSpec};
 /// use parasdm::{solve_hard, CompiledModel, HardSettings, HardSolver};
 ///
 /// let model = RandomModel::new(RandomModelSpec { states: 200, ..Default::default() });

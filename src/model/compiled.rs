@@ -12,8 +12,8 @@
 //! [`set_parameters`](CompiledModel::set_parameters).
 
 use crate::error::{Error, Result};
+use crate::model::params::{CostGradient, Parameters};
 use crate::model::ParaSdm;
-use crate::params::{CostGradient, Parameters};
 
 /// Tolerance on `|Σ_s' p(s'|s,a) - 1|`.
 pub const PROBABILITY_SUM_TOLERANCE: f64 = 1e-9;

@@ -4,7 +4,7 @@
 //! The state is the full parameter vector θ with `θ̇ = [φ₁; ψ₁; u(F)]` (fixed blocks still).
 //! Every evaluation of the right-hand side solves the soft Bellman fixed point at θ
 //! (warm-started from the last one), takes the adjoint gradient, forms `F`, `α = Gᵀκ` and the
-//! law of [`crate::control`]. Integrators:
+//! law of [`crate::dynamics::law`]. Integrators:
 //!
 //! * [`Integrator::Adaptive`]: the Bogacki–Shampine 3(2) pair with error control; a step is
 //!   accepted only if its local error is within tolerance **and** the realised `𝒱` did not
@@ -18,12 +18,12 @@
 //! there: use a fixed-step integrator with a speed limit.
 
 use crate::capacity::{ConstrainedSettings, ConstrainedSolver, Constraint, PolicySettings};
-use crate::compiled::CompiledModel;
-use crate::control;
+use crate::dynamics::law;
 use crate::error::{Error, Result};
+use crate::model::compiled::CompiledModel;
+use crate::model::params::{Parameters, Role};
 use crate::model::ParaSdm;
-use crate::params::{Parameters, Role};
-use crate::solver::{SoftSettings, SoftSolution, SoftSolver};
+use crate::soft::{SoftSettings, SoftSolution, SoftSolver};
 use serde::Serialize;
 use std::time::Instant;
 
@@ -397,7 +397,7 @@ impl<'m> Field<'m> {
             .sum();
         let f: Vec<f64> = self.manipulable.iter().map(|&i| gradient[i]).collect();
         let mut u = vec![0.0; f.len()];
-        let mut predicted = control::feedback(&f, alpha, self.settings.k0, &mut u);
+        let mut predicted = law::feedback(&f, alpha, self.settings.k0, &mut u);
         for (&i, ui) in self.manipulable.iter().zip(&u) {
             theta_dot[i] = *ui;
         }
@@ -518,8 +518,8 @@ fn axpy(y: &[f64], h: f64, terms: &[(f64, &[f64])]) -> Vec<f64> {
 ///
 /// ```
 /// use parasdm::models::relay::RelayNetwork;
-/// use parasdm::motion::Dynamics;
-/// use parasdm::simulate::{simulate, SimulationSettings, Stop};
+/// use parasdm::dynamics::motion::Dynamics;
+/// use parasdm::dynamics::{simulate, SimulationSettings, Stop};
 /// // one user walking right, one UAV, a fixed base: the UAV follows the user's midpoint
 /// let walk = Dynamics::ConstantVelocity { velocity: vec![0.5, 0.0] };
 /// let model = RelayNetwork::uav(&[[0.0, 0.0]], vec![Some(walk)], [2.0, 0.0], None, vec![[1.0, 0.5]])?;

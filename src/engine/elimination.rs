@@ -17,9 +17,9 @@
 //! with a runner-up within the bound keep all their actions. Late in policy iteration almost
 //! every state is settled.
 
-use crate::bellman::expected_value;
-use crate::compiled::CompiledModel;
-use crate::evaluation::{max_nan, PolicyMatrix, PolicyRowsMut, NO_ROW};
+use crate::engine::bellman::expected_value;
+use crate::engine::evaluation::{max_nan, PolicyMatrix, PolicyRowsMut, NO_ROW};
+use crate::model::compiled::CompiledModel;
 use rayon::prelude::*;
 
 /// States per parallel task of [`ActiveRows::backup`].
@@ -332,7 +332,7 @@ impl ActiveRows {
 mod tests {
     use super::*;
     use crate::hard::{solve_hard, HardMethod, HardSettings};
-    use crate::random::{RandomModel, RandomModelSpec};
+    use crate::models::random::{RandomModel, RandomModelSpec};
     use proptest::prelude::*;
 
     /// `Q_V(s,a)` of every row.

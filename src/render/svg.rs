@@ -10,7 +10,7 @@
 //! Both return a complete, standalone SVG document.
 //!
 //! ```
-//! use parasdm::svg::{lyapunov_svg, network_svg, NetworkFrame};
+//! use parasdm::render::svg::{lyapunov_svg, network_svg, NetworkFrame};
 //! // one user → UAV → base, two frames
 //! let frame = |t: f64| NetworkFrame {
 //!     t, users: vec![[0.0, 0.0]], uavs: vec![[t, 1.0]], base: Some([0.0, 3.0]),

@@ -13,9 +13,9 @@
 //! only watch for drift), and `(I - K') Z' = e_δ` then gives the values directly:
 //! `V = h - (1/β) log Z'`.
 
-use crate::compiled::CompiledModel;
+use crate::engine::evaluation::{LinearSolver, PolicyEvaluator};
 use crate::error::{Error, Result};
-use crate::evaluation::{LinearSolver, PolicyEvaluator};
+use crate::model::compiled::CompiledModel;
 
 /// Whether every admissible row has exactly one successor.
 pub(crate) fn is_deterministic(model: &CompiledModel) -> bool {

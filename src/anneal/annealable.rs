@@ -7,11 +7,11 @@
 //! best deterministic routes at θ for the hard polish after the last β.
 
 use crate::capacity::{ConstrainedSolution, ConstrainedSolver};
-use crate::compiled::CompiledModel;
 use crate::error::Result;
 use crate::hard::{solve_hard_with, HardEvaluation, HardSettings};
-use crate::params::Parameters;
-use crate::solver::{SoftSolution, SoftSolver};
+use crate::model::compiled::CompiledModel;
+use crate::model::params::Parameters;
+use crate::soft::{SoftSolution, SoftSolver};
 
 /// A fixed-point solver for annealing (crate-internal).
 pub(crate) trait Annealable<'m> {

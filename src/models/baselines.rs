@@ -23,7 +23,7 @@
 //!   `y_j ← Σ_{e ∋ j} f_e ζ_{other(e)} / Σ_{e ∋ j} f_e`); neither step increases `J`.
 //!
 //! ```
-//! use parasdm::baselines::{direct_cost, kmeans, shortest_path_cost, KMeansSettings};
+//! use parasdm::models::baselines::{direct_cost, kmeans, shortest_path_cost, KMeansSettings};
 //! use parasdm::models::relay::RelayNetwork;
 //! // two pairs of points far apart: the k-means centres are the pairs' midpoints
 //! let points = [[0.0, 0.0], [0.0, 2.0], [10.0, 0.0], [10.0, 2.0]];
@@ -39,9 +39,9 @@
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::compiled::CompiledModel;
 use crate::error::{Error, Result};
 use crate::hard::{solve_hard, HardEvaluation, HardSettings};
+use crate::model::compiled::CompiledModel;
 use crate::models::relay::RelayNetwork;
 
 fn d2(a: &[f64; 2], b: &[f64; 2]) -> f64 {

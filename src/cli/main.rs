@@ -6,7 +6,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand, ValueEnum};
 use parasdm::format::{self, FormatError, ModelFile};
 
-mod cli_simulate;
+mod simulate;
 
 const EXIT_CODES: &str = "\
 Exit codes:
@@ -98,7 +98,7 @@ enum Command {
     /// loop (the feedback law u(F)) and write the step records and trajectory as JSON; a
     /// blow-up of the law is a flagged stop (exit 0)
     #[command(after_help = EXIT_CODES)]
-    Simulate(cli_simulate::SimulateArgs),
+    Simulate(simulate::SimulateArgs),
     /// List the bundled model files (models/*.json), one line each
     #[command(after_help = EXIT_CODES)]
     Models {
@@ -138,7 +138,7 @@ fn main() -> ExitCode {
             quiet,
         ),
         Command::Models { dir } => models(dir),
-        Command::Simulate(args) => cli_simulate::run(args),
+        Command::Simulate(args) => simulate::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

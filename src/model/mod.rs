@@ -1,6 +1,9 @@
 //! The [`ParaSdm`] trait: what a user implements to describe a model.
 
-use crate::params::{CostGradient, Owner, Parameters};
+pub mod compiled;
+pub mod params;
+
+use params::{CostGradient, Owner, Parameters};
 
 /// A parameterized sequential decision-making problem (MATH.md §1).
 ///

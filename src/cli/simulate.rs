@@ -3,9 +3,9 @@
 
 use std::path::{Path, PathBuf};
 
+use parasdm::dynamics::{simulate_constrained, Simulation, SimulationSettings, Stop};
 use parasdm::format::{self, ModelFile, NamedModel, SimulationReport};
-use parasdm::simulate::{simulate_constrained, Simulation, SimulationSettings, Stop};
-use parasdm::svg::{Labels, NetworkFrame};
+use parasdm::render::svg::{Labels, NetworkFrame};
 use serde::Serialize;
 
 use super::{report_format_error, write_or_emit, Failure, RouteArg};
@@ -172,13 +172,13 @@ fn write_outputs<F: Serialize>(
         let shown = panels(frames, &args.times);
         write(
             path,
-            &parasdm::svg::network_svg_labelled(frames, &shown, labels),
+            &parasdm::render::svg::network_svg_labelled(frames, &shown, labels),
         )?;
         let t: Vec<f64> = report.steps.iter().map(|s| s.t).collect();
         let v: Vec<f64> = report.steps.iter().map(|s| s.lyapunov).collect();
         let f: Vec<f64> = report.steps.iter().map(|s| s.grad_norm).collect();
         let plot = companion(path);
-        write(&plot, &parasdm::svg::lyapunov_svg(&t, &v, &f))?;
+        write(&plot, &parasdm::render::svg::lyapunov_svg(&t, &v, &f))?;
         if !args.quiet {
             eprintln!("wrote {} and {}", path.display(), plot.display());
         }

@@ -19,11 +19,11 @@
 //!
 //! [`LinearSolver::Auto`] runs an approximate-minimum-degree analysis of the pattern and
 //! picks LU when the predicted factor stays within [`LU_FILL_LIMIT`] times the matrix; past
-//! [`AUTO_ANALYSIS_MAX_STATES`] states it picks Krylov without the (costly) analysis.
+//! `AUTO_ANALYSIS_MAX_STATES` (5,000) states it picks Krylov without the (costly) analysis.
 
-use crate::compiled::CompiledModel;
+use crate::engine::replicated::ReplicatedSweeps;
 use crate::error::{Error, Result};
-use crate::replicated::ReplicatedSweeps;
+use crate::model::compiled::CompiledModel;
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::sparse::linalg::amd;
 use faer::sparse::linalg::lu::{factorize_symbolic_lu, NumericLu, SymbolicLu};
@@ -58,7 +58,7 @@ pub struct LinearSolverChoice {
     /// `SparseLu` or `Krylov`.
     pub solver: LinearSolver,
     /// Predicted `nnz(L + U) / nnz(A)` from the minimum-degree analysis (`None` if not run:
-    /// the route was forced, or the model has more than [`AUTO_ANALYSIS_MAX_STATES`] states).
+    /// the route was forced, or the model has more than `AUTO_ANALYSIS_MAX_STATES` (5,000) states).
     pub predicted_fill: Option<f64>,
 }
 
@@ -1135,7 +1135,7 @@ fn lu_failure(e: impl std::fmt::Debug) -> Error {
 
 impl PolicyEvaluator {
     /// Sets up the chosen backend for `model` (the union pattern and its analysis only for
-    /// LU, or for `Auto` on models of at most [`AUTO_ANALYSIS_MAX_STATES`] states).
+    /// LU, or for `Auto` on models of at most `AUTO_ANALYSIS_MAX_STATES` (5,000) states).
     pub fn new(model: &CompiledModel, solver: LinearSolver) -> Result<Self> {
         let n = model.num_states();
         let mut union = None;
@@ -1377,7 +1377,7 @@ fn predicted_fill(a: SymbolicSparseColMatRef<'_, u32>, nnz: usize) -> Result<f64
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::random::{RandomModel, RandomModelSpec};
+    use crate::models::random::{RandomModel, RandomModelSpec};
 
     /// A full refill keeps the slot layout of the last deterministic assembly only while the
     /// same states have a row: after a weighted assembly, after `forget_policy` and with a

@@ -9,8 +9,8 @@
 //! with the per-state minimum subtracted so that no exponent is positive. The Gibbs policy is
 //! then `μ(a|s) = exp(-(β/γ)(Λ(s,a) - (TV)(s)))`, with `log μ` available exactly.
 
-use crate::compiled::CompiledModel;
-use crate::evaluation::NO_ROW;
+use crate::engine::evaluation::NO_ROW;
+use crate::model::compiled::CompiledModel;
 use rayon::prelude::*;
 
 /// States per parallel task; below two chunks the sweep runs on the calling thread.

@@ -30,20 +30,21 @@
 //! With γ = 1 a too small β makes the free energy diverge; the driver then raises β by τ
 //! until the fixed point is finite, and says so in [`AnnealResult::notes`].
 
-use crate::annealable::Annealable;
+use crate::anneal::annealable::Annealable;
 use crate::capacity::{
     ConstrainedSettings, ConstrainedSolution, ConstrainedSolver, Constraint, PolicySettings,
 };
-use crate::compiled::CompiledModel;
 use crate::error::{Error, Result};
 use crate::hard::HardEvaluation;
+use crate::model::compiled::CompiledModel;
+use crate::model::params::{Owner, Parameters, Role};
 use crate::model::ParaSdm;
-use crate::params::{Owner, Parameters, Role};
-use crate::solver::{SoftSettings, SoftSolution, SoftSolver};
+use crate::soft::{SoftSettings, SoftSolution, SoftSolver};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
+pub(crate) mod annealable;
 mod split;
 
 /// How the manipulable parameters move at each β.
@@ -693,7 +694,7 @@ fn centroid_rounds<'m, S: Annealable<'m>>(
 /// `Σ ν(s,a,s') Σ_i w_i ‖θ_{A_i} - θ_{B_i}‖²` with the flows `ν = w(s) μ(a|s) p(s'|s,a)` held
 /// fixed (Gauss–Seidel over blocks, each update `θ_j ← Σ c θ_other / Σ c` exact), to `tolerance`.
 fn minimise_quadratic(
-    model: &crate::compiled::CompiledModel,
+    model: &crate::model::compiled::CompiledModel,
     w: &[f64],
     policy: &[f64],
     params: &mut Parameters,
@@ -752,7 +753,7 @@ fn minimise_quadratic(
 /// [`minimise_quadratic`]: for each manipulable block (by offset) its neighbours
 /// `(offset of the other block, ν w_i)`, and the blocks' dimension.
 fn flow_neighbours(
-    model: &crate::compiled::CompiledModel,
+    model: &crate::model::compiled::CompiledModel,
     w: &[f64],
     policy: &[f64],
     params: &Parameters,

@@ -14,8 +14,8 @@
 //!   `δθ`, one solve of `(I - γP_μ) δV = Σ_θ b_θ δθ`.
 
 use crate::error::{Error, Result};
-use crate::params::CostGradient;
-use crate::solver::{linear_tolerance, SoftSolution, SoftSolver};
+use crate::model::params::CostGradient;
+use crate::soft::{linear_tolerance, SoftSolution, SoftSolver};
 use faer::Mat;
 
 /// Per-component derivatives from [`SoftSolver::gradient_per_parameter`].

@@ -13,14 +13,14 @@
 //! `T(V)`, `Λ(V)` and the Gibbs policy of `Λ(V)`. A solver keeps its last solution and warm-
 //! starts the next [`solve`](SoftSolver::solve) from it (after a change of β or parameters).
 
-use crate::bellman::{self, Temperature};
-use crate::compiled::CompiledModel;
+use crate::engine::bellman::{self, Temperature};
+use crate::engine::evaluation::{LinearSolver, LinearSolverChoice, PolicyEvaluator};
+use crate::engine::partition;
 use crate::error::{Error, Result};
-use crate::evaluation::{LinearSolver, LinearSolverChoice, PolicyEvaluator};
 use crate::hard::{solve_hard_with, HardSettings};
+use crate::model::compiled::CompiledModel;
+use crate::model::params::Parameters;
 use crate::model::ParaSdm;
-use crate::params::Parameters;
-use crate::partition;
 
 /// Which fixed-point method [`SoftSolver`] runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -170,7 +170,7 @@ pub struct SoftSolver<'m> {
     policy: Vec<f64>,
     rhs: Vec<f64>,
     checkpoint: Vec<f64>,
-    /// γ = 1 and one successor per row: existence is decided exactly ([`crate::partition`]).
+    /// γ = 1 and one successor per row: existence is decided exactly ([`crate::engine::partition`]).
     exact_existence: bool,
     /// The current solve has proved that a finite fixed point exists.
     known_to_exist: bool,
