@@ -72,10 +72,10 @@ enum Command {
         file: PathBuf,
         /// Solve at this one β with the parameters as given, without annealing (overrides the
         /// file's solver.beta; default 1)
-        #[arg(long)]
+        #[arg(long, allow_negative_numbers = true)]
         beta: Option<f64>,
         /// Tolerance on the Bellman residual (overrides solver.tolerance)
-        #[arg(long)]
+        #[arg(long, allow_negative_numbers = true)]
         tolerance: Option<f64>,
         /// Iteration cap (overrides solver.max_iterations)
         #[arg(long)]

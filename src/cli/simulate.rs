@@ -26,10 +26,15 @@ pub struct SimulateArgs {
     pub svg: Option<PathBuf>,
     /// Times of the picture's panels, comma separated, each drawn at the nearest output
     /// frame (default: first, middle and last frame)
-    #[arg(long, value_delimiter = ',', value_name = "T1,T2,...")]
+    #[arg(
+        long,
+        value_delimiter = ',',
+        value_name = "T1,T2,...",
+        allow_negative_numbers = true
+    )]
     pub times: Vec<f64>,
     /// Final time (overrides solver.horizon)
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub horizon: Option<f64>,
     /// Route of the constrained policy solves, for files with a `capacity` (overrides
     /// solver.route; default fast)

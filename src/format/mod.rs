@@ -285,7 +285,10 @@ fn json_problem(path: String, e: &serde_json::Error) -> Problem {
 
 /// Parses model-file text. Stops at the first syntax or shape problem (with its JSON path and
 /// line/column); semantic checks happen in [`ModelFile::build`].
+///
+/// A leading UTF-8 byte-order mark (which some editors write) is skipped, as RFC 8259 allows.
 pub fn parse(text: &str) -> Result<ModelFile, FormatError> {
+    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
     let value: serde_json::Value = serde_json::from_str(text)
         .map_err(|e| FormatError::Parse(json_problem(String::new(), &e)))?;
     let Some(object) = value.as_object() else {
@@ -347,14 +350,60 @@ pub fn parse(text: &str) -> Result<ModelFile, FormatError> {
     }
 }
 
-/// Reads and [`parse`]s a model file.
+/// Largest model file [`load`] reads: 256 MiB. The environment variable
+/// `PARASDM_MAX_FILE_BYTES` (a byte count) raises or lowers it.
+pub const MAX_FILE_BYTES: u64 = 256 << 20;
+
+/// The file-size cap in force: `PARASDM_MAX_FILE_BYTES` if set to a byte count, else
+/// [`MAX_FILE_BYTES`].
+fn max_file_bytes() -> Result<u64, FormatError> {
+    match std::env::var("PARASDM_MAX_FILE_BYTES") {
+        Err(_) => Ok(MAX_FILE_BYTES),
+        Ok(v) => v.trim().parse().map_err(|_| {
+            FormatError::Parse(Problem::new(
+                "",
+                format!("PARASDM_MAX_FILE_BYTES = {v:?} is not a byte count (a whole number)"),
+            ))
+        }),
+    }
+}
+
+/// Reads and [`parse`]s a model file. Reads at most the file-size cap (see
+/// [`MAX_FILE_BYTES`]), so a huge or endless input (`/dev/zero`) is refused instead of
+/// filling memory; text that is not UTF-8 is refused with the offset of its first bad byte.
 pub fn load(path: impl AsRef<Path>) -> Result<ModelFile, FormatError> {
+    use std::io::Read;
     let path = path.as_ref();
-    let text = std::fs::read_to_string(path).map_err(|source| FormatError::Io {
+    let io = |source| FormatError::Io {
         path: path.to_path_buf(),
         source,
+    };
+    let limit = max_file_bytes()?;
+    let mut bytes = Vec::new();
+    std::fs::File::open(path)
+        .map_err(io)?
+        .take(limit.saturating_add(1))
+        .read_to_end(&mut bytes)
+        .map_err(io)?;
+    if bytes.len() as u64 > limit {
+        return Err(FormatError::Parse(Problem::new(
+            "",
+            format!(
+                "the file is larger than the limit of {limit} bytes for model files; set PARASDM_MAX_FILE_BYTES to a larger byte count to read it"
+            ),
+        )));
+    }
+    let text = std::str::from_utf8(&bytes).map_err(|e| {
+        FormatError::Parse(Problem::new(
+            "",
+            format!(
+                "the file is not UTF-8 text: invalid byte 0x{:02x} at byte offset {} (model files are JSON, which is UTF-8)",
+                bytes[e.valid_up_to()],
+                e.valid_up_to()
+            ),
+        ))
     })?;
-    parse(&text)
+    parse(text)
 }
 
 /// Soft solver settings from a file's `"solver"` section (defaults where absent).
