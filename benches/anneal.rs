@@ -1,4 +1,4 @@
-//! Benchmark harness of deterministic annealing (issue 4): prints markdown tables.
+//! Benchmark harness of deterministic annealing: prints markdown tables.
 //!
 //! ```text
 //! cargo bench --bench anneal                          # every section

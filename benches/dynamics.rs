@@ -1,4 +1,4 @@
-//! Benchmark harness of the dynamic para-SDM (issue 5): prints markdown tables.
+//! Benchmark harness of the dynamic para-SDM: prints markdown tables.
 //!
 //! ```text
 //! cargo bench --bench dynamics                    # every section, full size
@@ -204,7 +204,7 @@ fn monotone(o: &Options) -> parasdm::Result<()> {
     let settings = SimulationSettings {
         horizon,
         output_interval: 0.25,
-        // while the users walk α > 0 and F → 0 would demand unbounded speed (MATH.md §4)
+        // while the users walk α > 0 and F → 0 would demand unbounded speed (docs/math.md §4)
         speed_limit: Some(5.0),
         soft: SoftSettings {
             beta: 10.0,

@@ -1,4 +1,4 @@
-//! Benchmark harness of the engine (issue 2): prints markdown tables.
+//! Benchmark harness of the engine: prints markdown tables.
 //!
 //! ```text
 //! cargo bench --bench engine                      # every section, default sizes

@@ -148,7 +148,7 @@ pub enum Error {
         /// What the linear solver reported.
         reason: String,
     },
-    /// A policy constraint is malformed (MATH.md §7): an index out of range, an action not
+    /// A policy constraint is malformed (docs/math.md §7): an index out of range, an action not
     /// admissible in its state, or a coefficient or bound that is not finite.
     #[error("policy constraint {index} is invalid: {reason}")]
     InvalidConstraint {

@@ -78,7 +78,7 @@ fn every_model_builds_and_solves() {
 type Row = (usize, usize, Vec<(usize, f64)>, Vec<Value>);
 
 /// An independent reading of a tabular file: plain `serde_json::Value` access, its own cost
-/// terms and a plain soft value iteration (MATH.md §2).
+/// terms and a plain soft value iteration (docs/math.md §2).
 struct Reference {
     gamma: f64,
     terminal: Vec<bool>,

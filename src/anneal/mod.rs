@@ -1,4 +1,4 @@
-//! Deterministic annealing for static para-SDMs (MATH.md §6).
+//! Deterministic annealing for static para-SDMs (docs/math.md §6).
 //!
 //! Minimise `𝒱(θ₂) = Σ_s ρ_s V*_β(s; θ)` over the manipulable parameters θ₂ while β grows
 //! geometrically, `β ← τβ` from `beta_min` to `beta_max`. At every β:
@@ -265,7 +265,7 @@ pub fn anneal_from(
 }
 
 /// Deterministic annealing on the **capacity-constrained** fixed point of
-/// [`ConstrainedSolver`] (MATH.md §7): at every β the constrained soft fixed point replaces
+/// [`ConstrainedSolver`] (docs/math.md §7): at every β the constrained soft fixed point replaces
 /// the soft one, the gradient route uses its exact implicit gradient, and the centroid
 /// update uses the flows of the constrained policy (with the constraint set fixed, a round
 /// still cannot increase the constrained `𝒱`: `𝒱(θ') = min_{μ∈C} F(μ, θ') ≤ F(μ, θ') ≤

@@ -14,7 +14,7 @@ pub struct LinearTerm {
     pub weight: f64,
 }
 
-/// A linear inequality on the policy μ (MATH.md §7).
+/// A linear inequality on the policy μ (docs/math.md §7).
 ///
 /// ```
 /// use parasdm::capacity::{Constraint, LinearTerm};

@@ -1,4 +1,4 @@
-//! Capacity-constrained policies (MATH.md §7).
+//! Capacity-constrained policies (docs/math.md §7).
 //!
 //! A capacity `c_r` on a state `r` limits its expected one-step inflow, and general rows
 //! bound any linear function of the policy:

@@ -1,4 +1,4 @@
-//! The constrained policy at a given `Λ` (MATH.md §7), by either route.
+//! The constrained policy at a given `Λ` (docs/math.md §7), by either route.
 
 use super::conic;
 use super::constraints::{Constraint, ConstraintMatrix};

@@ -1,4 +1,4 @@
-//! The Lyapunov feedback law `u(F)` (MATH.md §4, the paper's eq. `Control_choice1`).
+//! The Lyapunov feedback law `u(F)` (docs/math.md §4, the paper's eq. `Control_choice1`).
 //!
 //! With `F = ∂𝒱/∂θ₂` (manipulable blocks), `G = ∂𝒱/∂θ₁` (prescribed blocks), the prescribed
 //! velocities `κ = θ̇₁` and `α = Gᵀκ`, the law

@@ -1,4 +1,4 @@
-//! Prescribed motion laws `ẋ = φ(x, t)` for parameter blocks (MATH.md §1, `ζ̇₁ = φ₁`).
+//! Prescribed motion laws `ẋ = φ(x, t)` for parameter blocks (docs/math.md §1, `ζ̇₁ = φ₁`).
 //!
 //! A small documented family shared by the JSON format and the bundled dynamic models:
 //! constant velocity, linear `ẋ = A x + b`, circular orbit, piecewise-linear waypoints.

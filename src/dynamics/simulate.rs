@@ -1,5 +1,5 @@
 //! Dynamic para-SDMs: steer the manipulable parameters by `u(F)` while the prescribed ones
-//! move, recomputing the soft policy along the way (MATH.md §4–5).
+//! move, recomputing the soft policy along the way (docs/math.md §4–5).
 //!
 //! The state is the full parameter vector θ with `θ̇ = [φ₁; ψ₁; u(F)]` (fixed blocks still).
 //! Every evaluation of the right-hand side solves the soft Bellman fixed point at θ
@@ -8,7 +8,7 @@
 //!
 //! * [`Integrator::Adaptive`]: the Bogacki–Shampine 3(2) pair with error control; a step is
 //!   accepted only if its local error is within tolerance **and** the realised `𝒱` did not
-//!   rise (the closed loop is stiff: MATH.md §4);
+//!   rise (the closed loop is stiff: docs/math.md §4);
 //! * [`Integrator::Euler`] and [`Integrator::Rk4`]: fixed steps, for comparison.
 //!
 //! When the law demands ever larger speeds (α > 0 while `F → 0`: nothing can keep `𝒱`
@@ -67,9 +67,9 @@ pub struct SimulationSettings {
     /// An adaptive step below this is reported as the law's blow-up.
     pub min_step: f64,
     /// More accepted steps than this end the run with a flagged stop: the adaptive step has
-    /// stalled, typically because the law slides along `F ≈ 0` while `α > 0` (MATH.md §4).
+    /// stalled, typically because the law slides along `F ≈ 0` while `α > 0` (docs/math.md §4).
     pub max_steps: usize,
-    /// Report the Taylor predictor's error at every accepted step (MATH.md §5).
+    /// Report the Taylor predictor's error at every accepted step (docs/math.md §5).
     pub taylor: bool,
     /// Bellman solver settings (β included).
     pub soft: SoftSettings,

@@ -1,4 +1,4 @@
-//! The soft and hard Bellman backups over a [`CompiledModel`] (MATH.md §2).
+//! The soft and hard Bellman backups over a [`CompiledModel`] (docs/math.md §2).
 //!
 //! One soft backup of a non-terminal state computes, for its rows,
 //!

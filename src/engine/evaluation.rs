@@ -1,4 +1,4 @@
-//! Policy evaluation: the linear system `(I - γ P_μ) V = r` and its transpose (MATH.md §2–3).
+//! Policy evaluation: the linear system `(I - γ P_μ) V = r` and its transpose (docs/math.md §2–3).
 //!
 //! `P_μ(s, s') = Σ_a μ(a|s) p(s'|s,a)`. The sparsity pattern of `A = I - γ P_μ` is the union
 //! of the successors of each state over its admissible actions, fixed for a compiled model,

@@ -1,5 +1,5 @@
 //! The optional `"constraints"` section of a `tabular` file and the per-UAV `capacity` of a
-//! `uav_network` file: linear constraints on the policy (MATH.md §7, [`crate::capacity`]).
+//! `uav_network` file: linear constraints on the policy (docs/math.md §7, [`crate::capacity`]).
 //!
 //! * a capacity on a state `r` bounds its expected one-step inflow,
 //!   `Σ_{s,a} p(r|s,a) μ(a|s) ≤ c_r`;
@@ -101,7 +101,7 @@ pub struct LinearRowSpec {
     pub bound: f64,
 }
 
-/// Linear constraints on the policy (MATH.md §7); with any, the solvers use the constrained
+/// Linear constraints on the policy (docs/math.md §7); with any, the solvers use the constrained
 /// fixed point.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]

@@ -1,6 +1,6 @@
 //! What `parasdm simulate` writes about a dynamic clustering / coverage file (a `clustering`
 //! file whose points carry `dynamics`): the points move by their prescribed laws and the
-//! feedback law `u(F)` steers the facilities (MATH.md §4), with `𝒱 = Σ_i V*(i)` the free
+//! feedback law `u(F)` steers the facilities (docs/math.md §4), with `𝒱 = Σ_i V*(i)` the free
 //! energy of the clustering at β.
 //!
 //! ```

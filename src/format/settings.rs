@@ -18,7 +18,7 @@ pub enum MethodSpec {
     PolicyIteration,
 }
 
-/// How constrained policies are computed (files with constraints, MATH.md §7).
+/// How constrained policies are computed (files with constraints, docs/math.md §7).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum RouteSpec {
@@ -29,7 +29,7 @@ pub enum RouteSpec {
     Clarabel,
 }
 
-/// A geometric annealing schedule `β ← τ β` from `beta_start` to `beta_end` (MATH.md §6).
+/// A geometric annealing schedule `β ← τ β` from `beta_start` to `beta_end` (docs/math.md §6).
 ///
 /// `parasdm solve` runs it on models with manipulable parameters (unless `--beta` is given);
 /// the perturbation is relative to the spread of the parameters (default 1e-3).

@@ -50,7 +50,7 @@ pub struct TabularModel {
     /// Sparse transition rows, one per admissible `(from, action)` pair.
     pub transitions: Vec<TransitionSpec>,
     /// Linear constraints on the policy (capacities, general rows); with any, `parasdm solve`
-    /// uses the constrained fixed point (MATH.md §7).
+    /// uses the constrained fixed point (docs/math.md §7).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub constraints: Option<ConstraintsSection>,
     /// Default solver settings; command-line flags override them.

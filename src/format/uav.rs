@@ -2,7 +2,7 @@
 //! what `parasdm simulate` writes about it.
 //!
 //! Users `x_i` and the aerial base `z` move by prescribed laws ([`Dynamics`]), the UAVs `y_j`
-//! are steered by the feedback law `u(F)` (MATH.md §4); every hop costs `‖ζ_s - ζ_{s'}‖²` and
+//! are steered by the feedback law `u(F)` (docs/math.md §4); every hop costs `‖ζ_s - ζ_{s'}‖²` and
 //! `𝒱 = Σ_s V*(s)` (users and UAVs). A file lists the users and the base, or asks for a
 //! seeded scenario (`"generate"`, [`UavScenario`]). The UAVs start at explicit
 //! `uav_positions` or, given a count, at the static annealed solution of the frozen t = 0
@@ -160,7 +160,7 @@ pub struct UavNetworkModel {
     /// Capacity of each UAV: a bound `c_j ≥ 0` on its expected inflow of traffic
     /// `Σ_{s,a} p(uav-j|s,a) μ(a|s)` (from users and other UAVs), one number for every UAV or
     /// one per UAV. With it the placement annealing and the simulation use the
-    /// capacity-constrained fixed point (MATH.md §7). Default: none.
+    /// capacity-constrained fixed point (docs/math.md §7). Default: none.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub capacity: Option<UavCapacity>,
     /// Solver and simulation settings (β, `k0`, `integrator`, `time_step`, `horizon`,

@@ -1,4 +1,4 @@
-//! Gradients of the soft fixed point with respect to the parameters (MATH.md §3).
+//! Gradients of the soft fixed point with respect to the parameters (docs/math.md §3).
 //!
 //! With `P_μ(s,s'') = Σ_a μ(a|s) p(s''|s,a)` and
 //! `b_θ(s) = Σ_{a,s''} μ(a|s) p(s''|s,a) ∂c(s,a,s'')/∂θ`, the envelope theorem gives

@@ -91,7 +91,7 @@ pub enum SweepOrder {
     /// [`Jacobi`](Self::Jacobi), else [`GaussSeidel`](Self::GaussSeidel). On the 10⁵-state
     /// benchmark model the final evaluation (from a residual of about 5e-6 to 5e-10) took
     /// 5.2–5.6 ms by 15 two-thread Jacobi sweeps against 7.0–7.3 ms by 11 serial Gauss–Seidel
-    /// ones (docs/benchmarks.md §5, session 6).
+    /// ones (docs/benchmarks.md §5).
     #[default]
     Auto,
     /// Every state from the previous sweep's values, in parallel over states when

@@ -5,7 +5,7 @@ pub mod params;
 
 use params::{CostGradient, Owner, Parameters};
 
-/// A parameterized sequential decision-making problem (MATH.md §1).
+/// A parameterized sequential decision-making problem (docs/math.md §1).
 ///
 /// States are `0..num_states()`, actions `0..num_actions()`. The engine reads the structure
 /// (admissible actions, transitions) once, when it [compiles](crate::CompiledModel::new)

@@ -68,7 +68,7 @@ impl UavScenario {
     /// paper) or, with `anneal_settings = None`, at users picked by farthest-point sampling.
     ///
     /// Started at the static optimum, `F = 0` while moving users make α > 0: the law then
-    /// demands unbounded speed at once (MATH.md §4), so such runs need a speed limit.
+    /// demands unbounded speed at once (docs/math.md §4), so such runs need a speed limit.
     pub fn build(&self, anneal_settings: Option<&AnnealSettings>) -> Result<RelayNetwork> {
         let users = uniform(self.users, self.side, self.seed);
         let base = [0.5 * self.side, -0.3 * self.side];

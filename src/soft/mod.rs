@@ -1,7 +1,7 @@
-//! The soft Bellman solver: value iteration and soft policy iteration (MATH.md §2).
+//! The soft Bellman solver: value iteration and soft policy iteration (docs/math.md §2).
 //!
 //! Both find the fixed point of the soft Bellman operator `T` over a [`CompiledModel`]
-//! (MATH.md §2: `Λ = Σ p (c + (γ/β) log p + γV)`, `T(V) = -(γ/β) log Σ_a e^{-(β/γ)Λ}`):
+//! (docs/math.md §2: `Λ = Σ p (c + (γ/β) log p + γV)`, `T(V) = -(γ/β) log Σ_a e^{-(β/γ)Λ}`):
 //!
 //! * **value iteration** repeats `V ← T(V)` (a γ-contraction; rate γ);
 //! * **soft policy iteration** (Newton's method on `V = T(V)`) alternates the Gibbs policy
@@ -435,7 +435,7 @@ impl<'m> SoftSolver<'m> {
     }
 
     /// One soft Bellman backup `T(v)` at the current β and parameters (no iteration): the
-    /// Taylor predictor's last step (MATH.md §5).
+    /// Taylor predictor's last step (docs/math.md §5).
     pub fn bellman_backup(&mut self, v: &[f64]) -> Result<Vec<f64>> {
         if v.len() != self.model.num_states() || v.iter().any(|x| !x.is_finite()) {
             return Err(Error::InvalidSetting {
