@@ -1,8 +1,8 @@
 //! Classical (hard) MDP solves: the β → ∞ limit and the "hard cost" every figure reports.
 //!
-//! * [`SoftSolver::hard_evaluation`]: the expected cumulative cost of the deterministic
-//!   arg-min policy `π(s) = argmin_a Λ(s,a)` of a soft solution,
-//!   `(I - γ P_π) V_π = c_π` (no entropy terms);
+//! * [`SoftSolver::hard_evaluation`](crate::SoftSolver::hard_evaluation): the expected
+//!   cumulative cost of the deterministic arg-min policy `π(s) = argmin_a Λ(s,a)` of a soft
+//!   solution, `(I - γ P_π) V_π = c_π` (no entropy terms, [`evaluate_argmin`]);
 //! * [`solve_hard`]: classical value iteration `V ← min_a Σ p (c + γ V)` or policy iteration.
 //!
 //! With γ = 1 a deterministic policy that never reaches a terminal state has an infinite
@@ -15,7 +15,6 @@ use crate::error::{Error, Result};
 use crate::model::compiled::CompiledModel;
 use crate::model::params::Parameters;
 use crate::model::ParaSdm;
-use crate::soft::{check_warm_start, SoftSolution, SoftSolver};
 
 /// A deterministic policy and its exact expected cumulative cost.
 #[derive(Debug, Clone, PartialEq)]
@@ -252,25 +251,21 @@ fn exact_residual(tolerance: f64, gamma: f64) -> f64 {
     1e-2 * tolerance * (1.0 - gamma).max(1e-3)
 }
 
-impl SoftSolver<'_> {
-    /// The arg-min policy `π(s) = argmin_a Λ(s,a)` of `sol` and its exact (hard) cost.
-    pub fn hard_evaluation(&mut self, sol: &SoftSolution) -> Result<HardEvaluation> {
-        let tolerance = self.settings().tolerance;
-        let parallel = self.settings().parallel;
-        let (model, evaluator) = self.model_and_evaluator()?;
-        if sol.lambda.len() != model.num_rows() {
-            return Err(Error::InvalidSetting {
-                name: "solution",
-                reason: "it does not belong to this solver's model".into(),
-            });
-        }
-        evaluator.set_parallel(parallel);
-        let rows = bellman::argmin_rows(model, &sol.lambda);
-        let mut values = sol.values.clone();
-        let tol = exact_residual(tolerance, model.gamma());
-        evaluate_rows(model, evaluator, &rows, tol, &mut values)?;
-        Ok(packed(model, &rows, values))
-    }
+/// The arg-min policy `π(s) = argmin_a score(s,a)` of the row scores `scores` (e.g. a soft
+/// solution's `Λ`) and its exact cost, evaluated from `start` to an ℓ∞ residual of
+/// `1e-2 · tolerance · (1 - γ)`.
+pub(crate) fn evaluate_argmin(
+    model: &CompiledModel,
+    evaluator: &mut PolicyEvaluator,
+    scores: &[f64],
+    start: &[f64],
+    tolerance: f64,
+) -> Result<HardEvaluation> {
+    let rows = bellman::argmin_rows(model, scores);
+    let mut values = start.to_vec();
+    let tol = exact_residual(tolerance, model.gamma());
+    evaluate_rows(model, evaluator, &rows, tol, &mut values)?;
+    Ok(packed(model, &rows, values))
 }
 
 /// Solves the classical (hard) MDP of `model`: `V*(s) = min_a Σ p (c + γ V*)`, from `V = 0`.
@@ -378,7 +373,7 @@ impl<'m> HardSolver<'m> {
 
     /// Sets the values the next solve starts from.
     pub fn set_warm_start(&mut self, values: &[f64]) -> Result<()> {
-        check_warm_start(&self.model, values)?;
+        self.model.check_values(values, "warm start")?;
         self.work.v.clear();
         self.work.v.extend_from_slice(values);
         self.warm = true;

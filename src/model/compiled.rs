@@ -65,6 +65,18 @@ fn to_u32(n: usize) -> Result<u32> {
 }
 
 impl<'m> CompiledModel<'m> {
+    /// Checks that `values` holds one finite value per state (a warm start, or the values a
+    /// backup starts from); `what` names them in the error.
+    pub(crate) fn check_values(&self, values: &[f64], what: &'static str) -> Result<()> {
+        if values.len() != self.num_states() || values.iter().any(|v| !v.is_finite()) {
+            return Err(Error::InvalidSetting {
+                name: what,
+                reason: format!("needs {} finite values", self.num_states()),
+            });
+        }
+        Ok(())
+    }
+
     /// Reads and validates `model` at its own [`parameters`](ParaSdm::parameters).
     pub fn new(model: &'m dyn ParaSdm) -> Result<Self> {
         let n = model.num_states();

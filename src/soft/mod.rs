@@ -17,7 +17,7 @@ use crate::engine::bellman::{self, Temperature};
 use crate::engine::evaluation::{LinearSolver, LinearSolverChoice, PolicyEvaluator};
 use crate::engine::partition;
 use crate::error::{Error, Result};
-use crate::hard::{solve_hard_with, HardSettings};
+use crate::hard::{self, solve_hard_with, HardEvaluation, HardSettings};
 use crate::model::compiled::CompiledModel;
 use crate::model::params::Parameters;
 use crate::model::ParaSdm;
@@ -185,17 +185,6 @@ impl std::fmt::Debug for SoftSolver<'_> {
     }
 }
 
-/// Checks that `values` can start a solve of `model`: one finite value per state.
-pub(crate) fn check_warm_start(model: &CompiledModel, values: &[f64]) -> Result<()> {
-    if values.len() != model.num_states() || values.iter().any(|v| !v.is_finite()) {
-        return Err(Error::InvalidSetting {
-            name: "warm start",
-            reason: format!("needs {} finite values", model.num_states()),
-        });
-    }
-    Ok(())
-}
-
 /// Sweeps between two divergence checks of value iteration at γ = 1.
 const DRIFT_WINDOW: usize = 200;
 /// Inexact-Newton forcing: an evaluation may stop at `FORCING · (1-γ) · ‖T(V) - V‖_∞`.
@@ -272,7 +261,7 @@ impl<'m> SoftSolver<'m> {
 
     /// Sets the values the next solve starts from (e.g. a Taylor prediction).
     pub fn set_warm_start(&mut self, values: &[f64]) -> Result<()> {
-        check_warm_start(&self.model, values)?;
+        self.model.check_values(values, "warm start")?;
         self.warm = Some(values.to_vec());
         Ok(())
     }
@@ -437,15 +426,24 @@ impl<'m> SoftSolver<'m> {
     /// One soft Bellman backup `T(v)` at the current β and parameters (no iteration): the
     /// Taylor predictor's last step (MATH.md §5).
     pub fn bellman_backup(&mut self, v: &[f64]) -> Result<Vec<f64>> {
-        if v.len() != self.model.num_states() || v.iter().any(|x| !x.is_finite()) {
-            return Err(Error::InvalidSetting {
-                name: "values",
-                reason: format!("needs {} finite values", self.model.num_states()),
-            });
-        }
+        self.model.check_values(v, "values")?;
         self.v.copy_from_slice(v);
         self.backup();
         Ok(self.tv.clone())
+    }
+
+    /// The arg-min policy `π(s) = argmin_a Λ(s,a)` of `sol` and its exact (hard) cost
+    /// `(I - γ P_π) V_π = c_π` (no entropy terms).
+    pub fn hard_evaluation(&mut self, sol: &SoftSolution) -> Result<HardEvaluation> {
+        let tolerance = self.settings.tolerance;
+        let (model, evaluator) = self.model_and_evaluator()?;
+        if sol.lambda.len() != model.num_rows() {
+            return Err(Error::InvalidSetting {
+                name: "solution",
+                reason: "it does not belong to this solver's model".into(),
+            });
+        }
+        hard::evaluate_argmin(model, evaluator, &sol.lambda, &sol.values, tolerance)
     }
 
     /// `v ← V_μ` for the uniform policy `μ(a|s) = 1/|A(s)|`.
