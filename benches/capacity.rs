@@ -65,16 +65,15 @@ fn median(mut xs: Vec<f64>) -> f64 {
 fn main() -> parasdm::Result<()> {
     let network = Network::new(7);
     let model = CompiledModel::new(&network)?;
-    let soft = SoftSolver::new(
+    let mut soft = SoftSolver::new(
         &network,
         SoftSettings {
             beta: 10.0,
             ..Default::default()
         },
-    )?
-    .solve()?;
+    )?;
     // Λ(user, uav) = d²(user, uav) + d²(uav, base) does not depend on β here
-    let lambda = soft.lambda;
+    let lambda = soft.solve()?.lambda.clone();
     let share = 1.2 * USERS as f64 / UAVS as f64;
     let caps: Vec<Constraint> = (0..UAVS)
         .map(|j| Constraint::Capacity {

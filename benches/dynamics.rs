@@ -276,8 +276,8 @@ fn step(o: &Options) -> parasdm::Result<()> {
     for rep in 0..=reps {
         let clock = Instant::now();
         solver.set_parameters(&params)?;
-        let sol = solver.solve()?;
-        let grad = solver.gradient(&sol)?;
+        let sweeps_of_solve = solver.solve()?.sweeps;
+        let grad = solver.gradient()?;
         theta_dot.iter_mut().for_each(|v| *v = 0.0);
         model.prescribed_velocity(&params, rep as f64 * dt, &mut theta_dot);
         let alpha: f64 = prescribed.iter().map(|&i| grad[i] * theta_dot[i]).sum();
@@ -294,7 +294,7 @@ fn step(o: &Options) -> parasdm::Result<()> {
         if rep > 0 {
             // the first solve is cold
             times.push(elapsed);
-            sweeps.push(sol.sweeps as f64);
+            sweeps.push(sweeps_of_solve as f64);
         }
     }
     times.sort_by(f64::total_cmp);

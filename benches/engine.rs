@@ -277,7 +277,7 @@ fn sweep_figures(states: usize, reps: usize) -> (usize, [f64; 3], f64) {
     )
     .unwrap();
     probe.set_warm_start(&v).unwrap();
-    let engine_tv = probe.solve().unwrap().values;
+    let engine_tv = probe.solve().unwrap().values.clone();
     drop(probe);
     let diff = engine_tv
         .iter()
@@ -391,16 +391,14 @@ fn solve_row(n: usize, terminal: usize, gamma: f64) {
     let model = random_model(n, gamma, terminal);
     let reps = if n > 10_000 { 1 } else { 3 };
     let (t_vi, vi) = time_runs(reps, || {
-        SoftSolver::new(&model, settings(Method::ValueIteration, true))
-            .unwrap()
-            .solve()
-            .unwrap()
+        let mut solver = SoftSolver::new(&model, settings(Method::ValueIteration, true)).unwrap();
+        solver.solve().unwrap();
+        solver.into_solution().unwrap()
     });
     let (t_pi, pi) = time_runs(3, || {
-        SoftSolver::new(&model, settings(Method::PolicyIteration, true))
-            .unwrap()
-            .solve()
-            .unwrap()
+        let mut solver = SoftSolver::new(&model, settings(Method::PolicyIteration, true)).unwrap();
+        solver.solve().unwrap();
+        solver.into_solution().unwrap()
     });
     // the same with Krylov forced: no fill analysis (the rest of the difference is noise)
     let (t_krylov, _) = time_runs(3, || {
@@ -408,7 +406,9 @@ fn solve_row(n: usize, terminal: usize, gamma: f64) {
             linear_solver: LinearSolver::Krylov,
             ..settings(Method::PolicyIteration, true)
         };
-        SoftSolver::new(&model, forced).unwrap().solve().unwrap()
+        let mut solver = SoftSolver::new(&model, forced).unwrap();
+        solver.solve().unwrap();
+        solver.into_solution().unwrap()
     });
     let dv = vi
         .values
@@ -519,9 +519,9 @@ fn gradient_section(o: &Options) {
     for &p in &components {
         let model = ActionKnobs::new(states, p);
         let mut solver = SoftSolver::new(&model, settings(Method::PolicyIteration, true)).unwrap();
-        let sol = solver.solve().unwrap();
-        let (t_adj, adj) = time_runs(5, || solver.gradient(&sol).unwrap());
-        let (t_per, per) = time_runs(3, || solver.gradient_per_parameter(&sol).unwrap());
+        let sol = solver.solve().unwrap().clone();
+        let (t_adj, adj) = time_runs(5, || solver.gradient().unwrap());
+        let (t_per, per) = time_runs(3, || solver.gradient_per_parameter().unwrap());
         let scale = adj.iter().fold(0.0f64, |m, x| m.max(x.abs()));
         let diff = adj
             .iter()

@@ -12,11 +12,10 @@
 use parasdm::capacity::{ConstrainedSettings, ConstrainedSolver, Constraint};
 use parasdm::model::params::Role;
 use parasdm::models::relay::RelayNetwork;
-use parasdm::{SoftSettings, SoftSolver};
+use parasdm::{CompiledModel, SoftSettings, SoftSolver};
 
 /// Inflow into state `r` under the row policy `policy` of `solver`'s model.
-fn inflow(solver: &SoftSolver, policy: &[f64], r: usize) -> f64 {
-    let m = solver.model();
+fn inflow(m: &CompiledModel, policy: &[f64], r: usize) -> f64 {
     (0..m.num_rows())
         .map(|row| {
             let p: f64 = m
@@ -54,15 +53,15 @@ pub fn main() -> Result<(), Box<dyn std::error::Error>> {
     let (u0, u1) = (net.relay_state(0), net.relay_state(1));
 
     let mut free = SoftSolver::new(&net, soft)?;
-    let sol = free.solve()?;
-    let load0 = inflow(&free, &sol.policy, u0);
+    let sol = free.solve()?.clone();
+    let load0 = inflow(free.model(), &sol.policy, u0);
     println!(
         "relay network: {} users, 2 UAVs, base at {base:?}, β = {beta}",
         users.len()
     );
     println!(
         "unconstrained: load UAV 0 = {load0:.3}, UAV 1 = {:.3}, 𝒱 = {:.4}",
-        inflow(&free, &sol.policy, u1),
+        inflow(free.model(), &sol.policy, u1),
         sol.free_energy
     );
     println!(
@@ -80,9 +79,9 @@ pub fn main() -> Result<(), Box<dyn std::error::Error>> {
             ..Default::default()
         };
         let mut solver = ConstrainedSolver::new(&net, settings, &caps)?;
-        let c = solver.solve()?;
-        let load = inflow(solver.soft_solver(), &c.policy, u0);
-        let load1 = inflow(solver.soft_solver(), &c.policy, u1);
+        let c = solver.solve()?.clone();
+        let load = inflow(solver.model(), &c.policy, u0);
+        let load1 = inflow(solver.model(), &c.policy, u1);
         println!(
             "{capacity:>9.3} {load:>9.3} {load1:>9.3} {:>9.4} {:>12.4}",
             c.prices[0], c.free_energy

@@ -113,7 +113,7 @@ pub fn main() -> Result<(), Box<dyn std::error::Error>> {
     )
     .and_then(|mut s| {
         s.set_parameters(&free.parameters)?;
-        let sol = s.solve()?;
+        let sol = s.solve()?.clone();
         let m = s.model();
         Ok((0..m.num_states())
             .map(|st| {

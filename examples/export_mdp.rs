@@ -179,13 +179,13 @@ fn timed_runs(
         },
     )?;
     let method = "parasdm soft PI (beta=1e9)";
-    let (seconds, outcome) = best_of(repeats, || {
+    let (seconds, solved) = best_of(repeats, || {
         soft.clear_warm_start();
-        soft.solve()
+        soft.solve().map(|_| ())
     });
-    let outcome = outcome
-        .as_ref()
-        .map(|sol| (sol.iterations, &sol.values[..]));
+    // the solver keeps the solution of its last run
+    let kept = solved.and_then(|()| soft.solution());
+    let outcome = kept.as_ref().map(|sol| (sol.iterations, &sol.values[..]));
     runs.push(Run::new(method, seconds, outcome, reference));
     Ok(runs)
 }

@@ -152,7 +152,7 @@ pub fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut solver = SoftSolver::new(&model, SoftSettings::default())?;
     for beta in [0.1, 1.0, 10.0, 100.0] {
         solver.set_beta(beta)?;
-        let sol = solver.solve()?;
+        let sol = solver.solve()?.clone();
         println!(
             "\nβ = {beta:>6}: 𝒱 = {:.6}  ({} iterations, residual {:.1e})",
             sol.free_energy, sol.iterations, sol.residual
@@ -186,8 +186,8 @@ pub fn main() -> Result<(), Box<dyn std::error::Error>> {
     // adjoint gradient at β = 10, against central differences of 𝒱
     let beta = 10.0;
     solver.set_beta(beta)?;
-    let sol = solver.solve()?;
-    let grad = solver.gradient(&sol)?;
+    solver.solve()?;
+    let grad = solver.gradient()?;
     let base_params = solver.model().parameters().clone();
     let h = 1e-5;
     let mut worst: f64 = 0.0;

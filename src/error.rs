@@ -142,6 +142,12 @@ pub enum Error {
         /// The requested tolerance.
         tolerance: f64,
     },
+    /// A quantity computed at a solution (a gradient, an occupancy, a hard evaluation) was
+    /// asked of a solver that has none at its present β, parameters and settings.
+    #[error(
+        "the solver has no solution at its present β, parameters and settings: call solve() first"
+    )]
+    NoSolution,
     /// A linear solve of the policy evaluation system failed.
     #[error("policy evaluation failed: {reason}")]
     LinearSolve {

@@ -126,7 +126,7 @@
 //! // is below it by a negligible entropy bonus
 //! assert!(solution.values[0] <= 6.5 && solution.values[0] > 6.5 - 1e-9);
 //! // ∂𝒱/∂θ for every parameter component by one adjoint solve
-//! let gradient = solver.gradient(&solution)?;
+//! let gradient = solver.gradient()?;
 //! // 𝒱 = V(user) + V(relay 1) + V(relay 2) + 0; with the user routed through relay 1 at x₁,
 //! // ∂𝒱/∂x₁ = -2(3 - x₁) + 2x₁ (user's path) + 2x₁ (relay 1's own hop) = -3 at x₁ = 0.5
 //! assert!((gradient[1] + 3.0).abs() < 1e-9);

@@ -223,13 +223,15 @@ fn slack_capacity_equals_unconstrained_gibbs() {
         )
         .unwrap()
         .solve()
-        .unwrap();
+        .unwrap()
+        .clone();
         for route in [PolicyRoute::Fast, PolicyRoute::Clarabel] {
             let caps = [capacity(model.relay(0), 5.0)];
             let sol = ConstrainedSolver::new(&model, settings(beta, route), &caps)
                 .unwrap()
                 .solve()
-                .unwrap();
+                .unwrap()
+                .clone();
             assert_eq!(sol.prices, vec![0.0], "β = {beta}, {route:?}");
             for (a, b) in sol.policy.iter().zip(&soft.policy) {
                 assert!(
@@ -260,7 +262,8 @@ fn slack_capacity_raw_clarabel_policy_is_gibbs() {
     )
     .unwrap()
     .solve()
-    .unwrap();
+    .unwrap()
+    .clone();
     let policy = PolicySettings {
         route: PolicyRoute::Clarabel,
         polish: false,
@@ -289,7 +292,7 @@ fn two_users_one_uav_split_evenly() {
         for beta in [10.0, 1e2, 1e4, 1e5] {
             let caps = [capacity(model.relay(0), 1.0)];
             let mut solver = ConstrainedSolver::new(&model, settings(beta, route), &caps).unwrap();
-            let sol = solver.solve().unwrap();
+            let sol = solver.solve().unwrap().clone();
             assert!(
                 (sol.policy[0] - 0.5).abs() < 1e-9,
                 "{route:?} β = {beta}: μ = {}",
@@ -308,7 +311,7 @@ fn two_users_one_uav_split_evenly() {
                 "{} vs {expected}",
                 sol.values[0]
             );
-            let compiled = solver.soft_solver().model();
+            let compiled = solver.model();
             assert_kkt(
                 compiled,
                 &[(model.relay(0), 1.0)],
@@ -334,13 +337,13 @@ fn asymmetric_binding_satisfies_kkt_on_both_routes() {
         let mut results = Vec::new();
         for route in [PolicyRoute::Fast, PolicyRoute::Clarabel] {
             let mut solver = ConstrainedSolver::new(&model, settings(beta, route), &caps).unwrap();
-            let sol = solver.solve().unwrap();
+            let sol = solver.solve().unwrap().clone();
             assert!(
                 sol.prices.iter().any(|&p| p > 0.0),
                 "β = {beta}: nothing binds"
             );
             assert_kkt(
-                solver.soft_solver().model(),
+                solver.model(),
                 &caps_list,
                 &sol.policy,
                 &sol.lambda,
@@ -379,9 +382,9 @@ fn warm_started_beta_sweep_keeps_kkt() {
         let mut beta = 0.5;
         while beta <= 1e5 {
             solver.set_beta(beta).unwrap();
-            let sol = solver.solve().unwrap();
+            let sol = solver.solve().unwrap().clone();
             assert_kkt(
-                solver.soft_solver().model(),
+                solver.model(),
                 &caps_list,
                 &sol.policy,
                 &sol.lambda,
@@ -631,7 +634,7 @@ fn tiny_capacity_pins_the_policy_with_a_finite_price() {
                     Err(e) => panic!("ε = {eps}: wrong error {e}"),
                     Ok(mut solver) => {
                         assert!(eps >= 1e-9, "ε = {eps} accepted");
-                        let sol = solver.solve().unwrap();
+                        let sol = solver.solve().unwrap().clone();
                         assert!(
                             sol.loads[0] <= eps + 1e-10,
                             "{route:?} β = {beta}: load {} > {eps}",
@@ -640,7 +643,7 @@ fn tiny_capacity_pins_the_policy_with_a_finite_price() {
                         assert!(sol.prices[0].is_finite() && sol.prices[0] > 0.0);
                         assert!(sol.values.iter().chain(&sol.policy).all(|x| x.is_finite()));
                         assert_kkt(
-                            solver.soft_solver().model(),
+                            solver.model(),
                             &[(model.relay(0), eps)],
                             &sol.policy,
                             &sol.lambda,
@@ -662,8 +665,8 @@ fn finite_difference(
     h: f64,
 ) -> (Vec<f64>, Vec<f64>) {
     let mut solver = ConstrainedSolver::new(model, s, caps).unwrap();
-    let sol = solver.solve().unwrap();
-    let grad = solver.gradient(&sol).unwrap();
+    solver.solve().unwrap();
+    let grad = solver.gradient().unwrap();
     let base = model.parameters();
     let mut fd = vec![0.0; base.len()];
     for (theta, d) in fd.iter_mut().enumerate() {
@@ -709,7 +712,7 @@ fn gradient_matches_finite_differences_with_binding_capacities() {
         (30.0, PolicyRoute::Clarabel),
     ] {
         let mut solver = ConstrainedSolver::new(&model, settings(beta, route), &caps).unwrap();
-        let prices = solver.solve().unwrap().prices;
+        let prices = solver.solve().unwrap().prices.clone();
         assert!(prices.iter().any(|&p| p > 0.0), "β = {beta}: nothing binds");
         let (grad, fd) = finite_difference(&model, settings(beta, route), &caps, 1e-4);
         assert_close(&grad, &fd, 1e-6);
@@ -733,7 +736,8 @@ fn random_capacities(
     )
     .ok()?
     .solve()
-    .ok()?;
+    .ok()?
+    .clone();
     let n = compiled.num_states();
     let mut inflow = vec![0.0; n];
     for r in 0..compiled.num_rows() {
@@ -781,7 +785,7 @@ proptest! {
         let Some(caps) = random_capacities(&model, beta.min(20.0), fraction, count) else { return Ok(()) };
         let compiled = CompiledModel::new(&model).unwrap();
         // Λ from the unconstrained fixed point at a moderate β, the policy at β
-        let soft = SoftSolver::new(&model, SoftSettings { beta: 20.0, tolerance: 1e-10, ..Default::default() }).unwrap().solve().unwrap();
+        let soft = SoftSolver::new(&model, SoftSettings { beta: 20.0, tolerance: 1e-10, ..Default::default() }).unwrap().solve().unwrap().clone();
         let mut sols = Vec::new();
         for (route, polish) in [(PolicyRoute::Fast, true), (PolicyRoute::Clarabel, true), (PolicyRoute::Clarabel, false)] {
             let settings = PolicySettings { route, polish, conic_tolerance: 1e-10, ..Default::default() };

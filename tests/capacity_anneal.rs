@@ -228,10 +228,10 @@ fn gradient_at_an_annealed_capacity_limited_placement_matches_finite_differences
     )
     .unwrap();
     solver.set_parameters(&placed.parameters).unwrap();
-    let sol = solver.solve().unwrap();
+    let sol = solver.solve().unwrap().clone();
     let binding = sol.prices.iter().filter(|&&p| p > 0.0).count();
     assert!(binding >= 2, "{:?} {:?}", sol.loads, sol.prices);
-    let grad = solver.gradient(&sol).unwrap();
+    let grad = solver.gradient().unwrap();
     let h = 1e-4;
     let mut scale = 1.0f64;
     let mut err = 0.0f64;

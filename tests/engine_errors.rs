@@ -119,9 +119,9 @@ fn non_finite_cost_and_gradient() {
     let mut m = Table::new(2, 1, 0.9, &[1]).row(0, 0, &[(1, 1.0)], 1.0);
     m.gradient_override = Some(vec![f64::INFINITY]);
     let mut solver = SoftSolver::new(&m, SoftSettings::default()).unwrap();
-    let sol = solver.solve().unwrap();
+    solver.solve().unwrap();
     assert!(matches!(
-        solver.gradient(&sol),
+        solver.gradient(),
         Err(Error::BadGradient { state: 0, .. })
     ));
 }
@@ -167,7 +167,11 @@ fn divergence_at_small_beta_names_beta_and_state() {
         beta: 20.0,
         ..Default::default()
     };
-    let sol = SoftSolver::new(&m, settings).unwrap().solve().unwrap();
+    let sol = SoftSolver::new(&m, settings)
+        .unwrap()
+        .solve()
+        .unwrap()
+        .clone();
     assert!(sol.values.iter().all(|v| v.is_finite()));
 }
 
@@ -188,13 +192,13 @@ fn hard_policy_that_cycles_forever() {
         },
     )
     .unwrap();
-    let sol = solver.solve().unwrap();
-    let e = solver.hard_evaluation(&sol).unwrap_err();
+    solver.solve().unwrap();
+    let e = solver.hard_evaluation().unwrap_err();
     assert!(matches!(e, Error::HardPolicyCycles { .. }), "{e}");
     // at large β the arg-min exits and the hard cost is 1 per user
     solver.set_beta(1e3).unwrap();
-    let sol = solver.solve().unwrap();
-    let hard = solver.hard_evaluation(&sol).unwrap();
+    solver.solve().unwrap();
+    let hard = solver.hard_evaluation().unwrap();
     assert!((hard.cost - 2.0).abs() < 1e-12);
 }
 

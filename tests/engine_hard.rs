@@ -99,9 +99,9 @@ proptest! {
                 linear_solver,
                 ..Default::default()
             }).unwrap();
-            let sol = solver.solve().unwrap();
-            let w = solver.occupancy(&sol).unwrap();
-            let h = solver.hard_evaluation(&sol).unwrap();
+            let sol = solver.solve().unwrap().clone();
+            let w = solver.occupancy().unwrap();
+            let h = solver.hard_evaluation().unwrap();
             (sol, w, h)
         };
         let (lu, w_lu, h_lu) = run(LinearSolver::SparseLu);
@@ -232,9 +232,9 @@ fn a_reused_hard_solver_repeats_one_off_solves_and_warm_starts() {
         solver.clear_warm_start();
         solver.solve().unwrap();
         solver.set_parameters(&moved).unwrap();
-        let warm = solver.solve().unwrap();
+        let warm = solver.solve().unwrap().clone();
         solver.clear_warm_start();
-        let cold = solver.solve().unwrap();
+        let cold = solver.solve().unwrap().clone();
         let d = max_diff(&warm.evaluation.values, &cold.evaluation.values);
         assert!(
             d <= 2.0 * 1e-10 / 0.05,
@@ -274,8 +274,8 @@ fn an_undiscounted_hard_solver_ignores_the_warm_start() {
         ..Default::default()
     });
     let mut solver = HardSolver::new(&model, HardSettings::default()).unwrap();
-    let cold = solver.solve().unwrap();
-    let warm = solver.solve().unwrap();
+    let cold = solver.solve().unwrap().clone();
+    let warm = solver.solve().unwrap().clone();
     assert_eq!(warm, cold);
     assert_eq!(
         cold,
@@ -316,7 +316,7 @@ fn soft_policy_iteration_at_huge_beta_meets_the_hard_optimum() {
             },
         )
         .unwrap();
-        let sol = solver.solve().unwrap();
+        let sol = solver.solve().unwrap().clone();
         assert_eq!(sol.method, Method::PolicyIteration);
         let bound = 0.95 / beta * 4f64.ln() / 0.05;
         for (soft, exact) in sol.values.iter().zip(&hard.evaluation.values) {

@@ -14,7 +14,9 @@ fn solve(model: &dyn ParaSdm, beta: f64, method: Method) -> parasdm::SoftSolutio
         method,
         ..Default::default()
     };
-    SoftSolver::new(model, settings).unwrap().solve().unwrap()
+    let mut solver = SoftSolver::new(model, settings).unwrap();
+    solver.solve().unwrap();
+    solver.into_solution().unwrap()
 }
 
 const METHODS: [Method; 3] = [
@@ -123,8 +125,8 @@ fn discounted_self_loop_matches_a_scalar_fixed_point() {
         },
     )
     .unwrap();
-    let sol = solver.solve().unwrap();
-    let hard = solver.hard_evaluation(&sol).unwrap();
+    solver.solve().unwrap();
+    let hard = solver.hard_evaluation().unwrap();
     assert_eq!(hard.policy[0], Some(0));
     assert!((hard.values[0] - 2.0).abs() < 1e-12);
 }
@@ -199,8 +201,8 @@ fn relay_gradient_has_a_closed_form() {
             },
         )
         .unwrap();
-        let sol = solver.solve().unwrap();
-        let g = solver.gradient(&sol).unwrap();
+        solver.solve().unwrap();
+        let g = solver.gradient().unwrap();
         assert!(
             (g[1] - d_free_dy).abs() < 1e-10,
             "{linear:?}: {} vs {d_free_dy}",

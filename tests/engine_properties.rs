@@ -47,7 +47,7 @@ proptest! {
     fn policy_rows_sum_to_one(spec in spec(), beta in 1.0f64..200.0) {
         let model = RandomModel::new(spec);
         let mut solver = SoftSolver::new(&model, settings(beta, Method::PolicyIteration, LinearSolver::Auto)).unwrap();
-        let sol = solver.solve().unwrap();
+        let sol = solver.solve().unwrap().clone();
         let compiled = solver.model();
         for s in 0..compiled.num_states() {
             let rows = compiled.rows(s);
@@ -62,9 +62,9 @@ proptest! {
     #[test]
     fn value_and_policy_iteration_agree(spec in spec()) {
         let model = RandomModel::new(spec);
-        let vi = SoftSolver::new(&model, settings(BETA, Method::ValueIteration, LinearSolver::Auto)).unwrap().solve().unwrap();
+        let vi = SoftSolver::new(&model, settings(BETA, Method::ValueIteration, LinearSolver::Auto)).unwrap().solve().unwrap().clone();
         for linear in [LinearSolver::SparseLu, LinearSolver::Krylov] {
-            let pi = SoftSolver::new(&model, settings(BETA, Method::PolicyIteration, linear)).unwrap().solve().unwrap();
+            let pi = SoftSolver::new(&model, settings(BETA, Method::PolicyIteration, linear)).unwrap().solve().unwrap().clone();
             for (a, b) in vi.values.iter().zip(&pi.values) {
                 prop_assert!((a - b).abs() <= 1e-9 * (1.0 + a.abs()), "VI {a} vs PI ({linear:?}) {b}");
             }
@@ -77,9 +77,9 @@ proptest! {
     fn adjoint_matches_per_parameter_and_finite_differences(spec in spec()) {
         let model = RandomModel::new(spec);
         let mut solver = SoftSolver::new(&model, settings(BETA, Method::PolicyIteration, LinearSolver::SparseLu)).unwrap();
-        let sol = solver.solve().unwrap();
-        let adjoint = solver.gradient(&sol).unwrap();
-        let reference = solver.gradient_per_parameter(&sol).unwrap();
+        solver.solve().unwrap();
+        let adjoint = solver.gradient().unwrap();
+        let reference = solver.gradient_per_parameter().unwrap();
         let scale = adjoint.iter().fold(0.0f64, |m, g| m.max(g.abs())).max(1e-300);
         for (a, r) in adjoint.iter().zip(&reference.gradient) {
             prop_assert!((a - r).abs() <= 1e-8 * scale, "adjoint {a} vs per-parameter {r}");
@@ -106,11 +106,11 @@ proptest! {
     fn directional_derivative_matches_value_jacobian(spec in spec(), seed in any::<u64>()) {
         let model = RandomModel::new(spec);
         let mut solver = SoftSolver::new(&model, settings(BETA, Method::PolicyIteration, LinearSolver::Auto)).unwrap();
-        let sol = solver.solve().unwrap();
+        solver.solve().unwrap();
         let p = model.parameters().len();
         let direction: Vec<f64> = (0..p).map(|i| ((i as u64 + 1).wrapping_mul(seed | 1) % 1000) as f64 / 500.0 - 1.0).collect();
-        let dv = solver.directional_derivative(&sol, &direction).unwrap();
-        let jac = solver.gradient_per_parameter(&sol).unwrap().value_jacobian;
+        let dv = solver.directional_derivative(&direction).unwrap();
+        let jac = solver.gradient_per_parameter().unwrap().value_jacobian;
         for s in 0..dv.len() {
             let expected: f64 = (0..p).map(|t| jac[(s, t)] * direction[t]).sum();
             prop_assert!((dv[s] - expected).abs() <= 1e-8 * (1.0 + expected.abs()));
@@ -126,14 +126,14 @@ proptest! {
         let mut previous_gap = f64::INFINITY;
         for beta in [1e2, 1e3, 1e4] {
             let mut solver = SoftSolver::new(&model, SoftSettings { tolerance: 1e-10, ..settings(beta, Method::PolicyIteration, LinearSolver::Auto) }).unwrap();
-            let sol = solver.solve().unwrap();
+            let sol = solver.solve().unwrap().clone();
             let gap = sol.values.iter().zip(&hard.evaluation.values).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
             // V_soft ≤ V_hard, and the gap shrinks like 1/β
             prop_assert!(sol.values.iter().zip(&hard.evaluation.values).all(|(a, b)| *a <= b + 1e-9));
             prop_assert!(gap <= previous_gap + 1e-12, "gap {gap} did not shrink (was {previous_gap})");
             previous_gap = gap;
             if beta == 1e4 {
-                let eval = solver.hard_evaluation(&sol).unwrap();
+                let eval = solver.hard_evaluation().unwrap();
                 prop_assert!((eval.cost - hard.evaluation.cost).abs() <= 1e-6 * (1.0 + hard.evaluation.cost.abs()));
                 // μ* is nearly deterministic where the optimal action is unique by a margin
                 let c = solver.model();

@@ -314,7 +314,7 @@ fn the_constrained_uav_simulation_from_json_keeps_every_capacity() {
         params.as_mut_slice().copy_from_slice(&f.parameters);
         solver.set_parameters(&params).unwrap();
         solver.clear_warm_start();
-        let sol = solver.solve().unwrap();
+        let sol = solver.solve().unwrap().clone();
         let loads = inflows(&model, &params, &sol.policy, &caps);
         for (j, (load, c)) in loads.iter().zip(&caps).enumerate() {
             let Constraint::Capacity { capacity, .. } = c else {

@@ -18,8 +18,8 @@ proptest! {
         // difference of 𝒱 along θ̇
         let model = RandomModel::new(RandomModelSpec { states, discount: 0.9, seed, ..Default::default() });
         let mut solver = SoftSolver::new(&model, SoftSettings { beta: 3.0, tolerance: 1e-13, ..Default::default() }).unwrap();
-        let sol = solver.solve().unwrap();
-        let grad = solver.gradient(&sol).unwrap();
+        solver.solve().unwrap();
+        let grad = solver.gradient().unwrap();
         let p = model.parameters();
         let mut theta_dot = vec![0.0; p.len()];
         model.prescribed_velocity(&p, 0.0, &mut theta_dot);

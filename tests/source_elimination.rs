@@ -18,9 +18,9 @@ fn solve_both(model: &dyn ParaSdm, beta: f64) {
             },
         )
         .unwrap();
-        let sol = solver.solve().unwrap();
-        let w = solver.occupancy(&sol).unwrap();
-        let hard = solver.hard_evaluation(&sol).unwrap();
+        let sol = solver.solve().unwrap().clone();
+        let w = solver.occupancy().unwrap();
+        let hard = solver.hard_evaluation().unwrap();
         (sol, w, hard)
     };
     let (lu, w_lu, h_lu) = run(LinearSolver::SparseLu);

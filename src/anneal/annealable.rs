@@ -61,7 +61,7 @@ impl<'m> Annealable<'m> for SoftSolver<'m> {
         SoftSolver::clear_warm_start(self)
     }
     fn solve(&mut self) -> Result<SoftSolution> {
-        SoftSolver::solve(self)
+        SoftSolver::solve(self).cloned()
     }
     fn free_energy(sol: &SoftSolution) -> f64 {
         sol.free_energy
@@ -70,20 +70,14 @@ impl<'m> Annealable<'m> for SoftSolver<'m> {
         &sol.policy
     }
     fn gradient(&mut self, sol: &SoftSolution) -> Result<Vec<f64>> {
-        SoftSolver::gradient(self, sol)
+        self.gradient_at(sol)
     }
     fn occupancy(&mut self, sol: &SoftSolution, policy: &[f64]) -> Result<Vec<f64>> {
-        SoftSolver::occupancy(
-            self,
-            &SoftSolution {
-                policy: policy.to_vec(),
-                ..sol.clone()
-            },
-        )
+        self.occupancy_at(policy, &sol.values)
     }
     /// The arg-min policy `argmin_a Λ(s,a)`.
     fn hard_evaluation(&mut self, sol: &SoftSolution) -> Result<HardEvaluation> {
-        SoftSolver::hard_evaluation(self, sol)
+        self.hard_evaluation_at(sol)
     }
     /// The optimal deterministic routes (classical policy iteration, reusing the solver's
     /// policy evaluator).
@@ -97,7 +91,7 @@ impl<'m> Annealable<'m> for SoftSolver<'m> {
 impl<'m> Annealable<'m> for ConstrainedSolver<'m> {
     type Solution = ConstrainedSolution;
     fn compiled(&self) -> &CompiledModel<'m> {
-        self.soft_solver().model()
+        self.model()
     }
     fn set_beta(&mut self, beta: f64) -> Result<()> {
         ConstrainedSolver::set_beta(self, beta)
@@ -109,7 +103,7 @@ impl<'m> Annealable<'m> for ConstrainedSolver<'m> {
         ConstrainedSolver::clear_warm_start(self)
     }
     fn solve(&mut self) -> Result<ConstrainedSolution> {
-        ConstrainedSolver::solve(self)
+        ConstrainedSolver::solve(self).cloned()
     }
     fn free_energy(sol: &ConstrainedSolution) -> f64 {
         sol.free_energy
@@ -118,26 +112,20 @@ impl<'m> Annealable<'m> for ConstrainedSolver<'m> {
         &sol.policy
     }
     fn gradient(&mut self, sol: &ConstrainedSolution) -> Result<Vec<f64>> {
-        ConstrainedSolver::gradient(self, sol)
+        self.gradient_at(sol)
     }
     fn occupancy(&mut self, sol: &ConstrainedSolution, policy: &[f64]) -> Result<Vec<f64>> {
-        let mut view = sol.to_soft();
-        view.policy = policy.to_vec();
-        self.soft_solver_mut().occupancy(&view)
+        self.soft_solver_mut().occupancy_at(policy, &sol.values)
     }
-    /// The most probable action of the constrained policy, `argmax_a μ(a|s)` (the arg-min of
-    /// the price-shifted costs `Λ + Σ_j λ_j g_j` at coupled states, of `Λ` elsewhere): the
-    /// β → ∞ limit of the constrained policy where that limit is deterministic.
+    /// The most probable actions ([`ConstrainedSolver::hard_evaluation`]).
     fn hard_evaluation(&mut self, sol: &ConstrainedSolution) -> Result<HardEvaluation> {
-        let mut view = sol.to_soft();
-        view.lambda = sol.policy.iter().map(|mu| -mu).collect();
-        self.soft_solver_mut().hard_evaluation(&view)
+        self.hard_evaluation_at(sol)
     }
     /// The most probable actions of the constrained policy at the current θ and β (the
     /// unconstrained optimal routes could overfill a capacity).
     fn best_routes(&mut self) -> Result<HardEvaluation> {
-        let sol = ConstrainedSolver::solve(self)?;
-        Annealable::hard_evaluation(self, &sol)
+        ConstrainedSolver::solve(self)?;
+        ConstrainedSolver::hard_evaluation(self)
     }
     const RELOCATABLE: bool = false;
 }

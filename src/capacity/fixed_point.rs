@@ -4,6 +4,8 @@ use super::constraints::Constraint;
 use super::policy::{ConstrainedPolicySolver, PolicyRoute, PolicySettings};
 use crate::engine::bellman::{self, Temperature};
 use crate::error::{Error, Result};
+use crate::hard::{self, HardEvaluation};
+use crate::model::compiled::CompiledModel;
 use crate::model::params::{CostGradient, Parameters};
 use crate::model::ParaSdm;
 use crate::soft::{linear_tolerance, Method, SoftSettings, SoftSolution, SoftSolver};
@@ -134,7 +136,8 @@ const MIN_DAMPING: f64 = 1.0 / 64.0;
 /// let mut settings = ConstrainedSettings::default();
 /// settings.soft.beta = 20.0;
 /// let caps = [Constraint::Capacity { state: 2, capacity: 1.0 }];
-/// let sol = ConstrainedSolver::new(&Tiny, settings, &caps)?.solve()?;
+/// let mut solver = ConstrainedSolver::new(&Tiny, settings, &caps)?;
+/// let sol = solver.solve()?;
 /// assert!((sol.loads[0] - 1.0).abs() < 1e-9);     // the relay is full
 /// assert!((sol.prices[0] - 1.5).abs() < 1e-9);    // Λ(base) - Λ(relay) = 3 - 1.5
 /// assert!((sol.policy[0] - 0.5).abs() < 1e-9);
@@ -144,6 +147,8 @@ pub struct ConstrainedSolver<'m> {
     soft: SoftSolver<'m>,
     policy: ConstrainedPolicySolver,
     warm: Option<Vec<f64>>,
+    /// The last solution while it is at the present β and parameters.
+    solution: Option<ConstrainedSolution>,
 }
 
 impl std::fmt::Debug for ConstrainedSolver<'_> {
@@ -169,16 +174,25 @@ impl<'m> ConstrainedSolver<'m> {
             soft,
             policy,
             warm: None,
+            solution: None,
         })
     }
 
-    /// The underlying soft solver (compiled model, settings).
-    pub fn soft_solver(&self) -> &SoftSolver<'m> {
-        &self.soft
+    /// The compiled model.
+    pub fn model(&self) -> &CompiledModel<'m> {
+        self.soft.model()
     }
 
-    /// The underlying soft solver, mutably (occupancies, hard evaluations of views of a
-    /// constrained solution).
+    /// The settings: the soft solver's (β included) and the policy solver's.
+    pub fn settings(&self) -> ConstrainedSettings {
+        ConstrainedSettings {
+            soft: *self.soft.settings(),
+            policy: *self.policy.settings(),
+        }
+    }
+
+    /// The underlying soft solver, mutably (policy evaluations of the constrained policy and
+    /// of deterministic routes).
     pub(crate) fn soft_solver_mut(&mut self) -> &mut SoftSolver<'m> {
         &mut self.soft
     }
@@ -188,19 +202,29 @@ impl<'m> ConstrainedSolver<'m> {
         &self.policy
     }
 
-    /// Changes β; the next solve warm-starts from the last solution.
+    /// Changes β; drops the solution, whose values and prices warm-start the next solve.
     pub fn set_beta(&mut self, beta: f64) -> Result<()> {
+        self.solution = None;
         self.soft.set_beta(beta)
     }
 
-    /// Moves the parameters (re-evaluating costs); the next solve warm-starts.
+    /// Moves the parameters (re-evaluating costs); drops the solution, the next solve
+    /// warm-starts.
     pub fn set_parameters(&mut self, params: &Parameters) -> Result<()> {
+        self.solution = None;
         self.soft.set_parameters(params)
     }
 
-    /// Replaces the policy settings (route, tolerances).
+    /// Replaces the policy settings (route, tolerances); drops the solution.
     pub fn set_policy_settings(&mut self, settings: PolicySettings) -> Result<()> {
+        self.solution = None;
         self.policy.set_settings(settings)
+    }
+
+    /// The last solution, if it is at the present β, parameters and settings (else
+    /// [`Error::NoSolution`]).
+    pub fn solution(&self) -> Result<&ConstrainedSolution> {
+        self.solution.as_ref().ok_or(Error::NoSolution)
     }
 
     /// Forgets the warm start (values and prices).
@@ -209,14 +233,24 @@ impl<'m> ConstrainedSolver<'m> {
         self.policy.clear_warm_start();
     }
 
-    /// Solves for the constrained fixed point at the current β and parameters.
-    pub fn solve(&mut self) -> Result<ConstrainedSolution> {
+    /// Solves for the constrained fixed point at the current β and parameters. The solver
+    /// keeps the solution: [`gradient`](Self::gradient), [`occupancy`](Self::occupancy) and
+    /// [`hard_evaluation`](Self::hard_evaluation) are taken at it, until a change of β,
+    /// parameters or policy settings drops it (a failed solve leaves none).
+    pub fn solve(&mut self) -> Result<&ConstrainedSolution> {
+        self.solution = None;
+        let solution = self.fixed_point()?;
+        Ok(self.solution.insert(solution))
+    }
+
+    /// The constrained fixed point by Anderson-accelerated outer iterations (module docs).
+    fn fixed_point(&mut self) -> Result<ConstrainedSolution> {
         // a failed solve (e.g. a trial point past a critical β) keeps the last warm start
         let mut v = match &self.warm {
             Some(w) => w.clone(),
             None => {
                 self.soft.clear_warm_start();
-                self.soft.solve()?.values
+                self.soft.solve()?.values.clone()
             }
         };
         let settings = *self.soft.settings();
@@ -329,28 +363,56 @@ impl<'m> ConstrainedSolver<'m> {
         })
     }
 
-    /// `∂𝒱/∂θ` at the constrained fixed point `sol` (from this solver, at its current
-    /// parameters), by implicit differentiation of the fixed point (see the module docs):
-    /// `|A| + 1` transposed solves with the factorization of `I - γ Σ_r ω_r p(·|r)`, where
-    /// `A` is the set of constraints with a positive price and a tight row (strict
-    /// complementarity is assumed: at a kink, where a price is 0 on a tight row, 𝒱 is not
-    /// differentiable and this is one of its one-sided derivatives).
-    pub fn gradient(&mut self, sol: &ConstrainedSolution) -> Result<Vec<f64>> {
+    /// The discounted state occupancy `w = (I - γP_μ)⁻ᵀ ρ` of the solution's constrained
+    /// policy μ (the flows `w(s) μ(a|s) p(s'|s,a)` of the centroid update).
+    pub fn occupancy(&mut self) -> Result<Vec<f64>> {
+        let sol = self.solution.as_ref().ok_or(Error::NoSolution)?;
+        self.soft.occupancy_at(&sol.policy, &sol.values)
+    }
+
+    /// The most probable action of the solution's constrained policy, `argmax_a μ(a|s)` (the
+    /// arg-min of the price-shifted costs `Λ + Σ_j λ_j g_j` at coupled states, of `Λ`
+    /// elsewhere), and its exact (hard) cost: the β → ∞ limit of the constrained policy
+    /// where that limit is deterministic.
+    pub fn hard_evaluation(&mut self) -> Result<HardEvaluation> {
+        let sol = self.solution.take().ok_or(Error::NoSolution)?;
+        let hard = self.hard_evaluation_at(&sol);
+        self.solution = Some(sol);
+        hard
+    }
+
+    /// [`hard_evaluation`](Self::hard_evaluation) of `sol`, a solution of this solver at its
+    /// present parameters.
+    pub(crate) fn hard_evaluation_at(
+        &mut self,
+        sol: &ConstrainedSolution,
+    ) -> Result<HardEvaluation> {
+        let tolerance = self.soft.settings().tolerance;
+        let scores: Vec<f64> = sol.policy.iter().map(|mu| -mu).collect();
+        let (model, evaluator) = self.soft.model_and_evaluator()?;
+        hard::evaluate_argmin(model, evaluator, &scores, &sol.values, tolerance)
+    }
+
+    /// `∂𝒱/∂θ` at the constrained fixed point of the solution, by implicit differentiation of
+    /// the fixed point (see the module docs): `|A| + 1` transposed solves with the
+    /// factorization of `I - γ Σ_r ω_r p(·|r)`, where `A` is the set of constraints with a
+    /// positive price and a tight row (strict complementarity is assumed: at a kink, where a
+    /// price is 0 on a tight row, 𝒱 is not differentiable and this is one of its one-sided
+    /// derivatives).
+    pub fn gradient(&mut self) -> Result<Vec<f64>> {
+        let sol = self.solution.take().ok_or(Error::NoSolution)?;
+        let gradient = self.gradient_at(&sol);
+        self.solution = Some(sol);
+        gradient
+    }
+
+    /// [`gradient`](Self::gradient) at `sol`, a solution of this solver at its present β and
+    /// parameters.
+    pub(crate) fn gradient_at(&mut self, sol: &ConstrainedSolution) -> Result<Vec<f64>> {
         let beta = self.soft.settings().beta;
         let tolerance = self.soft.settings().tolerance;
         let model = self.soft.model();
         let (n, rows) = (model.num_states(), model.num_rows());
-        if sol.values.len() != n
-            || sol.policy.len() != rows
-            || sol.prices.len() != self.policy.num_constraints()
-            || sol.loads.len() != self.policy.num_constraints()
-            || sol.beta != beta
-        {
-            return Err(Error::InvalidSetting {
-                name: "solution",
-                reason: "it does not belong to this solver's model, constraints and β".into(),
-            });
-        }
         let tau = model.gamma() / beta;
         let gamma = model.gamma();
         let cm = self.policy.matrix();
@@ -610,7 +672,7 @@ mod tests {
         };
         // cap the two busiest states at 60% of their unconstrained inflow
         let mut soft = SoftSolver::new(&model, settings.soft).unwrap();
-        let free = soft.solve().unwrap();
+        let free = soft.solve().unwrap().clone();
         let compiled = soft.model();
         let mut inflow = vec![0.0; compiled.num_states()];
         for r in 0..compiled.num_rows() {
@@ -630,9 +692,9 @@ mod tests {
             })
             .collect();
         let mut solver = ConstrainedSolver::new(&model, settings, &caps).unwrap();
-        let sol = solver.solve().unwrap();
+        let sol = solver.solve().unwrap().clone();
         assert!(sol.prices.iter().all(|&p| p > 0.0), "{:?}", sol.prices);
-        let exact = solver.gradient(&sol).unwrap();
+        let exact = solver.gradient().unwrap();
         let env = envelope(&mut solver, &sol);
         let base = model.parameters();
         let h = 1e-5;

@@ -77,8 +77,8 @@ pub fn hard_cost_at(model: &dyn ParaSdm, theta: &[f64], settings: SoftSettings) 
     let params = with_parameters(model, theta)?;
     let mut solver = SoftSolver::new(model, settings)?;
     solver.set_parameters(&params)?;
-    let solution = solver.solve()?;
-    Ok(solver.hard_evaluation(&solution)?.cost)
+    solver.solve()?;
+    Ok(solver.hard_evaluation()?.cost)
 }
 
 /// The manipulable blocks of `params`' layout, as ranges into θ.

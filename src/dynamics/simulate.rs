@@ -266,7 +266,7 @@ impl<'m> FixedPoint<'m> {
     fn model(&self) -> &CompiledModel<'m> {
         match self {
             FixedPoint::Soft(s) => s.model(),
-            FixedPoint::Constrained { solver, .. } => solver.soft_solver().model(),
+            FixedPoint::Constrained { solver, .. } => solver.model(),
         }
     }
 
@@ -280,14 +280,14 @@ impl<'m> FixedPoint<'m> {
         match self {
             FixedPoint::Soft(solver) => {
                 solver.set_parameters(params)?;
-                let solution = solver.solve()?;
-                let gradient = solver.gradient(&solution)?;
+                let solution = solver.solve()?.clone();
+                let gradient = solver.gradient()?;
                 Ok((solution, gradient, None))
             }
             FixedPoint::Constrained { solver, bounds } => {
                 solver.set_parameters(params)?;
-                let c = solver.solve()?;
-                let gradient = solver.gradient(&c)?;
+                let c = solver.solve()?.clone();
+                let gradient = solver.gradient()?;
                 let excess = c
                     .loads
                     .iter()
@@ -486,7 +486,7 @@ impl<'m> Field<'m> {
         self.params.as_mut_slice().copy_from_slice(old);
         solver.set_parameters(&self.params)?;
         let direction: Vec<f64> = new.iter().zip(old).map(|(a, b)| a - b).collect();
-        let dv = solver.directional_derivative(old_solution, &direction)?;
+        let dv = solver.directional_derivative_at(old_solution, &direction)?;
         let predicted: Vec<f64> = old_solution
             .values
             .iter()

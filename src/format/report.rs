@@ -4,7 +4,6 @@ use serde::ser::SerializeMap;
 use serde::{Serialize, Serializer};
 
 use super::NamedModel;
-use crate::anneal::annealable::Annealable;
 use crate::anneal::{
     anneal_constrained, anneal_with_observer, AnnealResult, AnnealSettings, AnnealStep,
     PhaseTransition,
@@ -159,11 +158,13 @@ pub fn solve_report_with(
 ) -> crate::Result<SolveReport> {
     if model.constraints().is_empty() {
         let mut solver = SoftSolver::new(model.as_sdm(), settings)?;
-        let sol = solver.solve()?;
-        return gather_from(model, &mut solver, &sol, sol.clone());
+        let sol = solver.solve()?.clone();
+        let gradient = solver.gradient()?;
+        let hard = solver.hard_evaluation();
+        return gather(model, solver.model(), &sol, gradient, hard);
     }
     let mut solver = constrained_solver(model, settings, policy)?;
-    let sol = solver.solve()?;
+    let sol = solver.solve()?.clone();
     gather_constrained(model, &mut solver, &sol)
 }
 
@@ -176,28 +177,18 @@ fn constrained_solver<'m>(
     ConstrainedSolver::new(model.as_sdm(), settings, model.constraints())
 }
 
-/// The report of a constrained solution, with its constraint records.
+/// The report of a constrained solution, with its constraint records; the gradient and the
+/// hard evaluation from `solver`, which holds `sol` at its present parameters.
 fn gather_constrained(
     model: &dyn NamedModel,
     solver: &mut ConstrainedSolver,
     sol: &ConstrainedSolution,
 ) -> crate::Result<SolveReport> {
-    let mut report = gather_from(model, solver, sol, sol.to_soft())?;
+    let gradient = solver.gradient_at(sol)?;
+    let hard = solver.hard_evaluation_at(sol);
+    let mut report = gather(model, solver.model(), &sol.to_soft(), gradient, hard)?;
     report.constraints = Some(constraint_records(model, &sol.loads, &sol.prices));
     Ok(report)
-}
-
-/// [`gather`] for any fixed point: the gradient and the hard evaluation from `solver`, the
-/// rest from `view` (the soft-solution form of `sol`).
-fn gather_from<'m, S: Annealable<'m>>(
-    model: &dyn NamedModel,
-    solver: &mut S,
-    sol: &S::Solution,
-    view: SoftSolution,
-) -> crate::Result<SolveReport> {
-    let gradient = solver.gradient(sol)?;
-    let hard = solver.hard_evaluation(sol);
-    gather(model, solver.compiled(), &view, gradient, hard)
 }
 
 /// Anneals `model` ([`crate::anneal`], calling `observer` after each β step) and reports
@@ -229,12 +220,9 @@ pub fn anneal_report_with(
         let result = anneal_with_observer(model.as_sdm(), settings, observer)?;
         let mut solver = SoftSolver::new(model.as_sdm(), soft)?;
         solver.set_parameters(&result.parameters)?;
-        let report = gather_from(
-            model,
-            &mut solver,
-            &result.solution,
-            result.solution.clone(),
-        )?;
+        let gradient = solver.gradient_at(&result.solution)?;
+        let hard = solver.hard_evaluation_at(&result.solution);
+        let report = gather(model, solver.model(), &result.solution, gradient, hard)?;
         return Ok(annealed(report, model, solver.model(), result));
     }
     let constraints = model.constraints();
@@ -249,12 +237,7 @@ pub fn anneal_report_with(
     let mut solver = constrained_solver(model, soft, policy)?;
     solver.set_parameters(&result.parameters)?;
     let report = gather_constrained(model, &mut solver, &result.solution)?;
-    Ok(annealed(
-        report,
-        model,
-        solver.soft_solver().model(),
-        result,
-    ))
+    Ok(annealed(report, model, solver.model(), result))
 }
 
 /// Adds an annealing run's routes, log, phase transitions, starting β and notes to `report`.

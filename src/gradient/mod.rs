@@ -5,7 +5,8 @@
 //!
 //! $$(I - \gamma P_\mu)\, G_\theta = b_\theta, \qquad G_\theta(s) = \partial V^*(s)/\partial\theta .$$
 //!
-//! Three routes share the factorization of `I - γP_μ`:
+//! Three routes share the factorization of `I - γP_μ`, each at the solver's present solution
+//! (see [`crate::soft`]):
 //! * [`gradient`](SoftSolver::gradient), the **adjoint**: one transposed solve
 //!   `(I - γP_μ)ᵀ w = ρ`, then `∂𝒱/∂θ = Σ_s w(s) b_θ(s)` for every θ at once;
 //! * [`gradient_per_parameter`](SoftSolver::gradient_per_parameter), the paper's recursion:
@@ -28,30 +29,21 @@ pub struct ParameterSensitivity {
 }
 
 impl SoftSolver<'_> {
-    fn check_solution(&self, sol: &SoftSolution) -> Result<()> {
-        let m = self.model();
-        if sol.values.len() != m.num_states() || sol.policy.len() != m.num_rows() {
-            return Err(Error::InvalidSetting {
-                name: "solution",
-                reason: "it does not belong to this solver's model".into(),
-            });
-        }
-        Ok(())
-    }
-
-    /// Assembles `I - γ P_μ` for the solution's policy.
-    fn assemble_policy(&mut self, sol: &SoftSolution) -> Result<()> {
-        self.check_solution(sol)?;
-        let policy = &sol.policy;
+    /// Assembles `I - γ P_μ` for the row policy `policy`.
+    fn assemble_policy(&mut self, policy: &[f64]) -> Result<()> {
         let (model, evaluator) = self.model_and_evaluator()?;
         evaluator.assemble(model, policy)
     }
 
-    /// `∂𝒱/∂θ` for every component of θ by the adjoint: one transposed solve.
-    ///
-    /// `sol` must come from this solver at its current parameters.
-    pub fn gradient(&mut self, sol: &SoftSolution) -> Result<Vec<f64>> {
-        let w = self.occupancy(sol)?;
+    /// `∂𝒱/∂θ` for every component of θ at the solution, by the adjoint: one transposed solve.
+    pub fn gradient(&mut self) -> Result<Vec<f64>> {
+        self.with_solution(|solver, sol| solver.gradient_at(sol))
+    }
+
+    /// [`gradient`](Self::gradient) at `sol`, a solution of this solver at its present
+    /// parameters.
+    pub(crate) fn gradient_at(&mut self, sol: &SoftSolution) -> Result<Vec<f64>> {
+        let w = self.occupancy_at(&sol.policy, &sol.values)?;
         let model = self.model();
         let layout = model.parameters();
         let mut grad = vec![0.0; layout.len()];
@@ -66,8 +58,15 @@ impl SoftSolver<'_> {
 
     /// The discounted state occupancy `w = (I - γP_μ)⁻ᵀ ρ` of the solution's policy: `𝒱 = Σ_s
     /// w(s) r_μ(s)`, so `w(s) μ(a|s) p(s'|s,a)` is the flow through each transition.
-    pub fn occupancy(&mut self, sol: &SoftSolution) -> Result<Vec<f64>> {
-        self.assemble_policy(sol)?;
+    pub fn occupancy(&mut self) -> Result<Vec<f64>> {
+        self.with_solution(|solver, sol| solver.occupancy_at(&sol.policy, &sol.values))
+    }
+
+    /// The occupancy `(I - γP_π)⁻ᵀ ρ` of any row policy `policy` at the present parameters; a
+    /// negative entry (a policy that, numerically, never terminates) is reported as the
+    /// divergence of `values` at the present β.
+    pub(crate) fn occupancy_at(&mut self, policy: &[f64], values: &[f64]) -> Result<Vec<f64>> {
+        self.assemble_policy(policy)?;
         let rho = self.model().weights().to_vec();
         let mut w = rho.clone();
         let tol = linear_tolerance(self.settings().tolerance, self.model().gamma(), &rho);
@@ -78,18 +77,23 @@ impl SoftSolver<'_> {
         let scale = w.iter().fold(1.0f64, |m, x| m.max(x.abs()));
         if let Some(state) = w.iter().position(|x| !(*x >= -1e-9 * scale)) {
             return Err(Error::Divergence {
-                beta: sol.beta,
+                beta: self.settings().beta,
                 state,
-                value: sol.values[state],
+                value: values[state],
             });
         }
         Ok(w)
     }
 
-    /// The paper's per-parameter recursion: one solve of `(I - γP_μ) G_θ = b_θ` per component.
-    /// Costs a dense `N × P` right-hand side; kept as the reference for [`gradient`](Self::gradient).
-    pub fn gradient_per_parameter(&mut self, sol: &SoftSolution) -> Result<ParameterSensitivity> {
-        self.assemble_policy(sol)?;
+    /// The paper's per-parameter recursion at the solution: one solve of
+    /// `(I - γP_μ) G_θ = b_θ` per component. Costs a dense `N × P` right-hand side; kept as the
+    /// reference for [`gradient`](Self::gradient).
+    pub fn gradient_per_parameter(&mut self) -> Result<ParameterSensitivity> {
+        self.with_solution(|solver, sol| solver.gradient_per_parameter_at(sol))
+    }
+
+    fn gradient_per_parameter_at(&mut self, sol: &SoftSolution) -> Result<ParameterSensitivity> {
+        self.assemble_policy(&sol.policy)?;
         let model = self.model();
         let (n, p) = (model.num_states(), model.parameters().len());
         let mut b = Mat::<f64>::zeros(n, p);
@@ -133,8 +137,15 @@ impl SoftSolver<'_> {
         })
     }
 
-    /// `δV(s) = Σ_θ ∂V*(s)/∂θ · direction[θ]` for every state: one forward solve.
-    pub fn directional_derivative(
+    /// `δV(s) = Σ_θ ∂V*(s)/∂θ · direction[θ]` for every state at the solution: one forward
+    /// solve.
+    pub fn directional_derivative(&mut self, direction: &[f64]) -> Result<Vec<f64>> {
+        self.with_solution(|solver, sol| solver.directional_derivative_at(sol, direction))
+    }
+
+    /// [`directional_derivative`](Self::directional_derivative) at `sol`, a solution of this
+    /// solver at its present parameters (the Taylor predictor's, taken before θ moved on).
+    pub(crate) fn directional_derivative_at(
         &mut self,
         sol: &SoftSolution,
         direction: &[f64],
@@ -148,7 +159,7 @@ impl SoftSolver<'_> {
                 ),
             });
         }
-        self.assemble_policy(sol)?;
+        self.assemble_policy(&sol.policy)?;
         let model = self.model();
         let n = model.num_states();
         let mut rhs = vec![0.0; n];

@@ -10,8 +10,16 @@
 //!   converging in a handful of steps.
 //!
 //! Both stop when the Bellman residual `‖T(V) - V‖_∞` is at most the tolerance and report
-//! `T(V)`, `Λ(V)` and the Gibbs policy of `Λ(V)`. A solver keeps its last solution and warm-
-//! starts the next [`solve`](SoftSolver::solve) from it (after a change of β or parameters).
+//! `T(V)`, `Λ(V)` and the Gibbs policy of `Λ(V)`.
+//!
+//! A solver keeps its last solution. Everything computed *at* a solution — the gradient
+//! ([`SoftSolver::gradient`]), the occupancy, the directional derivative, the per-parameter
+//! sensitivities and the hard evaluation — is computed at that kept solution, which is
+//! therefore always one of this solver at its present β, parameters and settings:
+//! [`set_beta`](SoftSolver::set_beta), [`set_parameters`](SoftSolver::set_parameters) and
+//! [`set_settings`](SoftSolver::set_settings) drop it (those calls then fail with
+//! [`Error::NoSolution`] until the next [`solve`](SoftSolver::solve)), while its values stay
+//! the warm start of that next solve.
 
 use crate::engine::bellman::{self, Temperature};
 use crate::engine::evaluation::{LinearSolver, LinearSolverChoice, PolicyEvaluator};
@@ -157,6 +165,12 @@ pub struct SoftSolution {
 /// let exact = -((-2.0f64).exp() + (-4.0f64).exp()).ln() / 2.0;
 /// assert!((sol.values[0] - exact).abs() < 1e-12);
 /// assert!((sol.policy[0] + sol.policy[1] - 1.0).abs() < 1e-15);
+/// // the solver keeps the solution: the hard evaluation is of its arg-min policy (route 0)
+/// assert!((solver.hard_evaluation()?.cost - 1.0).abs() < 1e-12);
+/// // a new β drops it until the next solve
+/// solver.set_beta(3.0)?;
+/// assert!(matches!(solver.gradient(), Err(parasdm::Error::NoSolution)));
+/// assert!(solver.solve()?.values[0] < 1.0);
 /// # Ok::<(), parasdm::Error>(())
 /// ```
 pub struct SoftSolver<'m> {
@@ -164,6 +178,8 @@ pub struct SoftSolver<'m> {
     settings: SoftSettings,
     evaluator: Option<PolicyEvaluator>,
     warm: Option<Vec<f64>>,
+    /// The last solution while it is at the present β, parameters and settings.
+    solution: Option<SoftSolution>,
     v: Vec<f64>,
     tv: Vec<f64>,
     lambda: Vec<f64>,
@@ -211,6 +227,7 @@ impl<'m> SoftSolver<'m> {
             settings,
             evaluator: None,
             warm: None,
+            solution: None,
             v: vec![0.0; n],
             tv: vec![0.0; n],
             lambda: vec![0.0; rows],
@@ -233,7 +250,7 @@ impl<'m> SoftSolver<'m> {
         &self.settings
     }
 
-    /// Changes β (the next solve warm-starts from the last solution).
+    /// Changes β; drops the solution, whose values warm-start the next solve.
     pub fn set_beta(&mut self, beta: f64) -> Result<()> {
         let settings = SoftSettings {
             beta,
@@ -241,22 +258,50 @@ impl<'m> SoftSolver<'m> {
         };
         settings.check()?;
         self.settings = settings;
+        self.solution = None;
         Ok(())
     }
 
-    /// Replaces the settings, keeping the warm start and factorization when possible.
+    /// Replaces the settings, keeping the warm start and factorization when possible; drops
+    /// the solution.
     pub fn set_settings(&mut self, settings: SoftSettings) -> Result<()> {
         settings.check()?;
         if settings.linear_solver != self.settings.linear_solver {
             self.evaluator = None;
         }
         self.settings = settings;
+        self.solution = None;
         Ok(())
     }
 
-    /// Moves the parameters (re-evaluating costs only) and keeps the warm start.
+    /// Moves the parameters (re-evaluating costs only) and keeps the warm start; drops the
+    /// solution.
     pub fn set_parameters(&mut self, params: &Parameters) -> Result<()> {
+        self.solution = None;
         self.model.set_parameters(params)
+    }
+
+    /// The last solution, if it is at the present β, parameters and settings (else
+    /// [`Error::NoSolution`]).
+    pub fn solution(&self) -> Result<&SoftSolution> {
+        self.solution.as_ref().ok_or(Error::NoSolution)
+    }
+
+    /// The solution, consuming the solver (a one-off solve), or [`Error::NoSolution`].
+    pub fn into_solution(self) -> Result<SoftSolution> {
+        self.solution.ok_or(Error::NoSolution)
+    }
+
+    /// Runs `f` with the solver and its present solution (moved out for the call, so that `f`
+    /// may use the solver mutably), or fails with [`Error::NoSolution`].
+    pub(crate) fn with_solution<R>(
+        &mut self,
+        f: impl FnOnce(&mut Self, &SoftSolution) -> Result<R>,
+    ) -> Result<R> {
+        let solution = self.solution.take().ok_or(Error::NoSolution)?;
+        let result = f(self, &solution);
+        self.solution = Some(solution);
+        result
     }
 
     /// Sets the values the next solve starts from (e.g. a Taylor prediction).
@@ -323,7 +368,10 @@ impl<'m> SoftSolver<'m> {
     /// when it barely ever reaches a terminal state) from the value of the uniform policy,
     /// which is proper whenever the model is. If the free energy runs away from that proper
     /// start, it diverges. Value iteration is the last resort if a linear solve fails.
-    pub fn solve(&mut self) -> Result<SoftSolution> {
+    ///
+    /// The solver keeps the solution (see the module docs); a failed solve leaves none.
+    pub fn solve(&mut self) -> Result<&SoftSolution> {
+        self.solution = None;
         let mut warm = self.warm.take();
         let mut exact = false;
         self.known_to_exist = false;
@@ -363,7 +411,7 @@ impl<'m> SoftSolver<'m> {
             .map(|(v, w)| v * w)
             .sum();
         self.warm = Some(solution.values.clone());
-        Ok(solution)
+        Ok(self.solution.insert(solution))
     }
 
     fn policy_iteration_with_restarts(&mut self, warm: Option<&[f64]>) -> Result<SoftSolution> {
@@ -432,17 +480,17 @@ impl<'m> SoftSolver<'m> {
         Ok(self.tv.clone())
     }
 
-    /// The arg-min policy `π(s) = argmin_a Λ(s,a)` of `sol` and its exact (hard) cost
+    /// The arg-min policy `π(s) = argmin_a Λ(s,a)` of the solution and its exact (hard) cost
     /// `(I - γ P_π) V_π = c_π` (no entropy terms).
-    pub fn hard_evaluation(&mut self, sol: &SoftSolution) -> Result<HardEvaluation> {
+    pub fn hard_evaluation(&mut self) -> Result<HardEvaluation> {
+        self.with_solution(|solver, sol| solver.hard_evaluation_at(sol))
+    }
+
+    /// [`hard_evaluation`](Self::hard_evaluation) of `sol`, a solution of this solver at its
+    /// present parameters.
+    pub(crate) fn hard_evaluation_at(&mut self, sol: &SoftSolution) -> Result<HardEvaluation> {
         let tolerance = self.settings.tolerance;
         let (model, evaluator) = self.model_and_evaluator()?;
-        if sol.lambda.len() != model.num_rows() {
-            return Err(Error::InvalidSetting {
-                name: "solution",
-                reason: "it does not belong to this solver's model".into(),
-            });
-        }
         hard::evaluate_argmin(model, evaluator, &sol.lambda, &sol.values, tolerance)
     }
 
