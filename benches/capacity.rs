@@ -73,7 +73,7 @@ fn main() -> parasdm::Result<()> {
         },
     )?;
     // Λ(user, uav) = d²(user, uav) + d²(uav, base) does not depend on β here
-    let lambda = soft.solve()?.lambda.clone();
+    let lambda = soft.solve()?.fixed_point.lambda.clone();
     let share = 1.2 * USERS as f64 / UAVS as f64;
     let caps: Vec<Constraint> = (0..UAVS)
         .map(|j| Constraint::Capacity {

@@ -223,12 +223,12 @@ fn monotone(o: &Options) -> parasdm::Result<()> {
             if let Some(p) = prev {
                 if filter(s) {
                     total += 1;
-                    if s.lyapunov > p + 1e-9 * p.abs() {
+                    if s.free_energy > p + 1e-9 * p.abs() {
                         count += 1;
                     }
                 }
             }
-            prev = Some(s.lyapunov);
+            prev = Some(s.free_energy);
         }
         (count, total)
     };

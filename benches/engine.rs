@@ -277,7 +277,7 @@ fn sweep_figures(states: usize, reps: usize) -> (usize, [f64; 3], f64) {
     )
     .unwrap();
     probe.set_warm_start(&v).unwrap();
-    let engine_tv = probe.solve().unwrap().values.clone();
+    let engine_tv = probe.solve().unwrap().fixed_point.values.clone();
     drop(probe);
     let diff = engine_tv
         .iter()
@@ -411,9 +411,10 @@ fn solve_row(n: usize, terminal: usize, gamma: f64) {
         solver.into_solution().unwrap()
     });
     let dv = vi
+        .fixed_point
         .values
         .iter()
-        .zip(&pi.values)
+        .zip(&pi.fixed_point.values)
         .map(|(a, b)| (a - b).abs())
         .fold(0.0, f64::max);
     let choice = pi
@@ -424,9 +425,9 @@ fn solve_row(n: usize, terminal: usize, gamma: f64) {
         .map_or(String::new(), |f| format!(", predicted fill {f:.1}×"));
     println!(
         "| {n} | {terminal} | {gamma} | {} | {:.3} s | {} ({}, {}) | {:.3} s | {:?}{fill} | {:.1}× | {t_krylov:.3} s | {dv:.1e} |",
-        vi.iterations,
+        vi.fixed_point.iterations,
         t_vi,
-        pi.iterations,
+        pi.fixed_point.iterations,
         pi.sweeps,
         pi.linear_iterations,
         t_pi,

@@ -54,21 +54,21 @@ pub fn main() -> Result<(), Box<dyn std::error::Error>> {
 
     let mut free = SoftSolver::new(&net, soft)?;
     let sol = free.solve()?.clone();
-    let load0 = inflow(free.model(), &sol.policy, u0);
+    let load0 = inflow(free.model(), &sol.fixed_point.policy, u0);
     println!(
         "relay network: {} users, 2 UAVs, base at {base:?}, β = {beta}",
         users.len()
     );
     println!(
         "unconstrained: load UAV 0 = {load0:.3}, UAV 1 = {:.3}, 𝒱 = {:.4}",
-        inflow(free.model(), &sol.policy, u1),
-        sol.free_energy
+        inflow(free.model(), &sol.fixed_point.policy, u1),
+        sol.fixed_point.free_energy
     );
     println!(
         "{:>9} {:>9} {:>9} {:>9} {:>12}",
         "capacity", "load 0", "load 1", "price λ", "𝒱"
     );
-    let mut last_free_energy = sol.free_energy;
+    let mut last_free_energy = sol.fixed_point.free_energy;
     for capacity in [8.0, load0.floor(), 4.0, 3.0, 2.0] {
         let caps = [Constraint::Capacity {
             state: u0,
@@ -80,11 +80,11 @@ pub fn main() -> Result<(), Box<dyn std::error::Error>> {
         };
         let mut solver = ConstrainedSolver::new(&net, settings, &caps)?;
         let c = solver.solve()?.clone();
-        let load = inflow(solver.model(), &c.policy, u0);
-        let load1 = inflow(solver.model(), &c.policy, u1);
+        let load = inflow(solver.model(), &c.fixed_point.policy, u0);
+        let load1 = inflow(solver.model(), &c.fixed_point.policy, u1);
         println!(
             "{capacity:>9.3} {load:>9.3} {load1:>9.3} {:>9.4} {:>12.4}",
-            c.prices[0], c.free_energy
+            c.prices[0], c.fixed_point.free_energy
         );
         if !(load <= capacity + 1e-6) {
             return Err(format!("load {load} exceeds capacity {capacity}").into());
@@ -93,10 +93,10 @@ pub fn main() -> Result<(), Box<dyn std::error::Error>> {
             return Err(format!("binding capacity {capacity} has no price").into());
         }
         // tighter capacities can only cost more
-        if !(c.free_energy >= last_free_energy - 1e-8 * last_free_energy.abs()) {
+        if !(c.fixed_point.free_energy >= last_free_energy - 1e-8 * last_free_energy.abs()) {
             return Err("𝒱 fell as the capacity tightened".into());
         }
-        last_free_energy = c.free_energy;
+        last_free_energy = c.fixed_point.free_energy;
     }
     Ok(())
 }

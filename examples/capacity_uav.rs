@@ -89,7 +89,12 @@ pub fn main() -> Result<(), Box<dyn std::error::Error>> {
             .zip(&f.prices)
             .map(|(l, p)| format!("{l:6.3} / {p:6.3}"))
             .collect();
-        println!("{:>6.2} {:>12.4}  {}", f.t, f.lyapunov, cells.join("   "));
+        println!(
+            "{:>6.2} {:>12.4}  {}",
+            f.t,
+            f.free_energy,
+            cells.join("   ")
+        );
     }
     let worst = sim
         .steps
@@ -118,7 +123,9 @@ pub fn main() -> Result<(), Box<dyn std::error::Error>> {
         Ok((0..m.num_states())
             .map(|st| {
                 m.rows(st)
-                    .max_by(|&a, &b| sol.policy[a].total_cmp(&sol.policy[b]))
+                    .max_by(|&a, &b| {
+                        sol.fixed_point.policy[a].total_cmp(&sol.fixed_point.policy[b])
+                    })
                     .map(|r| m.row_action(r))
             })
             .collect::<Vec<_>>())

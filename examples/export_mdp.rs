@@ -185,7 +185,9 @@ fn timed_runs(
     });
     // the solver keeps the solution of its last run
     let kept = solved.and_then(|()| soft.solution());
-    let outcome = kept.as_ref().map(|sol| (sol.iterations, &sol.values[..]));
+    let outcome = kept
+        .as_ref()
+        .map(|sol| (sol.fixed_point.iterations, &sol.fixed_point.values[..]));
     runs.push(Run::new(method, seconds, outcome, reference));
     Ok(runs)
 }

@@ -155,9 +155,14 @@ pub fn main() -> Result<(), Box<dyn std::error::Error>> {
         let sol = solver.solve()?.clone();
         println!(
             "\nβ = {beta:>6}: 𝒱 = {:.6}  ({} iterations, residual {:.1e})",
-            sol.free_energy, sol.iterations, sol.residual
+            sol.fixed_point.free_energy, sol.fixed_point.iterations, sol.fixed_point.residual
         );
-        let values: Vec<String> = sol.values.iter().map(|v| format!("{v:.3}")).collect();
+        let values: Vec<String> = sol
+            .fixed_point
+            .values
+            .iter()
+            .map(|v| format!("{v:.3}"))
+            .collect();
         println!("  V* = [{}]", values.join(", "));
         // the Gibbs policy of user 0 and relay 0: one probability per admissible action
         for s in [0, model.relay(0)] {
@@ -171,7 +176,7 @@ pub fn main() -> Result<(), Box<dyn std::error::Error>> {
                     } else {
                         format!("r{a}")
                     };
-                    format!("{to}: {:.3}", sol.policy[r])
+                    format!("{to}: {:.3}", sol.fixed_point.policy[r])
                 })
                 .collect();
             let who = if s < model.num_users() {
@@ -200,7 +205,7 @@ pub fn main() -> Result<(), Box<dyn std::error::Error>> {
                 let mut p = base_params.clone();
                 p.as_mut_slice()[o + c] += sign * h;
                 solver.set_parameters(&p)?;
-                fd += sign * solver.solve()?.free_energy;
+                fd += sign * solver.solve()?.fixed_point.free_energy;
             }
             fd /= 2.0 * h;
             let adjoint = grad[o + c];

@@ -51,7 +51,7 @@ pub fn main() -> Result<(), Box<dyn std::error::Error>> {
             println!(
                 "{:>7.3} {:>14.6} {:>11.3e} {:>11.3e} {:>10.3e}{}",
                 step.t,
-                step.lyapunov,
+                step.free_energy,
                 step.grad_norm,
                 step.alpha,
                 step.control_norm,
@@ -83,7 +83,7 @@ pub fn main() -> Result<(), Box<dyn std::error::Error>> {
     if sim.stop != Stop::Horizon {
         return Err(format!("simulation stopped early: {:?}", sim.stop).into());
     }
-    if !(last.lyapunov < first.lyapunov && last.grad_norm < first.grad_norm) {
+    if !(last.free_energy < first.free_energy && last.grad_norm < first.grad_norm) {
         return Err("𝒱 and ‖F‖ did not decrease".into());
     }
     Ok(())

@@ -21,7 +21,7 @@
 //! * a discount `0 < γ ≤ 1`; the solvers add an inverse temperature `β > 0`.
 //!
 //! The figure of merit is the Lyapunov function `𝒱 = Σ_s ρ_s V*(s)` (weights
-//! [`ParaSdm::state_weight`], default 1), reported as [`SoftSolution::free_energy`].
+//! [`ParaSdm::state_weight`], default 1), reported as [`FixedPoint::free_energy`].
 //!
 //! # What each solver computes
 //!
@@ -32,7 +32,7 @@
 //!   V(s) = -\frac\gamma\beta\log\sum_{a\in A(s)} e^{-\frac\beta\gamma\Lambda(s,a)},$$
 //!
 //! evaluated with the per-state minimum of `Λ` subtracted (no overflow at large β), and the
-//! **Gibbs policy** `μ(a|s) ∝ exp(-(β/γ) Λ(s,a))` ([`SoftSolution::policy`], one entry per
+//! **Gibbs policy** `μ(a|s) ∝ exp(-(β/γ) Λ(s,a))` ([`FixedPoint::policy`], one entry per
 //! admissible row, see [`CompiledModel::rows`]). [`Method::ValueIteration`] iterates the map
 //! (a γ-contraction); [`Method::PolicyIteration`] (the default) is Newton's method on it:
 //! exact **policy evaluation** `(I - γP_μ)V = r_μ` (sparse LU or
@@ -124,7 +124,7 @@
 //! let solution = solver.solve()?;
 //! // the user's hard cost is min(2.5² + 0.5², 0.2² + 2.8²) = 6.5; at β = 100 the soft value
 //! // is below it by a negligible entropy bonus
-//! assert!(solution.values[0] <= 6.5 && solution.values[0] > 6.5 - 1e-9);
+//! assert!(solution.fixed_point.values[0] <= 6.5 && solution.fixed_point.values[0] > 6.5 - 1e-9);
 //! // ∂𝒱/∂θ for every parameter component by one adjoint solve
 //! let gradient = solver.gradient()?;
 //! // 𝒱 = V(user) + V(relay 1) + V(relay 2) + 0; with the user routed through relay 1 at x₁,
@@ -209,4 +209,4 @@ pub use hard::{
 pub use model::compiled::CompiledModel;
 pub use model::params::{CostGradient, Owner, Parameters, Role};
 pub use model::ParaSdm;
-pub use soft::{Method, SoftSettings, SoftSolution, SoftSolver};
+pub use soft::{FixedPoint, Method, SoftSettings, SoftSolution, SoftSolver};

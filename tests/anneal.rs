@@ -139,7 +139,7 @@ fn centroid_and_gradient_reach_the_same_stationary_point() {
     for (a, b) in c.parameters.as_slice().iter().zip(g.parameters.as_slice()) {
         assert!((a - b).abs() < 1e-5, "centroid {a} vs gradient {b}");
     }
-    assert!((c.solution.free_energy - g.solution.free_energy).abs() < 1e-9);
+    assert!((c.solution.fixed_point.free_energy - g.solution.fixed_point.free_energy).abs() < 1e-9);
     assert!(
         c.log[0].gradient_norm.unwrap() < 1e-6 && g.log[0].gradient_norm.unwrap() < 1e-4,
         "{:?} {:?}",

@@ -233,13 +233,13 @@ fn slack_capacity_equals_unconstrained_gibbs() {
                 .unwrap()
                 .clone();
             assert_eq!(sol.prices, vec![0.0], "β = {beta}, {route:?}");
-            for (a, b) in sol.policy.iter().zip(&soft.policy) {
+            for (a, b) in sol.fixed_point.policy.iter().zip(&soft.fixed_point.policy) {
                 assert!(
                     (a - b).abs() <= 1e-8,
                     "β = {beta}, {route:?}: μ {a} vs Gibbs {b}"
                 );
             }
-            for (a, b) in sol.values.iter().zip(&soft.values) {
+            for (a, b) in sol.fixed_point.values.iter().zip(&soft.fixed_point.values) {
                 assert!((a - b).abs() <= 1e-8, "β = {beta}, {route:?}: V {a} vs {b}");
             }
         }
@@ -272,8 +272,10 @@ fn slack_capacity_raw_clarabel_policy_is_gibbs() {
     };
     let mut solver =
         ConstrainedPolicySolver::new(&compiled, &[capacity(model.relay(0), 5.0)], policy).unwrap();
-    let sol = solver.solve(&compiled, &soft.lambda, beta).unwrap();
-    for (a, b) in sol.policy.iter().zip(&soft.policy) {
+    let sol = solver
+        .solve(&compiled, &soft.fixed_point.lambda, beta)
+        .unwrap();
+    for (a, b) in sol.policy.iter().zip(&soft.fixed_point.policy) {
         // an interior-point μ is accurate to about the square root of its gap
         assert!((a - b).abs() <= 1e-5, "raw Clarabel μ {a} vs Gibbs {b}");
     }
@@ -294,9 +296,9 @@ fn two_users_one_uav_split_evenly() {
             let mut solver = ConstrainedSolver::new(&model, settings(beta, route), &caps).unwrap();
             let sol = solver.solve().unwrap().clone();
             assert!(
-                (sol.policy[0] - 0.5).abs() < 1e-9,
+                (sol.fixed_point.policy[0] - 0.5).abs() < 1e-9,
                 "{route:?} β = {beta}: μ = {}",
-                sol.policy[0]
+                sol.fixed_point.policy[0]
             );
             assert!(
                 (sol.prices[0] - 0.5).abs() < 1e-9,
@@ -307,16 +309,16 @@ fn two_users_one_uav_split_evenly() {
             // V(user) = Σ μ (Λ + τ log μ) = 1.5·0.5 + 2·0.5 - τ log 2
             let expected = 1.75 - (2f64).ln() / beta;
             assert!(
-                (sol.values[0] - expected).abs() < 1e-9,
+                (sol.fixed_point.values[0] - expected).abs() < 1e-9,
                 "{} vs {expected}",
-                sol.values[0]
+                sol.fixed_point.values[0]
             );
             let compiled = solver.model();
             assert_kkt(
                 compiled,
                 &[(model.relay(0), 1.0)],
-                &sol.policy,
-                &sol.lambda,
+                &sol.fixed_point.policy,
+                &sol.fixed_point.lambda,
                 &sol.prices,
                 beta,
             );
@@ -345,17 +347,27 @@ fn asymmetric_binding_satisfies_kkt_on_both_routes() {
             assert_kkt(
                 solver.model(),
                 &caps_list,
-                &sol.policy,
-                &sol.lambda,
+                &sol.fixed_point.policy,
+                &sol.fixed_point.lambda,
                 &sol.prices,
                 beta,
             );
             results.push(sol);
         }
-        for (a, b) in results[0].policy.iter().zip(&results[1].policy) {
+        for (a, b) in results[0]
+            .fixed_point
+            .policy
+            .iter()
+            .zip(&results[1].fixed_point.policy)
+        {
             assert!((a - b).abs() < 1e-8, "β = {beta}: fast {a} vs Clarabel {b}");
         }
-        for (a, b) in results[0].values.iter().zip(&results[1].values) {
+        for (a, b) in results[0]
+            .fixed_point
+            .values
+            .iter()
+            .zip(&results[1].fixed_point.values)
+        {
             assert!((a - b).abs() < 1e-8 * (1.0 + a.abs()));
         }
     }
@@ -386,8 +398,8 @@ fn warm_started_beta_sweep_keeps_kkt() {
             assert_kkt(
                 solver.model(),
                 &caps_list,
-                &sol.policy,
-                &sol.lambda,
+                &sol.fixed_point.policy,
+                &sol.fixed_point.lambda,
                 &sol.prices,
                 beta,
             );
@@ -594,9 +606,10 @@ fn near_infeasible_capacities_error_or_solve_without_nan() {
                         match solver.solve() {
                             Ok(sol) => {
                                 assert!(sol
+                                    .fixed_point
                                     .values
                                     .iter()
-                                    .chain(&sol.policy)
+                                    .chain(&sol.fixed_point.policy)
                                     .chain(&sol.prices)
                                     .all(|x| x.is_finite()));
                                 for (l, c) in sol.loads.iter().zip(&caps) {
@@ -641,12 +654,17 @@ fn tiny_capacity_pins_the_policy_with_a_finite_price() {
                             sol.loads[0]
                         );
                         assert!(sol.prices[0].is_finite() && sol.prices[0] > 0.0);
-                        assert!(sol.values.iter().chain(&sol.policy).all(|x| x.is_finite()));
+                        assert!(sol
+                            .fixed_point
+                            .values
+                            .iter()
+                            .chain(&sol.fixed_point.policy)
+                            .all(|x| x.is_finite()));
                         assert_kkt(
                             solver.model(),
                             &[(model.relay(0), eps)],
-                            &sol.policy,
-                            &sol.lambda,
+                            &sol.fixed_point.policy,
+                            &sol.fixed_point.lambda,
                             &sol.prices,
                             beta,
                         );
@@ -678,7 +696,7 @@ fn finite_difference(
             let mut p = base.clone();
             p.as_mut_slice()[theta] += sign * h;
             solver.set_parameters(&p).unwrap();
-            f[i] = solver.solve().unwrap().free_energy;
+            f[i] = solver.solve().unwrap().fixed_point.free_energy;
         }
         *d = (f[0] - f[1]) / (2.0 * h);
     }
@@ -742,7 +760,7 @@ fn random_capacities(
     let mut inflow = vec![0.0; n];
     for r in 0..compiled.num_rows() {
         for k in compiled.entries(r) {
-            inflow[compiled.successor(k)] += soft.policy[r] * compiled.probability(k);
+            inflow[compiled.successor(k)] += soft.fixed_point.policy[r] * compiled.probability(k);
         }
     }
     let mut order: Vec<usize> = (0..n).filter(|&s| !compiled.is_terminal(s)).collect();
@@ -794,7 +812,7 @@ proptest! {
                 Err(Error::InfeasibleConstraints { .. } | Error::NearlyInfeasibleConstraints { .. }) => return Ok(()),
                 Err(e) => panic!("{e}"),
             };
-            sols.push(solver.solve(&compiled, &soft.lambda, beta).unwrap());
+            sols.push(solver.solve(&compiled, &soft.fixed_point.lambda, beta).unwrap());
         }
         for (a, b) in sols[0].policy.iter().zip(&sols[1].policy) {
             prop_assert!((a - b).abs() < 1e-8, "fast {} vs polished Clarabel {}", a, b);

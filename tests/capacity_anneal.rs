@@ -67,7 +67,7 @@ fn assert_constraints_hold(
 ) {
     let mut compiled = CompiledModel::new(model).unwrap();
     compiled.set_parameters(&result.parameters).unwrap();
-    let mu = &result.solution.policy;
+    let mu = &result.solution.fixed_point.policy;
     for (j, c) in constraints.iter().enumerate() {
         let (load, bound) = match c {
             Constraint::Capacity { state, capacity } => {
@@ -107,7 +107,9 @@ fn constrained_clustering_is_monotone_and_feasible() {
         result.solution.loads
     );
     // the constrained optimum costs more than the unconstrained one
-    assert!(result.solution.free_energy >= free.solution.free_energy - 1e-9);
+    assert!(
+        result.solution.fixed_point.free_energy >= free.solution.fixed_point.free_energy - 1e-9
+    );
 }
 
 #[test]
@@ -241,7 +243,7 @@ fn gradient_at_an_annealed_capacity_limited_placement_matches_finite_differences
             let mut p = placed.parameters.clone();
             p.as_mut_slice()[i] += sign * h;
             solver.set_parameters(&p).unwrap();
-            f[k] = solver.solve().unwrap().free_energy;
+            f[k] = solver.solve().unwrap().fixed_point.free_energy;
         }
         let fd = (f[0] - f[1]) / (2.0 * h);
         scale = scale.max(fd.abs());

@@ -173,8 +173,8 @@ fn both_routes_agree_on_the_bundled_model() {
         .zip(clarabel["frames"].as_array().unwrap())
     {
         let (va, vb) = (
-            a["lyapunov"].as_f64().unwrap(),
-            b["lyapunov"].as_f64().unwrap(),
+            a["free_energy"].as_f64().unwrap(),
+            b["free_energy"].as_f64().unwrap(),
         );
         assert!((va - vb).abs() <= 1e-7 * va.abs(), "𝒱 {va} vs {vb}");
         for (ca, cb) in a["constraints"]

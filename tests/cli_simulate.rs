@@ -64,7 +64,7 @@ fn simulate_writes_steps_frames_and_stop() {
     for key in [
         "t",
         "step",
-        "lyapunov",
+        "free_energy",
         "grad_norm",
         "alpha",
         "control_norm",
@@ -82,8 +82,8 @@ fn simulate_writes_steps_frames_and_stop() {
     for w in steps.windows(2) {
         if !w[1]["saturated"].as_bool().unwrap() {
             let (a, b) = (
-                w[0]["lyapunov"].as_f64().unwrap(),
-                w[1]["lyapunov"].as_f64().unwrap(),
+                w[0]["free_energy"].as_f64().unwrap(),
+                w[1]["free_energy"].as_f64().unwrap(),
             );
             assert!(
                 b <= a + 1e-9 * a.abs(),
@@ -176,7 +176,7 @@ fn svg_and_csv_are_written() {
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
     assert_eq!(header[0], "t");
-    assert!(header.contains(&"lyapunov") && header.contains(&"grad_norm"));
+    assert!(header.contains(&"free_energy") && header.contains(&"grad_norm"));
     let rows: Vec<&str> = lines.collect();
     assert_eq!(rows.len(), steps.len());
     let last: f64 = rows

@@ -97,7 +97,7 @@ fn facilities_follow_the_points_and_settle_at_the_soft_centroids() {
     // while no point moves (t > 1) the law guarantees d𝒱/dt ≤ 0 at every accepted step
     for w in sim.steps.windows(2).filter(|w| w[0].t > 1.0) {
         assert!(
-            w[1].lyapunov <= w[0].lyapunov + 1e-9 * w[0].lyapunov.abs(),
+            w[1].free_energy <= w[0].free_energy + 1e-9 * w[0].free_energy.abs(),
             "𝒱 rose at t = {}",
             w[1].t
         );

@@ -172,7 +172,7 @@ fn divergence_at_small_beta_names_beta_and_state() {
         .solve()
         .unwrap()
         .clone();
-    assert!(sol.values.iter().all(|v| v.is_finite()));
+    assert!(sol.fixed_point.values.iter().all(|v| v.is_finite()));
 }
 
 #[test]

@@ -106,7 +106,7 @@ proptest! {
         };
         let (lu, w_lu, h_lu) = run(LinearSolver::SparseLu);
         let (kr, w_kr, h_kr) = run(LinearSolver::Krylov);
-        prop_assert!(max_rel(&kr.values, &lu.values) <= 1e-9);
+        prop_assert!(max_rel(&kr.fixed_point.values, &lu.fixed_point.values) <= 1e-9);
         prop_assert!(max_rel(&w_kr, &w_lu) <= 1e-8);
         prop_assert!(max_rel(&h_kr.values, &h_lu.values) <= 1e-9);
     }
@@ -319,7 +319,7 @@ fn soft_policy_iteration_at_huge_beta_meets_the_hard_optimum() {
         let sol = solver.solve().unwrap().clone();
         assert_eq!(sol.method, Method::PolicyIteration);
         let bound = 0.95 / beta * 4f64.ln() / 0.05;
-        for (soft, exact) in sol.values.iter().zip(&hard.evaluation.values) {
+        for (soft, exact) in sol.fixed_point.values.iter().zip(&hard.evaluation.values) {
             assert!(
                 *soft <= exact + 1e-9 && *soft >= exact - bound - 1e-9,
                 "seed {seed}: soft {soft} vs hard {exact}"

@@ -33,15 +33,15 @@ fn three_state_chain_costs_one_per_hop() {
     for method in METHODS {
         for beta in [0.01, 1.0, 1e4] {
             let sol = solve(&chain, beta, method);
-            assert_eq!(sol.values.len(), 3);
+            assert_eq!(sol.fixed_point.values.len(), 3);
             assert!(
-                (sol.values[0] - 2.0).abs() < 1e-12,
+                (sol.fixed_point.values[0] - 2.0).abs() < 1e-12,
                 "{method:?} β={beta}: {:?}",
-                sol.values
+                sol.fixed_point.values
             );
-            assert!((sol.values[1] - 1.0).abs() < 1e-12);
-            assert_eq!(sol.values[2], 0.0);
-            assert!((sol.free_energy - 3.0).abs() < 1e-12);
+            assert!((sol.fixed_point.values[1] - 1.0).abs() < 1e-12);
+            assert_eq!(sol.fixed_point.values[2], 0.0);
+            assert!((sol.fixed_point.free_energy - 3.0).abs() < 1e-12);
         }
     }
 }
@@ -58,13 +58,16 @@ fn two_parallel_routes_give_the_log_sum_exp() {
             // stable closed form: 1 - (1/β) log(1 + e^{-2β})
             let exact = 1.0 - (-2.0 * beta).exp().ln_1p() / beta;
             assert!(
-                (sol.values[0] - exact).abs() < 1e-12,
+                (sol.fixed_point.values[0] - exact).abs() < 1e-12,
                 "β={beta}: {} vs {exact}",
-                sol.values[0]
+                sol.fixed_point.values[0]
             );
             let mu0 = 1.0 / (1.0 + (-2.0 * beta).exp());
-            assert!((sol.policy[0] - mu0).abs() < 1e-12);
-            assert!(sol.values[0].is_finite() && sol.policy.iter().all(|p| p.is_finite()));
+            assert!((sol.fixed_point.policy[0] - mu0).abs() < 1e-12);
+            assert!(
+                sol.fixed_point.values[0].is_finite()
+                    && sol.fixed_point.policy.iter().all(|p| p.is_finite())
+            );
         }
     }
 }
@@ -76,7 +79,7 @@ fn stochastic_row_pays_the_log_p_term() {
     for beta in [0.5, 3.0] {
         let sol = solve(&model, beta, Method::Auto);
         let exact = 1.0 - 0.9 / beta * 2f64.ln();
-        assert!((sol.values[0] - exact).abs() < 1e-12);
+        assert!((sol.fixed_point.values[0] - exact).abs() < 1e-12);
     }
 }
 
@@ -111,9 +114,9 @@ fn discounted_self_loop_matches_a_scalar_fixed_point() {
             let sol = solve(&model, beta, method);
             let exact = loop_or_exit_by_bisection(0.5, beta);
             assert!(
-                (sol.values[0] - exact).abs() < 1e-10,
+                (sol.fixed_point.values[0] - exact).abs() < 1e-10,
                 "{method:?} β={beta}: {} vs {exact}",
-                sol.values[0]
+                sol.fixed_point.values[0]
             );
         }
     }

@@ -52,11 +52,11 @@ proptest! {
         for s in 0..compiled.num_states() {
             let rows = compiled.rows(s);
             if rows.is_empty() { continue; }
-            let sum: f64 = rows.clone().map(|r| sol.policy[r]).sum();
+            let sum: f64 = rows.clone().map(|r| sol.fixed_point.policy[r]).sum();
             prop_assert!((sum - 1.0).abs() < 1e-12, "state {s}: Σμ = {sum}");
-            prop_assert!(rows.clone().all(|r| sol.policy[r] >= 0.0 && sol.policy[r] <= 1.0));
+            prop_assert!(rows.clone().all(|r| sol.fixed_point.policy[r] >= 0.0 && sol.fixed_point.policy[r] <= 1.0));
         }
-        prop_assert!(sol.values.iter().all(|v| v.is_finite()));
+        prop_assert!(sol.fixed_point.values.iter().all(|v| v.is_finite()));
     }
 
     #[test]
@@ -65,11 +65,11 @@ proptest! {
         let vi = SoftSolver::new(&model, settings(BETA, Method::ValueIteration, LinearSolver::Auto)).unwrap().solve().unwrap().clone();
         for linear in [LinearSolver::SparseLu, LinearSolver::Krylov] {
             let pi = SoftSolver::new(&model, settings(BETA, Method::PolicyIteration, linear)).unwrap().solve().unwrap().clone();
-            for (a, b) in vi.values.iter().zip(&pi.values) {
+            for (a, b) in vi.fixed_point.values.iter().zip(&pi.fixed_point.values) {
                 prop_assert!((a - b).abs() <= 1e-9 * (1.0 + a.abs()), "VI {a} vs PI ({linear:?}) {b}");
             }
             // Newton: a handful of steps where value iteration needs many sweeps
-            prop_assert!(pi.iterations <= 25, "PI took {} steps ({:?})", pi.iterations, pi.method);
+            prop_assert!(pi.fixed_point.iterations <= 25, "PI took {} steps ({:?})", pi.fixed_point.iterations, pi.method);
         }
     }
 
@@ -93,9 +93,9 @@ proptest! {
             let mut minus = base.clone();
             minus.as_mut_slice()[theta] -= h;
             solver.set_parameters(&plus).unwrap();
-            let fp = solver.solve().unwrap().free_energy;
+            let fp = solver.solve().unwrap().fixed_point.free_energy;
             solver.set_parameters(&minus).unwrap();
-            let fm = solver.solve().unwrap().free_energy;
+            let fm = solver.solve().unwrap().fixed_point.free_energy;
             let fd = (fp - fm) / (2.0 * h);
             prop_assert!((fd - adjoint[theta]).abs() <= 1e-5 * (1.0 + adjoint[theta].abs()),
                 "θ{theta}: finite difference {fd} vs adjoint {}", adjoint[theta]);
@@ -127,9 +127,9 @@ proptest! {
         for beta in [1e2, 1e3, 1e4] {
             let mut solver = SoftSolver::new(&model, SoftSettings { tolerance: 1e-10, ..settings(beta, Method::PolicyIteration, LinearSolver::Auto) }).unwrap();
             let sol = solver.solve().unwrap().clone();
-            let gap = sol.values.iter().zip(&hard.evaluation.values).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+            let gap = sol.fixed_point.values.iter().zip(&hard.evaluation.values).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
             // V_soft ≤ V_hard, and the gap shrinks like 1/β
-            prop_assert!(sol.values.iter().zip(&hard.evaluation.values).all(|(a, b)| *a <= b + 1e-9));
+            prop_assert!(sol.fixed_point.values.iter().zip(&hard.evaluation.values).all(|(a, b)| *a <= b + 1e-9));
             prop_assert!(gap <= previous_gap + 1e-12, "gap {gap} did not shrink (was {previous_gap})");
             previous_gap = gap;
             if beta == 1e4 {
@@ -140,11 +140,11 @@ proptest! {
                 for s in 0..c.num_states() {
                     let rows: Vec<_> = c.rows(s).collect();
                     if rows.len() < 2 { continue; }
-                    let mut q: Vec<f64> = rows.iter().map(|&r| sol.lambda[r]).collect();
+                    let mut q: Vec<f64> = rows.iter().map(|&r| sol.fixed_point.lambda[r]).collect();
                     q.sort_by(f64::total_cmp);
                     if q[1] - q[0] > 1e-2 {
-                        let best = rows.iter().copied().min_by(|&a, &b| sol.lambda[a].total_cmp(&sol.lambda[b])).unwrap();
-                        prop_assert!(sol.policy[best] > 1.0 - 1e-6);
+                        let best = rows.iter().copied().min_by(|&a, &b| sol.fixed_point.lambda[a].total_cmp(&sol.fixed_point.lambda[b])).unwrap();
+                        prop_assert!(sol.fixed_point.policy[best] > 1.0 - 1e-6);
                     }
                 }
             }

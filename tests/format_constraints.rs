@@ -315,7 +315,7 @@ fn the_constrained_uav_simulation_from_json_keeps_every_capacity() {
         solver.set_parameters(&params).unwrap();
         solver.clear_warm_start();
         let sol = solver.solve().unwrap().clone();
-        let loads = inflows(&model, &params, &sol.policy, &caps);
+        let loads = inflows(&model, &params, &sol.fixed_point.policy, &caps);
         for (j, (load, c)) in loads.iter().zip(&caps).enumerate() {
             let Constraint::Capacity { capacity, .. } = c else {
                 unreachable!()
@@ -340,11 +340,12 @@ fn the_constrained_uav_simulation_from_json_keeps_every_capacity() {
         }
         // 𝒱 is unique: the cold solve agrees with the simulation's
         assert!(
-            (sol.free_energy - f.lyapunov).abs() <= 1e-8 * f.lyapunov.abs().max(1.0),
+            (sol.fixed_point.free_energy - f.free_energy).abs()
+                <= 1e-8 * f.free_energy.abs().max(1.0),
             "t = {}: {} vs {}",
             f.t,
-            sol.free_energy,
-            f.lyapunov
+            sol.fixed_point.free_energy,
+            f.free_energy
         );
         bound |= f.prices.iter().any(|&p| p > 0.0);
     }

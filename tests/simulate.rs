@@ -39,7 +39,7 @@ proptest! {
             let mut q = p.clone();
             for (x, d) in q.as_mut_slice().iter_mut().zip(&kappa) { *x += s * d; }
             solver.set_parameters(&q).unwrap();
-            solver.solve().unwrap().free_energy
+            solver.solve().unwrap().fixed_point.free_energy
         };
         let fd = (at(h, &mut solver) - at(-h, &mut solver)) / (2.0 * h);
         prop_assert!((fd - predicted).abs() <= 1e-5 * (1.0 + predicted.abs()), "finite difference {fd} vs law {predicted}");
@@ -136,7 +136,10 @@ fn integrators_follow_the_closed_form_trajectory() {
                 exact(frame.t)
             );
         }
-        assert!(sim.steps.windows(2).all(|w| w[1].lyapunov <= w[0].lyapunov));
+        assert!(sim
+            .steps
+            .windows(2)
+            .all(|w| w[1].free_energy <= w[0].free_energy));
     }
 }
 
@@ -214,7 +217,7 @@ fn free_energy_never_rises_and_the_gradient_vanishes_once_users_stop() {
     for w in sim.steps.windows(2) {
         if !w[1].saturated {
             assert!(
-                w[1].lyapunov <= w[0].lyapunov + 1e-9 * w[0].lyapunov.abs(),
+                w[1].free_energy <= w[0].free_energy + 1e-9 * w[0].free_energy.abs(),
                 "𝒱 rose at t = {}",
                 w[1].t
             );
@@ -367,7 +370,7 @@ fn constrained_uav_simulation_keeps_every_capacity_at_every_step() {
     }
     assert!(free.steps.iter().all(|s| s.constraint_excess.is_none()));
     // the limit binds: the constrained free energy is above the unconstrained one
-    assert!(limited.steps[0].lyapunov > free.steps[0].lyapunov + 1e-6);
+    assert!(limited.steps[0].free_energy > free.steps[0].free_energy + 1e-6);
     // the Taylor predictor is refused with constraints rather than silently wrong
     let taylor = SimulationSettings {
         taylor: true,

@@ -26,7 +26,7 @@ fn solve_both(model: &dyn ParaSdm, beta: f64) {
     let (lu, w_lu, h_lu) = run(LinearSolver::SparseLu);
     let (kr, w_kr, h_kr) = run(LinearSolver::Krylov);
     let close = |a: f64, b: f64| (a - b).abs() <= 1e-8 * (1.0 + a.abs().max(b.abs()));
-    for (a, b) in lu.values.iter().zip(&kr.values) {
+    for (a, b) in lu.fixed_point.values.iter().zip(&kr.fixed_point.values) {
         assert!(close(*a, *b), "V {a} vs {b}");
     }
     for (a, b) in w_lu.iter().zip(&w_kr) {
@@ -45,7 +45,7 @@ fn solve_both(model: &dyn ParaSdm, beta: f64) {
         succ.clear();
         model.transitions(s, a, &params, &mut succ);
         for &(t, p) in &succ {
-            inflow[t] += gamma * w_lu[s] * lu.policy[r] * p;
+            inflow[t] += gamma * w_lu[s] * lu.fixed_point.policy[r] * p;
         }
     }
     for s in 0..model.num_states() {

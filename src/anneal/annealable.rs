@@ -64,20 +64,20 @@ impl<'m> Annealable<'m> for SoftSolver<'m> {
         SoftSolver::solve(self).cloned()
     }
     fn free_energy(sol: &SoftSolution) -> f64 {
-        sol.free_energy
+        sol.fixed_point.free_energy
     }
     fn policy(sol: &SoftSolution) -> &[f64] {
-        &sol.policy
+        &sol.fixed_point.policy
     }
     fn gradient(&mut self, sol: &SoftSolution) -> Result<Vec<f64>> {
-        self.gradient_at(sol)
+        self.gradient_at(&sol.fixed_point)
     }
     fn occupancy(&mut self, sol: &SoftSolution, policy: &[f64]) -> Result<Vec<f64>> {
-        self.occupancy_at(policy, &sol.values)
+        self.occupancy_at(policy, &sol.fixed_point.values)
     }
     /// The arg-min policy `argmin_a Λ(s,a)`.
     fn hard_evaluation(&mut self, sol: &SoftSolution) -> Result<HardEvaluation> {
-        self.hard_evaluation_at(sol)
+        self.hard_evaluation_at(&sol.fixed_point)
     }
     /// The optimal deterministic routes (classical policy iteration, reusing the solver's
     /// policy evaluator).
@@ -106,16 +106,17 @@ impl<'m> Annealable<'m> for ConstrainedSolver<'m> {
         ConstrainedSolver::solve(self).cloned()
     }
     fn free_energy(sol: &ConstrainedSolution) -> f64 {
-        sol.free_energy
+        sol.fixed_point.free_energy
     }
     fn policy(sol: &ConstrainedSolution) -> &[f64] {
-        &sol.policy
+        &sol.fixed_point.policy
     }
     fn gradient(&mut self, sol: &ConstrainedSolution) -> Result<Vec<f64>> {
         self.gradient_at(sol)
     }
     fn occupancy(&mut self, sol: &ConstrainedSolution, policy: &[f64]) -> Result<Vec<f64>> {
-        self.soft_solver_mut().occupancy_at(policy, &sol.values)
+        self.soft_solver_mut()
+            .occupancy_at(policy, &sol.fixed_point.values)
     }
     /// The most probable actions ([`ConstrainedSolver::hard_evaluation`]).
     fn hard_evaluation(&mut self, sol: &ConstrainedSolution) -> Result<HardEvaluation> {

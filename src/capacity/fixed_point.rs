@@ -8,7 +8,7 @@ use crate::hard::{self, HardEvaluation};
 use crate::model::compiled::CompiledModel;
 use crate::model::params::{CostGradient, Parameters};
 use crate::model::ParaSdm;
-use crate::soft::{linear_tolerance, Method, SoftSettings, SoftSolution, SoftSolver};
+use crate::soft::{linear_tolerance, FixedPoint, SoftSettings, SoftSolver};
 
 /// Settings of a [`ConstrainedSolver`]: the soft solver's (β, tolerance on
 /// `‖V_{k+1} - V_k‖_∞`, iteration cap, linear solver) and the policy solver's.
@@ -38,50 +38,28 @@ impl Default for ConstrainedSettings {
     }
 }
 
-/// The constrained soft fixed point at one β and one parameter vector.
+/// The constrained soft fixed point at one β and one parameter vector: the fixed point
+/// (`values` is the exact value of the constrained `policy`, from `(I - γP_μ)V = r_μ`;
+/// `lambda` is Λ at the previous iterate, the one `policy` was computed from; `iterations`
+/// counts outer iterations, `residual` is the last `‖V_{k+1} - V_k‖_∞`) with the
+/// constraints' prices and loads.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ConstrainedSolution {
-    /// The β it was solved at.
-    pub beta: f64,
-    /// `V(s)`: the value of `policy`, from `(I - γP_μ)V = r_μ` (0 at terminal states).
-    pub values: Vec<f64>,
-    /// `Λ(s,a)` per row, at the previous iterate (the one `policy` was computed from).
-    pub lambda: Vec<f64>,
-    /// The constrained policy `μ(a|s)` per row.
-    pub policy: Vec<f64>,
+    /// The fixed point.
+    pub fixed_point: FixedPoint,
     /// Prices `λ_j ≥ 0` per constraint (see [`ConstrainedPolicy::prices`](super::ConstrainedPolicy::prices)).
     pub prices: Vec<f64>,
     /// Loads `Σ g_j μ` per constraint.
     pub loads: Vec<f64>,
-    /// `𝒱 = Σ_s ρ_s V(s)`.
-    pub free_energy: f64,
-    /// Outer iterations (constrained policy + evaluation).
-    pub iterations: usize,
     /// Dual Newton or Clarabel iterations over all outer iterations.
     pub policy_iterations: usize,
-    /// The last `‖V_{k+1} - V_k‖_∞`.
-    pub residual: f64,
     /// The policy route used.
     pub route: PolicyRoute,
 }
 
-impl ConstrainedSolution {
-    /// The solution as a [`SoftSolution`] (values, Λ, policy, 𝒱, residual; outer iterations
-    /// as sweeps, method [`Method::PolicyIteration`]) for code written against the soft one.
-    pub fn to_soft(&self) -> SoftSolution {
-        SoftSolution {
-            beta: self.beta,
-            values: self.values.clone(),
-            lambda: self.lambda.clone(),
-            policy: self.policy.clone(),
-            free_energy: self.free_energy,
-            iterations: self.iterations,
-            sweeps: self.iterations,
-            linear_iterations: 0,
-            residual: self.residual,
-            method: Method::PolicyIteration,
-            linear_solver: None,
-        }
+impl AsRef<FixedPoint> for ConstrainedSolution {
+    fn as_ref(&self) -> &FixedPoint {
+        &self.fixed_point
     }
 }
 
@@ -140,7 +118,7 @@ const MIN_DAMPING: f64 = 1.0 / 64.0;
 /// let sol = solver.solve()?;
 /// assert!((sol.loads[0] - 1.0).abs() < 1e-9);     // the relay is full
 /// assert!((sol.prices[0] - 1.5).abs() < 1e-9);    // Λ(base) - Λ(relay) = 3 - 1.5
-/// assert!((sol.policy[0] - 0.5).abs() < 1e-9);
+/// assert!((sol.fixed_point.policy[0] - 0.5).abs() < 1e-9);
 /// # Ok::<(), parasdm::Error>(())
 /// ```
 pub struct ConstrainedSolver<'m> {
@@ -250,7 +228,7 @@ impl<'m> ConstrainedSolver<'m> {
             Some(w) => w.clone(),
             None => {
                 self.soft.clear_warm_start();
-                self.soft.solve()?.values.clone()
+                self.soft.solve()?.fixed_point.values.clone()
             }
         };
         let settings = *self.soft.settings();
@@ -300,16 +278,18 @@ impl<'m> ConstrainedSolver<'m> {
             if residual <= threshold {
                 let free_energy = next.iter().zip(model.weights()).map(|(v, w)| v * w).sum();
                 let solution = ConstrainedSolution {
-                    beta: settings.beta,
                     prices: self.policy.prices(t.gamma_over_beta),
                     loads: self.policy.loads(&policy),
-                    values: next.clone(),
-                    lambda,
-                    policy,
-                    free_energy,
-                    iterations: it,
+                    fixed_point: FixedPoint {
+                        beta: settings.beta,
+                        values: next.clone(),
+                        lambda,
+                        policy,
+                        free_energy,
+                        iterations: it,
+                        residual,
+                    },
                     policy_iterations,
-                    residual,
                     route: self.policy.settings().route,
                 };
                 self.warm = Some(next);
@@ -367,7 +347,8 @@ impl<'m> ConstrainedSolver<'m> {
     /// policy μ (the flows `w(s) μ(a|s) p(s'|s,a)` of the centroid update).
     pub fn occupancy(&mut self) -> Result<Vec<f64>> {
         let sol = self.solution.as_ref().ok_or(Error::NoSolution)?;
-        self.soft.occupancy_at(&sol.policy, &sol.values)
+        self.soft
+            .occupancy_at(&sol.fixed_point.policy, &sol.fixed_point.values)
     }
 
     /// The most probable action of the solution's constrained policy, `argmax_a μ(a|s)` (the
@@ -388,9 +369,10 @@ impl<'m> ConstrainedSolver<'m> {
         sol: &ConstrainedSolution,
     ) -> Result<HardEvaluation> {
         let tolerance = self.soft.settings().tolerance;
-        let scores: Vec<f64> = sol.policy.iter().map(|mu| -mu).collect();
+        let point = &sol.fixed_point;
+        let scores: Vec<f64> = point.policy.iter().map(|mu| -mu).collect();
         let (model, evaluator) = self.soft.model_and_evaluator()?;
-        hard::evaluate_argmin(model, evaluator, &scores, &sol.values, tolerance)
+        hard::evaluate_argmin(model, evaluator, &scores, &point.values, tolerance)
     }
 
     /// `∂𝒱/∂θ` at the constrained fixed point of the solution, by implicit differentiation of
@@ -424,7 +406,7 @@ impl<'m> ConstrainedSolver<'m> {
                 sol.prices[j] > 0.0 && (sol.loads[j] - b).abs() <= ACTIVE_SLACK * (1.0 + b.abs())
             })
             .collect();
-        let mu = &sol.policy;
+        let mu = &sol.fixed_point.policy;
         // K v = (1/τ) μ (v - Σ_s μ v) per coupled state, for v = q and v = g_j (j active)
         let mut q = vec![0.0; rows];
         let mut g = vec![vec![0.0; rows]; active.len()];
@@ -487,13 +469,13 @@ impl<'m> ConstrainedSolver<'m> {
         let mut w0 = rho.clone();
         evaluator
             .solve(&rho, &mut w0, true, tol)
-            .map_err(|e| critical(e, gamma, beta, &sol.values))?;
+            .map_err(|e| critical(e, gamma, beta, &sol.fixed_point.values))?;
         let mut y_cols = Vec::with_capacity(na);
         for row in &a21 {
             let mut y = row.clone();
             evaluator
                 .solve(row, &mut y, true, tol)
-                .map_err(|e| critical(e, gamma, beta, &sol.values))?;
+                .map_err(|e| critical(e, gamma, beta, &sol.fixed_point.values))?;
             y_cols.push(y);
         }
         // Schur complement: (A22ᵀ - A12ᵀ A11⁻ᵀ A21ᵀ) y = -A12ᵀ A11⁻ᵀ ρ
@@ -633,7 +615,7 @@ mod tests {
     /// fixed (what the unconstrained engine uses).
     fn envelope(solver: &mut ConstrainedSolver, sol: &ConstrainedSolution) -> Vec<f64> {
         let (model, evaluator) = solver.soft.model_and_evaluator().unwrap();
-        evaluator.assemble(model, &sol.policy).unwrap();
+        evaluator.assemble(model, &sol.fixed_point.policy).unwrap();
         let rho = model.weights().to_vec();
         let mut w = rho.clone();
         evaluator.solve(&rho, &mut w, true, 1e-14).unwrap();
@@ -643,7 +625,7 @@ mod tests {
         model
             .for_each_cost_gradient(
                 &mut sink,
-                |r| w[model.row_state(r)] * sol.policy[r],
+                |r| w[model.row_state(r)] * sol.fixed_point.policy[r],
                 |_, _| {},
             )
             .unwrap();
@@ -677,7 +659,8 @@ mod tests {
         let mut inflow = vec![0.0; compiled.num_states()];
         for r in 0..compiled.num_rows() {
             for k in compiled.entries(r) {
-                inflow[compiled.successor(k)] += free.policy[r] * compiled.probability(k);
+                inflow[compiled.successor(k)] +=
+                    free.fixed_point.policy[r] * compiled.probability(k);
             }
         }
         let mut busy: Vec<usize> = (0..compiled.num_states())
@@ -705,7 +688,7 @@ mod tests {
                 let mut p = base.clone();
                 p.as_mut_slice()[theta] += sign * h;
                 solver.set_parameters(&p).unwrap();
-                f[i] = solver.solve().unwrap().free_energy;
+                f[i] = solver.solve().unwrap().fixed_point.free_energy;
             }
             let fd = (f[0] - f[1]) / (2.0 * h);
             scale = scale.max(fd.abs());

@@ -175,7 +175,7 @@ fn write_outputs<F: Serialize>(
             &parasdm::render::svg::network_svg_labelled(frames, &shown, labels),
         )?;
         let t: Vec<f64> = report.steps.iter().map(|s| s.t).collect();
-        let v: Vec<f64> = report.steps.iter().map(|s| s.lyapunov).collect();
+        let v: Vec<f64> = report.steps.iter().map(|s| s.free_energy).collect();
         let f: Vec<f64> = report.steps.iter().map(|s| s.grad_norm).collect();
         let plot = companion(path);
         write(&plot, &parasdm::render::svg::lyapunov_svg(&t, &v, &f))?;

@@ -23,7 +23,7 @@ use crate::error::{Error, Result};
 use crate::model::compiled::CompiledModel;
 use crate::model::params::{Parameters, Role};
 use crate::model::ParaSdm;
-use crate::soft::{SoftSettings, SoftSolution, SoftSolver};
+use crate::soft::{FixedPoint, SoftSettings, SoftSolver};
 use serde::Serialize;
 use std::time::Instant;
 
@@ -149,7 +149,7 @@ pub struct StepRecord {
     /// Step size.
     pub step: f64,
     /// `𝒱` at the end of the step.
-    pub lyapunov: f64,
+    pub free_energy: f64,
     /// `‖F‖` at the end of the step.
     pub grad_norm: f64,
     /// `α = Gᵀκ` at the end of the step.
@@ -185,7 +185,7 @@ pub struct Frame {
     /// Most likely next action of every state (`None` at terminals).
     pub routes: Vec<Option<usize>>,
     /// `𝒱`.
-    pub lyapunov: f64,
+    pub free_energy: f64,
     /// With constraints ([`simulate_constrained`]): the load `Σ g_j μ` of every constraint
     /// (for a capacity, the expected inflow into its state); empty without.
     pub loads: Vec<f64>,
@@ -235,7 +235,8 @@ pub struct Simulation {
 #[derive(Debug, Clone)]
 struct Rate {
     theta_dot: Vec<f64>,
-    solution: SoftSolution,
+    /// The fixed point at the point.
+    solution: FixedPoint,
     grad_norm: f64,
     alpha: f64,
     control_norm: f64,
@@ -254,7 +255,7 @@ struct ConstraintState {
 
 /// The fixed point the field is built on: the plain soft one, or the capacity-constrained
 /// one of [`crate::capacity`] (with the constraints' bounds, to report their excess).
-enum FixedPoint<'m> {
+enum Solver<'m> {
     Soft(Box<SoftSolver<'m>>),
     Constrained {
         solver: Box<ConstrainedSolver<'m>>,
@@ -262,29 +263,30 @@ enum FixedPoint<'m> {
     },
 }
 
-impl<'m> FixedPoint<'m> {
+impl<'m> Solver<'m> {
     fn model(&self) -> &CompiledModel<'m> {
         match self {
-            FixedPoint::Soft(s) => s.model(),
-            FixedPoint::Constrained { solver, .. } => solver.model(),
+            Solver::Soft(s) => s.model(),
+            Solver::Constrained { solver, .. } => solver.model(),
         }
     }
 
-    /// Solves at `params`; returns the solution (a soft-solution view of a constrained one),
-    /// `∂𝒱/∂θ` and, with constraints, their loads, prices and the largest excess
-    /// `max_j (load_j - bound_j)`.
+    /// Solves at `params`; returns the fixed point, the work of its solve (Bellman backups,
+    /// or outer iterations with constraints), `∂𝒱/∂θ` and, with constraints, their loads,
+    /// prices and the largest excess `max_j (load_j - bound_j)`.
     fn solve(
         &mut self,
         params: &Parameters,
-    ) -> Result<(SoftSolution, Vec<f64>, Option<ConstraintState>)> {
+    ) -> Result<(FixedPoint, usize, Vec<f64>, Option<ConstraintState>)> {
         match self {
-            FixedPoint::Soft(solver) => {
+            Solver::Soft(solver) => {
                 solver.set_parameters(params)?;
-                let solution = solver.solve()?.clone();
+                let solution = solver.solve()?;
+                let (point, sweeps) = (solution.fixed_point.clone(), solution.sweeps);
                 let gradient = solver.gradient()?;
-                Ok((solution, gradient, None))
+                Ok((point, sweeps, gradient, None))
             }
-            FixedPoint::Constrained { solver, bounds } => {
+            Solver::Constrained { solver, bounds } => {
                 solver.set_parameters(params)?;
                 let c = solver.solve()?.clone();
                 let gradient = solver.gradient()?;
@@ -294,13 +296,13 @@ impl<'m> FixedPoint<'m> {
                     .zip(bounds.iter())
                     .map(|(l, b)| l - b)
                     .fold(f64::NEG_INFINITY, f64::max);
-                let view = c.to_soft();
                 let constraint = excess.is_finite().then_some(ConstraintState {
                     loads: c.loads,
                     prices: c.prices,
                     excess,
                 });
-                Ok((view, gradient, constraint))
+                let sweeps = c.fixed_point.iterations;
+                Ok((c.fixed_point, sweeps, gradient, constraint))
             }
         }
     }
@@ -308,7 +310,7 @@ impl<'m> FixedPoint<'m> {
 
 /// Evaluates `θ̇ = [φ₁; ψ₁; u(F)]`.
 struct Field<'m> {
-    solver: FixedPoint<'m>,
+    solver: Solver<'m>,
     params: Parameters,
     manipulable: Vec<usize>,
     prescribed: Vec<usize>,
@@ -326,7 +328,7 @@ impl<'m> Field<'m> {
         constraints: &[Constraint],
     ) -> Result<Self> {
         let solver = if constraints.is_empty() {
-            FixedPoint::Soft(Box::new(SoftSolver::new(model, settings.soft)?))
+            Solver::Soft(Box::new(SoftSolver::new(model, settings.soft)?))
         } else {
             if settings.taylor {
                 return Err(Error::InvalidSetting {
@@ -346,7 +348,7 @@ impl<'m> Field<'m> {
                     Constraint::Linear { bound, .. } => *bound,
                 })
                 .collect();
-            FixedPoint::Constrained {
+            Solver::Constrained {
                 solver: Box::new(ConstrainedSolver::new(model, constrained, constraints)?),
                 bounds,
             }
@@ -371,9 +373,9 @@ impl<'m> Field<'m> {
 
     fn rate(&mut self, theta: &[f64], t: f64) -> Result<Rate> {
         self.params.as_mut_slice().copy_from_slice(theta);
-        let (solution, gradient, constraint) = self.solver.solve(&self.params)?;
+        let (solution, sweeps, gradient, constraint) = self.solver.solve(&self.params)?;
         self.evaluations += 1;
-        self.sweeps += solution.sweeps;
+        self.sweeps += sweeps;
         let mut theta_dot = vec![0.0; theta.len()];
         self.solver
             .model()
@@ -457,7 +459,7 @@ impl<'m> Field<'m> {
             t,
             parameters: theta.to_vec(),
             routes,
-            lyapunov: rate.solution.free_energy,
+            free_energy: rate.solution.free_energy,
             loads: rate
                 .constraint
                 .as_ref()
@@ -473,11 +475,11 @@ impl<'m> Field<'m> {
     fn taylor_error(
         &mut self,
         old: &[f64],
-        old_solution: &SoftSolution,
+        old_solution: &FixedPoint,
         new: &[f64],
-        new_solution: &SoftSolution,
+        new_solution: &FixedPoint,
     ) -> Result<f64> {
-        let FixedPoint::Soft(solver) = &mut self.solver else {
+        let Solver::Soft(solver) = &mut self.solver else {
             return Err(Error::InvalidSetting {
                 name: "taylor",
                 reason: "the Taylor predictor needs the unconstrained fixed point".into(),
@@ -525,7 +527,7 @@ fn axpy(y: &[f64], h: f64, terms: &[(f64, &[f64])]) -> Vec<f64> {
 /// let model = RelayNetwork::uav(&[[0.0, 0.0]], vec![Some(walk)], [2.0, 0.0], None, vec![[1.0, 0.5]])?;
 /// let sim = simulate(&model, &SimulationSettings { horizon: 0.5, ..Default::default() })?;
 /// assert_eq!(sim.stop, Stop::Horizon);
-/// assert!(sim.steps.windows(2).all(|w| w[1].lyapunov <= w[0].lyapunov + 1e-9 * w[0].lyapunov.abs()));
+/// assert!(sim.steps.windows(2).all(|w| w[1].free_energy <= w[0].free_energy + 1e-9 * w[0].free_energy.abs()));
 /// # Ok::<(), parasdm::Error>(())
 /// ```
 pub fn simulate(model: &dyn ParaSdm, settings: &SimulationSettings) -> Result<Simulation> {
@@ -710,7 +712,7 @@ pub fn simulate_constrained(
         steps.push(StepRecord {
             t: t_new,
             step: used,
-            lyapunov: new_rate.solution.free_energy,
+            free_energy: new_rate.solution.free_energy,
             grad_norm: new_rate.grad_norm,
             alpha: new_rate.alpha,
             control_norm: new_rate.control_norm,

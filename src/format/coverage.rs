@@ -37,7 +37,7 @@ pub struct CoverageFrameRow {
     /// Time.
     pub t: f64,
     /// `𝒱`.
-    pub lyapunov: f64,
+    pub free_energy: f64,
     /// Facility positions, `facility-1` first.
     pub facilities: Vec<[f64; 2]>,
     /// Point positions, `point-1` first.
@@ -66,7 +66,7 @@ pub fn coverage_frames(model: &Named<Clustering>, sim: &Simulation) -> Vec<Netwo
                 uavs: clustering.facility_positions(&params),
                 base: None,
                 next: f.routes.iter().map(|r| r.map(|a| n + a)).collect(),
-                lyapunov: f.lyapunov,
+                free_energy: f.free_energy,
                 capacities: Vec::new(),
             }
         })
@@ -83,7 +83,7 @@ pub fn coverage_report(
         .into_iter()
         .map(|f| CoverageFrameRow {
             t: f.t,
-            lyapunov: f.lyapunov,
+            free_energy: f.free_energy,
             assignment: NamedMap(
                 f.next
                     .iter()

@@ -13,7 +13,8 @@ use crate::capacity::{
 };
 use crate::hard::HardEvaluation;
 use crate::model::compiled::CompiledModel;
-use crate::{Role, SoftSettings, SoftSolution, SoftSolver};
+use crate::soft::FixedPoint;
+use crate::{Role, SoftSettings, SoftSolver};
 
 /// A list of `(name, value)` pairs serialised as a JSON object in list order.
 #[derive(Debug, Clone, PartialEq, Default)]
@@ -158,10 +159,10 @@ pub fn solve_report_with(
 ) -> crate::Result<SolveReport> {
     if model.constraints().is_empty() {
         let mut solver = SoftSolver::new(model.as_sdm(), settings)?;
-        let sol = solver.solve()?.clone();
+        let point = solver.solve()?.fixed_point.clone();
         let gradient = solver.gradient()?;
         let hard = solver.hard_evaluation();
-        return gather(model, solver.model(), &sol, gradient, hard);
+        return gather(model, solver.model(), &point, gradient, hard);
     }
     let mut solver = constrained_solver(model, settings, policy)?;
     let sol = solver.solve()?.clone();
@@ -186,7 +187,7 @@ fn gather_constrained(
 ) -> crate::Result<SolveReport> {
     let gradient = solver.gradient_at(sol)?;
     let hard = solver.hard_evaluation_at(sol);
-    let mut report = gather(model, solver.model(), &sol.to_soft(), gradient, hard)?;
+    let mut report = gather(model, solver.model(), &sol.fixed_point, gradient, hard)?;
     report.constraints = Some(constraint_records(model, &sol.loads, &sol.prices));
     Ok(report)
 }
@@ -220,9 +221,10 @@ pub fn anneal_report_with(
         let result = anneal_with_observer(model.as_sdm(), settings, observer)?;
         let mut solver = SoftSolver::new(model.as_sdm(), soft)?;
         solver.set_parameters(&result.parameters)?;
-        let gradient = solver.gradient_at(&result.solution)?;
-        let hard = solver.hard_evaluation_at(&result.solution);
-        let report = gather(model, solver.model(), &result.solution, gradient, hard)?;
+        let point = &result.solution.fixed_point;
+        let gradient = solver.gradient_at(point)?;
+        let hard = solver.hard_evaluation_at(point);
+        let report = gather(model, solver.model(), point, gradient, hard)?;
         return Ok(annealed(report, model, solver.model(), result));
     }
     let constraints = model.constraints();
@@ -274,7 +276,7 @@ fn annealed<S>(
 fn gather(
     model: &dyn NamedModel,
     compiled: &CompiledModel,
-    sol: &SoftSolution,
+    sol: &FixedPoint,
     gradient: Vec<f64>,
     hard: crate::Result<HardEvaluation>,
 ) -> crate::Result<SolveReport> {

@@ -481,7 +481,7 @@ pub struct FrameRow {
     /// Time.
     pub t: f64,
     /// `𝒱`.
-    pub lyapunov: f64,
+    pub free_energy: f64,
     /// UAV positions, `uav-1` first.
     pub uavs: Vec<[f64; 2]>,
     /// User positions, `user-1` first.
@@ -543,7 +543,7 @@ pub fn network_frames(model: &Named<RelayNetwork>, sim: &Simulation) -> Vec<Netw
                     .collect(),
                 base: Some(at(net.base_state())),
                 next: f.routes.iter().map(|r| r.map(|a| net.target(a))).collect(),
-                lyapunov: f.lyapunov,
+                free_energy: f.free_energy,
                 capacities: uav_capacities(model, &f.loads),
             }
         })
@@ -580,7 +580,7 @@ pub fn simulation_report(model: &Named<RelayNetwork>, sim: &Simulation) -> Simul
         .zip(records)
         .map(|(f, constraints)| FrameRow {
             t: f.t,
-            lyapunov: f.lyapunov,
+            free_energy: f.free_energy,
             routes: NamedMap(
                 f.next
                     .iter()
@@ -620,14 +620,14 @@ pub fn report_with_frames<F>(sim: &Simulation, frames: Vec<F>) -> SimulationRepo
 /// The step records as CSV (header line, then one row per accepted step).
 pub fn steps_csv<F>(report: &SimulationReport<F>) -> String {
     let mut out = String::from(
-        "t,step,lyapunov,grad_norm,alpha,control_norm,vdot_predicted,vdot_realised,sweeps,wall_time,saturated\n",
+        "t,step,free_energy,grad_norm,alpha,control_norm,vdot_predicted,vdot_realised,sweeps,wall_time,saturated\n",
     );
     for s in &report.steps {
         out.push_str(&format!(
             "{},{},{},{},{},{},{},{},{},{},{}\n",
             s.t,
             s.step,
-            s.lyapunov,
+            s.free_energy,
             s.grad_norm,
             s.alpha,
             s.control_norm,

@@ -16,7 +16,7 @@
 
 use crate::error::{Error, Result};
 use crate::model::params::CostGradient;
-use crate::soft::{linear_tolerance, SoftSolution, SoftSolver};
+use crate::soft::{linear_tolerance, FixedPoint, SoftSolver};
 use faer::Mat;
 
 /// Per-component derivatives from [`SoftSolver::gradient_per_parameter`].
@@ -37,12 +37,12 @@ impl SoftSolver<'_> {
 
     /// `∂𝒱/∂θ` for every component of θ at the solution, by the adjoint: one transposed solve.
     pub fn gradient(&mut self) -> Result<Vec<f64>> {
-        self.with_solution(|solver, sol| solver.gradient_at(sol))
+        self.with_solution(|solver, sol| solver.gradient_at(&sol.fixed_point))
     }
 
-    /// [`gradient`](Self::gradient) at `sol`, a solution of this solver at its present
+    /// [`gradient`](Self::gradient) at `sol`, a fixed point of this solver at its present
     /// parameters.
-    pub(crate) fn gradient_at(&mut self, sol: &SoftSolution) -> Result<Vec<f64>> {
+    pub(crate) fn gradient_at(&mut self, sol: &FixedPoint) -> Result<Vec<f64>> {
         let w = self.occupancy_at(&sol.policy, &sol.values)?;
         let model = self.model();
         let layout = model.parameters();
@@ -59,7 +59,9 @@ impl SoftSolver<'_> {
     /// The discounted state occupancy `w = (I - γP_μ)⁻ᵀ ρ` of the solution's policy: `𝒱 = Σ_s
     /// w(s) r_μ(s)`, so `w(s) μ(a|s) p(s'|s,a)` is the flow through each transition.
     pub fn occupancy(&mut self) -> Result<Vec<f64>> {
-        self.with_solution(|solver, sol| solver.occupancy_at(&sol.policy, &sol.values))
+        self.with_solution(|solver, sol| {
+            solver.occupancy_at(&sol.fixed_point.policy, &sol.fixed_point.values)
+        })
     }
 
     /// The occupancy `(I - γP_π)⁻ᵀ ρ` of any row policy `policy` at the present parameters; a
@@ -89,10 +91,10 @@ impl SoftSolver<'_> {
     /// `(I - γP_μ) G_θ = b_θ` per component. Costs a dense `N × P` right-hand side; kept as the
     /// reference for [`gradient`](Self::gradient).
     pub fn gradient_per_parameter(&mut self) -> Result<ParameterSensitivity> {
-        self.with_solution(|solver, sol| solver.gradient_per_parameter_at(sol))
+        self.with_solution(|solver, sol| solver.gradient_per_parameter_at(&sol.fixed_point))
     }
 
-    fn gradient_per_parameter_at(&mut self, sol: &SoftSolution) -> Result<ParameterSensitivity> {
+    fn gradient_per_parameter_at(&mut self, sol: &FixedPoint) -> Result<ParameterSensitivity> {
         self.assemble_policy(&sol.policy)?;
         let model = self.model();
         let (n, p) = (model.num_states(), model.parameters().len());
@@ -140,14 +142,16 @@ impl SoftSolver<'_> {
     /// `δV(s) = Σ_θ ∂V*(s)/∂θ · direction[θ]` for every state at the solution: one forward
     /// solve.
     pub fn directional_derivative(&mut self, direction: &[f64]) -> Result<Vec<f64>> {
-        self.with_solution(|solver, sol| solver.directional_derivative_at(sol, direction))
+        self.with_solution(|solver, sol| {
+            solver.directional_derivative_at(&sol.fixed_point, direction)
+        })
     }
 
     /// [`directional_derivative`](Self::directional_derivative) at `sol`, a solution of this
     /// solver at its present parameters (the Taylor predictor's, taken before θ moved on).
     pub(crate) fn directional_derivative_at(
         &mut self,
-        sol: &SoftSolution,
+        sol: &FixedPoint,
         direction: &[f64],
     ) -> Result<Vec<f64>> {
         if direction.len() != self.model().parameters().len() {

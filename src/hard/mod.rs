@@ -2,7 +2,7 @@
 //!
 //! * [`SoftSolver::hard_evaluation`](crate::SoftSolver::hard_evaluation): the expected
 //!   cumulative cost of the deterministic arg-min policy `π(s) = argmin_a Λ(s,a)` of a soft
-//!   solution, `(I - γ P_π) V_π = c_π` (no entropy terms, [`evaluate_argmin`]);
+//!   solution, `(I - γ P_π) V_π = c_π` (no entropy terms);
 //! * [`solve_hard`]: classical value iteration `V ← min_a Σ p (c + γ V)` or policy iteration.
 //!
 //! With γ = 1 a deterministic policy that never reaches a terminal state has an infinite

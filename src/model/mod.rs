@@ -31,7 +31,7 @@ use params::{CostGradient, Owner, Parameters};
 /// }
 ///
 /// let solution = parasdm::SoftSolver::new(&Chain, Default::default())?.solve()?.clone();
-/// assert!((solution.values[0] - 2.0).abs() < 1e-9);
+/// assert!((solution.fixed_point.values[0] - 2.0).abs() < 1e-9);
 /// # Ok::<(), parasdm::Error>(())
 /// ```
 pub trait ParaSdm {

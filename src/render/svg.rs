@@ -14,7 +14,7 @@
 //! // one user → UAV → base, two frames
 //! let frame = |t: f64| NetworkFrame {
 //!     t, users: vec![[0.0, 0.0]], uavs: vec![[t, 1.0]], base: Some([0.0, 3.0]),
-//!     next: vec![Some(1), Some(2), None], lyapunov: 2.0 - t, capacities: vec![[1.0, 1.0]],
+//!     next: vec![Some(1), Some(2), None], free_energy: 2.0 - t, capacities: vec![[1.0, 1.0]],
 //! };
 //! let svg = network_svg(&[frame(0.0), frame(1.0)], &[0, 1]);
 //! assert!(svg.starts_with("<svg") && svg.trim_end().ends_with("</svg>"));
@@ -40,7 +40,7 @@ pub struct NetworkFrame {
     /// Next state of every state (`None` at the base).
     pub next: Vec<Option<usize>>,
     /// `𝒱` at this time.
-    pub lyapunov: f64,
+    pub free_energy: f64,
     /// `[load, capacity]` of every UAV (expected inflow and its bound), or empty without
     /// capacities.
     pub capacities: Vec<[f64; 2]>,
@@ -258,7 +258,7 @@ pub fn network_svg_labelled(frames: &[NetworkFrame], panels: &[usize], labels: L
             r#"<text x="{:.1}" y="20" text-anchor="middle" font-size="13">t = {}, 𝒱 = {}</text>"#,
             axes.x0 + PANEL / 2.0,
             label(f.t),
-            label(f.lyapunov)
+            label(f.free_energy)
         );
         let n = f.users.len();
         // UAV paths up to this frame
@@ -394,7 +394,7 @@ pub fn network_svg_labelled(frames: &[NetworkFrame], panels: &[usize], labels: L
 }
 
 /// `𝒱(t)` above `‖F(t)‖` on a log axis (non-positive or non-finite values skipped).
-pub fn lyapunov_svg(t: &[f64], lyapunov: &[f64], grad_norm: &[f64]) -> String {
+pub fn lyapunov_svg(t: &[f64], free_energy: &[f64], grad_norm: &[f64]) -> String {
     let finite = |v: &[f64], log: bool| -> Vec<[f64; 2]> {
         t.iter()
             .zip(v)
@@ -402,7 +402,7 @@ pub fn lyapunov_svg(t: &[f64], lyapunov: &[f64], grad_norm: &[f64]) -> String {
             .map(|(x, y)| [*x, if log { y.log10() } else { *y }])
             .collect()
     };
-    let (v, f) = (finite(lyapunov, false), finite(grad_norm, true));
+    let (v, f) = (finite(free_energy, false), finite(grad_norm, true));
     let range = |pts: &[[f64; 2]], d: usize| {
         let lo = pts.iter().map(|p| p[d]).fold(f64::INFINITY, f64::min);
         let hi = pts.iter().map(|p| p[d]).fold(f64::NEG_INFINITY, f64::max);

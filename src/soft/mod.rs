@@ -21,126 +21,20 @@
 //! [`Error::NoSolution`] until the next [`solve`](SoftSolver::solve)), while its values stay
 //! the warm start of that next solve.
 
+mod settings;
+mod solution;
+
+pub use settings::{Method, SoftSettings};
+pub use solution::{FixedPoint, SoftSolution};
+
 use crate::engine::bellman::{self, Temperature};
-use crate::engine::evaluation::{LinearSolver, LinearSolverChoice, PolicyEvaluator};
+use crate::engine::evaluation::PolicyEvaluator;
 use crate::engine::partition;
 use crate::error::{Error, Result};
 use crate::hard::{self, solve_hard_with, HardEvaluation, HardSettings};
 use crate::model::compiled::CompiledModel;
 use crate::model::params::Parameters;
 use crate::model::ParaSdm;
-
-/// Which fixed-point method [`SoftSolver`] runs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum Method {
-    /// Soft policy iteration (today's best choice everywhere measured).
-    #[default]
-    Auto,
-    /// `V ← T(V)` until the residual is small.
-    ValueIteration,
-    /// Newton's method: Gibbs improvement plus exact evaluation. With γ < 1, should two steps
-    /// in a row fail to lower the residual (very large β, where Newton's fast region shrinks
-    /// like γ/β), it finishes by value iteration from the best iterate (counted in
-    /// [`SoftSolution::sweeps`]). If an evaluation is ill posed
-    /// (a failed linear solve, or with γ = 1 a policy that numerically never terminates) the
-    /// solve continues by value iteration from the same start and reports
-    /// [`Method::ValueIteration`] in [`SoftSolution::method`].
-    PolicyIteration,
-}
-
-impl Method {
-    fn name(self) -> &'static str {
-        match self {
-            Method::Auto => "auto",
-            Method::ValueIteration => "value iteration",
-            Method::PolicyIteration => "policy iteration",
-        }
-    }
-}
-
-/// Settings of a [`SoftSolver`], with sane defaults.
-///
-/// ```
-/// let settings = parasdm::SoftSettings { beta: 50.0, ..Default::default() };
-/// assert_eq!(settings.tolerance, 1e-10);
-/// ```
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct SoftSettings {
-    /// Inverse temperature β > 0 (β → ∞ recovers the hard MDP).
-    pub beta: f64,
-    /// Stop when `‖T(V) - V‖_∞ ≤ tolerance · max(1, ‖T(V)‖_∞)` (absolute for values of
-    /// order one, relative for large ones, whose rounding floor scales with them).
-    pub tolerance: f64,
-    /// Cap on value-iteration sweeps or policy-iteration steps.
-    pub max_iterations: usize,
-    /// Fixed-point method.
-    pub method: Method,
-    /// How policy-evaluation systems are solved.
-    pub linear_solver: LinearSolver,
-    /// Sweep states on all rayon threads (large models only).
-    pub parallel: bool,
-}
-
-impl Default for SoftSettings {
-    fn default() -> Self {
-        Self {
-            beta: 1.0,
-            tolerance: 1e-10,
-            max_iterations: 100_000,
-            method: Method::Auto,
-            linear_solver: LinearSolver::Auto,
-            parallel: true,
-        }
-    }
-}
-
-impl SoftSettings {
-    fn check(&self) -> Result<()> {
-        if !(self.beta > 0.0 && self.beta.is_finite()) {
-            return Err(Error::InvalidBeta { beta: self.beta });
-        }
-        if !(self.tolerance > 0.0 && self.tolerance.is_finite()) {
-            return Err(Error::InvalidSetting {
-                name: "tolerance",
-                reason: format!("{} must be positive and finite", self.tolerance),
-            });
-        }
-        if self.max_iterations == 0 {
-            return Err(Error::InvalidSetting {
-                name: "max_iterations",
-                reason: "must be at least 1".into(),
-            });
-        }
-        Ok(())
-    }
-}
-
-/// The soft fixed point at one β and one parameter vector.
-#[derive(Debug, Clone, PartialEq)]
-pub struct SoftSolution {
-    /// The β it was solved at.
-    pub beta: f64,
-    /// `V*(s)` (0 at terminal states).
-    pub values: Vec<f64>,
-    /// `Λ(s,a)` per row (see [`CompiledModel::rows`]).
-    pub lambda: Vec<f64>,
-    /// `μ*(a|s)` per row; each state's rows sum to 1.
-    pub policy: Vec<f64>,
-    /// `𝒱 = Σ_s ρ_s V*(s)`.
-    pub free_energy: f64,
-    /// Value-iteration sweeps or policy-iteration steps.
-    pub iterations: usize,
-    /// Bellman backups performed (equals `iterations` for value iteration).
-    pub sweeps: usize,
-    /// Krylov iterations spent in policy evaluation (0 with LU).
-    pub linear_iterations: usize,
-    /// Final `‖T(V) - V‖_∞`.
-    pub residual: f64,
-    /// The method that produced it.
-    pub method: Method,
-    /// The linear solver policy iteration used, if any.
-    pub linear_solver: Option<LinearSolverChoice>,
-}
 
 /// Solves the soft Bellman equation of a model and keeps what the next solve can reuse:
 /// the compiled model, the policy-evaluation pattern and factorization, work buffers and
@@ -163,14 +57,14 @@ pub struct SoftSolution {
 /// let mut solver = SoftSolver::new(&TwoRoutes, SoftSettings { beta: 2.0, ..Default::default() })?;
 /// let sol = solver.solve()?;
 /// let exact = -((-2.0f64).exp() + (-4.0f64).exp()).ln() / 2.0;
-/// assert!((sol.values[0] - exact).abs() < 1e-12);
-/// assert!((sol.policy[0] + sol.policy[1] - 1.0).abs() < 1e-15);
+/// assert!((sol.fixed_point.values[0] - exact).abs() < 1e-12);
+/// assert!((sol.fixed_point.policy[0] + sol.fixed_point.policy[1] - 1.0).abs() < 1e-15);
 /// // the solver keeps the solution: the hard evaluation is of its arg-min policy (route 0)
 /// assert!((solver.hard_evaluation()?.cost - 1.0).abs() < 1e-12);
 /// // a new β drops it until the next solve
 /// solver.set_beta(3.0)?;
 /// assert!(matches!(solver.gradient(), Err(parasdm::Error::NoSolution)));
-/// assert!(solver.solve()?.values[0] < 1.0);
+/// assert!(solver.solve()?.fixed_point.values[0] < 1.0);
 /// # Ok::<(), parasdm::Error>(())
 /// ```
 pub struct SoftSolver<'m> {
@@ -404,13 +298,14 @@ impl<'m> SoftSolver<'m> {
             }
         };
         let mut solution = result?;
-        solution.free_energy = solution
+        let point = &mut solution.fixed_point;
+        point.free_energy = point
             .values
             .iter()
             .zip(self.model.weights())
             .map(|(v, w)| v * w)
             .sum();
-        self.warm = Some(solution.values.clone());
+        self.warm = Some(point.values.clone());
         Ok(self.solution.insert(solution))
     }
 
@@ -483,15 +378,15 @@ impl<'m> SoftSolver<'m> {
     /// The arg-min policy `π(s) = argmin_a Λ(s,a)` of the solution and its exact (hard) cost
     /// `(I - γ P_π) V_π = c_π` (no entropy terms).
     pub fn hard_evaluation(&mut self) -> Result<HardEvaluation> {
-        self.with_solution(|solver, sol| solver.hard_evaluation_at(sol))
+        self.with_solution(|solver, sol| solver.hard_evaluation_at(&sol.fixed_point))
     }
 
     /// [`hard_evaluation`](Self::hard_evaluation) of `sol`, a solution of this solver at its
     /// present parameters.
-    pub(crate) fn hard_evaluation_at(&mut self, sol: &SoftSolution) -> Result<HardEvaluation> {
+    pub(crate) fn hard_evaluation_at(&mut self, point: &FixedPoint) -> Result<HardEvaluation> {
         let tolerance = self.settings.tolerance;
         let (model, evaluator) = self.model_and_evaluator()?;
-        hard::evaluate_argmin(model, evaluator, &sol.lambda, &sol.values, tolerance)
+        hard::evaluate_argmin(model, evaluator, &point.lambda, &point.values, tolerance)
     }
 
     /// `v ← V_μ` for the uniform policy `μ(a|s) = 1/|A(s)|`.
@@ -590,15 +485,17 @@ impl<'m> SoftSolver<'m> {
             self.check_terminates()?;
         }
         Ok(SoftSolution {
-            beta: self.settings.beta,
-            values: self.tv.clone(),
-            lambda: self.lambda.clone(),
-            policy: self.policy.clone(),
-            free_energy: 0.0,
-            iterations,
+            fixed_point: FixedPoint {
+                beta: self.settings.beta,
+                values: self.tv.clone(),
+                lambda: self.lambda.clone(),
+                policy: self.policy.clone(),
+                free_energy: 0.0,
+                iterations,
+                residual,
+            },
             sweeps,
             linear_iterations,
-            residual,
             method,
             linear_solver: match method {
                 Method::ValueIteration => None,
@@ -728,7 +625,7 @@ impl<'m> SoftSolver<'m> {
                 let mut sol = finished?;
                 sol.method = Method::PolicyIteration;
                 sol.sweeps += sweeps;
-                sol.iterations = it;
+                sol.fixed_point.iterations = it;
                 sol.linear_iterations = linear_iterations;
                 sol.linear_solver = self.evaluator.as_ref().map(|e| e.choice());
                 return Ok(sol);
