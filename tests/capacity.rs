@@ -223,21 +223,23 @@ fn slack_capacity_equals_unconstrained_gibbs() {
         )
         .unwrap()
         .solve()
-        .unwrap();
+        .unwrap()
+        .clone();
         for route in [PolicyRoute::Fast, PolicyRoute::Clarabel] {
             let caps = [capacity(model.relay(0), 5.0)];
             let sol = ConstrainedSolver::new(&model, settings(beta, route), &caps)
                 .unwrap()
                 .solve()
-                .unwrap();
+                .unwrap()
+                .clone();
             assert_eq!(sol.prices, vec![0.0], "β = {beta}, {route:?}");
-            for (a, b) in sol.policy.iter().zip(&soft.policy) {
+            for (a, b) in sol.fixed_point.policy.iter().zip(&soft.fixed_point.policy) {
                 assert!(
                     (a - b).abs() <= 1e-8,
                     "β = {beta}, {route:?}: μ {a} vs Gibbs {b}"
                 );
             }
-            for (a, b) in sol.values.iter().zip(&soft.values) {
+            for (a, b) in sol.fixed_point.values.iter().zip(&soft.fixed_point.values) {
                 assert!((a - b).abs() <= 1e-8, "β = {beta}, {route:?}: V {a} vs {b}");
             }
         }
@@ -260,7 +262,8 @@ fn slack_capacity_raw_clarabel_policy_is_gibbs() {
     )
     .unwrap()
     .solve()
-    .unwrap();
+    .unwrap()
+    .clone();
     let policy = PolicySettings {
         route: PolicyRoute::Clarabel,
         polish: false,
@@ -269,8 +272,10 @@ fn slack_capacity_raw_clarabel_policy_is_gibbs() {
     };
     let mut solver =
         ConstrainedPolicySolver::new(&compiled, &[capacity(model.relay(0), 5.0)], policy).unwrap();
-    let sol = solver.solve(&compiled, &soft.lambda, beta).unwrap();
-    for (a, b) in sol.policy.iter().zip(&soft.policy) {
+    let sol = solver
+        .solve(&compiled, &soft.fixed_point.lambda, beta)
+        .unwrap();
+    for (a, b) in sol.policy.iter().zip(&soft.fixed_point.policy) {
         // an interior-point μ is accurate to about the square root of its gap
         assert!((a - b).abs() <= 1e-5, "raw Clarabel μ {a} vs Gibbs {b}");
     }
@@ -289,11 +294,11 @@ fn two_users_one_uav_split_evenly() {
         for beta in [10.0, 1e2, 1e4, 1e5] {
             let caps = [capacity(model.relay(0), 1.0)];
             let mut solver = ConstrainedSolver::new(&model, settings(beta, route), &caps).unwrap();
-            let sol = solver.solve().unwrap();
+            let sol = solver.solve().unwrap().clone();
             assert!(
-                (sol.policy[0] - 0.5).abs() < 1e-9,
+                (sol.fixed_point.policy[0] - 0.5).abs() < 1e-9,
                 "{route:?} β = {beta}: μ = {}",
-                sol.policy[0]
+                sol.fixed_point.policy[0]
             );
             assert!(
                 (sol.prices[0] - 0.5).abs() < 1e-9,
@@ -304,16 +309,16 @@ fn two_users_one_uav_split_evenly() {
             // V(user) = Σ μ (Λ + τ log μ) = 1.5·0.5 + 2·0.5 - τ log 2
             let expected = 1.75 - (2f64).ln() / beta;
             assert!(
-                (sol.values[0] - expected).abs() < 1e-9,
+                (sol.fixed_point.values[0] - expected).abs() < 1e-9,
                 "{} vs {expected}",
-                sol.values[0]
+                sol.fixed_point.values[0]
             );
-            let compiled = solver.soft_solver().model();
+            let compiled = solver.model();
             assert_kkt(
                 compiled,
                 &[(model.relay(0), 1.0)],
-                &sol.policy,
-                &sol.lambda,
+                &sol.fixed_point.policy,
+                &sol.fixed_point.lambda,
                 &sol.prices,
                 beta,
             );
@@ -334,25 +339,35 @@ fn asymmetric_binding_satisfies_kkt_on_both_routes() {
         let mut results = Vec::new();
         for route in [PolicyRoute::Fast, PolicyRoute::Clarabel] {
             let mut solver = ConstrainedSolver::new(&model, settings(beta, route), &caps).unwrap();
-            let sol = solver.solve().unwrap();
+            let sol = solver.solve().unwrap().clone();
             assert!(
                 sol.prices.iter().any(|&p| p > 0.0),
                 "β = {beta}: nothing binds"
             );
             assert_kkt(
-                solver.soft_solver().model(),
+                solver.model(),
                 &caps_list,
-                &sol.policy,
-                &sol.lambda,
+                &sol.fixed_point.policy,
+                &sol.fixed_point.lambda,
                 &sol.prices,
                 beta,
             );
             results.push(sol);
         }
-        for (a, b) in results[0].policy.iter().zip(&results[1].policy) {
+        for (a, b) in results[0]
+            .fixed_point
+            .policy
+            .iter()
+            .zip(&results[1].fixed_point.policy)
+        {
             assert!((a - b).abs() < 1e-8, "β = {beta}: fast {a} vs Clarabel {b}");
         }
-        for (a, b) in results[0].values.iter().zip(&results[1].values) {
+        for (a, b) in results[0]
+            .fixed_point
+            .values
+            .iter()
+            .zip(&results[1].fixed_point.values)
+        {
             assert!((a - b).abs() < 1e-8 * (1.0 + a.abs()));
         }
     }
@@ -379,12 +394,12 @@ fn warm_started_beta_sweep_keeps_kkt() {
         let mut beta = 0.5;
         while beta <= 1e5 {
             solver.set_beta(beta).unwrap();
-            let sol = solver.solve().unwrap();
+            let sol = solver.solve().unwrap().clone();
             assert_kkt(
-                solver.soft_solver().model(),
+                solver.model(),
                 &caps_list,
-                &sol.policy,
-                &sol.lambda,
+                &sol.fixed_point.policy,
+                &sol.fixed_point.lambda,
                 &sol.prices,
                 beta,
             );
@@ -591,9 +606,10 @@ fn near_infeasible_capacities_error_or_solve_without_nan() {
                         match solver.solve() {
                             Ok(sol) => {
                                 assert!(sol
+                                    .fixed_point
                                     .values
                                     .iter()
-                                    .chain(&sol.policy)
+                                    .chain(&sol.fixed_point.policy)
                                     .chain(&sol.prices)
                                     .all(|x| x.is_finite()));
                                 for (l, c) in sol.loads.iter().zip(&caps) {
@@ -631,19 +647,24 @@ fn tiny_capacity_pins_the_policy_with_a_finite_price() {
                     Err(e) => panic!("ε = {eps}: wrong error {e}"),
                     Ok(mut solver) => {
                         assert!(eps >= 1e-9, "ε = {eps} accepted");
-                        let sol = solver.solve().unwrap();
+                        let sol = solver.solve().unwrap().clone();
                         assert!(
                             sol.loads[0] <= eps + 1e-10,
                             "{route:?} β = {beta}: load {} > {eps}",
                             sol.loads[0]
                         );
                         assert!(sol.prices[0].is_finite() && sol.prices[0] > 0.0);
-                        assert!(sol.values.iter().chain(&sol.policy).all(|x| x.is_finite()));
+                        assert!(sol
+                            .fixed_point
+                            .values
+                            .iter()
+                            .chain(&sol.fixed_point.policy)
+                            .all(|x| x.is_finite()));
                         assert_kkt(
-                            solver.soft_solver().model(),
+                            solver.model(),
                             &[(model.relay(0), eps)],
-                            &sol.policy,
-                            &sol.lambda,
+                            &sol.fixed_point.policy,
+                            &sol.fixed_point.lambda,
                             &sol.prices,
                             beta,
                         );
@@ -662,8 +683,8 @@ fn finite_difference(
     h: f64,
 ) -> (Vec<f64>, Vec<f64>) {
     let mut solver = ConstrainedSolver::new(model, s, caps).unwrap();
-    let sol = solver.solve().unwrap();
-    let grad = solver.gradient(&sol).unwrap();
+    solver.solve().unwrap();
+    let grad = solver.gradient().unwrap();
     let base = model.parameters();
     let mut fd = vec![0.0; base.len()];
     for (theta, d) in fd.iter_mut().enumerate() {
@@ -675,7 +696,7 @@ fn finite_difference(
             let mut p = base.clone();
             p.as_mut_slice()[theta] += sign * h;
             solver.set_parameters(&p).unwrap();
-            f[i] = solver.solve().unwrap().free_energy;
+            f[i] = solver.solve().unwrap().fixed_point.free_energy;
         }
         *d = (f[0] - f[1]) / (2.0 * h);
     }
@@ -709,7 +730,7 @@ fn gradient_matches_finite_differences_with_binding_capacities() {
         (30.0, PolicyRoute::Clarabel),
     ] {
         let mut solver = ConstrainedSolver::new(&model, settings(beta, route), &caps).unwrap();
-        let prices = solver.solve().unwrap().prices;
+        let prices = solver.solve().unwrap().prices.clone();
         assert!(prices.iter().any(|&p| p > 0.0), "β = {beta}: nothing binds");
         let (grad, fd) = finite_difference(&model, settings(beta, route), &caps, 1e-4);
         assert_close(&grad, &fd, 1e-6);
@@ -733,12 +754,13 @@ fn random_capacities(
     )
     .ok()?
     .solve()
-    .ok()?;
+    .ok()?
+    .clone();
     let n = compiled.num_states();
     let mut inflow = vec![0.0; n];
     for r in 0..compiled.num_rows() {
         for k in compiled.entries(r) {
-            inflow[compiled.successor(k)] += soft.policy[r] * compiled.probability(k);
+            inflow[compiled.successor(k)] += soft.fixed_point.policy[r] * compiled.probability(k);
         }
     }
     let mut order: Vec<usize> = (0..n).filter(|&s| !compiled.is_terminal(s)).collect();
@@ -781,7 +803,7 @@ proptest! {
         let Some(caps) = random_capacities(&model, beta.min(20.0), fraction, count) else { return Ok(()) };
         let compiled = CompiledModel::new(&model).unwrap();
         // Λ from the unconstrained fixed point at a moderate β, the policy at β
-        let soft = SoftSolver::new(&model, SoftSettings { beta: 20.0, tolerance: 1e-10, ..Default::default() }).unwrap().solve().unwrap();
+        let soft = SoftSolver::new(&model, SoftSettings { beta: 20.0, tolerance: 1e-10, ..Default::default() }).unwrap().solve().unwrap().clone();
         let mut sols = Vec::new();
         for (route, polish) in [(PolicyRoute::Fast, true), (PolicyRoute::Clarabel, true), (PolicyRoute::Clarabel, false)] {
             let settings = PolicySettings { route, polish, conic_tolerance: 1e-10, ..Default::default() };
@@ -790,7 +812,7 @@ proptest! {
                 Err(Error::InfeasibleConstraints { .. } | Error::NearlyInfeasibleConstraints { .. }) => return Ok(()),
                 Err(e) => panic!("{e}"),
             };
-            sols.push(solver.solve(&compiled, &soft.lambda, beta).unwrap());
+            sols.push(solver.solve(&compiled, &soft.fixed_point.lambda, beta).unwrap());
         }
         for (a, b) in sols[0].policy.iter().zip(&sols[1].policy) {
             prop_assert!((a - b).abs() < 1e-8, "fast {} vs polished Clarabel {}", a, b);

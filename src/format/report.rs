@@ -4,7 +4,6 @@ use serde::ser::SerializeMap;
 use serde::{Serialize, Serializer};
 
 use super::NamedModel;
-use crate::anneal::annealable::Annealable;
 use crate::anneal::{
     anneal_constrained, anneal_with_observer, AnnealResult, AnnealSettings, AnnealStep,
     PhaseTransition,
@@ -14,7 +13,8 @@ use crate::capacity::{
 };
 use crate::hard::HardEvaluation;
 use crate::model::compiled::CompiledModel;
-use crate::{Role, SoftSettings, SoftSolution, SoftSolver};
+use crate::soft::FixedPoint;
+use crate::{Role, SoftSettings, SoftSolver};
 
 /// A list of `(name, value)` pairs serialised as a JSON object in list order.
 #[derive(Debug, Clone, PartialEq, Default)]
@@ -159,11 +159,13 @@ pub fn solve_report_with(
 ) -> crate::Result<SolveReport> {
     if model.constraints().is_empty() {
         let mut solver = SoftSolver::new(model.as_sdm(), settings)?;
-        let sol = solver.solve()?;
-        return gather_from(model, &mut solver, &sol, sol.clone());
+        let point = solver.solve()?.fixed_point.clone();
+        let gradient = solver.gradient()?;
+        let hard = solver.hard_evaluation();
+        return gather(model, solver.model(), &point, gradient, hard);
     }
     let mut solver = constrained_solver(model, settings, policy)?;
-    let sol = solver.solve()?;
+    let sol = solver.solve()?.clone();
     gather_constrained(model, &mut solver, &sol)
 }
 
@@ -176,28 +178,18 @@ fn constrained_solver<'m>(
     ConstrainedSolver::new(model.as_sdm(), settings, model.constraints())
 }
 
-/// The report of a constrained solution, with its constraint records.
+/// The report of a constrained solution, with its constraint records; the gradient and the
+/// hard evaluation from `solver`, which holds `sol` at its present parameters.
 fn gather_constrained(
     model: &dyn NamedModel,
     solver: &mut ConstrainedSolver,
     sol: &ConstrainedSolution,
 ) -> crate::Result<SolveReport> {
-    let mut report = gather_from(model, solver, sol, sol.to_soft())?;
+    let gradient = solver.gradient_at(sol)?;
+    let hard = solver.hard_evaluation_at(sol);
+    let mut report = gather(model, solver.model(), &sol.fixed_point, gradient, hard)?;
     report.constraints = Some(constraint_records(model, &sol.loads, &sol.prices));
     Ok(report)
-}
-
-/// [`gather`] for any fixed point: the gradient and the hard evaluation from `solver`, the
-/// rest from `view` (the soft-solution form of `sol`).
-fn gather_from<'m, S: Annealable<'m>>(
-    model: &dyn NamedModel,
-    solver: &mut S,
-    sol: &S::Solution,
-    view: SoftSolution,
-) -> crate::Result<SolveReport> {
-    let gradient = solver.gradient(sol)?;
-    let hard = solver.hard_evaluation(sol);
-    gather(model, solver.compiled(), &view, gradient, hard)
 }
 
 /// Anneals `model` ([`crate::anneal`], calling `observer` after each β step) and reports
@@ -229,12 +221,10 @@ pub fn anneal_report_with(
         let result = anneal_with_observer(model.as_sdm(), settings, observer)?;
         let mut solver = SoftSolver::new(model.as_sdm(), soft)?;
         solver.set_parameters(&result.parameters)?;
-        let report = gather_from(
-            model,
-            &mut solver,
-            &result.solution,
-            result.solution.clone(),
-        )?;
+        let point = &result.solution.fixed_point;
+        let gradient = solver.gradient_at(point)?;
+        let hard = solver.hard_evaluation_at(point);
+        let report = gather(model, solver.model(), point, gradient, hard)?;
         return Ok(annealed(report, model, solver.model(), result));
     }
     let constraints = model.constraints();
@@ -249,12 +239,7 @@ pub fn anneal_report_with(
     let mut solver = constrained_solver(model, soft, policy)?;
     solver.set_parameters(&result.parameters)?;
     let report = gather_constrained(model, &mut solver, &result.solution)?;
-    Ok(annealed(
-        report,
-        model,
-        solver.soft_solver().model(),
-        result,
-    ))
+    Ok(annealed(report, model, solver.model(), result))
 }
 
 /// Adds an annealing run's routes, log, phase transitions, starting β and notes to `report`.
@@ -291,7 +276,7 @@ fn annealed<S>(
 fn gather(
     model: &dyn NamedModel,
     compiled: &CompiledModel,
-    sol: &SoftSolution,
+    sol: &FixedPoint,
     gradient: Vec<f64>,
     hard: crate::Result<HardEvaluation>,
 ) -> crate::Result<SolveReport> {

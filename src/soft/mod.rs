@@ -10,129 +10,31 @@
 //!   converging in a handful of steps.
 //!
 //! Both stop when the Bellman residual `‖T(V) - V‖_∞` is at most the tolerance and report
-//! `T(V)`, `Λ(V)` and the Gibbs policy of `Λ(V)`. A solver keeps its last solution and warm-
-//! starts the next [`solve`](SoftSolver::solve) from it (after a change of β or parameters).
+//! `T(V)`, `Λ(V)` and the Gibbs policy of `Λ(V)`.
+//!
+//! A solver keeps its last solution. Everything computed *at* a solution — the gradient
+//! ([`SoftSolver::gradient`]), the occupancy, the directional derivative, the per-parameter
+//! sensitivities and the hard evaluation — is computed at that kept solution, which is
+//! therefore always one of this solver at its present β, parameters and settings:
+//! [`set_beta`](SoftSolver::set_beta), [`set_parameters`](SoftSolver::set_parameters) and
+//! [`set_settings`](SoftSolver::set_settings) drop it (those calls then fail with
+//! [`Error::NoSolution`] until the next [`solve`](SoftSolver::solve)), while its values stay
+//! the warm start of that next solve.
+
+mod settings;
+mod solution;
+
+pub use settings::{Method, SoftSettings};
+pub use solution::{FixedPoint, SoftSolution};
 
 use crate::engine::bellman::{self, Temperature};
-use crate::engine::evaluation::{LinearSolver, LinearSolverChoice, PolicyEvaluator};
+use crate::engine::evaluation::PolicyEvaluator;
 use crate::engine::partition;
 use crate::error::{Error, Result};
-use crate::hard::{solve_hard_with, HardSettings};
+use crate::hard::{self, solve_hard_with, HardEvaluation, HardSettings};
 use crate::model::compiled::CompiledModel;
 use crate::model::params::Parameters;
 use crate::model::ParaSdm;
-
-/// Which fixed-point method [`SoftSolver`] runs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum Method {
-    /// Soft policy iteration (today's best choice everywhere measured).
-    #[default]
-    Auto,
-    /// `V ← T(V)` until the residual is small.
-    ValueIteration,
-    /// Newton's method: Gibbs improvement plus exact evaluation. With γ < 1, should two steps
-    /// in a row fail to lower the residual (very large β, where Newton's fast region shrinks
-    /// like γ/β), it finishes by value iteration from the best iterate (counted in
-    /// [`SoftSolution::sweeps`]). If an evaluation is ill posed
-    /// (a failed linear solve, or with γ = 1 a policy that numerically never terminates) the
-    /// solve continues by value iteration from the same start and reports
-    /// [`Method::ValueIteration`] in [`SoftSolution::method`].
-    PolicyIteration,
-}
-
-impl Method {
-    fn name(self) -> &'static str {
-        match self {
-            Method::Auto => "auto",
-            Method::ValueIteration => "value iteration",
-            Method::PolicyIteration => "policy iteration",
-        }
-    }
-}
-
-/// Settings of a [`SoftSolver`], with sane defaults.
-///
-/// ```
-/// let settings = parasdm::SoftSettings { beta: 50.0, ..Default::default() };
-/// assert_eq!(settings.tolerance, 1e-10);
-/// ```
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct SoftSettings {
-    /// Inverse temperature β > 0 (β → ∞ recovers the hard MDP).
-    pub beta: f64,
-    /// Stop when `‖T(V) - V‖_∞ ≤ tolerance · max(1, ‖T(V)‖_∞)` (absolute for values of
-    /// order one, relative for large ones, whose rounding floor scales with them).
-    pub tolerance: f64,
-    /// Cap on value-iteration sweeps or policy-iteration steps.
-    pub max_iterations: usize,
-    /// Fixed-point method.
-    pub method: Method,
-    /// How policy-evaluation systems are solved.
-    pub linear_solver: LinearSolver,
-    /// Sweep states on all rayon threads (large models only).
-    pub parallel: bool,
-}
-
-impl Default for SoftSettings {
-    fn default() -> Self {
-        Self {
-            beta: 1.0,
-            tolerance: 1e-10,
-            max_iterations: 100_000,
-            method: Method::Auto,
-            linear_solver: LinearSolver::Auto,
-            parallel: true,
-        }
-    }
-}
-
-impl SoftSettings {
-    fn check(&self) -> Result<()> {
-        if !(self.beta > 0.0 && self.beta.is_finite()) {
-            return Err(Error::InvalidBeta { beta: self.beta });
-        }
-        if !(self.tolerance > 0.0 && self.tolerance.is_finite()) {
-            return Err(Error::InvalidSetting {
-                name: "tolerance",
-                reason: format!("{} must be positive and finite", self.tolerance),
-            });
-        }
-        if self.max_iterations == 0 {
-            return Err(Error::InvalidSetting {
-                name: "max_iterations",
-                reason: "must be at least 1".into(),
-            });
-        }
-        Ok(())
-    }
-}
-
-/// The soft fixed point at one β and one parameter vector.
-#[derive(Debug, Clone, PartialEq)]
-pub struct SoftSolution {
-    /// The β it was solved at.
-    pub beta: f64,
-    /// `V*(s)` (0 at terminal states).
-    pub values: Vec<f64>,
-    /// `Λ(s,a)` per row (see [`CompiledModel::rows`]).
-    pub lambda: Vec<f64>,
-    /// `μ*(a|s)` per row; each state's rows sum to 1.
-    pub policy: Vec<f64>,
-    /// `𝒱 = Σ_s ρ_s V*(s)`.
-    pub free_energy: f64,
-    /// Value-iteration sweeps or policy-iteration steps.
-    pub iterations: usize,
-    /// Bellman backups performed (equals `iterations` for value iteration).
-    pub sweeps: usize,
-    /// Krylov iterations spent in policy evaluation (0 with LU).
-    pub linear_iterations: usize,
-    /// Final `‖T(V) - V‖_∞`.
-    pub residual: f64,
-    /// The method that produced it.
-    pub method: Method,
-    /// The linear solver policy iteration used, if any.
-    pub linear_solver: Option<LinearSolverChoice>,
-}
 
 /// Solves the soft Bellman equation of a model and keeps what the next solve can reuse:
 /// the compiled model, the policy-evaluation pattern and factorization, work buffers and
@@ -155,8 +57,14 @@ pub struct SoftSolution {
 /// let mut solver = SoftSolver::new(&TwoRoutes, SoftSettings { beta: 2.0, ..Default::default() })?;
 /// let sol = solver.solve()?;
 /// let exact = -((-2.0f64).exp() + (-4.0f64).exp()).ln() / 2.0;
-/// assert!((sol.values[0] - exact).abs() < 1e-12);
-/// assert!((sol.policy[0] + sol.policy[1] - 1.0).abs() < 1e-15);
+/// assert!((sol.fixed_point.values[0] - exact).abs() < 1e-12);
+/// assert!((sol.fixed_point.policy[0] + sol.fixed_point.policy[1] - 1.0).abs() < 1e-15);
+/// // the solver keeps the solution: the hard evaluation is of its arg-min policy (route 0)
+/// assert!((solver.hard_evaluation()?.cost - 1.0).abs() < 1e-12);
+/// // a new β drops it until the next solve
+/// solver.set_beta(3.0)?;
+/// assert!(matches!(solver.gradient(), Err(parasdm::Error::NoSolution)));
+/// assert!(solver.solve()?.fixed_point.values[0] < 1.0);
 /// # Ok::<(), parasdm::Error>(())
 /// ```
 pub struct SoftSolver<'m> {
@@ -164,6 +72,8 @@ pub struct SoftSolver<'m> {
     settings: SoftSettings,
     evaluator: Option<PolicyEvaluator>,
     warm: Option<Vec<f64>>,
+    /// The last solution while it is at the present β, parameters and settings.
+    solution: Option<SoftSolution>,
     v: Vec<f64>,
     tv: Vec<f64>,
     lambda: Vec<f64>,
@@ -183,17 +93,6 @@ impl std::fmt::Debug for SoftSolver<'_> {
             .field("settings", &self.settings)
             .finish()
     }
-}
-
-/// Checks that `values` can start a solve of `model`: one finite value per state.
-pub(crate) fn check_warm_start(model: &CompiledModel, values: &[f64]) -> Result<()> {
-    if values.len() != model.num_states() || values.iter().any(|v| !v.is_finite()) {
-        return Err(Error::InvalidSetting {
-            name: "warm start",
-            reason: format!("needs {} finite values", model.num_states()),
-        });
-    }
-    Ok(())
 }
 
 /// Sweeps between two divergence checks of value iteration at γ = 1.
@@ -222,6 +121,7 @@ impl<'m> SoftSolver<'m> {
             settings,
             evaluator: None,
             warm: None,
+            solution: None,
             v: vec![0.0; n],
             tv: vec![0.0; n],
             lambda: vec![0.0; rows],
@@ -244,7 +144,7 @@ impl<'m> SoftSolver<'m> {
         &self.settings
     }
 
-    /// Changes β (the next solve warm-starts from the last solution).
+    /// Changes β; drops the solution, whose values warm-start the next solve.
     pub fn set_beta(&mut self, beta: f64) -> Result<()> {
         let settings = SoftSettings {
             beta,
@@ -252,27 +152,55 @@ impl<'m> SoftSolver<'m> {
         };
         settings.check()?;
         self.settings = settings;
+        self.solution = None;
         Ok(())
     }
 
-    /// Replaces the settings, keeping the warm start and factorization when possible.
+    /// Replaces the settings, keeping the warm start and factorization when possible; drops
+    /// the solution.
     pub fn set_settings(&mut self, settings: SoftSettings) -> Result<()> {
         settings.check()?;
         if settings.linear_solver != self.settings.linear_solver {
             self.evaluator = None;
         }
         self.settings = settings;
+        self.solution = None;
         Ok(())
     }
 
-    /// Moves the parameters (re-evaluating costs only) and keeps the warm start.
+    /// Moves the parameters (re-evaluating costs only) and keeps the warm start; drops the
+    /// solution.
     pub fn set_parameters(&mut self, params: &Parameters) -> Result<()> {
+        self.solution = None;
         self.model.set_parameters(params)
+    }
+
+    /// The last solution, if it is at the present β, parameters and settings (else
+    /// [`Error::NoSolution`]).
+    pub fn solution(&self) -> Result<&SoftSolution> {
+        self.solution.as_ref().ok_or(Error::NoSolution)
+    }
+
+    /// The solution, consuming the solver (a one-off solve), or [`Error::NoSolution`].
+    pub fn into_solution(self) -> Result<SoftSolution> {
+        self.solution.ok_or(Error::NoSolution)
+    }
+
+    /// Runs `f` with the solver and its present solution (moved out for the call, so that `f`
+    /// may use the solver mutably), or fails with [`Error::NoSolution`].
+    pub(crate) fn with_solution<R>(
+        &mut self,
+        f: impl FnOnce(&mut Self, &SoftSolution) -> Result<R>,
+    ) -> Result<R> {
+        let solution = self.solution.take().ok_or(Error::NoSolution)?;
+        let result = f(self, &solution);
+        self.solution = Some(solution);
+        result
     }
 
     /// Sets the values the next solve starts from (e.g. a Taylor prediction).
     pub fn set_warm_start(&mut self, values: &[f64]) -> Result<()> {
-        check_warm_start(&self.model, values)?;
+        self.model.check_values(values, "warm start")?;
         self.warm = Some(values.to_vec());
         Ok(())
     }
@@ -334,7 +262,10 @@ impl<'m> SoftSolver<'m> {
     /// when it barely ever reaches a terminal state) from the value of the uniform policy,
     /// which is proper whenever the model is. If the free energy runs away from that proper
     /// start, it diverges. Value iteration is the last resort if a linear solve fails.
-    pub fn solve(&mut self) -> Result<SoftSolution> {
+    ///
+    /// The solver keeps the solution (see the module docs); a failed solve leaves none.
+    pub fn solve(&mut self) -> Result<&SoftSolution> {
+        self.solution = None;
         let mut warm = self.warm.take();
         let mut exact = false;
         self.known_to_exist = false;
@@ -367,14 +298,15 @@ impl<'m> SoftSolver<'m> {
             }
         };
         let mut solution = result?;
-        solution.free_energy = solution
+        let point = &mut solution.fixed_point;
+        point.free_energy = point
             .values
             .iter()
             .zip(self.model.weights())
             .map(|(v, w)| v * w)
             .sum();
-        self.warm = Some(solution.values.clone());
-        Ok(solution)
+        self.warm = Some(point.values.clone());
+        Ok(self.solution.insert(solution))
     }
 
     fn policy_iteration_with_restarts(&mut self, warm: Option<&[f64]>) -> Result<SoftSolution> {
@@ -437,15 +369,24 @@ impl<'m> SoftSolver<'m> {
     /// One soft Bellman backup `T(v)` at the current β and parameters (no iteration): the
     /// Taylor predictor's last step (docs/math.md §5).
     pub fn bellman_backup(&mut self, v: &[f64]) -> Result<Vec<f64>> {
-        if v.len() != self.model.num_states() || v.iter().any(|x| !x.is_finite()) {
-            return Err(Error::InvalidSetting {
-                name: "values",
-                reason: format!("needs {} finite values", self.model.num_states()),
-            });
-        }
+        self.model.check_values(v, "values")?;
         self.v.copy_from_slice(v);
         self.backup();
         Ok(self.tv.clone())
+    }
+
+    /// The arg-min policy `π(s) = argmin_a Λ(s,a)` of the solution and its exact (hard) cost
+    /// `(I - γ P_π) V_π = c_π` (no entropy terms).
+    pub fn hard_evaluation(&mut self) -> Result<HardEvaluation> {
+        self.with_solution(|solver, sol| solver.hard_evaluation_at(&sol.fixed_point))
+    }
+
+    /// [`hard_evaluation`](Self::hard_evaluation) of `sol`, a solution of this solver at its
+    /// present parameters.
+    pub(crate) fn hard_evaluation_at(&mut self, point: &FixedPoint) -> Result<HardEvaluation> {
+        let tolerance = self.settings.tolerance;
+        let (model, evaluator) = self.model_and_evaluator()?;
+        hard::evaluate_argmin(model, evaluator, &point.lambda, &point.values, tolerance)
     }
 
     /// `v ← V_μ` for the uniform policy `μ(a|s) = 1/|A(s)|`.
@@ -544,15 +485,17 @@ impl<'m> SoftSolver<'m> {
             self.check_terminates()?;
         }
         Ok(SoftSolution {
-            beta: self.settings.beta,
-            values: self.tv.clone(),
-            lambda: self.lambda.clone(),
-            policy: self.policy.clone(),
-            free_energy: 0.0,
-            iterations,
+            fixed_point: FixedPoint {
+                beta: self.settings.beta,
+                values: self.tv.clone(),
+                lambda: self.lambda.clone(),
+                policy: self.policy.clone(),
+                free_energy: 0.0,
+                iterations,
+                residual,
+            },
             sweeps,
             linear_iterations,
-            residual,
             method,
             linear_solver: match method {
                 Method::ValueIteration => None,
@@ -682,7 +625,7 @@ impl<'m> SoftSolver<'m> {
                 let mut sol = finished?;
                 sol.method = Method::PolicyIteration;
                 sol.sweeps += sweeps;
-                sol.iterations = it;
+                sol.fixed_point.iterations = it;
                 sol.linear_iterations = linear_iterations;
                 sol.linear_solver = self.evaluator.as_ref().map(|e| e.choice());
                 return Ok(sol);
