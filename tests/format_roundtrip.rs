@@ -3,15 +3,15 @@
 //! and finite differences.
 
 use parasdm::format::{
-    self, ActionSpec, CostTerm, Dynamics, Endpoint, ModelFile, ParameterRole, SolverSection,
-    StateSpec, TabularModel, TransitionSpec, Waypoint,
+    self, ActionSpec, CostTerm, Dynamics, Endpoint, ModelFile, SolverSection, StateSpec,
+    TabularModel, TransitionSpec, Waypoint,
 };
-use parasdm::{ParaSdm, SoftSettings};
+use parasdm::{ParaSdm, Role, SoftSettings};
 
 use Endpoint::{Action, From, To};
 
 fn prescribed(name: &str, x: Vec<f64>, dynamics: Dynamics) -> StateSpec {
-    let mut s = StateSpec::new(name).with_parameters(x, ParameterRole::Prescribed);
+    let mut s = StateSpec::new(name).with_parameters(x, Role::Prescribed);
     s.dynamics = Some(dynamics);
     s
 }
@@ -65,21 +65,21 @@ fn model() -> TabularModel {
                 ],
             },
         ),
-        StateSpec::new("relay").with_parameters(vec![3.0, -1.0], ParameterRole::Manipulable),
+        StateSpec::new("relay").with_parameters(vec![3.0, -1.0], Role::Manipulable),
         StateSpec::new("base")
-            .with_parameters(vec![8.0, 0.5], ParameterRole::Fixed)
+            .with_parameters(vec![8.0, 0.5], Role::Fixed)
             .terminal(),
     ];
     m.states[4].weight = Some(0.5);
     m.actions = vec![
         ActionSpec {
             parameters: vec![1.0, 1.0],
-            role: ParameterRole::Manipulable,
+            role: Role::Manipulable,
             ..ActionSpec::new("beam")
         },
         ActionSpec {
             parameters: vec![0.0, 0.0],
-            role: ParameterRole::Prescribed,
+            role: Role::Prescribed,
             dynamics: Some(Dynamics::ConstantVelocity {
                 velocity: vec![0.0, -1.0],
             }),

@@ -6,14 +6,34 @@ use super::dual::{self, DualWork};
 use crate::error::{Error, Result};
 use crate::model::compiled::CompiledModel;
 
-/// Which algorithm computes the constrained policy.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+/// Which algorithm computes the constrained policy (docs/math.md §7); `"route"` in a model
+/// file's `solver` section, `--route` of `parasdm solve` and `parasdm simulate`.
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Default,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+    clap::ValueEnum,
+)]
+#[serde(rename_all = "snake_case")]
 pub enum PolicyRoute {
-    /// Projected Newton on the concave dual over the prices (a few dual variables).
+    /// Projected Newton on the dual prices.
+    ///
+    /// The dual is concave, over one price per constraint: milliseconds.
     #[default]
+    #[schemars(description = "Projected Newton on the dual prices (milliseconds).")]
     Fast,
-    /// The exponential-cone program solved by Clarabel (then polished, see
-    /// [`PolicySettings::polish`]).
+    /// Clarabel's exponential-cone program (prices polished by the dual Newton method).
+    ///
+    /// See [`PolicySettings::polish`].
+    #[schemars(
+        description = "Clarabel's exponential-cone program (prices polished by the dual Newton method)."
+    )]
     Clarabel,
 }
 

@@ -3,7 +3,8 @@
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
-use clap::{Parser, Subcommand, ValueEnum};
+use clap::{Parser, Subcommand};
+use parasdm::capacity::PolicyRoute;
 use parasdm::format::{self, FormatError, ModelFile};
 
 mod simulate;
@@ -22,34 +23,6 @@ Exit codes:
 struct Cli {
     #[command(subcommand)]
     command: Command,
-}
-
-#[derive(Debug, Clone, Copy, ValueEnum)]
-enum MethodArg {
-    /// Let the engine choose (policy iteration with a fallback)
-    Auto,
-    /// Soft value iteration
-    ValueIteration,
-    /// Soft policy iteration (Newton)
-    PolicyIteration,
-}
-
-/// How constrained policies are computed (files with constraints or capacities).
-#[derive(Debug, Clone, Copy, ValueEnum)]
-pub(crate) enum RouteArg {
-    /// Projected Newton on the dual prices
-    Fast,
-    /// Clarabel's exponential-cone program (prices polished by the dual Newton method)
-    Clarabel,
-}
-
-impl From<RouteArg> for parasdm::capacity::PolicyRoute {
-    fn from(r: RouteArg) -> Self {
-        match r {
-            RouteArg::Fast => parasdm::capacity::PolicyRoute::Fast,
-            RouteArg::Clarabel => parasdm::capacity::PolicyRoute::Clarabel,
-        }
-    }
 }
 
 #[derive(Debug, Subcommand)]
@@ -82,11 +55,11 @@ enum Command {
         max_iterations: Option<usize>,
         /// Fixed-point method (overrides solver.method)
         #[arg(long, value_enum)]
-        method: Option<MethodArg>,
+        method: Option<parasdm::Method>,
         /// Route of the constrained policy solves, for files with constraints (overrides
         /// solver.route; default fast)
         #[arg(long, value_enum)]
-        route: Option<RouteArg>,
+        route: Option<PolicyRoute>,
         /// Write the result here instead of standard output
         #[arg(long, short)]
         out: Option<PathBuf>,
@@ -207,8 +180,8 @@ struct Overrides {
     beta: Option<f64>,
     tolerance: Option<f64>,
     max_iterations: Option<usize>,
-    method: Option<MethodArg>,
-    route: Option<RouteArg>,
+    method: Option<parasdm::Method>,
+    route: Option<PolicyRoute>,
 }
 
 fn solve(file: &Path, o: Overrides, out: Option<&Path>, quiet: bool) -> Result<(), Failure> {
@@ -217,7 +190,7 @@ fn solve(file: &Path, o: Overrides, out: Option<&Path>, quiet: bool) -> Result<(
     let mut annealing = format::anneal_settings_from(parsed.solver());
     let mut policy = format::policy_settings_from(parsed.solver());
     if let Some(r) = o.route {
-        policy.route = r.into();
+        policy.route = r;
     }
     if let Some(b) = o.beta {
         settings.beta = b;
@@ -231,11 +204,7 @@ fn solve(file: &Path, o: Overrides, out: Option<&Path>, quiet: bool) -> Result<(
         annealing.soft.max_iterations = m;
     }
     if let Some(m) = o.method {
-        settings.method = match m {
-            MethodArg::Auto => parasdm::Method::Auto,
-            MethodArg::ValueIteration => parasdm::Method::ValueIteration,
-            MethodArg::PolicyIteration => parasdm::Method::PolicyIteration,
-        };
+        settings.method = m;
         annealing.soft.method = settings.method;
     }
     let anneals = o.beta.is_none()

@@ -8,7 +8,7 @@ use parasdm::format::{self, ModelFile, NamedModel, SimulationReport};
 use parasdm::render::svg::{Labels, NetworkFrame};
 use serde::Serialize;
 
-use super::{report_format_error, write_or_emit, Failure, RouteArg};
+use super::{report_format_error, write_or_emit, Failure};
 
 /// Flags of `parasdm simulate`.
 #[derive(Debug, clap::Args)]
@@ -39,7 +39,7 @@ pub struct SimulateArgs {
     /// Route of the constrained policy solves, for files with a `capacity` (overrides
     /// solver.route; default fast)
     #[arg(long, value_enum)]
-    pub route: Option<RouteArg>,
+    pub route: Option<parasdm::capacity::PolicyRoute>,
     /// No progress messages on stderr (warnings are still printed)
     #[arg(long, short)]
     pub quiet: bool,
@@ -63,7 +63,7 @@ fn settings(args: &SimulateArgs, parsed: &ModelFile) -> Result<SimulationSetting
     let section = parsed.solver();
     let mut settings = format::simulation_settings_from(section);
     if let Some(route) = args.route {
-        settings.policy.route = route.into();
+        settings.policy.route = route;
     }
     if let Some(h) = args.horizon {
         settings.horizon = h;

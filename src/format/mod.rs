@@ -65,14 +65,14 @@ pub use report::{
     SolveReport,
 };
 pub use sdm::{ModelSummary, TabularSdm};
-pub use settings::{AnnealingSpec, IntegratorSpec, MethodSpec, RouteSpec, SolverSection};
+pub use settings::{AnnealingSpec, IntegratorSpec, SolverSection};
 pub use tabular::{
-    ActionSpec, CostTerm, DistanceTerm, Dynamics, Endpoint, ParameterRole, SquaredDistanceTerm,
-    StateSpec, Successor, TabularKind, TabularModel, TransitionSpec, Waypoint, DEFAULT_EPSILON,
+    ActionSpec, CostTerm, DistanceTerm, Dynamics, Endpoint, SquaredDistanceTerm, StateSpec,
+    Successor, TabularKind, TabularModel, TransitionSpec, Waypoint, DEFAULT_EPSILON,
 };
 pub use uav::{
     network_frames, report_with_frames, simulation_report, simulation_settings_from, steps_csv,
-    FrameRow, GenerateSpec, MotionSpec, MovingPoint, Placement, SimulationReport, UavNetworkKind,
+    FrameRow, GenerateSpec, MovingPoint, Placement, SimulationReport, UavNetworkKind,
     UavNetworkModel,
 };
 
@@ -420,7 +420,7 @@ pub fn settings_from(section: Option<&SolverSection>) -> crate::SoftSettings {
             s.max_iterations = m;
         }
         if let Some(m) = sec.method {
-            s.method = m.into();
+            s.method = m;
         }
     }
     s
@@ -453,26 +453,7 @@ pub fn anneal_settings_from(section: Option<&SolverSection>) -> crate::anneal::A
 pub fn policy_settings_from(section: Option<&SolverSection>) -> crate::capacity::PolicySettings {
     let mut p = crate::capacity::PolicySettings::default();
     if let Some(route) = section.and_then(|s| s.route) {
-        p.route = route.into();
+        p.route = route;
     }
     p
-}
-
-impl From<RouteSpec> for crate::capacity::PolicyRoute {
-    fn from(r: RouteSpec) -> Self {
-        match r {
-            RouteSpec::Fast => crate::capacity::PolicyRoute::Fast,
-            RouteSpec::Clarabel => crate::capacity::PolicyRoute::Clarabel,
-        }
-    }
-}
-
-impl From<MethodSpec> for crate::Method {
-    fn from(m: MethodSpec) -> Self {
-        match m {
-            MethodSpec::Auto => crate::Method::Auto,
-            MethodSpec::ValueIteration => crate::Method::ValueIteration,
-            MethodSpec::PolicyIteration => crate::Method::PolicyIteration,
-        }
-    }
 }

@@ -5,7 +5,7 @@ use std::fmt;
 
 use super::constraints::check_feasible;
 use super::error::{FormatError, Problem};
-use super::tabular::{CostTerm, Dynamics, Endpoint, ParameterRole, TabularModel};
+use super::tabular::{CostTerm, Dynamics, Endpoint, TabularModel};
 use crate::capacity::Constraint;
 use crate::model::compiled::PROBABILITY_SUM_TOLERANCE;
 use crate::{CompiledModel, CostGradient, Error, Owner, ParaSdm, Parameters, Role};
@@ -393,11 +393,11 @@ fn unknown(what: &str, name: &str, known: &[String]) -> String {
     }
 }
 
-fn role_name(role: ParameterRole) -> &'static str {
+fn role_name(role: Role) -> &'static str {
     match role {
-        ParameterRole::Fixed => "fixed",
-        ParameterRole::Prescribed => "prescribed",
-        ParameterRole::Manipulable => "manipulable",
+        Role::Fixed => "fixed",
+        Role::Prescribed => "prescribed",
+        Role::Manipulable => "manipulable",
     }
 }
 
@@ -505,7 +505,7 @@ struct BlockSpec<'a> {
     path: String,
     name: &'a str,
     parameters: &'a [f64],
-    role: ParameterRole,
+    role: Role,
     dynamics: Option<&'a Dynamics>,
 }
 
@@ -544,7 +544,7 @@ fn check_blocks(problems: &mut Vec<Problem>, what: &str, list: &[BlockSpec]) -> 
             ));
         }
         check_finite(problems, &pp, b.parameters);
-        if b.role != ParameterRole::Fixed && b.parameters.is_empty() {
+        if b.role != Role::Fixed && b.parameters.is_empty() {
             problems.push(Problem::new(
                 format!("{}.role", b.path),
                 format!(
@@ -556,14 +556,14 @@ fn check_blocks(problems: &mut Vec<Problem>, what: &str, list: &[BlockSpec]) -> 
         }
         let dp = format!("{}.dynamics", b.path);
         match (b.role, b.dynamics) {
-            (ParameterRole::Prescribed, None) => problems.push(Problem::new(
+            (Role::Prescribed, None) => problems.push(Problem::new(
                 &dp,
                 format!(
                     "{what} `{}` is prescribed but has no `dynamics` (constant_velocity, linear, circular or waypoints)",
                     b.name
                 ),
             )),
-            (ParameterRole::Prescribed, Some(d)) => {
+            (Role::Prescribed, Some(d)) => {
                 check_dynamics(problems, &dp, d, b.parameters.len())
             }
             (role, Some(_)) => problems.push(Problem::new(
@@ -834,13 +834,13 @@ impl TabularModel {
             if s.parameters.len() == state_dim {
                 params.zeta_mut(i).copy_from_slice(&s.parameters);
             }
-            params.set_state_role(i, s.role.into());
+            params.set_state_role(i, s.role);
         }
         for (i, a) in self.actions.iter().enumerate() {
             if a.parameters.len() == action_dim {
                 params.eta_mut(i).copy_from_slice(&a.parameters);
             }
-            params.set_action_role(i, a.role.into());
+            params.set_action_role(i, a.role);
         }
         TabularSdm {
             name: self.name.clone(),

@@ -4,30 +4,8 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use super::error::Problem;
-
-/// The soft Bellman solver to use.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema)]
-#[serde(rename_all = "snake_case")]
-pub enum MethodSpec {
-    /// Let the engine choose.
-    #[default]
-    Auto,
-    /// Soft value iteration.
-    ValueIteration,
-    /// Soft policy iteration (Newton).
-    PolicyIteration,
-}
-
-/// How constrained policies are computed (files with constraints, docs/math.md §7).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema)]
-#[serde(rename_all = "snake_case")]
-pub enum RouteSpec {
-    /// Projected Newton on the dual prices (milliseconds).
-    #[default]
-    Fast,
-    /// Clarabel's exponential-cone program, prices polished by the dual Newton method.
-    Clarabel,
-}
+use crate::capacity::PolicyRoute;
+use crate::Method;
 
 /// A geometric annealing schedule `β ← τ β` from `beta_start` to `beta_end` (docs/math.md §6).
 ///
@@ -66,7 +44,7 @@ pub struct SolverSection {
     pub max_iterations: Option<usize>,
     /// Solver method.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub method: Option<MethodSpec>,
+    pub method: Option<Method>,
     /// Annealing schedule (used when the model has manipulable parameters).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub annealing: Option<AnnealingSpec>,
@@ -91,7 +69,7 @@ pub struct SolverSection {
     pub speed_limit: Option<f64>,
     /// Route of the constrained policy solves (files with constraints). Default: `fast`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub route: Option<RouteSpec>,
+    pub route: Option<PolicyRoute>,
 }
 
 /// The time integrator of a closed-loop simulation.

@@ -10,6 +10,7 @@ use serde::{Deserialize, Serialize};
 use super::constraints::ConstraintsSection;
 use super::settings::SolverSection;
 use super::FormatVersion;
+use crate::Role;
 
 /// The tag of the tabular kind: `"kind": "tabular"`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema)]
@@ -78,34 +79,8 @@ impl TabularModel {
     }
 }
 
-/// How a parameter block evolves (maps to `parasdm::Role`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema)]
-#[serde(rename_all = "snake_case")]
-pub enum ParameterRole {
-    /// Constant.
-    #[default]
-    Fixed,
-    /// Moves on its own along the block's `dynamics`.
-    Prescribed,
-    /// Chosen and steered by the engine; `parasdm solve` reports its gradient.
-    Manipulable,
-}
-
-impl ParameterRole {
-    /// Whether this is the default role ([`ParameterRole::Fixed`]).
-    pub fn is_fixed(&self) -> bool {
-        *self == ParameterRole::Fixed
-    }
-}
-
-impl From<ParameterRole> for crate::Role {
-    fn from(role: ParameterRole) -> Self {
-        match role {
-            ParameterRole::Fixed => crate::Role::Fixed,
-            ParameterRole::Prescribed => crate::Role::Prescribed,
-            ParameterRole::Manipulable => crate::Role::Manipulable,
-        }
-    }
+fn is_fixed(role: &Role) -> bool {
+    *role == Role::Fixed
 }
 
 fn is_false(b: &bool) -> bool {
@@ -122,8 +97,8 @@ pub struct StateSpec {
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub parameters: Vec<f64>,
     /// Role of ζ_s. Default: `fixed`.
-    #[serde(default, skip_serializing_if = "ParameterRole::is_fixed")]
-    pub role: ParameterRole,
+    #[serde(default, skip_serializing_if = "is_fixed")]
+    pub role: Role,
     /// Dynamics of ζ_s; required when the role is `prescribed`, forbidden otherwise.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub dynamics: Option<Dynamics>,
@@ -141,7 +116,7 @@ impl StateSpec {
         Self {
             name: name.into(),
             parameters: Vec::new(),
-            role: ParameterRole::Fixed,
+            role: Role::Fixed,
             dynamics: None,
             terminal: false,
             weight: None,
@@ -149,7 +124,7 @@ impl StateSpec {
     }
 
     /// Sets the parameter vector and its role.
-    pub fn with_parameters(mut self, parameters: Vec<f64>, role: ParameterRole) -> Self {
+    pub fn with_parameters(mut self, parameters: Vec<f64>, role: Role) -> Self {
         self.parameters = parameters;
         self.role = role;
         self
@@ -172,8 +147,8 @@ pub struct ActionSpec {
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub parameters: Vec<f64>,
     /// Role of η_a. Default: `fixed`.
-    #[serde(default, skip_serializing_if = "ParameterRole::is_fixed")]
-    pub role: ParameterRole,
+    #[serde(default, skip_serializing_if = "is_fixed")]
+    pub role: Role,
     /// Dynamics of η_a; required when the role is `prescribed`, forbidden otherwise.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub dynamics: Option<Dynamics>,
@@ -185,7 +160,7 @@ impl ActionSpec {
         Self {
             name: name.into(),
             parameters: Vec::new(),
-            role: ParameterRole::Fixed,
+            role: Role::Fixed,
             dynamics: None,
         }
     }

@@ -81,29 +81,6 @@ pub enum Placement {
     Spread,
 }
 
-/// The motion of a generated scenario ([`UavMotion`]).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
-#[serde(rename_all = "snake_case", deny_unknown_fields)]
-pub enum MotionSpec {
-    /// Users walk with seeded constant velocities of at most `speed`; the base drifts.
-    Random {
-        /// Largest user speed (≥ 0).
-        speed: f64,
-    },
-    /// Users walk to seeded waypoints, arriving at `stop_time`, then stand still.
-    StopAt {
-        /// Time (> 0) at which every user has stopped.
-        stop_time: f64,
-        /// Largest user speed (≥ 0) before that.
-        speed: f64,
-    },
-    /// Users still; the base flies away at `speed` (the law's blow-up).
-    BaseFliesAway {
-        /// Speed of the base (≥ 0).
-        speed: f64,
-    },
-}
-
 /// A seeded scenario ([`UavScenario`]): users uniform in `[0, side]²`, base below the square.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
@@ -118,7 +95,7 @@ pub struct GenerateSpec {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub side: Option<f64>,
     /// Motion law.
-    pub motion: MotionSpec,
+    pub motion: UavMotion,
 }
 
 /// The moving multi-UAV network (`"kind": "uav_network"`), see the module docs.
@@ -187,6 +164,27 @@ fn non_negative(problems: &mut Vec<Problem>, path: &str, v: f64) {
     }
 }
 
+/// Checks the speeds and the stop time of a generated scenario's motion.
+fn check_motion(problems: &mut Vec<Problem>, motion: UavMotion) {
+    match motion {
+        UavMotion::Random { speed } => {
+            non_negative(problems, "generate.motion.random.speed", speed);
+        }
+        UavMotion::StopAt { stop_time, speed } => {
+            non_negative(problems, "generate.motion.stop_at.speed", speed);
+            if !(stop_time.is_finite() && stop_time > 0.0) {
+                problems.push(Problem::new(
+                    "generate.motion.stop_at.stop_time",
+                    format!("must be a positive finite time, got {stop_time}"),
+                ));
+            }
+        }
+        UavMotion::BaseFliesAway { speed } => {
+            non_negative(problems, "generate.motion.base_flies_away.speed", speed);
+        }
+    }
+}
+
 impl UavNetworkModel {
     /// Validates the file (every problem with its JSON path) and compiles it; UAVs given by a
     /// count with `placement: anneal` are placed by annealing the t = 0 snapshot here.
@@ -234,30 +232,7 @@ impl UavNetworkModel {
                     format!("the side must be a positive finite number, got {side}"),
                 ));
             }
-            let motion = match g.motion {
-                MotionSpec::Random { speed } => {
-                    non_negative(&mut problems, "generate.motion.random.speed", speed);
-                    UavMotion::Random { speed }
-                }
-                MotionSpec::StopAt { stop_time, speed } => {
-                    non_negative(&mut problems, "generate.motion.stop_at.speed", speed);
-                    if !(stop_time.is_finite() && stop_time > 0.0) {
-                        problems.push(Problem::new(
-                            "generate.motion.stop_at.stop_time",
-                            format!("must be a positive finite time, got {stop_time}"),
-                        ));
-                    }
-                    UavMotion::StopAt { stop_time, speed }
-                }
-                MotionSpec::BaseFliesAway { speed } => {
-                    non_negative(
-                        &mut problems,
-                        "generate.motion.base_flies_away.speed",
-                        speed,
-                    );
-                    UavMotion::BaseFliesAway { speed }
-                }
-            };
+            check_motion(&mut problems, g.motion);
             let caps = self.capacities(&mut problems, g.users, g.uavs);
             if !problems.is_empty() {
                 return Err(FormatError::Invalid(problems));
@@ -267,7 +242,7 @@ impl UavNetworkModel {
                 uavs: g.uavs,
                 side,
                 seed: g.seed,
-                motion,
+                motion: g.motion,
             };
             // with capacities the scenario's (unconstrained) placement is replaced below
             let settings =

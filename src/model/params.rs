@@ -5,15 +5,29 @@
 
 use crate::error::{Error, Result};
 
-/// How a parameter block evolves.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+/// How a parameter block evolves; `"role"` of a state or action in a model file.
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Hash,
+    Default,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
+#[serde(rename_all = "snake_case")]
 pub enum Role {
     /// Constant: neither prescribed nor chosen.
     #[default]
     Fixed,
-    /// Moves on its own: `ζ̇₁ = φ₁(ζ, η, t)` or `η̇₁ = ψ₁(ζ, η, t)`, given by the model.
+    /// Moves on its own: `ζ̇₁ = φ₁(ζ, η, t)` or `η̇₁ = ψ₁(ζ, η, t)`, given by the model (in a
+    /// model file, by the block's `dynamics`).
+    #[schemars(description = "Moves on its own along the block's `dynamics`.")]
     Prescribed,
-    /// Chosen and steered by the engine (`ζ₂`, `η₂`).
+    /// Chosen and steered by the engine (`ζ₂`, `η₂`); `parasdm solve` reports its gradient.
     Manipulable,
 }
 

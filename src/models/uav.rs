@@ -13,25 +13,28 @@ use crate::models::relay::{spread_out, RelayNetwork};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-/// How the users and the base move.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// How the users and the base move; `"motion"` of a `uav_network` file's `generate` section.
+#[derive(
+    Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize, schemars::JsonSchema,
+)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
 pub enum UavMotion {
     /// Users walk with seeded constant velocities of at most `speed`; the base drifts slowly.
     Random {
-        /// Largest user speed.
+        /// Largest user speed (≥ 0).
         speed: f64,
     },
     /// Users walk to seeded waypoints, arriving at `stop_time`, then stand still; base fixed.
     StopAt {
-        /// Time at which every user has stopped.
+        /// Time (> 0) at which every user has stopped.
         stop_time: f64,
-        /// Largest user speed before that.
+        /// Largest user speed (≥ 0) before that.
         speed: f64,
     },
     /// Users still; the base station flies away with speed `speed` (no bounded control can
     /// keep 𝒱 from rising: the law's blow-up).
     BaseFliesAway {
-        /// Speed of the base.
+        /// Speed of the base (≥ 0).
         speed: f64,
     },
 }

@@ -22,21 +22,41 @@ use crate::model::compiled::CompiledModel;
 use crate::model::params::Parameters;
 use crate::model::ParaSdm;
 
-/// Which fixed-point method [`SoftSolver`] runs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+/// Which fixed-point method [`SoftSolver`] runs; `"method"` in a model file's `solver`
+/// section, `--method` of `parasdm solve`.
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Default,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+    clap::ValueEnum,
+)]
+#[serde(rename_all = "snake_case")]
+#[schemars(description = "The soft Bellman solver to use.")]
 pub enum Method {
-    /// Soft policy iteration (today's best choice everywhere measured).
+    /// Let the engine choose (policy iteration with a fallback).
     #[default]
     Auto,
+    /// Soft value iteration.
+    ///
     /// `V ← T(V)` until the residual is small.
+    #[schemars(description = "Soft value iteration.")]
     ValueIteration,
-    /// Newton's method: Gibbs improvement plus exact evaluation. With γ < 1, should two steps
+    /// Soft policy iteration (Newton).
+    ///
+    /// Gibbs improvement plus exact evaluation. With γ < 1, should two steps
     /// in a row fail to lower the residual (very large β, where Newton's fast region shrinks
     /// like γ/β), it finishes by value iteration from the best iterate (counted in
     /// [`SoftSolution::sweeps`]). If an evaluation is ill posed
     /// (a failed linear solve, or with γ = 1 a policy that numerically never terminates) the
     /// solve continues by value iteration from the same start and reports
     /// [`Method::ValueIteration`] in [`SoftSolution::method`].
+    #[schemars(description = "Soft policy iteration (Newton).")]
     PolicyIteration,
 }
 
