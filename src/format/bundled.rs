@@ -11,8 +11,8 @@
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
+use super::checks::{check_discount, check_dynamics};
 use super::error::{FormatError, Problem};
-use super::sdm::check_dynamics;
 use super::settings::SolverSection;
 use super::{FormatVersion, NamedModel};
 use crate::capacity::Constraint;
@@ -306,12 +306,7 @@ impl SmallCellsModel {
             ("cell_positions", self.cell_positions.as_ref()),
         );
         let gamma = self.discount.unwrap_or(1.0);
-        if !(gamma.is_finite() && gamma > 0.0 && gamma <= 1.0) {
-            problems.push(Problem::new(
-                "discount",
-                format!("the discount γ = {gamma} must lie in (0, 1]"),
-            ));
-        }
+        check_discount(&mut problems, "discount", gamma);
         if let Some(s) = &self.solver {
             s.validate("solver", &mut problems);
         }

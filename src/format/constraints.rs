@@ -78,16 +78,8 @@ pub struct LinearTermSpec {
     /// The action `a` (admissible in `s`), by name.
     pub action: String,
     /// The coefficient `w(s, a)` (finite). Default: 1.
-    #[serde(default = "one", skip_serializing_if = "is_one")]
+    #[serde(default = "super::one", skip_serializing_if = "super::is_one")]
     pub weight: f64,
-}
-
-fn one() -> f64 {
-    1.0
-}
-
-fn is_one(w: &f64) -> bool {
-    *w == 1.0
 }
 
 /// A general row `Σ w(s,a) μ(a|s) ≤ bound`.

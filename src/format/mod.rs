@@ -40,12 +40,14 @@
 //! ```
 
 mod bundled;
+mod checks;
 mod constraints;
 mod coverage;
 mod error;
+mod names;
 mod report;
-mod sdm;
 mod settings;
+mod summary;
 mod tabular;
 mod uav;
 
@@ -64,11 +66,11 @@ pub use report::{
     anneal_report, anneal_report_with, solve_report, solve_report_with, ConstraintRecord, NamedMap,
     SolveReport,
 };
-pub use sdm::{ModelSummary, TabularSdm};
 pub use settings::{AnnealingSpec, IntegratorSpec, SolverSection};
+pub use summary::ModelSummary;
 pub use tabular::{
     ActionSpec, CostTerm, DistanceTerm, Dynamics, Endpoint, SquaredDistanceTerm, StateSpec,
-    Successor, TabularKind, TabularModel, TransitionSpec, Waypoint, DEFAULT_EPSILON,
+    Successor, TabularKind, TabularModel, TabularSdm, TransitionSpec, Waypoint, DEFAULT_EPSILON,
 };
 pub use uav::{
     network_frames, report_with_frames, simulation_report, simulation_settings_from, steps_csv,
@@ -266,6 +268,15 @@ pub fn schema_json() -> String {
     let mut s = serde_json::to_string_pretty(&schema()).unwrap_or_default();
     s.push('\n');
     s
+}
+
+/// The default weight of cost terms and linear-row terms.
+fn one() -> f64 {
+    1.0
+}
+
+fn is_one(w: &f64) -> bool {
+    *w == 1.0
 }
 
 /// Strips serde_json's " at line L column C" suffix from a message.

@@ -3,9 +3,21 @@
 //! States and actions are named; transitions are sparse rows
 //! `(from, action) → [(to, prob)]`, each with a cost built from [`CostTerm`]s. The actions
 //! admissible in a state are exactly those that appear in a transition from it.
+//!
+//! This module holds the file's types; [`TabularModel::compile`] validates a file and builds
+//! the engine model [`TabularSdm`], in steps: the parameter blocks (`blocks`), the transition
+//! rows (`rows`) and their cost terms (`terms`), orchestrated by `compile`.
+
+mod blocks;
+mod compile;
+mod rows;
+mod sdm;
+mod terms;
 
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
+
+pub use sdm::TabularSdm;
 
 use super::constraints::ConstraintsSection;
 use super::settings::SolverSection;
@@ -230,14 +242,6 @@ pub enum Endpoint {
     To,
 }
 
-fn one() -> f64 {
-    1.0
-}
-
-fn is_one(w: &f64) -> bool {
-    *w == 1.0
-}
-
 /// Default smoothing length ε of [`CostTerm::Distance`].
 pub const DEFAULT_EPSILON: f64 = 1e-6;
 
@@ -256,7 +260,7 @@ pub struct SquaredDistanceTerm {
     /// The two parameter vectors `x`, `y` (they must have the same length).
     pub between: [Endpoint; 2],
     /// The weight `w` (finite). Default: 1.
-    #[serde(default = "one", skip_serializing_if = "is_one")]
+    #[serde(default = "super::one", skip_serializing_if = "super::is_one")]
     pub weight: f64,
 }
 
@@ -267,7 +271,7 @@ pub struct DistanceTerm {
     /// The two parameter vectors `x`, `y` (they must have the same length).
     pub between: [Endpoint; 2],
     /// The weight `w` (finite). Default: 1.
-    #[serde(default = "one", skip_serializing_if = "is_one")]
+    #[serde(default = "super::one", skip_serializing_if = "super::is_one")]
     pub weight: f64,
     /// The smoothing length ε > 0, in the units of the parameters; it keeps the gradient
     /// defined where `x = y`, at the price of a cost `w ε` there. Default: 1e-6.

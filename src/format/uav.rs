@@ -34,10 +34,10 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use super::bundled::{finish, point, Named};
+use super::checks::check_dynamics;
 use super::constraints::{check_feasible, UavCapacity};
 use super::error::{FormatError, Problem};
 use super::report::{constraint_records, ConstraintRecord, NamedMap};
-use super::sdm::check_dynamics;
 use super::settings::{IntegratorSpec, SolverSection};
 use super::{FormatVersion, NamedModel};
 use crate::anneal::AnnealSettings;

@@ -1,0 +1,295 @@
+//! [`TabularSdm`]: a validated tabular file compiled to indices, the engine model of the
+//! `tabular` kind.
+
+use super::super::summary::ModelSummary;
+use super::Endpoint;
+use crate::capacity::Constraint;
+use crate::dynamics::motion::Dynamics;
+use crate::{CostGradient, Owner, ParaSdm, Parameters, Role};
+
+/// A cost term with its endpoints checked against the block lengths.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) enum Term {
+    /// A constant `c`.
+    Constant(f64),
+    /// `w ‖x − y‖²`.
+    Squared { x: Endpoint, y: Endpoint, w: f64 },
+    /// `w √(‖x − y‖² + ε²)`, with `eps2 = ε²`.
+    Distance {
+        x: Endpoint,
+        y: Endpoint,
+        w: f64,
+        eps2: f64,
+    },
+}
+
+/// One admissible `(from, action)` row: successors by index and the cost terms.
+#[derive(Debug, Clone, PartialEq)]
+pub(super) struct Row {
+    /// Index of the row in the file's `transitions` list.
+    pub(super) file_index: usize,
+    /// `(successor, probability)` pairs.
+    pub(super) to: Vec<(usize, f64)>,
+    /// The cost `c(from, action, to)` is their sum.
+    pub(super) terms: Vec<Term>,
+}
+
+/// The admissible rows of a tabular model, by state.
+#[derive(Debug, Clone, PartialEq)]
+pub(super) struct RowTable {
+    /// `(action, row)` pairs of each state, in file order.
+    pub(super) by_state: Vec<Vec<(usize, usize)>>,
+    /// The rows, in file order.
+    pub(super) rows: Vec<Row>,
+}
+
+impl RowTable {
+    /// A table of `num_states` states without rows.
+    pub(super) fn new(num_states: usize) -> Self {
+        Self {
+            by_state: vec![Vec::new(); num_states],
+            rows: Vec::new(),
+        }
+    }
+
+    /// Appends the row of `(s, a)`, which must not have one yet.
+    pub(super) fn push(&mut self, s: usize, a: usize, row: Row) {
+        self.by_state[s].push((a, self.rows.len()));
+        self.rows.push(row);
+    }
+
+    /// The row of `(s, a)`, if `a` is admissible in `s`.
+    pub(super) fn get(&self, s: usize, a: usize) -> Option<&Row> {
+        self.by_state
+            .get(s)?
+            .iter()
+            .find(|(action, _)| *action == a)
+            .map(|&(_, r)| &self.rows[r])
+    }
+
+    /// The actions admissible in `s`, in file order.
+    pub(super) fn actions(&self, s: usize) -> impl Iterator<Item = usize> + '_ {
+        self.by_state.get(s).into_iter().flatten().map(|&(a, _)| a)
+    }
+}
+
+/// A validated tabular model, ready for the engine: it implements [`ParaSdm`].
+///
+/// Built by [`TabularModel::compile`](super::TabularModel::compile); state and action indices
+/// follow the order of the file's `states` and `actions` lists.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TabularSdm {
+    pub(super) name: Option<String>,
+    pub(super) state_names: Vec<String>,
+    pub(super) action_names: Vec<String>,
+    pub(super) gamma: f64,
+    pub(super) terminal: Vec<bool>,
+    /// `ρ_s` of every state.
+    pub(super) weights: Vec<f64>,
+    pub(super) table: RowTable,
+    pub(super) params: Parameters,
+    pub(super) state_dynamics: Vec<Option<Dynamics>>,
+    pub(super) action_dynamics: Vec<Option<Dynamics>>,
+    /// The file's constraints and their JSON paths.
+    pub(super) constraints: Vec<Constraint>,
+    pub(super) constraint_paths: Vec<String>,
+}
+
+impl TabularSdm {
+    /// The model's `name`, if the file gave one.
+    pub fn name(&self) -> Option<&str> {
+        self.name.as_deref()
+    }
+
+    /// State names, by index.
+    pub fn state_names(&self) -> &[String] {
+        &self.state_names
+    }
+
+    /// Action names, by index.
+    pub fn action_names(&self) -> &[String] {
+        &self.action_names
+    }
+
+    /// The file's policy constraints (capacities first, then linear rows); empty without a
+    /// `constraints` section.
+    pub fn constraints(&self) -> &[Constraint] {
+        &self.constraints
+    }
+
+    /// The JSON path of each constraint (e.g. `constraints.capacities[0]`).
+    pub fn constraint_paths(&self) -> &[String] {
+        &self.constraint_paths
+    }
+
+    /// Index of the state called `name`.
+    pub fn state_index(&self, name: &str) -> Option<usize> {
+        self.state_names.iter().position(|n| n == name)
+    }
+
+    /// Index of the action called `name`.
+    pub fn action_index(&self, name: &str) -> Option<usize> {
+        self.action_names.iter().position(|n| n == name)
+    }
+
+    /// Name of a parameter block's owner.
+    pub fn owner_name(&self, owner: Owner) -> &str {
+        match owner {
+            Owner::State(s) => &self.state_names[s],
+            Owner::Action(a) => &self.action_names[a],
+        }
+    }
+
+    /// Counts of states, actions, transitions and parameters.
+    pub fn summary(&self) -> ModelSummary {
+        ModelSummary::of(self)
+    }
+
+    fn endpoint<'p>(
+        &self,
+        e: Endpoint,
+        s: usize,
+        a: usize,
+        next: usize,
+        p: &'p Parameters,
+    ) -> &'p [f64] {
+        match e {
+            Endpoint::From => p.zeta(s),
+            Endpoint::Action => p.eta(a),
+            Endpoint::To => p.zeta(next),
+        }
+    }
+
+    fn add_endpoint(
+        e: Endpoint,
+        s: usize,
+        a: usize,
+        next: usize,
+        g: &[f64],
+        grad: &mut CostGradient,
+    ) {
+        match e {
+            Endpoint::From => grad.add_zeta(s, g),
+            Endpoint::Action => grad.add_eta(a, g),
+            Endpoint::To => grad.add_zeta(next, g),
+        }
+    }
+}
+
+fn squared_norm_diff(x: &[f64], y: &[f64]) -> f64 {
+    x.iter().zip(y).map(|(a, b)| (a - b) * (a - b)).sum()
+}
+
+impl ParaSdm for TabularSdm {
+    fn num_states(&self) -> usize {
+        self.state_names.len()
+    }
+
+    fn num_actions(&self) -> usize {
+        self.action_names.len()
+    }
+
+    fn discount(&self) -> f64 {
+        self.gamma
+    }
+
+    fn is_terminal(&self, s: usize) -> bool {
+        self.terminal.get(s).copied().unwrap_or(false)
+    }
+
+    fn admissible_actions(&self, s: usize, out: &mut Vec<usize>) {
+        out.extend(self.table.actions(s));
+    }
+
+    fn transitions(&self, s: usize, a: usize, _params: &Parameters, out: &mut Vec<(usize, f64)>) {
+        if let Some(row) = self.table.get(s, a) {
+            out.extend_from_slice(&row.to);
+        }
+    }
+
+    fn parameters(&self) -> Parameters {
+        self.params.clone()
+    }
+
+    fn cost(&self, s: usize, a: usize, next: usize, p: &Parameters) -> f64 {
+        let Some(row) = self.table.get(s, a) else {
+            return 0.0;
+        };
+        row.terms
+            .iter()
+            .map(|term| match *term {
+                Term::Constant(c) => c,
+                Term::Squared { x, y, w } => {
+                    w * squared_norm_diff(
+                        self.endpoint(x, s, a, next, p),
+                        self.endpoint(y, s, a, next, p),
+                    )
+                }
+                Term::Distance { x, y, w, eps2 } => {
+                    let d2 = squared_norm_diff(
+                        self.endpoint(x, s, a, next, p),
+                        self.endpoint(y, s, a, next, p),
+                    );
+                    w * (d2 + eps2).sqrt()
+                }
+            })
+            .sum()
+    }
+
+    fn cost_gradient(
+        &self,
+        s: usize,
+        a: usize,
+        next: usize,
+        p: &Parameters,
+        grad: &mut CostGradient,
+    ) {
+        let Some(row) = self.table.get(s, a) else {
+            return;
+        };
+        let mut g = Vec::new();
+        for term in &row.terms {
+            let (x, y, scale) = match *term {
+                Term::Constant(_) => continue,
+                Term::Squared { x, y, w } => (x, y, 2.0 * w),
+                Term::Distance { x, y, w, eps2 } => {
+                    let d2 = squared_norm_diff(
+                        self.endpoint(x, s, a, next, p),
+                        self.endpoint(y, s, a, next, p),
+                    );
+                    (x, y, w / (d2 + eps2).sqrt())
+                }
+            };
+            let (xv, yv) = (
+                self.endpoint(x, s, a, next, p),
+                self.endpoint(y, s, a, next, p),
+            );
+            g.clear();
+            g.extend(xv.iter().zip(yv).map(|(xi, yi)| scale * (xi - yi)));
+            Self::add_endpoint(x, s, a, next, &g, grad);
+            g.iter_mut().for_each(|v| *v = -*v);
+            Self::add_endpoint(y, s, a, next, &g, grad);
+        }
+    }
+
+    fn prescribed_velocity(&self, params: &Parameters, t: f64, velocity: &mut [f64]) {
+        let blocks: Vec<_> = params.blocks().collect();
+        for (owner, role, range) in blocks {
+            if role != Role::Prescribed || range.end > velocity.len() {
+                continue;
+            }
+            let dynamics = match owner {
+                Owner::State(s) => self.state_dynamics.get(s),
+                Owner::Action(a) => self.action_dynamics.get(a),
+            };
+            if let Some(Some(d)) = dynamics {
+                let x = &params.as_slice()[range.clone()];
+                d.velocity(x, t, &mut velocity[range]);
+            }
+        }
+    }
+
+    fn state_weight(&self, s: usize) -> f64 {
+        self.weights.get(s).copied().unwrap_or(1.0)
+    }
+}
