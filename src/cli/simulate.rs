@@ -162,9 +162,6 @@ fn write_outputs<F: Serialize>(
     if let Some(excess) = report.max_constraint_excess.filter(|&e| e > 1e-6) {
         eprintln!("warning: a capacity was exceeded by up to {excess:.3e} on some step");
     }
-    if let Some(excess) = report.max_constraint_excess.filter(|&e| e > 1e-6) {
-        eprintln!("warning: a capacity was exceeded by up to {excess:.3e} on some step");
-    }
     if report.guarantee_voided {
         eprintln!(
             "warning: the speed limit cut u on some steps: d𝒱/dt ≤ 0 is not guaranteed there"

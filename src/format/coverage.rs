@@ -24,12 +24,11 @@ use serde::Serialize;
 
 use super::bundled::Named;
 use super::report::NamedMap;
-use super::uav::{report_with_frames, SimulationReport};
+use super::simulation::{frames_with_parameters, report_with_frames, SimulationReport};
 use super::NamedModel;
 use crate::dynamics::simulate::Simulation;
 use crate::models::clustering::Clustering;
 use crate::render::svg::NetworkFrame;
-use crate::ParaSdm;
 
 /// The points and facilities at an output time, by name.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -51,26 +50,17 @@ pub struct CoverageFrameRow {
 pub fn coverage_frames(model: &Named<Clustering>, sim: &Simulation) -> Vec<NetworkFrame> {
     let clustering = model.inner();
     let n = clustering.points().len();
-    let mut params = clustering.parameters();
-    let len = params.len();
-    sim.frames
-        .iter()
-        .filter(|f| f.parameters.len() == len)
-        .map(|f| {
-            params.as_mut_slice().copy_from_slice(&f.parameters);
-            NetworkFrame {
-                t: f.t,
-                users: (0..n)
-                    .map(|s| [params.zeta(s)[0], params.zeta(s)[1]])
-                    .collect(),
-                uavs: clustering.facility_positions(&params),
-                base: None,
-                next: f.routes.iter().map(|r| r.map(|a| n + a)).collect(),
-                lyapunov: f.lyapunov,
-                capacities: Vec::new(),
-            }
-        })
-        .collect()
+    frames_with_parameters(clustering, sim, |f, params| NetworkFrame {
+        t: f.t,
+        users: (0..n)
+            .map(|s| [params.zeta(s)[0], params.zeta(s)[1]])
+            .collect(),
+        uavs: clustering.facility_positions(params),
+        base: None,
+        next: f.routes.iter().map(|r| r.map(|a| n + a)).collect(),
+        lyapunov: f.lyapunov,
+        capacities: Vec::new(),
+    })
 }
 
 /// The JSON result of `parasdm simulate` on a clustering file (model name left empty).

@@ -47,6 +47,7 @@ mod error;
 mod names;
 mod report;
 mod settings;
+mod simulation;
 mod summary;
 mod tabular;
 mod uav;
@@ -67,15 +68,15 @@ pub use report::{
     SolveReport,
 };
 pub use settings::{AnnealingSpec, IntegratorSpec, SolverSection};
+pub use simulation::{report_with_frames, steps_csv, SimulationReport};
 pub use summary::ModelSummary;
 pub use tabular::{
     ActionSpec, CostTerm, DistanceTerm, Dynamics, Endpoint, SquaredDistanceTerm, StateSpec,
     Successor, TabularKind, TabularModel, TabularSdm, TransitionSpec, Waypoint, DEFAULT_EPSILON,
 };
 pub use uav::{
-    network_frames, report_with_frames, simulation_report, simulation_settings_from, steps_csv,
-    FrameRow, GenerateSpec, MovingPoint, Placement, SimulationReport, UavNetworkKind,
-    UavNetworkModel,
+    network_frames, simulation_report, simulation_settings_from, FrameRow, GenerateSpec,
+    MovingPoint, Placement, UavNetworkKind, UavNetworkModel,
 };
 
 use crate::capacity::Constraint;

@@ -39,16 +39,16 @@ use super::constraints::{check_feasible, UavCapacity};
 use super::error::{FormatError, Problem};
 use super::report::{constraint_records, ConstraintRecord, NamedMap};
 use super::settings::{IntegratorSpec, SolverSection};
+use super::simulation::{frames_with_parameters, report_with_frames, SimulationReport};
 use super::{FormatVersion, NamedModel};
 use crate::anneal::AnnealSettings;
 use crate::capacity::{Constraint, PolicySettings};
 use crate::dynamics::motion::Dynamics;
-use crate::dynamics::simulate::{Integrator, Simulation, SimulationSettings, StepRecord, Stop};
+use crate::dynamics::simulate::{Integrator, Simulation, SimulationSettings};
 use crate::model::params::Role;
 use crate::models::relay::{spread_out, RelayNetwork};
 use crate::models::uav::{UavMotion, UavScenario};
 use crate::render::svg::NetworkFrame;
-use crate::ParaSdm;
 
 /// The tag of the UAV kind: `"kind": "uav_network"`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema)]
@@ -472,57 +472,26 @@ pub struct FrameRow {
     pub constraints: Option<Vec<ConstraintRecord>>,
 }
 
-/// What `parasdm simulate` writes; `F` is the kind's frame row ([`FrameRow`] for the UAV
-/// network, [`super::CoverageFrameRow`] for dynamic clustering).
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct SimulationReport<F = FrameRow> {
-    /// The file's `name`.
-    pub model: Option<String>,
-    /// Why the run ended.
-    pub stop: Stop,
-    /// True if the speed limit ever cut `u`: `d𝒱/dt ≤ 0` is then not guaranteed.
-    pub guarantee_voided: bool,
-    /// Right-hand-side evaluations (Bellman solve + adjoint each).
-    pub evaluations: usize,
-    /// Rejected adaptive steps.
-    pub rejected: usize,
-    /// With capacities: the worst `load - capacity` over all UAVs and steps (≤ 0: every
-    /// capacity held throughout).
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub max_constraint_excess: Option<f64>,
-    /// Accepted steps.
-    pub steps: Vec<StepRecord>,
-    /// The trajectory: frames at t = 0 and every output interval.
-    pub frames: Vec<F>,
-}
-
 /// The frames of `sim` as plain positions and next states (for [`crate::render::svg`]).
 pub fn network_frames(model: &Named<RelayNetwork>, sim: &Simulation) -> Vec<NetworkFrame> {
     let net = model.inner();
-    let mut params = net.parameters();
-    let len = params.len();
-    sim.frames
-        .iter()
-        .filter(|f| f.parameters.len() == len)
-        .map(|f| {
-            params.as_mut_slice().copy_from_slice(&f.parameters);
-            let at = |s: usize| {
-                let z = params.zeta(s);
-                [z[0], z[1]]
-            };
-            NetworkFrame {
-                t: f.t,
-                users: (0..net.num_users()).map(at).collect(),
-                uavs: (0..net.num_relays())
-                    .map(|j| at(net.relay_state(j)))
-                    .collect(),
-                base: Some(at(net.base_state())),
-                next: f.routes.iter().map(|r| r.map(|a| net.target(a))).collect(),
-                lyapunov: f.lyapunov,
-                capacities: uav_capacities(model, &f.loads),
-            }
-        })
-        .collect()
+    frames_with_parameters(net, sim, |f, params| {
+        let at = |s: usize| {
+            let z = params.zeta(s);
+            [z[0], z[1]]
+        };
+        NetworkFrame {
+            t: f.t,
+            users: (0..net.num_users()).map(at).collect(),
+            uavs: (0..net.num_relays())
+                .map(|j| at(net.relay_state(j)))
+                .collect(),
+            base: Some(at(net.base_state())),
+            next: f.routes.iter().map(|r| r.map(|a| net.target(a))).collect(),
+            lyapunov: f.lyapunov,
+            capacities: uav_capacities(model, &f.loads),
+        }
+    })
 }
 
 /// `[load, capacity]` of every UAV at `loads` (empty unless every UAV has a capacity).
@@ -544,12 +513,9 @@ fn uav_capacities(model: &Named<RelayNetwork>, loads: &[f64]) -> Vec<[f64; 2]> {
 
 /// The JSON result of `parasdm simulate` (model name left empty: the caller sets it).
 pub fn simulation_report(model: &Named<RelayNetwork>, sim: &Simulation) -> SimulationReport {
-    let len = model.inner().parameters().len();
-    let records = sim
-        .frames
-        .iter()
-        .filter(|f| f.parameters.len() == len)
-        .map(|f| (!f.loads.is_empty()).then(|| constraint_records(model, &f.loads, &f.prices)));
+    let records = frames_with_parameters(model.inner(), sim, |f, _| {
+        (!f.loads.is_empty()).then(|| constraint_records(model, &f.loads, &f.prices))
+    });
     let frames = network_frames(model, sim)
         .into_iter()
         .zip(records)
@@ -572,46 +538,4 @@ pub fn simulation_report(model: &Named<RelayNetwork>, sim: &Simulation) -> Simul
         })
         .collect();
     report_with_frames(sim, frames)
-}
-
-/// The kind-independent part of a simulation report (stop, steps, counters) around `frames`.
-pub fn report_with_frames<F>(sim: &Simulation, frames: Vec<F>) -> SimulationReport<F> {
-    SimulationReport {
-        model: None,
-        stop: sim.stop.clone(),
-        guarantee_voided: sim.guarantee_voided,
-        evaluations: sim.evaluations,
-        rejected: sim.rejected,
-        max_constraint_excess: sim
-            .steps
-            .iter()
-            .filter_map(|s| s.constraint_excess)
-            .reduce(f64::max),
-        steps: sim.steps.clone(),
-        frames,
-    }
-}
-
-/// The step records as CSV (header line, then one row per accepted step).
-pub fn steps_csv<F>(report: &SimulationReport<F>) -> String {
-    let mut out = String::from(
-        "t,step,lyapunov,grad_norm,alpha,control_norm,vdot_predicted,vdot_realised,sweeps,wall_time,saturated\n",
-    );
-    for s in &report.steps {
-        out.push_str(&format!(
-            "{},{},{},{},{},{},{},{},{},{},{}\n",
-            s.t,
-            s.step,
-            s.lyapunov,
-            s.grad_norm,
-            s.alpha,
-            s.control_norm,
-            s.vdot_predicted,
-            s.vdot_realised,
-            s.sweeps,
-            s.wall_time,
-            s.saturated
-        ));
-    }
-    out
 }
