@@ -1,44 +1,10 @@
 //! The `parasdm` binary: exit codes, outputs and messages, checked against values computed
 //! here by hand.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
 
+use common::cli::{code, parasdm, root, scratch, stderr, stdout, write};
 use serde_json::{json, Value};
-
-fn parasdm(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_parasdm"))
-        .args(args)
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .output()
-        .expect("the binary runs")
-}
-
-fn code(o: &Output) -> i32 {
-    o.status.code().expect("exited normally")
-}
-
-fn stdout(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stdout).into_owned()
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-/// A fresh scratch directory for one test.
-fn scratch(test: &str) -> PathBuf {
-    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("cli-{test}"));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
-
-fn write(dir: &Path, name: &str, doc: &Value) -> String {
-    let path = dir.join(name);
-    std::fs::write(&path, serde_json::to_string_pretty(doc).unwrap()).unwrap();
-    path.to_string_lossy().into_owned()
-}
 
 /// a --x--> b --x--> c (terminal) with costs 1 and 1; a --y--> c with cost 3; γ = 1.
 fn tiny() -> Value {
@@ -71,10 +37,8 @@ fn validate_prints_a_summary_whose_counts_match_the_file() {
         let out = stdout(&o);
         assert_eq!(out.lines().count(), 1, "{out}");
         // count independently from the JSON
-        let doc: Value = serde_json::from_str(
-            &std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join(file)).unwrap(),
-        )
-        .unwrap();
+        let doc: Value =
+            serde_json::from_str(&std::fs::read_to_string(root().join(file)).unwrap()).unwrap();
         let states = doc["states"].as_array().unwrap();
         let terminal = states.iter().filter(|s| s["terminal"] == true).count();
         let manipulable: usize = states
@@ -202,18 +166,26 @@ fn solve_writes_the_soft_solution_computed_by_hand() {
     assert_eq!(code(&o), 0, "{}", stderr(&o));
     assert_eq!(stdout(&o), "");
     let r: Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
-    for key in [
-        "beta",
-        "free_energy",
-        "value",
-        "policy",
-        "gradient",
-        "hard_cost",
-        "parameters",
-        "iterations",
-    ] {
-        assert!(r.get(key).is_some(), "missing key {key} in {r}");
-    }
+    // exactly the fields of a one-β solve (docs/cli.md), nothing else
+    let mut keys: Vec<&str> = r.as_object().unwrap().keys().map(String::as_str).collect();
+    keys.sort_unstable();
+    assert_eq!(
+        keys,
+        [
+            "beta",
+            "free_energy",
+            "gradient",
+            "hard_cost",
+            "hard_policy",
+            "iterations",
+            "model",
+            "parameters",
+            "policy",
+            "residual",
+            "value"
+        ]
+    );
+    assert_eq!(r["model"], "tiny");
     // β = 2 from the file, γ = 1: V(b) = 1, V(a) = −½ log(e^{−2·2} + e^{−2·3})
     let beta = 2.0f64;
     let vb = 1.0;
@@ -233,8 +205,23 @@ fn solve_writes_the_soft_solution_computed_by_hand() {
     assert!(close(&r["hard_cost"], 3.0));
     assert_eq!(r["gradient"], json!({}));
     assert_eq!(r["parameters"], json!({}));
-    // the deterministic γ = 1 route may reach the fixed point with no Newton step
-    assert!(r["iterations"].as_u64().is_some());
+    assert_eq!(r["hard_policy"], json!({"a": "x", "b": "x", "c": null}));
+    // the iteration count and the residual are those of the library's own solve of the file
+    let parsed = parasdm::format::load(&file).unwrap();
+    let model = parsed.build().unwrap();
+    let settings = parasdm::format::settings_from(parsed.solver());
+    let solution = parasdm::SoftSolver::new(model.as_sdm(), settings)
+        .unwrap()
+        .solve()
+        .unwrap();
+    assert_eq!(r["iterations"], solution.iterations);
+    let residual = r["residual"].as_f64().unwrap();
+    assert!(
+        (residual - solution.residual).abs() <= 1e-15 * solution.residual,
+        "{residual} vs {}",
+        solution.residual
+    );
+    assert!(residual <= settings.tolerance, "{residual}");
 
     // --beta overrides the file, and without --out the JSON goes to stdout
     let o = parasdm(&["solve", &file, "--beta", "0.5"]);
@@ -337,7 +324,7 @@ fn models_lists_each_bundled_file() {
     let o = parasdm(&["models"]);
     assert_eq!(code(&o), 0, "{}", stderr(&o));
     let out = stdout(&o);
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
+    let dir = root().join("models");
     let mut stems: Vec<String> = std::fs::read_dir(dir)
         .unwrap()
         .map(|e| e.unwrap().path())
@@ -349,7 +336,7 @@ fn models_lists_each_bundled_file() {
     assert_eq!(lines.len(), stems.len(), "{out}");
     for (line, stem) in lines.iter().zip(&stems) {
         assert!(line.starts_with(stem.as_str()), "{line}");
-        let file = Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("models/{stem}.json"));
+        let file = root().join(format!("models/{stem}.json"));
         let doc: Value = serde_json::from_str(&std::fs::read_to_string(file).unwrap()).unwrap();
         let kind = doc["kind"].as_str().unwrap();
         assert!(line.contains(kind), "{line}");

@@ -2,45 +2,14 @@
 //! start with a byte-order mark, and negative numbers given to numeric flags. Each must get
 //! a clear message and the documented exit code, never a crash or a runaway read.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
 
-fn parasdm(args: &[&str], env: &[(&str, &str)]) -> Output {
-    let mut command = Command::new(env!("CARGO_BIN_EXE_parasdm"));
-    command
-        .args(args)
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .env_remove("PARASDM_MAX_FILE_BYTES");
-    for (k, v) in env {
-        command.env(k, v);
-    }
-    command.output().expect("the binary runs")
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-fn scratch(test: &str) -> PathBuf {
-    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("bad-input-{test}"));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
-
-fn bundled(name: &str) -> Vec<u8> {
-    std::fs::read(
-        Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("models")
-            .join(name),
-    )
-    .unwrap()
-}
+use common::cli::{bundled, parasdm, parasdm_with_env, scratch, stderr};
 
 #[test]
 fn an_endless_input_stops_at_the_file_size_cap() {
     // /dev/zero never ends: without a cap the loader reads until memory runs out
-    let o = parasdm(
+    let o = parasdm_with_env(
         &["validate", "/dev/zero"],
         &[("PARASDM_MAX_FILE_BYTES", "100000")],
     );
@@ -64,14 +33,14 @@ fn the_file_size_cap_can_be_raised_and_lowered() {
     let shorter = (text.len() - 1).to_string();
     // exactly the file's size is allowed, one byte less is not
     assert_eq!(
-        parasdm(&["validate", path], &[("PARASDM_MAX_FILE_BYTES", &len)])
+        parasdm_with_env(&["validate", path], &[("PARASDM_MAX_FILE_BYTES", &len)])
             .status
             .code(),
         Some(0)
     );
-    let o = parasdm(&["validate", path], &[("PARASDM_MAX_FILE_BYTES", &shorter)]);
+    let o = parasdm_with_env(&["validate", path], &[("PARASDM_MAX_FILE_BYTES", &shorter)]);
     assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
-    let o = parasdm(&["validate", path], &[("PARASDM_MAX_FILE_BYTES", "lots")]);
+    let o = parasdm_with_env(&["validate", path], &[("PARASDM_MAX_FILE_BYTES", "lots")]);
     assert_eq!(o.status.code(), Some(1));
     assert!(stderr(&o).contains("not a byte count"), "{}", stderr(&o));
 }
@@ -85,7 +54,7 @@ fn text_that_is_not_utf8_names_the_offset_of_the_bad_byte() {
     let at = text.len() / 2;
     text.insert(at, 0xe9);
     std::fs::write(&file, &text).unwrap();
-    let o = parasdm(&["validate", file.to_str().unwrap()], &[]);
+    let o = parasdm(&["validate", file.to_str().unwrap()]);
     let err = stderr(&o);
     assert_eq!(
         o.status.code(),
@@ -105,24 +74,21 @@ fn a_byte_order_mark_is_skipped() {
     let mut text = vec![0xef, 0xbb, 0xbf];
     text.extend(bundled("relay-chain.json"));
     std::fs::write(&file, &text).unwrap();
-    let with_bom = parasdm(&["solve", file.to_str().unwrap(), "--beta", "2"], &[]);
+    let with_bom = parasdm(&["solve", file.to_str().unwrap(), "--beta", "2"]);
     assert_eq!(with_bom.status.code(), Some(0), "{}", stderr(&with_bom));
-    let plain = parasdm(&["solve", "models/relay-chain.json", "--beta", "2"], &[]);
+    let plain = parasdm(&["solve", "models/relay-chain.json", "--beta", "2"]);
     assert_eq!(with_bom.stdout, plain.stdout);
 }
 
 #[test]
 fn negative_numbers_reach_the_validation_of_their_flag() {
     // clap would take `-1` for a flag and print a usage error about `-1`
-    let o = parasdm(&["solve", "models/relay-chain.json", "--beta", "-1"], &[]);
+    let o = parasdm(&["solve", "models/relay-chain.json", "--beta", "-1"]);
     let err = stderr(&o);
     assert_ne!(o.status.code(), Some(0));
     assert!(!err.contains("unexpected argument"), "{err}");
     assert!(err.contains("β = -1"), "{err}");
-    let o = parasdm(
-        &["simulate", "models/uav-network.json", "--horizon", "-2"],
-        &[],
-    );
+    let o = parasdm(&["simulate", "models/uav-network.json", "--horizon", "-2"]);
     let err = stderr(&o);
     assert_ne!(o.status.code(), Some(0));
     assert!(

@@ -4,40 +4,8 @@
 
 mod common;
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
-
+use common::cli::{bundled_json, json_of, parasdm, scratch};
 use serde_json::{json, Value};
-
-fn parasdm(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_parasdm"))
-        .args(args)
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .output()
-        .expect("the binary runs")
-}
-
-fn json_of(out: &Output) -> Value {
-    assert!(
-        out.status.success(),
-        "exit {:?}: {}",
-        out.status.code(),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("stdout is not JSON: {e}"))
-}
-
-fn scratch(test: &str) -> PathBuf {
-    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("cli-capacity-{test}"));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
-
-fn bundled() -> Value {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/uav-capacity.json");
-    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
-}
 
 /// First-hop UAV (`uav-j`) of every user in a frame, `None` for direct-to-base.
 fn first_hops(frame: &Value) -> Vec<Option<String>> {
@@ -109,7 +77,7 @@ fn the_bundled_capacity_model_keeps_every_capacity_at_every_step() {
 #[test]
 fn capacities_re_assign_users_compared_with_the_free_network() {
     let dir = scratch("free");
-    let mut free = bundled();
+    let mut free = bundled_json("uav-capacity.json");
     free.as_object_mut().unwrap().remove("capacity");
     let path = dir.join("free.json");
     std::fs::write(&path, free.to_string()).unwrap();

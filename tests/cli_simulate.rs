@@ -1,37 +1,34 @@
 //! `parasdm simulate` run as a built binary on small `uav_network` files.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
 
+use common::cli::{assert_json_close, code, json_of, parasdm, scratch, stderr, write};
+use parasdm::format::{self, ModelFile};
 use serde_json::{json, Value};
 
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_parasdm"))
+/// The report the library writes for the `uav_network` file `path` (its own parse, compile
+/// and closed loop, the steps `parasdm simulate` runs), as JSON text parsed back, with the
+/// wall-clock times of the steps removed.
+fn library_report(path: &str) -> Value {
+    let parsed = format::load(path).unwrap();
+    let ModelFile::UavNetwork(spec) = &parsed else {
+        panic!("{path} is not a uav_network file");
+    };
+    let model = spec.compile().unwrap();
+    let settings = format::simulation_settings_from(spec.solver.as_ref());
+    let sim = parasdm::dynamics::simulate(&model, &settings).unwrap();
+    let mut report = format::simulation_report(&model, &sim);
+    report.model = parsed.name().map(str::to_string);
+    without_wall_times(serde_json::from_str(&serde_json::to_string(&report).unwrap()).unwrap())
 }
 
-fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("parasdm-cli-simulate-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir.join(name)
-}
-
-fn write_model(name: &str, doc: &Value) -> PathBuf {
-    let path = scratch(name);
-    std::fs::write(&path, serde_json::to_string_pretty(doc).unwrap()).unwrap();
-    path
-}
-
-fn run(args: &[&str]) -> Output {
-    bin().args(args).output().expect("the binary runs")
-}
-
-fn json_of(out: &Output) -> Value {
-    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
-        panic!(
-            "stdout is not JSON ({e}); stderr: {}",
-            String::from_utf8_lossy(&out.stderr)
-        )
-    })
+/// `report` without the steps' `wall_time` (the only field that differs between two runs).
+fn without_wall_times(mut report: Value) -> Value {
+    for step in report["steps"].as_array_mut().unwrap() {
+        assert!(step["wall_time"].as_f64().unwrap() >= 0.0, "{step}");
+        step.as_object_mut().unwrap().remove("wall_time");
+    }
+    report
 }
 
 /// Six users walking to waypoints and stopping at t = 0.5, two UAVs away from the optimum,
@@ -48,34 +45,15 @@ fn stop_at() -> Value {
 
 #[test]
 fn simulate_writes_steps_frames_and_stop() {
-    let file = write_model("stop-at.json", &stop_at());
-    let out = run(&["simulate", file.to_str().unwrap(), "--quiet"]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v = json_of(&out);
+    let dir = scratch("stop-at");
+    let file = write(&dir, "stop-at.json", &stop_at());
+    let v = json_of(&parasdm(&["simulate", &file, "--quiet"]));
+    // every step, frame and counter is the library's own closed loop of the same file
+    assert_json_close(&without_wall_times(v.clone()), &library_report(&file), 1e-9);
     assert_eq!(v["model"], "six-users");
     assert_eq!(v["stop"]["kind"], "horizon");
-    assert!(v["guarantee_voided"].is_boolean());
     let steps = v["steps"].as_array().unwrap();
     assert!(steps.len() > 3);
-    for key in [
-        "t",
-        "step",
-        "lyapunov",
-        "grad_norm",
-        "alpha",
-        "control_norm",
-        "vdot_predicted",
-        "vdot_realised",
-        "sweeps",
-        "wall_time",
-        "saturated",
-    ] {
-        assert!(steps[0].get(key).is_some(), "missing step key {key}");
-    }
     let last_t = steps.last().unwrap()["t"].as_f64().unwrap();
     assert!((last_t - 1.0).abs() < 1e-9, "ends at {last_t}");
     // 𝒱 never rises on an unsaturated accepted step
@@ -118,41 +96,74 @@ fn the_base_flying_away_is_a_flagged_stop_with_exit_0() {
         "uav_positions": [[0.5, -1.0]],
         "solver": {"beta": 20.0, "horizon": 20.0, "output_interval": 1.0}
     });
-    let file = write_model("fly-away.json", &doc);
-    let out = run(&["simulate", file.to_str().unwrap(), "--quiet"]);
-    assert!(out.status.success());
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(stderr.contains("warning:"), "{stderr}");
+    let dir = scratch("fly-away");
+    let file = write(&dir, "fly-away.json", &doc);
+    let out = parasdm(&["simulate", &file, "--quiet"]);
     let v = json_of(&out);
     let stop = &v["stop"];
     assert_eq!(stop["kind"], "blow_up", "{stop}");
-    assert!(stop["t"].as_f64().unwrap() < 20.0);
-    assert!(stop["alpha"].as_f64().unwrap() > 0.0);
-    assert!(stop["grad_norm"].as_f64().is_some());
-    assert!(stop["control_norm"].as_f64().is_some());
-    assert!(!stop["reason"].as_str().unwrap().is_empty());
+    assert!(
+        stderr(&out).contains("warning: the run stopped at t = "),
+        "{}",
+        stderr(&out)
+    );
+    // the stop, the steps and the frames are the library's own closed loop of the same file
+    assert_json_close(&without_wall_times(v.clone()), &library_report(&file), 1e-9);
+    let number = |key: &str| stop[key].as_f64().unwrap();
+    let (t, alpha, f, u) = (
+        number("t"),
+        number("alpha"),
+        number("grad_norm"),
+        number("control_norm"),
+    );
+    assert!(t > 0.0 && t < 20.0, "{stop}");
     assert_eq!(v["guarantee_voided"], false);
+    // the base outruns the law: α > 0, and ‖u‖ is the law's K₀‖F‖ + (α + √(α² + ‖F‖⁴))/‖F‖
+    // (K₀ = 1) past the default bound 1e6, or the adaptive step collapsed trying to follow it
+    assert!(alpha > 0.0, "{stop}");
+    let law = f + (alpha + alpha.hypot(f * f)) / f;
+    assert!(
+        (u - law).abs() <= 1e-9 * law,
+        "‖u‖ = {u}, the law gives {law}"
+    );
+    let reason = stop["reason"].as_str().unwrap();
+    if reason.contains("exceeds") {
+        assert!(u > 1e6, "{stop}");
+    } else {
+        assert!(reason.contains("adaptive step collapsed"), "{reason}");
+    }
+    // the prescribed motions, in closed form: the users stand, the base flies at (0, −3)
+    for frame in v["frames"].as_array().unwrap() {
+        let t = frame["t"].as_f64().unwrap();
+        assert_eq!(frame["users"], json!([[0.0, 0.0], [1.0, 0.0]]));
+        let base = &frame["base"];
+        assert_eq!(base[0].as_f64(), Some(0.5));
+        let y = base[1].as_f64().unwrap();
+        assert!(
+            (y - (-2.0 - 3.0 * t)).abs() <= 1e-9 * (1.0 + t),
+            "t = {t}: {base}"
+        );
+    }
 }
 
 #[test]
 fn the_bundled_fly_away_model_blows_up() {
-    let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/uav-fly-away.json");
-    let out = run(&["simulate", file.to_str().unwrap(), "--quiet"]);
-    assert!(out.status.success());
+    let out = parasdm(&["simulate", "models/uav-fly-away.json", "--quiet"]);
     assert_eq!(json_of(&out)["stop"]["kind"], "blow_up");
 }
 
 #[test]
 fn svg_and_csv_are_written() {
-    let file = write_model("svg.json", &stop_at());
+    let dir = scratch("svg");
+    let file = write(&dir, "svg.json", &stop_at());
     let (svg, csv, json_out) = (
-        scratch("net.svg"),
-        scratch("steps.csv"),
-        scratch("out.json"),
+        dir.join("net.svg"),
+        dir.join("steps.csv"),
+        dir.join("out.json"),
     );
-    let out = run(&[
+    let out = parasdm(&[
         "simulate",
-        file.to_str().unwrap(),
+        &file,
         "--quiet",
         "--horizon",
         "0.5",
@@ -163,11 +174,7 @@ fn svg_and_csv_are_written() {
         "--out",
         json_out.to_str().unwrap(),
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert!(out.status.success(), "{}", stderr(&out));
     assert!(out.stdout.is_empty(), "--out sends the JSON to the file");
     let report: Value = serde_json::from_str(&std::fs::read_to_string(&json_out).unwrap()).unwrap();
     let steps = report["steps"].as_array().unwrap();
@@ -220,25 +227,25 @@ fn bad_input_is_a_typed_error_not_a_panic() {
     let mut doc = stop_at();
     doc["generate"]["users"] = json!(0);
     doc["solver"]["speed_limit"] = json!(-1.0);
-    let file = write_model("bad.json", &doc);
-    let out = run(&["simulate", file.to_str().unwrap()]);
-    assert_eq!(out.status.code(), Some(1));
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(stderr.contains("generate.users"), "{stderr}");
-    assert!(stderr.contains("solver.speed_limit"), "{stderr}");
+    let dir = scratch("bad-input");
+    let file = write(&dir, "bad.json", &doc);
+    let out = parasdm(&["simulate", &file]);
+    assert_eq!(code(&out), 1);
+    let err = stderr(&out);
+    assert!(err.contains("generate.users"), "{err}");
+    assert!(err.contains("solver.speed_limit"), "{err}");
     // another kind: exit 1
-    let chain = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/relay-chain.json");
-    let out = run(&["simulate", chain.to_str().unwrap()]);
-    assert_eq!(out.status.code(), Some(1));
+    let out = parasdm(&["simulate", "models/relay-chain.json"]);
+    assert_eq!(code(&out), 1);
     // a bad horizon: usage error
-    let file = write_model("ok.json", &stop_at());
-    let out = run(&["simulate", file.to_str().unwrap(), "--horizon", "-1"]);
-    assert_eq!(out.status.code(), Some(2));
+    let file = write(&dir, "ok.json", &stop_at());
+    let out = parasdm(&["simulate", &file, "--horizon", "-1"]);
+    assert_eq!(code(&out), 2);
     // an unknown field: exit 1 with its path
     let mut doc = stop_at();
     doc["uav_speed"] = json!(3);
-    let file = write_model("unknown.json", &doc);
-    let out = run(&["simulate", file.to_str().unwrap()]);
-    assert_eq!(out.status.code(), Some(1));
-    assert!(String::from_utf8_lossy(&out.stderr).contains("uav_speed"));
+    let file = write(&dir, "unknown.json", &doc);
+    let out = parasdm(&["simulate", &file]);
+    assert_eq!(code(&out), 1);
+    assert!(stderr(&out).contains("uav_speed"));
 }

@@ -1,5 +1,8 @@
-//! A table-driven `ParaSdm` for hand-made test models.
+//! Helpers shared by the integration tests: a table-driven `ParaSdm` for hand-made test
+//! models, small model files, and ([`cli`]) a runner for the built binary.
 #![allow(dead_code)]
+
+pub mod cli;
 
 use parasdm::{CostGradient, ParaSdm, Parameters};
 
