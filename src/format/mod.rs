@@ -40,12 +40,15 @@
 //! ```
 
 mod bundled;
+mod checks;
 mod constraints;
 mod coverage;
 mod error;
+mod names;
 mod report;
-mod sdm;
 mod settings;
+mod simulation;
+mod summary;
 mod tabular;
 mod uav;
 
@@ -64,16 +67,16 @@ pub use report::{
     anneal_report, anneal_report_with, solve_report, solve_report_with, ConstraintRecord, NamedMap,
     SolveReport,
 };
-pub use sdm::{ModelSummary, TabularSdm};
-pub use settings::{AnnealingSpec, IntegratorSpec, MethodSpec, RouteSpec, SolverSection};
+pub use settings::{AnnealingSpec, IntegratorSpec, SolverSection};
+pub use simulation::{report_with_frames, steps_csv, SimulationReport};
+pub use summary::ModelSummary;
 pub use tabular::{
-    ActionSpec, CostTerm, DistanceTerm, Dynamics, Endpoint, ParameterRole, SquaredDistanceTerm,
-    StateSpec, Successor, TabularKind, TabularModel, TransitionSpec, Waypoint, DEFAULT_EPSILON,
+    ActionSpec, CostTerm, DistanceTerm, Dynamics, Endpoint, SquaredDistanceTerm, StateSpec,
+    Successor, TabularKind, TabularModel, TabularSdm, TransitionSpec, Waypoint, DEFAULT_EPSILON,
 };
 pub use uav::{
-    network_frames, report_with_frames, simulation_report, simulation_settings_from, steps_csv,
-    FrameRow, GenerateSpec, MotionSpec, MovingPoint, Placement, SimulationReport, UavNetworkKind,
-    UavNetworkModel,
+    network_frames, simulation_report, simulation_settings_from, FrameRow, GenerateSpec,
+    MovingPoint, Placement, UavNetworkKind, UavNetworkModel,
 };
 
 use crate::capacity::Constraint;
@@ -268,6 +271,15 @@ pub fn schema_json() -> String {
     s
 }
 
+/// The default weight of cost terms and linear-row terms.
+fn one() -> f64 {
+    1.0
+}
+
+fn is_one(w: &f64) -> bool {
+    *w == 1.0
+}
+
 /// Strips serde_json's " at line L column C" suffix from a message.
 fn bare_message(e: &serde_json::Error) -> String {
     let msg = e.to_string();
@@ -420,7 +432,7 @@ pub fn settings_from(section: Option<&SolverSection>) -> crate::SoftSettings {
             s.max_iterations = m;
         }
         if let Some(m) = sec.method {
-            s.method = m.into();
+            s.method = m;
         }
     }
     s
@@ -453,26 +465,7 @@ pub fn anneal_settings_from(section: Option<&SolverSection>) -> crate::anneal::A
 pub fn policy_settings_from(section: Option<&SolverSection>) -> crate::capacity::PolicySettings {
     let mut p = crate::capacity::PolicySettings::default();
     if let Some(route) = section.and_then(|s| s.route) {
-        p.route = route.into();
+        p.route = route;
     }
     p
-}
-
-impl From<RouteSpec> for crate::capacity::PolicyRoute {
-    fn from(r: RouteSpec) -> Self {
-        match r {
-            RouteSpec::Fast => crate::capacity::PolicyRoute::Fast,
-            RouteSpec::Clarabel => crate::capacity::PolicyRoute::Clarabel,
-        }
-    }
-}
-
-impl From<MethodSpec> for crate::Method {
-    fn from(m: MethodSpec) -> Self {
-        match m {
-            MethodSpec::Auto => crate::Method::Auto,
-            MethodSpec::ValueIteration => crate::Method::ValueIteration,
-            MethodSpec::PolicyIteration => crate::Method::PolicyIteration,
-        }
-    }
 }
