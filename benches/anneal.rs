@@ -25,7 +25,7 @@
 //! facility at random instead of the mass-constrained splitting (the previous method). `ANNEAL_LOG=1` prints every β step of
 //! every run on stderr.
 
-use parasdm::anneal::{anneal_with_observer, AnnealResult, AnnealSettings, Splitting};
+use parasdm::anneal::{AnnealResult, AnnealSettings, Annealer, Splitting};
 use parasdm::models::baselines::{
     direct_cost, kmeans, kmeans_cells, local_descent, DescentSettings, KMeansSettings,
 };
@@ -114,22 +114,25 @@ fn run_anneal(model: &dyn parasdm::ParaSdm, settings: &AnnealSettings) -> (Annea
     let verbose = std::env::var("ANNEAL_LOG").is_ok();
     let mut last = Instant::now();
     let (r, t) = timed(|| {
-        anneal_with_observer(model, settings, &mut |s| {
-            if verbose {
-                eprintln!(
-                    "{:.3e} F0 {:.6e} F {:.6e} hard {:?} it {} pos {} move {:.3e} t {:.3}",
-                    s.beta,
-                    s.free_energy_start,
-                    s.free_energy,
-                    s.hard_cost,
-                    s.parameter_iterations,
-                    s.distinct_positions,
-                    s.parameter_move,
-                    last.elapsed().as_secs_f64()
-                );
-                last = Instant::now();
-            }
-        })
+        let annealer = Annealer::new(model).settings(*settings);
+        annealer
+            .observer(|s| {
+                if verbose {
+                    eprintln!(
+                        "{:.3e} F0 {:.6e} F {:.6e} hard {:?} it {} pos {} move {:.3e} t {:.3}",
+                        s.beta,
+                        s.free_energy_start,
+                        s.free_energy,
+                        s.hard_cost,
+                        s.parameter_iterations,
+                        s.distinct_positions,
+                        s.parameter_move,
+                        last.elapsed().as_secs_f64()
+                    );
+                    last = Instant::now();
+                }
+            })
+            .run()
     });
     (r.expect("annealing succeeds"), t)
 }

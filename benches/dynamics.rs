@@ -24,7 +24,7 @@
 use parasdm::anneal::AnnealSettings;
 use parasdm::dynamics::frame_by_frame::{frame_by_frame, hard_cost_at, matched_jump};
 use parasdm::dynamics::law::feedback;
-use parasdm::dynamics::{simulate, Integrator, SimulationSettings, Stop};
+use parasdm::dynamics::{ControlLaw, Integrator, SimulationSettings, Simulator, Stop};
 use parasdm::models::uav::{UavMotion, UavScenario};
 use parasdm::{ParaSdm, Role, SoftSettings, SoftSolver};
 use std::time::Instant;
@@ -81,7 +81,7 @@ fn compare(o: &Options) -> parasdm::Result<()> {
         ("Euler, Δt = Δt_out", Integrator::Euler { step: interval }),
     ] {
         let settings = SimulationSettings {
-            k0: 1.0,
+            law: ControlLaw::Lyapunov { k0: 1.0 },
             horizon: outputs as f64 * interval,
             output_interval: interval,
             integrator,
@@ -93,7 +93,7 @@ fn compare(o: &Options) -> parasdm::Result<()> {
             ..SimulationSettings::default()
         };
         let clock = Instant::now();
-        let sim = simulate(&model, &settings)?;
+        let sim = Simulator::new(&model).settings(settings).run()?;
         let wall = clock.elapsed().as_secs_f64();
         if sim.stop != Stop::Horizon {
             println!("control law ({name}) stopped early: {:?}", sim.stop);
@@ -213,7 +213,7 @@ fn monotone(o: &Options) -> parasdm::Result<()> {
         ..SimulationSettings::default()
     };
     let clock = Instant::now();
-    let sim = simulate(&model, &settings)?;
+    let sim = Simulator::new(&model).settings(settings).run()?;
     let wall = clock.elapsed().as_secs_f64();
     let rose = |filter: &dyn Fn(&parasdm::dynamics::StepRecord) -> bool| {
         let mut count = 0;

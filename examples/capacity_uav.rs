@@ -2,17 +2,17 @@
 //! at most `c` units of expected inflow per step, `Σ_{s,a} p(uav|s,a) μ(a|s) ≤ c`.
 //!
 //! The UAVs start at the capacity-constrained annealed solution of the t = 0 snapshot
-//! ([`anneal_constrained`]); the users then walk while the UAVs follow the feedback law on the
-//! constrained fixed point ([`simulate_constrained`]). The program prints, over time, 𝒱, each
+//! ([`Annealer::constraints`]); the users then walk while the UAVs follow the feedback law on
+//! the constrained fixed point ([`Simulator::constraints`]). The program prints, over time, 𝒱, each
 //! UAV's load and price λ (positive only where the UAV is full), and the worst capacity
 //! excess; at the end it compares the first-hop UAVs with the unconstrained placement: users
 //! re-assigned as UAVs fill up.
 //!
 //! Run: `cargo run --release --example capacity_uav`.
 
-use parasdm::anneal::{anneal, anneal_constrained, AnnealSettings};
-use parasdm::capacity::{Constraint, PolicySettings};
-use parasdm::dynamics::{simulate_constrained, Integrator, SimulationSettings};
+use parasdm::anneal::{AnnealSettings, Annealer};
+use parasdm::capacity::Constraint;
+use parasdm::dynamics::{Integrator, SimulationSettings, Simulator};
 use parasdm::models::relay::{spread_out, RelayNetwork};
 use parasdm::models::uav::{UavMotion, UavScenario};
 use parasdm::{Role, SoftSettings};
@@ -55,15 +55,11 @@ pub fn main() -> Result<(), Box<dyn std::error::Error>> {
         beta_max: 1e3,
         ..AnnealSettings::default()
     };
-    let free = anneal(&snapshot, &schedule)?;
-    let placed = anneal_constrained(
-        &snapshot,
-        None,
-        &caps,
-        PolicySettings::default(),
-        &schedule,
-        &mut |_| {},
-    )?;
+    let free = Annealer::new(&snapshot).settings(schedule).run()?;
+    let placed = Annealer::new(&snapshot)
+        .settings(schedule)
+        .constraints(&caps)
+        .run()?;
     println!(
         "t = 0 placement: hard cost {:.3} unconstrained, {:.3} with capacity {capacity} per UAV",
         free.hard.cost, placed.hard.cost
@@ -80,7 +76,10 @@ pub fn main() -> Result<(), Box<dyn std::error::Error>> {
         },
         ..Default::default()
     };
-    let sim = simulate_constrained(&model, &settings, &caps)?;
+    let sim = Simulator::new(&model)
+        .settings(settings)
+        .constraints(&caps)
+        .run()?;
     println!("{:>6} {:>12}  loads / prices per UAV", "t", "𝒱");
     for f in &sim.frames {
         let cells: Vec<String> = f

@@ -6,7 +6,7 @@
 // `!(x <= y)` is used on purpose (as in the crate): it is also true when x is NaN.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
-use parasdm::anneal::{anneal, AnnealSettings};
+use parasdm::anneal::{AnnealSettings, Annealer};
 use parasdm::models::clustering::Clustering;
 use parasdm::models::instances::gaussian_clusters;
 
@@ -21,7 +21,7 @@ pub fn main() -> Result<(), Box<dyn std::error::Error>> {
         growth: 1.3,
         ..Default::default()
     };
-    let result = anneal(&model, &settings)?;
+    let result = Annealer::new(&model).settings(settings).run()?;
     println!(
         "clustering: {} points, {k} facilities (action parameters η)",
         points.len()

@@ -9,7 +9,7 @@
 // `!(x <= y)` is used on purpose (as in the crate): it is also true when x is NaN.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
-use parasdm::dynamics::{simulate, SimulationSettings, Stop};
+use parasdm::dynamics::{ControlLaw, SimulationSettings, Simulator, Stop};
 use parasdm::models::uav::{UavMotion, UavScenario};
 use parasdm::SoftSettings;
 
@@ -26,7 +26,7 @@ pub fn main() -> Result<(), Box<dyn std::error::Error>> {
     };
     let model = scenario.build(None)?;
     let settings = SimulationSettings {
-        k0: 1.0,
+        law: ControlLaw::Lyapunov { k0: 1.0 },
         horizon: 2.0,
         output_interval: 0.25,
         speed_limit: Some(5.0),
@@ -36,10 +36,10 @@ pub fn main() -> Result<(), Box<dyn std::error::Error>> {
         },
         ..Default::default()
     };
-    let sim = simulate(&model, &settings)?;
+    let sim = Simulator::new(&model).settings(settings).run()?;
     println!(
-        "moving UAVs: {} users, {} UAVs, users stop at t = 0.5; K0 = {}, β = {}",
-        scenario.users, scenario.uavs, settings.k0, settings.soft.beta
+        "moving UAVs: {} users, {} UAVs, users stop at t = 0.5; {}, β = {}",
+        scenario.users, scenario.uavs, settings.law, settings.soft.beta
     );
     println!(
         "{:>7} {:>14} {:>11} {:>11} {:>10}",

@@ -8,7 +8,7 @@
 // `!(x <= y)` is used on purpose (as in the crate): it is also true when x is NaN.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
-use parasdm::anneal::{anneal, AnnealSettings};
+use parasdm::anneal::{AnnealSettings, Annealer};
 use parasdm::models::instances::uniform;
 use parasdm::models::relay::RelayNetwork;
 
@@ -24,7 +24,7 @@ pub fn main() -> Result<(), Box<dyn std::error::Error>> {
         growth: 1.5,
         ..Default::default()
     };
-    let result = anneal(&net, &settings)?;
+    let result = Annealer::new(&net).settings(settings).run()?;
     println!(
         "small cells: {} users, {cells} cells, base at {base:?}",
         users.len()

@@ -53,13 +53,13 @@
 //! is the one-solve-per-component reference, and [`SoftSolver::directional_derivative`]
 //! the forward form.
 //!
-//! **Feedback law** ([`dynamics::law`], [`mod@dynamics::simulate`]): with `F` the gradient over the manipulable
+//! **Feedback law** ([`dynamics::law`], [`dynamics::Simulator`]): with `F` the gradient over the manipulable
 //! blocks, `G` over the prescribed ones, `κ` their prescribed velocities and `α = Gᵀκ`,
 //!
 //! $$u(F) = -\Big[K_0 + \frac{\alpha + \sqrt{\alpha^2 + (F^\top F)^2}}{F^\top F}\Big]F,
 //!   \qquad \frac{d\mathcal V}{dt} = -K_0F^\top F - \sqrt{\alpha^2 + (F^\top F)^2} \le -|\alpha| .$$
 //!
-//! [`dynamics::simulate::simulate`] integrates `θ̇ = [κ; u(F)]`, re-solving the soft fixed point at every
+//! [`dynamics::Simulator`] integrates `θ̇ = [κ; u(F)]`, re-solving the soft fixed point at every
 //! evaluation ([`dynamics::motion`] holds the prescribed laws).
 //!
 //! **Annealing** ([`anneal`]): minimise `𝒱` over the manipulable parameters while β grows
@@ -72,7 +72,7 @@
 //! `min_μ Σ μΛ + (γ/β) Σ μ log μ` subject to them (dual Newton or Clarabel's exponential cone),
 //! has the Gibbs form with price-shifted costs, and [`ConstrainedSolver`] iterates it to a
 //! constrained fixed point with an exact implicit gradient, on which
-//! [`anneal::anneal_constrained`] and [`dynamics::simulate::simulate_constrained`] run.
+//! [`anneal::Annealer::constraints`] and [`dynamics::Simulator::constraints`] run.
 //!
 //! Bundled models live in [`models`] (small cells and UAV relays, clustering with **action**
 //! parameters, also with moving points for dynamic clustering / coverage, seeded instances), random sparse models in [`models::random`], a JSON model and
@@ -148,9 +148,9 @@
 //!   (more β steps, each cheap thanks to warm starts); 2 is faster but can skip a split.
 //!   Start `beta_min` below the first phase transition (≈ `1 / (2 · largest variance)` for
 //!   squared distances) and end `beta_max` where the hard cost no longer changes.
-//! * **K0** ([`dynamics::simulate::SimulationSettings::k0`]): the decrease rate `d𝒱/dt ≤ -K0 FᵀF`; a
+//! * **K0** ([`dynamics::ControlLaw::Lyapunov`]): the decrease rate `d𝒱/dt ≤ -K0 FᵀF`; a
 //!   larger K0 converges faster but makes the closed loop stiffer. 1 is a sane default.
-//! * **time step**: the closed loop is stiff. Prefer [`dynamics::simulate::Integrator::Adaptive`] (error
+//! * **time step**: the closed loop is stiff. Prefer [`dynamics::Integrator::Adaptive`] (error
 //!   control plus a check that `𝒱` does not rise); a fixed Euler step of 0.01 with K0 = 1
 //!   already chatters on the 40-user UAV model, 1e-4 does not. With a speed limit use a
 //!   fixed-step integrator (the saturated law switches direction as `F` crosses 0).
@@ -162,13 +162,13 @@
 //!   (e.g. [`models::relay::RelayNetwork::with_discount`]); annealing raises its starting β
 //!   on its own and says so in [`anneal::AnnealResult::notes`]. Coincident relays close
 //!   zero-cost cycles that diverge at *every* β: start them apart.
-//! * **The law's blow-up** ([`dynamics::simulate::Stop::BlowUp`]): when the prescribed motion pushes the
+//! * **The law's blow-up** ([`dynamics::Stop::BlowUp`]): when the prescribed motion pushes the
 //!   cost up (α > 0) while `F → 0`, `‖u‖ ≈ 2α/‖F‖` grows without bound (e.g. the base flies
-//!   away). Set [`dynamics::simulate::SimulationSettings::speed_limit`] (this voids the decrease
-//!   guarantee, reported in [`dynamics::simulate::Simulation::guarantee_voided`]) or start the
+//!   away). Set [`dynamics::SimulationSettings::speed_limit`] (this voids the decrease
+//!   guarantee, reported in [`dynamics::Simulation::guarantee_voided`]) or start the
 //!   manipulable parameters away from a stationary point.
-//! * **The law sliding** (a flagged [`dynamics::simulate::Stop::BlowUp`] after
-//!   [`dynamics::simulate::SimulationSettings::max_steps`] steps): when the manipulable parameters track
+//! * **The law sliding** (a flagged [`dynamics::Stop::BlowUp`] after
+//!   [`dynamics::SimulationSettings::max_steps`] steps): when the manipulable parameters track
 //!   moving ones exactly (e.g. a facility following a walking blob), α flips sign around 0 as
 //!   `F ≈ 0` and adaptive steps shrink to ~1e-7. Use a fixed-step integrator there.
 //! * **Capacity infeasibility** ([`Error::InfeasibleConstraints`],
@@ -195,6 +195,7 @@ pub mod model;
 pub mod models;
 pub mod render;
 pub mod soft;
+mod solver;
 
 pub use capacity::{
     ConstrainedPolicy, ConstrainedPolicySolver, ConstrainedSettings, ConstrainedSolution,
@@ -210,3 +211,4 @@ pub use model::compiled::CompiledModel;
 pub use model::params::{CostGradient, Owner, Parameters, Role};
 pub use model::ParaSdm;
 pub use soft::{FixedPoint, Method, SoftSettings, SoftSolution, SoftSolver};
+pub use solver::FixedPointSolver;

@@ -1,6 +1,6 @@
 //! Deterministic annealing on instances with known answers.
 
-use parasdm::anneal::{anneal, AnnealSettings, ParameterUpdate, Splitting};
+use parasdm::anneal::{AnnealSettings, Annealer, ParameterUpdate, Splitting};
 use parasdm::models::baselines::{
     kmeans, local_descent, shortest_path_cost, DescentSettings, KMeansSettings,
 };
@@ -18,7 +18,7 @@ fn two_far_clusters_get_one_facility_each() {
         points.push([20.0 + t, 5.0 - 0.5 * t]);
     }
     let model = Clustering::new(&points, 2).unwrap();
-    let result = anneal(&model, &AnnealSettings::default()).unwrap();
+    let result = Annealer::new(&model).run().unwrap();
     let mut centres = model.facility_positions(&result.parameters);
     centres.sort_by(|a, b| a[0].total_cmp(&b[0]));
     let mean = |off: f64, sign: f64| {
@@ -47,7 +47,7 @@ fn two_far_clusters_get_one_facility_each() {
 #[test]
 fn one_user_one_cell_sits_at_the_midpoint() {
     let model = RelayNetwork::small_cells(&[[0.0, 0.0]], [2.0, 0.0], 1).unwrap();
-    let result = anneal(&model, &AnnealSettings::default()).unwrap();
+    let result = Annealer::new(&model).run().unwrap();
     let y = model.relay_positions(&result.parameters)[0];
     assert!((y[0] - 1.0).abs() < 1e-3 && y[1].abs() < 1e-3, "{y:?}");
     assert!((result.hard.cost - 2.0).abs() < 1e-3);
@@ -67,15 +67,14 @@ fn undiscounted_relay_cycles_raise_the_starting_beta() {
     // e^{-β·1} ≥ 1, never, but with three cells each has two exits: 2 e^{-β} ≥ 1 for β ≤ ln 2
     let users = [[0.0, 0.0], [1.0, 0.0], [0.5, 0.8]];
     let model = RelayNetwork::new(&users, users.to_vec(), [0.5, 10.0], 0.0, Role::Fixed).unwrap();
-    let result = anneal(
-        &model,
-        &AnnealSettings {
+    let result = Annealer::new(&model)
+        .settings(AnnealSettings {
             beta_min: 0.1,
             growth: 1.1,
             ..Default::default()
-        },
-    )
-    .unwrap();
+        })
+        .run()
+        .unwrap();
     assert!(
         result.beta_start > 0.1 && result.beta_start < 3.0,
         "started at {}",
@@ -99,7 +98,7 @@ fn the_parameter_step_never_increases_the_free_energy() {
             max_parameter_iterations: 30,
             ..Default::default()
         };
-        let result = anneal(&model, &settings).unwrap();
+        let result = Annealer::new(&model).settings(settings).run().unwrap();
         assert_eq!(result.update, update);
         for step in &result.log {
             assert!(
@@ -130,7 +129,7 @@ fn centroid_and_gradient_reach_the_same_stationary_point() {
             parameter_tolerance: 1e-12,
             ..Default::default()
         };
-        anneal(&model, &settings).unwrap()
+        Annealer::new(&model).settings(settings).run().unwrap()
     };
     let (c, g) = (
         at_beta(ParameterUpdate::Centroid),
@@ -139,7 +138,7 @@ fn centroid_and_gradient_reach_the_same_stationary_point() {
     for (a, b) in c.parameters.as_slice().iter().zip(g.parameters.as_slice()) {
         assert!((a - b).abs() < 1e-5, "centroid {a} vs gradient {b}");
     }
-    assert!((c.solution.fixed_point.free_energy - g.solution.fixed_point.free_energy).abs() < 1e-9);
+    assert!((c.solution.free_energy - g.solution.free_energy).abs() < 1e-9);
     assert!(
         c.log[0].gradient_norm.unwrap() < 1e-6 && g.log[0].gradient_norm.unwrap() < 1e-4,
         "{:?} {:?}",
@@ -162,17 +161,16 @@ fn symmetric_data_splits_only_with_a_perturbation_at_the_critical_beta() {
         growth,
         ..Default::default()
     };
-    let still = anneal(
-        &model,
-        &AnnealSettings {
+    let still = Annealer::new(&model)
+        .settings(AnnealSettings {
             perturbation: 0.0,
             ..base
-        },
-    )
-    .unwrap();
+        })
+        .run()
+        .unwrap();
     assert!(still.log.iter().all(|s| s.distinct_positions == 1));
     assert!(still.phase_transitions.is_empty());
-    let split = anneal(&model, &base).unwrap();
+    let split = Annealer::new(&model).settings(base).run().unwrap();
     let first = split
         .phase_transitions
         .first()
@@ -214,14 +212,13 @@ fn splitting_gives_every_blob_a_facility_and_the_wide_blob_the_extra_one() {
     points.extend(grid(centres[2], 4, 0.25));
     let model = Clustering::new(&points, 4).unwrap();
     for seed in 0..4 {
-        let result = anneal(
-            &model,
-            &AnnealSettings {
+        let result = Annealer::new(&model)
+            .settings(AnnealSettings {
                 seed,
                 ..Default::default()
-            },
-        )
-        .unwrap();
+            })
+            .run()
+            .unwrap();
         let mut per_blob = [0; 3];
         for y in model.facility_positions(&result.parameters) {
             let d = |c: &[f64; 2]| (c[0] - y[0]).powi(2) + (c[1] - y[1]).powi(2);
@@ -247,7 +244,7 @@ fn a_single_run_is_no_worse_than_the_best_of_ten_kmeans_restarts() {
     let points = gaussian_clusters(200, 8, 100.0, 4.0, 101);
     let model = Clustering::new(&points, 8).unwrap();
     let km = kmeans(&points, 8, &KMeansSettings::default()).unwrap();
-    let result = anneal(&model, &AnnealSettings::default()).unwrap();
+    let result = Annealer::new(&model).run().unwrap();
     let positions = model.facility_positions(&result.parameters);
     assert!((result.hard.cost - model.hard_cost(&positions)).abs() < 1e-9 * km.cost);
     assert!(
@@ -258,15 +255,14 @@ fn a_single_run_is_no_worse_than_the_best_of_ten_kmeans_restarts() {
     );
     // the random kick of the previous method, without the polish and the relocation, does
     // worse here on seed 0
-    let random = anneal(
-        &model,
-        &AnnealSettings {
+    let random = Annealer::new(&model)
+        .settings(AnnealSettings {
             splitting: Splitting::Random,
             hard_polish: false,
             ..Default::default()
-        },
-    )
-    .unwrap();
+        })
+        .run()
+        .unwrap();
     assert!(random.hard.cost > km.cost, "{}", random.hard.cost);
 }
 
@@ -274,7 +270,7 @@ fn a_single_run_is_no_worse_than_the_best_of_ten_kmeans_restarts() {
 fn the_polished_cells_are_a_stationary_point_of_the_hard_cost() {
     let users = uniform(100, 100.0, 111);
     let net = RelayNetwork::small_cells(&users, [0.0, 0.0], 4).unwrap();
-    let result = anneal(&net, &AnnealSettings::default()).unwrap();
+    let result = Annealer::new(&net).run().unwrap();
     let cells = net.relay_positions(&result.parameters);
     // the routes are optimal for the cells: an independent classical solve agrees
     let classical = shortest_path_cost(&net, &cells).unwrap();

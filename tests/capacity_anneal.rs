@@ -1,12 +1,10 @@
-//! Annealing on the capacity-constrained fixed point (`anneal_constrained`): monotone at
+//! Annealing on the capacity-constrained fixed point (`Annealer::constraints`): monotone at
 //! every β, capacities held at the result, and equal to plain annealing where nothing binds.
 
 mod common;
 
-use parasdm::anneal::{
-    anneal, anneal_constrained, AnnealResult, AnnealSettings, AnnealStep, ParameterUpdate,
-};
-use parasdm::capacity::{ConstrainedSolution, Constraint, LinearTerm, PolicySettings};
+use parasdm::anneal::{AnnealResult, AnnealSettings, AnnealStep, Annealer, ParameterUpdate};
+use parasdm::capacity::{Constraint, LinearTerm};
 use parasdm::models::clustering::Clustering;
 use parasdm::models::instances::uniform;
 use parasdm::models::relay::{spread_out, RelayNetwork};
@@ -28,21 +26,17 @@ fn facility_caps(points: usize, facilities: usize, cap: f64) -> Vec<Constraint> 
         .collect()
 }
 
-/// `anneal_constrained` from the model's own parameters, fast route.
+/// Constrained annealing from the model's own parameters, fast route.
 fn constrained(
     model: &dyn ParaSdm,
     caps: &[Constraint],
     settings: &AnnealSettings,
-) -> AnnealResult<ConstrainedSolution> {
-    anneal_constrained(
-        model,
-        None,
-        caps,
-        PolicySettings::default(),
-        settings,
-        &mut |_| {},
-    )
-    .unwrap()
+) -> AnnealResult {
+    Annealer::new(model)
+        .settings(*settings)
+        .constraints(caps)
+        .run()
+        .unwrap()
 }
 
 /// Every step of the log: the parameter update does not raise the constrained 𝒱.
@@ -60,14 +54,10 @@ fn assert_monotone(log: &[AnnealStep]) {
 
 /// The loads `Σ w(s,a) μ(a|s)` / `Σ p(r|s,a) μ(a|s)` recomputed from the policy and the model
 /// at the final parameters, against each bound.
-fn assert_constraints_hold(
-    model: &dyn ParaSdm,
-    result: &AnnealResult<ConstrainedSolution>,
-    constraints: &[Constraint],
-) {
+fn assert_constraints_hold(model: &dyn ParaSdm, result: &AnnealResult, constraints: &[Constraint]) {
     let mut compiled = CompiledModel::new(model).unwrap();
     compiled.set_parameters(&result.parameters).unwrap();
-    let mu = &result.solution.fixed_point.policy;
+    let mu = &result.solution.policy;
     for (j, c) in constraints.iter().enumerate() {
         let (load, bound) = match c {
             Constraint::Capacity { state, capacity } => {
@@ -86,7 +76,7 @@ fn assert_constraints_hold(
             load <= bound + 1e-6,
             "constraint {j}: load {load} > {bound}"
         );
-        assert!((load - result.solution.loads[j]).abs() < 1e-9);
+        assert!((load - result.loads[j]).abs() < 1e-9);
     }
 }
 
@@ -97,19 +87,17 @@ fn constrained_clustering_is_monotone_and_feasible() {
     // unconstrained, the facilities' loads are uneven; a cap of 8.4 (24/3 + 5%) evens them
     let caps = facility_caps(points.len(), 3, 8.4);
     let settings = AnnealSettings::default();
-    let free = anneal(&model, &settings).unwrap();
+    let free = Annealer::new(&model).settings(settings).run().unwrap();
     let result = constrained(&model, &caps, &settings);
     assert_monotone(&result.log);
     assert_constraints_hold(&model, &result, &caps);
     assert!(
-        result.solution.prices.iter().any(|&p| p > 0.0),
+        result.prices.iter().any(|&p| p > 0.0),
         "no capacity binds: {:?}",
-        result.solution.loads
+        result.loads
     );
     // the constrained optimum costs more than the unconstrained one
-    assert!(
-        result.solution.fixed_point.free_energy >= free.solution.fixed_point.free_energy - 1e-9
-    );
+    assert!(result.solution.free_energy >= free.solution.free_energy - 1e-9);
 }
 
 #[test]
@@ -135,7 +123,7 @@ fn constrained_relay_gradient_route_is_monotone_and_feasible() {
     assert_eq!(result.update, ParameterUpdate::Gradient);
     assert_monotone(&result.log);
     assert_constraints_hold(&model, &result, &caps);
-    assert!(result.solution.prices.iter().any(|&p| p > 0.0));
+    assert!(result.prices.iter().any(|&p| p > 0.0));
 }
 
 #[test]
@@ -145,9 +133,9 @@ fn non_binding_capacities_anneal_like_the_unconstrained_problem() {
     // every facility may serve every point: the rows never bind
     let caps = facility_caps(points.len(), 3, 25.0);
     let settings = AnnealSettings::default();
-    let free = anneal(&model, &settings).unwrap();
+    let free = Annealer::new(&model).settings(settings).run().unwrap();
     let result = constrained(&model, &caps, &settings);
-    assert!(result.solution.prices.iter().all(|&p| p == 0.0));
+    assert!(result.prices.iter().all(|&p| p == 0.0));
     assert_eq!(result.log.len(), free.log.len());
     let scale = 10.0;
     for (a, b) in result
@@ -169,15 +157,11 @@ fn infeasible_capacities_fail_before_annealing_naming_them() {
     let points = uniform(10, 10.0, 2);
     let model = Clustering::new(&points, 2).unwrap();
     let caps = facility_caps(points.len(), 2, 4.0); // 8 < 10 points
-    let err = anneal_constrained(
-        &model,
-        None,
-        &caps,
-        PolicySettings::default(),
-        &AnnealSettings::default(),
-        &mut |_| panic!("annealing must not start"),
-    )
-    .unwrap_err();
+    let err = Annealer::new(&model)
+        .constraints(&caps)
+        .observer(|_| panic!("annealing must not start"))
+        .run()
+        .unwrap_err();
     let text = err.to_string();
     assert!(text.contains("#0") && text.contains("#1"), "{text}");
 }

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use std::process::{Command, Output};
 
 use parasdm::dynamics::motion::{Dynamics, Waypoint};
-use parasdm::dynamics::{simulate, Integrator, SimulationSettings, Stop};
+use parasdm::dynamics::{Integrator, SimulationSettings, Simulator, Stop};
 use parasdm::models::clustering::Clustering;
 use parasdm::{ParaSdm, Role, SoftSettings};
 use serde_json::Value;
@@ -91,7 +91,7 @@ fn facilities_follow_the_points_and_settle_at_the_soft_centroids() {
         },
         ..Default::default()
     };
-    let sim = simulate(&model, &settings).unwrap();
+    let sim = Simulator::new(&model).settings(settings).run().unwrap();
     assert_eq!(sim.stop, Stop::Horizon);
     assert!(!sim.guarantee_voided);
     // while no point moves (t > 1) the law guarantees d𝒱/dt ≤ 0 at every accepted step
@@ -165,7 +165,7 @@ fn the_adaptive_step_stalling_on_the_sliding_law_is_a_flagged_stop() {
         },
         ..Default::default()
     };
-    let sim = simulate(&model, &settings).unwrap();
+    let sim = Simulator::new(&model).settings(settings).run().unwrap();
     let Stop::BlowUp { t, reason, .. } = &sim.stop else {
         panic!("expected a flagged stop, got {:?}", sim.stop);
     };

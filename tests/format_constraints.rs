@@ -5,7 +5,7 @@
 mod common;
 
 use parasdm::capacity::{ConstrainedSettings, ConstrainedSolver, Constraint, PolicyRoute};
-use parasdm::dynamics::simulate_constrained;
+use parasdm::dynamics::Simulator;
 use parasdm::format::{self, FormatError, ModelFile, Problem};
 use parasdm::{CompiledModel, ParaSdm, Parameters};
 use serde_json::{json, Value};
@@ -292,7 +292,11 @@ fn the_constrained_uav_simulation_from_json_keeps_every_capacity() {
     let caps = model.constraints().to_vec();
     assert_eq!(caps.len(), 3);
     let settings = format::simulation_settings_from(spec.solver.as_ref());
-    let sim = simulate_constrained(&model, &settings, &caps).unwrap();
+    let sim = Simulator::new(&model)
+        .settings(settings)
+        .constraints(&caps)
+        .run()
+        .unwrap();
     assert!(!sim.steps.is_empty());
     for s in &sim.steps {
         let excess = s.constraint_excess.unwrap();

@@ -1,7 +1,7 @@
 //! The `uav_network` kind: compilation, validation with JSON paths, placement, settings.
 
 use parasdm::dynamics::frame_by_frame::hard_cost_at;
-use parasdm::dynamics::Integrator;
+use parasdm::dynamics::{ControlLaw, Integrator};
 use parasdm::format::{self, ModelFile, NamedModel, UavNetworkModel};
 use parasdm::{ParaSdm, Role, SoftSettings};
 use serde_json::{json, Value};
@@ -57,7 +57,7 @@ fn an_explicit_file_compiles_with_roles_names_and_motion() {
 fn solver_section_maps_to_simulation_settings() {
     let m = file(&explicit());
     let s = format::simulation_settings_from(m.solver.as_ref());
-    assert_eq!(s.k0, 2.0);
+    assert_eq!(s.law, ControlLaw::Lyapunov { k0: 2.0 });
     assert_eq!(s.horizon, 3.0);
     assert_eq!(s.output_interval, 3.0 / 20.0);
     assert_eq!(s.speed_limit, Some(1.5));

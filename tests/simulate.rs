@@ -2,7 +2,7 @@
 
 use parasdm::dynamics::law::feedback;
 use parasdm::dynamics::motion::Dynamics;
-use parasdm::dynamics::{simulate, Integrator, SimulationSettings, Stop};
+use parasdm::dynamics::{ControlLaw, Integrator, SimulationSettings, Simulator, Stop};
 use parasdm::models::random::{RandomModel, RandomModelSpec};
 use parasdm::models::relay::RelayNetwork;
 use parasdm::models::uav::{UavMotion, UavScenario};
@@ -117,13 +117,13 @@ fn integrators_follow_the_closed_form_trajectory() {
         (Integrator::Euler { step: 1e-4 }, 2e-3),
     ] {
         let settings = SimulationSettings {
-            k0,
+            law: ControlLaw::Lyapunov { k0 },
             horizon: 1.0,
             output_interval: 0.1,
             integrator,
             ..Default::default()
         };
-        let sim = simulate(&model, &settings).unwrap();
+        let sim = Simulator::new(&model).settings(settings).run().unwrap();
         assert_eq!(sim.stop, Stop::Horizon);
         assert_eq!(sim.frames.len(), 11);
         for frame in &sim.frames {
@@ -168,15 +168,14 @@ fn taylor_predictor_error_is_second_order() {
         },
         ..Default::default()
     };
-    let coarse = simulate(&model, &settings).unwrap();
-    let fine = simulate(
-        &model,
-        &SimulationSettings {
+    let coarse = Simulator::new(&model).settings(settings).run().unwrap();
+    let fine = Simulator::new(&model)
+        .settings(SimulationSettings {
             integrator: Integrator::Rk4 { step: 5e-3 },
             ..settings
-        },
-    )
-    .unwrap();
+        })
+        .run()
+        .unwrap();
     let worst = |s: &parasdm::dynamics::Simulation| {
         s.steps
             .iter()
@@ -212,7 +211,7 @@ fn free_energy_never_rises_and_the_gradient_vanishes_once_users_stop() {
         },
         ..Default::default()
     };
-    let sim = simulate(&model, &settings).unwrap();
+    let sim = Simulator::new(&model).settings(settings).run().unwrap();
     assert_eq!(sim.stop, Stop::Horizon);
     for w in sim.steps.windows(2) {
         if !w[1].saturated {
@@ -255,7 +254,7 @@ fn blow_up_is_detected_when_the_base_flies_away() {
         },
         ..Default::default()
     };
-    let sim = simulate(&model, &settings).unwrap();
+    let sim = Simulator::new(&model).settings(settings).run().unwrap();
     match sim.stop {
         Stop::BlowUp {
             alpha,
@@ -275,7 +274,7 @@ fn blow_up_is_detected_when_the_base_flies_away() {
         integrator: Integrator::Rk4 { step: 1e-3 },
         ..settings
     };
-    let limited = simulate(&model, &limited).unwrap();
+    let limited = Simulator::new(&model).settings(limited).run().unwrap();
     assert_eq!(limited.stop, Stop::Horizon);
     assert!(limited.guarantee_voided);
 }
@@ -288,7 +287,7 @@ fn bad_settings_are_rejected() {
     };
     for bad in [
         SimulationSettings {
-            k0: 0.0,
+            law: ControlLaw::Lyapunov { k0: 0.0 },
             ..Default::default()
         },
         SimulationSettings {
@@ -305,7 +304,7 @@ fn bad_settings_are_rejected() {
         },
     ] {
         assert!(matches!(
-            simulate(&model, &bad),
+            Simulator::new(&model).settings(bad).run(),
             Err(parasdm::Error::InvalidSetting { .. })
         ));
     }
@@ -354,8 +353,12 @@ fn constrained_uav_simulation_keeps_every_capacity_at_every_step() {
         },
         ..Default::default()
     };
-    let free = simulate(&model, &settings).unwrap();
-    let limited = parasdm::dynamics::simulate_constrained(&model, &settings, &caps).unwrap();
+    let free = Simulator::new(&model).settings(settings).run().unwrap();
+    let limited = Simulator::new(&model)
+        .settings(settings)
+        .constraints(&caps)
+        .run()
+        .unwrap();
     assert_eq!(limited.stop, Stop::Horizon);
     assert!(!limited.steps.is_empty());
     for step in &limited.steps {
@@ -377,7 +380,10 @@ fn constrained_uav_simulation_keeps_every_capacity_at_every_step() {
         ..settings
     };
     assert!(matches!(
-        parasdm::dynamics::simulate_constrained(&model, &taylor, &caps),
+        Simulator::new(&model)
+            .settings(taylor)
+            .constraints(&caps)
+            .run(),
         Err(parasdm::Error::InvalidSetting { .. })
     ));
 }

@@ -33,11 +33,13 @@
 
 use std::collections::{BTreeMap, BTreeSet};
 
+use super::centroid::flow_neighbours;
+use super::polish::{lloyd, no_routes, route_flows, POLISH_MIN_ROUNDS};
 use super::AnnealSettings;
-use crate::anneal::annealable::Annealable;
 use crate::error::Result;
 use crate::hard::HardEvaluation;
 use crate::model::params::{Parameters, Role};
+use crate::solver::Drivable;
 
 /// For each manipulable block (by offset), its neighbours `(offset of the other block, ν)`
 /// in the quadratic of the centroid update.
@@ -373,15 +375,15 @@ const TRIAL_ROUNDS: usize = 30;
 /// next to the facility of largest hard distortion `D_g = Σ ν ‖θ_g − θ_k‖²` under the routes'
 /// flows (the **receiver**), the two placed at `θ_g ± ½√λ_max v` along the principal
 /// direction of the receiver's flow covariance, and the Lloyd rounds re-run
-/// ([`super::lloyd`], at most [`TRIAL_ROUNDS`] of them). The move is kept only if the hard
+/// ([`lloyd`], at most [`TRIAL_ROUNDS`] of them). The move is kept only if the hard
 /// cost falls (by more than 1e-12 relative); [`RELOCATION_TRIALS`]² donor/receiver pairs are
 /// tried per round, and rounds go on while a move is kept; the Lloyd rounds then run to
 /// convergence. Returns the optimal routes at the final parameters.
-pub(super) fn relocate<'m, S: Annealable<'m>>(
+pub(super) fn relocate<'m, S: Drivable<'m>>(
     solver: &mut S,
     params: &mut Parameters,
     mut best: HardEvaluation,
-    solution: &S::Solution,
+    values: &[f64],
     settings: &AnnealSettings,
     scale: f64,
 ) -> Result<HardEvaluation> {
@@ -395,12 +397,12 @@ pub(super) fn relocate<'m, S: Annealable<'m>>(
     }
     let far = 10.0 * scale;
     for _ in 0..2 * blocks.len() {
-        let (routes, w) = match super::route_flows(solver, &best, solution) {
+        let (routes, w) = match route_flows(solver, &best, values) {
             Ok(flows) => flows,
-            Err(e) if super::no_routes(&e) => break,
+            Err(e) if no_routes(&e) => break,
             Err(e) => return Err(e),
         };
-        let (neighbours, _) = super::flow_neighbours(solver.compiled(), &w, &routes, params)?;
+        let (neighbours, _) = flow_neighbours(solver.model(), &w, &routes, params)?;
         let shapes: Vec<(f64, (f64, Vec<f64>))> = blocks
             .iter()
             .map(|&(o, dim)| {
@@ -424,7 +426,7 @@ pub(super) fn relocate<'m, S: Annealable<'m>>(
             solver.set_parameters(params)?;
             let loss = match solver.best_routes() {
                 Ok(h) => h.cost - best.cost,
-                Err(e) if super::no_routes(&e) => f64::INFINITY,
+                Err(e) if no_routes(&e) => f64::INFINITY,
                 Err(e) => return Err(e),
             };
             params.as_mut_slice()[o..o + dim].copy_from_slice(&saved);
@@ -452,15 +454,8 @@ pub(super) fn relocate<'m, S: Annealable<'m>>(
                 }
                 solver.set_parameters(params)?;
                 let trial = match solver.best_routes() {
-                    Ok(h) => Some(super::lloyd(
-                        solver,
-                        params,
-                        h,
-                        solution,
-                        TRIAL_ROUNDS,
-                        scale,
-                    )?),
-                    Err(e) if super::no_routes(&e) => None,
+                    Ok(h) => Some(lloyd(solver, params, h, values, TRIAL_ROUNDS, scale)?),
+                    Err(e) if no_routes(&e) => None,
                     Err(e) => return Err(e),
                 };
                 match trial {
@@ -480,10 +475,8 @@ pub(super) fn relocate<'m, S: Annealable<'m>>(
             break;
         }
     }
-    let rounds = settings
-        .max_parameter_iterations
-        .max(super::POLISH_MIN_ROUNDS);
-    super::lloyd(solver, params, best, solution, rounds, scale)
+    let rounds = settings.max_parameter_iterations.max(POLISH_MIN_ROUNDS);
+    lloyd(solver, params, best, values, rounds, scale)
 }
 
 #[cfg(test)]

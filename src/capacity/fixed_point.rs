@@ -161,6 +161,11 @@ impl<'m> ConstrainedSolver<'m> {
         self.soft.model()
     }
 
+    /// The present inverse temperature β.
+    pub fn beta(&self) -> f64 {
+        self.soft.beta()
+    }
+
     /// The settings: the soft solver's (β included) and the policy solver's.
     pub fn settings(&self) -> ConstrainedSettings {
         ConstrainedSettings {

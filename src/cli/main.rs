@@ -244,7 +244,8 @@ fn solve(file: &Path, o: Overrides, out: Option<&Path>, quiet: bool) -> Result<(
             .components_with(parasdm::Role::Manipulable)
             .is_empty();
     let result = if anneals {
-        anneal_with_progress(built.as_ref(), &annealing, policy, quiet)
+        annealing.policy = policy;
+        anneal_with_progress(built.as_ref(), &annealing, quiet)
     } else {
         format::solve_report_with(built.as_ref(), settings, policy)
     };
@@ -313,7 +314,6 @@ fn write_or_emit(path: Option<&Path>, text: &str) -> Result<(), Failure> {
 fn anneal_with_progress(
     model: &dyn format::NamedModel,
     settings: &parasdm::anneal::AnnealSettings,
-    policy: parasdm::capacity::PolicySettings,
     quiet: bool,
 ) -> parasdm::Result<format::SolveReport> {
     use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
@@ -330,7 +330,7 @@ fn anneal_with_progress(
     if let Ok(style) = ProgressStyle::with_template("{bar:40} {pos}/{len} β steps {msg}") {
         bar.set_style(style);
     }
-    let report = format::anneal_report_with(model, settings, policy, &mut |step| {
+    let report = format::anneal_report(model, settings, &mut |step| {
         bar.set_position(
             ((step.beta / settings.beta_min).ln() / settings.growth.ln()).round() as u64 + 1,
         );

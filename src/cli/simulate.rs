@@ -3,7 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
-use parasdm::dynamics::{simulate_constrained, Simulation, SimulationSettings, Stop};
+use parasdm::dynamics::{Simulation, SimulationSettings, Simulator, Stop};
 use parasdm::format::{self, ModelFile, NamedModel, SimulationReport};
 use parasdm::render::svg::{Labels, NetworkFrame};
 use serde::Serialize;
@@ -116,11 +116,11 @@ fn run_loop(
     let file = &args.file;
     if !args.quiet {
         eprintln!(
-            "simulating {} to t = {} (β = {}, K0 = {}) ...",
+            "simulating {} to t = {} (β = {}, {}) ...",
             file.display(),
             settings.horizon,
             settings.soft.beta,
-            settings.k0
+            settings.law
         );
     }
     let constraints = model.constraints();
@@ -131,7 +131,10 @@ fn run_loop(
             settings.policy.route
         );
     }
-    let sim = simulate_constrained(model.as_sdm(), settings, constraints).map_err(|e| {
+    let simulator = Simulator::new(model.as_sdm())
+        .settings(*settings)
+        .constraints(constraints);
+    let sim = simulator.run().map_err(|e| {
         let code = match e {
             parasdm::Error::InvalidSetting { .. } => 2,
             _ => 3,

@@ -29,7 +29,7 @@
 //! # Ok::<(), parasdm::Error>(())
 //! ```
 
-use crate::anneal::{anneal_from, AnnealSettings};
+use crate::anneal::{AnnealSettings, Annealer};
 use crate::error::{Error, Result};
 use crate::model::params::{Parameters, Role};
 use crate::model::ParaSdm;
@@ -165,7 +165,10 @@ pub fn frame_by_frame(
         }
         let snapshot = with_parameters(model, &from_scratch)?;
         let clock = Instant::now();
-        let result = anneal_from(model, Some(&snapshot), settings, &mut |_| {})?;
+        let result = Annealer::new(model)
+            .settings(*settings)
+            .start(&snapshot)
+            .run()?;
         let wall_time = clock.elapsed().as_secs_f64();
         let parameters = result.parameters.as_slice().to_vec();
         let positions =

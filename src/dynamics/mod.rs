@@ -1,12 +1,36 @@
-//! Dynamic para-SDMs: the feedback law, the closed-loop simulator, the prescribed motions and
-//! the frame-by-frame re-annealing reference.
+//! Dynamic para-SDMs: steer the manipulable parameters by a control law ([`ControlLaw`],
+//! the Lyapunov law `u(F)` of [`law`]) while the prescribed ones move ([`motion`]),
+//! recomputing the soft policy along the way (docs/math.md §4–5): [`Simulator`].
+//!
+//! The state is the full parameter vector θ with `θ̇ = [φ₁; ψ₁; u]` (fixed blocks still).
+//! Every evaluation of the right-hand side solves the fixed point at θ (warm-started from the
+//! last one; with constraints the constrained one of [`crate::capacity`]), takes its
+//! gradient, forms `F`, `α = Gᵀκ` and the law's control `u`. Integrators:
+//!
+//! * [`Integrator::Adaptive`]: the Bogacki–Shampine 3(2) pair with error control; a step is
+//!   accepted only if its local error is within tolerance **and** the realised `𝒱` did not
+//!   rise (the closed loop is stiff: docs/math.md §4);
+//! * [`Integrator::Euler`] and [`Integrator::Rk4`]: fixed steps, for comparison.
+//!
+//! When the law demands ever larger speeds (α > 0 while `F → 0`: nothing can keep `𝒱`
+//! from rising) the run stops with [`Stop::BlowUp`], naming t, α and ‖F‖. An optional
+//! per-block speed limit saturates `u`; the result then says the guarantee is void. A
+//! saturated law switches direction as `F` crosses 0, so an error-controlled step chatters
+//! there: use a fixed-step integrator with a speed limit.
+//!
+//! [`frame_by_frame`] holds the reference the law is measured against: re-annealing every
+//! frame from scratch.
 
+mod field;
 pub mod frame_by_frame;
+mod integrator;
 pub mod law;
 pub mod motion;
-pub mod simulate;
+mod record;
+mod settings;
+mod simulator;
 
-pub use simulate::{
-    simulate, simulate_constrained, Frame, Integrator, Simulation, SimulationSettings, StepRecord,
-    Stop,
-};
+pub use law::ControlLaw;
+pub use record::{Frame, Simulation, StepRecord, Stop};
+pub use settings::{Integrator, SimulationSettings};
+pub use simulator::Simulator;

@@ -13,7 +13,7 @@
 //! let ModelFile::Clustering(file) = format::parse(text)? else { unreachable!() };
 //! let model = file.compile()?;
 //! let settings = format::simulation_settings_from(file.solver.as_ref());
-//! let sim = parasdm::dynamics::simulate(&model, &settings)?;
+//! let sim = parasdm::dynamics::Simulator::new(&model).settings(settings).run()?;
 //! let report = format::coverage_report(&model, &sim);
 //! assert_eq!(report.frames.len(), 3);
 //! assert_eq!(report.frames[2].assignment.get("point-4").map(String::as_str), Some("facility-2"));
@@ -26,7 +26,7 @@ use super::bundled::Named;
 use super::report::NamedMap;
 use super::uav::{report_with_frames, SimulationReport};
 use super::NamedModel;
-use crate::dynamics::simulate::Simulation;
+use crate::dynamics::Simulation;
 use crate::models::clustering::Clustering;
 use crate::render::svg::NetworkFrame;
 use crate::ParaSdm;

@@ -61,8 +61,7 @@ pub use constraints::{
 pub use coverage::{coverage_frames, coverage_report, CoverageFrameRow};
 pub use error::{FormatError, Problem};
 pub use report::{
-    anneal_report, anneal_report_with, solve_report, solve_report_with, ConstraintRecord, NamedMap,
-    SolveReport,
+    anneal_report, solve_report, solve_report_with, ConstraintRecord, NamedMap, SolveReport,
 };
 pub use sdm::{ModelSummary, TabularSdm};
 pub use settings::{AnnealingSpec, IntegratorSpec, MethodSpec, RouteSpec, SolverSection};
@@ -380,7 +379,8 @@ pub fn settings_from(section: Option<&SolverSection>) -> crate::SoftSettings {
 /// Annealing settings from a file's `"solver"` section: `annealing.beta_start`, `beta_end`,
 /// `factor` and `perturbation` map to [`AnnealSettings`](crate::anneal::AnnealSettings)'s
 /// `beta_min`, `beta_max`, `growth` and `perturbation`; the Bellman settings come from
-/// [`settings_from`] (the driver's defaults where absent).
+/// [`settings_from`] (the driver's defaults where absent), the constrained policies' from
+/// [`policy_settings_from`].
 pub fn anneal_settings_from(section: Option<&SolverSection>) -> crate::anneal::AnnealSettings {
     let mut a = crate::anneal::AnnealSettings::default();
     let mut soft = settings_from(section);
@@ -388,6 +388,7 @@ pub fn anneal_settings_from(section: Option<&SolverSection>) -> crate::anneal::A
         soft.max_iterations = a.soft.max_iterations;
     }
     a.soft = soft;
+    a.policy = policy_settings_from(section);
     if let Some(spec) = section.and_then(|s| s.annealing.as_ref()) {
         a.beta_min = spec.beta_start;
         a.beta_max = spec.beta_end;

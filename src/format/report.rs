@@ -4,10 +4,7 @@ use serde::ser::SerializeMap;
 use serde::{Serialize, Serializer};
 
 use super::NamedModel;
-use crate::anneal::{
-    anneal_constrained, anneal_with_observer, AnnealResult, AnnealSettings, AnnealStep,
-    PhaseTransition,
-};
+use crate::anneal::{AnnealResult, AnnealSettings, AnnealStep, Annealer, PhaseTransition};
 use crate::capacity::{
     ConstrainedSettings, ConstrainedSolution, ConstrainedSolver, Constraint, PolicySettings,
 };
@@ -162,7 +159,7 @@ pub fn solve_report_with(
         let point = solver.solve()?.fixed_point.clone();
         let gradient = solver.gradient()?;
         let hard = solver.hard_evaluation();
-        return gather(model, solver.model(), &point, gradient, hard);
+        return gather(model, solver.model(), &point, Some(gradient), hard);
     }
     let mut solver = constrained_solver(model, settings, policy)?;
     let sol = solver.solve()?.clone();
@@ -187,67 +184,53 @@ fn gather_constrained(
 ) -> crate::Result<SolveReport> {
     let gradient = solver.gradient_at(sol)?;
     let hard = solver.hard_evaluation_at(sol);
-    let mut report = gather(model, solver.model(), &sol.fixed_point, gradient, hard)?;
+    let mut report = gather(
+        model,
+        solver.model(),
+        &sol.fixed_point,
+        Some(gradient),
+        hard,
+    )?;
     report.constraints = Some(constraint_records(model, &sol.loads, &sol.prices));
     Ok(report)
 }
 
-/// Anneals `model` ([`crate::anneal`], calling `observer` after each β step) and reports
-/// the final soft solution at `beta_max` and the final parameters, with the per-β log,
-/// phase transitions, the starting β, the driver's notes and the hard routes.
-///
-/// A model with constraints is annealed on the constrained fixed point
-/// ([`anneal_constrained`], fast route; see [`anneal_report_with`]).
+/// Anneals `model` ([`Annealer`], on the constrained fixed point when the model has
+/// constraints, calling `observer` after each β step) and reports the final fixed point at
+/// `beta_max` and the final parameters with its gradient, the hard routes of the result
+/// (`hard_cost`, `hard_policy` and `routes` all describe [`AnnealResult::hard`]), the per-β
+/// log, phase transitions, the starting β and the driver's notes.
 pub fn anneal_report(
     model: &dyn NamedModel,
     settings: &AnnealSettings,
     observer: &mut dyn FnMut(&AnnealStep),
 ) -> crate::Result<SolveReport> {
-    anneal_report_with(model, settings, PolicySettings::default(), observer)
-}
-
-/// [`anneal_report`] with the constrained policies computed by `policy`.
-pub fn anneal_report_with(
-    model: &dyn NamedModel,
-    settings: &AnnealSettings,
-    policy: PolicySettings,
-    observer: &mut dyn FnMut(&AnnealStep),
-) -> crate::Result<SolveReport> {
-    let soft = SoftSettings {
-        beta: settings.beta_max,
-        ..settings.soft
-    };
-    if model.constraints().is_empty() {
-        let result = anneal_with_observer(model.as_sdm(), settings, observer)?;
-        let mut solver = SoftSolver::new(model.as_sdm(), soft)?;
-        solver.set_parameters(&result.parameters)?;
-        let point = &result.solution.fixed_point;
-        let gradient = solver.gradient_at(point)?;
-        let hard = solver.hard_evaluation_at(point);
-        let report = gather(model, solver.model(), point, gradient, hard)?;
-        return Ok(annealed(report, model, solver.model(), result));
-    }
-    let constraints = model.constraints();
-    let result = anneal_constrained(
-        model.as_sdm(),
-        None,
-        constraints,
-        policy,
-        settings,
-        observer,
+    let result = Annealer::new(model.as_sdm())
+        .settings(*settings)
+        .constraints(model.constraints())
+        .observer(observer)
+        .run()?;
+    let mut compiled = CompiledModel::new(model.as_sdm())?;
+    compiled.set_parameters(&result.parameters)?;
+    let mut report = gather(
+        model,
+        &compiled,
+        &result.solution,
+        result.gradient.clone(),
+        Ok(result.hard.clone()),
     )?;
-    let mut solver = constrained_solver(model, soft, policy)?;
-    solver.set_parameters(&result.parameters)?;
-    let report = gather_constrained(model, &mut solver, &result.solution)?;
-    Ok(annealed(report, model, solver.model(), result))
+    if !model.constraints().is_empty() {
+        report.constraints = Some(constraint_records(model, &result.loads, &result.prices));
+    }
+    Ok(annealed(report, model, &compiled, result))
 }
 
 /// Adds an annealing run's routes, log, phase transitions, starting β and notes to `report`.
-fn annealed<S>(
+fn annealed(
     mut report: SolveReport,
     model: &dyn NamedModel,
     compiled: &CompiledModel,
-    result: AnnealResult<S>,
+    result: AnnealResult,
 ) -> SolveReport {
     report.routes = Some(NamedMap(
         (0..compiled.num_states())
@@ -277,10 +260,15 @@ fn gather(
     model: &dyn NamedModel,
     compiled: &CompiledModel,
     sol: &FixedPoint,
-    gradient: Vec<f64>,
+    gradient: Option<Vec<f64>>,
     hard: crate::Result<HardEvaluation>,
 ) -> crate::Result<SolveReport> {
     let mut warnings = Vec::new();
+    if gradient.is_none() {
+        warnings.push(
+            "gradient not resolved at the final parameters (γ = 1 at a critical point)".into(),
+        );
+    }
     let hard = match hard {
         Ok(h) => Some(h),
         Err(e) => {
@@ -315,8 +303,8 @@ fn gather(
     let mut values = Vec::new();
     for (owner, role, range) in params.blocks() {
         let name = model.owner_name(owner).to_string();
-        if role == Role::Manipulable {
-            grad.push((name.clone(), gradient[range.clone()].to_vec()));
+        if let (Role::Manipulable, Some(g)) = (role, &gradient) {
+            grad.push((name.clone(), g[range.clone()].to_vec()));
         }
         values.push((name, params.as_slice()[range].to_vec()));
     }

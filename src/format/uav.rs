@@ -23,7 +23,7 @@
 //! let ModelFile::UavNetwork(file) = format::parse(text)? else { unreachable!() };
 //! let model = file.compile()?;
 //! let settings = format::simulation_settings_from(file.solver.as_ref());
-//! let sim = parasdm::dynamics::simulate(&model, &settings)?;
+//! let sim = parasdm::dynamics::Simulator::new(&model).settings(settings).run()?;
 //! let report = format::simulation_report(&model, &sim);
 //! assert_eq!(report.frames.len(), 3);
 //! assert_eq!(report.frames[0].routes.get("user-1").map(String::as_str), Some("uav-1"));
@@ -40,10 +40,10 @@ use super::report::{constraint_records, ConstraintRecord, NamedMap};
 use super::sdm::check_dynamics;
 use super::settings::{IntegratorSpec, SolverSection};
 use super::{FormatVersion, NamedModel};
-use crate::anneal::AnnealSettings;
-use crate::capacity::{Constraint, PolicySettings};
+use crate::anneal::{AnnealSettings, Annealer};
+use crate::capacity::Constraint;
 use crate::dynamics::motion::Dynamics;
-use crate::dynamics::simulate::{Integrator, Simulation, SimulationSettings, StepRecord, Stop};
+use crate::dynamics::{ControlLaw, Integrator, Simulation, SimulationSettings, StepRecord, Stop};
 use crate::model::params::Role;
 use crate::models::relay::{spread_out, RelayNetwork};
 use crate::models::uav::{UavMotion, UavScenario};
@@ -196,7 +196,6 @@ impl UavNetworkModel {
             s.validate("solver", &mut problems);
         }
         let anneal_settings = super::anneal_settings_from(self.solver.as_ref());
-        let policy = super::policy_settings_from(self.solver.as_ref());
         let placement = self.placement.unwrap_or_default();
         let anneal_problem = |e: crate::Error| {
             FormatError::Invalid(vec![Problem::new(
@@ -285,7 +284,7 @@ impl UavNetworkModel {
                     Role::Fixed,
                 )
                 .map_err(|e| FormatError::Invalid(vec![Problem::new("", e.to_string())]))?;
-                let start = anneal_snapshot(&snapshot, &caps, &anneal_settings, policy)?;
+                let start = anneal_snapshot(&snapshot, &caps, &anneal_settings)?;
                 model = Ok(net.clone().with_relays(start));
             }
             let (states, actions) = names(g.users, g.uavs);
@@ -359,7 +358,7 @@ impl UavNetworkModel {
                 let snapshot =
                     RelayNetwork::new(&users, spread_out(&users, k), base, 1.0, Role::Fixed)
                         .map_err(|e| FormatError::Invalid(vec![Problem::new("", e.to_string())]))?;
-                anneal_snapshot(&snapshot, &caps, &anneal_settings, policy)?
+                anneal_snapshot(&snapshot, &caps, &anneal_settings)?
             }
             None => spread_out(&users, k),
         };
@@ -389,7 +388,6 @@ fn anneal_snapshot(
     snapshot: &RelayNetwork,
     caps: &[(Constraint, String)],
     settings: &AnnealSettings,
-    policy: PolicySettings,
 ) -> Result<Vec<[f64; 2]>, FormatError> {
     let problem = |e: crate::Error| {
         // the constrained fixed point has no exact divergence test (γ = 1): from a small β
@@ -404,18 +402,17 @@ fn anneal_snapshot(
             format!("annealing the t = 0 snapshot failed: {e}{hint}"),
         )])
     };
-    let parameters = if caps.is_empty() {
-        crate::anneal::anneal(snapshot, settings)
-            .map_err(problem)?
-            .parameters
-    } else {
+    if !caps.is_empty() {
         let (states, _) = names(snapshot.num_users(), snapshot.num_relays());
         check_feasible(snapshot, caps, |s| states[s].clone())?;
-        let list: Vec<Constraint> = caps.iter().map(|(c, _)| c.clone()).collect();
-        crate::anneal::anneal_constrained(snapshot, None, &list, policy, settings, &mut |_| {})
-            .map_err(problem)?
-            .parameters
-    };
+    }
+    let list: Vec<Constraint> = caps.iter().map(|(c, _)| c.clone()).collect();
+    let parameters = Annealer::new(snapshot)
+        .settings(*settings)
+        .constraints(&list)
+        .run()
+        .map_err(problem)?
+        .parameters;
     Ok(snapshot.relay_positions(&parameters))
 }
 
@@ -458,7 +455,7 @@ pub fn simulation_settings_from(section: Option<&SolverSection>) -> SimulationSe
         return s;
     };
     if let Some(k0) = sec.k0 {
-        s.k0 = k0;
+        s.law = ControlLaw::Lyapunov { k0 };
     }
     if let Some(h) = sec.horizon {
         s.horizon = h;

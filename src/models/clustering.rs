@@ -10,7 +10,7 @@
 //!
 //! **Dynamic clustering / coverage.** With [`Clustering::with_motion`] points move by prescribed
 //! laws `ẋ_i = φ_i(x_i, t)` ([`Dynamics`]; their ζ blocks become prescribed) and the feedback
-//! law `u(F)` of [`mod@crate::dynamics::simulate`] steers the facilities so that they keep covering them.
+//! law `u(F)` of the [`Simulator`](crate::dynamics::Simulator) steers the facilities so that they keep covering them.
 
 use crate::dynamics::motion::Dynamics;
 use crate::error::{Error, Result};

@@ -4,7 +4,7 @@
 //! starts below the square; the UAVs start at the static annealed solution of t = 0 (users and
 //! base frozen), as in the paper.
 
-use crate::anneal::{anneal, AnnealSettings};
+use crate::anneal::{AnnealSettings, Annealer};
 use crate::dynamics::motion::{Dynamics, Waypoint};
 use crate::error::Result;
 use crate::model::params::Role;
@@ -81,7 +81,8 @@ impl UavScenario {
         )?;
         let uavs = match anneal_settings {
             Some(settings) => {
-                static_net.relay_positions(&anneal(&static_net, settings)?.parameters)
+                let annealed = Annealer::new(&static_net).settings(*settings).run()?;
+                static_net.relay_positions(&annealed.parameters)
             }
             None => spread_out(&users, self.uavs),
         };

@@ -144,6 +144,11 @@ impl<'m> SoftSolver<'m> {
         &self.settings
     }
 
+    /// The present inverse temperature β.
+    pub fn beta(&self) -> f64 {
+        self.settings.beta
+    }
+
     /// Changes β; drops the solution, whose values warm-start the next solve.
     pub fn set_beta(&mut self, beta: f64) -> Result<()> {
         let settings = SoftSettings {

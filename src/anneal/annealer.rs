@@ -1,0 +1,529 @@
+//! The annealing driver: the β schedule around the parameter updates, the log, the
+//! splitting between β steps and the hard polish at the end (see the module docs).
+
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use super::centroid::{centroid_rounds, declares_squared_distances, flow_neighbours};
+use super::descent::gradient_descent;
+use super::polish::{hard_polish, no_routes};
+use super::split::{SplitReport, Splitter};
+use super::{
+    AnnealResult, AnnealSettings, AnnealStep, ParameterUpdate, PhaseTransition, Splitting,
+};
+use crate::capacity::{ConstrainedSettings, ConstrainedSolver, Constraint};
+use crate::error::{Error, Result};
+use crate::model::params::{Parameters, Role};
+use crate::model::ParaSdm;
+use crate::soft::{SoftSettings, SoftSolver};
+use crate::solver::Drivable;
+
+/// With [`Splitting::MassConstrained`], a β step is shortened to land this factor past the
+/// next critical β of a group (and is never shorter than this factor).
+const CRITICAL_STEP: f64 = 1.1;
+
+/// Deterministic annealing of a model's manipulable parameters (see the module docs), set up
+/// step by step and started by [`run`](Self::run):
+///
+/// ```
+/// use parasdm::anneal::{AnnealSettings, Annealer};
+/// use parasdm::models::clustering::Clustering;
+/// // two well separated pairs of points, two facilities
+/// let model = Clustering::new(&[[0.0, 0.0], [0.0, 1.0], [10.0, 0.0], [10.0, 1.0]], 2)?;
+/// let mut betas = Vec::new();
+/// let result = Annealer::new(&model)
+///     .settings(AnnealSettings::default())
+///     .observer(|step| betas.push(step.beta))
+///     .run()?;
+/// let mut centres: Vec<f64> = (0..2).map(|a| result.parameters.eta(a)[0]).collect();
+/// centres.sort_by(f64::total_cmp);
+/// assert!((centres[0] - 0.0).abs() < 1e-3 && (centres[1] - 10.0).abs() < 1e-3);
+/// assert!((result.hard.cost - 4.0 * 0.25).abs() < 1e-6);
+/// assert_eq!(betas.len(), result.log.len());
+/// # Ok::<(), parasdm::Error>(())
+/// ```
+///
+/// With [`constraints`](Self::constraints) every β solves the **capacity-constrained** fixed
+/// point of [`ConstrainedSolver`] (docs/math.md §7): the gradient route uses its exact
+/// implicit gradient, and the centroid update the flows of the constrained policy (with the
+/// constraint set fixed, a round still cannot increase the constrained `𝒱`: `𝒱(θ') =
+/// min_{μ∈C} F(μ, θ') ≤ F(μ, θ') ≤ F(μ, θ)`). The hard cost is then that of the most
+/// probable action of the constrained policy in every state. Infeasible constraints fail
+/// before annealing, naming them; constraints that never bind give the unconstrained run.
+///
+/// ```
+/// use parasdm::anneal::Annealer;
+/// use parasdm::capacity::{Constraint, LinearTerm};
+/// use parasdm::models::clustering::Clustering;
+/// // four points on the y axis, one at (10, 0), two facilities (the actions), each
+/// // serving at most three points: Σ_i μ(a|i) ≤ 3
+/// let points = [[0.0, 0.0], [0.0, 1.0], [0.0, 2.0], [0.0, 3.5], [10.0, 0.0]];
+/// let model = Clustering::new(&points, 2)?;
+/// let caps: Vec<Constraint> = (0..2)
+///     .map(|a| Constraint::Linear {
+///         terms: (0..5).map(|i| LinearTerm { state: i, action: a, weight: 1.0 }).collect(),
+///         bound: 3.0,
+///     })
+///     .collect();
+/// let result = Annealer::new(&model).constraints(&caps).run()?;
+/// assert!(result.loads.iter().all(|&l| l <= 3.0 + 1e-6));
+/// // best split: {(0,0), (10,0)} and {(0,1), (0,2), (0,3.5)}: 100/2 + 19/6
+/// assert!((result.hard.cost - (50.0 + 19.0 / 6.0)).abs() < 1e-6, "{}", result.hard.cost);
+/// # Ok::<(), parasdm::Error>(())
+/// ```
+pub struct Annealer<'a> {
+    model: &'a dyn ParaSdm,
+    settings: AnnealSettings,
+    constraints: &'a [Constraint],
+    start: Option<&'a Parameters>,
+    observer: Box<dyn FnMut(&AnnealStep) + 'a>,
+}
+
+impl std::fmt::Debug for Annealer<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Annealer")
+            .field("settings", &self.settings)
+            .field("constraints", &self.constraints)
+            .field("start", &self.start)
+            .finish()
+    }
+}
+
+impl<'a> Annealer<'a> {
+    /// Anneals `model` from its own parameters, with [`AnnealSettings::default`] and no
+    /// constraints.
+    pub fn new(model: &'a dyn ParaSdm) -> Self {
+        Self {
+            model,
+            settings: AnnealSettings::default(),
+            constraints: &[],
+            start: None,
+            observer: Box::new(|_| {}),
+        }
+    }
+
+    /// The schedule, update and solver settings.
+    #[must_use]
+    pub fn settings(mut self, settings: AnnealSettings) -> Self {
+        self.settings = settings;
+        self
+    }
+
+    /// Linear constraints on the policy (capacities): every β then solves the constrained
+    /// fixed point, computed as [`AnnealSettings::policy`] says. Empty: none.
+    #[must_use]
+    pub fn constraints(mut self, constraints: &'a [Constraint]) -> Self {
+        self.constraints = constraints;
+        self
+    }
+
+    /// Starts from `start` (the model's layout) instead of the model's own parameters, e.g.
+    /// a frame of a simulation.
+    #[must_use]
+    pub fn start(mut self, start: &'a Parameters) -> Self {
+        self.start = Some(start);
+        self
+    }
+
+    /// Calls `observer` after every β step (progress bars, logs).
+    #[must_use]
+    pub fn observer(mut self, observer: impl FnMut(&AnnealStep) + 'a) -> Self {
+        self.observer = Box::new(observer);
+        self
+    }
+
+    /// Runs the schedule from `beta_min` to `beta_max`.
+    pub fn run(self) -> Result<AnnealResult> {
+        let Self {
+            model,
+            settings,
+            constraints,
+            start,
+            mut observer,
+        } = self;
+        settings.check()?;
+        let soft = SoftSettings {
+            beta: settings.beta_min,
+            ..settings.soft
+        };
+        if constraints.is_empty() {
+            let solver = SoftSolver::new(model, soft)?;
+            return anneal(solver, start, &settings, &mut *observer);
+        }
+        let constrained = ConstrainedSettings {
+            soft,
+            policy: settings.policy,
+        };
+        let solver = ConstrainedSolver::new(model, constrained, constraints)?;
+        anneal(solver, start, &settings, &mut *observer)
+    }
+}
+
+/// The annealing loop on any fixed-point solver.
+fn anneal<'m, S: Drivable<'m>>(
+    mut solver: S,
+    start: Option<&Parameters>,
+    settings: &AnnealSettings,
+    observer: &mut dyn FnMut(&AnnealStep),
+) -> Result<AnnealResult> {
+    if let Some(start) = start {
+        solver.set_parameters(start)?;
+    }
+    let mut run = Run::new(&solver, settings)?;
+    run.first_solve(&mut solver)?;
+    loop {
+        let step = run.step(&mut solver)?;
+        observer(&step);
+        run.record(step);
+        if run.beta >= settings.beta_max {
+            break;
+        }
+        run.next_beta(&mut solver)?;
+    }
+    run.finish(solver)
+}
+
+/// The state of one annealing run between β steps.
+struct Run<'s> {
+    settings: &'s AnnealSettings,
+    params: Parameters,
+    manipulable: Vec<usize>,
+    /// The spread of the parameters, the unit of every tolerance and perturbation.
+    scale: f64,
+    update: ParameterUpdate,
+    beta: f64,
+    beta_start: f64,
+    rng: ChaCha8Rng,
+    log: Vec<AnnealStep>,
+    phase_transitions: Vec<PhaseTransition>,
+    splitter: Splitter,
+    split_report: SplitReport,
+    /// `∂𝒱/∂θ` at the last step's solution (`None` where it could not be resolved).
+    gradient: Option<Vec<f64>>,
+    notes: Vec<String>,
+}
+
+impl<'s> Run<'s> {
+    /// The run at the solver's parameters; resolves [`ParameterUpdate::Auto`].
+    fn new<'m, S: Drivable<'m>>(solver: &S, settings: &'s AnnealSettings) -> Result<Self> {
+        let params = solver.model().parameters().clone();
+        let squared = declares_squared_distances(solver.model());
+        let update = match settings.update {
+            ParameterUpdate::Auto if squared => ParameterUpdate::Centroid,
+            ParameterUpdate::Auto => ParameterUpdate::Gradient,
+            ParameterUpdate::Centroid if !squared => {
+                return Err(Error::InvalidSetting {
+                    name: "update",
+                    reason: "the centroid update needs a model that implements squared_distance_terms for every transition".into(),
+                })
+            }
+            other => other,
+        };
+        Ok(Self {
+            settings,
+            manipulable: params.components_with(Role::Manipulable),
+            scale: spread(&params),
+            params,
+            update,
+            beta: settings.beta_min,
+            beta_start: settings.beta_min,
+            rng: ChaCha8Rng::seed_from_u64(settings.seed),
+            log: Vec::new(),
+            phase_transitions: Vec::new(),
+            splitter: Splitter::default(),
+            split_report: SplitReport::default(),
+            gradient: None,
+            notes: Vec::new(),
+        })
+    }
+
+    /// Solves at `beta_min`, raising β by τ while the free energy diverges (γ = 1).
+    fn first_solve<'m, S: Drivable<'m>>(&mut self, solver: &mut S) -> Result<()> {
+        let s = self.settings;
+        loop {
+            solver.set_beta(self.beta)?;
+            match solver.solve() {
+                Ok(_) => break,
+                Err(Error::Divergence { .. }) if self.beta * s.growth <= s.beta_max => {
+                    solver.clear_warm_start();
+                    self.beta *= s.growth;
+                }
+                Err(e) => return Err(e),
+            }
+        }
+        if self.beta > s.beta_min {
+            self.notes.push(format!(
+                "the free energy diverges at β_min = {:.3e} (γ = 1 with cycles); annealing started at the smallest usable β = {:.3e}",
+                s.beta_min, self.beta
+            ));
+        }
+        self.beta_start = self.beta;
+        Ok(())
+    }
+
+    /// The parameter update at the present β, from and to a solved `solver`, and its record.
+    fn step<'m, S: Drivable<'m>>(&mut self, solver: &mut S) -> Result<AnnealStep> {
+        let before = self.params.clone();
+        let free_energy_start = solver.solution()?.as_ref().free_energy;
+        let (s, scale) = (self.settings, self.scale);
+        let iterations = match self.update {
+            ParameterUpdate::Centroid => {
+                centroid_rounds(solver, &mut self.params, &self.manipulable, s, scale)?
+            }
+            _ => gradient_descent(solver, &mut self.params, &self.manipulable, s, scale)?,
+        };
+        self.gradient = match solver.gradient() {
+            Ok(g) => Some(g),
+            Err(e) if near_critical(&e) => None,
+            Err(e) => return Err(e),
+        };
+        let manipulable = &self.manipulable;
+        Ok(AnnealStep {
+            beta: self.beta,
+            free_energy_start,
+            free_energy: solver.solution()?.as_ref().free_energy,
+            hard_cost: match solver.hard_evaluation() {
+                Ok(h) => Some(h.cost),
+                Err(Error::HardPolicyCycles { .. }) => None,
+                Err(e) => return Err(e),
+            },
+            gradient_norm: self
+                .gradient
+                .as_ref()
+                .map(|g| norm(manipulable.iter().map(|&i| g[i]))),
+            parameter_move: norm(
+                manipulable
+                    .iter()
+                    .map(|&i| self.params.as_slice()[i] - before.as_slice()[i]),
+            ),
+            parameter_iterations: iterations,
+            distinct_positions: distinct_positions(
+                &self.params,
+                s.distinct_tolerance * scale,
+                &|o| self.splitter.is_parked(o),
+            ),
+            copies_parked: self.split_report.parked,
+            facilities_split: self.split_report.split,
+        })
+    }
+
+    /// Logs `step`, noting a phase transition where the count of distinct positions changed.
+    fn record(&mut self, step: AnnealStep) {
+        if let Some(prev) = self.log.last() {
+            if prev.distinct_positions != step.distinct_positions {
+                self.phase_transitions.push(PhaseTransition {
+                    beta: step.beta,
+                    from: prev.distinct_positions,
+                    to: step.distinct_positions,
+                });
+            }
+        }
+        self.log.push(step);
+    }
+
+    /// The next β (shortened to land just past the next critical β of a facility in use
+    /// while copies are parked), the splitting and the seeded kick, and the solve there.
+    fn next_beta<'m, S: Drivable<'m>>(&mut self, solver: &mut S) -> Result<()> {
+        let s = self.settings;
+        let mut next = (self.beta * s.growth).min(s.beta_max);
+        self.split_report = SplitReport::default();
+        let groups = match (self.update, s.splitting) {
+            (ParameterUpdate::Centroid, Splitting::MassConstrained)
+                if s.perturbation > 0.0 && !self.manipulable.is_empty() =>
+            {
+                match solver.occupancy() {
+                    Ok(w) => {
+                        let policy = &solver.solution()?.as_ref().policy;
+                        let (neighbours, _) =
+                            flow_neighbours(solver.model(), &w, policy, &self.params)?;
+                        // e^{-745} is below the smallest positive double
+                        let far = self.scale + (self.scale * self.scale + 745.0 / self.beta).sqrt();
+                        let groups = self.splitter.park(
+                            &mut self.params,
+                            &neighbours,
+                            s.distinct_tolerance * self.scale,
+                            far,
+                            &mut self.split_report,
+                        );
+                        if let Some(critical) = self.splitter.next_critical_beta(&groups, self.beta)
+                        {
+                            next =
+                                next.min((critical * CRITICAL_STEP).max(self.beta * CRITICAL_STEP));
+                        }
+                        if self.split_report.parked > 0 {
+                            solver.set_parameters(&self.params)?;
+                        }
+                        Some(groups)
+                    }
+                    // no flows at a critical point: kick everything
+                    Err(e) if no_routes(&e) => None,
+                    Err(e) => return Err(e),
+                }
+            }
+            _ => None,
+        };
+        self.beta = next;
+        solver.set_beta(self.beta)?;
+        let unperturbed = (self.params.clone(), self.splitter.clone());
+        let size = s.perturbation * self.scale;
+        if let (Some(groups), true) = (
+            &groups,
+            self.beta >= s.beta_max && self.splitter.has_parked(),
+        ) {
+            // before the last β: no copy may stay parked
+            self.splitter.split(
+                &mut self.params,
+                groups,
+                self.beta,
+                size,
+                true,
+                &mut self.split_report,
+            );
+            solver.set_parameters(&self.params)?;
+        }
+        // no kick before the last β: the result is then a converged stationary point
+        if s.perturbation > 0.0 && self.beta < s.beta_max {
+            let kicked: std::collections::BTreeSet<usize> = match &groups {
+                Some(groups) => {
+                    self.splitter.split(
+                        &mut self.params,
+                        groups,
+                        self.beta,
+                        size,
+                        false,
+                        &mut self.split_report,
+                    );
+                    self.params
+                        .blocks()
+                        .filter(|(_, _, range)| self.split_report.singles.contains(&range.start))
+                        .flat_map(|(_, _, range)| range)
+                        .collect()
+                }
+                None => self.manipulable.iter().copied().collect(),
+            };
+            // one draw per component whether kicked or not: the seed's stream stays the same
+            for &i in &self.manipulable {
+                let kick = size * (2.0 * self.rng.random::<f64>() - 1.0);
+                if kicked.contains(&i) {
+                    self.params.as_mut_slice()[i] += kick;
+                }
+            }
+            solver.set_parameters(&self.params)?;
+        }
+        match solver.solve() {
+            Ok(_) => Ok(()),
+            // the kick pushed relays past the critical point: anneal on without it
+            Err(e) if critical_or_singular(&e) && s.perturbation > 0.0 => {
+                (self.params, self.splitter) = unperturbed;
+                solver.set_parameters(&self.params)?;
+                solver.clear_warm_start();
+                solver.solve().map(|_| ())
+            }
+            Err(e) => Err(e),
+        }
+    }
+
+    /// The hard evaluation at `beta_max`, the hard polish (centroid models) and the result.
+    fn finish<'m, S: Drivable<'m>>(mut self, mut solver: S) -> Result<AnnealResult> {
+        let mut hard = solver.hard_evaluation()?;
+        let mut annealed = None;
+        if self.update == ParameterUpdate::Centroid && self.settings.hard_polish {
+            let polished = hard_polish(
+                &mut solver,
+                &mut self.params,
+                hard,
+                self.settings,
+                self.scale,
+                &mut self.notes,
+            )?;
+            (annealed, hard) = polished;
+            if annealed.is_none() {
+                // re-solved at the polished parameters
+                self.gradient = match solver.gradient() {
+                    Ok(g) => Some(g),
+                    Err(e) if critical_or_singular(&e) => None,
+                    Err(e) => return Err(e),
+                };
+            }
+        }
+        let solution = match annealed {
+            Some(solution) => solution,
+            None => solver.solution()?.clone(),
+        };
+        let (loads, prices) = S::constraint_state(&solution)
+            .map_or((Vec::new(), Vec::new()), |(l, p)| (l.to_vec(), p.to_vec()));
+        Ok(AnnealResult {
+            parameters: self.params,
+            solution: solution.as_ref().clone(),
+            loads,
+            prices,
+            gradient: self.gradient,
+            hard,
+            log: self.log,
+            phase_transitions: self.phase_transitions,
+            beta_start: self.beta_start,
+            update: self.update,
+            notes: self.notes,
+        })
+    }
+}
+
+/// A solve that failed because the parameters sit at or past the critical point of γ = 1
+/// relay cycles (the free energy diverges, or the fixed point is too flat to resolve; with
+/// constraints, the prices of such a point cannot be resolved either).
+pub(super) fn near_critical(e: &Error) -> bool {
+    matches!(
+        e,
+        Error::Divergence { .. } | Error::NotConverged { .. } | Error::DualNotConverged { .. }
+    )
+}
+
+/// [`near_critical`], or a policy evaluation singular to rounding there (γ = 1, a policy
+/// that barely reaches a terminal state).
+pub(super) fn critical_or_singular(e: &Error) -> bool {
+    matches!(e, Error::LinearSolve { .. }) || near_critical(e)
+}
+
+/// `‖x‖₂`.
+pub(super) fn norm(x: impl Iterator<Item = f64>) -> f64 {
+    x.map(|v| v * v).sum::<f64>().sqrt()
+}
+
+/// Largest range of any coordinate over all blocks (1 if everything coincides).
+fn spread(params: &Parameters) -> f64 {
+    let mut ranges: Vec<(f64, f64)> = Vec::new();
+    for (_, _, range) in params.blocks() {
+        for (d, &x) in params.as_slice()[range].iter().enumerate() {
+            if ranges.len() <= d {
+                ranges.push((x, x));
+            }
+            ranges[d] = (ranges[d].0.min(x), ranges[d].1.max(x));
+        }
+    }
+    let s = ranges.iter().map(|(lo, hi)| hi - lo).fold(0.0, f64::max);
+    if s > 0.0 {
+        s
+    } else {
+        1.0
+    }
+}
+
+/// Number of manipulable blocks, other than the `parked` ones, that are not within `tol`
+/// (max norm) of an earlier one.
+fn distinct_positions(params: &Parameters, tol: f64, parked: &dyn Fn(usize) -> bool) -> usize {
+    let blocks: Vec<&[f64]> = params
+        .blocks()
+        .filter(|(_, role, range)| *role == Role::Manipulable && !parked(range.start))
+        .map(|(_, _, range)| &params.as_slice()[range])
+        .collect();
+    let mut representatives: Vec<&[f64]> = Vec::new();
+    for b in blocks {
+        let close = representatives
+            .iter()
+            .any(|r| r.iter().zip(b).all(|(x, y)| (x - y).abs() <= tol));
+        if !close {
+            representatives.push(b);
+        }
+    }
+    representatives.len()
+}

@@ -1,0 +1,214 @@
+//! The right-hand side of the closed loop, `θ̇ = [φ₁; ψ₁; u]`: at every evaluation the
+//! fixed point at θ (warm-started from the last one), its gradient, `F`, `α = Gᵀκ`, the
+//! control law and the speed limit.
+
+use super::law::LawInput;
+use super::{Frame, SimulationSettings};
+use crate::error::{Error, Result};
+use crate::model::params::{Parameters, Role};
+use crate::soft::FixedPoint;
+use crate::solver::Drivable;
+
+/// The right-hand side at one point.
+#[derive(Debug, Clone)]
+pub(super) struct Rate {
+    pub(super) theta_dot: Vec<f64>,
+    /// The fixed point at the point.
+    pub(super) solution: FixedPoint,
+    pub(super) grad_norm: f64,
+    pub(super) alpha: f64,
+    pub(super) control_norm: f64,
+    /// `d𝒱/dt` the law predicts (after the speed limit, if it cut `u`).
+    pub(super) predicted: f64,
+    pub(super) saturated: bool,
+    pub(super) constraint: Option<ConstraintState>,
+}
+
+/// The constraints at one point: loads `Σ g_j μ`, prices `λ_j` and `max_j (load_j - bound_j)`.
+#[derive(Debug, Clone)]
+pub(super) struct ConstraintState {
+    pub(super) loads: Vec<f64>,
+    pub(super) prices: Vec<f64>,
+    pub(super) excess: f64,
+}
+
+/// Evaluates `θ̇ = [φ₁; ψ₁; u]` on the fixed points of `solver`.
+pub(super) struct Field<'s, S> {
+    solver: S,
+    /// The constraints' bounds (empty without), for their excess.
+    bounds: Vec<f64>,
+    pub(super) params: Parameters,
+    manipulable: Vec<usize>,
+    prescribed: Vec<usize>,
+    /// Ranges of the manipulable blocks (for the speed limit).
+    blocks: Vec<std::ops::Range<usize>>,
+    settings: &'s SimulationSettings,
+    /// Right-hand-side evaluations so far.
+    pub(super) evaluations: usize,
+    /// Solver work so far ([`Drivable::sweeps`]).
+    pub(super) sweeps: usize,
+}
+
+impl<'m, 's, S: Drivable<'m>> Field<'s, S> {
+    /// The field of `solver` (at the model's parameters), with the constraints' `bounds`.
+    pub(super) fn new(solver: S, bounds: Vec<f64>, settings: &'s SimulationSettings) -> Self {
+        let params = solver.model().parameters().clone();
+        let blocks = params
+            .blocks()
+            .filter(|(_, role, _)| *role == Role::Manipulable)
+            .map(|(_, _, r)| r)
+            .collect();
+        Self {
+            manipulable: params.components_with(Role::Manipulable),
+            prescribed: params.components_with(Role::Prescribed),
+            blocks,
+            params,
+            solver,
+            bounds,
+            settings,
+            evaluations: 0,
+            sweeps: 0,
+        }
+    }
+
+    /// The settings of the run.
+    pub(super) fn settings(&self) -> &'s SimulationSettings {
+        self.settings
+    }
+
+    /// The fixed point at `params`, its gradient and the constraints' state there.
+    fn solve(&mut self) -> Result<(FixedPoint, Vec<f64>, Option<ConstraintState>)> {
+        self.solver.set_parameters(&self.params)?;
+        let solution = self.solver.solve()?;
+        self.sweeps += S::sweeps(solution);
+        let point = solution.as_ref().clone();
+        let constraint = S::constraint_state(solution).and_then(|(loads, prices)| {
+            let excess = loads
+                .iter()
+                .zip(&self.bounds)
+                .map(|(l, b)| l - b)
+                .fold(f64::NEG_INFINITY, f64::max);
+            excess.is_finite().then(|| ConstraintState {
+                loads: loads.to_vec(),
+                prices: prices.to_vec(),
+                excess,
+            })
+        });
+        let gradient = self.solver.gradient()?;
+        Ok((point, gradient, constraint))
+    }
+
+    /// `θ̇` at `(θ, t)`.
+    pub(super) fn rate(&mut self, theta: &[f64], t: f64) -> Result<Rate> {
+        self.params.as_mut_slice().copy_from_slice(theta);
+        let (solution, gradient, constraint) = self.solve()?;
+        self.evaluations += 1;
+        let mut theta_dot = vec![0.0; theta.len()];
+        self.solver
+            .model()
+            .model()
+            .prescribed_velocity(&self.params, t, &mut theta_dot);
+        // only prescribed components move on their own
+        let mut kappa = vec![0.0; theta.len()];
+        for &i in &self.prescribed {
+            kappa[i] = theta_dot[i];
+        }
+        theta_dot.copy_from_slice(&kappa);
+        if let Some(i) = theta_dot.iter().position(|v| !v.is_finite()) {
+            return Err(Error::ParameterMismatch {
+                reason: format!("prescribed velocity of component {i} is not finite"),
+            });
+        }
+        let alpha: f64 = self
+            .prescribed
+            .iter()
+            .map(|&i| gradient[i] * kappa[i])
+            .sum();
+        let f: Vec<f64> = self.manipulable.iter().map(|&i| gradient[i]).collect();
+        let mut u = vec![0.0; f.len()];
+        let mut predicted = self
+            .settings
+            .law
+            .control(&LawInput { f: &f, alpha }, &mut u);
+        for (&i, ui) in self.manipulable.iter().zip(&u) {
+            theta_dot[i] = *ui;
+        }
+        let mut saturated = false;
+        if let Some(limit) = self.settings.speed_limit {
+            for block in &self.blocks {
+                let speed = theta_dot[block.clone()]
+                    .iter()
+                    .map(|v| v * v)
+                    .sum::<f64>()
+                    .sqrt();
+                if speed > limit {
+                    saturated = true;
+                    theta_dot[block.clone()]
+                        .iter_mut()
+                        .for_each(|v| *v *= limit / speed);
+                }
+            }
+            if saturated {
+                predicted = alpha
+                    + self
+                        .manipulable
+                        .iter()
+                        .map(|&i| gradient[i] * theta_dot[i])
+                        .sum::<f64>();
+            }
+        }
+        let norm = |x: &mut dyn Iterator<Item = f64>| x.map(|v| v * v).sum::<f64>().sqrt();
+        Ok(Rate {
+            grad_norm: norm(&mut f.iter().copied()),
+            control_norm: norm(&mut self.manipulable.iter().map(|&i| theta_dot[i])),
+            theta_dot,
+            solution,
+            alpha,
+            predicted,
+            saturated,
+            constraint,
+        })
+    }
+
+    /// The frame at `(t, θ)`, where `rate` was evaluated.
+    pub(super) fn frame(&self, t: f64, theta: &[f64], rate: &Rate) -> Frame {
+        // routes: the most likely action at θ; unconstrained this is the arg-min of Λ, with
+        // capacities it is the constrained policy's choice
+        let m = self.solver.model();
+        let routes = (0..m.num_states())
+            .map(|s| {
+                m.rows(s)
+                    .max_by(|&a, &b| rate.solution.policy[a].total_cmp(&rate.solution.policy[b]))
+                    .map(|r| m.row_action(r))
+            })
+            .collect();
+        let (loads, prices) = rate
+            .constraint
+            .as_ref()
+            .map_or((Vec::new(), Vec::new()), |c| {
+                (c.loads.clone(), c.prices.clone())
+            });
+        Frame {
+            t,
+            parameters: theta.to_vec(),
+            routes,
+            free_energy: rate.solution.free_energy,
+            loads,
+            prices,
+        }
+    }
+
+    /// `‖T(V + δV) - V*‖_∞` at θ `new`, with δV the forward derivative at θ `old` along
+    /// `new - old` (docs/math.md §5).
+    pub(super) fn taylor_error(
+        &mut self,
+        old: (&[f64], &Rate),
+        new: (&[f64], &Rate),
+    ) -> Result<f64> {
+        self.solver.taylor_error(
+            &mut self.params,
+            (old.0, &old.1.solution),
+            (new.0, &new.1.solution),
+        )
+    }
+}

@@ -1,0 +1,162 @@
+//! One step of the time integrators of [`Integrator`]: explicit Euler and classical RK4
+//! with a fixed step, and the Bogacki–Shampine 3(2) pair with error control whose steps are
+//! accepted only if the realised `𝒱` did not rise (the closed loop is stiff: docs/math.md §4).
+
+use super::field::{Field, Rate};
+use super::{Integrator, SimulationSettings};
+use crate::error::{Error, Result};
+use crate::solver::Drivable;
+
+/// Consecutive rejections of one adaptive step before it counts as a collapse.
+pub(super) const MAX_REJECTIONS: usize = 60;
+
+/// An accepted step: of length `used`, to `theta`, with the rate there and the step size
+/// to try next.
+pub(super) struct Step {
+    pub(super) theta: Vec<f64>,
+    pub(super) rate: Rate,
+    pub(super) used: f64,
+    pub(super) next_h: f64,
+}
+
+/// `y + h Σ c_k k_k`.
+fn axpy(y: &[f64], h: f64, terms: &[(f64, &[f64])]) -> Vec<f64> {
+    let mut out = y.to_vec();
+    for (c, k) in terms {
+        for (o, ki) in out.iter_mut().zip(k.iter()) {
+            *o += h * c * ki;
+        }
+    }
+    out
+}
+
+/// Failures a smaller step can avoid (a trial point past a critical β, γ = 1).
+fn recoverable(e: &Error) -> bool {
+    matches!(e, Error::Divergence { .. } | Error::NotConverged { .. })
+}
+
+/// Advances from `(t, θ)`, where the field is `rate`, by at most `step` (the adaptive
+/// integrator may shorten it; `h` is the fixed integrators' next step size), counting the
+/// rejected adaptive steps in `rejected`. `None`: the adaptive step fell below `min_step` or
+/// was rejected [`MAX_REJECTIONS`] times in a row.
+pub(super) fn advance<'m, S: Drivable<'m>>(
+    field: &mut Field<'_, S>,
+    settings: &SimulationSettings,
+    (t, theta, rate): (f64, &[f64], &Rate),
+    (step, h): (f64, f64),
+    rejected: &mut usize,
+) -> Result<Option<Step>> {
+    match settings.integrator {
+        Integrator::Euler { .. } => {
+            let y = axpy(theta, step, &[(1.0, &rate.theta_dot)]);
+            let r = field.rate(&y, t + step)?;
+            Ok(Some(Step {
+                theta: y,
+                rate: r,
+                used: step,
+                next_h: h,
+            }))
+        }
+        Integrator::Rk4 { .. } => {
+            let k1 = &rate.theta_dot;
+            let k2 = field
+                .rate(&axpy(theta, step / 2.0, &[(1.0, k1)]), t + step / 2.0)?
+                .theta_dot;
+            let k3 = field
+                .rate(&axpy(theta, step / 2.0, &[(1.0, &k2)]), t + step / 2.0)?
+                .theta_dot;
+            let k4 = field
+                .rate(&axpy(theta, step, &[(1.0, &k3)]), t + step)?
+                .theta_dot;
+            let y = axpy(
+                theta,
+                step / 6.0,
+                &[(1.0, k1), (2.0, &k2), (2.0, &k3), (1.0, &k4)],
+            );
+            let r = field.rate(&y, t + step)?;
+            Ok(Some(Step {
+                theta: y,
+                rate: r,
+                used: step,
+                next_h: h,
+            }))
+        }
+        Integrator::Adaptive { rtol, atol } => {
+            let mut step = step;
+            let mut tries = 0;
+            loop {
+                tries += 1;
+                if step < settings.min_step || tries > MAX_REJECTIONS {
+                    return Ok(None);
+                }
+                let k1 = &rate.theta_dot;
+                let k2 = field.rate(&axpy(theta, step / 2.0, &[(1.0, k1)]), t + step / 2.0);
+                let k2 = match k2 {
+                    Ok(r) => r.theta_dot,
+                    Err(e) if recoverable(&e) => {
+                        *rejected += 1;
+                        step *= 0.25;
+                        continue;
+                    }
+                    Err(e) => return Err(e),
+                };
+                let k3 = match field.rate(&axpy(theta, 0.75 * step, &[(1.0, &k2)]), t + 0.75 * step)
+                {
+                    Ok(r) => r.theta_dot,
+                    Err(e) if recoverable(&e) => {
+                        *rejected += 1;
+                        step *= 0.25;
+                        continue;
+                    }
+                    Err(e) => return Err(e),
+                };
+                let y = axpy(
+                    theta,
+                    step,
+                    &[(2.0 / 9.0, k1), (1.0 / 3.0, &k2), (4.0 / 9.0, &k3)],
+                );
+                let r4 = match field.rate(&y, t + step) {
+                    Ok(r) => r,
+                    Err(e) if recoverable(&e) => {
+                        *rejected += 1;
+                        step *= 0.25;
+                        continue;
+                    }
+                    Err(e) => return Err(e),
+                };
+                let err = (0..y.len())
+                    .map(|i| {
+                        let e = step
+                            * (-5.0 / 72.0 * k1[i] + 1.0 / 12.0 * k2[i] + 1.0 / 9.0 * k3[i]
+                                - 1.0 / 8.0 * r4.theta_dot[i]);
+                        (e / (atol + rtol * theta[i].abs().max(y[i].abs()))).abs()
+                    })
+                    .fold(0.0, f64::max);
+                let v_old = rate.solution.free_energy;
+                let v_new = r4.solution.free_energy;
+                // a saturated step carries no decrease guarantee; any other must not raise 𝒱
+                let decreased =
+                    v_new <= v_old + 1e-12 * v_old.abs().max(1.0) || rate.saturated || r4.saturated;
+                if err <= 1.0 && decreased {
+                    let grow = if err > 0.0 {
+                        (0.9 * err.powf(-1.0 / 3.0)).clamp(0.2, 5.0)
+                    } else {
+                        5.0
+                    };
+                    return Ok(Some(Step {
+                        theta: y,
+                        rate: r4,
+                        used: step,
+                        next_h: step * grow,
+                    }));
+                }
+                *rejected += 1;
+                step *= if err > 1.0 {
+                    (0.9 * err.powf(-1.0 / 3.0)).clamp(0.1, 0.9)
+                } else {
+                    0.5
+                };
+            }
+        }
+    }
+}

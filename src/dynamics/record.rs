@@ -1,0 +1,95 @@
+//! What a closed-loop simulation records: accepted steps, frames at the output times, and
+//! why it stopped.
+
+use serde::Serialize;
+
+/// One accepted integration step (serialised as a row of `parasdm simulate`'s `steps`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct StepRecord {
+    /// Time at the end of the step.
+    pub t: f64,
+    /// Step size.
+    pub step: f64,
+    /// `𝒱` at the end of the step.
+    pub free_energy: f64,
+    /// `‖F‖` at the end of the step.
+    pub grad_norm: f64,
+    /// `α = Gᵀκ` at the end of the step.
+    pub alpha: f64,
+    /// `‖u‖` at the end of the step.
+    pub control_norm: f64,
+    /// `d𝒱/dt` predicted by the law at the start of the step.
+    pub vdot_predicted: f64,
+    /// `(𝒱(t) - 𝒱(t - h)) / h`.
+    pub vdot_realised: f64,
+    /// Bellman backups spent on the step (all stages).
+    pub sweeps: usize,
+    /// Wall time of the step in seconds.
+    pub wall_time: f64,
+    /// Whether the speed limit cut `u` on this step.
+    pub saturated: bool,
+    /// `‖T(V + δV) - V*‖_∞` of the Taylor predictor, if requested.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub taylor_error: Option<f64>,
+    /// With constraints ([`Simulator::constraints`](super::Simulator::constraints)):
+    /// `max_j (load_j - c_j)` at the end of the step (≤ 0 when every capacity holds).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub constraint_excess: Option<f64>,
+}
+
+/// The state of the network at an output time.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Frame {
+    /// Time.
+    pub t: f64,
+    /// Full parameter vector θ.
+    pub parameters: Vec<f64>,
+    /// Most likely next action of every state (`None` at terminals).
+    pub routes: Vec<Option<usize>>,
+    /// `𝒱`.
+    pub free_energy: f64,
+    /// With constraints ([`Simulator::constraints`](super::Simulator::constraints)): the load
+    /// `Σ g_j μ` of every constraint (for a capacity, the expected inflow into its state);
+    /// empty without.
+    pub loads: Vec<f64>,
+    /// With constraints: the price `λ_j ≥ 0` of every constraint; empty without.
+    pub prices: Vec<f64>,
+}
+
+/// Why a simulation ended (serialised as `{"kind": "horizon"}` or `{"kind": "blow_up", …}`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum Stop {
+    /// The horizon was reached.
+    Horizon,
+    /// The law demanded unbounded speed (or the step size collapsed).
+    BlowUp {
+        /// Time of the stop.
+        t: f64,
+        /// α at that time.
+        alpha: f64,
+        /// ‖F‖ at that time.
+        grad_norm: f64,
+        /// ‖u‖ at that time.
+        control_norm: f64,
+        /// What tripped.
+        reason: String,
+    },
+}
+
+/// What a [`Simulator`](super::Simulator) run recorded.
+#[derive(Debug, Clone)]
+pub struct Simulation {
+    /// Accepted steps.
+    pub steps: Vec<StepRecord>,
+    /// Frames at t = 0 and every output interval.
+    pub frames: Vec<Frame>,
+    /// Why it ended.
+    pub stop: Stop,
+    /// True if the speed limit ever cut `u`: `d𝒱/dt ≤ 0` is then not guaranteed.
+    pub guarantee_voided: bool,
+    /// Right-hand-side evaluations (each a Bellman solve and an adjoint).
+    pub evaluations: usize,
+    /// Rejected adaptive steps.
+    pub rejected: usize,
+}

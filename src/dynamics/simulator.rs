@@ -1,0 +1,266 @@
+//! The closed-loop driver: integrates `θ̇ = [φ₁; ψ₁; u]` from the model's parameters to the
+//! horizon, recording every accepted step and a frame at every output time, and stops early
+//! when the law blows up.
+
+use std::time::Instant;
+
+use super::field::{Field, Rate};
+use super::integrator::{advance, Step, MAX_REJECTIONS};
+use super::{Integrator, Simulation, SimulationSettings, StepRecord, Stop};
+use crate::capacity::{ConstrainedSettings, ConstrainedSolver, Constraint};
+use crate::error::{Error, Result};
+use crate::model::ParaSdm;
+use crate::soft::SoftSolver;
+use crate::solver::Drivable;
+
+/// A closed-loop simulation of a dynamic para-SDM (see the [module docs](super)), set up step
+/// by step and started by [`run`](Self::run).
+///
+/// ```
+/// use parasdm::models::relay::RelayNetwork;
+/// use parasdm::dynamics::motion::Dynamics;
+/// use parasdm::dynamics::{SimulationSettings, Simulator, Stop};
+/// // one user walking right, one UAV, a fixed base: the UAV follows the user's midpoint
+/// let walk = Dynamics::ConstantVelocity { velocity: vec![0.5, 0.0] };
+/// let model = RelayNetwork::uav(&[[0.0, 0.0]], vec![Some(walk)], [2.0, 0.0], None, vec![[1.0, 0.5]])?;
+/// let mut steps = 0;
+/// let sim = Simulator::new(&model)
+///     .settings(SimulationSettings { horizon: 0.5, ..Default::default() })
+///     .observer(|_| steps += 1)
+///     .run()?;
+/// assert_eq!(sim.stop, Stop::Horizon);
+/// assert_eq!(steps, sim.steps.len());
+/// assert!(sim.steps.windows(2).all(|w| w[1].free_energy <= w[0].free_energy + 1e-9 * w[0].free_energy.abs()));
+/// # Ok::<(), parasdm::Error>(())
+/// ```
+///
+/// With [`constraints`](Self::constraints) (capacities, or general linear rows on the policy)
+/// every stage solves the constrained fixed point of [`ConstrainedSolver`] and takes its exact
+/// gradient, and each [`StepRecord::constraint_excess`] reports how well the constraints
+/// hold.
+pub struct Simulator<'a> {
+    model: &'a dyn ParaSdm,
+    settings: SimulationSettings,
+    constraints: &'a [Constraint],
+    observer: Box<dyn FnMut(&StepRecord) + 'a>,
+}
+
+impl std::fmt::Debug for Simulator<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Simulator")
+            .field("settings", &self.settings)
+            .field("constraints", &self.constraints)
+            .finish()
+    }
+}
+
+impl<'a> Simulator<'a> {
+    /// Simulates `model` from its own parameters, with [`SimulationSettings::default`] and no
+    /// constraints.
+    pub fn new(model: &'a dyn ParaSdm) -> Self {
+        Self {
+            model,
+            settings: SimulationSettings::default(),
+            constraints: &[],
+            observer: Box::new(|_| {}),
+        }
+    }
+
+    /// The law, horizon, integrator and solver settings.
+    #[must_use]
+    pub fn settings(mut self, settings: SimulationSettings) -> Self {
+        self.settings = settings;
+        self
+    }
+
+    /// Linear constraints on the policy (capacities), computed as
+    /// [`SimulationSettings::policy`] says. Empty: none.
+    #[must_use]
+    pub fn constraints(mut self, constraints: &'a [Constraint]) -> Self {
+        self.constraints = constraints;
+        self
+    }
+
+    /// Calls `observer` after every accepted step (progress, logs).
+    #[must_use]
+    pub fn observer(mut self, observer: impl FnMut(&StepRecord) + 'a) -> Self {
+        self.observer = Box::new(observer);
+        self
+    }
+
+    /// Runs the closed loop to the horizon (or to the law's blow-up).
+    pub fn run(self) -> Result<Simulation> {
+        let Self {
+            model,
+            settings,
+            constraints,
+            mut observer,
+        } = self;
+        settings.check()?;
+        if constraints.is_empty() {
+            let solver = SoftSolver::new(model, settings.soft)?;
+            return simulate(Field::new(solver, Vec::new(), &settings), &mut *observer);
+        }
+        if settings.taylor {
+            return Err(Error::InvalidSetting {
+                name: "taylor",
+                reason: "the Taylor predictor is not available with capacity constraints".into(),
+            });
+        }
+        let constrained = ConstrainedSettings {
+            soft: settings.soft,
+            policy: settings.policy,
+        };
+        let bounds = constraints
+            .iter()
+            .map(|c| match c {
+                Constraint::Capacity { capacity, .. } => *capacity,
+                Constraint::Linear { bound, .. } => *bound,
+            })
+            .collect();
+        let solver = ConstrainedSolver::new(model, constrained, constraints)?;
+        simulate(Field::new(solver, bounds, &settings), &mut *observer)
+    }
+}
+
+/// The closed loop on the field of any fixed-point solver.
+fn simulate<'m, S: Drivable<'m>>(
+    mut field: Field<'_, S>,
+    observer: &mut dyn FnMut(&StepRecord),
+) -> Result<Simulation> {
+    let settings = *field.settings();
+    let mut theta = field.params.as_slice().to_vec();
+    let mut t = 0.0;
+    let mut rate = field.rate(&theta, t)?;
+    let mut frames = vec![field.frame(t, &theta, &rate)];
+    let mut steps = Vec::new();
+    // output times k·Δ_out, computed from k (not accumulated) so frames land on them exactly
+    let output_time = |k: usize| (k as f64 * settings.output_interval).min(settings.horizon);
+    let mut next_output = output_time(1);
+    let mut guarantee_voided = rate.saturated;
+    let mut rejected = 0;
+    let mut h = match settings.integrator {
+        Integrator::Adaptive { .. } => settings.output_interval * 1e-2,
+        Integrator::Euler { step } | Integrator::Rk4 { step } => step,
+    };
+    let end = settings.horizon;
+    let stop = loop {
+        if let Some(stop) = blow_up(t, &rate, &settings) {
+            break stop;
+        }
+        if t >= end - 1e-12 * end {
+            break Stop::Horizon;
+        }
+        if steps.len() >= settings.max_steps {
+            break stopped(
+                t,
+                &rate,
+                format!(
+                    "{} steps (the cap max_steps) reached t = {t:.6e} only: the step stalled, as when the law slides along ‖F‖ ≈ 0 while α > 0 (α = {:.3e}, ‖F‖ = {:.3e}); use a fixed-step integrator, a speed limit or a larger max_steps",
+                    steps.len(),
+                    rate.alpha,
+                    rate.grad_norm
+                ),
+            );
+        }
+        let clock = Instant::now();
+        let sweeps_before = field.sweeps;
+        let step = h.min(next_output - t).min(end - t);
+        let advanced = advance(
+            &mut field,
+            &settings,
+            (t, &theta, &rate),
+            (step, h),
+            &mut rejected,
+        )?;
+        let Some(Step {
+            theta: new_theta,
+            rate: new_rate,
+            used,
+            next_h,
+        }) = advanced
+        else {
+            break stopped(
+                t,
+                &rate,
+                format!(
+                    "the adaptive step collapsed (below {:.1e} or {MAX_REJECTIONS} rejections in a row): the closed loop chatters or u is unbounded",
+                    settings.min_step
+                ),
+            );
+        };
+        let taylor_error = if settings.taylor {
+            Some(field.taylor_error((&theta, &rate), (&new_theta, &new_rate))?)
+        } else {
+            None
+        };
+        guarantee_voided |= new_rate.saturated;
+        // a step that ends within rounding of the output time ends on it
+        let reached_output = t + used >= next_output - 1e-12 * end.max(1.0);
+        let t_new = if reached_output {
+            next_output
+        } else {
+            t + used
+        };
+        let record = StepRecord {
+            t: t_new,
+            step: used,
+            free_energy: new_rate.solution.free_energy,
+            grad_norm: new_rate.grad_norm,
+            alpha: new_rate.alpha,
+            control_norm: new_rate.control_norm,
+            vdot_predicted: rate.predicted,
+            vdot_realised: (new_rate.solution.free_energy - rate.solution.free_energy) / used,
+            sweeps: field.sweeps - sweeps_before,
+            wall_time: clock.elapsed().as_secs_f64(),
+            saturated: new_rate.saturated,
+            taylor_error,
+            constraint_excess: new_rate.constraint.as_ref().map(|c| c.excess),
+        };
+        observer(&record);
+        steps.push(record);
+        t = t_new;
+        theta = new_theta;
+        rate = new_rate;
+        if matches!(settings.integrator, Integrator::Adaptive { .. }) {
+            h = next_h;
+        }
+        if reached_output {
+            frames.push(field.frame(t, &theta, &rate));
+            next_output = output_time(frames.len());
+        }
+    };
+    Ok(Simulation {
+        steps,
+        frames,
+        stop,
+        guarantee_voided,
+        evaluations: field.evaluations,
+        rejected,
+    })
+}
+
+/// A flagged stop at `t`, where the field is `rate`.
+fn stopped(t: f64, rate: &Rate, reason: String) -> Stop {
+    Stop::BlowUp {
+        t,
+        alpha: rate.alpha,
+        grad_norm: rate.grad_norm,
+        control_norm: rate.control_norm,
+        reason,
+    }
+}
+
+/// The law's blow-up: `‖u‖` past [`SimulationSettings::max_control_norm`].
+fn blow_up(t: f64, rate: &Rate, settings: &SimulationSettings) -> Option<Stop> {
+    (rate.control_norm > settings.max_control_norm).then(|| {
+        stopped(
+            t,
+            rate,
+            format!(
+                "‖u‖ = {:.3e} exceeds {:.1e}: α = {:.3e} > 0 while ‖F‖ = {:.3e} → 0 (the prescribed motion raises 𝒱 faster than any bounded control can lower it)",
+                rate.control_norm, settings.max_control_norm, rate.alpha, rate.grad_norm
+            ),
+        )
+    })
+}
