@@ -21,7 +21,7 @@
 //! `--quick` uses 20 output times in `compare`, a horizon of 2 in `monotone` and 5 repetitions
 //! in `step`.
 
-use parasdm::anneal::AnnealSettings;
+use parasdm::anneal::{AnnealSettings, Annealer};
 use parasdm::dynamics::frame_by_frame::{frame_by_frame, hard_cost_at, matched_jump};
 use parasdm::dynamics::law::feedback;
 use parasdm::dynamics::{ControlLaw, Integrator, SimulationSettings, Simulator, Stop};
@@ -72,7 +72,12 @@ fn compare(o: &Options) -> parasdm::Result<()> {
     let interval = 0.02;
     let anneal_settings = AnnealSettings::default();
     let scenario = UavScenario::default(); // 40 users, 4 UAVs, random walks ≤ 0.5, seed 1
-    let model = scenario.build(Some(&anneal_settings))?;
+                                           // the UAVs start at the annealed solution of the frozen t = 0 snapshot
+    let snapshot = scenario.snapshot()?;
+    let placed = Annealer::new(&snapshot).settings(anneal_settings).run()?;
+    let model = scenario
+        .build()?
+        .with_relays(snapshot.relay_positions(&placed.parameters));
     let speed_limit = 2.0;
     let mut runs = Vec::new();
     for (name, integrator) in [
@@ -200,7 +205,7 @@ fn monotone(o: &Options) -> parasdm::Result<()> {
         },
         ..UavScenario::default()
     };
-    let model = scenario.build(None)?;
+    let model = scenario.build()?;
     let settings = SimulationSettings {
         horizon,
         output_interval: 0.25,
@@ -258,7 +263,7 @@ fn step(o: &Options) -> parasdm::Result<()> {
         motion: UavMotion::Random { speed: 0.5 },
         ..UavScenario::default()
     };
-    let model = scenario.build(None)?;
+    let model = scenario.build()?;
     let mut solver = SoftSolver::new(
         &model,
         SoftSettings {

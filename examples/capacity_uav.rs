@@ -13,9 +13,9 @@
 use parasdm::anneal::{AnnealSettings, Annealer};
 use parasdm::capacity::Constraint;
 use parasdm::dynamics::{Integrator, SimulationSettings, Simulator};
-use parasdm::models::relay::{spread_out, RelayNetwork};
+use parasdm::models::relay::RelayNetwork;
 use parasdm::models::uav::{UavMotion, UavScenario};
-use parasdm::{Role, SoftSettings};
+use parasdm::SoftSettings;
 
 /// First hop of every user under the row policy's most probable action.
 fn first_hops(net: &RelayNetwork, routes: &[Option<usize>]) -> Vec<Option<usize>> {
@@ -35,14 +35,8 @@ pub fn main() -> Result<(), Box<dyn std::error::Error>> {
         motion: UavMotion::Random { speed: 0.5 },
         ..Default::default()
     };
-    let moving = scenario.build(None)?;
-    let snapshot = RelayNetwork::new(
-        moving.users(),
-        spread_out(moving.users(), uavs),
-        moving.base(),
-        1.0,
-        Role::Fixed,
-    )?;
+    let moving = scenario.build()?;
+    let snapshot = scenario.snapshot()?;
     let caps: Vec<Constraint> = (0..uavs)
         .map(|j| Constraint::Capacity {
             state: snapshot.relay_state(j),

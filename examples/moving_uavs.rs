@@ -24,7 +24,7 @@ pub fn main() -> Result<(), Box<dyn std::error::Error>> {
         },
         ..Default::default()
     };
-    let model = scenario.build(None)?;
+    let model = scenario.build()?;
     let settings = SimulationSettings {
         law: ControlLaw::Lyapunov { k0: 1.0 },
         horizon: 2.0,

@@ -178,7 +178,7 @@ fn gradient_at_an_annealed_capacity_limited_placement_matches_finite_differences
         seed: 2,
         ..Default::default()
     }
-    .build(None)
+    .build()
     .unwrap();
     let snapshot = RelayNetwork::new(
         net.users(),

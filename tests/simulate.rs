@@ -200,7 +200,7 @@ fn free_energy_never_rises_and_the_gradient_vanishes_once_users_stop() {
         },
         ..Default::default()
     };
-    let model = scenario.build(None).unwrap();
+    let model = scenario.build().unwrap();
     let settings = SimulationSettings {
         horizon: 3.0,
         output_interval: 0.25,

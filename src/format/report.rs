@@ -5,13 +5,11 @@ use serde::{Serialize, Serializer};
 
 use super::NamedModel;
 use crate::anneal::{AnnealResult, AnnealSettings, AnnealStep, Annealer, PhaseTransition};
-use crate::capacity::{
-    ConstrainedSettings, ConstrainedSolution, ConstrainedSolver, Constraint, PolicySettings,
-};
+use crate::capacity::{ConstrainedSettings, ConstrainedSolver, Constraint, PolicySettings};
 use crate::hard::HardEvaluation;
 use crate::model::compiled::CompiledModel;
 use crate::soft::FixedPoint;
-use crate::{Role, SoftSettings, SoftSolver};
+use crate::{FixedPointSolver, Role, SoftSettings, SoftSolver};
 
 /// A list of `(name, value)` pairs serialised as a JSON object in list order.
 #[derive(Debug, Clone, PartialEq, Default)]
@@ -156,43 +154,28 @@ pub fn solve_report_with(
 ) -> crate::Result<SolveReport> {
     if model.constraints().is_empty() {
         let mut solver = SoftSolver::new(model.as_sdm(), settings)?;
-        let point = solver.solve()?.fixed_point.clone();
-        let gradient = solver.gradient()?;
-        let hard = solver.hard_evaluation();
-        return gather(model, solver.model(), &point, Some(gradient), hard);
+        return solve_and_gather(model, &mut solver);
     }
-    let mut solver = constrained_solver(model, settings, policy)?;
-    let sol = solver.solve()?.clone();
-    gather_constrained(model, &mut solver, &sol)
-}
-
-fn constrained_solver<'m>(
-    model: &'m dyn NamedModel,
-    soft: SoftSettings,
-    policy: PolicySettings,
-) -> crate::Result<ConstrainedSolver<'m>> {
-    let settings = ConstrainedSettings { soft, policy };
-    ConstrainedSolver::new(model.as_sdm(), settings, model.constraints())
-}
-
-/// The report of a constrained solution, with its constraint records; the gradient and the
-/// hard evaluation from `solver`, which holds `sol` at its present parameters.
-fn gather_constrained(
-    model: &dyn NamedModel,
-    solver: &mut ConstrainedSolver,
-    sol: &ConstrainedSolution,
-) -> crate::Result<SolveReport> {
-    let gradient = solver.gradient_at(sol)?;
-    let hard = solver.hard_evaluation_at(sol);
-    let mut report = gather(
-        model,
-        solver.model(),
-        &sol.fixed_point,
-        Some(gradient),
-        hard,
-    )?;
+    let settings = ConstrainedSettings {
+        soft: settings,
+        policy,
+    };
+    let mut solver = ConstrainedSolver::new(model.as_sdm(), settings, model.constraints())?;
+    let mut report = solve_and_gather(model, &mut solver)?;
+    let sol = solver.solution()?;
     report.constraints = Some(constraint_records(model, &sol.loads, &sol.prices));
     Ok(report)
+}
+
+/// Solves with `solver` and gathers the report of its solution, gradient and hard evaluation.
+fn solve_and_gather<'m>(
+    model: &dyn NamedModel,
+    solver: &mut impl FixedPointSolver<'m>,
+) -> crate::Result<SolveReport> {
+    let point = solver.solve()?.as_ref().clone();
+    let gradient = solver.gradient()?;
+    let hard = solver.hard_evaluation();
+    gather(model, solver.model(), &point, Some(gradient), hard)
 }
 
 /// Anneals `model` ([`Annealer`], on the constrained fixed point when the model has

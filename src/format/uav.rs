@@ -197,12 +197,6 @@ impl UavNetworkModel {
         }
         let anneal_settings = super::anneal_settings_from(self.solver.as_ref());
         let placement = self.placement.unwrap_or_default();
-        let anneal_problem = |e: crate::Error| {
-            FormatError::Invalid(vec![Problem::new(
-                "placement",
-                format!("annealing the t = 0 snapshot failed: {e}"),
-            )])
-        };
         if let Some(g) = &self.generate {
             for (given, field) in [
                 (!self.users.is_empty(), "users"),
@@ -268,22 +262,11 @@ impl UavNetworkModel {
                 seed: g.seed,
                 motion,
             };
-            // with capacities the scenario's (unconstrained) placement is replaced below
-            let settings =
-                (placement == Placement::Anneal && caps.is_empty()).then_some(&anneal_settings);
-            let mut model = match scenario.build(settings) {
-                Err(e) if settings.is_some() => return Err(anneal_problem(e)),
-                other => other,
-            };
-            if let (Ok(net), Placement::Anneal, false) = (&model, placement, caps.is_empty()) {
-                let snapshot = RelayNetwork::new(
-                    net.users(),
-                    spread_out(net.users(), g.uavs),
-                    net.base(),
-                    1.0,
-                    Role::Fixed,
-                )
-                .map_err(|e| FormatError::Invalid(vec![Problem::new("", e.to_string())]))?;
+            let mut model = scenario.build();
+            if let (Ok(net), Placement::Anneal) = (&model, placement) {
+                let snapshot = scenario
+                    .snapshot()
+                    .map_err(|e| FormatError::Invalid(vec![Problem::new("", e.to_string())]))?;
                 let start = anneal_snapshot(&snapshot, &caps, &anneal_settings)?;
                 model = Ok(net.clone().with_relays(start));
             }

@@ -1,10 +1,11 @@
 //! Seeded scenarios for the paper's moving multi-UAV network (its Simulation section).
 //!
 //! Users start uniformly in `[0, side]²` and move by seeded laws; the aerial base station
-//! starts below the square; the UAVs start at the static annealed solution of t = 0 (users and
-//! base frozen), as in the paper.
+//! starts below the square. The UAVs start at users picked by farthest-point sampling; the
+//! paper starts them at the static annealed solution of t = 0 (users and base frozen,
+//! [`UavScenario::snapshot`]), which whoever builds the scenario computes with an
+//! [`Annealer`](crate::anneal::Annealer).
 
-use crate::anneal::{AnnealSettings, Annealer};
 use crate::dynamics::motion::{Dynamics, Waypoint};
 use crate::error::Result;
 use crate::model::params::Role;
@@ -64,28 +65,47 @@ impl Default for UavScenario {
 }
 
 impl UavScenario {
-    /// Builds the network, placing the UAVs by annealing the frozen t = 0 snapshot (as in the
-    /// paper) or, with `anneal_settings = None`, at users picked by farthest-point sampling.
-    ///
-    /// Started at the static optimum, `F = 0` while moving users make α > 0: the law then
-    /// demands unbounded speed at once (MATH.md §4), so such runs need a speed limit.
-    pub fn build(&self, anneal_settings: Option<&AnnealSettings>) -> Result<RelayNetwork> {
+    /// The users' start positions and the base's.
+    fn endpoints(&self) -> (Vec<[f64; 2]>, [f64; 2]) {
         let users = uniform(self.users, self.side, self.seed);
-        let base = [0.5 * self.side, -0.3 * self.side];
-        let static_net = RelayNetwork::new(
+        (users, [0.5 * self.side, -0.3 * self.side])
+    }
+
+    /// The frozen t = 0 network: users and base fixed where the scenario starts them, the
+    /// UAVs manipulable at the users picked by farthest-point sampling.
+    pub fn snapshot(&self) -> Result<RelayNetwork> {
+        let (users, base) = self.endpoints();
+        RelayNetwork::new(
             &users,
             spread_out(&users, self.uavs),
             base,
             1.0,
             Role::Fixed,
-        )?;
-        let uavs = match anneal_settings {
-            Some(settings) => {
-                let annealed = Annealer::new(&static_net).settings(*settings).run()?;
-                static_net.relay_positions(&annealed.parameters)
-            }
-            None => spread_out(&users, self.uavs),
-        };
+        )
+    }
+
+    /// The moving network, with the UAVs at users picked by farthest-point sampling (away
+    /// from the optimum, `F ≠ 0`). To start them at the static annealed solution of t = 0, as
+    /// in the paper, anneal the [`snapshot`](Self::snapshot) and move them there:
+    ///
+    /// ```
+    /// use parasdm::anneal::{AnnealSettings, Annealer};
+    /// use parasdm::models::uav::UavScenario;
+    /// let scenario = UavScenario { users: 8, uavs: 2, ..Default::default() };
+    /// let snapshot = scenario.snapshot()?;
+    /// let placed = Annealer::new(&snapshot)
+    ///     .settings(AnnealSettings { beta_min: 1.0, beta_max: 100.0, ..Default::default() })
+    ///     .run()?;
+    /// let network = scenario.build()?.with_relays(snapshot.relay_positions(&placed.parameters));
+    /// assert_eq!(network.num_relays(), 2);
+    /// # Ok::<(), parasdm::Error>(())
+    /// ```
+    ///
+    /// Started at the static optimum, `F = 0` while moving users make α > 0: the law then
+    /// demands unbounded speed at once (docs/math.md §4), so such runs need a speed limit.
+    pub fn build(&self) -> Result<RelayNetwork> {
+        let (users, base) = self.endpoints();
+        let uavs = spread_out(&users, self.uavs);
         let mut rng = ChaCha8Rng::seed_from_u64(self.seed ^ 0x9e37_79b9_7f4a_7c15);
         let mut direction = || {
             let angle = std::f64::consts::TAU * rng.random::<f64>();
