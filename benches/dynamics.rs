@@ -21,10 +21,10 @@
 //! `--quick` uses 20 output times in `compare`, a horizon of 2 in `monotone` and 5 repetitions
 //! in `step`.
 
-use parasdm::anneal::AnnealSettings;
+use parasdm::anneal::{AnnealSettings, Annealer};
 use parasdm::dynamics::frame_by_frame::{frame_by_frame, hard_cost_at, matched_jump};
 use parasdm::dynamics::law::feedback;
-use parasdm::dynamics::{simulate, Integrator, SimulationSettings, Stop};
+use parasdm::dynamics::{ControlLaw, Integrator, SimulationSettings, Simulator, Stop};
 use parasdm::models::uav::{UavMotion, UavScenario};
 use parasdm::{ParaSdm, Role, SoftSettings, SoftSolver};
 use std::time::Instant;
@@ -72,7 +72,12 @@ fn compare(o: &Options) -> parasdm::Result<()> {
     let interval = 0.02;
     let anneal_settings = AnnealSettings::default();
     let scenario = UavScenario::default(); // 40 users, 4 UAVs, random walks ≤ 0.5, seed 1
-    let model = scenario.build(Some(&anneal_settings))?;
+                                           // the UAVs start at the annealed solution of the frozen t = 0 snapshot
+    let snapshot = scenario.snapshot()?;
+    let placed = Annealer::new(&snapshot).settings(anneal_settings).run()?;
+    let model = scenario
+        .build()?
+        .with_relays(snapshot.relay_positions(&placed.parameters));
     let speed_limit = 2.0;
     let mut runs = Vec::new();
     for (name, integrator) in [
@@ -81,7 +86,7 @@ fn compare(o: &Options) -> parasdm::Result<()> {
         ("Euler, Δt = Δt_out", Integrator::Euler { step: interval }),
     ] {
         let settings = SimulationSettings {
-            k0: 1.0,
+            law: ControlLaw::Lyapunov { k0: 1.0 },
             horizon: outputs as f64 * interval,
             output_interval: interval,
             integrator,
@@ -93,7 +98,7 @@ fn compare(o: &Options) -> parasdm::Result<()> {
             ..SimulationSettings::default()
         };
         let clock = Instant::now();
-        let sim = simulate(&model, &settings)?;
+        let sim = Simulator::new(&model).settings(settings).run()?;
         let wall = clock.elapsed().as_secs_f64();
         if sim.stop != Stop::Horizon {
             println!("control law ({name}) stopped early: {:?}", sim.stop);
@@ -200,7 +205,7 @@ fn monotone(o: &Options) -> parasdm::Result<()> {
         },
         ..UavScenario::default()
     };
-    let model = scenario.build(None)?;
+    let model = scenario.build()?;
     let settings = SimulationSettings {
         horizon,
         output_interval: 0.25,
@@ -213,7 +218,7 @@ fn monotone(o: &Options) -> parasdm::Result<()> {
         ..SimulationSettings::default()
     };
     let clock = Instant::now();
-    let sim = simulate(&model, &settings)?;
+    let sim = Simulator::new(&model).settings(settings).run()?;
     let wall = clock.elapsed().as_secs_f64();
     let rose = |filter: &dyn Fn(&parasdm::dynamics::StepRecord) -> bool| {
         let mut count = 0;
@@ -258,7 +263,7 @@ fn step(o: &Options) -> parasdm::Result<()> {
         motion: UavMotion::Random { speed: 0.5 },
         ..UavScenario::default()
     };
-    let model = scenario.build(None)?;
+    let model = scenario.build()?;
     let mut solver = SoftSolver::new(
         &model,
         SoftSettings {

@@ -16,7 +16,11 @@ fn library_report(path: &str) -> Value {
     };
     let model = spec.compile().unwrap();
     let settings = format::simulation_settings_from(spec.solver.as_ref());
-    let sim = parasdm::dynamics::simulate(&model, &settings).unwrap();
+    let sim = parasdm::dynamics::Simulator::new(&model)
+        .settings(settings)
+        .constraints(model.constraints())
+        .run()
+        .unwrap();
     let mut report = format::simulation_report(&model, &sim);
     report.model = parsed.name().map(str::to_string);
     without_wall_times(serde_json::from_str(&serde_json::to_string(&report).unwrap()).unwrap())

@@ -4,7 +4,7 @@
 use serde::Serialize;
 
 use super::uav::FrameRow;
-use crate::dynamics::simulate::{Frame, Simulation, StepRecord, Stop};
+use crate::dynamics::{Frame, Simulation, StepRecord, Stop};
 use crate::{ParaSdm, Parameters};
 
 /// What `parasdm simulate` writes; `F` is the kind's frame row ([`FrameRow`] for the UAV

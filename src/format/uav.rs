@@ -23,7 +23,7 @@
 //! let ModelFile::UavNetwork(file) = format::parse(text)? else { unreachable!() };
 //! let model = file.compile()?;
 //! let settings = format::simulation_settings_from(file.solver.as_ref());
-//! let sim = parasdm::dynamics::simulate(&model, &settings)?;
+//! let sim = parasdm::dynamics::Simulator::new(&model).settings(settings).run()?;
 //! let report = format::simulation_report(&model, &sim);
 //! assert_eq!(report.frames.len(), 3);
 //! assert_eq!(report.frames[0].routes.get("user-1").map(String::as_str), Some("uav-1"));
@@ -41,10 +41,10 @@ use super::report::{constraint_records, ConstraintRecord, NamedMap};
 use super::settings::{IntegratorSpec, SolverSection};
 use super::simulation::{frames_with_parameters, report_with_frames, SimulationReport};
 use super::{FormatVersion, NamedModel};
-use crate::anneal::AnnealSettings;
-use crate::capacity::{Constraint, PolicySettings};
+use crate::anneal::{AnnealSettings, Annealer};
+use crate::capacity::Constraint;
 use crate::dynamics::motion::Dynamics;
-use crate::dynamics::simulate::{Integrator, Simulation, SimulationSettings};
+use crate::dynamics::{ControlLaw, Integrator, Simulation, SimulationSettings};
 use crate::model::params::Role;
 use crate::models::relay::{spread_out, RelayNetwork};
 use crate::models::uav::{UavMotion, UavScenario};
@@ -194,14 +194,7 @@ impl UavNetworkModel {
             s.validate("solver", &mut problems);
         }
         let anneal_settings = super::anneal_settings_from(self.solver.as_ref());
-        let policy = super::policy_settings_from(self.solver.as_ref());
         let placement = self.placement.unwrap_or_default();
-        let anneal_problem = |e: crate::Error| {
-            FormatError::Invalid(vec![Problem::new(
-                "placement",
-                format!("annealing the t = 0 snapshot failed: {e}"),
-            )])
-        };
         if let Some(g) = &self.generate {
             for (given, field) in [
                 (!self.users.is_empty(), "users"),
@@ -244,23 +237,12 @@ impl UavNetworkModel {
                 seed: g.seed,
                 motion: g.motion,
             };
-            // with capacities the scenario's (unconstrained) placement is replaced below
-            let settings =
-                (placement == Placement::Anneal && caps.is_empty()).then_some(&anneal_settings);
-            let mut model = match scenario.build(settings) {
-                Err(e) if settings.is_some() => return Err(anneal_problem(e)),
-                other => other,
-            };
-            if let (Ok(net), Placement::Anneal, false) = (&model, placement, caps.is_empty()) {
-                let snapshot = RelayNetwork::new(
-                    net.users(),
-                    spread_out(net.users(), g.uavs),
-                    net.base(),
-                    1.0,
-                    Role::Fixed,
-                )
-                .map_err(|e| FormatError::Invalid(vec![Problem::new("", e.to_string())]))?;
-                let start = anneal_snapshot(&snapshot, &caps, &anneal_settings, policy)?;
+            let mut model = scenario.build();
+            if let (Ok(net), Placement::Anneal) = (&model, placement) {
+                let snapshot = scenario
+                    .snapshot()
+                    .map_err(|e| FormatError::Invalid(vec![Problem::new("", e.to_string())]))?;
+                let start = anneal_snapshot(&snapshot, &caps, &anneal_settings)?;
                 model = Ok(net.clone().with_relays(start));
             }
             let (states, actions) = names(g.users, g.uavs);
@@ -334,7 +316,7 @@ impl UavNetworkModel {
                 let snapshot =
                     RelayNetwork::new(&users, spread_out(&users, k), base, 1.0, Role::Fixed)
                         .map_err(|e| FormatError::Invalid(vec![Problem::new("", e.to_string())]))?;
-                anneal_snapshot(&snapshot, &caps, &anneal_settings, policy)?
+                anneal_snapshot(&snapshot, &caps, &anneal_settings)?
             }
             None => spread_out(&users, k),
         };
@@ -364,7 +346,6 @@ fn anneal_snapshot(
     snapshot: &RelayNetwork,
     caps: &[(Constraint, String)],
     settings: &AnnealSettings,
-    policy: PolicySettings,
 ) -> Result<Vec<[f64; 2]>, FormatError> {
     let problem = |e: crate::Error| {
         // the constrained fixed point has no exact divergence test (γ = 1): from a small β
@@ -379,18 +360,17 @@ fn anneal_snapshot(
             format!("annealing the t = 0 snapshot failed: {e}{hint}"),
         )])
     };
-    let parameters = if caps.is_empty() {
-        crate::anneal::anneal(snapshot, settings)
-            .map_err(problem)?
-            .parameters
-    } else {
+    if !caps.is_empty() {
         let (states, _) = names(snapshot.num_users(), snapshot.num_relays());
         check_feasible(snapshot, caps, |s| states[s].clone())?;
-        let list: Vec<Constraint> = caps.iter().map(|(c, _)| c.clone()).collect();
-        crate::anneal::anneal_constrained(snapshot, None, &list, policy, settings, &mut |_| {})
-            .map_err(problem)?
-            .parameters
-    };
+    }
+    let list: Vec<Constraint> = caps.iter().map(|(c, _)| c.clone()).collect();
+    let parameters = Annealer::new(snapshot)
+        .settings(*settings)
+        .constraints(&list)
+        .run()
+        .map_err(problem)?
+        .parameters;
     Ok(snapshot.relay_positions(&parameters))
 }
 
@@ -433,7 +413,7 @@ pub fn simulation_settings_from(section: Option<&SolverSection>) -> SimulationSe
         return s;
     };
     if let Some(k0) = sec.k0 {
-        s.k0 = k0;
+        s.law = ControlLaw::Lyapunov { k0 };
     }
     if let Some(h) = sec.horizon {
         s.horizon = h;
