@@ -3,6 +3,7 @@
 //! route. Run with `cargo bench --bench capacity`.
 
 use parasdm::capacity::{ConstrainedPolicySolver, Constraint, PolicyRoute, PolicySettings};
+use parasdm::model::geometry::squared_distance;
 use parasdm::{CompiledModel, CostGradient, ParaSdm, Parameters, SoftSettings, SoftSolver};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -51,8 +52,7 @@ impl ParaSdm for Network {
         out.push((USERS + a, 1.0))
     }
     fn cost(&self, s: usize, _a: usize, next: usize, _p: &Parameters) -> f64 {
-        let (x, y) = (self.positions[s], self.positions[next]);
-        (x[0] - y[0]).powi(2) + (x[1] - y[1]).powi(2)
+        squared_distance(&self.positions[s], &self.positions[next])
     }
     fn cost_gradient(&self, _: usize, _: usize, _: usize, _: &Parameters, _: &mut CostGradient) {}
 }

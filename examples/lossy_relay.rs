@@ -16,7 +16,8 @@
 // `!(x <= y)` is used on purpose (as in the crate): it is also true when x is NaN.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
-use parasdm::{CostGradient, ParaSdm, Parameters, Role, SoftSettings, SoftSolver};
+use parasdm::model::geometry::squared_distance;
+use parasdm::{CostGradient, Owner, ParaSdm, Parameters, Role, SoftSettings, SoftSolver};
 
 /// Users, relays on a ring, a base station; hops to relays succeed with probability `q`.
 pub struct LossyRelay {
@@ -98,8 +99,7 @@ impl ParaSdm for LossyRelay {
         p
     }
     fn cost(&self, s: usize, _a: usize, next: usize, p: &Parameters) -> f64 {
-        let (x, y) = (p.zeta(s), p.zeta(next));
-        (x[0] - y[0]).powi(2) + (x[1] - y[1]).powi(2)
+        squared_distance(p.zeta(s), p.zeta(next))
     }
     fn cost_gradient(
         &self,
@@ -112,10 +112,8 @@ impl ParaSdm for LossyRelay {
         if s == next {
             return;
         }
-        let (x, y) = (p.zeta(s), p.zeta(next));
-        let d = [2.0 * (x[0] - y[0]), 2.0 * (x[1] - y[1])];
-        g.add_zeta(s, &d);
-        g.add_zeta(next, &[-d[0], -d[1]]);
+        let (x, y) = (Owner::State(s), Owner::State(next));
+        g.add_squared_distance(x, p.zeta(s), y, p.zeta(next), 1.0);
     }
 }
 

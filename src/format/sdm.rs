@@ -8,6 +8,7 @@ use super::error::{FormatError, Problem};
 use super::tabular::{CostTerm, Dynamics, Endpoint, ParameterRole, TabularModel};
 use crate::capacity::Constraint;
 use crate::model::compiled::PROBABILITY_SUM_TOLERANCE;
+use crate::model::geometry::squared_distance;
 use crate::{CompiledModel, CostGradient, Error, Owner, ParaSdm, Parameters, Role};
 
 /// A resolved cost term (indices instead of names).
@@ -213,24 +214,13 @@ impl TabularSdm {
         }
     }
 
-    fn add_endpoint(
-        e: Endpoint,
-        s: usize,
-        a: usize,
-        next: usize,
-        g: &[f64],
-        grad: &mut CostGradient,
-    ) {
+    fn owner(e: Endpoint, s: usize, a: usize, next: usize) -> Owner {
         match e {
-            Endpoint::From => grad.add_zeta(s, g),
-            Endpoint::Action => grad.add_eta(a, g),
-            Endpoint::To => grad.add_zeta(next, g),
+            Endpoint::From => Owner::State(s),
+            Endpoint::Action => Owner::Action(a),
+            Endpoint::To => Owner::State(next),
         }
     }
-}
-
-fn squared_norm_diff(x: &[f64], y: &[f64]) -> f64 {
-    x.iter().zip(y).map(|(a, b)| (a - b) * (a - b)).sum()
 }
 
 impl ParaSdm for TabularSdm {
@@ -275,13 +265,13 @@ impl ParaSdm for TabularSdm {
             .map(|term| match *term {
                 Term::Constant(c) => c,
                 Term::Squared { x, y, w } => {
-                    w * squared_norm_diff(
+                    w * squared_distance(
                         self.endpoint(x, s, a, next, p),
                         self.endpoint(y, s, a, next, p),
                     )
                 }
                 Term::Distance { x, y, w, eps2 } => {
-                    let d2 = squared_norm_diff(
+                    let d2 = squared_distance(
                         self.endpoint(x, s, a, next, p),
                         self.endpoint(y, s, a, next, p),
                     );
@@ -302,28 +292,25 @@ impl ParaSdm for TabularSdm {
         let Some(row) = self.row(s, a) else {
             return;
         };
-        let mut g = Vec::new();
         for term in &row.terms {
-            let (x, y, scale) = match *term {
+            // ∂(w d²)/∂x = 2w (x − y), ∂(w √(d² + ε²))/∂x = w (x − y) / √(d² + ε²)
+            let (x, y, weight) = match *term {
                 Term::Constant(_) => continue,
-                Term::Squared { x, y, w } => (x, y, 2.0 * w),
+                Term::Squared { x, y, w } => (x, y, w),
                 Term::Distance { x, y, w, eps2 } => {
-                    let d2 = squared_norm_diff(
+                    let d2 = squared_distance(
                         self.endpoint(x, s, a, next, p),
                         self.endpoint(y, s, a, next, p),
                     );
-                    (x, y, w / (d2 + eps2).sqrt())
+                    (x, y, 0.5 * (w / (d2 + eps2).sqrt()))
                 }
             };
             let (xv, yv) = (
                 self.endpoint(x, s, a, next, p),
                 self.endpoint(y, s, a, next, p),
             );
-            g.clear();
-            g.extend(xv.iter().zip(yv).map(|(xi, yi)| scale * (xi - yi)));
-            Self::add_endpoint(x, s, a, next, &g, grad);
-            g.iter_mut().for_each(|v| *v = -*v);
-            Self::add_endpoint(y, s, a, next, &g, grad);
+            let (xo, yo) = (Self::owner(x, s, a, next), Self::owner(y, s, a, next));
+            grad.add_squared_distance(xo, xv, yo, yv, weight);
         }
     }
 

@@ -1,6 +1,7 @@
 //! The [`ParaSdm`] trait: what a user implements to describe a model.
 
 pub mod compiled;
+pub mod geometry;
 pub mod params;
 
 use params::{CostGradient, Owner, Parameters};

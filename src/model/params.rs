@@ -308,22 +308,90 @@ impl<'a> CostGradient<'a> {
 
     /// Adds `∂c/∂ζ_s = g` (length dζ).
     pub fn add_zeta(&mut self, s: usize, g: &[f64]) {
-        if s >= self.layout.num_states() {
-            self.note_fault(format!("state {s} out of range in add_zeta"));
-            return;
+        if let Some((offset, dim)) = self.block(Owner::State(s), "add_zeta") {
+            self.add(offset, dim, g);
         }
-        let offset = self.layout.zeta_offset(s);
-        self.add(offset, self.layout.state_dim(), g);
     }
 
     /// Adds `∂c/∂η_a = g` (length dη).
     pub fn add_eta(&mut self, a: usize, g: &[f64]) {
-        if a >= self.layout.num_actions() {
-            self.note_fault(format!("action {a} out of range in add_eta"));
+        if let Some((offset, dim)) = self.block(Owner::Action(a), "add_eta") {
+            self.add(offset, dim, g);
+        }
+    }
+
+    /// Adds the gradient of `weight · ‖x − y‖²`, `x` the block of `a` and `y`
+    /// that of `b`: `2 weight (x − y)` to `a`'s block and `−2 weight (x − y)` to `b`'s.
+    ///
+    /// ```
+    /// use parasdm::model::geometry::squared_distance;
+    /// use parasdm::{CostGradient, Owner, ParaSdm, Parameters, Role};
+    /// // one state at x, moving to the terminal state at y: c = ‖x − y‖²
+    /// struct Hop;
+    /// impl ParaSdm for Hop {
+    ///     fn num_states(&self) -> usize { 2 }
+    ///     fn num_actions(&self) -> usize { 1 }
+    ///     fn discount(&self) -> f64 { 1.0 }
+    ///     fn is_terminal(&self, s: usize) -> bool { s == 1 }
+    ///     fn admissible_actions(&self, _s: usize, out: &mut Vec<usize>) { out.push(0) }
+    ///     fn transitions(&self, _s: usize, _a: usize, _p: &Parameters, out: &mut Vec<(usize, f64)>) {
+    ///         out.push((1, 1.0))
+    ///     }
+    ///     fn parameters(&self) -> Parameters {
+    ///         let mut p = Parameters::new(2, 2, 1, 0);
+    ///         p.zeta_mut(0).copy_from_slice(&[3.0, 4.0]);
+    ///         p.set_state_role(0, Role::Manipulable);
+    ///         p
+    ///     }
+    ///     fn cost(&self, s: usize, _a: usize, next: usize, p: &Parameters) -> f64 {
+    ///         squared_distance(p.zeta(s), p.zeta(next))
+    ///     }
+    ///     fn cost_gradient(&self, s: usize, _a: usize, next: usize, p: &Parameters, g: &mut CostGradient) {
+    ///         g.add_squared_distance(Owner::State(s), p.zeta(s), Owner::State(next), p.zeta(next), 1.0);
+    ///     }
+    /// }
+    /// let solution = parasdm::SoftSolver::new(&Hop, Default::default())?.solve()?;
+    /// assert!((solution.values[0] - 25.0).abs() < 1e-9);
+    /// # Ok::<(), parasdm::Error>(())
+    /// ```
+    pub fn add_squared_distance(&mut self, a: Owner, x: &[f64], b: Owner, y: &[f64], weight: f64) {
+        let scale = 2.0 * weight;
+        let context = "add_squared_distance";
+        let Some((a_offset, a_dim)) = self.block(a, context) else {
+            return;
+        };
+        let Some((b_offset, b_dim)) = self.block(b, context) else {
+            return;
+        };
+        if x.len() != a_dim || y.len() != b_dim || a_dim != b_dim {
+            self.note_fault(format!(
+                "squared distance between blocks of lengths {} and {} (expected {a_dim} and {b_dim})",
+                x.len(),
+                y.len()
+            ));
             return;
         }
-        let offset = self.layout.eta_offset(a);
-        self.add(offset, self.layout.action_dim(), g);
+        let g = |i: usize| scale * (x[i] - y[i]);
+        self.add_with(a_offset, a_dim, g);
+        self.add_with(b_offset, b_dim, |i| -g(i));
+    }
+
+    /// Offset and length of `owner`'s block, or `None` (and a fault naming `context`) when it
+    /// is out of range.
+    fn block(&mut self, owner: Owner, context: &str) -> Option<(usize, usize)> {
+        let layout = self.layout;
+        let (index, count, what) = match owner {
+            Owner::State(s) => (s, layout.num_states(), "state"),
+            Owner::Action(a) => (a, layout.num_actions(), "action"),
+        };
+        if index >= count {
+            self.note_fault(format!("{what} {index} out of range in {context}"));
+            return None;
+        }
+        Some(match owner {
+            Owner::State(s) => (layout.zeta_offset(s), layout.state_dim()),
+            Owner::Action(a) => (layout.eta_offset(a), layout.action_dim()),
+        })
     }
 
     fn note_fault(&mut self, reason: String) {
@@ -340,22 +408,28 @@ impl<'a> CostGradient<'a> {
             ));
             return;
         }
-        if let Some(v) = g.iter().find(|v| !v.is_finite()) {
+        self.add_with(offset, dim, |i| g[i]);
+    }
+
+    /// Adds `weight · g(i)` to component `offset + i` of the target, `i < dim`, unless some
+    /// `g(i)` is not finite (a fault).
+    fn add_with(&mut self, offset: usize, dim: usize, g: impl Fn(usize) -> f64) {
+        if let Some(v) = (0..dim).map(&g).find(|v| !v.is_finite()) {
             self.note_fault(format!("non-finite gradient component {v}"));
             return;
         }
         let w = self.weight;
         match &mut self.target {
             Target::Accumulate(grad) => {
-                for (dst, gi) in grad[offset..offset + dim].iter_mut().zip(g) {
-                    *dst += w * gi;
+                for (i, dst) in grad[offset..offset + dim].iter_mut().enumerate() {
+                    *dst += w * g(i);
                 }
             }
             Target::Directional { direction, acc } => {
                 let dot: f64 = direction[offset..offset + dim]
                     .iter()
-                    .zip(g)
-                    .map(|(d, gi)| d * gi)
+                    .enumerate()
+                    .map(|(i, d)| d * g(i))
                     .sum();
                 *acc += w * dot;
             }

@@ -42,11 +42,8 @@ use rand_chacha::ChaCha8Rng;
 use crate::error::{Error, Result};
 use crate::hard::{solve_hard, HardEvaluation, HardSettings};
 use crate::model::compiled::CompiledModel;
+use crate::model::geometry::squared_distance;
 use crate::models::relay::RelayNetwork;
-
-fn d2(a: &[f64; 2], b: &[f64; 2]) -> f64 {
-    (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)
-}
 
 fn check_points(what: &'static str, points: &[[f64; 2]]) -> Result<()> {
     if let Some(i) = points
@@ -102,7 +99,10 @@ pub fn kmeans_plus_plus(points: &[[f64; 2]], k: usize, rng: &mut ChaCha8Rng) -> 
         return Vec::new();
     }
     let mut seeds = vec![points[rng.random_range(0..points.len())]];
-    let mut nearest: Vec<f64> = points.iter().map(|p| d2(p, &seeds[0])).collect();
+    let mut nearest: Vec<f64> = points
+        .iter()
+        .map(|p| squared_distance(p, &seeds[0]))
+        .collect();
     while seeds.len() < k {
         let total: f64 = nearest.iter().sum();
         let pick = if total > 0.0 {
@@ -121,7 +121,7 @@ pub fn kmeans_plus_plus(points: &[[f64; 2]], k: usize, rng: &mut ChaCha8Rng) -> 
         };
         let seed = points[pick];
         for (n, p) in nearest.iter_mut().zip(points) {
-            *n = n.min(d2(p, &seed));
+            *n = n.min(squared_distance(p, &seed));
         }
         seeds.push(seed);
     }
@@ -136,7 +136,7 @@ pub fn lloyd(points: &[[f64; 2]], centres: Vec<[f64; 2]>, max_iterations: usize)
         centres
             .iter()
             .enumerate()
-            .map(|(k, c)| (k, d2(p, c)))
+            .map(|(k, c)| (k, squared_distance(p, c)))
             .fold((0, f64::INFINITY), |b, x| if x.1 < b.1 { x } else { b })
     };
     let mut assignment = vec![usize::MAX; points.len()];
@@ -209,7 +209,11 @@ pub fn kmeans(points: &[[f64; 2]], k: usize, settings: &KMeansSettings) -> Resul
 /// Baseline (a): every user hops straight to the base, `Σ_i ‖x_i - z‖²`.
 pub fn direct_cost(network: &RelayNetwork) -> f64 {
     let z = network.base();
-    network.users().iter().map(|x| d2(x, &z)).sum()
+    network
+        .users()
+        .iter()
+        .map(|x| squared_distance(x, &z))
+        .sum()
 }
 
 /// The hard cost and shortest-path routes of `network` with its cells at `cells`, from a
@@ -260,13 +264,13 @@ fn routes(
     base: [f64; 2],
 ) -> (Vec<Option<usize>>, Vec<f64>) {
     let k = cells.len();
-    let mut dist: Vec<f64> = cells.iter().map(|c| d2(c, &base)).collect();
+    let mut dist: Vec<f64> = cells.iter().map(|c| squared_distance(c, &base)).collect();
     let mut next: Vec<Option<usize>> = vec![None; k];
     for _ in 0..k {
         let mut changed = false;
         for j in 0..k {
             for l in 0..k {
-                let via = d2(&cells[j], &cells[l]) + dist[l];
+                let via = squared_distance(&cells[j], &cells[l]) + dist[l];
                 if l != j && via < dist[j] - 1e-12 * dist[j] {
                     dist[j] = via;
                     next[j] = Some(l);
@@ -281,9 +285,9 @@ fn routes(
     let mut user_next = Vec::with_capacity(users.len());
     let mut user_dist = Vec::with_capacity(users.len());
     for x in users {
-        let mut best = (None, d2(x, &base));
+        let mut best = (None, squared_distance(x, &base));
         for (l, c) in cells.iter().enumerate() {
-            let via = d2(x, c) + dist[l];
+            let via = squared_distance(x, c) + dist[l];
             if via < best.1 {
                 best = (Some(l), via);
             }
@@ -395,7 +399,7 @@ pub fn local_descent(network: &RelayNetwork, settings: &DescentSettings) -> Resu
                     }
                     if w > 0.0 {
                         let y = [sx / w, sy / w];
-                        change = change.max(d2(&y, &cells[j]));
+                        change = change.max(squared_distance(&y, &cells[j]));
                         cells[j] = y;
                     }
                 }

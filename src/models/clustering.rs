@@ -14,6 +14,7 @@
 
 use crate::dynamics::motion::Dynamics;
 use crate::error::{Error, Result};
+use crate::model::geometry::squared_distance;
 use crate::model::params::{CostGradient, Owner, Parameters, Role};
 use crate::models::instances::centroid;
 use crate::ParaSdm;
@@ -114,7 +115,7 @@ impl Clustering {
             .map(|x| {
                 facilities
                     .iter()
-                    .map(|y| (x[0] - y[0]).powi(2) + (x[1] - y[1]).powi(2))
+                    .map(|y| squared_distance(x, y))
                     .fold(f64::INFINITY, f64::min)
             })
             .sum()
@@ -167,8 +168,7 @@ impl ParaSdm for Clustering {
         }
     }
     fn cost(&self, s: usize, a: usize, _next: usize, p: &Parameters) -> f64 {
-        let (x, y) = (p.zeta(s), p.eta(a));
-        (x[0] - y[0]).powi(2) + (x[1] - y[1]).powi(2)
+        squared_distance(p.zeta(s), p.eta(a))
     }
     fn cost_gradient(
         &self,
@@ -178,10 +178,8 @@ impl ParaSdm for Clustering {
         p: &Parameters,
         grad: &mut CostGradient,
     ) {
-        let (x, y) = (p.zeta(s), p.eta(a));
-        let g = [2.0 * (y[0] - x[0]), 2.0 * (y[1] - x[1])];
-        grad.add_eta(a, &g);
-        grad.add_zeta(s, &[-g[0], -g[1]]);
+        let (y, x) = (Owner::Action(a), Owner::State(s));
+        grad.add_squared_distance(y, p.eta(a), x, p.zeta(s), 1.0);
     }
     fn squared_distance_terms(
         &self,

@@ -9,7 +9,8 @@
 //! except that the first successor of every row lies *ahead* (a higher index, terminal states
 //! last): every policy then reaches a terminal state, so models with γ = 1 are proper.
 
-use crate::model::params::{CostGradient, Parameters, Role};
+use crate::model::geometry::squared_distance;
+use crate::model::params::{CostGradient, Owner, Parameters, Role};
 use crate::model::ParaSdm;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -195,8 +196,7 @@ impl ParaSdm for RandomModel {
         self.params.clone()
     }
     fn cost(&self, s: usize, a: usize, next: usize, p: &Parameters) -> f64 {
-        let (x, y) = (p.zeta(s), p.zeta(next));
-        let d2 = (x[0] - y[0]).powi(2) + (x[1] - y[1]).powi(2);
+        let d2 = squared_distance(p.zeta(s), p.zeta(next));
         self.base_cost(s, a, next) + self.spec.distance_weight * d2 + p.eta(a)[0].powi(2)
     }
     fn cost_gradient(
@@ -207,12 +207,10 @@ impl ParaSdm for RandomModel {
         p: &Parameters,
         grad: &mut CostGradient,
     ) {
-        let w = 2.0 * self.spec.distance_weight;
-        let (x, y) = (p.zeta(s), p.zeta(next));
-        let g = [w * (x[0] - y[0]), w * (x[1] - y[1])];
         if s != next {
-            grad.add_zeta(s, &g);
-            grad.add_zeta(next, &[-g[0], -g[1]]);
+            let (x, y) = (Owner::State(s), Owner::State(next));
+            let w = self.spec.distance_weight;
+            grad.add_squared_distance(x, p.zeta(s), y, p.zeta(next), w);
         }
         grad.add_eta(a, &[2.0 * p.eta(a)[0]]);
     }

@@ -13,6 +13,7 @@
 
 use crate::dynamics::motion::Dynamics;
 use crate::error::{Error, Result};
+use crate::model::geometry::squared_distance;
 use crate::model::params::{CostGradient, Owner, Parameters, Role};
 use crate::ParaSdm;
 
@@ -173,15 +174,19 @@ impl RelayNetwork {
 /// `k` starting positions spread over `points`: the point nearest the centroid, then
 /// repeatedly the point farthest from those already chosen (cycling if `k` exceeds the points).
 pub fn spread_out(points: &[[f64; 2]], k: usize) -> Vec<[f64; 2]> {
-    let d2 = |a: &[f64; 2], b: &[f64; 2]| (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2);
     if points.is_empty() {
         return vec![[0.0, 0.0]; k];
     }
     let c = crate::models::instances::centroid(points);
     let first = (0..points.len())
-        .min_by(|&i, &j| d2(&points[i], &c).total_cmp(&d2(&points[j], &c)))
+        .min_by(|&i, &j| {
+            squared_distance(&points[i], &c).total_cmp(&squared_distance(&points[j], &c))
+        })
         .unwrap_or(0);
-    let mut nearest: Vec<f64> = points.iter().map(|p| d2(p, &points[first])).collect();
+    let mut nearest: Vec<f64> = points
+        .iter()
+        .map(|p| squared_distance(p, &points[first]))
+        .collect();
     let mut chosen = vec![points[first]];
     while chosen.len() < k {
         let far = (0..points.len())
@@ -189,7 +194,7 @@ pub fn spread_out(points: &[[f64; 2]], k: usize) -> Vec<[f64; 2]> {
             .unwrap_or(0);
         chosen.push(points[far]);
         for (n, p) in nearest.iter_mut().zip(points) {
-            *n = n.min(d2(p, &points[far]));
+            *n = n.min(squared_distance(p, &points[far]));
         }
     }
     chosen
@@ -229,8 +234,7 @@ impl ParaSdm for RelayNetwork {
         p
     }
     fn cost(&self, s: usize, _a: usize, next: usize, p: &Parameters) -> f64 {
-        let (x, y) = (p.zeta(s), p.zeta(next));
-        (x[0] - y[0]).powi(2) + (x[1] - y[1]).powi(2)
+        squared_distance(p.zeta(s), p.zeta(next))
     }
     fn cost_gradient(
         &self,
@@ -240,10 +244,8 @@ impl ParaSdm for RelayNetwork {
         p: &Parameters,
         grad: &mut CostGradient,
     ) {
-        let (x, y) = (p.zeta(s), p.zeta(next));
-        let g = [2.0 * (x[0] - y[0]), 2.0 * (x[1] - y[1])];
-        grad.add_zeta(s, &g);
-        grad.add_zeta(next, &[-g[0], -g[1]]);
+        let (x, y) = (Owner::State(s), Owner::State(next));
+        grad.add_squared_distance(x, p.zeta(s), y, p.zeta(next), 1.0);
     }
     fn squared_distance_terms(
         &self,
