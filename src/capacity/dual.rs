@@ -13,6 +13,8 @@
 
 use super::constraints::ConstraintMatrix;
 use crate::error::{Error, Result};
+use faer::linalg::solvers::Solve;
+use faer::{ColMut, MatRef, Side};
 
 /// Relative Gibbs weights below `e^-50` are taken as 0 in [`evaluate`].
 const NEGLIGIBLE_EXPONENT: f64 = 50.0;
@@ -154,42 +156,17 @@ fn hessian(cm: &ConstraintMatrix, mu: &[f64], work: &mut DualWork) {
     }
 }
 
-/// Cholesky solve of the `n × n` system `a x = b` (row-major `a`, overwritten by `L`);
-/// `false` if `a` is not numerically positive definite.
-pub(crate) fn cholesky_solve(a: &mut [f64], n: usize, b: &mut [f64]) -> bool {
-    for j in 0..n {
-        let mut d = a[j * n + j];
-        for k in 0..j {
-            d -= a[j * n + k] * a[j * n + k];
+/// Solves `a x = b` for the symmetric `n × n` matrix `a` (row-major, its lower triangle
+/// read) by faer's Cholesky factorization `a = L Lᵀ`, `x` into `b`; `false` if `a` is not
+/// numerically positive definite (a pivot that is not positive and finite).
+fn cholesky_solve(a: &[f64], n: usize, b: &mut [f64]) -> bool {
+    match MatRef::from_row_major_slice(a, n, n).llt(Side::Lower) {
+        Ok(llt) => {
+            llt.solve_in_place(ColMut::from_slice_mut(b));
+            true
         }
-        if !(d > 0.0 && d.is_finite()) {
-            return false;
-        }
-        let d = d.sqrt();
-        a[j * n + j] = d;
-        for i in j + 1..n {
-            let mut s = a[i * n + j];
-            for k in 0..j {
-                s -= a[i * n + k] * a[j * n + k];
-            }
-            a[i * n + j] = s / d;
-        }
+        Err(_) => false,
     }
-    for i in 0..n {
-        let mut s = b[i];
-        for k in 0..i {
-            s -= a[i * n + k] * b[k];
-        }
-        b[i] = s / a[i * n + i];
-    }
-    for i in (0..n).rev() {
-        let mut s = b[i];
-        for k in i + 1..n {
-            s -= a[k * n + i] * b[k];
-        }
-        b[i] = s / a[i * n + i];
-    }
-    true
 }
 
 /// Maximises `φ` over `u ≥ 0` from the warm start in `u`; on success `log_mu` holds the
@@ -257,7 +234,7 @@ pub(crate) fn solve(
                 }
                 work.dir.clear();
                 work.dir.extend(work.free.iter().map(|&j| work.grad[j]));
-                if cholesky_solve(&mut work.chol, nf, &mut work.dir) {
+                if cholesky_solve(&work.chol, nf, &mut work.dir) {
                     break;
                 }
                 delta *= 100.0;

@@ -7,6 +7,8 @@ use crate::error::{Error, Result};
 use crate::model::params::{CostGradient, Parameters};
 use crate::model::ParaSdm;
 use crate::soft::{linear_tolerance, Method, SoftSettings, SoftSolution, SoftSolver};
+use faer::linalg::solvers::Solve;
+use faer::{ColMut, MatRef};
 
 /// Settings of a [`ConstrainedSolver`]: the soft solver's (β, tolerance on
 /// `‖V_{k+1} - V_k‖_∞`, iteration cap, linear solver) and the policy solver's.
@@ -444,7 +446,7 @@ impl<'m> ConstrainedSolver<'m> {
             }
             y[i] = -dot(&a12[i], &w0);
         }
-        if !solve_dense(&mut schur, na, &mut y) {
+        if !solve_dense(&schur, na, &mut y) {
             return Err(Error::LinearSolve {
                 reason: "the price block of the constrained fixed point is singular \
                          (degenerate active set)"
@@ -529,37 +531,23 @@ fn critical(e: Error, gamma: f64, beta: f64, values: &[f64]) -> Error {
     }
 }
 
-/// Gaussian elimination with partial pivoting on the `n × n` row-major `a`; `false` if
-/// singular.
-fn solve_dense(a: &mut [f64], n: usize, b: &mut [f64]) -> bool {
-    for c in 0..n {
-        let p = (c..n)
-            .max_by(|&i, &j| a[i * n + c].abs().total_cmp(&a[j * n + c].abs()))
-            .unwrap_or(c);
-        let scale = (0..n).map(|j| a[p * n + j].abs()).fold(0.0, f64::max);
-        let pivot = a[p * n + c].abs();
-        if pivot.is_nan() || pivot <= 1e-14 * scale {
-            return false;
-        }
-        if p != c {
-            for j in 0..n {
-                a.swap(p * n + j, c * n + j);
-            }
-            b.swap(p, c);
-        }
-        for i in c + 1..n {
-            let f = a[i * n + c] / a[c * n + c];
-            for j in c..n {
-                a[i * n + j] -= f * a[c * n + j];
-            }
-            b[i] -= f * b[c];
-        }
+/// Solves the dense `n × n` system `a x = b` (row-major `a`), `x` into `b`, by faer's LU
+/// factorization with partial pivoting `P a = L U`; `false` if `a` is numerically singular (a
+/// pivot `|U_ii|` at most `1e-14` times the largest entry of its row of `U`, or a solution
+/// that is not finite).
+fn solve_dense(a: &[f64], n: usize, b: &mut [f64]) -> bool {
+    let lu = MatRef::from_row_major_slice(a, n, n).partial_piv_lu();
+    let u = lu.U();
+    let singular = (0..n).any(|i| {
+        let scale = (i..n).map(|j| u[(i, j)].abs()).fold(0.0, f64::max);
+        let pivot = u[(i, i)].abs();
+        pivot.is_nan() || pivot <= 1e-14 * scale
+    });
+    if singular {
+        return false;
     }
-    for i in (0..n).rev() {
-        let s: f64 = (i + 1..n).map(|j| a[i * n + j] * b[j]).sum();
-        b[i] = (b[i] - s) / a[i * n + i];
-    }
-    true
+    lu.solve_in_place(ColMut::from_slice_mut(b));
+    b.iter().all(|x| x.is_finite())
 }
 
 #[cfg(test)]
