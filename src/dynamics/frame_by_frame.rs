@@ -9,9 +9,9 @@
 //! $$J_k = \max_j \lVert y_{\sigma(j)}(t_k) - y_j(t_{k-1}) \rVert ,$$
 //!
 //! where the permutation σ matches the blocks of frame k to those of frame k−1 (annealing
-//! does not keep facility labels): the **minimal-cost assignment** (sum of squared distances,
-//! exhaustive over permutations) for up to [`EXACT_MATCHING_LIMIT`] blocks, greedy nearest pairs
-//! (closest remaining pair first) beyond.
+//! does not keep facility labels): the **minimal-cost assignment**, σ minimising
+//! `Σ_j ‖y_{σ(j)}(t_k) - y_j(t_{k-1})‖²`, by the Kuhn–Munkres (Hungarian) algorithm of the
+//! `pathfinding` crate, exact for any number of blocks in `O(k³)`.
 //!
 //! ```
 //! use parasdm::anneal::AnnealSettings;
@@ -31,14 +31,13 @@
 
 use crate::anneal::{anneal_from, AnnealSettings};
 use crate::error::{Error, Result};
+use crate::model::geometry::squared_distance;
 use crate::model::params::{Parameters, Role};
 use crate::model::ParaSdm;
 use crate::soft::{SoftSettings, SoftSolver};
+use ordered_float::OrderedFloat;
+use pathfinding::prelude::{kuhn_munkres_min, Matrix};
 use std::time::Instant;
-
-/// Up to this many manipulable blocks the frames are matched by an exhaustive minimal-cost
-/// assignment; beyond, greedily.
-pub const EXACT_MATCHING_LIMIT: usize = 8;
 
 /// One re-annealed frame.
 #[derive(Debug, Clone, PartialEq)]
@@ -90,57 +89,34 @@ fn manipulable_blocks(params: &Parameters) -> Vec<std::ops::Range<usize>> {
         .collect()
 }
 
-/// `max_j ‖b_{σ(j)} - a_j‖` under the matching σ described in the module docs.
+/// The permutation σ of `0..k` minimising `Σ_j ‖b_{σ(j)} - a_j‖²` for `k` blocks in each of
+/// `a` and `b` (`None` if a distance is not finite: Kuhn–Munkres may not terminate on NaN or
+/// ∞).
+fn assignment(a: &[Vec<f64>], b: &[Vec<f64>]) -> Option<Vec<usize>> {
+    let k = a.len();
+    let d2 = |(i, j): (usize, usize)| squared_distance(&a[i], &b[j]);
+    let weights = Matrix::from_fn(k, k, |ij| OrderedFloat(d2(ij)));
+    if weights.values().any(|d| !d.is_finite()) {
+        return None;
+    }
+    Some(kuhn_munkres_min(&weights).1)
+}
+
+/// `max_j ‖b_{σ(j)} - a_j‖` under the matching σ described in the module docs, over the first
+/// `min(a.len(), b.len())` blocks of each (NaN if a coordinate is not finite).
 pub fn matched_jump(a: &[Vec<f64>], b: &[Vec<f64>]) -> f64 {
-    let d2 = |x: &[f64], y: &[f64]| x.iter().zip(y).map(|(p, q)| (p - q).powi(2)).sum::<f64>();
     let k = a.len().min(b.len());
+    let (a, b) = (&a[..k], &b[..k]);
     if k == 0 {
         return 0.0;
     }
-    if k <= EXACT_MATCHING_LIMIT {
-        // Heap's algorithm over the permutations of b's indices
-        let mut perm: Vec<usize> = (0..k).collect();
-        let cost = |p: &[usize]| (0..k).map(|j| d2(&a[j], &b[p[j]])).sum::<f64>();
-        let mut best = (cost(&perm), perm.clone());
-        let mut c = vec![0usize; k];
-        let mut i = 0;
-        while i < k {
-            if c[i] < i {
-                let swap = if i % 2 == 0 { 0 } else { c[i] };
-                perm.swap(swap, i);
-                let total = cost(&perm);
-                if total < best.0 {
-                    best = (total, perm.clone());
-                }
-                c[i] += 1;
-                i = 0;
-            } else {
-                c[i] = 0;
-                i += 1;
-            }
-        }
-        (0..k)
-            .map(|j| d2(&a[j], &b[best.1[j]]).sqrt())
-            .fold(0.0, f64::max)
-    } else {
-        let mut free_a: Vec<usize> = (0..k).collect();
-        let mut free_b: Vec<usize> = (0..k).collect();
-        let mut worst = 0.0f64;
-        while !free_a.is_empty() {
-            let mut pick = (f64::INFINITY, 0, 0);
-            for (ia, &i) in free_a.iter().enumerate() {
-                for (ib, &j) in free_b.iter().enumerate() {
-                    let d = d2(&a[i], &b[j]);
-                    if d < pick.0 {
-                        pick = (d, ia, ib);
-                    }
-                }
-            }
-            worst = worst.max(pick.0.sqrt());
-            free_a.swap_remove(pick.1);
-            free_b.swap_remove(pick.2);
-        }
-        worst
+    match assignment(a, b) {
+        Some(sigma) => sigma
+            .iter()
+            .enumerate()
+            .map(|(i, &j)| squared_distance(&a[i], &b[j]).sqrt())
+            .fold(0.0, f64::max),
+        None => f64::NAN,
     }
 }
 
@@ -186,18 +162,108 @@ pub fn frame_by_frame(
 
 #[cfg(test)]
 mod tests {
-    use super::matched_jump;
+    use super::*;
+    use proptest::prelude::*;
+
+    /// Positions on a line, as blocks of one coordinate.
+    fn line(xs: impl IntoIterator<Item = f64>) -> Vec<Vec<f64>> {
+        xs.into_iter().map(|x| vec![x]).collect()
+    }
+
+    /// The closest-remaining-pair-first matching: `max_j ‖b_{σ(j)} - a_j‖` of its σ.
+    fn greedy_jump(a: &[Vec<f64>], b: &[Vec<f64>]) -> f64 {
+        let (mut free_a, mut free_b): (Vec<usize>, Vec<usize>) =
+            ((0..a.len()).collect(), (0..b.len()).collect());
+        let mut worst = 0.0f64;
+        while !free_a.is_empty() {
+            let mut pick = (f64::INFINITY, 0, 0);
+            for (ia, &i) in free_a.iter().enumerate() {
+                for (ib, &j) in free_b.iter().enumerate() {
+                    let d = squared_distance(&a[i], &b[j]);
+                    if d < pick.0 {
+                        pick = (d, ia, ib);
+                    }
+                }
+            }
+            worst = worst.max(pick.0.sqrt());
+            free_a.swap_remove(pick.1);
+            free_b.swap_remove(pick.2);
+        }
+        worst
+    }
+
+    /// The least `Σ_j ‖b_{σ(j)} - a_j‖²` over every permutation σ (Heap's algorithm).
+    fn exhaustive_cost(a: &[Vec<f64>], b: &[Vec<f64>]) -> f64 {
+        let k = a.len();
+        let cost = |p: &[usize]| {
+            (0..k)
+                .map(|j| squared_distance(&a[j], &b[p[j]]))
+                .sum::<f64>()
+        };
+        let mut perm: Vec<usize> = (0..k).collect();
+        let mut best = cost(&perm);
+        let mut c = vec![0usize; k];
+        let mut i = 0;
+        while i < k {
+            if c[i] < i {
+                perm.swap(if i % 2 == 0 { 0 } else { c[i] }, i);
+                best = best.min(cost(&perm));
+                c[i] += 1;
+                i = 0;
+            } else {
+                c[i] = 0;
+                i += 1;
+            }
+        }
+        best
+    }
 
     #[test]
     fn matching_ignores_labels() {
         let a = vec![vec![0.0, 0.0], vec![10.0, 0.0]];
         let b = vec![vec![10.0, 1.0], vec![0.0, 0.5]];
         assert!((matched_jump(&a, &b) - 1.0).abs() < 1e-12);
-        // greedy branch (more blocks than the exhaustive limit)
         let a: Vec<Vec<f64>> = (0..10).map(|i| vec![10.0 * i as f64, 0.0]).collect();
         let mut b = a.clone();
         b.reverse();
         b[0][1] = 2.0;
         assert!((matched_jump(&a, &b) - 2.0).abs() < 1e-12);
+    }
+
+    /// Ten blocks each moved one step along a line: the assignment keeps every block on its
+    /// own successor (jump 1), where the closest pair first leaves the last block to cross
+    /// the whole line (jump 10).
+    #[test]
+    fn the_assignment_is_exact_where_closest_pairs_first_fail() {
+        let (a, b) = (line((0..10).map(f64::from)), line((1..11).map(f64::from)));
+        assert_eq!(greedy_jump(&a, &b), 10.0);
+        assert_eq!(matched_jump(&a, &b), 1.0);
+    }
+
+    /// Blocks beyond the shorter frame are not matched; a coordinate that is not finite gives
+    /// NaN rather than a jump.
+    #[test]
+    fn unequal_frames_and_non_finite_coordinates() {
+        let (a, b) = (line([0.0, 5.0, 9.0]), line([5.5, 0.25]));
+        assert_eq!(matched_jump(&a, &b), 0.5);
+        assert_eq!(matched_jump(&a, &[]), 0.0);
+        assert!(matched_jump(&line([f64::NAN]), &line([0.0])).is_nan());
+    }
+
+    proptest! {
+        /// The matching found reaches the least total squared distance over all permutations.
+        #[test]
+        fn the_assignment_reaches_the_least_total_squared_distance(
+            points in (1usize..7).prop_flat_map(|k| (
+                prop::collection::vec(prop::collection::vec(-10.0f64..10.0, 2), k),
+                prop::collection::vec(prop::collection::vec(-10.0f64..10.0, 2), k),
+            ))
+        ) {
+            let (a, b) = points;
+            let sigma = assignment(&a, &b).unwrap();
+            let total: f64 = sigma.iter().enumerate().map(|(i, &j)| squared_distance(&a[i], &b[j])).sum();
+            let best = exhaustive_cost(&a, &b);
+            prop_assert!(total <= best * (1.0 + 1e-12) + 1e-12, "{total} vs {best}");
+        }
     }
 }
