@@ -9,6 +9,17 @@
 //! [`lyapunov_svg`] plots `𝒱(t)` (linear axis) above `‖F(t)‖` (log axis, decades).
 //! Both return a complete, standalone SVG document.
 //!
+//! Why hand-written rather than a plotting crate: plotters 0.3.7 with its SVG backend was
+//! tried on both pictures (a 100-line prototype of the 𝒱(t)/‖F‖ plot and of one network
+//! panel). The two-axis plot comes out as well as here, but the network panels do not: its
+//! backend writes a fixed set of tags with styling attributes only, so it has no `class`
+//! on a marker (by which the tests find the users, UAVs, base and full UAVs of a picture),
+//! no `<marker>` arrowheads (each arrow became a hand-computed triangle in
+//! data units), no halo behind a `load/capacity` label, and its mesh alone writes some 220
+//! `<line>` elements per panel (28 kB for a panel of three users). Drawing the panels
+//! still needs the same layout code (shared axes, first-hop colours, paths so far,
+//! legends), so the crate would add a dependency without removing much of this module.
+//!
 //! ```
 //! use parasdm::render::svg::{lyapunov_svg, network_svg, NetworkFrame};
 //! // one user → UAV → base, two frames
