@@ -5,6 +5,7 @@ use super::super::summary::ModelSummary;
 use super::Endpoint;
 use crate::capacity::Constraint;
 use crate::dynamics::motion::Dynamics;
+use crate::model::geometry::squared_distance;
 use crate::{CostGradient, Owner, ParaSdm, Parameters, Role};
 
 /// A cost term with its endpoints checked against the block lengths.
@@ -176,10 +177,6 @@ impl TabularSdm {
     }
 }
 
-fn squared_norm_diff(x: &[f64], y: &[f64]) -> f64 {
-    x.iter().zip(y).map(|(a, b)| (a - b) * (a - b)).sum()
-}
-
 impl ParaSdm for TabularSdm {
     fn num_states(&self) -> usize {
         self.state_names.len()
@@ -220,13 +217,13 @@ impl ParaSdm for TabularSdm {
             .map(|term| match *term {
                 Term::Constant(c) => c,
                 Term::Squared { x, y, w } => {
-                    w * squared_norm_diff(
+                    w * squared_distance(
                         self.endpoint(x, s, a, next, p),
                         self.endpoint(y, s, a, next, p),
                     )
                 }
                 Term::Distance { x, y, w, eps2 } => {
-                    let d2 = squared_norm_diff(
+                    let d2 = squared_distance(
                         self.endpoint(x, s, a, next, p),
                         self.endpoint(y, s, a, next, p),
                     );
@@ -253,7 +250,7 @@ impl ParaSdm for TabularSdm {
                 Term::Constant(_) => continue,
                 Term::Squared { x, y, w } => (x, y, 2.0 * w),
                 Term::Distance { x, y, w, eps2 } => {
-                    let d2 = squared_norm_diff(
+                    let d2 = squared_distance(
                         self.endpoint(x, s, a, next, p),
                         self.endpoint(y, s, a, next, p),
                     );
