@@ -184,6 +184,9 @@ pub struct AnnealStep {
     pub copies_parked: usize,
     /// Facilities split with a parked copy before this β ([`Splitting::MassConstrained`]).
     pub facilities_split: usize,
+    /// The manipulable components `θ₂` after the update, in layout order (the annealing
+    /// path: where the facilities or relays stand at this β).
+    pub manipulable: Vec<f64>,
 }
 
 /// A change in the number of distinct manipulable positions.
@@ -415,6 +418,7 @@ fn anneal_solver<'m, S: Annealable<'m>>(
             ),
             copies_parked: split_report.parked,
             facilities_split: split_report.split,
+            manipulable: manipulable.iter().map(|&i| params.as_slice()[i]).collect(),
         };
         if let Some(prev) = log.last() {
             if prev.distinct_positions != step.distinct_positions {

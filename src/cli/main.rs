@@ -90,6 +90,9 @@ enum Command {
         /// Write the result here instead of standard output
         #[arg(long, short)]
         out: Option<PathBuf>,
+        /// Write a viewer of the annealing path here: one self-contained HTML file
+        #[arg(long)]
+        html: Option<PathBuf>,
         /// No progress bar while annealing (there is none when stderr is not a terminal)
         #[arg(long, short)]
         quiet: bool,
@@ -124,6 +127,7 @@ fn main() -> ExitCode {
             method,
             route,
             out,
+            html,
             quiet,
         } => solve(
             &file,
@@ -134,7 +138,10 @@ fn main() -> ExitCode {
                 method,
                 route,
             },
-            out.as_deref(),
+            Outputs {
+                out: out.as_deref(),
+                html: html.as_deref(),
+            },
             quiet,
         ),
         Command::Models { dir } => models(dir),
@@ -211,7 +218,13 @@ struct Overrides {
     route: Option<RouteArg>,
 }
 
-fn solve(file: &Path, o: Overrides, out: Option<&Path>, quiet: bool) -> Result<(), Failure> {
+/// Where `parasdm solve` writes.
+struct Outputs<'a> {
+    out: Option<&'a Path>,
+    html: Option<&'a Path>,
+}
+
+fn solve(file: &Path, o: Overrides, outputs: Outputs, quiet: bool) -> Result<(), Failure> {
     let (parsed, built) = load_and_build(file)?;
     let mut settings = format::settings_from(parsed.solver());
     let mut annealing = format::anneal_settings_from(parsed.solver());
@@ -277,7 +290,23 @@ fn solve(file: &Path, o: Overrides, out: Option<&Path>, quiet: bool) -> Result<(
         }
     };
     text.push('\n');
-    write_or_emit(out, &text)
+    if let Some(path) = outputs.html {
+        write_viewer(path, &text, quiet)?;
+    }
+    write_or_emit(outputs.out, &text)
+}
+
+/// Writes the viewer page of the report `text` ([`parasdm::render::html`]) to `path`.
+fn write_viewer(path: &Path, text: &str, quiet: bool) -> Result<(), Failure> {
+    let page = parasdm::render::html::report_page(text).map_err(|e| {
+        eprintln!("error: cannot make the viewer: {e}");
+        Failure(3)
+    })?;
+    write_or_emit(Some(path), &page)?;
+    if !quiet {
+        eprintln!("wrote {}", path.display());
+    }
+    Ok(())
 }
 
 /// Writes `text` to standard output; a closed pipe (e.g. `parasdm schema | head`) ends the

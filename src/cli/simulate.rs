@@ -8,7 +8,7 @@ use parasdm::format::{self, ModelFile, NamedModel, SimulationReport};
 use parasdm::render::svg::{Labels, NetworkFrame};
 use serde::Serialize;
 
-use super::{report_format_error, write_or_emit, Failure, RouteArg};
+use super::{report_format_error, write_or_emit, write_viewer, Failure, RouteArg};
 
 /// Flags of `parasdm simulate`.
 #[derive(Debug, clap::Args)]
@@ -28,6 +28,9 @@ pub struct SimulateArgs {
     /// frame (default: first, middle and last frame)
     #[arg(long, value_delimiter = ',', value_name = "T1,T2,...")]
     pub times: Vec<f64>,
+    /// Write an animated viewer of the run here: one self-contained HTML file (no network)
+    #[arg(long)]
+    pub html: Option<PathBuf>,
     /// Final time (overrides solver.horizon)
     #[arg(long)]
     pub horizon: Option<f64>,
@@ -188,6 +191,9 @@ fn write_outputs<F: Serialize>(
         Failure(3)
     })?;
     text.push('\n');
+    if let Some(path) = &args.html {
+        write_viewer(path, &text, args.quiet)?;
+    }
     write_or_emit(args.out.as_deref(), &text)
 }
 
