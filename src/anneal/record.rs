@@ -31,6 +31,9 @@ pub struct AnnealStep {
     pub copies_parked: usize,
     /// Facilities split with a parked copy before this β ([`Splitting::MassConstrained`](super::Splitting::MassConstrained)).
     pub facilities_split: usize,
+    /// The manipulable components `θ₂` after the update, in layout order (the annealing
+    /// path: where the facilities or relays stand at this β).
+    pub manipulable: Vec<f64>,
 }
 
 /// A change in the number of distinct manipulable positions.

@@ -8,7 +8,7 @@ use parasdm::format::{self, ModelFile, NamedModel, SimulationReport};
 use parasdm::render::svg::{Labels, NetworkFrame};
 use serde::Serialize;
 
-use super::{report_format_error, write_or_emit, Failure};
+use super::{report_format_error, write_or_emit, write_viewer, Failure};
 
 /// Flags of `parasdm simulate`.
 #[derive(Debug, clap::Args)]
@@ -33,6 +33,9 @@ pub struct SimulateArgs {
         allow_negative_numbers = true
     )]
     pub times: Vec<f64>,
+    /// Write an animated viewer of the run here: one self-contained HTML file (no network)
+    #[arg(long)]
+    pub html: Option<PathBuf>,
     /// Final time (overrides solver.horizon)
     #[arg(long, allow_negative_numbers = true)]
     pub horizon: Option<f64>,
@@ -193,6 +196,9 @@ fn write_outputs<F: Serialize>(
         Failure(3)
     })?;
     text.push('\n');
+    if let Some(path) = &args.html {
+        write_viewer(path, &text, args.quiet)?;
+    }
     write_or_emit(args.out.as_deref(), &text)
 }
 
