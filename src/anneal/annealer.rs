@@ -304,6 +304,10 @@ impl<'s> Run<'s> {
             ),
             copies_parked: self.split_report.parked,
             facilities_split: self.split_report.split,
+            manipulable: manipulable
+                .iter()
+                .map(|&i| self.params.as_slice()[i])
+                .collect(),
         })
     }
 
