@@ -364,8 +364,9 @@ impl<'a> CostGradient<'a> {
     ///         g.add_squared_distance(Owner::State(s), p.zeta(s), Owner::State(next), p.zeta(next), 1.0);
     ///     }
     /// }
-    /// let solution = parasdm::SoftSolver::new(&Hop, Default::default())?.solve()?;
-    /// assert!((solution.values[0] - 25.0).abs() < 1e-9);
+    /// let mut solver = parasdm::SoftSolver::new(&Hop, Default::default())?;
+    /// let solution = solver.solve()?;
+    /// assert!((solution.fixed_point.values[0] - 25.0).abs() < 1e-9);
     /// # Ok::<(), parasdm::Error>(())
     /// ```
     pub fn add_squared_distance(&mut self, a: Owner, x: &[f64], b: Owner, y: &[f64], weight: f64) {
