@@ -61,10 +61,7 @@ fn options() -> Options {
         k: vec![5, 10, 20],
         // β from 1e-4 (the driver raises it to the smallest usable β at γ = 1) to 1e4 by
         // τ = 1.5, perturbation 1e-3 of the spread, at most 100 centroid rounds per β
-        settings: AnnealSettings {
-            beta_min: 1e-4,
-            ..AnnealSettings::default()
-        },
+        settings: AnnealSettings::default().beta_min(1e-4),
         spread_init: false,
         seeds: 1,
     };
@@ -141,7 +138,7 @@ fn run_anneal(model: &dyn parasdm::ParaSdm, settings: &AnnealSettings) -> (Annea
 fn seeded_anneals(model: &dyn parasdm::ParaSdm, o: &Options) -> Vec<(f64, f64)> {
     (0..o.seeds.max(1))
         .map(|seed| {
-            let settings = AnnealSettings { seed, ..o.settings };
+            let settings = o.settings.seed(seed);
             let (r, t) = run_anneal(model, &settings);
             (r.hard.cost, t)
         })

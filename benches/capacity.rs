@@ -65,13 +65,7 @@ fn median(mut xs: Vec<f64>) -> f64 {
 fn main() -> parasdm::Result<()> {
     let network = Network::new(7);
     let model = CompiledModel::new(&network)?;
-    let mut soft = SoftSolver::new(
-        &network,
-        SoftSettings {
-            beta: 10.0,
-            ..Default::default()
-        },
-    )?;
+    let mut soft = SoftSolver::new(&network, 10.0, SoftSettings::default())?;
     // Λ(user, uav) = d²(user, uav) + d²(uav, base) does not depend on β here
     let lambda = soft.solve()?.fixed_point.lambda.clone();
     let share = 1.2 * USERS as f64 / UAVS as f64;
@@ -95,10 +89,7 @@ fn main() -> parasdm::Result<()> {
     );
     for beta in [10.0, 1e3, 1e5] {
         for route in [PolicyRoute::Fast, PolicyRoute::Clarabel] {
-            let settings = PolicySettings {
-                route,
-                ..Default::default()
-            };
+            let settings = PolicySettings::default().route(route);
             let mut solver = ConstrainedPolicySolver::new(&model, &caps, settings)?;
             let reps = if route == PolicyRoute::Fast { 50 } else { 3 };
             let mut cold = Vec::new();

@@ -85,18 +85,14 @@ fn compare(o: &Options) -> parasdm::Result<()> {
         ("RK4, Δt = Δt_out", Integrator::Rk4 { step: interval }),
         ("Euler, Δt = Δt_out", Integrator::Euler { step: interval }),
     ] {
-        let settings = SimulationSettings {
-            law: ControlLaw::Lyapunov { k0: 1.0 },
-            horizon: outputs as f64 * interval,
-            output_interval: interval,
-            integrator,
-            speed_limit: Some(speed_limit),
-            soft: SoftSettings {
-                beta: 10.0,
-                ..SoftSettings::default()
-            },
-            ..SimulationSettings::default()
-        };
+        let settings = SimulationSettings::default()
+            .law(ControlLaw::Lyapunov { k0: 1.0 })
+            .horizon(outputs as f64 * interval)
+            .output_interval(interval)
+            .integrator(integrator)
+            .speed_limit(Some(speed_limit))
+            .beta(10.0)
+            .soft(SoftSettings::default());
         let clock = Instant::now();
         let sim = Simulator::new(&model).settings(settings).run()?;
         let wall = clock.elapsed().as_secs_f64();
@@ -121,13 +117,10 @@ fn compare(o: &Options) -> parasdm::Result<()> {
     let baseline = frame_by_frame(&model, &runs[0].frames, &anneal_settings)?;
     let fbf_time = clock.elapsed().as_secs_f64();
     // hard cost of both, evaluated the same way: arg-min policy of the soft solution at β_max
-    let hard = SoftSettings {
-        beta: anneal_settings.beta_max,
-        ..anneal_settings.soft
-    };
+    let (beta, hard) = (anneal_settings.beta_max, anneal_settings.soft);
     let fbf_cost = baseline
         .iter()
-        .map(|b| hard_cost_at(&model, &b.parameters, hard))
+        .map(|b| hard_cost_at(&model, &b.parameters, beta, hard))
         .collect::<parasdm::Result<Vec<f64>>>()?;
     let fbf_jump = baseline.iter().map(|b| b.jump).fold(0.0, f64::max);
     let blocks: Vec<std::ops::Range<usize>> = model
@@ -152,7 +145,7 @@ fn compare(o: &Options) -> parasdm::Result<()> {
         let cost = run
             .frames
             .iter()
-            .map(|f| hard_cost_at(&model, &f.1, hard))
+            .map(|f| hard_cost_at(&model, &f.1, beta, hard))
             .collect::<parasdm::Result<Vec<f64>>>()?;
         let ratio: Vec<f64> = cost.iter().zip(&fbf_cost).map(|(a, b)| a / b).collect();
         let worst = (0..ratio.len())
@@ -206,17 +199,13 @@ fn monotone(o: &Options) -> parasdm::Result<()> {
         ..UavScenario::default()
     };
     let model = scenario.build()?;
-    let settings = SimulationSettings {
-        horizon,
-        output_interval: 0.25,
-        // while the users walk α > 0 and F → 0 would demand unbounded speed (MATH.md §4)
-        speed_limit: Some(5.0),
-        soft: SoftSettings {
-            beta: 10.0,
-            ..SoftSettings::default()
-        },
-        ..SimulationSettings::default()
-    };
+    let settings = SimulationSettings::default()
+        .horizon(horizon)
+        .output_interval(0.25)
+        // while the users walk α > 0 and F → 0 would demand unbounded speed (docs/math.md §4)
+        .speed_limit(Some(5.0))
+        .beta(10.0)
+        .soft(SoftSettings::default());
     let clock = Instant::now();
     let sim = Simulator::new(&model).settings(settings).run()?;
     let wall = clock.elapsed().as_secs_f64();
@@ -264,13 +253,7 @@ fn step(o: &Options) -> parasdm::Result<()> {
         ..UavScenario::default()
     };
     let model = scenario.build()?;
-    let mut solver = SoftSolver::new(
-        &model,
-        SoftSettings {
-            beta: 10.0,
-            ..SoftSettings::default()
-        },
-    )?;
+    let mut solver = SoftSolver::new(&model, 10.0, SoftSettings::default())?;
     let mut params = model.parameters();
     let manipulable = params.components_with(Role::Manipulable);
     let prescribed = params.components_with(Role::Prescribed);

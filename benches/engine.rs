@@ -143,14 +143,12 @@ fn random_model(states: usize, discount: f64, terminal_states: usize) -> RandomM
 }
 
 fn settings(method: Method, parallel: bool) -> SoftSettings {
-    SoftSettings {
-        beta: BETA,
-        tolerance: 1e-9,
-        max_iterations: 1_000_000,
-        method,
-        linear_solver: LinearSolver::Auto,
-        parallel,
-    }
+    SoftSettings::default()
+        .tolerance(1e-9)
+        .max_iterations(1_000_000)
+        .method(method)
+        .linear_solver(LinearSolver::Auto)
+        .parallel(parallel)
 }
 
 /// The compiled model's arrays, copied through its public accessors, for the baseline.
@@ -255,7 +253,8 @@ fn load_average(when: &str) {
 /// relative difference of one engine backup from the plain loop's.
 fn sweep_figures(states: usize, reps: usize) -> (usize, [f64; 3], f64) {
     let model = random_model(states, 0.95, 1);
-    let mut serial = SoftSolver::new(&model, settings(Method::ValueIteration, false)).unwrap();
+    let mut serial =
+        SoftSolver::new(&model, BETA, settings(Method::ValueIteration, false)).unwrap();
     let flat = Flat::of(serial.model());
     let (n, rows, entries) = (states, flat.row_cost.len(), flat.succ.len());
     let gamma = model.discount();
@@ -270,10 +269,8 @@ fn sweep_figures(states: usize, reps: usize) -> (usize, [f64; 3], f64) {
     flat.soft_sweep(gamma, &v, &mut tv, &mut lambda);
     let mut probe = SoftSolver::new(
         &model,
-        SoftSettings {
-            tolerance: 1e300,
-            ..settings(Method::ValueIteration, true)
-        },
+        BETA,
+        settings(Method::ValueIteration, true).tolerance(1e300),
     )
     .unwrap();
     probe.set_warm_start(&v).unwrap();
@@ -286,7 +283,7 @@ fn sweep_figures(states: usize, reps: usize) -> (usize, [f64; 3], f64) {
         .fold(0.0, f64::max);
 
     let per_entry = |secs: f64| secs * 1e9 / entries as f64;
-    let mut par = SoftSolver::new(&model, settings(Method::ValueIteration, true)).unwrap();
+    let mut par = SoftSolver::new(&model, BETA, settings(Method::ValueIteration, true)).unwrap();
     let t = time_per_call(
         reps,
         &mut [
@@ -339,8 +336,10 @@ fn parallel_section(o: &Options) {
     println!("|---:|---:|---:|---:|");
     for &n in &sizes {
         let model = random_model(n, 0.95, 1);
-        let mut serial = SoftSolver::new(&model, settings(Method::ValueIteration, false)).unwrap();
-        let mut parallel = SoftSolver::new(&model, settings(Method::ValueIteration, true)).unwrap();
+        let mut serial =
+            SoftSolver::new(&model, BETA, settings(Method::ValueIteration, false)).unwrap();
+        let mut parallel =
+            SoftSolver::new(&model, BETA, settings(Method::ValueIteration, true)).unwrap();
         let t = time_per_call(
             9,
             &mut [
@@ -391,22 +390,21 @@ fn solve_row(n: usize, terminal: usize, gamma: f64) {
     let model = random_model(n, gamma, terminal);
     let reps = if n > 10_000 { 1 } else { 3 };
     let (t_vi, vi) = time_runs(reps, || {
-        let mut solver = SoftSolver::new(&model, settings(Method::ValueIteration, true)).unwrap();
+        let mut solver =
+            SoftSolver::new(&model, BETA, settings(Method::ValueIteration, true)).unwrap();
         solver.solve().unwrap();
         solver.into_solution().unwrap()
     });
     let (t_pi, pi) = time_runs(3, || {
-        let mut solver = SoftSolver::new(&model, settings(Method::PolicyIteration, true)).unwrap();
+        let mut solver =
+            SoftSolver::new(&model, BETA, settings(Method::PolicyIteration, true)).unwrap();
         solver.solve().unwrap();
         solver.into_solution().unwrap()
     });
     // the same with Krylov forced: no fill analysis (the rest of the difference is noise)
     let (t_krylov, _) = time_runs(3, || {
-        let forced = SoftSettings {
-            linear_solver: LinearSolver::Krylov,
-            ..settings(Method::PolicyIteration, true)
-        };
-        let mut solver = SoftSolver::new(&model, forced).unwrap();
+        let forced = (settings(Method::PolicyIteration, true)).linear_solver(LinearSolver::Krylov);
+        let mut solver = SoftSolver::new(&model, BETA, forced).unwrap();
         solver.solve().unwrap();
         solver.into_solution().unwrap()
     });
@@ -519,7 +517,8 @@ fn gradient_section(o: &Options) {
     println!("|---:|---|---:|---:|---:|---:|");
     for &p in &components {
         let model = ActionKnobs::new(states, p);
-        let mut solver = SoftSolver::new(&model, settings(Method::PolicyIteration, true)).unwrap();
+        let mut solver =
+            SoftSolver::new(&model, BETA, settings(Method::PolicyIteration, true)).unwrap();
         let sol = solver.solve().unwrap().clone();
         let (t_adj, adj) = time_runs(5, || solver.gradient().unwrap());
         let (t_per, per) = time_runs(3, || solver.gradient_per_parameter().unwrap());

@@ -46,13 +46,10 @@ pub fn main() -> Result<(), Box<dyn std::error::Error>> {
     let base = [4.5, 0.0];
     let net = RelayNetwork::new(&users, uavs, base, 0.0, Role::Fixed)?;
     let beta = 5.0;
-    let soft = SoftSettings {
-        beta,
-        ..Default::default()
-    };
+    let soft = SoftSettings::default();
     let (u0, u1) = (net.relay_state(0), net.relay_state(1));
 
-    let mut free = SoftSolver::new(&net, soft)?;
+    let mut free = SoftSolver::new(&net, beta, soft)?;
     let sol = free.solve()?.clone();
     let load0 = inflow(free.model(), &sol.fixed_point.policy, u0);
     println!(
@@ -74,11 +71,8 @@ pub fn main() -> Result<(), Box<dyn std::error::Error>> {
             state: u0,
             capacity,
         }];
-        let settings = ConstrainedSettings {
-            soft,
-            ..Default::default()
-        };
-        let mut solver = ConstrainedSolver::new(&net, settings, &caps)?;
+        let settings = ConstrainedSettings::default().soft(soft);
+        let mut solver = ConstrainedSolver::new(&net, &caps, beta, settings)?;
         let c = solver.solve()?.clone();
         let load = inflow(solver.model(), &c.fixed_point.policy, u0);
         let load1 = inflow(solver.model(), &c.fixed_point.policy, u1);

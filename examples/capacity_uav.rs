@@ -44,11 +44,7 @@ pub fn main() -> Result<(), Box<dyn std::error::Error>> {
         })
         .collect();
     // γ = 1 relay networks need a schedule that starts above the critical β
-    let schedule = AnnealSettings {
-        beta_min: 1.0,
-        beta_max: 1e3,
-        ..AnnealSettings::default()
-    };
+    let schedule = AnnealSettings::default().beta_min(1.0).beta_max(1e3);
     let free = Annealer::new(&snapshot).settings(schedule).run()?;
     let placed = Annealer::new(&snapshot)
         .settings(schedule)
@@ -59,17 +55,13 @@ pub fn main() -> Result<(), Box<dyn std::error::Error>> {
         free.hard.cost, placed.hard.cost
     );
     let model = moving.with_relays(snapshot.relay_positions(&placed.parameters));
-    let settings = SimulationSettings {
-        horizon: 1.0,
-        output_interval: 0.25,
-        integrator: Integrator::Rk4 { step: 0.02 },
-        speed_limit: Some(2.0),
-        soft: SoftSettings {
-            beta: 10.0,
-            ..Default::default()
-        },
-        ..Default::default()
-    };
+    let settings = SimulationSettings::default()
+        .horizon(1.0)
+        .output_interval(0.25)
+        .integrator(Integrator::Rk4 { step: 0.02 })
+        .speed_limit(Some(2.0))
+        .beta(10.0)
+        .soft(SoftSettings::default());
     let sim = Simulator::new(&model)
         .settings(settings)
         .constraints(&caps)
@@ -102,27 +94,21 @@ pub fn main() -> Result<(), Box<dyn std::error::Error>> {
         return Err(format!("a capacity was exceeded by {worst:e}").into());
     }
     // who moved: first hops of the unconstrained and the constrained placement at t = 0
-    let unconstrained = parasdm::SoftSolver::new(
-        &snapshot,
-        SoftSettings {
-            beta: settings.soft.beta,
-            ..Default::default()
-        },
-    )
-    .and_then(|mut s| {
-        s.set_parameters(&free.parameters)?;
-        let sol = s.solve()?.clone();
-        let m = s.model();
-        Ok((0..m.num_states())
-            .map(|st| {
-                m.rows(st)
-                    .max_by(|&a, &b| {
-                        sol.fixed_point.policy[a].total_cmp(&sol.fixed_point.policy[b])
-                    })
-                    .map(|r| m.row_action(r))
-            })
-            .collect::<Vec<_>>())
-    })?;
+    let unconstrained = parasdm::SoftSolver::new(&snapshot, settings.beta, SoftSettings::default())
+        .and_then(|mut s| {
+            s.set_parameters(&free.parameters)?;
+            let sol = s.solve()?.clone();
+            let m = s.model();
+            Ok((0..m.num_states())
+                .map(|st| {
+                    m.rows(st)
+                        .max_by(|&a, &b| {
+                            sol.fixed_point.policy[a].total_cmp(&sol.fixed_point.policy[b])
+                        })
+                        .map(|r| m.row_action(r))
+                })
+                .collect::<Vec<_>>())
+        })?;
     let before = first_hops(&snapshot, &unconstrained);
     let after = first_hops(&model, &sim.frames[0].routes);
     let count = |hops: &[Option<usize>], j: usize| hops.iter().filter(|h| **h == Some(j)).count();

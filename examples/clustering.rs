@@ -15,12 +15,10 @@ pub fn main() -> Result<(), Box<dyn std::error::Error>> {
     let points = gaussian_clusters(60, 3, 10.0, 0.5, 3);
     let k = 3;
     let model = Clustering::new(&points, k)?;
-    let settings = AnnealSettings {
-        beta_min: 1e-3,
-        beta_max: 1e3,
-        growth: 1.3,
-        ..Default::default()
-    };
+    let settings = AnnealSettings::default()
+        .beta_min(1e-3)
+        .beta_max(1e3)
+        .growth(1.3);
     let result = Annealer::new(&model).settings(settings).run()?;
     println!(
         "clustering: {} points, {k} facilities (action parameters η)",

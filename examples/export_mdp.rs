@@ -139,11 +139,11 @@ fn timed_runs(
     repeats: usize,
 ) -> Result<Vec<Run>, Box<dyn std::error::Error>> {
     let mut runs = Vec::new();
-    let hard = |method, parallel| HardSettings {
-        method,
-        parallel,
-        tolerance: 1e-9,
-        ..Default::default()
+    let hard = |method, parallel| {
+        HardSettings::default()
+            .method(method)
+            .parallel(parallel)
+            .tolerance(1e-9)
     };
     let mut solver = HardSolver::new(model, hard(HardMethod::PolicyIteration, true))?;
     for (method, settings) in [
@@ -158,7 +158,7 @@ fn timed_runs(
         ),
         ("parasdm hard VI", hard(HardMethod::ValueIteration, true)),
     ] {
-        solver.set_settings(settings);
+        solver.set_settings(settings)?;
         let solve = || {
             solver.clear_warm_start();
             solver.solve()
@@ -171,12 +171,10 @@ fn timed_runs(
     }
     let mut soft = SoftSolver::new(
         model,
-        SoftSettings {
-            beta: LARGE_BETA,
-            method: Method::PolicyIteration,
-            tolerance: 1e-9,
-            ..Default::default()
-        },
+        LARGE_BETA,
+        SoftSettings::default()
+            .method(Method::PolicyIteration)
+            .tolerance(1e-9),
     )?;
     let method = "parasdm soft PI (beta=1e9)";
     let (seconds, solved) = best_of(repeats, || {
@@ -243,15 +241,9 @@ fn export(n: usize, dir: &Path, repeats: usize) -> Result<Vec<Run>, Box<dyn std:
     let compiled = CompiledModel::new(&model)?;
     let compile_seconds = t.elapsed().as_secs_f64();
     // the reference: policy iteration to a Bellman residual of 1e-12 (values within 2e-11)
-    let reference = solve_hard(
-        &compiled,
-        &HardSettings {
-            tolerance: 1e-12,
-            ..Default::default()
-        },
-    )?
-    .evaluation
-    .values;
+    let reference = solve_hard(&compiled, &HardSettings::default().tolerance(1e-12))?
+        .evaluation
+        .values;
     let runs = timed_runs(&model, &reference, repeats)?;
 
     // the state-action rows, terminal states as zero-reward self-loops under every action

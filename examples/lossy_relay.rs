@@ -149,7 +149,7 @@ pub fn main() -> Result<(), Box<dyn std::error::Error>> {
         model.q,
         model.gamma
     );
-    let mut solver = SoftSolver::new(&model, SoftSettings::default())?;
+    let mut solver = SoftSolver::new(&model, 1.0, SoftSettings::default())?;
     for beta in [0.1, 1.0, 10.0, 100.0] {
         solver.set_beta(beta)?;
         let sol = solver.solve()?.clone();

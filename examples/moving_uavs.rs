@@ -25,21 +25,17 @@ pub fn main() -> Result<(), Box<dyn std::error::Error>> {
         ..Default::default()
     };
     let model = scenario.build()?;
-    let settings = SimulationSettings {
-        law: ControlLaw::Lyapunov { k0: 1.0 },
-        horizon: 2.0,
-        output_interval: 0.25,
-        speed_limit: Some(5.0),
-        soft: SoftSettings {
-            beta: 50.0,
-            ..Default::default()
-        },
-        ..Default::default()
-    };
+    let settings = SimulationSettings::default()
+        .law(ControlLaw::Lyapunov { k0: 1.0 })
+        .horizon(2.0)
+        .output_interval(0.25)
+        .speed_limit(Some(5.0))
+        .beta(50.0)
+        .soft(SoftSettings::default());
     let sim = Simulator::new(&model).settings(settings).run()?;
     println!(
         "moving UAVs: {} users, {} UAVs, users stop at t = 0.5; {}, β = {}",
-        scenario.users, scenario.uavs, settings.law, settings.soft.beta
+        scenario.users, scenario.uavs, settings.law, settings.beta
     );
     println!(
         "{:>7} {:>14} {:>11} {:>11} {:>10}",

@@ -18,12 +18,10 @@ pub fn main() -> Result<(), Box<dyn std::error::Error>> {
     let base = [5.0, -3.0];
     let cells = 4;
     let net = RelayNetwork::small_cells(&users, base, cells)?;
-    let settings = AnnealSettings {
-        beta_min: 1e-2,
-        beta_max: 1e3,
-        growth: 1.5,
-        ..Default::default()
-    };
+    let settings = AnnealSettings::default()
+        .beta_min(1e-2)
+        .beta_max(1e3)
+        .growth(1.5);
     let result = Annealer::new(&net).settings(settings).run()?;
     println!(
         "small cells: {} users, {cells} cells, base at {base:?}",

@@ -120,7 +120,7 @@
 //!     }
 //! }
 //!
-//! let mut solver = SoftSolver::new(&TwoRelays, SoftSettings { beta: 100.0, ..Default::default() })?;
+//! let mut solver = SoftSolver::new(&TwoRelays, 100.0, SoftSettings::default())?;
 //! let solution = solver.solve()?;
 //! // the user's hard cost is min(2.5² + 0.5², 0.2² + 2.8²) = 6.5; at β = 100 the soft value
 //! // is below it by a negligible entropy bonus
@@ -183,6 +183,8 @@
 // `!(x <= y)` is used on purpose throughout: it is also true when x is NaN.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 #![warn(missing_docs)]
+mod macros;
+
 pub mod anneal;
 pub mod capacity;
 pub mod dynamics;

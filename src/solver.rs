@@ -46,10 +46,10 @@ mod sealed {
 /// // two users, one relay (state 2), the base at (2, -1)
 /// let net = RelayNetwork::new(&[[0.0, 0.0], [1.0, 0.0]], vec![[0.5, -0.5]], [2.0, -1.0], 1.0,
 ///                             parasdm::Role::Fixed)?;
-/// let (free, _) = report(&mut SoftSolver::new(&net, SoftSettings::default())?)?;
+/// let (free, _) = report(&mut SoftSolver::new(&net, 1.0, SoftSettings::default())?)?;
 /// // at most one user's worth of traffic through the relay
 /// let caps = [Constraint::Capacity { state: 2, capacity: 1.0 }];
-/// let mut capped = ConstrainedSolver::new(&net, ConstrainedSettings::default(), &caps)?;
+/// let mut capped = ConstrainedSolver::new(&net, &caps, 1.0, ConstrainedSettings::default())?;
 /// let (limited, _) = report(&mut capped)?;
 /// assert!(limited >= free - 1e-9); // a constraint cannot lower the free energy
 /// # Ok::<(), parasdm::Error>(())

@@ -68,11 +68,7 @@ fn undiscounted_relay_cycles_raise_the_starting_beta() {
     let users = [[0.0, 0.0], [1.0, 0.0], [0.5, 0.8]];
     let model = RelayNetwork::new(&users, users.to_vec(), [0.5, 10.0], 0.0, Role::Fixed).unwrap();
     let result = Annealer::new(&model)
-        .settings(AnnealSettings {
-            beta_min: 0.1,
-            growth: 1.1,
-            ..Default::default()
-        })
+        .settings(AnnealSettings::default().beta_min(0.1).growth(1.1))
         .run()
         .unwrap();
     assert!(
@@ -92,12 +88,10 @@ fn the_parameter_step_never_increases_the_free_energy() {
     let users = gaussian_clusters(40, 4, 10.0, 0.7, 3);
     for update in [ParameterUpdate::Centroid, ParameterUpdate::Gradient] {
         let model = RelayNetwork::small_cells(&users, [5.0, -3.0], 4).unwrap();
-        let settings = AnnealSettings {
-            update,
-            beta_max: 100.0,
-            max_parameter_iterations: 30,
-            ..Default::default()
-        };
+        let settings = AnnealSettings::default()
+            .update(update)
+            .beta_max(100.0)
+            .max_parameter_iterations(30);
         let result = Annealer::new(&model).settings(settings).run().unwrap();
         assert_eq!(result.update, update);
         for step in &result.log {
@@ -119,16 +113,14 @@ fn centroid_and_gradient_reach_the_same_stationary_point() {
     let relays = vec![[1.0, 1.0], [4.0, 3.0]];
     let model = RelayNetwork::new(&users, relays, [2.5, 8.0], 0.0, Role::Fixed).unwrap();
     let at_beta = |update| {
-        let settings = AnnealSettings {
-            beta_min: 2.0,
-            beta_max: 2.0,
-            perturbation: 0.0,
-            update,
-            hard_polish: false,
-            max_parameter_iterations: 5000,
-            parameter_tolerance: 1e-12,
-            ..Default::default()
-        };
+        let settings = AnnealSettings::default()
+            .beta_min(2.0)
+            .beta_max(2.0)
+            .perturbation(0.0)
+            .update(update)
+            .hard_polish(false)
+            .max_parameter_iterations(5000)
+            .parameter_tolerance(1e-12);
         Annealer::new(&model).settings(settings).run().unwrap()
     };
     let (c, g) = (
@@ -155,17 +147,12 @@ fn symmetric_data_splits_only_with_a_perturbation_at_the_critical_beta() {
         .collect();
     let model = Clustering::new(&points, 2).unwrap();
     let growth = 1.2;
-    let base = AnnealSettings {
-        beta_min: 0.05,
-        beta_max: 20.0,
-        growth,
-        ..Default::default()
-    };
+    let base = AnnealSettings::default()
+        .beta_min(0.05)
+        .beta_max(20.0)
+        .growth(growth);
     let still = Annealer::new(&model)
-        .settings(AnnealSettings {
-            perturbation: 0.0,
-            ..base
-        })
+        .settings(base.perturbation(0.0))
         .run()
         .unwrap();
     assert!(still.log.iter().all(|s| s.distinct_positions == 1));
@@ -213,10 +200,7 @@ fn splitting_gives_every_blob_a_facility_and_the_wide_blob_the_extra_one() {
     let model = Clustering::new(&points, 4).unwrap();
     for seed in 0..4 {
         let result = Annealer::new(&model)
-            .settings(AnnealSettings {
-                seed,
-                ..Default::default()
-            })
+            .settings(AnnealSettings::default().seed(seed))
             .run()
             .unwrap();
         let mut per_blob = [0; 3];
@@ -256,11 +240,11 @@ fn a_single_run_is_no_worse_than_the_best_of_ten_kmeans_restarts() {
     // the random kick of the previous method, without the polish and the relocation, does
     // worse here on seed 0
     let random = Annealer::new(&model)
-        .settings(AnnealSettings {
-            splitting: Splitting::Random,
-            hard_polish: false,
-            ..Default::default()
-        })
+        .settings(
+            AnnealSettings::default()
+                .splitting(Splitting::Random)
+                .hard_polish(false),
+        )
         .run()
         .unwrap();
     assert!(random.hard.cost > km.cost, "{}", random.hard.cost);

@@ -117,19 +117,10 @@ impl ParaSdm for Star {
     }
 }
 
-fn settings(beta: f64, route: PolicyRoute) -> ConstrainedSettings {
-    ConstrainedSettings {
-        soft: SoftSettings {
-            beta,
-            tolerance: 1e-10,
-            max_iterations: 200,
-            ..Default::default()
-        },
-        policy: PolicySettings {
-            route,
-            ..Default::default()
-        },
-    }
+fn settings(route: PolicyRoute) -> ConstrainedSettings {
+    ConstrainedSettings::default()
+        .soft(SoftSettings::default().tolerance(1e-10).max_iterations(200))
+        .policy(PolicySettings::default().route(route))
 }
 
 fn capacity(state: usize, c: f64) -> Constraint {
@@ -213,21 +204,14 @@ fn assert_kkt(
 fn slack_capacity_equals_unconstrained_gibbs() {
     let model = two_users();
     for beta in [0.5, 5.0, 50.0, 1e3] {
-        let soft = SoftSolver::new(
-            &model,
-            SoftSettings {
-                beta,
-                tolerance: 1e-10,
-                ..Default::default()
-            },
-        )
-        .unwrap()
-        .solve()
-        .unwrap()
-        .clone();
+        let soft = SoftSolver::new(&model, beta, SoftSettings::default().tolerance(1e-10))
+            .unwrap()
+            .solve()
+            .unwrap()
+            .clone();
         for route in [PolicyRoute::Fast, PolicyRoute::Clarabel] {
             let caps = [capacity(model.relay(0), 5.0)];
-            let sol = ConstrainedSolver::new(&model, settings(beta, route), &caps)
+            let sol = ConstrainedSolver::new(&model, &caps, beta, settings(route))
                 .unwrap()
                 .solve()
                 .unwrap()
@@ -252,24 +236,15 @@ fn slack_capacity_raw_clarabel_policy_is_gibbs() {
     let model = two_users();
     let compiled = CompiledModel::new(&model).unwrap();
     let beta = 2.0;
-    let soft = SoftSolver::new(
-        &model,
-        SoftSettings {
-            beta,
-            tolerance: 1e-10,
-            ..Default::default()
-        },
-    )
-    .unwrap()
-    .solve()
-    .unwrap()
-    .clone();
-    let policy = PolicySettings {
-        route: PolicyRoute::Clarabel,
-        polish: false,
-        conic_tolerance: 1e-10,
-        ..Default::default()
-    };
+    let soft = SoftSolver::new(&model, beta, SoftSettings::default().tolerance(1e-10))
+        .unwrap()
+        .solve()
+        .unwrap()
+        .clone();
+    let policy = PolicySettings::default()
+        .route(PolicyRoute::Clarabel)
+        .polish(false)
+        .conic_tolerance(1e-10);
     let mut solver =
         ConstrainedPolicySolver::new(&compiled, &[capacity(model.relay(0), 5.0)], policy).unwrap();
     let sol = solver
@@ -293,7 +268,7 @@ fn two_users_one_uav_split_evenly() {
     for route in [PolicyRoute::Fast, PolicyRoute::Clarabel] {
         for beta in [10.0, 1e2, 1e4, 1e5] {
             let caps = [capacity(model.relay(0), 1.0)];
-            let mut solver = ConstrainedSolver::new(&model, settings(beta, route), &caps).unwrap();
+            let mut solver = ConstrainedSolver::new(&model, &caps, beta, settings(route)).unwrap();
             let sol = solver.solve().unwrap().clone();
             assert!(
                 (sol.fixed_point.policy[0] - 0.5).abs() < 1e-9,
@@ -338,7 +313,7 @@ fn asymmetric_binding_satisfies_kkt_on_both_routes() {
     for beta in [1.0, 30.0, 1e3, 1e4] {
         let mut results = Vec::new();
         for route in [PolicyRoute::Fast, PolicyRoute::Clarabel] {
-            let mut solver = ConstrainedSolver::new(&model, settings(beta, route), &caps).unwrap();
+            let mut solver = ConstrainedSolver::new(&model, &caps, beta, settings(route)).unwrap();
             let sol = solver.solve().unwrap().clone();
             assert!(
                 sol.prices.iter().any(|&p| p > 0.0),
@@ -390,7 +365,7 @@ fn warm_started_beta_sweep_keeps_kkt() {
     let caps_list = [(model.relay(0), 2.2), (model.relay(1), 3.1)];
     let caps: Vec<Constraint> = caps_list.iter().map(|&(r, c)| capacity(r, c)).collect();
     for route in [PolicyRoute::Fast, PolicyRoute::Clarabel] {
-        let mut solver = ConstrainedSolver::new(&model, settings(0.5, route), &caps).unwrap();
+        let mut solver = ConstrainedSolver::new(&model, &caps, 0.5, settings(route)).unwrap();
         let mut beta = 0.5;
         while beta <= 1e5 {
             solver.set_beta(beta).unwrap();
@@ -432,10 +407,7 @@ fn general_linear_rows_bind_with_their_prices() {
         let mut solver = ConstrainedPolicySolver::new(
             &compiled,
             std::slice::from_ref(&row),
-            PolicySettings {
-                route,
-                ..Default::default()
-            },
+            PolicySettings::default().route(route),
         )
         .unwrap();
         let sol = solver.solve(&compiled, &lambda, 4.0).unwrap();
@@ -477,14 +449,14 @@ fn infeasible_capacities_are_named() {
     let single = Star::new(&[[1.0, 1.0], [1.0, -1.0]], &[[1.0, 0.0]], false);
     let caps = [capacity(single.relay(0), 1.5)];
     assert_infeasible(
-        ConstrainedSolver::new(&single, settings(10.0, PolicyRoute::Fast), &caps),
+        ConstrainedSolver::new(&single, &caps, 10.0, settings(PolicyRoute::Fast)),
         &["capacity of state 2"],
     );
     // two UAVs whose total capacity is below the two users' flow
     let pair = Star::new(&[[1.0, 1.0], [1.0, -1.0]], &[[1.0, 0.0], [0.0, 1.0]], false);
     let caps = [capacity(pair.relay(0), 0.8), capacity(pair.relay(1), 0.9)];
     assert_infeasible(
-        ConstrainedSolver::new(&pair, settings(10.0, PolicyRoute::Clarabel), &caps),
+        ConstrainedSolver::new(&pair, &caps, 10.0, settings(PolicyRoute::Clarabel)),
         &["total capacity", "state 2", "state 3"],
     );
     // jointly infeasible rows that pass the single-row bounds (found by the LP)
@@ -508,7 +480,7 @@ fn infeasible_capacities_are_named() {
         },
     ];
     assert_infeasible(
-        ConstrainedSolver::new(&model, settings(10.0, PolicyRoute::Fast), &rows),
+        ConstrainedSolver::new(&model, &rows, 10.0, settings(PolicyRoute::Fast)),
         &["#0", "#1"],
     );
 }
@@ -517,19 +489,13 @@ fn infeasible_capacities_are_named() {
 fn clarabel_stall_is_a_typed_error() {
     let model = two_users();
     let compiled = CompiledModel::new(&model).unwrap();
-    let settings = PolicySettings {
-        route: PolicyRoute::Clarabel,
-        ..Default::default()
-    };
+    let settings = PolicySettings::default().route(PolicyRoute::Clarabel);
     let mut solver =
         ConstrainedPolicySolver::new(&compiled, &[capacity(model.relay(0), 1.0)], settings)
             .unwrap();
     // two interior-point iterations cannot reach the tolerance
     solver
-        .set_settings(PolicySettings {
-            conic_max_iterations: 2,
-            ..settings
-        })
+        .set_settings(settings.conic_max_iterations(2))
         .unwrap();
     match solver.solve(&compiled, &[1.0, 2.0, 1.0, 2.0, 1.0], 10.0) {
         Err(Error::ConicSolver {
@@ -576,8 +542,9 @@ fn invalid_constraints_are_rejected() {
     for c in bad {
         match ConstrainedSolver::new(
             &model,
-            settings(10.0, PolicyRoute::Fast),
             std::slice::from_ref(&c),
+            10.0,
+            settings(PolicyRoute::Fast),
         ) {
             Err(Error::InvalidConstraint { index: 0, .. }) => {}
             other => panic!("{c:?}: {:?}", other.map(|_| ())),
@@ -596,7 +563,7 @@ fn near_infeasible_capacities_error_or_solve_without_nan() {
         ];
         for route in [PolicyRoute::Fast, PolicyRoute::Clarabel] {
             for beta in [1.0, 1e3, 1e5] {
-                match ConstrainedSolver::new(&model, settings(beta, route), &caps) {
+                match ConstrainedSolver::new(&model, &caps, beta, settings(route)) {
                     Err(Error::NearlyInfeasibleConstraints { margin, .. }) => {
                         assert!(eps <= 1e-9, "ε = {eps}: rejected with margin {margin}");
                     }
@@ -639,7 +606,7 @@ fn tiny_capacity_pins_the_policy_with_a_finite_price() {
         for route in [PolicyRoute::Fast, PolicyRoute::Clarabel] {
             for beta in [1.0, 1e2, 1e4] {
                 let caps = [capacity(model.relay(0), eps)];
-                match ConstrainedSolver::new(&model, settings(beta, route), &caps) {
+                match ConstrainedSolver::new(&model, &caps, beta, settings(route)) {
                     Err(Error::NearlyInfeasibleConstraints { constraints, .. }) => {
                         assert!(eps < 1e-9, "ε = {eps} rejected");
                         assert!(constraints.contains("capacity of state 2"), "{constraints}");
@@ -678,11 +645,12 @@ fn tiny_capacity_pins_the_policy_with_a_finite_price() {
 /// Central finite differences of 𝒱 over the manipulable and prescribed components.
 fn finite_difference(
     model: &dyn ParaSdm,
+    beta: f64,
     s: ConstrainedSettings,
     caps: &[Constraint],
     h: f64,
 ) -> (Vec<f64>, Vec<f64>) {
-    let mut solver = ConstrainedSolver::new(model, s, caps).unwrap();
+    let mut solver = ConstrainedSolver::new(model, caps, beta, s).unwrap();
     solver.solve().unwrap();
     let grad = solver.gradient().unwrap();
     let base = model.parameters();
@@ -729,10 +697,10 @@ fn gradient_matches_finite_differences_with_binding_capacities() {
         (30.0, PolicyRoute::Fast),
         (30.0, PolicyRoute::Clarabel),
     ] {
-        let mut solver = ConstrainedSolver::new(&model, settings(beta, route), &caps).unwrap();
+        let mut solver = ConstrainedSolver::new(&model, &caps, beta, settings(route)).unwrap();
         let prices = solver.solve().unwrap().prices.clone();
         assert!(prices.iter().any(|&p| p > 0.0), "β = {beta}: nothing binds");
-        let (grad, fd) = finite_difference(&model, settings(beta, route), &caps, 1e-4);
+        let (grad, fd) = finite_difference(&model, beta, settings(route), &caps, 1e-4);
         assert_close(&grad, &fd, 1e-6);
     }
 }
@@ -744,18 +712,11 @@ fn random_capacities(
     count: usize,
 ) -> Option<Vec<Constraint>> {
     let compiled = CompiledModel::new(model).ok()?;
-    let soft = SoftSolver::new(
-        model,
-        SoftSettings {
-            beta,
-            tolerance: 1e-10,
-            ..Default::default()
-        },
-    )
-    .ok()?
-    .solve()
-    .ok()?
-    .clone();
+    let soft = SoftSolver::new(model, beta, SoftSettings::default().tolerance(1e-10))
+        .ok()?
+        .solve()
+        .ok()?
+        .clone();
     let n = compiled.num_states();
     let mut inflow = vec![0.0; n];
     for r in 0..compiled.num_rows() {
@@ -803,10 +764,10 @@ proptest! {
         let Some(caps) = random_capacities(&model, beta.min(20.0), fraction, count) else { return Ok(()) };
         let compiled = CompiledModel::new(&model).unwrap();
         // Λ from the unconstrained fixed point at a moderate β, the policy at β
-        let soft = SoftSolver::new(&model, SoftSettings { beta: 20.0, tolerance: 1e-10, ..Default::default() }).unwrap().solve().unwrap().clone();
+        let soft = SoftSolver::new(&model, 20.0, SoftSettings::default().tolerance(1e-10)).unwrap().solve().unwrap().clone();
         let mut sols = Vec::new();
         for (route, polish) in [(PolicyRoute::Fast, true), (PolicyRoute::Clarabel, true), (PolicyRoute::Clarabel, false)] {
-            let settings = PolicySettings { route, polish, conic_tolerance: 1e-10, ..Default::default() };
+            let settings = PolicySettings::default().route(route).polish(polish).conic_tolerance(1e-10);
             let mut solver = match ConstrainedPolicySolver::new(&compiled, &caps, settings) {
                 Ok(s) => s,
                 Err(Error::InfeasibleConstraints { .. } | Error::NearlyInfeasibleConstraints { .. }) => return Ok(()),
@@ -838,13 +799,13 @@ proptest! {
         let model = RandomModel::new(RandomModelSpec { states: spec.states.min(15), ..spec });
         let beta = 8.0;
         let Some(caps) = random_capacities(&model, beta, fraction, 2) else { return Ok(()) };
-        let s = settings(beta, PolicyRoute::Fast);
-        match ConstrainedSolver::new(&model, s, &caps) {
+        let s = settings(PolicyRoute::Fast);
+        match ConstrainedSolver::new(&model, &caps, beta, s) {
             Err(Error::InfeasibleConstraints { .. } | Error::NearlyInfeasibleConstraints { .. }) => return Ok(()),
             Err(e) => panic!("{e}"),
             Ok(_) => {}
         }
-        let (grad, fd) = finite_difference(&model, s, &caps, 1e-4);
+        let (grad, fd) = finite_difference(&model, beta, s, &caps, 1e-4);
         assert_close(&grad, &fd, 1e-5);
     }
 }

@@ -112,13 +112,11 @@ fn constrained_relay_gradient_route_is_monotone_and_feasible() {
             capacity: 4.5,
         })
         .collect();
-    let settings = AnnealSettings {
-        beta_min: 1e-2,
-        beta_max: 1e2,
-        update: ParameterUpdate::Gradient,
-        max_parameter_iterations: 30,
-        ..AnnealSettings::default()
-    };
+    let settings = AnnealSettings::default()
+        .beta_min(1e-2)
+        .beta_max(1e2)
+        .update(ParameterUpdate::Gradient)
+        .max_parameter_iterations(30);
     let result = constrained(&model, &caps, &settings);
     assert_eq!(result.update, ParameterUpdate::Gradient);
     assert_monotone(&result.log);
@@ -194,23 +192,13 @@ fn gradient_at_an_annealed_capacity_limited_placement_matches_finite_differences
             capacity: 3.5,
         })
         .collect();
-    let settings = AnnealSettings {
-        beta_min: 1.0,
-        beta_max: 1e3,
-        ..AnnealSettings::default()
-    };
+    let settings = AnnealSettings::default().beta_min(1.0).beta_max(1e3);
     let placed = constrained(&snapshot, &caps, &settings);
     let mut solver = ConstrainedSolver::new(
         &snapshot,
-        ConstrainedSettings {
-            soft: parasdm::SoftSettings {
-                beta: 10.0,
-                tolerance: 1e-14,
-                ..Default::default()
-            },
-            ..Default::default()
-        },
         &caps,
+        10.0,
+        ConstrainedSettings::default().soft(parasdm::SoftSettings::default().tolerance(1e-14)),
     )
     .unwrap();
     solver.set_parameters(&placed.parameters).unwrap();

@@ -79,18 +79,14 @@ fn moving_points_are_prescribed_and_facilities_manipulable() {
 fn facilities_follow_the_points_and_settle_at_the_soft_centroids() {
     let model = walking_blobs();
     let beta = 2.0;
-    let settings = SimulationSettings {
-        horizon: 8.0,
-        output_interval: 1.0,
+    let settings = SimulationSettings::default()
+        .horizon(8.0)
+        .output_interval(1.0)
         // while the blob walks, the law slides along F ≈ 0 with α > 0: adaptive steps stall
         // there (see `the_adaptive_step_stalling_on_the_sliding_law_is_a_flagged_stop`)
-        integrator: Integrator::Rk4 { step: 0.01 },
-        soft: SoftSettings {
-            beta,
-            ..Default::default()
-        },
-        ..Default::default()
-    };
+        .integrator(Integrator::Rk4 { step: 0.01 })
+        .beta(beta)
+        .soft(SoftSettings::default());
     let sim = Simulator::new(&model).settings(settings).run().unwrap();
     assert_eq!(sim.stop, Stop::Horizon);
     assert!(!sim.guarantee_voided);
@@ -155,16 +151,12 @@ fn facilities_follow_the_points_and_settle_at_the_soft_centroids() {
 #[test]
 fn the_adaptive_step_stalling_on_the_sliding_law_is_a_flagged_stop() {
     let model = walking_blobs();
-    let settings = SimulationSettings {
-        horizon: 8.0,
-        output_interval: 1.0,
-        max_steps: 20_000,
-        soft: SoftSettings {
-            beta: 2.0,
-            ..Default::default()
-        },
-        ..Default::default()
-    };
+    let settings = SimulationSettings::default()
+        .horizon(8.0)
+        .output_interval(1.0)
+        .max_steps(20_000)
+        .beta(2.0)
+        .soft(SoftSettings::default());
     let sim = Simulator::new(&model).settings(settings).run().unwrap();
     let Stop::BlowUp { t, reason, .. } = &sim.stop else {
         panic!("expected a flagged stop, got {:?}", sim.stop);

@@ -74,14 +74,7 @@ fn invalid_discount_and_beta() {
     }
     let m = Table::new(2, 1, 0.9, &[1]).row(0, 0, &[(1, 1.0)], 1.0);
     for beta in [0.0, -1.0, f64::NAN, f64::INFINITY] {
-        let e = SoftSolver::new(
-            &m,
-            SoftSettings {
-                beta,
-                ..Default::default()
-            },
-        )
-        .unwrap_err();
+        let e = SoftSolver::new(&m, beta, SoftSettings::default()).unwrap_err();
         assert!(matches!(e, Error::InvalidBeta { .. }));
     }
 }
@@ -118,7 +111,7 @@ fn non_finite_cost_and_gradient() {
 
     let mut m = Table::new(2, 1, 0.9, &[1]).row(0, 0, &[(1, 1.0)], 1.0);
     m.gradient_override = Some(vec![f64::INFINITY]);
-    let mut solver = SoftSolver::new(&m, SoftSettings::default()).unwrap();
+    let mut solver = SoftSolver::new(&m, 1.0, SoftSettings::default()).unwrap();
     solver.solve().unwrap();
     assert!(matches!(
         solver.gradient(),
@@ -146,12 +139,12 @@ fn divergence_at_small_beta_names_beta_and_state() {
         Method::ValueIteration,
         Method::PolicyIteration,
     ] {
-        let settings = SoftSettings {
-            beta: 1.0,
-            method,
-            ..Default::default()
-        };
-        let e = SoftSolver::new(&m, settings).unwrap().solve().unwrap_err();
+        let beta = 1.0;
+        let settings = SoftSettings::default().method(method);
+        let e = SoftSolver::new(&m, beta, settings)
+            .unwrap()
+            .solve()
+            .unwrap_err();
         match &e {
             Error::Divergence { beta, state, value } => {
                 assert_eq!(*beta, 1.0);
@@ -163,11 +156,9 @@ fn divergence_at_small_beta_names_beta_and_state() {
         assert!(e.to_string().contains("β = 1"), "{e}");
     }
     // above the critical β the same model converges
-    let settings = SoftSettings {
-        beta: 20.0,
-        ..Default::default()
-    };
-    let sol = SoftSolver::new(&m, settings)
+    let beta = 20.0;
+    let settings = SoftSettings::default();
+    let sol = SoftSolver::new(&m, beta, settings)
         .unwrap()
         .solve()
         .unwrap()
@@ -184,14 +175,7 @@ fn hard_policy_that_cycles_forever() {
         .row(0, 1, &[(2, 1.0)], 1.0)
         .row(1, 0, &[(0, 1.0)], 0.1)
         .row(1, 1, &[(2, 1.0)], 1.0);
-    let mut solver = SoftSolver::new(
-        &m,
-        SoftSettings {
-            beta: 1.0,
-            ..Default::default()
-        },
-    )
-    .unwrap();
+    let mut solver = SoftSolver::new(&m, 1.0, SoftSettings::default()).unwrap();
     solver.solve().unwrap();
     let e = solver.hard_evaluation().unwrap_err();
     assert!(matches!(e, Error::HardPolicyCycles { .. }), "{e}");
@@ -206,13 +190,14 @@ fn hard_policy_that_cycles_forever() {
 fn iteration_cap_is_reported() {
     let mut m = relay_cycle();
     m.gamma = 0.99;
-    let settings = SoftSettings {
-        beta: 20.0,
-        method: Method::ValueIteration,
-        max_iterations: 3,
-        ..Default::default()
-    };
-    let e = SoftSolver::new(&m, settings).unwrap().solve().unwrap_err();
+    let beta = 20.0;
+    let settings = SoftSettings::default()
+        .method(Method::ValueIteration)
+        .max_iterations(3);
+    let e = SoftSolver::new(&m, beta, settings)
+        .unwrap()
+        .solve()
+        .unwrap_err();
     assert!(
         matches!(e, Error::NotConverged { iterations: 3, .. }),
         "{e}"
@@ -231,17 +216,10 @@ fn free_self_loop_diverges_even_though_the_residual_vanishes() {
         Method::PolicyIteration,
     ] {
         for beta in [0.5, 50.0] {
-            let e = SoftSolver::new(
-                &m,
-                SoftSettings {
-                    beta,
-                    method,
-                    ..Default::default()
-                },
-            )
-            .unwrap()
-            .solve()
-            .unwrap_err();
+            let e = SoftSolver::new(&m, beta, SoftSettings::default().method(method))
+                .unwrap()
+                .solve()
+                .unwrap_err();
             assert!(
                 matches!(e, Error::Divergence { state: 0, .. }),
                 "{method:?} β={beta}: {e}"

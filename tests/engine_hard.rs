@@ -36,12 +36,10 @@ fn spec() -> impl Strategy<Value = RandomModelSpec> {
 }
 
 fn hard(method: HardMethod, linear_solver: LinearSolver) -> HardSettings {
-    HardSettings {
-        method,
-        linear_solver,
-        tolerance: 1e-12,
-        ..Default::default()
-    }
+    HardSettings::default()
+        .method(method)
+        .linear_solver(linear_solver)
+        .tolerance(1e-12)
 }
 
 /// `max_s |a_s - b_s| / (1 + |b_s|)`.
@@ -62,15 +60,15 @@ proptest! {
         let model = RandomModel::new(spec);
         let compiled = CompiledModel::new(&model).unwrap();
         // the reference keeps every action; the others drop the ones proven non-optimal
-        let vi = solve_hard(&compiled, &HardSettings { action_elimination: false, ..hard(HardMethod::ValueIteration, LinearSolver::Auto) }).unwrap();
+        let vi = solve_hard(&compiled, &(hard(HardMethod::ValueIteration, LinearSolver::Auto)).action_elimination(false)).unwrap();
         let vi_eliminating = solve_hard(&compiled, &hard(HardMethod::ValueIteration, LinearSolver::Auto)).unwrap();
         let exact = solve_hard(&compiled, &hard(HardMethod::PolicyIteration, LinearSolver::SparseLu)).unwrap();
-        let inexact = solve_hard(&compiled, &HardSettings { sweep_order: SweepOrder::Jacobi, ..hard(HardMethod::PolicyIteration, LinearSolver::Krylov) }).unwrap();
-        let gauss_seidel = solve_hard(&compiled, &HardSettings { sweep_order: SweepOrder::GaussSeidel, ..hard(HardMethod::PolicyIteration, LinearSolver::Krylov) }).unwrap();
+        let inexact = solve_hard(&compiled, &(hard(HardMethod::PolicyIteration, LinearSolver::Krylov)).sweep_order(SweepOrder::Jacobi)).unwrap();
+        let gauss_seidel = solve_hard(&compiled, &(hard(HardMethod::PolicyIteration, LinearSolver::Krylov)).sweep_order(SweepOrder::GaussSeidel)).unwrap();
         // Auto: Jacobi for the inexact evaluations and Gauss–Seidel for the final one (on more
         // than one rayon thread)
         let mixed = solve_hard(&compiled, &hard(HardMethod::PolicyIteration, LinearSolver::Krylov)).unwrap();
-        let mpi = solve_hard(&compiled, &HardSettings { partial_sweeps: sweeps, ..hard(HardMethod::ModifiedPolicyIteration, LinearSolver::Auto) }).unwrap();
+        let mpi = solve_hard(&compiled, &(hard(HardMethod::ModifiedPolicyIteration, LinearSolver::Auto)).partial_sweeps(sweeps)).unwrap();
         prop_assert_eq!(vi.eliminated_actions, 0);
         for (name, sol) in [("eliminating value iteration", &vi_eliminating), ("LU policy iteration", &exact), ("inexact policy iteration", &inexact), ("Gauss-Seidel policy iteration", &gauss_seidel), ("Auto-order policy iteration", &mixed), ("modified policy iteration", &mpi)] {
             let d = max_rel(&sol.evaluation.values, &vi.evaluation.values);
@@ -92,13 +90,7 @@ proptest! {
     fn krylov_agrees_with_lu(spec in spec(), beta in 1.0f64..100.0) {
         let model = RandomModel::new(spec);
         let run = |linear_solver| {
-            let mut solver = SoftSolver::new(&model, SoftSettings {
-                beta,
-                tolerance: 1e-12,
-                method: Method::PolicyIteration,
-                linear_solver,
-                ..Default::default()
-            }).unwrap();
+            let mut solver = SoftSolver::new(&model, beta, SoftSettings::default().tolerance(1e-12).method(Method::PolicyIteration).linear_solver(linear_solver)).unwrap();
             let sol = solver.solve().unwrap().clone();
             let w = solver.occupancy().unwrap();
             let h = solver.hard_evaluation().unwrap();
@@ -135,13 +127,11 @@ fn parallel_is_bit_identical_to_serial() {
         let run = |parallel| {
             solve_hard(
                 &compiled,
-                &HardSettings {
-                    method,
-                    parallel,
-                    sweep_order,
-                    tolerance: 1e-10,
-                    ..Default::default()
-                },
+                &HardSettings::default()
+                    .method(method)
+                    .parallel(parallel)
+                    .sweep_order(sweep_order)
+                    .tolerance(1e-10),
             )
             .unwrap()
         };
@@ -154,21 +144,17 @@ fn parallel_is_bit_identical_to_serial() {
     }
     let vi = solve_hard(
         &compiled,
-        &HardSettings {
-            method: HardMethod::ValueIteration,
-            tolerance: 1e-10,
-            ..Default::default()
-        },
+        &HardSettings::default()
+            .method(HardMethod::ValueIteration)
+            .tolerance(1e-10),
     )
     .unwrap();
     let mpi0 = solve_hard(
         &compiled,
-        &HardSettings {
-            method: HardMethod::ModifiedPolicyIteration,
-            partial_sweeps: 0,
-            tolerance: 1e-10,
-            ..Default::default()
-        },
+        &HardSettings::default()
+            .method(HardMethod::ModifiedPolicyIteration)
+            .partial_sweeps(0)
+            .tolerance(1e-10),
     )
     .unwrap();
     assert_eq!(vi.evaluation.values, mpi0.evaluation.values);
@@ -189,11 +175,7 @@ fn a_reused_hard_solver_repeats_one_off_solves_and_warm_starts() {
         ..Default::default()
     });
     let compiled = CompiledModel::new(&model).unwrap();
-    let settings = |method| HardSettings {
-        method,
-        tolerance: 1e-10,
-        ..Default::default()
-    };
+    let settings = |method| HardSettings::default().method(method).tolerance(1e-10);
     let methods = [
         HardMethod::PolicyIteration,
         HardMethod::ModifiedPolicyIteration,
@@ -206,7 +188,7 @@ fn a_reused_hard_solver_repeats_one_off_solves_and_warm_starts() {
     let mut solver = HardSolver::new(&model, settings(HardMethod::PolicyIteration)).unwrap();
     for _ in 0..3 {
         for (&method, expected) in methods.iter().zip(&one_off) {
-            solver.set_settings(settings(method));
+            solver.set_settings(settings(method)).unwrap();
             solver.clear_warm_start();
             assert_eq!(&solver.solve().unwrap(), expected, "{method:?}");
         }
@@ -225,7 +207,7 @@ fn a_reused_hard_solver_repeats_one_off_solves_and_warm_starts() {
             .fold(0.0, f64::max)
     };
     for (method, before) in methods.into_iter().zip(&one_off) {
-        solver.set_settings(settings(method));
+        solver.set_settings(settings(method)).unwrap();
         // solved at the old parameters (the solver's matrix then holds their costs), moved,
         // solved warm: against a cold solve at the new parameters
         solver.set_parameters(&base).unwrap();
@@ -297,23 +279,14 @@ fn soft_policy_iteration_at_huge_beta_meets_the_hard_optimum() {
             ..Default::default()
         });
         let compiled = CompiledModel::new(&model).unwrap();
-        let hard = solve_hard(
-            &compiled,
-            &HardSettings {
-                tolerance: 1e-12,
-                ..Default::default()
-            },
-        )
-        .unwrap();
+        let hard = solve_hard(&compiled, &HardSettings::default().tolerance(1e-12)).unwrap();
         let beta = 1e9;
         let mut solver = SoftSolver::new(
             &model,
-            SoftSettings {
-                beta,
-                tolerance: 1e-11,
-                method: Method::PolicyIteration,
-                ..Default::default()
-            },
+            beta,
+            SoftSettings::default()
+                .tolerance(1e-11)
+                .method(Method::PolicyIteration),
         )
         .unwrap();
         let sol = solver.solve().unwrap().clone();

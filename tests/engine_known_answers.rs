@@ -8,13 +8,8 @@ use parasdm::{
 };
 
 fn solve(model: &dyn ParaSdm, beta: f64, method: Method) -> parasdm::SoftSolution {
-    let settings = SoftSettings {
-        beta,
-        tolerance: 1e-12,
-        method,
-        ..Default::default()
-    };
-    let mut solver = SoftSolver::new(model, settings).unwrap();
+    let settings = SoftSettings::default().tolerance(1e-12).method(method);
+    let mut solver = SoftSolver::new(model, beta, settings).unwrap();
     solver.solve().unwrap();
     solver.into_solution().unwrap()
 }
@@ -120,14 +115,7 @@ fn discounted_self_loop_matches_a_scalar_fixed_point() {
             );
         }
     }
-    let mut solver = SoftSolver::new(
-        &model,
-        SoftSettings {
-            beta: 1e3,
-            ..Default::default()
-        },
-    )
-    .unwrap();
+    let mut solver = SoftSolver::new(&model, 1e3, SoftSettings::default()).unwrap();
     solver.solve().unwrap();
     let hard = solver.hard_evaluation().unwrap();
     assert_eq!(hard.policy[0], Some(0));
@@ -197,11 +185,8 @@ fn relay_gradient_has_a_closed_form() {
     for linear in [LinearSolver::SparseLu, LinearSolver::Krylov] {
         let mut solver = SoftSolver::new(
             &OneRelay,
-            SoftSettings {
-                beta,
-                linear_solver: linear,
-                ..Default::default()
-            },
+            beta,
+            SoftSettings::default().linear_solver(linear),
         )
         .unwrap();
         solver.solve().unwrap();

@@ -27,14 +27,11 @@ fn spec() -> impl Strategy<Value = RandomModelSpec> {
         })
 }
 
-fn settings(beta: f64, method: Method, linear: LinearSolver) -> SoftSettings {
-    SoftSettings {
-        beta,
-        tolerance: 1e-12,
-        method,
-        linear_solver: linear,
-        ..Default::default()
-    }
+fn settings(method: Method, linear: LinearSolver) -> SoftSettings {
+    SoftSettings::default()
+        .tolerance(1e-12)
+        .method(method)
+        .linear_solver(linear)
 }
 
 /// β large enough for γ = 1 random models (all costs ≥ 0.1) to keep the free energy finite.
@@ -46,7 +43,7 @@ proptest! {
     #[test]
     fn policy_rows_sum_to_one(spec in spec(), beta in 1.0f64..200.0) {
         let model = RandomModel::new(spec);
-        let mut solver = SoftSolver::new(&model, settings(beta, Method::PolicyIteration, LinearSolver::Auto)).unwrap();
+        let mut solver = SoftSolver::new(&model, beta, settings(Method::PolicyIteration, LinearSolver::Auto)).unwrap();
         let sol = solver.solve().unwrap().clone();
         let compiled = solver.model();
         for s in 0..compiled.num_states() {
@@ -62,9 +59,9 @@ proptest! {
     #[test]
     fn value_and_policy_iteration_agree(spec in spec()) {
         let model = RandomModel::new(spec);
-        let vi = SoftSolver::new(&model, settings(BETA, Method::ValueIteration, LinearSolver::Auto)).unwrap().solve().unwrap().clone();
+        let vi = SoftSolver::new(&model, BETA, settings(Method::ValueIteration, LinearSolver::Auto)).unwrap().solve().unwrap().clone();
         for linear in [LinearSolver::SparseLu, LinearSolver::Krylov] {
-            let pi = SoftSolver::new(&model, settings(BETA, Method::PolicyIteration, linear)).unwrap().solve().unwrap().clone();
+            let pi = SoftSolver::new(&model, BETA, settings(Method::PolicyIteration, linear)).unwrap().solve().unwrap().clone();
             for (a, b) in vi.fixed_point.values.iter().zip(&pi.fixed_point.values) {
                 prop_assert!((a - b).abs() <= 1e-9 * (1.0 + a.abs()), "VI {a} vs PI ({linear:?}) {b}");
             }
@@ -76,7 +73,7 @@ proptest! {
     #[test]
     fn adjoint_matches_per_parameter_and_finite_differences(spec in spec()) {
         let model = RandomModel::new(spec);
-        let mut solver = SoftSolver::new(&model, settings(BETA, Method::PolicyIteration, LinearSolver::SparseLu)).unwrap();
+        let mut solver = SoftSolver::new(&model, BETA, settings(Method::PolicyIteration, LinearSolver::SparseLu)).unwrap();
         solver.solve().unwrap();
         let adjoint = solver.gradient().unwrap();
         let reference = solver.gradient_per_parameter().unwrap();
@@ -105,7 +102,7 @@ proptest! {
     #[test]
     fn directional_derivative_matches_value_jacobian(spec in spec(), seed in any::<u64>()) {
         let model = RandomModel::new(spec);
-        let mut solver = SoftSolver::new(&model, settings(BETA, Method::PolicyIteration, LinearSolver::Auto)).unwrap();
+        let mut solver = SoftSolver::new(&model, BETA, settings(Method::PolicyIteration, LinearSolver::Auto)).unwrap();
         solver.solve().unwrap();
         let p = model.parameters().len();
         let direction: Vec<f64> = (0..p).map(|i| ((i as u64 + 1).wrapping_mul(seed | 1) % 1000) as f64 / 500.0 - 1.0).collect();
@@ -122,10 +119,10 @@ proptest! {
         let model = RandomModel::new(spec);
         let compiled = CompiledModel::new(&model).unwrap();
         let hard = solve_hard(&compiled, &HardSettings::default()).unwrap();
-        let hard_vi = solve_hard(&compiled, &HardSettings { method: HardMethod::ValueIteration, tolerance: 1e-12, ..Default::default() }).unwrap();
+        let hard_vi = solve_hard(&compiled, &HardSettings::default().method(HardMethod::ValueIteration).tolerance(1e-12)).unwrap();
         let mut previous_gap = f64::INFINITY;
         for beta in [1e2, 1e3, 1e4] {
-            let mut solver = SoftSolver::new(&model, SoftSettings { tolerance: 1e-10, ..settings(beta, Method::PolicyIteration, LinearSolver::Auto) }).unwrap();
+            let mut solver = SoftSolver::new(&model, beta, settings(Method::PolicyIteration, LinearSolver::Auto).tolerance(1e-10)).unwrap();
             let sol = solver.solve().unwrap().clone();
             let gap = sol.fixed_point.values.iter().zip(&hard.evaluation.values).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
             // V_soft ≤ V_hard, and the gap shrinks like 1/β

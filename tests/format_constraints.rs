@@ -82,16 +82,9 @@ fn tabular_constraints_solve_to_the_hand_answer_on_both_routes() {
         }
     );
     let settings = format::settings_from(None);
-    let settings = parasdm::SoftSettings {
-        beta: 20.0,
-        ..settings
-    };
     for route in [PolicyRoute::Fast, PolicyRoute::Clarabel] {
-        let policy = parasdm::capacity::PolicySettings {
-            route,
-            ..Default::default()
-        };
-        let report = format::solve_report_with(model.as_ref(), settings, policy).unwrap();
+        let policy = parasdm::capacity::PolicySettings::default().route(route);
+        let report = format::solve_report_with(model.as_ref(), 20.0, settings, policy).unwrap();
         let records = report.constraints.as_ref().unwrap();
         assert_eq!(records[0].state.as_deref(), Some("relay"));
         assert!((records[0].load - 1.0).abs() < 1e-9, "{route:?}");
@@ -305,11 +298,9 @@ fn the_constrained_uav_simulation_from_json_keeps_every_capacity() {
     // every frame: a cold constrained solve at its parameters, loads recomputed from μ and p
     let mut solver = ConstrainedSolver::new(
         &model,
-        ConstrainedSettings {
-            soft: settings.soft,
-            ..Default::default()
-        },
         &caps,
+        settings.beta,
+        ConstrainedSettings::default().soft(settings.soft),
     )
     .unwrap();
     let mut params = model.parameters();

@@ -56,7 +56,8 @@ fn every_model_builds_and_solves() {
             .build()
             .unwrap_or_else(|e| panic!("{}: {e}", file.display()));
         let settings = format::settings_from(parsed.solver());
-        let report = solve_report(built.as_ref(), settings)
+        let beta = format::beta_from(parsed.solver());
+        let report = solve_report(built.as_ref(), beta, settings)
             .unwrap_or_else(|e| panic!("{}: {e}", file.display()));
         assert!(report.free_energy.is_finite());
         for (state, actions) in &report.policy.0 {
@@ -306,8 +307,9 @@ fn report_for(file: &PathBuf) -> (Value, SolveReport, f64) {
     let parsed = format::parse(&text).unwrap();
     let built = parsed.build().unwrap();
     let settings = format::settings_from(parsed.solver());
-    let report = solve_report(built.as_ref(), settings).unwrap();
-    (doc, report, settings.beta)
+    let beta = format::beta_from(parsed.solver());
+    let report = solve_report(built.as_ref(), beta, settings).unwrap();
+    (doc, report, beta)
 }
 
 fn close(a: f64, b: f64, rel: f64) -> bool {

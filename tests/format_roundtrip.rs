@@ -130,9 +130,10 @@ fn rust_model_round_trips_through_json_and_solves_identically() {
     let reread = format::parse(&text).unwrap_or_else(|e| panic!("{e}\n{text}"));
     assert_eq!(reread, original);
     let settings = format::settings_from(original.solver());
-    assert_eq!(settings.beta, 1.5);
-    let a = format::solve_report(original.build().unwrap().as_ref(), settings).unwrap();
-    let b = format::solve_report(reread.build().unwrap().as_ref(), settings).unwrap();
+    let beta = format::beta_from(original.solver());
+    assert_eq!(beta, 1.5);
+    let a = format::solve_report(original.build().unwrap().as_ref(), beta, settings).unwrap();
+    let b = format::solve_report(reread.build().unwrap().as_ref(), beta, settings).unwrap();
     assert_eq!(a, b, "identical numbers, bit for bit");
     assert!(a.free_energy.is_finite());
     assert_eq!(
@@ -217,17 +218,16 @@ fn cost_terms_match_hand_values() {
 /// rebuilt from its description), for the manipulable state and action blocks.
 #[test]
 fn gradients_match_finite_differences_of_the_free_energy() {
-    let settings = SoftSettings {
-        beta: 1.5,
-        tolerance: 1e-13,
-        ..Default::default()
-    };
+    let beta = 1.5;
+    let settings = SoftSettings::default().tolerance(1e-13);
     let free_energy = |m: &TabularModel| {
         let sdm = m.compile().unwrap();
-        format::solve_report(&sdm, settings).unwrap().free_energy
+        format::solve_report(&sdm, beta, settings)
+            .unwrap()
+            .free_energy
     };
     let base = model();
-    let report = format::solve_report(&base.compile().unwrap(), settings).unwrap();
+    let report = format::solve_report(&base.compile().unwrap(), beta, settings).unwrap();
     let h = 1e-6;
     type Field = fn(&mut TabularModel) -> &mut Vec<f64>;
     let cases: [(&str, Field); 2] = [

@@ -62,7 +62,7 @@ fn solver_section_maps_to_simulation_settings() {
     assert_eq!(s.output_interval, 3.0 / 20.0);
     assert_eq!(s.speed_limit, Some(1.5));
     assert_eq!(s.integrator, Integrator::Rk4 { step: 0.005 });
-    assert_eq!(s.soft.beta, 5.0);
+    assert_eq!(s.beta, 5.0);
     let defaults = format::simulation_settings_from(None);
     assert!(matches!(defaults.integrator, Integrator::Adaptive { .. }));
     assert_eq!(defaults.speed_limit, None);
@@ -130,12 +130,9 @@ fn annealed_placement_beats_the_spread_start() {
     };
     let annealed = file(&doc("anneal")).compile().unwrap();
     let spread = file(&doc("spread")).compile().unwrap();
-    let hard = SoftSettings {
-        beta: 1e4,
-        max_iterations: 20_000,
-        ..SoftSettings::default()
-    };
-    let cost = |m: &dyn ParaSdm| hard_cost_at(m, m.parameters().as_slice(), hard).unwrap();
+    let beta = 1e4;
+    let hard = SoftSettings::default().max_iterations(20_000);
+    let cost = |m: &dyn ParaSdm| hard_cost_at(m, m.parameters().as_slice(), beta, hard).unwrap();
     let (a, s) = (cost(annealed.as_sdm()), cost(spread.as_sdm()));
     assert!(a < s, "annealed {a} vs spread {s}");
     // same users either way

@@ -17,7 +17,7 @@ proptest! {
         // d𝒱/dt = ∇𝒱 · θ̇ with θ̇ = [κ; u(F)]: compare the law's closed form with a central
         // difference of 𝒱 along θ̇
         let model = RandomModel::new(RandomModelSpec { states, discount: 0.9, seed, ..Default::default() });
-        let mut solver = SoftSolver::new(&model, SoftSettings { beta: 3.0, tolerance: 1e-13, ..Default::default() }).unwrap();
+        let mut solver = SoftSolver::new(&model, 3.0, SoftSettings::default().tolerance(1e-13)).unwrap();
         solver.solve().unwrap();
         let grad = solver.gradient().unwrap();
         let p = model.parameters();
@@ -116,13 +116,11 @@ fn integrators_follow_the_closed_form_trajectory() {
         (Integrator::Rk4 { step: 1e-3 }, 1e-9),
         (Integrator::Euler { step: 1e-4 }, 2e-3),
     ] {
-        let settings = SimulationSettings {
-            law: ControlLaw::Lyapunov { k0 },
-            horizon: 1.0,
-            output_interval: 0.1,
-            integrator,
-            ..Default::default()
-        };
+        let settings = SimulationSettings::default()
+            .law(ControlLaw::Lyapunov { k0 })
+            .horizon(1.0)
+            .output_interval(0.1)
+            .integrator(integrator);
         let sim = Simulator::new(&model).settings(settings).run().unwrap();
         assert_eq!(sim.stop, Stop::Horizon);
         assert_eq!(sim.frames.len(), 11);
@@ -158,22 +156,15 @@ fn taylor_predictor_error_is_second_order() {
         vec![[1.0, 1.0]],
     )
     .unwrap();
-    let settings = SimulationSettings {
-        taylor: true,
-        horizon: 0.2,
-        integrator: Integrator::Rk4 { step: 1e-2 },
-        soft: SoftSettings {
-            beta: 2.0,
-            ..Default::default()
-        },
-        ..Default::default()
-    };
+    let settings = SimulationSettings::default()
+        .taylor(true)
+        .horizon(0.2)
+        .integrator(Integrator::Rk4 { step: 1e-2 })
+        .beta(2.0)
+        .soft(SoftSettings::default());
     let coarse = Simulator::new(&model).settings(settings).run().unwrap();
     let fine = Simulator::new(&model)
-        .settings(SimulationSettings {
-            integrator: Integrator::Rk4 { step: 5e-3 },
-            ..settings
-        })
+        .settings(settings.integrator(Integrator::Rk4 { step: 5e-3 }))
         .run()
         .unwrap();
     let worst = |s: &parasdm::dynamics::Simulation| {
@@ -201,16 +192,12 @@ fn free_energy_never_rises_and_the_gradient_vanishes_once_users_stop() {
         ..Default::default()
     };
     let model = scenario.build().unwrap();
-    let settings = SimulationSettings {
-        horizon: 3.0,
-        output_interval: 0.25,
-        speed_limit: Some(5.0),
-        soft: SoftSettings {
-            beta: 50.0,
-            ..Default::default()
-        },
-        ..Default::default()
-    };
+    let settings = SimulationSettings::default()
+        .horizon(3.0)
+        .output_interval(0.25)
+        .speed_limit(Some(5.0))
+        .beta(50.0)
+        .soft(SoftSettings::default());
     let sim = Simulator::new(&model).settings(settings).run().unwrap();
     assert_eq!(sim.stop, Stop::Horizon);
     for w in sim.steps.windows(2) {
@@ -245,15 +232,11 @@ fn blow_up_is_detected_when_the_base_flies_away() {
         vec![[0.5, -1.0]],
     )
     .unwrap();
-    let settings = SimulationSettings {
-        horizon: 20.0,
-        max_control_norm: 1e3,
-        soft: SoftSettings {
-            beta: 20.0,
-            ..Default::default()
-        },
-        ..Default::default()
-    };
+    let settings = SimulationSettings::default()
+        .horizon(20.0)
+        .max_control_norm(1e3)
+        .beta(20.0)
+        .soft(SoftSettings::default());
     let sim = Simulator::new(&model).settings(settings).run().unwrap();
     match sim.stop {
         Stop::BlowUp {
@@ -268,12 +251,10 @@ fn blow_up_is_detected_when_the_base_flies_away() {
     }
     // the same scenario with a speed limit runs to the horizon and says the guarantee is void
     // (saturated, the law switches direction at F = 0: fixed steps, adaptive ones chatter)
-    let limited = SimulationSettings {
-        speed_limit: Some(2.0),
-        horizon: 2.0,
-        integrator: Integrator::Rk4 { step: 1e-3 },
-        ..settings
-    };
+    let limited = settings
+        .speed_limit(Some(2.0))
+        .horizon(2.0)
+        .integrator(Integrator::Rk4 { step: 1e-3 });
     let limited = Simulator::new(&model).settings(limited).run().unwrap();
     assert_eq!(limited.stop, Stop::Horizon);
     assert!(limited.guarantee_voided);
@@ -286,22 +267,10 @@ fn bad_settings_are_rejected() {
         theta0: 1.0,
     };
     for bad in [
-        SimulationSettings {
-            law: ControlLaw::Lyapunov { k0: 0.0 },
-            ..Default::default()
-        },
-        SimulationSettings {
-            horizon: f64::NAN,
-            ..Default::default()
-        },
-        SimulationSettings {
-            integrator: Integrator::Euler { step: -1.0 },
-            ..Default::default()
-        },
-        SimulationSettings {
-            speed_limit: Some(0.0),
-            ..Default::default()
-        },
+        SimulationSettings::default().law(ControlLaw::Lyapunov { k0: 0.0 }),
+        SimulationSettings::default().horizon(f64::NAN),
+        SimulationSettings::default().integrator(Integrator::Euler { step: -1.0 }),
+        SimulationSettings::default().speed_limit(Some(0.0)),
     ] {
         assert!(matches!(
             Simulator::new(&model).settings(bad).run(),
@@ -342,17 +311,13 @@ fn constrained_uav_simulation_keeps_every_capacity_at_every_step() {
             capacity: 1.5,
         })
         .collect();
-    let settings = SimulationSettings {
-        horizon: 0.5,
-        output_interval: 0.1,
-        integrator: Integrator::Rk4 { step: 1e-2 },
-        speed_limit: Some(3.0),
-        soft: SoftSettings {
-            beta: 5.0,
-            ..Default::default()
-        },
-        ..Default::default()
-    };
+    let settings = SimulationSettings::default()
+        .horizon(0.5)
+        .output_interval(0.1)
+        .integrator(Integrator::Rk4 { step: 1e-2 })
+        .speed_limit(Some(3.0))
+        .beta(5.0)
+        .soft(SoftSettings::default());
     let free = Simulator::new(&model).settings(settings).run().unwrap();
     let limited = Simulator::new(&model)
         .settings(settings)
@@ -375,10 +340,7 @@ fn constrained_uav_simulation_keeps_every_capacity_at_every_step() {
     // the limit binds: the constrained free energy is above the unconstrained one
     assert!(limited.steps[0].free_energy > free.steps[0].free_energy + 1e-6);
     // the Taylor predictor is refused with constraints rather than silently wrong
-    let taylor = SimulationSettings {
-        taylor: true,
-        ..settings
-    };
+    let taylor = settings.taylor(true);
     assert!(matches!(
         Simulator::new(&model)
             .settings(taylor)

@@ -11,11 +11,8 @@ fn solve_both(model: &dyn ParaSdm, beta: f64) {
     let run = |linear_solver| {
         let mut solver = SoftSolver::new(
             model,
-            SoftSettings {
-                beta,
-                linear_solver,
-                ..SoftSettings::default()
-            },
+            beta,
+            SoftSettings::default().linear_solver(linear_solver),
         )
         .unwrap();
         let sol = solver.solve().unwrap().clone();

@@ -15,7 +15,7 @@ use crate::capacity::{ConstrainedSettings, ConstrainedSolver, Constraint};
 use crate::error::{Error, Result};
 use crate::model::params::{Parameters, Role};
 use crate::model::ParaSdm;
-use crate::soft::{SoftSettings, SoftSolver};
+use crate::soft::SoftSolver;
 use crate::solver::Drivable;
 
 /// With [`Splitting::MassConstrained`], a β step is shortened to land this factor past the
@@ -141,20 +141,17 @@ impl<'a> Annealer<'a> {
             start,
             mut observer,
         } = self;
-        settings.check()?;
-        let soft = SoftSettings {
-            beta: settings.beta_min,
-            ..settings.soft
-        };
+        settings.validate()?;
+        let beta = settings.beta_min;
         if constraints.is_empty() {
-            let solver = SoftSolver::new(model, soft)?;
+            let solver = SoftSolver::new(model, beta, settings.soft)?;
             return anneal(solver, start, &settings, &mut *observer);
         }
         let constrained = ConstrainedSettings {
-            soft,
+            soft: settings.soft,
             policy: settings.policy,
         };
-        let solver = ConstrainedSolver::new(model, constrained, constraints)?;
+        let solver = ConstrainedSolver::new(model, constraints, beta, constrained)?;
         anneal(solver, start, &settings, &mut *observer)
     }
 }

@@ -2,6 +2,7 @@
 
 use crate::capacity::PolicySettings;
 use crate::error::{Error, Result};
+use crate::macros::setters;
 use crate::soft::SoftSettings;
 
 /// How the manipulable parameters move at each β.
@@ -31,8 +32,17 @@ pub enum Splitting {
     Random,
 }
 
-/// Settings of an [`Annealer`](super::Annealer).
+/// Settings of an [`Annealer`](super::Annealer): the β schedule, the parameter update, the
+/// splitting and how each fixed point is solved.
+///
+/// ```
+/// use parasdm::anneal::{AnnealSettings, Splitting};
+/// let settings = AnnealSettings::default().beta_min(0.1).growth(1.2).splitting(Splitting::Random);
+/// assert!(settings.validate().is_ok());
+/// assert!(settings.growth(1.0).validate().is_err());
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq)]
+#[non_exhaustive]
 pub struct AnnealSettings {
     /// First β (raised automatically if the free energy diverges there).
     pub beta_min: f64,
@@ -60,7 +70,7 @@ pub struct AnnealSettings {
     /// facilities where that lowers the hard cost (centroid models only; every move kept
     /// only where the hard cost falls).
     pub hard_polish: bool,
-    /// Bellman solver settings (its β is overwritten).
+    /// How each soft fixed point is solved (β is the schedule's).
     pub soft: SoftSettings,
     /// How the constrained policies are computed (route, tolerances) when the annealer has
     /// [`constraints`](super::Annealer::constraints); unused without.
@@ -82,17 +92,32 @@ impl Default for AnnealSettings {
             distinct_tolerance: 1e-3,
             hard_polish: true,
             // near a critical β (γ = 1) value iteration crawls: give up early, back off instead
-            soft: SoftSettings {
-                max_iterations: 20_000,
-                ..SoftSettings::default()
-            },
+            soft: SoftSettings::default().max_iterations(20_000),
             policy: PolicySettings::default(),
         }
     }
 }
 
+setters!(AnnealSettings {
+    beta_min: f64,
+    beta_max: f64,
+    growth: f64,
+    perturbation: f64,
+    seed: u64,
+    splitting: Splitting,
+    update: ParameterUpdate,
+    max_parameter_iterations: usize,
+    parameter_tolerance: f64,
+    distinct_tolerance: f64,
+    hard_polish: bool,
+    soft: SoftSettings,
+    policy: PolicySettings,
+});
+
 impl AnnealSettings {
-    pub(crate) fn check(&self) -> Result<()> {
+    /// Checks the schedule (`0 < beta_min ≤ beta_max`, finite; `growth > 1`), the
+    /// perturbation, the rounds and tolerances, and the soft and policy solvers' settings.
+    pub fn validate(&self) -> Result<()> {
         let bad = |name: &'static str, reason: &str| {
             Err(Error::InvalidSetting {
                 name,
@@ -117,6 +142,7 @@ impl AnnealSettings {
         if !(self.parameter_tolerance > 0.0 && self.distinct_tolerance > 0.0) {
             return bad("parameter_tolerance", "tolerances must be positive");
         }
-        Ok(())
+        self.soft.validate()?;
+        self.policy.validate()
     }
 }

@@ -5,22 +5,27 @@ use super::policy::{ConstrainedPolicySolver, PolicyRoute, PolicySettings};
 use crate::engine::bellman::{self, Temperature};
 use crate::error::{Error, Result};
 use crate::hard::{self, HardEvaluation};
+use crate::macros::setters;
 use crate::model::compiled::CompiledModel;
 use crate::model::params::{CostGradient, Parameters};
 use crate::model::ParaSdm;
 use crate::soft::{linear_tolerance, FixedPoint, SoftSettings, SoftSolver};
 
-/// Settings of a [`ConstrainedSolver`]: the soft solver's (β, tolerance on
+/// Settings of a [`ConstrainedSolver`]: the soft solver's (tolerance on
 /// `‖V_{k+1} - V_k‖_∞`, iteration cap, linear solver) and the policy solver's.
 ///
 /// ```
-/// use parasdm::capacity::{ConstrainedSettings, PolicyRoute};
+/// use parasdm::capacity::{ConstrainedSettings, PolicyRoute, PolicySettings};
 /// let s = ConstrainedSettings::default();
 /// assert_eq!(s.policy.route, PolicyRoute::Fast);
+/// assert_eq!(s.soft.max_iterations, 500);
+/// let clarabel = s.policy(PolicySettings::default().route(PolicyRoute::Clarabel));
+/// assert!(clarabel.validate().is_ok());
 /// ```
 #[derive(Debug, Clone, Copy, PartialEq)]
+#[non_exhaustive]
 pub struct ConstrainedSettings {
-    /// β, tolerance, iteration cap (of the outer iteration), linear solver, parallelism.
+    /// Tolerance, iteration cap (of the outer iteration), linear solver, parallelism.
     pub soft: SoftSettings,
     /// How each constrained policy is computed.
     pub policy: PolicySettings,
@@ -29,12 +34,22 @@ pub struct ConstrainedSettings {
 impl Default for ConstrainedSettings {
     fn default() -> Self {
         Self {
-            soft: SoftSettings {
-                max_iterations: 500,
-                ..SoftSettings::default()
-            },
+            soft: SoftSettings::default().max_iterations(500),
             policy: PolicySettings::default(),
         }
+    }
+}
+
+setters!(ConstrainedSettings {
+    soft: SoftSettings,
+    policy: PolicySettings,
+});
+
+impl ConstrainedSettings {
+    /// Checks the soft solver's and the policy solver's settings.
+    pub fn validate(&self) -> Result<()> {
+        self.soft.validate()?;
+        self.policy.validate()
     }
 }
 
@@ -111,10 +126,8 @@ const MIN_DAMPING: f64 = 1.0 / 64.0;
 ///     }
 ///     fn cost_gradient(&self, _: usize, _: usize, _: usize, _: &Parameters, _: &mut CostGradient) {}
 /// }
-/// let mut settings = ConstrainedSettings::default();
-/// settings.soft.beta = 20.0;
 /// let caps = [Constraint::Capacity { state: 2, capacity: 1.0 }];
-/// let mut solver = ConstrainedSolver::new(&Tiny, settings, &caps)?;
+/// let mut solver = ConstrainedSolver::new(&Tiny, &caps, 20.0, ConstrainedSettings::default())?;
 /// let sol = solver.solve()?;
 /// assert!((sol.loads[0] - 1.0).abs() < 1e-9);     // the relay is full
 /// assert!((sol.prices[0] - 1.5).abs() < 1e-9);    // Λ(base) - Λ(relay) = 3 - 1.5
@@ -139,14 +152,15 @@ impl std::fmt::Debug for ConstrainedSolver<'_> {
 }
 
 impl<'m> ConstrainedSolver<'m> {
-    /// Compiles `model`, checks the settings, and compiles and checks the constraints (see
-    /// [`ConstrainedPolicySolver::new`]).
+    /// Compiles `model`, checks β and the settings, and compiles and checks the constraints
+    /// (see [`ConstrainedPolicySolver::new`]).
     pub fn new(
         model: &'m dyn ParaSdm,
-        settings: ConstrainedSettings,
         constraints: &[Constraint],
+        beta: f64,
+        settings: ConstrainedSettings,
     ) -> Result<Self> {
-        let soft = SoftSolver::new(model, settings.soft)?;
+        let soft = SoftSolver::new(model, beta, settings.soft)?;
         let policy = ConstrainedPolicySolver::new(soft.model(), constraints, settings.policy)?;
         Ok(Self {
             soft,
@@ -166,7 +180,7 @@ impl<'m> ConstrainedSolver<'m> {
         self.soft.beta()
     }
 
-    /// The settings: the soft solver's (β included) and the policy solver's.
+    /// The settings: the soft solver's and the policy solver's.
     pub fn settings(&self) -> ConstrainedSettings {
         ConstrainedSettings {
             soft: *self.soft.settings(),
@@ -237,9 +251,10 @@ impl<'m> ConstrainedSolver<'m> {
             }
         };
         let settings = *self.soft.settings();
+        let beta = self.soft.beta();
         let model = self.soft.model();
         let (n, rows) = (model.num_states(), model.num_rows());
-        let t = Temperature::new(model.gamma(), settings.beta);
+        let t = Temperature::new(model.gamma(), beta);
         let mut lambda = vec![0.0; rows];
         let mut tv = vec![0.0; n];
         let mut rhs = vec![0.0; n];
@@ -251,7 +266,7 @@ impl<'m> ConstrainedSolver<'m> {
         for it in 1..=settings.max_iterations {
             let (model, evaluator) = self.soft.model_and_evaluator()?;
             bellman::soft_backup(model, t, &v, &mut tv, &mut lambda, settings.parallel);
-            let stats = self.policy.solve_log(model, &lambda, settings.beta)?;
+            let stats = self.policy.solve_log(model, &lambda, beta)?;
             policy_iterations += stats.iterations + stats.polish_iterations;
             let log_mu = self.policy.log_policy();
             for (s, rhs_s) in rhs.iter_mut().enumerate() {
@@ -272,7 +287,7 @@ impl<'m> ConstrainedSolver<'m> {
             evaluator.assemble(model, &policy)?;
             evaluator
                 .solve(&rhs, &mut next, false, tol)
-                .map_err(|e| critical(e, model.gamma(), settings.beta, &next))?;
+                .map_err(|e| critical(e, model.gamma(), beta, &next))?;
             let residual = next
                 .iter()
                 .zip(&v)
@@ -286,7 +301,7 @@ impl<'m> ConstrainedSolver<'m> {
                     prices: self.policy.prices(t.gamma_over_beta),
                     loads: self.policy.loads(&policy),
                     fixed_point: FixedPoint {
-                        beta: settings.beta,
+                        beta,
                         values: next.clone(),
                         lambda,
                         policy,
@@ -396,7 +411,7 @@ impl<'m> ConstrainedSolver<'m> {
     /// [`gradient`](Self::gradient) at `sol`, a solution of this solver at its present β and
     /// parameters.
     pub(crate) fn gradient_at(&mut self, sol: &ConstrainedSolution) -> Result<Vec<f64>> {
-        let beta = self.soft.settings().beta;
+        let beta = self.soft.beta();
         let tolerance = self.soft.settings().tolerance;
         let model = self.soft.model();
         let (n, rows) = (model.num_states(), model.num_rows());
@@ -649,16 +664,16 @@ mod tests {
             seed: 11,
             ..Default::default()
         });
+        let beta = 6.0;
         let settings = ConstrainedSettings {
             soft: SoftSettings {
-                beta: 6.0,
                 tolerance: 1e-11,
                 ..Default::default()
             },
             ..Default::default()
         };
         // cap the two busiest states at 60% of their unconstrained inflow
-        let mut soft = SoftSolver::new(&model, settings.soft).unwrap();
+        let mut soft = SoftSolver::new(&model, beta, settings.soft).unwrap();
         let free = soft.solve().unwrap().clone();
         let compiled = soft.model();
         let mut inflow = vec![0.0; compiled.num_states()];
@@ -679,7 +694,7 @@ mod tests {
                 capacity: 0.6 * inflow[s],
             })
             .collect();
-        let mut solver = ConstrainedSolver::new(&model, settings, &caps).unwrap();
+        let mut solver = ConstrainedSolver::new(&model, &caps, beta, settings).unwrap();
         let sol = solver.solve().unwrap().clone();
         assert!(sol.prices.iter().all(|&p| p > 0.0), "{:?}", sol.prices);
         let exact = solver.gradient().unwrap();

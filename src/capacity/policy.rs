@@ -4,6 +4,7 @@ use super::conic;
 use super::constraints::{Constraint, ConstraintMatrix};
 use super::dual::{self, DualWork};
 use crate::error::{Error, Result};
+use crate::macros::setters;
 use crate::model::compiled::CompiledModel;
 
 /// Which algorithm computes the constrained policy.
@@ -22,8 +23,10 @@ pub enum PolicyRoute {
 /// ```
 /// let s = parasdm::capacity::PolicySettings::default();
 /// assert!(s.polish && s.tolerance <= 1e-9);
+/// assert!(s.conic_tolerance(0.0).validate().is_err());
 /// ```
 #[derive(Debug, Clone, Copy, PartialEq)]
+#[non_exhaustive]
 pub struct PolicySettings {
     /// Route.
     pub route: PolicyRoute,
@@ -65,8 +68,20 @@ impl Default for PolicySettings {
     }
 }
 
+setters!(PolicySettings {
+    route: PolicyRoute,
+    tolerance: f64,
+    max_newton_iterations: usize,
+    conic_tolerance: f64,
+    conic_max_iterations: u32,
+    polish: bool,
+    min_margin: f64,
+});
+
 impl PolicySettings {
-    fn check(&self) -> Result<()> {
+    /// Checks every setting: positive finite tolerances, a non-negative margin and iteration
+    /// caps of at least one.
+    pub fn validate(&self) -> Result<()> {
         let positive = |name: &'static str, x: f64| {
             if x > 0.0 && x.is_finite() {
                 Ok(())
@@ -199,7 +214,7 @@ impl ConstrainedPolicySolver {
         constraints: &[Constraint],
         settings: PolicySettings,
     ) -> Result<Self> {
-        settings.check()?;
+        settings.validate()?;
         let matrix = ConstraintMatrix::new(model, constraints)?;
         matrix.check_loads()?;
         let (margin, involved) = conic::feasibility_margin(
@@ -248,7 +263,7 @@ impl ConstrainedPolicySolver {
 
     /// Replaces the settings (the constraints' feasibility margin is not re-checked).
     pub fn set_settings(&mut self, settings: PolicySettings) -> Result<()> {
-        settings.check()?;
+        settings.validate()?;
         self.settings = settings;
         Ok(())
     }

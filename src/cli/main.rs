@@ -219,9 +219,7 @@ fn solve(file: &Path, o: Overrides, out: Option<&Path>, quiet: bool) -> Result<(
     if let Some(r) = o.route {
         policy.route = r.into();
     }
-    if let Some(b) = o.beta {
-        settings.beta = b;
-    }
+    let beta = o.beta.unwrap_or_else(|| format::beta_from(parsed.solver()));
     if let Some(t) = o.tolerance {
         settings.tolerance = t;
         annealing.soft.tolerance = t;
@@ -247,7 +245,7 @@ fn solve(file: &Path, o: Overrides, out: Option<&Path>, quiet: bool) -> Result<(
         annealing.policy = policy;
         anneal_with_progress(built.as_ref(), &annealing, quiet)
     } else {
-        format::solve_report_with(built.as_ref(), settings, policy)
+        format::solve_report_with(built.as_ref(), beta, settings, policy)
     };
     let mut report = match result {
         Ok(r) => r,

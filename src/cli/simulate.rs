@@ -119,7 +119,7 @@ fn run_loop(
             "simulating {} to t = {} (β = {}, {}) ...",
             file.display(),
             settings.horizon,
-            settings.soft.beta,
+            settings.beta,
             settings.law
         );
     }

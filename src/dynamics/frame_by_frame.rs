@@ -21,11 +21,11 @@
 //! // two users, one UAV, a fixed base; two "frames" with the users at rest
 //! let model = RelayNetwork::uav(&[[0.0, 0.0], [2.0, 0.0]], vec![None, None], [1.0, -2.0], None, vec![[0.0, 1.0]])?;
 //! let theta = model.parameters().as_slice().to_vec();
-//! let settings = AnnealSettings { beta_min: 0.1, beta_max: 100.0, ..Default::default() };
+//! let settings = AnnealSettings::default().beta_min(0.1).beta_max(100.0);
 //! let run = frame_by_frame(&model, &[(0.0, theta.clone()), (1.0, theta.clone())], &settings)?;
 //! assert_eq!(run.len(), 2);
 //! assert!(run[1].jump < 1e-6); // same snapshot, same answer
-//! assert!(run[0].hard_cost <= hard_cost_at(&model, &theta, settings.soft)? + 1e-9);
+//! assert!(run[0].hard_cost <= hard_cost_at(&model, &theta, settings.beta_max, settings.soft)? + 1e-9);
 //! # Ok::<(), parasdm::Error>(())
 //! ```
 
@@ -71,11 +71,16 @@ fn with_parameters(model: &dyn ParaSdm, theta: &[f64]) -> Result<Parameters> {
     Ok(params)
 }
 
-/// Hard cost (expected cumulative cost of the arg-min policy of the soft solution at
-/// `settings.beta`) of `model` at parameters `theta`.
-pub fn hard_cost_at(model: &dyn ParaSdm, theta: &[f64], settings: SoftSettings) -> Result<f64> {
+/// Hard cost (expected cumulative cost of the arg-min policy of the soft solution at `beta`)
+/// of `model` at parameters `theta`.
+pub fn hard_cost_at(
+    model: &dyn ParaSdm,
+    theta: &[f64],
+    beta: f64,
+    settings: SoftSettings,
+) -> Result<f64> {
     let params = with_parameters(model, theta)?;
-    let mut solver = SoftSolver::new(model, settings)?;
+    let mut solver = SoftSolver::new(model, beta, settings)?;
     solver.set_parameters(&params)?;
     solver.solve()?;
     Ok(solver.hard_evaluation()?.cost)

@@ -4,7 +4,8 @@
 use super::law::ControlLaw;
 use crate::capacity::PolicySettings;
 use crate::error::{Error, Result};
-use crate::soft::SoftSettings;
+use crate::macros::setters;
+use crate::soft::{check_beta, SoftSettings};
 
 /// Time integrator of a [`Simulator`](super::Simulator).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -28,9 +29,25 @@ pub enum Integrator {
     },
 }
 
-/// Settings of a [`Simulator`](super::Simulator).
+/// Settings of a [`Simulator`](super::Simulator): the inverse temperature the closed loop
+/// runs at, the law, the horizon and output times, the integrator and the thresholds that
+/// report the law's blow-up.
+///
+/// ```
+/// use parasdm::dynamics::{ControlLaw, Integrator, SimulationSettings};
+/// let settings = SimulationSettings::default()
+///     .beta(5.0)
+///     .law(ControlLaw::Lyapunov { k0: 2.0 })
+///     .integrator(Integrator::Rk4 { step: 1e-3 })
+///     .speed_limit(Some(1.5));
+/// assert!(settings.validate().is_ok());
+/// assert!(settings.horizon(0.0).validate().is_err());
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq)]
+#[non_exhaustive]
 pub struct SimulationSettings {
+    /// Inverse temperature β > 0 of every fixed point.
+    pub beta: f64,
     /// The control law of the manipulable parameters.
     pub law: ControlLaw,
     /// Final time.
@@ -50,7 +67,7 @@ pub struct SimulationSettings {
     pub max_steps: usize,
     /// Report the Taylor predictor's error at every accepted step (docs/math.md §5).
     pub taylor: bool,
-    /// Bellman solver settings (β included).
+    /// How each soft fixed point is solved.
     pub soft: SoftSettings,
     /// How the constrained policies are computed (route, tolerances) when the simulator has
     /// [`constraints`](super::Simulator::constraints); unused without.
@@ -60,6 +77,7 @@ pub struct SimulationSettings {
 impl Default for SimulationSettings {
     fn default() -> Self {
         Self {
+            beta: 10.0,
             law: ControlLaw::default(),
             horizon: 1.0,
             output_interval: 0.1,
@@ -72,23 +90,39 @@ impl Default for SimulationSettings {
             min_step: 1e-12,
             max_steps: 200_000,
             taylor: false,
-            soft: SoftSettings {
-                beta: 10.0,
-                ..SoftSettings::default()
-            },
+            soft: SoftSettings::default(),
             policy: PolicySettings::default(),
         }
     }
 }
 
+setters!(SimulationSettings {
+    beta: f64,
+    law: ControlLaw,
+    horizon: f64,
+    output_interval: f64,
+    integrator: Integrator,
+    speed_limit: Option<f64>,
+    max_control_norm: f64,
+    min_step: f64,
+    max_steps: usize,
+    taylor: bool,
+    soft: SoftSettings,
+    policy: PolicySettings,
+});
+
 impl SimulationSettings {
-    pub(crate) fn check(&self) -> Result<()> {
+    /// Checks every setting: β, the law's gains, a positive finite horizon, an output
+    /// interval within it, positive integrator steps or tolerances, a positive speed limit
+    /// and blow-up thresholds, and the soft and policy solvers' settings.
+    pub fn validate(&self) -> Result<()> {
         let bad = |name: &'static str, reason: &str| {
             Err(Error::InvalidSetting {
                 name,
                 reason: reason.to_string(),
             })
         };
+        check_beta(self.beta)?;
         self.law.check()?;
         if !(self.horizon > 0.0 && self.horizon.is_finite()) {
             return bad("horizon", "must be positive and finite");
@@ -114,6 +148,7 @@ impl SimulationSettings {
         if !(self.max_control_norm > 0.0 && self.min_step > 0.0 && self.max_steps > 0) {
             return bad("max_control_norm", "blow-up thresholds must be positive");
         }
-        Ok(())
+        self.soft.validate()?;
+        self.policy.validate()
     }
 }

@@ -25,7 +25,7 @@ use crate::solver::Drivable;
 /// let model = RelayNetwork::uav(&[[0.0, 0.0]], vec![Some(walk)], [2.0, 0.0], None, vec![[1.0, 0.5]])?;
 /// let mut steps = 0;
 /// let sim = Simulator::new(&model)
-///     .settings(SimulationSettings { horizon: 0.5, ..Default::default() })
+///     .settings(SimulationSettings::default().horizon(0.5))
 ///     .observer(|_| steps += 1)
 ///     .run()?;
 /// assert_eq!(sim.stop, Stop::Horizon);
@@ -96,9 +96,9 @@ impl<'a> Simulator<'a> {
             constraints,
             mut observer,
         } = self;
-        settings.check()?;
+        settings.validate()?;
         if constraints.is_empty() {
-            let solver = SoftSolver::new(model, settings.soft)?;
+            let solver = SoftSolver::new(model, settings.beta, settings.soft)?;
             return simulate(Field::new(solver, Vec::new(), &settings), &mut *observer);
         }
         if settings.taylor {
@@ -118,7 +118,7 @@ impl<'a> Simulator<'a> {
                 Constraint::Linear { bound, .. } => *bound,
             })
             .collect();
-        let solver = ConstrainedSolver::new(model, constrained, constraints)?;
+        let solver = ConstrainedSolver::new(model, constraints, settings.beta, constrained)?;
         simulate(Field::new(solver, bounds, &settings), &mut *observer)
     }
 }

@@ -25,7 +25,7 @@
 //!   "solver": {"beta": 20}}"#;
 //! let model = format::parse(text)?.build()?;
 //! assert_eq!(model.constraints().len(), 1);
-//! let report = format::solve_report(model.as_ref(), format::settings_from(None))?;
+//! let report = format::solve_report(model.as_ref(), 1.0, format::settings_from(None))?;
 //! let cap = &report.constraints.as_ref().unwrap()[0];
 //! assert!((cap.load - 1.0).abs() < 1e-9 && (cap.price - 1.5).abs() < 1e-9);
 //!

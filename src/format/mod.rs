@@ -28,7 +28,7 @@
 //!                    "cost": [{"constant": 1.0}]}]
 //! }"#;
 //! let model = format::parse(text)?.build()?;
-//! let report = format::solve_report(model.as_ref(), Default::default())?;
+//! let report = format::solve_report(model.as_ref(), 1.0, Default::default())?;
 //! assert!((report.free_energy - 1.0).abs() < 1e-12);
 //!
 //! // every problem is reported with its path
@@ -356,13 +356,19 @@ pub fn load(path: impl AsRef<Path>) -> Result<ModelFile, FormatError> {
     parse(&text)
 }
 
-/// Soft solver settings from a file's `"solver"` section (defaults where absent).
+/// The β of `parasdm solve` without annealing when the file gives none.
+pub const DEFAULT_BETA: f64 = 1.0;
+
+/// The inverse temperature of a file's `"solver"` section ([`DEFAULT_BETA`] where absent).
+pub fn beta_from(section: Option<&SolverSection>) -> f64 {
+    section.and_then(|s| s.beta).unwrap_or(DEFAULT_BETA)
+}
+
+/// Soft solver settings from a file's `"solver"` section (defaults where absent; the β is
+/// [`beta_from`]'s).
 pub fn settings_from(section: Option<&SolverSection>) -> crate::SoftSettings {
     let mut s = crate::SoftSettings::default();
     if let Some(sec) = section {
-        if let Some(b) = sec.beta {
-            s.beta = b;
-        }
         if let Some(t) = sec.tolerance {
             s.tolerance = t;
         }

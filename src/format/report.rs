@@ -135,32 +135,37 @@ pub(super) fn constraint_records(
         .collect()
 }
 
-/// Solves `model` at `settings` and gathers the report. Fails with the engine's error (for
+/// Solves `model` at `beta` with `settings` and gathers the report. Fails with the engine's error (for
 /// example [`crate::Error::Divergence`] for γ = 1 and too small a β); a failure of the hard
 /// evaluation alone only leaves `hard_cost` empty with a warning.
 ///
 /// A model with constraints ([`NamedModel::constraints`]) is solved on the constrained fixed
 /// point ([`ConstrainedSolver`], fast route) and its report lists them; see
 /// [`solve_report_with`] to choose the route.
-pub fn solve_report(model: &dyn NamedModel, settings: SoftSettings) -> crate::Result<SolveReport> {
-    solve_report_with(model, settings, PolicySettings::default())
+pub fn solve_report(
+    model: &dyn NamedModel,
+    beta: f64,
+    settings: SoftSettings,
+) -> crate::Result<SolveReport> {
+    solve_report_with(model, beta, settings, PolicySettings::default())
 }
 
 /// [`solve_report`] with the constrained policies computed by `policy` (route, tolerances).
 pub fn solve_report_with(
     model: &dyn NamedModel,
+    beta: f64,
     settings: SoftSettings,
     policy: PolicySettings,
 ) -> crate::Result<SolveReport> {
     if model.constraints().is_empty() {
-        let mut solver = SoftSolver::new(model.as_sdm(), settings)?;
+        let mut solver = SoftSolver::new(model.as_sdm(), beta, settings)?;
         return solve_and_gather(model, &mut solver);
     }
     let settings = ConstrainedSettings {
         soft: settings,
         policy,
     };
-    let mut solver = ConstrainedSolver::new(model.as_sdm(), settings, model.constraints())?;
+    let mut solver = ConstrainedSolver::new(model.as_sdm(), model.constraints(), beta, settings)?;
     let mut report = solve_and_gather(model, &mut solver)?;
     let sol = solver.solution()?;
     report.constraints = Some(constraint_records(model, &sol.loads, &sol.prices));

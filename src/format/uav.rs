@@ -427,12 +427,10 @@ fn base_dynamics(m: &UavNetworkModel) -> Option<Dynamics> {
 /// horizon / 20), `speed_limit`, `integrator` with `time_step` (default 1e-2) for `euler` and
 /// `rk4`, and the Bellman settings of [`settings_from`](super::settings_from) (β default 10).
 pub fn simulation_settings_from(section: Option<&SolverSection>) -> SimulationSettings {
-    let mut s = SimulationSettings::default();
-    let mut soft = super::settings_from(section);
-    if section.and_then(|x| x.beta).is_none() {
-        soft.beta = s.soft.beta;
+    let mut s = SimulationSettings::default().soft(super::settings_from(section));
+    if let Some(beta) = section.and_then(|x| x.beta) {
+        s.beta = beta;
     }
-    s.soft = soft;
     let Some(sec) = section else {
         s.output_interval = s.horizon / 20.0;
         return s;

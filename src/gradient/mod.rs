@@ -79,7 +79,7 @@ impl SoftSolver<'_> {
         let scale = w.iter().fold(1.0f64, |m, x| m.max(x.abs()));
         if let Some(state) = w.iter().position(|x| !(*x >= -1e-9 * scale)) {
             return Err(Error::Divergence {
-                beta: self.settings().beta,
+                beta: self.beta(),
                 state,
                 value: values[state],
             });

@@ -12,6 +12,7 @@ use crate::engine::bellman;
 use crate::engine::elimination::ActiveRows;
 use crate::engine::evaluation::{LinearSolver, PolicyEvaluator, PolicyMatrix, NO_ROW};
 use crate::error::{Error, Result};
+use crate::macros::setters;
 use crate::model::compiled::CompiledModel;
 use crate::model::params::Parameters;
 use crate::model::ParaSdm;
@@ -53,8 +54,16 @@ pub enum HardMethod {
     ModifiedPolicyIteration,
 }
 
-/// Settings of [`solve_hard`].
+/// Settings of [`solve_hard`] and [`HardSolver`].
+///
+/// ```
+/// use parasdm::{HardMethod, HardSettings};
+/// let settings = HardSettings::default().method(HardMethod::ModifiedPolicyIteration);
+/// assert!(settings.validate().is_ok());
+/// assert!(settings.tolerance(-1.0).validate().is_err());
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq)]
+#[non_exhaustive]
 pub struct HardSettings {
     /// Stop when `‖T(V) - V‖_∞ ≤ tolerance`.
     pub tolerance: f64,
@@ -127,6 +136,36 @@ impl Default for HardSettings {
             action_elimination: true,
             sweep_order: SweepOrder::Auto,
         }
+    }
+}
+
+setters!(HardSettings {
+    tolerance: f64,
+    max_iterations: usize,
+    method: HardMethod,
+    partial_sweeps: usize,
+    linear_solver: LinearSolver,
+    parallel: bool,
+    action_elimination: bool,
+    sweep_order: SweepOrder,
+});
+
+impl HardSettings {
+    /// Checks every setting: a positive finite tolerance and at least one iteration.
+    pub fn validate(&self) -> Result<()> {
+        if !(self.tolerance > 0.0 && self.tolerance.is_finite()) {
+            return Err(Error::InvalidSetting {
+                name: "tolerance",
+                reason: format!("{} must be positive and finite", self.tolerance),
+            });
+        }
+        if self.max_iterations == 0 {
+            return Err(Error::InvalidSetting {
+                name: "max_iterations",
+                reason: "must be at least 1".into(),
+            });
+        }
+        Ok(())
     }
 }
 
@@ -273,6 +312,7 @@ pub(crate) fn evaluate_argmin(
 /// A one-off solve; [`HardSolver`] keeps its buffers and warm-starts from its last solution
 /// when the same model is solved again (after its parameters moved, say).
 pub fn solve_hard(model: &CompiledModel, settings: &HardSettings) -> Result<HardSolution> {
+    settings.validate()?;
     let mut evaluator = match settings.method {
         HardMethod::PolicyIteration => Some(PolicyEvaluator::new(model, settings.linear_solver)?),
         _ => None,
@@ -328,20 +368,21 @@ impl std::fmt::Debug for HardSolver<'_> {
 }
 
 impl<'m> HardSolver<'m> {
-    /// Compiles `model`.
+    /// Compiles `model` and checks `settings`.
     pub fn new(model: &'m dyn ParaSdm, settings: HardSettings) -> Result<Self> {
-        Ok(Self::from_compiled(CompiledModel::new(model)?, settings))
+        Self::from_compiled(CompiledModel::new(model)?, settings)
     }
 
-    /// Wraps an already compiled model.
-    pub fn from_compiled(model: CompiledModel<'m>, settings: HardSettings) -> Self {
-        Self {
+    /// Wraps an already compiled model and checks `settings`.
+    pub fn from_compiled(model: CompiledModel<'m>, settings: HardSettings) -> Result<Self> {
+        settings.validate()?;
+        Ok(Self {
             model,
             settings,
             evaluator: None,
             work: HardWork::default(),
             warm: false,
-        }
+        })
     }
 
     /// The compiled model.
@@ -354,13 +395,15 @@ impl<'m> HardSolver<'m> {
         &self.settings
     }
 
-    /// Replaces the settings, keeping the warm start (and the policy evaluator unless the
-    /// linear solver changes).
-    pub fn set_settings(&mut self, settings: HardSettings) {
+    /// Checks and replaces the settings, keeping the warm start (and the policy evaluator
+    /// unless the linear solver changes).
+    pub fn set_settings(&mut self, settings: HardSettings) -> Result<()> {
+        settings.validate()?;
         if settings.linear_solver != self.settings.linear_solver {
             self.evaluator = None;
         }
         self.settings = settings;
+        Ok(())
     }
 
     /// Moves the parameters (re-evaluating costs only, also those of the kept policy matrix)

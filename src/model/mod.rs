@@ -30,7 +30,7 @@ use params::{CostGradient, Owner, Parameters};
 ///     fn cost_gradient(&self, _s: usize, _a: usize, _n: usize, _p: &Parameters, _g: &mut CostGradient) {}
 /// }
 ///
-/// let solution = parasdm::SoftSolver::new(&Chain, Default::default())?.solve()?.clone();
+/// let solution = parasdm::SoftSolver::new(&Chain, 1.0, Default::default())?.solve()?.clone();
 /// assert!((solution.fixed_point.values[0] - 2.0).abs() < 1e-9);
 /// # Ok::<(), parasdm::Error>(())
 /// ```

@@ -55,7 +55,7 @@ impl Default for RandomModelSpec {
 /// ```
 /// use parasdm::models::random::{RandomModel, RandomModelSpec};
 /// let model = RandomModel::new(RandomModelSpec { states: 50, seed: 7, ..Default::default() });
-/// let solution = parasdm::SoftSolver::new(&model, Default::default())?.solve()?.clone();
+/// let solution = parasdm::SoftSolver::new(&model, 1.0, Default::default())?.solve()?.clone();
 /// let scale = solution.fixed_point.values.iter().fold(1.0f64, |m, v| m.max(v.abs()));
 /// assert!(solution.fixed_point.residual <= 1e-10 * scale);
 /// # Ok::<(), parasdm::Error>(())

@@ -94,7 +94,7 @@ impl UavScenario {
     /// let scenario = UavScenario { users: 8, uavs: 2, ..Default::default() };
     /// let snapshot = scenario.snapshot()?;
     /// let placed = Annealer::new(&snapshot)
-    ///     .settings(AnnealSettings { beta_min: 1.0, beta_max: 100.0, ..Default::default() })
+    ///     .settings(AnnealSettings::default().beta_min(1.0).beta_max(100.0))
     ///     .run()?;
     /// let network = scenario.build()?.with_relays(snapshot.relay_positions(&placed.parameters));
     /// assert_eq!(network.num_relays(), 2);

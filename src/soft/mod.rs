@@ -24,6 +24,7 @@
 mod settings;
 mod solution;
 
+pub(crate) use settings::check_beta;
 pub use settings::{Method, SoftSettings};
 pub use solution::{FixedPoint, SoftSolution};
 
@@ -54,7 +55,7 @@ use crate::model::ParaSdm;
 /// #     fn cost_gradient(&self, _: usize, _: usize, _: usize, _: &Parameters, _: &mut CostGradient) {}
 /// # }
 /// // two one-hop routes of cost 1 and 2: V = -(1/β) log(e^{-β} + e^{-2β})
-/// let mut solver = SoftSolver::new(&TwoRoutes, SoftSettings { beta: 2.0, ..Default::default() })?;
+/// let mut solver = SoftSolver::new(&TwoRoutes, 2.0, SoftSettings::default())?;
 /// let sol = solver.solve()?;
 /// let exact = -((-2.0f64).exp() + (-4.0f64).exp()).ln() / 2.0;
 /// assert!((sol.fixed_point.values[0] - exact).abs() < 1e-12);
@@ -69,6 +70,7 @@ use crate::model::ParaSdm;
 /// ```
 pub struct SoftSolver<'m> {
     model: CompiledModel<'m>,
+    beta: f64,
     settings: SoftSettings,
     evaluator: Option<PolicyEvaluator>,
     warm: Option<Vec<f64>>,
@@ -90,6 +92,7 @@ impl std::fmt::Debug for SoftSolver<'_> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("SoftSolver")
             .field("model", &self.model)
+            .field("beta", &self.beta)
             .field("settings", &self.settings)
             .finish()
     }
@@ -108,16 +111,22 @@ const STALL_STEPS: usize = 8;
 const DISCOUNTED_STALL_STEPS: usize = 2;
 
 impl<'m> SoftSolver<'m> {
-    /// Compiles `model` and checks `settings`.
-    pub fn new(model: &'m dyn ParaSdm, settings: SoftSettings) -> Result<Self> {
-        Self::from_compiled(CompiledModel::new(model)?, settings)
+    /// Compiles `model` and checks β and `settings`.
+    pub fn new(model: &'m dyn ParaSdm, beta: f64, settings: SoftSettings) -> Result<Self> {
+        Self::from_compiled(CompiledModel::new(model)?, beta, settings)
     }
 
     /// Wraps an already compiled model.
-    pub fn from_compiled(model: CompiledModel<'m>, settings: SoftSettings) -> Result<Self> {
-        settings.check()?;
+    pub fn from_compiled(
+        model: CompiledModel<'m>,
+        beta: f64,
+        settings: SoftSettings,
+    ) -> Result<Self> {
+        check_beta(beta)?;
+        settings.validate()?;
         let (n, rows) = (model.num_states(), model.num_rows());
         Ok(Self {
+            beta,
             settings,
             evaluator: None,
             warm: None,
@@ -146,17 +155,13 @@ impl<'m> SoftSolver<'m> {
 
     /// The present inverse temperature β.
     pub fn beta(&self) -> f64 {
-        self.settings.beta
+        self.beta
     }
 
     /// Changes β; drops the solution, whose values warm-start the next solve.
     pub fn set_beta(&mut self, beta: f64) -> Result<()> {
-        let settings = SoftSettings {
-            beta,
-            ..self.settings
-        };
-        settings.check()?;
-        self.settings = settings;
+        check_beta(beta)?;
+        self.beta = beta;
         self.solution = None;
         Ok(())
     }
@@ -164,7 +169,7 @@ impl<'m> SoftSolver<'m> {
     /// Replaces the settings, keeping the warm start and factorization when possible; drops
     /// the solution.
     pub fn set_settings(&mut self, settings: SoftSettings) -> Result<()> {
-        settings.check()?;
+        settings.validate()?;
         if settings.linear_solver != self.settings.linear_solver {
             self.evaluator = None;
         }
@@ -224,7 +229,7 @@ impl<'m> SoftSolver<'m> {
     }
 
     fn temperature(&self) -> Temperature {
-        Temperature::new(self.model.gamma(), self.settings.beta)
+        Temperature::new(self.model.gamma(), self.beta)
     }
 
     /// |V| beyond this means the free energy ran away (γ = 1 only; bounded otherwise).
@@ -249,7 +254,7 @@ impl<'m> SoftSolver<'m> {
                 .unwrap_or(0)
         });
         Error::Divergence {
-            beta: self.settings.beta,
+            beta: self.beta,
             state,
             value: v[state],
         }
@@ -351,7 +356,7 @@ impl<'m> SoftSolver<'m> {
     /// no proper optimum). In exact arithmetic the scaling changes nothing; in floating point
     /// only the hard reference (weights ≤ 1) is trusted to declare a divergence.
     fn partition_values(&mut self, warm: Option<&[f64]>) -> Result<Vec<f64>> {
-        let beta = self.settings.beta;
+        let beta = self.beta;
         let hard_settings = HardSettings {
             linear_solver: self.settings.linear_solver,
             parallel: self.settings.parallel,
@@ -491,7 +496,7 @@ impl<'m> SoftSolver<'m> {
         }
         Ok(SoftSolution {
             fixed_point: FixedPoint {
-                beta: self.settings.beta,
+                beta: self.beta,
                 values: self.tv.clone(),
                 lambda: self.lambda.clone(),
                 policy: self.policy.clone(),

@@ -2,6 +2,7 @@
 
 use crate::engine::evaluation::LinearSolver;
 use crate::error::{Error, Result};
+use crate::macros::setters;
 
 /// Which fixed-point method [`SoftSolver`](super::SoftSolver) runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -31,16 +32,21 @@ impl Method {
     }
 }
 
-/// Settings of a [`SoftSolver`](super::SoftSolver), with sane defaults.
+/// How a [`SoftSolver`](super::SoftSolver) solves the soft Bellman equation, with sane
+/// defaults. The inverse temperature β is not a setting but part of the problem: it is given
+/// to the solver ([`SoftSolver::new`](super::SoftSolver::new),
+/// [`set_beta`](super::SoftSolver::set_beta)) or by the driver's schedule.
 ///
 /// ```
-/// let settings = parasdm::SoftSettings { beta: 50.0, ..Default::default() };
-/// assert_eq!(settings.tolerance, 1e-10);
+/// use parasdm::{Method, SoftSettings};
+/// let settings = SoftSettings::default().tolerance(1e-12).method(Method::ValueIteration);
+/// assert_eq!(settings.max_iterations, 100_000);
+/// assert!(settings.validate().is_ok());
+/// assert!(settings.max_iterations(0).validate().is_err());
 /// ```
 #[derive(Debug, Clone, Copy, PartialEq)]
+#[non_exhaustive]
 pub struct SoftSettings {
-    /// Inverse temperature β > 0 (β → ∞ recovers the hard MDP).
-    pub beta: f64,
     /// Stop when `‖T(V) - V‖_∞ ≤ tolerance · max(1, ‖T(V)‖_∞)` (absolute for values of
     /// order one, relative for large ones, whose rounding floor scales with them).
     pub tolerance: f64,
@@ -57,7 +63,6 @@ pub struct SoftSettings {
 impl Default for SoftSettings {
     fn default() -> Self {
         Self {
-            beta: 1.0,
             tolerance: 1e-10,
             max_iterations: 100_000,
             method: Method::Auto,
@@ -67,11 +72,26 @@ impl Default for SoftSettings {
     }
 }
 
+setters!(SoftSettings {
+    tolerance: f64,
+    max_iterations: usize,
+    method: Method,
+    linear_solver: LinearSolver,
+    parallel: bool,
+});
+
+/// Checks an inverse temperature: positive and finite.
+pub(crate) fn check_beta(beta: f64) -> Result<()> {
+    if beta > 0.0 && beta.is_finite() {
+        Ok(())
+    } else {
+        Err(Error::InvalidBeta { beta })
+    }
+}
+
 impl SoftSettings {
-    pub(crate) fn check(&self) -> Result<()> {
-        if !(self.beta > 0.0 && self.beta.is_finite()) {
-            return Err(Error::InvalidBeta { beta: self.beta });
-        }
+    /// Checks every setting: a positive finite tolerance and at least one iteration.
+    pub fn validate(&self) -> Result<()> {
         if !(self.tolerance > 0.0 && self.tolerance.is_finite()) {
             return Err(Error::InvalidSetting {
                 name: "tolerance",
