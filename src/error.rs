@@ -210,5 +210,29 @@ pub enum Error {
     },
 }
 
+/// `Ok` if the setting `name` has a positive finite `value`.
+pub(crate) fn positive_finite(name: &'static str, value: f64) -> Result<()> {
+    if value > 0.0 && value.is_finite() {
+        Ok(())
+    } else {
+        Err(Error::InvalidSetting {
+            name,
+            reason: format!("{value} must be positive and finite"),
+        })
+    }
+}
+
+/// `Ok` if the iteration cap `name` allows at least one iteration.
+pub(crate) fn at_least_one(name: &'static str, count: usize) -> Result<()> {
+    if count >= 1 {
+        Ok(())
+    } else {
+        Err(Error::InvalidSetting {
+            name,
+            reason: "must be at least 1".into(),
+        })
+    }
+}
+
 /// Shorthand for results of this crate.
 pub type Result<T> = std::result::Result<T, Error>;

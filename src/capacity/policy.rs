@@ -3,7 +3,7 @@
 use super::conic;
 use super::constraints::{Constraint, ConstraintMatrix};
 use super::dual::{self, DualWork};
-use crate::error::{Error, Result};
+use crate::error::{positive_finite, Error, Result};
 use crate::macros::setters;
 use crate::model::compiled::CompiledModel;
 
@@ -82,18 +82,8 @@ impl PolicySettings {
     /// Checks every setting: positive finite tolerances, a non-negative margin and iteration
     /// caps of at least one.
     pub fn validate(&self) -> Result<()> {
-        let positive = |name: &'static str, x: f64| {
-            if x > 0.0 && x.is_finite() {
-                Ok(())
-            } else {
-                Err(Error::InvalidSetting {
-                    name,
-                    reason: format!("{x} must be positive and finite"),
-                })
-            }
-        };
-        positive("policy tolerance", self.tolerance)?;
-        positive("conic tolerance", self.conic_tolerance)?;
+        positive_finite("policy tolerance", self.tolerance)?;
+        positive_finite("conic tolerance", self.conic_tolerance)?;
         if !(self.min_margin >= 0.0 && self.min_margin.is_finite()) {
             return Err(Error::InvalidSetting {
                 name: "min_margin",

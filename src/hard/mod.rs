@@ -11,7 +11,7 @@
 use crate::engine::bellman;
 use crate::engine::elimination::ActiveRows;
 use crate::engine::evaluation::{LinearSolver, PolicyEvaluator, PolicyMatrix, NO_ROW};
-use crate::error::{Error, Result};
+use crate::error::{at_least_one, positive_finite, Error, Result};
 use crate::macros::setters;
 use crate::model::compiled::CompiledModel;
 use crate::model::params::Parameters;
@@ -153,19 +153,8 @@ setters!(HardSettings {
 impl HardSettings {
     /// Checks every setting: a positive finite tolerance and at least one iteration.
     pub fn validate(&self) -> Result<()> {
-        if !(self.tolerance > 0.0 && self.tolerance.is_finite()) {
-            return Err(Error::InvalidSetting {
-                name: "tolerance",
-                reason: format!("{} must be positive and finite", self.tolerance),
-            });
-        }
-        if self.max_iterations == 0 {
-            return Err(Error::InvalidSetting {
-                name: "max_iterations",
-                reason: "must be at least 1".into(),
-            });
-        }
-        Ok(())
+        positive_finite("tolerance", self.tolerance)?;
+        at_least_one("max_iterations", self.max_iterations)
     }
 }
 

@@ -1,7 +1,7 @@
 //! The settings of the soft solver: its fixed-point method and tolerances.
 
 use crate::engine::evaluation::LinearSolver;
-use crate::error::{Error, Result};
+use crate::error::{at_least_one, positive_finite, Error, Result};
 use crate::macros::setters;
 
 /// Which fixed-point method [`SoftSolver`](super::SoftSolver) runs.
@@ -92,18 +92,7 @@ pub(crate) fn check_beta(beta: f64) -> Result<()> {
 impl SoftSettings {
     /// Checks every setting: a positive finite tolerance and at least one iteration.
     pub fn validate(&self) -> Result<()> {
-        if !(self.tolerance > 0.0 && self.tolerance.is_finite()) {
-            return Err(Error::InvalidSetting {
-                name: "tolerance",
-                reason: format!("{} must be positive and finite", self.tolerance),
-            });
-        }
-        if self.max_iterations == 0 {
-            return Err(Error::InvalidSetting {
-                name: "max_iterations",
-                reason: "must be at least 1".into(),
-            });
-        }
-        Ok(())
+        positive_finite("tolerance", self.tolerance)?;
+        at_least_one("max_iterations", self.max_iterations)
     }
 }
