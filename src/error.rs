@@ -1,4 +1,5 @@
-//! The crate's error type: every way a model, a setting or a solve can fail.
+//! The crate's error type: every way a model, a setting, a call or a solve can fail, and
+//! [`ErrorCategory`], which of these four it is.
 
 use thiserror::Error;
 
@@ -6,6 +7,30 @@ use thiserror::Error;
 ///
 /// Every variant names the states, actions or settings involved so that a user can act on
 /// the message; none of them is ever replaced by a `NaN` or an infinity in a result.
+/// [`Error::category`] sorts them into model faults, bad settings, bad calls, divergence and
+/// solves that did not converge:
+///
+/// ```
+/// use parasdm::{Error, ErrorCategory, SoftSettings, SoftSolver};
+/// # use parasdm::{CostGradient, ParaSdm, Parameters};
+/// # struct Hop;
+/// # impl ParaSdm for Hop {
+/// #     fn num_states(&self) -> usize { 2 }
+/// #     fn num_actions(&self) -> usize { 1 }
+/// #     fn discount(&self) -> f64 { 1.0 }
+/// #     fn is_terminal(&self, s: usize) -> bool { s == 1 }
+/// #     fn admissible_actions(&self, _: usize, out: &mut Vec<usize>) { out.push(0) }
+/// #     fn transitions(&self, _: usize, _: usize, _: &Parameters, out: &mut Vec<(usize, f64)>) { out.push((1, 1.0)) }
+/// #     fn cost(&self, _: usize, _: usize, _: usize, _: &Parameters) -> f64 { 1.0 }
+/// #     fn cost_gradient(&self, _: usize, _: usize, _: usize, _: &Parameters, _: &mut CostGradient) {}
+/// # }
+/// let bad_beta = SoftSolver::new(&Hop, -1.0, SoftSettings::default()).unwrap_err();
+/// assert_eq!(bad_beta.category(), ErrorCategory::Settings);
+/// let mut solver = SoftSolver::new(&Hop, 1.0, SoftSettings::default())?;
+/// assert_eq!(solver.gradient().unwrap_err(), Error::NoSolution);
+/// assert_eq!(Error::NoSolution.category(), ErrorCategory::Usage);
+/// # Ok::<(), parasdm::Error>(())
+/// ```
 #[derive(Debug, Error, Clone, PartialEq)]
 #[non_exhaustive]
 pub enum Error {
@@ -29,6 +54,25 @@ pub enum Error {
     InvalidSetting {
         /// The setting's name.
         name: &'static str,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// An argument of a call does not fit the solver or the model (a warm start of the
+    /// wrong length, non-finite values, a row vector of the wrong size).
+    #[error("invalid argument `{name}`: {reason}")]
+    InvalidArgument {
+        /// The argument's name.
+        name: &'static str,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// A model (or the data a bundled model is built from) is malformed in a way no more
+    /// specific variant names: a negative state weight, a network without users, a model
+    /// too large for the 32-bit indices.
+    #[error("invalid model ({what}): {reason}")]
+    InvalidModel {
+        /// What part of the model.
+        what: &'static str,
         /// What is wrong with it.
         reason: String,
     },
@@ -208,6 +252,58 @@ pub enum Error {
         /// The requested tolerance.
         tolerance: f64,
     },
+}
+
+/// The kind of an [`Error`], for callers that react by kind rather than by variant (a
+/// language binding raising one exception class per kind, a command line choosing its exit
+/// code).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[non_exhaustive]
+pub enum ErrorCategory {
+    /// The model, its parameter layout or its constraints are malformed or infeasible: fix
+    /// the model.
+    Model,
+    /// A setting (β included) is out of range: fix the settings.
+    Settings,
+    /// A call does not fit: an argument of the wrong size or not finite, or a quantity asked
+    /// of a solver that has no solution at its present β, parameters and settings.
+    Usage,
+    /// The problem has no finite answer at these parameters and β: the free energy runs
+    /// away to `-∞`, or the deterministic policy cycles forever (γ = 1).
+    Divergence,
+    /// A solve stopped before reaching its tolerance: an iteration cap, a failed linear
+    /// solve, a stalled dual Newton method or conic solver.
+    NotConverged,
+}
+
+impl Error {
+    /// Which kind of failure this is.
+    pub fn category(&self) -> ErrorCategory {
+        match self {
+            Error::Empty
+            | Error::InvalidDiscount { .. }
+            | Error::InvalidModel { .. }
+            | Error::IndexOutOfRange { .. }
+            | Error::NoAdmissibleAction { .. }
+            | Error::DuplicateAction { .. }
+            | Error::InvalidProbability { .. }
+            | Error::ProbabilitiesDoNotSumToOne { .. }
+            | Error::TerminalUnreachable { .. }
+            | Error::NonFiniteCost { .. }
+            | Error::BadGradient { .. }
+            | Error::ParameterMismatch { .. }
+            | Error::InvalidConstraint { .. }
+            | Error::InfeasibleConstraints { .. }
+            | Error::NearlyInfeasibleConstraints { .. } => ErrorCategory::Model,
+            Error::InvalidBeta { .. } | Error::InvalidSetting { .. } => ErrorCategory::Settings,
+            Error::InvalidArgument { .. } | Error::NoSolution => ErrorCategory::Usage,
+            Error::Divergence { .. } | Error::HardPolicyCycles { .. } => ErrorCategory::Divergence,
+            Error::NotConverged { .. }
+            | Error::LinearSolve { .. }
+            | Error::DualNotConverged { .. }
+            | Error::ConicSolver { .. } => ErrorCategory::NotConverged,
+        }
+    }
 }
 
 /// `Ok` if the setting `name` has a positive finite `value`.

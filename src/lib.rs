@@ -204,7 +204,7 @@ pub use capacity::{
     ConstrainedSolver, Constraint, PolicyRoute, PolicySettings,
 };
 pub use engine::evaluation::{LinearSolver, LinearSolverChoice};
-pub use error::{Error, Result};
+pub use error::{Error, ErrorCategory, Result};
 pub use gradient::ParameterSensitivity;
 pub use hard::{
     solve_hard, HardEvaluation, HardMethod, HardSettings, HardSolution, HardSolver, SweepOrder,

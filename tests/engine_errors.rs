@@ -227,3 +227,70 @@ fn free_self_loop_diverges_even_though_the_residual_vanishes() {
         }
     }
 }
+
+#[test]
+fn every_error_falls_in_the_category_of_its_cause() {
+    use parasdm::models::relay::RelayNetwork;
+    use parasdm::{ErrorCategory, Role};
+    let category = |r: Result<(), Error>| r.expect_err("must fail").category();
+    // model faults, the bundled models' included
+    let m = Table::new(2, 1, 0.9, &[1]).row(0, 0, &[(5, 1.0)], 1.0);
+    assert_eq!(compile_error(&m).category(), ErrorCategory::Model);
+    let no_users = RelayNetwork::new(&[], vec![[0.0, 0.0]], [1.0, 1.0], 1.0, Role::Fixed);
+    let e = no_users.expect_err("a network needs users");
+    assert!(
+        matches!(
+            e,
+            Error::InvalidModel {
+                what: "relay network",
+                ..
+            }
+        ),
+        "{e}"
+    );
+    assert_eq!(e.category(), ErrorCategory::Model);
+    // settings
+    let m = Table::new(2, 1, 0.9, &[1]).row(0, 0, &[(1, 1.0)], 1.0);
+    let settings = SoftSettings::default();
+    assert_eq!(
+        category(SoftSolver::new(&m, f64::NAN, settings).map(|_| ())),
+        ErrorCategory::Settings
+    );
+    assert_eq!(
+        category(SoftSolver::new(&m, 1.0, settings.max_iterations(0)).map(|_| ())),
+        ErrorCategory::Settings
+    );
+    // calls that do not fit the solver's state or size
+    let mut solver = SoftSolver::new(&m, 1.0, settings).unwrap();
+    assert_eq!(
+        category(solver.gradient().map(|_| ())),
+        ErrorCategory::Usage
+    );
+    let e = solver.set_warm_start(&[0.0; 3]).unwrap_err();
+    assert!(
+        matches!(
+            e,
+            Error::InvalidArgument {
+                name: "warm start",
+                ..
+            }
+        ),
+        "{e}"
+    );
+    assert_eq!(e.category(), ErrorCategory::Usage);
+    // no finite answer, and a solve that stops short
+    let cycle_model = relay_cycle();
+    let mut cycle = SoftSolver::new(&cycle_model, 1.0, settings).unwrap();
+    assert_eq!(
+        category(cycle.solve().map(|_| ())),
+        ErrorCategory::Divergence
+    );
+    let mut discounted = relay_cycle();
+    discounted.gamma = 0.99;
+    let capped = settings.method(Method::ValueIteration).max_iterations(3);
+    let mut short = SoftSolver::new(&discounted, 20.0, capped).unwrap();
+    assert_eq!(
+        category(short.solve().map(|_| ())),
+        ErrorCategory::NotConverged
+    );
+}

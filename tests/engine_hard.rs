@@ -236,7 +236,7 @@ fn a_reused_hard_solver_repeats_one_off_solves_and_warm_starts() {
     for bad in [vec![0.0; 3], vec![f64::NAN; 20_000]] {
         assert!(matches!(
             solver.set_warm_start(&bad),
-            Err(Error::InvalidSetting {
+            Err(Error::InvalidArgument {
                 name: "warm start",
                 ..
             })

@@ -342,7 +342,7 @@ impl ConstrainedPolicySolver {
         beta: f64,
     ) -> Result<SolveStats> {
         if model.num_states() != self.states || model.num_rows() != self.rows {
-            return Err(Error::InvalidSetting {
+            return Err(Error::InvalidArgument {
                 name: "model",
                 reason: "it is not the model the constraints were compiled for".into(),
             });
@@ -351,7 +351,7 @@ impl ConstrainedPolicySolver {
             return Err(Error::InvalidBeta { beta });
         }
         if lambda.len() != self.rows {
-            return Err(Error::InvalidSetting {
+            return Err(Error::InvalidArgument {
                 name: "Λ",
                 reason: format!(
                     "needs one value per row ({}), got {}",
@@ -361,7 +361,7 @@ impl ConstrainedPolicySolver {
             });
         }
         if let Some(r) = lambda.iter().position(|x| !x.is_finite()) {
-            return Err(Error::InvalidSetting {
+            return Err(Error::InvalidArgument {
                 name: "Λ",
                 reason: format!("Λ of row {r} is {}", lambda[r]),
             });
@@ -408,7 +408,7 @@ impl ConstrainedPolicySolver {
             }
         }
         if let Some(l) = self.shifted.iter().position(|a| !a.is_finite()) {
-            return Err(Error::InvalidSetting {
+            return Err(Error::InvalidArgument {
                 name: "Λ",
                 reason: format!(
                     "the spread of Λ at row {} overflows when divided by γ/β = {tau:e}",

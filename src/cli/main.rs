@@ -147,6 +147,14 @@ fn main() -> ExitCode {
 }
 
 /// Prints a format error to stderr, one line per problem, and returns its exit code.
+/// The exit code of a failed run: 2 for settings the engine refuses, 3 for anything else.
+fn exit_code(e: &parasdm::Error) -> u8 {
+    match e.category() {
+        parasdm::ErrorCategory::Settings => 2,
+        _ => 3,
+    }
+}
+
 fn report_format_error(file: &Path, e: &FormatError) -> Failure {
     match e {
         FormatError::Io { .. } => {
@@ -250,16 +258,7 @@ fn solve(file: &Path, o: Overrides, out: Option<&Path>, quiet: bool) -> Result<(
     let mut report = match result {
         Ok(r) => r,
         Err(e) => {
-            let code = match e {
-                parasdm::Error::InvalidBeta { .. }
-                | parasdm::Error::InvalidSetting {
-                    name:
-                        "tolerance" | "max_iterations" | "beta_min" | "beta_max" | "growth"
-                        | "perturbation",
-                    ..
-                } => 2,
-                _ => 3,
-            };
+            let code = exit_code(&e);
             eprintln!("error: solving {} failed: {e}", file.display());
             return Err(Failure(code));
         }

@@ -8,7 +8,7 @@ use parasdm::format::{self, ModelFile, NamedModel, SimulationReport};
 use parasdm::render::svg::{Labels, NetworkFrame};
 use serde::Serialize;
 
-use super::{report_format_error, write_or_emit, Failure, RouteArg};
+use super::{exit_code, report_format_error, write_or_emit, Failure, RouteArg};
 
 /// Flags of `parasdm simulate`.
 #[derive(Debug, clap::Args)]
@@ -135,12 +135,8 @@ fn run_loop(
         .settings(*settings)
         .constraints(constraints);
     let sim = simulator.run().map_err(|e| {
-        let code = match e {
-            parasdm::Error::InvalidSetting { .. } => 2,
-            _ => 3,
-        };
         eprintln!("error: simulating {} failed: {e}", file.display());
-        Failure(code)
+        Failure(exit_code(&e))
     })?;
     Ok(sim)
 }

@@ -120,8 +120,8 @@ impl Reduced {
         let nnz = red_idx.len();
         let pattern = SymbolicSparseRowMat::new_checked(m, m, red_ptr, None, red_idx);
         if nnz > u32::MAX as usize {
-            return Err(Error::InvalidSetting {
-                name: "model size",
+            return Err(Error::InvalidModel {
+                what: "model size",
                 reason: "policy matrix exceeds the 32-bit index range".into(),
             });
         }
@@ -173,8 +173,8 @@ struct UnionSystem {
 }
 
 fn index_overflow() -> Error {
-    Error::InvalidSetting {
-        name: "model size",
+    Error::InvalidModel {
+        what: "model size",
         reason: "policy matrix exceeds the 32-bit index range".into(),
     }
 }

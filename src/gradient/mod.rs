@@ -155,7 +155,8 @@ impl SoftSolver<'_> {
         direction: &[f64],
     ) -> Result<Vec<f64>> {
         if direction.len() != self.model().parameters().len() {
-            return Err(Error::ParameterMismatch {
+            return Err(Error::InvalidArgument {
+                name: "direction",
                 reason: format!(
                     "direction has {} components, θ has {}",
                     direction.len(),

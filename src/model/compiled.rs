@@ -58,8 +58,8 @@ fn check_index(what: &'static str, index: usize, len: usize) -> Result<()> {
 }
 
 fn to_u32(n: usize) -> Result<u32> {
-    u32::try_from(n).map_err(|_| Error::InvalidSetting {
-        name: "model size",
+    u32::try_from(n).map_err(|_| Error::InvalidModel {
+        what: "model size",
         reason: format!("{n} rows or entries exceed the 32-bit index range"),
     })
 }
@@ -69,7 +69,7 @@ impl<'m> CompiledModel<'m> {
     /// backup starts from); `what` names them in the error.
     pub(crate) fn check_values(&self, values: &[f64], what: &'static str) -> Result<()> {
         if values.len() != self.num_states() || values.iter().any(|v| !v.is_finite()) {
-            return Err(Error::InvalidSetting {
+            return Err(Error::InvalidArgument {
                 name: what,
                 reason: format!("needs {} finite values", self.num_states()),
             });
@@ -116,8 +116,8 @@ impl<'m> CompiledModel<'m> {
         for s in 0..n {
             let w = model.state_weight(s);
             if !(w.is_finite() && w >= 0.0) {
-                return Err(Error::InvalidSetting {
-                    name: "state weight",
+                return Err(Error::InvalidModel {
+                    what: "state weight",
                     reason: format!("ρ({s}) = {w} must be finite and non-negative"),
                 });
             }

@@ -36,8 +36,8 @@ impl Clustering {
     /// Facilities starting at the given positions.
     pub fn with_facilities(points: &[[f64; 2]], facilities: Vec<[f64; 2]>) -> Result<Self> {
         if points.is_empty() || facilities.is_empty() {
-            return Err(Error::InvalidSetting {
-                name: "clustering",
+            return Err(Error::InvalidModel {
+                what: "clustering",
                 reason: "needs at least one point and one facility".into(),
             });
         }
@@ -46,8 +46,8 @@ impl Clustering {
             .chain(&facilities)
             .position(|p| !(p[0].is_finite() && p[1].is_finite()))
         {
-            return Err(Error::InvalidSetting {
-                name: "clustering",
+            return Err(Error::InvalidModel {
+                what: "clustering",
                 reason: format!("coordinate {i} is not finite"),
             });
         }
@@ -77,8 +77,8 @@ impl Clustering {
     /// ```
     pub fn with_motion(mut self, motion: Vec<Option<Dynamics>>) -> Result<Self> {
         if motion.len() != self.points.len() {
-            return Err(Error::InvalidSetting {
-                name: "clustering motion",
+            return Err(Error::InvalidModel {
+                what: "clustering motion",
                 reason: format!(
                     "{} motion laws for {} points (give one per point, `None` for a still one)",
                     motion.len(),

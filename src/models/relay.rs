@@ -48,8 +48,8 @@ impl RelayNetwork {
         endpoint_role: Role,
     ) -> Result<Self> {
         let bad = |reason: String| {
-            Err(Error::InvalidSetting {
-                name: "relay network",
+            Err(Error::InvalidModel {
+                what: "relay network",
                 reason,
             })
         };
@@ -93,8 +93,8 @@ impl RelayNetwork {
         uavs: Vec<[f64; 2]>,
     ) -> Result<Self> {
         if user_motion.len() != users.len() {
-            return Err(Error::InvalidSetting {
-                name: "relay network",
+            return Err(Error::InvalidModel {
+                what: "relay network",
                 reason: format!("{} users but {} motions", users.len(), user_motion.len()),
             });
         }
