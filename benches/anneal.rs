@@ -91,9 +91,9 @@ fn options() -> Options {
         } else if arg == "--spread-init" {
             o.spread_init = true;
         } else if arg == "--lu" {
-            o.settings.soft.linear_solver = parasdm::LinearSolver::SparseLu;
+            o.settings.soft.linear_solver = parasdm::soft::LinearSolver::SparseLu;
         } else if arg == "--krylov" {
-            o.settings.soft.linear_solver = parasdm::LinearSolver::Krylov;
+            o.settings.soft.linear_solver = parasdm::soft::LinearSolver::Krylov;
         } else if !arg.starts_with('-') {
             o.sections.push(arg);
         }

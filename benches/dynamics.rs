@@ -22,8 +22,8 @@
 //! in `step`.
 
 use parasdm::anneal::{AnnealSettings, Annealer};
+use parasdm::dynamics::feedback;
 use parasdm::dynamics::frame_by_frame::{frame_by_frame, hard_cost_at, matched_jump};
-use parasdm::dynamics::law::feedback;
 use parasdm::dynamics::{ControlLaw, Integrator, SimulationSettings, Simulator, Stop};
 use parasdm::models::uav::{UavMotion, UavScenario};
 use parasdm::{ParaSdm, Role, SoftSettings, SoftSolver};

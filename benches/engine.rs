@@ -15,9 +15,8 @@
 //! `PARASDM_BENCH_ARGS` is read as extra arguments. Every figure is the median of repeated runs.
 
 use parasdm::models::random::{RandomModel, RandomModelSpec};
-use parasdm::{
-    CostGradient, LinearSolver, Method, ParaSdm, Parameters, Role, SoftSettings, SoftSolver,
-};
+use parasdm::soft::{LinearSolver, Method};
+use parasdm::{CostGradient, ParaSdm, Parameters, Role, SoftSettings, SoftSolver};
 use std::hint::black_box;
 use std::time::{Duration, Instant};
 

@@ -10,8 +10,8 @@
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 use parasdm::capacity::{ConstrainedSettings, ConstrainedSolver, Constraint};
-use parasdm::model::params::Role;
 use parasdm::models::relay::RelayNetwork;
+use parasdm::Role;
 use parasdm::{CompiledModel, SoftSettings, SoftSolver};
 
 /// Inflow into state `r` under the row policy `policy` of `solver`'s model.

@@ -35,11 +35,10 @@
 // `!(x <= y)` is used on purpose (as in the crate): it is also true when x is NaN.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
+use parasdm::hard::HardMethod;
 use parasdm::models::random::{RandomModel, RandomModelSpec};
-use parasdm::{
-    solve_hard, CompiledModel, HardMethod, HardSettings, HardSolver, Method, SoftSettings,
-    SoftSolver,
-};
+use parasdm::soft::Method;
+use parasdm::{solve_hard, CompiledModel, HardSettings, HardSolver, SoftSettings, SoftSolver};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;

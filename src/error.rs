@@ -254,7 +254,7 @@ pub enum Error {
     },
 }
 
-/// The kind of an [`Error`], for callers that react by kind rather than by variant (a
+/// The kind of an [`Error`](enum@Error), for callers that react by kind rather than by variant (a
 /// language binding raising one exception class per kind, a command line choosing its exit
 /// code).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]

@@ -13,19 +13,20 @@
 //! * states `s ∈ 0..N`, some of them **terminal** (cost-free, value 0, nothing leaves them);
 //! * actions `a ∈ 0..M` with an **admissible set** `A(s)` per state;
 //! * sparse transition probabilities `p(s'|s,a)` (each row sums to 1);
-//! * [`Parameters`] ([`model::params`]): a block `ζ_s` per state and `η_a` per action, each with a
-//!   [`Role`]: `Fixed`, `Prescribed` (moves by a law the model gives,
+//! * [`Parameters`]: a block `ζ_s` per state and `η_a` per action, each with a [`Role`]:
+//!   `Fixed`, `Prescribed` (moves by a law the model gives,
 //!   [`ParaSdm::prescribed_velocity`]) or `Manipulable` (found by the engine);
 //! * a cost `c(s,a,s'; ζ, η)` and its gradient ([`ParaSdm::cost_gradient`], written into a
 //!   [`CostGradient`]);
 //! * a discount `0 < γ ≤ 1`; the solvers add an inverse temperature `β > 0`.
 //!
-//! The figure of merit is the Lyapunov function `𝒱 = Σ_s ρ_s V*(s)` (weights
-//! [`ParaSdm::state_weight`], default 1), reported as [`FixedPoint::free_energy`].
+//! The figure of merit is the free energy `𝒱 = Σ_s ρ_s V*(s)` (weights
+//! [`ParaSdm::state_weight`], default 1; the Lyapunov function of the dynamic problems),
+//! reported as [`FixedPoint::free_energy`].
 //!
 //! # What each solver computes
 //!
-//! **Soft Bellman** ([`SoftSolver`], [`soft`]; compiled sparse form in [`model::compiled`]):
+//! **Soft Bellman** ([`SoftSolver`], [`mod@soft`]; compiled sparse form [`CompiledModel`]):
 //!
 //! $$\Lambda(s,a) = \sum_{s'} p(s'|s,a)\Big[c(s,a,s') + \frac\gamma\beta\log p(s'|s,a) +
 //!   \gamma V(s')\Big],\qquad
@@ -33,51 +34,69 @@
 //!
 //! evaluated with the per-state minimum of `Λ` subtracted (no overflow at large β), and the
 //! **Gibbs policy** `μ(a|s) ∝ exp(-(β/γ) Λ(s,a))` ([`FixedPoint::policy`], one entry per
-//! admissible row, see [`CompiledModel::rows`]). [`Method::ValueIteration`] iterates the map
-//! (a γ-contraction); [`Method::PolicyIteration`] (the default) is Newton's method on it:
-//! exact **policy evaluation** `(I - γP_μ)V = r_μ` (sparse LU or
-//! Jacobi-preconditioned BiCGSTAB, [`LinearSolver`]), then Gibbs improvement. As β → ∞ the
-//! soft fixed point tends to the classical one, computed directly by [`solve_hard`]
-//! ([`hard`]: Howard policy iteration, modified policy iteration or value iteration; with
+//! admissible row, see [`CompiledModel::rows`]). [`soft::Method::ValueIteration`] iterates
+//! the map (a γ-contraction); [`soft::Method::PolicyIteration`] (the default) is Newton's
+//! method on it: exact **policy evaluation** `(I - γP_μ)V = r_μ` (sparse LU or
+//! Jacobi-preconditioned BiCGSTAB, [`soft::LinearSolver`]), then Gibbs improvement. As β → ∞
+//! the soft fixed point tends to the classical one, computed directly by [`solve_hard`]
+//! ([`mod@hard`]: Howard policy iteration, modified policy iteration or value iteration; with
 //! γ < 1 all three drop the actions that MacQueen's bounds
 //! `V + min(TV - V)/(1-γ) ≤ V* ≤ TV + γ max(TV - V)/(1-γ)` prove non-optimal,
 //! [`HardSettings::action_elimination`]; policy iteration evaluates by deflated Jacobi or
-//! Gauss–Seidel sweeps, [`SweepOrder`]). To solve one model repeatedly (its parameters
+//! Gauss–Seidel sweeps, [`hard::SweepOrder`]). To solve one model repeatedly (its parameters
 //! moving between solves), [`HardSolver`] keeps the buffers, the policy evaluator and the
 //! last solution as the next warm start, as [`SoftSolver`] does for the soft fixed point.
 //!
-//! **Gradients** ([`gradient`]): with `b_θ(s) = Σ_{a,s''} μ(a|s) p(s''|s,a) ∂c/∂θ`, the
-//! envelope theorem gives `(I - γP_μ) G_θ = b_θ` for `G_θ = ∂V*/∂θ`; the **adjoint**
-//! [`SoftSolver::gradient`] solves `(I - γP_μ)ᵀ w = ρ` once and returns
-//! `∂𝒱/∂θ = Σ_s w(s) b_θ(s)` for every component, [`SoftSolver::gradient_per_parameter`]
-//! is the one-solve-per-component reference, and [`SoftSolver::directional_derivative`]
-//! the forward form.
+//! **Gradients**: with `b_θ(s) = Σ_{a,s''} μ(a|s) p(s''|s,a) ∂c/∂θ`, the envelope theorem
+//! gives `(I - γP_μ) G_θ = b_θ` for `G_θ = ∂V*/∂θ`; the **adjoint** [`SoftSolver::gradient`]
+//! solves `(I - γP_μ)ᵀ w = ρ` once and returns `∂𝒱/∂θ = Σ_s w(s) b_θ(s)` for every
+//! component, [`SoftSolver::gradient_per_parameter`] is the one-solve-per-component
+//! reference, and [`SoftSolver::directional_derivative`] the forward form. A solver keeps its
+//! last solution, and all of these are taken at it (a change of β, parameters or settings
+//! drops it: [`Error::NoSolution`] until the next solve).
 //!
-//! **Feedback law** ([`dynamics::law`], [`dynamics::Simulator`]): with `F` the gradient over the manipulable
-//! blocks, `G` over the prescribed ones, `κ` their prescribed velocities and `α = Gᵀκ`,
+//! **Feedback law** ([`dynamics::ControlLaw`], [`dynamics::feedback`]): with `F` the gradient
+//! over the manipulable blocks, `G` over the prescribed ones, `κ` their prescribed velocities
+//! and `α = Gᵀκ`,
 //!
 //! $$u(F) = -\Big[K_0 + \frac{\alpha + \sqrt{\alpha^2 + (F^\top F)^2}}{F^\top F}\Big]F,
 //!   \qquad \frac{d\mathcal V}{dt} = -K_0F^\top F - \sqrt{\alpha^2 + (F^\top F)^2} \le -|\alpha| .$$
 //!
-//! [`dynamics::Simulator`] integrates `θ̇ = [κ; u(F)]`, re-solving the soft fixed point at every
-//! evaluation ([`dynamics::motion`] holds the prescribed laws).
+//! [`Simulator`] integrates `θ̇ = [κ; u(F)]`, re-solving the soft fixed point at every
+//! evaluation ([`dynamics::Dynamics`] holds the prescribed laws).
 //!
-//! **Annealing** ([`anneal`]): minimise `𝒱` over the manipulable parameters while β grows
-//! geometrically (`β ← τβ`), warm-starting each β, with a weighted-centroid or a gradient
-//! update, and a small perturbation so coincident facilities can split at phase transitions.
-//! The result reports the **hard** cost of the arg-min policy at the final parameters.
+//! **Annealing** ([`Annealer`], [`mod@anneal`]): minimise `𝒱` over the manipulable parameters
+//! while β grows geometrically (`β ← τβ`), warm-starting each β, with a weighted-centroid or
+//! a gradient update, and a small perturbation so coincident facilities can split at phase
+//! transitions. The result reports the **hard** cost of the arg-min policy at the final
+//! parameters.
 //!
-//! **Capacity** ([`capacity`]): linear constraints on the policy, e.g. a capacity on a state's
-//! expected inflow `Σ_{s,a} p(r|s,a) μ(a|s) ≤ c_r`; the constrained policy solves
+//! **Capacity** ([`mod@capacity`]): linear constraints on the policy, e.g. a capacity on a
+//! state's expected inflow `Σ_{s,a} p(r|s,a) μ(a|s) ≤ c_r`; the constrained policy solves
 //! `min_μ Σ μΛ + (γ/β) Σ μ log μ` subject to them (dual Newton or Clarabel's exponential cone),
 //! has the Gibbs form with price-shifted costs, and [`ConstrainedSolver`] iterates it to a
-//! constrained fixed point with an exact implicit gradient, on which
-//! [`anneal::Annealer::constraints`] and [`dynamics::Simulator::constraints`] run.
+//! constrained fixed point with an exact implicit gradient.
+//!
+//! # Driving the solvers
+//!
+//! [`SoftSolver`] and [`ConstrainedSolver`] share one interface, [`FixedPointSolver`] (a
+//! solve, the kept solution and what is computed at it). The two drivers run on it, set up
+//! builder-style and started by `run()`, with constraints as one more option:
+//!
+//! * [`Annealer::new`]`(&model).settings(..).constraints(..).start(..).observer(..).run()`
+//!   gives an [`AnnealResult`];
+//! * [`Simulator::new`]`(&model).settings(..).constraints(..).observer(..).run()` gives a
+//!   [`Simulation`].
+//!
+//! Every settings struct has sane defaults and chainable setters
+//! (`SoftSettings::default().tolerance(1e-12)`) and checks itself (`validate`). Every
+//! failure is an [`Error`] naming what is involved; [`Error::category`] sorts them into
+//! model faults, bad settings, bad calls, divergence and solves that did not converge.
 //!
 //! Bundled models live in [`models`] (small cells and UAV relays, clustering with **action**
-//! parameters, also with moving points for dynamic clustering / coverage, seeded instances), random sparse models in [`models::random`], a JSON model and
-//! settings format in [`format`](mod@format), reference implementations for testing in
-//! [`models::baselines`].
+//! parameters, also with moving points for dynamic clustering / coverage, seeded instances);
+//! a JSON model and settings format is in [`format`](mod@format), and SVG pictures in
+//! [`render`].
 //!
 //! # Quick start
 //!
@@ -85,7 +104,7 @@
 //! parameters; the cost is the squared hop length.
 //!
 //! ```
-//! use parasdm::{CostGradient, ParaSdm, Parameters, Role, SoftSettings, SoftSolver};
+//! use parasdm::{Annealer, CostGradient, ParaSdm, Parameters, Role, SoftSettings, SoftSolver};
 //!
 //! /// States: 0 = user at x = 3, 1 and 2 = relays, 3 = base at x = 0 (terminal).
 //! /// Action a = 0, 1: hop to relay a (from the user); action 2: hop to the base.
@@ -130,6 +149,12 @@
 //! // 𝒱 = V(user) + V(relay 1) + V(relay 2) + 0; with the user routed through relay 1 at x₁,
 //! // ∂𝒱/∂x₁ = -2(3 - x₁) + 2x₁ (user's path) + 2x₁ (relay 1's own hop) = -3 at x₁ = 0.5
 //! assert!((gradient[1] + 3.0).abs() < 1e-9);
+//!
+//! // place the relays: deterministic annealing of 𝒱 over their positions. The user's relay
+//! // minimises (3 - x)² + x² + x² (its own hop counts too) at x = 1, the idle one settles on
+//! // the base: hard cost 4 + 1 + 1 = 6
+//! let placed = Annealer::new(&TwoRelays).run()?;
+//! assert!((placed.hard.cost - 6.0).abs() < 1e-6, "{}", placed.hard.cost);
 //! # Ok::<(), parasdm::Error>(())
 //! ```
 //!
@@ -189,9 +214,9 @@ pub mod anneal;
 pub mod capacity;
 pub mod dynamics;
 mod engine;
-pub mod error;
+mod error;
 pub mod format;
-pub mod gradient;
+mod gradient;
 pub mod hard;
 pub mod model;
 pub mod models;
@@ -199,18 +224,13 @@ pub mod render;
 pub mod soft;
 mod solver;
 
+pub use anneal::{AnnealResult, AnnealSettings, Annealer};
 pub use capacity::{
-    ConstrainedPolicy, ConstrainedPolicySolver, ConstrainedSettings, ConstrainedSolution,
-    ConstrainedSolver, Constraint, PolicyRoute, PolicySettings,
+    ConstrainedSettings, ConstrainedSolution, ConstrainedSolver, Constraint, PolicySettings,
 };
-pub use engine::evaluation::{LinearSolver, LinearSolverChoice};
+pub use dynamics::{Simulation, SimulationSettings, Simulator};
 pub use error::{Error, ErrorCategory, Result};
-pub use gradient::ParameterSensitivity;
-pub use hard::{
-    solve_hard, HardEvaluation, HardMethod, HardSettings, HardSolution, HardSolver, SweepOrder,
-};
-pub use model::compiled::CompiledModel;
-pub use model::params::{CostGradient, Owner, Parameters, Role};
-pub use model::ParaSdm;
-pub use soft::{FixedPoint, Method, SoftSettings, SoftSolution, SoftSolver};
+pub use hard::{solve_hard, HardEvaluation, HardSettings, HardSolution, HardSolver};
+pub use model::{CompiledModel, CostGradient, Owner, ParaSdm, Parameters, Role};
+pub use soft::{FixedPoint, SoftSettings, SoftSolution, SoftSolver};
 pub use solver::FixedPointSolver;

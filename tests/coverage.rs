@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 use std::process::{Command, Output};
 
-use parasdm::dynamics::motion::{Dynamics, Waypoint};
+use parasdm::dynamics::{Dynamics, Waypoint};
 use parasdm::dynamics::{Integrator, SimulationSettings, Simulator, Stop};
 use parasdm::models::clustering::Clustering;
 use parasdm::{ParaSdm, Role, SoftSettings};

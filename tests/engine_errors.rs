@@ -3,7 +3,8 @@
 mod common;
 
 use common::Table;
-use parasdm::{CompiledModel, Error, Method, SoftSettings, SoftSolver};
+use parasdm::soft::Method;
+use parasdm::{CompiledModel, Error, SoftSettings, SoftSolver};
 
 fn compile_error(model: &Table) -> Error {
     CompiledModel::new(model).expect_err("the model must be rejected")

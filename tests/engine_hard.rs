@@ -5,10 +5,11 @@
 //! `SparseLu`), with action elimination against value iteration that keeps every action; and
 //! a reused [`HardSolver`] against one-off solves.
 
+use parasdm::hard::{HardMethod, SweepOrder};
 use parasdm::models::random::{RandomModel, RandomModelSpec};
+use parasdm::soft::{LinearSolver, Method};
 use parasdm::{
-    solve_hard, CompiledModel, Error, HardMethod, HardSettings, HardSolver, LinearSolver, Method,
-    SoftSettings, SoftSolver, SweepOrder,
+    solve_hard, CompiledModel, Error, HardSettings, HardSolver, SoftSettings, SoftSolver,
 };
 use proptest::prelude::*;
 

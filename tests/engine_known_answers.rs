@@ -3,9 +3,8 @@
 mod common;
 
 use common::Table;
-use parasdm::{
-    CostGradient, LinearSolver, Method, ParaSdm, Parameters, Role, SoftSettings, SoftSolver,
-};
+use parasdm::soft::{LinearSolver, Method};
+use parasdm::{CostGradient, ParaSdm, Parameters, Role, SoftSettings, SoftSolver};
 
 fn solve(model: &dyn ParaSdm, beta: f64, method: Method) -> parasdm::SoftSolution {
     let settings = SoftSettings::default().tolerance(1e-12).method(method);

@@ -1,10 +1,9 @@
 //! Property tests over random small models: each compares two independent routes.
 
+use parasdm::hard::HardMethod;
 use parasdm::models::random::{RandomModel, RandomModelSpec};
-use parasdm::{
-    solve_hard, CompiledModel, HardMethod, HardSettings, LinearSolver, Method, ParaSdm,
-    SoftSettings, SoftSolver,
-};
+use parasdm::soft::{LinearSolver, Method};
+use parasdm::{solve_hard, CompiledModel, HardSettings, ParaSdm, SoftSettings, SoftSolver};
 use proptest::prelude::*;
 
 fn spec() -> impl Strategy<Value = RandomModelSpec> {

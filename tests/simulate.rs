@@ -1,7 +1,7 @@
 //! The feedback law and the closed-loop simulator.
 
-use parasdm::dynamics::law::feedback;
-use parasdm::dynamics::motion::Dynamics;
+use parasdm::dynamics::feedback;
+use parasdm::dynamics::Dynamics;
 use parasdm::dynamics::{ControlLaw, Integrator, SimulationSettings, Simulator, Stop};
 use parasdm::models::random::{RandomModel, RandomModelSpec};
 use parasdm::models::relay::RelayNetwork;

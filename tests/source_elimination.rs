@@ -5,7 +5,8 @@
 use parasdm::models::clustering::Clustering;
 use parasdm::models::instances::uniform;
 use parasdm::models::relay::RelayNetwork;
-use parasdm::{LinearSolver, ParaSdm, SoftSettings, SoftSolver};
+use parasdm::soft::LinearSolver;
+use parasdm::{ParaSdm, SoftSettings, SoftSolver};
 
 fn solve_both(model: &dyn ParaSdm, beta: f64) {
     let run = |linear_solver| {

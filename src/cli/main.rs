@@ -238,9 +238,9 @@ fn solve(file: &Path, o: Overrides, out: Option<&Path>, quiet: bool) -> Result<(
     }
     if let Some(m) = o.method {
         settings.method = match m {
-            MethodArg::Auto => parasdm::Method::Auto,
-            MethodArg::ValueIteration => parasdm::Method::ValueIteration,
-            MethodArg::PolicyIteration => parasdm::Method::PolicyIteration,
+            MethodArg::Auto => parasdm::soft::Method::Auto,
+            MethodArg::ValueIteration => parasdm::soft::Method::ValueIteration,
+            MethodArg::PolicyIteration => parasdm::soft::Method::PolicyIteration,
         };
         annealing.soft.method = settings.method;
     }

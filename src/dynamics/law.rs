@@ -18,7 +18,7 @@ use crate::error::{Error, Result};
 ///
 /// ```
 /// let (f, mut u) = ([3.0, 4.0], [0.0; 2]);
-/// let rate = parasdm::dynamics::law::feedback(&f, -2.0, 1.0, &mut u);
+/// let rate = parasdm::dynamics::feedback(&f, -2.0, 1.0, &mut u);
 /// // d𝒱/dt = α + Fᵀu = -K₀ FᵀF - sqrt(α² + (FᵀF)²)
 /// assert!((rate - (-25.0 - (4.0f64 + 625.0).sqrt())).abs() < 1e-12);
 /// assert!((-2.0 + 3.0 * u[0] + 4.0 * u[1] - rate).abs() < 1e-12);

@@ -1,5 +1,5 @@
 //! Dynamic para-SDMs: steer the manipulable parameters by a control law ([`ControlLaw`],
-//! the Lyapunov law `u(F)` of [`law`]) while the prescribed ones move ([`motion`]),
+//! the Lyapunov law `u(F)` of [`feedback`]) while the prescribed ones move ([`Dynamics`]),
 //! recomputing the soft policy along the way (docs/math.md §4–5): [`Simulator`].
 //!
 //! The state is the full parameter vector θ with `θ̇ = [φ₁; ψ₁; u]` (fixed blocks still).
@@ -18,19 +18,21 @@
 //! saturated law switches direction as `F` crosses 0, so an error-controlled step chatters
 //! there: use a fixed-step integrator with a speed limit.
 //!
-//! [`frame_by_frame`] holds the reference the law is measured against: re-annealing every
-//! frame from scratch.
+//! With the `test-helpers` feature, `frame_by_frame` holds the reference the law is measured
+//! against in the benchmarks: re-annealing every frame from scratch.
 
 mod field;
+#[cfg(any(test, feature = "test-helpers"))]
 pub mod frame_by_frame;
 mod integrator;
-pub mod law;
-pub mod motion;
+pub(crate) mod law;
+pub(crate) mod motion;
 mod record;
 mod settings;
 mod simulator;
 
-pub use law::ControlLaw;
+pub use law::{feedback, ControlLaw};
+pub use motion::{Dynamics, Waypoint};
 pub use record::{Frame, Simulation, StepRecord, Stop};
 pub use settings::{Integrator, SimulationSettings};
 pub use simulator::Simulator;

@@ -18,7 +18,7 @@ use crate::solver::Drivable;
 ///
 /// ```
 /// use parasdm::models::relay::RelayNetwork;
-/// use parasdm::dynamics::motion::Dynamics;
+/// use parasdm::dynamics::Dynamics;
 /// use parasdm::dynamics::{SimulationSettings, Simulator, Stop};
 /// // one user walking right, one UAV, a fixed base: the UAV follows the user's midpoint
 /// let walk = Dynamics::ConstantVelocity { velocity: vec![0.5, 0.0] };

@@ -425,12 +425,12 @@ impl From<RouteSpec> for crate::capacity::PolicyRoute {
     }
 }
 
-impl From<MethodSpec> for crate::Method {
+impl From<MethodSpec> for crate::soft::Method {
     fn from(m: MethodSpec) -> Self {
         match m {
-            MethodSpec::Auto => crate::Method::Auto,
-            MethodSpec::ValueIteration => crate::Method::ValueIteration,
-            MethodSpec::PolicyIteration => crate::Method::PolicyIteration,
+            MethodSpec::Auto => crate::soft::Method::Auto,
+            MethodSpec::ValueIteration => crate::soft::Method::ValueIteration,
+            MethodSpec::PolicyIteration => crate::soft::Method::PolicyIteration,
         }
     }
 }

@@ -57,7 +57,8 @@ pub enum HardMethod {
 /// Settings of [`solve_hard`] and [`HardSolver`].
 ///
 /// ```
-/// use parasdm::{HardMethod, HardSettings};
+/// use parasdm::HardSettings;
+/// use parasdm::hard::HardMethod;
 /// let settings = HardSettings::default().method(HardMethod::ModifiedPolicyIteration);
 /// assert!(settings.validate().is_ok());
 /// assert!(settings.tolerance(-1.0).validate().is_err());
@@ -319,10 +320,11 @@ pub fn solve_hard(model: &CompiledModel, settings: &HardSettings) -> Result<Hard
 /// a cold solve gives exactly what [`solve_hard`] gives.
 ///
 /// ```
-/// use parasdm::models::random::{RandomModel, RandomModelSpec};
+/// use parasdm::models::{instances::uniform, relay::RelayNetwork};
 /// use parasdm::{solve_hard, CompiledModel, HardSettings, HardSolver};
 ///
-/// let model = RandomModel::new(RandomModelSpec { states: 200, ..Default::default() });
+/// // 200 users routed through 8 small cells, discounted
+/// let model = RelayNetwork::small_cells(&uniform(200, 10.0, 7), [5.0, -3.0], 8)?.with_discount(0.95);
 /// let mut solver = HardSolver::new(&model, HardSettings::default())?;
 /// let first = solver.solve()?;
 /// // the same model again: warm-started from `first`, it is already converged

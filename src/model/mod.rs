@@ -1,9 +1,12 @@
-//! The [`ParaSdm`] trait: what a user implements to describe a model.
+//! The [`ParaSdm`] trait: what a user implements to describe a model; its [`Parameters`] (a
+//! block per state and per action, each with a [`Role`]); and the [`CompiledModel`] the
+//! solvers read it through.
 
-pub mod compiled;
-pub mod params;
+pub(crate) mod compiled;
+pub(crate) mod params;
 
-use params::{CostGradient, Owner, Parameters};
+pub use compiled::CompiledModel;
+pub use params::{CostGradient, Owner, Parameters, Role};
 
 /// A parameterized sequential decision-making problem (MATH.md §1).
 ///
@@ -79,7 +82,7 @@ pub trait ParaSdm {
     );
 
     /// Writes the prescribed velocities `θ̇ = [φ₁; ψ₁](ζ, η, t)` into `velocity` (zeroed, laid
-    /// out like `params`); only components of [`Role::Prescribed`](crate::Role::Prescribed)
+    /// out like `params`); only components of [`Role::Prescribed`]
     /// blocks are read. Default: nothing moves.
     fn prescribed_velocity(&self, params: &Parameters, t: f64, velocity: &mut [f64]) {
         let _ = (params, t, velocity);

@@ -64,7 +64,7 @@ impl Clustering {
     ///
     /// ```
     /// use parasdm::models::clustering::Clustering;
-    /// use parasdm::dynamics::motion::Dynamics;
+    /// use parasdm::dynamics::Dynamics;
     /// use parasdm::ParaSdm;
     /// let walk = Dynamics::ConstantVelocity { velocity: vec![1.0, 0.0] };
     /// let model = Clustering::with_facilities(&[[0.0, 0.0], [4.0, 0.0]], vec![[1.0, 0.0]])?

@@ -4,10 +4,16 @@
 //! * [`clustering`]: points served by facilities (deterministic-annealing clustering);
 //! * [`instances`]: seeded instance generators for both;
 //! * [`uav`]: seeded moving-UAV scenarios (the paper's Simulation section).
+//!
+//! With the `test-helpers` feature (the crate's own tests and benchmarks), `random` holds
+//! seeded random sparse models and `baselines` the classical methods annealing is measured
+//! against (k-means, shortest paths, local descent).
 
+#[cfg(any(test, feature = "test-helpers"))]
 pub mod baselines;
 pub mod clustering;
 pub mod instances;
+#[cfg(any(test, feature = "test-helpers"))]
 pub mod random;
 pub mod relay;
 pub mod uav;

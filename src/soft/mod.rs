@@ -24,6 +24,8 @@
 mod settings;
 mod solution;
 
+pub use crate::engine::evaluation::{LinearSolver, LinearSolverChoice};
+pub use crate::gradient::ParameterSensitivity;
 pub(crate) use settings::check_beta;
 pub use settings::{Method, SoftSettings};
 pub use solution::{FixedPoint, SoftSolution};
@@ -458,6 +460,7 @@ impl<'m> SoftSolver<'m> {
         )
     }
 
+    #[cfg(any(test, feature = "test-helpers"))]
     /// One value-iteration sweep `V ← T(V)` of the solver's internal iterate, where
     ///
     /// `T(V)(s) = -(γ/β) log Σ_{a∈A(s)} exp(-(β/γ) Λ(s,a))`,

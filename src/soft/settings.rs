@@ -38,7 +38,8 @@ impl Method {
 /// [`set_beta`](super::SoftSolver::set_beta)) or by the driver's schedule.
 ///
 /// ```
-/// use parasdm::{Method, SoftSettings};
+/// use parasdm::SoftSettings;
+/// use parasdm::soft::Method;
 /// let settings = SoftSettings::default().tolerance(1e-12).method(Method::ValueIteration);
 /// assert_eq!(settings.max_iterations, 100_000);
 /// assert!(settings.validate().is_ok());
