@@ -157,6 +157,16 @@ fn symmetric_data_splits_only_with_a_perturbation_at_the_critical_beta() {
         .unwrap();
     assert!(still.log.iter().all(|s| s.distinct_positions == 1));
     assert!(still.phase_transitions.is_empty());
+    // unsplit, both facilities sit at the centroid (0, 0): every point is at squared distance
+    // 1 from both, V = -(1/β) ln(2 e^{-β}) = 1 - ln 2 / β, 𝒱 = 8 V at β_max = 20
+    let last = still.log.last().unwrap();
+    assert_eq!(last.beta, 20.0);
+    let unsplit = 8.0 * (1.0 - 2f64.ln() / 20.0);
+    assert!(
+        (last.free_energy - unsplit).abs() < 1e-9,
+        "{} vs {unsplit}",
+        last.free_energy
+    );
     let split = Annealer::new(&model).settings(base).run().unwrap();
     let first = split
         .phase_transitions
@@ -172,7 +182,8 @@ fn symmetric_data_splits_only_with_a_perturbation_at_the_critical_beta() {
     assert!(
         (centres[0][0].abs() - 1.0).abs() < 1e-6 && (centres[0][0] + centres[1][0]).abs() < 1e-6
     );
-    assert!(!model.parameters().is_empty());
+    // split, each facility serves its four points at distance 0
+    assert!(split.hard.cost < 1e-9, "{}", split.hard.cost);
 }
 
 /// Points on a `side × side` grid of spacing `h` centred at `c`.

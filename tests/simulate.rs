@@ -266,17 +266,32 @@ fn bad_settings_are_rejected() {
         a: 0.0,
         theta0: 1.0,
     };
-    for bad in [
-        SimulationSettings::default().law(ControlLaw::Lyapunov { k0: 0.0 }),
-        SimulationSettings::default().horizon(f64::NAN),
-        SimulationSettings::default().integrator(Integrator::Euler { step: -1.0 }),
-        SimulationSettings::default().speed_limit(Some(0.0)),
+    let default = SimulationSettings::default();
+    for (bad, setting) in [
+        (default.law(ControlLaw::Lyapunov { k0: 0.0 }), "k0"),
+        (default.horizon(f64::NAN), "horizon"),
+        (default.output_interval(2.0), "output_interval"),
+        (
+            default.integrator(Integrator::Euler { step: -1.0 }),
+            "integrator",
+        ),
+        (default.speed_limit(Some(0.0)), "speed_limit"),
+        (default.max_steps(0), "max_control_norm"),
+        (
+            default.soft(SoftSettings::default().tolerance(0.0)),
+            "tolerance",
+        ),
     ] {
-        assert!(matches!(
-            Simulator::new(&model).settings(bad).run(),
-            Err(parasdm::Error::InvalidSetting { .. })
-        ));
+        assert!(bad.validate().is_err(), "{setting}");
+        match Simulator::new(&model).settings(bad).run() {
+            Err(parasdm::Error::InvalidSetting { name, .. }) => assert_eq!(name, setting),
+            other => panic!("{setting}: expected an invalid setting, got {other:?}"),
+        }
     }
+    assert!(matches!(
+        Simulator::new(&model).settings(default.beta(-1.0)).run(),
+        Err(parasdm::Error::InvalidBeta { beta }) if beta == -1.0
+    ));
 }
 
 #[test]
@@ -346,6 +361,6 @@ fn constrained_uav_simulation_keeps_every_capacity_at_every_step() {
             .settings(taylor)
             .constraints(&caps)
             .run(),
-        Err(parasdm::Error::InvalidSetting { .. })
+        Err(parasdm::Error::InvalidSetting { name: "taylor", .. })
     ));
 }
