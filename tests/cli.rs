@@ -210,7 +210,8 @@ fn solve_writes_the_soft_solution_computed_by_hand() {
     let parsed = parasdm::format::load(&file).unwrap();
     let model = parsed.build().unwrap();
     let settings = parasdm::format::settings_from(parsed.solver());
-    let mut solver = parasdm::SoftSolver::new(model.as_sdm(), settings).unwrap();
+    let beta = parasdm::format::beta_from(parsed.solver());
+    let mut solver = parasdm::SoftSolver::new(model.as_sdm(), beta, settings).unwrap();
     let solution = &solver.solve().unwrap().fixed_point;
     assert_eq!(r["iterations"], solution.iterations);
     let residual = r["residual"].as_f64().unwrap();

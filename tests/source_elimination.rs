@@ -5,17 +5,15 @@
 use parasdm::models::clustering::Clustering;
 use parasdm::models::instances::uniform;
 use parasdm::models::relay::RelayNetwork;
-use parasdm::{LinearSolver, ParaSdm, SoftSettings, SoftSolver};
+use parasdm::soft::LinearSolver;
+use parasdm::{ParaSdm, SoftSettings, SoftSolver};
 
 fn solve_both(model: &dyn ParaSdm, beta: f64) {
     let run = |linear_solver| {
         let mut solver = SoftSolver::new(
             model,
-            SoftSettings {
-                beta,
-                linear_solver,
-                ..SoftSettings::default()
-            },
+            beta,
+            SoftSettings::default().linear_solver(linear_solver),
         )
         .unwrap();
         let sol = solver.solve().unwrap().clone();

@@ -3,7 +3,8 @@
 use super::conic;
 use super::constraints::{Constraint, ConstraintMatrix};
 use super::dual::{self, DualWork};
-use crate::error::{Error, Result};
+use crate::error::{positive_finite, Error, Result};
+use crate::macros::setters;
 use crate::model::compiled::CompiledModel;
 
 /// Which algorithm computes the constrained policy (docs/math.md §7); `"route"` in a model
@@ -42,8 +43,10 @@ pub enum PolicyRoute {
 /// ```
 /// let s = parasdm::capacity::PolicySettings::default();
 /// assert!(s.polish && s.tolerance <= 1e-9);
+/// assert!(s.conic_tolerance(0.0).validate().is_err());
 /// ```
 #[derive(Debug, Clone, Copy, PartialEq)]
+#[non_exhaustive]
 pub struct PolicySettings {
     /// Route.
     pub route: PolicyRoute,
@@ -85,20 +88,22 @@ impl Default for PolicySettings {
     }
 }
 
+setters!(PolicySettings {
+    route: PolicyRoute,
+    tolerance: f64,
+    max_newton_iterations: usize,
+    conic_tolerance: f64,
+    conic_max_iterations: u32,
+    polish: bool,
+    min_margin: f64,
+});
+
 impl PolicySettings {
-    fn check(&self) -> Result<()> {
-        let positive = |name: &'static str, x: f64| {
-            if x > 0.0 && x.is_finite() {
-                Ok(())
-            } else {
-                Err(Error::InvalidSetting {
-                    name,
-                    reason: format!("{x} must be positive and finite"),
-                })
-            }
-        };
-        positive("policy tolerance", self.tolerance)?;
-        positive("conic tolerance", self.conic_tolerance)?;
+    /// Checks every setting: positive finite tolerances, a non-negative margin and iteration
+    /// caps of at least one.
+    pub fn validate(&self) -> Result<()> {
+        positive_finite("policy tolerance", self.tolerance)?;
+        positive_finite("conic tolerance", self.conic_tolerance)?;
         if !(self.min_margin >= 0.0 && self.min_margin.is_finite()) {
             return Err(Error::InvalidSetting {
                 name: "min_margin",
@@ -219,7 +224,7 @@ impl ConstrainedPolicySolver {
         constraints: &[Constraint],
         settings: PolicySettings,
     ) -> Result<Self> {
-        settings.check()?;
+        settings.validate()?;
         let matrix = ConstraintMatrix::new(model, constraints)?;
         matrix.check_loads()?;
         let (margin, involved) = conic::feasibility_margin(
@@ -268,7 +273,7 @@ impl ConstrainedPolicySolver {
 
     /// Replaces the settings (the constraints' feasibility margin is not re-checked).
     pub fn set_settings(&mut self, settings: PolicySettings) -> Result<()> {
-        settings.check()?;
+        settings.validate()?;
         self.settings = settings;
         Ok(())
     }
@@ -357,7 +362,7 @@ impl ConstrainedPolicySolver {
         beta: f64,
     ) -> Result<SolveStats> {
         if model.num_states() != self.states || model.num_rows() != self.rows {
-            return Err(Error::InvalidSetting {
+            return Err(Error::InvalidArgument {
                 name: "model",
                 reason: "it is not the model the constraints were compiled for".into(),
             });
@@ -366,7 +371,7 @@ impl ConstrainedPolicySolver {
             return Err(Error::InvalidBeta { beta });
         }
         if lambda.len() != self.rows {
-            return Err(Error::InvalidSetting {
+            return Err(Error::InvalidArgument {
                 name: "Λ",
                 reason: format!(
                     "needs one value per row ({}), got {}",
@@ -376,7 +381,7 @@ impl ConstrainedPolicySolver {
             });
         }
         if let Some(r) = lambda.iter().position(|x| !x.is_finite()) {
-            return Err(Error::InvalidSetting {
+            return Err(Error::InvalidArgument {
                 name: "Λ",
                 reason: format!("Λ of row {r} is {}", lambda[r]),
             });
@@ -423,7 +428,7 @@ impl ConstrainedPolicySolver {
             }
         }
         if let Some(l) = self.shifted.iter().position(|a| !a.is_finite()) {
-            return Err(Error::InvalidSetting {
+            return Err(Error::InvalidArgument {
                 name: "Λ",
                 reason: format!(
                     "the spread of Λ at row {} overflows when divided by γ/β = {tau:e}",

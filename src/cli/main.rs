@@ -55,7 +55,7 @@ enum Command {
         max_iterations: Option<usize>,
         /// Fixed-point method (overrides solver.method)
         #[arg(long, value_enum)]
-        method: Option<parasdm::Method>,
+        method: Option<parasdm::soft::Method>,
         /// Route of the constrained policy solves, for files with constraints (overrides
         /// solver.route; default fast)
         #[arg(long, value_enum)]
@@ -127,6 +127,14 @@ fn main() -> ExitCode {
 }
 
 /// Prints a format error to stderr, one line per problem, and returns its exit code.
+/// The exit code of a failed run: 2 for settings the engine refuses, 3 for anything else.
+fn exit_code(e: &parasdm::Error) -> u8 {
+    match e.category() {
+        parasdm::ErrorCategory::Settings => 2,
+        _ => 3,
+    }
+}
+
 fn report_format_error(file: &Path, e: &FormatError) -> Failure {
     match e {
         FormatError::Io { .. } => {
@@ -187,7 +195,7 @@ struct Overrides {
     beta: Option<f64>,
     tolerance: Option<f64>,
     max_iterations: Option<usize>,
-    method: Option<parasdm::Method>,
+    method: Option<parasdm::soft::Method>,
     route: Option<PolicyRoute>,
 }
 
@@ -205,9 +213,7 @@ fn solve(file: &Path, o: Overrides, outputs: Outputs, quiet: bool) -> Result<(),
     if let Some(r) = o.route {
         policy.route = r;
     }
-    if let Some(b) = o.beta {
-        settings.beta = b;
-    }
+    let beta = o.beta.unwrap_or_else(|| format::beta_from(parsed.solver()));
     if let Some(t) = o.tolerance {
         settings.tolerance = t;
         annealing.soft.tolerance = t;
@@ -229,21 +235,12 @@ fn solve(file: &Path, o: Overrides, outputs: Outputs, quiet: bool) -> Result<(),
         annealing.policy = policy;
         anneal_with_progress(built.as_ref(), &annealing, quiet)
     } else {
-        format::solve_report_with(built.as_ref(), settings, policy)
+        format::solve_report_with(built.as_ref(), beta, settings, policy)
     };
     let mut report = match result {
         Ok(r) => r,
         Err(e) => {
-            let code = match e {
-                parasdm::Error::InvalidBeta { .. }
-                | parasdm::Error::InvalidSetting {
-                    name:
-                        "tolerance" | "max_iterations" | "beta_min" | "beta_max" | "growth"
-                        | "perturbation",
-                    ..
-                } => 2,
-                _ => 3,
-            };
+            let code = exit_code(&e);
             eprintln!("error: solving {} failed: {e}", file.display());
             return Err(Failure(code));
         }

@@ -5,7 +5,7 @@ use serde::{Deserialize, Serialize};
 
 use super::error::Problem;
 use crate::capacity::PolicyRoute;
-use crate::Method;
+use crate::soft::Method;
 
 /// A geometric annealing schedule `β ← τ β` from `beta_start` to `beta_end` (docs/math.md §6).
 ///

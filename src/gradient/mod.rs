@@ -79,7 +79,7 @@ impl SoftSolver<'_> {
         let scale = w.iter().fold(1.0f64, |m, x| m.max(x.abs()));
         if let Some(state) = w.iter().position(|x| !(*x >= -1e-9 * scale)) {
             return Err(Error::Divergence {
-                beta: self.settings().beta,
+                beta: self.beta(),
                 state,
                 value: values[state],
             });
@@ -155,7 +155,8 @@ impl SoftSolver<'_> {
         direction: &[f64],
     ) -> Result<Vec<f64>> {
         if direction.len() != self.model().parameters().len() {
-            return Err(Error::ParameterMismatch {
+            return Err(Error::InvalidArgument {
+                name: "direction",
                 reason: format!(
                     "direction has {} components, θ has {}",
                     direction.len(),

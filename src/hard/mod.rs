@@ -11,7 +11,8 @@
 use crate::engine::bellman;
 use crate::engine::elimination::ActiveRows;
 use crate::engine::evaluation::{LinearSolver, PolicyEvaluator, PolicyMatrix, NO_ROW};
-use crate::error::{Error, Result};
+use crate::error::{at_least_one, positive_finite, Error, Result};
+use crate::macros::setters;
 use crate::model::compiled::CompiledModel;
 use crate::model::params::Parameters;
 use crate::model::ParaSdm;
@@ -53,8 +54,17 @@ pub enum HardMethod {
     ModifiedPolicyIteration,
 }
 
-/// Settings of [`solve_hard`].
+/// Settings of [`solve_hard`] and [`HardSolver`].
+///
+/// ```
+/// use parasdm::HardSettings;
+/// use parasdm::hard::HardMethod;
+/// let settings = HardSettings::default().method(HardMethod::ModifiedPolicyIteration);
+/// assert!(settings.validate().is_ok());
+/// assert!(settings.tolerance(-1.0).validate().is_err());
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq)]
+#[non_exhaustive]
 pub struct HardSettings {
     /// Stop when `‖T(V) - V‖_∞ ≤ tolerance`.
     pub tolerance: f64,
@@ -127,6 +137,25 @@ impl Default for HardSettings {
             action_elimination: true,
             sweep_order: SweepOrder::Auto,
         }
+    }
+}
+
+setters!(HardSettings {
+    tolerance: f64,
+    max_iterations: usize,
+    method: HardMethod,
+    partial_sweeps: usize,
+    linear_solver: LinearSolver,
+    parallel: bool,
+    action_elimination: bool,
+    sweep_order: SweepOrder,
+});
+
+impl HardSettings {
+    /// Checks every setting: a positive finite tolerance and at least one iteration.
+    pub fn validate(&self) -> Result<()> {
+        positive_finite("tolerance", self.tolerance)?;
+        at_least_one("max_iterations", self.max_iterations)
     }
 }
 
@@ -273,6 +302,7 @@ pub(crate) fn evaluate_argmin(
 /// A one-off solve; [`HardSolver`] keeps its buffers and warm-starts from its last solution
 /// when the same model is solved again (after its parameters moved, say).
 pub fn solve_hard(model: &CompiledModel, settings: &HardSettings) -> Result<HardSolution> {
+    settings.validate()?;
     let mut evaluator = match settings.method {
         HardMethod::PolicyIteration => Some(PolicyEvaluator::new(model, settings.linear_solver)?),
         _ => None,
@@ -290,10 +320,11 @@ pub fn solve_hard(model: &CompiledModel, settings: &HardSettings) -> Result<Hard
 /// a cold solve gives exactly what [`solve_hard`] gives.
 ///
 /// ```
-/// use parasdm::models::random::{RandomModel, RandomModelSpec};
+/// use parasdm::models::{instances::uniform, relay::RelayNetwork};
 /// use parasdm::{solve_hard, CompiledModel, HardSettings, HardSolver};
 ///
-/// let model = RandomModel::new(RandomModelSpec { states: 200, ..Default::default() });
+/// // 200 users routed through 8 small cells, discounted
+/// let model = RelayNetwork::small_cells(&uniform(200, 10.0, 7), [5.0, -3.0], 8)?.with_discount(0.95);
 /// let mut solver = HardSolver::new(&model, HardSettings::default())?;
 /// let first = solver.solve()?;
 /// // the same model again: warm-started from `first`, it is already converged
@@ -328,20 +359,21 @@ impl std::fmt::Debug for HardSolver<'_> {
 }
 
 impl<'m> HardSolver<'m> {
-    /// Compiles `model`.
+    /// Compiles `model` and checks `settings`.
     pub fn new(model: &'m dyn ParaSdm, settings: HardSettings) -> Result<Self> {
-        Ok(Self::from_compiled(CompiledModel::new(model)?, settings))
+        Self::from_compiled(CompiledModel::new(model)?, settings)
     }
 
-    /// Wraps an already compiled model.
-    pub fn from_compiled(model: CompiledModel<'m>, settings: HardSettings) -> Self {
-        Self {
+    /// Wraps an already compiled model and checks `settings`.
+    pub fn from_compiled(model: CompiledModel<'m>, settings: HardSettings) -> Result<Self> {
+        settings.validate()?;
+        Ok(Self {
             model,
             settings,
             evaluator: None,
             work: HardWork::default(),
             warm: false,
-        }
+        })
     }
 
     /// The compiled model.
@@ -354,13 +386,15 @@ impl<'m> HardSolver<'m> {
         &self.settings
     }
 
-    /// Replaces the settings, keeping the warm start (and the policy evaluator unless the
-    /// linear solver changes).
-    pub fn set_settings(&mut self, settings: HardSettings) {
+    /// Checks and replaces the settings, keeping the warm start (and the policy evaluator
+    /// unless the linear solver changes).
+    pub fn set_settings(&mut self, settings: HardSettings) -> Result<()> {
+        settings.validate()?;
         if settings.linear_solver != self.settings.linear_solver {
             self.evaluator = None;
         }
         self.settings = settings;
+        Ok(())
     }
 
     /// Moves the parameters (re-evaluating costs only, also those of the kept policy matrix)

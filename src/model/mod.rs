@@ -1,10 +1,13 @@
-//! The [`ParaSdm`] trait: what a user implements to describe a model.
+//! The [`ParaSdm`] trait: what a user implements to describe a model; its [`Parameters`] (a
+//! block per state and per action, each with a [`Role`]); and the [`CompiledModel`] the
+//! solvers read it through.
 
-pub mod compiled;
+pub(crate) mod compiled;
 pub mod geometry;
-pub mod params;
+pub(crate) mod params;
 
-use params::{CostGradient, Owner, Parameters};
+pub use compiled::CompiledModel;
+pub use params::{CostGradient, Owner, Parameters, Role};
 
 /// A parameterized sequential decision-making problem (docs/math.md §1).
 ///
@@ -31,7 +34,7 @@ use params::{CostGradient, Owner, Parameters};
 ///     fn cost_gradient(&self, _s: usize, _a: usize, _n: usize, _p: &Parameters, _g: &mut CostGradient) {}
 /// }
 ///
-/// let solution = parasdm::SoftSolver::new(&Chain, Default::default())?.solve()?.clone();
+/// let solution = parasdm::SoftSolver::new(&Chain, 1.0, Default::default())?.solve()?.clone();
 /// assert!((solution.fixed_point.values[0] - 2.0).abs() < 1e-9);
 /// # Ok::<(), parasdm::Error>(())
 /// ```
@@ -80,7 +83,7 @@ pub trait ParaSdm {
     );
 
     /// Writes the prescribed velocities `θ̇ = [φ₁; ψ₁](ζ, η, t)` into `velocity` (zeroed, laid
-    /// out like `params`); only components of [`Role::Prescribed`](crate::Role::Prescribed)
+    /// out like `params`); only components of [`Role::Prescribed`]
     /// blocks are read. Default: nothing moves.
     fn prescribed_velocity(&self, params: &Parameters, t: f64, velocity: &mut [f64]) {
         let _ = (params, t, velocity);

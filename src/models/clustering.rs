@@ -37,8 +37,8 @@ impl Clustering {
     /// Facilities starting at the given positions.
     pub fn with_facilities(points: &[[f64; 2]], facilities: Vec<[f64; 2]>) -> Result<Self> {
         if points.is_empty() || facilities.is_empty() {
-            return Err(Error::InvalidSetting {
-                name: "clustering",
+            return Err(Error::InvalidModel {
+                what: "clustering",
                 reason: "needs at least one point and one facility".into(),
             });
         }
@@ -47,8 +47,8 @@ impl Clustering {
             .chain(&facilities)
             .position(|p| !(p[0].is_finite() && p[1].is_finite()))
         {
-            return Err(Error::InvalidSetting {
-                name: "clustering",
+            return Err(Error::InvalidModel {
+                what: "clustering",
                 reason: format!("coordinate {i} is not finite"),
             });
         }
@@ -65,7 +65,7 @@ impl Clustering {
     ///
     /// ```
     /// use parasdm::models::clustering::Clustering;
-    /// use parasdm::dynamics::motion::Dynamics;
+    /// use parasdm::dynamics::Dynamics;
     /// use parasdm::ParaSdm;
     /// let walk = Dynamics::ConstantVelocity { velocity: vec![1.0, 0.0] };
     /// let model = Clustering::with_facilities(&[[0.0, 0.0], [4.0, 0.0]], vec![[1.0, 0.0]])?
@@ -78,8 +78,8 @@ impl Clustering {
     /// ```
     pub fn with_motion(mut self, motion: Vec<Option<Dynamics>>) -> Result<Self> {
         if motion.len() != self.points.len() {
-            return Err(Error::InvalidSetting {
-                name: "clustering motion",
+            return Err(Error::InvalidModel {
+                what: "clustering motion",
                 reason: format!(
                     "{} motion laws for {} points (give one per point, `None` for a still one)",
                     motion.len(),
