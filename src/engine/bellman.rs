@@ -9,8 +9,8 @@
 //! with the per-state minimum subtracted so that no exponent is positive. The Gibbs policy is
 //! then `μ(a|s) = exp(-(β/γ)(Λ(s,a) - (TV)(s)))`, with `log μ` available exactly.
 
-use crate::engine::evaluation::NO_ROW;
-use crate::model::compiled::CompiledModel;
+use crate::engine::policy_matrix::NO_ROW;
+use crate::model::compiled::{CompiledModel, RowsRef};
 use rayon::prelude::*;
 
 /// States per parallel task; below two chunks the sweep runs on the calling thread.
@@ -71,7 +71,7 @@ where
     let n = model.num_states();
     assert_eq!(state_out.len(), n);
     assert_eq!(row_out.len(), model.num_rows());
-    let (state_rows, ..) = model.arrays();
+    let state_rows = model.rows_ref().state_rows;
     let states = SharedMut(state_out.as_mut_ptr());
     let rows = SharedMut(row_out.as_mut_ptr());
     let run = |chunk: usize| -> f64 {
@@ -127,7 +127,14 @@ pub(crate) fn soft_backup(
     lambda: &mut [f64],
     parallel: bool,
 ) -> f64 {
-    let (state_rows, row_entries, succ, prob, row_cost, row_plogp) = model.arrays();
+    let RowsRef {
+        state_rows,
+        row_entries,
+        succ,
+        prob,
+        row_cost,
+        row_plogp,
+    } = model.rows_ref();
     assert_eq!(v.len(), model.num_states());
     // SAFETY: `CompiledModel::new` checks every successor index against the number of
     // states, which is the length of `v` (asserted above).

@@ -18,8 +18,9 @@
 //! every state is settled.
 
 use crate::engine::bellman::expected_value;
-use crate::engine::evaluation::{max_nan, PolicyMatrix, PolicyRowsMut, NO_ROW};
-use crate::model::compiled::CompiledModel;
+use crate::engine::max_nan;
+use crate::engine::policy_matrix::{PolicyMatrix, PolicyRowsMut, NO_ROW};
+use crate::model::compiled::{CompiledModel, RowsRef};
 use rayon::prelude::*;
 
 /// States per parallel task of [`ActiveRows::backup`].
@@ -187,7 +188,14 @@ impl ActiveRows {
     ) -> Backup {
         let n = model.num_states();
         assert!(tv.len() == n && policy.len() == n);
-        let (state_rows, row_entries, succ, prob, row_cost, _) = model.arrays();
+        let RowsRef {
+            state_rows,
+            row_entries,
+            succ,
+            prob,
+            row_cost,
+            ..
+        } = model.rows_ref();
         let gamma = model.gamma();
         let bound = if self.bound < self.max_gap {
             self.bound

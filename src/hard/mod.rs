@@ -10,7 +10,8 @@
 
 use crate::engine::bellman;
 use crate::engine::elimination::ActiveRows;
-use crate::engine::evaluation::{LinearSolver, PolicyEvaluator, PolicyMatrix, NO_ROW};
+use crate::engine::evaluation::{LinearSolver, PolicyEvaluator};
+use crate::engine::policy_matrix::{PolicyMatrix, NO_ROW};
 use crate::error::{Error, Result};
 use crate::model::compiled::CompiledModel;
 use crate::model::params::Parameters;

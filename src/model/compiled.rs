@@ -18,6 +18,39 @@ use crate::model::ParaSdm;
 /// Tolerance on `|Σ_s' p(s'|s,a) - 1|`.
 pub const PROBABILITY_SUM_TOLERANCE: f64 = 1e-9;
 
+/// A borrowed view of a [`CompiledModel`]'s flat row arrays (in the style of faer's `MatRef`:
+/// `Copy`, taken once before a hot loop and captured by value by its parallel tasks, which
+/// need not share the model itself).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct RowsRef<'a> {
+    /// Rows of state `s` are `state_rows[s]..state_rows[s + 1]`.
+    pub state_rows: &'a [u32],
+    /// Entries of row `r` are `row_entries[r]..row_entries[r + 1]`.
+    pub row_entries: &'a [u32],
+    /// Successor `s'` of each entry.
+    pub succ: &'a [u32],
+    /// `p(s'|s,a)` of each entry.
+    pub prob: &'a [f64],
+    /// `Σ_s' p c` of each row, at the current parameters.
+    pub row_cost: &'a [f64],
+    /// `Σ_s' p log p ≤ 0` of each row.
+    pub row_plogp: &'a [f64],
+}
+
+impl RowsRef<'_> {
+    /// The rows of state `s`.
+    #[inline(always)]
+    pub fn rows(&self, s: usize) -> std::ops::Range<usize> {
+        self.state_rows[s] as usize..self.state_rows[s + 1] as usize
+    }
+
+    /// The entries of row `r`.
+    #[inline(always)]
+    pub fn entries(&self, r: usize) -> std::ops::Range<usize> {
+        self.row_entries[r] as usize..self.row_entries[r + 1] as usize
+    }
+}
+
 /// A model compiled into flat sparse arrays (see the module docs).
 pub struct CompiledModel<'m> {
     model: &'m dyn ParaSdm,
@@ -323,13 +356,13 @@ impl<'m> CompiledModel<'m> {
     /// Rows of state `s`.
     #[inline]
     pub fn rows(&self, s: usize) -> std::ops::Range<usize> {
-        self.state_rows[s] as usize..self.state_rows[s + 1] as usize
+        self.rows_ref().rows(s)
     }
 
     /// Entries of row `r`.
     #[inline]
     pub fn entries(&self, r: usize) -> std::ops::Range<usize> {
-        self.row_entries[r] as usize..self.row_entries[r + 1] as usize
+        self.rows_ref().entries(r)
     }
 
     /// State of row `r`.
@@ -379,17 +412,17 @@ impl<'m> CompiledModel<'m> {
         self.row_plogp[r]
     }
 
-    /// Raw arrays for the hot loops: `(state_rows, row_entries, succ, prob, row_cost, row_plogp)`.
-    #[allow(clippy::type_complexity)]
-    pub(crate) fn arrays(&self) -> (&[u32], &[u32], &[u32], &[f64], &[f64], &[f64]) {
-        (
-            &self.state_rows,
-            &self.row_entries,
-            &self.succ,
-            &self.prob,
-            &self.row_cost,
-            &self.row_plogp,
-        )
+    /// The flat row arrays, borrowed, for the hot loops.
+    #[inline]
+    pub(crate) fn rows_ref(&self) -> RowsRef<'_> {
+        RowsRef {
+            state_rows: &self.state_rows,
+            row_entries: &self.row_entries,
+            succ: &self.succ,
+            prob: &self.prob,
+            row_cost: &self.row_cost,
+            row_plogp: &self.row_plogp,
+        }
     }
 
     /// Calls the model's cost gradient for every entry, with weight `row_weight(r) · p`:

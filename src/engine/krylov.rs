@@ -1,0 +1,203 @@
+//! Jacobi-preconditioned BiCGSTAB on the [`PolicyMatrix`] `A = I - M` (or its transpose),
+//! warm-started, for the models whose sparse LU would fill in catastrophically (random
+//! sparse graphs).
+//!
+//! Why this BiCGSTAB rather than faer's `matrix_free::bicgstab` (faer 0.24): faer's takes the
+//! same right Jacobi preconditioner (a `DiagRef`) and the same operator (through its `LinOp`
+//! trait), but it stops only on the ℓ2 norm of its recursive residual, while the soft solver
+//! stops on `‖r‖_∞ ≤ tol`, whose error bound `tol / (1 - γ)` does not tighten with the number
+//! of states; it has no breakdown test (at `ρ = 0` it takes zero steps until `max_iters`); and
+//! it is written for blocks of right-hand sides (a `k × k` LU per step, separate vector passes
+//! where this one fuses them). Run in its place with `‖r‖₂ ≤ tol` (which implies the ∞-norm
+//! rule), the soft policy iteration of `cargo bench --bench engine -- solve --sizes=1e4,1e5`
+//! needed more iterations at 10⁵ states (39, 67, 27, 34 against 34, 46, 27, 27 on the four
+//! rows) and took 0.87, 1.40, 1.10, 1.50 s against 0.38, 0.48, 0.37, 0.55 s (the two-core
+//! benchmark machine, 2026-12-17, load average 0–2, rising to 7 during the faer run; with
+//! the machine loaded to 12–14 the two were within noise of each other at 10⁴ states and
+//! faer's slower at 10⁵): no faster, and with another stopping rule.
+
+use crate::engine::check_finite;
+use crate::engine::policy_matrix::PolicyMatrix;
+use crate::error::{Error, Result};
+
+/// The norm a Krylov stopping rule is measured in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Norm {
+    /// `‖r‖₂`.
+    Euclidean,
+    /// `‖r‖_∞`: with a sub-stochastic `P`, `‖V - V_exact‖_∞ ≤ ‖r‖_∞ / (1 - γ)`.
+    Max,
+}
+
+impl Norm {
+    fn of(self, v: &[f64]) -> f64 {
+        match self {
+            Norm::Euclidean => v.iter().map(|x| x * x).sum::<f64>().sqrt(),
+            Norm::Max => v.iter().fold(0.0, |m: f64, x| m.max(x.abs())),
+        }
+    }
+}
+
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+/// Work vectors of [`bicgstab`].
+#[derive(Default)]
+pub(super) struct KrylovWork {
+    r: Vec<f64>,
+    r_hat: Vec<f64>,
+    p: Vec<f64>,
+    v: Vec<f64>,
+    y: Vec<f64>,
+    s: Vec<f64>,
+    z: Vec<f64>,
+    t: Vec<f64>,
+    /// The Jacobi preconditioner `1 / (I - M)(s,s)`, set by [`krylov_solve`].
+    d: Vec<f64>,
+}
+
+/// When [`bicgstab`] stops: recursive residual at most `tol` in `norm`, or `max_iters`.
+#[derive(Debug, Clone, Copy)]
+struct Stop {
+    norm: Norm,
+    tol: f64,
+    max_iters: usize,
+}
+
+/// Right-Jacobi-preconditioned BiCGSTAB (van der Vorst 1992) for `A x = b`, `A = I - M` or its
+/// transpose, from the initial guess in `x`, until `stop` or a breakdown, with the
+/// preconditioner in `w.d`. Returns the iterations. Per iteration: two products with `A` and
+/// three fused vector passes.
+fn bicgstab(
+    m: &PolicyMatrix,
+    transpose: bool,
+    b: &[f64],
+    x: &mut [f64],
+    stop: Stop,
+    w: &mut KrylovWork,
+) -> usize {
+    let Stop {
+        norm,
+        tol,
+        max_iters,
+    } = stop;
+    let n = b.len();
+    for buf in [
+        &mut w.r,
+        &mut w.r_hat,
+        &mut w.p,
+        &mut w.v,
+        &mut w.y,
+        &mut w.s,
+        &mut w.z,
+        &mut w.t,
+    ] {
+        buf.clear();
+        buf.resize(n, 0.0);
+    }
+    let d = &w.d;
+    m.apply(transpose, x, &mut w.t);
+    for ((r, &bi), &ti) in w.r.iter_mut().zip(b).zip(&w.t) {
+        *r = bi - ti;
+    }
+    if norm.of(&w.r) <= tol {
+        return 0;
+    }
+    w.r_hat.copy_from_slice(&w.r);
+    let (mut rho_old, mut alpha, mut omega) = (1.0, 1.0, 1.0);
+    let mut rho = dot(&w.r_hat, &w.r);
+    for it in 1..=max_iters {
+        if !(rho.abs() > 0.0 && rho.is_finite() && omega != 0.0) {
+            return it - 1;
+        }
+        let beta = (rho / rho_old) * (alpha / omega);
+        // p = r + β (p - ω v), y = D⁻¹ p
+        let rv_pairs = w.r.iter().zip(&w.v).zip(d);
+        for ((p, y), ((&r, &v), &di)) in w.p.iter_mut().zip(w.y.iter_mut()).zip(rv_pairs) {
+            *p = r + beta * (*p - omega * v);
+            *y = di * *p;
+        }
+        m.apply(transpose, &w.y, &mut w.v);
+        let rv = dot(&w.r_hat, &w.v);
+        if !(rv.abs() > 0.0 && rv.is_finite()) {
+            return it - 1;
+        }
+        alpha = rho / rv;
+        // s = r - α v, z = D⁻¹ s
+        let rv_pairs = w.r.iter().zip(&w.v).zip(d);
+        for ((s, z), ((&r, &v), &di)) in w.s.iter_mut().zip(w.z.iter_mut()).zip(rv_pairs) {
+            *s = r - alpha * v;
+            *z = di * *s;
+        }
+        if norm.of(&w.s) <= tol {
+            x.iter_mut()
+                .zip(&w.y)
+                .for_each(|(xi, yi)| *xi += alpha * yi);
+            return it;
+        }
+        m.apply(transpose, &w.z, &mut w.t);
+        let (ts, tt) = (dot(&w.t, &w.s), dot(&w.t, &w.t));
+        omega = if tt > 0.0 { ts / tt } else { 0.0 };
+        // x += α y + ω z, r = s - ω t, and the next ρ = (r̂, r)
+        let mut next_rho = 0.0;
+        for (xi, (&y, &z)) in x.iter_mut().zip(w.y.iter().zip(&w.z)) {
+            *xi += alpha * y + omega * z;
+        }
+        let st = w.s.iter().zip(&w.t).zip(&w.r_hat);
+        for (r, ((&s, &t), &r_hat)) in w.r.iter_mut().zip(st) {
+            *r = s - omega * t;
+            next_rho += r_hat * *r;
+        }
+        if norm.of(&w.r) <= tol {
+            return it;
+        }
+        (rho_old, rho) = (rho, next_rho);
+    }
+    max_iters
+}
+
+/// BiCGSTAB restarts (from the current iterate, with a fresh shadow residual) after a
+/// breakdown or when the true residual misses the target.
+const KRYLOV_RESTARTS: usize = 4;
+
+/// Solves `A x = b` (or `Aᵀ x = b`), `A = I - M`, to a *true* residual `‖b - A x‖ ≤ tol`
+/// (or the rounding floor `1e-12 (‖x‖ + ‖b‖)`), restarting [`bicgstab`] if needed; accepts
+/// `100 tol` after the last restart. Returns the iterations.
+pub(super) fn krylov_solve(
+    m: &PolicyMatrix,
+    work: &mut KrylovWork,
+    transpose: bool,
+    b: &[f64],
+    x: &mut [f64],
+    norm: Norm,
+    tol: f64,
+) -> Result<usize> {
+    let max_iters = (20 * x.len().max(50)).min(100_000);
+    m.inverse_diagonal(&mut work.d);
+    let mut iterations = 0;
+    let mut true_residual = f64::INFINITY;
+    for _ in 0..KRYLOV_RESTARTS {
+        let stop = Stop {
+            norm,
+            tol,
+            max_iters,
+        };
+        iterations += bicgstab(m, transpose, b, x, stop, work);
+        check_finite(x)?;
+        // the recursive residual can drift from the true one after a near-breakdown
+        m.apply(transpose, x, &mut work.t);
+        work.t.iter_mut().zip(b).for_each(|(t, &bi)| *t = bi - *t);
+        true_residual = norm.of(&work.t);
+        let floor = 1e-12 * (norm.of(x) + norm.of(b));
+        if true_residual <= tol.max(floor) {
+            return Ok(iterations);
+        }
+    }
+    if true_residual <= 100.0 * tol {
+        return Ok(iterations);
+    }
+    Err(Error::LinearSolve {
+        reason: format!("BiCGSTAB stagnated: true residual {true_residual:.3e} > {tol:.1e}"),
+    })
+}
