@@ -179,13 +179,15 @@ fn timed_runs(
         },
     )?;
     let method = "parasdm soft PI (beta=1e9)";
-    let (seconds, outcome) = best_of(repeats, || {
+    let (seconds, solved) = best_of(repeats, || {
         soft.clear_warm_start();
-        soft.solve()
+        soft.solve().map(|_| ())
     });
-    let outcome = outcome
+    // the solver keeps the solution of its last run
+    let kept = solved.and_then(|()| soft.solution());
+    let outcome = kept
         .as_ref()
-        .map(|sol| (sol.iterations, &sol.values[..]));
+        .map(|sol| (sol.fixed_point.iterations, &sol.fixed_point.values[..]));
     runs.push(Run::new(method, seconds, outcome, reference));
     Ok(runs)
 }

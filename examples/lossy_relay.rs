@@ -150,12 +150,17 @@ pub fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut solver = SoftSolver::new(&model, SoftSettings::default())?;
     for beta in [0.1, 1.0, 10.0, 100.0] {
         solver.set_beta(beta)?;
-        let sol = solver.solve()?;
+        let sol = solver.solve()?.clone();
         println!(
             "\nβ = {beta:>6}: 𝒱 = {:.6}  ({} iterations, residual {:.1e})",
-            sol.free_energy, sol.iterations, sol.residual
+            sol.fixed_point.free_energy, sol.fixed_point.iterations, sol.fixed_point.residual
         );
-        let values: Vec<String> = sol.values.iter().map(|v| format!("{v:.3}")).collect();
+        let values: Vec<String> = sol
+            .fixed_point
+            .values
+            .iter()
+            .map(|v| format!("{v:.3}"))
+            .collect();
         println!("  V* = [{}]", values.join(", "));
         // the Gibbs policy of user 0 and relay 0: one probability per admissible action
         for s in [0, model.relay(0)] {
@@ -169,7 +174,7 @@ pub fn main() -> Result<(), Box<dyn std::error::Error>> {
                     } else {
                         format!("r{a}")
                     };
-                    format!("{to}: {:.3}", sol.policy[r])
+                    format!("{to}: {:.3}", sol.fixed_point.policy[r])
                 })
                 .collect();
             let who = if s < model.num_users() {
@@ -184,8 +189,8 @@ pub fn main() -> Result<(), Box<dyn std::error::Error>> {
     // adjoint gradient at β = 10, against central differences of 𝒱
     let beta = 10.0;
     solver.set_beta(beta)?;
-    let sol = solver.solve()?;
-    let grad = solver.gradient(&sol)?;
+    solver.solve()?;
+    let grad = solver.gradient()?;
     let base_params = solver.model().parameters().clone();
     let h = 1e-5;
     let mut worst: f64 = 0.0;
@@ -198,7 +203,7 @@ pub fn main() -> Result<(), Box<dyn std::error::Error>> {
                 let mut p = base_params.clone();
                 p.as_mut_slice()[o + c] += sign * h;
                 solver.set_parameters(&p)?;
-                fd += sign * solver.solve()?.free_energy;
+                fd += sign * solver.solve()?.fixed_point.free_energy;
             }
             fd /= 2.0 * h;
             let adjoint = grad[o + c];

@@ -142,13 +142,19 @@ pub enum Error {
         /// The requested tolerance.
         tolerance: f64,
     },
+    /// A quantity computed at a solution (a gradient, an occupancy, a hard evaluation) was
+    /// asked of a solver that has none at its present β, parameters and settings.
+    #[error(
+        "the solver has no solution at its present β, parameters and settings: call solve() first"
+    )]
+    NoSolution,
     /// A linear solve of the policy evaluation system failed.
     #[error("policy evaluation failed: {reason}")]
     LinearSolve {
         /// What the linear solver reported.
         reason: String,
     },
-    /// A policy constraint is malformed (MATH.md §7): an index out of range, an action not
+    /// A policy constraint is malformed (docs/math.md §7): an index out of range, an action not
     /// admissible in its state, or a coefficient or bound that is not finite.
     #[error("policy constraint {index} is invalid: {reason}")]
     InvalidConstraint {

@@ -99,14 +99,14 @@ proptest! {
                 linear_solver,
                 ..Default::default()
             }).unwrap();
-            let sol = solver.solve().unwrap();
-            let w = solver.occupancy(&sol).unwrap();
-            let h = solver.hard_evaluation(&sol).unwrap();
+            let sol = solver.solve().unwrap().clone();
+            let w = solver.occupancy().unwrap();
+            let h = solver.hard_evaluation().unwrap();
             (sol, w, h)
         };
         let (lu, w_lu, h_lu) = run(LinearSolver::SparseLu);
         let (kr, w_kr, h_kr) = run(LinearSolver::Krylov);
-        prop_assert!(max_rel(&kr.values, &lu.values) <= 1e-9);
+        prop_assert!(max_rel(&kr.fixed_point.values, &lu.fixed_point.values) <= 1e-9);
         prop_assert!(max_rel(&w_kr, &w_lu) <= 1e-8);
         prop_assert!(max_rel(&h_kr.values, &h_lu.values) <= 1e-9);
     }
@@ -232,9 +232,9 @@ fn a_reused_hard_solver_repeats_one_off_solves_and_warm_starts() {
         solver.clear_warm_start();
         solver.solve().unwrap();
         solver.set_parameters(&moved).unwrap();
-        let warm = solver.solve().unwrap();
+        let warm = solver.solve().unwrap().clone();
         solver.clear_warm_start();
-        let cold = solver.solve().unwrap();
+        let cold = solver.solve().unwrap().clone();
         let d = max_diff(&warm.evaluation.values, &cold.evaluation.values);
         assert!(
             d <= 2.0 * 1e-10 / 0.05,
@@ -274,8 +274,8 @@ fn an_undiscounted_hard_solver_ignores_the_warm_start() {
         ..Default::default()
     });
     let mut solver = HardSolver::new(&model, HardSettings::default()).unwrap();
-    let cold = solver.solve().unwrap();
-    let warm = solver.solve().unwrap();
+    let cold = solver.solve().unwrap().clone();
+    let warm = solver.solve().unwrap().clone();
     assert_eq!(warm, cold);
     assert_eq!(
         cold,
@@ -316,10 +316,10 @@ fn soft_policy_iteration_at_huge_beta_meets_the_hard_optimum() {
             },
         )
         .unwrap();
-        let sol = solver.solve().unwrap();
+        let sol = solver.solve().unwrap().clone();
         assert_eq!(sol.method, Method::PolicyIteration);
         let bound = 0.95 / beta * 4f64.ln() / 0.05;
-        for (soft, exact) in sol.values.iter().zip(&hard.evaluation.values) {
+        for (soft, exact) in sol.fixed_point.values.iter().zip(&hard.evaluation.values) {
             assert!(
                 *soft <= exact + 1e-9 && *soft >= exact - bound - 1e-9,
                 "seed {seed}: soft {soft} vs hard {exact}"

@@ -4,9 +4,11 @@ use super::constraints::Constraint;
 use super::policy::{ConstrainedPolicySolver, PolicyRoute, PolicySettings};
 use crate::engine::bellman::{self, Temperature};
 use crate::error::{Error, Result};
+use crate::hard::{self, HardEvaluation};
+use crate::model::compiled::CompiledModel;
 use crate::model::params::{CostGradient, Parameters};
 use crate::model::ParaSdm;
-use crate::soft::{linear_tolerance, Method, SoftSettings, SoftSolution, SoftSolver};
+use crate::soft::{linear_tolerance, FixedPoint, SoftSettings, SoftSolver};
 use faer::linalg::solvers::Solve;
 use faer::{ColMut, MatRef};
 
@@ -38,50 +40,28 @@ impl Default for ConstrainedSettings {
     }
 }
 
-/// The constrained soft fixed point at one β and one parameter vector.
+/// The constrained soft fixed point at one β and one parameter vector: the fixed point
+/// (`values` is the exact value of the constrained `policy`, from `(I - γP_μ)V = r_μ`;
+/// `lambda` is Λ at the previous iterate, the one `policy` was computed from; `iterations`
+/// counts outer iterations, `residual` is the last `‖V_{k+1} - V_k‖_∞`) with the
+/// constraints' prices and loads.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ConstrainedSolution {
-    /// The β it was solved at.
-    pub beta: f64,
-    /// `V(s)`: the value of `policy`, from `(I - γP_μ)V = r_μ` (0 at terminal states).
-    pub values: Vec<f64>,
-    /// `Λ(s,a)` per row, at the previous iterate (the one `policy` was computed from).
-    pub lambda: Vec<f64>,
-    /// The constrained policy `μ(a|s)` per row.
-    pub policy: Vec<f64>,
+    /// The fixed point.
+    pub fixed_point: FixedPoint,
     /// Prices `λ_j ≥ 0` per constraint (see [`ConstrainedPolicy::prices`](super::ConstrainedPolicy::prices)).
     pub prices: Vec<f64>,
     /// Loads `Σ g_j μ` per constraint.
     pub loads: Vec<f64>,
-    /// `𝒱 = Σ_s ρ_s V(s)`.
-    pub free_energy: f64,
-    /// Outer iterations (constrained policy + evaluation).
-    pub iterations: usize,
     /// Dual Newton or Clarabel iterations over all outer iterations.
     pub policy_iterations: usize,
-    /// The last `‖V_{k+1} - V_k‖_∞`.
-    pub residual: f64,
     /// The policy route used.
     pub route: PolicyRoute,
 }
 
-impl ConstrainedSolution {
-    /// The solution as a [`SoftSolution`] (values, Λ, policy, 𝒱, residual; outer iterations
-    /// as sweeps, method [`Method::PolicyIteration`]) for code written against the soft one.
-    pub fn to_soft(&self) -> SoftSolution {
-        SoftSolution {
-            beta: self.beta,
-            values: self.values.clone(),
-            lambda: self.lambda.clone(),
-            policy: self.policy.clone(),
-            free_energy: self.free_energy,
-            iterations: self.iterations,
-            sweeps: self.iterations,
-            linear_iterations: 0,
-            residual: self.residual,
-            method: Method::PolicyIteration,
-            linear_solver: None,
-        }
+impl AsRef<FixedPoint> for ConstrainedSolution {
+    fn as_ref(&self) -> &FixedPoint {
+        &self.fixed_point
     }
 }
 
@@ -136,16 +116,19 @@ const MIN_DAMPING: f64 = 1.0 / 64.0;
 /// let mut settings = ConstrainedSettings::default();
 /// settings.soft.beta = 20.0;
 /// let caps = [Constraint::Capacity { state: 2, capacity: 1.0 }];
-/// let sol = ConstrainedSolver::new(&Tiny, settings, &caps)?.solve()?;
+/// let mut solver = ConstrainedSolver::new(&Tiny, settings, &caps)?;
+/// let sol = solver.solve()?;
 /// assert!((sol.loads[0] - 1.0).abs() < 1e-9);     // the relay is full
 /// assert!((sol.prices[0] - 1.5).abs() < 1e-9);    // Λ(base) - Λ(relay) = 3 - 1.5
-/// assert!((sol.policy[0] - 0.5).abs() < 1e-9);
+/// assert!((sol.fixed_point.policy[0] - 0.5).abs() < 1e-9);
 /// # Ok::<(), parasdm::Error>(())
 /// ```
 pub struct ConstrainedSolver<'m> {
     soft: SoftSolver<'m>,
     policy: ConstrainedPolicySolver,
     warm: Option<Vec<f64>>,
+    /// The last solution while it is at the present β and parameters.
+    solution: Option<ConstrainedSolution>,
 }
 
 impl std::fmt::Debug for ConstrainedSolver<'_> {
@@ -171,16 +154,25 @@ impl<'m> ConstrainedSolver<'m> {
             soft,
             policy,
             warm: None,
+            solution: None,
         })
     }
 
-    /// The underlying soft solver (compiled model, settings).
-    pub fn soft_solver(&self) -> &SoftSolver<'m> {
-        &self.soft
+    /// The compiled model.
+    pub fn model(&self) -> &CompiledModel<'m> {
+        self.soft.model()
     }
 
-    /// The underlying soft solver, mutably (occupancies, hard evaluations of views of a
-    /// constrained solution).
+    /// The settings: the soft solver's (β included) and the policy solver's.
+    pub fn settings(&self) -> ConstrainedSettings {
+        ConstrainedSettings {
+            soft: *self.soft.settings(),
+            policy: *self.policy.settings(),
+        }
+    }
+
+    /// The underlying soft solver, mutably (policy evaluations of the constrained policy and
+    /// of deterministic routes).
     pub(crate) fn soft_solver_mut(&mut self) -> &mut SoftSolver<'m> {
         &mut self.soft
     }
@@ -190,19 +182,29 @@ impl<'m> ConstrainedSolver<'m> {
         &self.policy
     }
 
-    /// Changes β; the next solve warm-starts from the last solution.
+    /// Changes β; drops the solution, whose values and prices warm-start the next solve.
     pub fn set_beta(&mut self, beta: f64) -> Result<()> {
+        self.solution = None;
         self.soft.set_beta(beta)
     }
 
-    /// Moves the parameters (re-evaluating costs); the next solve warm-starts.
+    /// Moves the parameters (re-evaluating costs); drops the solution, the next solve
+    /// warm-starts.
     pub fn set_parameters(&mut self, params: &Parameters) -> Result<()> {
+        self.solution = None;
         self.soft.set_parameters(params)
     }
 
-    /// Replaces the policy settings (route, tolerances).
+    /// Replaces the policy settings (route, tolerances); drops the solution.
     pub fn set_policy_settings(&mut self, settings: PolicySettings) -> Result<()> {
+        self.solution = None;
         self.policy.set_settings(settings)
+    }
+
+    /// The last solution, if it is at the present β, parameters and settings (else
+    /// [`Error::NoSolution`]).
+    pub fn solution(&self) -> Result<&ConstrainedSolution> {
+        self.solution.as_ref().ok_or(Error::NoSolution)
     }
 
     /// Forgets the warm start (values and prices).
@@ -211,14 +213,24 @@ impl<'m> ConstrainedSolver<'m> {
         self.policy.clear_warm_start();
     }
 
-    /// Solves for the constrained fixed point at the current β and parameters.
-    pub fn solve(&mut self) -> Result<ConstrainedSolution> {
+    /// Solves for the constrained fixed point at the current β and parameters. The solver
+    /// keeps the solution: [`gradient`](Self::gradient), [`occupancy`](Self::occupancy) and
+    /// [`hard_evaluation`](Self::hard_evaluation) are taken at it, until a change of β,
+    /// parameters or policy settings drops it (a failed solve leaves none).
+    pub fn solve(&mut self) -> Result<&ConstrainedSolution> {
+        self.solution = None;
+        let solution = self.fixed_point()?;
+        Ok(self.solution.insert(solution))
+    }
+
+    /// The constrained fixed point by Anderson-accelerated outer iterations (module docs).
+    fn fixed_point(&mut self) -> Result<ConstrainedSolution> {
         // a failed solve (e.g. a trial point past a critical β) keeps the last warm start
         let mut v = match &self.warm {
             Some(w) => w.clone(),
             None => {
                 self.soft.clear_warm_start();
-                self.soft.solve()?.values
+                self.soft.solve()?.fixed_point.values.clone()
             }
         };
         let settings = *self.soft.settings();
@@ -268,16 +280,18 @@ impl<'m> ConstrainedSolver<'m> {
             if residual <= threshold {
                 let free_energy = next.iter().zip(model.weights()).map(|(v, w)| v * w).sum();
                 let solution = ConstrainedSolution {
-                    beta: settings.beta,
                     prices: self.policy.prices(t.gamma_over_beta),
                     loads: self.policy.loads(&policy),
-                    values: next.clone(),
-                    lambda,
-                    policy,
-                    free_energy,
-                    iterations: it,
+                    fixed_point: FixedPoint {
+                        beta: settings.beta,
+                        values: next.clone(),
+                        lambda,
+                        policy,
+                        free_energy,
+                        iterations: it,
+                        residual,
+                    },
                     policy_iterations,
-                    residual,
                     route: self.policy.settings().route,
                 };
                 self.warm = Some(next);
@@ -331,28 +345,58 @@ impl<'m> ConstrainedSolver<'m> {
         })
     }
 
-    /// `∂𝒱/∂θ` at the constrained fixed point `sol` (from this solver, at its current
-    /// parameters), by implicit differentiation of the fixed point (see the module docs):
-    /// `|A| + 1` transposed solves with the factorization of `I - γ Σ_r ω_r p(·|r)`, where
-    /// `A` is the set of constraints with a positive price and a tight row (strict
-    /// complementarity is assumed: at a kink, where a price is 0 on a tight row, 𝒱 is not
-    /// differentiable and this is one of its one-sided derivatives).
-    pub fn gradient(&mut self, sol: &ConstrainedSolution) -> Result<Vec<f64>> {
+    /// The discounted state occupancy `w = (I - γP_μ)⁻ᵀ ρ` of the solution's constrained
+    /// policy μ (the flows `w(s) μ(a|s) p(s'|s,a)` of the centroid update).
+    pub fn occupancy(&mut self) -> Result<Vec<f64>> {
+        let sol = self.solution.as_ref().ok_or(Error::NoSolution)?;
+        self.soft
+            .occupancy_at(&sol.fixed_point.policy, &sol.fixed_point.values)
+    }
+
+    /// The most probable action of the solution's constrained policy, `argmax_a μ(a|s)` (the
+    /// arg-min of the price-shifted costs `Λ + Σ_j λ_j g_j` at coupled states, of `Λ`
+    /// elsewhere), and its exact (hard) cost: the β → ∞ limit of the constrained policy
+    /// where that limit is deterministic.
+    pub fn hard_evaluation(&mut self) -> Result<HardEvaluation> {
+        let sol = self.solution.take().ok_or(Error::NoSolution)?;
+        let hard = self.hard_evaluation_at(&sol);
+        self.solution = Some(sol);
+        hard
+    }
+
+    /// [`hard_evaluation`](Self::hard_evaluation) of `sol`, a solution of this solver at its
+    /// present parameters.
+    pub(crate) fn hard_evaluation_at(
+        &mut self,
+        sol: &ConstrainedSolution,
+    ) -> Result<HardEvaluation> {
+        let tolerance = self.soft.settings().tolerance;
+        let point = &sol.fixed_point;
+        let scores: Vec<f64> = point.policy.iter().map(|mu| -mu).collect();
+        let (model, evaluator) = self.soft.model_and_evaluator()?;
+        hard::evaluate_argmin(model, evaluator, &scores, &point.values, tolerance)
+    }
+
+    /// `∂𝒱/∂θ` at the constrained fixed point of the solution, by implicit differentiation of
+    /// the fixed point (see the module docs): `|A| + 1` transposed solves with the
+    /// factorization of `I - γ Σ_r ω_r p(·|r)`, where `A` is the set of constraints with a
+    /// positive price and a tight row (strict complementarity is assumed: at a kink, where a
+    /// price is 0 on a tight row, 𝒱 is not differentiable and this is one of its one-sided
+    /// derivatives).
+    pub fn gradient(&mut self) -> Result<Vec<f64>> {
+        let sol = self.solution.take().ok_or(Error::NoSolution)?;
+        let gradient = self.gradient_at(&sol);
+        self.solution = Some(sol);
+        gradient
+    }
+
+    /// [`gradient`](Self::gradient) at `sol`, a solution of this solver at its present β and
+    /// parameters.
+    pub(crate) fn gradient_at(&mut self, sol: &ConstrainedSolution) -> Result<Vec<f64>> {
         let beta = self.soft.settings().beta;
         let tolerance = self.soft.settings().tolerance;
         let model = self.soft.model();
         let (n, rows) = (model.num_states(), model.num_rows());
-        if sol.values.len() != n
-            || sol.policy.len() != rows
-            || sol.prices.len() != self.policy.num_constraints()
-            || sol.loads.len() != self.policy.num_constraints()
-            || sol.beta != beta
-        {
-            return Err(Error::InvalidSetting {
-                name: "solution",
-                reason: "it does not belong to this solver's model, constraints and β".into(),
-            });
-        }
         let tau = model.gamma() / beta;
         let gamma = model.gamma();
         let cm = self.policy.matrix();
@@ -364,7 +408,7 @@ impl<'m> ConstrainedSolver<'m> {
                 sol.prices[j] > 0.0 && (sol.loads[j] - b).abs() <= ACTIVE_SLACK * (1.0 + b.abs())
             })
             .collect();
-        let mu = &sol.policy;
+        let mu = &sol.fixed_point.policy;
         // K v = (1/τ) μ (v - Σ_s μ v) per coupled state, for v = q and v = g_j (j active)
         let mut q = vec![0.0; rows];
         let mut g = vec![vec![0.0; rows]; active.len()];
@@ -427,13 +471,13 @@ impl<'m> ConstrainedSolver<'m> {
         let mut w0 = rho.clone();
         evaluator
             .solve(&rho, &mut w0, true, tol)
-            .map_err(|e| critical(e, gamma, beta, &sol.values))?;
+            .map_err(|e| critical(e, gamma, beta, &sol.fixed_point.values))?;
         let mut y_cols = Vec::with_capacity(na);
         for row in &a21 {
             let mut y = row.clone();
             evaluator
                 .solve(row, &mut y, true, tol)
-                .map_err(|e| critical(e, gamma, beta, &sol.values))?;
+                .map_err(|e| critical(e, gamma, beta, &sol.fixed_point.values))?;
             y_cols.push(y);
         }
         // Schur complement: (A22ᵀ - A12ᵀ A11⁻ᵀ A21ᵀ) y = -A12ᵀ A11⁻ᵀ ρ
@@ -559,7 +603,7 @@ mod tests {
     /// fixed (what the unconstrained engine uses).
     fn envelope(solver: &mut ConstrainedSolver, sol: &ConstrainedSolution) -> Vec<f64> {
         let (model, evaluator) = solver.soft.model_and_evaluator().unwrap();
-        evaluator.assemble(model, &sol.policy).unwrap();
+        evaluator.assemble(model, &sol.fixed_point.policy).unwrap();
         let rho = model.weights().to_vec();
         let mut w = rho.clone();
         evaluator.solve(&rho, &mut w, true, 1e-14).unwrap();
@@ -569,7 +613,7 @@ mod tests {
         model
             .for_each_cost_gradient(
                 &mut sink,
-                |r| w[model.row_state(r)] * sol.policy[r],
+                |r| w[model.row_state(r)] * sol.fixed_point.policy[r],
                 |_, _| {},
             )
             .unwrap();
@@ -598,12 +642,13 @@ mod tests {
         };
         // cap the two busiest states at 60% of their unconstrained inflow
         let mut soft = SoftSolver::new(&model, settings.soft).unwrap();
-        let free = soft.solve().unwrap();
+        let free = soft.solve().unwrap().clone();
         let compiled = soft.model();
         let mut inflow = vec![0.0; compiled.num_states()];
         for r in 0..compiled.num_rows() {
             for k in compiled.entries(r) {
-                inflow[compiled.successor(k)] += free.policy[r] * compiled.probability(k);
+                inflow[compiled.successor(k)] +=
+                    free.fixed_point.policy[r] * compiled.probability(k);
             }
         }
         let mut busy: Vec<usize> = (0..compiled.num_states())
@@ -618,9 +663,9 @@ mod tests {
             })
             .collect();
         let mut solver = ConstrainedSolver::new(&model, settings, &caps).unwrap();
-        let sol = solver.solve().unwrap();
+        let sol = solver.solve().unwrap().clone();
         assert!(sol.prices.iter().all(|&p| p > 0.0), "{:?}", sol.prices);
-        let exact = solver.gradient(&sol).unwrap();
+        let exact = solver.gradient().unwrap();
         let env = envelope(&mut solver, &sol);
         let base = model.parameters();
         let h = 1e-5;
@@ -631,7 +676,7 @@ mod tests {
                 let mut p = base.clone();
                 p.as_mut_slice()[theta] += sign * h;
                 solver.set_parameters(&p).unwrap();
-                f[i] = solver.solve().unwrap().free_energy;
+                f[i] = solver.solve().unwrap().fixed_point.free_energy;
             }
             let fd = (f[0] - f[1]) / (2.0 * h);
             scale = scale.max(fd.abs());

@@ -8,7 +8,7 @@ use parasdm::format::{self, ModelFile, NamedModel, SimulationReport};
 use parasdm::render::svg::{Labels, NetworkFrame};
 use serde::Serialize;
 
-use super::{report_format_error, write_or_emit, Failure, RouteArg};
+use super::{report_format_error, write_or_emit, Failure};
 
 /// Flags of `parasdm simulate`.
 #[derive(Debug, clap::Args)]
@@ -26,15 +26,20 @@ pub struct SimulateArgs {
     pub svg: Option<PathBuf>,
     /// Times of the picture's panels, comma separated, each drawn at the nearest output
     /// frame (default: first, middle and last frame)
-    #[arg(long, value_delimiter = ',', value_name = "T1,T2,...")]
+    #[arg(
+        long,
+        value_delimiter = ',',
+        value_name = "T1,T2,...",
+        allow_negative_numbers = true
+    )]
     pub times: Vec<f64>,
     /// Final time (overrides solver.horizon)
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true)]
     pub horizon: Option<f64>,
     /// Route of the constrained policy solves, for files with a `capacity` (overrides
     /// solver.route; default fast)
     #[arg(long, value_enum)]
-    pub route: Option<RouteArg>,
+    pub route: Option<parasdm::capacity::PolicyRoute>,
     /// No progress messages on stderr (warnings are still printed)
     #[arg(long, short)]
     pub quiet: bool,
@@ -58,7 +63,7 @@ fn settings(args: &SimulateArgs, parsed: &ModelFile) -> Result<SimulationSetting
     let section = parsed.solver();
     let mut settings = format::simulation_settings_from(section);
     if let Some(route) = args.route {
-        settings.policy.route = route.into();
+        settings.policy.route = route;
     }
     if let Some(h) = args.horizon {
         settings.horizon = h;
@@ -157,9 +162,6 @@ fn write_outputs<F: Serialize>(
     if let Some(excess) = report.max_constraint_excess.filter(|&e| e > 1e-6) {
         eprintln!("warning: a capacity was exceeded by up to {excess:.3e} on some step");
     }
-    if let Some(excess) = report.max_constraint_excess.filter(|&e| e > 1e-6) {
-        eprintln!("warning: a capacity was exceeded by up to {excess:.3e} on some step");
-    }
     if report.guarantee_voided {
         eprintln!(
             "warning: the speed limit cut u on some steps: d𝒱/dt ≤ 0 is not guaranteed there"
@@ -175,7 +177,7 @@ fn write_outputs<F: Serialize>(
             &parasdm::render::svg::network_svg_labelled(frames, &shown, labels),
         )?;
         let t: Vec<f64> = report.steps.iter().map(|s| s.t).collect();
-        let v: Vec<f64> = report.steps.iter().map(|s| s.lyapunov).collect();
+        let v: Vec<f64> = report.steps.iter().map(|s| s.free_energy).collect();
         let f: Vec<f64> = report.steps.iter().map(|s| s.grad_norm).collect();
         let plot = companion(path);
         write(&plot, &parasdm::render::svg::lyapunov_svg(&t, &v, &f))?;

@@ -1,5 +1,5 @@
 //! The optional `"constraints"` section of a `tabular` file and the per-UAV `capacity` of a
-//! `uav_network` file: linear constraints on the policy (MATH.md §7, [`crate::capacity`]).
+//! `uav_network` file: linear constraints on the policy (docs/math.md §7, [`crate::capacity`]).
 //!
 //! * a capacity on a state `r` bounds its expected one-step inflow,
 //!   `Σ_{s,a} p(r|s,a) μ(a|s) ≤ c_r`;
@@ -78,16 +78,8 @@ pub struct LinearTermSpec {
     /// The action `a` (admissible in `s`), by name.
     pub action: String,
     /// The coefficient `w(s, a)` (finite). Default: 1.
-    #[serde(default = "one", skip_serializing_if = "is_one")]
+    #[serde(default = "super::one", skip_serializing_if = "super::is_one")]
     pub weight: f64,
-}
-
-fn one() -> f64 {
-    1.0
-}
-
-fn is_one(w: &f64) -> bool {
-    *w == 1.0
 }
 
 /// A general row `Σ w(s,a) μ(a|s) ≤ bound`.
@@ -101,7 +93,7 @@ pub struct LinearRowSpec {
     pub bound: f64,
 }
 
-/// Linear constraints on the policy (MATH.md §7); with any, the solvers use the constrained
+/// Linear constraints on the policy (docs/math.md §7); with any, the solvers use the constrained
 /// fixed point.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]

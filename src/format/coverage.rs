@@ -1,6 +1,6 @@
 //! What `parasdm simulate` writes about a dynamic clustering / coverage file (a `clustering`
 //! file whose points carry `dynamics`): the points move by their prescribed laws and the
-//! feedback law `u(F)` steers the facilities (MATH.md §4), with `𝒱 = Σ_i V*(i)` the free
+//! feedback law `u(F)` steers the facilities (docs/math.md §4), with `𝒱 = Σ_i V*(i)` the free
 //! energy of the clustering at β.
 //!
 //! ```
@@ -24,12 +24,11 @@ use serde::Serialize;
 
 use super::bundled::Named;
 use super::report::NamedMap;
-use super::uav::{report_with_frames, SimulationReport};
+use super::simulation::{frames_with_parameters, report_with_frames, SimulationReport};
 use super::NamedModel;
 use crate::dynamics::simulate::Simulation;
 use crate::models::clustering::Clustering;
 use crate::render::svg::NetworkFrame;
-use crate::ParaSdm;
 
 /// The points and facilities at an output time, by name.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -37,7 +36,7 @@ pub struct CoverageFrameRow {
     /// Time.
     pub t: f64,
     /// `𝒱`.
-    pub lyapunov: f64,
+    pub free_energy: f64,
     /// Facility positions, `facility-1` first.
     pub facilities: Vec<[f64; 2]>,
     /// Point positions, `point-1` first.
@@ -51,26 +50,17 @@ pub struct CoverageFrameRow {
 pub fn coverage_frames(model: &Named<Clustering>, sim: &Simulation) -> Vec<NetworkFrame> {
     let clustering = model.inner();
     let n = clustering.points().len();
-    let mut params = clustering.parameters();
-    let len = params.len();
-    sim.frames
-        .iter()
-        .filter(|f| f.parameters.len() == len)
-        .map(|f| {
-            params.as_mut_slice().copy_from_slice(&f.parameters);
-            NetworkFrame {
-                t: f.t,
-                users: (0..n)
-                    .map(|s| [params.zeta(s)[0], params.zeta(s)[1]])
-                    .collect(),
-                uavs: clustering.facility_positions(&params),
-                base: None,
-                next: f.routes.iter().map(|r| r.map(|a| n + a)).collect(),
-                lyapunov: f.lyapunov,
-                capacities: Vec::new(),
-            }
-        })
-        .collect()
+    frames_with_parameters(clustering, sim, |f, params| NetworkFrame {
+        t: f.t,
+        users: (0..n)
+            .map(|s| [params.zeta(s)[0], params.zeta(s)[1]])
+            .collect(),
+        uavs: clustering.facility_positions(params),
+        base: None,
+        next: f.routes.iter().map(|r| r.map(|a| n + a)).collect(),
+        free_energy: f.free_energy,
+        capacities: Vec::new(),
+    })
 }
 
 /// The JSON result of `parasdm simulate` on a clustering file (model name left empty).
@@ -83,7 +73,7 @@ pub fn coverage_report(
         .into_iter()
         .map(|f| CoverageFrameRow {
             t: f.t,
-            lyapunov: f.lyapunov,
+            free_energy: f.free_energy,
             assignment: NamedMap(
                 f.next
                     .iter()

@@ -40,12 +40,15 @@
 //! ```
 
 mod bundled;
+mod checks;
 mod constraints;
 mod coverage;
 mod error;
+mod names;
 mod report;
-mod sdm;
 mod settings;
+mod simulation;
+mod summary;
 mod tabular;
 mod uav;
 
@@ -64,16 +67,16 @@ pub use report::{
     anneal_report, anneal_report_with, solve_report, solve_report_with, ConstraintRecord, NamedMap,
     SolveReport,
 };
-pub use sdm::{ModelSummary, TabularSdm};
-pub use settings::{AnnealingSpec, IntegratorSpec, MethodSpec, RouteSpec, SolverSection};
+pub use settings::{AnnealingSpec, IntegratorSpec, SolverSection};
+pub use simulation::{report_with_frames, steps_csv, SimulationReport};
+pub use summary::ModelSummary;
 pub use tabular::{
-    ActionSpec, CostTerm, DistanceTerm, Dynamics, Endpoint, ParameterRole, SquaredDistanceTerm,
-    StateSpec, Successor, TabularKind, TabularModel, TransitionSpec, Waypoint, DEFAULT_EPSILON,
+    ActionSpec, CostTerm, DistanceTerm, Dynamics, Endpoint, SquaredDistanceTerm, StateSpec,
+    Successor, TabularKind, TabularModel, TabularSdm, TransitionSpec, Waypoint, DEFAULT_EPSILON,
 };
 pub use uav::{
-    network_frames, report_with_frames, simulation_report, simulation_settings_from, steps_csv,
-    FrameRow, GenerateSpec, MotionSpec, MovingPoint, Placement, SimulationReport, UavNetworkKind,
-    UavNetworkModel,
+    network_frames, simulation_report, simulation_settings_from, FrameRow, GenerateSpec,
+    MovingPoint, Placement, UavNetworkKind, UavNetworkModel,
 };
 
 use crate::capacity::Constraint;
@@ -268,6 +271,15 @@ pub fn schema_json() -> String {
     s
 }
 
+/// The default weight of cost terms and linear-row terms.
+fn one() -> f64 {
+    1.0
+}
+
+fn is_one(w: &f64) -> bool {
+    *w == 1.0
+}
+
 /// Strips serde_json's " at line L column C" suffix from a message.
 fn bare_message(e: &serde_json::Error) -> String {
     let msg = e.to_string();
@@ -285,7 +297,10 @@ fn json_problem(path: String, e: &serde_json::Error) -> Problem {
 
 /// Parses model-file text. Stops at the first syntax or shape problem (with its JSON path and
 /// line/column); semantic checks happen in [`ModelFile::build`].
+///
+/// A leading UTF-8 byte-order mark (which some editors write) is skipped, as RFC 8259 allows.
 pub fn parse(text: &str) -> Result<ModelFile, FormatError> {
+    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
     let value: serde_json::Value = serde_json::from_str(text)
         .map_err(|e| FormatError::Parse(json_problem(String::new(), &e)))?;
     let Some(object) = value.as_object() else {
@@ -347,14 +362,60 @@ pub fn parse(text: &str) -> Result<ModelFile, FormatError> {
     }
 }
 
-/// Reads and [`parse`]s a model file.
+/// Largest model file [`load`] reads: 256 MiB. The environment variable
+/// `PARASDM_MAX_FILE_BYTES` (a byte count) raises or lowers it.
+pub const MAX_FILE_BYTES: u64 = 256 << 20;
+
+/// The file-size cap in force: `PARASDM_MAX_FILE_BYTES` if set to a byte count, else
+/// [`MAX_FILE_BYTES`].
+fn max_file_bytes() -> Result<u64, FormatError> {
+    match std::env::var("PARASDM_MAX_FILE_BYTES") {
+        Err(_) => Ok(MAX_FILE_BYTES),
+        Ok(v) => v.trim().parse().map_err(|_| {
+            FormatError::Parse(Problem::new(
+                "",
+                format!("PARASDM_MAX_FILE_BYTES = {v:?} is not a byte count (a whole number)"),
+            ))
+        }),
+    }
+}
+
+/// Reads and [`parse`]s a model file. Reads at most the file-size cap (see
+/// [`MAX_FILE_BYTES`]), so a huge or endless input (`/dev/zero`) is refused instead of
+/// filling memory; text that is not UTF-8 is refused with the offset of its first bad byte.
 pub fn load(path: impl AsRef<Path>) -> Result<ModelFile, FormatError> {
+    use std::io::Read;
     let path = path.as_ref();
-    let text = std::fs::read_to_string(path).map_err(|source| FormatError::Io {
+    let io = |source| FormatError::Io {
         path: path.to_path_buf(),
         source,
+    };
+    let limit = max_file_bytes()?;
+    let mut bytes = Vec::new();
+    std::fs::File::open(path)
+        .map_err(io)?
+        .take(limit.saturating_add(1))
+        .read_to_end(&mut bytes)
+        .map_err(io)?;
+    if bytes.len() as u64 > limit {
+        return Err(FormatError::Parse(Problem::new(
+            "",
+            format!(
+                "the file is larger than the limit of {limit} bytes for model files; set PARASDM_MAX_FILE_BYTES to a larger byte count to read it"
+            ),
+        )));
+    }
+    let text = std::str::from_utf8(&bytes).map_err(|e| {
+        FormatError::Parse(Problem::new(
+            "",
+            format!(
+                "the file is not UTF-8 text: invalid byte 0x{:02x} at byte offset {} (model files are JSON, which is UTF-8)",
+                bytes[e.valid_up_to()],
+                e.valid_up_to()
+            ),
+        ))
     })?;
-    parse(&text)
+    parse(text)
 }
 
 /// Soft solver settings from a file's `"solver"` section (defaults where absent).
@@ -371,7 +432,7 @@ pub fn settings_from(section: Option<&SolverSection>) -> crate::SoftSettings {
             s.max_iterations = m;
         }
         if let Some(m) = sec.method {
-            s.method = m.into();
+            s.method = m;
         }
     }
     s
@@ -404,26 +465,7 @@ pub fn anneal_settings_from(section: Option<&SolverSection>) -> crate::anneal::A
 pub fn policy_settings_from(section: Option<&SolverSection>) -> crate::capacity::PolicySettings {
     let mut p = crate::capacity::PolicySettings::default();
     if let Some(route) = section.and_then(|s| s.route) {
-        p.route = route.into();
+        p.route = route;
     }
     p
-}
-
-impl From<RouteSpec> for crate::capacity::PolicyRoute {
-    fn from(r: RouteSpec) -> Self {
-        match r {
-            RouteSpec::Fast => crate::capacity::PolicyRoute::Fast,
-            RouteSpec::Clarabel => crate::capacity::PolicyRoute::Clarabel,
-        }
-    }
-}
-
-impl From<MethodSpec> for crate::Method {
-    fn from(m: MethodSpec) -> Self {
-        match m {
-            MethodSpec::Auto => crate::Method::Auto,
-            MethodSpec::ValueIteration => crate::Method::ValueIteration,
-            MethodSpec::PolicyIteration => crate::Method::PolicyIteration,
-        }
-    }
 }

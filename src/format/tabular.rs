@@ -3,13 +3,26 @@
 //! States and actions are named; transitions are sparse rows
 //! `(from, action) → [(to, prob)]`, each with a cost built from [`CostTerm`]s. The actions
 //! admissible in a state are exactly those that appear in a transition from it.
+//!
+//! This module holds the file's types; [`TabularModel::compile`] validates a file and builds
+//! the engine model [`TabularSdm`], in steps: the parameter blocks (`blocks`), the transition
+//! rows (`rows`) and their cost terms (`terms`), orchestrated by `compile`.
+
+mod blocks;
+mod compile;
+mod rows;
+mod sdm;
+mod terms;
 
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
+pub use sdm::TabularSdm;
+
 use super::constraints::ConstraintsSection;
 use super::settings::SolverSection;
 use super::FormatVersion;
+use crate::Role;
 
 /// The tag of the tabular kind: `"kind": "tabular"`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema)]
@@ -50,7 +63,7 @@ pub struct TabularModel {
     /// Sparse transition rows, one per admissible `(from, action)` pair.
     pub transitions: Vec<TransitionSpec>,
     /// Linear constraints on the policy (capacities, general rows); with any, `parasdm solve`
-    /// uses the constrained fixed point (MATH.md §7).
+    /// uses the constrained fixed point (docs/math.md §7).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub constraints: Option<ConstraintsSection>,
     /// Default solver settings; command-line flags override them.
@@ -78,34 +91,8 @@ impl TabularModel {
     }
 }
 
-/// How a parameter block evolves (maps to `parasdm::Role`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema)]
-#[serde(rename_all = "snake_case")]
-pub enum ParameterRole {
-    /// Constant.
-    #[default]
-    Fixed,
-    /// Moves on its own along the block's `dynamics`.
-    Prescribed,
-    /// Chosen and steered by the engine; `parasdm solve` reports its gradient.
-    Manipulable,
-}
-
-impl ParameterRole {
-    /// Whether this is the default role ([`ParameterRole::Fixed`]).
-    pub fn is_fixed(&self) -> bool {
-        *self == ParameterRole::Fixed
-    }
-}
-
-impl From<ParameterRole> for crate::Role {
-    fn from(role: ParameterRole) -> Self {
-        match role {
-            ParameterRole::Fixed => crate::Role::Fixed,
-            ParameterRole::Prescribed => crate::Role::Prescribed,
-            ParameterRole::Manipulable => crate::Role::Manipulable,
-        }
-    }
+fn is_fixed(role: &Role) -> bool {
+    *role == Role::Fixed
 }
 
 fn is_false(b: &bool) -> bool {
@@ -122,8 +109,8 @@ pub struct StateSpec {
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub parameters: Vec<f64>,
     /// Role of ζ_s. Default: `fixed`.
-    #[serde(default, skip_serializing_if = "ParameterRole::is_fixed")]
-    pub role: ParameterRole,
+    #[serde(default, skip_serializing_if = "is_fixed")]
+    pub role: Role,
     /// Dynamics of ζ_s; required when the role is `prescribed`, forbidden otherwise.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub dynamics: Option<Dynamics>,
@@ -141,7 +128,7 @@ impl StateSpec {
         Self {
             name: name.into(),
             parameters: Vec::new(),
-            role: ParameterRole::Fixed,
+            role: Role::Fixed,
             dynamics: None,
             terminal: false,
             weight: None,
@@ -149,7 +136,7 @@ impl StateSpec {
     }
 
     /// Sets the parameter vector and its role.
-    pub fn with_parameters(mut self, parameters: Vec<f64>, role: ParameterRole) -> Self {
+    pub fn with_parameters(mut self, parameters: Vec<f64>, role: Role) -> Self {
         self.parameters = parameters;
         self.role = role;
         self
@@ -172,8 +159,8 @@ pub struct ActionSpec {
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub parameters: Vec<f64>,
     /// Role of η_a. Default: `fixed`.
-    #[serde(default, skip_serializing_if = "ParameterRole::is_fixed")]
-    pub role: ParameterRole,
+    #[serde(default, skip_serializing_if = "is_fixed")]
+    pub role: Role,
     /// Dynamics of η_a; required when the role is `prescribed`, forbidden otherwise.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub dynamics: Option<Dynamics>,
@@ -185,7 +172,7 @@ impl ActionSpec {
         Self {
             name: name.into(),
             parameters: Vec::new(),
-            role: ParameterRole::Fixed,
+            role: Role::Fixed,
             dynamics: None,
         }
     }
@@ -255,14 +242,6 @@ pub enum Endpoint {
     To,
 }
 
-fn one() -> f64 {
-    1.0
-}
-
-fn is_one(w: &f64) -> bool {
-    *w == 1.0
-}
-
 /// Default smoothing length ε of [`CostTerm::Distance`].
 pub const DEFAULT_EPSILON: f64 = 1e-6;
 
@@ -281,7 +260,7 @@ pub struct SquaredDistanceTerm {
     /// The two parameter vectors `x`, `y` (they must have the same length).
     pub between: [Endpoint; 2],
     /// The weight `w` (finite). Default: 1.
-    #[serde(default = "one", skip_serializing_if = "is_one")]
+    #[serde(default = "super::one", skip_serializing_if = "super::is_one")]
     pub weight: f64,
 }
 
@@ -292,7 +271,7 @@ pub struct DistanceTerm {
     /// The two parameter vectors `x`, `y` (they must have the same length).
     pub between: [Endpoint; 2],
     /// The weight `w` (finite). Default: 1.
-    #[serde(default = "one", skip_serializing_if = "is_one")]
+    #[serde(default = "super::one", skip_serializing_if = "super::is_one")]
     pub weight: f64,
     /// The smoothing length ε > 0, in the units of the parameters; it keeps the gradient
     /// defined where `x = y`, at the price of a cost `w ε` there. Default: 1e-6.

@@ -6,7 +6,7 @@ pub mod params;
 
 use params::{CostGradient, Owner, Parameters};
 
-/// A parameterized sequential decision-making problem (MATH.md §1).
+/// A parameterized sequential decision-making problem (docs/math.md §1).
 ///
 /// States are `0..num_states()`, actions `0..num_actions()`. The engine reads the structure
 /// (admissible actions, transitions) once, when it [compiles](crate::CompiledModel::new)
@@ -31,8 +31,8 @@ use params::{CostGradient, Owner, Parameters};
 ///     fn cost_gradient(&self, _s: usize, _a: usize, _n: usize, _p: &Parameters, _g: &mut CostGradient) {}
 /// }
 ///
-/// let solution = parasdm::SoftSolver::new(&Chain, Default::default())?.solve()?;
-/// assert!((solution.values[0] - 2.0).abs() < 1e-9);
+/// let solution = parasdm::SoftSolver::new(&Chain, Default::default())?.solve()?.clone();
+/// assert!((solution.fixed_point.values[0] - 2.0).abs() < 1e-9);
 /// # Ok::<(), parasdm::Error>(())
 /// ```
 pub trait ParaSdm {
