@@ -11,10 +11,10 @@
 //! where this one fuses them). Run in its place with `‖r‖₂ ≤ tol` (which implies the ∞-norm
 //! rule), the soft policy iteration of `cargo bench --bench engine -- solve --sizes=1e4,1e5`
 //! needed more iterations at 10⁵ states (39, 67, 27, 34 against 34, 46, 27, 27 on the four
-//! rows) and took 0.87, 1.40, 1.10, 1.50 s against 0.38, 0.48, 0.37, 0.55 s (the two-core
-//! benchmark machine, 2026-12-17, load average 0–2, rising to 7 during the faer run; with
-//! the machine loaded to 12–14 the two were within noise of each other at 10⁴ states and
-//! faer's slower at 10⁵): no faster, and with another stopping rule.
+//! rows) and was not faster: 0.87, 1.40, 1.10, 1.50 s against 0.38, 0.48, 0.37, 0.55 s
+//! in the quietest run (the two-core benchmark machine, 2026-12-17, load average 1–2 at the
+//! start of the faer run and rising to 7 during it), within noise of each other in three
+//! interleaved runs at a load of 12–14. Not taken: another stopping rule, more iterations.
 
 use crate::engine::check_finite;
 use crate::engine::policy_matrix::PolicyMatrix;
