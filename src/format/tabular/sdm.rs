@@ -161,18 +161,11 @@ impl TabularSdm {
         }
     }
 
-    fn add_endpoint(
-        e: Endpoint,
-        s: usize,
-        a: usize,
-        next: usize,
-        g: &[f64],
-        grad: &mut CostGradient,
-    ) {
+    fn owner(e: Endpoint, s: usize, a: usize, next: usize) -> Owner {
         match e {
-            Endpoint::From => grad.add_zeta(s, g),
-            Endpoint::Action => grad.add_eta(a, g),
-            Endpoint::To => grad.add_zeta(next, g),
+            Endpoint::From => Owner::State(s),
+            Endpoint::Action => Owner::Action(a),
+            Endpoint::To => Owner::State(next),
         }
     }
 }
@@ -244,28 +237,25 @@ impl ParaSdm for TabularSdm {
         let Some(row) = self.table.get(s, a) else {
             return;
         };
-        let mut g = Vec::new();
         for term in &row.terms {
-            let (x, y, scale) = match *term {
+            // ∂(w d²)/∂x = 2w (x − y), ∂(w √(d² + ε²))/∂x = w (x − y) / √(d² + ε²)
+            let (x, y, weight) = match *term {
                 Term::Constant(_) => continue,
-                Term::Squared { x, y, w } => (x, y, 2.0 * w),
+                Term::Squared { x, y, w } => (x, y, w),
                 Term::Distance { x, y, w, eps2 } => {
                     let d2 = squared_distance(
                         self.endpoint(x, s, a, next, p),
                         self.endpoint(y, s, a, next, p),
                     );
-                    (x, y, w / (d2 + eps2).sqrt())
+                    (x, y, 0.5 * (w / (d2 + eps2).sqrt()))
                 }
             };
             let (xv, yv) = (
                 self.endpoint(x, s, a, next, p),
                 self.endpoint(y, s, a, next, p),
             );
-            g.clear();
-            g.extend(xv.iter().zip(yv).map(|(xi, yi)| scale * (xi - yi)));
-            Self::add_endpoint(x, s, a, next, &g, grad);
-            g.iter_mut().for_each(|v| *v = -*v);
-            Self::add_endpoint(y, s, a, next, &g, grad);
+            let (xo, yo) = (Self::owner(x, s, a, next), Self::owner(y, s, a, next));
+            grad.add_squared_distance(xo, xv, yo, yv, weight);
         }
     }
 
