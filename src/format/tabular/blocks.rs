@@ -22,7 +22,10 @@ impl TabularModel {
     /// Checks the states' blocks, then the actions'; returns the common lengths (those of
     /// the first state and the first action).
     pub(super) fn check_blocks(&self, problems: &mut Vec<Problem>) -> Dims {
-        let states: Vec<BlockSpec> = (self.states.iter().enumerate())
+        let states: Vec<BlockSpec> = self
+            .states
+            .iter()
+            .enumerate()
             .map(|(i, s)| BlockSpec {
                 path: format!("states[{i}]"),
                 name: &s.name,
@@ -31,7 +34,10 @@ impl TabularModel {
                 dynamics: s.dynamics.as_ref(),
             })
             .collect();
-        let actions: Vec<BlockSpec> = (self.actions.iter().enumerate())
+        let actions: Vec<BlockSpec> = self
+            .actions
+            .iter()
+            .enumerate()
             .map(|(i, a)| BlockSpec {
                 path: format!("actions[{i}]"),
                 name: &a.name,

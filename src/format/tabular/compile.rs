@@ -68,7 +68,9 @@ impl TabularModel {
             action_names: actions.into_vec(),
             gamma: self.discount,
             terminal: self.states.iter().map(|s| s.terminal).collect(),
-            weights: (self.states.iter())
+            weights: self
+                .states
+                .iter()
                 .map(|s| s.weight.unwrap_or(1.0))
                 .collect(),
             table,

@@ -30,7 +30,10 @@ impl TabularModel {
             let from = self.resolve_source(problems, &path, t, states);
             let action = actions.resolve(problems, format!("{path}.action"), &t.action);
             let to = resolve_successors(problems, &path, &t.to, states);
-            let terms = (t.cost.iter().enumerate())
+            let terms = t
+                .cost
+                .iter()
+                .enumerate()
                 .filter_map(|(j, term)| {
                     resolve_term(problems, &format!("{path}.cost[{j}]"), term, dims)
                 })
