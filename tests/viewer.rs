@@ -246,6 +246,37 @@ fn annealing_pages_show_the_path_over_beta() {
 }
 
 #[test]
+fn a_solve_at_one_beta_is_one_frame_of_its_parameters() {
+    let dir = scratch("one-beta");
+    let (report, page) = run(
+        "solve",
+        &viewer_page::model("relay-chain.json"),
+        &dir,
+        &["--beta", "1"],
+    );
+    assert!(report.get("anneal_log").is_none());
+    let data = embedded(&std::fs::read_to_string(&page).unwrap());
+    assert_eq!(data["frames"]["count"], 1);
+    assert!(data["series"].as_array().unwrap().is_empty());
+    // no routes in such a report: positions only, at the given parameters
+    assert!(report.get("routes").is_none());
+    assert!(i32s(&data["frames"]["next"]).iter().all(|&t| t == -2));
+    let positions = f64s(&data["frames"]["positions"]);
+    for (name, p) in report["parameters"].as_object().unwrap() {
+        let i = index_of(&data, name);
+        if i >= 0 {
+            let i = i as usize;
+            assert_eq!([positions[2 * i], positions[2 * i + 1]], xy(p), "{name}");
+        }
+    }
+    let values = f64s(&data["frames"]["node_values"]);
+    assert_eq!(
+        values[index_of(&data, "user") as usize],
+        report["value"]["user"].as_f64().unwrap()
+    );
+}
+
+#[test]
 fn optional_layers_are_read_and_embedded() {
     let animation = Animation::from_report_json(&report_with_layers().to_string()).unwrap();
     assert_eq!(
@@ -334,6 +365,8 @@ fn bad_reports_name_the_json_path() {
             .path,
         "steps[0].grad_norm"
     );
+    let solve = r#"{"beta": 0, "free_energy": 1, "value": {}, "gradient": {}, "parameters": {"a": [0, 0]}}"#;
+    assert_eq!(Animation::from_report_json(solve).unwrap_err().path, "beta");
     let e = Animation::from_report_json("{\"frames\": []}").unwrap_err();
     assert_eq!(e.path, "frames");
     assert!(Animation::from_report_json("not json").is_err());

@@ -14,7 +14,14 @@ use serde_json::Value;
 /// The Chromium binary: `PARASDM_CHROMIUM`, else the usual Debian and Chrome paths.
 pub fn chromium() -> PathBuf {
     if let Some(path) = std::env::var_os("PARASDM_CHROMIUM") {
-        return path.into();
+        let path = PathBuf::from(path);
+        assert!(
+            path.is_file(),
+            "PARASDM_CHROMIUM is {}, which is not a file: point it at a Chromium or Chrome binary, \
+             or unset it and install Chromium with `scripts/install-test-deps.sh`",
+            path.display()
+        );
+        return path;
     }
     let known = [
         "/usr/bin/chromium",

@@ -58,6 +58,22 @@ pub(super) struct SolveIn {
 
 /// The animation of a solve report.
 pub(super) fn read(report: SolveIn) -> Result<Animation, ReportError> {
+    let log = report.anneal_log.as_deref().unwrap_or_default();
+    let positive = |beta: f64, path: String| {
+        (beta > 0.0)
+            .then_some(())
+            .ok_or_else(|| ReportError::new(path, format!("β must be positive, got {beta}")))
+    };
+    positive(report.beta, "beta".into())?;
+    for (k, step) in log.iter().enumerate() {
+        positive(step.beta, format!("anneal_log[{k}].beta"))?;
+    }
+    if let Some(k) = log.windows(2).position(|w| w[1].beta < w[0].beta) {
+        return Err(ReportError::new(
+            format!("anneal_log[{}].beta", k + 1),
+            "β must not decrease along the log",
+        ));
+    }
     let is_state = |name: &str| report.value.get(name).is_some();
     let terminal = |name: &str| {
         report
@@ -102,7 +118,9 @@ pub(super) fn read(report: SolveIn) -> Result<Animation, ReportError> {
             let kind = if manipulable(name) {
                 NodeKind::Relay
             } else if terminal(name) {
-                if !targets.contains(&name.as_str()) {
+                // a terminal no route reaches (clustering's sink) is not a place; without
+                // any routes every terminal is drawn
+                if !targets.is_empty() && !targets.contains(&name.as_str()) {
                     return None;
                 }
                 NodeKind::Sink
@@ -176,7 +194,6 @@ pub(super) fn read(report: SolveIn) -> Result<Animation, ReportError> {
             price: c.price,
         })
         .collect();
-    let log = report.anneal_log.as_deref().unwrap_or_default();
     let x: Vec<f64> = log.iter().map(|s| s.beta.log10()).collect();
     let path_known = !log.is_empty() && log.iter().all(|s| s.manipulable.is_some());
     let mut frames = Vec::new();
@@ -215,7 +232,8 @@ pub(super) fn read(report: SolveIn) -> Result<Animation, ReportError> {
         at: x.last().copied().unwrap_or(report.beta.log10()),
         value: report.free_energy,
         positions: final_positions,
-        next: Some(next),
+        // a report without routes (a solve at one β) shows positions only
+        next: next.iter().any(Option::is_some).then_some(next),
         capacities,
         environment: Vec::new(),
         node_values,
