@@ -1,4 +1,4 @@
-//! Helpers of the viewer tests: running the CLI on bundled models and reading the data a page
+//! Shared by the viewer tests and bench: running the CLI on bundled models and reading the data a page
 //! embeds, decoded here from its documented layout (not by the crate's own code).
 #![allow(dead_code)]
 
