@@ -164,8 +164,8 @@ pub enum Error {
         /// What does not match.
         reason: String,
     },
-    /// The free energy runs away to `-∞`: the path entropy outweighs the cost.
-    #[error("the free energy diverges at β = {beta}: V({state}) ran away to {value:.3e} (γ = 1 with cycles; raise β above the critical value)")]
+    /// The free energy runs away to `-∞` (or overflows); [`DivergenceCause`] says why.
+    #[error("the free energy diverges at β = {}: V({state}) ran away to {value:.3e} ({cause})", Compact(*beta))]
     Divergence {
         /// The inverse temperature at which it happened.
         beta: f64,
@@ -173,6 +173,9 @@ pub enum Error {
         state: usize,
         /// Its last value.
         value: f64,
+        /// Why: entropy below a critical β, a closed loop of non-positive cost, overflow, or
+        /// capacity limits.
+        cause: DivergenceCause,
     },
     /// The solver hit its iteration cap before the Bellman residual reached the tolerance.
     #[error("{method} did not converge in {iterations} iterations: Bellman residual {residual:.3e} > tolerance {tolerance:.1e}")]
@@ -306,6 +309,82 @@ impl Error {
     }
 }
 
+/// Why the soft values ran away ([`Error::Divergence`]).
+#[derive(Debug, Clone, PartialEq)]
+#[non_exhaustive]
+pub enum DivergenceCause {
+    /// γ = 1 with cycles: below a critical β the path entropy of the cycles outweighs their
+    /// cost; a larger β has a finite free energy.
+    Entropy,
+    /// γ = 1 and these non-terminal states can be kept forever at a non-positive cost per
+    /// step (each has an action of expected cost ≤ 0 that stays among them): the free energy
+    /// diverges at every β.
+    NonPositiveCycle {
+        /// The states of the loop (increasing).
+        states: Vec<usize>,
+    },
+    /// A cost so large that the values leave the range of doubles; no β helps.
+    Overflow {
+        /// The state of the largest cost.
+        state: usize,
+        /// Its action.
+        action: usize,
+        /// The cost.
+        cost: f64,
+    },
+    /// The capacity limits leave every policy a never-terminating share at this β (γ = 1).
+    Constraints,
+}
+
+impl std::fmt::Display for DivergenceCause {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            DivergenceCause::Entropy => {
+                write!(f, "γ = 1 with cycles whose path entropy outweighs their cost; raise β above the critical value")
+            }
+            DivergenceCause::NonPositiveCycle { states } => {
+                const SHOWN: usize = 8;
+                let list: Vec<String> = states.iter().take(SHOWN).map(|s| s.to_string()).collect();
+                let more = if states.len() > SHOWN {
+                    format!(" and {} more", states.len() - SHOWN)
+                } else {
+                    String::new()
+                };
+                write!(
+                    f,
+                    "γ = 1 and states {}{more} can loop forever at no positive cost, so it diverges at every β; give every cycle a positive cost or use a discount below 1",
+                    list.join(", ")
+                )
+            }
+            DivergenceCause::Overflow { state, action, cost } => write!(
+                f,
+                "the cost {} of action {action} in state {state} makes the values overflow the range of doubles at every β; rescale the costs",
+                Compact(*cost)
+            ),
+            DivergenceCause::Constraints => write!(
+                f,
+                "γ = 1 and the capacity limits leave no policy that terminates at this β; raise the capacities or β"
+            ),
+        }
+    }
+}
+
+/// A number for a message: plain decimals between 1e-4 and 1e15 in magnitude (and 0),
+/// scientific notation beyond, so that `1e-300` does not print as 300 digits.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Compact(pub(crate) f64);
+
+impl std::fmt::Display for Compact {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let a = self.0.abs();
+        if a == 0.0 || !a.is_finite() || (1e-4..1e15).contains(&a) {
+            write!(f, "{}", self.0)
+        } else {
+            write!(f, "{:e}", self.0)
+        }
+    }
+}
+
 /// `Ok` if the setting `name` has a positive finite `value`.
 pub(crate) fn positive_finite(name: &'static str, value: f64) -> Result<()> {
     if value > 0.0 && value.is_finite() {
@@ -332,3 +411,17 @@ pub(crate) fn at_least_one(name: &'static str, count: usize) -> Result<()> {
 
 /// Shorthand for results of this crate.
 pub type Result<T> = std::result::Result<T, Error>;
+
+#[cfg(test)]
+mod tests {
+    use super::Compact;
+
+    #[test]
+    fn extreme_numbers_print_compactly() {
+        assert_eq!(Compact(2.5).to_string(), "2.5");
+        assert_eq!(Compact(0.0).to_string(), "0");
+        assert_eq!(Compact(1e-300).to_string(), "1e-300");
+        assert_eq!(Compact(-1.5e308).to_string(), "-1.5e308");
+        assert_eq!(Compact(123456.0).to_string(), "123456");
+    }
+}

@@ -4,7 +4,7 @@ mod common;
 
 use common::Table;
 use parasdm::soft::Method;
-use parasdm::{CompiledModel, Error, SoftSettings, SoftSolver};
+use parasdm::{CompiledModel, DivergenceCause, Error, SoftSettings, SoftSolver};
 
 fn compile_error(model: &Table) -> Error {
     CompiledModel::new(model).expect_err("the model must be rejected")
@@ -147,10 +147,18 @@ fn divergence_at_small_beta_names_beta_and_state() {
             .solve()
             .unwrap_err();
         match &e {
-            Error::Divergence { beta, state, value } => {
+            Error::Divergence {
+                beta,
+                state,
+                value,
+                cause,
+            } => {
                 assert_eq!(*beta, 1.0);
                 assert!(*state < 2);
                 assert!(*value < -10.0, "{method:?}: {e}");
+                // positive cycle costs: a larger β helps, and the message says so
+                assert_eq!(*cause, DivergenceCause::Entropy, "{method:?}");
+                assert!(e.to_string().contains("raise β"), "{e}");
             }
             other => panic!("{method:?}: expected divergence, got {other}"),
         }
@@ -165,6 +173,87 @@ fn divergence_at_small_beta_names_beta_and_state() {
         .unwrap()
         .clone();
     assert!(sol.fixed_point.values.iter().all(|v| v.is_finite()));
+}
+
+/// `relay_cycle` with the relay hops' costs replaced by `hop` (the exits still cost 1).
+fn relay_cycle_costing(hop: f64) -> Table {
+    Table::new(3, 3, 1.0, &[2])
+        .row(0, 0, &[(1, 1.0)], hop)
+        .row(0, 1, &[(1, 1.0)], 0.1)
+        .row(0, 2, &[(2, 1.0)], 1.0)
+        .row(1, 0, &[(0, 1.0)], hop)
+        .row(1, 1, &[(0, 1.0)], 0.1)
+        .row(1, 2, &[(2, 1.0)], 1.0)
+}
+
+#[test]
+fn a_loop_of_non_positive_cost_diverges_at_every_beta_and_is_named() {
+    // hops of cost 0 (or -0.5) between 0 and 1: no β gives a finite free energy
+    for hop in [0.0, -0.5] {
+        let m = relay_cycle_costing(hop);
+        for beta in [1.0, 1e3] {
+            let e = SoftSolver::new(&m, beta, SoftSettings::default())
+                .unwrap()
+                .solve()
+                .unwrap_err();
+            match &e {
+                Error::Divergence { cause, .. } => assert_eq!(
+                    *cause,
+                    DivergenceCause::NonPositiveCycle { states: vec![0, 1] },
+                    "hop {hop}, β = {beta}: {e}"
+                ),
+                other => panic!("hop {hop}, β = {beta}: expected divergence, got {other}"),
+            }
+            let msg = e.to_string();
+            assert!(
+                msg.contains("states 0, 1") && msg.contains("every β"),
+                "{msg}"
+            );
+            assert!(!msg.contains("raise β"), "{msg}");
+        }
+    }
+    // a hop of positive cost has a critical β instead (the entropy case above)
+    let e = SoftSolver::new(&relay_cycle_costing(0.05), 1.0, SoftSettings::default())
+        .unwrap()
+        .solve()
+        .unwrap_err();
+    assert!(
+        matches!(
+            &e,
+            Error::Divergence {
+                cause: DivergenceCause::Entropy,
+                ..
+            }
+        ),
+        "{e}"
+    );
+}
+
+#[test]
+fn costs_beyond_the_range_of_doubles_are_an_overflow_at_every_beta() {
+    // an acyclic chain 0 → 1 → 2 whose second step costs -1e308: the values overflow
+    let m = Table::new(3, 1, 1.0, &[2])
+        .row(0, 0, &[(1, 1.0)], -1e308)
+        .row(1, 0, &[(2, 1.0)], -1e308);
+    let e = SoftSolver::new(&m, 1.0, SoftSettings::default())
+        .unwrap()
+        .solve()
+        .unwrap_err();
+    match &e {
+        Error::Divergence {
+            cause: DivergenceCause::Overflow { cost, .. },
+            ..
+        } => assert_eq!(*cost, -1e308),
+        other => panic!("expected an overflow, got {other}"),
+    }
+    let msg = e.to_string();
+    assert!(msg.contains("-1e308") && msg.contains("rescale"), "{msg}");
+    // β prints compactly too
+    let e = SoftSolver::new(&relay_cycle(), 1e-300, SoftSettings::default())
+        .unwrap()
+        .solve()
+        .unwrap_err();
+    assert!(e.to_string().contains("β = 1e-300"), "{e}");
 }
 
 #[test]

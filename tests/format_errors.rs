@@ -511,8 +511,8 @@ const PARSE: &[(&str, TextDefect, &str, &str, Option<&str>)] = &[
     (
         "truncated file",
         |t| t[..t.len() - 3].to_string(),
-        "",
-        "EOF",
+        "transitions",
+        "EOF while parsing a list",
         None,
     ),
     (
@@ -553,9 +553,30 @@ const PARSE: &[(&str, TextDefect, &str, &str, Option<&str>)] = &[
     (
         "number out of range",
         |t| t.replacen("\"discount\": 1.0", "\"discount\": 1e999", 1),
-        "",
-        "number out of range",
+        "discount",
+        "number out of range: the magnitude exceeds the largest double",
         Some("1e999"),
+    ),
+    (
+        "NaN",
+        |t| t.replacen("\"prob\": 1.0", "\"prob\": NaN", 1),
+        "transitions[0].to[0].prob",
+        "JSON has no NaN or infinity",
+        Some("NaN"),
+    ),
+    (
+        "negative infinity",
+        |t| t.replacen("3.0,", "-Infinity,", 1),
+        "states[1].parameters[0]",
+        "JSON has no NaN or infinity",
+        Some("-Infinity"),
+    ),
+    (
+        "a large negative exponent overflows nothing",
+        |t| t.replacen("\"beta\": 1.0", "\"beta\": -1e309", 1),
+        "solver.beta",
+        "number out of range",
+        Some("-1e309"),
     ),
 ];
 

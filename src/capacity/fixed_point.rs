@@ -3,7 +3,8 @@
 use super::constraints::Constraint;
 use super::policy::{ConstrainedPolicySolver, PolicyRoute, PolicySettings};
 use crate::engine::bellman::{self, Temperature};
-use crate::error::{Error, Result};
+use crate::engine::divergence::divergence_cause;
+use crate::error::{DivergenceCause, Error, Result};
 use crate::hard::{self, HardEvaluation};
 use crate::macros::setters;
 use crate::model::compiled::CompiledModel;
@@ -289,7 +290,7 @@ impl<'m> ConstrainedSolver<'m> {
             evaluator.assemble(model, &policy)?;
             evaluator
                 .solve(&rhs, &mut next, false, tol)
-                .map_err(|e| critical(e, model.gamma(), beta, &next))?;
+                .map_err(|e| critical(e, model, beta, &next))?;
             let residual = next
                 .iter()
                 .zip(&v)
@@ -491,13 +492,13 @@ impl<'m> ConstrainedSolver<'m> {
         let mut w0 = rho.clone();
         evaluator
             .solve(&rho, &mut w0, true, tol)
-            .map_err(|e| critical(e, gamma, beta, &sol.fixed_point.values))?;
+            .map_err(|e| critical(e, model, beta, &sol.fixed_point.values))?;
         let mut y_cols = Vec::with_capacity(na);
         for row in &a21 {
             let mut y = row.clone();
             evaluator
                 .solve(row, &mut y, true, tol)
-                .map_err(|e| critical(e, gamma, beta, &sol.fixed_point.values))?;
+                .map_err(|e| critical(e, model, beta, &sol.fixed_point.values))?;
             y_cols.push(y);
         }
         // Schur complement: (A22ᵀ - A12ᵀ A11⁻ᵀ A21ᵀ) y = -A12ᵀ A11⁻ᵀ ρ
@@ -581,14 +582,22 @@ fn independent_rows(
 /// terminates from some state (a relay cycle whose path entropy is unbounded): the free
 /// energy has no finite value there, [`Error::Divergence`] (which annealing and the simulator
 /// back off from), naming the first non-finite entry of `values`.
-fn critical(e: Error, gamma: f64, beta: f64, values: &[f64]) -> Error {
+///
+/// The cause is the model's own when it has one at every β (overflow, a loop of non-positive
+/// cost), else the capacity limits.
+fn critical(e: Error, model: &CompiledModel, beta: f64, values: &[f64]) -> Error {
     match e {
-        Error::LinearSolve { .. } if gamma == 1.0 => {
+        Error::LinearSolve { .. } if model.gamma() == 1.0 => {
             let state = values.iter().position(|x| !x.is_finite()).unwrap_or(0);
+            let cause = match divergence_cause(model) {
+                DivergenceCause::Entropy => DivergenceCause::Constraints,
+                cause => cause,
+            };
             Error::Divergence {
                 beta,
                 state,
                 value: values.get(state).copied().unwrap_or(f64::NEG_INFINITY),
+                cause,
             }
         }
         e => e,

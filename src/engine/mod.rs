@@ -6,6 +6,7 @@
 use crate::error::{Error, Result};
 
 pub(crate) mod bellman;
+pub(crate) mod divergence;
 pub(crate) mod elimination;
 pub mod evaluation;
 pub(crate) mod krylov;

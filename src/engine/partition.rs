@@ -13,6 +13,7 @@
 //! only watch for drift), and `(I - K') Z' = e_δ` then gives the values directly:
 //! `V = h - (1/β) log Z'`.
 
+use crate::engine::divergence::divergence_cause;
 use crate::engine::evaluation::{LinearSolver, PolicyEvaluator};
 use crate::error::{Error, Result};
 use crate::model::compiled::CompiledModel;
@@ -70,6 +71,7 @@ pub(crate) fn partition_values(
             beta,
             state,
             value: f64::NEG_INFINITY,
+            cause: divergence_cause(model),
         });
     }
     Ok((0..n).map(|s| h[s] - z[s].ln() / beta).collect())

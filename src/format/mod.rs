@@ -286,6 +286,84 @@ fn bare_message(e: &serde_json::Error) -> String {
     msg.strip_suffix(&suffix).unwrap_or(&msg).to_string()
 }
 
+/// The two fields that say how to read the rest of a model file.
+#[derive(Deserialize)]
+struct FileHeader {
+    format: Option<serde_json::Value>,
+    kind: Option<serde_json::Value>,
+}
+
+/// Reads `format` and `kind` in one pass that checks the whole text's syntax without building
+/// a tree of it (the typed parse then reads the file once more, so loading stays linear in the
+/// file's size with a small constant). A syntax error is reported with the JSON path of the
+/// value being read.
+fn file_header(text: &str) -> Result<FileHeader, FormatError> {
+    let not_an_object = || {
+        FormatError::Parse(Problem::new(
+            "",
+            "a model file is a JSON object with `format` and `kind` fields",
+        ))
+    };
+    // serde would also read the two fields from an array
+    if !text.trim_start().starts_with('{') {
+        return Err(not_an_object());
+    }
+    match serde_json::from_str::<FileHeader>(text) {
+        Ok(header) => Ok(header),
+        Err(e) if e.is_data() => Err(not_an_object()),
+        // only on failure: read it again tracking the path, for the message
+        Err(e) => Err(
+            match serde_path_to_error::deserialize::<_, serde_json::Value>(
+                &mut serde_json::Deserializer::from_str(text),
+            ) {
+                Err(tracked) => syntax_problem(text, tracked),
+                Ok(_) => FormatError::Parse(json_problem(String::new(), &e)),
+            },
+        ),
+    }
+}
+
+/// A syntax error of the file's JSON with the path of the value being read and, for the
+/// non-numbers JSON does not have (`NaN`, `Infinity`) and numbers beyond the largest double,
+/// what to write instead.
+fn syntax_problem(text: &str, e: serde_path_to_error::Error<serde_json::Error>) -> FormatError {
+    // `?` stands for a key the parser could not read
+    let path = e.path().to_string();
+    let path = path.trim_end_matches('?').trim_end_matches('.');
+    let path = if path == "." {
+        String::new()
+    } else {
+        path.to_string()
+    };
+    let inner = e.into_inner();
+    let mut problem = json_problem(path, &inner);
+    problem.message = with_number_hint(text, &inner, std::mem::take(&mut problem.message));
+    FormatError::Parse(problem)
+}
+
+/// `message` with what to write instead when the parser stopped at a `NaN` or an infinity
+/// (which JSON does not have) or a number beyond the largest double.
+fn with_number_hint(text: &str, inner: &serde_json::Error, message: String) -> String {
+    let at = text
+        .lines()
+        .nth(inner.line().saturating_sub(1))
+        .and_then(|line| line.get(inner.column().saturating_sub(1)..))
+        .unwrap_or("");
+    let word = at.trim_start_matches('-');
+    if ["NaN", "Infinity", "inf", "nan"]
+        .iter()
+        .any(|w| word.starts_with(w))
+    {
+        format!(
+            "{message}: JSON has no NaN or infinity; every number in a model file must be finite"
+        )
+    } else if message.starts_with("number out of range") {
+        format!("{message}: the magnitude exceeds the largest double (about 1.8e308)")
+    } else {
+        message
+    }
+}
+
 fn json_problem(path: String, e: &serde_json::Error) -> Problem {
     Problem {
         path,
@@ -300,15 +378,8 @@ fn json_problem(path: String, e: &serde_json::Error) -> Problem {
 /// A leading UTF-8 byte-order mark (which some editors write) is skipped, as RFC 8259 allows.
 pub fn parse(text: &str) -> Result<ModelFile, FormatError> {
     let text = text.strip_prefix('\u{feff}').unwrap_or(text);
-    let value: serde_json::Value = serde_json::from_str(text)
-        .map_err(|e| FormatError::Parse(json_problem(String::new(), &e)))?;
-    let Some(object) = value.as_object() else {
-        return Err(FormatError::Parse(Problem::new(
-            "",
-            "a model file is a JSON object with `format` and `kind` fields",
-        )));
-    };
-    match object.get("format") {
+    let header = file_header(text)?;
+    match &header.format {
         None => {
             return Err(FormatError::Parse(Problem::new(
                 "format",
@@ -323,7 +394,7 @@ pub fn parse(text: &str) -> Result<ModelFile, FormatError> {
         }
         Some(_) => {}
     }
-    let kind = match object.get("kind") {
+    let kind = match &header.kind {
         None => {
             return Err(FormatError::Parse(Problem::new(
                 "kind",
@@ -333,11 +404,7 @@ pub fn parse(text: &str) -> Result<ModelFile, FormatError> {
         Some(k) => k,
     };
     let mut de = serde_json::Deserializer::from_str(text);
-    let typed = |e: serde_path_to_error::Error<serde_json::Error>| {
-        let path = e.path().to_string();
-        let path = if path == "." { String::new() } else { path };
-        FormatError::Parse(json_problem(path, e.inner()))
-    };
+    let typed = |e: serde_path_to_error::Error<serde_json::Error>| syntax_problem(text, e);
     match kind.as_str() {
         Some("tabular") => serde_path_to_error::deserialize::<_, TabularModel>(&mut de)
             .map(ModelFile::Tabular)

@@ -14,6 +14,7 @@
 //! * [`directional_derivative`](SoftSolver::directional_derivative): `δV` for a direction
 //!   `δθ`, one solve of `(I - γP_μ) δV = Σ_θ b_θ δθ`.
 
+use crate::engine::divergence::divergence_cause;
 use crate::error::{Error, Result};
 use crate::model::params::CostGradient;
 use crate::soft::{linear_tolerance, FixedPoint, SoftSolver};
@@ -82,6 +83,7 @@ impl SoftSolver<'_> {
                 beta: self.beta(),
                 state,
                 value: values[state],
+                cause: divergence_cause(self.model()),
             });
         }
         Ok(w)

@@ -31,6 +31,7 @@ pub use settings::{Method, SoftSettings};
 pub use solution::{FixedPoint, SoftSolution};
 
 use crate::engine::bellman::{self, Temperature};
+use crate::engine::divergence::divergence_cause;
 use crate::engine::evaluation::PolicyEvaluator;
 use crate::engine::partition;
 use crate::error::{Error, Result};
@@ -259,6 +260,7 @@ impl<'m> SoftSolver<'m> {
             beta: self.beta,
             state,
             value: v[state],
+            cause: divergence_cause(&self.model),
         }
     }
 

@@ -89,9 +89,14 @@ impl TabularModel {
     /// Checks that every non-terminal state has a row (or is named as the source of one
     /// that had another problem).
     pub(super) fn check_states_have_rows(&self, problems: &mut Vec<Problem>, table: &RowTable) {
+        // a state named by some row's `from` (even one that did not resolve) is reported there
+        let referenced: std::collections::HashSet<&str> =
+            self.transitions.iter().map(|t| t.from.as_str()).collect();
         for (i, s) in self.states.iter().enumerate() {
-            let referenced = self.transitions.iter().any(|t| t.from == s.name);
-            if !s.terminal && table.actions(i).next().is_none() && !referenced {
+            if !s.terminal
+                && table.actions(i).next().is_none()
+                && !referenced.contains(s.name.as_str())
+            {
                 problems.push(Problem::new(
                     format!("states[{i}]"),
                     format!(
