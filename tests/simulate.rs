@@ -364,3 +364,31 @@ fn constrained_uav_simulation_keeps_every_capacity_at_every_step() {
         Err(parasdm::Error::InvalidSetting { name: "taylor", .. })
     ));
 }
+
+#[test]
+fn a_run_that_cannot_fit_max_steps_is_refused_before_it_starts() {
+    let err = |s: SimulationSettings| match s.validate() {
+        Err(parasdm::Error::InvalidSetting { name, reason }) => (name, reason),
+        other => panic!("expected an invalid setting, got {other:?}"),
+    };
+    // 10¹³ fixed steps of 0.01 to reach t = 10¹¹
+    let (name, reason) = err(SimulationSettings::default()
+        .horizon(1e11)
+        .integrator(Integrator::Rk4 { step: 0.01 }));
+    assert_eq!(name, "integrator");
+    assert!(reason.contains("10000000000000 fixed steps"), "{reason}");
+    // 4·10⁹ frames
+    let (name, reason) = err(SimulationSettings::default()
+        .horizon(4.0)
+        .output_interval(1e-9));
+    assert_eq!(name, "output_interval");
+    assert!(reason.contains("4000000000 frames"), "{reason}");
+    // exactly at the cap is allowed: 100 frames + 900 steps of an RK4 step 1/900 at t = 1
+    let fits = SimulationSettings::default()
+        .horizon(1.0)
+        .output_interval(0.01)
+        .integrator(Integrator::Rk4 { step: 1.0 / 900.0 })
+        .max_steps(1000);
+    assert!(fits.validate().is_ok());
+    assert!(fits.max_steps(999).validate().is_err());
+}

@@ -3,7 +3,7 @@
 
 use super::law::ControlLaw;
 use crate::capacity::PolicySettings;
-use crate::error::{Error, Result};
+use crate::error::{Compact, Error, Result};
 use crate::macros::setters;
 use crate::soft::{check_beta, SoftSettings};
 
@@ -147,6 +147,26 @@ impl SimulationSettings {
         }
         if !(self.max_control_norm > 0.0 && self.min_step > 0.0 && self.max_steps > 0) {
             return bad("max_control_norm", "blow-up thresholds must be positive");
+        }
+        // every frame ends a step and a fixed step takes horizon / step more: a run that
+        // cannot fit max_steps is refused before it starts (and before its frames are stored)
+        let frames = self.horizon / self.output_interval;
+        let fixed = match self.integrator {
+            Integrator::Euler { step } | Integrator::Rk4 { step } => self.horizon / step,
+            Integrator::Adaptive { .. } => 0.0,
+        };
+        if frames + fixed > self.max_steps as f64 {
+            return Err(Error::InvalidSetting {
+                name: if fixed > frames { "integrator" } else { "output_interval" },
+                reason: format!(
+                    "the horizon {} needs {} frames (output interval {}) and {} fixed steps, more than max_steps = {}: use a longer output interval or step, a shorter horizon, or a larger max_steps",
+                    Compact(self.horizon),
+                    Compact(frames.ceil()),
+                    Compact(self.output_interval),
+                    Compact(fixed.ceil()),
+                    self.max_steps
+                ),
+            });
         }
         self.soft.validate()?;
         self.policy.validate()

@@ -156,10 +156,11 @@ fn simulate<'m, S: Drivable<'m>>(
                 t,
                 &rate,
                 format!(
-                    "{} steps (the cap max_steps) reached t = {t:.6e} only: the step stalled, as when the law slides along ‖F‖ ≈ 0 while α > 0 (α = {:.3e}, ‖F‖ = {:.3e}); use a fixed-step integrator, a speed limit or a larger max_steps",
+                    "{} steps (the cap max_steps) reached t = {t:.6e} only: the step stalled, as when the law slides along ‖F‖ ≈ 0 while α > 0 (α = {:.3e}, ‖F‖ = {:.3e}); {}",
                     steps.len(),
                     rate.alpha,
-                    rate.grad_norm
+                    rate.grad_norm,
+                    stall_advice(&settings)
                 ),
             );
         }
@@ -195,8 +196,7 @@ fn simulate<'m, S: Drivable<'m>>(
             None
         };
         guarantee_voided |= new_rate.saturated;
-        // a step that ends within rounding of the output time ends on it
-        let reached_output = t + used >= next_output - 1e-12 * end.max(1.0);
+        let reached_output = lands_on_output(t, used, next_output);
         let t_new = if reached_output {
             next_output
         } else {
@@ -263,4 +263,41 @@ fn blow_up(t: f64, rate: &Rate, settings: &SimulationSettings) -> Option<Stop> {
             ),
         )
     })
+}
+
+/// Whether a step of length `used` from `t` ends on the output time `next_output`: within
+/// rounding of it, relative to the time itself (a tolerance relative to the horizon would
+/// swallow whole output intervals of a long run and run the time stamps ahead).
+fn lands_on_output(t: f64, used: f64, next_output: f64) -> bool {
+    t + used >= next_output - 1e-12 * next_output
+}
+
+/// What to change when the step count reaches `max_steps`: the remedies the settings do not
+/// already use.
+fn stall_advice(settings: &SimulationSettings) -> String {
+    let mut remedies = Vec::new();
+    if matches!(settings.integrator, Integrator::Adaptive { .. }) {
+        remedies.push("a fixed-step integrator");
+    }
+    if settings.speed_limit.is_none() {
+        remedies.push("a speed limit");
+    }
+    remedies.push("a larger max_steps or a shorter horizon");
+    format!("use {}", remedies.join(", "))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::lands_on_output;
+
+    #[test]
+    fn a_step_lands_on_an_output_time_only_within_rounding_of_it() {
+        // 0.1 reached by ten steps of 0.01 (which do not add up to 0.1 exactly)
+        let t = (0..9).fold(0.0, |t, _| t + 0.01);
+        assert!(lands_on_output(t, 0.01, 0.1));
+        // a step that ends a whole 1 % of the interval early does not, whatever the horizon
+        assert!(!lands_on_output(0.09, 0.009, 0.1));
+        assert!(!lands_on_output(1e10, 0.05, 1e10 + 0.1));
+        assert!(lands_on_output(1e10, 0.1, 1e10 + 0.1));
+    }
 }

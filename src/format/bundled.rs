@@ -13,6 +13,7 @@ use serde::{Deserialize, Serialize};
 
 use super::checks::{check_discount, check_dynamics};
 use super::error::{FormatError, Problem};
+use super::limits;
 use super::settings::SolverSection;
 use super::{FormatVersion, NamedModel};
 use crate::capacity::Constraint;
@@ -230,7 +231,8 @@ pub(super) fn point(problems: &mut Vec<Problem>, path: String, p: &[f64]) -> Opt
         ));
         return None;
     }
-    Some([p[0], p[1]])
+    let fits = (0..2).all(|i| limits::check_coordinate(problems, format!("{path}[{i}]"), p[i]));
+    fits.then_some([p[0], p[1]])
 }
 
 fn points(problems: &mut Vec<Problem>, path: &str, list: &[Vec<f64>]) -> Vec<[f64; 2]> {
@@ -310,7 +312,19 @@ impl SmallCellsModel {
         if let Some(s) = &self.solver {
             s.validate("solver", &mut problems);
         }
-        let (Some(base), Some(cells)) = (base, cells) else {
+        let k = self
+            .cells
+            .or(self.cell_positions.as_ref().map(Vec::len))
+            .unwrap_or(1);
+        let sized = (self.cell_positions.is_some()
+            || limits::check_at_most(&mut problems, "cells", k, "cells", users.len(), "users"))
+            && limits::check_transitions(
+                &mut problems,
+                "cells",
+                users.len().saturating_add(k),
+                k.saturating_add(1),
+            );
+        let (Some(base), Some(cells), true) = (base, cells, sized) else {
             return Err(FormatError::Invalid(problems));
         };
         let cells = match cells {
@@ -362,7 +376,13 @@ impl ClusteringModel {
                 }
             }
         }
-        let Some(facilities) = facilities else {
+        let k = self
+            .k
+            .or(self.facilities.as_ref().map(Vec::len))
+            .unwrap_or(1);
+        let sized = limits::check_at_most(&mut problems, "k", k, "facilities", pts.len(), "points")
+            && limits::check_transitions(&mut problems, "k", pts.len(), k);
+        let (Some(facilities), true) = (facilities, sized) else {
             return Err(FormatError::Invalid(problems));
         };
         let model = match facilities {

@@ -44,6 +44,7 @@ mod checks;
 mod constraints;
 mod coverage;
 mod error;
+mod limits;
 mod names;
 mod report;
 mod settings;
@@ -51,6 +52,8 @@ mod simulation;
 mod summary;
 mod tabular;
 mod uav;
+
+pub use limits::{MAX_COORDINATE, MAX_TRANSITIONS};
 
 use std::path::Path;
 

@@ -37,6 +37,7 @@ use super::bundled::{finish, point, Named};
 use super::checks::check_dynamics;
 use super::constraints::{check_feasible, UavCapacity};
 use super::error::{FormatError, Problem};
+use super::limits;
 use super::report::{constraint_records, ConstraintRecord, NamedMap};
 use super::settings::{IntegratorSpec, SolverSection};
 use super::simulation::{frames_with_parameters, report_with_frames, SimulationReport};
@@ -225,7 +226,26 @@ impl UavNetworkModel {
                     format!("the side must be a positive finite number, got {side}"),
                 ));
             }
+            if side.is_finite() {
+                limits::check_coordinate(&mut problems, "generate.side".into(), side);
+            }
             check_motion(&mut problems, g.motion);
+            let sized = limits::check_at_most(
+                &mut problems,
+                "generate.uavs",
+                g.uavs,
+                "UAVs",
+                g.users,
+                "users",
+            ) && limits::check_transitions(
+                &mut problems,
+                "generate.users",
+                g.users.saturating_add(g.uavs),
+                g.uavs.saturating_add(1),
+            );
+            if !sized {
+                return Err(FormatError::Invalid(problems));
+            }
             let caps = self.capacities(&mut problems, g.users, g.uavs);
             if !problems.is_empty() {
                 return Err(FormatError::Invalid(problems));
@@ -306,6 +326,17 @@ impl UavNetworkModel {
             return Err(FormatError::Invalid(problems));
         };
         let k = self.uavs.or(explicit.as_ref().map(Vec::len)).unwrap_or(1);
+        let sized = (explicit.is_some()
+            || limits::check_at_most(&mut problems, "uavs", k, "UAVs", users.len(), "users"))
+            && limits::check_transitions(
+                &mut problems,
+                "uavs",
+                users.len().saturating_add(k),
+                k.saturating_add(1),
+            );
+        if !sized {
+            return Err(FormatError::Invalid(problems));
+        }
         let caps = self.capacities(&mut problems, users.len(), k);
         if !problems.is_empty() {
             return Err(FormatError::Invalid(problems));
