@@ -229,25 +229,36 @@ fn a_loop_of_non_positive_cost_diverges_at_every_beta_and_is_named() {
     );
 }
 
-#[test]
-fn costs_beyond_the_range_of_doubles_are_an_overflow_at_every_beta() {
-    // an acyclic chain 0 → 1 → 2 whose second step costs -1e308: the values overflow
-    let m = Table::new(3, 1, 1.0, &[2])
-        .row(0, 0, &[(1, 1.0)], -1e308)
-        .row(1, 0, &[(2, 1.0)], -1e308);
-    let e = SoftSolver::new(&m, 1.0, SoftSettings::default())
+/// The error of solving `m` at β = 1.
+fn soft_error(m: &Table) -> Error {
+    SoftSolver::new(m, 1.0, SoftSettings::default())
         .unwrap()
         .solve()
-        .unwrap_err();
-    match &e {
-        Error::Divergence {
-            cause: DivergenceCause::Overflow { cost, .. },
-            ..
-        } => assert_eq!(*cost, -1e308),
-        other => panic!("expected an overflow, got {other}"),
+        .unwrap_err()
+}
+
+#[test]
+fn costs_beyond_the_range_of_doubles_are_an_overflow_at_every_beta() {
+    // an acyclic chain 0 → 1 → 2 whose steps cost -1e308: the values overflow
+    let chain = Table::new(3, 1, 1.0, &[2])
+        .row(0, 0, &[(1, 1.0)], -1e308)
+        .row(1, 0, &[(2, 1.0)], -1e308);
+    // each value finite (-1e308), their sum over the two starting states not
+    let fan = Table::new(3, 1, 1.0, &[2])
+        .row(0, 0, &[(2, 1.0)], -1e308)
+        .row(1, 0, &[(2, 1.0)], -1e308);
+    for m in [chain, fan] {
+        let e = soft_error(&m);
+        match &e {
+            Error::Divergence {
+                cause: DivergenceCause::Overflow { cost, .. },
+                ..
+            } => assert_eq!(*cost, -1e308),
+            other => panic!("expected an overflow, got {other}"),
+        }
+        let msg = e.to_string();
+        assert!(msg.contains("-1e308") && msg.contains("rescale"), "{msg}");
     }
-    let msg = e.to_string();
-    assert!(msg.contains("-1e308") && msg.contains("rescale"), "{msg}");
     // β prints compactly too
     let e = SoftSolver::new(&relay_cycle(), 1e-300, SoftSettings::default())
         .unwrap()

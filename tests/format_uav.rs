@@ -139,3 +139,37 @@ fn annealed_placement_beats_the_spread_start() {
     let (pa, ps) = (annealed.parameters(), spread.parameters());
     assert_eq!(pa.zeta(0), ps.zeta(0));
 }
+
+#[test]
+fn checking_a_file_does_not_anneal_its_placement() {
+    let text = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/models/uav-network.json"
+    ))
+    .unwrap();
+    let parsed = format::parse(&text).unwrap();
+    let (checked, unannealed) = parsed.check().unwrap();
+    assert!(unannealed);
+    let built = parsed.build().unwrap();
+    let (c, b) = (checked.as_sdm().parameters(), built.as_sdm().parameters());
+    let n = checked.as_sdm().num_states();
+    let users: Vec<&[f64]> = (0..n)
+        .filter(|&s| c.state_role(s) == Role::Prescribed && !checked.as_sdm().is_terminal(s))
+        .map(|s| c.zeta(s))
+        .collect();
+    let uavs: Vec<usize> = (0..n)
+        .filter(|&s| c.state_role(s) == Role::Manipulable)
+        .collect();
+    assert_eq!(uavs.len(), 4);
+    for &j in &uavs {
+        // checked: each UAV starts on a user (farthest-point spread); built: annealed off them
+        assert!(users.contains(&c.zeta(j)), "UAV {j} at {:?}", c.zeta(j));
+        assert!(!users.contains(&b.zeta(j)), "UAV {j} at {:?}", b.zeta(j));
+    }
+    // a file with explicit positions has nothing to anneal
+    let (_, unannealed) = format::parse(&explicit().to_string())
+        .unwrap()
+        .check()
+        .unwrap();
+    assert!(!unannealed);
+}

@@ -166,16 +166,24 @@ fn load_and_build(file: &Path) -> Result<(ModelFile, Box<dyn format::NamedModel>
 fn validate(files: &[PathBuf]) -> Result<(), Failure> {
     let mut worst = 0u8;
     for file in files {
-        match load_and_build(file) {
-            Ok((parsed, built)) => {
+        let checked = format::load(file)
+            .and_then(|parsed| parsed.check().map(|built| (parsed, built)))
+            .map_err(|e| report_format_error(file, &e));
+        match checked {
+            Ok((parsed, (built, unannealed))) => {
                 let n = built.constraints().len();
                 let constraints = match n {
                     0 => String::new(),
                     1 => "; 1 policy constraint".into(),
                     n => format!("; {n} policy constraints"),
                 };
+                let placement = if unannealed {
+                    " (the placement annealing is not run here: `parasdm solve` runs it)"
+                } else {
+                    ""
+                };
                 emit(&format!(
-                    "ok: {} ({}): {}{constraints}\n",
+                    "ok: {} ({}): {}{constraints}{placement}\n",
                     file.display(),
                     parsed.kind(),
                     built.summary()

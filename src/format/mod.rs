@@ -203,6 +203,16 @@ impl ModelFile {
         }
     }
 
+    /// [`build`](Self::build) without the expensive part: a `uav_network` file with
+    /// `placement: anneal` is checked with its UAVs spread over the users instead of annealed
+    /// (the second value says whether that happened; `parasdm solve FILE` anneals).
+    pub fn check(&self) -> Result<(Box<dyn NamedModel>, bool), FormatError> {
+        match self {
+            ModelFile::UavNetwork(m) => Ok((Box::new(m.compile_unannealed()?), m.anneals())),
+            other => Ok((other.build()?, false)),
+        }
+    }
+
     /// Serialises the file as pretty-printed JSON.
     pub fn to_json(&self) -> String {
         // serialising these plain data types cannot fail (no maps with non-string keys)

@@ -190,6 +190,21 @@ impl UavNetworkModel {
     /// Validates the file (every problem with its JSON path) and compiles it; UAVs given by a
     /// count with `placement: anneal` are placed by annealing the t = 0 snapshot here.
     pub fn compile(&self) -> Result<Named<RelayNetwork>, FormatError> {
+        self.compile_placed(true)
+    }
+
+    /// [`compile`](Self::compile) without the placement annealing: UAVs given by a count
+    /// start spread over the users (what `parasdm validate` checks, cheaply).
+    pub fn compile_unannealed(&self) -> Result<Named<RelayNetwork>, FormatError> {
+        self.compile_placed(false)
+    }
+
+    /// Whether `placement: anneal` is annealed here.
+    pub(super) fn anneals(&self) -> bool {
+        self.placement.unwrap_or_default() == Placement::Anneal && self.uav_positions.is_none()
+    }
+
+    fn compile_placed(&self, anneal: bool) -> Result<Named<RelayNetwork>, FormatError> {
         let mut problems = Vec::new();
         if let Some(s) = &self.solver {
             s.validate("solver", &mut problems);
@@ -258,7 +273,7 @@ impl UavNetworkModel {
                 motion: g.motion,
             };
             let mut model = scenario.build();
-            if let (Ok(net), Placement::Anneal) = (&model, placement) {
+            if let (Ok(net), Placement::Anneal, true) = (&model, placement, anneal) {
                 let snapshot = scenario
                     .snapshot()
                     .map_err(|e| FormatError::Invalid(vec![Problem::new("", e.to_string())]))?;
@@ -343,7 +358,7 @@ impl UavNetworkModel {
         }
         let start = match explicit {
             Some(positions) => positions,
-            None if placement == Placement::Anneal => {
+            None if placement == Placement::Anneal && anneal => {
                 let snapshot =
                     RelayNetwork::new(&users, spread_out(&users, k), base, 1.0, Role::Fixed)
                         .map_err(|e| FormatError::Invalid(vec![Problem::new("", e.to_string())]))?;

@@ -319,6 +319,10 @@ impl<'m> SoftSolver<'m> {
             .zip(self.model.weights())
             .map(|(v, w)| v * w)
             .sum();
+        // finite values whose weighted sum leaves the range of doubles (costs near ±1e308)
+        if !point.free_energy.is_finite() {
+            return Err(self.divergence(&point.values));
+        }
         self.warm = Some(point.values.clone());
         Ok(self.solution.insert(solution))
     }
