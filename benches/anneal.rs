@@ -13,7 +13,12 @@
 //! * `cells`: annealed small-cell hard cost against (a) direct routing, (b) k-means cells +
 //!   shortest paths, (c) hard local descent from 10 random starts (100 and 1,000 users,
 //!   4 to 20 cells);
-//! * `scale`: wall time of annealing 1,000 users and 20 cells (run with one rayon thread).
+//! * `scale`: wall time of annealing 1,000 users and 20 cells (run with one rayon thread);
+//! * `routes`: the whole anneal solved by strongly connected components against the
+//!   whole-model route, in the same run, on clustering (the last of `--points`, the last of
+//!   `--k`: 10,000 points, K = 20) and small cells (the last of `--users` and `--cells`:
+//!   1,000 users, 20 cells), with the best of 10 k-means++ restarts beside clustering (run
+//!   with one rayon thread).
 //!
 //! `--users=a,b` replaces the user counts of `cells`, `--points=a,b` the point counts of
 //! `clustering`, `--cells=a,b` the cell counts of `cells` and `--k=a,b` the K of `clustering`.
@@ -32,6 +37,7 @@ use parasdm::models::baselines::{
 use parasdm::models::clustering::Clustering;
 use parasdm::models::instances::{gaussian_clusters, uniform};
 use parasdm::models::relay::{spread_out, RelayNetwork};
+use parasdm::Decomposition;
 use std::time::Instant;
 
 struct Options {
@@ -238,6 +244,44 @@ fn scale(o: &Options) {
     );
 }
 
+fn routes(o: &Options) {
+    let threads = std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "unset".into());
+    println!("## Routes: by components vs the whole model (RAYON_NUM_THREADS = {threads})\n");
+    println!("| instance | route | β steps | wall time (s) | hard cost | time / components route | hard cost / components route |");
+    println!("|---|---|---:|---:|---:|---:|---:|");
+    let (n, k) = (*o.points.last().unwrap_or(&10_000), *o.k.last().unwrap_or(&20));
+    let points = gaussian_clusters(n, k, 100.0, 4.0, 7 + n as u64 + k as u64);
+    let clustering = Clustering::new(&points, k).expect("valid instance");
+    let (users, cells) = (*o.users.last().unwrap_or(&1000), *o.cells.last().unwrap_or(&20));
+    let net = cell_instance(users, cells);
+    let instances: [(String, &dyn parasdm::ParaSdm); 2] = [
+        (format!("clustering {n} points, K = {k}"), &clustering),
+        (format!("small cells {users} users, {cells} cells"), &net),
+    ];
+    for (name, model) in instances {
+        let mut first: Option<(f64, f64)> = None;
+        for route in [Decomposition::Components, Decomposition::WholeModel] {
+            let mut settings = o.settings;
+            settings.soft = settings.soft.decomposition(route);
+            let (r, t) = run_anneal(model, &settings);
+            let (t0, j0) = *first.get_or_insert((t, r.hard.cost));
+            println!(
+                "| {name} | {route:?} | {} | {t:.3} | {:.4} | {:.2} | {:.9} |",
+                r.log.len(),
+                r.hard.cost,
+                t / t0,
+                r.hard.cost / j0
+            );
+        }
+    }
+    let (km, t_km) = timed(|| kmeans(&points, k, &KMeansSettings::default()));
+    let km = km.expect("k-means runs");
+    println!(
+        "\nBest of 10 k-means++ restarts on the clustering instance: J_KM = {:.4} in {t_km:.3} s.\n",
+        km.cost
+    );
+}
+
 fn main() {
     let o = options();
     let wants = |s: &str| o.sections.is_empty() || o.sections.iter().any(|x| x == s);
@@ -249,5 +293,8 @@ fn main() {
     }
     if wants("scale") {
         scale(&o);
+    }
+    if wants("routes") {
+        routes(&o);
     }
 }

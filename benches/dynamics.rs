@@ -26,6 +26,7 @@ use parasdm::dynamics::feedback;
 use parasdm::dynamics::frame_by_frame::{frame_by_frame, hard_cost_at, matched_jump};
 use parasdm::dynamics::{ControlLaw, Integrator, SimulationSettings, Simulator, Stop};
 use parasdm::models::uav::{UavMotion, UavScenario};
+use parasdm::Decomposition;
 use parasdm::{ParaSdm, Role, SoftSettings, SoftSolver};
 use std::time::Instant;
 
@@ -244,21 +245,20 @@ fn monotone(o: &Options) -> parasdm::Result<()> {
     Ok(())
 }
 
-fn step(o: &Options) -> parasdm::Result<()> {
-    let reps = if o.quick { 5 } else { 30 };
-    let scenario = UavScenario {
-        users: 1000,
-        uavs: 20,
-        motion: UavMotion::Random { speed: 0.5 },
-        ..UavScenario::default()
-    };
-    let model = scenario.build()?;
-    let mut solver = SoftSolver::new(&model, 10.0, SoftSettings::default())?;
+/// Times of `reps` warm-started control steps (after a cold one) on `model` by `route`, and
+/// their mean Bellman backups.
+fn step_times(
+    model: &parasdm::models::relay::RelayNetwork,
+    route: Decomposition,
+    reps: usize,
+) -> parasdm::Result<(Vec<f64>, f64)> {
+    let settings = SoftSettings::default().decomposition(route);
+    let mut solver = SoftSolver::new(model, 10.0, settings)?;
     let mut params = model.parameters();
     let manipulable = params.components_with(Role::Manipulable);
     let prescribed = params.components_with(Role::Prescribed);
     let mut theta_dot = vec![0.0; params.len()];
-    let dt = 1e-3;
+    let dt = STEP_DT;
     let mut times = Vec::new();
     let mut sweeps = Vec::new();
     for rep in 0..=reps {
@@ -286,22 +286,45 @@ fn step(o: &Options) -> parasdm::Result<()> {
         }
     }
     times.sort_by(f64::total_cmp);
-    let (mean, min, max) = stats(&times);
+    Ok((times, stats(&sweeps).0))
+}
+
+/// Euler step of the control-step benchmark.
+const STEP_DT: f64 = 1e-3;
+
+fn step(o: &Options) -> parasdm::Result<()> {
+    let reps = if o.quick { 5 } else { 30 };
     println!(
-        "\n### One control step (1,000 users, 20 UAVs, β = 10, warm-started, Euler Δt = {dt}, {} threads)\n",
+        "\n### One control step (1,000 users, 20 UAVs, β = 10, warm-started, Euler Δt = {STEP_DT}, {} threads)\n",
         rayon::current_num_threads()
     );
-    println!("| steps | median (ms) | mean (ms) | min (ms) | max (ms) | mean Bellman backups |");
-    println!("|---|---|---|---|---|---|");
-    println!(
-        "| {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.1} |",
-        times.len(),
-        1e3 * times[times.len() / 2],
-        1e3 * mean,
-        1e3 * min,
-        1e3 * max,
-        stats(&sweeps).0
-    );
+    println!("| route | steps | median (ms) | mean (ms) | min (ms) | max (ms) | mean Bellman backups | median / components route |");
+    println!("|---|---|---|---|---|---|---|---|");
+    let mut first = None;
+    for (users, uavs) in [(1000, 20)] {
+        let scenario = UavScenario {
+            users,
+            uavs,
+            motion: UavMotion::Random { speed: 0.5 },
+            ..UavScenario::default()
+        };
+        let model = scenario.build()?;
+        for route in [Decomposition::Components, Decomposition::WholeModel] {
+            let (times, sweeps) = step_times(&model, route, reps)?;
+            let (mean, min, max) = stats(&times);
+            let median = times[times.len() / 2];
+            let base = *first.get_or_insert(median);
+            println!(
+                "| {route:?} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {sweeps:.1} | {:.2} |",
+                times.len(),
+                1e3 * median,
+                1e3 * mean,
+                1e3 * min,
+                1e3 * max,
+                median / base
+            );
+        }
+    }
     Ok(())
 }
 

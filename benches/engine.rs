@@ -16,7 +16,7 @@
 
 use parasdm::models::random::{RandomModel, RandomModelSpec};
 use parasdm::soft::{LinearSolver, Method};
-use parasdm::{CostGradient, ParaSdm, Parameters, Role, SoftSettings, SoftSolver};
+use parasdm::{CostGradient, Decomposition, ParaSdm, Parameters, Role, SoftSettings, SoftSolver};
 use std::hint::black_box;
 use std::time::{Duration, Instant};
 
@@ -374,8 +374,8 @@ fn solve_section(o: &Options) {
     println!("symbolic factorization); median of 3 runs (1 for value iteration above 10⁴ states).");
     println!("With 0 terminal states nothing is absorbed and value iteration contracts at rate γ;");
     println!("with 1, probability leaks into the terminal state and it contracts faster.\n");
-    println!("| states | terminal states | γ | VI sweeps | VI time | PI steps (sweeps, Krylov its) | PI time | linear solver (Auto) | speed-up VI/PI | PI time, Krylov forced | max abs ΔV |");
-    println!("|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|");
+    println!("| states | terminal states | γ | VI sweeps | VI time | PI steps (sweeps, Krylov its) | PI time | linear solver (Auto) | speed-up VI/PI | PI time, Krylov forced | PI time, whole model forced (Auto / forced) | max abs ΔV |");
+    println!("|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|---:|");
     for &n in &sizes {
         for terminal in [1, 0] {
             for gamma in [0.95, 0.99] {
@@ -407,6 +407,14 @@ fn solve_row(n: usize, terminal: usize, gamma: f64) {
         solver.solve().unwrap();
         solver.into_solution().unwrap()
     });
+    // the whole-model route forced: no decomposition into components (Auto computes it once
+    // per compiled model and, for one giant component, keeps the whole model)
+    let (t_whole, _) = time_runs(3, || {
+        let forced = settings(Method::PolicyIteration, true).decomposition(Decomposition::WholeModel);
+        let mut solver = SoftSolver::new(&model, BETA, forced).unwrap();
+        solver.solve().unwrap();
+        solver.into_solution().unwrap()
+    });
     let dv = vi
         .fixed_point
         .values
@@ -421,7 +429,7 @@ fn solve_row(n: usize, terminal: usize, gamma: f64) {
         .predicted_fill
         .map_or(String::new(), |f| format!(", predicted fill {f:.1}×"));
     println!(
-        "| {n} | {terminal} | {gamma} | {} | {:.3} s | {} ({}, {}) | {:.3} s | {:?}{fill} | {:.1}× | {t_krylov:.3} s | {dv:.1e} |",
+        "| {n} | {terminal} | {gamma} | {} | {:.3} s | {} ({}, {}) | {:.3} s | {:?}{fill} | {:.1}× | {t_krylov:.3} s | {t_whole:.3} s ({:.3}) | {dv:.1e} |",
         vi.fixed_point.iterations,
         t_vi,
         pi.fixed_point.iterations,
@@ -429,7 +437,8 @@ fn solve_row(n: usize, terminal: usize, gamma: f64) {
         pi.linear_iterations,
         t_pi,
         choice.solver,
-        t_vi / t_pi
+        t_vi / t_pi,
+        t_pi / t_whole
     );
 }
 

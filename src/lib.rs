@@ -232,5 +232,5 @@ pub use dynamics::{Simulation, SimulationSettings, Simulator};
 pub use error::{Error, ErrorCategory, Result};
 pub use hard::{solve_hard, HardEvaluation, HardSettings, HardSolution, HardSolver};
 pub use model::{CompiledModel, CostGradient, Owner, ParaSdm, Parameters, Role};
-pub use soft::{FixedPoint, SoftSettings, SoftSolution, SoftSolver};
+pub use soft::{Decomposition, FixedPoint, SoftSettings, SoftSolution, SoftSolver};
 pub use solver::FixedPointSolver;

@@ -205,6 +205,41 @@ pub(crate) fn soft_backup(
     for_each_chunk(model, tv, lambda, parallel, kernel)
 }
 
+/// The soft backup of state `s` alone (the same arithmetic as [`soft_backup`]): writes
+/// `Λ(s,a)` of its rows into `lambda` (indexed by row) and returns `T(v)(s)` (0 at a terminal
+/// state).
+pub(crate) fn soft_backup_state(
+    model: &CompiledModel,
+    t: Temperature,
+    v: &[f64],
+    s: usize,
+    lambda: &mut [f64],
+) -> f64 {
+    let rows = model.rows_ref();
+    let range = rows.rows(s);
+    if range.is_empty() {
+        return 0.0;
+    }
+    let mut m = f64::INFINITY;
+    for r in range.clone() {
+        let k = rows.entries(r);
+        let q = rows.row_cost[r]
+            + t.gamma_over_beta * rows.row_plogp[r]
+            + t.gamma
+                * expected_value(&rows.prob[k.clone()], &rows.succ[k], |next| {
+                    v[next as usize]
+                });
+        lambda[r] = q;
+        // a comparison, not `min`, as in `soft_backup`
+        m = if q < m { q } else { m };
+    }
+    let z: f64 = lambda[range]
+        .iter()
+        .map(|&q| exp_nonpositive(-t.beta_over_gamma * (q - m)))
+        .sum();
+    m - t.gamma_over_beta * ln_at_least_one(z)
+}
+
 /// `xs[i] ← e^{xs[i]}` for arguments `≤ 0` by [`exp_nonpositive`], with AVX2 when the CPU
 /// has it (four lanes instead of SSE2's two).
 fn exp_in_place(xs: &mut [f64]) {

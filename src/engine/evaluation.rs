@@ -10,6 +10,10 @@
 //!   last solution, on the compact [`PolicyMatrix`] (only the rows of nonzero weight), for
 //!   models whose LU would fill in catastrophically (random sparse graphs).
 //!
+//! * **by components** (the `block_triangular` module): one small LU per cyclic strongly
+//!   connected component of the support graph, in the components' order (docs/math.md §10);
+//!   built by [`PolicyEvaluator::by_components`] when a solver decomposes the model.
+//!
 //! Hard policy iteration evaluates its deterministic policies on the same [`PolicyMatrix`] by
 //! deflated sweeps of the policy operator instead (the `sweeps` module).
 //!
@@ -17,6 +21,7 @@
 //! picks LU when the predicted factor stays within [`LU_FILL_LIMIT`] times the matrix; past
 //! `AUTO_ANALYSIS_MAX_STATES` (5,000) states it picks Krylov without the (costly) analysis.
 
+use crate::engine::block_triangular::BlockTriangular;
 use crate::engine::krylov::{krylov_solve, KrylovWork, Norm};
 use crate::engine::lu::{SparseLuSolver, UnionSystem};
 use crate::engine::policy_matrix::{PolicyMatrix, NO_ROW};
@@ -57,6 +62,7 @@ pub struct LinearSolverChoice {
 /// The route a [`PolicyEvaluator`] solves with.
 enum Backend {
     Lu(Box<SparseLuSolver>),
+    Blocks(Box<BlockTriangular>),
     Krylov {
         matrix: Box<PolicyMatrix>,
         work: Box<KrylovWork>,
@@ -67,7 +73,8 @@ enum Backend {
 /// the module docs).
 pub(crate) struct PolicyEvaluator {
     backend: Backend,
-    choice: LinearSolverChoice,
+    /// `None` for the block-triangular route.
+    choice: Option<LinearSolverChoice>,
 }
 
 impl PolicyEvaluator {
@@ -115,12 +122,29 @@ impl PolicyEvaluator {
                 work: Box::default(),
             },
         };
-        Ok(Self { backend, choice })
+        Ok(Self {
+            backend,
+            choice: Some(choice),
+        })
     }
 
-    /// The route in use.
-    pub fn choice(&self) -> LinearSolverChoice {
+    /// The block-triangular route over the model's strongly connected components.
+    pub fn by_components(model: &CompiledModel) -> Self {
+        Self {
+            backend: Backend::Blocks(Box::new(BlockTriangular::new(model))),
+            choice: None,
+        }
+    }
+
+    /// The whole-model route in use (`None` when solving by components).
+    pub fn choice(&self) -> Option<LinearSolverChoice> {
         self.choice
+    }
+
+    /// Whether solves are direct (an LU, whole-model or by blocks), so that a failed one
+    /// means a singular system.
+    pub fn is_direct(&self) -> bool {
+        !matches!(self.backend, Backend::Krylov { .. })
     }
 
     /// Whether the Krylov route's products run on all rayon threads (default: yes).
@@ -134,6 +158,7 @@ impl PolicyEvaluator {
     pub fn assemble(&mut self, model: &CompiledModel, row_weight: &[f64]) -> Result<()> {
         match &mut self.backend {
             Backend::Lu(lu) => lu.assemble(model, row_weight),
+            Backend::Blocks(blocks) => blocks.assemble(model, row_weight),
             Backend::Krylov { matrix, .. } => matrix.assemble(model, row_weight),
         }
     }
@@ -143,7 +168,7 @@ impl PolicyEvaluator {
     pub fn assemble_deterministic(&mut self, model: &CompiledModel, rows: &[u32]) -> Result<()> {
         match &mut self.backend {
             Backend::Krylov { matrix, .. } => matrix.assemble_deterministic(model, rows),
-            Backend::Lu(_) => {
+            Backend::Lu(_) | Backend::Blocks(_) => {
                 let mut weights = vec![0.0; model.num_rows()];
                 for &r in rows.iter().filter(|&&r| r != NO_ROW) {
                     weights[r as usize] = 1.0;
@@ -184,6 +209,10 @@ impl PolicyEvaluator {
         match &mut self.backend {
             Backend::Lu(lu) => {
                 lu.solve(rhs, x, transpose)?;
+                Ok(0)
+            }
+            Backend::Blocks(blocks) => {
+                blocks.solve(rhs, x, transpose)?;
                 Ok(0)
             }
             Backend::Krylov { matrix, work } => {

@@ -1,11 +1,13 @@
 //! The numerical core every solver shares: soft and hard Bellman backups over the compiled
 //! sparse rows, policy-evaluation systems (sparse LU, Krylov, sweeps on the compact policy
-//! matrix), the exact γ = 1 partition function, action elimination and the per-thread
+//! matrix, block-triangular solves by strongly connected components), the exact γ = 1 partition function, action elimination and the per-thread
 //! replicated sweeps.
 
 use crate::error::{Error, Result};
 
 pub(crate) mod bellman;
+pub(crate) mod block_triangular;
+pub(crate) mod components;
 pub(crate) mod elimination;
 pub mod evaluation;
 pub(crate) mod krylov;

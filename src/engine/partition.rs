@@ -13,7 +13,7 @@
 //! only watch for drift), and `(I - K') Z' = e_δ` then gives the values directly:
 //! `V = h - (1/β) log Z'`.
 
-use crate::engine::evaluation::{LinearSolver, PolicyEvaluator};
+use crate::engine::evaluation::PolicyEvaluator;
 use crate::error::{Error, Result};
 use crate::model::compiled::CompiledModel;
 
@@ -62,7 +62,7 @@ pub(crate) fn partition_values(
         Ok(_) => diverges(&x).or_else(|| diverges(&z)),
         // an exactly singular I - K' has eigenvalue 1: ρ(K') ≥ 1. Only a direct solve says
         // "singular" reliably; a Krylov stall proves nothing.
-        Err(_) if evaluator.choice().solver == LinearSolver::SparseLu => Some(0),
+        Err(_) if evaluator.is_direct() => Some(0),
         Err(e) => return Err(e),
     };
     if let Some(state) = bad {

@@ -8,7 +8,10 @@
 //! With γ = 1 a deterministic policy that never reaches a terminal state has an infinite
 //! cost: it is reported as [`Error::HardPolicyCycles`], never as a number.
 
+pub(crate) mod components;
+
 use crate::engine::bellman;
+use crate::engine::components::Decomposition;
 use crate::engine::elimination::ActiveRows;
 use crate::engine::evaluation::{LinearSolver, PolicyEvaluator};
 use crate::engine::policy_matrix::{PolicyMatrix, NO_ROW};
@@ -90,6 +93,11 @@ pub struct HardSettings {
     /// How policy iteration's evaluations sweep the policy operator (with
     /// [`LinearSolver::Krylov`], or `Auto` on large models; γ < 1).
     pub sweep_order: SweepOrder,
+    /// Solve component by component of the support graph (docs/math.md §10: exact backups
+    /// of trivial components, policy iteration with a dense LU, or value iteration, on each
+    /// cyclic one), or the whole model at once. By components, no action elimination runs
+    /// (`eliminated_actions` is 0) and modified policy iteration is value iteration.
+    pub decomposition: Decomposition,
 }
 
 /// The order of the deflated sweeps `V ← c_σ + γ P_σ V` that evaluate a policy in hard policy
@@ -137,6 +145,7 @@ impl Default for HardSettings {
             parallel: true,
             action_elimination: true,
             sweep_order: SweepOrder::Auto,
+            decomposition: Decomposition::Auto,
         }
     }
 }
@@ -150,6 +159,7 @@ setters!(HardSettings {
     parallel: bool,
     action_elimination: bool,
     sweep_order: SweepOrder,
+    decomposition: Decomposition,
 });
 
 impl HardSettings {
@@ -304,9 +314,11 @@ pub(crate) fn evaluate_argmin(
 /// when the same model is solved again (after its parameters moved, say).
 pub fn solve_hard(model: &CompiledModel, settings: &HardSettings) -> Result<HardSolution> {
     settings.validate()?;
-    let mut evaluator = match settings.method {
-        HardMethod::PolicyIteration => Some(PolicyEvaluator::new(model, settings.linear_solver)?),
-        _ => None,
+    let whole_model_pi = settings.method == HardMethod::PolicyIteration
+        && !settings.decomposition.by_components(model, settings.linear_solver);
+    let mut evaluator = match whole_model_pi {
+        true => Some(PolicyEvaluator::new(model, settings.linear_solver)?),
+        false => None,
     };
     solve_hard_with(model, evaluator.as_mut(), settings)
 }
@@ -425,7 +437,10 @@ impl<'m> HardSolver<'m> {
     /// must start from a proper policy, which a warm start need not give).
     pub fn solve(&mut self) -> Result<HardSolution> {
         let model = &self.model;
-        if self.settings.method == HardMethod::PolicyIteration && self.evaluator.is_none() {
+        if self.settings.method == HardMethod::PolicyIteration
+            && self.evaluator.is_none()
+            && !self.settings.decomposition.by_components(model, self.settings.linear_solver)
+        {
             self.evaluator = Some(PolicyEvaluator::new(model, self.settings.linear_solver)?);
         }
         let warm = self.warm && model.gamma() < 1.0;
@@ -500,6 +515,13 @@ fn solve_in(
         active,
         sweeper,
     } = work;
+    if settings.decomposition.by_components(model, settings.linear_solver) {
+        if !warm {
+            v.clear();
+        }
+        v.resize(n, 0.0);
+        return components::solve_by_components(model, settings, v);
+    }
     v.resize(n, 0.0);
     tv.resize(n, 0.0);
     policy.clear();
@@ -600,7 +622,7 @@ fn solve_in(
                 policy.copy_from_slice(&rows_towards_terminal(model));
                 f64::INFINITY
             };
-            let mut sweeper = (gamma < 1.0 && evaluator.choice().solver == LinearSolver::Krylov)
+            let mut sweeper = (gamma < 1.0 && evaluator.choice().is_some_and(|c| c.solver == LinearSolver::Krylov))
                 .then_some(sweeper);
             let mut stable = false;
             // inexact evaluations are amplified by up to 1/(1 - γ): the forcing shrinks with

@@ -11,9 +11,11 @@
 //! one multiply-add per entry. Costs are re-evaluated only by
 //! [`set_parameters`](CompiledModel::set_parameters).
 
+use crate::engine::components::Components;
 use crate::error::{Error, Result};
 use crate::model::params::{CostGradient, Parameters};
 use crate::model::ParaSdm;
+use std::sync::{Arc, OnceLock};
 
 /// Tolerance on `|Σ_s' p(s'|s,a) - 1|`.
 pub const PROBABILITY_SUM_TOLERANCE: f64 = 1e-9;
@@ -69,6 +71,9 @@ pub struct CompiledModel<'m> {
     row_cost: Vec<f64>,
     row_plogp: Vec<f64>,
     params: Parameters,
+    /// The strongly connected components of the support graph, computed on first use (the
+    /// support is fixed at compile time: moving the parameters changes costs only).
+    components: OnceLock<Arc<Components>>,
 }
 
 impl std::fmt::Debug for CompiledModel<'_> {
@@ -230,6 +235,7 @@ impl<'m> CompiledModel<'m> {
             row_cost: vec![0.0; rows],
             row_plogp: vec![0.0; rows],
             params,
+            components: OnceLock::new(),
         };
         compiled.fill_row_entropy();
         compiled.evaluate_costs()?;
@@ -422,6 +428,15 @@ impl<'m> CompiledModel<'m> {
     #[inline]
     pub fn row_plogp(&self, r: usize) -> f64 {
         self.row_plogp[r]
+    }
+
+    /// The strongly connected components of the support graph in reverse topological order
+    /// (docs/math.md §10), computed once per compiled model.
+    pub(crate) fn components(&self) -> Arc<Components> {
+        Arc::clone(
+            self.components
+                .get_or_init(|| Arc::new(Components::new(self))),
+        )
     }
 
     /// The flat row arrays, borrowed, for the hot loops.

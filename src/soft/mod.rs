@@ -12,6 +12,12 @@
 //! Both stop when the Bellman residual `‖T(V) - V‖_∞` is at most the tolerance and report
 //! `T(V)`, `Λ(V)` and the Gibbs policy of `Λ(V)`.
 //!
+//! With [`Decomposition::Auto`] (the default) a model whose support graph splits into
+//! strongly connected components of moderate size is solved component by component in
+//! reverse topological order (docs/math.md §10; the `components` module): one exact backup
+//! per trivial component, soft policy iteration with a dense LU per cyclic one; every linear
+//! solve at the solution (gradient, occupancy, hard evaluation) then runs block by block.
+//!
 //! A solver keeps its last solution. Everything computed *at* a solution — the gradient
 //! ([`SoftSolver::gradient`]), the occupancy, the directional derivative, the per-parameter
 //! sensitivities and the hard evaluation — is computed at that kept solution, which is
@@ -21,9 +27,11 @@
 //! [`Error::NoSolution`] until the next [`solve`](SoftSolver::solve)), while its values stay
 //! the warm start of that next solve.
 
+mod components;
 mod settings;
 mod solution;
 
+pub use crate::engine::components::Decomposition;
 pub use crate::engine::evaluation::{LinearSolver, LinearSolverChoice};
 pub use crate::gradient::ParameterSensitivity;
 pub(crate) use settings::check_beta;
@@ -88,6 +96,8 @@ pub struct SoftSolver<'m> {
     exact_existence: bool,
     /// The current solve has proved that a finite fixed point exists.
     known_to_exist: bool,
+    /// Scratch rows of the hard reference of the partition function by components.
+    hard_rows: Vec<u32>,
 }
 
 impl std::fmt::Debug for SoftSolver<'_> {
@@ -141,6 +151,7 @@ impl<'m> SoftSolver<'m> {
             checkpoint: Vec::new(),
             exact_existence: model.gamma() == 1.0 && partition::is_deterministic(&model),
             known_to_exist: false,
+            hard_rows: Vec::new(),
             model,
         })
     }
@@ -172,7 +183,9 @@ impl<'m> SoftSolver<'m> {
     /// the solution.
     pub fn set_settings(&mut self, settings: SoftSettings) -> Result<()> {
         settings.validate()?;
-        if settings.linear_solver != self.settings.linear_solver {
+        if settings.linear_solver != self.settings.linear_solver
+            || settings.decomposition != self.settings.decomposition
+        {
             self.evaluator = None;
         }
         self.settings = settings;
@@ -278,9 +291,47 @@ impl<'m> SoftSolver<'m> {
     /// The solver keeps the solution (see the module docs); a failed solve leaves none.
     pub fn solve(&mut self) -> Result<&SoftSolution> {
         self.solution = None;
-        let mut warm = self.warm.take();
-        let mut exact = false;
+        let warm = self.warm.take();
         self.known_to_exist = false;
+        let mut by_components = None;
+        if self.settings.decomposition.by_components(&self.model, self.settings.linear_solver) {
+            match self.solve_by_components(warm.as_deref()) {
+                // Auto falls back to the whole model when a component's iteration fails
+                Err(Error::NotConverged { .. } | Error::LinearSolve { .. })
+                    if self.settings.decomposition == Decomposition::Auto => {}
+                other => by_components = Some(other),
+            }
+        }
+        let result = match by_components {
+            Some(result) => result,
+            None => self.solve_whole_model(warm),
+        };
+        let mut solution = result?;
+        let point = &mut solution.fixed_point;
+        point.free_energy = point
+            .values
+            .iter()
+            .zip(self.model.weights())
+            .map(|(v, w)| v * w)
+            .sum();
+        self.warm = Some(point.values.clone());
+        Ok(self.solution.insert(solution))
+    }
+
+    /// The route [`solve`](Self::solve) takes with the present settings:
+    /// [`Decomposition::Components`] or [`Decomposition::WholeModel`] (`Auto` resolved).
+    pub fn decomposition(&self) -> Decomposition {
+        if self.settings.decomposition.by_components(&self.model, self.settings.linear_solver) {
+            Decomposition::Components
+        } else {
+            Decomposition::WholeModel
+        }
+    }
+
+    /// The whole-model solve: the exact γ = 1 partition function when it applies, then the
+    /// chosen method.
+    fn solve_whole_model(&mut self, mut warm: Option<Vec<f64>>) -> Result<SoftSolution> {
+        let mut exact = false;
         if self.exact_existence {
             // decides divergence exactly and hands both methods a start at the fixed point
             match self.partition_values(warm.as_deref()) {
@@ -289,7 +340,7 @@ impl<'m> SoftSolver<'m> {
                 Err(e) => return Err(e),
             }
         }
-        let result = match self.settings.method {
+        match self.settings.method {
             Method::ValueIteration => {
                 match &warm {
                     Some(w) => self.v.copy_from_slice(w),
@@ -308,17 +359,7 @@ impl<'m> SoftSolver<'m> {
             Method::PolicyIteration | Method::Auto => {
                 self.policy_iteration_with_restarts(warm.as_deref())
             }
-        };
-        let mut solution = result?;
-        let point = &mut solution.fixed_point;
-        point.free_energy = point
-            .values
-            .iter()
-            .zip(self.model.weights())
-            .map(|(v, w)| v * w)
-            .sum();
-        self.warm = Some(point.values.clone());
-        Ok(self.solution.insert(solution))
+        }
     }
 
     fn policy_iteration_with_restarts(&mut self, warm: Option<&[f64]>) -> Result<SoftSolution> {
@@ -512,7 +553,7 @@ impl<'m> SoftSolver<'m> {
             method,
             linear_solver: match method {
                 Method::ValueIteration => None,
-                _ => self.evaluator.as_ref().map(|e| e.choice()),
+                _ => self.evaluator.as_ref().and_then(|e| e.choice()),
             },
         })
     }
@@ -640,7 +681,7 @@ impl<'m> SoftSolver<'m> {
                 sol.sweeps += sweeps;
                 sol.fixed_point.iterations = it;
                 sol.linear_iterations = linear_iterations;
-                sol.linear_solver = self.evaluator.as_ref().map(|e| e.choice());
+                sol.linear_solver = self.evaluator.as_ref().and_then(|e| e.choice());
                 return Ok(sol);
             }
             if it == s.max_iterations || stalled >= STALL_STEPS {
@@ -683,6 +724,9 @@ fn evaluator_in<'a>(
 ) -> Result<&'a mut PolicyEvaluator> {
     let evaluator = match slot {
         Some(e) => e,
+        slot if settings.decomposition.by_components(model, settings.linear_solver) => {
+            slot.insert(PolicyEvaluator::by_components(model))
+        }
         slot => slot.insert(PolicyEvaluator::new(model, settings.linear_solver)?),
     };
     evaluator.set_parallel(settings.parallel);

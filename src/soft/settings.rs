@@ -1,5 +1,6 @@
 //! The settings of the soft solver: its fixed-point method and tolerances.
 
+use crate::engine::components::Decomposition;
 use crate::engine::evaluation::LinearSolver;
 use crate::error::{at_least_one, positive_finite, Error, Result};
 use crate::macros::setters;
@@ -79,6 +80,8 @@ pub struct SoftSettings {
     pub linear_solver: LinearSolver,
     /// Sweep states on all rayon threads (large models only).
     pub parallel: bool,
+    /// Solve component by component of the support graph, or the whole model at once.
+    pub decomposition: Decomposition,
 }
 
 impl Default for SoftSettings {
@@ -89,6 +92,7 @@ impl Default for SoftSettings {
             method: Method::Auto,
             linear_solver: LinearSolver::Auto,
             parallel: true,
+            decomposition: Decomposition::Auto,
         }
     }
 }
@@ -99,6 +103,7 @@ setters!(SoftSettings {
     method: Method,
     linear_solver: LinearSolver,
     parallel: bool,
+    decomposition: Decomposition,
 });
 
 /// Checks an inverse temperature: positive and finite.

@@ -31,13 +31,16 @@ pub struct SoftSolution {
     /// The fixed point; `iterations` counts value-iteration sweeps or policy-iteration
     /// steps, `residual` is the final Bellman residual `‖T(V) - V‖_∞`.
     pub fixed_point: FixedPoint,
-    /// Bellman backups performed (equals `iterations` for value iteration).
+    /// Bellman backups performed (equals `iterations` for value iteration); by components,
+    /// the single-state backups divided by the number of states, rounded up.
     pub sweeps: usize,
     /// Krylov iterations spent in policy evaluation (0 with LU).
     pub linear_iterations: usize,
     /// The method that produced it.
     pub method: Method,
-    /// The linear solver policy iteration used, if any.
+    /// The whole-model linear solver policy iteration used, if any (`None` for value
+    /// iteration, and for a solve by components: see
+    /// [`SoftSolver::decomposition`](super::SoftSolver::decomposition)).
     pub linear_solver: Option<LinearSolverChoice>,
 }
 

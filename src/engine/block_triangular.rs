@@ -1,0 +1,213 @@
+//! Policy evaluation by components: `A = I - γP_μ` is block lower-triangular in the order of
+//! the support graph's strongly connected components (the `components` module, docs/math.md
+//! §10), so `A x = b` is one small solve per cyclic component, sinks first, and `Aᵀ x = b`
+//! the same blocks in the opposite order.
+//!
+//! A trivial component's block is `1`; a cyclic one's is factorized by a dense LU with
+//! partial pivoting (faer) up to [`DENSE_BLOCK_MAX`] states, by faer's sparse LU beyond.
+
+use crate::engine::check_finite;
+use crate::engine::components::Components;
+use crate::error::{Error, Result};
+use crate::model::compiled::CompiledModel;
+use faer::linalg::solvers::{PartialPivLu, SolveCore};
+use faer::sparse::linalg::solvers::Lu;
+use faer::sparse::{SparseColMat, Triplet};
+use faer::{Conj, Mat, MatMut};
+use std::sync::Arc;
+
+/// Cyclic components of at most this many states are factorized densely.
+pub const DENSE_BLOCK_MAX: usize = 400;
+
+/// The LU factorization of one diagonal block `A_CC`.
+pub(crate) enum BlockFactor {
+    Dense(PartialPivLu<f64>),
+    Sparse(Lu<u32, f64>),
+}
+
+impl BlockFactor {
+    /// Factorizes `A_CC = I - γ Σ_a w(s,a) p(·|s,a)` restricted to the states of component `c`.
+    pub fn new(
+        model: &CompiledModel,
+        components: &Components,
+        c: usize,
+        row_weight: &[f64],
+    ) -> Result<Self> {
+        let states = components.states(c);
+        let m = states.len();
+        let gamma = model.gamma();
+        // the entries of state s's rows inside the component: (local column, -γ w p)
+        let inner = |s: u32, put: &mut dyn FnMut(usize, f64)| {
+            for r in model.rows(s as usize) {
+                let w = gamma * row_weight[r];
+                if w == 0.0 {
+                    continue;
+                }
+                for k in model.entries(r) {
+                    let t = model.successor(k);
+                    if components.component_of(t) == c {
+                        put(components.local(t), -w * model.probability(k));
+                    }
+                }
+            }
+        };
+        if m <= DENSE_BLOCK_MAX {
+            let mut a = Mat::<f64>::identity(m, m);
+            for (i, &s) in states.iter().enumerate() {
+                inner(s, &mut |j, x| a[(i, j)] += x);
+            }
+            Ok(Self::Dense(a.partial_piv_lu()))
+        } else {
+            let mut triplets: Vec<Triplet<u32, u32, f64>> = (0..m as u32)
+                .map(|i| Triplet::new(i, i, 1.0))
+                .collect();
+            for (i, &s) in states.iter().enumerate() {
+                inner(s, &mut |j, x| triplets.push(Triplet::new(i as u32, j as u32, x)));
+            }
+            let failure = |e: &dyn std::fmt::Debug| Error::LinearSolve {
+                reason: format!("sparse LU of a component: {e:?}"),
+            };
+            let a = SparseColMat::<u32, f64>::try_new_from_triplets(m, m, &triplets)
+                .map_err(|e| failure(&e))?;
+            Ok(Self::Sparse(a.sp_lu().map_err(|e| failure(&e))?))
+        }
+    }
+
+    /// Solves `A_CC x = b` (or `A_CCᵀ x = b`) in place.
+    pub fn solve_in_place(&self, x: &mut [f64], transpose: bool) {
+        let m = x.len();
+        let x = MatMut::from_column_major_slice_mut(x, m, 1);
+        let solver: &dyn SolveCore<f64> = match self {
+            Self::Dense(lu) => lu,
+            Self::Sparse(lu) => lu,
+        };
+        if transpose {
+            solver.solve_transpose_in_place_with_conj(Conj::No, x);
+        } else {
+            solver.solve_in_place_with_conj(Conj::No, x);
+        }
+    }
+}
+
+/// `A = I - γP_μ` factorized block by block (see the module docs).
+pub(crate) struct BlockTriangular {
+    components: Arc<Components>,
+    factors: Vec<Option<BlockFactor>>,
+    /// `γ w(s,a) p(s'|s,a)` of the entries leaving their state's component, per state (CSR
+    /// `coupling_ptr`, `coupling_col`, `coupling_val`).
+    coupling_ptr: Vec<u32>,
+    coupling_col: Vec<u32>,
+    coupling_val: Vec<f64>,
+    work: Vec<f64>,
+}
+
+impl BlockTriangular {
+    pub fn new(model: &CompiledModel) -> Self {
+        let components = model.components();
+        let n = model.num_states();
+        Self {
+            factors: (0..components.len()).map(|_| None).collect(),
+            components,
+            coupling_ptr: vec![0; n + 1],
+            coupling_col: Vec::new(),
+            coupling_val: Vec::new(),
+            work: Vec::new(),
+        }
+    }
+
+    /// Sets `A = I - γ Σ_a w(s,a) p(·|s,a)` and factorizes its cyclic diagonal blocks.
+    pub fn assemble(&mut self, model: &CompiledModel, row_weight: &[f64]) -> Result<()> {
+        let comps = &*self.components;
+        let gamma = model.gamma();
+        self.coupling_col.clear();
+        self.coupling_val.clear();
+        self.coupling_ptr[0] = 0;
+        for s in 0..model.num_states() {
+            let c = comps.component_of(s);
+            for r in model.rows(s) {
+                let w = gamma * row_weight[r];
+                if w == 0.0 {
+                    continue;
+                }
+                for k in model.entries(r) {
+                    let t = model.successor(k);
+                    if comps.component_of(t) != c {
+                        self.coupling_col.push(t as u32);
+                        self.coupling_val.push(w * model.probability(k));
+                    }
+                }
+            }
+            self.coupling_ptr[s + 1] = self.coupling_col.len() as u32;
+        }
+        for c in 0..comps.len() {
+            self.factors[c] = if comps.is_cyclic(c) {
+                Some(BlockFactor::new(model, comps, c, row_weight)?)
+            } else {
+                None
+            };
+        }
+        Ok(())
+    }
+
+    /// The coupling entries `(s', γ w p)` of state `s` to other components.
+    fn coupling(&self, s: usize) -> impl Iterator<Item = (usize, f64)> + '_ {
+        let range = self.coupling_ptr[s] as usize..self.coupling_ptr[s + 1] as usize;
+        self.coupling_col[range.clone()]
+            .iter()
+            .zip(&self.coupling_val[range])
+            .map(|(&t, &v)| (t as usize, v))
+    }
+
+    /// Solves `A x = rhs` (`transpose = false`) or `Aᵀ x = rhs` into `x` (see the module
+    /// docs).
+    pub fn solve(&mut self, rhs: &[f64], x: &mut [f64], transpose: bool) -> Result<()> {
+        let comps = Arc::clone(&self.components);
+        let mut work = std::mem::take(&mut self.work);
+        if transpose {
+            // sources first: x accumulates rhs plus the flow from the components solved so far
+            x.copy_from_slice(rhs);
+            for c in (0..comps.len()).rev() {
+                let states = comps.states(c);
+                if let Some(factor) = &self.factors[c] {
+                    work.clear();
+                    work.extend(states.iter().map(|&s| x[s as usize]));
+                    factor.solve_in_place(&mut work, true);
+                    for (&s, &value) in states.iter().zip(&work) {
+                        x[s as usize] = value;
+                    }
+                }
+                for &s in states {
+                    let xs = x[s as usize];
+                    for (t, value) in self.coupling(s as usize) {
+                        x[t] += value * xs;
+                    }
+                }
+            }
+        } else {
+            // sinks first: A_CC x_C = b_C + γ P_μ(C, ·) x outside C
+            for c in 0..comps.len() {
+                let states = comps.states(c);
+                let inflow = |s: u32| {
+                    rhs[s as usize]
+                        + self
+                            .coupling(s as usize)
+                            .map(|(t, value)| value * x[t])
+                            .sum::<f64>()
+                };
+                match &self.factors[c] {
+                    None => x[states[0] as usize] = inflow(states[0]),
+                    Some(factor) => {
+                        work.clear();
+                        work.extend(states.iter().map(|&s| inflow(s)));
+                        factor.solve_in_place(&mut work, false);
+                        for (&s, &value) in states.iter().zip(&work) {
+                            x[s as usize] = value;
+                        }
+                    }
+                }
+            }
+        }
+        self.work = work;
+        check_finite(x)
+    }
+}
