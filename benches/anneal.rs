@@ -249,10 +249,16 @@ fn routes(o: &Options) {
     println!("## Routes: by components vs the whole model (RAYON_NUM_THREADS = {threads})\n");
     println!("| instance | route | β steps | wall time (s) | hard cost | time / components route | hard cost / components route |");
     println!("|---|---|---:|---:|---:|---:|---:|");
-    let (n, k) = (*o.points.last().unwrap_or(&10_000), *o.k.last().unwrap_or(&20));
+    let (n, k) = (
+        *o.points.last().unwrap_or(&10_000),
+        *o.k.last().unwrap_or(&20),
+    );
     let points = gaussian_clusters(n, k, 100.0, 4.0, 7 + n as u64 + k as u64);
     let clustering = Clustering::new(&points, k).expect("valid instance");
-    let (users, cells) = (*o.users.last().unwrap_or(&1000), *o.cells.last().unwrap_or(&20));
+    let (users, cells) = (
+        *o.users.last().unwrap_or(&1000),
+        *o.cells.last().unwrap_or(&20),
+    );
     let net = cell_instance(users, cells);
     let instances: [(String, &dyn parasdm::ParaSdm); 2] = [
         (format!("clustering {n} points, K = {k}"), &clustering),

@@ -410,7 +410,8 @@ fn solve_row(n: usize, terminal: usize, gamma: f64) {
     // the whole-model route forced: no decomposition into components (Auto computes it once
     // per compiled model and, for one giant component, keeps the whole model)
     let (t_whole, _) = time_runs(3, || {
-        let forced = settings(Method::PolicyIteration, true).decomposition(Decomposition::WholeModel);
+        let forced =
+            settings(Method::PolicyIteration, true).decomposition(Decomposition::WholeModel);
         let mut solver = SoftSolver::new(&model, BETA, forced).unwrap();
         solver.solve().unwrap();
         solver.into_solution().unwrap()

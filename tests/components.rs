@@ -7,8 +7,8 @@ use parasdm::hard::HardMethod;
 use parasdm::models::random::{RandomModel, RandomModelSpec};
 use parasdm::soft::Method;
 use parasdm::{
-    CostGradient, Decomposition, Error, HardSettings, HardSolver, Owner, ParaSdm, Parameters,
-    Role, SoftSettings, SoftSolver,
+    CostGradient, Decomposition, Error, HardSettings, HardSolver, Owner, ParaSdm, Parameters, Role,
+    SoftSettings, SoftSolver,
 };
 use proptest::prelude::*;
 use rand::{RngExt, SeedableRng};
@@ -64,7 +64,14 @@ impl Grouped {
         for s in 0..n {
             let x = [rng.random::<f64>(), rng.random::<f64>()];
             params.zeta_mut(s).copy_from_slice(&x);
-            params.set_state_role(s, if s % 2 == 0 { Role::Manipulable } else { Role::Fixed });
+            params.set_state_role(
+                s,
+                if s % 2 == 0 {
+                    Role::Manipulable
+                } else {
+                    Role::Fixed
+                },
+            );
         }
         for a in 0..actions {
             params.eta_mut(a)[0] = rng.random::<f64>() - 0.5;
@@ -104,7 +111,10 @@ impl ParaSdm for Grouped {
         self.params.clone()
     }
     fn cost(&self, s: usize, a: usize, next: usize, p: &Parameters) -> f64 {
-        let d = [p.zeta(s)[0] - p.zeta(next)[0], p.zeta(s)[1] - p.zeta(next)[1]];
+        let d = [
+            p.zeta(s)[0] - p.zeta(next)[0],
+            p.zeta(s)[1] - p.zeta(next)[1],
+        ];
         self.base[s * self.actions + a] + 0.5 * (d[0] * d[0] + d[1] * d[1]) + p.eta(a)[0].powi(2)
     }
     fn cost_gradient(&self, s: usize, a: usize, next: usize, p: &Parameters, g: &mut CostGradient) {
@@ -146,7 +156,10 @@ fn run(model: &dyn ParaSdm, beta: f64, decomposition: Decomposition, method: Met
 fn assert_close(what: &str, a: &[f64], b: &[f64], tol: f64) {
     let scale = a.iter().chain(b).fold(1.0f64, |m, x| m.max(x.abs()));
     for (i, (x, y)) in a.iter().zip(b).enumerate() {
-        assert!((x - y).abs() <= tol * scale, "{what}[{i}]: {x} vs {y} (scale {scale})");
+        assert!(
+            (x - y).abs() <= tol * scale,
+            "{what}[{i}]: {x} vs {y} (scale {scale})"
+        );
     }
 }
 
@@ -316,7 +329,12 @@ fn hard_solve_by_components_agrees() {
             let by = solve(Decomposition::Components);
             let whole = solve(Decomposition::WholeModel);
             let scale = 1.0 / (1.0 - model.discount()).max(1e-3);
-            assert_close("V", &by.evaluation.values, &whole.evaluation.values, 1e-10 * scale);
+            assert_close(
+                "V",
+                &by.evaluation.values,
+                &whole.evaluation.values,
+                1e-10 * scale,
+            );
             assert_eq!(by.evaluation.policy, whole.evaluation.policy);
         }
     }

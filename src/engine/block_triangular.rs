@@ -58,11 +58,12 @@ impl BlockFactor {
             }
             Ok(Self::Dense(a.partial_piv_lu()))
         } else {
-            let mut triplets: Vec<Triplet<u32, u32, f64>> = (0..m as u32)
-                .map(|i| Triplet::new(i, i, 1.0))
-                .collect();
+            let mut triplets: Vec<Triplet<u32, u32, f64>> =
+                (0..m as u32).map(|i| Triplet::new(i, i, 1.0)).collect();
             for (i, &s) in states.iter().enumerate() {
-                inner(s, &mut |j, x| triplets.push(Triplet::new(i as u32, j as u32, x)));
+                inner(s, &mut |j, x| {
+                    triplets.push(Triplet::new(i as u32, j as u32, x))
+                });
             }
             let failure = |e: &dyn std::fmt::Debug| Error::LinearSolve {
                 reason: format!("sparse LU of a component: {e:?}"),

@@ -283,10 +283,10 @@ mod tests {
                 prop_assert_eq!(comps.is_cyclic(c), size > 1 || self_loop);
             }
             prop_assert!(seen.iter().all(|&x| x));
-            for a in 0..states {
-                for b in 0..states {
+            for (a, from_a) in reach.iter().enumerate() {
+                for (b, from_b) in reach.iter().enumerate() {
                     let same = comps.component_of(a) == comps.component_of(b);
-                    prop_assert_eq!(same, reach[a][b] && reach[b][a]);
+                    prop_assert_eq!(same, from_a[b] && from_b[a]);
                 }
                 for r in model.rows(a) {
                     for k in model.entries(r) {
@@ -325,7 +325,15 @@ mod tests {
             fn cost(&self, _: usize, _: usize, _: usize, _: &Parameters) -> f64 {
                 1.0
             }
-            fn cost_gradient(&self, _: usize, _: usize, _: usize, _: &Parameters, _: &mut CostGradient) {}
+            fn cost_gradient(
+                &self,
+                _: usize,
+                _: usize,
+                _: usize,
+                _: &Parameters,
+                _: &mut CostGradient,
+            ) {
+            }
         }
         let chain = Chain(200_000);
         let model = CompiledModel::new(&chain).unwrap();

@@ -315,7 +315,9 @@ pub(crate) fn evaluate_argmin(
 pub fn solve_hard(model: &CompiledModel, settings: &HardSettings) -> Result<HardSolution> {
     settings.validate()?;
     let whole_model_pi = settings.method == HardMethod::PolicyIteration
-        && !settings.decomposition.by_components(model, settings.linear_solver);
+        && !settings
+            .decomposition
+            .by_components(model, settings.linear_solver);
     let mut evaluator = match whole_model_pi {
         true => Some(PolicyEvaluator::new(model, settings.linear_solver)?),
         false => None,
@@ -439,7 +441,10 @@ impl<'m> HardSolver<'m> {
         let model = &self.model;
         if self.settings.method == HardMethod::PolicyIteration
             && self.evaluator.is_none()
-            && !self.settings.decomposition.by_components(model, self.settings.linear_solver)
+            && !self
+                .settings
+                .decomposition
+                .by_components(model, self.settings.linear_solver)
         {
             self.evaluator = Some(PolicyEvaluator::new(model, self.settings.linear_solver)?);
         }
@@ -515,7 +520,10 @@ fn solve_in(
         active,
         sweeper,
     } = work;
-    if settings.decomposition.by_components(model, settings.linear_solver) {
+    if settings
+        .decomposition
+        .by_components(model, settings.linear_solver)
+    {
         if !warm {
             v.clear();
         }
@@ -622,8 +630,11 @@ fn solve_in(
                 policy.copy_from_slice(&rows_towards_terminal(model));
                 f64::INFINITY
             };
-            let mut sweeper = (gamma < 1.0 && evaluator.choice().is_some_and(|c| c.solver == LinearSolver::Krylov))
-                .then_some(sweeper);
+            let mut sweeper = (gamma < 1.0
+                && evaluator
+                    .choice()
+                    .is_some_and(|c| c.solver == LinearSolver::Krylov))
+            .then_some(sweeper);
             let mut stable = false;
             // inexact evaluations are amplified by up to 1/(1 - γ): the forcing shrinks with
             // it, and tenfold whenever an improvement step fails to reduce the residual

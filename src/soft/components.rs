@@ -69,8 +69,7 @@ impl SoftSolver<'_> {
                 continue;
             }
             let s = states[0] as usize;
-            let value =
-                bellman::soft_backup_state(&self.model, t, &self.v, s, &mut self.lambda);
+            let value = bellman::soft_backup_state(&self.model, t, &self.v, s, &mut self.lambda);
             if !value.is_finite() {
                 return Err(self.divergence_in(&[s as u32], &[value]));
             }
@@ -104,11 +103,14 @@ impl SoftSolver<'_> {
     /// [`Error::Divergence`] naming the state of `states` whose value (in `values`, same
     /// order) is non-finite or else largest in magnitude.
     fn divergence_in(&self, states: &[u32], values: &[f64]) -> Error {
-        let i = values.iter().position(|x| !x.is_finite()).unwrap_or_else(|| {
-            (0..values.len())
-                .max_by(|&i, &j| values[i].abs().total_cmp(&values[j].abs()))
-                .unwrap_or(0)
-        });
+        let i = values
+            .iter()
+            .position(|x| !x.is_finite())
+            .unwrap_or_else(|| {
+                (0..values.len())
+                    .max_by(|&i, &j| values[i].abs().total_cmp(&values[j].abs()))
+                    .unwrap_or(0)
+            });
         Error::Divergence {
             beta: self.beta,
             state: states[i] as usize,
@@ -287,7 +289,10 @@ impl SoftSolver<'_> {
             }
         }
         let saved: Vec<f64> = states.iter().map(|&s| self.v[s as usize]).collect();
-        self.hard_rows.resize(self.model.num_states(), crate::engine::policy_matrix::NO_ROW);
+        self.hard_rows.resize(
+            self.model.num_states(),
+            crate::engine::policy_matrix::NO_ROW,
+        );
         let settings = crate::hard::HardSettings::default();
         let hard = crate::hard::components::policy_iteration(
             &self.model,

@@ -294,7 +294,11 @@ impl<'m> SoftSolver<'m> {
         let warm = self.warm.take();
         self.known_to_exist = false;
         let mut by_components = None;
-        if self.settings.decomposition.by_components(&self.model, self.settings.linear_solver) {
+        if self
+            .settings
+            .decomposition
+            .by_components(&self.model, self.settings.linear_solver)
+        {
             match self.solve_by_components(warm.as_deref()) {
                 // Auto falls back to the whole model when a component's iteration fails
                 Err(Error::NotConverged { .. } | Error::LinearSolve { .. })
@@ -321,7 +325,11 @@ impl<'m> SoftSolver<'m> {
     /// The route [`solve`](Self::solve) takes with the present settings:
     /// [`Decomposition::Components`] or [`Decomposition::WholeModel`] (`Auto` resolved).
     pub fn decomposition(&self) -> Decomposition {
-        if self.settings.decomposition.by_components(&self.model, self.settings.linear_solver) {
+        if self
+            .settings
+            .decomposition
+            .by_components(&self.model, self.settings.linear_solver)
+        {
             Decomposition::Components
         } else {
             Decomposition::WholeModel
@@ -724,7 +732,10 @@ fn evaluator_in<'a>(
 ) -> Result<&'a mut PolicyEvaluator> {
     let evaluator = match slot {
         Some(e) => e,
-        slot if settings.decomposition.by_components(model, settings.linear_solver) => {
+        slot if settings
+            .decomposition
+            .by_components(model, settings.linear_solver) =>
+        {
             slot.insert(PolicyEvaluator::by_components(model))
         }
         slot => slot.insert(PolicyEvaluator::new(model, settings.linear_solver)?),
