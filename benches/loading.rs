@@ -17,8 +17,14 @@ fn chain_text(n: usize) -> String {
         if i > 0 {
             s.push_str(", ");
         }
-        let terminal = if i + 1 == n { r#", "terminal": true"# } else { "" };
-        s.push_str(&format!(r#"{{"name": "s{i}", "parameters": [{i}.0, 0.0]{terminal}}}"#));
+        let terminal = if i + 1 == n {
+            r#", "terminal": true"#
+        } else {
+            ""
+        };
+        s.push_str(&format!(
+            r#"{{"name": "s{i}", "parameters": [{i}.0, 0.0]{terminal}}}"#
+        ));
     }
     s.push_str(r#"], "actions": [{"name": "next"}, {"name": "jump"}], "transitions": ["#);
     for i in 0..n - 1 {
@@ -86,9 +92,11 @@ fn peak_mb() -> f64 {
     std::fs::read_to_string("/proc/self/status")
         .ok()
         .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("VmHWM:"))
-                .and_then(|l| l.split_whitespace().nth(1).and_then(|k| k.parse::<f64>().ok()))
+            s.lines().find(|l| l.starts_with("VmHWM:")).and_then(|l| {
+                l.split_whitespace()
+                    .nth(1)
+                    .and_then(|k| k.parse::<f64>().ok())
+            })
         })
         .map_or(f64::NAN, |kb| kb / 1024.0)
 }

@@ -255,6 +255,36 @@ pub enum Error {
         /// The requested tolerance.
         tolerance: f64,
     },
+    /// An exclusion constraint is malformed ([`crate::model::exclusion`]): a non-positive
+    /// radius, a polygon that is not convex or is degenerate, a negative minimum separation,
+    /// or a manipulable block that is not a planar position.
+    #[error("invalid exclusion constraint{}: {reason}", zone.map(|z| format!(" (zone {z})")).unwrap_or_default())]
+    InvalidExclusion {
+        /// The zone, by its index in the list given (`None`: the separation or the layout).
+        zone: Option<usize>,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// Positions violate an exclusion constraint (a start inside a no-fly zone, two positions
+    /// closer than the minimum separation).
+    #[error("exclusion constraint violated: {constraint}, by {depth:.3e}")]
+    Excluded {
+        /// The worst violated constraint.
+        constraint: crate::model::exclusion::ExclusionConstraint,
+        /// By how much (a length).
+        depth: f64,
+    },
+    /// The projection onto the exclusion constraints' feasible set did not reach it
+    /// (overlapping zones that trap a position, more positions than fit).
+    #[error("the projection onto the exclusion constraints did not reach feasibility in {rounds} rounds: {constraint} is still violated by {depth:.3e}")]
+    ExclusionUnreachable {
+        /// The worst constraint left violated.
+        constraint: crate::model::exclusion::ExclusionConstraint,
+        /// By how much (a length).
+        depth: f64,
+        /// Rounds performed.
+        rounds: usize,
+    },
 }
 
 /// The kind of an [`Error`](enum@Error), for callers that react by kind rather than by variant (a
@@ -297,7 +327,10 @@ impl Error {
             | Error::ParameterMismatch { .. }
             | Error::InvalidConstraint { .. }
             | Error::InfeasibleConstraints { .. }
-            | Error::NearlyInfeasibleConstraints { .. } => ErrorCategory::Model,
+            | Error::NearlyInfeasibleConstraints { .. }
+            | Error::InvalidExclusion { .. }
+            | Error::Excluded { .. }
+            | Error::ExclusionUnreachable { .. } => ErrorCategory::Model,
             Error::InvalidBeta { .. } | Error::InvalidSetting { .. } => ErrorCategory::Settings,
             Error::InvalidArgument { .. } | Error::NoSolution => ErrorCategory::Usage,
             Error::Divergence { .. } | Error::HardPolicyCycles { .. } => ErrorCategory::Divergence,

@@ -253,3 +253,36 @@ fn bad_input_is_a_typed_error_not_a_panic() {
     assert_eq!(code(&out), 1);
     assert!(stderr(&out).contains("uav_speed"));
 }
+
+#[test]
+fn the_bundled_no_fly_model_reports_its_zones_and_margins() {
+    let dir = scratch("no-fly");
+    let svg = dir.join("no-fly.svg");
+    let out = parasdm(&[
+        "simulate",
+        "models/uav-no-fly.json",
+        "--quiet",
+        "--horizon",
+        "0.3",
+        "--svg",
+        svg.to_str().unwrap(),
+    ]);
+    assert_eq!(code(&out), 0, "{}", stderr(&out));
+    let report = json_of(&out);
+    assert_eq!(report["zones"].as_array().unwrap().len(), 2);
+    assert_eq!(report["zones"][0]["disc"]["radius"], 1.5);
+    assert_eq!(report["exclusion"]["violations"], 0);
+    assert_eq!(report["exclusion"]["min_separation"], 1.0);
+    let steps = report["steps"].as_array().unwrap();
+    assert!(steps
+        .iter()
+        .all(|s| s["exclusion_margin"].as_f64().unwrap() >= -1e-9));
+    // the worst margin is the least of the steps' margins
+    let least = steps
+        .iter()
+        .map(|s| s["exclusion_margin"].as_f64().unwrap())
+        .fold(f64::INFINITY, f64::min);
+    assert_eq!(report["exclusion"]["worst_margin"].as_f64().unwrap(), least);
+    let picture = std::fs::read_to_string(&svg).unwrap();
+    assert_eq!(picture.matches("class=\"zone\"").count(), 2 * 3);
+}

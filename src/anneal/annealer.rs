@@ -13,6 +13,7 @@ use super::{
 };
 use crate::capacity::{ConstrainedSettings, ConstrainedSolver, Constraint};
 use crate::error::{Error, Result};
+use crate::model::exclusion::{Exclusion, PlacedExclusion};
 use crate::model::params::{Parameters, Role};
 use crate::model::ParaSdm;
 use crate::soft::SoftSolver;
@@ -51,6 +52,26 @@ const CRITICAL_STEP: f64 = 1.1;
 /// probable action of the constrained policy in every state. Infeasible constraints fail
 /// before annealing, naming them; constraints that never bind give the unconstrained run.
 ///
+/// With [`exclusion`](Self::exclusion) (no-fly zones, a minimum separation; docs/math.md §11)
+/// the start is projected onto their feasible set, and so is every parameter update (the
+/// centroid minimiser, each gradient trial, the kicks between β steps, each Lloyd move of the
+/// hard polish): the annealed positions are feasible. Coincident facilities cannot stay
+/// parked under a minimum separation, so the splitting is then [`Splitting::Random`], and the
+/// polish does not relocate facilities.
+///
+/// ```
+/// use parasdm::anneal::Annealer;
+/// use parasdm::model::{Exclusion, Zone};
+/// use parasdm::models::clustering::Clustering;
+/// // points around the origin, one facility, and a no-fly disc of radius 1 there
+/// let model = Clustering::new(&[[-1.0, 0.0], [1.0, 0.0], [0.0, 1.0], [0.0, -1.0]], 1)?;
+/// let zone = Exclusion::new(vec![Zone::Disc { centre: [0.0, 0.0], radius: 1.0 }], 0.0)?;
+/// let result = Annealer::new(&model).exclusion(&zone).run()?;
+/// let y = result.parameters.eta(0);
+/// assert!((y[0].hypot(y[1]) - 1.0).abs() < 1e-9); // on the boundary, not at the centroid
+/// # Ok::<(), parasdm::Error>(())
+/// ```
+///
 /// ```
 /// use parasdm::anneal::Annealer;
 /// use parasdm::capacity::{Constraint, LinearTerm};
@@ -75,6 +96,7 @@ pub struct Annealer<'a> {
     model: &'a dyn ParaSdm,
     settings: AnnealSettings,
     constraints: &'a [Constraint],
+    exclusion: Option<&'a Exclusion>,
     start: Option<&'a Parameters>,
     observer: Box<dyn FnMut(&AnnealStep) + 'a>,
 }
@@ -84,6 +106,7 @@ impl std::fmt::Debug for Annealer<'_> {
         f.debug_struct("Annealer")
             .field("settings", &self.settings)
             .field("constraints", &self.constraints)
+            .field("exclusion", &self.exclusion)
             .field("start", &self.start)
             .finish()
     }
@@ -97,6 +120,7 @@ impl<'a> Annealer<'a> {
             model,
             settings: AnnealSettings::default(),
             constraints: &[],
+            exclusion: None,
             start: None,
             observer: Box::new(|_| {}),
         }
@@ -114,6 +138,14 @@ impl<'a> Annealer<'a> {
     #[must_use]
     pub fn constraints(mut self, constraints: &'a [Constraint]) -> Self {
         self.constraints = constraints;
+        self
+    }
+
+    /// No-fly zones and a minimum separation on the manipulable positions (each manipulable
+    /// block must be planar), see the type's docs.
+    #[must_use]
+    pub fn exclusion(mut self, exclusion: &'a Exclusion) -> Self {
+        self.exclusion = Some(exclusion);
         self
     }
 
@@ -138,35 +170,49 @@ impl<'a> Annealer<'a> {
             model,
             settings,
             constraints,
+            exclusion,
             start,
             mut observer,
         } = self;
         settings.validate()?;
         let beta = settings.beta_min;
+        let layout = model.parameters();
+        let exclusion = exclusion
+            .map(|e| PlacedExclusion::new(e, start.unwrap_or(&layout)))
+            .transpose()?;
+        let setup = (start, &settings, exclusion);
         if constraints.is_empty() {
             let solver = SoftSolver::new(model, beta, settings.soft)?;
-            return anneal(solver, start, &settings, &mut *observer);
+            return anneal(solver, setup, &mut *observer);
         }
         let constrained = ConstrainedSettings {
             soft: settings.soft,
             policy: settings.policy,
         };
         let solver = ConstrainedSolver::new(model, constraints, beta, constrained)?;
-        anneal(solver, start, &settings, &mut *observer)
+        anneal(solver, setup, &mut *observer)
     }
 }
 
-/// The annealing loop on any fixed-point solver.
+/// The annealing loop on any fixed-point solver, from `start` (default: the model's
+/// parameters) projected onto the exclusion constraints' feasible set.
 fn anneal<'m, S: Drivable<'m>>(
     mut solver: S,
-    start: Option<&Parameters>,
-    settings: &AnnealSettings,
+    (start, settings, exclusion): (
+        Option<&Parameters>,
+        &AnnealSettings,
+        Option<PlacedExclusion>,
+    ),
     observer: &mut dyn FnMut(&AnnealStep),
 ) -> Result<AnnealResult> {
     if let Some(start) = start {
         solver.set_parameters(start)?;
     }
-    let mut run = Run::new(&solver, settings)?;
+    let mut run = Run::new(&solver, settings, exclusion)?;
+    if let Some(e) = &run.exclusion {
+        e.project_parameters(&mut run.params)?;
+        solver.set_parameters(&run.params)?;
+    }
     run.first_solve(&mut solver)?;
     loop {
         let step = run.step(&mut solver)?;
@@ -183,6 +229,8 @@ fn anneal<'m, S: Drivable<'m>>(
 /// The state of one annealing run between β steps.
 struct Run<'s> {
     settings: &'s AnnealSettings,
+    /// The exclusion constraints on the manipulable blocks, if any.
+    exclusion: Option<PlacedExclusion<'s>>,
     params: Parameters,
     manipulable: Vec<usize>,
     /// The spread of the parameters, the unit of every tolerance and perturbation.
@@ -202,7 +250,11 @@ struct Run<'s> {
 
 impl<'s> Run<'s> {
     /// The run at the solver's parameters; resolves [`ParameterUpdate::Auto`].
-    fn new<'m, S: Drivable<'m>>(solver: &S, settings: &'s AnnealSettings) -> Result<Self> {
+    fn new<'m, S: Drivable<'m>>(
+        solver: &S,
+        settings: &'s AnnealSettings,
+        exclusion: Option<PlacedExclusion<'s>>,
+    ) -> Result<Self> {
         let params = solver.model().parameters().clone();
         let squared = declares_squared_distances(solver.model());
         let update = match settings.update {
@@ -218,6 +270,7 @@ impl<'s> Run<'s> {
         };
         Ok(Self {
             settings,
+            exclusion,
             manipulable: params.components_with(Role::Manipulable),
             scale: spread(&params),
             params,
@@ -263,11 +316,12 @@ impl<'s> Run<'s> {
         let before = self.params.clone();
         let free_energy_start = solver.solution()?.as_ref().free_energy;
         let (s, scale) = (self.settings, self.scale);
+        let setup = (s, self.exclusion.as_ref());
         let iterations = match self.update {
             ParameterUpdate::Centroid => {
-                centroid_rounds(solver, &mut self.params, &self.manipulable, s, scale)?
+                centroid_rounds(solver, &mut self.params, &self.manipulable, setup, scale)?
             }
-            _ => gradient_descent(solver, &mut self.params, &self.manipulable, s, scale)?,
+            _ => gradient_descent(solver, &mut self.params, &self.manipulable, setup, scale)?,
         };
         self.gradient = match solver.gradient() {
             Ok(g) => Some(g),
@@ -330,7 +384,9 @@ impl<'s> Run<'s> {
         self.split_report = SplitReport::default();
         let groups = match (self.update, s.splitting) {
             (ParameterUpdate::Centroid, Splitting::MassConstrained)
-                if s.perturbation > 0.0 && !self.manipulable.is_empty() =>
+                if s.perturbation > 0.0
+                    && !self.manipulable.is_empty()
+                    && self.exclusion.is_none() =>
             {
                 match solver.occupancy() {
                     Ok(w) => {
@@ -409,6 +465,9 @@ impl<'s> Run<'s> {
                     self.params.as_mut_slice()[i] += kick;
                 }
             }
+            if let Some(e) = &self.exclusion {
+                e.project_parameters(&mut self.params)?;
+            }
             solver.set_parameters(&self.params)?;
         }
         match solver.solve() {
@@ -433,7 +492,7 @@ impl<'s> Run<'s> {
                 &mut solver,
                 &mut self.params,
                 hard,
-                self.settings,
+                (self.settings, self.exclusion.as_ref()),
                 self.scale,
                 &mut self.notes,
             )?;

@@ -3,11 +3,18 @@
 //! with the flows `ν(s,a,s') = w(s) μ(a|s) p(s'|s,a)` held fixed, `𝒱` is the quadratic
 //! `Σ ν c(θ) + const`, minimised block by block exactly; the hard polish reuses the same
 //! quadratic with the flows of deterministic routes.
+//!
+//! With exclusion constraints (docs/math.md §11) the minimiser is projected onto their
+//! feasible set, and so is every point of the halving below. For one block and no-fly zones
+//! alone this is the exact constrained block minimiser: the block's quadratic is isotropic,
+//! `c‖θ_j - m‖² + const`, so its minimiser over any closed set is the set's point nearest to
+//! `m`.
 
 use super::annealer::{critical_or_singular, norm};
 use super::{split, AnnealSettings};
 use crate::error::{Error, Result};
 use crate::model::compiled::CompiledModel;
+use crate::model::exclusion::PlacedExclusion;
 use crate::model::params::{Owner, Parameters, Role};
 use crate::solver::Drivable;
 
@@ -48,13 +55,14 @@ fn is_manipulable(params: &Parameters, owner: Owner) -> bool {
     }
 }
 
-/// Centroid rounds at one β: flows → exact block minimisation → re-solve, until θ₂ settles.
-/// Starts from, and leaves, a solved `solver`; returns the rounds taken.
+/// Centroid rounds at one β: flows → exact block minimisation (projected onto `exclusion`'s
+/// feasible set, if given) → re-solve, until θ₂ settles. Starts from, and leaves, a solved
+/// `solver`; returns the rounds taken.
 pub(super) fn centroid_rounds<'m, S: Drivable<'m>>(
     solver: &mut S,
     params: &mut Parameters,
     manipulable: &[usize],
-    settings: &AnnealSettings,
+    (settings, exclusion): (&AnnealSettings, Option<&PlacedExclusion>),
     scale: f64,
 ) -> Result<usize> {
     for round in 1..=settings.max_parameter_iterations {
@@ -81,6 +89,9 @@ pub(super) fn centroid_rounds<'m, S: Drivable<'m>>(
         let moved_to_finite = loop {
             for ((&i, b), t) in manipulable.iter().zip(&before).zip(&target) {
                 params.as_mut_slice()[i] = b + fraction * (t - b);
+            }
+            if let Some(e) = exclusion {
+                e.project_parameters(params)?;
             }
             solver.set_parameters(params)?;
             match solver.solve() {

@@ -1,20 +1,25 @@
 //! The gradient update of annealing (the module docs' step 2), for any model: steepest
 //! descent on the adjoint gradient with an Armijo backtracking line search, so that `𝒱`
-//! decreases at every accepted step.
+//! decreases at every accepted step. With exclusion constraints the step is projected
+//! (docs/math.md §11): the trial is `θ₂' = P(θ₂ - s g)` and Armijo's condition reads
+//! `𝒱(θ₂') ≤ 𝒱(θ₂) + 10⁻⁴ gᵀ(θ₂' - θ₂)` (projected gradient descent; without constraints
+//! `gᵀ(θ₂' - θ₂) = -s‖g‖²`).
 
 use super::annealer::near_critical;
 use super::AnnealSettings;
 use crate::error::Result;
+use crate::model::exclusion::PlacedExclusion;
 use crate::model::params::Parameters;
 use crate::solver::Drivable;
 
-/// Steepest descent with Armijo backtracking at one β. Starts from, and leaves, a solved
-/// `solver`; returns the line-search steps taken.
+/// Steepest descent with Armijo backtracking at one β, projected onto `exclusion`'s feasible
+/// set if given. Starts from, and leaves, a solved `solver`; returns the line-search steps
+/// taken.
 pub(super) fn gradient_descent<'m, S: Drivable<'m>>(
     solver: &mut S,
     params: &mut Parameters,
     manipulable: &[usize],
-    settings: &AnnealSettings,
+    (settings, exclusion): (&AnnealSettings, Option<&PlacedExclusion>),
     scale: f64,
 ) -> Result<usize> {
     let mut step = scale;
@@ -39,10 +44,23 @@ pub(super) fn gradient_descent<'m, S: Drivable<'m>>(
             for (&i, gi) in manipulable.iter().zip(&g) {
                 trial.as_mut_slice()[i] -= step * gi;
             }
+            if let Some(e) = exclusion {
+                e.project_parameters(&mut trial)?;
+            }
+            // gᵀ(θ₂' - θ₂): the decrease to first order
+            let slope: f64 = manipulable
+                .iter()
+                .zip(&g)
+                .map(|(&i, gi)| gi * (trial.as_slice()[i] - current.as_slice()[i]))
+                .sum();
+            if !(slope < 0.0) {
+                step *= 0.5;
+                continue;
+            }
             solver.set_parameters(&trial)?;
             match solver.solve() {
-                Ok(sol) if sol.as_ref().free_energy <= free_energy - 1e-4 * step * g2 => {
-                    accepted = Some(trial);
+                Ok(sol) if sol.as_ref().free_energy <= free_energy + 1e-4 * slope => {
+                    accepted = Some((trial, slope));
                     break;
                 }
                 Ok(_) => step *= 0.5,
@@ -51,10 +69,11 @@ pub(super) fn gradient_descent<'m, S: Drivable<'m>>(
             }
         }
         match accepted {
-            Some(trial) => {
+            Some((trial, slope)) => {
                 // the solver holds the trial's solution
                 *params = trial;
-                if step * g2.sqrt() <= settings.parameter_tolerance * scale {
+                // unconstrained: ‖θ₂' - θ₂‖ = s‖g‖ = -slope/‖g‖; projected, at most that
+                if -slope / g2.sqrt() <= settings.parameter_tolerance * scale {
                     return Ok(it);
                 }
             }

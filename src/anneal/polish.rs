@@ -6,6 +6,7 @@ use super::centroid::minimise_quadratic;
 use super::{split, AnnealSettings};
 use crate::error::{Error, Result};
 use crate::hard::HardEvaluation;
+use crate::model::exclusion::PlacedExclusion;
 use crate::model::params::{Parameters, Role};
 use crate::solver::Drivable;
 
@@ -28,7 +29,9 @@ const POLISH_ULPS: f64 = 8.0;
 /// solution. (With constraints the routes are the constrained policy's most probable actions,
 /// [`Drivable::best_routes`].) Then facilities are relocated where that lowers the hard
 /// cost ([`split::relocate`], without constraints only: removing a facility can make a
-/// capacity set infeasible); the fixed point is re-solved at the final parameters.
+/// capacity set infeasible, nor with exclusion constraints); the fixed point is re-solved at
+/// the final parameters. With exclusion constraints every Lloyd move is projected onto
+/// their feasible set (and kept, like any other, only where the hard cost falls).
 ///
 /// `solver` holds the annealed solution at `params`, whose hard evaluation is `hard`.
 /// Returns the routes, and `None` if `solver` holds the solution at the polished
@@ -38,7 +41,7 @@ pub(super) fn hard_polish<'m, S: Drivable<'m>>(
     solver: &mut S,
     params: &mut Parameters,
     hard: HardEvaluation,
-    settings: &AnnealSettings,
+    (settings, exclusion): (&AnnealSettings, Option<&PlacedExclusion>),
     scale: f64,
     notes: &mut Vec<String>,
 ) -> Result<(Option<S::Solution>, HardEvaluation)> {
@@ -55,9 +58,9 @@ pub(super) fn hard_polish<'m, S: Drivable<'m>>(
         Err(e) => return Err(e),
     };
     let rounds = settings.max_parameter_iterations.max(POLISH_MIN_ROUNDS);
-    let best = lloyd(solver, params, best, values, rounds, scale)?;
+    let best = lloyd(solver, params, best, values, (rounds, exclusion), scale)?;
     let polished = best.cost;
-    let best = if S::RELOCATABLE {
+    let best = if S::RELOCATABLE && exclusion.is_none() {
         split::relocate(solver, params, best, values, settings, scale)?
     } else {
         best
@@ -108,13 +111,14 @@ pub(super) fn route_flows<'m, S: Drivable<'m>>(
 }
 
 /// At most `rounds` Lloyd rounds of [`hard_polish`] from the routes `best` (optimal at
-/// `params`): returns the optimal routes at the final parameters.
+/// `params`), each move projected onto `exclusion`'s feasible set if given: returns the
+/// optimal routes at the final parameters.
 pub(super) fn lloyd<'m, S: Drivable<'m>>(
     solver: &mut S,
     params: &mut Parameters,
     mut best: HardEvaluation,
     values: &[f64],
-    rounds: usize,
+    (rounds, exclusion): (usize, Option<&PlacedExclusion>),
     scale: f64,
 ) -> Result<HardEvaluation> {
     let tolerance = POLISH_ULPS * f64::EPSILON * scale;
@@ -133,6 +137,9 @@ pub(super) fn lloyd<'m, S: Drivable<'m>>(
             tolerance,
             POLISH_MAX_SWEEPS,
         )?;
+        if let Some(e) = exclusion {
+            e.project_parameters(params)?;
+        }
         solver.set_parameters(params)?;
         match solver.best_routes() {
             Ok(h) if h.cost < best.cost => best = h,

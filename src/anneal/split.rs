@@ -454,7 +454,14 @@ pub(super) fn relocate<'m, S: Drivable<'m>>(
                 }
                 solver.set_parameters(params)?;
                 let trial = match solver.best_routes() {
-                    Ok(h) => Some(lloyd(solver, params, h, values, TRIAL_ROUNDS, scale)?),
+                    Ok(h) => Some(lloyd(
+                        solver,
+                        params,
+                        h,
+                        values,
+                        (TRIAL_ROUNDS, None),
+                        scale,
+                    )?),
                     Err(e) if no_routes(&e) => None,
                     Err(e) => return Err(e),
                 };
@@ -476,7 +483,7 @@ pub(super) fn relocate<'m, S: Drivable<'m>>(
         }
     }
     let rounds = settings.max_parameter_iterations.max(POLISH_MIN_ROUNDS);
-    lloyd(solver, params, best, values, rounds, scale)
+    lloyd(solver, params, best, values, (rounds, None), scale)
 }
 
 #[cfg(test)]

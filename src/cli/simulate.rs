@@ -5,6 +5,7 @@ use std::path::{Path, PathBuf};
 
 use parasdm::dynamics::{Simulation, SimulationSettings, Simulator, Stop};
 use parasdm::format::{self, ModelFile, NamedModel, SimulationReport};
+use parasdm::model::Zone;
 use parasdm::render::svg::{Labels, NetworkFrame};
 use serde::Serialize;
 
@@ -139,9 +140,19 @@ fn run_loop(
             settings.policy.route
         );
     }
-    let simulator = Simulator::new(model.as_sdm())
+    let mut simulator = Simulator::new(model.as_sdm())
         .settings(*settings)
         .constraints(constraints);
+    if let Some(exclusion) = model.exclusion() {
+        if !args.quiet {
+            eprintln!(
+                "with {} no-fly zones and a minimum separation of {}",
+                exclusion.zones().len(),
+                exclusion.min_separation()
+            );
+        }
+        simulator = simulator.exclusion(exclusion);
+    }
     let sim = simulator.run().map_err(|e| {
         eprintln!("error: simulating {} failed: {e}", file.display());
         Failure(exit_code(&e))
@@ -154,7 +165,7 @@ fn write_outputs<F: Serialize>(
     args: &SimulateArgs,
     mut report: SimulationReport<F>,
     frames: &[NetworkFrame],
-    labels: Labels,
+    (labels, zones): (Labels, &[Zone]),
     name: Option<&str>,
 ) -> Result<(), Failure> {
     report.model = name.map(str::to_string);
@@ -163,6 +174,13 @@ fn write_outputs<F: Serialize>(
     }
     if let Some(excess) = report.max_constraint_excess.filter(|&e| e > 1e-6) {
         eprintln!("warning: a capacity was exceeded by up to {excess:.3e} on some step");
+    }
+    if let Some(e) = report.exclusion.as_ref().filter(|e| e.violations > 0) {
+        eprintln!(
+            "warning: {} steps ended violating the exclusion constraints (worst margin {:.3e})",
+            e.violations,
+            e.worst_margin.unwrap_or(f64::NAN)
+        );
     }
     if report.guarantee_voided {
         eprintln!(
@@ -176,7 +194,7 @@ fn write_outputs<F: Serialize>(
         let shown = panels(frames, &args.times);
         write(
             path,
-            &parasdm::render::svg::network_svg_labelled(frames, &shown, labels),
+            &parasdm::render::svg::network_svg_with_zones(frames, &shown, labels, zones),
         )?;
         let t: Vec<f64> = report.steps.iter().map(|s| s.t).collect();
         let v: Vec<f64> = report.steps.iter().map(|s| s.free_energy).collect();
@@ -208,14 +226,21 @@ pub fn run(args: SimulateArgs) -> Result<(), Failure> {
             let sim = run_loop(&args, &model, &settings)?;
             let report = format::simulation_report(&model, &sim);
             let frames = format::network_frames(&model, &sim);
-            write_outputs(&args, report, &frames, Labels::UAV, parsed.name())
+            let zones = model.exclusion().map_or(&[][..], |e| e.zones());
+            write_outputs(&args, report, &frames, (Labels::UAV, zones), parsed.name())
         }
         ModelFile::Clustering(spec) => {
             let model = spec.compile().map_err(|e| report_format_error(file, &e))?;
             let sim = run_loop(&args, &model, &settings)?;
             let report = format::coverage_report(&model, &sim);
             let frames = format::coverage_frames(&model, &sim);
-            write_outputs(&args, report, &frames, Labels::CLUSTERING, parsed.name())
+            write_outputs(
+                &args,
+                report,
+                &frames,
+                (Labels::CLUSTERING, &[]),
+                parsed.name(),
+            )
         }
         _ => {
             eprintln!(

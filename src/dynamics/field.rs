@@ -1,10 +1,11 @@
 //! The right-hand side of the closed loop, `θ̇ = [φ₁; ψ₁; u]`: at every evaluation the
 //! fixed point at θ (warm-started from the last one), its gradient, `F`, `α = Gᵀκ`, the
-//! control law and the speed limit.
+//! control law, the speed limit and the exclusion constraints' velocity filter.
 
 use super::law::LawInput;
 use super::{Frame, SimulationSettings};
 use crate::error::{Error, Result};
+use crate::model::exclusion::PlacedExclusion;
 use crate::model::params::{Parameters, Role};
 use crate::soft::FixedPoint;
 use crate::solver::Drivable;
@@ -21,6 +22,10 @@ pub(super) struct Rate {
     /// `d𝒱/dt` the law predicts (after the speed limit, if it cut `u`).
     pub(super) predicted: f64,
     pub(super) saturated: bool,
+    /// Whether the exclusion constraints' filter changed `u`.
+    pub(super) filtered: bool,
+    /// With exclusion constraints: the worst constraint margin at the point (≥ 0 feasible).
+    pub(super) exclusion_margin: Option<f64>,
     pub(super) constraint: Option<ConstraintState>,
 }
 
@@ -43,6 +48,8 @@ pub(super) struct Field<'s, S> {
     /// Ranges of the manipulable blocks (for the speed limit).
     blocks: Vec<std::ops::Range<usize>>,
     settings: &'s SimulationSettings,
+    /// The exclusion constraints on the manipulable blocks, if any.
+    exclusion: Option<PlacedExclusion<'s>>,
     /// Right-hand-side evaluations so far.
     pub(super) evaluations: usize,
     /// Solver work so far ([`Drivable::sweeps`]).
@@ -50,8 +57,14 @@ pub(super) struct Field<'s, S> {
 }
 
 impl<'m, 's, S: Drivable<'m>> Field<'s, S> {
-    /// The field of `solver` (at the model's parameters), with the constraints' `bounds`.
-    pub(super) fn new(solver: S, bounds: Vec<f64>, settings: &'s SimulationSettings) -> Self {
+    /// The field of `solver` (at the model's parameters), with the constraints' `bounds`
+    /// and the exclusion constraints placed on the manipulable blocks.
+    pub(super) fn new(
+        solver: S,
+        bounds: Vec<f64>,
+        settings: &'s SimulationSettings,
+        exclusion: Option<PlacedExclusion<'s>>,
+    ) -> Self {
         let params = solver.model().parameters().clone();
         let blocks = params
             .blocks()
@@ -66,6 +79,7 @@ impl<'m, 's, S: Drivable<'m>> Field<'s, S> {
             solver,
             bounds,
             settings,
+            exclusion,
             evaluations: 0,
             sweeps: 0,
         }
@@ -148,14 +162,19 @@ impl<'m, 's, S: Drivable<'m>> Field<'s, S> {
                         .for_each(|v| *v *= limit / speed);
                 }
             }
-            if saturated {
-                predicted = alpha
-                    + self
-                        .manipulable
-                        .iter()
-                        .map(|&i| gradient[i] * theta_dot[i])
-                        .sum::<f64>();
-            }
+        }
+        // the filter never speeds a block up: a speed limit met above stays met
+        let filtered = self
+            .exclusion
+            .as_ref()
+            .is_some_and(|e| e.filter_velocity(theta, &mut theta_dot));
+        if saturated || filtered {
+            predicted = alpha
+                + self
+                    .manipulable
+                    .iter()
+                    .map(|&i| gradient[i] * theta_dot[i])
+                    .sum::<f64>();
         }
         let norm = |x: &mut dyn Iterator<Item = f64>| x.map(|v| v * v).sum::<f64>().sqrt();
         Ok(Rate {
@@ -166,8 +185,20 @@ impl<'m, 's, S: Drivable<'m>> Field<'s, S> {
             alpha,
             predicted,
             saturated,
+            filtered,
+            exclusion_margin: self.exclusion.as_ref().and_then(|e| e.worst_margin(theta)),
             constraint,
         })
+    }
+
+    /// Moves the manipulable blocks of `theta` onto the exclusion constraints' feasible set
+    /// (nothing without constraints). A projection that does not reach it leaves the best
+    /// point found: the step's margin then records the violation.
+    pub(super) fn project(&self, theta: &mut [f64]) -> Result<()> {
+        match self.exclusion.as_ref().map(|e| e.project(theta)) {
+            None | Some(Ok(_)) | Some(Err(Error::ExclusionUnreachable { .. })) => Ok(()),
+            Some(Err(e)) => Err(e),
+        }
     }
 
     /// The frame at `(t, θ)`, where `rate` was evaluated.

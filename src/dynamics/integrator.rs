@@ -1,6 +1,11 @@
 //! One step of the time integrators of [`Integrator`]: explicit Euler and classical RK4
 //! with a fixed step, and the Bogacki–Shampine 3(2) pair with error control whose steps are
 //! accepted only if the realised `𝒱` did not rise (the closed loop is stiff: docs/math.md §4).
+//!
+//! With exclusion constraints every step's end point is projected onto their feasible set
+//! before the field is evaluated there (docs/math.md §11): a step that would end inside a
+//! no-fly zone ends on its boundary, so every accepted state is feasible. The inner stages
+//! are not projected (the field is defined everywhere; its filter acts there as well).
 
 use super::field::{Field, Rate};
 use super::{Integrator, SimulationSettings};
@@ -48,7 +53,8 @@ pub(super) fn advance<'m, S: Drivable<'m>>(
 ) -> Result<Option<Step>> {
     match settings.integrator {
         Integrator::Euler { .. } => {
-            let y = axpy(theta, step, &[(1.0, &rate.theta_dot)]);
+            let mut y = axpy(theta, step, &[(1.0, &rate.theta_dot)]);
+            field.project(&mut y)?;
             let r = field.rate(&y, t + step)?;
             Ok(Some(Step {
                 theta: y,
@@ -68,11 +74,12 @@ pub(super) fn advance<'m, S: Drivable<'m>>(
             let k4 = field
                 .rate(&axpy(theta, step, &[(1.0, &k3)]), t + step)?
                 .theta_dot;
-            let y = axpy(
+            let mut y = axpy(
                 theta,
                 step / 6.0,
                 &[(1.0, k1), (2.0, &k2), (2.0, &k3), (1.0, &k4)],
             );
+            field.project(&mut y)?;
             let r = field.rate(&y, t + step)?;
             Ok(Some(Step {
                 theta: y,
@@ -110,11 +117,12 @@ pub(super) fn advance<'m, S: Drivable<'m>>(
                     }
                     Err(e) => return Err(e),
                 };
-                let y = axpy(
+                let mut y = axpy(
                     theta,
                     step,
                     &[(2.0 / 9.0, k1), (1.0 / 3.0, &k2), (4.0 / 9.0, &k3)],
                 );
+                field.project(&mut y)?;
                 let r4 = match field.rate(&y, t + step) {
                     Ok(r) => r,
                     Err(e) if recoverable(&e) => {
@@ -134,9 +142,10 @@ pub(super) fn advance<'m, S: Drivable<'m>>(
                     .fold(0.0, f64::max);
                 let v_old = rate.solution.free_energy;
                 let v_new = r4.solution.free_energy;
-                // a saturated step carries no decrease guarantee; any other must not raise 𝒱
-                let decreased =
-                    v_new <= v_old + 1e-12 * v_old.abs().max(1.0) || rate.saturated || r4.saturated;
+                // a saturated or filtered step carries no decrease guarantee; any other must
+                // not raise 𝒱
+                let unguaranteed = rate.saturated || r4.saturated || rate.filtered || r4.filtered;
+                let decreased = v_new <= v_old + 1e-12 * v_old.abs().max(1.0) || unguaranteed;
                 if err <= 1.0 && decreased {
                     let grow = if err > 0.0 {
                         (0.9 * err.powf(-1.0 / 3.0)).clamp(0.2, 5.0)

@@ -35,6 +35,15 @@ pub struct StepRecord {
     /// `max_j (load_j - c_j)` at the end of the step (≤ 0 when every capacity holds).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub constraint_excess: Option<f64>,
+    /// With exclusion constraints ([`Simulator::exclusion`](super::Simulator::exclusion)):
+    /// the worst constraint margin at the end of the step (a length, ≥ 0 when every no-fly
+    /// zone and the minimum separation hold).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub exclusion_margin: Option<f64>,
+    /// Whether the exclusion constraints' filter removed an inward component of `u` at the
+    /// end of the step (a position slides along a constraint's boundary).
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub filtered: bool,
 }
 
 /// The state of the network at an output time.
@@ -92,4 +101,9 @@ pub struct Simulation {
     pub evaluations: usize,
     /// Rejected adaptive steps.
     pub rejected: usize,
+    /// Accepted steps that ended violating an exclusion constraint (beyond
+    /// [`FEASIBILITY_TOLERANCE`](crate::model::exclusion::FEASIBILITY_TOLERANCE)); 0 without.
+    pub exclusion_violations: usize,
+    /// Accepted steps whose end the exclusion filter acted on.
+    pub filtered_steps: usize,
 }

@@ -9,6 +9,7 @@ use super::integrator::{advance, Step, MAX_REJECTIONS};
 use super::{Integrator, Simulation, SimulationSettings, StepRecord, Stop};
 use crate::capacity::{ConstrainedSettings, ConstrainedSolver, Constraint};
 use crate::error::{Error, Result};
+use crate::model::exclusion::{Exclusion, PlacedExclusion, FEASIBILITY_TOLERANCE};
 use crate::model::ParaSdm;
 use crate::soft::SoftSolver;
 use crate::solver::Drivable;
@@ -38,10 +39,37 @@ use crate::solver::Drivable;
 /// every stage solves the constrained fixed point of [`ConstrainedSolver`] and takes its exact
 /// gradient, and each [`StepRecord::constraint_excess`] reports how well the constraints
 /// hold.
+///
+/// With [`exclusion`](Self::exclusion) (no-fly zones, a minimum separation on the manipulable
+/// positions, docs/math.md §11) the law's velocity, after the speed limit, is filtered onto
+/// the constraints' tangent cone at every stage, and every step's end point is projected onto
+/// their feasible set; a start that violates them is rejected ([`Error::Excluded`]). Each
+/// [`StepRecord::exclusion_margin`] is the worst margin after the step, and
+/// [`Simulation::exclusion_violations`] counts the steps that ended infeasible (0 unless a
+/// projection could not reach feasibility).
+///
+/// ```
+/// use parasdm::dynamics::{Dynamics, Integrator, SimulationSettings, Simulator};
+/// use parasdm::model::{Exclusion, Zone};
+/// use parasdm::models::relay::RelayNetwork;
+/// // a user walking right past a disc the UAV may not enter
+/// let walk = Dynamics::ConstantVelocity { velocity: vec![1.0, 0.0] };
+/// let model = RelayNetwork::uav(&[[-2.0, 1.0]], vec![Some(walk)], [0.0, -3.0], None, vec![[-1.0, -1.0]])?;
+/// let zone = Exclusion::new(vec![Zone::Disc { centre: [0.0, -1.0], radius: 0.8 }], 0.0)?;
+/// let settings = SimulationSettings::default()
+///     .horizon(2.0)
+///     .integrator(Integrator::Rk4 { step: 0.02 })
+///     .speed_limit(Some(3.0));
+/// let sim = Simulator::new(&model).settings(settings).exclusion(&zone).run()?;
+/// assert_eq!(sim.exclusion_violations, 0);
+/// assert!(sim.steps.iter().all(|s| s.exclusion_margin.unwrap() >= -1e-9));
+/// # Ok::<(), parasdm::Error>(())
+/// ```
 pub struct Simulator<'a> {
     model: &'a dyn ParaSdm,
     settings: SimulationSettings,
     constraints: &'a [Constraint],
+    exclusion: Option<&'a Exclusion>,
     observer: Box<dyn FnMut(&StepRecord) + 'a>,
 }
 
@@ -50,6 +78,7 @@ impl std::fmt::Debug for Simulator<'_> {
         f.debug_struct("Simulator")
             .field("settings", &self.settings)
             .field("constraints", &self.constraints)
+            .field("exclusion", &self.exclusion)
             .finish()
     }
 }
@@ -62,6 +91,7 @@ impl<'a> Simulator<'a> {
             model,
             settings: SimulationSettings::default(),
             constraints: &[],
+            exclusion: None,
             observer: Box::new(|_| {}),
         }
     }
@@ -81,6 +111,14 @@ impl<'a> Simulator<'a> {
         self
     }
 
+    /// No-fly zones and a minimum separation on the manipulable positions (each manipulable
+    /// block must be planar), see the type's docs.
+    #[must_use]
+    pub fn exclusion(mut self, exclusion: &'a Exclusion) -> Self {
+        self.exclusion = Some(exclusion);
+        self
+    }
+
     /// Calls `observer` after every accepted step (progress, logs).
     #[must_use]
     pub fn observer(mut self, observer: impl FnMut(&StepRecord) + 'a) -> Self {
@@ -94,12 +132,23 @@ impl<'a> Simulator<'a> {
             model,
             settings,
             constraints,
+            exclusion,
             mut observer,
         } = self;
         settings.validate()?;
+        let start = model.parameters();
+        let placed = exclusion
+            .map(|e| PlacedExclusion::new(e, &start))
+            .transpose()?;
+        if let Some(p) = &placed {
+            p.check(start.as_slice())?;
+        }
         if constraints.is_empty() {
             let solver = SoftSolver::new(model, settings.beta, settings.soft)?;
-            return simulate(Field::new(solver, Vec::new(), &settings), &mut *observer);
+            return simulate(
+                Field::new(solver, Vec::new(), &settings, placed),
+                &mut *observer,
+            );
         }
         if settings.taylor {
             return Err(Error::InvalidSetting {
@@ -119,7 +168,10 @@ impl<'a> Simulator<'a> {
             })
             .collect();
         let solver = ConstrainedSolver::new(model, constraints, settings.beta, constrained)?;
-        simulate(Field::new(solver, bounds, &settings), &mut *observer)
+        simulate(
+            Field::new(solver, bounds, &settings, placed),
+            &mut *observer,
+        )
     }
 }
 
@@ -139,6 +191,7 @@ fn simulate<'m, S: Drivable<'m>>(
     let mut next_output = output_time(1);
     let mut guarantee_voided = rate.saturated;
     let mut rejected = 0;
+    let (mut exclusion_violations, mut filtered_steps) = (0, 0);
     let mut h = match settings.integrator {
         Integrator::Adaptive { .. } => settings.output_interval * 1e-2,
         Integrator::Euler { step } | Integrator::Rk4 { step } => step,
@@ -216,7 +269,15 @@ fn simulate<'m, S: Drivable<'m>>(
             saturated: new_rate.saturated,
             taylor_error,
             constraint_excess: new_rate.constraint.as_ref().map(|c| c.excess),
+            exclusion_margin: new_rate.exclusion_margin,
+            filtered: new_rate.filtered,
         };
+        exclusion_violations += usize::from(
+            record
+                .exclusion_margin
+                .is_some_and(|m| !(m >= -FEASIBILITY_TOLERANCE)),
+        );
+        filtered_steps += usize::from(record.filtered);
         observer(&record);
         steps.push(record);
         t = t_new;
@@ -237,6 +298,8 @@ fn simulate<'m, S: Drivable<'m>>(
         guarantee_voided,
         evaluations: field.evaluations,
         rejected,
+        exclusion_violations,
+        filtered_steps,
     })
 }
 

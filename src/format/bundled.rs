@@ -18,6 +18,7 @@ use super::settings::SolverSection;
 use super::{FormatVersion, NamedModel};
 use crate::capacity::Constraint;
 use crate::dynamics::motion::Dynamics;
+use crate::model::exclusion::Exclusion;
 use crate::model::params::{CostGradient, Owner, Parameters};
 use crate::models::clustering::Clustering;
 use crate::models::relay::{spread_out, RelayNetwork};
@@ -125,6 +126,8 @@ pub struct Named<M> {
     /// Policy constraints (e.g. per-UAV capacities) with a label each.
     constraints: Vec<Constraint>,
     labels: Vec<String>,
+    /// No-fly zones and a minimum separation on the manipulable positions.
+    exclusion: Option<Exclusion>,
 }
 
 impl<M> Named<M> {
@@ -136,6 +139,17 @@ impl<M> Named<M> {
     /// The policy constraints (empty if the file has none).
     pub fn constraints(&self) -> &[Constraint] {
         &self.constraints
+    }
+
+    /// The exclusion constraints (`None` if the file has none).
+    pub fn exclusion(&self) -> Option<&Exclusion> {
+        self.exclusion.as_ref()
+    }
+
+    /// The same model with `exclusion` on its manipulable positions.
+    pub(super) fn with_exclusion(mut self, exclusion: Option<Exclusion>) -> Self {
+        self.exclusion = exclusion;
+        self
     }
 
     /// The same model with `constraints`, labelled for reports.
@@ -202,6 +216,9 @@ impl<M: ParaSdm + std::fmt::Debug> NamedModel for Named<M> {
     }
     fn constraints(&self) -> &[Constraint] {
         &self.constraints
+    }
+    fn exclusion(&self) -> Option<&Exclusion> {
+        self.exclusion.as_ref()
     }
     fn constraint_label(&self, j: usize) -> String {
         self.labels
@@ -290,6 +307,7 @@ pub(super) fn finish<M: ParaSdm>(
         actions,
         constraints: Vec::new(),
         labels: Vec::new(),
+        exclusion: None,
     })
 }
 

@@ -44,6 +44,7 @@ mod checks;
 mod constraints;
 mod coverage;
 mod error;
+mod exclusion;
 mod limits;
 mod names;
 mod report;
@@ -66,6 +67,7 @@ pub use constraints::{
 };
 pub use coverage::{coverage_frames, coverage_report, CoverageFrameRow};
 pub use error::{FormatError, Problem};
+pub use exclusion::{DiscSpec, ExclusionRecord, ExclusionSection, ZoneSpec};
 pub use report::{
     anneal_report, solve_report, solve_report_with, ConstraintRecord, NamedMap, SolveReport,
 };
@@ -242,6 +244,11 @@ pub trait NamedModel: ParaSdm + std::fmt::Debug {
     /// The file's policy constraints (capacities, linear rows); empty if it has none.
     fn constraints(&self) -> &[Constraint] {
         &[]
+    }
+    /// The file's exclusion constraints (no-fly zones, a minimum separation); `None` if it
+    /// has none.
+    fn exclusion(&self) -> Option<&crate::model::Exclusion> {
+        None
     }
     /// A label of constraint `j` for reports: its JSON path, or the constrained UAV's name.
     fn constraint_label(&self, j: usize) -> String {

@@ -184,7 +184,8 @@ fn solve_and_gather<'m>(
 }
 
 /// Anneals `model` ([`Annealer`], on the constrained fixed point when the model has
-/// constraints, calling `observer` after each β step) and reports the final fixed point at
+/// constraints, kept out of its exclusion constraints if it has them, calling `observer`
+/// after each β step) and reports the final fixed point at
 /// `beta_max` and the final parameters with its gradient, the hard routes of the result
 /// (`hard_cost`, `hard_policy` and `routes` all describe [`AnnealResult::hard`]), the per-β
 /// log, phase transitions, the starting β and the driver's notes.
@@ -193,11 +194,14 @@ pub fn anneal_report(
     settings: &AnnealSettings,
     observer: &mut dyn FnMut(&AnnealStep),
 ) -> crate::Result<SolveReport> {
-    let result = Annealer::new(model.as_sdm())
+    let mut annealer = Annealer::new(model.as_sdm())
         .settings(*settings)
         .constraints(model.constraints())
-        .observer(observer)
-        .run()?;
+        .observer(observer);
+    if let Some(e) = model.exclusion() {
+        annealer = annealer.exclusion(e);
+    }
+    let result = annealer.run()?;
     let mut compiled = CompiledModel::new(model.as_sdm())?;
     compiled.set_parameters(&result.parameters)?;
     let mut report = gather(

@@ -3,6 +3,7 @@
 
 use serde::Serialize;
 
+use super::exclusion::{ExclusionRecord, ZoneSpec};
 use super::uav::FrameRow;
 use crate::dynamics::{Frame, Simulation, StepRecord, Stop};
 use crate::{ParaSdm, Parameters};
@@ -25,6 +26,12 @@ pub struct SimulationReport<F = FrameRow> {
     /// capacity held throughout).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub max_constraint_excess: Option<f64>,
+    /// With exclusion constraints: the no-fly zones (as in the file; the viewer draws them).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub zones: Vec<ZoneSpec>,
+    /// With exclusion constraints: violations (0: none), filtered steps and the worst margin.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub exclusion: Option<ExclusionRecord>,
     /// Accepted steps.
     pub steps: Vec<StepRecord>,
     /// The trajectory: frames at t = 0 and every output interval.
@@ -44,19 +51,22 @@ pub fn report_with_frames<F>(sim: &Simulation, frames: Vec<F>) -> SimulationRepo
             .iter()
             .filter_map(|s| s.constraint_excess)
             .reduce(f64::max),
+        zones: Vec::new(),
+        exclusion: None,
         steps: sim.steps.clone(),
         frames,
     }
 }
 
-/// The step records as CSV (header line, then one row per accepted step).
+/// The step records as CSV (header line, then one row per accepted step; `exclusion_margin`
+/// is empty without exclusion constraints).
 pub fn steps_csv<F>(report: &SimulationReport<F>) -> String {
     let mut out = String::from(
-        "t,step,free_energy,grad_norm,alpha,control_norm,vdot_predicted,vdot_realised,sweeps,wall_time,saturated\n",
+        "t,step,free_energy,grad_norm,alpha,control_norm,vdot_predicted,vdot_realised,sweeps,wall_time,saturated,exclusion_margin\n",
     );
     for s in &report.steps {
         out.push_str(&format!(
-            "{},{},{},{},{},{},{},{},{},{},{}\n",
+            "{},{},{},{},{},{},{},{},{},{},{},{}\n",
             s.t,
             s.step,
             s.free_energy,
@@ -67,7 +77,8 @@ pub fn steps_csv<F>(report: &SimulationReport<F>) -> String {
             s.vdot_realised,
             s.sweeps,
             s.wall_time,
-            s.saturated
+            s.saturated,
+            s.exclusion_margin.map_or(String::new(), |m| m.to_string())
         ));
     }
     out

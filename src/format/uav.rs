@@ -11,6 +11,11 @@
 //! `F = 0` while the users move (α > 0): such runs need `solver.speed_limit` (and a fixed-step
 //! integrator), otherwise they stop at once with the law's blow-up.
 //!
+//! An optional `exclusion` section ([`ExclusionSection`]) adds no-fly zones and a minimum
+//! separation between UAVs (docs/math.md §11): the placement annealing and the simulation
+//! keep the UAVs out of the zones and apart; explicit `uav_positions` that violate them are
+//! rejected, annealed and spread starts are projected onto the feasible set.
+//!
 //! States are `user-1…`, `uav-1…` and the terminal `base`; actions `to-uav-1…`, `to-base`.
 //!
 //! ```
@@ -37,6 +42,9 @@ use super::bundled::{finish, point, Named};
 use super::checks::check_dynamics;
 use super::constraints::{check_feasible, UavCapacity};
 use super::error::{FormatError, Problem};
+use super::exclusion::{
+    check_starts, constraint_name, ExclusionRecord, ExclusionSection, ZoneSpec,
+};
 use super::limits;
 use super::report::{constraint_records, ConstraintRecord, NamedMap};
 use super::settings::{IntegratorSpec, SolverSection};
@@ -46,6 +54,7 @@ use crate::anneal::{AnnealSettings, Annealer};
 use crate::capacity::Constraint;
 use crate::dynamics::motion::Dynamics;
 use crate::dynamics::{ControlLaw, Integrator, Simulation, SimulationSettings};
+use crate::model::exclusion::Exclusion;
 use crate::model::params::Role;
 use crate::models::relay::{spread_out, RelayNetwork};
 use crate::models::uav::{UavMotion, UavScenario};
@@ -141,6 +150,10 @@ pub struct UavNetworkModel {
     /// capacity-constrained fixed point (docs/math.md §7). Default: none.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub capacity: Option<UavCapacity>,
+    /// No-fly zones the UAVs must stay out of and a minimum separation between them
+    /// (docs/math.md §11), in the placement annealing and the simulation. Default: none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub exclusion: Option<ExclusionSection>,
     /// Solver and simulation settings (β, `k0`, `integrator`, `time_step`, `horizon`,
     /// `output_interval`, `speed_limit`, `annealing` for the placement).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -211,6 +224,10 @@ impl UavNetworkModel {
         }
         let anneal_settings = super::anneal_settings_from(self.solver.as_ref());
         let placement = self.placement.unwrap_or_default();
+        let exclusion = self
+            .exclusion
+            .as_ref()
+            .and_then(|e| e.resolve(&mut problems, "exclusion"));
         if let Some(g) = &self.generate {
             for (given, field) in [
                 (!self.users.is_empty(), "users"),
@@ -273,15 +290,34 @@ impl UavNetworkModel {
                 motion: g.motion,
             };
             let mut model = scenario.build();
-            if let (Ok(net), Placement::Anneal, true) = (&model, placement, anneal) {
-                let snapshot = scenario
-                    .snapshot()
-                    .map_err(|e| FormatError::Invalid(vec![Problem::new("", e.to_string())]))?;
-                let start = anneal_snapshot(&snapshot, &caps, &anneal_settings)?;
-                model = Ok(net.clone().with_relays(start));
+            if let Ok(net) = &model {
+                let start = match placement {
+                    Placement::Anneal if anneal => {
+                        let snapshot = scenario.snapshot().map_err(|e| {
+                            FormatError::Invalid(vec![Problem::new("", e.to_string())])
+                        })?;
+                        Some(anneal_snapshot(
+                            &snapshot,
+                            &caps,
+                            &anneal_settings,
+                            exclusion.as_ref(),
+                        )?)
+                    }
+                    Placement::Anneal => None,
+                    Placement::Spread => Some(projected(
+                        net.relay_positions(&crate::ParaSdm::parameters(net)),
+                        exclusion.as_ref(),
+                    )?),
+                };
+                if let Some(start) = start {
+                    model = Ok(net.clone().with_relays(start));
+                }
             }
             let (states, actions) = names(g.users, g.uavs);
-            return constrained(finish(problems, model, states, actions)?, caps);
+            return Ok(
+                constrained(finish(problems, model, states, actions)?, caps)?
+                    .with_exclusion(exclusion),
+            );
         }
         if self.users.is_empty() {
             problems.push(Problem::new(
@@ -353,6 +389,9 @@ impl UavNetworkModel {
             return Err(FormatError::Invalid(problems));
         }
         let caps = self.capacities(&mut problems, users.len(), k);
+        if let (Some(e), Some(starts)) = (&exclusion, &explicit) {
+            check_starts(&mut problems, e, starts, "exclusion");
+        }
         if !problems.is_empty() {
             return Err(FormatError::Invalid(problems));
         }
@@ -362,13 +401,13 @@ impl UavNetworkModel {
                 let snapshot =
                     RelayNetwork::new(&users, spread_out(&users, k), base, 1.0, Role::Fixed)
                         .map_err(|e| FormatError::Invalid(vec![Problem::new("", e.to_string())]))?;
-                anneal_snapshot(&snapshot, &caps, &anneal_settings)?
+                anneal_snapshot(&snapshot, &caps, &anneal_settings, exclusion.as_ref())?
             }
-            None => spread_out(&users, k),
+            None => projected(spread_out(&users, k), exclusion.as_ref())?,
         };
         let model = RelayNetwork::uav(&users, motion, base, base_dynamics(self), start);
         let (states, actions) = names(users.len(), k);
-        constrained(finish(problems, model, states, actions)?, caps)
+        Ok(constrained(finish(problems, model, states, actions)?, caps)?.with_exclusion(exclusion))
     }
 
     /// The file's per-UAV capacities as constraints on the UAV states (with JSON paths).
@@ -386,12 +425,36 @@ impl UavNetworkModel {
     }
 }
 
+/// `starts` projected onto `exclusion`'s feasible set (unchanged without).
+fn projected(
+    mut starts: Vec<[f64; 2]>,
+    exclusion: Option<&Exclusion>,
+) -> Result<Vec<[f64; 2]>, FormatError> {
+    if let Some(e) = exclusion {
+        e.project(&mut starts).map_err(|err| {
+            let what = match err {
+                crate::Error::ExclusionUnreachable { constraint, .. } => {
+                    constraint_name(constraint, "exclusion")
+                }
+                _ => String::new(),
+            };
+            FormatError::Invalid(vec![Problem::new(
+                "placement",
+                format!("the UAVs' starts cannot be moved out of the exclusion constraints ({what}): {err}"),
+            )])
+        })?;
+    }
+    Ok(starts)
+}
+
 /// UAV start positions from annealing the frozen t = 0 `snapshot` (users and base fixed), on
-/// the capacity-constrained fixed point when `caps` is non-empty (checked feasible first).
+/// the capacity-constrained fixed point when `caps` is non-empty (checked feasible first),
+/// kept out of the `exclusion` constraints.
 fn anneal_snapshot(
     snapshot: &RelayNetwork,
     caps: &[(Constraint, String)],
     settings: &AnnealSettings,
+    exclusion: Option<&Exclusion>,
 ) -> Result<Vec<[f64; 2]>, FormatError> {
     let problem = |e: crate::Error| {
         // the constrained fixed point has no exact divergence test (γ = 1): from a small β
@@ -411,12 +474,13 @@ fn anneal_snapshot(
         check_feasible(snapshot, caps, |s| states[s].clone())?;
     }
     let list: Vec<Constraint> = caps.iter().map(|(c, _)| c.clone()).collect();
-    let parameters = Annealer::new(snapshot)
+    let mut annealer = Annealer::new(snapshot)
         .settings(*settings)
-        .constraints(&list)
-        .run()
-        .map_err(problem)?
-        .parameters;
+        .constraints(&list);
+    if let Some(e) = exclusion {
+        annealer = annealer.exclusion(e);
+    }
+    let parameters = annealer.run().map_err(problem)?.parameters;
     Ok(snapshot.relay_positions(&parameters))
 }
 
@@ -561,5 +625,10 @@ pub fn simulation_report(model: &Named<RelayNetwork>, sim: &Simulation) -> Simul
             constraints,
         })
         .collect();
-    report_with_frames(sim, frames)
+    let mut report = report_with_frames(sim, frames);
+    if let Some(e) = model.exclusion() {
+        report.zones = e.zones().iter().map(ZoneSpec::from).collect();
+        report.exclusion = Some(ExclusionRecord::of(e, sim));
+    }
+    report
 }

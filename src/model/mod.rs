@@ -3,10 +3,12 @@
 //! solvers read it through.
 
 pub(crate) mod compiled;
+pub mod exclusion;
 pub mod geometry;
 pub(crate) mod params;
 
 pub use compiled::CompiledModel;
+pub use exclusion::{Exclusion, ExclusionConstraint, Zone};
 pub use params::{CostGradient, Owner, Parameters, Role};
 
 /// A parameterized sequential decision-making problem (docs/math.md §1).

@@ -5,7 +5,8 @@
 //! UAV's path from t = 0 to the panel's time, and the routes `s → next(s)` as arrows. With
 //! capacities ([`NetworkFrame::capacities`]) each UAV is labelled `load/capacity` and ringed
 //! in red where it is full. [`network_svg_labelled`] draws the same picture with other names,
-//! e.g. for dynamic clustering (points, facilities, no base).
+//! e.g. for dynamic clustering (points, facilities, no base), and [`network_svg_with_zones`]
+//! adds no-fly zones (hatched red, under the network).
 //! [`lyapunov_svg`] plots `𝒱(t)` (linear axis) above `‖F(t)‖` (log axis, decades).
 //! Both return a complete, standalone SVG document.
 //!
@@ -36,6 +37,8 @@
 //! ```
 
 use std::fmt::Write;
+
+use crate::model::exclusion::Zone;
 
 /// The network at one time, as plain positions.
 #[derive(Debug, Clone, PartialEq)]
@@ -199,7 +202,7 @@ impl Axes {
 fn document(width: f64, height: f64, body: &str) -> String {
     format!(
         r##"<svg xmlns="http://www.w3.org/2000/svg" width="{width:.0}" height="{height:.0}" viewBox="0 0 {width:.0} {height:.0}" font-family="sans-serif" font-size="11">
-<defs><marker id="arrow" viewBox="0 0 10 10" refX="9" refY="5" markerWidth="5" markerHeight="5" orient="auto-start-reverse"><path d="M0,0 L10,5 L0,10 z" fill="context-stroke"/></marker><marker id="arrow-k" viewBox="0 0 10 10" refX="9" refY="5" markerWidth="5" markerHeight="5" orient="auto-start-reverse"><path d="M0,0 L10,5 L0,10 z" fill="#555"/></marker></defs>
+<defs><marker id="arrow" viewBox="0 0 10 10" refX="9" refY="5" markerWidth="5" markerHeight="5" orient="auto-start-reverse"><path d="M0,0 L10,5 L0,10 z" fill="context-stroke"/></marker><marker id="arrow-k" viewBox="0 0 10 10" refX="9" refY="5" markerWidth="5" markerHeight="5" orient="auto-start-reverse"><path d="M0,0 L10,5 L0,10 z" fill="#555"/></marker><pattern id="hatch" width="6" height="6" patternUnits="userSpaceOnUse" patternTransform="rotate(45)"><line x1="0" y1="0" x2="0" y2="6" stroke="#c0392b" stroke-width="1.5"/></pattern></defs>
 <rect width="100%" height="100%" fill="white"/>
 {body}
 </svg>
@@ -218,6 +221,37 @@ fn first_uav(frame: &NetworkFrame, s: usize) -> Option<usize> {
         .and_then(|t| (t >= n && t < n + frame.uavs.len()).then(|| t - n))
 }
 
+/// A no-fly zone in `axes`: hatched red, outlined (clipped to nothing outside the panel:
+/// zones are drawn whole, under the markers).
+fn draw_zone(out: &mut String, axes: &Axes, zone: &Zone) {
+    const STYLE: &str =
+        r##"fill="url(#hatch)" fill-opacity="0.5" stroke="#c0392b" stroke-width="1.2""##;
+    match zone {
+        Zone::Disc { centre, radius } => {
+            let (x, y) = axes.px(*centre);
+            let r = axes.px([centre[0] + radius, centre[1]]).0 - x;
+            let _ = write!(
+                out,
+                r#"<circle class="zone" cx="{x:.1}" cy="{y:.1}" r="{r:.1}" {STYLE}/>"#
+            );
+        }
+        Zone::Polygon { vertices } => {
+            let points: Vec<String> = vertices
+                .iter()
+                .map(|v| {
+                    let (x, y) = axes.px(*v);
+                    format!("{x:.1},{y:.1}")
+                })
+                .collect();
+            let _ = write!(
+                out,
+                r#"<polygon class="zone" points="{}" {STYLE}/>"#,
+                points.join(" ")
+            );
+        }
+    }
+}
+
 /// One panel per entry of `panels` (indices into `frames`, out-of-range ones skipped), all on
 /// the same axes, plus a legend. See the module docs.
 pub fn network_svg(frames: &[NetworkFrame], panels: &[usize]) -> String {
@@ -226,6 +260,28 @@ pub fn network_svg(frames: &[NetworkFrame], panels: &[usize]) -> String {
 
 /// [`network_svg`] with the legend's names taken from `labels`.
 pub fn network_svg_labelled(frames: &[NetworkFrame], panels: &[usize], labels: Labels) -> String {
+    network_svg_with_zones(frames, panels, labels, &[])
+}
+
+/// [`network_svg_labelled`] with no-fly `zones` drawn in every panel (`class="zone"`).
+///
+/// ```
+/// use parasdm::model::Zone;
+/// use parasdm::render::svg::{network_svg_with_zones, Labels, NetworkFrame};
+/// let frame = NetworkFrame {
+///     t: 0.0, users: vec![[0.0, 0.0]], uavs: vec![[1.0, 1.0]], base: Some([0.0, 3.0]),
+///     next: vec![Some(1), Some(2), None], free_energy: 2.0, capacities: vec![],
+/// };
+/// let zones = [Zone::Disc { centre: [2.0, 2.0], radius: 0.5 }];
+/// let svg = network_svg_with_zones(&[frame], &[0], Labels::UAV, &zones);
+/// assert_eq!(svg.matches("class=\"zone\"").count(), 1);
+/// ```
+pub fn network_svg_with_zones(
+    frames: &[NetworkFrame],
+    panels: &[usize],
+    labels: Labels,
+    zones: &[Zone],
+) -> String {
     let shown: Vec<usize> = panels
         .iter()
         .copied()
@@ -241,6 +297,21 @@ pub fn network_svg_labelled(frames: &[NetworkFrame], panels: &[usize], labels: L
                     lo[d] = lo[d].min(p[d]);
                     hi[d] = hi[d].max(p[d]);
                 }
+            }
+        }
+    }
+    for zone in zones {
+        let corners: Vec<[f64; 2]> = match zone {
+            Zone::Disc { centre, radius } => vec![
+                [centre[0] - radius, centre[1] - radius],
+                [centre[0] + radius, centre[1] + radius],
+            ],
+            Zone::Polygon { vertices } => vertices.clone(),
+        };
+        for p in corners {
+            for d in 0..2 {
+                lo[d] = lo[d].min(p[d]);
+                hi[d] = hi[d].max(p[d]);
             }
         }
     }
@@ -264,6 +335,9 @@ pub fn network_svg_labelled(frames: &[NetworkFrame], panels: &[usize], labels: L
             hi,
         };
         axes.draw(&mut body, "x", "y", false);
+        for zone in zones {
+            draw_zone(&mut body, &axes, zone);
+        }
         let _ = write!(
             body,
             r#"<text x="{:.1}" y="20" text-anchor="middle" font-size="13">t = {}, 𝒱 = {}</text>"#,
