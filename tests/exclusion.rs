@@ -461,3 +461,45 @@ fn bad_exclusion_sections_name_their_paths() {
     let text = uav_file(r#"{"zones": [{"square": [0, 0]}]}"#, r#""uavs": 1"#);
     assert!(format::parse(&text).is_err());
 }
+
+#[test]
+fn two_uavs_drawn_together_stop_at_the_minimum_separation() {
+    // two users side by side, one UAV each: both optima lie near (±0.1, 0), 0.2 apart
+    let model = parasdm::models::relay::RelayNetwork::uav(
+        &[[-0.2, 4.0], [0.2, 4.0]],
+        vec![None, None],
+        [0.0, -4.0],
+        None,
+        vec![[-1.5, 0.0], [1.5, 0.0]],
+    )
+    .unwrap();
+    let apart = Exclusion::new(Vec::new(), 1.5).unwrap();
+    let settings = SimulationSettings::default()
+        .horizon(3.0)
+        .integrator(Integrator::Rk4 { step: 0.01 })
+        .speed_limit(Some(2.0));
+    let distance = |sim: &parasdm::Simulation| -> Vec<f64> {
+        let mut p = model.parameters();
+        sim.frames
+            .iter()
+            .map(|f| {
+                p.as_mut_slice().copy_from_slice(&f.parameters);
+                let y = model.relay_positions(&p);
+                (y[0][0] - y[1][0]).hypot(y[0][1] - y[1][1])
+            })
+            .collect()
+    };
+    let free = Simulator::new(&model).settings(settings).run().unwrap();
+    let closest_free = distance(&free).into_iter().fold(f64::INFINITY, f64::min);
+    assert!(closest_free < 1.0, "unconstrained they come within {closest_free}");
+    let sim = Simulator::new(&model)
+        .settings(settings)
+        .exclusion(&apart)
+        .run()
+        .unwrap();
+    assert_eq!(sim.exclusion_violations, 0);
+    assert!(sim.filtered_steps > 0);
+    let d = distance(&sim);
+    assert!(d.iter().all(|&d| d >= 1.5 - 1e-9), "{d:?}");
+    assert!((d.last().unwrap() - 1.5).abs() < 1e-6, "{d:?}");
+}
