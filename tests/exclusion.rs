@@ -491,7 +491,10 @@ fn two_uavs_drawn_together_stop_at_the_minimum_separation() {
     };
     let free = Simulator::new(&model).settings(settings).run().unwrap();
     let closest_free = distance(&free).into_iter().fold(f64::INFINITY, f64::min);
-    assert!(closest_free < 1.0, "unconstrained they come within {closest_free}");
+    assert!(
+        closest_free < 1.0,
+        "unconstrained they come within {closest_free}"
+    );
     let sim = Simulator::new(&model)
         .settings(settings)
         .exclusion(&apart)
@@ -502,4 +505,50 @@ fn two_uavs_drawn_together_stop_at_the_minimum_separation() {
     let d = distance(&sim);
     assert!(d.iter().all(|&d| d >= 1.5 - 1e-9), "{d:?}");
     assert!((d.last().unwrap() - 1.5).abs() < 1e-6, "{d:?}");
+}
+
+#[test]
+fn a_step_that_would_end_inside_a_zone_ends_on_its_boundary() {
+    // the UAV's optimum (x + 2z)/3 = (0, -4/3) lies in the disc of radius 1 around (0, -1),
+    // the constrained one at the disc's bottom (0, -2); steps of 0.1 at full speed from
+    // (3, 0) cross the boundary between two steps
+    let model = parasdm::models::relay::RelayNetwork::uav(
+        &[[0.0, 4.0]],
+        vec![None],
+        [0.0, -4.0],
+        None,
+        vec![[3.0, 0.0]],
+    )
+    .unwrap();
+    let disc = Exclusion::new(
+        vec![Zone::Disc {
+            centre: [0.0, -1.0],
+            radius: 1.0,
+        }],
+        0.0,
+    )
+    .unwrap();
+    let settings = SimulationSettings::default()
+        .horizon(4.0)
+        .integrator(Integrator::Euler { step: 0.05 })
+        .speed_limit(Some(2.0));
+    let sim = Simulator::new(&model)
+        .settings(settings)
+        .exclusion(&disc)
+        .run()
+        .unwrap();
+    assert_eq!(sim.exclusion_violations, 0);
+    let mut p = model.parameters();
+    for f in &sim.frames {
+        p.as_mut_slice().copy_from_slice(&f.parameters);
+        let y = model.relay_positions(&p)[0];
+        assert!(y[0].hypot(y[1] + 1.0) >= 1.0 - 1e-9, "t = {}: {y:?}", f.t);
+    }
+    let y = model.relay_positions(&p)[0];
+    assert!(
+        (y[0].hypot(y[1] + 1.0) - 1.0).abs() < 1e-9,
+        "{y:?} is not on the boundary"
+    );
+    // it slid round the disc towards the constrained optimum at its bottom
+    assert!(y[1] < -1.95, "{y:?} did not slide towards (0, -2)");
 }
