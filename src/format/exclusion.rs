@@ -135,33 +135,20 @@ pub(super) fn check_starts(
     starts: &[[f64; 2]],
     path: &str,
 ) {
-    let mut named = std::collections::BTreeSet::new();
-    for (j, y) in starts.iter().enumerate() {
-        for k in 0..exclusion.zones().len() {
-            let alone = Exclusion::new(vec![exclusion.zones()[k].clone()], 0.0);
-            if let Ok(Err(Error::Excluded { depth, .. })) = alone.map(|e| e.check(&[*y])) {
-                problems.push(Problem::new(
-                    format!("uav_positions[{j}]"),
-                    format!("starts inside the no-fly zone {path}.zones[{k}] (by {depth:.3e}); start it outside"),
-                ));
-                named.insert(j);
-            }
-        }
-    }
-    let d = exclusion.min_separation();
-    for first in 0..starts.len() {
-        for second in first + 1..starts.len() {
-            let gap =
-                (starts[first][0] - starts[second][0]).hypot(starts[first][1] - starts[second][1]);
-            if gap < d {
-                problems.push(Problem::new(
-                    format!("uav_positions[{second}]"),
-                    format!(
-                        "starts {gap:.3e} from uav_positions[{first}], closer than {path}.min_separation = {d}"
-                    ),
-                ));
-            }
-        }
+    for (constraint, depth) in exclusion.violations(starts) {
+        problems.push(match constraint {
+            ExclusionConstraint::Zone { position, zone } => Problem::new(
+                format!("uav_positions[{position}]"),
+                format!("starts inside the no-fly zone {path}.zones[{zone}] (by {depth:.3e}); start it outside"),
+            ),
+            ExclusionConstraint::Separation { first, second } => Problem::new(
+                format!("uav_positions[{second}]"),
+                format!(
+                    "starts {depth:.3e} too close to uav_positions[{first}] ({path}.min_separation = {})",
+                    exclusion.min_separation()
+                ),
+            ),
+        });
     }
 }
 

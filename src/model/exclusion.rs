@@ -394,6 +394,15 @@ impl Exclusion {
             .min_by(|a, b| a.1.total_cmp(&b.1))
     }
 
+    /// Every constraint violated at `positions` (beyond [`FEASIBILITY_TOLERANCE`]) and by
+    /// how much (a length), in order: zones by position, then pairs.
+    pub fn violations(&self, positions: &[[f64; 2]]) -> Vec<(ExclusionConstraint, f64)> {
+        self.constraints(positions)
+            .filter(|(_, c)| !(c.gap >= -FEASIBILITY_TOLERANCE))
+            .map(|(constraint, c)| (constraint, -c.gap))
+            .collect()
+    }
+
     /// `Ok` if every constraint holds at `positions` (to [`FEASIBILITY_TOLERANCE`]), else
     /// [`Error::Excluded`] naming the worst one.
     pub fn check(&self, positions: &[[f64; 2]]) -> Result<()> {
