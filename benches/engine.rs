@@ -9,12 +9,15 @@
 //!
 //! Sections: `sweep` (ns per transition entry of one soft backup, against a plain loop over
 //! the same flat arrays), `solve` (value vs policy iteration to residual 1e-9), `gradient`
-//! (adjoint vs per-parameter gradient), `parallel` (rayon vs serial sweep over sizes).
+//! (adjoint vs per-parameter gradient), `parallel` (rayon vs serial sweep over sizes),
+//! `hessian` (one Hessian-vector product and the dense 40 × 40 block against one gradient on
+//! the 1,000-user, 20-UAV network).
 //! `--sizes=a,b,…` replaces the state counts of `sweep`, `solve` and `parallel`;
 //! `--components=a,b,…` the parameter counts of `gradient`. The environment variable
 //! `PARASDM_BENCH_ARGS` is read as extra arguments. Every figure is the median of repeated runs.
 
 use parasdm::models::random::{RandomModel, RandomModelSpec};
+use parasdm::models::uav::UavScenario;
 use parasdm::soft::{LinearSolver, Method};
 use parasdm::{CostGradient, ParaSdm, Parameters, Role, SoftSettings, SoftSolver};
 use std::hint::black_box;
@@ -63,14 +66,14 @@ fn options() -> Options {
             o.quick = true;
         } else if a.starts_with('-') {
             // cargo passes `--bench`; ignore other flags
-        } else if ["sweep", "solve", "gradient", "parallel"].contains(&a.as_str()) {
+        } else if ["sweep", "solve", "gradient", "parallel", "hessian"].contains(&a.as_str()) {
             o.sections.push(a);
         } else {
-            panic!("unknown section {a:?} (sweep, solve, gradient, parallel)");
+            panic!("unknown section {a:?} (sweep, solve, gradient, parallel, hessian)");
         }
     }
     if o.sections.is_empty() {
-        o.sections = ["sweep", "parallel", "solve", "gradient"]
+        o.sections = ["sweep", "parallel", "solve", "gradient", "hessian"]
             .map(String::from)
             .to_vec();
     }
@@ -541,6 +544,81 @@ fn gradient_section(o: &Options) {
     }
 }
 
+fn hessian_section(o: &Options) {
+    let scenario = UavScenario {
+        users: 1000,
+        uavs: 20,
+        ..UavScenario::default()
+    };
+    let model = scenario.build().unwrap();
+    let settings = SoftSettings::default();
+    // three solvers of the same model (the Hessian operator borrows its solver), each solved
+    // to the same fixed point
+    let solver = || {
+        let mut solver = SoftSolver::new(&model, BETA, settings).unwrap();
+        solver.solve().unwrap();
+        solver
+    };
+    let (mut gradient_solver, mut hessian_solver, mut one_off_solver) =
+        (solver(), solver(), solver());
+    let choice = gradient_solver
+        .solution()
+        .unwrap()
+        .linear_solver
+        .expect("policy iteration solves linear systems");
+    let len = model.parameters().len();
+    let direction: Vec<f64> = (0..len).map(|i| (0.37 * i as f64).sin()).collect();
+    let reps = if o.quick { 5 } else { 15 };
+    let mut hessian = hessian_solver.hessian().unwrap();
+    let components = hessian.manipulable_components().len();
+    let times = time_per_call(
+        reps,
+        &mut [
+            &mut || {
+                black_box(gradient_solver.gradient().unwrap());
+            },
+            &mut || {
+                black_box(hessian.product(&direction).unwrap());
+            },
+            &mut || {
+                black_box(one_off_solver.hessian_vector(&direction).unwrap());
+            },
+        ],
+    );
+    let (t_block, block) = time_runs(reps.min(7), || hessian.manipulable_block().unwrap());
+    let [t_gradient, t_product, t_one_off] = [times[0], times[1], times[2]];
+    println!(
+        "\n### Hessian-vector products vs one gradient ({} users, {} UAVs, β = {BETA}, γ = 1)\n",
+        scenario.users, scenario.uavs
+    );
+    println!(
+        "{} states, {} transitions, θ of {len} components ({components} manipulable); linear \
+         solver {:?}. `gradient` = `SoftSolver::gradient` (assembles and factors `I - γP_μ`, one \
+         transposed solve); `product` = one `Hessian::product` re-using the operator's \
+         factorisation; `one-off` = `SoftSolver::hessian_vector` (factorisation, occupancy and \
+         one product); `dense H` = `Hessian::manipulable_block` ({components} products). Median \
+         of {reps} rounds ({} for the block).\n",
+        gradient_solver.model().num_states(),
+        gradient_solver.model().num_entries(),
+        choice.solver,
+        reps.min(7)
+    );
+    println!("| route | time | / gradient |");
+    println!("|---|---:|---:|");
+    for (name, t) in [
+        ("gradient", t_gradient),
+        ("product", t_product),
+        ("one-off product", t_one_off),
+        ("dense H", t_block),
+    ] {
+        println!("| {name} | {:.3} ms | {:.2}× |", t * 1e3, t / t_gradient);
+    }
+    println!(
+        "\nDense block: asymmetry {:.1e} before symmetrising, curvature {:?}.",
+        block.asymmetry, block.route
+    );
+}
+
 fn main() {
     let o = options();
     machine();
@@ -551,6 +629,7 @@ fn main() {
             "parallel" => parallel_section(&o),
             "solve" => solve_section(&o),
             "gradient" => gradient_section(&o),
+            "hessian" => hessian_section(&o),
             _ => unreachable!("checked by options()"),
         }
     }

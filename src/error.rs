@@ -198,6 +198,18 @@ pub enum Error {
         /// What the linear solver reported.
         reason: String,
     },
+    /// The Hessian block of `𝒱` over the manipulable components, plus the shift `λI`, is not
+    /// positive definite (near a route switch or a facility split, or with a block that
+    /// serves nobody): a solve with it needs a larger shift (docs/math.md §8).
+    #[error("the Hessian of 𝒱 over the {components} manipulable components plus λ = {shift:.3e} is not positive definite: {reason}; solve with a larger shift λ")]
+    NotPositiveDefinite {
+        /// Manipulable components in the block.
+        components: usize,
+        /// The shift `λ` the solve used.
+        shift: f64,
+        /// Where it showed (a Cholesky pivot, a conjugate-gradient direction).
+        reason: String,
+    },
     /// A policy constraint is malformed (docs/math.md §7): an index out of range, an action not
     /// admissible in its state, or a coefficient or bound that is not finite.
     #[error("policy constraint {index} is invalid: {reason}")]
@@ -301,7 +313,8 @@ impl Error {
             Error::NotConverged { .. }
             | Error::LinearSolve { .. }
             | Error::DualNotConverged { .. }
-            | Error::ConicSolver { .. } => ErrorCategory::NotConverged,
+            | Error::ConicSolver { .. }
+            | Error::NotPositiveDefinite { .. } => ErrorCategory::NotConverged,
         }
     }
 }

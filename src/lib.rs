@@ -53,7 +53,11 @@
 //! component, [`SoftSolver::gradient_per_parameter`] is the one-solve-per-component
 //! reference, and [`SoftSolver::directional_derivative`] the forward form. A solver keeps its
 //! last solution, and all of these are taken at it (a change of β, parameters or settings
-//! drops it: [`Error::NoSolution`] until the next solve).
+//! drops it: [`Error::NoSolution`] until the next solve). [`SoftSolver::hessian`] gives
+//! second derivatives: Hessian-vector products `(∇²𝒱) d` by a second-order adjoint (one
+//! forward and one transposed solve per product with the factorisation of `I - γP_μ`), the
+//! dense block over the manipulable components, the mixed product with the prescribed
+//! velocities, and conjugate gradients by products.
 //!
 //! **Feedback law** ([`dynamics::ControlLaw`], [`dynamics::feedback`]): with `F` the gradient
 //! over the manipulable blocks, `G` over the prescribed ones, `κ` their prescribed velocities
@@ -230,6 +234,7 @@ pub use capacity::{
 };
 pub use dynamics::{Simulation, SimulationSettings, Simulator};
 pub use error::{Error, ErrorCategory, Result};
+pub use gradient::hessian;
 pub use hard::{solve_hard, HardEvaluation, HardSettings, HardSolution, HardSolver};
 pub use model::{CompiledModel, CostGradient, Owner, ParaSdm, Parameters, Role};
 pub use soft::{FixedPoint, SoftSettings, SoftSolution, SoftSolver};

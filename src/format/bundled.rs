@@ -172,6 +172,18 @@ impl<M: ParaSdm> ParaSdm for Named<M> {
     fn cost_gradient(&self, s: usize, a: usize, next: usize, p: &Parameters, g: &mut CostGradient) {
         self.model.cost_gradient(s, a, next, p, g)
     }
+    fn cost_hessian_vector(
+        &self,
+        s: usize,
+        a: usize,
+        next: usize,
+        p: &Parameters,
+        direction: &[f64],
+        out: &mut CostGradient,
+    ) -> bool {
+        self.model
+            .cost_hessian_vector(s, a, next, p, direction, out)
+    }
     fn prescribed_velocity(&self, p: &Parameters, t: f64, velocity: &mut [f64]) {
         self.model.prescribed_velocity(p, t, velocity)
     }

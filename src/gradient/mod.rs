@@ -13,8 +13,13 @@
 //!   one solve per component (the reference route);
 //! * [`directional_derivative`](SoftSolver::directional_derivative): `δV` for a direction
 //!   `δθ`, one solve of `(I - γP_μ) δV = Σ_θ b_θ δθ`.
+//!
+//! Second derivatives (Hessian-vector products by a second-order adjoint) are in [`hessian`].
+
+pub mod hessian;
 
 use crate::error::{Error, Result};
+use crate::model::compiled::CompiledModel;
 use crate::model::params::CostGradient;
 use crate::soft::{linear_tolerance, FixedPoint, SoftSolver};
 use faer::Mat;
@@ -44,16 +49,7 @@ impl SoftSolver<'_> {
     /// parameters.
     pub(crate) fn gradient_at(&mut self, sol: &FixedPoint) -> Result<Vec<f64>> {
         let w = self.occupancy_at(&sol.policy, &sol.values)?;
-        let model = self.model();
-        let layout = model.parameters();
-        let mut grad = vec![0.0; layout.len()];
-        let mut sink = CostGradient::accumulate(layout, &mut grad);
-        model.for_each_cost_gradient(
-            &mut sink,
-            |r| w[model.row_state(r)] * sol.policy[r],
-            |_, _| {},
-        )?;
-        Ok(grad)
+        occupancy_gradient(self.model(), &sol.policy, &w)
     }
 
     /// The discounted state occupancy `w = (I - γP_μ)⁻ᵀ ρ` of the solution's policy: `𝒱 = Σ_s
@@ -154,16 +150,7 @@ impl SoftSolver<'_> {
         sol: &FixedPoint,
         direction: &[f64],
     ) -> Result<Vec<f64>> {
-        if direction.len() != self.model().parameters().len() {
-            return Err(Error::InvalidArgument {
-                name: "direction",
-                reason: format!(
-                    "direction has {} components, θ has {}",
-                    direction.len(),
-                    self.model().parameters().len()
-                ),
-            });
-        }
+        check_direction(direction, self.model().parameters().len())?;
         self.assemble_policy(&sol.policy)?;
         let model = self.model();
         let n = model.num_states();
@@ -182,4 +169,28 @@ impl SoftSolver<'_> {
         evaluator.solve(&rhs, &mut dv, false, tol)?;
         Ok(dv)
     }
+}
+
+/// `∂𝒱/∂θ = Σ_{s,a} w(s) μ(a|s) ∂c̄(s,a)/∂θ` from the occupancy `w` of the policy `μ`.
+fn occupancy_gradient(model: &CompiledModel, policy: &[f64], w: &[f64]) -> Result<Vec<f64>> {
+    let layout = model.parameters();
+    let mut grad = vec![0.0; layout.len()];
+    let mut sink = CostGradient::accumulate(layout, &mut grad);
+    model.for_each_cost_gradient(&mut sink, |r| w[model.row_state(r)] * policy[r], |_, _| {})?;
+    Ok(grad)
+}
+
+/// Checks a direction in θ-space: `len` components, all finite.
+fn check_direction(direction: &[f64], len: usize) -> Result<()> {
+    let reason = if direction.len() != len {
+        format!("direction has {} components, θ has {len}", direction.len())
+    } else if let Some(i) = direction.iter().position(|x| !x.is_finite()) {
+        format!("direction component {i} is not finite ({})", direction[i])
+    } else {
+        return Ok(());
+    };
+    Err(Error::InvalidArgument {
+        name: "direction",
+        reason,
+    })
 }

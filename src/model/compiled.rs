@@ -12,7 +12,7 @@
 //! [`set_parameters`](CompiledModel::set_parameters).
 
 use crate::error::{Error, Result};
-use crate::model::params::{CostGradient, Parameters};
+use crate::model::params::{CostGradient, Owner, Parameters};
 use crate::model::ParaSdm;
 
 /// Tolerance on `|Σ_s' p(s'|s,a) - 1|`.
@@ -442,8 +442,87 @@ impl<'m> CompiledModel<'m> {
     pub(crate) fn for_each_cost_gradient(
         &self,
         sink: &mut CostGradient,
+        row_weight: impl FnMut(usize) -> f64,
+        after_row: impl FnMut(usize, &mut CostGradient),
+    ) -> Result<()> {
+        self.for_each_cost_gradient_at(&self.params, sink, row_weight, after_row)
+    }
+
+    /// [`for_each_cost_gradient`](Self::for_each_cost_gradient) with the model's gradient
+    /// evaluated at `params` (same layout) instead of the current parameters.
+    pub(crate) fn for_each_cost_gradient_at(
+        &self,
+        params: &Parameters,
+        sink: &mut CostGradient,
+        row_weight: impl FnMut(usize) -> f64,
+        after_row: impl FnMut(usize, &mut CostGradient),
+    ) -> Result<()> {
+        self.visit_entries(sink, row_weight, after_row, |s, a, next, sink| {
+            self.model.cost_gradient(s, a, next, params, sink);
+            true
+        })
+    }
+
+    /// Adds `Σ_r row_weight(r) Σ_k p_k (∂²c_k/∂θ²) d` to the sink, each transition's product
+    /// from the model's [`cost_hessian_vector`](ParaSdm::cost_hessian_vector) or, where it
+    /// supplies none, from its [`squared_distance_terms`](ParaSdm::squared_distance_terms)
+    /// (`terms` is a reused buffer). Stops at the first transition that has neither and
+    /// reports [`Curvature::Missing`]; the sink then holds a partial sum.
+    pub(crate) fn for_each_cost_curvature(
+        &self,
+        sink: &mut CostGradient,
+        row_weight: impl FnMut(usize) -> f64,
+        direction: &[f64],
+        terms: &mut Vec<(Owner, Owner, f64)>,
+    ) -> Result<Curvature> {
+        let mut found = Curvature::Supplied;
+        self.visit_entries(
+            sink,
+            row_weight,
+            |_, _| {},
+            |s, a, next, sink| {
+                let model = self.model;
+                if model.cost_hessian_vector(s, a, next, &self.params, direction, sink) {
+                    return true;
+                }
+                terms.clear();
+                if !model.squared_distance_terms(s, a, next, terms) {
+                    found = Curvature::Missing;
+                    return false;
+                }
+                for &(first, second, weight) in terms.iter() {
+                    sink.add_squared_distance_curvature(first, second, weight, direction);
+                }
+                found = Curvature::SquaredDistances;
+                true
+            },
+        )
+        .map_err(|e| match e {
+            Error::BadGradient {
+                state,
+                action,
+                next,
+                reason,
+            } => Error::BadGradient {
+                state,
+                action,
+                next,
+                reason: format!("in its curvature along a direction: {reason}"),
+            },
+            other => other,
+        })?;
+        Ok(found)
+    }
+
+    /// Calls `visit(s, a, s', sink)` for every entry of every row with `row_weight(r) ≠ 0`,
+    /// the sink's weight set to `row_weight(r) · p`, until `visit` returns `false`; turns a
+    /// fault the sink noted into [`Error::BadGradient`]. `after_row` follows every row.
+    fn visit_entries(
+        &self,
+        sink: &mut CostGradient,
         mut row_weight: impl FnMut(usize) -> f64,
         mut after_row: impl FnMut(usize, &mut CostGradient),
+        mut visit: impl FnMut(usize, usize, usize, &mut CostGradient) -> bool,
     ) -> Result<()> {
         for r in 0..self.num_rows() {
             let w = row_weight(r);
@@ -452,7 +531,7 @@ impl<'m> CompiledModel<'m> {
                 for k in self.entries(r) {
                     let next = self.successor(k);
                     sink.set_weight(w * self.prob[k]);
-                    self.model.cost_gradient(s, a, next, &self.params, sink);
+                    let go_on = visit(s, a, next, sink);
                     if let Some(reason) = sink.take_fault() {
                         return Err(Error::BadGradient {
                             state: s,
@@ -461,10 +540,25 @@ impl<'m> CompiledModel<'m> {
                             reason,
                         });
                     }
+                    if !go_on {
+                        return Ok(());
+                    }
                 }
             }
             after_row(r, sink);
         }
         Ok(())
     }
+}
+
+/// Where the cost curvature of [`CompiledModel::for_each_cost_curvature`] came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Curvature {
+    /// Every transition's product came from the model: exact.
+    Supplied,
+    /// Some came from squared-distance terms: exact on the components of manipulable blocks
+    /// for every direction, everywhere for directions that move manipulable blocks only.
+    SquaredDistances,
+    /// A transition has neither: the sum is incomplete.
+    Missing,
 }

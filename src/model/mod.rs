@@ -82,6 +82,34 @@ pub trait ParaSdm {
         grad: &mut CostGradient,
     );
 
+    /// Adds the cost's second derivative along `direction` (laid out like `params`),
+    /// `(∂²c(s, a, s'; ζ, η)/∂θ²) d`, to `out` through [`CostGradient::add_zeta`],
+    /// [`CostGradient::add_eta`] or [`CostGradient::add_squared_distance_curvature`], and
+    /// returns `true`; or returns `false` without touching `out` (the default). Hessian-vector
+    /// products of `𝒱` ([`gradient::hessian`](crate::gradient::hessian), docs/math.md §8) need
+    /// it; when a transition returns `false` the engine uses, for the whole product:
+    ///
+    /// 1. the [`squared_distance_terms`](Self::squared_distance_terms) of every transition, if
+    ///    each one declares them: exact on the components of manipulable blocks for every
+    ///    direction, and everywhere for directions that move manipulable blocks only (the
+    ///    rest `c₀` of the cost is free of manipulable parameters, so its curvature lies in the
+    ///    other components, where it is unknown);
+    /// 2. otherwise (or for a full product along a direction that moves prescribed or fixed
+    ///    blocks of such a model) central differences of [`cost_gradient`](Self::cost_gradient)
+    ///    along the direction, see [`CurvatureRoute`](crate::gradient::hessian::CurvatureRoute).
+    fn cost_hessian_vector(
+        &self,
+        s: usize,
+        a: usize,
+        next: usize,
+        params: &Parameters,
+        direction: &[f64],
+        out: &mut CostGradient,
+    ) -> bool {
+        let _ = (s, a, next, params, direction, out);
+        false
+    }
+
     /// Writes the prescribed velocities `θ̇ = [φ₁; ψ₁](ζ, η, t)` into `velocity` (zeroed, laid
     /// out like `params`); only components of [`Role::Prescribed`]
     /// blocks are read. Default: nothing moves.

@@ -198,6 +198,16 @@ impl Parameters {
         states.chain(actions)
     }
 
+    /// The components of `owner`'s block in θ, or `None` if the owner is out of range.
+    pub fn block_range(&self, owner: Owner) -> Option<std::ops::Range<usize>> {
+        let (offset, dim) = match owner {
+            Owner::State(s) if s < self.num_states => (self.zeta_offset(s), self.state_dim),
+            Owner::Action(a) if a < self.num_actions => (self.eta_offset(a), self.action_dim),
+            _ => return None,
+        };
+        Some(offset..offset + dim)
+    }
+
     /// Indices in θ of every component whose block has `role`.
     pub fn components_with(&self, role: Role) -> Vec<usize> {
         self.blocks()
@@ -244,7 +254,8 @@ impl Parameters {
     }
 }
 
-/// Where a model's [`cost_gradient`](crate::ParaSdm::cost_gradient) puts `∂c/∂θ`.
+/// Where a model's [`cost_gradient`](crate::ParaSdm::cost_gradient) puts `∂c/∂θ` (and its
+/// [`cost_hessian_vector`](crate::ParaSdm::cost_hessian_vector) puts `(∂²c/∂θ²) d`).
 ///
 /// The engine hands one of these to the model with a weight `w` already set; the model calls
 /// [`add_zeta`](Self::add_zeta) / [`add_eta`](Self::add_eta) once per block its cost touches,
@@ -264,6 +275,8 @@ enum Target<'a> {
     Accumulate(&'a mut [f64]),
     /// `acc += w ∂c/∂θ · dθ`.
     Directional { direction: &'a [f64], acc: f64 },
+    /// Pushes `(θ, w ∂c/∂θ)` for every component a block touches.
+    Record(&'a mut Vec<(usize, f64)>),
 }
 
 impl<'a> CostGradient<'a> {
@@ -292,6 +305,25 @@ impl<'a> CostGradient<'a> {
         }
     }
 
+    /// A sink pushing `(θ, weight · ∂c/∂θ)` onto `pairs` for every component added (repeats
+    /// included, in the order the model adds them).
+    pub(crate) fn record(layout: &'a Parameters, pairs: &'a mut Vec<(usize, f64)>) -> Self {
+        Self {
+            weight: 1.0,
+            target: Target::Record(pairs),
+            layout,
+            fault: None,
+        }
+    }
+
+    /// The pairs recorded so far (a recording sink only).
+    pub(crate) fn recorded(&mut self) -> Option<&mut Vec<(usize, f64)>> {
+        match &mut self.target {
+            Target::Record(pairs) => Some(pairs),
+            _ => None,
+        }
+    }
+
     pub(crate) fn set_weight(&mut self, weight: f64) {
         self.weight = weight;
     }
@@ -300,7 +332,7 @@ impl<'a> CostGradient<'a> {
     pub(crate) fn take_directional(&mut self) -> f64 {
         match &mut self.target {
             Target::Directional { acc, .. } => std::mem::take(acc),
-            Target::Accumulate(_) => 0.0,
+            Target::Accumulate(_) | Target::Record(_) => 0.0,
         }
     }
 
@@ -323,6 +355,13 @@ impl<'a> CostGradient<'a> {
     /// Adds `∂c/∂ζ_s = g` (length dζ).
     pub fn add_zeta(&mut self, s: usize, g: &[f64]) {
         if let Some((offset, dim)) = self.block(Owner::State(s), "add_zeta") {
+            self.add(offset, dim, g);
+        }
+    }
+
+    /// Adds `∂c/∂θ_owner = g` to `owner`'s block (a ζ or an η block, of its length).
+    pub fn add_block(&mut self, owner: Owner, g: &[f64]) {
+        if let Some((offset, dim)) = self.block(owner, "add_block") {
             self.add(offset, dim, g);
         }
     }
@@ -394,25 +433,82 @@ impl<'a> CostGradient<'a> {
     /// Offset and length of `owner`'s block, or `None` (and a fault naming `context`) when it
     /// is out of range.
     fn block(&mut self, owner: Owner, context: &str) -> Option<(usize, usize)> {
-        let layout = self.layout;
-        let (index, count, what) = match owner {
-            Owner::State(s) => (s, layout.num_states(), "state"),
-            Owner::Action(a) => (a, layout.num_actions(), "action"),
-        };
-        if index >= count {
-            self.note_fault(format!("{what} {index} out of range in {context}"));
-            return None;
+        match self.layout.block_range(owner) {
+            Some(range) => Some((range.start, range.len())),
+            None => {
+                self.note_fault(format!("{owner:?} out of range in {context}"));
+                None
+            }
         }
-        Some(match owner {
-            Owner::State(s) => (layout.zeta_offset(s), layout.state_dim()),
-            Owner::Action(a) => (layout.eta_offset(a), layout.action_dim()),
-        })
     }
 
     fn note_fault(&mut self, reason: String) {
         if self.fault.is_none() {
             self.fault = Some(reason);
         }
+    }
+
+    /// Adds the curvature of one squared-distance term `c = w ‖θ_A - θ_B‖²` along
+    /// `direction` (laid out like θ):
+    ///
+    /// $$\Big(\frac{\partial^2 c}{\partial\theta^2}\, d\Big)_A = 2w\,(d_A - d_B), \qquad
+    ///   \Big(\frac{\partial^2 c}{\partial\theta^2}\, d\Big)_B = -2w\,(d_A - d_B).$$
+    ///
+    /// The two blocks must have the same dimension. Meant for
+    /// [`ParaSdm::cost_hessian_vector`](crate::ParaSdm::cost_hessian_vector):
+    ///
+    /// ```
+    /// # use parasdm::{CostGradient, Owner, ParaSdm, Parameters};
+    /// # struct Hop;
+    /// # impl ParaSdm for Hop {
+    /// #     fn num_states(&self) -> usize { 2 }
+    /// #     fn num_actions(&self) -> usize { 1 }
+    /// #     fn discount(&self) -> f64 { 1.0 }
+    /// #     fn is_terminal(&self, s: usize) -> bool { s == 1 }
+    /// #     fn admissible_actions(&self, _s: usize, out: &mut Vec<usize>) { out.push(0) }
+    /// #     fn transitions(&self, _s: usize, _a: usize, _p: &Parameters, out: &mut Vec<(usize, f64)>) { out.push((1, 1.0)) }
+    /// #     fn cost(&self, s: usize, _a: usize, next: usize, p: &Parameters) -> f64 { (p.zeta(s)[0] - p.zeta(next)[0]).powi(2) }
+    /// #     fn cost_gradient(&self, s: usize, _a: usize, next: usize, p: &Parameters, g: &mut CostGradient) {
+    /// #         let d = 2.0 * (p.zeta(s)[0] - p.zeta(next)[0]);
+    /// #         g.add_zeta(s, &[d]);
+    /// #         g.add_zeta(next, &[-d]);
+    /// #     }
+    /// // c(s, a, s') = ‖ζ_s - ζ_s'‖²
+    /// fn cost_hessian_vector(
+    ///     &self, s: usize, _a: usize, next: usize, _p: &Parameters, d: &[f64], out: &mut CostGradient,
+    /// ) -> bool {
+    ///     out.add_squared_distance_curvature(Owner::State(s), Owner::State(next), 1.0, d);
+    ///     true
+    /// }
+    /// # }
+    /// ```
+    pub fn add_squared_distance_curvature(
+        &mut self,
+        first: Owner,
+        second: Owner,
+        weight: f64,
+        direction: &[f64],
+    ) {
+        let context = "add_squared_distance_curvature";
+        let Some((a, a_dim)) = self.block(first, context) else {
+            return;
+        };
+        let Some((b, b_dim)) = self.block(second, context) else {
+            return;
+        };
+        if a_dim != b_dim || direction.len() != self.layout.len() {
+            self.note_fault(format!(
+                "squared-distance term between {first:?} and {second:?}: blocks of {a_dim} and \
+                 {b_dim} components, direction of {} (θ has {})",
+                direction.len(),
+                self.layout.len()
+            ));
+            return;
+        }
+        let (da, db) = (&direction[a..a + a_dim], &direction[b..b + b_dim]);
+        let slope = |i: usize| 2.0 * weight * (da[i] - db[i]);
+        self.add_with(a, a_dim, slope);
+        self.add_with(b, b_dim, |i| -slope(i));
     }
 
     fn add(&mut self, offset: usize, dim: usize, g: &[f64]) {
@@ -447,6 +543,9 @@ impl<'a> CostGradient<'a> {
                     .map(|(i, d)| d * g(i))
                     .sum();
                 *acc += w * dot;
+            }
+            Target::Record(pairs) => {
+                pairs.extend((0..dim).map(|i| (offset + i, w * g(i))));
             }
         }
     }

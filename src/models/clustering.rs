@@ -181,6 +181,18 @@ impl ParaSdm for Clustering {
         let (y, x) = (Owner::Action(a), Owner::State(s));
         grad.add_squared_distance(y, p.eta(a), x, p.zeta(s), 1.0);
     }
+    fn cost_hessian_vector(
+        &self,
+        s: usize,
+        a: usize,
+        _next: usize,
+        _p: &Parameters,
+        direction: &[f64],
+        out: &mut CostGradient,
+    ) -> bool {
+        out.add_squared_distance_curvature(Owner::State(s), Owner::Action(a), 1.0, direction);
+        true
+    }
     fn squared_distance_terms(
         &self,
         s: usize,

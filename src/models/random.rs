@@ -4,7 +4,8 @@
 //!
 //! $$c(s,a,s') = b_{s a s'} + w\,\lVert \zeta_s - \zeta_{s'} \rVert^2 + \eta_a^2,$$
 //!
-//! with a random base cost `b ∈ [0.1, 1.1)` and weight `w` ([`RandomModelSpec::distance_weight`]).
+//! with a random base cost `b ∈ [0.1, 1.1)` and weight `w` ([`RandomModelSpec::distance_weight`]);
+//! its gradient and its (constant) second derivative are exact.
 //! Successors are drawn uniformly (a random sparse graph: the hard case for a direct LU),
 //! except that the first successor of every row lies *ahead* (a higher index, terminal states
 //! last): every policy then reaches a terminal state, so models with γ = 1 are proper.
@@ -213,6 +214,22 @@ impl ParaSdm for RandomModel {
             grad.add_squared_distance(x, p.zeta(s), y, p.zeta(next), w);
         }
         grad.add_eta(a, &[2.0 * p.eta(a)[0]]);
+    }
+    fn cost_hessian_vector(
+        &self,
+        s: usize,
+        a: usize,
+        next: usize,
+        p: &Parameters,
+        direction: &[f64],
+        out: &mut CostGradient,
+    ) -> bool {
+        let w = self.spec.distance_weight;
+        if s != next {
+            out.add_squared_distance_curvature(Owner::State(s), Owner::State(next), w, direction);
+        }
+        out.add_eta(a, &[2.0 * direction[p.eta_offset(a)]]);
+        true
     }
     fn prescribed_velocity(&self, p: &Parameters, _t: f64, velocity: &mut [f64]) {
         for s in (0..self.spec.states).filter(|&s| p.state_role(s) == Role::Prescribed) {

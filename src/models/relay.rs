@@ -247,6 +247,18 @@ impl ParaSdm for RelayNetwork {
         let (x, y) = (Owner::State(s), Owner::State(next));
         grad.add_squared_distance(x, p.zeta(s), y, p.zeta(next), 1.0);
     }
+    fn cost_hessian_vector(
+        &self,
+        s: usize,
+        _a: usize,
+        next: usize,
+        _p: &Parameters,
+        direction: &[f64],
+        out: &mut CostGradient,
+    ) -> bool {
+        out.add_squared_distance_curvature(Owner::State(s), Owner::State(next), 1.0, direction);
+        true
+    }
     fn squared_distance_terms(
         &self,
         s: usize,

@@ -259,6 +259,53 @@ impl ParaSdm for TabularSdm {
         }
     }
 
+    /// Exact for every term: a squared distance `w ‖x − y‖²` has curvature `2w (d_x − d_y)`
+    /// on x (its negative on y); a smoothed distance `w r`, `r = √(‖u‖² + ε²)`, `u = x − y`,
+    /// has `w (δ/r − u (u·δ)/r³)` on x, `δ = d_x − d_y`, and its negative on y.
+    fn cost_hessian_vector(
+        &self,
+        s: usize,
+        a: usize,
+        next: usize,
+        p: &Parameters,
+        direction: &[f64],
+        out: &mut CostGradient,
+    ) -> bool {
+        let Some(row) = self.table.get(s, a) else {
+            return true;
+        };
+        let owner = |e| Self::owner(e, s, a, next);
+        let block = |e| p.block_range(owner(e)).map_or(&[][..], |r| &direction[r]);
+        let mut g = Vec::new();
+        for term in &row.terms {
+            match *term {
+                Term::Constant(_) => {}
+                Term::Squared { x, y, w } => {
+                    out.add_squared_distance_curvature(owner(x), owner(y), w, direction)
+                }
+                Term::Distance { x, y, w, eps2 } => {
+                    let (xv, yv) = (
+                        self.endpoint(x, s, a, next, p),
+                        self.endpoint(y, s, a, next, p),
+                    );
+                    let r = (squared_distance(xv, yv) + eps2).sqrt();
+                    let u = xv.iter().zip(yv).map(|(xi, yi)| xi - yi);
+                    let delta = block(x).iter().zip(block(y)).map(|(a, b)| a - b);
+                    let u_delta: f64 = u.clone().zip(delta.clone()).map(|(a, b)| a * b).sum();
+                    g.clear();
+                    g.extend(
+                        u.zip(delta)
+                            .map(|(ui, di)| w * (di / r - ui * u_delta / (r * r * r))),
+                    );
+                    out.add_block(owner(x), &g);
+                    g.iter_mut().for_each(|v| *v = -*v);
+                    out.add_block(owner(y), &g);
+                }
+            }
+        }
+        true
+    }
+
     fn prescribed_velocity(&self, params: &Parameters, t: f64, velocity: &mut [f64]) {
         let blocks: Vec<_> = params.blocks().collect();
         for (owner, role, range) in blocks {

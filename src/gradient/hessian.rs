@@ -1,0 +1,691 @@
+//! Second-order sensitivities of `𝒱 = Σ_s ρ_s V*(s)` at the soft fixed point (docs/math.md §8).
+//!
+//! The adjoint gradient (docs/math.md §3) is `∂𝒱/∂θ = Σ_{s,a} w(s) μ(a|s) ∂c̄(s,a)/∂θ` with
+//! `(I - γP_μ)ᵀ w = ρ` and `c̄(s,a) = Σ_{s'} p(s'|s,a) (c(s,a,s') + (γ/β) log p(s'|s,a))`.
+//! Differentiating it along a direction `d` in θ-space (forward over adjoint) gives the
+//! Hessian-vector product in two linear solves with the same matrix `I - γP_μ`:
+//!
+//! 1. forward: the change of the values, `(I - γP_μ) V̇ = Σ_a μ(a|s) ∂c̄(s,a)·d`;
+//! 2. the change of the Gibbs policy `μ ∝ exp(-(β/γ) Λ)`:
+//!    `Λ̇(s,a) = ∂c̄(s,a)·d + γ Σ_{s'} p(s'|s,a) V̇(s')` (the `(γ/β) log p` part of `c̄` does not
+//!    depend on θ: transitions do not), and
+//!    `μ̇(a|s) = -(β/γ) μ(a|s) (Λ̇(s,a) - Σ_{a'} μ(a'|s) Λ̇(s,a'))`;
+//! 3. adjoint: the change of the occupancy, `(I - γP_μ)ᵀ ẇ = γ Ṗ_μᵀ w` with
+//!    `Ṗ_μ(s,s') = Σ_a μ̇(a|s) p(s'|s,a)`;
+//! 4. assembly:
+//!
+//! $$(\nabla^2\mathcal V)\,d = \sum_{s,a}\big[\dot w(s)\,\mu(a|s) + w(s)\,\dot\mu(a|s)\big]
+//!   \,\partial\bar c(s,a) + w(s)\,\mu(a|s)\,\big(\partial^2\bar c(s,a)\,d\big).$$
+//!
+//! The last term needs the cost's own curvature along `d`
+//! ([`ParaSdm::cost_hessian_vector`](crate::ParaSdm::cost_hessian_vector); where a model does
+//! not supply it, see [`CurvatureRoute`]). [`SoftSolver::hessian`] assembles and factors
+//! `I - γP_μ` once; every product of the [`Hessian`] it returns re-uses that factorisation.
+//! For the tracking law (docs/math.md §8), with θ₂ the manipulable and θ₁ the prescribed
+//! components, it gives the dense block `H = ∂²𝒱/∂θ₂²` ([`Hessian::manipulable_block`]), the
+//! mixed product `M κ = (∂²𝒱/∂θ₂∂θ₁) κ` ([`Hessian::mixed_product`]) and conjugate gradients
+//! on `(H + λI) x = b` by products ([`Hessian::solve_manipulable`]).
+//!
+//! These are derivatives of the unconstrained soft fixed point of [`SoftSolver`]; the
+//! capacity-constrained policies of [`crate::capacity`] are not covered.
+
+use crate::error::{at_least_one, positive_finite, Error, Result};
+use crate::macros::setters;
+use crate::model::compiled::{CompiledModel, Curvature};
+use crate::model::params::{CostGradient, Owner, Parameters, Role};
+use crate::soft::{linear_tolerance, FixedPoint, SoftSolver};
+use faer::linalg::solvers::Solve;
+use faer::{Mat, Side};
+
+use super::{check_direction, occupancy_gradient};
+
+/// Step of the central differences of the cost gradient, in units of `max(1, ‖θ‖_∞)`, for a
+/// direction scaled to `‖d‖_∞ = 1`: about `ε^{1/3}`, which balances the truncation error
+/// `O(h²)` against the rounding error `O(ε/h)` (both about 1e-11 relative).
+pub const CURVATURE_STEP: f64 = 6e-6;
+
+/// How the cost's curvature `Σ w μ (∂²c̄) d` of the last product was obtained.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum CurvatureRoute {
+    /// From the model's [`cost_hessian_vector`](crate::ParaSdm::cost_hessian_vector) or its
+    /// [`squared_distance_terms`](crate::ParaSdm::squared_distance_terms), exactly.
+    Exact,
+    /// By central differences of [`cost_gradient`](crate::ParaSdm::cost_gradient),
+    /// `(∇c(θ + h d̂) - ∇c(θ - h d̂)) / 2h` with `d̂ = d/‖d‖_∞` and `h` =
+    /// [`CURVATURE_STEP`]` · max(1, ‖θ‖_∞)` (reported as `step`): some transition supplies
+    /// neither, or the product asked for includes components (of prescribed or fixed blocks,
+    /// along a direction that moves them) where squared-distance terms leave the rest of the
+    /// cost's curvature unknown.
+    CentralDifferences {
+        /// The displacement `h` of θ in the max norm.
+        step: f64,
+    },
+}
+
+impl CurvatureRoute {
+    /// The less exact of two routes (the larger step).
+    fn worst(self, other: Self) -> Self {
+        match (self, other) {
+            (Self::Exact, r) | (r, Self::Exact) => r,
+            (Self::CentralDifferences { step: a }, Self::CentralDifferences { step: b }) => {
+                Self::CentralDifferences { step: a.max(b) }
+            }
+        }
+    }
+}
+
+/// The dense Hessian block `H = ∂²𝒱/∂θ₂²` over the manipulable components, from
+/// [`Hessian::manipulable_block`].
+#[derive(Debug, Clone)]
+pub struct DenseHessian {
+    /// `H`, symmetrised: `(H + Hᵀ)/2` of the products `H e_j`. Rows and columns follow
+    /// [`components`](Self::components).
+    pub matrix: Mat<f64>,
+    /// The θ index of each row and column (the manipulable components, in θ order).
+    pub components: Vec<usize>,
+    /// `max_ij |H_ij - H_ji| / max_ij |H_ij|` of the products before symmetrising (0 in
+    /// exact arithmetic; the linear solves' and rounding errors show here).
+    pub asymmetry: f64,
+    /// How the cost curvature was obtained (the least exact over the columns).
+    pub route: CurvatureRoute,
+}
+
+impl DenseHessian {
+    /// Solves `(H + λI) x = rhs` by a dense Cholesky factorisation, `λ = shift ≥ 0`.
+    ///
+    /// Fails with [`Error::NotPositiveDefinite`] if `H + λI` is not positive definite.
+    pub fn solve(&self, rhs: &[f64], shift: f64) -> Result<Vec<f64>> {
+        let n = self.components.len();
+        check_block_system(rhs, n, shift)?;
+        let shifted = Mat::from_fn(n, n, |i, j| {
+            self.matrix[(i, j)] + if i == j { shift } else { 0.0 }
+        });
+        let llt = shifted
+            .llt(Side::Lower)
+            .map_err(|e| Error::NotPositiveDefinite {
+                components: n,
+                shift,
+                reason: format!("the Cholesky factorisation failed ({e:?})"),
+            })?;
+        let x = llt.solve(Mat::from_fn(n, 1, |i, _| rhs[i]));
+        Ok((0..n).map(|i| x[(i, 0)]).collect())
+    }
+}
+
+/// Settings of [`Hessian::solve_manipulable`] (conjugate gradients).
+///
+/// ```
+/// let settings = parasdm::hessian::CgSettings::default().tolerance(1e-12);
+/// assert!(settings.validate().is_ok());
+/// assert!(settings.max_iterations(0).validate().is_err());
+/// ```
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[non_exhaustive]
+pub struct CgSettings {
+    /// Stop when `‖b - (H + λI) x‖₂ ≤ tolerance · ‖b‖₂` (recurrence residual).
+    pub tolerance: f64,
+    /// Cap on iterations (one Hessian-vector product each).
+    pub max_iterations: usize,
+}
+
+impl Default for CgSettings {
+    fn default() -> Self {
+        Self {
+            tolerance: 1e-10,
+            max_iterations: 1000,
+        }
+    }
+}
+
+setters!(CgSettings {
+    tolerance: f64,
+    max_iterations: usize,
+});
+
+impl CgSettings {
+    /// Checks every setting: a positive finite tolerance and at least one iteration.
+    pub fn validate(&self) -> Result<()> {
+        positive_finite("tolerance", self.tolerance)?;
+        at_least_one("max_iterations", self.max_iterations)
+    }
+}
+
+/// The result of [`Hessian::solve_manipulable`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct CgSolution {
+    /// `x` with `(H + λI) x ≈ b`, over the manipulable components.
+    pub solution: Vec<f64>,
+    /// Iterations (Hessian-vector products) performed.
+    pub iterations: usize,
+    /// Final `‖b - (H + λI) x‖₂ / ‖b‖₂` (recurrence residual; 0 for `b = 0`).
+    pub residual: f64,
+}
+
+/// What the second-order adjoint reads from the soft fixed point: its β (the Gibbs form
+/// `μ ∝ exp(-(β/γ) Λ)`) and its policy μ (per row).
+struct GibbsPoint {
+    beta: f64,
+    policy: Vec<f64>,
+}
+
+/// `∂c̄(s,a)/∂θ` of every row the policy takes, as sparse rows: read from the model once,
+/// when the operator is built, so that steps 1 and 4 of a product are a sparse product and a
+/// sparse transposed product.
+struct RowGradients {
+    /// The entries of row `r` are `start[r]..start[r + 1]`.
+    start: Vec<usize>,
+    /// `(θ, ∂c̄/∂θ)`, one per component a row's costs touch.
+    entries: Vec<(usize, f64)>,
+}
+
+impl RowGradients {
+    fn new(model: &CompiledModel, policy: &[f64]) -> Result<Self> {
+        let mut entries = Vec::new();
+        let mut start = Vec::with_capacity(model.num_rows() + 1);
+        start.push(0);
+        let mut sink = CostGradient::record(model.parameters(), &mut entries);
+        model.for_each_cost_gradient(
+            &mut sink,
+            |r| if policy[r] > 0.0 { 1.0 } else { 0.0 },
+            |_, sink| {
+                if let Some(pairs) = sink.recorded() {
+                    let first = start[start.len() - 1];
+                    merge_repeats(pairs, first);
+                    start.push(pairs.len());
+                }
+            },
+        )?;
+        Ok(Self { start, entries })
+    }
+
+    fn row(&self, r: usize) -> &[(usize, f64)] {
+        &self.entries[self.start[r]..self.start[r + 1]]
+    }
+
+    /// `∂c̄(r)·x`.
+    fn dot(&self, r: usize, x: &[f64]) -> f64 {
+        self.row(r).iter().map(|&(c, g)| g * x[c]).sum()
+    }
+
+    /// `out += weight ∂c̄(r)`.
+    fn add_scaled(&self, r: usize, weight: f64, out: &mut [f64]) {
+        for &(c, g) in self.row(r) {
+            out[c] += weight * g;
+        }
+    }
+}
+
+/// Sorts `pairs[first..]` by component and sums the repeats of each component.
+fn merge_repeats(pairs: &mut Vec<(usize, f64)>, first: usize) {
+    pairs[first..].sort_unstable_by_key(|&(c, _)| c);
+    let mut kept = first;
+    for i in first..pairs.len() {
+        if kept > first && pairs[kept - 1].0 == pairs[i].0 {
+            pairs[kept - 1].1 += pairs[i].1;
+        } else {
+            pairs[kept] = pairs[i];
+            kept += 1;
+        }
+    }
+    pairs.truncate(kept);
+}
+
+/// Which components of a product its caller reads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Rows {
+    All,
+    /// The components of manipulable blocks only (the others are left unspecified).
+    Manipulable,
+}
+
+/// Buffers of one product, allocated once per [`Hessian`].
+struct Work {
+    /// The direction scaled to `‖d‖_∞ = 1`.
+    unit: Vec<f64>,
+    /// `∂c̄(s,a)·d` per row.
+    slope: Vec<f64>,
+    /// `Λ̇` per row, then `μ̇`.
+    mu_dot: Vec<f64>,
+    rhs: Vec<f64>,
+    v_dot: Vec<f64>,
+    w_dot: Vec<f64>,
+    /// The product.
+    out: Vec<f64>,
+    /// `Σ w μ (∂²c̄) d`.
+    curvature: Vec<f64>,
+    /// The cost gradient at `θ - h d` (central differences).
+    backward: Vec<f64>,
+    /// `θ ± h d` (central differences).
+    probe: Parameters,
+    terms: Vec<(Owner, Owner, f64)>,
+}
+
+/// The Hessian of `𝒱` with respect to θ at a soft fixed point, as an operator (see the
+/// module docs). Holds the solver (whose policy evaluator keeps the factorisation of
+/// `I - γP_μ`), the occupancy `w` and the rows' cost gradients `∂c̄(s,a)`; each product costs
+/// one forward and one transposed solve with that factorisation, two sparse products with the
+/// cost gradients and one pass over the transitions' cost curvature.
+pub struct Hessian<'s, 'm> {
+    solver: &'s mut SoftSolver<'m>,
+    point: GibbsPoint,
+    occupancy: Vec<f64>,
+    row_gradients: RowGradients,
+    manipulable: Vec<usize>,
+    prescribed: Vec<usize>,
+    /// Whether each θ component belongs to a manipulable block.
+    is_manipulable: Vec<bool>,
+    route: CurvatureRoute,
+    work: Work,
+}
+
+impl std::fmt::Debug for Hessian<'_, '_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Hessian")
+            .field("beta", &self.point.beta)
+            .field("components", &self.is_manipulable.len())
+            .field("manipulable", &self.manipulable.len())
+            .field("route", &self.route)
+            .finish()
+    }
+}
+
+impl<'m> SoftSolver<'m> {
+    /// The Hessian of `𝒱` at the solution: assembles and factors `I - γP_μ` and solves for
+    /// the occupancy once; every product of the returned operator re-uses both. Fails with
+    /// [`Error::NoSolution`] before a solve.
+    ///
+    /// One user (prescribed, at `x`) reaches the base (at `z`) directly or through one UAV
+    /// (manipulable, at `y`); the product is the derivative of the adjoint gradient:
+    ///
+    /// ```
+    /// use parasdm::models::relay::RelayNetwork;
+    /// use parasdm::{SoftSettings, SoftSolver};
+    /// let net = RelayNetwork::uav(&[[0.0, 0.0]], vec![None], [4.0, 0.0], None, vec![[2.0, 1.0]])?;
+    /// let (beta, settings) = (0.5, SoftSettings::default());
+    /// let mut solver = SoftSolver::new(&net, beta, settings)?;
+    /// solver.solve()?;
+    /// let d = [0.0, 0.0, 0.3, -0.4, 0.0, 0.0]; // move the UAV
+    /// let hd = solver.hessian()?.product(&d)?;
+    ///
+    /// // central difference of the gradient along d
+    /// let h = 1e-5;
+    /// let mut grad_at = |t: f64| -> parasdm::Result<Vec<f64>> {
+    ///     let mut p = solver.model().parameters().clone();
+    ///     p.as_mut_slice().iter_mut().zip(&d).for_each(|(x, di)| *x += t * di);
+    ///     let mut moved = SoftSolver::new(&net, beta, settings)?;
+    ///     moved.set_parameters(&p)?;
+    ///     moved.solve()?;
+    ///     moved.gradient()
+    /// };
+    /// let (plus, minus) = (grad_at(h)?, grad_at(-h)?);
+    /// for i in 0..d.len() {
+    ///     let fd = (plus[i] - minus[i]) / (2.0 * h);
+    ///     assert!((hd[i] - fd).abs() <= 1e-6 * (1.0 + fd.abs()));
+    /// }
+    /// # Ok::<(), parasdm::Error>(())
+    /// ```
+    pub fn hessian(&mut self) -> Result<Hessian<'_, 'm>> {
+        let point = self.solution()?.fixed_point.clone();
+        self.hessian_at(&point)
+    }
+
+    /// [`hessian`](Self::hessian) at `point`, a fixed point of this solver at its present
+    /// parameters and β.
+    pub(crate) fn hessian_at(&mut self, point: &FixedPoint) -> Result<Hessian<'_, 'm>> {
+        let occupancy = self.occupancy_at(&point.policy, &point.values)?;
+        let point = GibbsPoint {
+            beta: point.beta,
+            policy: point.policy.clone(),
+        };
+        let model = self.model();
+        let row_gradients = RowGradients::new(model, &point.policy)?;
+        let layout = model.parameters();
+        let (n, rows, p) = (model.num_states(), model.num_rows(), layout.len());
+        let manipulable = layout.components_with(Role::Manipulable);
+        let prescribed = layout.components_with(Role::Prescribed);
+        let mut is_manipulable = vec![false; p];
+        manipulable.iter().for_each(|&c| is_manipulable[c] = true);
+        let work = Work {
+            unit: vec![0.0; p],
+            slope: vec![0.0; rows],
+            mu_dot: vec![0.0; rows],
+            rhs: vec![0.0; n],
+            v_dot: vec![0.0; n],
+            w_dot: vec![0.0; n],
+            out: vec![0.0; p],
+            curvature: vec![0.0; p],
+            backward: vec![0.0; p],
+            probe: layout.clone(),
+            terms: Vec::new(),
+        };
+        Ok(Hessian {
+            solver: self,
+            point,
+            occupancy,
+            row_gradients,
+            manipulable,
+            prescribed,
+            is_manipulable,
+            route: CurvatureRoute::Exact,
+            work,
+        })
+    }
+
+    /// One Hessian-vector product `(∇²𝒱) d` over all of θ at the solution (see
+    /// [`hessian`](Self::hessian), which amortises the factorisation over several products).
+    pub fn hessian_vector(&mut self, direction: &[f64]) -> Result<Vec<f64>> {
+        self.hessian()?.product(direction)
+    }
+}
+
+impl Hessian<'_, '_> {
+    /// The θ indices of the manipulable components, in θ order: the rows and columns of
+    /// [`manipulable_block`](Self::manipulable_block) and the layout of the vectors of
+    /// [`mixed_product`](Self::mixed_product) and [`solve_manipulable`](Self::solve_manipulable).
+    pub fn manipulable_components(&self) -> &[usize] {
+        &self.manipulable
+    }
+
+    /// How the cost curvature of the last product (or block) was obtained.
+    pub fn curvature_route(&self) -> CurvatureRoute {
+        self.route
+    }
+
+    /// `∂𝒱/∂θ` for every component, from the occupancy already solved for (no new solve).
+    pub fn gradient(&self) -> Result<Vec<f64>> {
+        occupancy_gradient(self.solver.model(), &self.point.policy, &self.occupancy)
+    }
+
+    /// `(∇²𝒱) d` over all of θ; `direction` is laid out like θ.
+    pub fn product(&mut self, direction: &[f64]) -> Result<Vec<f64>> {
+        self.apply(direction, Rows::All)?;
+        Ok(self.work.out.clone())
+    }
+
+    /// `H = ∂²𝒱/∂θ₂²` over the manipulable components: one product per component, then
+    /// symmetrised (the asymmetry is reported).
+    pub fn manipulable_block(&mut self) -> Result<DenseHessian> {
+        let components = self.manipulable.clone();
+        let m = components.len();
+        let mut h = Mat::<f64>::zeros(m, m);
+        let mut unit = vec![0.0; self.is_manipulable.len()];
+        let mut route = CurvatureRoute::Exact;
+        for (j, &cj) in components.iter().enumerate() {
+            unit[cj] = 1.0;
+            self.apply(&unit, Rows::Manipulable)?;
+            unit[cj] = 0.0;
+            route = route.worst(self.route);
+            for (i, &ci) in components.iter().enumerate() {
+                h[(i, j)] = self.work.out[ci];
+            }
+        }
+        let (mut largest, mut skew) = (0.0f64, 0.0f64);
+        for j in 0..m {
+            for i in 0..m {
+                largest = largest.max(h[(i, j)].abs());
+                skew = skew.max((h[(i, j)] - h[(j, i)]).abs());
+            }
+        }
+        let matrix = Mat::from_fn(m, m, |i, j| 0.5 * (h[(i, j)] + h[(j, i)]));
+        self.route = route;
+        Ok(DenseHessian {
+            matrix,
+            components,
+            asymmetry: if largest > 0.0 { skew / largest } else { 0.0 },
+            route,
+        })
+    }
+
+    /// `M κ = (∂²𝒱/∂θ₂∂θ₁) κ` over the manipulable components: one product along the
+    /// prescribed velocities. `kappa` is laid out like θ (as
+    /// [`ParaSdm::prescribed_velocity`](crate::ParaSdm::prescribed_velocity) writes it); only
+    /// its prescribed components are read.
+    pub fn mixed_product(&mut self, kappa: &[f64]) -> Result<Vec<f64>> {
+        let p = self.is_manipulable.len();
+        check_direction(kappa, p)?;
+        let mut direction = vec![0.0; p];
+        for &c in &self.prescribed {
+            direction[c] = kappa[c];
+        }
+        self.apply(&direction, Rows::Manipulable)?;
+        Ok(self.manipulable.iter().map(|&c| self.work.out[c]).collect())
+    }
+
+    /// Solves `(H + λI) x = rhs` over the manipulable components by conjugate gradients, one
+    /// Hessian-vector product per iteration (`λ = shift ≥ 0`, e.g. a Levenberg–Marquardt
+    /// shift). CG needs `H + λI ≻ 0`: a search direction `p` with `pᵀ(H + λI)p ≤ 0` stops it
+    /// with [`Error::NotPositiveDefinite`]; no convergence within
+    /// [`CgSettings::max_iterations`] is [`Error::NotConverged`].
+    pub fn solve_manipulable(
+        &mut self,
+        rhs: &[f64],
+        shift: f64,
+        settings: &CgSettings,
+    ) -> Result<CgSolution> {
+        let m = self.manipulable.len();
+        check_block_system(rhs, m, shift)?;
+        settings.validate()?;
+        let norm = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
+        let b_norm = norm(rhs);
+        let mut x = vec![0.0; m];
+        if b_norm == 0.0 {
+            return Ok(CgSolution {
+                solution: x,
+                iterations: 0,
+                residual: 0.0,
+            });
+        }
+        let mut r = rhs.to_vec();
+        let mut dir = r.clone();
+        let mut rr = b_norm * b_norm;
+        let mut embedded = vec![0.0; self.is_manipulable.len()];
+        let mut q = vec![0.0; m];
+        for it in 1..=settings.max_iterations {
+            for (&c, &di) in self.manipulable.iter().zip(&dir) {
+                embedded[c] = di;
+            }
+            self.apply(&embedded, Rows::Manipulable)?;
+            for ((qi, &c), &di) in q.iter_mut().zip(&self.manipulable).zip(&dir) {
+                *qi = self.work.out[c] + shift * di;
+            }
+            let curvature: f64 = dir.iter().zip(&q).map(|(a, b)| a * b).sum();
+            if !(curvature > 0.0) {
+                return Err(Error::NotPositiveDefinite {
+                    components: m,
+                    shift,
+                    reason: format!(
+                        "conjugate-gradient direction {it} has pᵀ(H + λI)p = {curvature:.3e} \
+                         (‖p‖² = {:.3e})",
+                        norm(&dir).powi(2)
+                    ),
+                });
+            }
+            let alpha = rr / curvature;
+            for i in 0..m {
+                x[i] += alpha * dir[i];
+                r[i] -= alpha * q[i];
+            }
+            let rr_next: f64 = r.iter().map(|v| v * v).sum();
+            let residual = rr_next.sqrt() / b_norm;
+            if residual <= settings.tolerance {
+                return Ok(CgSolution {
+                    solution: x,
+                    iterations: it,
+                    residual,
+                });
+            }
+            let beta = rr_next / rr;
+            rr = rr_next;
+            for (di, ri) in dir.iter_mut().zip(&r) {
+                *di = ri + beta * *di;
+            }
+        }
+        Err(Error::NotConverged {
+            method: "conjugate gradients",
+            iterations: settings.max_iterations,
+            residual: rr.sqrt() / b_norm,
+            tolerance: settings.tolerance,
+        })
+    }
+
+    /// `work.out = (∇²𝒱) d`, exact on the components `rows` asks for (see the module docs for
+    /// the four steps); the product is computed for `d/‖d‖_∞` and scaled back, so the linear
+    /// solves' tolerances and the finite-difference step are relative to the direction.
+    fn apply(&mut self, direction: &[f64], rows: Rows) -> Result<()> {
+        check_direction(direction, self.is_manipulable.len())?;
+        let scale = direction.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+        self.work.out.fill(0.0);
+        self.route = CurvatureRoute::Exact;
+        if scale == 0.0 {
+            return Ok(());
+        }
+        for (u, d) in self.work.unit.iter_mut().zip(direction) {
+            *u = d / scale;
+        }
+        self.first_order_terms()?;
+        self.route = self.curvature_term(rows)?;
+        let work = &mut self.work;
+        for (o, c) in work.out.iter_mut().zip(&work.curvature) {
+            *o = scale * (*o + c);
+        }
+        Ok(())
+    }
+
+    /// Steps 1–3 and the first part of step 4: `work.out = Σ (ẇ μ + w μ̇) ∂c̄` along
+    /// `work.unit`.
+    fn first_order_terms(&mut self) -> Result<()> {
+        let policy = &self.point.policy;
+        let w = &self.occupancy;
+        let grads = &self.row_gradients;
+        let beta_over_gamma = self.point.beta / self.solver.model().gamma();
+        let tolerance = self.solver.settings().tolerance;
+        let work = &mut self.work;
+        let model = self.solver.model();
+        let gamma = model.gamma();
+        // 1. ∂c̄(s,a)·d per row (rows the policy never takes have none, and μ̇ = 0)
+        for s in 0..model.num_states() {
+            work.rhs[s] = 0.0;
+            for r in model.rows(s) {
+                work.slope[r] = grads.dot(r, &work.unit);
+                work.rhs[s] += policy[r] * work.slope[r];
+            }
+        }
+        // forward: (I - γP_μ) V̇ = Σ_a μ ∂c̄·d
+        let tol = linear_tolerance(tolerance, gamma, &work.rhs);
+        work.v_dot.copy_from_slice(&work.rhs);
+        {
+            let (_, evaluator) = self.solver.model_and_evaluator()?;
+            evaluator.solve(&work.rhs, &mut work.v_dot, false, tol)?;
+        }
+        let model = self.solver.model();
+        // 2. Λ̇ = ∂c̄·d + γ Σ p V̇, μ̇ = -(β/γ) μ (Λ̇ - Σ_a' μ Λ̇), and the right-hand side of
+        // 3., γ Ṗ_μᵀ w, scattered along
+        work.rhs.fill(0.0);
+        for (s, &occupancy) in w.iter().enumerate() {
+            let mut mean = 0.0;
+            for r in model.rows(s) {
+                let ahead: f64 = model
+                    .entries(r)
+                    .map(|k| model.probability(k) * work.v_dot[model.successor(k)])
+                    .sum();
+                work.mu_dot[r] = work.slope[r] + gamma * ahead;
+                mean += policy[r] * work.mu_dot[r];
+            }
+            for r in model.rows(s) {
+                work.mu_dot[r] = -beta_over_gamma * policy[r] * (work.mu_dot[r] - mean);
+                let flow = gamma * occupancy * work.mu_dot[r];
+                if flow != 0.0 {
+                    for k in model.entries(r) {
+                        work.rhs[model.successor(k)] += flow * model.probability(k);
+                    }
+                }
+            }
+        }
+        // 3. adjoint: (I - γP_μ)ᵀ ẇ = γ Ṗ_μᵀ w
+        let tol = linear_tolerance(tolerance, gamma, &work.rhs);
+        work.w_dot.copy_from_slice(&work.rhs);
+        {
+            let (_, evaluator) = self.solver.model_and_evaluator()?;
+            evaluator.solve(&work.rhs, &mut work.w_dot, true, tol)?;
+        }
+        // 4. Σ (ẇ μ + w μ̇) ∂c̄
+        let model = self.solver.model();
+        for (r, (&mu, &mu_dot)) in policy.iter().zip(&work.mu_dot).enumerate() {
+            let s = model.row_state(r);
+            let weight = work.w_dot[s] * mu + w[s] * mu_dot;
+            if weight != 0.0 {
+                grads.add_scaled(r, weight, &mut work.out);
+            }
+        }
+        Ok(())
+    }
+
+    /// `work.curvature = Σ w μ (∂²c̄) d` along `work.unit`, exactly where the model allows it
+    /// for the components `rows` asks for, else by central differences of the gradient.
+    fn curvature_term(&mut self, rows: Rows) -> Result<CurvatureRoute> {
+        let policy = &self.point.policy;
+        let w = &self.occupancy;
+        let model = self.solver.model();
+        let weight = |r: usize| w[model.row_state(r)] * policy[r];
+        let work = &mut self.work;
+        work.curvature.fill(0.0);
+        let found = {
+            let mut sink = CostGradient::accumulate(model.parameters(), &mut work.curvature);
+            model.for_each_cost_curvature(&mut sink, weight, &work.unit, &mut work.terms)?
+        };
+        let moves_others = || {
+            work.unit
+                .iter()
+                .zip(&self.is_manipulable)
+                .any(|(d, &m)| !m && *d != 0.0)
+        };
+        let exact = match found {
+            Curvature::Supplied => true,
+            Curvature::SquaredDistances => rows == Rows::Manipulable || !moves_others(),
+            Curvature::Missing => false,
+        };
+        if exact {
+            return Ok(CurvatureRoute::Exact);
+        }
+        let theta = model.parameters().as_slice();
+        let step = CURVATURE_STEP * theta.iter().fold(1.0f64, |m, x| m.max(x.abs()));
+        for (sign, target) in [(1.0, &mut work.curvature), (-1.0, &mut work.backward)] {
+            for ((p, t), d) in work
+                .probe
+                .as_mut_slice()
+                .iter_mut()
+                .zip(theta)
+                .zip(&work.unit)
+            {
+                *p = t + sign * step * d;
+            }
+            target.fill(0.0);
+            let mut sink = CostGradient::accumulate(model.parameters(), target);
+            model.for_each_cost_gradient_at(&work.probe, &mut sink, weight, |_, _| {})?;
+        }
+        for (c, b) in work.curvature.iter_mut().zip(&work.backward) {
+            *c = (*c - b) / (2.0 * step);
+        }
+        Ok(CurvatureRoute::CentralDifferences { step })
+    }
+}
+
+/// Checks a right-hand side over `n` manipulable components and a shift `λ ≥ 0`.
+fn check_block_system(rhs: &[f64], n: usize, shift: f64) -> Result<()> {
+    if !(shift >= 0.0 && shift.is_finite()) {
+        return Err(Error::InvalidArgument {
+            name: "shift",
+            reason: format!("λ = {shift} must be finite and non-negative"),
+        });
+    }
+    if rhs.len() != n || rhs.iter().any(|x| !x.is_finite()) {
+        return Err(Error::InvalidArgument {
+            name: "rhs",
+            reason: format!(
+                "right-hand side needs {n} finite values (one per manipulable component), got {}",
+                rhs.len()
+            ),
+        });
+    }
+    Ok(())
+}
