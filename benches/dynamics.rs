@@ -200,6 +200,7 @@ fn monotone(o: &Options) -> parasdm::Result<()> {
     };
     let model = scenario.build()?;
     let settings = SimulationSettings::default()
+        .law(ControlLaw::Lyapunov { k0: 1.0 })
         .horizon(horizon)
         .output_interval(0.25)
         // while the users walk α > 0 and F → 0 would demand unbounded speed (docs/math.md §4)

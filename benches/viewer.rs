@@ -29,7 +29,7 @@ fn large_report(users: usize, uavs: usize, frames: usize) -> Value {
         "format": "parasdm/1", "kind": "uav_network", "name": format!("{users} users × {uavs} UAVs"),
         "generate": {"users": users, "uavs": uavs, "seed": 7, "side": 10.0, "motion": {"random": {"speed": 0.5}}},
         "placement": "spread",
-        "solver": {"beta": 10.0, "k0": 1.0, "integrator": "rk4", "time_step": 0.01,
+        "solver": {"beta": 10.0, "law": "lyapunov", "k0": 1.0, "integrator": "rk4", "time_step": 0.01,
                    "horizon": frames as f64 * 0.01, "output_interval": 0.01, "speed_limit": 2.0}
     });
     let ModelFile::UavNetwork(file) = format::parse(&doc.to_string()).expect("a valid file") else {

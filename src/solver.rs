@@ -13,8 +13,9 @@ use crate::capacity::{ConstrainedSolution, ConstrainedSolver};
 use crate::error::{Error, Result};
 use crate::hard::{solve_hard_with, HardEvaluation, HardSettings};
 use crate::model::compiled::CompiledModel;
-use crate::model::params::Parameters;
+use crate::model::params::{Parameters, Role};
 use crate::soft::{FixedPoint, SoftSolution, SoftSolver};
+use faer::Mat;
 
 mod sealed {
     /// Only the crate's solvers implement [`FixedPointSolver`](super::FixedPointSolver).
@@ -106,6 +107,69 @@ pub(crate) trait Drivable<'m>: FixedPointSolver<'m> {
         old: (&[f64], &FixedPoint),
         new: (&[f64], &FixedPoint),
     ) -> Result<f64>;
+    /// `H = ∂²𝒱/∂θ₂²` over the manipulable components (symmetric) and `Mκ =
+    /// (∂²𝒱/∂θ₂∂θ₁) κ`, at the present solution, whose parameters are `params` (`kappa` laid
+    /// out like θ). May move the solver's parameters (and drop its solution) on the way.
+    fn tracking_curvature(
+        &mut self,
+        params: &mut Parameters,
+        kappa: &[f64],
+    ) -> Result<(Mat<f64>, Vec<f64>)>;
+}
+
+/// Relative step of [`central_curvature`]: the constrained gradient is exact to about the
+/// solver's tolerance, so a step of `10⁻⁵ max(1, ‖θ‖_∞)` leaves errors of order 1e-7 relative.
+const CONSTRAINED_CURVATURE_STEP: f64 = 1e-5;
+
+/// `H` and `Mκ` by central differences of the solver's gradient: one pair of solves per
+/// manipulable component and one pair along κ (docs/math.md §8, for fixed points without a
+/// second-order adjoint).
+fn central_curvature<'m, S: FixedPointSolver<'m>>(
+    solver: &mut S,
+    params: &mut Parameters,
+    kappa: &[f64],
+) -> Result<(Mat<f64>, Vec<f64>)> {
+    let theta = params.as_slice().to_vec();
+    let manipulable = params.components_with(Role::Manipulable);
+    let prescribed = params.components_with(Role::Prescribed);
+    let step = CONSTRAINED_CURVATURE_STEP * theta.iter().fold(1.0f64, |m, x| m.max(x.abs()));
+    let mut difference = |direction: &[(usize, f64)]| -> Result<Vec<f64>> {
+        let mut ends = Vec::with_capacity(2);
+        for sign in [1.0, -1.0] {
+            params.as_mut_slice().copy_from_slice(&theta);
+            for &(i, d) in direction {
+                params.as_mut_slice()[i] += sign * step * d;
+            }
+            solver.set_parameters(params)?;
+            solver.solve()?;
+            ends.push(solver.gradient()?);
+        }
+        Ok(manipulable
+            .iter()
+            .map(|&i| (ends[0][i] - ends[1][i]) / (2.0 * step))
+            .collect())
+    };
+    let m = manipulable.len();
+    let mut h = Mat::<f64>::zeros(m, m);
+    for (j, &c) in manipulable.iter().enumerate() {
+        let column = difference(&[(c, 1.0)])?;
+        for (i, v) in column.into_iter().enumerate() {
+            h[(i, j)] = v;
+        }
+    }
+    let scale = prescribed
+        .iter()
+        .fold(0.0f64, |s, &i| s.max(kappa[i].abs()));
+    let m_kappa = if scale > 0.0 {
+        let along: Vec<(usize, f64)> = prescribed.iter().map(|&i| (i, kappa[i] / scale)).collect();
+        difference(&along)?.into_iter().map(|v| v * scale).collect()
+    } else {
+        vec![0.0; m]
+    };
+    params.as_mut_slice().copy_from_slice(&theta);
+    solver.set_parameters(params)?;
+    let symmetric = Mat::from_fn(m, m, |i, j| 0.5 * (h[(i, j)] + h[(j, i)]));
+    Ok((symmetric, m_kappa))
 }
 
 impl<'m> FixedPointSolver<'m> for SoftSolver<'m> {
@@ -144,6 +208,15 @@ impl<'m> FixedPointSolver<'m> for SoftSolver<'m> {
 
 impl<'m> Drivable<'m> for SoftSolver<'m> {
     const RELOCATABLE: bool = true;
+    fn tracking_curvature(
+        &mut self,
+        _: &mut Parameters,
+        kappa: &[f64],
+    ) -> Result<(Mat<f64>, Vec<f64>)> {
+        let mut hessian = self.hessian()?;
+        let block = hessian.manipulable_block()?;
+        Ok((block.matrix, hessian.mixed_product(kappa)?))
+    }
     fn policy_occupancy(&mut self, policy: &[f64], values: &[f64]) -> Result<Vec<f64>> {
         self.occupancy_at(policy, values)
     }
@@ -222,6 +295,15 @@ impl<'m> FixedPointSolver<'m> for ConstrainedSolver<'m> {
 
 impl<'m> Drivable<'m> for ConstrainedSolver<'m> {
     const RELOCATABLE: bool = false;
+    /// By central differences of the exact constrained gradient (docs/math.md §7): the
+    /// second-order adjoint covers the unconstrained fixed point only.
+    fn tracking_curvature(
+        &mut self,
+        params: &mut Parameters,
+        kappa: &[f64],
+    ) -> Result<(Mat<f64>, Vec<f64>)> {
+        central_curvature(self, params, kappa)
+    }
     fn policy_occupancy(&mut self, policy: &[f64], values: &[f64]) -> Result<Vec<f64>> {
         self.soft_solver_mut().occupancy_at(policy, values)
     }

@@ -43,7 +43,7 @@ fn stop_at() -> Value {
         "format": "parasdm/1", "kind": "uav_network", "name": "six-users",
         "generate": {"users": 6, "uavs": 2, "seed": 4, "motion": {"stop_at": {"stop_time": 0.5, "speed": 0.5}}},
         "placement": "spread",
-        "solver": {"beta": 20.0, "k0": 1.0, "horizon": 1.0, "output_interval": 0.25, "speed_limit": 5.0}
+        "solver": {"beta": 20.0, "law": "lyapunov", "k0": 1.0, "horizon": 1.0, "output_interval": 0.25, "speed_limit": 5.0}
     })
 }
 
@@ -98,7 +98,7 @@ fn the_base_flying_away_is_a_flagged_stop_with_exit_0() {
         "users": [{"position": [0.0, 0.0]}, {"position": [1.0, 0.0]}],
         "base": {"position": [0.5, -2.0], "dynamics": {"constant_velocity": {"velocity": [0.0, -3.0]}}},
         "uav_positions": [[0.5, -1.0]],
-        "solver": {"beta": 20.0, "horizon": 20.0, "output_interval": 1.0}
+        "solver": {"beta": 20.0, "law": "lyapunov", "horizon": 20.0, "output_interval": 1.0}
     });
     let dir = scratch("fly-away");
     let file = write(&dir, "fly-away.json", &doc);

@@ -4,8 +4,8 @@
 use std::path::PathBuf;
 use std::process::{Command, Output};
 
+use parasdm::dynamics::{ControlLaw, Integrator, SimulationSettings, Simulator, Stop};
 use parasdm::dynamics::{Dynamics, Waypoint};
-use parasdm::dynamics::{Integrator, SimulationSettings, Simulator, Stop};
 use parasdm::models::clustering::Clustering;
 use parasdm::{ParaSdm, Role, SoftSettings};
 use serde_json::Value;
@@ -152,6 +152,7 @@ fn facilities_follow_the_points_and_settle_at_the_soft_centroids() {
 fn the_adaptive_step_stalling_on_the_sliding_law_is_a_flagged_stop() {
     let model = walking_blobs();
     let settings = SimulationSettings::default()
+        .law(ControlLaw::Lyapunov { k0: 1.0 })
         .horizon(8.0)
         .output_interval(1.0)
         .max_steps(20_000)

@@ -23,7 +23,7 @@ fn explicit() -> Value {
         ],
         "base": {"position": [2.0, -3.0], "dynamics": {"constant_velocity": {"velocity": [0.0, 0.1]}}},
         "uav_positions": [[1.0, 1.0], [3.0, 1.0]],
-        "solver": {"beta": 5.0, "k0": 2.0, "horizon": 3.0, "integrator": "rk4", "time_step": 0.005, "speed_limit": 1.5}
+        "solver": {"beta": 5.0, "law": "lyapunov", "k0": 2.0, "horizon": 3.0, "integrator": "rk4", "time_step": 0.005, "speed_limit": 1.5}
     })
 }
 

@@ -2,7 +2,7 @@
 
 use parasdm::dynamics::feedback;
 use parasdm::dynamics::Dynamics;
-use parasdm::dynamics::{ControlLaw, Integrator, SimulationSettings, Simulator, Stop};
+use parasdm::dynamics::{ControlLaw, Integrator, Sampling, SimulationSettings, Simulator, Stop};
 use parasdm::models::random::{RandomModel, RandomModelSpec};
 use parasdm::models::relay::RelayNetwork;
 use parasdm::models::uav::{UavMotion, UavScenario};
@@ -193,6 +193,7 @@ fn free_energy_never_rises_and_the_gradient_vanishes_once_users_stop() {
     };
     let model = scenario.build().unwrap();
     let settings = SimulationSettings::default()
+        .law(ControlLaw::Lyapunov { k0: 1.0 })
         .horizon(3.0)
         .output_interval(0.25)
         .speed_limit(Some(5.0))
@@ -233,6 +234,7 @@ fn blow_up_is_detected_when_the_base_flies_away() {
     )
     .unwrap();
     let settings = SimulationSettings::default()
+        .law(ControlLaw::Lyapunov { k0: 1.0 })
         .horizon(20.0)
         .max_control_norm(1e3)
         .beta(20.0)
@@ -269,6 +271,20 @@ fn bad_settings_are_rejected() {
     let default = SimulationSettings::default();
     for (bad, setting) in [
         (default.law(ControlLaw::Lyapunov { k0: 0.0 }), "k0"),
+        (
+            default.law(ControlLaw::Tracking {
+                gain: -1.0,
+                sampling: None,
+            }),
+            "gain",
+        ),
+        (
+            default.law(ControlLaw::Tracking {
+                gain: 1.0,
+                sampling: Some(Sampling::every(f64::INFINITY)),
+            }),
+            "sampling_period",
+        ),
         (default.horizon(f64::NAN), "horizon"),
         (default.output_interval(2.0), "output_interval"),
         (

@@ -3,8 +3,8 @@
 
 use std::path::{Path, PathBuf};
 
-use parasdm::dynamics::{Simulation, SimulationSettings, Simulator, Stop};
-use parasdm::format::{self, ModelFile, NamedModel, SimulationReport};
+use parasdm::dynamics::{ControlLaw, Simulation, SimulationSettings, Simulator, Stop};
+use parasdm::format::{self, LawSpec, ModelFile, NamedModel, SimulationReport, SolverSection};
 use parasdm::render::svg::{Labels, NetworkFrame};
 use serde::Serialize;
 
@@ -39,6 +39,18 @@ pub struct SimulateArgs {
     /// Final time (overrides solver.horizon)
     #[arg(long, allow_negative_numbers = true)]
     pub horizon: Option<f64>,
+    /// Control law (overrides solver.law; default tracking)
+    #[arg(long, value_enum)]
+    pub law: Option<format::LawSpec>,
+    /// Gain K of the tracking law (overrides solver.gain)
+    #[arg(long, allow_negative_numbers = true)]
+    pub gain: Option<f64>,
+    /// Sampling period h of the tracking law (overrides solver.sampling_period)
+    #[arg(long, allow_negative_numbers = true)]
+    pub sampling_period: Option<f64>,
+    /// Gain K0 of the Lyapunov law (overrides solver.k0)
+    #[arg(long, allow_negative_numbers = true)]
+    pub k0: Option<f64>,
     /// Route of the constrained policy solves, for files with a `capacity` (overrides
     /// solver.route; default fast)
     #[arg(long, value_enum)]
@@ -65,6 +77,7 @@ fn companion(path: &Path) -> PathBuf {
 fn settings(args: &SimulateArgs, parsed: &ModelFile) -> Result<SimulationSettings, Failure> {
     let section = parsed.solver();
     let mut settings = format::simulation_settings_from(section);
+    settings.law = law(args, section)?;
     if let Some(route) = args.route {
         settings.policy.route = route;
     }
@@ -87,6 +100,36 @@ fn settings(args: &SimulateArgs, parsed: &ModelFile) -> Result<SimulationSetting
         return Err(Failure(2));
     }
     Ok(settings)
+}
+
+/// The file's law with the command line's `--law`, `--gain`, `--sampling-period` and `--k0`;
+/// a switch of law drops the file's gains of the other one, a flag of the law not run is an
+/// error.
+fn law(args: &SimulateArgs, section: Option<&SolverSection>) -> Result<ControlLaw, Failure> {
+    let mut sec = section.cloned().unwrap_or_default();
+    if let Some(law) = args.law {
+        if sec.law.unwrap_or(LawSpec::Tracking) != law {
+            (sec.gain, sec.sampling_period, sec.k0) = (None, None, None);
+        }
+        sec.law = Some(law);
+    }
+    let tracking = sec.law.unwrap_or(LawSpec::Tracking) == LawSpec::Tracking;
+    let misplaced = if tracking {
+        args.k0
+            .map(|_| "--k0 is the gain of the Lyapunov law: add --law lyapunov")
+    } else if args.gain.is_some() || args.sampling_period.is_some() {
+        Some("--gain and --sampling-period belong to the tracking law, which --law lyapunov replaces")
+    } else {
+        None
+    };
+    if let Some(reason) = misplaced {
+        eprintln!("error: {reason}");
+        return Err(Failure(2));
+    }
+    sec.gain = args.gain.or(sec.gain);
+    sec.sampling_period = args.sampling_period.or(sec.sampling_period);
+    sec.k0 = args.k0.or(sec.k0);
+    Ok(format::law_from(&sec))
 }
 
 /// Indices of the frames nearest to `times` (default: first, middle, last); a time after the

@@ -1,13 +1,19 @@
 //! The right-hand side of the closed loop, `θ̇ = [φ₁; ψ₁; u]`: at every evaluation the
-//! fixed point at θ (warm-started from the last one), its gradient, `F`, `α = Gᵀκ`, the
-//! control law and the speed limit.
+//! fixed point at θ (warm-started from the last one), its gradient, `F`, `α = Gᵀκ` (and for
+//! the tracking law `H` and `Mκ`), then, in this order, the control law and the per-block
+//! speed limit.
 
-use super::law::LawInput;
+use super::law::Sampling;
+use super::law::{LawInput, LawOutput};
+use super::tracking::tracking;
+use super::tracking::TrackingStep;
+use super::ControlLaw;
 use super::{Frame, SimulationSettings};
 use crate::error::{Error, Result};
 use crate::model::params::{Parameters, Role};
 use crate::soft::FixedPoint;
 use crate::solver::Drivable;
+use faer::Mat;
 
 /// The right-hand side at one point.
 #[derive(Debug, Clone)]
@@ -21,7 +27,26 @@ pub(super) struct Rate {
     /// `d𝒱/dt` the law predicts (after the speed limit, if it cut `u`).
     pub(super) predicted: f64,
     pub(super) saturated: bool,
+    /// The tracking law's solve (`None` under the Lyapunov law or its fall-back).
+    pub(super) tracking: Option<TrackingStep>,
+    /// Whether the tracking law regularised `H` or fell back to the Lyapunov law.
+    pub(super) regularised: bool,
     pub(super) constraint: Option<ConstraintState>,
+}
+
+/// The fixed point at one point of the loop and what the laws read from it.
+struct Point {
+    /// `κ`, laid out like θ.
+    kappa: Vec<f64>,
+    solution: FixedPoint,
+    gradient: Vec<f64>,
+    /// `F = ∂𝒱/∂θ₂`.
+    f: Vec<f64>,
+    /// `α = Gᵀκ`.
+    alpha: f64,
+    /// `H` and `Mκ` over the manipulable components.
+    curvature: Option<(Mat<f64>, Vec<f64>)>,
+    constraint: Option<ConstraintState>,
 }
 
 /// The constraints at one point: loads `Σ g_j μ`, prices `λ_j` and `max_j (load_j - bound_j)`.
@@ -98,76 +123,183 @@ impl<'m, 's, S: Drivable<'m>> Field<'s, S> {
         Ok((point, gradient, constraint))
     }
 
-    /// `θ̇` at `(θ, t)`.
-    pub(super) fn rate(&mut self, theta: &[f64], t: f64) -> Result<Rate> {
+    /// The prescribed velocities `κ` at `(θ, t)`, laid out like θ (0 off the prescribed
+    /// components); no solve.
+    pub(super) fn prescribed_velocity(&mut self, theta: &[f64], t: f64) -> Result<Vec<f64>> {
         self.params.as_mut_slice().copy_from_slice(theta);
-        let (solution, gradient, constraint) = self.solve()?;
-        self.evaluations += 1;
-        let mut theta_dot = vec![0.0; theta.len()];
+        let mut velocity = vec![0.0; theta.len()];
         self.solver
             .model()
             .model()
-            .prescribed_velocity(&self.params, t, &mut theta_dot);
+            .prescribed_velocity(&self.params, t, &mut velocity);
         // only prescribed components move on their own
         let mut kappa = vec![0.0; theta.len()];
         for &i in &self.prescribed {
-            kappa[i] = theta_dot[i];
+            kappa[i] = velocity[i];
         }
-        theta_dot.copy_from_slice(&kappa);
-        if let Some(i) = theta_dot.iter().position(|v| !v.is_finite()) {
+        if let Some(i) = kappa.iter().position(|v| !v.is_finite()) {
             return Err(Error::ParameterMismatch {
                 reason: format!("prescribed velocity of component {i} is not finite"),
             });
         }
+        Ok(kappa)
+    }
+
+    /// The fixed point at `(θ, t)` and what the laws read from it; `H` and `Mκ` if
+    /// `curvature`.
+    fn evaluate(&mut self, theta: &[f64], t: f64, curvature: bool) -> Result<Point> {
+        let kappa = self.prescribed_velocity(theta, t)?;
+        let (solution, gradient, constraint) = self.solve()?;
+        self.evaluations += 1;
         let alpha: f64 = self
             .prescribed
             .iter()
             .map(|&i| gradient[i] * kappa[i])
             .sum();
         let f: Vec<f64> = self.manipulable.iter().map(|&i| gradient[i]).collect();
-        let mut u = vec![0.0; f.len()];
-        let mut predicted = self
-            .settings
-            .law
-            .control(&LawInput { f: &f, alpha }, &mut u);
+        let curvature = if curvature {
+            Some(self.solver.tracking_curvature(&mut self.params, &kappa)?)
+        } else {
+            None
+        };
+        Ok(Point {
+            kappa,
+            solution,
+            gradient,
+            f,
+            alpha,
+            curvature,
+            constraint,
+        })
+    }
+
+    /// `θ̇` at `(θ, t)`: the law, then the speed limit. Under the sampled tracking law, the
+    /// velocity the controller holds from the sample at `t` on.
+    pub(super) fn rate(&mut self, theta: &[f64], t: f64) -> Result<Rate> {
+        let law = self.settings.law;
+        let point = self.evaluate(theta, t, law.needs_curvature())?;
+        let mut u = vec![0.0; point.f.len()];
+        let (output, point) = match law {
+            ControlLaw::Tracking {
+                sampling: Some(sampling),
+                ..
+            } => self.sampled_control(theta, t, sampling, point, &mut u)?,
+            _ => {
+                let output = law.control(
+                    &LawInput {
+                        f: &point.f,
+                        alpha: point.alpha,
+                        curvature: point.curvature.as_ref().map(|(h, mk)| (h, mk.as_slice())),
+                    },
+                    &mut u,
+                );
+                (output, point)
+            }
+        };
+        let LawOutput {
+            mut predicted,
+            tracking,
+            regularised,
+        } = output;
+        let mut theta_dot = point.kappa.clone();
         for (&i, ui) in self.manipulable.iter().zip(&u) {
             theta_dot[i] = *ui;
         }
-        let mut saturated = false;
-        if let Some(limit) = self.settings.speed_limit {
-            for block in &self.blocks {
-                let speed = theta_dot[block.clone()]
+        let saturated = self.limit_speed(&mut theta_dot);
+        if saturated {
+            predicted = point.alpha
+                + self
+                    .manipulable
                     .iter()
-                    .map(|v| v * v)
-                    .sum::<f64>()
-                    .sqrt();
-                if speed > limit {
-                    saturated = true;
-                    theta_dot[block.clone()]
-                        .iter_mut()
-                        .for_each(|v| *v *= limit / speed);
-                }
-            }
-            if saturated {
-                predicted = alpha
-                    + self
-                        .manipulable
-                        .iter()
-                        .map(|&i| gradient[i] * theta_dot[i])
-                        .sum::<f64>();
-            }
+                    .map(|&i| point.gradient[i] * theta_dot[i])
+                    .sum::<f64>();
         }
         let norm = |x: &mut dyn Iterator<Item = f64>| x.map(|v| v * v).sum::<f64>().sqrt();
         Ok(Rate {
-            grad_norm: norm(&mut f.iter().copied()),
+            grad_norm: norm(&mut point.f.iter().copied()),
             control_norm: norm(&mut self.manipulable.iter().map(|&i| theta_dot[i])),
             theta_dot,
-            solution,
-            alpha,
+            solution: point.solution,
+            alpha: point.alpha,
             predicted,
             saturated,
-            constraint,
+            regularised,
+            tracking,
+            constraint: point.constraint,
         })
+    }
+
+    /// The sampled-data controller at the sample `(θ, t)`, `point` its evaluation with `H` and
+    /// `Mκ`: `sampling.corrections` Newton steps `-(H + λI)⁻¹F` on the problem frozen at `t`
+    /// (each evaluated anew at a point not flown to), then, with `sampling.prediction`, the
+    /// step `-(H + λI)⁻¹Mκ h` along the optimum's motion; `u` = (that point − θ₂) / h.
+    fn sampled_control(
+        &mut self,
+        theta: &[f64],
+        t: f64,
+        sampling: Sampling,
+        point: Point,
+        u: &mut [f64],
+    ) -> Result<(LawOutput, Point)> {
+        let period = sampling.period;
+        let zero = vec![0.0; point.f.len()];
+        let mut target = theta.to_vec();
+        let mut regularised = false;
+        let mut first = None;
+        let mut at = None;
+        let manipulable = self.manipulable.clone();
+        // one Newton step (b = F) or the prediction (b = Mκ) at `at`, added to the target
+        let mut step = |at: &Point, prediction: bool, target: &mut [f64]| -> Result<()> {
+            let (h, m_kappa) = at.curvature.as_ref().ok_or(Error::NoSolution)?;
+            let (f, b) = if prediction {
+                (&zero, m_kappa)
+            } else {
+                (&at.f, &zero)
+            };
+            let mut d = vec![0.0; zero.len()];
+            let solved = tracking(h.as_ref(), b, f, 1.0, &mut d);
+            regularised |= solved.is_none_or(|s| s.regularised());
+            first = first.or(solved);
+            let scale = if prediction { period } else { 1.0 };
+            for (&i, di) in manipulable.iter().zip(&d) {
+                target[i] += scale * di;
+            }
+            Ok(())
+        };
+        for _ in 0..sampling.corrections {
+            step(at.as_ref().unwrap_or(&point), false, &mut target)?;
+            at = Some(self.evaluate(&target, t, true)?);
+        }
+        if sampling.prediction {
+            step(at.as_ref().unwrap_or(&point), true, &mut target)?;
+        }
+        for (ui, &i) in u.iter_mut().zip(&self.manipulable) {
+            *ui = (target[i] - theta[i]) / period;
+        }
+        let output = LawOutput {
+            predicted: point.alpha + point.f.iter().zip(&*u).map(|(f, u)| f * u).sum::<f64>(),
+            tracking: first,
+            regularised,
+        };
+        Ok((output, point))
+    }
+
+    /// Scales every manipulable block of `theta_dot` faster than the speed limit down to it,
+    /// keeping the block's direction; returns whether any was.
+    fn limit_speed(&self, theta_dot: &mut [f64]) -> bool {
+        let Some(limit) = self.settings.speed_limit else {
+            return false;
+        };
+        let mut saturated = false;
+        for block in &self.blocks {
+            let velocity = &mut theta_dot[block.clone()];
+            let speed = velocity.iter().map(|v| v * v).sum::<f64>().sqrt();
+            if speed > limit {
+                saturated = true;
+                velocity.iter_mut().for_each(|v| *v *= limit / speed);
+            }
+        }
+        saturated
     }
 
     /// The frame at `(t, θ)`, where `rate` was evaluated.

@@ -31,6 +31,49 @@ fn axpy(y: &[f64], h: f64, terms: &[(f64, &[f64])]) -> Vec<f64> {
 }
 
 /// Failures a smaller step can avoid (a trial point past a critical β, γ = 1).
+/// The plant over one period of the sampled law: the manipulable blocks at the velocity the
+/// controller holds, the prescribed ones by classical RK4 substeps of `κ(θ, t)` (the fixed
+/// integrator's step, or a tenth of the output interval under adaptive steps).
+fn hold<'m, S: Drivable<'m>>(
+    field: &mut Field<'_, S>,
+    settings: &SimulationSettings,
+    (t, theta, rate): (f64, &[f64], &Rate),
+    period: f64,
+) -> Result<Vec<f64>> {
+    let substep = match settings.integrator {
+        Integrator::Euler { step } | Integrator::Rk4 { step } => step,
+        Integrator::Adaptive { .. } => settings.output_interval / 10.0,
+    };
+    let n = (period / substep).ceil().max(1.0) as usize;
+    let dt = period / n as f64;
+    let kappa = field.prescribed_velocity(theta, t)?;
+    let held: Vec<f64> = rate
+        .theta_dot
+        .iter()
+        .zip(&kappa)
+        .map(|(v, k)| v - k)
+        .collect();
+    let mut velocity = |y: &[f64], s: f64| -> Result<Vec<f64>> {
+        let mut v = field.prescribed_velocity(y, s)?;
+        v.iter_mut().zip(&held).for_each(|(vi, h)| *vi += h);
+        Ok(v)
+    };
+    let mut y = theta.to_vec();
+    for k in 0..n {
+        let s = t + k as f64 * dt;
+        let k1 = velocity(&y, s)?;
+        let k2 = velocity(&axpy(&y, dt / 2.0, &[(1.0, &k1)]), s + dt / 2.0)?;
+        let k3 = velocity(&axpy(&y, dt / 2.0, &[(1.0, &k2)]), s + dt / 2.0)?;
+        let k4 = velocity(&axpy(&y, dt, &[(1.0, &k3)]), s + dt)?;
+        y = axpy(
+            &y,
+            dt / 6.0,
+            &[(1.0, &k1), (2.0, &k2), (2.0, &k3), (1.0, &k4)],
+        );
+    }
+    Ok(y)
+}
+
 fn recoverable(e: &Error) -> bool {
     matches!(e, Error::Divergence { .. } | Error::NotConverged { .. })
 }
@@ -46,6 +89,17 @@ pub(super) fn advance<'m, S: Drivable<'m>>(
     (step, h): (f64, f64),
     rejected: &mut usize,
 ) -> Result<Option<Step>> {
+    if let Some(sampling) = settings.law.sampling() {
+        let y = hold(field, settings, (t, theta, rate), step.min(sampling.period))?;
+        let used = step.min(sampling.period);
+        let r = field.rate(&y, t + used)?;
+        return Ok(Some(Step {
+            theta: y,
+            rate: r,
+            used,
+            next_h: sampling.period,
+        }));
+    }
     match settings.integrator {
         Integrator::Euler { .. } => {
             let y = axpy(theta, step, &[(1.0, &rate.theta_dot)]);
@@ -134,9 +188,12 @@ pub(super) fn advance<'m, S: Drivable<'m>>(
                     .fold(0.0, f64::max);
                 let v_old = rate.solution.free_energy;
                 let v_new = r4.solution.free_energy;
-                // a saturated step carries no decrease guarantee; any other must not raise 𝒱
-                let decreased =
-                    v_new <= v_old + 1e-12 * v_old.abs().max(1.0) || rate.saturated || r4.saturated;
+                // a saturated step carries no decrease guarantee; any other of a law that
+                // lowers 𝒱 must not raise it (the tracking law's 𝒱 follows the optimum's)
+                let decreased = !settings.law.decreases_free_energy()
+                    || v_new <= v_old + 1e-12 * v_old.abs().max(1.0)
+                    || rate.saturated
+                    || r4.saturated;
                 if err <= 1.0 && decreased {
                     let grow = if err > 0.0 {
                         (0.9 * err.powf(-1.0 / 3.0)).clamp(0.2, 5.0)

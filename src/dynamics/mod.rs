@@ -30,9 +30,11 @@ pub(crate) mod motion;
 mod record;
 mod settings;
 mod simulator;
+pub(crate) mod tracking;
 
-pub use law::{feedback, ControlLaw};
+pub use law::{feedback, ControlLaw, Sampling, DEFAULT_TRACKING_GAIN};
 pub use motion::{Dynamics, Waypoint};
 pub use record::{Frame, Simulation, StepRecord, Stop};
 pub use settings::{Integrator, SimulationSettings};
 pub use simulator::Simulator;
+pub use tracking::{tracking, TrackingStep, RIDGE};

@@ -26,8 +26,19 @@ pub struct StepRecord {
     pub sweeps: usize,
     /// Wall time of the step in seconds.
     pub wall_time: f64,
-    /// Whether the speed limit cut `u` on this step.
+    /// Whether the speed limit cut `u` at the end of this step (scaling a block's velocity
+    /// down to the limit, its direction kept).
     pub saturated: bool,
+    /// Under the tracking law: whether `H` at the end of the step needed the
+    /// Levenberg–Marquardt shift (indefinite or nearly singular: a route switch, a split,
+    /// a UAV serving nobody) or had no curvature, so that the Lyapunov law stood in
+    /// (docs/math.md §8). Always false under the Lyapunov law.
+    pub hessian_regularised: bool,
+    /// Under the tracking law: `‖(H + λI)⁻¹F‖` at the end of the step, the Newton estimate
+    /// of the distance to the local optimum (`‖F‖` itself is `grad_norm`); `None` under the
+    /// Lyapunov law or its fall-back.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tracking_error: Option<f64>,
     /// `‖T(V + δV) - V*‖_∞` of the Taylor predictor, if requested.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub taylor_error: Option<f64>,

@@ -139,9 +139,10 @@ fn simulate<'m, S: Drivable<'m>>(
     let mut next_output = output_time(1);
     let mut guarantee_voided = rate.saturated;
     let mut rejected = 0;
-    let mut h = match settings.integrator {
-        Integrator::Adaptive { .. } => settings.output_interval * 1e-2,
-        Integrator::Euler { step } | Integrator::Rk4 { step } => step,
+    let mut h = match (settings.law.sampling(), settings.integrator) {
+        (Some(sampling), _) => sampling.period,
+        (None, Integrator::Adaptive { .. }) => settings.output_interval * 1e-2,
+        (None, Integrator::Euler { step } | Integrator::Rk4 { step }) => step,
     };
     let end = settings.horizon;
     let stop = loop {
@@ -214,6 +215,8 @@ fn simulate<'m, S: Drivable<'m>>(
             sweeps: field.sweeps - sweeps_before,
             wall_time: clock.elapsed().as_secs_f64(),
             saturated: new_rate.saturated,
+            hessian_regularised: new_rate.regularised,
+            tracking_error: new_rate.tracking.map(|t| t.newton_distance),
             taylor_error,
             constraint_excess: new_rate.constraint.as_ref().map(|c| c.excess),
         };
@@ -222,7 +225,9 @@ fn simulate<'m, S: Drivable<'m>>(
         t = t_new;
         theta = new_theta;
         rate = new_rate;
-        if matches!(settings.integrator, Integrator::Adaptive { .. }) {
+        if matches!(settings.integrator, Integrator::Adaptive { .. })
+            || settings.law.sampling().is_some()
+        {
             h = next_h;
         }
         if reached_output {

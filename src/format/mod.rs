@@ -66,7 +66,7 @@ pub use error::{FormatError, Problem};
 pub use report::{
     anneal_report, solve_report, solve_report_with, ConstraintRecord, NamedMap, SolveReport,
 };
-pub use settings::{AnnealingSpec, IntegratorSpec, SolverSection};
+pub use settings::{AnnealingSpec, IntegratorSpec, LawSpec, SolverSection};
 pub use simulation::{report_with_frames, steps_csv, SimulationReport};
 pub use summary::ModelSummary;
 pub use tabular::{
@@ -74,7 +74,7 @@ pub use tabular::{
     Successor, TabularKind, TabularModel, TabularSdm, TransitionSpec, Waypoint, DEFAULT_EPSILON,
 };
 pub use uav::{
-    network_frames, simulation_report, simulation_settings_from, FrameRow, GenerateSpec,
+    law_from, network_frames, simulation_report, simulation_settings_from, FrameRow, GenerateSpec,
     MovingPoint, Placement, UavNetworkKind, UavNetworkModel,
 };
 

@@ -28,8 +28,9 @@ pub struct AnnealingSpec {
 
 /// Default solver settings stored in a model file; command-line flags override each one.
 ///
-/// `k0`, `time_step`, `horizon`, `integrator`, `output_interval` and `speed_limit` are read by
-/// `parasdm simulate` (`uav_network` files); `parasdm solve` ignores them.
+/// `law`, `gain`, `sampling_period`, `k0`, `time_step`, `horizon`, `integrator`,
+/// `output_interval` and `speed_limit` are read by `parasdm simulate` (`uav_network` files,
+/// moving `clustering` files); `parasdm solve` ignores them.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct SolverSection {
@@ -48,7 +49,18 @@ pub struct SolverSection {
     /// Annealing schedule (used when the model has manipulable parameters).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub annealing: Option<AnnealingSpec>,
-    /// Gain K0 > 0 of the feedback law u(F).
+    /// The control law of `parasdm simulate` (default `tracking`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub law: Option<LawSpec>,
+    /// Gain K > 0 of the tracking law (1/time: ‖F‖ decays like e^{-Kt}; default 10).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gain: Option<f64>,
+    /// Sampling period h > 0 of the tracking law: the controller sees the prescribed
+    /// parameters every h, predicts the optimum's motion and corrects by Newton steps, and
+    /// holds that velocity for the period (default: continuous).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sampling_period: Option<f64>,
+    /// Gain K0 > 0 of the Lyapunov feedback law u(F) (`"law": "lyapunov"`; default 1).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub k0: Option<f64>,
     /// Step Δt > 0 of the fixed-step integrators (`euler`, `rk4`) of `parasdm simulate`.
@@ -70,6 +82,19 @@ pub struct SolverSection {
     /// Route of the constrained policy solves (files with constraints). Default: `fast`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub route: Option<PolicyRoute>,
+}
+
+/// The control law of a closed-loop simulation (docs/math.md §4 and §8).
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema, clap::ValueEnum,
+)]
+#[serde(rename_all = "snake_case")]
+pub enum LawSpec {
+    /// Prediction–correction: `u = -H⁻¹(Mκ + K F)` keeps the manipulable parameters on the
+    /// moving optimum (gain `gain`).
+    Tracking,
+    /// The paper's Lyapunov law `u(F)`: `d𝒱/dt ≤ -K0 FᵀF - |α|` (gain `k0`).
+    Lyapunov,
 }
 
 /// The time integrator of a closed-loop simulation.
@@ -112,6 +137,35 @@ impl SolverSection {
             ));
         }
         positive(problems, &format!("{path}.k0"), "K0", self.k0);
+        positive(problems, &format!("{path}.gain"), "the gain K", self.gain);
+        positive(
+            problems,
+            &format!("{path}.sampling_period"),
+            "the sampling period",
+            self.sampling_period,
+        );
+        let law = self.law.unwrap_or(LawSpec::Tracking);
+        let misplaced = match law {
+            LawSpec::Tracking if self.k0.is_some() => Some((
+                "k0",
+                "k0 is the gain of the Lyapunov law, but this file runs the tracking law \
+                 (solver.law, default \"tracking\"): set \"law\": \"lyapunov\", or give the \
+                 tracking law's gain as \"gain\"",
+            )),
+            LawSpec::Lyapunov if self.gain.is_some() || self.sampling_period.is_some() => Some((
+                if self.gain.is_some() {
+                    "gain"
+                } else {
+                    "sampling_period"
+                },
+                "gain and sampling_period belong to the tracking law, but this file runs the \
+                 Lyapunov law (\"law\": \"lyapunov\", whose gain is \"k0\")",
+            )),
+            _ => None,
+        };
+        if let Some((field, reason)) = misplaced {
+            problems.push(Problem::new(format!("{path}.{field}"), reason));
+        }
         positive(
             problems,
             &format!("{path}.time_step"),

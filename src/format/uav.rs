@@ -38,13 +38,15 @@ use super::checks::check_dynamics;
 use super::constraints::{check_feasible, UavCapacity};
 use super::error::{FormatError, Problem};
 use super::report::{constraint_records, ConstraintRecord, NamedMap};
-use super::settings::{IntegratorSpec, SolverSection};
+use super::settings::{IntegratorSpec, LawSpec, SolverSection};
 use super::simulation::{frames_with_parameters, report_with_frames, SimulationReport};
 use super::{FormatVersion, NamedModel};
 use crate::anneal::{AnnealSettings, Annealer};
 use crate::capacity::Constraint;
 use crate::dynamics::motion::Dynamics;
-use crate::dynamics::{ControlLaw, Integrator, Simulation, SimulationSettings};
+use crate::dynamics::{
+    ControlLaw, Integrator, Sampling, Simulation, SimulationSettings, DEFAULT_TRACKING_GAIN,
+};
 use crate::model::params::Role;
 use crate::models::relay::{spread_out, RelayNetwork};
 use crate::models::uav::{UavMotion, UavScenario};
@@ -397,8 +399,23 @@ fn base_dynamics(m: &UavNetworkModel) -> Option<Dynamics> {
     m.base.as_ref().and_then(|b| b.dynamics.clone())
 }
 
+/// The control law of a `"solver"` section: `law` (default tracking) with its gain, `gain`
+/// and `sampling_period` for the tracking law, `k0` for the Lyapunov law (defaults of
+/// [`DEFAULT_TRACKING_GAIN`] and `K0 = 1`).
+pub fn law_from(sec: &SolverSection) -> ControlLaw {
+    match sec.law.unwrap_or(LawSpec::Tracking) {
+        LawSpec::Tracking => ControlLaw::Tracking {
+            gain: sec.gain.unwrap_or(DEFAULT_TRACKING_GAIN),
+            sampling: sec.sampling_period.map(Sampling::every),
+        },
+        LawSpec::Lyapunov => ControlLaw::Lyapunov {
+            k0: sec.k0.unwrap_or(1.0),
+        },
+    }
+}
+
 /// Simulation settings from a file's `"solver"` section (defaults of
-/// [`SimulationSettings`] where absent): `k0`, `horizon`, `output_interval` (default
+/// [`SimulationSettings`] where absent): the law ([`law_from`]), `horizon`, `output_interval` (default
 /// horizon / 20), `speed_limit`, `integrator` with `time_step` (default 1e-2) for `euler` and
 /// `rk4`, and the Bellman settings of [`settings_from`](super::settings_from) (β default 10).
 pub fn simulation_settings_from(section: Option<&SolverSection>) -> SimulationSettings {
@@ -410,9 +427,7 @@ pub fn simulation_settings_from(section: Option<&SolverSection>) -> SimulationSe
         s.output_interval = s.horizon / 20.0;
         return s;
     };
-    if let Some(k0) = sec.k0 {
-        s.law = ControlLaw::Lyapunov { k0 };
-    }
+    s.law = law_from(sec);
     if let Some(h) = sec.horizon {
         s.horizon = h;
     }
