@@ -59,15 +59,22 @@
 //! dense block over the manipulable components, the mixed product with the prescribed
 //! velocities, and conjugate gradients by products.
 //!
-//! **Feedback law** ([`dynamics::ControlLaw`], [`dynamics::feedback`]): with `F` the gradient
-//! over the manipulable blocks, `G` over the prescribed ones, `κ` their prescribed velocities
-//! and `α = Gᵀκ`,
+//! **Control laws** ([`dynamics::ControlLaw`]): with `F` the gradient over the manipulable
+//! blocks, `G` over the prescribed ones, `κ` their prescribed velocities, `α = Gᵀκ`,
+//! `H = ∂²𝒱/∂θ₂²` and `M = ∂²𝒱/∂θ₂∂θ₁`, the default **tracking law**
+//! ([`dynamics::tracking()`], docs/math.md §8)
+//!
+//! $$u = -(H + \lambda I)^{-1}(M\kappa + K F), \qquad \frac{dF}{dt} = -K F \ (\lambda = 0),$$
+//!
+//! keeps the manipulable parameters on the moving optimum (a Levenberg–Marquardt shift `λ`
+//! where `H` is not safely positive definite), optionally sampled every `h`
+//! ([`dynamics::Sampling`]); the paper's **Lyapunov law** ([`dynamics::feedback`], §4)
 //!
 //! $$u(F) = -\Big[K_0 + \frac{\alpha + \sqrt{\alpha^2 + (F^\top F)^2}}{F^\top F}\Big]F,
-//!   \qquad \frac{d\mathcal V}{dt} = -K_0F^\top F - \sqrt{\alpha^2 + (F^\top F)^2} \le -|\alpha| .$$
+//!   \qquad \frac{d\mathcal V}{dt} = -K_0F^\top F - \sqrt{\alpha^2 + (F^\top F)^2} \le -|\alpha|,$$
 //!
-//! [`Simulator`] integrates `θ̇ = [κ; u(F)]`, re-solving the soft fixed point at every
-//! evaluation ([`dynamics::Dynamics`] holds the prescribed laws).
+//! makes `𝒱` decrease instead. [`Simulator`] integrates `θ̇ = [κ; u]`, re-solving the soft
+//! fixed point at every evaluation ([`dynamics::Dynamics`] holds the prescribed laws).
 //!
 //! **Annealing** ([`Annealer`], [`mod@anneal`]): minimise `𝒱` over the manipulable parameters
 //! while β grows geometrically (`β ← τβ`), warm-starting each β, with a weighted-centroid or
@@ -177,6 +184,8 @@
 //!   (more β steps, each cheap thanks to warm starts); 2 is faster but can skip a split.
 //!   Start `beta_min` below the first phase transition (≈ `1 / (2 · largest variance)` for
 //!   squared distances) and end `beta_max` where the hard cost no longer changes.
+//! * **K** ([`dynamics::ControlLaw::Tracking`]): `‖F‖` decays like `e^{-Kt}`; `K Δt` well
+//!   below 1 for fixed steps. The default 10 suits the bundled Δt = 0.01.
 //! * **K0** ([`dynamics::ControlLaw::Lyapunov`]): the decrease rate `d𝒱/dt ≤ -K0 FᵀF`; a
 //!   larger K0 converges faster but makes the closed loop stiffer. 1 is a sane default.
 //! * **time step**: the closed loop is stiff. Prefer [`dynamics::Integrator::Adaptive`] (error

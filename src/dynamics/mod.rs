@@ -1,15 +1,17 @@
-//! Dynamic para-SDMs: steer the manipulable parameters by a control law ([`ControlLaw`],
-//! the Lyapunov law `u(F)` of [`feedback`]) while the prescribed ones move ([`Dynamics`]),
-//! recomputing the soft policy along the way (docs/math.md §4–5): [`Simulator`].
+//! Dynamic para-SDMs: steer the manipulable parameters by a control law ([`ControlLaw`]: the
+//! tracking law of [`tracking()`], continuous or sampled, or the Lyapunov law `u(F)` of
+//! [`feedback`]) while the prescribed ones move ([`Dynamics`]), recomputing the soft policy
+//! along the way (docs/math.md §4, §5, §8): [`Simulator`].
 //!
 //! The state is the full parameter vector θ with `θ̇ = [φ₁; ψ₁; u]` (fixed blocks still).
 //! Every evaluation of the right-hand side solves the fixed point at θ (warm-started from the
 //! last one; with constraints the constrained one of [`crate::capacity`]), takes its
-//! gradient, forms `F`, `α = Gᵀκ` and the law's control `u`. Integrators:
+//! gradient (and for the tracking law the Hessian block `H` and `Mκ`), forms `F`, `α = Gᵀκ`
+//! and the law's control `u`, then applies the per-block speed limit. Integrators:
 //!
 //! * [`Integrator::Adaptive`]: the Bogacki–Shampine 3(2) pair with error control; a step is
-//!   accepted only if its local error is within tolerance **and** the realised `𝒱` did not
-//!   rise (the closed loop is stiff: docs/math.md §4);
+//!   accepted only if its local error is within tolerance **and**, under the Lyapunov law,
+//!   the realised `𝒱` did not rise (the closed loop is stiff: docs/math.md §4);
 //! * [`Integrator::Euler`] and [`Integrator::Rk4`]: fixed steps, for comparison.
 //!
 //! When the law demands ever larger speeds (α > 0 while `F → 0`: nothing can keep `𝒱`

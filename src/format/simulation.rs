@@ -52,11 +52,11 @@ pub fn report_with_frames<F>(sim: &Simulation, frames: Vec<F>) -> SimulationRepo
 /// The step records as CSV (header line, then one row per accepted step).
 pub fn steps_csv<F>(report: &SimulationReport<F>) -> String {
     let mut out = String::from(
-        "t,step,free_energy,grad_norm,alpha,control_norm,vdot_predicted,vdot_realised,sweeps,wall_time,saturated\n",
+        "t,step,free_energy,grad_norm,alpha,control_norm,vdot_predicted,vdot_realised,sweeps,wall_time,saturated,hessian_regularised,tracking_error\n",
     );
     for s in &report.steps {
         out.push_str(&format!(
-            "{},{},{},{},{},{},{},{},{},{},{}\n",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
             s.t,
             s.step,
             s.free_energy,
@@ -67,7 +67,9 @@ pub fn steps_csv<F>(report: &SimulationReport<F>) -> String {
             s.vdot_realised,
             s.sweeps,
             s.wall_time,
-            s.saturated
+            s.saturated,
+            s.hessian_regularised,
+            s.tracking_error.map_or(String::new(), |e| e.to_string())
         ));
     }
     out
