@@ -253,3 +253,68 @@ fn bad_input_is_a_typed_error_not_a_panic() {
     assert_eq!(code(&out), 1);
     assert!(stderr(&out).contains("uav_speed"));
 }
+
+/// `--law` switches the file's law (dropping the other law's gains), the records say which
+/// law ran, and a gain of the law not run is an error: in the file at its JSON path, on the
+/// command line as a usage error.
+#[test]
+fn the_law_is_chosen_by_file_and_flags() {
+    let dir = scratch("laws");
+    let mut doc = stop_at();
+    let solver = doc["solver"].as_object_mut().unwrap();
+    solver.remove("law");
+    solver.remove("k0");
+    let file = write(&dir, "laws.json", &doc);
+    let tracking = json_of(&parasdm(&[
+        "simulate",
+        &file,
+        "--quiet",
+        "--horizon",
+        "0.5",
+    ]));
+    let steps = tracking["steps"].as_array().unwrap();
+    assert!(steps.iter().all(|s| s["tracking_error"].is_number()));
+    let lyapunov = parasdm(&[
+        "simulate",
+        &file,
+        "--quiet",
+        "--horizon",
+        "0.5",
+        "--law",
+        "lyapunov",
+        "--k0",
+        "2",
+    ]);
+    let lyapunov = json_of(&lyapunov);
+    let steps = lyapunov["steps"].as_array().unwrap();
+    assert!(steps
+        .iter()
+        .all(|s| s["tracking_error"].is_null() && s["hessian_regularised"] == false));
+
+    let out = parasdm(&["simulate", &file, "--quiet", "--k0", "2"]);
+    assert_eq!(code(&out), 2);
+    assert!(stderr(&out).contains("--law lyapunov"), "{}", stderr(&out));
+    let out = parasdm(&[
+        "simulate", &file, "--quiet", "--law", "lyapunov", "--gain", "3",
+    ]);
+    assert_eq!(code(&out), 2);
+
+    doc["solver"]["k0"] = json!(1.0);
+    let bad = write(&dir, "k0-without-law.json", &doc);
+    let out = parasdm(&["simulate", &bad, "--quiet"]);
+    assert_ne!(code(&out), 0);
+    assert!(stderr(&out).contains("solver.k0"), "{}", stderr(&out));
+    // the flag switching the law drops the file's gain of the other one
+    let lyapunov_file = write(&dir, "lyapunov.json", &stop_at());
+    let switched = parasdm(&[
+        "simulate",
+        &lyapunov_file,
+        "--quiet",
+        "--horizon",
+        "0.5",
+        "--law",
+        "tracking",
+    ]);
+    assert_eq!(code(&switched), 0, "{}", stderr(&switched));
+    assert!(json_of(&switched)["steps"][0]["tracking_error"].is_number());
+}
