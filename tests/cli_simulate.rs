@@ -43,7 +43,7 @@ fn stop_at() -> Value {
         "format": "parasdm/1", "kind": "uav_network", "name": "six-users",
         "generate": {"users": 6, "uavs": 2, "seed": 4, "motion": {"stop_at": {"stop_time": 0.5, "speed": 0.5}}},
         "placement": "spread",
-        "solver": {"beta": 20.0, "k0": 1.0, "horizon": 1.0, "output_interval": 0.25, "speed_limit": 5.0}
+        "solver": {"beta": 20.0, "law": "lyapunov", "k0": 1.0, "horizon": 1.0, "output_interval": 0.25, "speed_limit": 5.0}
     })
 }
 
@@ -98,7 +98,7 @@ fn the_base_flying_away_is_a_flagged_stop_with_exit_0() {
         "users": [{"position": [0.0, 0.0]}, {"position": [1.0, 0.0]}],
         "base": {"position": [0.5, -2.0], "dynamics": {"constant_velocity": {"velocity": [0.0, -3.0]}}},
         "uav_positions": [[0.5, -1.0]],
-        "solver": {"beta": 20.0, "horizon": 20.0, "output_interval": 1.0}
+        "solver": {"beta": 20.0, "law": "lyapunov", "horizon": 20.0, "output_interval": 1.0}
     });
     let dir = scratch("fly-away");
     let file = write(&dir, "fly-away.json", &doc);
@@ -285,4 +285,69 @@ fn the_bundled_no_fly_model_reports_its_zones_and_margins() {
     assert_eq!(report["exclusion"]["worst_margin"].as_f64().unwrap(), least);
     let picture = std::fs::read_to_string(&svg).unwrap();
     assert_eq!(picture.matches("class=\"zone\"").count(), 2 * 3);
+}
+
+/// `--law` switches the file's law (dropping the other law's gains), the records say which
+/// law ran, and a gain of the law not run is an error: in the file at its JSON path, on the
+/// command line as a usage error.
+#[test]
+fn the_law_is_chosen_by_file_and_flags() {
+    let dir = scratch("laws");
+    let mut doc = stop_at();
+    let solver = doc["solver"].as_object_mut().unwrap();
+    solver.remove("law");
+    solver.remove("k0");
+    let file = write(&dir, "laws.json", &doc);
+    let tracking = json_of(&parasdm(&[
+        "simulate",
+        &file,
+        "--quiet",
+        "--horizon",
+        "0.5",
+    ]));
+    let steps = tracking["steps"].as_array().unwrap();
+    assert!(steps.iter().all(|s| s["tracking_error"].is_number()));
+    let lyapunov = parasdm(&[
+        "simulate",
+        &file,
+        "--quiet",
+        "--horizon",
+        "0.5",
+        "--law",
+        "lyapunov",
+        "--k0",
+        "2",
+    ]);
+    let lyapunov = json_of(&lyapunov);
+    let steps = lyapunov["steps"].as_array().unwrap();
+    assert!(steps
+        .iter()
+        .all(|s| s["tracking_error"].is_null() && s["hessian_regularised"] == false));
+
+    let out = parasdm(&["simulate", &file, "--quiet", "--k0", "2"]);
+    assert_eq!(code(&out), 2);
+    assert!(stderr(&out).contains("--law lyapunov"), "{}", stderr(&out));
+    let out = parasdm(&[
+        "simulate", &file, "--quiet", "--law", "lyapunov", "--gain", "3",
+    ]);
+    assert_eq!(code(&out), 2);
+
+    doc["solver"]["k0"] = json!(1.0);
+    let bad = write(&dir, "k0-without-law.json", &doc);
+    let out = parasdm(&["simulate", &bad, "--quiet"]);
+    assert_ne!(code(&out), 0);
+    assert!(stderr(&out).contains("solver.k0"), "{}", stderr(&out));
+    // the flag switching the law drops the file's gain of the other one
+    let lyapunov_file = write(&dir, "lyapunov.json", &stop_at());
+    let switched = parasdm(&[
+        "simulate",
+        &lyapunov_file,
+        "--quiet",
+        "--horizon",
+        "0.5",
+        "--law",
+        "tracking",
+    ]);
+    assert_eq!(code(&switched), 0, "{}", stderr(&switched));
+    assert!(json_of(&switched)["steps"][0]["tracking_error"].is_number());
 }

@@ -62,11 +62,11 @@ pub fn report_with_frames<F>(sim: &Simulation, frames: Vec<F>) -> SimulationRepo
 /// is empty without exclusion constraints).
 pub fn steps_csv<F>(report: &SimulationReport<F>) -> String {
     let mut out = String::from(
-        "t,step,free_energy,grad_norm,alpha,control_norm,vdot_predicted,vdot_realised,sweeps,wall_time,saturated,exclusion_margin\n",
+        "t,step,free_energy,grad_norm,alpha,control_norm,vdot_predicted,vdot_realised,sweeps,wall_time,saturated,hessian_regularised,tracking_error,exclusion_margin\n",
     );
     for s in &report.steps {
         out.push_str(&format!(
-            "{},{},{},{},{},{},{},{},{},{},{},{}\n",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
             s.t,
             s.step,
             s.free_energy,
@@ -78,6 +78,8 @@ pub fn steps_csv<F>(report: &SimulationReport<F>) -> String {
             s.sweeps,
             s.wall_time,
             s.saturated,
+            s.hessian_regularised,
+            s.tracking_error.map_or(String::new(), |e| e.to_string()),
             s.exclusion_margin.map_or(String::new(), |m| m.to_string())
         ));
     }
