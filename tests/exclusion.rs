@@ -6,7 +6,7 @@
 use std::path::PathBuf;
 
 use parasdm::anneal::{AnnealSettings, Annealer, ParameterUpdate};
-use parasdm::dynamics::{Integrator, SimulationSettings, Simulator};
+use parasdm::dynamics::{ControlLaw, Integrator, SimulationSettings, Simulator};
 use parasdm::format::{self, ModelFile};
 use parasdm::model::{Exclusion, ExclusionConstraint, Zone};
 use parasdm::models::clustering::Clustering;
@@ -474,7 +474,9 @@ fn two_uavs_drawn_together_stop_at_the_minimum_separation() {
     )
     .unwrap();
     let apart = Exclusion::new(Vec::new(), 1.5).unwrap();
+    // the Lyapunov law, which draws the two together within 3 time units unconstrained
     let settings = SimulationSettings::default()
+        .law(ControlLaw::Lyapunov { k0: 1.0 })
         .horizon(3.0)
         .integrator(Integrator::Rk4 { step: 0.01 })
         .speed_limit(Some(2.0));
