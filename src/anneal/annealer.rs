@@ -55,9 +55,10 @@ const CRITICAL_STEP: f64 = 1.1;
 /// With [`exclusion`](Self::exclusion) (no-fly zones, a minimum separation; docs/math.md §11)
 /// the start is projected onto their feasible set, and so is every parameter update (the
 /// centroid minimiser, each gradient trial, the kicks between β steps, each Lloyd move of the
-/// hard polish): the annealed positions are feasible. Coincident facilities cannot stay
-/// parked under a minimum separation, so the splitting is then [`Splitting::Random`], and the
-/// polish does not relocate facilities.
+/// hard polish): the annealed positions are feasible. The mass-constrained splitting parks
+/// copies coincident or far out of play, where the projection would move them (apart, out
+/// of a zone), so the splitting is then [`Splitting::Random`], and the polish does not
+/// relocate facilities.
 ///
 /// ```
 /// use parasdm::anneal::Annealer;
