@@ -403,7 +403,7 @@ impl<'a> CostGradient<'a> {
     ///         g.add_squared_distance(Owner::State(s), p.zeta(s), Owner::State(next), p.zeta(next), 1.0);
     ///     }
     /// }
-    /// let mut solver = parasdm::SoftSolver::new(&Hop, Default::default())?;
+    /// let mut solver = parasdm::SoftSolver::new(&Hop, 1.0, Default::default())?; // β = 1
     /// let solution = solver.solve()?;
     /// assert!((solution.fixed_point.values[0] - 25.0).abs() < 1e-9);
     /// # Ok::<(), parasdm::Error>(())
