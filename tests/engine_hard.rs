@@ -7,7 +7,7 @@
 
 use parasdm::hard::{HardMethod, SweepOrder};
 use parasdm::models::random::{RandomModel, RandomModelSpec};
-use parasdm::soft::{LinearSolver, Method};
+use parasdm::soft::{Decomposition, LinearSolver, Method};
 use parasdm::{
     solve_hard, CompiledModel, Error, HardSettings, HardSolver, SoftSettings, SoftSolver,
 };
@@ -82,7 +82,9 @@ proptest! {
         for sol in [&inexact, &gauss_seidel, &mixed] {
             prop_assert!(sol.iterations <= exact.iterations + 6, "{} vs {}", sol.iterations, exact.iterations);
         }
-        prop_assert!(mpi.iterations + 1 >= exact.iterations);
+        // (both on the whole model: by components the counts add up per component)
+        let mpi_whole = solve_hard(&compiled, &(hard(HardMethod::ModifiedPolicyIteration, LinearSolver::Auto)).partial_sweeps(sweeps).decomposition(Decomposition::WholeModel)).unwrap();
+        prop_assert!(mpi_whole.iterations + 1 >= exact.iterations);
     }
 
     /// Soft policy iteration and the occupancy (a transposed solve) by BiCGSTAB on the compact
