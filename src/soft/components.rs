@@ -18,14 +18,13 @@
 //! [`Error::Divergence`] naming a state of `C`.
 
 use super::{
-    Method, SoftSolution, SoftSolver, DISCOUNTED_STALL_STEPS, DRIFT_WINDOW, MAX_EXPECTED_STEPS,
-    STALL_STEPS,
+    runaway_index, Method, SoftSolution, SoftSolver, DISCOUNTED_STALL_STEPS, DRIFT_WINDOW,
+    MAX_EXPECTED_STEPS, STALL_STEPS,
 };
 use crate::engine::bellman;
 use crate::engine::block_triangular::BlockFactor;
 use crate::engine::components::Components;
 use crate::error::{Error, Result};
-use crate::soft::FixedPoint;
 
 /// What the components' solves add up to.
 #[derive(Default)]
@@ -84,15 +83,7 @@ impl SoftSolver<'_> {
             _ => Method::PolicyIteration,
         };
         Ok(SoftSolution {
-            fixed_point: FixedPoint {
-                beta: self.beta,
-                values: self.tv.clone(),
-                lambda: self.lambda.clone(),
-                policy: self.policy.clone(),
-                free_energy: 0.0,
-                iterations: tally.iterations,
-                residual: tally.residual,
-            },
+            fixed_point: self.fixed_point(tally.iterations, tally.residual),
             sweeps: tally.backups.div_ceil(self.model.num_states().max(1)),
             linear_iterations: 0,
             method,
@@ -103,14 +94,7 @@ impl SoftSolver<'_> {
     /// [`Error::Divergence`] naming the state of `states` whose value (in `values`, same
     /// order) is non-finite or else largest in magnitude.
     fn divergence_in(&self, states: &[u32], values: &[f64]) -> Error {
-        let i = values
-            .iter()
-            .position(|x| !x.is_finite())
-            .unwrap_or_else(|| {
-                (0..values.len())
-                    .max_by(|&i, &j| values[i].abs().total_cmp(&values[j].abs()))
-                    .unwrap_or(0)
-            });
+        let i = runaway_index(values);
         Error::Divergence {
             beta: self.beta,
             state: states[i] as usize,

@@ -263,11 +263,7 @@ impl<'m> SoftSolver<'m> {
 
     /// The runaway error, naming the first non-finite state or else the largest |V|.
     fn divergence(&self, v: &[f64]) -> Error {
-        let state = v.iter().position(|x| !x.is_finite()).unwrap_or_else(|| {
-            (0..v.len())
-                .max_by(|&i, &j| v[i].abs().total_cmp(&v[j].abs()))
-                .unwrap_or(0)
-        });
+        let state = runaway_index(v);
         Error::Divergence {
             beta: self.beta,
             state,
@@ -547,15 +543,7 @@ impl<'m> SoftSolver<'m> {
             self.check_terminates()?;
         }
         Ok(SoftSolution {
-            fixed_point: FixedPoint {
-                beta: self.beta,
-                values: self.tv.clone(),
-                lambda: self.lambda.clone(),
-                policy: self.policy.clone(),
-                free_energy: 0.0,
-                iterations,
-                residual,
-            },
+            fixed_point: self.fixed_point(iterations, residual),
             sweeps,
             linear_iterations,
             method,
@@ -564,6 +552,20 @@ impl<'m> SoftSolver<'m> {
                 _ => self.evaluator.as_ref().and_then(|e| e.choice()),
             },
         })
+    }
+
+    /// The fixed point `T(v)`, `Λ(v)` and the policy μ (not its logarithm) of the last
+    /// backup; the free energy is filled in by [`solve`](Self::solve).
+    fn fixed_point(&self, iterations: usize, residual: f64) -> FixedPoint {
+        FixedPoint {
+            beta: self.beta,
+            values: self.tv.clone(),
+            lambda: self.lambda.clone(),
+            policy: self.policy.clone(),
+            free_energy: 0.0,
+            iterations,
+            residual,
+        }
     }
 
     /// With γ = 1 and no finite fixed point, `V → -∞` while `T(V) - V → 0` (the exits' Gibbs
@@ -721,6 +723,16 @@ impl<'m> SoftSolver<'m> {
         }
         unreachable!("the loop returns at its last iteration")
     }
+}
+
+/// The index of the first non-finite value of `v`, else of the largest in magnitude: the
+/// state a divergence names.
+fn runaway_index(v: &[f64]) -> usize {
+    v.iter().position(|x| !x.is_finite()).unwrap_or_else(|| {
+        (0..v.len())
+            .max_by(|&i, &j| v[i].abs().total_cmp(&v[j].abs()))
+            .unwrap_or(0)
+    })
 }
 
 /// The policy evaluator kept in `slot`, built for `model` on first use (a free function so
