@@ -194,12 +194,16 @@ proptest! {
     }
 
     /// Random sparse models (cycles everywhere: usually one giant component and a few
-    /// trivial ones), by policy and by value iteration.
+    /// trivial ones), by policy and by value iteration. (With γ = 1 at β = 1 some of these
+    /// models sit near the critical β, where `V` reaches -5000 and both routes are only as
+    /// accurate as the conditioning allows; β = 10 keeps γ = 1 well posed.)
     #[test]
     fn random_cyclic_models_agree(
         states in 5usize..80,
-        discount in prop_oneof![Just(0.8), Just(0.95), Just(1.0)],
-        beta in prop_oneof![Just(1.0), Just(10.0)],
+        (discount, beta) in prop_oneof![
+            Just((0.8, 1.0)), Just((0.95, 1.0)), Just((0.8, 10.0)), Just((0.95, 10.0)),
+            Just((1.0, 10.0)),
+        ],
         value_iteration in any::<bool>(),
         seed in any::<u64>(),
     ) {
@@ -212,13 +216,17 @@ proptest! {
     }
 }
 
-/// Auto takes the components route on a layered model and the whole model on a random one
-/// whose giant component exceeds the dense-block limit.
+/// Auto takes the components route on a model of small cycles, and the whole model on a
+/// layered one (every component trivial) and on a random one whose giant component exceeds
+/// the dense-block limit.
 #[test]
 fn auto_decides_by_the_components() {
+    let cycles = Grouped::new(200, 3, 3, 1.0, 1);
+    let solver = SoftSolver::new(&cycles, 1.0, SoftSettings::default()).unwrap();
+    assert_eq!(solver.decomposition(), Decomposition::Components);
     let layered = Grouped::new(200, 1, 3, 1.0, 1);
     let solver = SoftSolver::new(&layered, 1.0, SoftSettings::default()).unwrap();
-    assert_eq!(solver.decomposition(), Decomposition::Components);
+    assert_eq!(solver.decomposition(), Decomposition::WholeModel);
     let random = RandomModel::new(RandomModelSpec {
         states: 2000,
         seed: 3,

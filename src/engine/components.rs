@@ -32,10 +32,12 @@ use crate::model::compiled::CompiledModel;
 /// ```
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Decomposition {
-    /// By components when the largest cyclic component holds at most half of the states and
-    /// at most the dense-block limit (400 states), and no whole-model linear solver is forced
-    /// (the `linear_solver` setting is `Auto`); else the whole model (e.g. random sparse
-    /// models, one giant component).
+    /// By components when there is a cyclic component, the largest holds at most half of the
+    /// states and at most the dense-block limit (400 states), and no whole-model linear
+    /// solver is forced (the `linear_solver` setting is `Auto`); else the whole model: random
+    /// sparse models (one giant component), and models whose components are all trivial
+    /// (one-hop clustering), where the whole-model route's vectorised sweeps measured faster
+    /// than one backup per state (docs/benchmarks.md).
     #[default]
     Auto,
     /// Component by component, in reverse topological order.
@@ -54,7 +56,7 @@ impl Decomposition {
             Self::Auto if linear_solver != LinearSolver::Auto => false,
             Self::Auto => {
                 let largest = model.components().largest_cyclic();
-                largest <= DENSE_BLOCK_MAX && 2 * largest <= model.num_states()
+                largest > 0 && largest <= DENSE_BLOCK_MAX && 2 * largest <= model.num_states()
             }
         }
     }
