@@ -226,8 +226,10 @@ fn write_outputs<F: Serialize>(
         );
     }
     if report.guarantee_voided {
+        let cut = report.steps.iter().filter(|s| s.saturated).count();
         eprintln!(
-            "warning: the speed limit cut u on some steps: d𝒱/dt ≤ 0 is not guaranteed there"
+            "warning: the speed limit cut u on {cut} of {} steps: the law's guarantee (d𝒱/dt ≤ 0, or F decaying as e^(-Kt)) does not hold there",
+            report.steps.len()
         );
     }
     if let Some(path) = &args.csv {
