@@ -407,4 +407,16 @@ fn a_run_that_cannot_fit_max_steps_is_refused_before_it_starts() {
         .max_steps(1000);
     assert!(fits.validate().is_ok());
     assert!(fits.max_steps(999).validate().is_err());
+    // a sampled law steps once per period, whatever the integrator's own step
+    let sampled = SimulationSettings::default()
+        .horizon(1.0)
+        .output_interval(0.1)
+        .integrator(Integrator::Rk4 { step: 1e-6 })
+        .law(ControlLaw::Tracking {
+            gain: 10.0,
+            sampling: Some(parasdm::dynamics::Sampling::every(0.01)),
+        })
+        .max_steps(110);
+    assert!(sampled.validate().is_ok());
+    assert!(sampled.max_steps(109).validate().is_err());
 }

@@ -148,12 +148,14 @@ impl SimulationSettings {
         if !(self.max_control_norm > 0.0 && self.min_step > 0.0 && self.max_steps > 0) {
             return bad("max_control_norm", "blow-up thresholds must be positive");
         }
-        // every frame ends a step and a fixed step takes horizon / step more: a run that
-        // cannot fit max_steps is refused before it starts (and before its frames are stored)
+        // every frame ends a step and a fixed step (a sampled law's period, else the
+        // integrator's step) takes horizon / step more: a run that cannot fit max_steps is
+        // refused before it starts (and before its frames are stored)
         let frames = self.horizon / self.output_interval;
-        let fixed = match self.integrator {
-            Integrator::Euler { step } | Integrator::Rk4 { step } => self.horizon / step,
-            Integrator::Adaptive { .. } => 0.0,
+        let fixed = match (self.law.sampling(), self.integrator) {
+            (Some(sampling), _) => self.horizon / sampling.period,
+            (None, Integrator::Euler { step } | Integrator::Rk4 { step }) => self.horizon / step,
+            (None, Integrator::Adaptive { .. }) => 0.0,
         };
         if frames + fixed > self.max_steps as f64 {
             return Err(Error::InvalidSetting {

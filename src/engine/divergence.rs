@@ -49,23 +49,32 @@ pub(crate) fn divergence_cause(model: &CompiledModel) -> DivergenceCause {
 /// `c̄ ≤ 0` whose successors (probability > 0) all lie in `S`, in increasing order.
 ///
 /// Starts from all non-terminal states and removes a state once none of its rows qualifies;
-/// each removal disqualifies the rows that enter it (a reverse index), so every entry is
+/// each removal disqualifies the rows that enter it (a reverse index built once), so every entry is
 /// looked at a bounded number of times.
 fn closed_nonpositive_set(model: &CompiledModel) -> Vec<usize> {
     let n = model.num_states();
     let rows = model.num_rows();
     let mut in_set: Vec<bool> = (0..n).map(|s| !model.is_terminal(s)).collect();
+    let live = |k: usize| model.probability(k) > 0.0;
     // successors of each row outside the set; a row qualifies while it is 0 and c̄ ≤ 0
     let mut outside = vec![0usize; rows];
-    let mut entering: Vec<Vec<usize>> = vec![Vec::new(); n];
+    // the rows entering each state, as one flat CSR array (`start[s]..start[s + 1]`)
+    let mut start = vec![0usize; n + 1];
+    for k in (0..model.num_entries()).filter(|&k| live(k)) {
+        start[model.successor(k) + 1] += 1;
+    }
+    for s in 0..n {
+        start[s + 1] += start[s];
+    }
+    let mut fill = start.clone();
+    let mut entering = vec![0usize; start[n]];
     for (r, out) in outside.iter_mut().enumerate() {
-        for k in model.entries(r) {
-            if model.probability(k) > 0.0 {
-                let next = model.successor(k);
-                entering[next].push(r);
-                if !in_set[next] {
-                    *out += 1;
-                }
+        for k in model.entries(r).filter(|&k| live(k)) {
+            let next = model.successor(k);
+            entering[fill[next]] = r;
+            fill[next] += 1;
+            if !in_set[next] {
+                *out += 1;
             }
         }
     }
@@ -78,7 +87,7 @@ fn closed_nonpositive_set(model: &CompiledModel) -> Vec<usize> {
         in_set[s] = false;
     }
     while let Some(s) = removed.pop() {
-        for &r in &entering[s] {
+        for &r in &entering[start[s]..start[s + 1]] {
             let was = qualifies(r, &outside);
             outside[r] += 1;
             let owner = model.row_state(r);
