@@ -4,4 +4,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/install-test-deps.sh
+# Property tests draw their cases from a fixed seed, so a failing run can be repeated case for
+# case; set PROPTEST_RNG_SEED to another number to explore other cases.
+export PROPTEST_RNG_SEED="${PROPTEST_RNG_SEED:-20261217}"
 cargo test "$@"

@@ -809,3 +809,48 @@ proptest! {
         assert_close(&grad, &fd, 1e-5);
     }
 }
+
+/// A γ = 1 model with deterministic hops where the Anderson secant of the outer iteration
+/// stalls on a floor of `‖F(V) - V‖` (found by the property test below): the restart with
+/// plain damped steps reaches the fixed point, whose gradient matches finite differences.
+#[test]
+fn stalled_secant_restarts_and_reaches_the_fixed_point() {
+    let model = RandomModel::new(RandomModelSpec {
+        states: 12,
+        actions_per_state: 3,
+        actions: 4,
+        successors_per_row: 1,
+        terminal_states: 2,
+        discount: 1.0,
+        distance_weight: 0.3,
+        seed: 6865631089349893449,
+    });
+    let beta = 8.0;
+    let caps = random_capacities(&model, beta, 0.5480294972993964, 2).unwrap();
+    let s = settings(PolicyRoute::Fast);
+    let mut solver = ConstrainedSolver::new(&model, &caps, beta, s).unwrap();
+    let sol = solver.solve().unwrap().clone();
+    // restarted: more outer iterations than the secant's stall allowance
+    assert!(
+        sol.fixed_point.iterations > 30,
+        "{}",
+        sol.fixed_point.iterations
+    );
+    let bounds: Vec<(usize, f64)> = caps
+        .iter()
+        .map(|c| match c {
+            Constraint::Capacity { state, capacity } => (*state, *capacity),
+            _ => unreachable!(),
+        })
+        .collect();
+    assert_kkt(
+        solver.model(),
+        &bounds,
+        &sol.fixed_point.policy,
+        &sol.fixed_point.lambda,
+        &sol.prices,
+        beta,
+    );
+    let (grad, fd) = finite_difference(&model, beta, s, &caps, 1e-4);
+    assert_close(&grad, &fd, 1e-5);
+}

@@ -97,6 +97,8 @@ const BLOWUP: f64 = 10.0;
 const MAX_EXTRAPOLATION: f64 = 10.0;
 /// Smallest step of the damped outer iteration.
 const MIN_DAMPING: f64 = 1.0 / 64.0;
+/// Step of the plain iteration that replaces a stalled Anderson secant.
+const RESTART_DAMPING: f64 = 0.5;
 
 /// Solves the capacity-constrained soft Bellman fixed point
 ///
@@ -266,6 +268,9 @@ impl<'m> ConstrainedSolver<'m> {
         let (mut best, mut stalled, mut policy_iterations) = (f64::INFINITY, 0, 0);
         let mut damping = 1.0f64;
         let mut memory: Option<(Vec<f64>, Vec<f64>)> = None;
+        // where a stalled secant restarts
+        let start = v.clone();
+        let mut secant = true;
         for it in 1..=settings.max_iterations {
             let (model, evaluator) = self.soft.model_and_evaluator()?;
             bellman::soft_backup(model, t, &v, &mut tv, &mut lambda, settings.parallel);
@@ -321,12 +326,23 @@ impl<'m> ConstrainedSolver<'m> {
             // Anderson(1) on g(V) = F(V) - V: V ← (1-θ)F(V_k) + θF(V_{k-1}) with θ minimising
             // ‖(1-θ)g_k + θg_{k-1}‖₂, a secant step that is exact for one dominant linear mode
             // (the coupled improvement makes the plain iteration oscillate along one); after a
-            // blow-up the secant is dropped for a damped plain step
+            // blow-up the secant is dropped for a damped plain step. A secant that stalls can
+            // have been drawn towards a region without a fixed point (at γ = 1, where the
+            // constraints push flow into a cycle, F(V) - V keeps a positive floor along it):
+            // the iteration then restarts from its start with plain steps of fixed damping.
             if residual < best {
-                damping = (2.0 * damping).min(1.0);
+                if secant {
+                    damping = (2.0 * damping).min(1.0);
+                }
                 (best, stalled) = (residual, 0);
             } else {
                 stalled += 1;
+            }
+            if stalled >= STALL_STEPS && secant && it < settings.max_iterations {
+                (secant, stalled, best, memory) = (false, 0, f64::INFINITY, None);
+                damping = RESTART_DAMPING;
+                v.copy_from_slice(&start);
+                continue;
             }
             if stalled >= STALL_STEPS || it == settings.max_iterations {
                 return Err(Error::NotConverged {
@@ -336,21 +352,21 @@ impl<'m> ConstrainedSolver<'m> {
                     tolerance: settings.tolerance,
                 });
             }
-            if residual > BLOWUP * best {
+            if secant && residual > BLOWUP * best {
                 memory = None;
                 damping = (0.5 * damping).max(MIN_DAMPING);
             }
             let g: Vec<f64> = next.iter().zip(&v).map(|(f, x)| f - x).collect();
-            let theta = memory
-                .as_ref()
-                .and_then(|(_, g_prev): &(Vec<f64>, Vec<f64>)| {
+            let theta = memory.as_ref().filter(|_| secant).and_then(
+                |(_, g_prev): &(Vec<f64>, Vec<f64>)| {
                     let (mut num, mut den) = (0.0, 0.0);
                     for (a, b) in g.iter().zip(g_prev) {
                         num += a * (a - b);
                         den += (a - b) * (a - b);
                     }
                     (den > 0.0).then(|| (num / den).clamp(-MAX_EXTRAPOLATION, 1.0))
-                });
+                },
+            );
             match (theta, &memory) {
                 (Some(theta), Some((f_prev, _))) => v
                     .iter_mut()

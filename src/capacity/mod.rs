@@ -56,8 +56,9 @@
 //! policy iteration this map is not a Newton step: the coupled improvement can make it
 //! oscillate (slowly, or without converging) along a dominant mode, so the update is an
 //! Anderson(1) secant step `V ← (1-θ)F(V_k) + θF(V_{k-1})`, `θ` minimising
-//! `‖(1-θ)g_k + θg_{k-1}‖₂` with `g = F(V) - V` (a damped plain step after a blow-up). The
-//! returned values are `F(V_k)`, the exact value of the returned policy.
+//! `‖(1-θ)g_k + θg_{k-1}‖₂` with `g = F(V) - V` (a damped plain step after a blow-up; a
+//! stalled secant restarts from the start with plain steps `V ← V + g/2`). The returned
+//! values are `F(V_k)`, the exact value of the returned policy.
 //!
 //! # Gradient: the envelope argument does not hold exactly
 //!
