@@ -355,6 +355,113 @@ impl Error {
     }
 }
 
+/// The states and actions an [`Error`](enum@Error) names by their index, in the order its
+/// message names them, without repeats: for a caller that knows their names (a model file's
+/// state and action names, see `format::NamedModel`).
+///
+/// ```
+/// use parasdm::{Error, Subjects};
+/// let e = Error::NonFiniteCost { state: 3, action: 1, next: 5, value: f64::INFINITY };
+/// assert_eq!(e.subjects(), Subjects { states: vec![3, 5], actions: vec![1] });
+/// assert!(Error::NoSolution.subjects().is_empty());
+/// ```
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Subjects {
+    /// State indices.
+    pub states: Vec<usize>,
+    /// Action indices.
+    pub actions: Vec<usize>,
+}
+
+impl Subjects {
+    /// Whether the error names no state and no action.
+    pub fn is_empty(&self) -> bool {
+        self.states.is_empty() && self.actions.is_empty()
+    }
+
+    fn of(states: &[usize], actions: &[usize]) -> Self {
+        let mut subjects = Self::default();
+        for &s in states {
+            if !subjects.states.contains(&s) {
+                subjects.states.push(s);
+            }
+        }
+        for &a in actions {
+            if !subjects.actions.contains(&a) {
+                subjects.actions.push(a);
+            }
+        }
+        subjects
+    }
+}
+
+impl Error {
+    /// The states and actions this error names by index ([`Subjects`]). An index that is out
+    /// of range ([`Error::IndexOutOfRange`]) names nothing.
+    pub fn subjects(&self) -> Subjects {
+        match self {
+            Error::NoAdmissibleAction { state }
+            | Error::TerminalUnreachable { state }
+            | Error::HardPolicyCycles { state } => Subjects::of(&[*state], &[]),
+            Error::DuplicateAction { state, action }
+            | Error::ProbabilitiesDoNotSumToOne { state, action, .. } => {
+                Subjects::of(&[*state], &[*action])
+            }
+            Error::InvalidProbability {
+                state,
+                action,
+                next,
+                ..
+            }
+            | Error::NonFiniteCost {
+                state,
+                action,
+                next,
+                ..
+            }
+            | Error::BadGradient {
+                state,
+                action,
+                next,
+                ..
+            } => Subjects::of(&[*state, *next], &[*action]),
+            Error::Divergence { state, cause, .. } => match cause {
+                DivergenceCause::NonPositiveCycle { states } => {
+                    let mut all = vec![*state];
+                    all.extend(states);
+                    Subjects::of(&all, &[])
+                }
+                DivergenceCause::Overflow {
+                    state: s, action, ..
+                } => Subjects::of(&[*state, *s], &[*action]),
+                DivergenceCause::Entropy | DivergenceCause::Constraints => {
+                    Subjects::of(&[*state], &[])
+                }
+            },
+            Error::Empty
+            | Error::InvalidDiscount { .. }
+            | Error::InvalidBeta { .. }
+            | Error::InvalidSetting { .. }
+            | Error::InvalidArgument { .. }
+            | Error::InvalidModel { .. }
+            | Error::IndexOutOfRange { .. }
+            | Error::ParameterMismatch { .. }
+            | Error::NotConverged { .. }
+            | Error::NoSolution
+            | Error::LinearSolve { .. }
+            | Error::NotPositiveDefinite { .. }
+            | Error::InvalidConstraint { .. }
+            | Error::InfeasibleConstraints { .. }
+            | Error::NearlyInfeasibleConstraints { .. }
+            | Error::ConicSolver { .. }
+            | Error::DualNotConverged { .. }
+            | Error::InvalidExclusion { .. }
+            | Error::Excluded { .. }
+            | Error::ExclusionUnreachable { .. } => Subjects::default(),
+        }
+    }
+}
+
 /// Why the soft values ran away ([`Error::Divergence`]).
 #[derive(Debug, Clone, PartialEq)]
 #[non_exhaustive]
@@ -396,9 +503,10 @@ impl std::fmt::Display for DivergenceCause {
                 } else {
                     String::new()
                 };
+                let noun = if states.len() == 1 { "state" } else { "states" };
                 write!(
                     f,
-                    "γ = 1 and states {}{more} can loop forever at no positive cost, so it diverges at every β; give every cycle a positive cost or use a discount below 1",
+                    "γ = 1 and {noun} {}{more} can loop forever at no positive cost, so it diverges at every β; give every cycle a positive cost or use a discount below 1",
                     list.join(", ")
                 )
             }

@@ -242,7 +242,7 @@ pub use capacity::{
     ConstrainedSettings, ConstrainedSolution, ConstrainedSolver, Constraint, PolicySettings,
 };
 pub use dynamics::{Simulation, SimulationSettings, Simulator};
-pub use error::{DivergenceCause, Error, ErrorCategory, Result};
+pub use error::{DivergenceCause, Error, ErrorCategory, Result, Subjects};
 pub use gradient::hessian;
 pub use hard::{solve_hard, HardEvaluation, HardSettings, HardSolution, HardSolver};
 pub use model::{CompiledModel, CostGradient, Owner, ParaSdm, Parameters, Role};

@@ -289,6 +289,12 @@ fn solver_failures_exit_3() {
     assert_eq!(code(&o), 3, "stdout {} stderr {}", stdout(&o), stderr(&o));
     assert_eq!(stdout(&o), "");
     assert!(stderr(&o).contains("diverges at β = 0.5"), "{}", stderr(&o));
+    // the state the message names by index, by its name in the file
+    assert!(
+        stderr(&o).contains("  where state 0 is \"a\""),
+        "{}",
+        stderr(&o)
+    );
 
     // an iteration cap too small for the tolerance
     let o = parasdm(&[

@@ -663,3 +663,69 @@ fn bad_inputs_never_panic() {
     assert!(problems_of("").len() == 1);
     assert!(problems_of("null").len() == 1);
 }
+
+/// An engine error's state and action indices are named by the file's names, at most
+/// `NAMED_SUBJECTS` of each; an index out of range is not named.
+#[test]
+fn engine_errors_are_named_by_the_files_names() {
+    use parasdm::{DivergenceCause, Error};
+    let model = format::parse(&base().to_string()).unwrap().build().unwrap();
+    let cost = Error::NonFiniteCost {
+        state: 0,
+        action: 0,
+        next: 1,
+        value: f64::INFINITY,
+    };
+    let names = model.name_subjects(&cost).unwrap();
+    assert!(
+        names.starts_with(r#"state 0 is "user", state 1 is "relay", action 0 is "#),
+        "{names}"
+    );
+    // the state of the message first, then the loop's (without repeating it)
+    let many = Error::Divergence {
+        beta: 1.0,
+        state: 2,
+        value: -1e300,
+        cause: DivergenceCause::NonPositiveCycle {
+            states: (0..20).map(|i| i % 4).chain([99]).collect(),
+        },
+    };
+    let names = model.name_subjects(&many).unwrap();
+    assert_eq!(
+        names,
+        r#"state 2 is "relay2", state 0 is "user", state 1 is "relay", state 3 is "base""#
+    );
+    // more states than are named: the rest counted
+    let states: Vec<Value> = (0..12)
+        .map(|i| json!({"name": format!("s{i}"), "terminal": i == 11}))
+        .collect();
+    let chain: Vec<Value> = (0..11)
+        .map(|i| json!({"from": format!("s{i}"), "action": "go", "to": [{"state": format!("s{}", i + 1), "prob": 1.0}]}))
+        .collect();
+    let doc = json!({"format": "parasdm/1", "kind": "tabular", "discount": 1.0,
+        "states": states, "actions": [{"name": "go"}], "transitions": chain});
+    let long = format::parse(&doc.to_string()).unwrap().build().unwrap();
+    let cycle = Error::Divergence {
+        beta: 1.0,
+        state: 0,
+        value: -1e300,
+        cause: DivergenceCause::NonPositiveCycle {
+            states: (0..11).collect(),
+        },
+    };
+    let names = long.name_subjects(&cycle).unwrap();
+    assert!(
+        names.starts_with(r#"state 0 is "s0", state 1 is "s1""#)
+            && names.ends_with(r#"state 7 is "s7", 3 more states"#),
+        "{names}"
+    );
+    assert_eq!(model.name_subjects(&Error::NoSolution), None);
+    assert_eq!(
+        model.name_subjects(&Error::IndexOutOfRange {
+            what: "state",
+            index: 7,
+            len: 4
+        }),
+        None
+    );
+}

@@ -5,7 +5,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 use parasdm::capacity::PolicyRoute;
-use parasdm::format::{self, FormatError, ModelFile};
+use parasdm::format::{self, FormatError, ModelFile, NamedModel};
 
 mod simulate;
 
@@ -135,6 +135,21 @@ fn exit_code(e: &parasdm::Error) -> u8 {
     }
 }
 
+/// Prints a failed solve or simulation of `file` (the error, then the names of the states and
+/// actions it names by index) and returns its exit code.
+fn report_run_error(
+    doing: &str,
+    file: &Path,
+    model: &dyn NamedModel,
+    e: &parasdm::Error,
+) -> Failure {
+    eprintln!("error: {doing} {} failed: {e}", file.display());
+    if let Some(names) = model.name_subjects(e) {
+        eprintln!("  where {names}");
+    }
+    Failure(exit_code(e))
+}
+
 fn report_format_error(file: &Path, e: &FormatError) -> Failure {
     match e {
         FormatError::Io { .. } => {
@@ -247,11 +262,7 @@ fn solve(file: &Path, o: Overrides, outputs: Outputs, quiet: bool) -> Result<(),
     };
     let mut report = match result {
         Ok(r) => r,
-        Err(e) => {
-            let code = exit_code(&e);
-            eprintln!("error: solving {} failed: {e}", file.display());
-            return Err(Failure(code));
-        }
+        Err(e) => return Err(report_run_error("solving", file, built.as_ref(), &e)),
     };
     report.model = parsed.name().map(str::to_string);
     for w in &report.warnings {

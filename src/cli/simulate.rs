@@ -9,7 +9,7 @@ use parasdm::model::Zone;
 use parasdm::render::svg::{Labels, NetworkFrame};
 use serde::Serialize;
 
-use super::{exit_code, report_format_error, write_or_emit, write_viewer, Failure};
+use super::{report_format_error, report_run_error, write_or_emit, write_viewer, Failure};
 
 /// Flags of `parasdm simulate`.
 #[derive(Debug, clap::Args)]
@@ -196,10 +196,9 @@ fn run_loop(
         }
         simulator = simulator.exclusion(exclusion);
     }
-    let sim = simulator.run().map_err(|e| {
-        eprintln!("error: simulating {} failed: {e}", file.display());
-        Failure(exit_code(&e))
-    })?;
+    let sim = simulator
+        .run()
+        .map_err(|e| report_run_error("simulating", file, model, &e))?;
     Ok(sim)
 }
 

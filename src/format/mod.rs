@@ -254,7 +254,38 @@ pub trait NamedModel: ParaSdm + std::fmt::Debug {
     fn constraint_label(&self, j: usize) -> String {
         format!("#{j}")
     }
+    /// The names of the states and actions `error` names by index ([`Error::subjects`]), as
+    /// `state 3 is "u4", state 7 is "uav2", action 1 is "via uav2"` (at most
+    /// [`NAMED_SUBJECTS`] of each); `None` if it names none.
+    fn name_subjects(&self, error: &crate::Error) -> Option<String> {
+        let subjects = error.subjects();
+        let named = |what: &str, list: &[usize], len: usize, name: &dyn Fn(usize) -> String| {
+            let in_range: Vec<usize> = list.iter().copied().filter(|&i| i < len).collect();
+            let mut parts: Vec<String> = in_range
+                .iter()
+                .take(NAMED_SUBJECTS)
+                .map(|&i| format!("{what} {i} is {:?}", name(i)))
+                .collect();
+            if in_range.len() > NAMED_SUBJECTS {
+                parts.push(format!("{} more {what}s", in_range.len() - NAMED_SUBJECTS));
+            }
+            parts
+        };
+        let mut parts = named("state", &subjects.states, self.num_states(), &|s| {
+            self.state_name(s).to_string()
+        });
+        parts.extend(named(
+            "action",
+            &subjects.actions,
+            self.num_actions(),
+            &|a| self.action_name(a).to_string(),
+        ));
+        (!parts.is_empty()).then(|| parts.join(", "))
+    }
 }
+
+/// At most this many states (and as many actions) are named by [`NamedModel::name_subjects`].
+pub const NAMED_SUBJECTS: usize = 8;
 
 impl NamedModel for TabularSdm {
     fn as_sdm(&self) -> &dyn ParaSdm {
