@@ -554,3 +554,34 @@ fn a_step_that_would_end_inside_a_zone_ends_on_its_boundary() {
     // it slid round the disc towards the constrained optimum at its bottom
     assert!(y[1] < -1.95, "{y:?} did not slide towards (0, -2)");
 }
+
+/// A position that is not a number violates every constraint (infinitely deep): it is never
+/// taken for a feasible one.
+#[test]
+fn a_nan_position_is_never_feasible() {
+    let exclusion = Exclusion::new(
+        vec![Zone::Disc {
+            centre: [0.0, 0.0],
+            radius: 1.0,
+        }],
+        0.5,
+    )
+    .unwrap();
+    let positions = [[3.0, 0.0], [f64::NAN, 0.0]];
+    let (worst, gap) = exclusion.worst_margin(&positions).unwrap();
+    assert_eq!(gap, f64::NEG_INFINITY);
+    assert!(
+        matches!(worst, ExclusionConstraint::Zone { position: 1, .. })
+            || matches!(worst, ExclusionConstraint::Separation { second: 1, .. }),
+        "{worst:?}"
+    );
+    match exclusion.check(&positions) {
+        Err(Error::Excluded { depth, .. }) => assert_eq!(depth, f64::INFINITY),
+        other => panic!("a NaN position passed the check: {other:?}"),
+    }
+    let violated = exclusion.violations(&positions);
+    assert_eq!(violated.len(), 2, "{violated:?}");
+    assert!(violated.iter().all(|(_, depth)| *depth == f64::INFINITY));
+    // the finite position alone is feasible
+    assert!(exclusion.check(&positions[..1]).is_ok());
+}

@@ -383,7 +383,14 @@ impl Exclusion {
                     },
                 )
             });
-        zones.chain(pairs)
+        // a position that is not a number (NaN) is inside nothing and outside nothing: it
+        // counts as violating every constraint, infinitely deep
+        zones.chain(pairs).map(|(constraint, mut contact)| {
+            if contact.gap.is_nan() {
+                contact.gap = f64::NEG_INFINITY;
+            }
+            (constraint, contact)
+        })
     }
 
     /// The worst (smallest) constraint value at `positions` and its constraint; `None`
