@@ -134,6 +134,29 @@ pub enum Error {
         /// A state on or leading into the cycle.
         state: usize,
     },
+    /// A parameter-dependent row left the probability simplex when the parameters moved (a
+    /// negative or non-finite probability, a successor outside the compiled row, or a sum
+    /// off one); the engine never renormalises such a row (docs/math.md §9).
+    #[error("the transitions of (state {state}, action {action}) at {parameters}: {reason}")]
+    TransitionOffSimplex {
+        /// Source state.
+        state: usize,
+        /// Action.
+        action: usize,
+        /// What is wrong with the row.
+        reason: String,
+        /// The parameter values the row was evaluated at (ζ of the state, η of the action and
+        /// every environment block).
+        parameters: String,
+    },
+    /// A computation does not cover this model; `instead` names the route that does.
+    #[error("{what} are not supported; {instead}")]
+    Unsupported {
+        /// What is not supported.
+        what: &'static str,
+        /// What to use instead.
+        instead: &'static str,
+    },
     /// The model returned a cost that is not finite.
     #[error("the model returned a non-finite cost c({state}, {action}, {next}) = {value}")]
     NonFiniteCost {
@@ -333,6 +356,7 @@ impl Error {
             | Error::DuplicateAction { .. }
             | Error::InvalidProbability { .. }
             | Error::ProbabilitiesDoNotSumToOne { .. }
+            | Error::TransitionOffSimplex { .. }
             | Error::TerminalUnreachable { .. }
             | Error::NonFiniteCost { .. }
             | Error::BadGradient { .. }
@@ -344,7 +368,9 @@ impl Error {
             | Error::Excluded { .. }
             | Error::ExclusionUnreachable { .. } => ErrorCategory::Model,
             Error::InvalidBeta { .. } | Error::InvalidSetting { .. } => ErrorCategory::Settings,
-            Error::InvalidArgument { .. } | Error::NoSolution => ErrorCategory::Usage,
+            Error::InvalidArgument { .. } | Error::NoSolution | Error::Unsupported { .. } => {
+                ErrorCategory::Usage
+            }
             Error::Divergence { .. } | Error::HardPolicyCycles { .. } => ErrorCategory::Divergence,
             Error::NotConverged { .. }
             | Error::LinearSolve { .. }

@@ -208,11 +208,17 @@ impl<'m> FixedPointSolver<'m> for SoftSolver<'m> {
 
 impl<'m> Drivable<'m> for SoftSolver<'m> {
     const RELOCATABLE: bool = true;
+    /// By the second-order adjoint, or, where transitions depend on θ, by central
+    /// differences of the adjoint gradient.
     fn tracking_curvature(
         &mut self,
-        _: &mut Parameters,
+        params: &mut Parameters,
         kappa: &[f64],
     ) -> Result<(Mat<f64>, Vec<f64>)> {
+        if self.model().transitions_depend_on_parameters() {
+            // the second-order adjoint holds the transitions constant (docs/math.md §9)
+            return central_curvature(self, params, kappa);
+        }
         let mut hessian = self.hessian()?;
         let block = hessian.manipulable_block()?;
         Ok((block.matrix, hessian.mixed_product(kappa)?))

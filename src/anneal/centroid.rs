@@ -35,24 +35,16 @@ pub(super) fn declares_squared_distances(model: &CompiledModel) -> bool {
 }
 
 fn block_offset(params: &Parameters, owner: Owner) -> Result<(usize, usize)> {
-    match owner {
-        Owner::State(s) if s < params.num_states() => {
-            Ok((params.zeta_offset(s), params.state_dim()))
-        }
-        Owner::Action(a) if a < params.num_actions() => {
-            Ok((params.eta_offset(a), params.action_dim()))
-        }
-        other => Err(Error::ParameterMismatch {
-            reason: format!("squared-distance term names {other:?}, which is out of range"),
+    match params.block_range(owner) {
+        Some(range) => Ok((range.start, range.len())),
+        None => Err(Error::ParameterMismatch {
+            reason: format!("squared-distance term names {owner:?}, which is out of range"),
         }),
     }
 }
 
 fn is_manipulable(params: &Parameters, owner: Owner) -> bool {
-    match owner {
-        Owner::State(s) => params.state_role(s) == Role::Manipulable,
-        Owner::Action(a) => params.action_role(a) == Role::Manipulable,
-    }
+    params.role(owner) == Some(Role::Manipulable)
 }
 
 /// Centroid rounds at one β: flows → exact block minimisation (projected onto `exclusion`'s

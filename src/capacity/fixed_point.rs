@@ -140,6 +140,9 @@ const MIN_DAMPING: f64 = 1.0 / 64.0;
 pub struct ConstrainedSolver<'m> {
     soft: SoftSolver<'m>,
     policy: ConstrainedPolicySolver,
+    /// The constraints as given: re-compiled when parameter-dependent transitions move
+    /// (a capacity's coefficients are inflow probabilities).
+    constraints: Vec<Constraint>,
     warm: Option<Vec<f64>>,
     /// The last solution while it is at the present β and parameters.
     solution: Option<ConstrainedSolution>,
@@ -168,6 +171,7 @@ impl<'m> ConstrainedSolver<'m> {
         Ok(Self {
             soft,
             policy,
+            constraints: constraints.to_vec(),
             warm: None,
             solution: None,
         })
@@ -210,9 +214,27 @@ impl<'m> ConstrainedSolver<'m> {
 
     /// Moves the parameters (re-evaluating costs); drops the solution, the next solve
     /// warm-starts.
+    ///
+    /// Where transitions depend on the parameters, the constraints are compiled (and their
+    /// feasibility checked) again at the new probabilities.
     pub fn set_parameters(&mut self, params: &Parameters) -> Result<()> {
         self.solution = None;
-        self.soft.set_parameters(params)
+        if !self.soft.model().transitions_depend_on_parameters() {
+            return self.soft.set_parameters(params);
+        }
+        let previous = self.soft.model().parameters().clone();
+        self.soft.set_parameters(params)?;
+        let settings = *self.policy.settings();
+        match ConstrainedPolicySolver::new(self.soft.model(), &self.constraints, settings) {
+            Ok(policy) => {
+                self.policy = policy;
+                Ok(())
+            }
+            Err(e) => {
+                self.soft.set_parameters(&previous)?;
+                Err(e)
+            }
+        }
     }
 
     /// Replaces the policy settings (route, tolerances); drops the solution.
@@ -414,6 +436,13 @@ impl<'m> ConstrainedSolver<'m> {
     /// [`gradient`](Self::gradient) at `sol`, a solution of this solver at its present β and
     /// parameters.
     pub(crate) fn gradient_at(&mut self, sol: &ConstrainedSolution) -> Result<Vec<f64>> {
+        if self.soft.model().transitions_depend_on_parameters() {
+            return Err(Error::Unsupported {
+                what: "constrained gradients with parameter-dependent transitions",
+                instead: "use the unconstrained soft solver's gradient, or differences of the \
+                          constrained free energy",
+            });
+        }
         let beta = self.soft.beta();
         let tolerance = self.soft.settings().tolerance;
         let model = self.soft.model();

@@ -230,11 +230,18 @@ pub trait NamedModel: ParaSdm + std::fmt::Debug {
     fn state_name(&self, s: usize) -> &str;
     /// Name of action `a`.
     fn action_name(&self, a: usize) -> &str;
+    /// Name of environment block `e` (default: `"environment"`; a model with environment
+    /// blocks names them).
+    fn environment_name(&self, e: usize) -> &str {
+        let _ = e;
+        "environment"
+    }
     /// Name of a parameter block's owner.
     fn owner_name(&self, owner: Owner) -> &str {
         match owner {
             Owner::State(s) => self.state_name(s),
             Owner::Action(a) => self.action_name(a),
+            Owner::Environment(e) => self.environment_name(e),
         }
     }
     /// Counts of states, actions, transitions and parameters.
@@ -265,6 +272,9 @@ impl NamedModel for TabularSdm {
     }
     fn action_name(&self, a: usize) -> &str {
         self.action_names().get(a).map_or("?", |n| n.as_str())
+    }
+    fn environment_name(&self, e: usize) -> &str {
+        self.environment_names().get(e).map_or("?", |n| n.as_str())
     }
     fn constraints(&self) -> &[Constraint] {
         TabularSdm::constraints(self)

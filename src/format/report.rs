@@ -9,13 +9,18 @@ use crate::capacity::{ConstrainedSettings, ConstrainedSolver, Constraint, Policy
 use crate::hard::HardEvaluation;
 use crate::model::compiled::CompiledModel;
 use crate::soft::FixedPoint;
-use crate::{FixedPointSolver, Role, SoftSettings, SoftSolver};
+use crate::{FixedPointSolver, Owner, Role, SoftSettings, SoftSolver};
 
 /// A list of `(name, value)` pairs serialised as a JSON object in list order.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct NamedMap<T>(pub Vec<(String, T)>);
 
 impl<T> NamedMap<T> {
+    /// Whether nothing is stored.
+    pub fn is_empty(&self) -> bool {
+        self.0.is_empty()
+    }
+
     /// The value stored under `name`.
     pub fn get(&self, name: &str) -> Option<&T> {
         self.0.iter().find(|(n, _)| n == name).map(|(_, v)| v)
@@ -49,6 +54,10 @@ pub struct SolveReport {
     pub policy: NamedMap<NamedMap<f64>>,
     /// `∂𝒱/∂θ` of each manipulable block, by owner name.
     pub gradient: NamedMap<Vec<f64>>,
+    /// `∂𝒱/∂ξ` of every environment block, whatever its role, by name (docs/math.md §9);
+    /// absent for a model without environment blocks.
+    #[serde(skip_serializing_if = "NamedMap::is_empty")]
+    pub environment_gradient: NamedMap<Vec<f64>>,
     /// The expected cumulative cost Σ_s ρ_s V_π(s) of the arg-min policy π (with constraints:
     /// of the constrained policy's most probable action in every state); `null` when it
     /// could not be evaluated (see `warnings`).
@@ -293,10 +302,14 @@ fn gather(
     let params = compiled.parameters();
     let mut grad = Vec::new();
     let mut values = Vec::new();
+    let mut environment_grad = Vec::new();
     for (owner, role, range) in params.blocks() {
         let name = model.owner_name(owner).to_string();
         if let (Role::Manipulable, Some(g)) = (role, &gradient) {
             grad.push((name.clone(), g[range.clone()].to_vec()));
+        }
+        if let (Owner::Environment(_), Some(g)) = (owner, &gradient) {
+            environment_grad.push((name.clone(), g[range.clone()].to_vec()));
         }
         values.push((name, params.as_slice()[range].to_vec()));
     }
@@ -318,6 +331,7 @@ fn gather(
         value,
         policy,
         gradient: NamedMap(grad),
+        environment_gradient: NamedMap(environment_grad),
         hard_cost: hard.map(|h| h.cost),
         hard_policy,
         parameters: NamedMap(values),

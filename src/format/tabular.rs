@@ -2,14 +2,19 @@
 //!
 //! States and actions are named; transitions are sparse rows
 //! `(from, action) → [(to, prob)]`, each with a cost built from [`CostTerm`]s. The actions
-//! admissible in a state are exactly those that appear in a transition from it.
+//! admissible in a state are exactly those that appear in a transition from it. Named
+//! environment blocks ([`EnvironmentSpec`]) belong to the model as a whole; a successor's
+//! probability may be an expression over the parameters ([`ProbabilityExpr`], docs/math.md
+//! §9), which makes its row parameter-dependent.
 //!
 //! This module holds the file's types; [`TabularModel::compile`] validates a file and builds
 //! the engine model [`TabularSdm`], in steps: the parameter blocks (`blocks`), the transition
-//! rows (`rows`) and their cost terms (`terms`), orchestrated by `compile`.
+//! rows (`rows`) with their probability expressions (`probability`) and cost terms (`terms`),
+//! orchestrated by `compile`.
 
 mod blocks;
 mod compile;
+mod probability;
 mod rows;
 mod sdm;
 mod terms;
@@ -60,6 +65,10 @@ pub struct TabularModel {
     /// The actions, in order. Either every action carries a parameter vector η of one common
     /// length, or none does.
     pub actions: Vec<ActionSpec>,
+    /// Environment parameter blocks ξ owned by the model as a whole (a rain cell, a
+    /// transmit power), each of its own length, after the states' and actions' blocks in θ.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub environment: Vec<EnvironmentSpec>,
     /// Sparse transition rows, one per admissible `(from, action)` pair.
     pub transitions: Vec<TransitionSpec>,
     /// Linear constraints on the policy (capacities, general rows); with any, `parasdm solve`
@@ -84,6 +93,7 @@ impl TabularModel {
             discount,
             states: Vec::new(),
             actions: Vec::new(),
+            environment: Vec::new(),
             transitions: Vec::new(),
             constraints: None,
             solver: None,
@@ -178,6 +188,24 @@ impl ActionSpec {
     }
 }
 
+/// An environment parameter block ξ (`"environment"` of a tabular file).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct EnvironmentSpec {
+    /// Unique, non-empty name (reports list the block and its gradient by it).
+    pub name: String,
+    /// The block's values (any length; a rain cell read by a [`LinkSuccess`] has the state
+    /// blocks' length plus two: centre, radius, attenuation).
+    #[schemars(length(min = 1))]
+    pub parameters: Vec<f64>,
+    /// Role of ξ. Default: `fixed`.
+    #[serde(default, skip_serializing_if = "is_fixed")]
+    pub role: Role,
+    /// Dynamics of ξ; required when the role is `prescribed`, forbidden otherwise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dynamics: Option<Dynamics>,
+}
+
 /// The transition row of one admissible `(from, action)` pair.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
@@ -187,7 +215,7 @@ pub struct TransitionSpec {
     /// Action name; the pair `(from, action)` appears at most once.
     pub action: String,
     /// Successors with probabilities `p(to | from, action)`, non-negative, summing to 1
-    /// (within 1e-9), each successor listed once.
+    /// (within 1e-9) at the initial parameters, each successor listed once.
     #[schemars(length(min = 1))]
     pub to: Vec<Successor>,
     /// The cost `c(from, action, to)` is the sum of these terms (empty: cost 0).
@@ -211,6 +239,7 @@ impl TransitionSpec {
                 .map(|&(state, prob)| Successor {
                     state: state.to_string(),
                     prob,
+                    p: None,
                 })
                 .collect(),
             cost,
@@ -218,15 +247,90 @@ impl TransitionSpec {
     }
 }
 
-/// One successor of a transition row.
+/// One successor of a transition row: a constant `prob`, or an expression `p`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Successor {
     /// The successor state's name.
     pub state: String,
-    /// Its probability, in [0, 1].
+    /// Its constant probability, in [0, 1] (0 when `p` is given).
     #[schemars(range(min = 0.0, max = 1.0))]
+    #[serde(default, skip_serializing_if = "is_zero")]
     pub prob: f64,
+    /// Its probability as an expression over the parameters, instead of `prob`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub p: Option<ProbabilityExpr>,
+}
+
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
+}
+
+/// A successor's probability as a function of the parameters (docs/math.md §9).
+///
+/// | expression | `p(to \| from, action)` |
+/// |---|---|
+/// | `{"constant": q}` | `q` |
+/// | `{"link": {"between": [X, Y], "range": R, "rain": "cell", "edge": w}}` | `exp(−‖x − y‖²/R²) (1 − α h)`, `h = σ((r² − ‖m − c‖²)/(2 r w))`, `m = (x + y)/2`, `[c, r, α]` the block `cell` |
+/// | `{"softmax": {"to": "j", "a": a, "b": b, "temperature": T, "weight": ε}}` | `ε exp(−(a ‖ζ_from − ζ_k‖² + b ‖ζ_j − ζ_k‖²)/T) / Σ_{k'} exp(…)`, over the row's softmax successors `k'` |
+/// | `"rest"` | `1 −` the row's other probabilities |
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum ProbabilityExpr {
+    /// A constant probability in [0, 1].
+    Constant(f64),
+    /// A radio link's success probability.
+    Link(LinkSuccess),
+    /// A share of a softmax over the row's successors.
+    Softmax(SoftmaxShare),
+    /// The complement of the row's other probabilities (at most one per row).
+    Rest,
+}
+
+/// `exp(−‖x − y‖²/R²)`, attenuated inside a rain cell: see [`ProbabilityExpr`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct LinkSuccess {
+    /// The two ends of the link (parameter vectors of one length).
+    pub between: [Endpoint; 2],
+    /// The range `R > 0`.
+    pub range: f64,
+    /// The environment block `[centre…, radius r > 0, attenuation α ∈ [0, 1]]` of a rain cell
+    /// that attenuates the link by `1 − α h` around the link's midpoint. Default: none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rain: Option<String>,
+    /// The width `w > 0` of the cell's smooth edge. Default: 0.05.
+    #[serde(default = "default_edge", skip_serializing_if = "is_default_edge")]
+    pub edge: f64,
+}
+
+/// Default edge width of a rain cell.
+pub const DEFAULT_EDGE: f64 = 0.05;
+
+fn default_edge() -> f64 {
+    DEFAULT_EDGE
+}
+
+fn is_default_edge(w: &f64) -> bool {
+    *w == DEFAULT_EDGE
+}
+
+/// One share of a softmax over the row's softmax successors: see [`ProbabilityExpr`]. Every
+/// softmax successor of a row carries the same values.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct SoftmaxShare {
+    /// The intended successor `j` (a state's name).
+    pub to: String,
+    /// Weight `a` of the squared distance from the row's source state.
+    pub a: f64,
+    /// Weight `b` of the squared distance from the intended successor.
+    pub b: f64,
+    /// The temperature `T > 0`.
+    pub temperature: f64,
+    /// The share `ε ∈ [0, 1]` of the row the softmax takes. Default: 1.
+    #[serde(default = "super::one", skip_serializing_if = "super::is_one")]
+    pub weight: f64,
 }
 
 /// Whose parameter vector a cost term reads: the row's source state (ζ_from), its action

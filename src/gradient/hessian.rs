@@ -332,6 +332,13 @@ impl<'m> SoftSolver<'m> {
     /// [`hessian`](Self::hessian) at `point`, a fixed point of this solver at its present
     /// parameters and β.
     pub(crate) fn hessian_at(&mut self, point: &FixedPoint) -> Result<Hessian<'_, 'm>> {
+        if self.model().transitions_depend_on_parameters() {
+            return Err(Error::Unsupported {
+                what: "second derivatives of parameter-dependent transitions",
+                instead: "use central differences of the adjoint gradient (the tracking law \
+                          does for such models)",
+            });
+        }
         let occupancy = self.occupancy_at(&point.policy, &point.values)?;
         let point = GibbsPoint {
             beta: point.beta,

@@ -5,6 +5,10 @@
 //!
 //! $$(I - \gamma P_\mu)\, G_\theta = b_\theta, \qquad G_\theta(s) = \partial V^*(s)/\partial\theta .$$
 //!
+//! Where a row's probabilities depend on θ, `b_θ` gains that row's
+//! `Σ_{s''} ∂p(s''|s,a)/∂θ (c + (γ/β) log p + γ V*(s''))` (docs/math.md §9); all three routes
+//! below include it.
+//!
 //! Three routes share the factorization of `I - γP_μ`, each at the solver's present solution
 //! (see [`crate::soft`]):
 //! * [`gradient`](SoftSolver::gradient), the **adjoint**: one transposed solve
@@ -20,7 +24,7 @@ pub mod hessian;
 
 use crate::engine::divergence::divergence_cause;
 use crate::error::{Error, Result};
-use crate::model::compiled::CompiledModel;
+use crate::model::compiled::{CompiledModel, TransitionTerms};
 use crate::model::params::CostGradient;
 use crate::soft::{linear_tolerance, FixedPoint, SoftSolver};
 use faer::Mat;
@@ -50,7 +54,17 @@ impl SoftSolver<'_> {
     /// parameters.
     pub(crate) fn gradient_at(&mut self, sol: &FixedPoint) -> Result<Vec<f64>> {
         let w = self.occupancy_at(&sol.policy, &sol.values)?;
-        occupancy_gradient(self.model(), &sol.policy, &w)
+        let model = self.model();
+        let layout = model.parameters();
+        let mut grad = vec![0.0; layout.len()];
+        let mut sink = CostGradient::accumulate(layout, &mut grad);
+        model.for_each_bellman_gradient(
+            &mut sink,
+            |r| w[model.row_state(r)] * sol.policy[r],
+            |_, _| {},
+            transition_terms(model, sol),
+        )?;
+        Ok(grad)
     }
 
     /// The discounted state occupancy `w = (I - γP_μ)⁻ᵀ ρ` of the solution's policy: `𝒱 = Σ_s
@@ -101,7 +115,7 @@ impl SoftSolver<'_> {
         {
             let layout = model.parameters();
             let mut sink = CostGradient::accumulate(layout, &mut state_grad);
-            model.for_each_cost_gradient(
+            model.for_each_bellman_gradient(
                 &mut sink,
                 |r| sol.policy[r],
                 |r, sink| {
@@ -111,6 +125,7 @@ impl SoftSolver<'_> {
                         sink.drain_into(|theta, value| b[(s, theta)] = value);
                     }
                 },
+                transition_terms(model, sol),
             )?;
         }
         let tol = linear_tolerance(self.settings().tolerance, self.model().gamma(), &[]);
@@ -159,10 +174,11 @@ impl SoftSolver<'_> {
         let mut rhs = vec![0.0; n];
         {
             let mut sink = CostGradient::directional(model.parameters(), direction);
-            model.for_each_cost_gradient(
+            model.for_each_bellman_gradient(
                 &mut sink,
                 |r| sol.policy[r],
                 |r, sink| rhs[model.row_state(r)] += sink.take_directional(),
+                transition_terms(model, sol),
             )?;
         }
         let tol = linear_tolerance(self.settings().tolerance, self.model().gamma(), &rhs);
@@ -173,7 +189,17 @@ impl SoftSolver<'_> {
     }
 }
 
-/// `∂𝒱/∂θ = Σ_{s,a} w(s) μ(a|s) ∂c̄(s,a)/∂θ` from the occupancy `w` of the policy `μ`.
+/// The factors of `∂p/∂θ` at the fixed point `sol` (docs/math.md §9).
+fn transition_terms<'a>(model: &CompiledModel, sol: &'a FixedPoint) -> TransitionTerms<'a> {
+    TransitionTerms {
+        values: &sol.values,
+        gamma_over_beta: model.gamma() / sol.beta,
+    }
+}
+
+/// `∂𝒱/∂θ = Σ_{s,a} w(s) μ(a|s) ∂c̄(s,a)/∂θ` from the occupancy `w` of the policy `μ`, with
+/// the transitions held constant (the second-order adjoint's first-order part; it refuses
+/// models with parameter-dependent transitions).
 fn occupancy_gradient(model: &CompiledModel, policy: &[f64], w: &[f64]) -> Result<Vec<f64>> {
     let layout = model.parameters();
     let mut grad = vec![0.0; layout.len()];

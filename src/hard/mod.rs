@@ -412,11 +412,16 @@ impl<'m> HardSolver<'m> {
         Ok(())
     }
 
-    /// Moves the parameters (re-evaluating costs only, also those of the kept policy matrix)
-    /// and keeps the warm start.
+    /// Moves the parameters (re-evaluating costs, also those of the kept policy matrix, and
+    /// the probabilities of parameter-dependent rows, which make the next solve re-assemble
+    /// that matrix) and keeps the warm start.
     pub fn set_parameters(&mut self, params: &Parameters) -> Result<()> {
         self.model.set_parameters(params)?;
-        self.work.sweeper.refresh_costs(&self.model);
+        if self.model.transitions_depend_on_parameters() {
+            self.work.sweeper.forget_policy();
+        } else {
+            self.work.sweeper.refresh_costs(&self.model);
+        }
         Ok(())
     }
 

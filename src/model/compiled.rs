@@ -9,7 +9,9 @@
 //!   + \gamma \textstyle\sum_{s'} p\,V(s'),$$
 //!
 //! one multiply-add per entry. Costs are re-evaluated only by
-//! [`set_parameters`](CompiledModel::set_parameters).
+//! [`set_parameters`](CompiledModel::set_parameters), which also refreshes, in place, the
+//! probabilities of the rows that [depend on the parameters](ParaSdm::transitions_depend_on_parameters)
+//! (their successor sets, and so the support graph, stay those compiled; docs/math.md §9).
 
 use crate::engine::components::Components;
 use crate::error::{Error, Result};
@@ -70,10 +72,39 @@ pub struct CompiledModel<'m> {
     cost: Vec<f64>,
     row_cost: Vec<f64>,
     row_plogp: Vec<f64>,
+    /// Whether each row's probabilities depend on θ.
+    row_dependent: Vec<bool>,
+    /// The rows whose probabilities depend on θ, refreshed by `set_parameters`.
+    dependent_rows: Vec<u32>,
+    /// Reused buffers of the refresh: a row as the model lists it, and the entry of each
+    /// successor in the row being refreshed.
+    refresh_row: Vec<(usize, f64)>,
+    refresh_slot: Vec<u32>,
     params: Parameters,
     /// The strongly connected components of the support graph, computed on first use (the
-    /// support is fixed at compile time: moving the parameters changes costs only).
+    /// support is fixed at compile time: moving the parameters changes costs and the
+    /// probabilities of parameter-dependent rows, never the successor sets).
     components: OnceLock<Arc<Components>>,
+}
+
+/// `p log p`, with its limit 0 at `p = 0`.
+#[inline]
+pub(crate) fn plogp(p: f64) -> f64 {
+    if p > 0.0 {
+        p * p.ln()
+    } else {
+        0.0
+    }
+}
+
+/// The factors a parameter-dependent row's `∂p(s'|s,a)/∂θ` multiplies in `∂Λ(s,a)/∂θ`
+/// (docs/math.md §9): `c(s,a,s') + (γ/β) log p(s'|s,a) + γ V(s')`.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct TransitionTerms<'a> {
+    /// The values `V` at the fixed point.
+    pub values: &'a [f64],
+    /// `γ/β` (0 for the hard problem).
+    pub gamma_over_beta: f64,
 }
 
 impl std::fmt::Debug for CompiledModel<'_> {
@@ -144,6 +175,8 @@ impl<'m> CompiledModel<'m> {
         let mut row_state = Vec::new();
         let mut row_action = Vec::new();
         let mut row_entries = vec![0u32];
+        let mut row_dependent = Vec::new();
+        let mut dependent_rows = Vec::new();
         let mut succ = Vec::new();
         let mut prob = Vec::new();
         let mut actions = Vec::new();
@@ -179,6 +212,12 @@ impl<'m> CompiledModel<'m> {
                     seen_action[a] = s;
                     row.clear();
                     model.transitions(s, a, &params, &mut row);
+                    // a parameter-dependent row keeps its zero entries: they may grow later
+                    let dependent = model.transitions_depend_on_parameters(s, a);
+                    if dependent {
+                        dependent_rows.push(to_u32(row_action.len())?);
+                    }
+                    row_dependent.push(dependent);
                     let first = succ.len();
                     let mut sum = 0.0;
                     for &(next, p) in &row {
@@ -192,7 +231,7 @@ impl<'m> CompiledModel<'m> {
                             });
                         }
                         sum += p;
-                        if p == 0.0 {
+                        if p == 0.0 && !dependent {
                             continue;
                         }
                         // merge repeated successors
@@ -234,6 +273,10 @@ impl<'m> CompiledModel<'m> {
             prob,
             row_cost: vec![0.0; rows],
             row_plogp: vec![0.0; rows],
+            row_dependent,
+            dependent_rows,
+            refresh_row: Vec::new(),
+            refresh_slot: vec![u32::MAX; n],
             params,
             components: OnceLock::new(),
         };
@@ -247,11 +290,60 @@ impl<'m> CompiledModel<'m> {
 
     fn fill_row_entropy(&mut self) {
         for r in 0..self.num_rows() {
-            self.row_plogp[r] = self
-                .entries(r)
-                .map(|k| self.prob[k] * self.prob[k].ln())
-                .sum();
+            self.row_plogp[r] = self.entries(r).map(|k| plogp(self.prob[k])).sum();
         }
+    }
+
+    /// Re-reads every parameter-dependent row at the current parameters into its compiled
+    /// entries, checking it: successors of the compiled row only, each `p` finite and
+    /// non-negative, `|Σ p - 1| ≤` [`PROBABILITY_SUM_TOLERANCE`]. No allocation.
+    fn refresh_transitions(&mut self) -> Result<()> {
+        let mut row = std::mem::take(&mut self.refresh_row);
+        let result = (0..self.dependent_rows.len())
+            .try_for_each(|i| self.refresh_row(self.dependent_rows[i] as usize, &mut row));
+        self.refresh_row = row;
+        result
+    }
+
+    fn refresh_row(&mut self, r: usize, row: &mut Vec<(usize, f64)>) -> Result<()> {
+        let (s, a) = (self.row_state(r), self.row_action(r));
+        let entries = self.entries(r);
+        row.clear();
+        self.model.transitions(s, a, &self.params, row);
+        for k in entries.clone() {
+            self.prob[k] = 0.0;
+            self.refresh_slot[self.succ[k] as usize] = k as u32;
+        }
+        let off_simplex = |reason: String| Error::TransitionOffSimplex {
+            state: s,
+            action: a,
+            reason,
+            parameters: self.params.describe_for_row(s, a),
+        };
+        let mut sum = 0.0;
+        for &(next, p) in row.iter() {
+            let slot = self
+                .refresh_slot
+                .get(next)
+                .map_or(usize::MAX, |&k| k as usize);
+            if !(entries.contains(&slot) && self.succ[slot] as usize == next) {
+                return Err(off_simplex(format!(
+                    "successor {next} is not among the row's compiled successors"
+                )));
+            }
+            if !(p.is_finite() && p >= 0.0) {
+                return Err(off_simplex(format!("p({next}) = {p} is not a probability")));
+            }
+            self.prob[slot] += p;
+            sum += p;
+        }
+        if !((sum - 1.0).abs() <= PROBABILITY_SUM_TOLERANCE) {
+            return Err(off_simplex(format!(
+                "the probabilities sum to {sum}, not 1"
+            )));
+        }
+        self.row_plogp[r] = entries.map(|k| plogp(self.prob[k])).sum();
+        Ok(())
     }
 
     /// `cost[k] = c(s,a,s')` and `row_cost[r] = Σ p c` at the current parameters.
@@ -314,16 +406,35 @@ impl<'m> CompiledModel<'m> {
         }
     }
 
-    /// Replaces the parameters (same layout) and re-evaluates every cost.
+    /// Replaces the parameters (same layout), refreshes the probabilities of the
+    /// parameter-dependent rows and re-evaluates every cost. On an error (a row off the
+    /// simplex, [`Error::TransitionOffSimplex`]; a non-finite cost) the previous parameters
+    /// stay in force.
     pub fn set_parameters(&mut self, params: &Parameters) -> Result<()> {
         self.params.check_same_layout(params)?;
         let previous = std::mem::replace(&mut self.params, params.clone());
-        if let Err(e) = self.evaluate_costs() {
+        if let Err(e) = self.refresh_at_current() {
             self.params = previous;
-            self.evaluate_costs()?;
+            self.refresh_at_current()?;
             return Err(e);
         }
         Ok(())
+    }
+
+    fn refresh_at_current(&mut self) -> Result<()> {
+        self.refresh_transitions()?;
+        self.evaluate_costs()
+    }
+
+    /// Whether some row's probabilities depend on the parameters.
+    pub fn transitions_depend_on_parameters(&self) -> bool {
+        !self.dependent_rows.is_empty()
+    }
+
+    /// Whether row `r`'s probabilities depend on the parameters.
+    #[inline]
+    pub fn row_depends_on_parameters(&self, r: usize) -> bool {
+        self.row_dependent[r]
     }
 
     /// The model this was compiled from.
@@ -472,10 +583,38 @@ impl<'m> CompiledModel<'m> {
         row_weight: impl FnMut(usize) -> f64,
         after_row: impl FnMut(usize, &mut CostGradient),
     ) -> Result<()> {
-        self.visit_entries(sink, row_weight, after_row, |s, a, next, sink| {
+        self.visit_entries(sink, row_weight, after_row, None, |s, a, next, sink| {
             self.model.cost_gradient(s, a, next, params, sink);
             true
         })
+    }
+
+    /// The derivative of the Bellman row terms, `Σ_r row_weight(r) ∂Λ_r/∂θ` with
+    /// (docs/math.md §9)
+    ///
+    /// $$\frac{\partial\Lambda(s,a)}{\partial\theta} = \sum_{s'} \Big[p\,\frac{\partial c}{\partial\theta}
+    ///   + \frac{\partial p}{\partial\theta}\Big(c + \frac{\gamma}{\beta}\log p + \gamma V(s')\Big)\Big]$$
+    ///
+    /// (the second part only for parameter-dependent rows; at `p = 0` the `log p` factor is
+    /// dropped: there `∂p = 0`, since `p ≥ 0` around θ). Equals
+    /// [`for_each_cost_gradient`](Self::for_each_cost_gradient) when no row depends on θ.
+    pub(crate) fn for_each_bellman_gradient(
+        &self,
+        sink: &mut CostGradient,
+        row_weight: impl FnMut(usize) -> f64,
+        after_row: impl FnMut(usize, &mut CostGradient),
+        terms: TransitionTerms,
+    ) -> Result<()> {
+        self.visit_entries(
+            sink,
+            row_weight,
+            after_row,
+            Some(terms),
+            |s, a, next, sink| {
+                self.model.cost_gradient(s, a, next, &self.params, sink);
+                true
+            },
+        )
     }
 
     /// Adds `Σ_r row_weight(r) Σ_k p_k (∂²c_k/∂θ²) d` to the sink, each transition's product
@@ -495,6 +634,7 @@ impl<'m> CompiledModel<'m> {
             sink,
             row_weight,
             |_, _| {},
+            None,
             |s, a, next, sink| {
                 let model = self.model;
                 if model.cost_hessian_vector(s, a, next, &self.params, direction, sink) {
@@ -530,15 +670,27 @@ impl<'m> CompiledModel<'m> {
     }
 
     /// Calls `visit(s, a, s', sink)` for every entry of every row with `row_weight(r) ≠ 0`,
-    /// the sink's weight set to `row_weight(r) · p`, until `visit` returns `false`; turns a
-    /// fault the sink noted into [`Error::BadGradient`]. `after_row` follows every row.
+    /// the sink's weight set to `row_weight(r) · p`, until `visit` returns `false`; with
+    /// `transitions`, then the model's transition gradient for every entry of a
+    /// parameter-dependent row, the weight set to `row_weight(r)` times the entry's factor
+    /// (see [`TransitionTerms`]). Turns a fault the sink noted into [`Error::BadGradient`].
+    /// `after_row` follows every row.
     fn visit_entries(
         &self,
         sink: &mut CostGradient,
         mut row_weight: impl FnMut(usize) -> f64,
         mut after_row: impl FnMut(usize, &mut CostGradient),
+        transitions: Option<TransitionTerms>,
         mut visit: impl FnMut(usize, usize, usize, &mut CostGradient) -> bool,
     ) -> Result<()> {
+        let fault = |sink: &mut CostGradient, s, a, next, what: &str| {
+            sink.take_fault().map(|reason| Error::BadGradient {
+                state: s,
+                action: a,
+                next,
+                reason: format!("{what}{reason}"),
+            })
+        };
         for r in 0..self.num_rows() {
             let w = row_weight(r);
             if w != 0.0 {
@@ -547,16 +699,27 @@ impl<'m> CompiledModel<'m> {
                     let next = self.successor(k);
                     sink.set_weight(w * self.prob[k]);
                     let go_on = visit(s, a, next, sink);
-                    if let Some(reason) = sink.take_fault() {
-                        return Err(Error::BadGradient {
-                            state: s,
-                            action: a,
-                            next,
-                            reason,
-                        });
+                    if let Some(e) = fault(sink, s, a, next, "") {
+                        return Err(e);
                     }
                     if !go_on {
                         return Ok(());
+                    }
+                }
+                if let Some(terms) = transitions.filter(|_| self.row_dependent[r]) {
+                    for k in self.entries(r) {
+                        let next = self.successor(k);
+                        let p = self.prob[k];
+                        let entropy = if p > 0.0 { p.ln() } else { 0.0 };
+                        let factor = self.cost[k]
+                            + terms.gamma_over_beta * entropy
+                            + self.gamma * terms.values[next];
+                        sink.set_weight(w * factor);
+                        self.model
+                            .transition_gradient(s, a, next, &self.params, sink);
+                        if let Some(e) = fault(sink, s, a, next, "in ∂p/∂θ: ") {
+                            return Err(e);
+                        }
                     }
                 }
             }

@@ -1,6 +1,6 @@
 //! The [`ParaSdm`] trait: what a user implements to describe a model; its [`Parameters`] (a
-//! block per state and per action, each with a [`Role`]); and the [`CompiledModel`] the
-//! solvers read it through.
+//! block per state, per action and per named environment block, each with a [`Role`]); and
+//! the [`CompiledModel`] the solvers read it through.
 
 pub(crate) mod compiled;
 pub mod exclusion;
@@ -14,8 +14,10 @@ pub use params::{CostGradient, Owner, Parameters, Role};
 /// A parameterized sequential decision-making problem (docs/math.md §1).
 ///
 /// States are `0..num_states()`, actions `0..num_actions()`. The engine reads the structure
-/// (admissible actions, transitions) once, when it [compiles](crate::CompiledModel::new)
-/// the model, and re-evaluates [`cost`](Self::cost) only when the parameters change.
+/// (admissible actions, successor sets) once, when it [compiles](crate::CompiledModel::new)
+/// the model, and re-evaluates [`cost`](Self::cost) (and the probabilities of
+/// [parameter-dependent rows](Self::transitions_depend_on_parameters)) only when the
+/// parameters change.
 ///
 /// A three-state chain `0 → 1 → 2 (terminal)` with unit costs:
 ///
@@ -56,13 +58,40 @@ pub trait ParaSdm {
     /// Pushes the admissible actions `A(s)` of a non-terminal state onto `out` (given empty).
     fn admissible_actions(&self, s: usize, out: &mut Vec<usize>);
 
-    /// Pushes the successors `(s', p(s'|s,a))` with `p > 0` of an admissible pair onto `out`
-    /// (given empty). Each row must sum to one.
+    /// Pushes the successors `(s', p(s'|s,a; θ))` of an admissible pair onto `out` (given
+    /// empty). Each row must sum to one.
     ///
-    /// The parameters are passed so that parameter-dependent transitions (the paper's Ξ) can
-    /// be added later without changing this signature; today the engine reads the
-    /// transitions once, at the parameters of [`parameters`](Self::parameters).
+    /// The engine reads every row once, at the parameters of
+    /// [`parameters`](Self::parameters), and fixes its successors then (entries with `p = 0`
+    /// are dropped, except in rows that
+    /// [depend on the parameters](Self::transitions_depend_on_parameters)). A
+    /// parameter-dependent row is read again whenever θ moves; it must list successors of its
+    /// compiled row only, and stay on the simplex (docs/math.md §9).
     fn transitions(&self, s: usize, a: usize, params: &Parameters, out: &mut Vec<(usize, f64)>);
+
+    /// Whether the row `(s, a)`'s probabilities depend on θ (the paper's Ξ). Default: `false`
+    /// (read once). A `true` row is refreshed when the parameters move, and its
+    /// [`transition_gradient`](Self::transition_gradient) enters every first-order gradient.
+    fn transitions_depend_on_parameters(&self, s: usize, a: usize) -> bool {
+        let _ = (s, a);
+        false
+    }
+
+    /// Adds `∂p(s'|s,a; θ)/∂θ` to `grad` (through [`CostGradient::add_zeta`],
+    /// [`CostGradient::add_eta`], [`CostGradient::add_environment`], …), for a successor
+    /// `next` of a row that [depends on the parameters](Self::transitions_depend_on_parameters).
+    /// Summed over a row's successors the derivatives vanish (`Σ_s' p = 1` for every θ).
+    /// Default: nothing (the probabilities are taken as constant).
+    fn transition_gradient(
+        &self,
+        s: usize,
+        a: usize,
+        next: usize,
+        params: &Parameters,
+        grad: &mut CostGradient,
+    ) {
+        let _ = (s, a, next, params, grad);
+    }
 
     /// Layout, roles and initial values of the parameters. Default: none.
     fn parameters(&self) -> Parameters {

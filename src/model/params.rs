@@ -1,6 +1,8 @@
-//! Parameters of a para-SDM: per-state blocks ζ_s ∈ ℝ^{dζ} and per-action blocks η_a ∈ ℝ^{dη}.
+//! Parameters of a para-SDM: per-state blocks ζ_s ∈ ℝ^{dζ}, per-action blocks η_a ∈ ℝ^{dη} and
+//! named environment blocks ξ_e owned by the model as a whole (a rain cell's centre, a
+//! transmit power; docs/math.md §9), each of its own dimension.
 //!
-//! All components live in one flat vector θ = [ζ_0, …, ζ_{N-1}, η_0, …, η_{M-1}], so a
+//! All components live in one flat vector θ = [ζ_0, …, ζ_{N-1}, η_0, …, η_{M-1}, ξ_0, …], so a
 //! gradient ∂𝒱/∂θ, a velocity θ̇ and a finite-difference perturbation all share one shape.
 
 use crate::error::{Error, Result};
@@ -38,6 +40,18 @@ pub enum Owner {
     State(usize),
     /// The block η_a of action `a`.
     Action(usize),
+    /// The environment block ξ_e, the `e`-th added by
+    /// [`Parameters::add_environment`].
+    Environment(usize),
+}
+
+/// A named environment block of a [`Parameters`] layout.
+#[derive(Debug, Clone, PartialEq)]
+struct EnvironmentBlock {
+    name: String,
+    role: Role,
+    offset: usize,
+    dim: usize,
 }
 
 /// The values and roles of all parameters of a model.
@@ -61,6 +75,7 @@ pub struct Parameters {
     values: Vec<f64>,
     state_roles: Vec<Role>,
     action_roles: Vec<Role>,
+    environment: Vec<EnvironmentBlock>,
 }
 
 impl Parameters {
@@ -75,6 +90,7 @@ impl Parameters {
             values: vec![0.0; num_states * state_dim + num_actions * action_dim],
             state_roles: vec![Role::Fixed; num_states],
             action_roles: vec![Role::Fixed; num_actions],
+            environment: Vec::new(),
         }
     }
 
@@ -177,6 +193,88 @@ impl Parameters {
         self.action_roles[a] = role;
     }
 
+    /// Appends an environment block ξ called `name` with initial `values` and `role` at the
+    /// end of θ and returns its index `e` ([`Owner::Environment`]`(e)`). Names must be
+    /// non-empty and unique.
+    ///
+    /// ```
+    /// use parasdm::{Owner, Parameters, Role};
+    /// let mut p = Parameters::new(2, 2, 1, 0);
+    /// let rain = p.add_environment("rain centre", &[0.5, 0.5], Role::Prescribed)?;
+    /// assert_eq!(p.environment(rain), &[0.5, 0.5]);
+    /// assert_eq!(p.environment_index("rain centre"), Some(rain));
+    /// assert_eq!(p.block_range(Owner::Environment(rain)), Some(4..6));
+    /// assert_eq!(p.components_with(Role::Prescribed), vec![4, 5]);
+    /// # Ok::<(), parasdm::Error>(())
+    /// ```
+    pub fn add_environment(&mut self, name: &str, values: &[f64], role: Role) -> Result<usize> {
+        if name.is_empty() || self.environment_index(name).is_some() {
+            return Err(Error::InvalidArgument {
+                name: "environment block",
+                reason: format!("the name {name:?} is empty or already taken"),
+            });
+        }
+        self.environment.push(EnvironmentBlock {
+            name: name.to_owned(),
+            role,
+            offset: self.values.len(),
+            dim: values.len(),
+        });
+        self.values.extend_from_slice(values);
+        Ok(self.environment.len() - 1)
+    }
+
+    /// Number of environment blocks.
+    pub fn num_environment(&self) -> usize {
+        self.environment.len()
+    }
+
+    /// Index of the environment block called `name`.
+    pub fn environment_index(&self, name: &str) -> Option<usize> {
+        self.environment.iter().position(|b| b.name == name)
+    }
+
+    /// Name of environment block `e`.
+    pub fn environment_name(&self, e: usize) -> &str {
+        &self.environment[e].name
+    }
+
+    /// Offset of environment block `e` in θ.
+    pub fn environment_offset(&self, e: usize) -> usize {
+        self.environment[e].offset
+    }
+
+    /// ξ_e.
+    pub fn environment(&self, e: usize) -> &[f64] {
+        let b = &self.environment[e];
+        &self.values[b.offset..b.offset + b.dim]
+    }
+
+    /// ξ_e, mutable.
+    pub fn environment_mut(&mut self, e: usize) -> &mut [f64] {
+        let b = &self.environment[e];
+        &mut self.values[b.offset..b.offset + b.dim]
+    }
+
+    /// Role of environment block `e`.
+    pub fn environment_role(&self, e: usize) -> Role {
+        self.environment[e].role
+    }
+
+    /// Sets the role of environment block `e`.
+    pub fn set_environment_role(&mut self, e: usize, role: Role) {
+        self.environment[e].role = role;
+    }
+
+    /// Role of `owner`'s block, or `None` if the owner is out of range.
+    pub fn role(&self, owner: Owner) -> Option<Role> {
+        match owner {
+            Owner::State(s) => self.state_roles.get(s).copied(),
+            Owner::Action(a) => self.action_roles.get(a).copied(),
+            Owner::Environment(e) => self.environment.get(e).map(|b| b.role),
+        }
+    }
+
     /// The owner and role of every block that has at least one component, in θ order.
     pub fn blocks(&self) -> impl Iterator<Item = (Owner, Role, std::ops::Range<usize>)> + '_ {
         let states = (0..self.num_states)
@@ -195,7 +293,13 @@ impl Parameters {
                     o..o + self.action_dim,
                 )
             });
-        states.chain(actions)
+        let environment = self
+            .environment
+            .iter()
+            .enumerate()
+            .filter(|(_, b)| b.dim > 0)
+            .map(|(e, b)| (Owner::Environment(e), b.role, b.offset..b.offset + b.dim));
+        states.chain(actions).chain(environment)
     }
 
     /// The components of `owner`'s block in θ, or `None` if the owner is out of range.
@@ -203,6 +307,9 @@ impl Parameters {
         let (offset, dim) = match owner {
             Owner::State(s) if s < self.num_states => (self.zeta_offset(s), self.state_dim),
             Owner::Action(a) if a < self.num_actions => (self.eta_offset(a), self.action_dim),
+            Owner::Environment(e) if e < self.environment.len() => {
+                (self.environment[e].offset, self.environment[e].dim)
+            }
             _ => return None,
         };
         Some(offset..offset + dim)
@@ -229,19 +336,28 @@ impl Parameters {
         let same = self.num_states == other.num_states
             && self.state_dim == other.state_dim
             && self.num_actions == other.num_actions
-            && self.action_dim == other.action_dim;
+            && self.action_dim == other.action_dim
+            && self.environment.len() == other.environment.len()
+            && self
+                .environment
+                .iter()
+                .zip(&other.environment)
+                .all(|(a, b)| a.dim == b.dim);
         if !same {
             return Err(Error::ParameterMismatch {
                 reason: format!(
-                    "expected {} states × {} and {} actions × {}, got {} × {} and {} × {}",
+                    "expected {} states × {}, {} actions × {} and environment blocks of \
+                     {:?}, got {} × {}, {} × {} and {:?}",
                     self.num_states,
                     self.state_dim,
                     self.num_actions,
                     self.action_dim,
+                    self.environment_dims(),
                     other.num_states,
                     other.state_dim,
                     other.num_actions,
-                    other.action_dim
+                    other.action_dim,
+                    other.environment_dims()
                 ),
             });
         }
@@ -251,6 +367,30 @@ impl Parameters {
             });
         }
         Ok(())
+    }
+
+    fn environment_dims(&self) -> Vec<usize> {
+        self.environment.iter().map(|b| b.dim).collect()
+    }
+
+    /// The values a row's transitions most likely depend on, for error messages: ζ_s, η_a
+    /// and every environment block, by name.
+    pub(crate) fn describe_for_row(&self, s: usize, a: usize) -> String {
+        let mut parts = Vec::new();
+        if self.state_dim > 0 && s < self.num_states {
+            parts.push(format!("ζ_{s} = {:?}", self.zeta(s)));
+        }
+        if self.action_dim > 0 && a < self.num_actions {
+            parts.push(format!("η_{a} = {:?}", self.eta(a)));
+        }
+        for (e, b) in self.environment.iter().enumerate() {
+            parts.push(format!("{} = {:?}", b.name, self.environment(e)));
+        }
+        if parts.is_empty() {
+            "no parameters".into()
+        } else {
+            parts.join(", ")
+        }
     }
 }
 
@@ -362,6 +502,13 @@ impl<'a> CostGradient<'a> {
     /// Adds `∂c/∂θ_owner = g` to `owner`'s block (a ζ or an η block, of its length).
     pub fn add_block(&mut self, owner: Owner, g: &[f64]) {
         if let Some((offset, dim)) = self.block(owner, "add_block") {
+            self.add(offset, dim, g);
+        }
+    }
+
+    /// Adds `∂c/∂ξ_e = g` to environment block `e` (of its length).
+    pub fn add_environment(&mut self, e: usize, g: &[f64]) {
+        if let Some((offset, dim)) = self.block(Owner::Environment(e), "add_environment") {
             self.add(offset, dim, g);
         }
     }

@@ -6,7 +6,8 @@
 //! * [`uav`]: seeded moving-UAV scenarios (the paper's Simulation section).
 //!
 //! With the `test-helpers` feature (the crate's own tests and benchmarks), `random` holds
-//! seeded random sparse models and `baselines` the classical methods annealing is measured
+//! seeded random sparse models, `random_transitions` such models with parameter-dependent
+//! rows, and `baselines` the classical methods annealing is measured
 //! against (k-means, shortest paths, local descent).
 
 #[cfg(any(test, feature = "test-helpers"))]
@@ -15,5 +16,7 @@ pub mod clustering;
 pub mod instances;
 #[cfg(any(test, feature = "test-helpers"))]
 pub mod random;
+#[cfg(any(test, feature = "test-helpers"))]
+pub mod random_transitions;
 pub mod relay;
 pub mod uav;

@@ -157,6 +157,17 @@ impl RandomModel {
             .map(|i| s * k + i)
     }
 
+    /// Successors and probabilities of the row `(s, a)`, if `a` is admissible in `s`.
+    pub(crate) fn row(&self, s: usize, a: usize) -> Option<(&[u32], &[f64])> {
+        let m = self.spec.successors_per_row;
+        self.row_index(s, a).map(|r| {
+            (
+                &self.succ[r * m..(r + 1) * m],
+                &self.prob[r * m..(r + 1) * m],
+            )
+        })
+    }
+
     /// Base cost `b(s, a, s')` (the first matching successor of the row).
     fn base_cost(&self, s: usize, a: usize, next: usize) -> f64 {
         let m = self.spec.successors_per_row;
@@ -188,9 +199,8 @@ impl ParaSdm for RandomModel {
         out.extend(self.actions[s * k..(s + 1) * k].iter().map(|&a| a as usize));
     }
     fn transitions(&self, s: usize, a: usize, _params: &Parameters, out: &mut Vec<(usize, f64)>) {
-        let m = self.spec.successors_per_row;
-        if let Some(r) = self.row_index(s, a) {
-            out.extend((r * m..(r + 1) * m).map(|j| (self.succ[j] as usize, self.prob[j])));
+        if let Some((succ, prob)) = self.row(s, a) {
+            out.extend(succ.iter().zip(prob).map(|(&t, &p)| (t as usize, p)));
         }
     }
     fn parameters(&self) -> Parameters {

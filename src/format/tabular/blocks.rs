@@ -1,5 +1,5 @@
-//! The parameter blocks of a tabular file's states and actions: names, lengths, roles and
-//! dynamics.
+//! The parameter blocks of a tabular file's states, actions and environment: names, lengths,
+//! roles and dynamics.
 
 use std::collections::HashMap;
 
@@ -47,9 +47,50 @@ impl TabularModel {
             })
             .collect();
         Dims {
-            state: check_blocks(problems, "state", &states),
-            action: check_blocks(problems, "action", &actions),
+            state: check_blocks(problems, "state", &states, true),
+            action: check_blocks(problems, "action", &actions, true),
         }
+    }
+
+    /// Checks the environment blocks (each of its own length, at least one component); returns
+    /// their lengths.
+    pub(super) fn check_environment(&self, problems: &mut Vec<Problem>) -> Vec<usize> {
+        let blocks: Vec<BlockSpec> = self
+            .environment
+            .iter()
+            .enumerate()
+            .map(|(i, e)| BlockSpec {
+                path: format!("environment[{i}]"),
+                name: &e.name,
+                parameters: &e.parameters,
+                role: e.role,
+                dynamics: e.dynamics.as_ref(),
+            })
+            .collect();
+        check_blocks(problems, "environment block", &blocks, false);
+        for (i, e) in self.environment.iter().enumerate() {
+            let clash = self.states.iter().any(|s| s.name == e.name)
+                || self.actions.iter().any(|a| a.name == e.name);
+            if clash {
+                problems.push(Problem::new(
+                    format!("environment[{i}].name"),
+                    format!(
+                        "`{}` also names a state or an action: rename the block (results list parameters by owner name)",
+                        e.name
+                    ),
+                ));
+            }
+            if e.parameters.is_empty() {
+                problems.push(Problem::new(
+                    format!("environment[{i}].parameters"),
+                    format!("environment block `{}` has no parameters", e.name),
+                ));
+            }
+        }
+        self.environment
+            .iter()
+            .map(|e| e.parameters.len())
+            .collect()
     }
 }
 
@@ -62,9 +103,14 @@ struct BlockSpec<'a> {
     dynamics: Option<&'a Dynamics>,
 }
 
-/// Checks names, parameter lengths, roles and dynamics of states or actions; returns the
-/// common block length (that of the first).
-fn check_blocks(problems: &mut Vec<Problem>, what: &str, list: &[BlockSpec]) -> usize {
+/// Checks names, parameter lengths (all that of the first if `same_length`), roles and
+/// dynamics of states, actions or environment blocks; returns the first block's length.
+fn check_blocks(
+    problems: &mut Vec<Problem>,
+    what: &str,
+    list: &[BlockSpec],
+    same_length: bool,
+) -> usize {
     let dim = list.first().map_or(0, |b| b.parameters.len());
     let mut first_at: HashMap<&str, usize> = HashMap::new();
     for (i, b) in list.iter().enumerate() {
@@ -79,14 +125,14 @@ fn check_blocks(problems: &mut Vec<Problem>, what: &str, list: &[BlockSpec]) -> 
                 format!(
                     "duplicate {what} name `{}` (already used by {}[{j}])",
                     b.name,
-                    if what == "state" { "states" } else { "actions" }
+                    list_name(what)
                 ),
             ));
         } else {
             first_at.insert(b.name, i);
         }
         let pp = format!("{}.parameters", b.path);
-        if b.parameters.len() != dim {
+        if same_length && b.parameters.len() != dim {
             problems.push(Problem::new(
                 &pp,
                 format!(
@@ -131,6 +177,14 @@ fn check_blocks(problems: &mut Vec<Problem>, what: &str, list: &[BlockSpec]) -> 
         }
     }
     dim
+}
+
+fn list_name(what: &str) -> &'static str {
+    match what {
+        "state" => "states",
+        "action" => "actions",
+        _ => "environment",
+    }
 }
 
 fn role_name(role: Role) -> &'static str {

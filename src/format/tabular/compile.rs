@@ -7,14 +7,17 @@
 //! ([`rows`](super::rows), with their cost terms), the `solver` and `constraints` sections;
 //! then the engine's own checks on the compiled model.
 
+use super::super::checks::fmt_num;
 use super::super::checks::{check_discount, discount_problem};
 use super::super::constraints::check_feasible;
 use super::super::error::{FormatError, Problem};
 use super::super::names::Names;
 use super::blocks::Dims;
+use super::probability::Scope;
 use super::sdm::{RowTable, TabularSdm};
 use super::TabularModel;
 use crate::capacity::Constraint;
+use crate::model::compiled::PROBABILITY_SUM_TOLERANCE;
 use crate::{CompiledModel, Error, Parameters};
 
 impl TabularModel {
@@ -23,7 +26,10 @@ impl TabularModel {
     /// γ = 1 every state can reach a terminal state) run last and are reported the same way.
     pub fn compile(&self) -> Result<TabularSdm, FormatError> {
         let mut problems = Vec::new();
-        let sdm = self.build(&mut problems);
+        let mut sdm = self.build(&mut problems);
+        if problems.is_empty() {
+            self.check_initial_probabilities(&mut problems, &mut sdm);
+        }
         if !problems.is_empty() {
             return Err(FormatError::Invalid(problems));
         }
@@ -45,6 +51,7 @@ impl TabularModel {
     fn build(&self, problems: &mut Vec<Problem>) -> TabularSdm {
         self.check_sizes(problems);
         let dims = self.check_blocks(problems);
+        let environment_dims = self.check_environment(problems);
         self.check_weights(problems);
         let states = Names::new(
             "state",
@@ -55,7 +62,17 @@ impl TabularModel {
             self.actions.iter().map(|a| a.name.clone()).collect(),
         );
         self.check_owner_names(problems, &states, dims);
-        let table = self.resolve_rows(problems, &states, &actions, dims);
+        let environment = Names::new(
+            "environment block",
+            self.environment.iter().map(|e| e.name.clone()).collect(),
+        );
+        let scope = Scope {
+            states: &states,
+            environment: &environment,
+            dims,
+            environment_dims: &environment_dims,
+        };
+        let table = self.resolve_rows(problems, &scope, &actions);
         self.check_states_have_rows(problems, &table);
         if let Some(solver) = &self.solver {
             solver.validate("solver", problems);
@@ -77,6 +94,12 @@ impl TabularModel {
             params: self.parameters(dims),
             state_dynamics: self.states.iter().map(|s| s.dynamics.clone()).collect(),
             action_dynamics: self.actions.iter().map(|a| a.dynamics.clone()).collect(),
+            environment_names: environment.into_vec(),
+            environment_dynamics: self
+                .environment
+                .iter()
+                .map(|e| e.dynamics.clone())
+                .collect(),
             constraints,
             constraint_paths,
         }
@@ -167,7 +190,57 @@ impl TabularModel {
             }
             params.set_action_role(i, a.role);
         }
+        for e in &self.environment {
+            // a repeated name is reported by `check_environment`; its block is left out
+            let _ = params.add_environment(&e.name, &e.parameters, e.role);
+        }
         params
+    }
+
+    /// Evaluates every parameter-dependent row at the initial parameters: each probability in
+    /// `[0, 1]`, the row summing to 1 (within [`PROBABILITY_SUM_TOLERANCE`]); stores the values.
+    fn check_initial_probabilities(&self, problems: &mut Vec<Problem>, sdm: &mut TabularSdm) {
+        use crate::ParaSdm;
+        let params = sdm.parameters();
+        let mut values = Vec::new();
+        let mut filled = Vec::new();
+        for (s, list) in sdm.table.by_state.iter().enumerate() {
+            for &(a, r) in list {
+                let row = &sdm.table.rows[r];
+                if !row.dependent {
+                    continue;
+                }
+                values.clear();
+                sdm.transitions(s, a, &params, &mut values);
+                let path = format!("transitions[{}].to", row.file_index);
+                let mut sum = 0.0;
+                for (i, &(_, q)) in values.iter().enumerate() {
+                    if !(q.is_finite() && (0.0..=1.0 + PROBABILITY_SUM_TOLERANCE).contains(&q)) {
+                        problems.push(Problem::new(
+                            format!("{path}[{i}].p"),
+                            format!(
+                                "at the initial parameters this probability is {}, not in [0, 1]",
+                                fmt_num(q)
+                            ),
+                        ));
+                    }
+                    sum += q;
+                }
+                if (sum - 1.0).abs() > PROBABILITY_SUM_TOLERANCE {
+                    problems.push(Problem::new(
+                        path,
+                        format!(
+                            "at the initial parameters the probabilities sum to {}, not 1 (give one successor `\"p\": \"rest\"`?)",
+                            fmt_num(sum)
+                        ),
+                    ));
+                }
+                filled.push((r, values.clone()));
+            }
+        }
+        for (r, v) in filled {
+            sdm.table.rows[r].to = v;
+        }
     }
 }
 

@@ -7,7 +7,7 @@ use std::collections::HashMap;
 use super::super::checks::fmt_num;
 use super::super::error::Problem;
 use super::super::names::Names;
-use super::blocks::Dims;
+use super::probability::{resolve_probability, Prob, Scope};
 use super::sdm::{Row, RowTable};
 use super::terms::resolve_term;
 use super::{Successor, TabularModel, TransitionSpec};
@@ -19,17 +19,17 @@ impl TabularModel {
     pub(super) fn resolve_rows(
         &self,
         problems: &mut Vec<Problem>,
-        states: &Names,
+        scope: &Scope,
         actions: &Names,
-        dims: Dims,
     ) -> RowTable {
+        let (states, dims) = (scope.states, scope.dims);
         let mut table = RowTable::new(self.states.len());
         let mut row_at: HashMap<(usize, usize), usize> = HashMap::new();
         for (k, t) in self.transitions.iter().enumerate() {
             let path = format!("transitions[{k}]");
             let from = self.resolve_source(problems, &path, t, states);
             let action = actions.resolve(problems, format!("{path}.action"), &t.action);
-            let to = resolve_successors(problems, &path, &t.to, states);
+            let (to, probs) = resolve_successors(problems, &path, &t.to, scope);
             let terms = t
                 .cost
                 .iter()
@@ -56,6 +56,8 @@ impl TabularModel {
                     let row = Row {
                         file_index: k,
                         to,
+                        dependent: probs.iter().any(Prob::depends_on_parameters),
+                        probs,
                         terms,
                     };
                     table.push(s, a, row);
@@ -110,13 +112,16 @@ impl TabularModel {
 }
 
 /// The successors of the row at `path`: known states, each listed once, with probabilities
-/// in `[0, 1]` that sum to 1 (within [`PROBABILITY_SUM_TOLERANCE`]).
+/// in `[0, 1]` that sum to 1 (within [`PROBABILITY_SUM_TOLERANCE`]), or expressions (at
+/// most one `rest`, one softmax per row; their values are checked at the initial parameters
+/// once the model is built).
 fn resolve_successors(
     problems: &mut Vec<Problem>,
     path: &str,
     successors: &[Successor],
-    states: &Names,
-) -> Vec<(usize, f64)> {
+    scope: &Scope,
+) -> (Vec<(usize, f64)>, Vec<Prob>) {
+    let states = scope.states;
     if successors.is_empty() {
         problems.push(Problem::new(
             format!("{path}.to"),
@@ -124,6 +129,10 @@ fn resolve_successors(
         ));
     }
     let mut to = Vec::with_capacity(successors.len());
+    let mut probs = Vec::with_capacity(successors.len());
+    let mut expressions = false;
+    let mut first_rest: Option<usize> = None;
+    let mut first_softmax: Option<(usize, Prob)> = None;
     let mut probs_ok = true;
     let mut sum = 0.0;
     let mut seen: HashMap<usize, usize> = HashMap::new();
@@ -140,7 +149,41 @@ fn resolve_successors(
                 ));
             }
             to.push((next, succ.prob));
+        } else {
+            continue;
         }
+        if let Some(expr) = &succ.p {
+            expressions = true;
+            if succ.prob != 0.0 {
+                problems.push(Problem::new(
+                    format!("{sp}.prob"),
+                    "give either `prob` or `p`, not both",
+                ));
+            }
+            let q = resolve_probability(problems, &format!("{sp}.p"), expr, scope);
+            match q {
+                Some(Prob::Rest) => {
+                    if let Some(j) = first_rest.replace(i) {
+                        problems.push(Problem::new(
+                            format!("{sp}.p"),
+                            format!("a row has at most one `rest` (also at {path}.to[{j}])"),
+                        ));
+                    }
+                }
+                Some(q @ Prob::Softmax { .. }) => match first_softmax {
+                    Some((j, first)) if first != q => problems.push(Problem::new(
+                        format!("{sp}.p.softmax"),
+                        format!("every softmax successor of a row carries the same values (see {path}.to[{j}])"),
+                    )),
+                    Some(_) => {}
+                    None => first_softmax = Some((i, q)),
+                },
+                _ => {}
+            }
+            probs.push(q.unwrap_or(Prob::Constant(0.0)));
+            continue;
+        }
+        probs.push(Prob::Constant(succ.prob));
         match probability_problem(succ.prob) {
             Some(reason) => {
                 probs_ok = false;
@@ -149,7 +192,11 @@ fn resolve_successors(
             None => sum += succ.prob,
         }
     }
-    if probs_ok && !successors.is_empty() && (sum - 1.0).abs() > PROBABILITY_SUM_TOLERANCE {
+    if probs_ok
+        && !expressions
+        && !successors.is_empty()
+        && (sum - 1.0).abs() > PROBABILITY_SUM_TOLERANCE
+    {
         problems.push(Problem::new(
             format!("{path}.to"),
             format!(
@@ -158,7 +205,7 @@ fn resolve_successors(
             ),
         ));
     }
-    to
+    (to, probs)
 }
 
 /// Why `p` is not a probability, if it is not one.

@@ -2,6 +2,7 @@
 //! `tabular` kind.
 
 use super::super::summary::ModelSummary;
+use super::probability::{add_probability_gradient, row_probabilities, Prob};
 use super::Endpoint;
 use crate::capacity::Constraint;
 use crate::dynamics::motion::Dynamics;
@@ -29,8 +30,13 @@ pub(super) enum Term {
 pub(super) struct Row {
     /// Index of the row in the file's `transitions` list.
     pub(super) file_index: usize,
-    /// `(successor, probability)` pairs.
+    /// `(successor, probability)` pairs (the probability of an expression is that at the
+    /// initial parameters, filled in by validation).
     pub(super) to: Vec<(usize, f64)>,
+    /// Each successor's probability, as resolved (constants for a plain row).
+    pub(super) probs: Vec<Prob>,
+    /// Whether some probability of the row moves with θ.
+    pub(super) dependent: bool,
     /// The cost `c(from, action, to)` is their sum.
     pub(super) terms: Vec<Term>,
 }
@@ -91,6 +97,8 @@ pub struct TabularSdm {
     pub(super) params: Parameters,
     pub(super) state_dynamics: Vec<Option<Dynamics>>,
     pub(super) action_dynamics: Vec<Option<Dynamics>>,
+    pub(super) environment_names: Vec<String>,
+    pub(super) environment_dynamics: Vec<Option<Dynamics>>,
     /// The file's constraints and their JSON paths.
     pub(super) constraints: Vec<Constraint>,
     pub(super) constraint_paths: Vec<String>,
@@ -123,6 +131,11 @@ impl TabularSdm {
         &self.constraint_paths
     }
 
+    /// Environment block names, by index.
+    pub fn environment_names(&self) -> &[String] {
+        &self.environment_names
+    }
+
     /// Index of the state called `name`.
     pub fn state_index(&self, name: &str) -> Option<usize> {
         self.state_names.iter().position(|n| n == name)
@@ -138,6 +151,7 @@ impl TabularSdm {
         match owner {
             Owner::State(s) => &self.state_names[s],
             Owner::Action(a) => &self.action_names[a],
+            Owner::Environment(e) => &self.environment_names[e],
         }
     }
 
@@ -146,7 +160,7 @@ impl TabularSdm {
         ModelSummary::of(self)
     }
 
-    fn endpoint<'p>(
+    pub(super) fn endpoint<'p>(
         &self,
         e: Endpoint,
         s: usize,
@@ -161,7 +175,7 @@ impl TabularSdm {
         }
     }
 
-    fn owner(e: Endpoint, s: usize, a: usize, next: usize) -> Owner {
+    pub(super) fn owner(e: Endpoint, s: usize, a: usize, next: usize) -> Owner {
         match e {
             Endpoint::From => Owner::State(s),
             Endpoint::Action => Owner::Action(a),
@@ -191,9 +205,28 @@ impl ParaSdm for TabularSdm {
         out.extend(self.table.actions(s));
     }
 
-    fn transitions(&self, s: usize, a: usize, _params: &Parameters, out: &mut Vec<(usize, f64)>) {
-        if let Some(row) = self.table.get(s, a) {
-            out.extend_from_slice(&row.to);
+    fn transitions(&self, s: usize, a: usize, params: &Parameters, out: &mut Vec<(usize, f64)>) {
+        match self.table.get(s, a) {
+            Some(row) if row.dependent => row_probabilities(self, (s, a), row, params, out),
+            Some(row) => out.extend_from_slice(&row.to),
+            None => {}
+        }
+    }
+
+    fn transitions_depend_on_parameters(&self, s: usize, a: usize) -> bool {
+        self.table.get(s, a).is_some_and(|row| row.dependent)
+    }
+
+    fn transition_gradient(
+        &self,
+        s: usize,
+        a: usize,
+        next: usize,
+        params: &Parameters,
+        grad: &mut CostGradient,
+    ) {
+        if let Some(row) = self.table.get(s, a).filter(|row| row.dependent) {
+            add_probability_gradient(self, (s, a), row, next, params, grad);
         }
     }
 
@@ -315,6 +348,7 @@ impl ParaSdm for TabularSdm {
             let dynamics = match owner {
                 Owner::State(s) => self.state_dynamics.get(s),
                 Owner::Action(a) => self.action_dynamics.get(a),
+                Owner::Environment(e) => self.environment_dynamics.get(e),
             };
             if let Some(Some(d)) = dynamics {
                 let x = &params.as_slice()[range.clone()];

@@ -1,0 +1,205 @@
+//! Tabular files with environment blocks and probability expressions (docs/math.md §9): the
+//! bundled rain model's gradient (every block, the rain cell's included) against central
+//! finite differences of the free energy, a softmax row likewise, and the JSON paths of bad
+//! rows.
+
+use parasdm::format::{self, FormatError, ModelFile};
+use parasdm::{ParaSdm, Parameters, SoftSettings, SoftSolver};
+use serde_json::{json, Value};
+
+const BETA: f64 = 2.0;
+
+fn compile(doc: &Value) -> Result<format::TabularSdm, FormatError> {
+    match format::parse(&doc.to_string())? {
+        ModelFile::Tabular(t) => t.compile(),
+        _ => panic!("not a tabular file"),
+    }
+}
+
+fn rain_model() -> format::TabularSdm {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/models/uav-rain.json");
+    match format::load(path).unwrap() {
+        ModelFile::Tabular(t) => t.compile().unwrap(),
+        _ => panic!("uav-rain.json is tabular"),
+    }
+}
+
+/// Checks the adjoint gradient of `model` against central differences on every component.
+fn check_gradient(model: &dyn ParaSdm, at: &Parameters) {
+    let settings = SoftSettings::default().tolerance(1e-13);
+    let mut solver = SoftSolver::new(model, BETA, settings).unwrap();
+    solver.set_parameters(at).unwrap();
+    solver.solve().unwrap();
+    let adjoint = solver.gradient().unwrap();
+    let per_parameter = solver.gradient_per_parameter().unwrap().gradient;
+    let scale = adjoint.iter().fold(1.0f64, |m, g| m.max(g.abs()));
+    let h = 1e-5;
+    for i in 0..at.len() {
+        assert!((adjoint[i] - per_parameter[i]).abs() <= 1e-9 * scale);
+        let mut energy = |x: f64| {
+            let mut p = at.clone();
+            p.as_mut_slice()[i] += x;
+            solver.set_parameters(&p).unwrap();
+            solver.solve().unwrap().fixed_point.free_energy
+        };
+        let fd = (energy(h) - energy(-h)) / (2.0 * h);
+        assert!(
+            (fd - adjoint[i]).abs() <= 1e-6 * scale,
+            "θ{i}: finite difference {fd} vs adjoint {}",
+            adjoint[i]
+        );
+    }
+}
+
+#[test]
+fn the_rain_model_has_exact_gradients_inside_and_outside_the_cell() {
+    let model = rain_model();
+    let params = model.parameters();
+    let rain = params.environment_index("rain").unwrap();
+    assert_eq!(params.environment(rain).len(), 4);
+    assert!((0..model.num_states()).any(|s| model.transitions_depend_on_parameters(s, 0)));
+    check_gradient(&model, &params);
+    // the cell over the first user's links: the rain terms dominate
+    let mut wet = params.clone();
+    let user = model.state_index("user-1").unwrap();
+    let z = wet.zeta(user).to_vec();
+    wet.environment_mut(rain)[..2].copy_from_slice(&[z[0] + 0.5, z[1] - 0.3]);
+    check_gradient(&model, &wet);
+}
+
+#[test]
+fn rain_over_a_link_lowers_its_success() {
+    let model = rain_model();
+    let params = model.parameters();
+    let rain = params.environment_index("rain").unwrap();
+    let user = model.state_index("user-1").unwrap();
+    let uav = model.state_index("uav-1").unwrap();
+    let mut solver = SoftSolver::new(&model, BETA, SoftSettings::default()).unwrap();
+    solver.solve().unwrap();
+    let compiled = solver.model();
+    let r = compiled.row_of(user, 0).unwrap();
+    let hop = |c: &parasdm::CompiledModel| {
+        c.entries(r)
+            .find(|&k| c.successor(k) == uav)
+            .map(|k| c.probability(k))
+            .unwrap()
+    };
+    let dry = hop(compiled);
+    let mut wet = params.clone();
+    let mid: Vec<f64> = (0..2)
+        .map(|i| 0.5 * (params.zeta(user)[i] + params.zeta(uav)[i]))
+        .collect();
+    wet.environment_mut(rain)[..2].copy_from_slice(&mid);
+    solver.set_parameters(&wet).unwrap();
+    solver.solve().unwrap();
+    let wet_hop = hop(solver.model());
+    // centred on the link's midpoint: exp(−d²/R²) (1 − α σ(r/2w)), R = 4, w = 0.3 in the file
+    let (r, alpha) = (params.environment(rain)[2], params.environment(rain)[3]);
+    let d2: f64 = (0..2)
+        .map(|i| (params.zeta(user)[i] - params.zeta(uav)[i]).powi(2))
+        .sum();
+    let sigma = 1.0 / (1.0 + (-r / (2.0 * 0.3)).exp());
+    let expected = (-d2 / 16.0).exp() * (1.0 - alpha * sigma);
+    assert!(
+        (wet_hop - expected).abs() < 1e-12,
+        "{wet_hop} vs {expected}"
+    );
+    assert!(wet_hop < 0.5 * dry && (dry - (-d2 / 16.0).exp()).abs() < 1e-3);
+}
+
+/// A point `p` told to go to facility `f1` ends at `f1` with 1 − ε, else at one of the
+/// facilities by a softmax of distances; facilities are manipulable.
+fn softmax_file(epsilon: f64) -> Value {
+    let share = json!({ "to": "f1", "a": 1.0, "b": 0.5, "temperature": 0.7, "weight": epsilon });
+    json!({
+        "format": "parasdm/1", "kind": "tabular", "discount": 0.9,
+        "states": [
+            { "name": "p", "parameters": [0.0, 0.0] },
+            { "name": "f1", "parameters": [1.0, 0.5], "role": "manipulable" },
+            { "name": "f2", "parameters": [-0.5, 1.0], "role": "manipulable" },
+            { "name": "sink", "parameters": [0.0, 0.0], "terminal": true }
+        ],
+        "actions": [{ "name": "go-f1" }, { "name": "go-f2" }, { "name": "stop" }],
+        "environment": [{ "name": "wind", "parameters": [0.2], "role": "manipulable" }],
+        "transitions": [
+            { "from": "p", "action": "go-f1",
+              "to": [
+                { "state": "f1", "p": "rest" },
+                { "state": "f2", "p": { "softmax": share } },
+                { "state": "sink", "p": { "softmax": share } }
+              ],
+              "cost": [{ "squared_distance": { "between": ["from", "to"] } }] },
+            { "from": "p", "action": "go-f2",
+              "to": [{ "state": "f2", "prob": 1.0 }],
+              "cost": [{ "squared_distance": { "between": ["from", "to"] } }, { "constant": 0.3 }] },
+            { "from": "f1", "action": "stop", "to": [{ "state": "sink", "prob": 1.0 }],
+              "cost": [{ "constant": 0.1 }] },
+            { "from": "f2", "action": "stop", "to": [{ "state": "sink", "prob": 1.0 }],
+              "cost": [{ "constant": 0.1 }] }
+        ]
+    })
+}
+
+#[test]
+fn a_softmax_row_has_exact_gradients() {
+    let model = compile(&softmax_file(0.4)).unwrap();
+    let params = model.parameters();
+    assert_eq!(params.environment_index("wind"), Some(0));
+    let mut row = Vec::new();
+    model.transitions(0, 0, &params, &mut row);
+    let sum: f64 = row.iter().map(|(_, p)| p).sum();
+    assert!(
+        (sum - 1.0).abs() < 1e-15 && row[0].1 > 0.6 - 1e-12,
+        "{row:?}"
+    );
+    check_gradient(&model, &params);
+}
+
+fn problem_paths(e: FormatError) -> Vec<String> {
+    match e {
+        FormatError::Invalid(problems) => problems.into_iter().map(|p| p.path).collect(),
+        other => panic!("expected validation problems, got {other}"),
+    }
+}
+
+#[test]
+fn bad_rows_are_named_by_their_json_path() {
+    // shares that leave nothing for the rest: 1 − ε is negative
+    let mut doc = softmax_file(0.4);
+    doc["transitions"][0]["to"][0]["p"] = json!({ "constant": 0.9 });
+    let paths = problem_paths(compile(&doc).unwrap_err());
+    assert_eq!(paths, vec!["transitions[0].to".to_string()], "{paths:?}");
+    // an unknown rain cell, a cell of the wrong length, two rests
+    let mut doc = softmax_file(0.4);
+    doc["transitions"][1]["to"] = json!([
+        { "state": "f2", "p": { "link": { "between": ["from", "to"], "range": 2.0, "rain": "cloud" } } },
+        { "state": "p", "p": "rest" }
+    ]);
+    let paths = problem_paths(compile(&doc).unwrap_err());
+    assert_eq!(paths, vec!["transitions[1].to[0].p.link.rain".to_string()]);
+    doc["transitions"][1]["to"][0]["p"]["link"]["rain"] = json!("wind");
+    let paths = problem_paths(compile(&doc).unwrap_err());
+    assert_eq!(paths, vec!["transitions[1].to[0].p.link.rain".to_string()]);
+    doc["transitions"][1]["to"][0]["p"] = json!("rest");
+    let paths = problem_paths(compile(&doc).unwrap_err());
+    assert_eq!(paths, vec!["transitions[1].to[1].p".to_string()]);
+}
+
+#[test]
+fn environment_blocks_are_checked() {
+    let mut doc = softmax_file(0.4);
+    doc["environment"] = json!([
+        { "name": "wind", "parameters": [0.2], "role": "prescribed" },
+        { "name": "p", "parameters": [] }
+    ]);
+    let paths = problem_paths(compile(&doc).unwrap_err());
+    assert_eq!(
+        paths,
+        vec![
+            "environment[0].dynamics".to_string(),
+            "environment[1].name".to_string(),
+            "environment[1].parameters".to_string()
+        ],
+        "{paths:?}"
+    );
+}
