@@ -14,14 +14,8 @@ use crate::{CostGradient, Owner, Parameters};
 pub(super) enum Prob {
     /// A constant.
     Constant(f64),
-    /// `exp(−‖x − y‖²/R²) (1 − α h)` with `inv_r2 = 1/R²` and the rain cell's block index.
-    Link {
-        x: Endpoint,
-        y: Endpoint,
-        inv_r2: f64,
-        rain: Option<usize>,
-        edge: f64,
-    },
+    /// `exp(−‖x − y‖²/R²) (1 − α h)`.
+    Link(Link),
     /// `weight · softmax` over the row's softmax successors, intended successor `to`.
     Softmax {
         to: usize,
@@ -32,6 +26,16 @@ pub(super) enum Prob {
     },
     /// `1 −` the others.
     Rest,
+}
+
+/// A resolved [`LinkSuccess`]: `inv_r2 = 1/R²` and the rain cell's block index.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) struct Link {
+    x: Endpoint,
+    y: Endpoint,
+    inv_r2: f64,
+    rain: Option<usize>,
+    edge: f64,
 }
 
 impl Prob {
@@ -121,13 +125,13 @@ fn resolve_link(
         }
         Some(e)
     });
-    (problems.len() == before).then_some(Prob::Link {
+    (problems.len() == before).then_some(Prob::Link(Link {
         x,
         y,
         inv_r2: 1.0 / (link.range * link.range),
         rain,
         edge: link.edge,
-    })
+    }))
 }
 
 fn resolve_softmax(
@@ -229,15 +233,14 @@ impl RowView<'_> {
     }
 
     /// `exp(−‖x − y‖²/R²)`, the rain factor `1 − α h` and `h`.
-    fn link_parts(
-        &self,
-        x: Endpoint,
-        y: Endpoint,
-        inv_r2: f64,
-        rain: Option<usize>,
-        edge: f64,
-        next: usize,
-    ) -> LinkParts {
+    fn link_parts(&self, link: &Link, next: usize) -> LinkParts {
+        let Link {
+            x,
+            y,
+            inv_r2,
+            rain,
+            edge,
+        } = *link;
         let (xv, yv) = (self.block(x, next), self.block(y, next));
         let g = (-squared_distance(xv, yv) * inv_r2).exp();
         let Some(e) = rain else {
@@ -302,14 +305,8 @@ pub(super) fn row_probabilities(
     for (i, (&(next, _), q)) in row.to.iter().zip(&row.probs).enumerate() {
         let value = match *q {
             Prob::Constant(c) => c,
-            Prob::Link {
-                x,
-                y,
-                inv_r2,
-                rain,
-                edge,
-            } => {
-                let l = view.link_parts(x, y, inv_r2, rain, edge, next);
+            Prob::Link(link) => {
+                let l = view.link_parts(&link, next);
                 l.g * (1.0 - l.alpha * l.h)
             }
             Prob::Softmax { weight, .. } => weight * w[i] / total,
@@ -361,14 +358,9 @@ fn add_entry_gradient(view: &RowView, row: &Row, i: usize, scale: f64, grad: &mu
     let next = row.to[i].0;
     match row.probs[i] {
         Prob::Constant(_) | Prob::Rest => {}
-        Prob::Link {
-            x,
-            y,
-            inv_r2,
-            rain,
-            edge,
-        } => {
-            let l = view.link_parts(x, y, inv_r2, rain, edge, next);
+        Prob::Link(link) => {
+            let Link { x, y, inv_r2, .. } = link;
+            let l = view.link_parts(&link, next);
             let (xv, yv) = (view.block(x, next), view.block(y, next));
             let (xo, yo) = (view.owner(x, next), view.owner(y, next));
             // ∂g = −g/R² ∂‖x − y‖²
