@@ -203,3 +203,58 @@ fn environment_blocks_are_checked() {
         "{paths:?}"
     );
 }
+
+/// `F = ∂𝒱/∂θ₂` at θ from a fresh solve.
+fn manipulable_gradient(model: &dyn ParaSdm, theta: &[f64]) -> Vec<f64> {
+    let settings = SoftSettings::default().tolerance(1e-13);
+    let mut solver = SoftSolver::new(model, BETA, settings).unwrap();
+    let mut p = solver.model().parameters().clone();
+    p.as_mut_slice().copy_from_slice(theta);
+    solver.set_parameters(&p).unwrap();
+    solver.solve().unwrap();
+    let g = solver.gradient().unwrap();
+    p.components_with(parasdm::Role::Manipulable)
+        .iter()
+        .map(|&i| g[i])
+        .collect()
+}
+
+/// Under the tracking law `dF/dt = -K F` while the rain cell drifts: `H` and `Mκ` come from
+/// central differences of the adjoint gradient (its ∂p terms included); `F` at each frame
+/// is re-solved from scratch, not taken from the run.
+#[test]
+fn the_tracking_law_follows_the_rain() {
+    use parasdm::dynamics::{ControlLaw, Integrator, SimulationSettings, Simulator, Stop};
+    let model = rain_model();
+    let gain = 2.0;
+    let settings = SimulationSettings::default()
+        .beta(BETA)
+        .law(ControlLaw::Tracking {
+            gain,
+            sampling: None,
+        })
+        .horizon(0.6)
+        .output_interval(0.1)
+        .integrator(Integrator::Rk4 { step: 0.01 });
+    let sim = Simulator::new(&model).settings(settings).run().unwrap();
+    assert_eq!(sim.stop, Stop::Horizon, "{:?}", sim.stop);
+    let rain = model.parameters().environment_offset(0);
+    let first = &sim.frames[0].parameters;
+    let last = &sim.frames.last().unwrap().parameters;
+    // the frames record the environment block, which drifts at its velocity 0.4
+    assert!((last[rain] - first[rain] - 0.4 * 0.6).abs() < 1e-9);
+    let f0 = manipulable_gradient(&model, first);
+    let norm = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
+    assert!(norm(&f0) > 1e-2, "start away from the optimum: {f0:?}");
+    for frame in &sim.frames {
+        let f = manipulable_gradient(&model, &frame.parameters);
+        let decay = (-gain * frame.t).exp();
+        let off: Vec<f64> = f.iter().zip(&f0).map(|(a, b)| a - b * decay).collect();
+        assert!(
+            norm(&off) <= 1e-5 * norm(&f0),
+            "t = {}: F = {f:?}, expected {:?}",
+            frame.t,
+            f0.iter().map(|b| b * decay).collect::<Vec<_>>()
+        );
+    }
+}
