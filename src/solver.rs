@@ -214,8 +214,8 @@ impl<'m> Drivable<'m> for SoftSolver<'m> {
         kappa: &[f64],
     ) -> Result<(Mat<f64>, Vec<f64>)> {
         let mut hessian = self.hessian()?;
-        let block = hessian.manipulable_block()?;
-        Ok((block.matrix, hessian.mixed_product(kappa)?))
+        let (block, m_kappa) = hessian.manipulable_block_and_mixed(kappa)?;
+        Ok((block.matrix, m_kappa))
     }
     fn policy_occupancy(&mut self, policy: &[f64], values: &[f64]) -> Result<Vec<f64>> {
         self.occupancy_at(policy, values)

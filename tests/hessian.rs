@@ -335,6 +335,17 @@ proptest! {
             let full = h.product(&along).unwrap();
             let expected: Vec<f64> = comps.iter().map(|&c| full[c]).collect();
             assert_close(&h.mixed_product(&kappa).unwrap(), &expected, 1e-12, "M κ");
+            // the batch of H and M κ together against the products one by one
+            let (batched, m_kappa) = h.manipulable_block_and_mixed(&kappa).unwrap();
+            assert_close(&m_kappa, &expected, 1e-10, "batched M κ vs product");
+            for (j, &cj) in comps.iter().enumerate() {
+                let mut unit = vec![0.0; len];
+                unit[cj] = 1.0;
+                let p = h.product(&unit).unwrap();
+                let column: Vec<f64> = comps.iter().map(|&c| p[c]).collect();
+                let from_batch: Vec<f64> = (0..comps.len()).map(|i| batched.matrix[(i, j)]).collect();
+                assert_close(&from_batch, &column, 1e-10, "batched H e_j vs product");
+            }
 
             let m = comps.len();
             let gershgorin = (0..m)
@@ -491,20 +502,36 @@ fn products_fall_back_to_central_differences_of_the_cost_gradient() {
             report,
         };
         let d = random_vector(probe(Report::Exact).parameters().len(), seed);
-        let exact = with_hessian(&probe(Report::Exact), 2.0, LinearSolver::Auto, |h| {
-            let p = h.product(&d).unwrap();
-            assert_eq!(h.curvature_route(), CurvatureRoute::Exact);
-            p
-        })
-        .unwrap();
-        let fallback = with_hessian(&probe(Report::Nothing), 2.0, LinearSolver::Auto, |h| {
+        let block = |h: &mut Hessian| {
+            let (block, mixed) = h.manipulable_block_and_mixed(&d).unwrap();
+            let mut entries = block
+                .matrix
+                .col_iter()
+                .flat_map(|c| c.iter().copied().collect::<Vec<_>>())
+                .collect::<Vec<f64>>();
+            entries.extend(mixed);
+            (block.route, entries)
+        };
+        let (exact, exact_block) =
+            with_hessian(&probe(Report::Exact), 2.0, LinearSolver::Auto, |h| {
+                let p = h.product(&d).unwrap();
+                assert_eq!(h.curvature_route(), CurvatureRoute::Exact);
+                let (route, entries) = block(h);
+                assert_eq!(route, CurvatureRoute::Exact);
+                (p, entries)
+            })
+            .unwrap();
+        let (fallback, fallback_block) = with_hessian(&probe(Report::Nothing), 2.0, LinearSolver::Auto, |h| {
             let p = h.product(&d).unwrap();
             let route = h.curvature_route();
             assert!(
                 matches!(route, CurvatureRoute::CentralDifferences { step } if step > 0.0 && step < 1e-4),
                 "{route:?}"
             );
-            p
+            // the block and M κ, one product at a time by the same central differences
+            let (route, entries) = block(h);
+            assert!(matches!(route, CurvatureRoute::CentralDifferences { .. }), "{route:?}");
+            (p, entries)
         })
         .unwrap();
         assert_close(
@@ -512,6 +539,12 @@ fn products_fall_back_to_central_differences_of_the_cost_gradient() {
             &exact,
             1e-8,
             "central differences vs exact curvature",
+        );
+        assert_close(
+            &fallback_block,
+            &exact_block,
+            1e-8,
+            "block and M κ: central differences vs the exact batch",
         );
         let fd = fd_product(&probe(Report::Exact), 2.0, &d, 5e-4);
         assert_close(&exact, &fd, 1e-6, "exact curvature vs finite differences");

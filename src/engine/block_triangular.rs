@@ -76,8 +76,14 @@ impl BlockFactor {
 
     /// Solves `A_CC x = b` (or `A_CCᵀ x = b`) in place.
     pub fn solve_in_place(&self, x: &mut [f64], transpose: bool) {
-        let m = x.len();
-        let x = MatMut::from_column_major_slice_mut(x, m, 1);
+        self.solve_columns_in_place(x, 1, transpose);
+    }
+
+    /// [`solve_in_place`](Self::solve_in_place) for `columns` right-hand sides, stored
+    /// column by column in `x`.
+    pub fn solve_columns_in_place(&self, x: &mut [f64], columns: usize, transpose: bool) {
+        let m = x.len() / columns.max(1);
+        let x = MatMut::from_column_major_slice_mut(x, m, columns);
         let solver: &dyn SolveCore<f64> = match self {
             Self::Dense(lu) => lu,
             Self::Sparse(lu) => lu,
@@ -205,6 +211,76 @@ impl BlockTriangular {
                             x[s as usize] = value;
                         }
                     }
+                }
+            }
+        }
+        self.work = work;
+        check_finite(x)
+    }
+
+    /// [`solve`](Self::solve) for `k` right-hand sides at once, stored state by state:
+    /// `rhs[s k + j]` is entry `s` of right-hand side `j`, and so is `x[s k + j]` of its
+    /// solution. Each coupling entry is read once for all `k`; those of at most `negligible`
+    /// are left out.
+    pub fn solve_many(
+        &mut self,
+        rhs: &[f64],
+        x: &mut [f64],
+        k: usize,
+        transpose: bool,
+        negligible: f64,
+    ) -> Result<()> {
+        let comps = Arc::clone(&self.components);
+        let mut work = std::mem::take(&mut self.work);
+        let mut own = vec![0.0; k];
+        // the factor's solve on the states of a cyclic component, gathered column by column
+        let solve_block =
+            |factor: &BlockFactor, states: &[u32], x: &mut [f64], work: &mut Vec<f64>| {
+                let size = states.len();
+                work.clear();
+                work.resize(size * k, 0.0);
+                for (i, &s) in states.iter().enumerate() {
+                    for j in 0..k {
+                        work[j * size + i] = x[s as usize * k + j];
+                    }
+                }
+                factor.solve_columns_in_place(work, k, transpose);
+                for (i, &s) in states.iter().enumerate() {
+                    for j in 0..k {
+                        x[s as usize * k + j] = work[j * size + i];
+                    }
+                }
+            };
+        if transpose {
+            x.copy_from_slice(rhs);
+            for c in (0..comps.len()).rev() {
+                let states = comps.states(c);
+                if let Some(factor) = &self.factors[c] {
+                    solve_block(factor, states, x, &mut work);
+                }
+                for &s in states {
+                    own.copy_from_slice(&x[s as usize * k..][..k]);
+                    for (t, value) in self.coupling(s as usize).filter(|c| c.1 > negligible) {
+                        for (xt, xs) in x[t * k..][..k].iter_mut().zip(&own) {
+                            *xt += value * xs;
+                        }
+                    }
+                }
+            }
+        } else {
+            for c in 0..comps.len() {
+                let states = comps.states(c);
+                for &s in states {
+                    own.copy_from_slice(&rhs[s as usize * k..][..k]);
+                    for (t, value) in self.coupling(s as usize).filter(|c| c.1 > negligible) {
+                        for (o, xt) in own.iter_mut().zip(&x[t * k..][..k]) {
+                            *o += value * xt;
+                        }
+                    }
+                    x[s as usize * k..][..k].copy_from_slice(&own);
+                }
+                if let Some(factor) = &self.factors[c] {
+                    solve_block(factor, states, x, &mut work);
                 }
             }
         }

@@ -198,6 +198,37 @@ impl PolicyEvaluator {
         self.solve_in(rhs, x, false, Norm::Max, max_tol)
     }
 
+    /// [`solve`](Self::solve) for `k` right-hand sides, stored state by state (`rhs[s k + j]`
+    /// is entry `s` of right-hand side `j`; `x` the same, and zero on entry). The
+    /// block-triangular route solves all `k` in one sweep over its blocks, leaving out the
+    /// coupling entries `γ w p` of at most `negligible`; the others solve them one by one.
+    pub fn solve_many(
+        &mut self,
+        rhs: &[f64],
+        x: &mut [f64],
+        k: usize,
+        transpose: bool,
+        negligible: f64,
+        abs_tol: impl Fn(&[f64]) -> f64,
+    ) -> Result<()> {
+        if let Backend::Blocks(blocks) = &mut self.backend {
+            return blocks.solve_many(rhs, x, k, transpose, negligible);
+        }
+        let n = rhs.len() / k.max(1);
+        let (mut column, mut solution) = (vec![0.0; n], vec![0.0; n]);
+        for j in 0..k {
+            for (s, b) in column.iter_mut().enumerate() {
+                *b = rhs[s * k + j];
+            }
+            solution.copy_from_slice(&column);
+            self.solve(&column, &mut solution, transpose, abs_tol(&column))?;
+            for (s, v) in solution.iter().enumerate() {
+                x[s * k + j] = *v;
+            }
+        }
+        Ok(())
+    }
+
     fn solve_in(
         &mut self,
         rhs: &[f64],

@@ -44,6 +44,12 @@ use super::{check_direction, occupancy_gradient};
 /// `O(h²)` against the rounding error `O(ε/h)` (both about 1e-11 relative).
 pub const CURVATURE_STEP: f64 = 6e-6;
 
+/// Rows whose policy weight `μ(a|s)` is at most this are left out of the batch of
+/// [`Hessian::manipulable_block_and_mixed`]: every term a row adds is proportional to its
+/// weight, so theirs lie some 10 orders of magnitude below the linear solves' tolerance (at
+/// β = 10 most of a user's 21 routes have `μ < 10⁻⁴⁰`).
+pub const NEGLIGIBLE_WEIGHT: f64 = 1e-20;
+
 /// How the cost's curvature `Σ w μ (∂²c̄) d` of the last product was obtained.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum CurvatureRoute {
@@ -168,7 +174,9 @@ struct GibbsPoint {
     policy: Vec<f64>,
 }
 
-/// `∂c̄(s,a)/∂θ` of every row the policy takes, as sparse rows: read from the model once,
+/// `∂c̄(s,a)/∂θ` of every row the policy takes (with a weight above [`NEGLIGIBLE_WEIGHT`];
+/// the others' terms are that many orders of magnitude smaller), as sparse rows: read from
+/// the model once,
 /// when the operator is built, so that steps 1 and 4 of a product are a sparse product and a
 /// sparse transposed product.
 struct RowGradients {
@@ -186,7 +194,13 @@ impl RowGradients {
         let mut sink = CostGradient::record(model.parameters(), &mut entries);
         model.for_each_cost_gradient(
             &mut sink,
-            |r| if policy[r] > 0.0 { 1.0 } else { 0.0 },
+            |r| {
+                if policy[r] > NEGLIGIBLE_WEIGHT {
+                    1.0
+                } else {
+                    0.0
+                }
+            },
             |_, sink| {
                 if let Some(pairs) = sink.recorded() {
                     let first = start[start.len() - 1];
@@ -402,23 +416,85 @@ impl Hessian<'_, '_> {
         Ok(self.work.out.clone())
     }
 
-    /// `H = ∂²𝒱/∂θ₂²` over the manipulable components: one product per component, then
-    /// symmetrised (the asymmetry is reported).
+    /// `H = ∂²𝒱/∂θ₂²` over the manipulable components, symmetrised (the asymmetry is
+    /// reported): the `m` products `H e_j` in one batch (see
+    /// [`manipulable_block_and_mixed`](Self::manipulable_block_and_mixed)).
     pub fn manipulable_block(&mut self) -> Result<DenseHessian> {
+        Ok(self.block_columns(None)?.0)
+    }
+
+    /// [`manipulable_block`](Self::manipulable_block) and
+    /// [`mixed_product`](Self::mixed_product)`(kappa)` together, the `m + 1` products in one
+    /// batch: each pass over the rows (the forward right-hand side, `Λ̇` and `μ̇`, the adjoint
+    /// right-hand side, the assembly) carries all `m + 1` directions at once, the two solves
+    /// per direction re-use the one factorisation, and the cost curvature along `e_j` visits
+    /// only the rows whose cost gradient touches component `j` (a transition's cost curvature
+    /// lies in the blocks its [`cost_gradient`](crate::ParaSdm::cost_gradient) writes). Where
+    /// a transition supplies no exact curvature the products are taken one by one, with the
+    /// central differences of [`CurvatureRoute::CentralDifferences`].
+    ///
+    /// ```
+    /// use parasdm::models::relay::RelayNetwork;
+    /// use parasdm::dynamics::Dynamics;
+    /// use parasdm::{ParaSdm, SoftSettings, SoftSolver};
+    /// let user_motion = vec![Some(Dynamics::ConstantVelocity { velocity: vec![0.5, 0.0] }), None];
+    /// let net = RelayNetwork::uav(&[[0.0, 0.0], [0.0, 1.0]], user_motion, [4.0, 0.0], None,
+    ///                             vec![[2.0, 1.0], [1.0, -1.0]])?;
+    /// let mut solver = SoftSolver::new(&net, 0.5, SoftSettings::default())?;
+    /// solver.solve()?;
+    /// let mut kappa = vec![0.0; net.parameters().len()];
+    /// net.prescribed_velocity(&net.parameters(), 0.0, &mut kappa);
+    /// let mut hessian = solver.hessian()?;
+    /// let (block, m_kappa) = hessian.manipulable_block_and_mixed(&kappa)?;
+    /// // the same products one at a time
+    /// let single = hessian.mixed_product(&kappa)?;
+    /// for (a, b) in m_kappa.iter().zip(&single) {
+    ///     assert!((a - b).abs() <= 1e-9 * (1.0 + b.abs()));
+    /// }
+    /// let mut e0 = vec![0.0; kappa.len()];
+    /// e0[block.components[0]] = 1.0;
+    /// let column = hessian.product(&e0)?;
+    /// for (i, &c) in block.components.iter().enumerate() {
+    ///     assert!((block.matrix[(i, 0)] - column[c]).abs() <= 1e-9 * (1.0 + column[c].abs()));
+    /// }
+    /// # Ok::<(), parasdm::Error>(())
+    /// ```
+    pub fn manipulable_block_and_mixed(
+        &mut self,
+        kappa: &[f64],
+    ) -> Result<(DenseHessian, Vec<f64>)> {
+        let (block, mixed) = self.block_columns(Some(kappa))?;
+        Ok((block, mixed.unwrap_or_default()))
+    }
+
+    /// `H` and, for `kappa`, `Mκ`: in one batch, or one product at a time where some
+    /// transition supplies no exact curvature.
+    fn block_columns(&mut self, kappa: Option<&[f64]>) -> Result<(DenseHessian, Option<Vec<f64>>)> {
+        let p = self.is_manipulable.len();
+        if let Some(kappa) = kappa {
+            check_direction(kappa, p)?;
+        }
         let components = self.manipulable.clone();
         let m = components.len();
-        let mut h = Mat::<f64>::zeros(m, m);
-        let mut unit = vec![0.0; self.is_manipulable.len()];
-        let mut route = CurvatureRoute::Exact;
-        for (j, &cj) in components.iter().enumerate() {
-            unit[cj] = 1.0;
-            self.apply(&unit, Rows::Manipulable)?;
-            unit[cj] = 0.0;
-            route = route.worst(self.route);
-            for (i, &ci) in components.iter().enumerate() {
-                h[(i, j)] = self.work.out[ci];
+        let (h, mixed, route) = match self.batch(kappa)? {
+            Some((h, mixed)) => (h, mixed, CurvatureRoute::Exact),
+            None => {
+                let mut h = Mat::<f64>::zeros(m, m);
+                let mut unit = vec![0.0; p];
+                let mut route = CurvatureRoute::Exact;
+                for (j, &cj) in components.iter().enumerate() {
+                    unit[cj] = 1.0;
+                    self.apply(&unit, Rows::Manipulable)?;
+                    unit[cj] = 0.0;
+                    route = route.worst(self.route);
+                    for (i, &ci) in components.iter().enumerate() {
+                        h[(i, j)] = self.work.out[ci];
+                    }
+                }
+                let mixed = kappa.map(|k| self.mixed_product(k)).transpose()?;
+                (h, mixed, route.worst(self.route))
             }
-        }
+        };
         let (mut largest, mut skew) = (0.0f64, 0.0f64);
         for j in 0..m {
             for i in 0..m {
@@ -428,12 +504,271 @@ impl Hessian<'_, '_> {
         }
         let matrix = Mat::from_fn(m, m, |i, j| 0.5 * (h[(i, j)] + h[(j, i)]));
         self.route = route;
-        Ok(DenseHessian {
-            matrix,
-            components,
-            asymmetry: if largest > 0.0 { skew / largest } else { 0.0 },
-            route,
-        })
+        Ok((
+            DenseHessian {
+                matrix,
+                components,
+                asymmetry: if largest > 0.0 { skew / largest } else { 0.0 },
+                route,
+            },
+            mixed,
+        ))
+    }
+
+    /// The batch of [`manipulable_block_and_mixed`](Self::manipulable_block_and_mixed): the
+    /// four steps of the module docs for the directions `e_j` of the manipulable components
+    /// and, with `kappa`, the prescribed velocities (scaled to `‖·‖_∞ = 1` like every
+    /// direction of a product), each state's or row's `k` values contiguous. `None` when some
+    /// transition has no exact curvature.
+    fn batch(&mut self, kappa: Option<&[f64]>) -> Result<Option<(Mat<f64>, Option<Vec<f64>>)>> {
+        let m = self.manipulable.len();
+        let p = self.is_manipulable.len();
+        let mut along = vec![0.0; p];
+        let mut along_scale = 0.0f64;
+        if let Some(kappa) = kappa {
+            for &c in &self.prescribed {
+                along[c] = kappa[c];
+                along_scale = along_scale.max(kappa[c].abs());
+            }
+        }
+        let moves = along_scale > 0.0;
+        if moves {
+            along.iter_mut().for_each(|x| *x /= along_scale);
+        }
+        let k = m + usize::from(moves);
+        let mut column_of = vec![usize::MAX; p];
+        for (j, &c) in self.manipulable.iter().enumerate() {
+            column_of[c] = j;
+        }
+        let slopes = BatchSlopes::new(&self.row_gradients, &column_of, moves.then_some(&along[..]));
+        let policy = &self.point.policy;
+        let w = &self.occupancy;
+        let model = self.solver.model();
+        let (n, gamma) = (model.num_states(), model.gamma());
+        let beta_over_gamma = self.point.beta / gamma;
+        // out[i k + j] = (∇²𝒱 d_j) at manipulable component i
+        let mut out = vec![0.0; m * k];
+        // 1. forward: (I - γP_μ) V̇_j = Σ_a μ ∂c̄·d_j
+        let mut rhs = vec![0.0; n * k];
+        for (s, b) in rhs.chunks_exact_mut(k).enumerate() {
+            for r in model.rows(s).filter(|&r| policy[r] > NEGLIGIBLE_WEIGHT) {
+                slopes.add(r, policy[r], b);
+            }
+        }
+        let v_dot = Self::solve_columns(self.solver, &rhs, k, false)?;
+        // 2. Λ̇ and μ̇ row by row, with Σ_a μ Λ̇ = V̇(s) (the forward equation); the adjoint
+        // right-hand side γ Ṗ_μᵀ w and Σ w μ̇ ∂c̄ along
+        let model = self.solver.model();
+        let mut mu_dot = vec![0.0; k];
+        rhs.fill(0.0);
+        for s in 0..n {
+            let own = &v_dot[s * k..][..k];
+            for r in model.rows(s).filter(|&r| policy[r] > NEGLIGIBLE_WEIGHT) {
+                for (x, v) in mu_dot.iter_mut().zip(own) {
+                    *x = -v;
+                }
+                slopes.add(r, 1.0, &mut mu_dot);
+                for e in model.entries(r) {
+                    let ahead = &v_dot[model.successor(e) * k..][..k];
+                    axpy(gamma * model.probability(e), ahead, &mut mu_dot);
+                }
+                let scale = -beta_over_gamma * policy[r];
+                mu_dot.iter_mut().for_each(|x| *x *= scale);
+                for e in model.entries(r) {
+                    let target = &mut rhs[model.successor(e) * k..][..k];
+                    axpy(gamma * w[s] * model.probability(e), &mu_dot, target);
+                }
+                slopes.assemble(r, w[s], &mu_dot, &mut out);
+            }
+        }
+        // 3. adjoint: (I - γP_μ)ᵀ ẇ_j = γ Ṗ_μᵀ w, then 4. Σ ẇ μ ∂c̄
+        let w_dot = Self::solve_columns(self.solver, &rhs, k, true)?;
+        let model = self.solver.model();
+        for (s, ws) in w_dot.chunks_exact(k).enumerate() {
+            // nothing flows into a source state: its ẇ is 0
+            if ws.iter().all(|&x| x == 0.0) {
+                continue;
+            }
+            for r in model.rows(s).filter(|&r| policy[r] > NEGLIGIBLE_WEIGHT) {
+                slopes.assemble(r, policy[r], ws, &mut out);
+            }
+        }
+        // the cost curvature Σ w μ (∂²c̄) d_j
+        if !self.squared_distance_curvature(&column_of, &along, k, &mut out)? {
+            let found = self.curvature_by_columns(&column_of, &along, k, &mut out)?;
+            if found == Curvature::Missing {
+                return Ok(None);
+            }
+        }
+        let h = Mat::from_fn(m, m, |i, j| out[i * k + j]);
+        let mixed = kappa.map(|_| {
+            (0..m)
+                .map(|i| {
+                    if moves {
+                        along_scale * out[i * k + m]
+                    } else {
+                        0.0
+                    }
+                })
+                .collect()
+        });
+        Ok(Some((h, mixed)))
+    }
+
+    /// Adds the cost curvature of the batch to `out` from the squared-distance terms of every
+    /// transition, in one pass: a term `c = v ‖θ_A - θ_B‖²` has `(∂²c d)_A = 2v (d_A - d_B)`
+    /// and `(∂²c d)_B = -2v (d_A - d_B)`, exact on the manipulable components the batch
+    /// reads (docs/math.md §8). `false` (and `out` untouched) if some transition declares
+    /// none.
+    fn squared_distance_curvature(
+        &mut self,
+        column_of: &[usize],
+        along: &[f64],
+        k: usize,
+        out: &mut [f64],
+    ) -> Result<bool> {
+        let policy = &self.point.policy;
+        let w = &self.occupancy;
+        let model = self.solver.model();
+        let layout = model.parameters();
+        let terms = &mut self.work.terms;
+        // (weight, A, B) of every term, A and B the blocks' first components and their length
+        let mut found = Vec::new();
+        for r in (0..model.num_rows()).filter(|&r| policy[r] > NEGLIGIBLE_WEIGHT) {
+            let (s, a) = (model.row_state(r), model.row_action(r));
+            let weight = w[s] * policy[r];
+            if weight == 0.0 {
+                continue;
+            }
+            for e in model.entries(r) {
+                terms.clear();
+                if !model
+                    .model()
+                    .squared_distance_terms(s, a, model.successor(e), terms)
+                {
+                    return Ok(false);
+                }
+                for &(first, second, v) in terms.iter() {
+                    let (Some(ra), Some(rb)) =
+                        (layout.block_range(first), layout.block_range(second))
+                    else {
+                        return Ok(false);
+                    };
+                    if ra.len() != rb.len() {
+                        return Ok(false);
+                    }
+                    found.push((2.0 * v * weight * model.probability(e), ra, rb));
+                }
+            }
+        }
+        let m = self.manipulable.len();
+        for (scale, ra, rb) in found {
+            for (ca, cb) in ra.zip(rb) {
+                // d_A - d_B over the k directions: unit columns and the κ column
+                let (ia, ib) = (column_of[ca], column_of[cb]);
+                let along_gap = along[ca] - along[cb];
+                for (row, sign) in [(ia, scale), (ib, -scale)] {
+                    if row == usize::MAX {
+                        continue;
+                    }
+                    let target = &mut out[row * k..][..k];
+                    if ia != usize::MAX {
+                        target[ia] += sign;
+                    }
+                    if ib != usize::MAX {
+                        target[ib] -= sign;
+                    }
+                    if k > m {
+                        target[m] += sign * along_gap;
+                    }
+                }
+            }
+        }
+        Ok(true)
+    }
+
+    /// Adds the cost curvature of the batch to `out` one direction at a time from the
+    /// model's products, each over the rows whose cost gradient touches the direction (a
+    /// transition's cost curvature lies in the blocks its gradient writes).
+    fn curvature_by_columns(
+        &mut self,
+        column_of: &[usize],
+        along: &[f64],
+        k: usize,
+        out: &mut [f64],
+    ) -> Result<Curvature> {
+        let m = self.manipulable.len();
+        let policy = &self.point.policy;
+        let w = &self.occupancy;
+        let grads = &self.row_gradients;
+        let model = self.solver.model();
+        let mut touching: Vec<Vec<usize>> = vec![Vec::new(); k];
+        for r in (0..model.num_rows()).filter(|&r| policy[r] > 0.0) {
+            let mut along_touched = false;
+            for &(c, _) in grads.row(r) {
+                if column_of[c] != usize::MAX {
+                    touching[column_of[c]].push(r);
+                }
+                along_touched |= along[c] != 0.0;
+            }
+            if along_touched && k > m {
+                touching[m].push(r);
+            }
+        }
+        let weight = |r: usize| w[model.row_state(r)] * policy[r];
+        let work = &mut self.work;
+        let mut route = Curvature::Supplied;
+        for (j, rows) in touching.iter().enumerate() {
+            let direction = if j < m {
+                work.unit.fill(0.0);
+                work.unit[self.manipulable[j]] = 1.0;
+                &work.unit
+            } else {
+                along
+            };
+            work.curvature.fill(0.0);
+            let mut sink = CostGradient::accumulate(model.parameters(), &mut work.curvature);
+            let found = model.for_each_cost_curvature(
+                rows.iter().copied(),
+                &mut sink,
+                weight,
+                direction,
+                &mut work.terms,
+            )?;
+            if found == Curvature::Missing {
+                return Ok(found);
+            }
+            if found == Curvature::SquaredDistances {
+                route = found;
+            }
+            for (i, &c) in self.manipulable.iter().enumerate() {
+                out[i * k + j] += work.curvature[c];
+            }
+        }
+        Ok(route)
+    }
+
+    /// Solves `(I - γP_μ) x_j = b_j` (or the transpose) for the `k` right-hand sides held
+    /// state by state in `rhs` (`rhs[s k + j]`), with the solver's factorisation; the
+    /// solutions laid out the same way.
+    fn solve_columns(
+        solver: &mut SoftSolver<'_>,
+        rhs: &[f64],
+        k: usize,
+        transpose: bool,
+    ) -> Result<Vec<f64>> {
+        let (gamma, tolerance) = (solver.model().gamma(), solver.settings().tolerance);
+        let (_, evaluator) = solver.model_and_evaluator()?;
+        let mut solved = vec![0.0; rhs.len()];
+        evaluator.solve_many(
+            rhs,
+            &mut solved,
+            k,
+            transpose,
+            gamma * NEGLIGIBLE_WEIGHT,
+            |column| linear_tolerance(tolerance, gamma, column),
+        )?;
+        Ok(solved)
     }
 
     /// `M κ = (∂²𝒱/∂θ₂∂θ₁) κ` over the manipulable components: one product along the
@@ -631,7 +966,13 @@ impl Hessian<'_, '_> {
         work.curvature.fill(0.0);
         let found = {
             let mut sink = CostGradient::accumulate(model.parameters(), &mut work.curvature);
-            model.for_each_cost_curvature(&mut sink, weight, &work.unit, &mut work.terms)?
+            model.for_each_cost_curvature(
+                0..model.num_rows(),
+                &mut sink,
+                weight,
+                &work.unit,
+                &mut work.terms,
+            )?
         };
         let moves_others = || {
             work.unit
@@ -667,6 +1008,70 @@ impl Hessian<'_, '_> {
             *c = (*c - b) / (2.0 * step);
         }
         Ok(CurvatureRoute::CentralDifferences { step })
+    }
+}
+
+/// `y += a x`.
+fn axpy(a: f64, x: &[f64], y: &mut [f64]) {
+    for (yi, xi) in y.iter_mut().zip(x) {
+        *yi += a * xi;
+    }
+}
+
+/// The rows' cost gradients as a batch of products reads them: per row, the entries
+/// `(j, ∂c̄/∂θ_j)` on the manipulable components (`j` their column) and the slope `∂c̄·κ̂`
+/// along the scaled prescribed velocities.
+struct BatchSlopes {
+    start: Vec<usize>,
+    entries: Vec<(usize, f64)>,
+    along: Option<Vec<f64>>,
+    /// The column of the κ direction (`m`).
+    along_column: usize,
+}
+
+impl BatchSlopes {
+    fn new(grads: &RowGradients, column_of: &[usize], along: Option<&[f64]>) -> Self {
+        let rows = grads.start.len() - 1;
+        let mut start = Vec::with_capacity(rows + 1);
+        let mut entries = Vec::new();
+        start.push(0);
+        for r in 0..rows {
+            entries.extend(
+                grads
+                    .row(r)
+                    .iter()
+                    .filter(|&&(c, _)| column_of[c] != usize::MAX)
+                    .map(|&(c, g)| (column_of[c], g)),
+            );
+            start.push(entries.len());
+        }
+        let along = along.map(|d| (0..rows).map(|r| grads.dot(r, d)).collect());
+        let along_column = column_of.iter().filter(|&&j| j != usize::MAX).count();
+        Self {
+            start,
+            entries,
+            along,
+            along_column,
+        }
+    }
+
+    /// `out_j += weight ∂c̄(r)·d_j` for the batch's directions.
+    fn add(&self, r: usize, weight: f64, out: &mut [f64]) {
+        for &(j, g) in &self.entries[self.start[r]..self.start[r + 1]] {
+            out[j] += weight * g;
+        }
+        if let Some(along) = &self.along {
+            out[self.along_column] += weight * along[r];
+        }
+    }
+
+    /// Row `i` of `out` (`k` columns) `+= weight ∂c̄(r)_i values` for every manipulable
+    /// component `i` row `r`'s cost touches.
+    fn assemble(&self, r: usize, weight: f64, values: &[f64], out: &mut [f64]) {
+        let k = values.len();
+        for &(i, g) in &self.entries[self.start[r]..self.start[r + 1]] {
+            axpy(weight * g, values, &mut out[i * k..][..k]);
+        }
     }
 }
 

@@ -482,16 +482,19 @@ impl<'m> CompiledModel<'m> {
     /// from the model's [`cost_hessian_vector`](ParaSdm::cost_hessian_vector) or, where it
     /// supplies none, from its [`squared_distance_terms`](ParaSdm::squared_distance_terms)
     /// (`terms` is a reused buffer). Stops at the first transition that has neither and
-    /// reports [`Curvature::Missing`]; the sink then holds a partial sum.
+    /// reports [`Curvature::Missing`]; the sink then holds a partial sum. Visits the rows
+    /// `rows` only (`0..num_rows()` for all).
     pub(crate) fn for_each_cost_curvature(
         &self,
+        rows: impl IntoIterator<Item = usize>,
         sink: &mut CostGradient,
         row_weight: impl FnMut(usize) -> f64,
         direction: &[f64],
         terms: &mut Vec<(Owner, Owner, f64)>,
     ) -> Result<Curvature> {
         let mut found = Curvature::Supplied;
-        self.visit_entries(
+        self.visit_rows(
+            rows,
             sink,
             row_weight,
             |_, _| {},
@@ -535,11 +538,23 @@ impl<'m> CompiledModel<'m> {
     fn visit_entries(
         &self,
         sink: &mut CostGradient,
+        row_weight: impl FnMut(usize) -> f64,
+        after_row: impl FnMut(usize, &mut CostGradient),
+        visit: impl FnMut(usize, usize, usize, &mut CostGradient) -> bool,
+    ) -> Result<()> {
+        self.visit_rows(0..self.num_rows(), sink, row_weight, after_row, visit)
+    }
+
+    /// [`visit_entries`](Self::visit_entries) over the rows `rows` only.
+    fn visit_rows(
+        &self,
+        rows: impl IntoIterator<Item = usize>,
+        sink: &mut CostGradient,
         mut row_weight: impl FnMut(usize) -> f64,
         mut after_row: impl FnMut(usize, &mut CostGradient),
         mut visit: impl FnMut(usize, usize, usize, &mut CostGradient) -> bool,
     ) -> Result<()> {
-        for r in 0..self.num_rows() {
+        for r in rows {
             let w = row_weight(r);
             if w != 0.0 {
                 let (s, a) = (self.row_state(r), self.row_action(r));
