@@ -31,17 +31,24 @@ use std::time::Instant;
 struct Options {
     sections: Vec<String>,
     quick: bool,
+    /// `--gain=K`: the tracking law's gains compared in `laws` (default: the file's).
+    gains: Vec<f64>,
 }
 
 fn options() -> Options {
     let mut o = Options {
         sections: Vec::new(),
         quick: false,
+        gains: Vec::new(),
     };
     for arg in std::env::args().skip(1) {
         match arg.as_str() {
             "--quick" => o.quick = true,
             "--bench" => {}
+            s if s.starts_with("--gain=") => match s["--gain=".len()..].parse() {
+                Ok(k) => o.gains.push(k),
+                Err(_) => eprintln!("ignoring {s}: not a number"),
+            },
             s if !s.starts_with('-') => o.sections.push(s.to_string()),
             other => eprintln!("ignoring unknown argument {other}"),
         }
@@ -158,7 +165,19 @@ fn laws(o: &Options) -> parasdm::Result<()> {
         .collect();
     let prescribed = layout.components_with(Role::Prescribed);
     let mut rows = Vec::new();
-    for law in [base.law, ControlLaw::Lyapunov { k0: 1.0 }] {
+    let mut laws: Vec<ControlLaw> = o
+        .gains
+        .iter()
+        .map(|&gain| ControlLaw::Tracking {
+            gain,
+            sampling: None,
+        })
+        .collect();
+    if laws.is_empty() {
+        laws.push(base.law);
+    }
+    laws.push(ControlLaw::Lyapunov { k0: 1.0 });
+    for law in laws {
         let settings = base.law(law).output_interval(dt);
         let clock = Instant::now();
         let sim = Simulator::new(model).settings(settings).run()?;
@@ -222,8 +241,18 @@ fn laws(o: &Options) -> parasdm::Result<()> {
         newton_cost.len(),
         mean(&newton_cost)
     );
-    println!("| law | wall (s) | steps | saturated steps | regularised steps | median ‖F‖, t ≥ 0.5 | flown length per UAV | flown / optimum's path, per UAV | mean hard cost | vs Newton optimum |");
-    println!("|---|---:|---:|---:|---:|---:|---|---|---:|---:|");
+    // the optimum at t, linear between the samples
+    let optimum_at = |t: f64| -> Vec<f64> {
+        let k = optimum
+            .windows(2)
+            .position(|w| t <= w[1].0)
+            .unwrap_or(optimum.len() - 2);
+        let ((ta, a), (tb, b)) = (&optimum[k], &optimum[k + 1]);
+        let s = ((t - ta) / (tb - ta)).clamp(0.0, 1.0);
+        a.iter().zip(b).map(|(x, y)| x + s * (y - x)).collect()
+    };
+    println!("| law | wall (s) | steps | saturated steps | regularised steps | median ‖F‖, t ≥ 0.5 | distance to the optimum per UAV, t ≥ 0.5: median / max | flown length per UAV | flown / optimum's path, per UAV | mean hard cost | vs Newton optimum |");
+    println!("|---|---:|---:|---:|---:|---:|---|---|---|---:|---:|");
     for (law, sim, wall) in &rows {
         let saturated = sim.steps.iter().filter(|s| s.saturated).count();
         let regularised = sim.steps.iter().filter(|s| s.hessian_regularised).count();
@@ -234,6 +263,25 @@ fn laws(o: &Options) -> parasdm::Result<()> {
             .map(|s| s.grad_norm)
             .collect();
         let flown = path_length(&mut sim.frames.iter().map(|f| &f.parameters));
+        let late_frames: Vec<_> = sim.frames.iter().filter(|f| f.t >= 0.5).collect();
+        let distance: Vec<String> = blocks
+            .iter()
+            .map(|b| {
+                let d: Vec<f64> = late_frames
+                    .iter()
+                    .map(|f| {
+                        let x = optimum_at(f.t);
+                        norm(
+                            &b.clone()
+                                .map(|i| f.parameters[i] - x[i])
+                                .collect::<Vec<_>>(),
+                        )
+                    })
+                    .collect();
+                let worst = d.iter().copied().fold(0.0, f64::max);
+                format!("{:.1e} / {worst:.1e}", median(d))
+            })
+            .collect();
         let ratio: Vec<String> = flown
             .iter()
             .zip(&optimum_length)
@@ -246,10 +294,11 @@ fn laws(o: &Options) -> parasdm::Result<()> {
             .map(|f| hard_cost_at(model, &f.parameters, hard_beta, soft))
             .collect::<parasdm::Result<_>>()?;
         println!(
-            "| {law} | {wall:.2} | {} | {saturated} ({:.1} %) | {regularised} | {:.2e} | {:?} | {:?} | {:.6} | {:+.4} % |",
+            "| {law} | {wall:.2} | {} | {saturated} ({:.1} %) | {regularised} | {:.2e} | {} | {:?} | {:?} | {:.6} | {:+.4} % |",
             sim.steps.len(),
             100.0 * saturated as f64 / sim.steps.len() as f64,
             median(late),
+            distance.join(", "),
             flown.iter().map(|l| format!("{l:.3}")).collect::<Vec<_>>(),
             ratio,
             mean(&cost),
@@ -272,6 +321,47 @@ fn laws(o: &Options) -> parasdm::Result<()> {
             })
             .take(12)
             .collect();
+        if matches!(law, ControlLaw::Tracking { .. }) {
+            // where the flying beyond the optimum's path happens: 0.1 windows with an excess
+            let window = |a: f64, b: f64, path: &mut dyn Iterator<Item = &Vec<f64>>| {
+                path_length(path).into_iter().map(move |l| (a, b, l))
+            };
+            let mut excess = Vec::new();
+            for w in 0..(horizon / 0.1).round() as usize {
+                let (a, b) = (w as f64 * 0.1, (w + 1) as f64 * 0.1);
+                let inside = |t: f64| t >= a - 1e-9 && t <= b + 1e-9;
+                let flown: Vec<f64> = window(
+                    a,
+                    b,
+                    &mut sim
+                        .frames
+                        .iter()
+                        .filter(|f| inside(f.t))
+                        .map(|f| &f.parameters),
+                )
+                .map(|x| x.2)
+                .collect();
+                let best: Vec<f64> = window(
+                    a,
+                    b,
+                    &mut optimum.iter().filter(|(t, _)| inside(*t)).map(|(_, x)| x),
+                )
+                .map(|x| x.2)
+                .collect();
+                for (u, (f, o)) in flown.iter().zip(&best).enumerate() {
+                    if f - o > 0.01 {
+                        excess.push(format!(
+                            "UAV {} in [{a:.1}, {b:.1}]: {f:.3} vs {o:.3}",
+                            u + 1
+                        ));
+                    }
+                }
+            }
+            println!(
+                "\nFlown beyond the optimum's path (0.1 windows, excess > 0.01): {}\n",
+                excess.join("; ")
+            );
+        }
         if !causes.is_empty() && matches!(law, ControlLaw::Tracking { .. }) {
             println!(
                 "\nSaturated tracking steps (first 12): {}\n",
@@ -280,6 +370,17 @@ fn laws(o: &Options) -> parasdm::Result<()> {
         }
     }
     Ok(())
+}
+
+/// How a control step of [`step`] gets its control.
+#[derive(Clone, Copy, PartialEq)]
+enum Route {
+    /// The tracking law, `H` and `Mκ` by `Hessian::manipulable_block_and_mixed`.
+    Batched,
+    /// The tracking law, `H` column by column by `Hessian::product`.
+    Columns,
+    /// The Lyapunov law.
+    Lyapunov,
 }
 
 fn step(o: &Options) -> parasdm::Result<()> {
@@ -295,7 +396,8 @@ fn step(o: &Options) -> parasdm::Result<()> {
     let manipulable = params.components_with(Role::Manipulable);
     let prescribed = params.components_with(Role::Prescribed);
     let mut results = Vec::new();
-    for tracking_law in [true, false] {
+    // 0: the batched H and Mκ, 1: H by one product per column, 2: the Lyapunov law
+    for route in [Route::Batched, Route::Columns, Route::Lyapunov] {
         let mut solver = SoftSolver::new(&model, 10.0, SoftSettings::default())?;
         let mut params = model.parameters();
         let mut kappa = vec![0.0; params.len()];
@@ -308,13 +410,28 @@ fn step(o: &Options) -> parasdm::Result<()> {
             kappa.iter_mut().for_each(|v| *v = 0.0);
             model.prescribed_velocity(&params, rep as f64 * dt, &mut kappa);
             let mut u = vec![0.0; manipulable.len()];
-            if tracking_law {
+            if route != Route::Lyapunov {
                 let mut h = solver.hessian()?;
                 let grad = h.gradient()?;
                 let f: Vec<f64> = manipulable.iter().map(|&i| grad[i]).collect();
-                let block = h.manipulable_block()?;
-                let m_kappa = h.mixed_product(&kappa)?;
-                tracking(block.matrix.as_ref(), &m_kappa, &f, 10.0, &mut u);
+                let (block, m_kappa) = if route == Route::Batched {
+                    let (block, m_kappa) = h.manipulable_block_and_mixed(&kappa)?;
+                    (block.matrix, m_kappa)
+                } else {
+                    let mut block = faer::Mat::<f64>::zeros(manipulable.len(), manipulable.len());
+                    let mut unit = vec![0.0; params.len()];
+                    for (j, &c) in manipulable.iter().enumerate() {
+                        unit[c] = 1.0;
+                        let column = h.product(&unit)?;
+                        unit[c] = 0.0;
+                        for (i, &r) in manipulable.iter().enumerate() {
+                            block[(i, j)] = 0.5 * column[r];
+                            block[(j, i)] += 0.5 * column[r];
+                        }
+                    }
+                    (block, h.mixed_product(&kappa)?)
+                };
+                tracking(block.as_ref(), &m_kappa, &f, 10.0, &mut u);
             } else {
                 let grad = solver.gradient()?;
                 let alpha: f64 = prescribed.iter().map(|&i| grad[i] * kappa[i]).sum();
@@ -332,7 +449,7 @@ fn step(o: &Options) -> parasdm::Result<()> {
                 times.push(elapsed);
             }
         }
-        results.push((tracking_law, median(times)));
+        results.push((route, median(times)));
     }
     println!(
         "\n### One control step (1,000 users, 20 UAVs, β = 10, warm-started, {} thread(s), median of {reps})\n",
@@ -340,12 +457,14 @@ fn step(o: &Options) -> parasdm::Result<()> {
     );
     println!("| law | median (ms) | / Lyapunov |");
     println!("|---|---:|---:|");
-    let lyapunov = results[1].1;
-    for (tracking_law, t) in results {
-        let name = if tracking_law {
-            "tracking (solve, adjoint, dense H of 40 products, Mκ, eigen-solve)"
-        } else {
-            "Lyapunov (solve, adjoint, u(F))"
+    let lyapunov = results[2].1;
+    for (route, t) in results {
+        let name = match route {
+            Route::Batched => {
+                "tracking (solve, adjoint, dense H and Mκ in one batch of 41, eigen-solve)"
+            }
+            Route::Columns => "tracking, H by 40 single products and Mκ by one more",
+            Route::Lyapunov => "Lyapunov (solve, adjoint, u(F))",
         };
         println!("| {name} | {:.3} | {:.2} |", 1e3 * t, t / lyapunov);
     }

@@ -305,8 +305,9 @@ fn regularised_steps_are_flagged_and_never_nan() {
     assert!(!sim.steps.last().unwrap().hessian_regularised);
 }
 
-/// The speed limit scales a whole block: one Euler step with the limit moves each UAV along
-/// the direction it moves without it, by exactly `limit · Δt` when it was faster.
+/// Under the Lyapunov law the speed limit scales a whole block: one Euler step with the limit
+/// moves each UAV along the direction it moves without it, by exactly `limit · Δt` when it
+/// was faster.
 #[test]
 fn saturation_keeps_each_blocks_direction() {
     let model = RelayNetwork::uav(
@@ -322,7 +323,7 @@ fn saturation_keeps_each_blocks_direction() {
     let step = |speed_limit| {
         let settings = SimulationSettings::default()
             .beta(BETA)
-            .law(tracking_law(10.0))
+            .law(ControlLaw::Lyapunov { k0: 1.0 })
             .horizon(dt)
             .output_interval(dt)
             .speed_limit(speed_limit)
@@ -362,6 +363,69 @@ fn saturation_keeps_each_blocks_direction() {
     }
     assert!(cut >= 1, "some UAV should be faster than the limit");
     assert!(limited.steps.iter().any(|s| s.saturated));
+}
+
+/// Under the tracking law the speed limit raises the shift instead (a trust region per
+/// block): one Euler step moves every UAV within the limit, the fastest at it, and the step
+/// solves `(H + λ'I) u = -(Mκ + K F)` for one `λ' > 0`, checked with `H u` from a product of
+/// the second-order adjoint at the start.
+#[test]
+fn the_speed_limit_raises_the_tracking_shift() {
+    let model = RelayNetwork::uav(
+        &[[0.0, 0.0], [1.0, 3.0], [5.0, 5.0]],
+        vec![None, None, None],
+        [8.0, 0.0],
+        None,
+        vec![[0.0, 4.0], [3.0, 1.0]],
+    )
+    .unwrap();
+    let (dt, limit, gain) = (1e-4, 0.5, 10.0);
+    let settings = SimulationSettings::default()
+        .beta(BETA)
+        .law(tracking_law(gain))
+        .horizon(dt)
+        .output_interval(dt)
+        .speed_limit(Some(limit))
+        .integrator(Integrator::Euler { step: dt });
+    let sim = run(&model, settings);
+    let layout = model.parameters();
+    let comps = layout.components_with(Role::Manipulable);
+    let theta0 = &sim.frames[0].parameters;
+    let u: Vec<f64> = comps
+        .iter()
+        .map(|&i| (sim.frames[1].parameters[i] - theta0[i]) / dt)
+        .collect();
+    let speeds: Vec<f64> = u.chunks(2).map(norm).collect();
+    assert!(
+        speeds.iter().all(|&v| v <= limit * (1.0 + 1e-9)),
+        "{speeds:?}"
+    );
+    let fastest = speeds.iter().copied().fold(0.0, f64::max);
+    assert!((fastest - limit).abs() <= 1e-5 * limit, "{speeds:?}");
+    // (H u + Mκ + K F) = -λ' u at the start (no prescribed motion: Mκ = 0)
+    let mut solver =
+        SoftSolver::new(&model, BETA, SoftSettings::default().tolerance(1e-13)).unwrap();
+    solver.solve().unwrap();
+    let mut h = solver.hessian().unwrap();
+    let g = h.gradient().unwrap();
+    let mut embedded = vec![0.0; layout.len()];
+    for (&c, ui) in comps.iter().zip(&u) {
+        embedded[c] = *ui;
+    }
+    let hu = h.product(&embedded).unwrap();
+    let residual: Vec<f64> = comps.iter().map(|&c| hu[c] + gain * g[c]).collect();
+    let shift = -residual.iter().zip(&u).map(|(r, v)| r * v).sum::<f64>() / norm(&u).powi(2);
+    assert!(shift > 0.0, "λ' = {shift}");
+    let off: Vec<f64> = residual
+        .iter()
+        .zip(&u)
+        .map(|(r, v)| r + shift * v)
+        .collect();
+    assert!(
+        norm(&off) <= 1e-6 * norm(&residual),
+        "{off:?} vs {residual:?}"
+    );
+    assert!(sim.steps[0].saturated);
 }
 
 /// The sampled-data form on the smooth instance: the error at the samples (before the

@@ -70,8 +70,10 @@ pub(super) struct Field<'s, S> {
     pub(super) params: Parameters,
     manipulable: Vec<usize>,
     prescribed: Vec<usize>,
-    /// Ranges of the manipulable blocks (for the speed limit).
+    /// Ranges of the manipulable blocks in θ (for the speed limit).
     blocks: Vec<std::ops::Range<usize>>,
+    /// The same blocks as ranges of `u` (the manipulable components in θ order).
+    control_blocks: Vec<std::ops::Range<usize>>,
     settings: &'s SimulationSettings,
     /// The exclusion constraints on the manipulable blocks, if any.
     exclusion: Option<PlacedExclusion<'s>>,
@@ -91,12 +93,19 @@ impl<'m, 's, S: Drivable<'m>> Field<'s, S> {
         exclusion: Option<PlacedExclusion<'s>>,
     ) -> Self {
         let params = solver.model().parameters().clone();
-        let blocks = params
+        let blocks: Vec<std::ops::Range<usize>> = params
             .blocks()
             .filter(|(_, role, _)| *role == Role::Manipulable)
             .map(|(_, _, r)| r)
             .collect();
+        let mut control_blocks = Vec::with_capacity(blocks.len());
+        let mut start = 0;
+        for b in &blocks {
+            control_blocks.push(start..start + b.len());
+            start += b.len();
+        }
         Self {
+            control_blocks,
             manipulable: params.components_with(Role::Manipulable),
             prescribed: params.components_with(Role::Prescribed),
             blocks,
@@ -204,6 +213,10 @@ impl<'m, 's, S: Drivable<'m>> Field<'s, S> {
                         f: &point.f,
                         alpha: point.alpha,
                         curvature: point.curvature.as_ref().map(|(h, mk)| (h, mk.as_slice())),
+                        limit: self
+                            .settings
+                            .speed_limit
+                            .map(|limit| (self.control_blocks.as_slice(), limit)),
                     },
                     &mut u,
                 );
@@ -214,12 +227,13 @@ impl<'m, 's, S: Drivable<'m>> Field<'s, S> {
             mut predicted,
             tracking,
             regularised,
+            limited,
         } = output;
         let mut theta_dot = point.kappa.clone();
         for (&i, ui) in self.manipulable.iter().zip(&u) {
             theta_dot[i] = *ui;
         }
-        let saturated = self.limit_speed(&mut theta_dot);
+        let saturated = self.limit_speed(&mut theta_dot) || limited;
         // the filter never speeds a block up: a speed limit met above stays met
         let filtered = self
             .exclusion
@@ -311,6 +325,7 @@ impl<'m, 's, S: Drivable<'m>> Field<'s, S> {
             predicted: point.alpha + point.f.iter().zip(&*u).map(|(f, u)| f * u).sum::<f64>(),
             tracking: first,
             regularised,
+            limited: false,
         };
         Ok((output, point))
     }

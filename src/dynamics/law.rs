@@ -14,7 +14,7 @@
 //! which also shows `‖u‖ ≤ (1 + K₀)‖F‖` there. For α > 0 and `F → 0`, `‖u‖ ≈ 2α/‖F‖` grows
 //! without bound: the simulator watches for it.
 
-use super::tracking::{tracking, TrackingStep};
+use super::tracking::{tracking_within, TrackingStep};
 use crate::error::{positive_finite, Result};
 use crate::macros::setters;
 use faer::Mat;
@@ -147,6 +147,9 @@ pub(crate) struct LawInput<'a> {
     pub(crate) alpha: f64,
     /// `H = ∂²𝒱/∂θ₂²` and `Mκ` over the manipulable components, if the law needs them.
     pub(crate) curvature: Option<(&'a Mat<f64>, &'a [f64])>,
+    /// The speed limit and the manipulable blocks as ranges of `u`, if there is one: the
+    /// tracking law meets it by raising its shift ([`tracking_within`]).
+    pub(crate) limit: Option<(&'a [std::ops::Range<usize>], f64)>,
 }
 
 /// What a law did at one point, besides writing `u`.
@@ -159,6 +162,8 @@ pub(crate) struct LawOutput {
     pub(crate) tracking: Option<TrackingStep>,
     /// Whether the tracking law regularised `H` or fell back to the Lyapunov law.
     pub(crate) regularised: bool,
+    /// Whether the tracking law raised its shift to meet the speed limit.
+    pub(crate) limited: bool,
 }
 
 impl ControlLaw {
@@ -201,19 +206,22 @@ impl ControlLaw {
             predicted: feedback(input.f, input.alpha, k0, u),
             tracking: None,
             regularised,
+            limited: false,
         };
         match *self {
             ControlLaw::Lyapunov { k0 } => lyapunov(k0, u, false),
             ControlLaw::Tracking { gain, .. } => {
-                let step = input
-                    .curvature
-                    .and_then(|(h, m_kappa)| tracking(h.as_ref(), m_kappa, input.f, gain, u));
+                let (blocks, limit) = input.limit.unwrap_or((&[], f64::INFINITY));
+                let step = input.curvature.and_then(|(h, m_kappa)| {
+                    tracking_within(h.as_ref(), m_kappa, input.f, gain, blocks, limit, u)
+                });
                 match step {
-                    Some(step) => LawOutput {
+                    Some((step, raised)) => LawOutput {
                         predicted: input.alpha
                             + input.f.iter().zip(&*u).map(|(f, u)| f * u).sum::<f64>(),
                         tracking: Some(step),
                         regularised: step.regularised(),
+                        limited: raised > 0.0,
                     },
                     None => lyapunov(gain, u, true),
                 }

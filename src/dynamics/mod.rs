@@ -7,7 +7,8 @@
 //! Every evaluation of the right-hand side solves the fixed point at θ (warm-started from the
 //! last one; with constraints the constrained one of [`crate::capacity`]), takes its
 //! gradient (and for the tracking law the Hessian block `H` and `Mκ`), forms `F`, `α = Gᵀκ`
-//! and the law's control `u`, then applies the per-block speed limit. Integrators:
+//! and the law's control `u`, then applies the speed limit (under the tracking law by raising
+//! its shift, [`tracking_within`]; otherwise per block). Integrators:
 //!
 //! * [`Integrator::Adaptive`]: the Bogacki–Shampine 3(2) pair with error control; a step is
 //!   accepted only if its local error is within tolerance **and**, under the Lyapunov law,
@@ -39,4 +40,4 @@ pub use motion::{Dynamics, Waypoint};
 pub use record::{Frame, Simulation, StepRecord, Stop};
 pub use settings::{Integrator, SimulationSettings};
 pub use simulator::Simulator;
-pub use tracking::{tracking, TrackingStep, RIDGE};
+pub use tracking::{tracking, tracking_within, TrackingStep, RIDGE};

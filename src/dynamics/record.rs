@@ -26,8 +26,9 @@ pub struct StepRecord {
     pub sweeps: usize,
     /// Wall time of the step in seconds.
     pub wall_time: f64,
-    /// Whether the speed limit cut `u` at the end of this step (scaling a block's velocity
-    /// down to the limit, its direction kept).
+    /// Whether the speed limit cut `u` at the end of this step (under the tracking law by
+    /// raising its shift, [`tracking_within`](super::tracking_within); otherwise by scaling a
+    /// block's velocity down to the limit, its direction kept).
     pub saturated: bool,
     /// Under the tracking law: whether `H` at the end of the step needed the
     /// Levenberg–Marquardt shift (indefinite or nearly singular: a route switch, a split,

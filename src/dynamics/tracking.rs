@@ -74,17 +74,67 @@ pub fn tracking(
     gain: f64,
     u: &mut [f64],
 ) -> Option<TrackingStep> {
+    let (step, _) = tracking_within(h, m_kappa, f, gain, &[], f64::INFINITY, u)?;
+    Some(step)
+}
+
+/// [`tracking`] under a speed limit on each block of `u` (`blocks` are ranges of `u`):
+/// where some block of the law's `u` is faster than `limit`, the shift is raised from the
+/// rule's `λ` to the smallest `λ' > λ` (by bisection, to 1e-6 relative) that brings every
+/// block within it, a trust region of radius `limit` per block:
+///
+/// $$u = -(H + \lambda' I)^{-1}(M\kappa + K F), \qquad \max_b \lVert u_b\rVert \le
+///   \text{limit}.$$
+///
+/// The blocks then keep moving as one solve (a larger shift turns the step from Newton's
+/// towards `-(Mκ + KF)`) instead of each being cut to the limit on its own: a block the
+/// solve barely moves is not sped up to the limit along a direction that only mattered to
+/// another. Returns the step (its `shift` the rule's `λ`) and `λ' - λ` (0 when no block was
+/// too fast).
+///
+/// ```
+/// use faer::Mat;
+/// // a nearly singular H: the plain law asks for a huge u along its second axis
+/// let h = Mat::from_fn(2, 2, |i, j| [[2.0, 0.0], [0.0, 1e-6]][i][j]);
+/// let (f, m_kappa) = ([0.5, 0.1], [0.0, 0.0]);
+/// let mut u = [0.0; 2];
+/// let blocks = [0..1, 1..2];
+/// let (step, raised) =
+///     parasdm::dynamics::tracking_within(h.as_ref(), &m_kappa, &f, 1.0, &blocks, 1.0, &mut u)
+///         .unwrap();
+/// assert!(raised > 0.0);
+/// assert!(u[0].abs() <= 1.0 + 1e-9 && u[1].abs() <= 1.0 + 1e-9);
+/// assert!((u[1].abs() - 1.0).abs() < 1e-5); // the limit binds on the fast block
+/// // u solves the raised system: (H + λ'I) u = -(Mκ + K F) on the well-curved axis too
+/// assert!(((2.0 + step.shift + raised) * u[0] + 0.5).abs() < 1e-9);
+/// ```
+pub fn tracking_within(
+    h: faer::MatRef<'_, f64>,
+    m_kappa: &[f64],
+    f: &[f64],
+    gain: f64,
+    blocks: &[std::ops::Range<usize>],
+    limit: f64,
+    u: &mut [f64],
+) -> Option<(TrackingStep, f64)> {
     let m = f.len();
-    if h.nrows() != m || h.ncols() != m || m_kappa.len() != m || u.len() != m {
+    if h.nrows() != m
+        || h.ncols() != m
+        || m_kappa.len() != m
+        || u.len() != m
+        || blocks.iter().any(|b| b.end > m)
+        || !(limit > 0.0)
+    {
         return None;
     }
     if m == 0 {
-        return Some(TrackingStep {
+        let step = TrackingStep {
             shift: 0.0,
             min_eigenvalue: 0.0,
             max_abs_eigenvalue: 0.0,
             newton_distance: 0.0,
-        });
+        };
+        return Some((step, 0.0));
     }
     if !h.is_all_finite() {
         return None;
@@ -97,30 +147,58 @@ pub fn tracking(
         return None;
     }
     let shift = (RIDGE * scale - min).max(0.0);
-    // x = V diag(1/(λ_i + λ)) Vᵀ b
-    let solve = |b: &dyn Fn(usize) -> f64| {
+    // x = V diag(1/(λ_i + λ)) Vᵀ b, from the coefficients Vᵀ b
+    let along = |b: &dyn Fn(usize) -> f64| -> Vec<f64> {
+        (0..m)
+            .map(|k| (0..m).map(|i| vectors[(i, k)] * b(i)).sum())
+            .collect()
+    };
+    let solve = |coefficients: &[f64], lambda: f64| -> Vec<f64> {
         let mut x = vec![0.0; m];
-        for k in 0..m {
-            let along: f64 = (0..m).map(|i| vectors[(i, k)] * b(i)).sum();
-            let coefficient = along / (values[k] + shift);
+        for (k, c) in coefficients.iter().enumerate() {
+            let coefficient = c / (values[k] + lambda);
             for (i, xi) in x.iter_mut().enumerate() {
                 *xi += coefficient * vectors[(i, k)];
             }
         }
         x
     };
-    let control = solve(&|i| m_kappa[i] + gain * f[i]);
-    let newton = solve(&|i| f[i]);
+    let rhs = along(&|i| m_kappa[i] + gain * f[i]);
+    let fastest = |x: &[f64]| {
+        blocks
+            .iter()
+            .map(|b| x[b.clone()].iter().map(|v| v * v).sum::<f64>().sqrt())
+            .fold(0.0, f64::max)
+    };
+    let mut control = solve(&rhs, shift);
+    let mut raised = 0.0;
+    if fastest(&control) > limit {
+        // every eigenvalue of H + λ'I at least ‖b‖/limit: ‖u‖ ≤ limit
+        let norm = rhs.iter().map(|c| c * c).sum::<f64>().sqrt();
+        let (mut low, mut high) = (0.0, norm / limit + RIDGE * scale);
+        while high - low > 1e-6 * high {
+            let mid = 0.5 * (low + high);
+            if fastest(&solve(&rhs, shift + mid)) > limit {
+                low = mid;
+            } else {
+                high = mid;
+            }
+        }
+        raised = high;
+        control = solve(&rhs, shift + raised);
+    }
+    let newton = solve(&along(&|i| f[i]), shift);
     if control.iter().chain(&newton).any(|v| !v.is_finite()) {
         return None;
     }
     for (ui, ci) in u.iter_mut().zip(&control) {
         *ui = -ci;
     }
-    Some(TrackingStep {
+    let step = TrackingStep {
         shift,
         min_eigenvalue: min,
         max_abs_eigenvalue: scale,
         newton_distance: newton.iter().map(|v| v * v).sum::<f64>().sqrt(),
-    })
+    };
+    Some((step, raised))
 }
