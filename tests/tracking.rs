@@ -305,19 +305,25 @@ fn regularised_steps_are_flagged_and_never_nan() {
     assert!(!sim.steps.last().unwrap().hessian_regularised);
 }
 
-/// Under the Lyapunov law the speed limit scales a whole block: one Euler step with the limit
-/// moves each UAV along the direction it moves without it, by exactly `limit · Δt` when it
-/// was faster.
-#[test]
-fn saturation_keeps_each_blocks_direction() {
-    let model = RelayNetwork::uav(
+/// Three still users and two UAVs far from their optimum (the laws ask for more than the
+/// speed limits of the tests below).
+fn two_uavs_far_off() -> RelayNetwork {
+    RelayNetwork::uav(
         &[[0.0, 0.0], [1.0, 3.0], [5.0, 5.0]],
         vec![None, None, None],
         [8.0, 0.0],
         None,
         vec![[0.0, 4.0], [3.0, 1.0]],
     )
-    .unwrap();
+    .unwrap()
+}
+
+/// Under the Lyapunov law the speed limit scales a whole block: one Euler step with the limit
+/// moves each UAV along the direction it moves without it, by exactly `limit · Δt` when it
+/// was faster.
+#[test]
+fn saturation_keeps_each_blocks_direction() {
+    let model = two_uavs_far_off();
     let dt = 1e-3;
     let limit = 0.5;
     let step = |speed_limit| {
@@ -371,14 +377,7 @@ fn saturation_keeps_each_blocks_direction() {
 /// the second-order adjoint at the start.
 #[test]
 fn the_speed_limit_raises_the_tracking_shift() {
-    let model = RelayNetwork::uav(
-        &[[0.0, 0.0], [1.0, 3.0], [5.0, 5.0]],
-        vec![None, None, None],
-        [8.0, 0.0],
-        None,
-        vec![[0.0, 4.0], [3.0, 1.0]],
-    )
-    .unwrap();
+    let model = two_uavs_far_off();
     let (dt, limit, gain) = (1e-4, 0.5, 10.0);
     let settings = SimulationSettings::default()
         .beta(BETA)
