@@ -1,7 +1,10 @@
 #!/usr/bin/env bash
-# The whole test suite: installs what the tests need besides the Rust toolchain (headless
-# Chromium for the viewer's browser test), then runs `cargo test` with any arguments given.
+# The whole test suite: installs what the tests need besides the Rust toolchain and Python 3
+# (headless Chromium for the viewer's browser test), runs `cargo test` with any arguments
+# given, then the Python package's tests (python/test.sh: its virtual environment, the
+# extension built with the same profile, pytest).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/install-test-deps.sh
 cargo test "$@"
+python/test.sh

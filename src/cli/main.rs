@@ -104,12 +104,14 @@ fn main() -> ExitCode {
             quiet,
         } => solve(
             &file,
-            Overrides {
-                beta,
-                tolerance,
-                max_iterations,
-                method,
-                route,
+            {
+                let mut options = format::SolveOptions::default();
+                options.beta = beta;
+                options.tolerance = tolerance;
+                options.max_iterations = max_iterations;
+                options.method = method;
+                options.route = route;
+                options
             },
             Outputs {
                 out: out.as_deref(),
@@ -199,53 +201,25 @@ fn validate(files: &[PathBuf]) -> Result<(), Failure> {
     }
 }
 
-struct Overrides {
-    beta: Option<f64>,
-    tolerance: Option<f64>,
-    max_iterations: Option<usize>,
-    method: Option<parasdm::soft::Method>,
-    route: Option<PolicyRoute>,
-}
-
 /// Where `parasdm solve` writes.
 struct Outputs<'a> {
     out: Option<&'a Path>,
     html: Option<&'a Path>,
 }
 
-fn solve(file: &Path, o: Overrides, outputs: Outputs, quiet: bool) -> Result<(), Failure> {
+fn solve(
+    file: &Path,
+    options: format::SolveOptions,
+    outputs: Outputs,
+    quiet: bool,
+) -> Result<(), Failure> {
     let (parsed, built) = load_and_build(file)?;
-    let mut settings = format::settings_from(parsed.solver());
-    let mut annealing = format::anneal_settings_from(parsed.solver());
-    let mut policy = format::policy_settings_from(parsed.solver());
-    if let Some(r) = o.route {
-        policy.route = r;
-    }
-    let beta = o.beta.unwrap_or_else(|| format::beta_from(parsed.solver()));
-    if let Some(t) = o.tolerance {
-        settings.tolerance = t;
-        annealing.soft.tolerance = t;
-    }
-    if let Some(m) = o.max_iterations {
-        settings.max_iterations = m;
-        annealing.soft.max_iterations = m;
-    }
-    if let Some(m) = o.method {
-        settings.method = m;
-        annealing.soft.method = settings.method;
-    }
-    let anneals = o.beta.is_none()
-        && !built
-            .parameters()
-            .components_with(parasdm::Role::Manipulable)
-            .is_empty();
-    let result = if anneals {
-        annealing.policy = policy;
-        anneal_with_progress(built.as_ref(), &annealing, quiet)
+    let result = if format::anneals(built.as_ref(), &options) {
+        solve_with_progress(&parsed, built.as_ref(), &options, quiet)
     } else {
-        format::solve_report_with(built.as_ref(), beta, settings, policy)
+        format::solve_file(&parsed, built.as_ref(), &options, &mut |_| {})
     };
-    let mut report = match result {
+    let report = match result {
         Ok(r) => r,
         Err(e) => {
             let code = exit_code(&e);
@@ -253,7 +227,6 @@ fn solve(file: &Path, o: Overrides, outputs: Outputs, quiet: bool) -> Result<(),
             return Err(Failure(code));
         }
     };
-    report.model = parsed.name().map(str::to_string);
     for w in &report.warnings {
         eprintln!("warning: {w}");
     }
@@ -312,15 +285,17 @@ fn write_or_emit(path: Option<&Path>, text: &str) -> Result<(), Failure> {
     }
 }
 
-/// Anneals with an indicatif bar on stderr (one tick per β step), unless `quiet` or stderr
-/// is not a terminal.
-fn anneal_with_progress(
+/// Anneals (as [`format::solve_file`]) with an indicatif bar on stderr (one tick per β
+/// step), unless `quiet` or stderr is not a terminal.
+fn solve_with_progress(
+    parsed: &ModelFile,
     model: &dyn format::NamedModel,
-    settings: &parasdm::anneal::AnnealSettings,
+    options: &format::SolveOptions,
     quiet: bool,
 ) -> parasdm::Result<format::SolveReport> {
     use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
     use std::io::IsTerminal;
+    let settings = format::anneal_settings_from(parsed.solver());
     let steps = ((settings.beta_max / settings.beta_min).ln() / settings.growth.ln())
         .ceil()
         .clamp(0.0, 1e6) as u64
@@ -333,7 +308,7 @@ fn anneal_with_progress(
     if let Ok(style) = ProgressStyle::with_template("{bar:40} {pos}/{len} β steps {msg}") {
         bar.set_style(style);
     }
-    let report = format::anneal_report(model, settings, &mut |step| {
+    let report = format::solve_file(parsed, model, options, &mut |step| {
         bar.set_position(
             ((step.beta / settings.beta_min).ln() / settings.growth.ln()).round() as u64 + 1,
         );

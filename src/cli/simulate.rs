@@ -3,7 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
-use parasdm::dynamics::{ControlLaw, Simulation, SimulationSettings, Simulator, Stop};
+use parasdm::dynamics::{ControlLaw, Simulation, SimulationSettings, Stop};
 use parasdm::format::{self, LawSpec, ModelFile, NamedModel, SimulationReport, SolverSection};
 use parasdm::model::Zone;
 use parasdm::render::svg::{Labels, NetworkFrame};
@@ -83,11 +83,7 @@ fn settings(args: &SimulateArgs, parsed: &ModelFile) -> Result<SimulationSetting
         settings.policy.route = route;
     }
     if let Some(h) = args.horizon {
-        settings.horizon = h;
-        if section.and_then(|s| s.output_interval).is_none() {
-            settings.output_interval = h / 20.0;
-        }
-        settings.output_interval = settings.output_interval.min(h);
+        format::set_horizon(&mut settings, section, h);
     }
     if let Some(t) = args
         .times
@@ -183,20 +179,14 @@ fn run_loop(
             settings.policy.route
         );
     }
-    let mut simulator = Simulator::new(model.as_sdm())
-        .settings(*settings)
-        .constraints(constraints);
-    if let Some(exclusion) = model.exclusion() {
-        if !args.quiet {
-            eprintln!(
-                "with {} no-fly zones and a minimum separation of {}",
-                exclusion.zones().len(),
-                exclusion.min_separation()
-            );
-        }
-        simulator = simulator.exclusion(exclusion);
+    if let Some(exclusion) = model.exclusion().filter(|_| !args.quiet) {
+        eprintln!(
+            "with {} no-fly zones and a minimum separation of {}",
+            exclusion.zones().len(),
+            exclusion.min_separation()
+        );
     }
-    let sim = simulator.run().map_err(|e| {
+    let sim = format::simulator(model, settings).run().map_err(|e| {
         eprintln!("error: simulating {} failed: {e}", file.display());
         Failure(exit_code(&e))
     })?;

@@ -48,6 +48,7 @@ mod exclusion;
 mod limits;
 mod names;
 mod report;
+mod run;
 mod settings;
 mod simulation;
 mod summary;
@@ -71,6 +72,7 @@ pub use exclusion::{DiscSpec, ExclusionRecord, ExclusionSection, ZoneSpec};
 pub use report::{
     anneal_report, solve_report, solve_report_with, ConstraintRecord, NamedMap, SolveReport,
 };
+pub use run::{anneals, set_horizon, simulator, solve_file, SolveOptions};
 pub use settings::{AnnealingSpec, IntegratorSpec, LawSpec, SolverSection};
 pub use simulation::{report_with_frames, steps_csv, SimulationReport};
 pub use summary::ModelSummary;

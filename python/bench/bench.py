@@ -1,0 +1,146 @@
+"""Figures of the Python package, in one Python process (see python/README.md):
+
+1. ``DiscreteMDP(...).solve("policy_iteration")`` on the peer comparison's instance (bench/,
+   ``examples/export_mdp.rs``: 4 actions, 4 successors per row, γ = 0.95) against parasdm's
+   own Rust solve of the same model (the ``export_mdp`` binary's re-timing, run from here)
+   and against QuantEcon's fastest method in this process; the conversion of the inputs
+   (numpy/scipy → the engine's arrays, and the engine's compile) is reported separately.
+2. Sweep throughput: scenarios per second of the bundled UAV network (the t = 0 placement
+   annealed, solved at the file's β) on a local 2-process pool and on a 2-worker local Ray
+   cluster, the same code.
+
+Build the extension in release first (``cd python && maturin develop --release``) and the
+exporter (``cargo build --release --example export_mdp``); then, from the repository root:
+
+    python python/bench/bench.py --states 100000 --repeats 3 --scenarios 20
+"""
+
+import argparse
+import json
+import os
+import pathlib
+import subprocess
+import sys
+import time
+import warnings
+
+import numpy as np
+import scipy.sparse as sp
+
+import parasdm
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT / "bench"))
+from peers import load  # noqa: E402 (the reader of export_mdp's arrays)
+
+
+def best(repeats, f):
+    """The shortest of `repeats` timed runs of f, and f's last result."""
+    times, out = [], None
+    for _ in range(repeats):
+        t = time.perf_counter()
+        out = f()
+        times.append(time.perf_counter() - t)
+    return min(times), out
+
+
+def mdp_figures(args):
+    data_dir = pathlib.Path(args.data)
+    directory = data_dir / ("n%d" % args.states)
+    env = dict(os.environ, PARASDM_EXPORT_SIZES=str(args.states), PARASDM_EXPORT_DIR=str(data_dir),
+               PARASDM_EXPORT_REPEATS=str(args.repeats))
+    if not (directory / "header.json").exists():
+        subprocess.run([args.exporter], env=dict(env, PARASDM_EXPORT_KEEP_GOING="1"), check=True,
+                       capture_output=True)
+    header, d = load(str(directory))
+    n, rows = header["states"], header["rows"]
+    q = sp.csr_matrix((d["prob"], d["succ"], d["ptr"]), shape=(rows, n))
+    gamma = header["discount"]
+
+    convert, mdp = best(args.repeats, lambda: parasdm.DiscreteMDP(d["reward"], q, gamma, d["s"], d["a"]))
+    solve = lambda: mdp.solve("policy_iteration", tolerance=1e-9)
+    wall, res = best(args.repeats, solve)
+    engine = min(best(1, solve)[1]["timings"]["solve"] for _ in range(args.repeats))
+    compile_s = res["timings"]["compile"]
+    err = float(np.max(np.abs(-res.v - d["v_ref"])))
+
+    out = subprocess.run([args.exporter], env=dict(env, PARASDM_EXPORT_RETIME="1"), check=True,
+                         capture_output=True, text=True).stdout
+    rust = {r["method"]: r["seconds"] for r in json.loads(out.strip().splitlines()[-1])["parasdm"]}
+    rust_pi = rust["parasdm hard PI"]
+
+    import quantecon as qe
+    warnings.simplefilter("ignore")
+    ddp = qe.markov.DiscreteDP(d["reward"], q, gamma, d["s"], d["a"])
+    tiny = qe.markov.DiscreteDP(np.zeros((2, 1)), np.ones((2, 1, 2)) / 2, 0.5)
+    peers = {}
+    for method in ("policy_iteration", "value_iteration", "modified_policy_iteration"):
+        tiny.solve(method=method)  # numba's JIT, outside the timing
+        kwargs = {"max_iter": 100000}
+        if method != "policy_iteration":
+            kwargs["epsilon"] = 1e-8
+        peers[method], _ = best(args.qe_repeats, lambda: ddp.solve(method=method, **kwargs))
+    fastest = min(peers, key=peers.get)
+
+    print("## DiscreteMDP policy iteration, %d states, %d rows, %d entries (γ = %g)" % (n, rows, q.nnz, gamma))
+    print("| what | seconds (best of %d) | ratio |" % args.repeats)
+    print("|---|---:|---:|")
+    print("| Rust HardSolver, policy iteration (export_mdp re-timing) | %.4f | 1.00 |" % rust_pi)
+    print("| DiscreteMDP.solve('policy_iteration'), wall time of the call | %.4f | %.2f× Rust |" % (wall, wall / rust_pi))
+    print("|   of which the engine's solve | %.4f | %.2f× Rust |" % (engine, engine / rust_pi))
+    print("|   of which compiling the arrays | %.4f | |" % compile_s)
+    print("| DiscreteMDP(R, Q, beta, s, a): conversion of the inputs | %.4f | |" % convert)
+    for method, seconds in peers.items():
+        print("| QuantEcon %s (best of %d) | %.4f | %.1f× the DiscreteMDP call |"
+              % (method, args.qe_repeats, seconds, seconds / wall))
+    print("max |v - v_ref| = %.2e; QuantEcon's fastest: %s" % (err, fastest))
+    return peers[fastest] / wall
+
+
+def sweep_figures(args):
+    model = parasdm.load(ROOT / "models" / "uav-network.json")
+    beta = model.to_dict()["solver"]["beta"]
+    grid = [{"generate.seed": s, "beta": beta} for s in range(1, args.scenarios + 1)]
+    parasdm.sweep(model, grid[:2], workers=2)  # warm the file cache, not timed
+    t = time.perf_counter()
+    local = parasdm.sweep(model, grid, workers=2)
+    local_s = time.perf_counter() - t
+    import ray
+    t = time.perf_counter()
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    start_s = time.perf_counter() - t
+    parasdm.sweep(model, grid[:2], executor=ray)  # workers up, not timed
+    t = time.perf_counter()
+    on_ray = parasdm.sweep(model, grid, executor=ray)
+    ray_s = time.perf_counter() - t
+    ray.shutdown()
+    same = all(a[1] == b[1] for a, b in zip(local, on_ray))
+    print("## Sweep throughput, bundled UAV network (40 users, 4 UAVs), %d seeds" % len(grid))
+    print("| executor | seconds | scenarios / s |")
+    print("|---|---:|---:|")
+    print("| local process pool, 2 workers | %.2f | %.2f |" % (local_s, len(grid) / local_s))
+    print("| Ray, local cluster of 2 CPUs | %.2f | %.2f |" % (ray_s, len(grid) / ray_s))
+    print("ray.init: %.2f s; the same results on both: %s" % (start_s, same))
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--states", type=int, default=100000)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--qe-repeats", type=int, default=1)
+    parser.add_argument("--scenarios", type=int, default=20)
+    parser.add_argument("--data", default=str(ROOT / "bench" / "data"))
+    parser.add_argument("--exporter", default=str(pathlib.Path(os.environ.get(
+        "CARGO_TARGET_DIR", ROOT / "target")) / "release" / "examples" / "export_mdp"))
+    parser.add_argument("--skip", choices=["mdp", "sweep"], action="append", default=[])
+    args = parser.parse_args()
+    print("load: %s" % (os.getloadavg(),), file=sys.stderr)
+    if "mdp" not in args.skip:
+        mdp_figures(args)
+    if "sweep" not in args.skip:
+        sweep_figures(args)
+    print("load: %s" % (os.getloadavg(),), file=sys.stderr)
+
+
+if __name__ == "__main__":
+    main()
