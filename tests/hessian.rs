@@ -777,3 +777,48 @@ fn bad_input_is_a_typed_error() {
     solver.set_parameters(&p).unwrap();
     assert!(matches!(solver.hessian(), Err(Error::NoSolution)));
 }
+
+/// The batch of `H` and `M κ` on a moving UAV network (users are source states, the UAVs a
+/// cyclic core) against the products one by one, on each route of the policy evaluation:
+/// by components (one sweep of the blocks for all directions), whole-model LU and Krylov.
+#[test]
+fn the_batched_block_matches_products_on_every_route() {
+    use parasdm::dynamics::Dynamics;
+    use parasdm::Decomposition;
+    let users = uniform(12, 10.0, 3);
+    let motion = (0..users.len())
+        .map(|i| {
+            Some(Dynamics::ConstantVelocity {
+                velocity: vec![0.3 * (i as f64).cos(), 0.2 * (i as f64).sin()],
+            })
+        })
+        .collect();
+    let net = RelayNetwork::uav(&users, motion, [5.0, -3.0], None, spread_out(&users, 3)).unwrap();
+    let layout = net.parameters();
+    let mut kappa = vec![0.0; layout.len()];
+    net.prescribed_velocity(&layout, 0.0, &mut kappa);
+    let comps = layout.components_with(Role::Manipulable);
+    for (decomposition, linear) in [
+        (Decomposition::Components, LinearSolver::Auto),
+        (Decomposition::WholeModel, LinearSolver::SparseLu),
+        (Decomposition::WholeModel, LinearSolver::Krylov),
+    ] {
+        let settings = settings(linear).decomposition(decomposition);
+        let mut solver = SoftSolver::new(&net, 2.0, settings).unwrap();
+        solver.solve().unwrap();
+        let mut h = solver.hessian().unwrap();
+        let (block, m_kappa) = h.manipulable_block_and_mixed(&kappa).unwrap();
+        let what = format!("{decomposition:?}, {linear:?}");
+        assert_close(&m_kappa, &h.mixed_product(&kappa).unwrap(), 1e-9, &what);
+        for (j, &cj) in comps.iter().enumerate() {
+            let p = h.product(&{
+                let mut e = vec![0.0; layout.len()];
+                e[cj] = 1.0;
+                e
+            });
+            let column: Vec<f64> = comps.iter().map(|&c| p.as_ref().unwrap()[c]).collect();
+            let batched: Vec<f64> = (0..comps.len()).map(|i| block.matrix[(i, j)]).collect();
+            assert_close(&batched, &column, 1e-9, &what);
+        }
+    }
+}

@@ -118,6 +118,9 @@ impl DenseHessian {
     }
 }
 
+/// `H` (unsymmetrised) and, if asked for, `Mκ`, from one batch of products.
+type BlockAndMixed = (Mat<f64>, Option<Vec<f64>>);
+
 /// Settings of [`Hessian::solve_manipulable`] (conjugate gradients).
 ///
 /// ```
@@ -520,7 +523,7 @@ impl Hessian<'_, '_> {
     /// and, with `kappa`, the prescribed velocities (scaled to `‖·‖_∞ = 1` like every
     /// direction of a product), each state's or row's `k` values contiguous. `None` when some
     /// transition has no exact curvature.
-    fn batch(&mut self, kappa: Option<&[f64]>) -> Result<Option<(Mat<f64>, Option<Vec<f64>>)>> {
+    fn batch(&mut self, kappa: Option<&[f64]>) -> Result<Option<BlockAndMixed>> {
         let m = self.manipulable.len();
         let p = self.is_manipulable.len();
         let mut along = vec![0.0; p];
