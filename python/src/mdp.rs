@@ -118,6 +118,23 @@ type HardOutcome = (Vec<f64>, Vec<i64>, usize, f64, (f64, f64));
 /// residual.
 type SoftOutcome = (Vec<f64>, Vec<f64>, Vec<i64>, Vec<f64>, usize, f64);
 
+/// A numpy vector of values.
+type Vector<'py> = Bound<'py, PyArray1<f64>>;
+/// A numpy vector of indices.
+type Indices<'py> = Bound<'py, PyArray1<i64>>;
+
+/// [`HardOutcome`] as numpy arrays.
+type HardReturn<'py> = (Vector<'py>, Indices<'py>, usize, f64, (f64, f64));
+/// [`SoftOutcome`] as numpy arrays.
+type SoftReturn<'py> = (
+    Vector<'py>,
+    Vector<'py>,
+    Indices<'py>,
+    Vector<'py>,
+    usize,
+    f64,
+);
+
 fn sigma(policy: &[Option<usize>]) -> Vec<i64> {
     policy.iter().map(|a| a.map_or(-1, |a| a as i64)).collect()
 }
@@ -237,13 +254,7 @@ impl ArrayMdp {
         k: usize,
         v_init: Option<PyReadonlyArray1<'py, f64>>,
         parallel: bool,
-    ) -> PyResult<(
-        Bound<'py, PyArray1<f64>>,
-        Bound<'py, PyArray1<i64>>,
-        usize,
-        f64,
-        (f64, f64),
-    )> {
+    ) -> PyResult<HardReturn<'py>> {
         let method = match method {
             "policy_iteration" => HardMethod::PolicyIteration,
             "value_iteration" => HardMethod::ValueIteration,
@@ -295,7 +306,7 @@ impl ArrayMdp {
     /// iterations, residual)`: `v = -V*`, `mu` the Gibbs policy per row, `sigma` its most
     /// probable action, `gradient[s * actions + a] = ∂(Σ_s ρ_s v(s))/∂R(s, a)`.
     #[pyo3(signature = (beta, tolerance, max_iterations, value_iteration=false, parallel=true))]
-    #[allow(clippy::too_many_arguments, clippy::type_complexity)]
+    #[allow(clippy::too_many_arguments)]
     fn solve_soft<'py>(
         &self,
         py: Python<'py>,
@@ -304,14 +315,7 @@ impl ArrayMdp {
         max_iterations: usize,
         value_iteration: bool,
         parallel: bool,
-    ) -> PyResult<(
-        Bound<'py, PyArray1<f64>>,
-        Bound<'py, PyArray1<f64>>,
-        Bound<'py, PyArray1<i64>>,
-        Bound<'py, PyArray1<f64>>,
-        usize,
-        f64,
-    )> {
+    ) -> PyResult<SoftReturn<'py>> {
         let (v, mu, sigma, gradient, iterations, residual): SoftOutcome = detached(py, || {
             let method = if value_iteration {
                 Method::ValueIteration
