@@ -430,7 +430,8 @@ impl Error {
             | Error::TerminalUnreachable { state }
             | Error::HardPolicyCycles { state } => Subjects::of(&[*state], &[]),
             Error::DuplicateAction { state, action }
-            | Error::ProbabilitiesDoNotSumToOne { state, action, .. } => {
+            | Error::ProbabilitiesDoNotSumToOne { state, action, .. }
+            | Error::TransitionOffSimplex { state, action, .. } => {
                 Subjects::of(&[*state], &[*action])
             }
             Error::InvalidProbability {
@@ -483,7 +484,8 @@ impl Error {
             | Error::DualNotConverged { .. }
             | Error::InvalidExclusion { .. }
             | Error::Excluded { .. }
-            | Error::ExclusionUnreachable { .. } => Subjects::default(),
+            | Error::ExclusionUnreachable { .. }
+            | Error::Unsupported { .. } => Subjects::default(),
         }
     }
 }
