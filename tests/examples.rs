@@ -14,6 +14,8 @@ mod lossy_relay;
 mod moving_uavs;
 #[path = "../examples/small_cells.rs"]
 mod small_cells;
+#[path = "../examples/uav_rain.rs"]
+mod uav_rain;
 
 #[test]
 fn lossy_relay_example() {
@@ -50,4 +52,9 @@ fn export_mdp_example() {
 #[test]
 fn capacity_uav_example() {
     capacity_uav::main().unwrap();
+}
+
+#[test]
+fn uav_rain_example() {
+    uav_rain::main().unwrap();
 }
