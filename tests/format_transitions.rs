@@ -148,10 +148,20 @@ fn a_softmax_row_has_exact_gradients() {
     let mut row = Vec::new();
     model.transitions(0, 0, &params, &mut row);
     let sum: f64 = row.iter().map(|(_, p)| p).sum();
-    assert!(
-        (sum - 1.0).abs() < 1e-15 && row[0].1 > 0.6 - 1e-12,
-        "{row:?}"
-    );
+    assert!((sum - 1.0).abs() < 1e-15, "{row:?}");
+    // the autonomy-aware environment: p(k) = ε σ_k for k ≠ f1, p(f1) = 1 − ε + ε σ_f1, σ a
+    // softmax of −(‖p − y_k‖² + 0.5 ‖y_f1 − y_k‖²)/0.7 over f1, f2 and the sink
+    let y = [[1.0, 0.5], [-0.5, 1.0], [0.0, 0.0]];
+    let logit = |k: usize| {
+        let d = |a: [f64; 2], b: [f64; 2]| (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2);
+        -(d([0.0, 0.0], y[k]) + 0.5 * d(y[0], y[k])) / 0.7
+    };
+    let z: f64 = (0..3).map(|k| logit(k).exp()).sum();
+    let sigma = |k: usize| logit(k).exp() / z;
+    let expected = [1.0 - 0.4 + 0.4 * sigma(0), 0.4 * sigma(1), 0.4 * sigma(2)];
+    for (i, (_, p)) in row.iter().enumerate() {
+        assert!((p - expected[i]).abs() < 1e-14, "{row:?} vs {expected:?}");
+    }
     check_gradient(&model, &params);
 }
 

@@ -20,6 +20,11 @@ use crate::solver::Drivable;
 
 /// Whether every transition of `model` declares its cost as weighted squared distances.
 pub(super) fn declares_squared_distances(model: &CompiledModel) -> bool {
+    // with transitions that move with θ the flows are no longer fixed weights of the
+    // squared distances, and the weighted centroid is not the block minimiser (docs/math.md §9)
+    if model.transitions_depend_on_parameters() {
+        return false;
+    }
     let mut terms = Vec::new();
     (0..model.num_rows()).all(|r| {
         model.entries(r).all(|k| {

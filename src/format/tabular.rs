@@ -272,7 +272,7 @@ fn is_zero(x: &f64) -> bool {
 /// |---|---|
 /// | `{"constant": q}` | `q` |
 /// | `{"link": {"between": [X, Y], "range": R, "rain": "cell", "edge": w}}` | `exp(−‖x − y‖²/R²) (1 − α h)`, `h = σ((r² − ‖m − c‖²)/(2 r w))`, `m = (x + y)/2`, `[c, r, α]` the block `cell` |
-/// | `{"softmax": {"to": "j", "a": a, "b": b, "temperature": T, "weight": ε}}` | `ε exp(−(a ‖ζ_from − ζ_k‖² + b ‖ζ_j − ζ_k‖²)/T) / Σ_{k'} exp(…)`, over the row's softmax successors `k'` |
+/// | `{"softmax": {"to": "j", "a": a, "b": b, "temperature": T, "weight": ε}}` | `ε exp(−(a ‖ζ_from − ζ_k‖² + b ‖ζ_j − ζ_k‖²)/T) / Σ_{k'} exp(…)`, over the row's softmax successors and `j` (if listed) |
 /// | `"rest"` | `1 −` the row's other probabilities |
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case", deny_unknown_fields)]

@@ -207,7 +207,8 @@ impl RowView<'_> {
             / t
     }
 
-    /// `(e^{ℓ_k − max ℓ})_k` of the row's softmax successors (0 for the others), and their sum.
+    /// `(e^{ℓ_k − max ℓ})_k` of the row's softmax group (its softmax successors and the
+    /// intended successor, if listed; 0 for the others), and their sum.
     fn softmax_weights(&self, row: &Row) -> (Vec<f64>, f64) {
         let group = row.probs.iter().find_map(softmax_spec);
         let Some(spec) = group else {
@@ -217,7 +218,9 @@ impl RowView<'_> {
             .to
             .iter()
             .zip(&row.probs)
-            .map(|(&(k, _), q)| softmax_spec(q).map(|_| self.logit(k, spec)))
+            .map(|(&(k, _), q)| {
+                (softmax_spec(q).is_some() || k == spec.0).then(|| self.logit(k, spec))
+            })
             .collect();
         let top = logits
             .iter()
