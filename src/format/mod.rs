@@ -75,8 +75,9 @@ pub use settings::{AnnealingSpec, IntegratorSpec, LawSpec, SolverSection};
 pub use simulation::{report_with_frames, steps_csv, SimulationReport};
 pub use summary::ModelSummary;
 pub use tabular::{
-    ActionSpec, CostTerm, DistanceTerm, Dynamics, Endpoint, SquaredDistanceTerm, StateSpec,
-    Successor, TabularKind, TabularModel, TabularSdm, TransitionSpec, Waypoint, DEFAULT_EPSILON,
+    ActionSpec, CostTerm, DistanceTerm, Dynamics, Endpoint, EnvironmentSpec, LinkSuccess,
+    ProbabilityExpr, SoftmaxShare, SquaredDistanceTerm, StateSpec, Successor, TabularKind,
+    TabularModel, TabularSdm, TransitionSpec, Waypoint, DEFAULT_EDGE, DEFAULT_EPSILON,
 };
 pub use uav::{
     law_from, network_frames, simulation_report, simulation_settings_from, FrameRow, GenerateSpec,
