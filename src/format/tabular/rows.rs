@@ -149,9 +149,9 @@ fn resolve_successors(
                 ));
             }
             to.push((next, succ.prob));
-        } else {
-            continue;
         }
+        // an unknown successor (reported) keeps no entry; its probability is still checked
+        let listed = to.len() > probs.len();
         if let Some(expr) = &succ.p {
             expressions = true;
             if succ.prob != 0.0 {
@@ -180,10 +180,14 @@ fn resolve_successors(
                 },
                 _ => {}
             }
-            probs.push(q.unwrap_or(Prob::Constant(0.0)));
+            if listed {
+                probs.push(q.unwrap_or(Prob::Constant(0.0)));
+            }
             continue;
         }
-        probs.push(Prob::Constant(succ.prob));
+        if listed {
+            probs.push(Prob::Constant(succ.prob));
+        }
         match probability_problem(succ.prob) {
             Some(reason) => {
                 probs_ok = false;
