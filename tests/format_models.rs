@@ -320,7 +320,14 @@ fn close(a: f64, b: f64, rel: f64) -> bool {
 fn every_tabular_model_matches_the_reference_implementation() {
     for file in model_files() {
         let (doc, report, beta) = report_for(&file);
-        if doc["kind"] != "tabular" {
+        // the reference reads constant probabilities; files with probability expressions
+        // are checked against finite differences in tests/format_transitions.rs
+        let expressions = doc["transitions"].as_array().is_some_and(|rows| {
+            rows.iter()
+                .flat_map(|t| t["to"].as_array().into_iter().flatten())
+                .any(|x| x.get("p").is_some())
+        });
+        if doc["kind"] != "tabular" || expressions {
             continue;
         }
         let name = file.display();
