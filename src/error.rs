@@ -405,19 +405,17 @@ impl Subjects {
         self.states.is_empty() && self.actions.is_empty()
     }
 
+    /// The lists in order, each index kept at its first place (a loop can hold every state of
+    /// the model, so repeats are found by a set, not by scanning the list).
     fn of(states: &[usize], actions: &[usize]) -> Self {
-        let mut subjects = Self::default();
-        for &s in states {
-            if !subjects.states.contains(&s) {
-                subjects.states.push(s);
-            }
+        fn first_places(list: &[usize]) -> Vec<usize> {
+            let mut seen = std::collections::HashSet::with_capacity(list.len());
+            list.iter().copied().filter(|&i| seen.insert(i)).collect()
         }
-        for &a in actions {
-            if !subjects.actions.contains(&a) {
-                subjects.actions.push(a);
-            }
+        Self {
+            states: first_places(states),
+            actions: first_places(actions),
         }
-        subjects
     }
 }
 
