@@ -3,7 +3,10 @@
 //! and back with 0.1, `jump` skips one state for a constant), per MB, and the soft solve of
 //! the loaded model beside the same chain implemented in Rust, with the values compared.
 //!
-//! `cargo bench --bench loading -- [MB ...]` (default `1 10 100`).
+//! `cargo bench --bench loading -- [MB ...] [--write=DIR]` (default `1 10 100`); with
+//! `--write` each generated file is also written to `DIR/chain-<MB>MB.json`, e.g. for the
+//! round trip through the peers' array form:
+//! `PARASDM_EXPORT_MODELS=DIR/chain-100MB.json cargo run --release --example export_mdp`.
 
 use std::time::Instant;
 
@@ -106,6 +109,8 @@ fn main() {
         .skip(1)
         .filter_map(|a| a.parse().ok())
         .collect();
+    let write_dir =
+        std::env::args().find_map(|a| a.strip_prefix("--write=").map(std::path::PathBuf::from));
     let sizes = if sizes.is_empty() {
         vec![1.0, 10.0, 100.0]
     } else {
@@ -117,6 +122,12 @@ fn main() {
     for mb in sizes {
         let n = ((mb * 1e6 / per_state) as usize).max(3);
         let text = chain_text(n);
+        if let Some(dir) = &write_dir {
+            std::fs::create_dir_all(dir).expect("the --write directory can be created");
+            let path = dir.join(format!("chain-{mb}MB.json"));
+            std::fs::write(&path, &text).expect("the chain file can be written");
+            println!("wrote {}", path.display());
+        }
         let t = Instant::now();
         let parsed = parasdm::format::parse(&text).expect("the chain parses");
         let parse = t.elapsed().as_secs_f64();

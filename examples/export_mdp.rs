@@ -10,6 +10,7 @@
 //! * `s.u32`, `a.u32`: state and action of each of the `L` state-action rows;
 //! * `ptr.u64` (`L + 1`), `succ.u32`, `prob.f64`: the rows of `p(s'|s,a)` in CSR form;
 //! * `reward.f64`: `-Σ_s' p(s'|s,a) c(s,a,s')` per row (the peers maximise reward);
+//! * `terminal.u32`: the terminal states;
 //! * `v_ref.f64`: the reference values, parasdm's hard policy iteration run to a Bellman
 //!   residual of 1e-12 (so within 1e-12 / (1 - γ) = 2e-11 of V*);
 //! * `header.json`: sizes, file names and parasdm's timings.
@@ -27,6 +28,15 @@
 //! size's runs are printed as one JSON line `{"states": N, "parasdm": [...]}` (the bench
 //! script interleaves such rounds with the peers' runs).
 //!
+//! With `PARASDM_EXPORT_MODELS` (model files, comma separated) the given files are exported
+//! instead, each at its initial parameters into `PARASDM_EXPORT_DIR/model{i}/` (the header
+//! adds the state and action names), and the export is read back as a round trip: the arrays
+//! become the tabular file `roundtrip.json` (constant probabilities, each row's expected
+//! cost as a constant), which is loaded and compiled again and must give the same arrays
+//! (rewards to 1e-12 relative) and the same hard values (to 1e-9); the load, export and
+//! re-import times are printed. Policy constraints (capacities) and what the probabilities and
+//! costs depended on are not part of the array form, so they are not exported.
+//!
 //! A parasdm method that fails or misses the reference by more than 1e-6 makes the program
 //! fail, unless `PARASDM_EXPORT_KEEP_GOING` is set (the bench script sets it, and reports the
 //! failure in its table).
@@ -35,6 +45,7 @@
 // `!(x <= y)` is used on purpose (as in the crate): it is also true when x is NaN.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
+use parasdm::format::{ActionSpec, CostTerm, ModelFile, StateSpec, TabularModel, TransitionSpec};
 use parasdm::hard::HardMethod;
 use parasdm::models::random::{RandomModel, RandomModelSpec};
 use parasdm::soft::Method;
@@ -231,6 +242,170 @@ fn retime(n: usize, dir: &Path, repeats: usize) -> Result<(), Box<dyn std::error
     Ok(())
 }
 
+/// An MDP in the peers' array form: the state-action rows, terminal states as zero-reward
+/// self-loops under every action (see the module documentation for the files).
+#[derive(Debug, PartialEq)]
+struct Exported {
+    states: usize,
+    actions: usize,
+    discount: f64,
+    s_idx: Vec<u32>,
+    a_idx: Vec<u32>,
+    ptr: Vec<u64>,
+    succ: Vec<u32>,
+    prob: Vec<f64>,
+    reward: Vec<f64>,
+    terminal: Vec<u32>,
+}
+
+impl Exported {
+    /// The rows of `compiled` at its current parameters.
+    fn from_compiled(compiled: &CompiledModel) -> Self {
+        let (n, actions) = (compiled.num_states(), compiled.num_actions());
+        let mut e = Exported {
+            states: n,
+            actions,
+            discount: compiled.gamma(),
+            s_idx: Vec::new(),
+            a_idx: Vec::new(),
+            ptr: vec![0],
+            succ: Vec::new(),
+            prob: Vec::new(),
+            reward: Vec::new(),
+            terminal: Vec::new(),
+        };
+        for s in 0..n {
+            if compiled.is_terminal(s) {
+                e.terminal.push(s as u32);
+                for a in 0..actions {
+                    e.s_idx.push(s as u32);
+                    e.a_idx.push(a as u32);
+                    e.succ.push(s as u32);
+                    e.prob.push(1.0);
+                    e.reward.push(0.0);
+                    e.ptr.push(e.succ.len() as u64);
+                }
+                continue;
+            }
+            for r in compiled.rows(s) {
+                e.s_idx.push(s as u32);
+                e.a_idx.push(compiled.row_action(r) as u32);
+                for k in compiled.entries(r) {
+                    e.succ.push(compiled.successor(k) as u32);
+                    e.prob.push(compiled.probability(k));
+                }
+                e.reward.push(-compiled.row_cost(r));
+                e.ptr.push(e.succ.len() as u64);
+            }
+        }
+        e
+    }
+
+    /// Writes the arrays into `dir` (`header` gets the sizes and is written by the caller).
+    fn write(&self, dir: &Path, reference: &[f64]) -> std::io::Result<()> {
+        std::fs::create_dir_all(dir)?;
+        let u32s = |x: u32| x.to_le_bytes().to_vec();
+        let f64s = |x: f64| x.to_le_bytes().to_vec();
+        write_raw(dir, "s.u32", &self.s_idx, u32s)?;
+        write_raw(dir, "a.u32", &self.a_idx, u32s)?;
+        write_raw(dir, "ptr.u64", &self.ptr, |x| x.to_le_bytes().to_vec())?;
+        write_raw(dir, "succ.u32", &self.succ, u32s)?;
+        write_raw(dir, "prob.f64", &self.prob, f64s)?;
+        write_raw(dir, "reward.f64", &self.reward, f64s)?;
+        write_raw(dir, "terminal.u32", &self.terminal, u32s)?;
+        write_raw(dir, "v_ref.f64", reference, f64s)
+    }
+
+    /// Reads back the arrays [`Exported::write`] wrote into `dir` (sizes from `header.json`).
+    fn read(dir: &Path) -> Result<Self, Box<dyn std::error::Error>> {
+        let header: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("header.json"))?)?;
+        let field = |name: &str| {
+            header[name]
+                .as_f64()
+                .ok_or_else(|| format!("{}: no number {name:?}", dir.display()))
+        };
+        let u32s = |name: &str| -> Result<Vec<u32>, Box<dyn std::error::Error>> {
+            Ok(read_raw(dir, name, 4)?
+                .map(|b| u32::from_le_bytes(b.try_into().expect("4 bytes")))
+                .collect())
+        };
+        let f64s = |name: &str| -> Result<Vec<f64>, Box<dyn std::error::Error>> {
+            Ok(read_raw(dir, name, 8)?
+                .map(|b| f64::from_le_bytes(b.try_into().expect("8 bytes")))
+                .collect())
+        };
+        Ok(Exported {
+            states: field("states")? as usize,
+            actions: field("actions")? as usize,
+            discount: field("discount")?,
+            s_idx: u32s("s.u32")?,
+            a_idx: u32s("a.u32")?,
+            ptr: read_raw(dir, "ptr.u64", 8)?
+                .map(|b| u64::from_le_bytes(b.try_into().expect("8 bytes")))
+                .collect(),
+            succ: u32s("succ.u32")?,
+            prob: f64s("prob.f64")?,
+            reward: f64s("reward.f64")?,
+            terminal: u32s("terminal.u32")?,
+        })
+    }
+
+    /// The arrays as a tabular model file: one transition row per exported non-terminal row,
+    /// its successors with constant probabilities and the row's expected cost `-reward` as a
+    /// constant (the values and the policy are those of the exported model; what the costs
+    /// and probabilities depended on is not exported).
+    fn to_tabular(&self, state_names: &[String], action_names: &[String]) -> TabularModel {
+        let mut file = TabularModel::new(self.discount);
+        file.states = state_names.iter().map(StateSpec::new).collect();
+        for &s in &self.terminal {
+            file.states[s as usize].terminal = true;
+        }
+        file.actions = action_names.iter().map(ActionSpec::new).collect();
+        for (r, (&s, &a)) in self.s_idx.iter().zip(&self.a_idx).enumerate() {
+            if file.states[s as usize].terminal {
+                continue;
+            }
+            let (lo, hi) = (self.ptr[r] as usize, self.ptr[r + 1] as usize);
+            let to: Vec<(&str, f64)> = (lo..hi)
+                .map(|k| (state_names[self.succ[k] as usize].as_str(), self.prob[k]))
+                .collect();
+            file.transitions.push(TransitionSpec::new(
+                &state_names[s as usize],
+                &action_names[a as usize],
+                &to,
+                vec![CostTerm::Constant(-self.reward[r])],
+            ));
+        }
+        file
+    }
+
+    /// The header of an export: sizes, file names and what the caller adds in `extra`.
+    fn header(&self, extra: serde_json::Value) -> serde_json::Value {
+        let mut header = serde_json::json!({
+            "states": self.states,
+            "actions": self.actions,
+            "rows": self.s_idx.len(),
+            "entries": self.succ.len(),
+            "discount": self.discount,
+        });
+        if let (Some(h), Some(x)) = (header.as_object_mut(), extra.as_object()) {
+            h.extend(x.clone());
+        }
+        header
+    }
+}
+
+fn read_raw(
+    dir: &Path,
+    name: &str,
+    width: usize,
+) -> std::io::Result<impl Iterator<Item = Vec<u8>>> {
+    let bytes = std::fs::read(dir.join(name))?;
+    let chunks: Vec<Vec<u8>> = bytes.chunks_exact(width).map(<[u8]>::to_vec).collect();
+    Ok(chunks.into_iter())
+}
+
 /// Draws, solves and exports the model with `n` states; returns parasdm's timed runs, each
 /// the best of `repeats`.
 fn export(n: usize, dir: &Path, repeats: usize) -> Result<Vec<Run>, Box<dyn std::error::Error>> {
@@ -244,57 +419,104 @@ fn export(n: usize, dir: &Path, repeats: usize) -> Result<Vec<Run>, Box<dyn std:
         .evaluation
         .values;
     let runs = timed_runs(&model, &reference, repeats)?;
-
-    // the state-action rows, terminal states as zero-reward self-loops under every action
-    let actions = model.spec().actions;
-    let (mut s_idx, mut a_idx, mut ptr) = (Vec::new(), Vec::new(), vec![0u64]);
-    let (mut succ, mut prob, mut reward) = (Vec::new(), Vec::new(), Vec::new());
-    for s in 0..n {
-        if compiled.is_terminal(s) {
-            for a in 0..actions {
-                s_idx.push(s as u32);
-                a_idx.push(a as u32);
-                succ.push(s as u32);
-                prob.push(1.0f64);
-                reward.push(0.0f64);
-                ptr.push(succ.len() as u64);
-            }
-            continue;
-        }
-        for r in compiled.rows(s) {
-            s_idx.push(s as u32);
-            a_idx.push(compiled.row_action(r) as u32);
-            for k in compiled.entries(r) {
-                succ.push(compiled.successor(k) as u32);
-                prob.push(compiled.probability(k));
-            }
-            reward.push(-compiled.row_cost(r));
-            ptr.push(succ.len() as u64);
-        }
-    }
-    std::fs::create_dir_all(dir)?;
-    write_raw(dir, "s.u32", &s_idx, |x| x.to_le_bytes().to_vec())?;
-    write_raw(dir, "a.u32", &a_idx, |x| x.to_le_bytes().to_vec())?;
-    write_raw(dir, "ptr.u64", &ptr, |x| x.to_le_bytes().to_vec())?;
-    write_raw(dir, "succ.u32", &succ, |x| x.to_le_bytes().to_vec())?;
-    write_raw(dir, "prob.f64", &prob, |x| x.to_le_bytes().to_vec())?;
-    write_raw(dir, "reward.f64", &reward, |x| x.to_le_bytes().to_vec())?;
-    write_raw(dir, "v_ref.f64", &reference, |x| x.to_le_bytes().to_vec())?;
-    let header = serde_json::json!({
-        "states": n,
-        "actions": actions,
-        "rows": s_idx.len(),
-        "entries": succ.len(),
-        "discount": spec.discount,
+    let exported = Exported::from_compiled(&compiled);
+    exported.write(dir, &reference)?;
+    let header = exported.header(serde_json::json!({
         "seed": spec.seed,
         "compile_seconds": compile_seconds,
         "parasdm": runs_json(&runs),
-    });
+    }));
     std::fs::write(
         dir.join("header.json"),
         serde_json::to_string_pretty(&header)?,
     )?;
     Ok(runs)
+}
+
+/// What exporting a model file and reading it back took, and how close the round trip came.
+pub struct RoundTrip {
+    pub states: usize,
+    pub rows: usize,
+    pub load_seconds: f64,
+    pub export_seconds: f64,
+    pub reimport_seconds: f64,
+    pub max_abs_diff: f64,
+}
+
+/// Exports the model file `path` at its initial parameters into `dir`, reads the arrays back,
+/// writes them as the tabular file `dir/roundtrip.json`, loads that file and checks that it
+/// compiles to the same arrays (rewards to 1e-12 relative) and the same hard values (1e-9).
+pub fn round_trip(path: &Path, dir: &Path) -> Result<RoundTrip, Box<dyn std::error::Error>> {
+    let t = Instant::now();
+    let built = parasdm::format::load(path)?.build()?;
+    let compiled = CompiledModel::new(built.as_sdm())?;
+    let load_seconds = t.elapsed().as_secs_f64();
+    let hard = HardSettings::default().tolerance(1e-12);
+    let reference = solve_hard(&compiled, &hard)?.evaluation.values;
+
+    let t = Instant::now();
+    let exported = Exported::from_compiled(&compiled);
+    exported.write(dir, &reference)?;
+    let state_names: Vec<String> = (0..compiled.num_states())
+        .map(|s| built.state_name(s).to_string())
+        .collect();
+    let action_names: Vec<String> = (0..compiled.num_actions())
+        .map(|a| built.action_name(a).to_string())
+        .collect();
+    let header = exported.header(serde_json::json!({
+        "source": path.display().to_string(),
+        "state_names": state_names,
+        "action_names": action_names,
+    }));
+    std::fs::write(dir.join("header.json"), serde_json::to_string(&header)?)?;
+    let export_seconds = t.elapsed().as_secs_f64();
+
+    let t = Instant::now();
+    let read = Exported::read(dir)?;
+    let file = read.to_tabular(&state_names, &action_names);
+    let copy = dir.join("roundtrip.json");
+    std::fs::write(&copy, ModelFile::from(file).to_json())?;
+    let rebuilt = parasdm::format::load(&copy)?.build()?;
+    let recompiled = CompiledModel::new(rebuilt.as_sdm())?;
+    let reimport_seconds = t.elapsed().as_secs_f64();
+
+    let again = Exported::from_compiled(&recompiled);
+    let same_rows = (again.s_idx == exported.s_idx)
+        && (again.a_idx == exported.a_idx)
+        && (again.ptr == exported.ptr)
+        && (again.succ == exported.succ)
+        && (again.prob == exported.prob)
+        && (again.terminal == exported.terminal);
+    let reward_gap = again
+        .reward
+        .iter()
+        .zip(&exported.reward)
+        .map(|(x, y)| (x - y).abs() / y.abs().max(1.0))
+        .fold(0.0, f64::max);
+    if !same_rows || !(reward_gap <= 1e-12) {
+        return Err(format!(
+            "{}: the round trip changed the model (same rows: {same_rows}, reward gap {reward_gap:.1e})",
+            path.display()
+        )
+        .into());
+    }
+    let values = solve_hard(&recompiled, &hard)?.evaluation.values;
+    let max_abs_diff = max_abs_diff(&values, &reference);
+    if !(max_abs_diff <= 1e-9) {
+        return Err(format!(
+            "{}: the round trip's values are {max_abs_diff:.1e} off",
+            path.display()
+        )
+        .into());
+    }
+    Ok(RoundTrip {
+        states: compiled.num_states(),
+        rows: exported.s_idx.len(),
+        load_seconds,
+        export_seconds,
+        reimport_seconds,
+        max_abs_diff,
+    })
 }
 
 /// Exports the sizes in `PARASDM_EXPORT_SIZES` and prints parasdm's timings.
@@ -316,6 +538,30 @@ pub fn main() -> Result<(), Box<dyn std::error::Error>> {
     let root = given.unwrap_or_else(|| {
         std::env::temp_dir().join(format!("parasdm-export-{}", std::process::id()))
     });
+    if let Ok(models) = std::env::var("PARASDM_EXPORT_MODELS") {
+        println!(
+            "{:>9} {:>9} {:>8} {:>8} {:>9} {:>11}  file",
+            "states", "rows", "load s", "export s", "reimport s", "max|ΔV|"
+        );
+        for (i, path) in models.split(',').map(str::trim).enumerate() {
+            let dir = root.join(format!("model{i}"));
+            let r = round_trip(Path::new(path), &dir)?;
+            println!(
+                "{:>9} {:>9} {:>8.3} {:>8.3} {:>9.3} {:>11.1e}  {path} -> {}",
+                r.states,
+                r.rows,
+                r.load_seconds,
+                r.export_seconds,
+                r.reimport_seconds,
+                r.max_abs_diff,
+                dir.display()
+            );
+        }
+        if temporary {
+            std::fs::remove_dir_all(&root)?;
+        }
+        return Ok(());
+    }
     if std::env::var_os("PARASDM_EXPORT_RETIME").is_some() {
         for n in sizes {
             retime(n, &root.join(format!("n{n}")), repeats)?;

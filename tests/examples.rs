@@ -50,6 +50,26 @@ fn export_mdp_example() {
 }
 
 #[test]
+fn export_mdp_round_trips_every_bundled_model() {
+    // file -> peers' arrays -> tabular file -> the same arrays and values
+    let dir = std::env::temp_dir().join(format!("parasdm-round-trip-{}", std::process::id()));
+    let mut files: Vec<_> = std::fs::read_dir("models")
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "json"))
+        .collect();
+    files.sort();
+    assert!(files.len() >= 10, "bundled models: {files:?}");
+    for (i, file) in files.iter().enumerate() {
+        let trip = export_mdp::round_trip(file, &dir.join(i.to_string()))
+            .unwrap_or_else(|e| panic!("{}: {e}", file.display()));
+        assert!(trip.rows >= trip.states - 1, "{}", file.display());
+        assert!(trip.max_abs_diff <= 1e-9);
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
 fn capacity_uav_example() {
     capacity_uav::main().unwrap();
 }
