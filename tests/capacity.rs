@@ -1,6 +1,9 @@
 //! Capacity-constrained policies: hand-checkable instances, the two routes against each
 //! other, infeasible and near-infeasible sets, and the gradient against finite differences.
 
+mod common;
+
+use common::strategies::random_spec;
 use parasdm::capacity::{
     ConstrainedPolicySolver, ConstrainedSettings, ConstrainedSolver, Constraint, LinearTerm,
     PolicyRoute, PolicySettings,
@@ -735,31 +738,11 @@ fn random_capacities(
     )
 }
 
-fn random_spec() -> impl Strategy<Value = RandomModelSpec> {
-    (
-        5usize..30,
-        2usize..4,
-        1usize..4,
-        prop_oneof![Just(0.9), Just(1.0)],
-        any::<u64>(),
-    )
-        .prop_map(|(states, k, m, discount, seed)| RandomModelSpec {
-            states,
-            actions_per_state: k,
-            actions: k + 1,
-            successors_per_row: m,
-            terminal_states: 1 + states / 10,
-            discount,
-            distance_weight: 0.3,
-            seed,
-        })
-}
-
 proptest! {
     #![proptest_config(ProptestConfig { cases: 32, ..ProptestConfig::default() })]
 
     #[test]
-    fn clarabel_and_fast_routes_agree(spec in random_spec(), beta in prop_oneof![Just(2.0f64), Just(20.0), Just(1e3), Just(1e4)], fraction in 0.3f64..0.95, count in 1usize..4) {
+    fn clarabel_and_fast_routes_agree(spec in random_spec(5..30, 2..4, 1..4, &[0.9, 1.0]), beta in prop_oneof![Just(2.0f64), Just(20.0), Just(1e3), Just(1e4)], fraction in 0.3f64..0.95, count in 1usize..4) {
         let model = RandomModel::new(spec);
         let Some(caps) = random_capacities(&model, beta.min(20.0), fraction, count) else { return Ok(()) };
         let compiled = CompiledModel::new(&model).unwrap();
@@ -795,7 +778,7 @@ proptest! {
     }
 
     #[test]
-    fn constrained_gradient_matches_finite_differences(spec in random_spec(), fraction in 0.5f64..0.9) {
+    fn constrained_gradient_matches_finite_differences(spec in random_spec(5..30, 2..4, 1..4, &[0.9, 1.0]), fraction in 0.5f64..0.9) {
         let model = RandomModel::new(RandomModelSpec { states: spec.states.min(15), ..spec });
         let beta = 8.0;
         let Some(caps) = random_capacities(&model, beta, fraction, 2) else { return Ok(()) };

@@ -1,30 +1,13 @@
 //! Property tests over random small models: each compares two independent routes.
 
+mod common;
+
+use common::strategies::random_spec;
 use parasdm::hard::HardMethod;
-use parasdm::models::random::{RandomModel, RandomModelSpec};
+use parasdm::models::random::RandomModel;
 use parasdm::soft::{LinearSolver, Method};
 use parasdm::{solve_hard, CompiledModel, HardSettings, ParaSdm, SoftSettings, SoftSolver};
 use proptest::prelude::*;
-
-fn spec() -> impl Strategy<Value = RandomModelSpec> {
-    (
-        5usize..40,
-        1usize..4,
-        1usize..4,
-        prop_oneof![Just(0.5), Just(0.9), Just(0.99), Just(1.0)],
-        any::<u64>(),
-    )
-        .prop_map(|(states, k, m, discount, seed)| RandomModelSpec {
-            states,
-            actions_per_state: k,
-            actions: k + 1,
-            successors_per_row: m,
-            terminal_states: 1 + states / 10,
-            discount,
-            distance_weight: 0.3,
-            seed,
-        })
-}
 
 fn settings(method: Method, linear: LinearSolver) -> SoftSettings {
     SoftSettings::default()
@@ -40,7 +23,7 @@ proptest! {
     #![proptest_config(ProptestConfig { cases: 48, ..ProptestConfig::default() })]
 
     #[test]
-    fn policy_rows_sum_to_one(spec in spec(), beta in 1.0f64..200.0) {
+    fn policy_rows_sum_to_one(spec in random_spec(5..40, 1..4, 1..4, &[0.5, 0.9, 0.99, 1.0]), beta in 1.0f64..200.0) {
         let model = RandomModel::new(spec);
         let mut solver = SoftSolver::new(&model, beta, settings(Method::PolicyIteration, LinearSolver::Auto)).unwrap();
         let sol = solver.solve().unwrap().clone();
@@ -56,7 +39,7 @@ proptest! {
     }
 
     #[test]
-    fn value_and_policy_iteration_agree(spec in spec()) {
+    fn value_and_policy_iteration_agree(spec in random_spec(5..40, 1..4, 1..4, &[0.5, 0.9, 0.99, 1.0])) {
         let model = RandomModel::new(spec);
         let vi = SoftSolver::new(&model, BETA, settings(Method::ValueIteration, LinearSolver::Auto)).unwrap().solve().unwrap().clone();
         for linear in [LinearSolver::SparseLu, LinearSolver::Krylov] {
@@ -70,7 +53,7 @@ proptest! {
     }
 
     #[test]
-    fn adjoint_matches_per_parameter_and_finite_differences(spec in spec()) {
+    fn adjoint_matches_per_parameter_and_finite_differences(spec in random_spec(5..40, 1..4, 1..4, &[0.5, 0.9, 0.99, 1.0])) {
         let model = RandomModel::new(spec);
         let mut solver = SoftSolver::new(&model, BETA, settings(Method::PolicyIteration, LinearSolver::SparseLu)).unwrap();
         solver.solve().unwrap();
@@ -99,7 +82,7 @@ proptest! {
     }
 
     #[test]
-    fn directional_derivative_matches_value_jacobian(spec in spec(), seed in any::<u64>()) {
+    fn directional_derivative_matches_value_jacobian(spec in random_spec(5..40, 1..4, 1..4, &[0.5, 0.9, 0.99, 1.0]), seed in any::<u64>()) {
         let model = RandomModel::new(spec);
         let mut solver = SoftSolver::new(&model, BETA, settings(Method::PolicyIteration, LinearSolver::Auto)).unwrap();
         solver.solve().unwrap();
@@ -114,7 +97,7 @@ proptest! {
     }
 
     #[test]
-    fn large_beta_approaches_the_hard_optimum(spec in spec()) {
+    fn large_beta_approaches_the_hard_optimum(spec in random_spec(5..40, 1..4, 1..4, &[0.5, 0.9, 0.99, 1.0])) {
         let model = RandomModel::new(spec);
         let compiled = CompiledModel::new(&model).unwrap();
         let hard = solve_hard(&compiled, &HardSettings::default()).unwrap();

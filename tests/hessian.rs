@@ -3,6 +3,9 @@
 //! closed form, their symmetry, the dense block against products, conjugate gradients against
 //! Cholesky, and the routes taken for the cost's own curvature.
 
+mod common;
+
+use common::strategies::random_spec;
 use parasdm::format;
 use parasdm::hessian::{CgSettings, CurvatureRoute, Hessian};
 use parasdm::models::instances::uniform;
@@ -30,8 +33,14 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
 
 /// `‖a - b‖_∞ ≤ rel · max(‖a‖_∞, ‖b‖_∞)`.
 fn assert_close(a: &[f64], b: &[f64], rel: f64, what: &str) {
+    assert_close_at_scale(a, b, rel, 0.0, what);
+}
+
+/// [`assert_close`] relative to at least `scale` (for vectors that may vanish while the
+/// products they are cut from do not).
+fn assert_close_at_scale(a: &[f64], b: &[f64], rel: f64, scale: f64, what: &str) {
     assert_eq!(a.len(), b.len(), "{what}: lengths");
-    let scale = max_abs(a).max(max_abs(b));
+    let scale = max_abs(a).max(max_abs(b)).max(scale);
     let diff = a
         .iter()
         .zip(b)
@@ -244,26 +253,6 @@ fn an_indefinite_block_is_reported_and_a_shift_cures_it() {
     .unwrap();
 }
 
-fn random_spec() -> impl Strategy<Value = RandomModelSpec> {
-    (
-        4usize..25,
-        1usize..4,
-        1usize..4,
-        prop_oneof![Just(0.8), Just(0.95), Just(1.0)],
-        any::<u64>(),
-    )
-        .prop_map(|(states, k, m, discount, seed)| RandomModelSpec {
-            states,
-            actions_per_state: k,
-            actions: k + 1,
-            successors_per_row: m,
-            terminal_states: 1 + states / 10,
-            discount,
-            distance_weight: 0.3,
-            seed,
-        })
-}
-
 fn linear_solver() -> impl Strategy<Value = LinearSolver> {
     prop_oneof![Just(LinearSolver::SparseLu), Just(LinearSolver::Krylov)]
 }
@@ -275,7 +264,7 @@ proptest! {
     /// fourth-order central differences of the adjoint gradient.
     #[test]
     fn products_match_finite_differences_of_the_gradient(
-        spec in random_spec(),
+        spec in random_spec(4..25, 1..4, 1..4, &[0.8, 0.95, 1.0]),
         beta in prop_oneof![Just(0.5), Just(2.0), Just(10.0)],
         linear in linear_solver(),
         seed in any::<u64>(),
@@ -296,7 +285,7 @@ proptest! {
     /// κ, and conjugate gradients against Cholesky on `H + λI` (λ past Gershgorin's bound).
     #[test]
     fn algebraic_identities_hold(
-        spec in random_spec(),
+        spec in random_spec(4..25, 1..4, 1..4, &[0.8, 0.95, 1.0]),
         beta in prop_oneof![Just(0.5), Just(2.0), Just(10.0)],
         linear in linear_solver(),
         seed in any::<u64>(),
@@ -325,7 +314,12 @@ proptest! {
             let dense: Vec<f64> = (0..comps.len())
                 .map(|i| (0..comps.len()).map(|j| block.matrix[(i, j)] * v[comps[j]]).sum())
                 .collect();
-            assert_close(&dense, &hv_rows, 1e-10, "dense H v vs product");
+            // entries that vanish are measured against the block's scale
+            let m = comps.len();
+            let block_scale = (0..m * m)
+                .map(|k| block.matrix[(k / m, k % m)].abs())
+                .fold(0.0, f64::max);
+            assert_close_at_scale(&dense, &hv_rows, 1e-10, block_scale * max_abs(&v), "dense H v vs product");
 
             let prescribed = model.parameters().components_with(Role::Prescribed);
             let mut along = vec![0.0; len];
@@ -334,20 +328,22 @@ proptest! {
             }
             let full = h.product(&along).unwrap();
             let expected: Vec<f64> = comps.iter().map(|&c| full[c]).collect();
-            assert_close(&h.mixed_product(&kappa).unwrap(), &expected, 1e-12, "M κ");
+            // M κ is cut from H κ: measure it against the whole product
+            let scale = max_abs(&full);
+            let mixed = h.mixed_product(&kappa).unwrap();
+            assert_close_at_scale(&mixed, &expected, 1e-12, scale, "M κ");
             // the batch of H and M κ together against the products one by one
             let (batched, m_kappa) = h.manipulable_block_and_mixed(&kappa).unwrap();
-            assert_close(&m_kappa, &expected, 1e-10, "batched M κ vs product");
+            assert_close_at_scale(&m_kappa, &expected, 1e-10, scale, "batched M κ vs product");
             for (j, &cj) in comps.iter().enumerate() {
                 let mut unit = vec![0.0; len];
                 unit[cj] = 1.0;
                 let p = h.product(&unit).unwrap();
                 let column: Vec<f64> = comps.iter().map(|&c| p[c]).collect();
                 let from_batch: Vec<f64> = (0..comps.len()).map(|i| batched.matrix[(i, j)]).collect();
-                assert_close(&from_batch, &column, 1e-10, "batched H e_j vs product");
+                assert_close_at_scale(&from_batch, &column, 1e-10, block_scale, "batched H e_j vs product");
             }
 
-            let m = comps.len();
             let gershgorin = (0..m)
                 .map(|i| (0..m).map(|j| block.matrix[(i, j)].abs()).sum::<f64>())
                 .fold(0.0, f64::max);
@@ -821,4 +817,51 @@ fn the_batched_block_matches_products_on_every_route() {
             assert_close(&batched, &column, 1e-9, &what);
         }
     }
+}
+
+/// The Krylov route's Hessian products on `spec` at β = 0.5 (along a random direction and
+/// every unit vector) against the sparse LU route's.
+fn krylov_matches_lu(spec: RandomModelSpec) {
+    let model = RandomModel::new(spec);
+    let len = model.parameters().len();
+    let mut directions = vec![random_vector(len, 0)];
+    directions.extend((0..len).map(|c| {
+        let mut unit = vec![0.0; len];
+        unit[c] = 1.0;
+        unit
+    }));
+    let products = |linear| {
+        with_hessian(&model, 0.5, linear, |h| {
+            directions
+                .iter()
+                .map(|d| h.product(d).unwrap())
+                .collect::<Vec<_>>()
+        })
+        .expect("no divergence")
+    };
+    let (krylov, lu) = (
+        products(LinearSolver::Krylov),
+        products(LinearSolver::SparseLu),
+    );
+    for (k, l) in krylov.iter().zip(&lu) {
+        assert_close(k, l, 1e-8, "Krylov vs LU");
+    }
+}
+
+/// γ = 1 models of (nearly) deterministic hops, one action per state: BiCGSTAB's residuals
+/// run along the chains and a restart with the old shadow residual broke down again.
+#[test]
+fn krylov_hessian_of_hops_matches_lu() {
+    let hops = |states, successors_per_row, terminal_states, seed| RandomModelSpec {
+        states,
+        actions_per_state: 1,
+        actions: 2,
+        successors_per_row,
+        terminal_states,
+        discount: 1.0,
+        distance_weight: 0.3,
+        seed,
+    };
+    krylov_matches_lu(hops(23, 1, 3, 865454136327422731));
+    krylov_matches_lu(hops(21, 2, 3, 17890258636809743446));
 }

@@ -53,16 +53,43 @@ pub(super) struct KrylovWork {
     s: Vec<f64>,
     z: Vec<f64>,
     t: Vec<f64>,
+    /// The iterate a [`bicgstab`] run started from, kept by [`krylov_solve`] in case the run
+    /// ends worse.
+    start: Vec<f64>,
     /// The Jacobi preconditioner `1 / (I - M)(s,s)`, set by [`krylov_solve`].
     d: Vec<f64>,
 }
 
-/// When [`bicgstab`] stops: recursive residual at most `tol` in `norm`, or `max_iters`.
+/// When [`bicgstab`] stops: recursive residual at most `tol` in `norm`, or `max_iters`; and
+/// which restart this is (see [`shadow_residual`]).
 #[derive(Debug, Clone, Copy)]
 struct Stop {
     norm: Norm,
     tol: f64,
     max_iters: usize,
+    restart: usize,
+}
+
+/// The shadow residual `r̂` of a BiCGSTAB run: the initial residual `r` on the first run; on a
+/// restart `r̂_i = r_i + ‖r‖_∞ u_i`, `u_i ∈ [-1, 1)` a fixed pseudo-random sequence. With
+/// `r̂ = r` alone, a restart can break down again at once: on the shift-like matrices of
+/// deterministic hops (`A = I - N`, `N` nilpotent) the residuals move along the chains and
+/// become orthogonal to `r̂` within a few steps (`ρ = (r̂, r) = 0`).
+fn shadow_residual(r: &[f64], restart: usize, r_hat: &mut [f64]) {
+    r_hat.copy_from_slice(r);
+    if restart == 0 {
+        return;
+    }
+    let scale = Norm::Max.of(r);
+    for (i, h) in r_hat.iter_mut().enumerate() {
+        // splitmix64 of (restart, i): a reproducible sequence, no state kept between solves
+        let mut z = (((restart as u64) << 40) ^ i as u64).wrapping_add(0x9e37_79b9_7f4a_7c15);
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        z ^= z >> 31;
+        let u = (z >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0;
+        *h += scale * u;
+    }
 }
 
 /// Right-Jacobi-preconditioned BiCGSTAB (van der Vorst 1992) for `A x = b`, `A = I - M` or its
@@ -81,6 +108,7 @@ fn bicgstab(
         norm,
         tol,
         max_iters,
+        restart,
     } = stop;
     let n = b.len();
     for buf in [
@@ -104,11 +132,17 @@ fn bicgstab(
     if norm.of(&w.r) <= tol {
         return 0;
     }
-    w.r_hat.copy_from_slice(&w.r);
+    shadow_residual(&w.r, restart, &mut w.r_hat);
     let (mut rho_old, mut alpha, mut omega) = (1.0, 1.0, 1.0);
     let mut rho = dot(&w.r_hat, &w.r);
+    let r_hat_norm = dot(&w.r_hat, &w.r_hat).sqrt();
+    let start_norm = dot(&w.r, &w.r).sqrt();
+    let mut r_norm = start_norm;
     for it in 1..=max_iters {
-        if !(rho.abs() > 0.0 && rho.is_finite() && omega != 0.0) {
+        // a (near-)breakdown, ρ = (r̂, r) ≈ 0 relative to the vectors, or a run-away
+        // residual: stop, and let the caller restart from the best iterate
+        let healthy = rho.abs() > BREAKDOWN * r_hat_norm * r_norm && r_norm <= RUNAWAY * start_norm;
+        if !(healthy && rho.is_finite() && omega != 0.0) {
             return it - 1;
         }
         let beta = (rho / rho_old) * (alpha / omega);
@@ -140,7 +174,7 @@ fn bicgstab(
         let (ts, tt) = (dot(&w.t, &w.s), dot(&w.t, &w.t));
         omega = if tt > 0.0 { ts / tt } else { 0.0 };
         // x += α y + ω z, r = s - ω t, and the next ρ = (r̂, r)
-        let mut next_rho = 0.0;
+        let (mut next_rho, mut r_squared) = (0.0, 0.0);
         for (xi, (&y, &z)) in x.iter_mut().zip(w.y.iter().zip(&w.z)) {
             *xi += alpha * y + omega * z;
         }
@@ -148,7 +182,9 @@ fn bicgstab(
         for (r, ((&s, &t), &r_hat)) in w.r.iter_mut().zip(st) {
             *r = s - omega * t;
             next_rho += r_hat * *r;
+            r_squared += *r * *r;
         }
+        r_norm = r_squared.sqrt();
         if norm.of(&w.r) <= tol {
             return it;
         }
@@ -157,13 +193,41 @@ fn bicgstab(
     max_iters
 }
 
-/// BiCGSTAB restarts (from the current iterate, with a fresh shadow residual) after a
-/// breakdown or when the true residual misses the target.
+/// [`bicgstab`] stops at `|ρ| ≤ BREAKDOWN ‖r̂‖₂ ‖r‖₂` (the shadow residual has become
+/// orthogonal to the residual: the Lanczos recurrence has broken down).
+const BREAKDOWN: f64 = 1e-12;
+
+/// [`bicgstab`] stops when its residual grows past `RUNAWAY` times its start.
+const RUNAWAY: f64 = 1e6;
+
+/// BiCGSTAB restarts (from the current iterate, with a fresh shadow residual,
+/// [`shadow_residual`]) after a breakdown or when the true residual misses the target.
 const KRYLOV_RESTARTS: usize = 4;
 
+/// `‖b - A x‖` (or with `Aᵀ`) in `norm`, `t` as scratch; infinite if not finite.
+fn residual_norm(
+    m: &PolicyMatrix,
+    transpose: bool,
+    b: &[f64],
+    x: &[f64],
+    norm: Norm,
+    t: &mut Vec<f64>,
+) -> f64 {
+    t.resize(b.len(), 0.0);
+    m.apply(transpose, x, t);
+    t.iter_mut().zip(b).for_each(|(t, &bi)| *t = bi - *t);
+    let r = norm.of(t);
+    if r.is_finite() {
+        r
+    } else {
+        f64::INFINITY
+    }
+}
+
 /// Solves `A x = b` (or `Aᵀ x = b`), `A = I - M`, to a *true* residual `‖b - A x‖ ≤ tol`
-/// (or the rounding floor `1e-12 (‖x‖ + ‖b‖)`), restarting [`bicgstab`] if needed; accepts
-/// `100 tol` after the last restart. Returns the iterations.
+/// (or the rounding floor `1e-12 (‖x‖ + ‖b‖)`), restarting [`bicgstab`] if needed (from
+/// the best iterate so far: a run that ends worse is undone); accepts `100 tol` after the
+/// last restart. Returns the iterations.
 pub(super) fn krylov_solve(
     m: &PolicyMatrix,
     work: &mut KrylovWork,
@@ -176,24 +240,31 @@ pub(super) fn krylov_solve(
     let max_iters = (20 * x.len().max(50)).min(100_000);
     m.inverse_diagonal(&mut work.d);
     let mut iterations = 0;
-    let mut true_residual = f64::INFINITY;
-    for _ in 0..KRYLOV_RESTARTS {
+    let mut true_residual = residual_norm(m, transpose, b, x, norm, &mut work.t);
+    for restart in 0..KRYLOV_RESTARTS {
         let stop = Stop {
             norm,
             tol,
             max_iters,
+            restart,
         };
+        work.start.clear();
+        work.start.extend_from_slice(x);
         iterations += bicgstab(m, transpose, b, x, stop, work);
-        check_finite(x)?;
         // the recursive residual can drift from the true one after a near-breakdown
-        m.apply(transpose, x, &mut work.t);
-        work.t.iter_mut().zip(b).for_each(|(t, &bi)| *t = bi - *t);
-        true_residual = norm.of(&work.t);
+        let residual = residual_norm(m, transpose, b, x, norm, &mut work.t);
+        if residual <= true_residual {
+            true_residual = residual;
+        } else {
+            // a run that ended worse than it began (or not finite) is undone
+            x.copy_from_slice(&work.start);
+        }
         let floor = 1e-12 * (norm.of(x) + norm.of(b));
         if true_residual <= tol.max(floor) {
             return Ok(iterations);
         }
     }
+    check_finite(x)?;
     if true_residual <= 100.0 * tol {
         return Ok(iterations);
     }
