@@ -4,6 +4,7 @@
 //! cargo bench --bench tracking                  # every section
 //! cargo bench --bench tracking -- laws step     # some sections
 //! cargo bench --bench tracking -- --quick       # fewer samples and repetitions
+//! cargo bench --bench tracking -- laws --model=models/coverage-moving.json
 //! ```
 //!
 //! Sections:
@@ -11,7 +12,10 @@
 //!   limit 2, horizon 4) against the exact local optimum (damped Newton to ‖F‖ ≤ 1e-12 at
 //!   1,000 sample times, each from the last): share of saturated steps, median ‖F‖ for
 //!   t ≥ 0.5, each UAV's flown length `Σ‖Δθ‖` over the RK4 steps (frames at every step)
-//!   against the optimum's path length, mean hard cost at the 0.1 frames;
+//!   against the optimum's path length (over the whole run, and from the acquisition time,
+//!   the first step with ‖F‖ ≤ 1e-3, for runs that start away from the optimum), mean hard
+//!   cost at the 0.1 frames; `--model=FILE` runs another model file without policy
+//!   constraints (its own step, horizon and speed limit);
 //! * `step`: one control step (warm-started Bellman solve, adjoint, and for the tracking law
 //!   the dense `H`, `Mκ` and the solve) for 1,000 users and 20 UAVs on one thread, both laws;
 //! * `sampled`: the sampled-data law on a smooth instance (6 users on circles and lines, one
@@ -33,6 +37,8 @@ struct Options {
     quick: bool,
     /// `--gain=K`: the tracking law's gains compared in `laws` (default: the file's).
     gains: Vec<f64>,
+    /// `--model=FILE`: the model file of `laws` (default: `models/uav-network.json`).
+    model: Option<String>,
 }
 
 fn options() -> Options {
@@ -40,6 +46,7 @@ fn options() -> Options {
         sections: Vec::new(),
         quick: false,
         gains: Vec::new(),
+        model: None,
     };
     for arg in std::env::args().skip(1) {
         match arg.as_str() {
@@ -49,6 +56,7 @@ fn options() -> Options {
                 Ok(k) => o.gains.push(k),
                 Err(_) => eprintln!("ignoring {s}: not a number"),
             },
+            s if s.starts_with("--model=") => o.model = Some(s["--model=".len()..].to_string()),
             s if !s.starts_with('-') => o.sections.push(s.to_string()),
             other => eprintln!("ignoring unknown argument {other}"),
         }
@@ -127,7 +135,7 @@ fn newton(model: &dyn ParaSdm, beta: f64, theta: &[f64]) -> parasdm::Result<(Vec
 }
 
 /// The prescribed components at `t`, linear between the frames (exact for the constant
-/// velocities of `models/uav-network.json`).
+/// velocities of `models/uav-network.json`; within O(Δt²) of other motions).
 fn prescribed_at(sim: &Simulation, t: f64) -> Vec<f64> {
     let frames = &sim.frames;
     let k = frames
@@ -144,18 +152,28 @@ fn prescribed_at(sim: &Simulation, t: f64) -> Vec<f64> {
 }
 
 fn laws(o: &Options) -> parasdm::Result<()> {
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/models/uav-network.json");
-    let file = format::load(path).map_err(|e| parasdm::Error::InvalidArgument {
+    let default = concat!(env!("CARGO_MANIFEST_DIR"), "/models/uav-network.json");
+    let path = o.model.as_deref().unwrap_or(default);
+    let invalid = |e: format::FormatError| parasdm::Error::InvalidArgument {
         name: "model file",
         reason: e.to_string(),
-    })?;
-    let built = file.build().map_err(|e| parasdm::Error::InvalidArgument {
-        name: "model file",
-        reason: e.to_string(),
-    })?;
+    };
+    let file = format::load(path).map_err(invalid)?;
+    let built = file.build().map_err(invalid)?;
+    if !built.constraints().is_empty() {
+        return Err(parasdm::Error::InvalidArgument {
+            name: "model file",
+            reason: format!(
+                "{path} has policy constraints; the exact optimum here is unconstrained Newton"
+            ),
+        });
+    }
     let model = built.as_sdm();
     let base = format::simulation_settings_from(file.solver());
-    let dt = 0.01;
+    let dt: f64 = match base.integrator {
+        Integrator::Rk4 { step } | Integrator::Euler { step } => step,
+        Integrator::Adaptive { .. } => 0.01,
+    };
     let samples = if o.quick { 200 } else { 1000 };
     let layout = model.parameters();
     let blocks: Vec<std::ops::Range<usize>> = layout
@@ -220,7 +238,7 @@ fn laws(o: &Options) -> parasdm::Result<()> {
     };
     let optimum_length = path_length(&mut optimum.iter().map(|(_, x)| x));
     // hard cost at the 0.1 frames: both laws and the Newton optimum (every 25th sample)
-    let stride = (0.1 / dt).round() as usize;
+    let stride = ((0.1 / dt).round() as usize).max(1);
     let soft = SoftSettings::default();
     let hard_beta = 1e4;
     let newton_stride = samples * stride / (horizon / dt).round() as usize;
@@ -231,8 +249,12 @@ fn laws(o: &Options) -> parasdm::Result<()> {
         .collect::<parasdm::Result<_>>()?;
     let mean = |x: &[f64]| x.iter().sum::<f64>() / x.len() as f64;
     println!(
-        "\n### Both laws on models/uav-network.json (40 users, 4 UAVs, RK4 Δt = {dt}, speed limit {:?}, horizon {horizon}, β = {})\n",
-        base.speed_limit, base.beta
+        "\n### Both laws on {} ({}: RK4 Δt = {dt}, speed limit {:?}, horizon {horizon}, β = {})\n",
+        path.strip_prefix(concat!(env!("CARGO_MANIFEST_DIR"), "/"))
+            .unwrap_or(path),
+        file.description().unwrap_or(""),
+        base.speed_limit,
+        base.beta
     );
     println!(
         "Exact local optimum: damped Newton at {} sample times, each from the last (worst final ‖F‖ {worst_residual:.1e}, {newton_wall:.1} s); its path length per UAV {:?}. Hard cost: arg-min policy at β = {hard_beta:.0e} at the {} frames 0.1 apart; the Newton optimum's mean hard cost {:.6}.\n",
@@ -251,8 +273,8 @@ fn laws(o: &Options) -> parasdm::Result<()> {
         let s = ((t - ta) / (tb - ta)).clamp(0.0, 1.0);
         a.iter().zip(b).map(|(x, y)| x + s * (y - x)).collect()
     };
-    println!("| law | wall (s) | steps | saturated steps | regularised steps | median ‖F‖, t ≥ 0.5 | distance to the optimum per UAV, t ≥ 0.5: median / max | flown length per UAV | flown / optimum's path, per UAV | mean hard cost | vs Newton optimum |");
-    println!("|---|---:|---:|---:|---:|---:|---|---|---|---:|---:|");
+    println!("| law | wall (s) | steps | saturated steps | regularised steps | median ‖F‖, t ≥ 0.5 | distance to the optimum per UAV, t ≥ 0.5: median / max | flown length per UAV | flown / optimum's path, per UAV | acquired at t | flown / optimum's path from then | mean hard cost | vs Newton optimum |");
+    println!("|---|---:|---:|---:|---:|---:|---|---|---|---:|---|---:|---:|");
     for (law, sim, wall) in &rows {
         let saturated = sim.steps.iter().filter(|s| s.saturated).count();
         let regularised = sim.steps.iter().filter(|s| s.hessian_regularised).count();
@@ -282,11 +304,41 @@ fn laws(o: &Options) -> parasdm::Result<()> {
                 format!("{:.1e} / {worst:.1e}", median(d))
             })
             .collect();
-        let ratio: Vec<String> = flown
+        let ratios = |flown: &[f64], optimum: &[f64]| -> Vec<String> {
+            flown
+                .iter()
+                .zip(optimum)
+                .map(|(a, b)| format!("{:.2}", a / b))
+                .collect()
+        };
+        let ratio = ratios(&flown, &optimum_length);
+        // from the first step on the optimum (‖F‖ ≤ 1e-3) on
+        let acquired = sim
+            .steps
             .iter()
-            .zip(&optimum_length)
-            .map(|(a, b)| format!("{:.2}", a / b))
-            .collect();
+            .find(|s| s.grad_norm <= 1e-3)
+            .map_or(f64::INFINITY, |s| s.t);
+        let (acquired_label, ratio_from) = if acquired.is_finite() {
+            let flown_from = path_length(
+                &mut sim
+                    .frames
+                    .iter()
+                    .filter(|f| f.t >= acquired)
+                    .map(|f| &f.parameters),
+            );
+            let optimum_from = path_length(
+                &mut optimum
+                    .iter()
+                    .filter(|(t, _)| *t >= acquired)
+                    .map(|(_, x)| x),
+            );
+            (
+                format!("{acquired:.2}"),
+                format!("{:?}", ratios(&flown_from, &optimum_from)),
+            )
+        } else {
+            ("never".to_string(), "–".to_string())
+        };
         let cost: Vec<f64> = sim
             .frames
             .iter()
@@ -294,7 +346,7 @@ fn laws(o: &Options) -> parasdm::Result<()> {
             .map(|f| hard_cost_at(model, &f.parameters, hard_beta, soft))
             .collect::<parasdm::Result<_>>()?;
         println!(
-            "| {law} | {wall:.2} | {} | {saturated} ({:.1} %) | {regularised} | {:.2e} | {} | {:?} | {:?} | {:.6} | {:+.4} % |",
+            "| {law} | {wall:.2} | {} | {saturated} ({:.1} %) | {regularised} | {:.2e} | {} | {:?} | {:?} | {acquired_label} | {ratio_from} | {:.6} | {:+.4} % |",
             sim.steps.len(),
             100.0 * saturated as f64 / sim.steps.len() as f64,
             median(late),
