@@ -12,10 +12,10 @@
 //!   limit 2, horizon 4) against the exact local optimum (damped Newton to ‖F‖ ≤ 1e-12 at
 //!   1,000 sample times, each from the last): share of saturated steps, median ‖F‖ for
 //!   t ≥ 0.5, each UAV's flown length `Σ‖Δθ‖` over the RK4 steps (frames at every step)
-//!   against the optimum's path length (over the whole run, and from the acquisition time,
-//!   the first step with ‖F‖ ≤ 1e-3, for runs that start away from the optimum), mean hard
-//!   cost at the 0.1 frames; `--model=FILE` runs another model file without policy
-//!   constraints (its own step, horizon and speed limit);
+//!   against the optimum's path length, mean hard cost at the 0.1 frames; a run that starts
+//!   away from the optimum (the first law's first ‖F‖ ≤ 1e-3 after t = 0.5) is compared from
+//!   that time on; `--model=FILE` runs another model file without policy constraints (its
+//!   own step, horizon and speed limit);
 //! * `step`: one control step (warm-started Bellman solve, adjoint, and for the tracking law
 //!   the dense `H`, `Mκ` and the solve) for 1,000 users and 20 UAVs on one thread, both laws;
 //! * `sampled`: the sampled-data law on a smooth instance (6 users on circles and lines, one
@@ -174,7 +174,6 @@ fn laws(o: &Options) -> parasdm::Result<()> {
         Integrator::Rk4 { step } | Integrator::Euler { step } => step,
         Integrator::Adaptive { .. } => 0.01,
     };
-    let samples = if o.quick { 200 } else { 1000 };
     let layout = model.parameters();
     let blocks: Vec<std::ops::Range<usize>> = layout
         .blocks()
@@ -205,15 +204,38 @@ fn laws(o: &Options) -> parasdm::Result<()> {
         }
         rows.push((law, sim, wall));
     }
-    // the exact local optimum, from the t = 0 UAVs, at `samples` times
+    // the comparison starts at t0 = 0, or, when the first law's run starts away from the
+    // optimum (its first step with ‖F‖ ≤ 1e-3 after t = 0.5), at that step rounded up to the
+    // 0.1 frames: before it the laws acquire the optimum, and Newton from the t = 0 positions
+    // would follow another local optimum
     let sim = &rows[0].1;
     let horizon = base.horizon;
+    let acquired = sim
+        .steps
+        .iter()
+        .find(|s| s.grad_norm <= 1e-3)
+        .map_or(horizon, |s| s.t);
+    let t0 = if acquired > 0.5 {
+        (acquired / 0.1).ceil() * 0.1
+    } else {
+        0.0
+    };
+    let from_t0 = |t: f64| t >= t0 - 1e-9;
+    // the exact local optimum, from the first law's positions at t0, every `spacing`
+    let spacing = if o.quick { 0.02 } else { 0.004 };
+    let samples = ((horizon - t0) / spacing).round() as usize;
     let clock = Instant::now();
     let mut optimum = Vec::with_capacity(samples + 1);
     let mut worst_residual = 0.0f64;
-    let mut x = sim.frames[0].parameters.clone();
+    let mut x = sim
+        .frames
+        .iter()
+        .find(|f| from_t0(f.t))
+        .unwrap_or(&sim.frames[0])
+        .parameters
+        .clone();
     for k in 0..=samples {
-        let t = horizon * k as f64 / samples as f64;
+        let t = t0 + spacing * k as f64;
         let at = prescribed_at(sim, t);
         for &i in &prescribed {
             x[i] = at[i];
@@ -241,7 +263,7 @@ fn laws(o: &Options) -> parasdm::Result<()> {
     let stride = ((0.1 / dt).round() as usize).max(1);
     let soft = SoftSettings::default();
     let hard_beta = 1e4;
-    let newton_stride = samples * stride / (horizon / dt).round() as usize;
+    let newton_stride = (0.1 / spacing).round() as usize;
     let newton_cost: Vec<f64> = optimum
         .iter()
         .step_by(newton_stride.max(1))
@@ -257,7 +279,12 @@ fn laws(o: &Options) -> parasdm::Result<()> {
         base.beta
     );
     println!(
-        "Exact local optimum: damped Newton at {} sample times, each from the last (worst final ‖F‖ {worst_residual:.1e}, {newton_wall:.1} s); its path length per UAV {:?}. Hard cost: arg-min policy at β = {hard_beta:.0e} at the {} frames 0.1 apart; the Newton optimum's mean hard cost {:.6}.\n",
+        "Compared from t = {t0:.1}{}. Exact local optimum: damped Newton at {} sample times, each from the last (worst final ‖F‖ {worst_residual:.1e}, {newton_wall:.1} s); its path length per UAV {:?}. Hard cost: arg-min policy at β = {hard_beta:.0e} at the {} frames 0.1 apart; the Newton optimum's mean hard cost {:.6}.\n",
+        if t0 > 0.0 {
+            format!(" (the first law's run acquires the optimum, ‖F‖ ≤ 1e-3, at t = {acquired:.2})")
+        } else {
+            String::new()
+        },
         samples + 1,
         optimum_length.iter().map(|l| format!("{l:.3}")).collect::<Vec<_>>(),
         newton_cost.len(),
@@ -273,19 +300,27 @@ fn laws(o: &Options) -> parasdm::Result<()> {
         let s = ((t - ta) / (tb - ta)).clamp(0.0, 1.0);
         a.iter().zip(b).map(|(x, y)| x + s * (y - x)).collect()
     };
-    println!("| law | wall (s) | steps | saturated steps | regularised steps | median ‖F‖, t ≥ 0.5 | distance to the optimum per UAV, t ≥ 0.5: median / max | flown length per UAV | flown / optimum's path, per UAV | acquired at t | flown / optimum's path from then | mean hard cost | vs Newton optimum |");
-    println!("|---|---:|---:|---:|---:|---:|---|---|---|---:|---|---:|---:|");
+    // ‖F‖ and the distance to the optimum after the first 0.5 of the compared window
+    let late_from = t0 + 0.5;
+    println!("| law | wall (s) | steps | saturated steps | regularised steps | median ‖F‖, t ≥ {late_from:.1} | distance to the optimum per UAV, t ≥ {late_from:.1}: median / max | flown length per UAV | flown / optimum's path, per UAV | mean hard cost | vs Newton optimum |");
+    println!("|---|---:|---:|---:|---:|---:|---|---|---|---:|---:|");
     for (law, sim, wall) in &rows {
         let saturated = sim.steps.iter().filter(|s| s.saturated).count();
         let regularised = sim.steps.iter().filter(|s| s.hessian_regularised).count();
         let late: Vec<f64> = sim
             .steps
             .iter()
-            .filter(|s| s.t >= 0.5)
+            .filter(|s| s.t >= late_from)
             .map(|s| s.grad_norm)
             .collect();
-        let flown = path_length(&mut sim.frames.iter().map(|f| &f.parameters));
-        let late_frames: Vec<_> = sim.frames.iter().filter(|f| f.t >= 0.5).collect();
+        let flown = path_length(
+            &mut sim
+                .frames
+                .iter()
+                .filter(|f| from_t0(f.t))
+                .map(|f| &f.parameters),
+        );
+        let late_frames: Vec<_> = sim.frames.iter().filter(|f| f.t >= late_from).collect();
         let distance: Vec<String> = blocks
             .iter()
             .map(|b| {
@@ -304,49 +339,20 @@ fn laws(o: &Options) -> parasdm::Result<()> {
                 format!("{:.1e} / {worst:.1e}", median(d))
             })
             .collect();
-        let ratios = |flown: &[f64], optimum: &[f64]| -> Vec<String> {
-            flown
-                .iter()
-                .zip(optimum)
-                .map(|(a, b)| format!("{:.2}", a / b))
-                .collect()
-        };
-        let ratio = ratios(&flown, &optimum_length);
-        // from the first step on the optimum (‖F‖ ≤ 1e-3) on
-        let acquired = sim
-            .steps
+        let ratio: Vec<String> = flown
             .iter()
-            .find(|s| s.grad_norm <= 1e-3)
-            .map_or(f64::INFINITY, |s| s.t);
-        let (acquired_label, ratio_from) = if acquired.is_finite() {
-            let flown_from = path_length(
-                &mut sim
-                    .frames
-                    .iter()
-                    .filter(|f| f.t >= acquired)
-                    .map(|f| &f.parameters),
-            );
-            let optimum_from = path_length(
-                &mut optimum
-                    .iter()
-                    .filter(|(t, _)| *t >= acquired)
-                    .map(|(_, x)| x),
-            );
-            (
-                format!("{acquired:.2}"),
-                format!("{:?}", ratios(&flown_from, &optimum_from)),
-            )
-        } else {
-            ("never".to_string(), "–".to_string())
-        };
+            .zip(&optimum_length)
+            .map(|(a, b)| format!("{:.2}", a / b))
+            .collect();
         let cost: Vec<f64> = sim
             .frames
             .iter()
+            .filter(|f| from_t0(f.t))
             .step_by(stride)
             .map(|f| hard_cost_at(model, &f.parameters, hard_beta, soft))
             .collect::<parasdm::Result<_>>()?;
         println!(
-            "| {law} | {wall:.2} | {} | {saturated} ({:.1} %) | {regularised} | {:.2e} | {} | {:?} | {:?} | {acquired_label} | {ratio_from} | {:.6} | {:+.4} % |",
+            "| {law} | {wall:.2} | {} | {saturated} ({:.1} %) | {regularised} | {:.2e} | {} | {:?} | {:?} | {:.6} | {:+.4} % |",
             sim.steps.len(),
             100.0 * saturated as f64 / sim.steps.len() as f64,
             median(late),
