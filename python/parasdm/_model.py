@@ -81,8 +81,9 @@ class Model:
             anneal=True)))
 
     def simulate(self, horizon=None, beta=None):
-        """``parasdm simulate``: the closed loop of a ``uav_network`` model, or of a
-        ``clustering`` model with moving points, to ``horizon`` (default: the file's).
+        """``parasdm simulate``: the closed loop of a ``uav_network`` model, of a
+        ``clustering`` model with moving points, or of a ``tabular`` model with prescribed or
+        manipulable blocks, to ``horizon`` (default: the file's).
         Returns a :class:`SimulationResult`."""
         return SimulationResult(json.loads(self._native.simulate_json(horizon=horizon, beta=beta)))
 

@@ -158,8 +158,14 @@ impl Model {
                 ModelFile::Clustering(spec) => {
                     simulated(&spec.compile()?, &settings, name, format::coverage_report)
                 }
+                ModelFile::Tabular(spec) => simulated(
+                    &spec.compile_for_simulation()?,
+                    &settings,
+                    name,
+                    format::tabular_report,
+                ),
                 other => Err(Failure::Usage(format!(
-                    "simulate needs a model of kind `uav_network` or `clustering`, not `{}`",
+                    "simulate needs a model of kind `uav_network`, `clustering` or `tabular`, not `{}`",
                     other.kind()
                 ))),
             }

@@ -63,6 +63,21 @@ def test_simulation_is_the_cli_one(cli):
     assert result.free_energy.shape == result.t.shape
 
 
+def test_a_tabular_model_simulates_as_the_cli_does(cli):
+    path = ROOT / "models" / "uav-rain.json"
+    result = parasdm.load(path).simulate(horizon=1.5)
+    cli_report = cli_json(cli, "simulate", path, "--horizon", 1.5, "--quiet")
+    assert without_wall_times(result.to_dict()) == without_wall_times(cli_report)
+    assert [d["name"] for d in result.frames[-1]["environment"]] == ["rain"]
+    still = json.loads(path.read_text())
+    for block in still["states"] + still["environment"]:
+        block.pop("dynamics", None)
+        block.pop("role", None)
+    with pytest.raises(parasdm.ModelError) as info:
+        parasdm.Model.from_dict(still).simulate()
+    assert "nothing moves" in str(info.value)
+
+
 def test_from_dict_roundtrips_and_matches_load():
     path = ROOT / "models" / "relay-chain.json"
     loaded = parasdm.load(path)
@@ -126,4 +141,4 @@ def test_solver_failures_are_typed():
     with pytest.raises(parasdm.UsageError):
         model.solve(beta=1.0, method="newton")
     with pytest.raises(parasdm.UsageError):
-        model.simulate()
+        parasdm.load(ROOT / "models" / "small-cells-100.json").simulate()

@@ -1,5 +1,6 @@
-//! `parasdm simulate`: the closed loop of a `uav_network` file, or of a `clustering` file whose
-//! points move (dynamic clustering / coverage); see docs/cli.md.
+//! `parasdm simulate`: the closed loop of a `uav_network` file, of a `clustering` file whose
+//! points move (dynamic clustering / coverage), or of a `tabular` file with prescribed or
+//! manipulable blocks; see docs/cli.md.
 
 use std::path::{Path, PathBuf};
 
@@ -14,7 +15,8 @@ use super::{report_format_error, report_run_error, write_or_emit, write_viewer, 
 /// Flags of `parasdm simulate`.
 #[derive(Debug, clap::Args)]
 pub struct SimulateArgs {
-    /// Model file (JSON, kind `uav_network`, or `clustering` with moving points)
+    /// Model file (JSON, kind `uav_network`, `clustering` with moving points, or `tabular`
+    /// with prescribed or manipulable blocks)
     pub file: PathBuf,
     /// Write the JSON result here instead of standard output
     #[arg(long, short)]
@@ -60,6 +62,12 @@ pub struct SimulateArgs {
     #[arg(long, short)]
     pub quiet: bool,
 }
+
+/// What the picture of a tabular file calls its nodes.
+const TABULAR: Labels = Labels {
+    source: "state",
+    relay: "manipulable state",
+};
 
 fn write(path: &Path, text: &str) -> Result<(), Failure> {
     write_or_emit(Some(path), text)
@@ -276,9 +284,25 @@ pub fn run(args: SimulateArgs) -> Result<(), Failure> {
                 parsed.name(),
             )
         }
+        ModelFile::Tabular(spec) => {
+            let model = spec
+                .compile_for_simulation()
+                .map_err(|e| report_format_error(file, &e))?;
+            let sim = run_loop(&args, &model, &settings)?;
+            let report = format::tabular_report(&model, &sim);
+            let frames = format::tabular_frames(&model, &sim);
+            if args.svg.is_some() && frames.is_empty() {
+                eprintln!(
+                    "error: --svg draws states whose parameters are positions [x, y]; the states of {} are not",
+                    file.display()
+                );
+                return Err(Failure(2));
+            }
+            write_outputs(&args, report, &frames, (TABULAR, &[]), parsed.name())
+        }
         _ => {
             eprintln!(
-                "error: `parasdm simulate` needs a file of kind `uav_network` or `clustering`; {} is `{}`",
+                "error: `parasdm simulate` needs a file of kind `uav_network`, `clustering` or `tabular`; {} is `{}`",
                 file.display(),
                 parsed.kind()
             );

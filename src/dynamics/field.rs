@@ -371,6 +371,7 @@ impl<'m, 's, S: Drivable<'m>> Field<'s, S> {
             parameters: theta.to_vec(),
             routes,
             free_energy: rate.solution.free_energy,
+            values: rate.solution.values.clone(),
             loads,
             prices,
         }

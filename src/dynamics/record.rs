@@ -69,6 +69,8 @@ pub struct Frame {
     pub routes: Vec<Option<usize>>,
     /// `𝒱`.
     pub free_energy: f64,
+    /// `V*(s)` of every state (0 at terminals).
+    pub values: Vec<f64>,
     /// With constraints ([`Simulator::constraints`](super::Simulator::constraints)): the load
     /// `Σ g_j μ` of every constraint (for a capacity, the expected inflow into its state);
     /// empty without.

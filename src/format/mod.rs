@@ -77,9 +77,10 @@ pub use settings::{AnnealingSpec, IntegratorSpec, LawSpec, SolverSection};
 pub use simulation::{report_with_frames, steps_csv, SimulationReport};
 pub use summary::ModelSummary;
 pub use tabular::{
-    ActionSpec, CostTerm, DistanceTerm, Dynamics, Endpoint, EnvironmentSpec, LinkSuccess,
-    ProbabilityExpr, SoftmaxShare, SquaredDistanceTerm, StateSpec, Successor, TabularKind,
-    TabularModel, TabularSdm, TransitionSpec, Waypoint, DEFAULT_EDGE, DEFAULT_EPSILON,
+    tabular_frames, tabular_report, ActionSpec, CostTerm, DistanceTerm, Dynamics, Endpoint,
+    EnvironmentDisc, EnvironmentSpec, LinkSuccess, ProbabilityExpr, SoftmaxShare,
+    SquaredDistanceTerm, StateSpec, Successor, TabularFrameRow, TabularKind, TabularModel,
+    TabularSdm, TransitionSpec, Waypoint, DEFAULT_EDGE, DEFAULT_EPSILON,
 };
 pub use uav::{
     law_from, network_frames, simulation_report, simulation_settings_from, FrameRow, GenerateSpec,

@@ -4,12 +4,14 @@
 use serde::Serialize;
 
 use super::exclusion::{ExclusionRecord, ZoneSpec};
+use super::report::NamedMap;
 use super::uav::FrameRow;
 use crate::dynamics::{Frame, Simulation, StepRecord, Stop};
-use crate::{ParaSdm, Parameters};
+use crate::{ParaSdm, Parameters, Role};
 
 /// What `parasdm simulate` writes; `F` is the kind's frame row ([`FrameRow`] for the UAV
-/// network, [`super::CoverageFrameRow`] for dynamic clustering).
+/// network, [`super::CoverageFrameRow`] for dynamic clustering, [`super::TabularFrameRow`]
+/// for tabular files).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct SimulationReport<F = FrameRow> {
     /// The file's `name`.
@@ -32,6 +34,10 @@ pub struct SimulationReport<F = FrameRow> {
     /// With exclusion constraints: violations (0: none), filtered steps and the worst margin.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub exclusion: Option<ExclusionRecord>,
+    /// Tabular files: the role of every parameter block, by its owner's name (the viewer
+    /// draws manipulable states as relays).
+    #[serde(skip_serializing_if = "NamedMap::is_empty")]
+    pub roles: NamedMap<Role>,
     /// Accepted steps.
     pub steps: Vec<StepRecord>,
     /// The trajectory: frames at t = 0 and every output interval.
@@ -53,6 +59,7 @@ pub fn report_with_frames<F>(sim: &Simulation, frames: Vec<F>) -> SimulationRepo
             .reduce(f64::max),
         zones: Vec::new(),
         exclusion: None,
+        roles: NamedMap::default(),
         steps: sim.steps.clone(),
         frames,
     }

@@ -17,12 +17,14 @@ mod compile;
 mod probability;
 mod rows;
 mod sdm;
+mod simulation;
 mod terms;
 
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 pub use sdm::TabularSdm;
+pub use simulation::{tabular_frames, tabular_report, EnvironmentDisc, TabularFrameRow};
 
 use super::constraints::ConstraintsSection;
 use super::settings::SolverSection;

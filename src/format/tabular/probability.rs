@@ -38,6 +38,13 @@ pub(super) struct Link {
     edge: f64,
 }
 
+impl Link {
+    /// The environment block read as the link's rain cell, if any.
+    pub(super) fn rain(&self) -> Option<usize> {
+        self.rain
+    }
+}
+
 impl Prob {
     /// Whether the value moves with θ.
     pub(super) fn depends_on_parameters(&self) -> bool {

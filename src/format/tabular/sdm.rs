@@ -136,6 +136,24 @@ impl TabularSdm {
         &self.environment_names
     }
 
+    /// The environment blocks some `link` expression reads as its rain cell
+    /// `[centre…, radius, attenuation]`, each once, in block order.
+    pub fn rain_cells(&self) -> Vec<usize> {
+        let mut cells: Vec<usize> = self
+            .table
+            .rows
+            .iter()
+            .flat_map(|row| &row.probs)
+            .filter_map(|p| match p {
+                Prob::Link(link) => link.rain(),
+                _ => None,
+            })
+            .collect();
+        cells.sort_unstable();
+        cells.dedup();
+        cells
+    }
+
     /// Index of the state called `name`.
     pub fn state_index(&self, name: &str) -> Option<usize> {
         self.state_names.iter().position(|n| n == name)
