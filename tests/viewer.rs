@@ -4,12 +4,15 @@
 
 mod viewer_page;
 
+use std::path::Path;
+
 use parasdm::render::animation::{Animation, NodeKind, Zone};
 use parasdm::render::html;
 use proptest::prelude::*;
 use serde_json::{json, Value};
 use viewer_page::{
-    annealed_models, dynamic_models, embedded, f64s, i32s, report_with_layers, run, scratch, xy,
+    annealed_models, dynamic_models, embedded, f64s, i32s, recorded_positions, report_with_layers,
+    run, scratch, xy,
 };
 
 /// The node names of a page, and the index of `name`.
@@ -23,19 +26,16 @@ fn index_of(data: &Value, name: &str) -> i32 {
 }
 
 /// Checks a simulation page's frames and steps against its JSON report, number for number.
-fn check_simulation(report: &Value, data: &Value) {
+fn check_simulation(file: &Path, report: &Value, data: &Value) {
     let frames = report["frames"].as_array().unwrap();
-    let uav = frames[0].get("uavs").is_some();
-    let (src, rel, routes) = if uav {
-        ("users", "uavs", "routes")
+    let routes = if frames[0].get("assignment").is_some() {
+        "assignment"
     } else {
-        ("points", "facilities", "assignment")
+        "routes"
     };
     let nodes = data["nodes"].as_array().unwrap();
     let n = nodes.len();
-    let sources = frames[0][src].as_array().unwrap().len();
-    let relays = frames[0][rel].as_array().unwrap().len();
-    assert_eq!(n, sources + relays + usize::from(uav));
+    assert_eq!(n, recorded_positions(file, report, &frames[0]).0.len());
     let f = frames.len();
     assert_eq!(data["frames"]["count"], f);
     let at = f64s(&data["frames"]["at"]);
@@ -51,14 +51,15 @@ fn check_simulation(report: &Value, data: &Value) {
             frame["free_energy"].as_f64().unwrap(),
             "frame {k}: 𝒱"
         );
-        let mut expected: Vec<[f64; 2]> = frame[src].as_array().unwrap().iter().map(xy).collect();
-        expected.extend(frame[rel].as_array().unwrap().iter().map(xy));
-        if uav {
-            expected.push(xy(&frame["base"]));
-        }
+        let (expected, _) = recorded_positions(file, report, frame);
         for (i, p) in expected.iter().enumerate() {
             let o = 2 * (k * n + i);
-            assert_eq!([positions[o], positions[o + 1]], *p, "frame {k}, node {i}");
+            assert_eq!(
+                [positions[o], positions[o + 1]],
+                *p,
+                "{}: frame {k}, node {i}",
+                file.display()
+            );
         }
         for (from, to) in frame[routes].as_object().unwrap() {
             let s = index_of(data, from) as usize;
@@ -78,6 +79,31 @@ fn check_simulation(report: &Value, data: &Value) {
             n,
             "frame {k}: every node routed or terminal"
         );
+    }
+    // tabular runs: V*(s) of every node, the rain cells as discs as opaque as their attenuation
+    if frames[0].get("value").is_some() {
+        let values = f64s(&data["frames"]["node_values"]);
+        assert_eq!(values.len(), f * n);
+        for (k, frame) in frames.iter().enumerate() {
+            for (i, node) in nodes.iter().enumerate() {
+                let name = node["name"].as_str().unwrap();
+                assert_eq!(values[k * n + i], frame["value"][name].as_f64().unwrap());
+            }
+        }
+    }
+    for (k, frame) in frames.iter().enumerate() {
+        let drawn = data["frames"]["environment"][k].as_array().unwrap();
+        let recorded = frame["environment"]
+            .as_array()
+            .map_or(&[][..], |l| l.as_slice());
+        assert_eq!(drawn.len(), recorded.len(), "frame {k}: environment");
+        for (d, r) in drawn.iter().zip(recorded) {
+            assert_eq!(d["shape"], "disc");
+            assert_eq!(d["name"], r["name"]);
+            assert_eq!(d["centre"], r["centre"]);
+            assert_eq!(d["radius"], r["radius"]);
+            assert_eq!(d["opacity"], r["attenuation"]);
+        }
     }
     // capacities: [load, bound, price] of each constrained node
     if let Some(list) = frames[0].get("constraints") {
@@ -149,6 +175,7 @@ fn every_bundled_dynamic_model_makes_a_page_of_its_frames() {
         "uav-capacity",
         "coverage-moving",
         "uav-fly-away",
+        "uav-rain",
     ] {
         assert!(
             names.iter().any(|n| n == expected),
@@ -169,7 +196,7 @@ fn every_bundled_dynamic_model_makes_a_page_of_its_frames() {
         let data = embedded(&text);
         assert_eq!(data["format"], html::PAGE_FORMAT);
         assert_eq!(data["title"], report["model"]);
-        check_simulation(&report, &data);
+        check_simulation(file, &report, &data);
     }
 }
 

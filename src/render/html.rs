@@ -14,7 +14,8 @@
 //!   node order `x, y`); `frames.next`: `i32[F·N]` (next node, `-1` none, `-2` no routes at
 //!   this frame); `frames.capacities`: `f64[F·C·3]` (`load, bound, price` of each node of
 //!   `constrained`, or `null`); `frames.node_values`: `f64[F·N]` (or `null`);
-//!   `frames.environment`: per frame a list of zones;
+//!   `frames.environment`: per frame a list of zones (a disc with an `opacity` in [0, 1] where
+//!   the report gives one);
 //! * `series[i].x`, `series[i].y`: `f64`; `marks[i].x`: `f64`; the rest plain JSON.
 //!
 //! The page exposes `window.parasdmViewer` for scripts and tests (`seek`, `play`, `pause`,
@@ -35,7 +36,7 @@ use base64::engine::general_purpose::STANDARD;
 use base64::Engine;
 use serde_json::{json, Value};
 
-use super::animation::{Animation, Axis, ReportError};
+use super::animation::{Animation, Axis, Frame, ReportError};
 
 /// The version of the embedded data layout (`"format"` of the data document).
 pub const PAGE_FORMAT: &str = "parasdm-viewer/1";
@@ -52,6 +53,21 @@ fn packed_f64(values: impl Iterator<Item = f64>) -> String {
 fn packed_i32(values: impl Iterator<Item = i32>) -> String {
     let bytes: Vec<u8> = values.flat_map(i32::to_le_bytes).collect();
     STANDARD.encode(bytes)
+}
+
+/// The environment of frame `f` as drawn: each zone with its `opacity` where it has one.
+fn environment_of(f: &Frame) -> Vec<Value> {
+    f.environment
+        .iter()
+        .enumerate()
+        .map(|(i, zone)| {
+            let mut z = json!(zone);
+            if let (Some(Some(a)), Some(map)) = (f.environment_opacity.get(i), z.as_object_mut()) {
+                map.insert("opacity".into(), json!(a));
+            }
+            z
+        })
+        .collect()
 }
 
 /// The data document embedded in the page (see the module docs for its layout).
@@ -100,7 +116,7 @@ pub fn page_data(animation: &Animation) -> Value {
             "next": packed_i32(next),
             "capacities": capacities,
             "node_values": node_values,
-            "environment": frames.iter().map(|f| &f.environment).collect::<Vec<_>>(),
+            "environment": frames.iter().map(environment_of).collect::<Vec<_>>(),
         },
         "series": animation.series.iter().map(|s| json!({
             "name": s.name,

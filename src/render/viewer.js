@@ -123,7 +123,7 @@
   let cur = lo, playing = false, speed = 1, lastTs = null, dirty = true, hovered = -1;
   const drawnPos = new Float64Array(2 * N);
   const hop = new Int32Array(N);
-  let drawnFrame = 0, drawnAt = lo;
+  let drawnFrame = 0, drawnAt = lo, drawnEnv = [];
   const counts = { zones: 0, environment: 0, routes: 0, full: 0, trails: 0, marks: 0, events: 0, out_of_view: 0 };
   const rate = () => (span / 10) * speed; // the whole range in 10 s at 1×
 
@@ -297,9 +297,12 @@
     counts.environment = env.length;
     ctx.font = '11px system-ui, sans-serif';
     ctx.textAlign = 'center';
+    drawnEnv = env;
     for (const z of env) {
       zonePath(ctx, z);
-      ctx.fillStyle = 'rgba(40, 110, 220, 0.16)'; ctx.fill();
+      // a disc that says how strongly it acts (a rain cell's attenuation) is that opaque
+      const alpha = z.opacity == null ? 0.16 : 0.05 + 0.45 * z.opacity;
+      ctx.fillStyle = `rgba(40, 110, 220, ${alpha})`; ctx.fill();
       ctx.strokeStyle = 'rgba(40, 110, 220, 0.7)'; ctx.lineWidth = 1.2; ctx.setLineDash([4, 3]); ctx.stroke(); ctx.setLineDash([]);
       ctx.fillStyle = '#1d4f9c'; zoneLabel(ctx, z);
     }
@@ -768,6 +771,7 @@
       frame: drawnFrame,
       relays: relays.map((n) => [drawnPos[2 * n], drawnPos[2 * n + 1]]),
       positions: Array.from(drawnPos),
+      environment: drawnEnv.map((z) => Object.assign({}, z)),
       counts: Object.assign({}, counts),
     }),
     // plays from the start for `ms` milliseconds and reports the frame rate and draw times

@@ -25,11 +25,59 @@ pub fn model(name: &str) -> PathBuf {
         .join(name)
 }
 
-/// The bundled files `parasdm simulate` runs: `uav_network`, and `clustering` with dynamics.
+/// The bundled files `parasdm simulate` runs on moving models: `uav_network`, `clustering`
+/// with dynamics, and `tabular` with prescribed blocks.
 pub fn dynamic_models() -> Vec<PathBuf> {
     bundled(|doc| {
-        doc["kind"] == "uav_network" || (doc["kind"] == "clustering" && !doc["dynamics"].is_null())
+        doc["kind"] == "uav_network"
+            || (doc["kind"] == "clustering" && !doc["dynamics"].is_null())
+            || (doc["kind"] == "tabular"
+                && serde_json::to_string(doc)
+                    .unwrap()
+                    .contains("\"prescribed\""))
     })
+}
+
+/// The positions a simulation frame of the model file `file` records for the page's nodes, in
+/// the page's order: users, UAVs and the base; points and facilities; or, for a tabular run,
+/// the states whose block is `[x, y]`, in the file's order. The second list: those of the
+/// relays (UAVs, facilities, manipulable states).
+pub fn recorded_positions(
+    file: &Path,
+    report: &Value,
+    frame: &Value,
+) -> (Vec<[f64; 2]>, Vec<[f64; 2]>) {
+    let list = |key: &str| -> Vec<[f64; 2]> {
+        frame[key]
+            .as_array()
+            .map_or_else(Vec::new, |l| l.iter().map(xy).collect())
+    };
+    if frame.get("uavs").is_some() {
+        let mut all = list("users");
+        all.extend(list("uavs"));
+        all.push(xy(&frame["base"]));
+        return (all, list("uavs"));
+    }
+    if frame.get("facilities").is_some() {
+        let mut all = list("points");
+        all.extend(list("facilities"));
+        return (all, list("facilities"));
+    }
+    let doc: Value = serde_json::from_str(&std::fs::read_to_string(file).unwrap()).unwrap();
+    let (mut all, mut relays) = (Vec::new(), Vec::new());
+    for state in doc["states"].as_array().unwrap() {
+        let name = state["name"].as_str().unwrap();
+        assert!(frame["value"].get(name).is_some(), "V*({name}) recorded");
+        let block = frame["parameters"][name].as_array().unwrap();
+        if block.len() != 2 {
+            continue;
+        }
+        all.push(xy(&frame["parameters"][name]));
+        if report["roles"][name] == "manipulable" {
+            relays.push(xy(&frame["parameters"][name]));
+        }
+    }
+    (all, relays)
 }
 
 /// The bundled files `parasdm solve` anneals: static ones with manipulable parameters.

@@ -224,6 +224,7 @@ pub(super) fn read(report: SolveIn) -> Result<Animation, ReportError> {
                 next: None,
                 capacities: Vec::new(),
                 environment: Vec::new(),
+                environment_opacity: Vec::new(),
                 node_values: Vec::new(),
             });
         }
@@ -236,6 +237,7 @@ pub(super) fn read(report: SolveIn) -> Result<Animation, ReportError> {
         next: next.iter().any(Option::is_some).then_some(next),
         capacities,
         environment: Vec::new(),
+        environment_opacity: Vec::new(),
         node_values,
     };
     match frames.last_mut() {

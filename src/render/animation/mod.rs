@@ -171,6 +171,10 @@ pub struct Frame {
     pub capacities: Vec<Capacity>,
     /// Environment discs and regions at this frame (e.g. a rain cell).
     pub environment: Vec<Zone>,
+    /// How strongly each of [`Frame::environment`] acts, in [0, 1] (a rain cell's attenuation
+    /// `α`, read from a disc's `attenuation` or `opacity`): its fill's opacity. `None`: the
+    /// default shade. Empty: every one `None`.
+    pub environment_opacity: Vec<Option<f64>>,
     /// Per-node values shown on hover (e.g. `V*(s)`), in node order; empty without.
     pub node_values: Vec<f64>,
 }

@@ -72,9 +72,10 @@ fn point_of(v: &Value) -> Option<[f64; 2]> {
     }
 }
 
-/// One zone: `{"centre": …, "radius": …}` or `{"vertices": […]}`, optionally wrapped in
-/// `{"disc": …}` / `{"polygon": …}`; a polygon may also be a bare list of points.
-fn zone_of(v: &Value, name: Option<&str>, path: &str) -> Result<Zone, ReportError> {
+/// One zone: `{"centre": …, "radius": …}` (with an optional `attenuation` or `opacity` in
+/// [0, 1]) or `{"vertices": […]}`, optionally wrapped in `{"disc": …}` / `{"polygon": …}`; a
+/// polygon may also be a bare list of points.
+fn zone_of(v: &Value, name: Option<&str>, path: &str) -> Result<(Zone, Option<f64>), ReportError> {
     let bad = || {
         ReportError::new(
             path,
@@ -84,10 +85,11 @@ fn zone_of(v: &Value, name: Option<&str>, path: &str) -> Result<Zone, ReportErro
     let points =
         |list: &Value| -> Option<Vec<[f64; 2]>> { list.as_array()?.iter().map(point_of).collect() };
     if let Some(vertices) = points(v).filter(|p| p.len() >= 3) {
-        return Ok(Zone::Polygon {
+        let zone = Zone::Polygon {
             name: name.unwrap_or_default().to_string(),
             vertices,
-        });
+        };
+        return Ok((zone, None));
     }
     let object = v.as_object().ok_or_else(bad)?;
     let label = object
@@ -109,23 +111,48 @@ fn zone_of(v: &Value, name: Option<&str>, path: &str) -> Result<Zone, ReportErro
             .as_f64()
             .filter(|r| r.is_finite() && *r >= 0.0)
             .ok_or_else(bad)?;
-        return Ok(Zone::Disc {
+        let strength = object.get("attenuation").or_else(|| object.get("opacity"));
+        let opacity = strength
+            .map(|v| {
+                v.as_f64()
+                    .filter(|a| (0.0..=1.0).contains(a))
+                    .ok_or_else(|| {
+                        ReportError::new(
+                            path,
+                            "a disc's attenuation (opacity) is a number in [0, 1]",
+                        )
+                    })
+            })
+            .transpose()?;
+        let zone = Zone::Disc {
             name: label,
             centre,
             radius,
-        });
+        };
+        return Ok((zone, opacity));
     }
     if let Some(vertices) = object.get("vertices").and_then(points) {
-        return Ok(Zone::Polygon {
-            name: label,
-            vertices,
-        });
+        return Ok((
+            Zone::Polygon {
+                name: label,
+                vertices,
+            },
+            None,
+        ));
     }
     Err(bad())
 }
 
 /// A list of zones, or an object of zones by name; `null` is none.
 pub(super) fn zones_of(v: &Value, path: &str) -> Result<Vec<Zone>, ReportError> {
+    Ok(shaded_zones_of(v, path)?.into_iter().map(|z| z.0).collect())
+}
+
+/// [`zones_of`] with each zone's opacity (`attenuation` or `opacity` of a disc), if given.
+pub(super) fn shaded_zones_of(
+    v: &Value,
+    path: &str,
+) -> Result<Vec<(Zone, Option<f64>)>, ReportError> {
     match v {
         Value::Null => Ok(Vec::new()),
         Value::Array(list) => list

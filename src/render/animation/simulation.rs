@@ -6,7 +6,7 @@ use std::collections::HashMap;
 use serde::Deserialize;
 use serde_json::Value;
 
-use super::read::{flagged, series, zones_of, ConstraintIn, Ordered};
+use super::read::{flagged, series, shaded_zones_of, zones_of, ConstraintIn, Ordered};
 use super::{
     Animation, Axis, Capacity, Event, Frame, Marks, Node, NodeKind, NodeLabels, ReportError, Series,
 };
@@ -59,6 +59,13 @@ struct FrameIn {
     constraints: Option<Vec<ConstraintIn>>,
     #[serde(default)]
     environment: Value,
+    /// Tabular frames: every block by owner name, `V*(s)` and the most likely actions.
+    #[serde(default)]
+    parameters: Option<Ordered<Vec<f64>>>,
+    #[serde(default)]
+    value: Option<Ordered<f64>>,
+    #[serde(default)]
+    policy: Option<Ordered<String>>,
 }
 
 #[derive(Deserialize)]
@@ -74,6 +81,8 @@ pub(super) struct SimulationIn {
     frames: Vec<FrameIn>,
     #[serde(default, alias = "exclusion_zones")]
     zones: Value,
+    #[serde(default)]
+    roles: Option<Ordered<String>>,
 }
 
 /// The curves of a number per record, `NaN` where it is missing; one curve per numeric field
@@ -181,37 +190,48 @@ fn check_count(list: &[[f64; 2]], expected: usize, path: String) -> Result<(), R
     Ok(())
 }
 
-/// The animation of a simulation report.
-pub(super) fn read(report: SimulationIn) -> Result<Animation, ReportError> {
-    let Some(first) = report.frames.first() else {
-        return Err(ReportError::new("frames", "the report has no frame"));
-    };
-    // node layout of the two simulated kinds: the format's state names
-    let (labels, sources, relays, source_name, relay_name, sink) =
+/// How a report's frames place their nodes.
+enum Layout {
+    /// Users, UAVs and a base (`users`, `uavs`, `base`) or points and facilities (`points`,
+    /// `facilities`): the kind's state names, numbered.
+    Network {
+        source_name: &'static str,
+        sources: usize,
+        relays: usize,
+        sink: bool,
+    },
+    /// A tabular model: the states whose `parameters` are positions `[x, y]`, by name.
+    Tabular,
+}
+
+/// The layout, legend words and nodes of a report whose first frame is `first`.
+fn layout_of(
+    first: &FrameIn,
+    roles: Option<&Ordered<String>>,
+) -> Result<(Layout, NodeLabels, Vec<Node>), ReportError> {
+    let (labels, source_name, sources, relays, sink) =
         match (&first.uavs, &first.users, &first.facilities, &first.points) {
             (Some(uavs), Some(users), _, _) => (
                 NodeLabels::new("user", "UAV", "base"),
+                "user",
                 users.len(),
                 uavs.len(),
-                "user",
-                "uav",
                 first.base.is_some(),
             ),
             (_, _, Some(facilities), Some(points)) => (
                 NodeLabels::new("point", "facility", "sink"),
+                "point",
                 points.len(),
                 facilities.len(),
-                "point",
-                "facility",
                 false,
             ),
-            _ => {
-                return Err(ReportError::new(
-                    "frames[0]",
-                    "a frame needs `uavs` and `users` (UAV network) or `facilities` and `points` (coverage)",
-                ))
-            }
+            _ => return tabular_layout(first, roles),
         };
+    let relay_name = if source_name == "user" {
+        "uav"
+    } else {
+        "facility"
+    };
     let mut nodes: Vec<Node> = (1..=sources)
         .map(|i| Node {
             name: format!("{source_name}-{i}"),
@@ -228,6 +248,129 @@ pub(super) fn read(report: SimulationIn) -> Result<Animation, ReportError> {
             kind: NodeKind::Sink,
         });
     }
+    let layout = Layout::Network {
+        source_name,
+        sources,
+        relays,
+        sink,
+    };
+    Ok((layout, labels, nodes))
+}
+
+/// The nodes of a tabular report: every state (a key of `value`) whose block is a position,
+/// a relay if `roles` calls it manipulable, a sink if it has no action (terminal).
+fn tabular_layout(
+    first: &FrameIn,
+    roles: Option<&Ordered<String>>,
+) -> Result<(Layout, NodeLabels, Vec<Node>), ReportError> {
+    let (Some(parameters), Some(value)) = (&first.parameters, &first.value) else {
+        return Err(ReportError::new(
+            "frames[0]",
+            "a frame needs `uavs` and `users` (UAV network), `facilities` and `points` (coverage), or `parameters` and `value` (tabular)",
+        ));
+    };
+    let nodes: Vec<Node> = value
+        .0
+        .iter()
+        .filter(|(name, _)| parameters.get(name).is_some_and(|p| p.len() == 2))
+        .map(|(name, _)| {
+            let kind = if roles.and_then(|r| r.get(name)).map(String::as_str) == Some("manipulable")
+            {
+                NodeKind::Relay
+            } else if first.policy.as_ref().is_some_and(|p| p.get(name).is_none()) {
+                NodeKind::Sink
+            } else {
+                NodeKind::Source
+            };
+            Node {
+                name: name.clone(),
+                kind,
+            }
+        })
+        .collect();
+    if nodes.is_empty() {
+        return Err(ReportError::new(
+            "frames[0].parameters",
+            "no state's parameter block is a position [x, y]: nothing to draw",
+        ));
+    }
+    Ok((
+        Layout::Tabular,
+        NodeLabels::new("state", "manipulable state", "terminal state"),
+        nodes,
+    ))
+}
+
+/// The node positions of frame `k` (`f`) in `layout`.
+fn positions_of(
+    layout: &Layout,
+    nodes: &[Node],
+    k: usize,
+    f: &FrameIn,
+) -> Result<Vec<[f64; 2]>, ReportError> {
+    let Layout::Network {
+        source_name,
+        sources,
+        relays,
+        sink,
+    } = *layout
+    else {
+        let params = f.parameters.as_ref();
+        return nodes
+            .iter()
+            .map(|n| {
+                let path = format!("frames[{k}].parameters.{}", n.name);
+                match params.and_then(|p| p.get(&n.name)).map(Vec::as_slice) {
+                    Some(&[x, y]) => {
+                        check_count(&[[x, y]], 1, path)?;
+                        Ok([x, y])
+                    }
+                    _ => Err(ReportError::new(
+                        path,
+                        "frame 0 has a position [x, y] here, this one not",
+                    )),
+                }
+            })
+            .collect();
+    };
+    let (src, rel) = match (&f.users, &f.uavs, &f.points, &f.facilities) {
+        (Some(users), Some(uavs), _, _) if source_name == "user" => (users, uavs),
+        (_, _, Some(points), Some(facilities)) if source_name == "point" => (points, facilities),
+        _ => {
+            return Err(ReportError::new(
+                format!("frames[{k}]"),
+                "this frame is not of the same kind as frame 0",
+            ))
+        }
+    };
+    let (src_key, rel_key) = if source_name == "user" {
+        ("users", "uavs")
+    } else {
+        ("points", "facilities")
+    };
+    check_count(src, sources, format!("frames[{k}].{src_key}"))?;
+    check_count(rel, relays, format!("frames[{k}].{rel_key}"))?;
+    let mut positions: Vec<[f64; 2]> = src.iter().chain(rel).copied().collect();
+    if sink {
+        let base = f.base.ok_or_else(|| {
+            ReportError::new(
+                format!("frames[{k}].base"),
+                "frame 0 has a base, this one not",
+            )
+        })?;
+        check_count(&[base], 1, format!("frames[{k}].base"))?;
+        positions.push(base);
+    }
+    Ok(positions)
+}
+
+/// The animation of a simulation report.
+pub(super) fn read(report: SimulationIn) -> Result<Animation, ReportError> {
+    let Some(first) = report.frames.first() else {
+        return Err(ReportError::new("frames", "the report has no frame"));
+    };
+    let (layout, labels, nodes) = layout_of(first, report.roles.as_ref())?;
+    let tabular = matches!(layout, Layout::Tabular);
     let index: HashMap<&str, usize> = nodes
         .iter()
         .enumerate()
@@ -245,36 +388,7 @@ pub(super) fn read(report: SimulationIn) -> Result<Animation, ReportError> {
         .unwrap_or_default();
     let mut frames = Vec::with_capacity(report.frames.len());
     for (k, f) in report.frames.iter().enumerate() {
-        let (src, rel) = match (&f.users, &f.uavs, &f.points, &f.facilities) {
-            (Some(users), Some(uavs), _, _) if source_name == "user" => (users, uavs),
-            (_, _, Some(points), Some(facilities)) if source_name == "point" => {
-                (points, facilities)
-            }
-            _ => {
-                return Err(ReportError::new(
-                    format!("frames[{k}]"),
-                    "this frame is not of the same kind as frame 0",
-                ))
-            }
-        };
-        let (src_key, rel_key) = if source_name == "user" {
-            ("users", "uavs")
-        } else {
-            ("points", "facilities")
-        };
-        check_count(src, sources, format!("frames[{k}].{src_key}"))?;
-        check_count(rel, relays, format!("frames[{k}].{rel_key}"))?;
-        let mut positions: Vec<[f64; 2]> = src.iter().chain(rel).copied().collect();
-        if sink {
-            let base = f.base.ok_or_else(|| {
-                ReportError::new(
-                    format!("frames[{k}].base"),
-                    "frame 0 has a base, this one not",
-                )
-            })?;
-            check_count(&[base], 1, format!("frames[{k}].base"))?;
-            positions.push(base);
-        }
+        let positions = positions_of(&layout, &nodes, k, f)?;
         let routes = f.routes.as_ref().or(f.assignment.as_ref());
         let next = routes
             .map(|r| {
@@ -291,6 +405,15 @@ pub(super) fn read(report: SimulationIn) -> Result<Animation, ReportError> {
                             format!("`{name}` is not a node of this report"),
                         )
                     };
+                    // a tabular state without a position is not drawn, nor its routes
+                    let unplaced = |name: &str| {
+                        tabular
+                            && !index.contains_key(name)
+                            && first.value.as_ref().is_some_and(|v| v.get(name).is_some())
+                    };
+                    if unplaced(from) || to.as_deref().is_some_and(unplaced) {
+                        continue;
+                    }
                     let s = *index.get(from.as_str()).ok_or_else(|| unknown(from))?;
                     next[s] = match to {
                         Some(to) => Some(*index.get(to.as_str()).ok_or_else(|| unknown(to))?),
@@ -331,14 +454,24 @@ pub(super) fn read(report: SimulationIn) -> Result<Animation, ReportError> {
             }
             None => Vec::new(),
         };
+        let (environment, environment_opacity) =
+            shaded_zones_of(&f.environment, &format!("frames[{k}].environment"))?
+                .into_iter()
+                .unzip();
         frames.push(Frame {
             at: f.t,
             value: f.lyapunov,
             positions,
             next,
             capacities,
-            environment: zones_of(&f.environment, &format!("frames[{k}].environment"))?,
-            node_values: Vec::new(),
+            environment,
+            environment_opacity,
+            node_values: f.value.as_ref().map_or_else(Vec::new, |v| {
+                nodes
+                    .iter()
+                    .map(|n| v.get(&n.name).copied().unwrap_or(f64::NAN))
+                    .collect()
+            }),
         });
     }
     if let Some(k) = frames.windows(2).position(|w| !(w[1].at >= w[0].at)) {
