@@ -14,9 +14,12 @@ use std::time::Duration;
 use headless_chrome::browser::tab::point::Point;
 use headless_chrome::protocol::cdp::Page::CaptureScreenshotFormatOption;
 use headless_chrome::Tab;
+use serde_json::json;
 use serde_json::Value;
 use viewer_page::browser::{browser, eval, open, settle, watch_errors};
-use viewer_page::{dynamic_models, model, report_with_layers, run, scratch, xy};
+use viewer_page::{
+    dynamic_models, model, recorded_positions, report_with_layers, run, scratch, xy,
+};
 
 /// Decodes a PNG screenshot and counts its pixels that are not the background, and its colours.
 fn picture_stats(png: &[u8]) -> (usize, usize, usize) {
@@ -192,12 +195,32 @@ fn the_viewer_plays_in_a_browser() {
         settle(&tab);
         let frames = report["frames"].as_array().unwrap();
         let last = frames.last().unwrap();
-        let recorded = last.get("uavs").or(last.get("facilities")).unwrap();
-        assert_close(
-            &drawn_relays(&tab),
-            recorded.as_array().unwrap(),
-            &file.display().to_string(),
-        );
+        let (all, relays) = recorded_positions(&file, &report, last);
+        let recorded: Vec<Value> = relays.iter().map(|p| json!(p)).collect();
+        assert!(!recorded.is_empty(), "{}", file.display());
+        assert_close(&drawn_relays(&tab), &recorded, &file.display().to_string());
+        // every node, and the environment discs (the rain cell) where the frame records them
+        let drawn = eval(&tab, "window.parasdmViewer.drawn()");
+        let positions: Vec<[f64; 2]> = drawn["positions"]
+            .as_array()
+            .unwrap()
+            .chunks(2)
+            .map(|p| [p[0].as_f64().unwrap(), p[1].as_f64().unwrap()])
+            .collect();
+        let all: Vec<Value> = all.iter().map(|p| json!(p)).collect();
+        assert_close(&positions, &all, &format!("{}: every node", file.display()));
+        let env = last["environment"]
+            .as_array()
+            .map_or(&[][..], |l| l.as_slice());
+        let shown = drawn["environment"].as_array().unwrap();
+        assert_eq!(shown.len(), env.len(), "{}", file.display());
+        assert_eq!(drawn["counts"]["environment"], env.len());
+        for (d, r) in shown.iter().zip(env) {
+            assert_eq!(d["name"], r["name"]);
+            assert_close(&[xy(&d["centre"])], &[r["centre"].clone()], "disc centre");
+            assert!((d["radius"].as_f64().unwrap() - r["radius"].as_f64().unwrap()).abs() <= 1e-9);
+            assert_eq!(d["opacity"], r["attenuation"]);
+        }
         let stem = file.file_stem().unwrap().to_string_lossy().into_owned();
         screenshot(&tab, &dir.join(format!("{stem}.png")));
     }
