@@ -239,8 +239,9 @@ fn bad_input_is_a_typed_error_not_a_panic() {
     assert!(err.contains("generate.users"), "{err}");
     assert!(err.contains("solver.speed_limit"), "{err}");
     // another kind: exit 1
-    let out = parasdm(&["simulate", "models/relay-chain.json"]);
+    let out = parasdm(&["simulate", "models/small-cells-100.json"]);
     assert_eq!(code(&out), 1);
+    assert!(stderr(&out).contains("`small_cells`"), "{}", stderr(&out));
     // a bad horizon: usage error
     let file = write(&dir, "ok.json", &stop_at());
     let out = parasdm(&["simulate", &file, "--horizon", "-1"]);
