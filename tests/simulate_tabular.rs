@@ -234,3 +234,33 @@ fn a_tabular_file_in_which_nothing_moves_is_a_clear_error() {
     let err = spec.compile_for_simulation().unwrap_err();
     assert!(err.to_string().contains("nothing moves"), "{err}");
 }
+
+#[test]
+fn the_svg_draws_the_states_with_positions() {
+    let dir = scratch("tabular-svg");
+    let svg = dir.join("rain.svg");
+    let out = parasdm(&[
+        "simulate",
+        RAIN,
+        "--quiet",
+        "--horizon",
+        "3",
+        "--svg",
+        svg.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let picture = std::fs::read_to_string(&svg).unwrap();
+    let doc = roxmltree::Document::parse(&picture).expect("well-formed SVG");
+    let count = |class: &str| {
+        doc.descendants()
+            .filter(|n| n.attribute("class") == Some(class))
+            .count()
+    };
+    // three panels: three users (not manipulable, not terminal), two UAVs (manipulable)
+    assert_eq!(count("user"), 3 * 3);
+    assert_eq!(count("uav"), 3 * 2);
+    assert!(
+        picture.contains("manipulable state"),
+        "legend names the relays"
+    );
+}
