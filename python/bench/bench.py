@@ -3,8 +3,10 @@
 1. ``DiscreteMDP(...).solve("policy_iteration")`` on the peer comparison's instance (bench/,
    ``examples/export_mdp.rs``: 4 actions, 4 successors per row, γ = 0.95) against parasdm's
    own Rust solve of the same model (the ``export_mdp`` binary's re-timing, run from here)
-   and against QuantEcon's fastest method in this process; the conversion of the inputs
-   (numpy/scipy → the engine's arrays, and the engine's compile) is reported separately.
+   and against QuantEcon's fastest method in this process, each QuantEcon method bounded to a
+   time budget (``--qe-budget``; a run stopped by it gives a lower bound); the conversion of
+   the inputs (numpy/scipy → the engine's arrays, and the engine's compile, done once by the
+   constructor and kept) is reported separately.
 2. Sweep throughput: scenarios per second of the bundled UAV network (the t = 0 placement
    annealed, solved at the file's β) on a local 2-process pool and on a 2-worker local Ray
    cluster, the same code.
@@ -58,16 +60,26 @@ def mdp_figures(args):
     gamma = header["discount"]
 
     convert, mdp = best(args.repeats, lambda: parasdm.DiscreteMDP(d["reward"], q, gamma, d["s"], d["a"]))
+    compile_s = mdp._native.compile_seconds
     solve = lambda: mdp.solve("policy_iteration", tolerance=1e-9)
     wall, res = best(args.repeats, solve)
     engine = min(best(1, solve)[1]["timings"]["solve"] for _ in range(args.repeats))
-    compile_s = res["timings"]["compile"]
     err = float(np.max(np.abs(-res.v - d["v_ref"])))
 
     out = subprocess.run([args.exporter], env=dict(env, PARASDM_EXPORT_RETIME="1"), check=True,
                          capture_output=True, text=True).stdout
     rust = {r["method"]: r["seconds"] for r in json.loads(out.strip().splitlines()[-1])["parasdm"]}
     rust_pi = rust["parasdm hard PI"]
+
+    print("## DiscreteMDP policy iteration, %d states, %d rows, %d entries (γ = %g)" % (n, rows, q.nnz, gamma))
+    print("| what | seconds (best of %d) | ratio |" % args.repeats)
+    print("|---|---:|---:|")
+    print("| Rust HardSolver, policy iteration (export_mdp re-timing) | %.4f | 1.00 |" % rust_pi)
+    print("| DiscreteMDP.solve('policy_iteration'), wall time of the call | %.4f | %.2f× Rust |" % (wall, wall / rust_pi))
+    print("|   of which the engine's solve | %.4f | %.2f× Rust |" % (engine, engine / rust_pi))
+    print("| DiscreteMDP(R, Q, beta, s, a): conversion of the inputs | %.4f | |" % convert)
+    print("|   of which compiling the arrays (once, kept for every solve) | %.4f | |" % compile_s)
+    print("max |v - v_ref| = %.2e" % err, flush=True)
 
     import quantecon as qe
     warnings.simplefilter("ignore")
@@ -76,25 +88,36 @@ def mdp_figures(args):
     peers = {}
     for method in ("policy_iteration", "value_iteration", "modified_policy_iteration"):
         tiny.solve(method=method)  # numba's JIT, outside the timing
-        kwargs = {"max_iter": 100000}
-        if method != "policy_iteration":
-            kwargs["epsilon"] = 1e-8
-        peers[method], _ = best(args.qe_repeats, lambda: ddp.solve(method=method, **kwargs))
-    fastest = min(peers, key=peers.get)
+        peers[method] = bounded_peer(ddp, method, args.qe_budget, d["v_ref"])
+    print("| QuantEcon method | iterations | seconds | converged | ratio to the DiscreteMDP call |")
+    print("|---|---:|---:|---|---:|")
+    for method, (seconds, iterations, converged) in peers.items():
+        print("| %s | %d | %.2f | %s | %s%.1f× |" % (method, iterations, seconds,
+              "yes" if converged else "no (stopped: a lower bound)", "" if converged else "≥ ", seconds / wall))
+    fastest = min(peers, key=lambda m: peers[m][0])
+    print("QuantEcon's fastest: %s, %s%.1f× the DiscreteMDP call" % (
+        fastest, "" if peers[fastest][2] else "≥ ", peers[fastest][0] / wall))
+    return peers[fastest][0] / wall
 
-    print("## DiscreteMDP policy iteration, %d states, %d rows, %d entries (γ = %g)" % (n, rows, q.nnz, gamma))
-    print("| what | seconds (best of %d) | ratio |" % args.repeats)
-    print("|---|---:|---:|")
-    print("| Rust HardSolver, policy iteration (export_mdp re-timing) | %.4f | 1.00 |" % rust_pi)
-    print("| DiscreteMDP.solve('policy_iteration'), wall time of the call | %.4f | %.2f× Rust |" % (wall, wall / rust_pi))
-    print("|   of which the engine's solve | %.4f | %.2f× Rust |" % (engine, engine / rust_pi))
-    print("|   of which compiling the arrays | %.4f | |" % compile_s)
-    print("| DiscreteMDP(R, Q, beta, s, a): conversion of the inputs | %.4f | |" % convert)
-    for method, seconds in peers.items():
-        print("| QuantEcon %s (best of %d) | %.4f | %.1f× the DiscreteMDP call |"
-              % (method, args.qe_repeats, seconds, seconds / wall))
-    print("max |v - v_ref| = %.2e; QuantEcon's fastest: %s" % (err, fastest))
-    return peers[fastest] / wall
+
+def bounded_peer(ddp, method, budget, v_ref):
+    """QuantEcon's `method` within about `budget` seconds: one iteration timed first, then as
+    many iterations as the budget allows (at most QuantEcon's 100000, VI and MPI to
+    epsilon = 1e-8). Returns (seconds, iterations, whether it reached the reference values
+    within 1e-6): a run stopped by the budget gives a lower bound on the time to solve."""
+    kwargs = {} if method == "policy_iteration" else {"epsilon": 1e-8}
+    t = time.perf_counter()
+    res = ddp.solve(method=method, max_iter=1, **kwargs)
+    one = time.perf_counter() - t
+    allowed = min(100000, int(budget / max(one, 1e-9)))
+    if allowed > 1:
+        t = time.perf_counter()
+        res = ddp.solve(method=method, max_iter=allowed, **kwargs)
+        seconds = time.perf_counter() - t
+    else:
+        seconds = one
+    converged = bool(np.max(np.abs(res.v - v_ref)) < 1e-6)
+    return seconds, int(res.num_iter), converged
 
 
 def sweep_figures(args):
@@ -127,7 +150,8 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--states", type=int, default=100000)
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--qe-repeats", type=int, default=1)
+    parser.add_argument("--qe-budget", type=float, default=60.0,
+                        help="seconds allowed to each QuantEcon method (stopped runs are lower bounds)")
     parser.add_argument("--scenarios", type=int, default=20)
     parser.add_argument("--data", default=str(ROOT / "bench" / "data"))
     parser.add_argument("--exporter", default=str(pathlib.Path(os.environ.get(

@@ -6,15 +6,24 @@
 //! handed back with its sign flipped, `v = -V`. The rewards are the model's parameters (one
 //! block of `max actions` components per state, `θ_s[a] = R(s, a)`), so the adjoint gradient
 //! of the free energy is the gradient with respect to the rewards.
+//!
+//! Compiling the arrays into the engine's sparse form costs about as much as one policy
+//! iteration solve, so the compiled model is kept: a resident thread owns the arrays and the
+//! solvers compiled from them (a hard solver compiled by the constructor, a soft one by the
+//! first soft solve) and serves the solves one at a time. A call made while the resident
+//! solvers are busy with another thread's call compiles its own and solves on its thread.
 
 use numpy::{PyArray1, PyReadonlyArray1};
 use parasdm::hard::HardMethod;
 use parasdm::soft::Method;
 use parasdm::{
-    solve_hard, CompiledModel, CostGradient, HardSettings, HardSolver, ParaSdm, Parameters,
-    SoftSettings, SoftSolver,
+    CompiledModel, CostGradient, HardSettings, HardSolver, ParaSdm, Parameters, SoftSettings,
+    SoftSolver,
 };
 use pyo3::prelude::*;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::mpsc::{self, Receiver, Sender};
+use std::sync::Arc;
 use std::time::Instant;
 
 use crate::errors::{detached, Failure};
@@ -108,11 +117,19 @@ fn check_len(name: &str, got: usize, len: usize) -> Result<(), Failure> {
 /// A tabular MDP in state–action-pair form (rewards maximised, discount `discount`).
 #[pyclass(module = "parasdm._native", frozen)]
 pub struct ArrayMdp {
-    arrays: Arrays,
+    arrays: Arc<Arrays>,
+    /// The resident thread's queue (see the module docs).
+    resident: Sender<Request>,
+    /// Whether the resident thread is serving a call.
+    busy: AtomicBool,
+    /// How many times the arrays were compiled (shared with the resident thread).
+    compilations: Arc<AtomicUsize>,
+    /// Seconds the constructor spent compiling the arrays.
+    compile_seconds: f64,
 }
 
 /// What a hard solve hands back: `v`, `sigma`, iterations, residual, and the seconds spent
-/// compiling the model and solving it.
+/// compiling the model (0 with the kept one) and solving it.
 type HardOutcome = (Vec<f64>, Vec<i64>, usize, f64, (f64, f64));
 /// What a soft solve hands back: `v`, the row policy, `sigma`, the gradient, iterations,
 /// residual.
@@ -137,6 +154,174 @@ type SoftReturn<'py> = (
 
 fn sigma(policy: &[Option<usize>]) -> Vec<i64> {
     policy.iter().map(|a| a.map_or(-1, |a| a as i64)).collect()
+}
+
+/// A solve for the resident thread, with the channel of its answer.
+enum Request {
+    Hard {
+        settings: HardSettings,
+        /// Values (the engine's sign) to start from; `None`: from `V = 0`.
+        warm: Option<Vec<f64>>,
+        answer: Sender<Result<HardOutcome, Failure>>,
+    },
+    Soft {
+        beta: f64,
+        settings: SoftSettings,
+        answer: Sender<Result<SoftOutcome, Failure>>,
+    },
+}
+
+/// The arrays compiled once more (counted in `compilations`).
+fn compile<'a>(
+    arrays: &'a Arrays,
+    compilations: &AtomicUsize,
+) -> Result<CompiledModel<'a>, Failure> {
+    compilations.fetch_add(1, Ordering::Relaxed);
+    Ok(CompiledModel::new(arrays)?)
+}
+
+/// The hard solve of `solver` under `settings`, from `warm` or from `V = 0`.
+fn hard_outcome(
+    solver: &mut HardSolver<'_>,
+    settings: HardSettings,
+    warm: Option<&[f64]>,
+) -> Result<HardOutcome, Failure> {
+    let start = Instant::now();
+    solver.set_settings(settings)?;
+    match warm {
+        Some(values) => solver.set_warm_start(values)?,
+        None => solver.clear_warm_start(),
+    }
+    let solution = solver.solve()?;
+    let v = solution.evaluation.values.iter().map(|x| -x).collect();
+    let policy = sigma(&solution.evaluation.policy);
+    let seconds = (0.0, start.elapsed().as_secs_f64());
+    Ok((v, policy, solution.iterations, solution.residual, seconds))
+}
+
+/// The soft solve of `solver` from `V = 0`, with the gradient and the hard policy of its
+/// fixed point.
+fn soft_outcome(solver: &mut SoftSolver<'_>) -> Result<SoftOutcome, Failure> {
+    solver.clear_warm_start();
+    let point = solver.solve()?.fixed_point.clone();
+    // 𝒱 is a cost; the rewards' free energy is -𝒱, and ∂c/∂R = -1 is in the model
+    let gradient = solver.gradient()?.iter().map(|g| -g).collect();
+    let hard = solver.hard_evaluation()?;
+    let v = point.values.iter().map(|x| -x).collect();
+    Ok((
+        v,
+        point.policy,
+        sigma(&hard.policy),
+        gradient,
+        point.iterations,
+        point.residual,
+    ))
+}
+
+/// The soft solver at `beta` under `settings`: `kept` retuned, or compiled now and kept.
+fn soft_solver<'s, 'a>(
+    kept: &'s mut Option<SoftSolver<'a>>,
+    arrays: &'a Arrays,
+    compilations: &AtomicUsize,
+    beta: f64,
+    settings: SoftSettings,
+) -> Result<&'s mut SoftSolver<'a>, Failure> {
+    if let Some(solver) = kept {
+        solver.set_beta(beta)?;
+        solver.set_settings(settings)?;
+    } else {
+        let compiled = compile(arrays, compilations)?;
+        *kept = Some(SoftSolver::from_compiled(compiled, beta, settings)?);
+    }
+    kept.as_mut()
+        .ok_or_else(|| Failure::Usage("no soft solver".into()))
+}
+
+/// The resident thread: compiles the arrays into a hard solver, reports how long that took
+/// (or why it failed) on `ready`, then serves `requests` until the [`ArrayMdp`] is dropped.
+fn serve(
+    arrays: Arc<Arrays>,
+    compilations: Arc<AtomicUsize>,
+    requests: Receiver<Request>,
+    ready: Sender<Result<f64, Failure>>,
+) {
+    let start = Instant::now();
+    let hard = compile(&arrays, &compilations)
+        .and_then(|c| Ok(HardSolver::from_compiled(c, HardSettings::default())?));
+    let mut hard = match hard {
+        Ok(solver) => solver,
+        Err(e) => {
+            let _ = ready.send(Err(e));
+            return;
+        }
+    };
+    let _ = ready.send(Ok(start.elapsed().as_secs_f64()));
+    let mut soft = None;
+    for request in requests {
+        // a caller that went away leaves nobody to answer: the send's error is moot
+        match request {
+            Request::Hard {
+                settings,
+                warm,
+                answer,
+            } => {
+                let _ = answer.send(hard_outcome(&mut hard, settings, warm.as_deref()));
+            }
+            Request::Soft {
+                beta,
+                settings,
+                answer,
+            } => {
+                let solved = soft_solver(&mut soft, &arrays, &compilations, beta, settings)
+                    .and_then(soft_outcome);
+                let _ = answer.send(solved);
+            }
+        }
+    }
+}
+
+impl ArrayMdp {
+    /// Starts the resident thread on `arrays` and waits for its compile.
+    fn start(arrays: Arrays) -> Result<Self, Failure> {
+        let arrays = Arc::new(arrays);
+        let compilations = Arc::new(AtomicUsize::new(0));
+        let (resident, requests) = mpsc::channel();
+        let (ready, compiled) = mpsc::channel();
+        let (a, c) = (Arc::clone(&arrays), Arc::clone(&compilations));
+        std::thread::Builder::new()
+            .name("parasdm-mdp".into())
+            .spawn(move || serve(a, c, requests, ready))
+            .map_err(|e| Failure::Usage(format!("cannot start the solver thread: {e}")))?;
+        let compile_seconds = compiled
+            .recv()
+            .map_err(|_| Failure::Usage("the solver thread ended".into()))??;
+        Ok(ArrayMdp {
+            arrays,
+            resident,
+            busy: AtomicBool::new(false),
+            compilations,
+            compile_seconds,
+        })
+    }
+
+    /// The answer of the resident thread to the request `make(answer)`, or, while it serves
+    /// another call (or if it ended), `alone(arrays)` computed on this thread.
+    fn call<T>(
+        &self,
+        make: impl FnOnce(Sender<Result<T, Failure>>) -> Request,
+        alone: impl FnOnce(&Arrays) -> Result<T, Failure>,
+    ) -> Result<T, Failure> {
+        if self.busy.swap(true, Ordering::Acquire) {
+            return alone(&self.arrays);
+        }
+        let (answer, answered) = mpsc::channel();
+        let served = match self.resident.send(make(answer)) {
+            Ok(()) => answered.recv().ok(),
+            Err(_) => None,
+        };
+        self.busy.store(false, Ordering::Release);
+        served.unwrap_or_else(|| alone(&self.arrays))
+    }
 }
 
 #[pymethods]
@@ -166,7 +351,7 @@ impl ArrayMdp {
         let indices = indices.as_slice()?;
         let data = data.as_slice()?;
         let weights = weights.as_ref().map(|w| w.as_slice()).transpose()?;
-        let arrays = detached(py, || {
+        detached(py, || {
             let rows = s_idx.len();
             check_len("a_indices", a_idx.len(), rows)?;
             check_len("R", reward.len(), rows)?;
@@ -222,7 +407,7 @@ impl ArrayMdp {
             for a in 0..actions {
                 unit_rows[a * actions + a] = -1.0;
             }
-            Ok(Arrays {
+            ArrayMdp::start(Arrays {
                 states,
                 actions,
                 discount,
@@ -235,8 +420,21 @@ impl ArrayMdp {
                 weights,
                 unit_rows,
             })
-        })?;
-        Ok(ArrayMdp { arrays })
+        })
+    }
+
+    /// How many times the arrays were compiled into the engine's form: once by the
+    /// constructor, once more by the first soft solve, and once by every call made while
+    /// another thread's call was being served.
+    #[getter]
+    fn compilations(&self) -> usize {
+        self.compilations.load(Ordering::Relaxed)
+    }
+
+    /// The seconds the constructor spent compiling the arrays.
+    #[getter]
+    fn compile_seconds(&self) -> f64 {
+        self.compile_seconds
     }
 
     /// The hard solve: `method` `"policy_iteration"`, `"value_iteration"` or
@@ -269,28 +467,29 @@ impl ArrayMdp {
         let warm: Option<Vec<f64>> = v_init
             .map(|v| v.as_slice().map(|v| v.iter().map(|x| -x).collect()))
             .transpose()?;
+        let settings = HardSettings::default()
+            .method(method)
+            .tolerance(tolerance)
+            .max_iterations(max_iterations)
+            .partial_sweeps(k)
+            .parallel(parallel);
         let (v, sigma, iterations, residual, seconds): HardOutcome = detached(py, || {
-            let settings = HardSettings::default()
-                .method(method)
-                .tolerance(tolerance)
-                .max_iterations(max_iterations)
-                .partial_sweeps(k)
-                .parallel(parallel);
-            let start = Instant::now();
-            let compiled = CompiledModel::new(&self.arrays)?;
-            let compiled_at = start.elapsed().as_secs_f64();
-            let solution = match warm {
-                None => solve_hard(&compiled, &settings)?,
-                Some(warm) => {
+            self.call(
+                |answer| Request::Hard {
+                    settings,
+                    warm: warm.clone(),
+                    answer,
+                },
+                |arrays| {
+                    let start = Instant::now();
+                    let compiled = compile(arrays, &self.compilations)?;
+                    let compile_seconds = start.elapsed().as_secs_f64();
                     let mut solver = HardSolver::from_compiled(compiled, settings)?;
-                    solver.set_warm_start(&warm)?;
-                    solver.solve()?
-                }
-            };
-            let seconds = (compiled_at, start.elapsed().as_secs_f64() - compiled_at);
-            let v = solution.evaluation.values.iter().map(|x| -x).collect();
-            let policy = sigma(&solution.evaluation.policy);
-            Ok((v, policy, solution.iterations, solution.residual, seconds))
+                    let mut outcome = hard_outcome(&mut solver, settings, warm.as_deref())?;
+                    outcome.4 .0 = compile_seconds;
+                    Ok(outcome)
+                },
+            )
         })?;
         Ok((
             PyArray1::from_vec(py, v),
@@ -316,31 +515,28 @@ impl ArrayMdp {
         value_iteration: bool,
         parallel: bool,
     ) -> PyResult<SoftReturn<'py>> {
+        let method = if value_iteration {
+            Method::ValueIteration
+        } else {
+            Method::PolicyIteration
+        };
+        let settings = SoftSettings::default()
+            .method(method)
+            .tolerance(tolerance)
+            .max_iterations(max_iterations)
+            .parallel(parallel);
         let (v, mu, sigma, gradient, iterations, residual): SoftOutcome = detached(py, || {
-            let method = if value_iteration {
-                Method::ValueIteration
-            } else {
-                Method::PolicyIteration
-            };
-            let settings = SoftSettings::default()
-                .method(method)
-                .tolerance(tolerance)
-                .max_iterations(max_iterations)
-                .parallel(parallel);
-            let mut solver = SoftSolver::new(&self.arrays, beta, settings)?;
-            let point = solver.solve()?.fixed_point.clone();
-            // 𝒱 is a cost; the rewards' free energy is -𝒱, and ∂c/∂R = -1 is in the model
-            let gradient = solver.gradient()?.iter().map(|g| -g).collect();
-            let hard = solver.hard_evaluation()?;
-            let v = point.values.iter().map(|x| -x).collect();
-            Ok((
-                v,
-                point.policy,
-                sigma(&hard.policy),
-                gradient,
-                point.iterations,
-                point.residual,
-            ))
+            self.call(
+                |answer| Request::Soft {
+                    beta,
+                    settings,
+                    answer,
+                },
+                |arrays| {
+                    let compiled = compile(arrays, &self.compilations)?;
+                    soft_outcome(&mut SoftSolver::from_compiled(compiled, beta, settings)?)
+                },
+            )
         })?;
         Ok((
             PyArray1::from_vec(py, v),

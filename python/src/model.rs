@@ -3,16 +3,87 @@
 
 use numpy::PyArray1;
 use parasdm::dynamics::{Simulation, SimulationSettings};
-use parasdm::format::{self, ModelFile, NamedModel, SimulationReport, SolveOptions};
+use parasdm::format::{
+    self, ModelFile, Named, NamedModel, SimulationReport, SolveOptions, TabularSdm,
+};
+use parasdm::models::clustering::Clustering;
+use parasdm::models::relay::RelayNetwork;
 use parasdm::{ConstrainedSettings, ConstrainedSolver, SoftSolver};
 use pyo3::prelude::*;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex, PoisonError};
 
 use crate::errors::{detached, parse_name, Failure};
 
-/// A parsed model file. Immutable: every call compiles it afresh, with the GIL released.
+/// A model file compiled by [`ModelFile::build`], kept in the type `parasdm simulate` needs.
+#[derive(Debug)]
+enum Compiled {
+    Tabular(TabularSdm),
+    /// `small_cells` and `uav_network` files (a `placement: anneal` network already placed).
+    Network(Named<RelayNetwork>),
+    Clustering(Named<Clustering>),
+}
+
+impl Compiled {
+    /// Validates and compiles `file` (annealing the placement of a `placement: anneal`
+    /// network), as [`ModelFile::build`] does.
+    fn of(file: &ModelFile) -> Result<Self, Failure> {
+        Ok(match file {
+            ModelFile::Tabular(m) => Compiled::Tabular(m.compile()?),
+            ModelFile::SmallCells(m) => Compiled::Network(m.compile()?),
+            ModelFile::UavNetwork(m) => Compiled::Network(m.compile()?),
+            ModelFile::Clustering(m) => Compiled::Clustering(m.compile()?),
+            other => {
+                return Err(Failure::Usage(format!(
+                    "models of kind `{}` are not supported by this version of the package",
+                    other.kind()
+                )))
+            }
+        })
+    }
+
+    fn named(&self) -> &dyn NamedModel {
+        match self {
+            Compiled::Tabular(m) => m,
+            Compiled::Network(m) => m,
+            Compiled::Clustering(m) => m,
+        }
+    }
+}
+
+/// A parsed model file, immutable. It is compiled (and a `placement: anneal` network placed)
+/// by the first call that needs the compiled model, with the GIL released, and the compiled
+/// model is kept for every later call.
 #[pyclass(module = "parasdm._native", frozen)]
 pub struct Model {
     file: ModelFile,
+    /// The compiled model, once a call compiled it.
+    compiled: Mutex<Option<Arc<Compiled>>>,
+    /// How many times the file was compiled (at most once unless compiling failed).
+    compilations: AtomicUsize,
+}
+
+impl Model {
+    fn new(file: ModelFile) -> Self {
+        Model {
+            file,
+            compiled: Mutex::new(None),
+            compilations: AtomicUsize::new(0),
+        }
+    }
+
+    /// The compiled model: the kept one, else the file compiled now (and kept). Concurrent
+    /// first calls compile once: the others wait for it.
+    fn compiled(&self) -> Result<Arc<Compiled>, Failure> {
+        let mut kept = self.compiled.lock().unwrap_or_else(PoisonError::into_inner);
+        if let Some(compiled) = kept.as_ref() {
+            return Ok(Arc::clone(compiled));
+        }
+        self.compilations.fetch_add(1, Ordering::Relaxed);
+        let compiled = Arc::new(Compiled::of(&self.file)?);
+        *kept = Some(Arc::clone(&compiled));
+        Ok(compiled)
+    }
 }
 
 /// Serialises a report as the command line writes it.
@@ -57,14 +128,14 @@ impl Model {
     #[staticmethod]
     fn load(py: Python<'_>, path: std::path::PathBuf) -> PyResult<Self> {
         let file = detached(py, || Ok(format::load(&path)?))?;
-        Ok(Model { file })
+        Ok(Model::new(file))
     }
 
     /// Parses a model from the text of a file.
     #[staticmethod]
     fn from_json(py: Python<'_>, text: &str) -> PyResult<Self> {
         let file = detached(py, || Ok(format::parse(text)?))?;
-        Ok(Model { file })
+        Ok(Model::new(file))
     }
 
     /// The model as the text of a file (pretty-printed JSON).
@@ -85,9 +156,24 @@ impl Model {
     }
 
     /// Validates and compiles the model; returns the one-line summary `parasdm validate`
-    /// prints (counts of states, actions, transitions, parameters).
+    /// prints (counts of states, actions, transitions, parameters). A `uav_network` is
+    /// checked with its UAVs unplaced, as `parasdm validate` does (placing them by annealing
+    /// is left to the first call that needs the compiled model); any other model is compiled
+    /// here and kept.
     fn validate(&self, py: Python<'_>) -> PyResult<String> {
-        detached(py, || Ok(self.file.check()?.0.summary().to_string()))
+        detached(py, || {
+            if let ModelFile::UavNetwork(_) = &self.file {
+                return Ok(self.file.check()?.0.summary().to_string());
+            }
+            Ok(self.compiled()?.named().summary().to_string())
+        })
+    }
+
+    /// How many times this object compiled its file: 1 once a call needed the compiled
+    /// model (it is kept), 0 before.
+    #[getter]
+    fn compilations(&self) -> usize {
+        self.compilations.load(Ordering::Relaxed)
     }
 
     /// The report of `parasdm solve` with these overrides, as JSON text.
@@ -110,9 +196,10 @@ impl Model {
             options.max_iterations = max_iterations;
             options.method = method.map(|m| parse_name("method", &m)).transpose()?;
             options.route = route.map(|r| parse_name("route", &r)).transpose()?;
-            let built = self.file.build()?;
+            let compiled = self.compiled()?;
+            let built = compiled.named();
             if let Some(wanted) = anneal {
-                if wanted != format::anneals(built.as_ref(), &options) {
+                if wanted != format::anneals(built, &options) {
                     return Err(Failure::Usage(if wanted {
                         "this model has no manipulable parameters to anneal (or a β was given)"
                             .into()
@@ -124,7 +211,7 @@ impl Model {
             }
             to_json(&format::solve_file(
                 &self.file,
-                built.as_ref(),
+                built,
                 &options,
                 &mut |_| {},
             )?)
@@ -151,14 +238,14 @@ impl Model {
                 settings.beta = b;
             }
             let name = self.file.name();
-            match &self.file {
-                ModelFile::UavNetwork(spec) => {
-                    simulated(&spec.compile()?, &settings, name, format::simulation_report)
+            match (&self.file, self.compiled()?.as_ref()) {
+                (ModelFile::UavNetwork(_), Compiled::Network(m)) => {
+                    simulated(m, &settings, name, format::simulation_report)
                 }
-                ModelFile::Clustering(spec) => {
-                    simulated(&spec.compile()?, &settings, name, format::coverage_report)
+                (ModelFile::Clustering(_), Compiled::Clustering(m)) => {
+                    simulated(m, &settings, name, format::coverage_report)
                 }
-                other => Err(Failure::Usage(format!(
+                (other, _) => Err(Failure::Usage(format!(
                     "simulate needs a model of kind `uav_network` or `clustering`, not `{}`",
                     other.kind()
                 ))),
@@ -170,7 +257,7 @@ impl Model {
     /// block, then every action's).
     fn parameters<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<f64>>> {
         let theta = detached(py, || {
-            Ok(self.file.build()?.parameters().as_slice().to_vec())
+            Ok(self.compiled()?.named().parameters().as_slice().to_vec())
         })?;
         Ok(PyArray1::from_vec(py, theta))
     }
@@ -184,9 +271,8 @@ impl Model {
         beta: Option<f64>,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
         let g = detached(py, || {
-            let built = self.file.build()?;
             let beta = beta.unwrap_or_else(|| format::beta_from(self.file.solver()));
-            gradient(&self.file, built.as_ref(), beta)
+            gradient(&self.file, self.compiled()?.named(), beta)
         })?;
         Ok(PyArray1::from_vec(py, g))
     }

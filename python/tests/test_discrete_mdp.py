@@ -2,6 +2,9 @@
 forms, and the soft solve against its own independent routes (β → ∞, finite differences,
 the occupancy)."""
 
+import threading
+import time
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -140,3 +143,56 @@ def test_bad_inputs_raise_typed_errors():
     Rd[2, :] = -np.inf
     with pytest.raises(parasdm.ModelError, match="state 2"):
         parasdm.DiscreteMDP(Rd, Qd, 0.9).solve()
+
+
+def _same(a, b):
+    np.testing.assert_array_equal(a.v, b.v)
+    np.testing.assert_array_equal(a.sigma, b.sigma)
+    assert a.num_iter == b.num_iter
+
+
+def test_the_compiled_arrays_are_kept_between_solves():
+    """The constructor compiles the arrays once and every hard solve reuses them (the first
+    soft solve compiles its own, once); each result equals that of a fresh object."""
+    R, Q, s_idx, a_idx = random_sa_mdp(3, 200, 3, successors=3)
+    fresh = lambda: parasdm.DiscreteMDP(R, Q, 0.9, s_idx, a_idx)
+    mdp = fresh()
+    assert mdp._native.compilations == 1
+    for method in ("policy_iteration", "value_iteration", "modified_policy_iteration", "pi"):
+        _same(mdp.solve(method=method), fresh().solve(method=method))
+    v0 = np.linspace(0.0, 1.0, 200)
+    _same(mdp.solve(method="vi", v_init=v0), fresh().solve(method="vi", v_init=v0))
+    assert mdp._native.compilations == 1
+    for beta in (5.0, 2.0, 5.0):
+        kept, new = (m.solve(method="soft", inverse_temperature=beta) for m in (mdp, fresh()))
+        _same(kept, new)
+        np.testing.assert_array_equal(kept.reward_gradient, new.reward_gradient)
+    assert mdp._native.compilations == 2
+
+
+def test_a_solve_while_another_thread_solves_gets_its_own_compile():
+    mdp = parasdm.DiscreteMDP(*_long_instance())
+    background, span = [], []
+
+    def run():
+        start = time.perf_counter()
+        background.append(mdp.solve(method="value_iteration", epsilon=1e-9, parallel=False))
+        span.extend([start, time.perf_counter()])
+
+    t = threading.Thread(target=run)
+    t.start()
+    time.sleep(0.05)
+    start = time.perf_counter()
+    meanwhile = mdp.solve(method="policy_iteration", parallel=False)
+    end = time.perf_counter()
+    t.join()
+    alone = parasdm.DiscreteMDP(*_long_instance())
+    _same(meanwhile, alone.solve(method="policy_iteration", parallel=False))
+    _same(background[0], alone.solve(method="value_iteration", epsilon=1e-9, parallel=False))
+    if span[0] + 0.01 < start and end < span[1]:  # served while the other call was
+        assert mdp._native.compilations == 2
+
+
+def _long_instance():
+    R, Q, s_idx, a_idx = random_sa_mdp(1, 1500, 4, successors=4, feasible=1.0)
+    return R, Q, 0.999, s_idx, a_idx

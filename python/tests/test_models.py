@@ -127,3 +127,28 @@ def test_solver_failures_are_typed():
         model.solve(beta=1.0, method="newton")
     with pytest.raises(parasdm.UsageError):
         model.simulate()
+
+
+def test_a_model_compiles_once_and_equals_a_fresh_one():
+    """A `placement: anneal` network is compiled (its placement annealed) by the first call
+    that needs it and kept: later solves, gradients and simulations reuse it, and each
+    result equals that of a model loaded afresh for that one call."""
+    path = ROOT / "models" / "uav-network.json"
+    model = parasdm.load(path)
+    assert model._native.compilations == 0  # validated unplaced, like `parasdm validate`
+    first = model.solve(beta=FAST_BETA)
+    assert model._native.compilations == 1
+    assert model.solve(beta=FAST_BETA) == first
+    gradient = model.gradient(beta=FAST_BETA)
+    simulation = model.simulate(horizon=0.05)
+    np.testing.assert_array_equal(model.parameters(), parasdm.load(path).parameters())
+    assert model._native.compilations == 1
+    assert parasdm.load(path).solve(beta=FAST_BETA) == first
+    np.testing.assert_array_equal(parasdm.load(path).gradient(beta=FAST_BETA), gradient)
+    assert without_wall_times(parasdm.load(path).simulate(horizon=0.05).to_dict()) == \
+        without_wall_times(simulation.to_dict())
+    # a model without placement annealing is compiled by its validation, once
+    chain = parasdm.load(ROOT / "models" / "relay-chain.json")
+    assert chain._native.compilations == 1
+    chain.solve(beta=2.0), chain.anneal(), chain.gradient()
+    assert chain._native.compilations == 1
