@@ -1,10 +1,10 @@
-"""Figures of the Python package, in one Python process (see python/README.md):
+"""Figures of the Python package (parasdm in one Python process; see python/README.md):
 
 1. ``DiscreteMDP(...).solve("policy_iteration")`` on the peer comparison's instance (bench/,
    ``examples/export_mdp.rs``: 4 actions, 4 successors per row, γ = 0.95) against parasdm's
    own Rust solve of the same model (the ``export_mdp`` binary's re-timing, run from here)
-   and against QuantEcon's fastest method in this process, each QuantEcon method bounded to a
-   time budget (``--qe-budget``; a run stopped by it gives a lower bound); the conversion of
+   and against QuantEcon's fastest method, each QuantEcon method in a child process bounded to
+   a time budget (``--qe-budget``; a run stopped by it gives a lower bound); the conversion of
    the inputs (numpy/scipy → the engine's arrays, and the engine's compile, done once by the
    constructor and kept) is reported separately.
 2. Sweep throughput: scenarios per second of the bundled UAV network (the t = 0 placement
@@ -19,6 +19,7 @@ exporter (``cargo build --release --example export_mdp``); then, from the reposi
 
 import argparse
 import json
+import multiprocessing
 import os
 import pathlib
 import subprocess
@@ -81,30 +82,50 @@ def mdp_figures(args):
     print("|   of which compiling the arrays (once, kept for every solve) | %.4f | |" % compile_s)
     print("max |v - v_ref| = %.2e" % err, flush=True)
 
-    import quantecon as qe
-    warnings.simplefilter("ignore")
-    ddp = qe.markov.DiscreteDP(d["reward"], q, gamma, d["s"], d["a"])
-    tiny = qe.markov.DiscreteDP(np.zeros((2, 1)), np.ones((2, 1, 2)) / 2, 0.5)
     peers = {}
-    for method in ("policy_iteration", "value_iteration", "modified_policy_iteration"):
-        tiny.solve(method=method)  # numba's JIT, outside the timing
-        peers[method] = bounded_peer(ddp, method, args.qe_budget, d["v_ref"])
+    for method in ("value_iteration", "modified_policy_iteration", "policy_iteration"):
+        peers[method] = bounded_peer(str(directory), method, args.qe_budget)
     print("| QuantEcon method | iterations | seconds | converged | ratio to the DiscreteMDP call |")
     print("|---|---:|---:|---|---:|")
     for method, (seconds, iterations, converged) in peers.items():
         print("| %s | %d | %.2f | %s | %s%.1f× |" % (method, iterations, seconds,
-              "yes" if converged else "no (stopped: a lower bound)", "" if converged else "≥ ", seconds / wall))
+              "yes" if converged else "no (stopped: a lower bound)", "" if converged else "≥ ", seconds / wall),
+              flush=True)
     fastest = min(peers, key=lambda m: peers[m][0])
     print("QuantEcon's fastest: %s, %s%.1f× the DiscreteMDP call" % (
         fastest, "" if peers[fastest][2] else "≥ ", peers[fastest][0] / wall))
     return peers[fastest][0] / wall
 
 
-def bounded_peer(ddp, method, budget, v_ref):
-    """QuantEcon's `method` within about `budget` seconds: one iteration timed first, then as
-    many iterations as the budget allows (at most QuantEcon's 100000, VI and MPI to
-    epsilon = 1e-8). Returns (seconds, iterations, whether it reached the reference values
-    within 1e-6): a run stopped by the budget gives a lower bound on the time to solve."""
+def bounded_peer(directory, method, budget):
+    """QuantEcon's `method` on the instance in `directory`, in a child process that is stopped
+    after about `budget` seconds: one iteration timed first, then as many iterations as the
+    budget allows (at most QuantEcon's 100000; VI and MPI to epsilon = 1e-8). Returns
+    (seconds, iterations, whether it reached the reference values within 1e-6); a run stopped
+    by the budget gives a lower bound on the time to solve (iterations 0: not even one
+    iteration finished within the budget)."""
+    context = multiprocessing.get_context("spawn")
+    queue = context.Queue()
+    child = context.Process(target=peer_run, args=(directory, method, budget, queue))
+    child.start()
+    try:
+        return queue.get(timeout=budget + 120)  # + loading the arrays and numba's JIT
+    except Exception:  # queue.Empty: the budget ran out inside one iteration
+        return budget, 0, False
+    finally:
+        child.terminate()
+        child.join()
+
+
+def peer_run(directory, method, budget, queue):
+    """The child of :func:`bounded_peer`."""
+    import quantecon as qe
+    warnings.simplefilter("ignore")
+    header, d = load(directory)
+    q = sp.csr_matrix((d["prob"], d["succ"], d["ptr"]), shape=(header["rows"], header["states"]))
+    ddp = qe.markov.DiscreteDP(d["reward"], q, header["discount"], d["s"], d["a"])
+    tiny = qe.markov.DiscreteDP(np.zeros((2, 1)), np.ones((2, 1, 2)) / 2, 0.5)
+    tiny.solve(method=method)  # numba's JIT, outside the timing
     kwargs = {} if method == "policy_iteration" else {"epsilon": 1e-8}
     t = time.perf_counter()
     res = ddp.solve(method=method, max_iter=1, **kwargs)
@@ -116,8 +137,8 @@ def bounded_peer(ddp, method, budget, v_ref):
         seconds = time.perf_counter() - t
     else:
         seconds = one
-    converged = bool(np.max(np.abs(res.v - v_ref)) < 1e-6)
-    return seconds, int(res.num_iter), converged
+    converged = bool(np.max(np.abs(-res.v - d["v_ref"])) < 1e-6)  # v_ref: costs, V = -v
+    queue.put((seconds, int(res.num_iter), converged))
 
 
 def sweep_figures(args):
