@@ -45,8 +45,9 @@ class DPSolveResult(dict):
     ``‖T v - v‖_∞``), ``method``, ``epsilon``, ``max_iter``, ``P_sigma`` (the transition
     matrix of ``sigma``, ``scipy.sparse.csr_matrix``), and ``mc``: QuantEcon's
     ``MarkovChain`` of ``P_sigma``, built on first access (it needs ``quantecon``).
-    Hard solves add ``timings``: the seconds the engine spent compiling the arrays into its
-    sparse form (``"compile"``) and solving (``"solve"``).
+    Hard solves add ``timings``: the seconds the call spent compiling the arrays into the
+    engine's sparse form (``"compile"``: 0 with the arrays the constructor compiled, see
+    :class:`DiscreteMDP`) and solving (``"solve"``).
     Soft solves add ``policy`` (``μ(a|s)``, an ``(n, m)`` array, zero for infeasible
     actions), ``inverse_temperature``, ``free_energy`` (``Σ_s w_s v(s)``) and
     ``reward_gradient`` (``∂ free_energy / ∂R(s, a)``, an ``(n, m)`` array, by one adjoint
@@ -90,6 +91,12 @@ class DiscreteMDP:
     stop, which a model without terminal states cannot: use ``beta < 1``). ``weights``
     (default all ones) are the state weights ``w_s`` of the soft free energy
     ``Σ_s w_s v(s)`` that :meth:`solve` differentiates.
+
+    The constructor checks the model (:class:`parasdm.ModelError`: rows that do not sum to
+    one, a state without a feasible action, a bad ``beta``) and compiles it into the
+    engine's sparse form once; every solve reuses that (the first soft solve compiles its
+    own, once). Solves of one object from several threads run at the same time: a call made
+    while another is being served compiles a copy for itself.
     """
 
     def __init__(self, R, Q, beta, s_indices=None, a_indices=None, weights=None):

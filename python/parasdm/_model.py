@@ -19,7 +19,9 @@ class Model:
 
     Build one with :func:`load` or :meth:`from_dict`; both validate the model and raise
     :class:`parasdm.ModelError` listing every problem with its JSON path. A model is
-    immutable and pickles as its JSON text.
+    immutable and pickles as its JSON text. It is compiled once and the compiled model kept
+    for every call (a ``placement: anneal`` network is placed by the first call that needs
+    it: ``solve``, ``anneal``, ``simulate``, ``parameters`` or ``gradient``).
     """
 
     __slots__ = ("_native",)
