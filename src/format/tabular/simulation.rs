@@ -32,24 +32,31 @@ use crate::render::svg::NetworkFrame;
 use crate::{Owner, ParaSdm, Parameters, Role};
 
 impl TabularModel {
-    /// [`compile`](Self::compile), and a check that something moves in a closed loop: at
-    /// least one block is prescribed (with `dynamics`) or manipulable. Otherwise the error
-    /// says what to add.
+    /// [`compile`](Self::compile), and [`TabularSdm::check_something_moves`].
     pub fn compile_for_simulation(&self) -> Result<TabularSdm, FormatError> {
         let model = self.compile()?;
-        let moving = model
+        model.check_something_moves()?;
+        Ok(model)
+    }
+}
+
+impl TabularSdm {
+    /// Whether something moves in a closed loop: at least one block is prescribed (with
+    /// `dynamics`) or manipulable. Otherwise the error says what to add.
+    pub fn check_something_moves(&self) -> Result<(), FormatError> {
+        let moving = self
             .params
             .blocks()
             .any(|(_, role, range)| role != Role::Fixed && !range.is_empty());
-        if !moving {
-            return Err(FormatError::Invalid(vec![Problem::new(
-                "",
-                "nothing moves in this model: give a state, action or environment block \
-                 `\"role\": \"prescribed\"` with `dynamics`, or `\"role\": \"manipulable\"` for \
-                 the feedback law to steer",
-            )]));
+        if moving {
+            return Ok(());
         }
-        Ok(model)
+        Err(FormatError::Invalid(vec![Problem::new(
+            "",
+            "nothing moves in this model: give a state, action or environment block \
+             `\"role\": \"prescribed\"` with `dynamics`, or `\"role\": \"manipulable\"` for \
+             the feedback law to steer",
+        )]))
     }
 }
 
