@@ -16,10 +16,13 @@
 //!   away from the optimum, speed limit 5 while they walk): accepted steps where 𝒱 rose (relative
 //!   tolerance 1e-9) and ‖F‖ final / initial;
 //! * `step`: one control step (warm-started Bellman solve, adjoint, u) for 1,000 users and
-//!   20 UAVs.
+//!   20 UAVs;
+//! * `rain`: the UAV network in moving rain (`models/uav-rain.json`: parameter-dependent
+//!   transitions, a drifting rain cell) under the file's tracking law against frame-by-frame
+//!   re-annealing at the same output times: wall time and hard cost at every output time.
 //!
-//! `--quick` uses 20 output times in `compare`, a horizon of 2 in `monotone` and 5 repetitions
-//! in `step`.
+//! `--quick` uses 20 output times in `compare`, a horizon of 2 in `monotone`, 5 repetitions
+//! in `step` and frames every 1.5 (11) in `rain`.
 
 use parasdm::anneal::{AnnealSettings, Annealer};
 use parasdm::dynamics::feedback;
@@ -329,12 +332,84 @@ fn step(o: &Options) -> parasdm::Result<()> {
     Ok(())
 }
 
+/// The rain model under its file's law against frame-by-frame re-annealing.
+fn rain(o: &Options) -> parasdm::Result<()> {
+    use parasdm::format::{self, ModelFile};
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/models/uav-rain.json");
+    let (file, model) = match format::load(path) {
+        Ok(ModelFile::Tabular(file)) => match file.compile_for_simulation() {
+            Ok(model) => (file, model),
+            Err(e) => {
+                println!("\nrain: {e}");
+                return Ok(());
+            }
+        },
+        other => {
+            let kind = other.map(|f| f.kind().to_string());
+            println!("\nrain: {path} is not a tabular file: {kind:?}");
+            return Ok(());
+        }
+    };
+    let interval = if o.quick { 1.5 } else { 0.25 };
+    let settings = format::simulation_settings_from(file.solver.as_ref()).output_interval(interval);
+    let clock = Instant::now();
+    let sim = format::simulator(&model, &settings).run()?;
+    let law_time = clock.elapsed().as_secs_f64();
+    let frames: Vec<(f64, Vec<f64>)> = sim
+        .frames
+        .iter()
+        .map(|f| (f.t, f.parameters.clone()))
+        .collect();
+    let anneal_settings = format::anneal_settings_from(file.solver.as_ref());
+    let clock = Instant::now();
+    let baseline = frame_by_frame(&model, &frames, &anneal_settings)?;
+    let fbf_time = clock.elapsed().as_secs_f64();
+    let (beta, hard) = (anneal_settings.beta_max, anneal_settings.soft);
+    let law_cost = frames
+        .iter()
+        .map(|f| hard_cost_at(&model, &f.1, beta, hard))
+        .collect::<parasdm::Result<Vec<f64>>>()?;
+    let fbf_cost = baseline
+        .iter()
+        .map(|b| hard_cost_at(&model, &b.parameters, beta, hard))
+        .collect::<parasdm::Result<Vec<f64>>>()?;
+    let gap: Vec<f64> = law_cost
+        .iter()
+        .zip(&fbf_cost)
+        .map(|(a, b)| 100.0 * (a - b) / b)
+        .collect();
+    let (mean_gap, min_gap, max_gap) = stats(&gap);
+    println!(
+        "\n### UAV network in moving rain: {} (β = {}) vs frame-by-frame ({} output times, Δt_out = {interval}, {:?})\n",
+        settings.law, settings.beta, frames.len(), sim.stop
+    );
+    println!("| method | wall time (s) | Bellman solves | wall-time ratio frame-by-frame / this | mean hard cost | hard-cost gap to frame-by-frame (%): mean | min | max |");
+    println!("|---|---|---|---|---|---|---|---|");
+    println!(
+        "| frame-by-frame (annealing) | {fbf_time:.3} | {} annealing runs | 1 | {:.4} | 0 | 0 | 0 |",
+        baseline.len(),
+        stats(&fbf_cost).0
+    );
+    println!(
+        "| control law | {law_time:.4} | {} ({} steps) | {:.3} | {:.4} | {mean_gap:+.3} | {min_gap:+.3} | {max_gap:+.3} |",
+        sim.evaluations,
+        sim.steps.len(),
+        fbf_time / law_time,
+        stats(&law_cost).0
+    );
+    Ok(())
+}
+
 fn main() {
     let o = options();
     let wants = |s: &str| o.sections.is_empty() || o.sections.iter().any(|x| x == s);
     type Section = fn(&Options) -> parasdm::Result<()>;
-    let sections: [(&str, Section); 3] =
-        [("compare", compare), ("monotone", monotone), ("step", step)];
+    let sections: [(&str, Section); 4] = [
+        ("compare", compare),
+        ("monotone", monotone),
+        ("step", step),
+        ("rain", rain),
+    ];
     for (name, run) in sections {
         if wants(name) {
             if let Err(e) = run(&o) {
