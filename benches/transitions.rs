@@ -10,36 +10,138 @@
 //! from the previous step) and take the adjoint gradient. Once with every row's probabilities
 //! depending on θ (a softmax over the row's successors, refreshed in place at every move,
 //! with the ∂p terms in the gradient), once with the same model frozen at its initial θ (no row
-//! depends on θ), in the same process; the ratio is the figure (target ≤ 1.5).
+//! depends on θ), in the same process; the ratio is the figure (target ≤ 1.5). A third run
+//! takes the ∂p terms through the trait's per-successor default instead of the model's
+//! row-level `transition_gradient_row`. All three run twice: moving the wind ξ only (which
+//! the frozen model does not read, so its warm solve has nothing to do), and moving ξ with
+//! every ζ and η component (the costs of both models move). Each row splits the step into refresh (set θ), warm
+//! solve (with its iteration count) and adjoint gradient.
 
 use parasdm::models::random::{RandomModel, RandomModelSpec};
 use parasdm::models::random_transitions::RandomTransitionModel;
-use parasdm::{ParaSdm, Role, SoftSettings, SoftSolver};
+use parasdm::{CostGradient, ParaSdm, Parameters, Role, SoftSettings, SoftSolver};
 use std::time::Instant;
+
+/// The dependent model without its row-level `transition_gradient_row`: the engine takes the
+/// trait's default, one per-successor `transition_gradient` per entry (each re-evaluating its
+/// row's softmax).
+struct PerSuccessor<'a>(&'a RandomTransitionModel);
+
+impl ParaSdm for PerSuccessor<'_> {
+    fn num_states(&self) -> usize {
+        self.0.num_states()
+    }
+    fn num_actions(&self) -> usize {
+        self.0.num_actions()
+    }
+    fn discount(&self) -> f64 {
+        self.0.discount()
+    }
+    fn is_terminal(&self, s: usize) -> bool {
+        self.0.is_terminal(s)
+    }
+    fn admissible_actions(&self, s: usize, out: &mut Vec<usize>) {
+        self.0.admissible_actions(s, out)
+    }
+    fn transitions(&self, s: usize, a: usize, p: &Parameters, out: &mut Vec<(usize, f64)>) {
+        self.0.transitions(s, a, p, out)
+    }
+    fn transitions_depend_on_parameters(&self, s: usize, a: usize) -> bool {
+        self.0.transitions_depend_on_parameters(s, a)
+    }
+    fn transition_gradient(
+        &self,
+        s: usize,
+        a: usize,
+        n: usize,
+        p: &Parameters,
+        g: &mut CostGradient,
+    ) {
+        self.0.transition_gradient(s, a, n, p, g)
+    }
+    fn parameters(&self) -> Parameters {
+        self.0.parameters()
+    }
+    fn cost(&self, s: usize, a: usize, next: usize, p: &Parameters) -> f64 {
+        self.0.cost(s, a, next, p)
+    }
+    fn cost_gradient(&self, s: usize, a: usize, n: usize, p: &Parameters, g: &mut CostGradient) {
+        self.0.cost_gradient(s, a, n, p, g)
+    }
+}
+
+/// What moves at every step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Movement {
+    /// The wind ξ only: the frozen model's costs and transitions stay put.
+    Wind,
+    /// The wind and every ζ, η component: the costs of both models move too.
+    WindAndPositions,
+}
+
+/// Seconds of each phase of a step, medians over the steps.
+#[derive(Debug, Clone, Copy)]
+struct Step {
+    total: f64,
+    refresh: f64,
+    solve: f64,
+    gradient: f64,
+    iterations: usize,
+}
 
 const STEPS: usize = 5;
 const BETA: f64 = 2.0;
 
-/// Seconds per step (set θ, solve, adjoint gradient), the median of [`STEPS`] steps after
-/// a first, untimed solve.
-fn time_steps(model: &RandomTransitionModel) -> parasdm::Result<f64> {
+/// Seconds per step (set θ, solve, adjoint gradient) and per phase, the medians of
+/// [`STEPS`] steps after a first, untimed solve.
+fn time_steps(model: &dyn ParaSdm, movement: Movement) -> parasdm::Result<Step> {
     let mut solver = SoftSolver::new(model, BETA, SoftSettings::default())?;
     solver.solve()?;
     let mut params = model.parameters();
     let wind = params.environment_offset(0);
-    let mut times = Vec::with_capacity(STEPS);
+    let mut steps = Vec::with_capacity(STEPS);
     for step in 0..STEPS {
-        params.as_mut_slice()[wind] += 0.01 * (step as f64 + 1.0);
+        let x = 0.01 * (step as f64 + 1.0);
+        params.as_mut_slice()[wind] += x;
+        if movement == Movement::WindAndPositions {
+            let theta = params.as_mut_slice();
+            for (i, t) in theta[..wind].iter_mut().enumerate() {
+                *t += x * ((i as f64) * 0.61).sin();
+            }
+        }
         let start = Instant::now();
         solver.set_parameters(&params)?;
-        let values = solver.solve()?.fixed_point.values.clone();
+        let refreshed = Instant::now();
+        let solution = solver.solve()?;
+        let iterations = solution.fixed_point.iterations;
+        let values = solution.fixed_point.values.clone();
         solver.set_warm_start(&values)?;
+        let solved = Instant::now();
         let gradient = solver.gradient()?;
         std::hint::black_box(gradient);
-        times.push(start.elapsed().as_secs_f64());
+        let end = Instant::now();
+        steps.push(Step {
+            total: (end - start).as_secs_f64(),
+            refresh: (refreshed - start).as_secs_f64(),
+            solve: (solved - refreshed).as_secs_f64(),
+            gradient: (end - solved).as_secs_f64(),
+            iterations,
+        });
     }
-    times.sort_by(f64::total_cmp);
-    Ok(times[STEPS / 2])
+    let median = |f: fn(&Step) -> f64| {
+        let mut x: Vec<f64> = steps.iter().map(f).collect();
+        x.sort_by(f64::total_cmp);
+        x[STEPS / 2]
+    };
+    let mut iterations: Vec<usize> = steps.iter().map(|s| s.iterations).collect();
+    iterations.sort_unstable();
+    Ok(Step {
+        total: median(|s| s.total),
+        refresh: median(|s| s.refresh),
+        solve: median(|s| s.solve),
+        gradient: median(|s| s.gradient),
+        iterations: iterations[STEPS / 2],
+    })
 }
 
 fn main() -> parasdm::Result<()> {
@@ -56,14 +158,31 @@ fn main() -> parasdm::Result<()> {
     let base = RandomModel::new(spec);
     let dependent = RandomTransitionModel::new(base, 1.0, 3.0, Role::Manipulable);
     let frozen = dependent.frozen();
-    let t_frozen = time_steps(&frozen)?;
-    let t_dependent = time_steps(&dependent)?;
-    println!("| states | rows | frozen (s/step) | dependent (s/step) | ratio |");
-    println!("|---:|---:|---:|---:|---:|");
-    println!(
-        "| {states} | {} | {t_frozen:.3} | {t_dependent:.3} | {:.2} |",
-        states * spec.actions_per_state,
-        t_dependent / t_frozen
-    );
+    println!("| move | model | states | rows | s/step | refresh (s) | solve (s) | iterations | gradient (s) | ratio to frozen |");
+    println!("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|");
+    for (movement, label) in [
+        (Movement::Wind, "ξ"),
+        (Movement::WindAndPositions, "ξ, ζ, η"),
+    ] {
+        let t_frozen = time_steps(&frozen, movement)?;
+        let t_dependent = time_steps(&dependent, movement)?;
+        let t_per_successor = time_steps(&PerSuccessor(&dependent), movement)?;
+        for (name, t) in [
+            ("frozen", t_frozen),
+            ("dependent, row-level ∂p", t_dependent),
+            ("dependent, per-successor ∂p", t_per_successor),
+        ] {
+            println!(
+                "| {label} | {name} | {states} | {} | {:.3} | {:.3} | {:.3} | {} | {:.3} | {:.2} |",
+                states * spec.actions_per_state,
+                t.total,
+                t.refresh,
+                t.solve,
+                t.iterations,
+                t.gradient,
+                t.total / t_frozen.total
+            );
+        }
+    }
     Ok(())
 }

@@ -11,6 +11,9 @@ use parasdm::{
 };
 use proptest::prelude::*;
 
+mod common;
+use common::busiest_capacities as random_capacities;
+
 /// Users `0..u` pick a relay `u..u+k` (actions `0..k`) or, if `direct`, the base (action
 /// `k`); relays go to the base (action `k`). Costs are squared distances; the relays'
 /// positions are manipulable, the users' prescribed.
@@ -703,36 +706,6 @@ fn gradient_matches_finite_differences_with_binding_capacities() {
         let (grad, fd) = finite_difference(&model, beta, settings(route), &caps, 1e-4);
         assert_close(&grad, &fd, 1e-6);
     }
-}
-
-fn random_capacities(
-    model: &RandomModel,
-    beta: f64,
-    fraction: f64,
-    count: usize,
-) -> Option<Vec<Constraint>> {
-    let compiled = CompiledModel::new(model).ok()?;
-    let soft = SoftSolver::new(model, beta, SoftSettings::default().tolerance(1e-10))
-        .ok()?
-        .solve()
-        .ok()?
-        .clone();
-    let n = compiled.num_states();
-    let mut inflow = vec![0.0; n];
-    for r in 0..compiled.num_rows() {
-        for k in compiled.entries(r) {
-            inflow[compiled.successor(k)] += soft.fixed_point.policy[r] * compiled.probability(k);
-        }
-    }
-    let mut order: Vec<usize> = (0..n).filter(|&s| !compiled.is_terminal(s)).collect();
-    order.sort_by(|a, b| inflow[*b].total_cmp(&inflow[*a]));
-    Some(
-        order
-            .into_iter()
-            .take(count)
-            .map(|s| capacity(s, fraction * inflow[s]))
-            .collect(),
-    )
 }
 
 fn random_spec() -> impl Strategy<Value = RandomModelSpec> {

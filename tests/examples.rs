@@ -1,5 +1,7 @@
 //! Runs every example program's `main` inside the test suite.
 
+#[path = "../examples/autonomy_clustering.rs"]
+mod autonomy_clustering;
 #[path = "../examples/capacity.rs"]
 mod capacity;
 #[path = "../examples/capacity_uav.rs"]
@@ -57,4 +59,9 @@ fn capacity_uav_example() {
 #[test]
 fn uav_rain_example() {
     uav_rain::main().unwrap();
+}
+
+#[test]
+fn autonomy_clustering_example() {
+    autonomy_clustering::main().unwrap();
 }

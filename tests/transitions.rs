@@ -3,7 +3,7 @@
 //! compiled fresh at the new parameters, and the typed error of a row off the simplex.
 
 use parasdm::models::random::{RandomModel, RandomModelSpec};
-use parasdm::models::random_transitions::RandomTransitionModel;
+use parasdm::models::random_transitions::{PerSuccessor, RandomTransitionModel};
 use parasdm::soft::{LinearSolver, Method};
 use parasdm::{
     CompiledModel, CostGradient, Error, HardSettings, HardSolver, ParaSdm, Parameters, Role,
@@ -11,41 +11,8 @@ use parasdm::{
 };
 use proptest::prelude::*;
 
-/// `model` with its initial parameters replaced by `at`: the model "built fresh" at `at`.
-struct At<'a, M: ParaSdm>(&'a M, Parameters);
-
-impl<M: ParaSdm> ParaSdm for At<'_, M> {
-    fn num_states(&self) -> usize {
-        self.0.num_states()
-    }
-    fn num_actions(&self) -> usize {
-        self.0.num_actions()
-    }
-    fn discount(&self) -> f64 {
-        self.0.discount()
-    }
-    fn is_terminal(&self, s: usize) -> bool {
-        self.0.is_terminal(s)
-    }
-    fn admissible_actions(&self, s: usize, out: &mut Vec<usize>) {
-        self.0.admissible_actions(s, out)
-    }
-    fn transitions(&self, s: usize, a: usize, p: &Parameters, out: &mut Vec<(usize, f64)>) {
-        self.0.transitions(s, a, p, out)
-    }
-    fn transitions_depend_on_parameters(&self, s: usize, a: usize) -> bool {
-        self.0.transitions_depend_on_parameters(s, a)
-    }
-    fn parameters(&self) -> Parameters {
-        self.1.clone()
-    }
-    fn cost(&self, s: usize, a: usize, next: usize, p: &Parameters) -> f64 {
-        self.0.cost(s, a, next, p)
-    }
-    fn cost_gradient(&self, s: usize, a: usize, n: usize, p: &Parameters, g: &mut CostGradient) {
-        self.0.cost_gradient(s, a, n, p, g)
-    }
-}
+mod common;
+use common::{central_difference, At};
 
 fn spec() -> impl Strategy<Value = (RandomModelSpec, f64, f64)> {
     (
@@ -83,17 +50,6 @@ const BETA: f64 = 3.0;
 
 fn model_of((spec, share, depth): (RandomModelSpec, f64, f64)) -> RandomTransitionModel {
     RandomTransitionModel::new(RandomModel::new(spec), share, depth, Role::Manipulable)
-}
-
-/// `(𝒱(θ + h e_i) - 𝒱(θ - h e_i)) / 2h`.
-fn central_difference(solver: &mut SoftSolver, base: &Parameters, i: usize, h: f64) -> f64 {
-    let mut at = |x: f64| {
-        let mut p = base.clone();
-        p.as_mut_slice()[i] += x;
-        solver.set_parameters(&p).unwrap();
-        solver.solve().unwrap().fixed_point.free_energy
-    };
-    (at(h) - at(-h)) / (2.0 * h)
 }
 
 proptest! {
@@ -187,6 +143,36 @@ proptest! {
         let hf = HardSolver::new(&fresh_model, HardSettings::default()).unwrap().solve().unwrap().evaluation.values;
         for s in 0..h.len() {
             prop_assert!((h[s] - hf[s]).abs() <= 1e-9 * scale, "hard V({s}) {} vs {}", h[s], hf[s]);
+        }
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 24, ..ProptestConfig::default() })]
+
+    /// The model's row-at-once vector-Jacobian product against the trait's default built from
+    /// its per-successor derivatives, in the adjoint gradient and in a directional derivative.
+    #[test]
+    fn row_transition_gradient_matches_the_per_successor_default(spec in spec(), seed in any::<u64>()) {
+        let model = model_of(spec);
+        let per_entry = PerSuccessor(&model);
+        let mut row = SoftSolver::new(&model, BETA, settings()).unwrap();
+        let mut entry = SoftSolver::new(&per_entry, BETA, settings()).unwrap();
+        prop_assume!(row.model().transitions_depend_on_parameters());
+        row.solve().unwrap();
+        entry.solve().unwrap();
+        let (g_row, g_entry) = (row.gradient().unwrap(), entry.gradient().unwrap());
+        let scale = g_entry.iter().fold(1.0f64, |m, g| m.max(g.abs()));
+        for (i, (a, b)) in g_row.iter().zip(&g_entry).enumerate() {
+            prop_assert!((a - b).abs() <= 1e-12 * scale, "θ{i}: row {a} vs per successor {b}");
+        }
+        let d: Vec<f64> = (0..g_row.len())
+            .map(|i| ((i as u64 + 3).wrapping_mul(seed | 1) % 997) as f64 / 498.5 - 1.0)
+            .collect();
+        let (d_row, d_entry) = (row.directional_derivative(&d).unwrap(), entry.directional_derivative(&d).unwrap());
+        let scale = d_entry.iter().fold(1.0f64, |m, v| m.max(v.abs()));
+        for (s, (a, b)) in d_row.iter().zip(&d_entry).enumerate() {
+            prop_assert!((a - b).abs() <= 1e-12 * scale, "state {s}: row {a} vs per successor {b}");
         }
     }
 }

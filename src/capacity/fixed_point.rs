@@ -7,7 +7,7 @@ use crate::engine::divergence::divergence_cause;
 use crate::error::{DivergenceCause, Error, Result};
 use crate::hard::{self, HardEvaluation};
 use crate::macros::setters;
-use crate::model::compiled::CompiledModel;
+use crate::model::compiled::{CompiledModel, TransitionTerms};
 use crate::model::params::{CostGradient, Parameters};
 use crate::model::ParaSdm;
 use crate::soft::{linear_tolerance, FixedPoint, SoftSettings, SoftSolver};
@@ -452,13 +452,6 @@ impl<'m> ConstrainedSolver<'m> {
     /// [`gradient`](Self::gradient) at `sol`, a solution of this solver at its present β and
     /// parameters.
     pub(crate) fn gradient_at(&mut self, sol: &ConstrainedSolution) -> Result<Vec<f64>> {
-        if self.soft.model().transitions_depend_on_parameters() {
-            return Err(Error::Unsupported {
-                what: "constrained gradients with parameter-dependent transitions",
-                instead: "use the unconstrained soft solver's gradient, or differences of the \
-                          constrained free energy",
-            });
-        }
         let beta = self.soft.beta();
         let tolerance = self.soft.settings().tolerance;
         let model = self.soft.model();
@@ -507,7 +500,7 @@ impl<'m> ConstrainedSolver<'m> {
         // (e.g. two full UAVs sharing one undecided user): `G_A dμ = 0` then already implies
         // its own condition and `K G_Aᵀ dλ` spans the same directions, so dμ and dV are
         // unchanged while the price block stays regular. Greedy Cholesky on `G_A K G_Aᵀ`.
-        let (g, kg) = independent_rows(g, kg, tau);
+        let (active, g, kg) = independent_rows(&active, g, kg, tau);
         let na = g.len();
         // A11 = I - γ Σ_r ω_r E_r, ω = μ + Kq
         let omega: Vec<f64> = mu.iter().zip(&kq).map(|(m, k)| m + k).collect();
@@ -577,10 +570,35 @@ impl<'m> ConstrainedSolver<'m> {
                 x
             })
             .collect();
+        // where p moves with θ, so do the capacities' coefficients g_j(r) = p(t_j|r): their
+        // factor in entry (r, t) is Σ_{j caps t} [(weight_r - w_s μ_r) λ_j - μ_r y_j]
+        let mut capacities_of: Vec<Vec<(f64, f64)>> = vec![Vec::new(); n];
+        for (j, c) in self.constraints.iter().enumerate() {
+            if let Constraint::Capacity { state, .. } = *c {
+                let y_j = active.iter().position(|&a| a == j).map_or(0.0, |i| y[i]);
+                capacities_of[state].push((sol.prices[j], y_j));
+            }
+        }
+        let capacity_terms = |r: usize, k: usize| -> f64 {
+            let coefficients = &capacities_of[model.successor(k)];
+            if coefficients.is_empty() {
+                return 0.0;
+            }
+            let price_weight = weight[r] - w[model.row_state(r)] * mu[r];
+            coefficients
+                .iter()
+                .map(|&(price, y_j)| price_weight * price - mu[r] * y_j)
+                .sum()
+        };
         let layout = model.parameters();
         let mut grad = vec![0.0; layout.len()];
         let mut sink = CostGradient::accumulate(layout, &mut grad);
-        model.for_each_cost_gradient(&mut sink, |r| weight[r], |_, _| {})?;
+        let terms = TransitionTerms {
+            values: &sol.fixed_point.values,
+            gamma_over_beta: tau,
+            extra: Some(&capacity_terms),
+        };
+        model.for_each_bellman_gradient(&mut sink, |r| weight[r], |_, _| {}, terms)?;
         Ok(grad)
     }
 }
@@ -589,10 +607,11 @@ impl<'m> ConstrainedSolver<'m> {
 /// whose `K`-norm left after projecting out the rows kept before it is a fair fraction of
 /// its own and not rounding (`τ · residual > DETERMINISTIC_VARIANCE ‖g_j‖²`).
 fn independent_rows(
+    active: &[usize],
     g: Vec<Vec<f64>>,
     kg: Vec<Vec<f64>>,
     tau: f64,
-) -> (Vec<Vec<f64>>, Vec<Vec<f64>>) {
+) -> (Vec<usize>, Vec<Vec<f64>>, Vec<Vec<f64>>) {
     let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
     // the Cholesky factor rows of the kept rows' Gram matrix, against every candidate
     let mut factor: Vec<Vec<f64>> = Vec::new();
@@ -616,11 +635,13 @@ fn independent_rows(
     }
     let mut flags = vec![false; g.len()];
     keep.iter().for_each(|&i| flags[i] = true);
-    g.into_iter()
+    let (g, kg) = g
+        .into_iter()
         .zip(kg)
-        .zip(flags)
-        .filter_map(|(pair, kept)| kept.then_some(pair))
-        .unzip()
+        .zip(&flags)
+        .filter_map(|(pair, &kept)| kept.then_some(pair))
+        .unzip();
+    (keep.iter().map(|&i| active[i]).collect(), g, kg)
 }
 
 /// With γ = 1 a singular policy-evaluation system means the constrained policy never

@@ -194,6 +194,7 @@ fn transition_terms<'a>(model: &CompiledModel, sol: &'a FixedPoint) -> Transitio
     TransitionTerms {
         values: &sol.values,
         gamma_over_beta: model.gamma() / sol.beta,
+        extra: None,
     }
 }
 

@@ -99,12 +99,16 @@ pub(crate) fn plogp(p: f64) -> f64 {
 
 /// The factors a parameter-dependent row's `∂p(s'|s,a)/∂θ` multiplies in `∂Λ(s,a)/∂θ`
 /// (docs/math.md §9): `c(s,a,s') + (γ/β) log p(s'|s,a) + γ V(s')`.
-#[derive(Debug, Clone, Copy)]
+#[derive(Clone, Copy)]
 pub(crate) struct TransitionTerms<'a> {
     /// The values `V` at the fixed point.
     pub values: &'a [f64],
     /// `γ/β` (0 for the hard problem).
     pub gamma_over_beta: f64,
+    /// `extra(r, k)`: a further factor of entry `k`'s `∂p` in row `r`, not scaled by the row's
+    /// weight and taken also where that weight is 0 (the constrained gradient's terms of
+    /// capacity coefficients that move with θ, docs/math.md §7).
+    pub extra: Option<&'a dyn Fn(usize, usize) -> f64>,
 }
 
 impl std::fmt::Debug for CompiledModel<'_> {
@@ -674,9 +678,9 @@ impl<'m> CompiledModel<'m> {
 
     /// Calls `visit(s, a, s', sink)` for every entry of every row with `row_weight(r) ≠ 0`,
     /// the sink's weight set to `row_weight(r) · p`, until `visit` returns `false`; with
-    /// `transitions`, then the model's transition gradient for every entry of a
-    /// parameter-dependent row, the weight set to `row_weight(r)` times the entry's factor
-    /// (see [`TransitionTerms`]). Turns a fault the sink noted into [`Error::BadGradient`].
+    /// `transitions`, then the model's [row transition gradient](ParaSdm::transition_gradient_row)
+    /// of every parameter-dependent row, each entry's factor `row_weight(r)` times its
+    /// [`TransitionTerms`] factor plus their `extra`. Turns a fault the sink noted into [`Error::BadGradient`].
     /// `after_row` follows every row.
     fn visit_entries(
         &self,
@@ -714,10 +718,12 @@ impl<'m> CompiledModel<'m> {
                 reason: format!("{what}{reason}"),
             })
         };
+        // one dependent row's successors and the factors of their ∂p (reused)
+        let (mut successors, mut factors) = (Vec::new(), Vec::new());
         for r in rows {
             let w = row_weight(r);
+            let (s, a) = (self.row_state(r), self.row_action(r));
             if w != 0.0 {
-                let (s, a) = (self.row_state(r), self.row_action(r));
                 for k in self.entries(r) {
                     let next = self.successor(k);
                     sink.set_weight(w * self.prob[k]);
@@ -729,18 +735,34 @@ impl<'m> CompiledModel<'m> {
                         return Ok(());
                     }
                 }
-                if let Some(terms) = transitions.filter(|_| self.row_dependent[r]) {
+            }
+            if let Some(terms) = transitions.filter(|_| self.row_dependent[r]) {
+                if w != 0.0 || terms.extra.is_some() {
+                    successors.clear();
+                    factors.clear();
                     for k in self.entries(r) {
                         let next = self.successor(k);
                         let p = self.prob[k];
                         let entropy = if p > 0.0 { p.ln() } else { 0.0 };
-                        let factor = self.cost[k]
+                        let own = self.cost[k]
                             + terms.gamma_over_beta * entropy
                             + self.gamma * terms.values[next];
-                        sink.set_weight(w * factor);
-                        self.model
-                            .transition_gradient(s, a, next, &self.params, sink);
-                        if let Some(e) = fault(sink, s, a, next, "in ∂p/∂θ: ") {
+                        let extra = terms.extra.map_or(0.0, |f| f(r, k));
+                        successors.push(next);
+                        factors.push(w * own + extra);
+                    }
+                    if factors.iter().any(|&f| f != 0.0) {
+                        sink.set_weight(1.0);
+                        self.model.transition_gradient_row(
+                            s,
+                            a,
+                            &successors,
+                            &factors,
+                            &self.params,
+                            sink,
+                        );
+                        let first = successors.first().copied().unwrap_or(s);
+                        if let Some(e) = fault(sink, s, a, first, "in the row's ∂p/∂θ: ") {
                             return Err(e);
                         }
                     }

@@ -93,6 +93,33 @@ pub trait ParaSdm {
         let _ = (s, a, next, params, grad);
     }
 
+    /// Adds the row's vector-Jacobian product `Σ_k factors[k] ∂p(successors[k]|s,a; θ)/∂θ`
+    /// to `grad`, for a row that [depends on the parameters](Self::transitions_depend_on_parameters);
+    /// `successors` are the row's compiled successors (distinct), `factors` one weight per
+    /// successor. This is the form every first-order gradient asks for (docs/math.md §9).
+    ///
+    /// Default: one [`transition_gradient`](Self::transition_gradient) per successor, its
+    /// weight scaled by the factor. A model whose row probabilities share work (a softmax, a
+    /// normalisation) overrides it to take the whole row at once: for
+    /// `p_k = e^{ℓ_k} / Σ_i e^{ℓ_i}` the product is `Σ_k p_k (f_k - Σ_i p_i f_i) ∂ℓ_k/∂θ`,
+    /// linear in the row's length where the per-successor form is quadratic.
+    fn transition_gradient_row(
+        &self,
+        s: usize,
+        a: usize,
+        successors: &[usize],
+        factors: &[f64],
+        params: &Parameters,
+        grad: &mut CostGradient,
+    ) {
+        let weight = grad.weight();
+        for (&next, &factor) in successors.iter().zip(factors) {
+            grad.set_weight(weight * factor);
+            self.transition_gradient(s, a, next, params, grad);
+        }
+        grad.set_weight(weight);
+    }
+
     /// Layout, roles and initial values of the parameters. Default: none.
     fn parameters(&self) -> Parameters {
         Parameters::none(self.num_states(), self.num_actions())

@@ -468,6 +468,11 @@ impl<'a> CostGradient<'a> {
         self.weight = weight;
     }
 
+    /// The weight every added derivative is multiplied by.
+    pub(crate) fn weight(&self) -> f64 {
+        self.weight
+    }
+
     /// Takes the directional sum accumulated so far and resets it.
     pub(crate) fn take_directional(&mut self) -> f64 {
         match &mut self.target {

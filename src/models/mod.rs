@@ -2,6 +2,8 @@
 //!
 //! * [`relay`]: users that route packets through relays (small cells, UAVs) to a base station;
 //! * [`clustering`]: points served by facilities (deterministic-annealing clustering);
+//! * [`autonomy`]: clustering where points stray from their facility with probabilities that
+//!   move with the facilities (autonomy-aware clustering);
 //! * [`instances`]: seeded instance generators for both;
 //! * [`uav`]: seeded moving-UAV scenarios (the paper's Simulation section).
 //!
@@ -10,6 +12,7 @@
 //! rows, and `baselines` the classical methods annealing is measured
 //! against (k-means, shortest paths, local descent).
 
+pub mod autonomy;
 #[cfg(any(test, feature = "test-helpers"))]
 pub mod baselines;
 pub mod clustering;

@@ -193,6 +193,38 @@ impl ParaSdm for RandomTransitionModel {
         grad.add_block(Owner::Environment(0), &d[..2]);
         grad.add_eta(a, &d[2..]);
     }
+    /// The whole row at once: `Σ_j f_j ∂p_j = Σ_j p_j (f_j - f̄) ∂ℓ_j`, `f̄ = Σ_i p_i f_i`.
+    fn transition_gradient_row(
+        &self,
+        s: usize,
+        a: usize,
+        successors: &[usize],
+        factors: &[f64],
+        p: &Parameters,
+        grad: &mut CostGradient,
+    ) {
+        let Some((row, len)) = self.softmax_row(s, a, p) else {
+            return;
+        };
+        let factor_of = |next: usize| {
+            successors
+                .iter()
+                .position(|&t| t == next)
+                .map_or(0.0, |i| factors[i])
+        };
+        let mean: f64 = row[..len].iter().map(|&(t, pt)| pt * factor_of(t)).sum();
+        let mut d = [0.0; 3];
+        for &(t, pt) in &row[..len] {
+            let weight = pt * (factor_of(t) - mean);
+            let slope = Self::logit_slope(s, a, t);
+            for c in 0..3 {
+                d[c] += weight * slope[c];
+            }
+        }
+        grad.add_zeta(s, &d[..2]);
+        grad.add_block(Owner::Environment(0), &d[..2]);
+        grad.add_eta(a, &d[2..]);
+    }
     fn parameters(&self) -> Parameters {
         self.params.clone()
     }
@@ -219,5 +251,66 @@ impl ParaSdm for RandomTransitionModel {
     }
     fn state_weight(&self, s: usize) -> f64 {
         self.base.state_weight(s)
+    }
+}
+
+/// A [`RandomTransitionModel`] seen without its row-level
+/// [`transition_gradient_row`](ParaSdm::transition_gradient_row): the engine takes the trait's
+/// default, one per-successor [`transition_gradient`](ParaSdm::transition_gradient) per entry
+/// (each re-evaluating its row's softmax). The reference route for the row-level product,
+/// and its cost in the benchmark.
+#[derive(Debug, Clone, Copy)]
+pub struct PerSuccessor<'a>(pub &'a RandomTransitionModel);
+
+impl ParaSdm for PerSuccessor<'_> {
+    fn num_states(&self) -> usize {
+        self.0.num_states()
+    }
+    fn num_actions(&self) -> usize {
+        self.0.num_actions()
+    }
+    fn discount(&self) -> f64 {
+        self.0.discount()
+    }
+    fn is_terminal(&self, s: usize) -> bool {
+        self.0.is_terminal(s)
+    }
+    fn admissible_actions(&self, s: usize, out: &mut Vec<usize>) {
+        self.0.admissible_actions(s, out)
+    }
+    fn transitions(&self, s: usize, a: usize, p: &Parameters, out: &mut Vec<(usize, f64)>) {
+        self.0.transitions(s, a, p, out)
+    }
+    fn transitions_depend_on_parameters(&self, s: usize, a: usize) -> bool {
+        self.0.transitions_depend_on_parameters(s, a)
+    }
+    fn transition_gradient(
+        &self,
+        s: usize,
+        a: usize,
+        next: usize,
+        p: &Parameters,
+        grad: &mut CostGradient,
+    ) {
+        self.0.transition_gradient(s, a, next, p, grad)
+    }
+    fn parameters(&self) -> Parameters {
+        self.0.parameters()
+    }
+    fn cost(&self, s: usize, a: usize, next: usize, p: &Parameters) -> f64 {
+        self.0.cost(s, a, next, p)
+    }
+    fn cost_gradient(
+        &self,
+        s: usize,
+        a: usize,
+        next: usize,
+        p: &Parameters,
+        grad: &mut CostGradient,
+    ) {
+        self.0.cost_gradient(s, a, next, p, grad)
+    }
+    fn state_weight(&self, s: usize) -> f64 {
+        self.0.state_weight(s)
     }
 }

@@ -4,7 +4,10 @@
 
 pub mod cli;
 
-use parasdm::{CostGradient, ParaSdm, Parameters};
+use parasdm::capacity::Constraint;
+use parasdm::{
+    CompiledModel, CostGradient, FixedPointSolver, ParaSdm, Parameters, SoftSettings, SoftSolver,
+};
 
 /// One admissible `(state, action)` with its successors and a cost per successor.
 #[derive(Clone, Debug)]
@@ -128,4 +131,93 @@ pub fn two_users_json() -> serde_json::Value {
         ],
         "solver": {"beta": 20.0}
     })
+}
+
+/// Capacities `fraction ×` the unconstrained one-step inflow at β on the `count` busiest
+/// non-terminal states of `model` (so each of them binds); `None` if the model does not solve.
+pub fn busiest_capacities(
+    model: &dyn ParaSdm,
+    beta: f64,
+    fraction: f64,
+    count: usize,
+) -> Option<Vec<Constraint>> {
+    let compiled = CompiledModel::new(model).ok()?;
+    let soft = SoftSolver::new(model, beta, SoftSettings::default().tolerance(1e-10))
+        .ok()?
+        .solve()
+        .ok()?
+        .clone();
+    let n = compiled.num_states();
+    let mut inflow = vec![0.0; n];
+    for r in 0..compiled.num_rows() {
+        for k in compiled.entries(r) {
+            inflow[compiled.successor(k)] += soft.fixed_point.policy[r] * compiled.probability(k);
+        }
+    }
+    let mut order: Vec<usize> = (0..n).filter(|&s| !compiled.is_terminal(s)).collect();
+    order.sort_by(|a, b| inflow[*b].total_cmp(&inflow[*a]));
+    Some(
+        order
+            .into_iter()
+            .take(count)
+            .map(|state| Constraint::Capacity {
+                state,
+                capacity: fraction * inflow[state],
+            })
+            .collect(),
+    )
+}
+
+/// `model` with its initial parameters replaced by `at`: the model "built fresh" at `at`
+/// (the transition gradient is not forwarded: solvers of this wrapper differentiate nothing
+/// through the transitions).
+pub struct At<'a, M: ParaSdm>(pub &'a M, pub Parameters);
+
+impl<M: ParaSdm> ParaSdm for At<'_, M> {
+    fn num_states(&self) -> usize {
+        self.0.num_states()
+    }
+    fn num_actions(&self) -> usize {
+        self.0.num_actions()
+    }
+    fn discount(&self) -> f64 {
+        self.0.discount()
+    }
+    fn is_terminal(&self, s: usize) -> bool {
+        self.0.is_terminal(s)
+    }
+    fn admissible_actions(&self, s: usize, out: &mut Vec<usize>) {
+        self.0.admissible_actions(s, out)
+    }
+    fn transitions(&self, s: usize, a: usize, p: &Parameters, out: &mut Vec<(usize, f64)>) {
+        self.0.transitions(s, a, p, out)
+    }
+    fn transitions_depend_on_parameters(&self, s: usize, a: usize) -> bool {
+        self.0.transitions_depend_on_parameters(s, a)
+    }
+    fn parameters(&self) -> Parameters {
+        self.1.clone()
+    }
+    fn cost(&self, s: usize, a: usize, next: usize, p: &Parameters) -> f64 {
+        self.0.cost(s, a, next, p)
+    }
+    fn cost_gradient(&self, s: usize, a: usize, n: usize, p: &Parameters, g: &mut CostGradient) {
+        self.0.cost_gradient(s, a, n, p, g)
+    }
+}
+
+/// `(𝒱(θ + h e_i) - 𝒱(θ - h e_i)) / 2h` by `solver` around `base` (left at `θ - h e_i`).
+pub fn central_difference<'m>(
+    solver: &mut impl FixedPointSolver<'m>,
+    base: &Parameters,
+    i: usize,
+    h: f64,
+) -> f64 {
+    let mut at = |x: f64| {
+        let mut p = base.clone();
+        p.as_mut_slice()[i] += x;
+        solver.set_parameters(&p).unwrap();
+        solver.solve().unwrap().as_ref().free_energy
+    };
+    (at(h) - at(-h)) / (2.0 * h)
 }
