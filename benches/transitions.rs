@@ -18,57 +18,9 @@
 //! solve (with its iteration count) and adjoint gradient.
 
 use parasdm::models::random::{RandomModel, RandomModelSpec};
-use parasdm::models::random_transitions::RandomTransitionModel;
-use parasdm::{CostGradient, ParaSdm, Parameters, Role, SoftSettings, SoftSolver};
+use parasdm::models::random_transitions::{PerSuccessor, RandomTransitionModel};
+use parasdm::{ParaSdm, Role, SoftSettings, SoftSolver};
 use std::time::Instant;
-
-/// The dependent model without its row-level `transition_gradient_row`: the engine takes the
-/// trait's default, one per-successor `transition_gradient` per entry (each re-evaluating its
-/// row's softmax).
-struct PerSuccessor<'a>(&'a RandomTransitionModel);
-
-impl ParaSdm for PerSuccessor<'_> {
-    fn num_states(&self) -> usize {
-        self.0.num_states()
-    }
-    fn num_actions(&self) -> usize {
-        self.0.num_actions()
-    }
-    fn discount(&self) -> f64 {
-        self.0.discount()
-    }
-    fn is_terminal(&self, s: usize) -> bool {
-        self.0.is_terminal(s)
-    }
-    fn admissible_actions(&self, s: usize, out: &mut Vec<usize>) {
-        self.0.admissible_actions(s, out)
-    }
-    fn transitions(&self, s: usize, a: usize, p: &Parameters, out: &mut Vec<(usize, f64)>) {
-        self.0.transitions(s, a, p, out)
-    }
-    fn transitions_depend_on_parameters(&self, s: usize, a: usize) -> bool {
-        self.0.transitions_depend_on_parameters(s, a)
-    }
-    fn transition_gradient(
-        &self,
-        s: usize,
-        a: usize,
-        n: usize,
-        p: &Parameters,
-        g: &mut CostGradient,
-    ) {
-        self.0.transition_gradient(s, a, n, p, g)
-    }
-    fn parameters(&self) -> Parameters {
-        self.0.parameters()
-    }
-    fn cost(&self, s: usize, a: usize, next: usize, p: &Parameters) -> f64 {
-        self.0.cost(s, a, next, p)
-    }
-    fn cost_gradient(&self, s: usize, a: usize, n: usize, p: &Parameters, g: &mut CostGradient) {
-        self.0.cost_gradient(s, a, n, p, g)
-    }
-}
 
 /// What moves at every step.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
