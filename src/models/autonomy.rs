@@ -13,6 +13,10 @@
 //! transitions move with the facilities. With `ε = 0` this is the plain
 //! [`Clustering`](crate::models::clustering::Clustering) model.
 //!
+//! (A tabular file can state the same transitions with its `softmax` expression; this model
+//! builds instances from point sets, takes each row's ∂p product in one pass
+//! ([`ParaSdm::transition_gradient_row`]) and offers the variant below.)
+//!
 //! The gradient of `p` is exact; [`AutonomyClustering::without_transition_gradient`] keeps the
 //! transitions moving with the facilities but drops `∂p/∂θ` from every gradient (the
 //! transitions are treated as constant where the parameters are optimised), for comparison.
