@@ -10,6 +10,7 @@ use proptest::prelude::*;
 use proptest::strategy::ValueTree;
 
 mod common;
+use common::strategies::random_spec;
 use common::{busiest_capacities, central_difference, At};
 
 const BETA: f64 = 8.0;
@@ -22,27 +23,10 @@ fn settings() -> ConstrainedSettings {
 
 fn spec() -> impl Strategy<Value = (RandomModelSpec, f64, f64)> {
     (
-        5usize..15,
-        2usize..4,
-        2usize..4,
-        prop_oneof![Just(0.9), Just(1.0)],
-        any::<u64>(),
+        random_spec(5..15, 2..4, 2..4, &[0.9, 1.0]),
         0.5f64..1.0,
         prop_oneof![Just(0.0), Just(6.0)],
     )
-        .prop_map(|(states, k, m, discount, seed, share, depth)| {
-            let spec = RandomModelSpec {
-                states,
-                actions_per_state: k,
-                actions: k + 1,
-                successors_per_row: m,
-                terminal_states: 1 + states / 10,
-                discount,
-                distance_weight: 0.3,
-                seed,
-            };
-            (spec, share, depth)
-        })
 }
 
 fn model_of((spec, share, depth): (RandomModelSpec, f64, f64)) -> RandomTransitionModel {

@@ -12,31 +12,15 @@ use parasdm::{
 use proptest::prelude::*;
 
 mod common;
+use common::strategies::random_spec;
 use common::{central_difference, At};
 
 fn spec() -> impl Strategy<Value = (RandomModelSpec, f64, f64)> {
     (
-        5usize..25,
-        1usize..4,
-        2usize..5,
-        prop_oneof![Just(0.5), Just(0.9), Just(0.98)],
-        any::<u64>(),
+        random_spec(5..25, 1..4, 2..5, &[0.5, 0.9, 0.98]),
         0.3f64..1.0,
         prop_oneof![Just(0.0), Just(6.0), Just(14.0)],
     )
-        .prop_map(|(states, k, m, discount, seed, share, depth)| {
-            let spec = RandomModelSpec {
-                states,
-                actions_per_state: k,
-                actions: k + 1,
-                successors_per_row: m,
-                terminal_states: 1 + states / 10,
-                discount,
-                distance_weight: 0.3,
-                seed,
-            };
-            (spec, share, depth)
-        })
 }
 
 fn settings() -> SoftSettings {
