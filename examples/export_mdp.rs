@@ -91,11 +91,12 @@ impl Run {
     }
 }
 
-fn write_raw<T: Copy>(
+/// Writes `data` as the raw little-endian array `dir/name`, each value encoded by `to_le`.
+fn write_raw<T: Copy, const N: usize>(
     dir: &Path,
     name: &str,
     data: &[T],
-    to_le: impl Fn(T) -> Vec<u8>,
+    to_le: fn(T) -> [u8; N],
 ) -> std::io::Result<()> {
     let mut f = std::io::BufWriter::new(std::fs::File::create(dir.join(name))?);
     for &x in data {
@@ -220,12 +221,8 @@ fn runs_json(runs: &[Run]) -> serde_json::Value {
 /// Re-times parasdm on the model with `n` states exported to `dir` (its reference values
 /// read back from there) and prints the runs as one JSON line.
 fn retime(n: usize, dir: &Path, repeats: usize) -> Result<(), Box<dyn std::error::Error>> {
-    let bytes = std::fs::read(dir.join("v_ref.f64"))
+    let reference = read_raw(dir, "v_ref.f64", f64::from_le_bytes)
         .map_err(|e| format!("{}: {e} (export first)", dir.join("v_ref.f64").display()))?;
-    let reference: Vec<f64> = bytes
-        .chunks_exact(8)
-        .map(|b| f64::from_le_bytes(b.try_into().expect("8 bytes")))
-        .collect();
     if reference.len() != n {
         return Err(format!(
             "{} holds {} values, not {n}",
@@ -304,16 +301,14 @@ impl Exported {
     /// Writes the arrays into `dir` (`header` gets the sizes and is written by the caller).
     fn write(&self, dir: &Path, reference: &[f64]) -> std::io::Result<()> {
         std::fs::create_dir_all(dir)?;
-        let u32s = |x: u32| x.to_le_bytes().to_vec();
-        let f64s = |x: f64| x.to_le_bytes().to_vec();
-        write_raw(dir, "s.u32", &self.s_idx, u32s)?;
-        write_raw(dir, "a.u32", &self.a_idx, u32s)?;
-        write_raw(dir, "ptr.u64", &self.ptr, |x| x.to_le_bytes().to_vec())?;
-        write_raw(dir, "succ.u32", &self.succ, u32s)?;
-        write_raw(dir, "prob.f64", &self.prob, f64s)?;
-        write_raw(dir, "reward.f64", &self.reward, f64s)?;
-        write_raw(dir, "terminal.u32", &self.terminal, u32s)?;
-        write_raw(dir, "v_ref.f64", reference, f64s)
+        write_raw(dir, "s.u32", &self.s_idx, u32::to_le_bytes)?;
+        write_raw(dir, "a.u32", &self.a_idx, u32::to_le_bytes)?;
+        write_raw(dir, "ptr.u64", &self.ptr, u64::to_le_bytes)?;
+        write_raw(dir, "succ.u32", &self.succ, u32::to_le_bytes)?;
+        write_raw(dir, "prob.f64", &self.prob, f64::to_le_bytes)?;
+        write_raw(dir, "reward.f64", &self.reward, f64::to_le_bytes)?;
+        write_raw(dir, "terminal.u32", &self.terminal, u32::to_le_bytes)?;
+        write_raw(dir, "v_ref.f64", reference, f64::to_le_bytes)
     }
 
     /// Reads back the arrays [`Exported::write`] wrote into `dir` (sizes from `header.json`).
@@ -325,29 +320,17 @@ impl Exported {
                 .as_f64()
                 .ok_or_else(|| format!("{}: no number {name:?}", dir.display()))
         };
-        let u32s = |name: &str| -> Result<Vec<u32>, Box<dyn std::error::Error>> {
-            Ok(read_raw(dir, name, 4)?
-                .map(|b| u32::from_le_bytes(b.try_into().expect("4 bytes")))
-                .collect())
-        };
-        let f64s = |name: &str| -> Result<Vec<f64>, Box<dyn std::error::Error>> {
-            Ok(read_raw(dir, name, 8)?
-                .map(|b| f64::from_le_bytes(b.try_into().expect("8 bytes")))
-                .collect())
-        };
         Ok(Exported {
             states: field("states")? as usize,
             actions: field("actions")? as usize,
             discount: field("discount")?,
-            s_idx: u32s("s.u32")?,
-            a_idx: u32s("a.u32")?,
-            ptr: read_raw(dir, "ptr.u64", 8)?
-                .map(|b| u64::from_le_bytes(b.try_into().expect("8 bytes")))
-                .collect(),
-            succ: u32s("succ.u32")?,
-            prob: f64s("prob.f64")?,
-            reward: f64s("reward.f64")?,
-            terminal: u32s("terminal.u32")?,
+            s_idx: read_raw(dir, "s.u32", u32::from_le_bytes)?,
+            a_idx: read_raw(dir, "a.u32", u32::from_le_bytes)?,
+            ptr: read_raw(dir, "ptr.u64", u64::from_le_bytes)?,
+            succ: read_raw(dir, "succ.u32", u32::from_le_bytes)?,
+            prob: read_raw(dir, "prob.f64", f64::from_le_bytes)?,
+            reward: read_raw(dir, "reward.f64", f64::from_le_bytes)?,
+            terminal: read_raw(dir, "terminal.u32", u32::from_le_bytes)?,
         })
     }
 
@@ -396,14 +379,17 @@ impl Exported {
     }
 }
 
-fn read_raw(
+/// Reads the raw little-endian array `dir/name` of `N`-byte values, decoded by `from_le`.
+fn read_raw<T, const N: usize>(
     dir: &Path,
     name: &str,
-    width: usize,
-) -> std::io::Result<impl Iterator<Item = Vec<u8>>> {
+    from_le: fn([u8; N]) -> T,
+) -> std::io::Result<Vec<T>> {
     let bytes = std::fs::read(dir.join(name))?;
-    let chunks: Vec<Vec<u8>> = bytes.chunks_exact(width).map(<[u8]>::to_vec).collect();
-    Ok(chunks.into_iter())
+    Ok(bytes
+        .chunks_exact(N)
+        .map(|b| from_le(b.try_into().expect("chunks of N bytes")))
+        .collect())
 }
 
 /// Draws, solves and exports the model with `n` states; returns parasdm's timed runs, each
