@@ -16,7 +16,9 @@
 //!   away from the optimum, speed limit 5 while they walk): accepted steps where 𝒱 rose (relative
 //!   tolerance 1e-9) and ‖F‖ final / initial;
 //! * `step`: one control step (warm-started Bellman solve, adjoint, u) for 1,000 users and
-//!   20 UAVs;
+//!   20 UAVs (`--step-sizes=users:uavs,...` for others, e.g. `100:20,1000:20,10000:20,100000:100`
+//!   for the growth table; past 10,000 users only the components route runs), with the time
+//!   per transition entry and the process's peak resident memory after each size;
 //! * `rain`: the UAV network in moving rain (`models/uav-rain.json`: parameter-dependent
 //!   transitions, a drifting rain cell) under the file's tracking law against frame-by-frame
 //!   re-annealing at the same output times: wall time and hard cost at every output time.
@@ -36,14 +38,27 @@ use std::time::Instant;
 struct Options {
     sections: Vec<String>,
     quick: bool,
+    /// `(users, UAVs)` of the `step` section.
+    step_sizes: Vec<(usize, usize)>,
 }
 
 fn options() -> Options {
     let mut o = Options {
         sections: Vec::new(),
         quick: false,
+        step_sizes: vec![(1000, 20)],
     };
     for arg in std::env::args().skip(1) {
+        if let Some(list) = arg.strip_prefix("--step-sizes=") {
+            o.step_sizes = list
+                .split(',')
+                .filter_map(|pair| {
+                    let (users, uavs) = pair.split_once(':')?;
+                    Some((users.trim().parse().ok()?, uavs.trim().parse().ok()?))
+                })
+                .collect();
+            continue;
+        }
         match arg.as_str() {
             "--quick" => o.quick = true,
             "--bench" => {}
@@ -255,9 +270,10 @@ fn step_times(
     model: &parasdm::models::relay::RelayNetwork,
     route: Decomposition,
     reps: usize,
-) -> parasdm::Result<(Vec<f64>, f64)> {
+) -> parasdm::Result<(Vec<f64>, f64, usize)> {
     let settings = SoftSettings::default().decomposition(route);
     let mut solver = SoftSolver::new(model, 10.0, settings)?;
+    let entries = solver.model().num_entries();
     let mut params = model.parameters();
     let manipulable = params.components_with(Role::Manipulable);
     let prescribed = params.components_with(Role::Prescribed);
@@ -290,7 +306,19 @@ fn step_times(
         }
     }
     times.sort_by(f64::total_cmp);
-    Ok((times, stats(&sweeps).0))
+    Ok((times, stats(&sweeps).0, entries))
+}
+
+/// The process's peak resident memory so far in MB (`VmHWM` of /proc/self/status; 0 where
+/// that is not available).
+fn peak_memory_mb() -> f64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|status| {
+            let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+            line.split_whitespace().nth(1)?.parse::<f64>().ok()
+        })
+        .map_or(0.0, |kb| kb / 1024.0)
 }
 
 /// Euler step of the control-step benchmark.
@@ -299,13 +327,12 @@ const STEP_DT: f64 = 1e-3;
 fn step(o: &Options) -> parasdm::Result<()> {
     let reps = if o.quick { 5 } else { 30 };
     println!(
-        "\n### One control step (1,000 users, 20 UAVs, β = 10, warm-started, Euler Δt = {STEP_DT}, {} threads)\n",
+        "\n### One control step (β = 10, warm-started, Euler Δt = {STEP_DT}, {} threads)\n",
         rayon::current_num_threads()
     );
-    println!("| route | steps | median (ms) | mean (ms) | min (ms) | max (ms) | mean Bellman backups | median / components route |");
-    println!("|---|---|---|---|---|---|---|---|");
-    let mut first = None;
-    for (users, uavs) in [(1000, 20)] {
+    println!("| users | UAVs | route | steps | median (ms) | mean (ms) | min (ms) | max (ms) | mean Bellman backups | median / components route | entries | median ns / entry | peak MB |");
+    println!("|---:|---:|---|---|---|---|---|---|---|---|---:|---:|---:|");
+    for &(users, uavs) in &o.step_sizes {
         let scenario = UavScenario {
             users,
             uavs,
@@ -313,19 +340,28 @@ fn step(o: &Options) -> parasdm::Result<()> {
             ..UavScenario::default()
         };
         let model = scenario.build()?;
-        for route in [Decomposition::Components, Decomposition::WholeModel] {
-            let (times, sweeps) = step_times(&model, route, reps)?;
+        let mut first = None;
+        let routes: &[Decomposition] = if users <= 10_000 {
+            &[Decomposition::Components, Decomposition::WholeModel]
+        } else {
+            &[Decomposition::Components]
+        };
+        for &route in routes {
+            let reps = if users > 10_000 { reps.min(10) } else { reps };
+            let (times, sweeps, entries) = step_times(&model, route, reps)?;
             let (mean, min, max) = stats(&times);
             let median = times[times.len() / 2];
             let base = *first.get_or_insert(median);
             println!(
-                "| {route:?} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {sweeps:.1} | {:.2} |",
+                "| {users} | {uavs} | {route:?} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {sweeps:.1} | {:.2} | {entries} | {:.1} | {:.0} |",
                 times.len(),
                 1e3 * median,
                 1e3 * mean,
                 1e3 * min,
                 1e3 * max,
-                median / base
+                median / base,
+                1e9 * median / entries as f64,
+                peak_memory_mb()
             );
         }
     }

@@ -216,8 +216,8 @@ proptest! {
     }
 }
 
-/// Auto takes the components route on a model of small cycles, and the whole model on a
-/// layered one (every component trivial) and on a random one whose giant component exceeds
+/// Auto takes the components route on a model of small cycles and on a layered one (every
+/// component trivial), and the whole model on a random one whose giant component exceeds
 /// the dense-block limit.
 #[test]
 fn auto_decides_by_the_components() {
@@ -226,7 +226,7 @@ fn auto_decides_by_the_components() {
     assert_eq!(solver.decomposition(), Decomposition::Components);
     let layered = Grouped::new(200, 1, 3, 1.0, 1);
     let solver = SoftSolver::new(&layered, 1.0, SoftSettings::default()).unwrap();
-    assert_eq!(solver.decomposition(), Decomposition::WholeModel);
+    assert_eq!(solver.decomposition(), Decomposition::Components);
     let random = RandomModel::new(RandomModelSpec {
         states: 2000,
         seed: 3,

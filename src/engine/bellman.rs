@@ -54,41 +54,52 @@ impl SharedMut {
     }
 }
 
-/// Runs `kernel(lo, hi, states_out, rows_out)` for chunks `lo..hi` of states, where
-/// `states_out` is `state_out[lo..hi]` and `rows_out` the slice of a row-indexed output
-/// belonging to those states; returns the maximum of the kernels' results. Runs in parallel
-/// over chunks when asked to and there are at least two.
+/// Runs `kernel(lo, hi, states_out, rows_out, policy_out)` for chunks `lo..hi` of the states
+/// `range`, where `state_out` belongs to the states of `range` and `row_out` (and
+/// `policy_out`, if given) to their rows: `states_out` is the part of `state_out` of the
+/// states `lo..hi`, `rows_out` the part of `row_out` of their rows. Returns the maximum of
+/// the kernels' results. Runs in parallel over chunks when asked to and there are at least
+/// two.
 fn for_each_chunk<K>(
     model: &CompiledModel,
+    range: std::ops::Range<usize>,
     state_out: &mut [f64],
     row_out: &mut [f64],
+    policy_out: Option<&mut [f64]>,
     parallel: bool,
     kernel: K,
 ) -> f64
 where
-    K: Fn(usize, usize, &mut [f64], &mut [f64]) -> f64 + Sync,
+    K: Fn(usize, usize, &mut [f64], &mut [f64], Option<&mut [f64]>) -> f64 + Sync,
 {
-    let n = model.num_states();
-    assert_eq!(state_out.len(), n);
-    assert_eq!(row_out.len(), model.num_rows());
     let state_rows = model.rows_ref().state_rows;
+    let (first, end) = (range.start, range.end);
+    let row_base = state_rows[first] as usize;
+    assert_eq!(state_out.len(), end - first);
+    assert_eq!(row_out.len(), state_rows[end] as usize - row_base);
     let states = SharedMut(state_out.as_mut_ptr());
     let rows = SharedMut(row_out.as_mut_ptr());
+    let policy = policy_out.map(|p| {
+        assert_eq!(p.len(), row_out.len());
+        SharedMut(p.as_mut_ptr())
+    });
     let run = |chunk: usize| -> f64 {
-        let (lo, hi) = (chunk * CHUNK_STATES, ((chunk + 1) * CHUNK_STATES).min(n));
+        let lo = first + chunk * CHUNK_STATES;
+        let hi = (lo + CHUNK_STATES).min(end);
         let (r0, r1) = (state_rows[lo] as usize, state_rows[hi] as usize);
         // SAFETY: states `lo..hi` and their rows `r0..r1` belong to this chunk only (rows are
         // numbered state by state), both lie within the buffers (lengths asserted above), and
         // both buffers outlive the call.
-        let (out_states, out_rows) = unsafe {
+        let (out_states, out_rows, out_policy) = unsafe {
             (
-                std::slice::from_raw_parts_mut(states.at(lo), hi - lo),
-                std::slice::from_raw_parts_mut(rows.at(r0), r1 - r0),
+                std::slice::from_raw_parts_mut(states.at(lo - first), hi - lo),
+                std::slice::from_raw_parts_mut(rows.at(r0 - row_base), r1 - r0),
+                policy.map(|p| std::slice::from_raw_parts_mut(p.at(r0 - row_base), r1 - r0)),
             )
         };
-        kernel(lo, hi, out_states, out_rows)
+        kernel(lo, hi, out_states, out_rows, out_policy)
     };
-    let chunks = n.div_ceil(CHUNK_STATES);
+    let chunks = (end - first).div_ceil(CHUNK_STATES);
     if parallel && chunks > 1 {
         (0..chunks)
             .into_par_iter()
@@ -127,6 +138,34 @@ pub(crate) fn soft_backup(
     lambda: &mut [f64],
     parallel: bool,
 ) -> f64 {
+    assert_eq!(tv.len(), model.num_states());
+    let out = BackupOut {
+        values: tv,
+        lambda,
+        policy: None,
+    };
+    soft_backup_states(model, t, v, 0..model.num_states(), out, parallel)
+}
+
+/// Where [`soft_backup_states`] writes: `T(v)` of the states of its range, `Λ(v)` of their
+/// rows and, if given, the Gibbs policy `μ(a|s) = e^{-(β/γ)(Λ - m)} / Σ_a e^{-(β/γ)(Λ - m)}`
+/// of their rows from the same exponentials (indexed from the range's first state and row).
+pub(crate) struct BackupOut<'a> {
+    pub values: &'a mut [f64],
+    pub lambda: &'a mut [f64],
+    pub policy: Option<&'a mut [f64]>,
+}
+
+/// [`soft_backup`] of the states `range` alone, into `out` (see [`BackupOut`]). Returns
+/// `max |T(v) - v|` over them.
+pub(crate) fn soft_backup_states(
+    model: &CompiledModel,
+    t: Temperature,
+    v: &[f64],
+    range: std::ops::Range<usize>,
+    out: BackupOut,
+    parallel: bool,
+) -> f64 {
     let RowsRef {
         state_rows,
         row_entries,
@@ -139,7 +178,12 @@ pub(crate) fn soft_backup(
     // SAFETY: `CompiledModel::new` checks every successor index against the number of
     // states, which is the length of `v` (asserted above).
     let at = |next: u32| unsafe { *v.get_unchecked(next as usize) };
-    let kernel = |lo: usize, hi: usize, out_v: &mut [f64], out_lambda: &mut [f64]| -> f64 {
+    let kernel = |lo: usize,
+                  hi: usize,
+                  out_v: &mut [f64],
+                  out_lambda: &mut [f64],
+                  mut out_policy: Option<&mut [f64]>|
+     -> f64 {
         // local copies, so that the hot loops keep them in registers
         let (gamma, gob, bog) = (t.gamma, t.gamma_over_beta, t.beta_over_gamma);
         let (state_rows, row_entries, succ, prob) = (state_rows, row_entries, succ, prob);
@@ -189,6 +233,16 @@ pub(crate) fn soft_backup(
                     shifted[rows].iter().sum::<f64>()
                 }
             }));
+            if let Some(policy) = out_policy.as_deref_mut() {
+                for (s, &z) in (b..be).zip(&sums) {
+                    let rows = state_rows[s] as usize - rb0..state_rows[s + 1] as usize - rb0;
+                    let inv = 1.0 / z;
+                    let out = &mut policy[rb0 - base + rows.start..rb0 - base + rows.end];
+                    for (mu, &e) in out.iter_mut().zip(&shifted[rows]) {
+                        *mu = e * inv;
+                    }
+                }
+            }
             ln_in_place(&mut sums);
             for (s, log_z) in (b..be).zip(&sums) {
                 let value = if state_rows[s] == state_rows[s + 1] {
@@ -202,7 +256,12 @@ pub(crate) fn soft_backup(
         }
         worst
     };
-    for_each_chunk(model, tv, lambda, parallel, kernel)
+    let BackupOut {
+        values,
+        lambda,
+        policy,
+    } = out;
+    for_each_chunk(model, range, values, lambda, policy, parallel, kernel)
 }
 
 /// The soft backup of state `s` alone (the same arithmetic as [`soft_backup`]): writes
@@ -242,7 +301,7 @@ pub(crate) fn soft_backup_state(
 
 /// `xs[i] ← e^{xs[i]}` for arguments `≤ 0` by [`exp_nonpositive`], with AVX2 when the CPU
 /// has it (four lanes instead of SSE2's two).
-fn exp_in_place(xs: &mut [f64]) {
+pub(crate) fn exp_in_place(xs: &mut [f64]) {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU supports AVX2, checked just above.
@@ -335,9 +394,13 @@ fn ln_at_least_one(z: f64) -> f64 {
 /// Cody–Waite reduction `x = n ln 2 + r`, `n = round(x / ln 2)`, `|r| ≤ ln 2 / 2`, with `ln 2`
 /// split in a part exact under multiplication by `n` and a remainder; then
 /// `e^r ≈ Σ_{k=0}^{13} r^k / k!` (truncation below 5e-18 relative; evaluated by Estrin's
-/// scheme) and `e^x = e^r · 2^{n₁} · 2^{n₂}`, `n₁ + n₂ = n`, so that results down to the
-/// subnormal range are rounded once. Arguments below -746 give 0 (as `f64::exp` does below -745.14); NaN
-/// gives NaN. Relative error below 5e-16 for `x ≥ -708` (see the tests).
+/// scheme) and `e^x = e^r · 2^{n₁} · 2^{n₂}`, `n₁ + n₂ = n`. Arguments below
+/// [`EXP_FLUSH`] (where `e^x` is within 1.2e-308 of the smallest normal double) give exactly
+/// 0: every use adds the result to, or divides it by, a sum `≥ 1`, which such a term cannot
+/// change, and computing it would take the CPU's slow subnormal path (a microcode assist of
+/// about a hundred cycles per value, which dominated the backup of one-hop clustering at
+/// large β, where most exponents are far below -708). NaN gives NaN. Relative error below
+/// 5e-16 for `x ≥ EXP_FLUSH` (see the tests).
 #[inline(always)]
 fn exp_nonpositive(x: f64) -> f64 {
     const LOG2_E: f64 = std::f64::consts::LOG2_E;
@@ -358,8 +421,10 @@ fn exp_nonpositive(x: f64) -> f64 {
         1.0 / 479_001_600.0,
         1.0 / 6_227_020_800.0,
     ];
-    // a comparison (not `max`) keeps NaN
-    let x = if x < -746.0 { -746.0 } else { x };
+    // a comparison keeps NaN (false for it); the flushed arguments compute e^0 and are
+    // replaced by 0 below, so that no step of the arithmetic leaves the normal range
+    let flushed = x < EXP_FLUSH;
+    let x = if flushed { 0.0 } else { x };
     let t = x * LOG2_E + SHIFTER;
     let n = t - SHIFTER;
     let r = (x - n * LN2_HI) - n * LN2_LO;
@@ -376,7 +441,29 @@ fn exp_nonpositive(x: f64) -> f64 {
         .wrapping_sub(SHIFTER.to_bits());
     let n2 = n_all.wrapping_sub(n1);
     let scale = |k: u64| f64::from_bits(k.wrapping_add(1023) << 52);
-    p * scale(n1) * scale(n2)
+    let value = p * scale(n1) * scale(n2);
+    if flushed {
+        0.0
+    } else {
+        value
+    }
+}
+
+/// Below this argument [`exp_nonpositive`] returns 0 (`e^{-708} ≈ 3.3e-308`, the smallest
+/// normal double being 2.2e-308).
+const EXP_FLUSH: f64 = -708.0;
+
+/// `μ(a|s) = e^{-(β/γ)(Λ(s,a) - V(s))}` for every row, with `V = T(v)` from the same backup
+/// (`V(s) ≤ min_a Λ(s,a)`, so every exponent is `≤ 0`: the vectorised [`exp_in_place`]).
+pub(crate) fn gibbs_policy(
+    model: &CompiledModel,
+    t: Temperature,
+    lambda: &[f64],
+    tv: &[f64],
+    policy: &mut [f64],
+) {
+    gibbs_log_policy(model, t, lambda, tv, policy);
+    exp_in_place(policy);
 }
 
 /// `log μ(a|s) = -(β/γ)(Λ(s,a) - V(s))` for every row, with `V = T(v)` from the same backup.
@@ -415,8 +502,8 @@ mod tests {
     use super::{exp_in_place, exp_nonpositive, ln_at_least_one, ln_in_place};
 
     /// `exp_nonpositive` against `f64::exp` on a dense grid of [-745, 0] and at the edges:
-    /// relative error at most 5e-16 (about 2 ulp) where `e^x` is normal, and within two
-    /// subnormal steps (plus 1e-15 relative) below.
+    /// relative error at most 5e-16 (about 2 ulp) down to the flush threshold -708, exactly
+    /// 0 below it (where `e^x` is below `e^{-708}` ≈ 3.3e-308).
     #[test]
     fn fast_exp_matches_libm() {
         let steps = 2_000_000;
@@ -435,14 +522,11 @@ mod tests {
         let grid = (0..=steps).map(|i| -745.0 * i as f64 / steps as f64);
         for x in grid.chain(edges) {
             let (fast, exact) = (exp_nonpositive(x), x.exp());
-            let err = (fast - exact).abs();
-            if exact >= f64::MIN_POSITIVE {
-                worst = worst.max(err / exact);
+            if x >= -708.0 {
+                worst = worst.max((fast - exact).abs() / exact);
             } else {
-                assert!(
-                    err <= 1e-15 * exact + 2.0 * 4.9e-324,
-                    "x = {x}: {fast} vs {exact}"
-                );
+                assert_eq!(fast, 0.0, "x = {x}");
+                assert!(exact <= (-708.0f64).exp(), "x = {x}: e^x = {exact}");
             }
         }
         assert!(worst <= 5e-16, "largest relative error {worst:e}");

@@ -7,7 +7,7 @@
 //! partial pivoting (faer) up to [`DENSE_BLOCK_MAX`] states, by faer's sparse LU beyond.
 
 use crate::engine::check_finite;
-use crate::engine::components::Components;
+use crate::engine::components::{Components, Step};
 use crate::error::{Error, Result};
 use crate::model::compiled::CompiledModel;
 use faer::linalg::solvers::{PartialPivLu, SolveCore};
@@ -100,10 +100,14 @@ impl BlockFactor {
 pub(crate) struct BlockTriangular {
     components: Arc<Components>,
     factors: Vec<Option<BlockFactor>>,
-    /// `γ w(s,a) p(s'|s,a)` of the entries leaving their state's component, per state (CSR
-    /// `coupling_ptr`, `coupling_col`, `coupling_val`).
+    /// The entries leaving their state's component, per state (CSR `coupling_ptr`; their
+    /// row in `coupling_row`, entry in `coupling_entry`, successor in `coupling_col`): fixed
+    /// with the support, so computed once.
     coupling_ptr: Vec<u32>,
+    coupling_row: Vec<u32>,
+    coupling_entry: Vec<u32>,
     coupling_col: Vec<u32>,
+    /// `γ w(s,a) p(s'|s,a)` of each coupling entry, set by [`assemble`](Self::assemble).
     coupling_val: Vec<f64>,
     work: Vec<f64>,
 }
@@ -112,12 +116,32 @@ impl BlockTriangular {
     pub fn new(model: &CompiledModel) -> Self {
         let components = model.components();
         let n = model.num_states();
+        let mut coupling_ptr = Vec::with_capacity(n + 1);
+        let (mut coupling_row, mut coupling_entry, mut coupling_col) =
+            (Vec::new(), Vec::new(), Vec::new());
+        coupling_ptr.push(0);
+        for s in 0..n {
+            let c = components.component_of(s);
+            for r in model.rows(s) {
+                for k in model.entries(r) {
+                    let t = model.successor(k);
+                    if components.component_of(t) != c {
+                        coupling_row.push(r as u32);
+                        coupling_entry.push(k as u32);
+                        coupling_col.push(t as u32);
+                    }
+                }
+            }
+            coupling_ptr.push(coupling_col.len() as u32);
+        }
         Self {
             factors: (0..components.len()).map(|_| None).collect(),
             components,
-            coupling_ptr: vec![0; n + 1],
-            coupling_col: Vec::new(),
-            coupling_val: Vec::new(),
+            coupling_val: vec![0.0; coupling_col.len()],
+            coupling_ptr,
+            coupling_row,
+            coupling_entry,
+            coupling_col,
             work: Vec::new(),
         }
     }
@@ -126,32 +150,22 @@ impl BlockTriangular {
     pub fn assemble(&mut self, model: &CompiledModel, row_weight: &[f64]) -> Result<()> {
         let comps = &*self.components;
         let gamma = model.gamma();
-        self.coupling_col.clear();
-        self.coupling_val.clear();
-        self.coupling_ptr[0] = 0;
-        for s in 0..model.num_states() {
-            let c = comps.component_of(s);
-            for r in model.rows(s) {
-                let w = gamma * row_weight[r];
-                if w == 0.0 {
-                    continue;
-                }
-                for k in model.entries(r) {
-                    let t = model.successor(k);
-                    if comps.component_of(t) != c {
-                        self.coupling_col.push(t as u32);
-                        self.coupling_val.push(w * model.probability(k));
-                    }
-                }
-            }
-            self.coupling_ptr[s + 1] = self.coupling_col.len() as u32;
+        let prob = model.rows_ref().prob;
+        for ((value, &r), &k) in self
+            .coupling_val
+            .iter_mut()
+            .zip(&self.coupling_row)
+            .zip(&self.coupling_entry)
+        {
+            *value = gamma * row_weight[r as usize] * prob[k as usize];
         }
-        for c in 0..comps.len() {
-            self.factors[c] = if comps.is_cyclic(c) {
-                Some(BlockFactor::new(model, comps, c, row_weight)?)
-            } else {
-                None
-            };
+        // (the trivial components' factors stay `None`: writing them would move every
+        // enum's full size)
+        for &step in comps.schedule() {
+            if let Step::Cyclic(c) = step {
+                let c = c as usize;
+                self.factors[c] = Some(BlockFactor::new(model, comps, c, row_weight)?);
+            }
         }
         Ok(())
     }
@@ -166,16 +180,23 @@ impl BlockTriangular {
     }
 
     /// Solves `A x = rhs` (`transpose = false`) or `Aᵀ x = rhs` into `x` (see the module
-    /// docs).
+    /// docs), in the steps of the components' layered schedule (a run of trivial states is
+    /// one loop over their coupling entries).
     pub fn solve(&mut self, rhs: &[f64], x: &mut [f64], transpose: bool) -> Result<()> {
         let comps = Arc::clone(&self.components);
         let mut work = std::mem::take(&mut self.work);
         if transpose {
-            // sources first: x accumulates rhs plus the flow from the components solved so far
+            // sources first: x accumulates rhs plus the flow from the steps solved so far
             x.copy_from_slice(rhs);
-            for c in (0..comps.len()).rev() {
-                let states = comps.states(c);
-                if let Some(factor) = &self.factors[c] {
+            for &step in comps.schedule().iter().rev() {
+                let states = match step {
+                    Step::Trivial { first, end } => {
+                        self.push_flow(first as usize..end as usize, x);
+                        continue;
+                    }
+                    Step::Cyclic(c) => comps.states(c as usize),
+                };
+                if let Some(factor) = &self.factors[comps.component_of(states[0] as usize)] {
                     work.clear();
                     work.extend(states.iter().map(|&s| x[s as usize]));
                     factor.solve_in_place(&mut work, true);
@@ -184,29 +205,28 @@ impl BlockTriangular {
                     }
                 }
                 for &s in states {
-                    let xs = x[s as usize];
-                    for (t, value) in self.coupling(s as usize) {
-                        x[t] += value * xs;
-                    }
+                    self.push_flow(s as usize..s as usize + 1, x);
                 }
             }
         } else {
             // sinks first: A_CC x_C = b_C + γ P_μ(C, ·) x outside C
-            for c in 0..comps.len() {
-                let states = comps.states(c);
-                let inflow = |s: u32| {
-                    rhs[s as usize]
-                        + self
-                            .coupling(s as usize)
-                            .map(|(t, value)| value * x[t])
-                            .sum::<f64>()
+            for &step in comps.schedule() {
+                let inflow = |s: usize, x: &[f64]| {
+                    rhs[s] + self.coupling(s).map(|(t, value)| value * x[t]).sum::<f64>()
                 };
-                match &self.factors[c] {
-                    None => x[states[0] as usize] = inflow(states[0]),
-                    Some(factor) => {
+                match step {
+                    Step::Trivial { first, end } => {
+                        for s in first as usize..end as usize {
+                            x[s] = inflow(s, x);
+                        }
+                    }
+                    Step::Cyclic(c) => {
+                        let (c, states) = (c as usize, comps.states(c as usize));
                         work.clear();
-                        work.extend(states.iter().map(|&s| inflow(s)));
-                        factor.solve_in_place(&mut work, false);
+                        work.extend(states.iter().map(|&s| inflow(s as usize, x)));
+                        if let Some(factor) = &self.factors[c] {
+                            factor.solve_in_place(&mut work, false);
+                        }
                         for (&s, &value) in states.iter().zip(&work) {
                             x[s as usize] = value;
                         }
@@ -216,6 +236,20 @@ impl BlockTriangular {
         }
         self.work = work;
         check_finite(x)
+    }
+
+    /// `x(s') += γ w p x(s)` over the coupling entries of the states `states`.
+    fn push_flow(&self, states: std::ops::Range<usize>, x: &mut [f64]) {
+        for s in states {
+            let xs = x[s];
+            let range = self.coupling_ptr[s] as usize..self.coupling_ptr[s + 1] as usize;
+            for (&t, &value) in self.coupling_col[range.clone()]
+                .iter()
+                .zip(&self.coupling_val[range])
+            {
+                x[t as usize] += value * xs;
+            }
+        }
     }
 
     /// [`solve`](Self::solve) for `k` right-hand sides at once, stored state by state:

@@ -32,12 +32,12 @@ use crate::model::compiled::CompiledModel;
 /// ```
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Decomposition {
-    /// By components when there is a cyclic component, the largest holds at most half of the
-    /// states and at most the dense-block limit (400 states), and no whole-model linear
-    /// solver is forced (the `linear_solver` setting is `Auto`); else the whole model: random
-    /// sparse models (one giant component), and models whose components are all trivial
-    /// (one-hop clustering), where the whole-model route's vectorised sweeps measured faster
-    /// than one backup per state (docs/benchmarks.md).
+    /// By components when the largest cyclic component holds at most half of the states and
+    /// at most the dense-block limit (400 states), and no whole-model linear solver is forced
+    /// (the `linear_solver` setting is `Auto`): layered models (relay networks, one-hop
+    /// clustering, whose components are all trivial), solved level by level with one
+    /// vectorised backup per run of trivial states; else the whole model (random sparse
+    /// models: one giant component).
     #[default]
     Auto,
     /// Component by component, in reverse topological order.
@@ -56,7 +56,7 @@ impl Decomposition {
             Self::Auto if linear_solver != LinearSolver::Auto => false,
             Self::Auto => {
                 let largest = model.components().largest_cyclic();
-                largest > 0 && largest <= DENSE_BLOCK_MAX && 2 * largest <= model.num_states()
+                largest <= DENSE_BLOCK_MAX && 2 * largest <= model.num_states()
             }
         }
     }
@@ -103,6 +103,24 @@ pub(crate) struct Components {
     cyclic: Vec<bool>,
     /// The number of states of the largest cyclic component.
     largest_cyclic: usize,
+    /// The layered schedule (see [`Step`]).
+    schedule: Vec<Step>,
+}
+
+/// One step of the layered schedule of a decomposition.
+///
+/// The **level** of a component is 0 if no edge leaves it, else one more than the highest
+/// level its edges enter. Components of one level never feed each other, so the schedule
+/// lists the levels in increasing order, and within a level its cyclic components one by
+/// one and its trivial states as runs of consecutive state numbers: a run's states depend
+/// only on earlier steps, so one vectorised Jacobi backup over the run is exact (one pass
+/// over contiguous rows instead of one scalar backup per state).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Step {
+    /// The trivial states `first..end` (all of one level).
+    Trivial { first: u32, end: u32 },
+    /// Cyclic component `c`.
+    Cyclic(u32),
 }
 
 impl Components {
@@ -182,6 +200,7 @@ impl Components {
             .map(|c| (start[c + 1] - start[c]) as usize)
             .max()
             .unwrap_or(0);
+        let schedule = schedule(model, &states, &start, &component_of, &cyclic);
         Self {
             states,
             start,
@@ -189,7 +208,13 @@ impl Components {
             local,
             cyclic,
             largest_cyclic,
+            schedule,
         }
+    }
+
+    /// The layered schedule: every step depends only on earlier ones (see [`Step`]).
+    pub fn schedule(&self) -> &[Step] {
+        &self.schedule
     }
 
     /// Number of components.
@@ -225,6 +250,54 @@ impl Components {
     pub fn largest_cyclic(&self) -> usize {
         self.largest_cyclic
     }
+}
+
+/// The levels of the components (in reverse topological order, so every edge enters an
+/// earlier component) and the schedule they give (see [`Step`]).
+fn schedule(
+    model: &CompiledModel,
+    states: &[u32],
+    start: &[u32],
+    component_of: &[u32],
+    cyclic: &[bool],
+) -> Vec<Step> {
+    let rows = model.rows_ref();
+    let mut level = vec![0u32; cyclic.len()];
+    for c in 0..cyclic.len() {
+        let mut l = 0;
+        for &s in &states[start[c] as usize..start[c + 1] as usize] {
+            let r = rows.rows(s as usize);
+            let entries = rows.row_entries[r.start] as usize..rows.row_entries[r.end] as usize;
+            for &t in &rows.succ[entries] {
+                let d = component_of[t as usize] as usize;
+                if d != c {
+                    l = l.max(level[d] + 1);
+                }
+            }
+        }
+        level[c] = l;
+    }
+    let levels = level.iter().max().map_or(0, |&l| l as usize + 1);
+    // cyclic components by level, then the trivial states by level in state order
+    let mut by_level: Vec<Vec<Step>> = vec![Vec::new(); levels];
+    for c in (0..cyclic.len()).filter(|&c| cyclic[c]) {
+        by_level[level[c] as usize].push(Step::Cyclic(c as u32));
+    }
+    for (s, &c) in component_of.iter().enumerate() {
+        let c = c as usize;
+        if cyclic[c] {
+            continue;
+        }
+        let steps = &mut by_level[level[c] as usize];
+        match steps.last_mut() {
+            Some(Step::Trivial { end, .. }) if *end as usize == s => *end += 1,
+            _ => steps.push(Step::Trivial {
+                first: s as u32,
+                end: s as u32 + 1,
+            }),
+        }
+    }
+    by_level.into_iter().flatten().collect()
 }
 
 #[cfg(test)]
@@ -285,6 +358,30 @@ mod tests {
                 prop_assert_eq!(comps.is_cyclic(c), size > 1 || self_loop);
             }
             prop_assert!(seen.iter().all(|&x| x));
+            // the schedule lists every state once, and every edge enters an earlier step
+            // (or, inside a cyclic component, the same one)
+            let mut step_of = vec![usize::MAX; states];
+            for (i, step) in comps.schedule().iter().enumerate() {
+                let members: Vec<usize> = match *step {
+                    Step::Trivial { first, end } => (first as usize..end as usize).collect(),
+                    Step::Cyclic(c) => comps.states(c as usize).iter().map(|&s| s as usize).collect(),
+                };
+                for s in members {
+                    prop_assert_eq!(step_of[s], usize::MAX);
+                    prop_assert_eq!(comps.is_cyclic(comps.component_of(s)), matches!(step, Step::Cyclic(_)));
+                    step_of[s] = i;
+                }
+            }
+            for a in 0..states {
+                for r in model.rows(a) {
+                    for k in model.entries(r) {
+                        let b = model.successor(k);
+                        let inside = comps.is_cyclic(comps.component_of(a))
+                            && comps.component_of(a) == comps.component_of(b);
+                        prop_assert!(step_of[b] < step_of[a] || inside);
+                    }
+                }
+            }
             for (a, from_a) in reach.iter().enumerate() {
                 for (b, from_b) in reach.iter().enumerate() {
                     let same = comps.component_of(a) == comps.component_of(b);
@@ -345,5 +442,14 @@ mod tests {
         // sinks first: the terminal state is component 0
         assert_eq!(comps.states(0), &[199_999]);
         assert_eq!(comps.states(199_999), &[0]);
+        // one level per state: the schedule runs the chain from its end
+        assert_eq!(comps.schedule().len(), 200_000);
+        assert_eq!(
+            comps.schedule()[0],
+            Step::Trivial {
+                first: 199_999,
+                end: 200_000
+            }
+        );
     }
 }

@@ -5,7 +5,9 @@
 //! equation of their own, with the solved values as constants:
 //!
 //! * a **trivial** component (one state, no self-loop) is one exact backup
-//!   `V(s) = -(γ/β) log Σ_a e^{-(β/γ)Λ(s,a)}`;
+//!   `V(s) = -(γ/β) log Σ_a e^{-(β/γ)Λ(s,a)}`, done for a whole run of them at once (the
+//!   layered schedule of the `components` module: the vectorised sweep on their contiguous
+//!   rows, which also gives their Gibbs policy);
 //! * a **cyclic** one is solved by soft policy iteration restricted to `C`: Gibbs improvement,
 //!   then the exact evaluation `(I - γP_μ)_{CC} V_C = r_μ + γ P_μ(C, ·) V` outside `C`, by the
 //!   LU of the block (dense up to `DENSE_BLOCK_MAX` states). With γ < 1, a Newton iteration
@@ -23,7 +25,7 @@ use super::{
 };
 use crate::engine::bellman;
 use crate::engine::block_triangular::BlockFactor;
-use crate::engine::components::Components;
+use crate::engine::components::{Components, Step};
 use crate::engine::divergence::divergence_cause;
 use crate::error::{Error, Result};
 
@@ -55,30 +57,52 @@ impl SoftSolver<'_> {
         let t = self.temperature();
         let mut tally = Tally {
             scale: 1.0,
-            bound: if self.model.gamma() == 1.0 {
+            // (only cyclic components are checked against it)
+            bound: if self.model.gamma() == 1.0 && comps.largest_cyclic() > 0 {
                 self.runaway_bound()
             } else {
                 f64::INFINITY
             },
             ..Tally::default()
         };
-        for c in 0..comps.len() {
-            let states = comps.states(c);
-            if comps.is_cyclic(c) {
-                self.solve_cyclic(&comps, c, warm.is_some(), &mut tally)?;
-                continue;
+        for &step in comps.schedule() {
+            let (first, end) = match step {
+                Step::Cyclic(c) => {
+                    self.solve_cyclic(&comps, c as usize, warm.is_some(), &mut tally)?;
+                    continue;
+                }
+                Step::Trivial { first, end } => (first as usize, end as usize),
+            };
+            // every successor of the run is final: one exact backup of all its states
+            let rows = self.model.rows_ref().state_rows;
+            let (r0, r1) = (rows[first] as usize, rows[end] as usize);
+            let out = bellman::BackupOut {
+                values: &mut self.tv[first..end],
+                lambda: &mut self.lambda[r0..r1],
+                policy: Some(&mut self.policy[r0..r1]),
+            };
+            bellman::soft_backup_states(
+                &self.model,
+                t,
+                &self.v,
+                first..end,
+                out,
+                self.settings.parallel,
+            );
+            let values = &self.tv[first..end];
+            if let Some(i) = values.iter().position(|x| !x.is_finite()) {
+                return Err(self.divergence_in(&[(first + i) as u32], &[values[i]]));
             }
-            let s = states[0] as usize;
-            let value = bellman::soft_backup_state(&self.model, t, &self.v, s, &mut self.lambda);
-            if !value.is_finite() {
-                return Err(self.divergence_in(&[s as u32], &[value]));
-            }
-            (self.v[s], self.tv[s]) = (value, value);
-            tally.backups += 1;
-            tally.scale = tally.scale.max(value.abs());
+            tally.scale = values.iter().fold(tally.scale, |m, x| m.max(x.abs()));
+            self.v[first..end].copy_from_slice(values);
+            tally.backups += end - first;
         }
-        bellman::gibbs_log_policy(&self.model, t, &self.lambda, &self.tv, &mut self.policy);
-        self.policy.iter_mut().for_each(|x| *x = x.exp());
+        // the runs' backups gave their policy; the cyclic components' from their Λ and V
+        for &step in comps.schedule() {
+            if let Step::Cyclic(c) = step {
+                self.gibbs_component(comps.states(c as usize), true);
+            }
+        }
         let method = match self.settings.method {
             Method::ValueIteration => Method::ValueIteration,
             _ => Method::PolicyIteration,

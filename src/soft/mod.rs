@@ -14,9 +14,10 @@
 //!
 //! With [`Decomposition::Auto`] (the default) a model whose support graph splits into
 //! strongly connected components of moderate size is solved component by component in
-//! reverse topological order (docs/math.md §10; the `components` module): one exact backup
-//! per trivial component, soft policy iteration with a dense LU per cyclic one; every linear
-//! solve at the solution (gradient, occupancy, hard evaluation) then runs block by block.
+//! reverse topological order (docs/math.md §10; the `components` module): level by level,
+//! one exact vectorised backup per run of trivial components, soft policy iteration with a
+//! dense LU per cyclic one; every linear solve at the solution (gradient, occupancy, hard
+//! evaluation) then runs block by block.
 //!
 //! A solver keeps its last solution. Everything computed *at* a solution — the gradient
 //! ([`SoftSolver::gradient`]), the occupancy, the directional derivative, the per-parameter
@@ -99,6 +100,9 @@ pub struct SoftSolver<'m> {
     known_to_exist: bool,
     /// Scratch rows of the hard reference of the partition function by components.
     hard_rows: Vec<u32>,
+    /// The `Λ` and policy buffers of the last dropped solution, which the next solution
+    /// takes over instead of allocating (see [`fixed_point`](Self::fixed_point)).
+    spare: (Vec<f64>, Vec<f64>),
 }
 
 impl std::fmt::Debug for SoftSolver<'_> {
@@ -153,6 +157,7 @@ impl<'m> SoftSolver<'m> {
             exact_existence: model.gamma() == 1.0 && partition::is_deterministic(&model),
             known_to_exist: false,
             hard_rows: Vec::new(),
+            spare: (Vec::new(), Vec::new()),
             model,
         })
     }
@@ -176,7 +181,7 @@ impl<'m> SoftSolver<'m> {
     pub fn set_beta(&mut self, beta: f64) -> Result<()> {
         check_beta(beta)?;
         self.beta = beta;
-        self.solution = None;
+        self.drop_solution();
         Ok(())
     }
 
@@ -190,15 +195,23 @@ impl<'m> SoftSolver<'m> {
             self.evaluator = None;
         }
         self.settings = settings;
-        self.solution = None;
+        self.drop_solution();
         Ok(())
     }
 
     /// Moves the parameters (re-evaluating costs only) and keeps the warm start; drops the
     /// solution.
     pub fn set_parameters(&mut self, params: &Parameters) -> Result<()> {
-        self.solution = None;
+        self.drop_solution();
         self.model.set_parameters(params)
+    }
+
+    /// Drops the solution, keeping its `Λ` and policy buffers for the next one.
+    fn drop_solution(&mut self) {
+        if let Some(solution) = self.solution.take() {
+            let point = solution.fixed_point;
+            self.spare = (point.lambda, point.policy);
+        }
     }
 
     /// The last solution, if it is at the present β, parameters and settings (else
@@ -288,7 +301,7 @@ impl<'m> SoftSolver<'m> {
     ///
     /// The solver keeps the solution (see the module docs); a failed solve leaves none.
     pub fn solve(&mut self) -> Result<&SoftSolution> {
-        self.solution = None;
+        self.drop_solution();
         let warm = self.warm.take();
         self.known_to_exist = false;
         let mut by_components = None;
@@ -543,8 +556,7 @@ impl<'m> SoftSolver<'m> {
         linear_iterations: usize,
     ) -> Result<SoftSolution> {
         let t = self.temperature();
-        bellman::gibbs_log_policy(&self.model, t, &self.lambda, &self.tv, &mut self.policy);
-        self.policy.iter_mut().for_each(|x| *x = x.exp());
+        bellman::gibbs_policy(&self.model, t, &self.lambda, &self.tv, &mut self.policy);
         if self.model.gamma() == 1.0 {
             self.check_terminates()?;
         }
@@ -562,12 +574,21 @@ impl<'m> SoftSolver<'m> {
 
     /// The fixed point `T(v)`, `Λ(v)` and the policy μ (not its logarithm) of the last
     /// backup; the free energy is filled in by [`solve`](Self::solve).
-    fn fixed_point(&self, iterations: usize, residual: f64) -> FixedPoint {
+    ///
+    /// The solution takes the solver's `Λ` and policy buffers, which get those of the last
+    /// dropped solution in exchange (every solve writes both in full before reading them).
+    fn fixed_point(&mut self, iterations: usize, residual: f64) -> FixedPoint {
+        let rows = self.model.num_rows();
+        let (mut lambda, mut policy) = std::mem::take(&mut self.spare);
+        lambda.resize(rows, 0.0);
+        policy.resize(rows, 0.0);
+        std::mem::swap(&mut lambda, &mut self.lambda);
+        std::mem::swap(&mut policy, &mut self.policy);
         FixedPoint {
             beta: self.beta,
             values: self.tv.clone(),
-            lambda: self.lambda.clone(),
-            policy: self.policy.clone(),
+            lambda,
+            policy,
             free_energy: 0.0,
             iterations,
             residual,
