@@ -347,3 +347,43 @@ fn hard_solve_by_components_agrees() {
         }
     }
 }
+
+/// One-hop clustering (every component trivial: the terminal state, then one run of all the
+/// points) and small cells (a run of users feeding a cyclic core of cells): both routes
+/// agree, and clustering's values match its closed form
+/// `V(i) = m_i - (1/β) log Σ_a e^{-β(‖x_i - η_a‖² - m_i)}`, `m_i = min_a ‖x_i - η_a‖²`
+/// (computed here with the standard library's `exp` and `ln`), up to β = 100, where most
+/// exponents lie far below the engine's flush threshold of -708.
+#[test]
+fn layered_bundled_models_agree_and_match_the_closed_form() {
+    use parasdm::models::clustering::Clustering;
+    use parasdm::models::instances::{gaussian_clusters, uniform};
+    use parasdm::models::relay::RelayNetwork;
+    let points = gaussian_clusters(300, 6, 100.0, 4.0, 5);
+    let facilities: Vec<[f64; 2]> = points.iter().step_by(50).copied().collect();
+    let clustering = Clustering::with_facilities(&points, facilities.clone()).unwrap();
+    for beta in [1e-3, 0.1, 1.0, 100.0] {
+        agree(&clustering, beta, Method::Auto);
+        let by = run(&clustering, beta, Decomposition::Auto, Method::Auto);
+        assert_eq!(by.route, Decomposition::Components);
+        for (i, x) in points.iter().enumerate() {
+            let d: Vec<f64> = facilities
+                .iter()
+                .map(|y| (x[0] - y[0]).powi(2) + (x[1] - y[1]).powi(2))
+                .collect();
+            let m = d.iter().copied().fold(f64::INFINITY, f64::min);
+            let z: f64 = d.iter().map(|di| (-beta * (di - m)).exp()).sum();
+            let exact = m - z.ln() / beta;
+            assert!(
+                (by.values[i] - exact).abs() <= 1e-10 * exact.abs().max(1.0),
+                "β = {beta}, point {i}: {} vs {exact}",
+                by.values[i]
+            );
+        }
+    }
+    let users = uniform(200, 100.0, 3);
+    let cells = RelayNetwork::small_cells(&users, [0.0, 0.0], 6).unwrap();
+    for beta in [1.0, 10.0] {
+        agree(&cells, beta, Method::Auto);
+    }
+}
