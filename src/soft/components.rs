@@ -42,8 +42,9 @@ struct Tally {
     /// computed with, which scales its stopping threshold (as `‖T(V)‖_∞` does for the whole
     /// model).
     scale: f64,
-    /// The runaway bound of γ = 1 (infinite otherwise).
-    bound: f64,
+    /// The runaway bound of γ = 1, computed when a value first exceeds its floor `1e6`
+    /// (it costs a pass over the rows, and most solves never need it).
+    bound: Option<f64>,
 }
 
 impl SoftSolver<'_> {
@@ -57,12 +58,6 @@ impl SoftSolver<'_> {
         let t = self.temperature();
         let mut tally = Tally {
             scale: 1.0,
-            // (only cyclic components are checked against it)
-            bound: if self.model.gamma() == 1.0 && comps.largest_cyclic() > 0 {
-                self.runaway_bound()
-            } else {
-                f64::INFINITY
-            },
             ..Tally::default()
         };
         for &step in comps.schedule() {
@@ -197,7 +192,6 @@ impl SoftSolver<'_> {
         let states = comps.states(c);
         let s = self.settings;
         let undiscounted = self.model.gamma() == 1.0;
-        let bound = tally.bound;
         let (mut best, mut stalled) = (f64::INFINITY, 0);
         let mut checkpoint: Vec<f64> = Vec::new();
         let mut sweeping = value_iteration;
@@ -207,10 +201,12 @@ impl SoftSolver<'_> {
             let residual = self.backup_component(states);
             tally.backups += states.len();
             let values = self.component_values(states);
-            if values
-                .iter()
-                .any(|x| !x.is_finite() || (undiscounted && x.abs() > bound))
-            {
+            // (the bound is at least 1e6: below that no value can pass it)
+            let runaway = undiscounted && values.iter().any(|x| x.abs() > 1e6) && {
+                let bound = *tally.bound.get_or_insert_with(|| self.runaway_bound());
+                values.iter().any(|x| x.abs() > bound)
+            };
+            if runaway || values.iter().any(|x| !x.is_finite()) {
                 return Err(self.divergence_in(states, &values));
             }
             let scale = values.iter().fold(tally.scale, |m, x| m.max(x.abs()));

@@ -261,7 +261,8 @@ impl<'m> SoftSolver<'m> {
         Temperature::new(self.model.gamma(), self.beta)
     }
 
-    /// |V| beyond this means the free energy ran away (γ = 1 only; bounded otherwise).
+    /// |V| beyond this means the free energy ran away (γ = 1 only; bounded otherwise); at
+    /// least `1e6`.
     fn runaway_bound(&self) -> f64 {
         let t = self.temperature();
         let n = self.model.num_states() as f64;
