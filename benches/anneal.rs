@@ -10,6 +10,12 @@
 //! Sections:
 //! * `clustering`: the hard cost `J_DA` of single annealing runs against the best of 10
 //!   k-means++ restarts `J_KM` on seeded Gaussian-cluster instances (1,000 and 10,000 points, K = 5, 10, 20);
+//! * `sweep`: the quality sweep, single annealing runs (perturbation seed 0) against the best
+//!   of 10 k-means++ restarts on seeded instances of 1,000 to 10,000 points, K = 5 to 20, two
+//!   layouts: blobs uniform in the square (`uniform`) and blobs in pairs 0.6 σ apart
+//!   (`paired`, each pair one elongated blob), several instance seeds each; every
+//!   instance's ratio `J_DA / J_KM` and the worst one (`--sweep-max=N` drops the instances
+//!   of more than N points);
 //! * `cells`: annealed small-cell hard cost against (a) direct routing, (b) k-means cells +
 //!   shortest paths, (c) hard local descent from 10 random starts (100 and 1,000 users,
 //!   4 to 20 cells);
@@ -35,7 +41,7 @@ use parasdm::models::baselines::{
     direct_cost, kmeans, kmeans_cells, local_descent, DescentSettings, KMeansSettings,
 };
 use parasdm::models::clustering::Clustering;
-use parasdm::models::instances::{gaussian_clusters, uniform};
+use parasdm::models::instances::{gaussian_clusters, paired_clusters, uniform};
 use parasdm::models::relay::{spread_out, RelayNetwork};
 use parasdm::Decomposition;
 use std::time::Instant;
@@ -49,6 +55,7 @@ struct Options {
     settings: AnnealSettings,
     spread_init: bool,
     seeds: u64,
+    sweep_max: usize,
 }
 
 fn list(value: &str) -> Vec<usize> {
@@ -70,6 +77,7 @@ fn options() -> Options {
         settings: AnnealSettings::default().beta_min(1e-4),
         spread_init: false,
         seeds: 1,
+        sweep_max: usize::MAX,
     };
     for arg in std::env::args().skip(1) {
         if let Some(v) = arg.strip_prefix("--users=") {
@@ -92,6 +100,8 @@ fn options() -> Options {
             o.settings.max_parameter_iterations = v.parse().expect("a count");
         } else if let Some(v) = arg.strip_prefix("--seeds=") {
             o.seeds = v.parse().expect("a count");
+        } else if let Some(v) = arg.strip_prefix("--sweep-max=") {
+            o.sweep_max = v.parse().expect("a count");
         } else if arg == "--random-split" {
             o.settings.splitting = Splitting::Random;
         } else if arg == "--spread-init" {
@@ -196,6 +206,59 @@ fn clustering(o: &Options) {
     println!();
 }
 
+/// The instances of the quality sweep: (points, K, layout, instance seed).
+fn sweep_instances(max_points: usize) -> Vec<(usize, usize, &'static str, u64)> {
+    let mut out = Vec::new();
+    for (n, seeds) in [(1000, 1..=3), (3000, 1..=2)] {
+        for k in [5, 10, 20] {
+            for layout in ["uniform", "paired"] {
+                out.extend(seeds.clone().map(|seed| (n, k, layout, seed)));
+            }
+        }
+    }
+    out.extend(["uniform", "paired"].map(|layout| (10_000, 20, layout, 1)));
+    out.retain(|&(n, ..)| n <= max_points);
+    out
+}
+
+fn sweep(o: &Options) {
+    println!(
+        "## Quality sweep: single annealing runs (seed 0) vs best of 10 k-means++ restarts (σ = 4, [0, 100]², paired blobs 0.6 σ apart)\n"
+    );
+    println!(
+        "| points | K | layout | instance seed | J_KM | t_KM (s) | J_DA | t_DA (s) | J_DA / J_KM |"
+    );
+    println!("|---:|---:|---|---:|---:|---:|---:|---:|---:|");
+    let mut worst: (f64, String) = (f64::NEG_INFINITY, String::new());
+    let (mut above, mut total, mut t_total) = (0, 0, 0.0);
+    for (n, k, layout, seed) in sweep_instances(o.sweep_max) {
+        let instance_seed = 1000 * seed + n as u64 + k as u64;
+        let points = match layout {
+            "paired" => paired_clusters(n, k, 100.0, 4.0, 0.6, instance_seed),
+            _ => gaussian_clusters(n, k, 100.0, 4.0, instance_seed),
+        };
+        let model = Clustering::new(&points, k).expect("valid instance");
+        let (km, t_km) = timed(|| kmeans(&points, k, &KMeansSettings::default()));
+        let km = km.expect("k-means runs");
+        let (r, t) = run_anneal(&model, &o.settings);
+        let ratio = r.hard.cost / km.cost;
+        println!(
+            "| {n} | {k} | {layout} | {seed} | {:.4} | {t_km:.3} | {:.4} | {t:.2} | {ratio:.6} |",
+            km.cost, r.hard.cost
+        );
+        if ratio > worst.0 {
+            worst = (ratio, format!("{n} points, K = {k}, {layout}, seed {seed}"));
+        }
+        above += usize::from(ratio > 1.0);
+        total += 1;
+        t_total += t;
+    }
+    println!(
+        "\nWorst ratio {:.6} ({}); {above} of {total} instances above 1; annealing time {t_total:.1} s in all.\n",
+        worst.0, worst.1
+    );
+}
+
 /// A seeded small-cell instance: users uniform in [0, 100]², base at a corner.
 fn cell_instance(users: usize, cells: usize) -> RelayNetwork {
     let points = uniform(users, 100.0, 11 + users as u64);
@@ -293,6 +356,9 @@ fn main() {
     let wants = |s: &str| o.sections.is_empty() || o.sections.iter().any(|x| x == s);
     if wants("clustering") {
         clustering(&o);
+    }
+    if wants("sweep") {
+        sweep(&o);
     }
     if wants("cells") {
         cells(&o);

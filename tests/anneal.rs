@@ -331,3 +331,80 @@ fn the_polished_cells_are_a_stationary_point_of_the_hard_cost() {
         descent.cost
     );
 }
+
+/// `exp(−d²/R²)(1 − α h)` of the rain model's links (`models/uav-rain.json`: R = 4, edge
+/// w = 0.3), `h = σ((r² − ‖m − c‖²)/(2 r w))` at the link's midpoint `m`, `[c, r, α]` the
+/// rain cell.
+fn rain_link(x: [f64; 2], y: [f64; 2], rain: &[f64]) -> f64 {
+    let (range, edge) = (4.0, 0.3);
+    let d2 = (x[0] - y[0]).powi(2) + (x[1] - y[1]).powi(2);
+    let m = [0.5 * (x[0] + y[0]), 0.5 * (x[1] + y[1])];
+    let (r, alpha) = (rain[2], rain[3]);
+    let from_centre = (m[0] - rain[0]).powi(2) + (m[1] - rain[1]).powi(2);
+    let h = 1.0 / (1.0 + (-(r * r - from_centre) / (2.0 * r * edge)).exp());
+    (-d2 / (range * range)).exp() * (1.0 - alpha * h)
+}
+
+#[test]
+fn the_rain_model_annealed_from_its_file_keeps_every_user_in_range() {
+    use parasdm::format::{self, ModelFile};
+    use parasdm::Owner;
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/models/uav-rain.json");
+    let Ok(ModelFile::Tabular(file)) = format::load(path) else {
+        panic!("{path} is a tabular file");
+    };
+    let model = file.compile().unwrap();
+    let settings = format::anneal_settings_from(file.solver.as_ref());
+    let result = Annealer::new(&model).settings(settings).run().unwrap();
+    // states: three users, two UAVs, the base; actions: to UAV 1, to UAV 2, to the base
+    let p = &result.parameters;
+    let at = |s: usize| {
+        let r = p.block_range(Owner::State(s)).unwrap();
+        [p.as_slice()[r.start], p.as_slice()[r.start + 1]]
+    };
+    let rain = p.environment(0);
+    let (gamma, base) = (0.95, at(5));
+    // the hard policy's discounted cost by hand: a hop costs 0.5, plus 0.1 d² when it
+    // succeeds; a failed hop stays and is retried
+    let hop = |x: [f64; 2], y: [f64; 2], next_value: f64| {
+        let q = rain_link(x, y, rain);
+        let d2 = (x[0] - y[0]).powi(2) + (x[1] - y[1]).powi(2);
+        (
+            (0.5 + q * (0.1 * d2 + gamma * next_value)) / (1.0 - gamma * (1.0 - q)),
+            q,
+        )
+    };
+    let mut total = 0.0;
+    for user in 0..3 {
+        let uav = match result.hard.policy[user] {
+            Some(a) if a < 2 => 3 + a,
+            other => panic!("user {user} takes {other:?}"),
+        };
+        assert_eq!(result.hard.policy[uav], Some(2));
+        let (uav_value, q_base) = hop(at(uav), base, 0.0);
+        let (value, q_user) = hop(at(user), at(uav), uav_value);
+        // in range: every hop on the route gets through at least one time in five
+        assert!(
+            q_user >= 0.2 && q_base >= 0.2,
+            "user {user}: links {q_user}, {q_base}"
+        );
+        // so the expected attempts to reach the base stay below 10
+        assert!(1.0 / q_user + 1.0 / q_base < 10.0);
+        total += value;
+    }
+    assert!(
+        (result.hard.cost - total).abs() < 1e-9 * total,
+        "{} vs {total}",
+        result.hard.cost
+    );
+    // out of range every user would retry for ever: 0.5 / (1 − γ) = 10 each
+    assert!(result.hard.cost < 0.5 * 30.0, "{}", result.hard.cost);
+    assert!(
+        result
+            .notes
+            .iter()
+            .any(|n| n.contains("depend on the parameters")),
+        "{:?}",
+        result.notes
+    );
+}

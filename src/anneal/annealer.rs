@@ -215,6 +215,7 @@ fn anneal<'m, S: Drivable<'m>>(
         solver.set_parameters(&run.params)?;
     }
     run.first_solve(&mut solver)?;
+    run.entropy_safe_start(&mut solver)?;
     loop {
         let step = run.step(&mut solver)?;
         observer(&step);
@@ -312,18 +313,98 @@ impl<'s> Run<'s> {
         Ok(())
     }
 
+    /// Moves θ₂ to a stationary point of `𝒱` at the present β (the module docs' step 2), from
+    /// and to a solved `solver`; returns the rounds or line-search steps taken.
+    fn update_parameters<'m, S: Drivable<'m>>(&mut self, solver: &mut S) -> Result<usize> {
+        let setup = (self.settings, self.exclusion.as_ref());
+        match self.update {
+            ParameterUpdate::Centroid => centroid_rounds(
+                solver,
+                &mut self.params,
+                &self.manipulable,
+                setup,
+                self.scale,
+            ),
+            _ => gradient_descent(
+                solver,
+                &mut self.params,
+                &self.manipulable,
+                setup,
+                self.scale,
+            ),
+        }
+    }
+
+    /// With transitions that depend on the parameters, raises the first β by τ while the
+    /// parameter update there from the start raises the start's hard cost (docs/math.md §6,
+    /// "the start with moving transitions"): below that β the path entropy, which `p(·;θ)`
+    /// lets θ₂ raise directly, outweighs the cost, and its minimiser is no start for the hard
+    /// problem. From and to a solved `solver` at the start; each trial starts afresh.
+    fn entropy_safe_start<'m, S: Drivable<'m>>(&mut self, solver: &mut S) -> Result<()> {
+        let s = self.settings;
+        if !solver.model().transitions_depend_on_parameters() || self.manipulable.is_empty() {
+            return Ok(());
+        }
+        let start_cost = match solver.best_routes() {
+            Ok(h) => h.cost,
+            // no proper routes at the start: nothing to keep
+            Err(e) if no_routes(&e) => return Ok(()),
+            Err(e) => return Err(e),
+        };
+        let start = self.params.clone();
+        let first = self.beta;
+        let mut raised_from = None;
+        loop {
+            self.update_parameters(solver)?;
+            let cost = match solver.best_routes() {
+                Ok(h) => h.cost,
+                Err(e) if no_routes(&e) => f64::INFINITY,
+                Err(e) => return Err(e),
+            };
+            self.params.clone_from(&start);
+            solver.set_parameters(&self.params)?;
+            if cost <= start_cost || self.beta * s.growth > s.beta_max {
+                break;
+            }
+            raised_from.get_or_insert(cost);
+            self.beta *= s.growth;
+            self.solve_afresh(solver)?;
+        }
+        if let Some(cost) = raised_from {
+            self.notes.push(format!(
+                "the transitions depend on the parameters: at β = {first:.3e} the parameter update from the start raised its hard cost from {start_cost} to {cost} (the path entropy outweighs the cost there); annealing started at β = {:.3e}",
+                self.beta
+            ));
+            self.beta_start = self.beta;
+        }
+        self.solve_afresh(solver)
+    }
+
+    /// Solves at `self.beta` without a warm start, raising β by τ while the free energy
+    /// diverges there (as [`first_solve`](Self::first_solve)).
+    fn solve_afresh<'m, S: Drivable<'m>>(&mut self, solver: &mut S) -> Result<()> {
+        loop {
+            solver.set_beta(self.beta)?;
+            solver.clear_warm_start();
+            match solver.solve() {
+                Ok(_) => return Ok(()),
+                Err(e)
+                    if critical_or_singular(&e)
+                        && self.beta * self.settings.growth <= self.settings.beta_max =>
+                {
+                    self.beta *= self.settings.growth;
+                }
+                Err(e) => return Err(e),
+            }
+        }
+    }
+
     /// The parameter update at the present β, from and to a solved `solver`, and its record.
     fn step<'m, S: Drivable<'m>>(&mut self, solver: &mut S) -> Result<AnnealStep> {
         let before = self.params.clone();
         let free_energy_start = solver.solution()?.as_ref().free_energy;
         let (s, scale) = (self.settings, self.scale);
-        let setup = (s, self.exclusion.as_ref());
-        let iterations = match self.update {
-            ParameterUpdate::Centroid => {
-                centroid_rounds(solver, &mut self.params, &self.manipulable, setup, scale)?
-            }
-            _ => gradient_descent(solver, &mut self.params, &self.manipulable, setup, scale)?,
-        };
+        let iterations = self.update_parameters(solver)?;
         self.gradient = match solver.gradient() {
             Ok(g) => Some(g),
             Err(e) if near_critical(&e) => None,

@@ -28,7 +28,11 @@
 //!    (`split::relocate`), each move kept only where the hard cost falls.
 //!
 //! With γ = 1 a too small β makes the free energy diverge; the driver then raises β by τ
-//! until the fixed point is finite, and says so in [`AnnealResult::notes`].
+//! until the fixed point is finite, and says so in [`AnnealResult::notes`]. With transitions
+//! that depend on the parameters the path entropy can pull θ₂ where the hard cost is poor
+//! and flat (links out of range): the driver then raises the first β by τ while the
+//! parameter update there raises the hard cost of the start (docs/math.md §6, "the start with
+//! moving transitions"), and says so in the notes too.
 //!
 //! The loop runs on any [`FixedPointSolver`](crate::FixedPointSolver): the plain soft fixed
 //! point, or with [`Annealer::constraints`] the capacity-constrained one.
