@@ -33,7 +33,8 @@
 //! `--seeds=N` runs clustering with perturbation seeds 0..N and reports every single-run
 //! ratio (seed 0, the worst and the best in the table, all of them below it); `--spread-init` starts the facilities at
 //! farthest-point positions instead of the centroid; `--random-split` kicks every
-//! facility at random instead of the mass-constrained splitting (the previous method). `ANNEAL_LOG=1` prints every β step of
+//! facility at random instead of the mass-constrained splitting (the previous method); `--no-resume` does not resume annealing after a relocation
+//! (the method before `AnnealSettings::resume_after_relocation`). `ANNEAL_LOG=1` prints every β step of
 //! every run on stderr.
 
 use parasdm::anneal::{AnnealResult, AnnealSettings, Annealer, Splitting};
@@ -102,6 +103,8 @@ fn options() -> Options {
             o.seeds = v.parse().expect("a count");
         } else if let Some(v) = arg.strip_prefix("--sweep-max=") {
             o.sweep_max = v.parse().expect("a count");
+        } else if arg == "--no-resume" {
+            o.settings.resume_after_relocation = false;
         } else if arg == "--random-split" {
             o.settings.splitting = Splitting::Random;
         } else if arg == "--spread-init" {

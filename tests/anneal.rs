@@ -5,7 +5,7 @@ use parasdm::models::baselines::{
     kmeans, local_descent, shortest_path_cost, DescentSettings, KMeansSettings,
 };
 use parasdm::models::clustering::Clustering;
-use parasdm::models::instances::{gaussian_clusters, uniform};
+use parasdm::models::instances::{gaussian_clusters, paired_clusters, uniform};
 use parasdm::models::relay::RelayNetwork;
 use parasdm::{ParaSdm, Role};
 
@@ -259,6 +259,50 @@ fn a_single_run_is_no_worse_than_the_best_of_ten_kmeans_restarts() {
         .run()
         .unwrap();
     assert!(random.hard.cost > km.cost, "{}", random.hard.cost);
+}
+
+#[test]
+fn annealing_resumed_after_a_relocation_beats_kmeans_on_close_blobs() {
+    // five blobs (σ = 4) of which two pairs lie 0.6 σ apart: splitting hands the last copies
+    // to the pairs of earliest critical β, the relocation after the polish moves one to the
+    // third cluster, and the Lloyd point it lands on is 0.02 % above the best of 10 k-means++
+    // restarts; annealing resumed from there settles the new split below it
+    let points = paired_clusters(3000, 5, 100.0, 4.0, 0.6, 1000 + 3000 + 5);
+    let model = Clustering::new(&points, 5).unwrap();
+    let km = kmeans(&points, 5, &KMeansSettings::default()).unwrap();
+    let once = Annealer::new(&model)
+        .settings(AnnealSettings::default().resume_after_relocation(false))
+        .run()
+        .unwrap();
+    assert!(
+        once.notes.iter().any(|n| n.starts_with("relocating")),
+        "{:?}",
+        once.notes
+    );
+    assert!(
+        once.hard.cost > km.cost * (1.0 + 1e-4),
+        "{} vs {}",
+        once.hard.cost,
+        km.cost
+    );
+    let resumed = Annealer::new(&model).run().unwrap();
+    assert!(
+        resumed.hard.cost <= km.cost,
+        "{} vs {}",
+        resumed.hard.cost,
+        km.cost
+    );
+    assert!(resumed.notes.iter().any(|n| n.contains("resumed")));
+    // the result is what it says: the hard cost of its facilities, with β non-decreasing
+    // along the log (the resumed steps replace the first run's from the resumed β)
+    let positions = model.facility_positions(&resumed.parameters);
+    assert!((resumed.hard.cost - model.hard_cost(&positions)).abs() < 1e-9 * km.cost);
+    assert!(resumed.log.windows(2).all(|w| w[0].beta <= w[1].beta));
+    assert_eq!(
+        resumed.log.last().unwrap().beta,
+        AnnealSettings::default().beta_max
+    );
+    assert_eq!(resumed.log.last().unwrap().distinct_positions, 5);
 }
 
 #[test]

@@ -6,7 +6,7 @@ use rand_chacha::ChaCha8Rng;
 
 use super::centroid::{centroid_rounds, declares_squared_distances, flow_neighbours};
 use super::descent::gradient_descent;
-use super::polish::{hard_polish, no_routes};
+use super::polish::{hard_polish, no_routes, Polished};
 use super::split::{SplitReport, Splitter};
 use super::{
     AnnealResult, AnnealSettings, AnnealStep, ParameterUpdate, PhaseTransition, Splitting,
@@ -158,7 +158,9 @@ impl<'a> Annealer<'a> {
         self
     }
 
-    /// Calls `observer` after every β step (progress bars, logs).
+    /// Calls `observer` after every β step (progress bars, logs). When annealing resumes after
+    /// a relocation ([`AnnealSettings::resume_after_relocation`]) the steps of the resumed
+    /// run follow, from a β below `beta_max` again.
     #[must_use]
     pub fn observer(mut self, observer: impl FnMut(&AnnealStep) + 'a) -> Self {
         self.observer = Box::new(observer);
@@ -216,16 +218,12 @@ fn anneal<'m, S: Drivable<'m>>(
     }
     run.first_solve(&mut solver)?;
     run.entropy_safe_start(&mut solver)?;
-    loop {
-        let step = run.step(&mut solver)?;
-        observer(&step);
-        run.record(step);
-        if run.beta >= settings.beta_max {
-            break;
-        }
-        run.next_beta(&mut solver)?;
+    run.anneal_to_max(&mut solver, observer)?;
+    let mut polished = run.polish(&mut solver)?;
+    if let Some(critical) = polished.relocated_critical_beta.filter(|_| run.resumable()) {
+        polished = run.resume(&mut solver, critical, polished, observer)?;
     }
-    run.finish(solver)
+    run.finish(solver, polished)
 }
 
 /// The state of one annealing run between β steps.
@@ -565,29 +563,137 @@ impl<'s> Run<'s> {
         }
     }
 
-    /// The hard evaluation at `beta_max`, the hard polish (centroid models) and the result.
-    fn finish<'m, S: Drivable<'m>>(mut self, mut solver: S) -> Result<AnnealResult> {
-        let mut hard = solver.hard_evaluation()?;
-        let mut annealed = None;
-        if self.update == ParameterUpdate::Centroid && self.settings.hard_polish {
-            let polished = hard_polish(
-                &mut solver,
-                &mut self.params,
-                hard,
-                (self.settings, self.exclusion.as_ref()),
-                self.scale,
-                &mut self.notes,
-            )?;
-            (annealed, hard) = polished;
-            if annealed.is_none() {
-                // re-solved at the polished parameters
-                self.gradient = match solver.gradient() {
-                    Ok(g) => Some(g),
-                    Err(e) if critical_or_singular(&e) => None,
-                    Err(e) => return Err(e),
-                };
+    /// The β steps from the present (solved) β to `beta_max`, each logged and observed.
+    fn anneal_to_max<'m, S: Drivable<'m>>(
+        &mut self,
+        solver: &mut S,
+        observer: &mut dyn FnMut(&AnnealStep),
+    ) -> Result<()> {
+        loop {
+            let step = self.step(solver)?;
+            observer(&step);
+            self.record(step);
+            if self.beta >= self.settings.beta_max {
+                return Ok(());
             }
+            self.next_beta(solver)?;
         }
+    }
+
+    /// The hard evaluation at `beta_max` and the hard polish (centroid models).
+    fn polish<'m, S: Drivable<'m>>(&mut self, solver: &mut S) -> Result<Polished<S::Solution>> {
+        let hard = solver.hard_evaluation()?;
+        if self.update != ParameterUpdate::Centroid || !self.settings.hard_polish {
+            return Ok(Polished {
+                annealed: None,
+                hard,
+                relocated_critical_beta: None,
+            });
+        }
+        let polished = hard_polish(
+            solver,
+            &mut self.params,
+            hard,
+            (self.settings, self.exclusion.as_ref()),
+            self.scale,
+            &mut self.notes,
+        )?;
+        if polished.annealed.is_none() {
+            // re-solved at the polished parameters
+            self.gradient = match solver.gradient() {
+                Ok(g) => Some(g),
+                Err(e) if critical_or_singular(&e) => None,
+                Err(e) => return Err(e),
+            };
+        }
+        Ok(polished)
+    }
+
+    /// Whether annealing may resume after a relocation: asked for, mass-constrained
+    /// splitting of a centroid model, no exclusion constraints.
+    fn resumable(&self) -> bool {
+        self.settings.resume_after_relocation
+            && self.update == ParameterUpdate::Centroid
+            && self.settings.splitting == Splitting::MassConstrained
+            && self.exclusion.is_none()
+            && self.settings.perturbation > 0.0
+    }
+
+    /// Relocation moved a facility whose cluster annealing should have split at
+    /// `critical` (docs/math.md §6, step 6): anneal again from the polished parameters at
+    /// `CRITICAL_STEP · critical` to `beta_max`, polish once more (without resuming again),
+    /// and keep whichever of the two ends has the lower hard cost. The log then holds the
+    /// first run's steps below the resumed β and the kept run's steps from there.
+    fn resume<'m, S: Drivable<'m>>(
+        &mut self,
+        solver: &mut S,
+        critical: f64,
+        first: Polished<S::Solution>,
+        observer: &mut dyn FnMut(&AnnealStep),
+    ) -> Result<Polished<S::Solution>> {
+        let beta = (critical * CRITICAL_STEP).min(self.settings.beta_max);
+        let kept = (
+            self.params.clone(),
+            self.gradient.clone(),
+            self.splitter.clone(),
+            self.log.clone(),
+            self.phase_transitions.clone(),
+            self.notes.len(),
+        );
+        self.log.retain(|step| step.beta < beta);
+        self.phase_transitions.retain(|t| t.beta < beta);
+        self.split_report = SplitReport::default();
+        self.beta = beta;
+        let again = match self.run_from_beta(solver, observer) {
+            Ok(again) => Some(again),
+            // the resumed run met a critical point (γ = 1 relay cycles): keep the first end
+            Err(e) if critical_or_singular(&e) || no_routes(&e) => None,
+            Err(e) => return Err(e),
+        };
+        if let Some(again) = again.filter(|a| a.hard.cost < first.hard.cost) {
+            self.notes.push(format!(
+                "annealing resumed at β = {beta:.3e} from the relocated facilities lowered the hard cost from {} to {}",
+                first.hard.cost, again.hard.cost
+            ));
+            return Ok(again);
+        }
+        let notes;
+        (
+            self.params,
+            self.gradient,
+            self.splitter,
+            self.log,
+            self.phase_transitions,
+            notes,
+        ) = kept;
+        self.notes.truncate(notes);
+        self.beta = self.settings.beta_max;
+        solver.set_beta(self.beta)?;
+        solver.set_parameters(&self.params)?;
+        if first.annealed.is_none() {
+            solver.solve()?;
+        }
+        Ok(first)
+    }
+
+    /// Solves afresh at the present β, anneals to `beta_max` and polishes.
+    fn run_from_beta<'m, S: Drivable<'m>>(
+        &mut self,
+        solver: &mut S,
+        observer: &mut dyn FnMut(&AnnealStep),
+    ) -> Result<Polished<S::Solution>> {
+        self.solve_afresh(solver)?;
+        self.anneal_to_max(solver, observer)?;
+        self.polish(solver)
+    }
+
+    /// The result, from the polished outcome.
+    fn finish<'m, S: Drivable<'m>>(
+        self,
+        solver: S,
+        polished: Polished<S::Solution>,
+    ) -> Result<AnnealResult> {
+        let Polished { annealed, hard, .. } = polished;
         let solution = match annealed {
             Some(solution) => solution,
             None => solver.solution()?.clone(),

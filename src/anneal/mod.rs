@@ -25,7 +25,10 @@
 //!    [`Splitting::Random`] every manipulable component gets the kick;
 //! 5. finally, after `beta_max` (centroid models, [`AnnealSettings::hard_polish`]): Lloyd rounds on the
 //!    hard cost to a stationary point at rounding level, then facility relocation
-//!    (`split::relocate`), each move kept only where the hard cost falls.
+//!    (`split::relocate`), each move kept only where the hard cost falls;
+//! 6. if a relocation was kept, the annealed allocation of facilities was not the best: anneal
+//!    again from the relocated parameters just past the receiver's critical β, polish once
+//!    more, and keep the end of lower hard cost ([`AnnealSettings::resume_after_relocation`]).
 //!
 //! With γ = 1 a too small β makes the free energy diverge; the driver then raises β by τ
 //! until the fixed point is finite, and says so in [`AnnealResult::notes`]. With transitions

@@ -34,9 +34,7 @@ const POLISH_ULPS: f64 = 8.0;
 /// their feasible set (and kept, like any other, only where the hard cost falls).
 ///
 /// `solver` holds the annealed solution at `params`, whose hard evaluation is `hard`.
-/// Returns the routes, and `None` if `solver` holds the solution at the polished
-/// parameters, or the annealed solution if those diverge (the solver is then back at the
-/// annealed parameters, without a solution).
+/// Returns the [`Polished`] outcome.
 pub(super) fn hard_polish<'m, S: Drivable<'m>>(
     solver: &mut S,
     params: &mut Parameters,
@@ -44,9 +42,14 @@ pub(super) fn hard_polish<'m, S: Drivable<'m>>(
     (settings, exclusion): (&AnnealSettings, Option<&PlacedExclusion>),
     scale: f64,
     notes: &mut Vec<String>,
-) -> Result<(Option<S::Solution>, HardEvaluation)> {
+) -> Result<Polished<S::Solution>> {
+    let unmoved = |annealed, hard| Polished {
+        annealed,
+        hard,
+        relocated_critical_beta: None,
+    };
     if params.count_with(Role::Manipulable) == 0 {
-        return Ok((None, hard));
+        return Ok(unmoved(None, hard));
     }
     let annealed = solver.solution()?.clone();
     let start = (params.clone(), hard.clone());
@@ -60,10 +63,10 @@ pub(super) fn hard_polish<'m, S: Drivable<'m>>(
     let rounds = settings.max_parameter_iterations.max(POLISH_MIN_ROUNDS);
     let best = lloyd(solver, params, best, values, (rounds, exclusion), scale)?;
     let polished = best.cost;
-    let best = if S::RELOCATABLE && exclusion.is_none() {
+    let (best, relocated_critical_beta) = if S::RELOCATABLE && exclusion.is_none() {
         split::relocate(solver, params, best, values, settings, scale)?
     } else {
-        best
+        (best, None)
     };
     match solver.solve() {
         Ok(_) => {}
@@ -72,7 +75,7 @@ pub(super) fn hard_polish<'m, S: Drivable<'m>>(
             let (p, h) = start;
             *params = p;
             solver.set_parameters(params)?;
-            return Ok((Some(annealed), h));
+            return Ok(unmoved(Some(annealed), h));
         }
         Err(e) => return Err(e),
     }
@@ -88,7 +91,25 @@ pub(super) fn hard_polish<'m, S: Drivable<'m>>(
             best.cost
         ));
     }
-    Ok((None, best))
+    Ok(Polished {
+        annealed: None,
+        hard: best,
+        relocated_critical_beta,
+    })
+}
+
+/// What [`hard_polish`] leaves.
+#[derive(Clone)]
+pub(super) struct Polished<Solution> {
+    /// `None` if the solver holds the solution at the polished parameters; the annealed
+    /// solution if those diverge (the solver is then back at the annealed parameters,
+    /// without a solution).
+    pub annealed: Option<Solution>,
+    /// The optimal routes at the final parameters.
+    pub hard: HardEvaluation,
+    /// If relocation moved a facility, the smallest critical β of a receiver
+    /// ([`split::relocate`]).
+    pub relocated_critical_beta: Option<f64>,
 }
 
 /// The rows of the deterministic policy `best` (1 on the chosen action's rows) and its

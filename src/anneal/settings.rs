@@ -70,6 +70,10 @@ pub struct AnnealSettings {
     /// facilities where that lowers the hard cost (centroid models only; every move kept
     /// only where the hard cost falls).
     pub hard_polish: bool,
+    /// When the polish's relocation moved a facility, anneal again from the relocated
+    /// parameters just past the receiver's critical β and keep the better end (centroid
+    /// models with mass-constrained splitting; docs/math.md §6, step 6).
+    pub resume_after_relocation: bool,
     /// How each soft fixed point is solved (β is the schedule's).
     pub soft: SoftSettings,
     /// How the constrained policies are computed (route, tolerances) when the annealer has
@@ -91,6 +95,7 @@ impl Default for AnnealSettings {
             parameter_tolerance: 1e-7,
             distinct_tolerance: 1e-3,
             hard_polish: true,
+            resume_after_relocation: true,
             // near a critical β (γ = 1) value iteration crawls: give up early, back off instead
             soft: SoftSettings::default().max_iterations(20_000),
             policy: PolicySettings::default(),
@@ -110,6 +115,7 @@ setters!(AnnealSettings {
     parameter_tolerance: f64,
     distinct_tolerance: f64,
     hard_polish: bool,
+    resume_after_relocation: bool,
     soft: SoftSettings,
     policy: PolicySettings,
 });

@@ -378,7 +378,9 @@ const TRIAL_ROUNDS: usize = 30;
 /// ([`lloyd`], at most [`TRIAL_ROUNDS`] of them). The move is kept only if the hard
 /// cost falls (by more than 1e-12 relative); [`RELOCATION_TRIALS`]² donor/receiver pairs are
 /// tried per round, and rounds go on while a move is kept; the Lloyd rounds then run to
-/// convergence. Returns the optimal routes at the final parameters.
+/// convergence. Returns the optimal routes at the final parameters and, if a move was kept,
+/// the smallest critical β `1/(2λ_max)` of a receiver's flow covariance before its move (the
+/// β at which annealing would have split it; the driver resumes annealing past it).
 pub(super) fn relocate<'m, S: Drivable<'m>>(
     solver: &mut S,
     params: &mut Parameters,
@@ -386,15 +388,16 @@ pub(super) fn relocate<'m, S: Drivable<'m>>(
     values: &[f64],
     settings: &AnnealSettings,
     scale: f64,
-) -> Result<HardEvaluation> {
+) -> Result<(HardEvaluation, Option<f64>)> {
     let blocks: Vec<(usize, usize)> = params
         .blocks()
         .filter(|(_, role, range)| *role == Role::Manipulable && !range.is_empty())
         .map(|(_, _, range)| (range.start, range.len()))
         .collect();
     if blocks.len() < 2 {
-        return Ok(best);
+        return Ok((best, None));
     }
+    let mut critical: Option<f64> = None;
     let far = 10.0 * scale;
     for _ in 0..2 * blocks.len() {
         let (routes, w) = match route_flows(solver, &best, values) {
@@ -469,6 +472,10 @@ pub(super) fn relocate<'m, S: Drivable<'m>>(
                     Some(h) if h.cost < best.cost - 1e-12 * best.cost.abs() => {
                         best = h;
                         moved = true;
+                        if *lambda > 0.0 {
+                            let beta = 0.5 / lambda;
+                            critical = Some(critical.map_or(beta, |c| c.min(beta)));
+                        }
                         break 'trials;
                     }
                     _ => {
@@ -483,7 +490,8 @@ pub(super) fn relocate<'m, S: Drivable<'m>>(
         }
     }
     let rounds = settings.max_parameter_iterations.max(POLISH_MIN_ROUNDS);
-    lloyd(solver, params, best, values, (rounds, None), scale)
+    let best = lloyd(solver, params, best, values, (rounds, None), scale)?;
+    Ok((best, critical))
 }
 
 #[cfg(test)]
