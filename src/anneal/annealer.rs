@@ -23,6 +23,10 @@ use crate::solver::Drivable;
 /// next critical β of a group (and is never shorter than this factor).
 const CRITICAL_STEP: f64 = 1.1;
 
+/// With parameter-dependent transitions, the first β is raised while the parameter update
+/// there raises the start's hard cost by more than this, relative.
+const START_RISE: f64 = 1e-9;
+
 /// Deterministic annealing of a model's manipulable parameters (see the module docs), set up
 /// step by step and started by [`run`](Self::run):
 ///
@@ -334,7 +338,8 @@ impl<'s> Run<'s> {
     }
 
     /// With transitions that depend on the parameters, raises the first β by τ while the
-    /// parameter update there from the start raises the start's hard cost (docs/math.md §6,
+    /// parameter update there from the start raises the start's hard cost (by more than
+    /// [`START_RISE`] relative; docs/math.md §6,
     /// "the start with moving transitions"): below that β the path entropy, which `p(·;θ)`
     /// lets θ₂ raise directly, outweighs the cost, and its minimiser is no start for the hard
     /// problem. From and to a solved `solver` at the start; each trial starts afresh.
@@ -361,7 +366,10 @@ impl<'s> Run<'s> {
             };
             self.params.clone_from(&start);
             solver.set_parameters(&self.params)?;
-            if cost <= start_cost || self.beta * s.growth > s.beta_max {
+            // a rise at rounding level is no rise
+            if cost <= start_cost + START_RISE * start_cost.abs()
+                || self.beta * s.growth > s.beta_max
+            {
                 break;
             }
             raised_from.get_or_insert(cost);
