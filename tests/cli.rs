@@ -421,6 +421,38 @@ fn solve_anneals_models_with_manipulable_parameters() {
     assert_eq!(rq["hard_cost"], r["hard_cost"]);
 }
 
+/// A lossy hop that fails more often than it succeeds (and is retried): its route is the
+/// hop's target, not the state itself, although staying is the likelier outcome.
+#[test]
+fn solve_routes_name_the_hop_of_a_lossy_link_not_the_retry() {
+    let doc = json!({
+        "format": "parasdm/1", "kind": "tabular", "name": "lossy-hop", "discount": 0.9,
+        "states": [
+            { "name": "user", "parameters": [0.0, 0.0] },
+            { "name": "relay", "parameters": [0.5, 0.5], "role": "manipulable" },
+            { "name": "base", "parameters": [2.0, 0.0], "terminal": true }
+        ],
+        "actions": [{ "name": "send" }],
+        "transitions": [
+            { "from": "user", "action": "send",
+              "to": [{ "state": "relay", "prob": 0.3 }, { "state": "user", "prob": 0.7 }],
+              "cost": [{ "squared_distance": { "between": ["from", "to"] } }] },
+            { "from": "relay", "action": "send",
+              "to": [{ "state": "base", "prob": 0.4 }, { "state": "relay", "prob": 0.6 }],
+              "cost": [{ "squared_distance": { "between": ["from", "to"] } }] }
+        ],
+        "solver": {"annealing": {"beta_start": 0.1, "beta_end": 100.0, "factor": 2.0}}
+    });
+    let dir = scratch("solve-lossy-routes");
+    let file = write(&dir, "lossy-hop.json", &doc);
+    let o = parasdm(&["solve", &file]);
+    assert_eq!(code(&o), 0, "{}", stderr(&o));
+    let r: Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert_eq!(r["routes"]["user"], "relay", "{}", r["routes"]);
+    assert_eq!(r["routes"]["relay"], "base", "{}", r["routes"]);
+    assert_eq!(r["routes"]["base"], Value::Null);
+}
+
 #[test]
 fn solve_with_beta_keeps_the_parameters_as_given() {
     let dir = scratch("solve-anneal-beta");

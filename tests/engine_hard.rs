@@ -3,13 +3,16 @@
 //! iterative route, Jacobi, Gauss–Seidel and the two mixed), modified policy iteration, and the
 //! BiCGSTAB policy evaluation (soft solves and occupancies with `LinearSolver::Krylov` against
 //! `SparseLu`), with action elimination against value iteration that keeps every action; and
-//! a reused [`HardSolver`] against one-off solves.
+//! a reused [`HardSolver`] against one-off solves; and models whose absorbing states are
+//! written as self-loops rather than as terminal states (the array form of other MDP
+//! libraries) against the same models with those states terminal.
 
 use parasdm::hard::{HardMethod, SweepOrder};
 use parasdm::models::random::{RandomModel, RandomModelSpec};
 use parasdm::soft::{Decomposition, LinearSolver, Method};
 use parasdm::{
-    solve_hard, CompiledModel, Error, HardSettings, HardSolver, SoftSettings, SoftSolver,
+    solve_hard, CompiledModel, CostGradient, Error, HardSettings, HardSolver, ParaSdm, Parameters,
+    SoftSettings, SoftSolver,
 };
 use proptest::prelude::*;
 
@@ -51,8 +54,104 @@ fn max_rel(a: &[f64], b: &[f64]) -> f64 {
         .fold(0.0, f64::max)
 }
 
+/// `inner` with some states made absorbing: `stay_cost[s] = Some(c)` gives state `s` (terminal
+/// in `inner` or not) the actions `0..num_actions`, each staying with probability 1 at cost
+/// `c · (1 + a)`.
+struct SelfLoops {
+    inner: RandomModel,
+    stay_cost: Vec<Option<f64>>,
+}
+
+impl SelfLoops {
+    /// `inner` with its terminal states written as zero-cost self-loops.
+    fn for_terminals(inner: RandomModel) -> Self {
+        let stay_cost = (0..inner.num_states())
+            .map(|s| inner.is_terminal(s).then_some(0.0))
+            .collect();
+        Self { inner, stay_cost }
+    }
+}
+
+impl ParaSdm for SelfLoops {
+    fn num_states(&self) -> usize {
+        self.inner.num_states()
+    }
+    fn num_actions(&self) -> usize {
+        self.inner.num_actions()
+    }
+    fn discount(&self) -> f64 {
+        self.inner.discount()
+    }
+    fn is_terminal(&self, s: usize) -> bool {
+        self.stay_cost[s].is_none() && self.inner.is_terminal(s)
+    }
+    fn admissible_actions(&self, s: usize, out: &mut Vec<usize>) {
+        match self.stay_cost[s] {
+            Some(_) => out.extend(0..self.num_actions()),
+            None => self.inner.admissible_actions(s, out),
+        }
+    }
+    fn transitions(&self, s: usize, a: usize, p: &Parameters, out: &mut Vec<(usize, f64)>) {
+        match self.stay_cost[s] {
+            Some(_) => out.push((s, 1.0)),
+            None => self.inner.transitions(s, a, p, out),
+        }
+    }
+    fn parameters(&self) -> Parameters {
+        self.inner.parameters()
+    }
+    fn cost(&self, s: usize, a: usize, next: usize, p: &Parameters) -> f64 {
+        match self.stay_cost[s] {
+            Some(c) => c * (1 + a) as f64,
+            None => self.inner.cost(s, a, next, p),
+        }
+    }
+    fn cost_gradient(&self, s: usize, a: usize, n: usize, p: &Parameters, g: &mut CostGradient) {
+        if self.stay_cost[s].is_none() {
+            self.inner.cost_gradient(s, a, n, p, g);
+        }
+    }
+}
+
 proptest! {
     #![proptest_config(ProptestConfig { cases: 48, ..ProptestConfig::default() })]
+
+    /// With some states absorbing (self-loops at zero or positive cost), every hard route
+    /// reaches value iteration's V*, and an absorbing state's value is `min_a c/(1 − γ)`.
+    #[test]
+    fn hard_routes_agree_with_absorbing_self_loops(spec in spec(), stays in proptest::collection::vec(prop_oneof![3 => Just(None), 1 => Just(Some(0.0)), 1 => (0.1f64..2.0).prop_map(Some)], 300), sweeps in 1usize..30) {
+        let inner = RandomModel::new(RandomModelSpec { terminal_states: 1, ..spec });
+        let n = inner.num_states();
+        let model = SelfLoops { inner, stay_cost: stays[..n].to_vec() };
+        let compiled = CompiledModel::new(&model).unwrap();
+        let vi = solve_hard(&compiled, &hard(HardMethod::ValueIteration, LinearSolver::Auto).action_elimination(false)).unwrap();
+        let gamma = spec.discount;
+        for (s, c) in model.stay_cost.iter().enumerate() {
+            if let Some(c) = c {
+                let exact = c / (1.0 - gamma);
+                prop_assert!((vi.evaluation.values[s] - exact).abs() <= 1e-9 * (1.0 + exact), "state {s}");
+            }
+        }
+        for order in [SweepOrder::Jacobi, SweepOrder::GaussSeidel, SweepOrder::Auto] {
+            for parallel in [false, true] {
+                let settings = hard(HardMethod::PolicyIteration, LinearSolver::Krylov).sweep_order(order).parallel(parallel);
+                let pi = solve_hard(&compiled, &settings).unwrap();
+                let d = max_rel(&pi.evaluation.values, &vi.evaluation.values);
+                prop_assert!(d <= 1e-9, "{order:?} PI is {d:e} off value iteration");
+                // a reused solver after a warm start rewrites rows in place: the same V*
+                let mut solver = HardSolver::new(&model, settings).unwrap();
+                solver.set_warm_start(&vec![1.0; n]).unwrap();
+                let warm = solver.solve().unwrap();
+                let d = max_rel(&warm.evaluation.values, &vi.evaluation.values);
+                prop_assert!(d <= 1e-9, "{order:?} warm PI is {d:e} off value iteration");
+            }
+        }
+        for (name, settings) in [("LU policy iteration", hard(HardMethod::PolicyIteration, LinearSolver::SparseLu)), ("modified policy iteration", hard(HardMethod::ModifiedPolicyIteration, LinearSolver::Auto).partial_sweeps(sweeps))] {
+            let sol = solve_hard(&compiled, &settings).unwrap();
+            let d = max_rel(&sol.evaluation.values, &vi.evaluation.values);
+            prop_assert!(d <= 1e-9, "{name} is {d:e} off value iteration");
+        }
+    }
 
     /// Every hard route reaches the same V* (Bellman residual 1e-12, so each is within
     /// 1e-12 / (1 - γ) ≤ 1e-10 of it) and a policy of the same cost.
@@ -301,5 +400,35 @@ fn soft_policy_iteration_at_huge_beta_meets_the_hard_optimum() {
                 "seed {seed}: soft {soft} vs hard {exact}"
             );
         }
+    }
+}
+
+/// An absorbing zero-cost state written as self-loops costs hard policy iteration nothing: the
+/// same improvement steps and values as the same model with that state terminal (swept as a
+/// row, its error shrank by only γ per sweep, and on 10⁵ states policy iteration took 16
+/// steps instead of 10).
+#[test]
+fn self_loops_cost_policy_iteration_no_more_than_a_terminal_state() {
+    let inner = RandomModel::new(RandomModelSpec {
+        states: 20_000,
+        terminal_states: 1,
+        discount: 0.95,
+        seed: 2024,
+        ..Default::default()
+    });
+    for parallel in [false, true] {
+        let settings = HardSettings::default()
+            .method(HardMethod::PolicyIteration)
+            .parallel(parallel)
+            .tolerance(1e-9);
+        let terminal = solve_hard(&CompiledModel::new(&inner).unwrap(), &settings).unwrap();
+        let model = SelfLoops::for_terminals(inner.clone());
+        let looping = solve_hard(&CompiledModel::new(&model).unwrap(), &settings).unwrap();
+        assert_eq!(
+            looping.iterations, terminal.iterations,
+            "parallel {parallel}"
+        );
+        let d = max_rel(&looping.evaluation.values, &terminal.evaluation.values);
+        assert!(d <= 1e-12, "parallel {parallel}: {d:e}");
     }
 }

@@ -7,6 +7,15 @@
 //! deterministic policy gives every state with a row as many slots as its widest row, so
 //! that the backups can rewrite the rows whose action changed in place
 //! ([`PolicyRowsMut`]).
+//!
+//! A deterministic row that only stays, `p(s|s,a) = 1` (an absorbing state written as
+//! self-loops instead of a terminal one, as the array forms of other MDP libraries write
+//! it), has the closed-form value `V_σ(s) = c̄(s,a)/(1 − γ)` when `γ < 1`: such a state keeps
+//! no entries and that value as its cost, so that sweeps reach it in one step and the coarse
+//! correction leaves it alone (the products of the Krylov solver add its diagonal `γ` back,
+//! so that they multiply by `I - γ P_σ` exactly). Swept as a row, its error would only shrink by `γ` per sweep
+//! and stay `1/(1 − γ)` times its residual, which on the 10⁵-state benchmark model in array
+//! form made hard policy iteration take 16 steps instead of 10.
 
 use crate::engine::index_overflow;
 use crate::engine::replicated::ReplicatedSweeps;
@@ -56,8 +65,13 @@ pub(crate) struct PolicyMatrix {
     pub(super) sweeps: ReplicatedSweeps,
     /// The deterministic policy last assembled (empty after a weighted assembly).
     rows: Vec<u32>,
-    /// Its cost `c_σ`.
+    /// Its cost `c_σ` (`c̄/(1 − γ)` at the closed-form states).
     pub(super) cost: Vec<f64>,
+    /// The states of the deterministic policy held whose row only stays ([`closed_form`]):
+    /// no entries, their diagonal `γ` left out of `M`.
+    closed: Vec<u32>,
+    /// `γ` of the deterministic policy held.
+    gamma: f64,
     /// Whether `row_ptr` gives each state with a row as many slots as its widest row (and
     /// the others none), the layout of every deterministic assembly.
     deterministic_layout: bool,
@@ -80,20 +94,23 @@ impl PolicyMatrix {
     }
 
     /// Reads the costs `c_σ` of the deterministic policy held from `model`'s row costs (0 at
-    /// terminal states): after an assembly, and after the parameters moved (the entries depend
-    /// on the transitions alone, which stay).
+    /// terminal states, `c̄/(1 − γ)` at [closed-form](closed_form) ones): after an assembly,
+    /// and after the parameters moved (the entries depend on the transitions alone, which
+    /// stay).
     pub fn refresh_costs(&mut self, model: &CompiledModel) {
         if self.rows.len() != self.cost.len() {
             return;
         }
-        let row_cost = model.rows_ref().row_cost;
+        let (arrays, gamma) = (model.rows_ref(), model.gamma());
         let rows = &self.rows;
         chunked(self.parallel, &mut self.cost, |lo, out| {
-            for (c, &r) in out.iter_mut().zip(&rows[lo..]) {
-                *c = if r == NO_ROW {
-                    0.0
-                } else {
-                    row_cost[r as usize]
+            for (i, (c, &r)) in out.iter_mut().zip(&rows[lo..]).enumerate() {
+                *c = match r {
+                    NO_ROW => 0.0,
+                    r if closed_form(&arrays.succ[arrays.entries(r as usize)], lo + i, gamma) => {
+                        arrays.row_cost[r as usize] / (1.0 - gamma)
+                    }
+                    r => arrays.row_cost[r as usize],
                 };
             }
         });
@@ -125,6 +142,9 @@ impl PolicyMatrix {
                 *d = if a.abs() > 1e-300 { 1.0 / a } else { 1.0 };
             }
         });
+        for &s in &self.closed {
+            out[s as usize] = 1.0 / (1.0 - self.gamma);
+        }
     }
 
     /// Sets `M` from `rows_of(s)`, the rows of state `s` with their weights (rows of zero
@@ -214,6 +234,7 @@ impl PolicyMatrix {
     pub fn assemble(&mut self, model: &CompiledModel, row_weight: &[f64]) -> Result<()> {
         let arrays = model.rows_ref();
         self.rows.clear();
+        self.closed.clear();
         self.deterministic_layout = false;
         self.fill(
             model,
@@ -262,7 +283,12 @@ impl PolicyMatrix {
                 return Ok(());
             }
         }
-        let live_row = |s: usize| rows[s] != NO_ROW && !arrays.rows(s).is_empty();
+        let gamma = model.gamma();
+        let live_row = |s: usize| {
+            rows[s] != NO_ROW
+                && !arrays.rows(s).is_empty()
+                && !closed_form(&arrays.succ[arrays.entries(rows[s] as usize)], s, gamma)
+        };
         let widest = |s: usize| {
             let width = |r: usize| arrays.entries(r).len();
             arrays.rows(s).map(width).max().unwrap_or(0)
@@ -281,6 +307,12 @@ impl PolicyMatrix {
             (!same_layout).then_some(&slots),
         )?;
         self.deterministic_layout = true;
+        self.gamma = gamma;
+        self.closed.clear();
+        self.closed.extend((0..n as u32).filter(|&s| {
+            let r = rows[s as usize];
+            r != NO_ROW && closed_form(&arrays.succ[arrays.entries(r as usize)], s as usize, gamma)
+        }));
         resize_for_overwrite(&mut self.rows, rows.len());
         chunked(self.parallel, &mut self.rows, |lo, out| {
             out.copy_from_slice(&rows[lo..lo + out.len()]);
@@ -359,7 +391,8 @@ impl PolicyMatrix {
         dot_entries(&self.val[k0..k1], &self.col[k0..k1], x)
     }
 
-    /// `y = (I - M) x`, or `(I - M)ᵀ x` (serial: a scatter).
+    /// `y = (I - M) x`, or `(I - M)ᵀ x` (serial: a scatter), with the diagonal `γ` of the
+    /// closed-form states that `M` leaves out: the product of `I - γ P_σ` itself.
     pub(super) fn apply(&self, transpose: bool, x: &[f64], y: &mut [f64]) {
         assert!(x.len() == self.dim() && y.len() == self.dim());
         if transpose {
@@ -376,6 +409,9 @@ impl PolicyMatrix {
                     *yi = x[lo + i] - self.row_dot(lo + i, x);
                 }
             });
+        }
+        for &s in &self.closed {
+            y[s as usize] -= self.gamma * x[s as usize];
         }
     }
 }
@@ -460,15 +496,15 @@ impl PolicyRowsMut<'_> {
     }
 
     /// `c_σ(s) + Σ_k M(s, s'_k) x(s'_k)`, the policy operator at `s`, when the policy takes
-    /// `row` there (`None` otherwise).
+    /// `row` there (`None` otherwise, and at a [closed-form](closed_form) state, whose cost
+    /// is its value rather than its backup's).
     #[inline]
     pub fn policy_value(&self, s: usize, row: u32, x: &[f64]) -> Option<f64> {
         assert_eq!(x.len() + 1, self.row_ptr.len());
         let i = s - self.lo;
-        (self.rows[i] == row).then(|| {
-            let k = self.entry_range(s);
-            self.cost[i] + dot_entries(&self.val[k.clone()], &self.col[k], x)
-        })
+        let k = self.entry_range(s);
+        (self.rows[i] == row && (row == NO_ROW || !k.is_empty()))
+            .then(|| self.cost[i] + dot_entries(&self.val[k.clone()], &self.col[k], x))
     }
 
     /// Makes state `s` take row `row`, with successors `succ`, probabilities `prob` and
@@ -486,7 +522,11 @@ impl PolicyRowsMut<'_> {
     ) -> bool {
         let i = s - self.lo;
         let slots = self.entry_range(s);
-        if row == NO_ROW || self.rows[i] == NO_ROW || succ.len() > slots.len() {
+        if row == NO_ROW
+            || self.rows[i] == NO_ROW
+            || succ.len() > slots.len()
+            || closed_form(succ, s, gamma)
+        {
             return false;
         }
         let row_ptr = self.row_ptr;
@@ -511,6 +551,14 @@ impl PolicyRowsMut<'_> {
         self.rows[i] = row;
         true
     }
+}
+
+/// Whether a deterministic row of state `s` with successors `succ` is evaluated in closed
+/// form: it only stays (`p(s|s,a) = 1`, successors being merged) and `γ < 1`, so that
+/// `V_σ(s) = c̄(s,a)/(1 − γ)` (see the module docs).
+#[inline]
+fn closed_form(succ: &[u32], s: usize, gamma: f64) -> bool {
+    gamma < 1.0 && matches!(succ, [only] if *only as usize == s)
 }
 
 /// The row index of "no row" (terminal states) in a deterministic policy.

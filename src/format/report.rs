@@ -74,7 +74,8 @@ pub struct SolveReport {
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub warnings: Vec<String>,
     /// Annealed runs only: the next state of each state's arg-min action (its most likely
-    /// successor; `null` for terminal states).
+    /// successor other than the state itself, since a failed hop that stays is a retry, not a
+    /// route; `null` for terminal states and where the action can only stay).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub routes: Option<NamedMap<Option<String>>>,
     /// Annealed runs only: the β annealing started from (raised above the schedule's first β
@@ -239,9 +240,12 @@ fn annealed(
                 let next = result.hard.policy[s]
                     .and_then(|a| compiled.row_of(s, a))
                     .and_then(|r| {
-                        compiled.entries(r).max_by(|&i, &j| {
-                            compiled.probability(i).total_cmp(&compiled.probability(j))
-                        })
+                        compiled
+                            .entries(r)
+                            .filter(|&k| compiled.successor(k) != s)
+                            .max_by(|&i, &j| {
+                                compiled.probability(i).total_cmp(&compiled.probability(j))
+                            })
                     })
                     .map(|k| model.state_name(compiled.successor(k)).to_string());
                 (model.state_name(s).to_string(), next)
