@@ -208,17 +208,13 @@ impl<'m> FixedPointSolver<'m> for SoftSolver<'m> {
 
 impl<'m> Drivable<'m> for SoftSolver<'m> {
     const RELOCATABLE: bool = true;
-    /// By the second-order adjoint, or, where transitions depend on θ, by central
-    /// differences of the adjoint gradient.
+    /// By the second-order adjoint (with the ∂p terms where transitions depend on θ,
+    /// docs/math.md §9).
     fn tracking_curvature(
         &mut self,
-        params: &mut Parameters,
+        _: &mut Parameters,
         kappa: &[f64],
     ) -> Result<(Mat<f64>, Vec<f64>)> {
-        if self.model().transitions_depend_on_parameters() {
-            // the second-order adjoint holds the transitions constant (docs/math.md §9)
-            return central_curvature(self, params, kappa);
-        }
         let mut hessian = self.hessian()?;
         let (block, m_kappa) = hessian.manipulable_block_and_mixed(kappa)?;
         Ok((block.matrix, m_kappa))

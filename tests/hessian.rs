@@ -5,6 +5,9 @@
 
 mod common;
 
+use common::curvature::{
+    assert_close, assert_close_at_scale, dot, fd_product, max_abs, random_vector, settings,
+};
 use common::strategies::random_spec;
 use parasdm::format;
 use parasdm::hessian::{CgSettings, CurvatureRoute, Hessian};
@@ -12,74 +15,8 @@ use parasdm::models::instances::uniform;
 use parasdm::models::random::{RandomModel, RandomModelSpec};
 use parasdm::models::relay::{spread_out, RelayNetwork};
 use parasdm::soft::LinearSolver;
-use parasdm::{CostGradient, Error, Owner, ParaSdm, Parameters, Role, SoftSettings, SoftSolver};
+use parasdm::{CostGradient, Error, Owner, ParaSdm, Parameters, Role, SoftSolver};
 use proptest::prelude::*;
-use rand::{RngExt, SeedableRng};
-use rand_chacha::ChaCha8Rng;
-
-fn settings(linear: LinearSolver) -> SoftSettings {
-    SoftSettings::default()
-        .tolerance(1e-12)
-        .linear_solver(linear)
-}
-
-fn max_abs(v: &[f64]) -> f64 {
-    v.iter().fold(0.0f64, |m, x| m.max(x.abs()))
-}
-
-fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
-}
-
-/// `‖a - b‖_∞ ≤ rel · max(‖a‖_∞, ‖b‖_∞)`.
-fn assert_close(a: &[f64], b: &[f64], rel: f64, what: &str) {
-    assert_close_at_scale(a, b, rel, 0.0, what);
-}
-
-/// [`assert_close`] relative to at least `scale` (for vectors that may vanish while the
-/// products they are cut from do not).
-fn assert_close_at_scale(a: &[f64], b: &[f64], rel: f64, scale: f64, what: &str) {
-    assert_eq!(a.len(), b.len(), "{what}: lengths");
-    let scale = max_abs(a).max(max_abs(b)).max(scale);
-    let diff = a
-        .iter()
-        .zip(b)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0, f64::max);
-    assert!(
-        diff <= rel * scale,
-        "{what}: max difference {diff:.3e} > {rel:.0e} × {scale:.3e}\n  {a:?}\n  {b:?}"
-    );
-}
-
-fn random_vector(len: usize, seed: u64) -> Vec<f64> {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    (0..len).map(|_| 2.0 * rng.random::<f64>() - 1.0).collect()
-}
-
-/// `∂𝒱/∂θ` at θ, from a fresh solve (sparse LU).
-fn gradient_at(model: &dyn ParaSdm, beta: f64, theta: &[f64]) -> Vec<f64> {
-    let mut solver = SoftSolver::new(model, beta, settings(LinearSolver::SparseLu)).unwrap();
-    let mut p = solver.model().parameters().clone();
-    p.as_mut_slice().copy_from_slice(theta);
-    solver.set_parameters(&p).unwrap();
-    solver.solve().unwrap();
-    solver.gradient().unwrap()
-}
-
-/// Fourth-order central differences of the adjoint gradient along `d` at the model's own
-/// parameters: `(8[g(θ+hd) - g(θ-hd)] - [g(θ+2hd) - g(θ-2hd)]) / 12h` (error `O(h⁴)`).
-fn fd_product(model: &dyn ParaSdm, beta: f64, d: &[f64], h: f64) -> Vec<f64> {
-    let theta = model.parameters().as_slice().to_vec();
-    let at = |t: f64| {
-        let x: Vec<f64> = theta.iter().zip(d).map(|(a, b)| a + t * b).collect();
-        gradient_at(model, beta, &x)
-    };
-    let (p1, m1, p2, m2) = (at(h), at(-h), at(2.0 * h), at(-2.0 * h));
-    (0..d.len())
-        .map(|i| (8.0 * (p1[i] - m1[i]) - (p2[i] - m2[i])) / (12.0 * h))
-        .collect()
-}
 
 /// Runs `f` on the Hessian of `model` at its own parameters (`None` if the fixed point
 /// diverges, as γ = 1 models can at small β).

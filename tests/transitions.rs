@@ -248,20 +248,3 @@ fn a_row_off_the_simplex_is_a_typed_error_and_the_parameters_stay() {
     let g = solver.gradient().unwrap();
     assert!((g[0] + 5.0).abs() < 1e-9, "{g:?}");
 }
-
-#[test]
-fn the_second_order_adjoint_refuses_dependent_transitions() {
-    let model = model_of((
-        RandomModelSpec {
-            states: 12,
-            seed: 4,
-            ..Default::default()
-        },
-        1.0,
-        0.0,
-    ));
-    let mut solver = SoftSolver::new(&model, BETA, settings()).unwrap();
-    solver.solve().unwrap();
-    let err = solver.hessian().map(|_| ()).unwrap_err();
-    assert!(matches!(err, Error::Unsupported { .. }), "{err:?}");
-}

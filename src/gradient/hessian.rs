@@ -1,25 +1,33 @@
 //! Second-order sensitivities of `𝒱 = Σ_s ρ_s V*(s)` at the soft fixed point (docs/math.md §8).
 //!
-//! The adjoint gradient (docs/math.md §3) is `∂𝒱/∂θ = Σ_{s,a} w(s) μ(a|s) ∂c̄(s,a)/∂θ` with
-//! `(I - γP_μ)ᵀ w = ρ` and `c̄(s,a) = Σ_{s'} p(s'|s,a) (c(s,a,s') + (γ/β) log p(s'|s,a))`.
+//! The adjoint gradient (docs/math.md §3, §9) is `∂𝒱/∂θ = Σ_{s,a} w(s) μ(a|s) g(s,a)` with
+//! `(I - γP_μ)ᵀ w = ρ` and `g(s,a) = ∂Λ(s,a)/∂θ` at fixed `V`:
+//! `g = Σ_{s'} [p ∂c + ∂p (c + (γ/β) log p + γ V(s'))]` (the `∂p` part only for the rows that
+//! [depend on the parameters](crate::ParaSdm::transitions_depend_on_parameters)).
 //! Differentiating it along a direction `d` in θ-space (forward over adjoint) gives the
 //! Hessian-vector product in two linear solves with the same matrix `I - γP_μ`:
 //!
-//! 1. forward: the change of the values, `(I - γP_μ) V̇ = Σ_a μ(a|s) ∂c̄(s,a)·d`;
+//! 1. forward: the change of the values, `(I - γP_μ) V̇ = Σ_a μ(a|s) g(s,a)·d`;
 //! 2. the change of the Gibbs policy `μ ∝ exp(-(β/γ) Λ)`:
-//!    `Λ̇(s,a) = ∂c̄(s,a)·d + γ Σ_{s'} p(s'|s,a) V̇(s')` (the `(γ/β) log p` part of `c̄` does not
-//!    depend on θ: transitions do not), and
+//!    `Λ̇(s,a) = g(s,a)·d + γ Σ_{s'} p(s'|s,a) V̇(s')` and
 //!    `μ̇(a|s) = -(β/γ) μ(a|s) (Λ̇(s,a) - Σ_{a'} μ(a'|s) Λ̇(s,a'))`;
 //! 3. adjoint: the change of the occupancy, `(I - γP_μ)ᵀ ẇ = γ Ṗ_μᵀ w` with
-//!    `Ṗ_μ(s,s') = Σ_a μ̇(a|s) p(s'|s,a)`;
-//! 4. assembly:
+//!    `Ṗ_μ(s,s') = Σ_a μ̇(a|s) p(s'|s,a) + μ(a|s) ṗ(s'|s,a)`, `ṗ = ∂p·d`;
+//! 4. assembly, with `ġ(s,a)` the change of `g` along `d` (θ and `V` moving):
 //!
 //! $$(\nabla^2\mathcal V)\,d = \sum_{s,a}\big[\dot w(s)\,\mu(a|s) + w(s)\,\dot\mu(a|s)\big]
-//!   \,\partial\bar c(s,a) + w(s)\,\mu(a|s)\,\big(\partial^2\bar c(s,a)\,d\big).$$
+//!   \,g(s,a) + w(s)\,\mu(a|s)\,\dot g(s,a),$$
 //!
-//! The last term needs the cost's own curvature along `d`
-//! ([`ParaSdm::cost_hessian_vector`](crate::ParaSdm::cost_hessian_vector); where a model does
-//! not supply it, see [`CurvatureRoute`]). [`SoftSolver::hessian`] assembles and factors
+//! $$\dot g = \sum_{s'} \Big[p\,(\partial^2 c\,d) + \dot p\,\partial c
+//!   + \partial p\,\Big(\dot c + \frac{\gamma}{\beta}\frac{\dot p}{p} + \gamma\dot V(s')\Big)
+//!   + (\partial^2 p\,d)\Big(c + \frac{\gamma}{\beta}\log p + \gamma V(s')\Big)\Big].$$
+//!
+//! `ġ` needs the cost's own curvature along `d`
+//! ([`ParaSdm::cost_hessian_vector`](crate::ParaSdm::cost_hessian_vector)) and, for rows that
+//! depend on θ, the second derivative of their probabilities contracted with the factors
+//! ([`ParaSdm::transition_hessian_row`](crate::ParaSdm::transition_hessian_row)); where a
+//! model supplies neither, see [`CurvatureRoute`]. The other terms come from the per-entry
+//! `∂c` and `∂p` of the dependent rows, read once when the operator is built. [`SoftSolver::hessian`] assembles and factors
 //! `I - γP_μ` once; every product of the [`Hessian`] it returns re-uses that factorisation.
 //! For the tracking law (docs/math.md §8), with θ₂ the manipulable and θ₁ the prescribed
 //! components, it gives the dense block `H = ∂²𝒱/∂θ₂²` ([`Hessian::manipulable_block`]), the
@@ -37,7 +45,7 @@ use crate::soft::{linear_tolerance, FixedPoint, SoftSolver};
 use faer::linalg::solvers::Solve;
 use faer::{Mat, Side};
 
-use super::{check_direction, occupancy_gradient};
+use super::{check_direction, occupancy_gradient, transition_terms};
 
 /// Step of the central differences of the cost gradient, in units of `max(1, ‖θ‖_∞)`, for a
 /// direction scaled to `‖d‖_∞ = 1`: about `ε^{1/3}`, which balances the truncation error
@@ -54,14 +62,20 @@ pub const NEGLIGIBLE_WEIGHT: f64 = 1e-20;
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum CurvatureRoute {
     /// From the model's [`cost_hessian_vector`](crate::ParaSdm::cost_hessian_vector) or its
-    /// [`squared_distance_terms`](crate::ParaSdm::squared_distance_terms), exactly.
+    /// [`squared_distance_terms`](crate::ParaSdm::squared_distance_terms), and (for rows that
+    /// depend on θ) its [`transition_hessian_row`](crate::ParaSdm::transition_hessian_row),
+    /// exactly.
     Exact,
     /// By central differences of [`cost_gradient`](crate::ParaSdm::cost_gradient),
     /// `(∇c(θ + h d̂) - ∇c(θ - h d̂)) / 2h` with `d̂ = d/‖d‖_∞` and `h` =
     /// [`CURVATURE_STEP`]` · max(1, ‖θ‖_∞)` (reported as `step`): some transition supplies
     /// neither, or the product asked for includes components (of prescribed or fixed blocks,
     /// along a direction that moves them) where squared-distance terms leave the rest of the
-    /// cost's curvature unknown.
+    /// cost's curvature unknown. Or, where some parameter-dependent row supplies no
+    /// [`transition_hessian_row`](crate::ParaSdm::transition_hessian_row), the same central
+    /// differences of every dependent row's
+    /// [`transition_gradient_row`](crate::ParaSdm::transition_gradient_row) (its factors held
+    /// fixed): local, two row products per row, no solve.
     CentralDifferences {
         /// The displacement `h` of θ in the max norm.
         step: f64,
@@ -170,35 +184,44 @@ pub struct CgSolution {
     pub residual: f64,
 }
 
-/// What the second-order adjoint reads from the soft fixed point: its β (the Gibbs form
-/// `μ ∝ exp(-(β/γ) Λ)`) and its policy μ (per row).
-struct GibbsPoint {
-    beta: f64,
-    policy: Vec<f64>,
-}
-
-/// `∂c̄(s,a)/∂θ` of every row the policy takes (with a weight above [`NEGLIGIBLE_WEIGHT`];
-/// the others' terms are that many orders of magnitude smaller), as sparse rows: read from
-/// the model once,
-/// when the operator is built, so that steps 1 and 4 of a product are a sparse product and a
-/// sparse transposed product.
-struct RowGradients {
-    /// The entries of row `r` are `start[r]..start[r + 1]`.
+/// Sparse vectors over θ, one per row or entry: vector `i` is the pairs
+/// `(θ, value)` `start[i]..start[i + 1]`, sorted by component, repeats summed.
+struct SparseVectors {
     start: Vec<usize>,
-    /// `(θ, ∂c̄/∂θ)`, one per component a row's costs touch.
     entries: Vec<(usize, f64)>,
 }
 
-impl RowGradients {
-    fn new(model: &CompiledModel, policy: &[f64]) -> Result<Self> {
-        let mut entries = Vec::new();
-        let mut start = Vec::with_capacity(model.num_rows() + 1);
-        start.push(0);
+/// The sparse gradients `g(s,a) = ∂Λ(s,a)/∂θ` (at fixed `V`) of every row the policy takes
+/// (with a weight above [`NEGLIGIBLE_WEIGHT`]; the others' terms are that many orders of
+/// magnitude smaller): read from the model once, when the operator is built, so that steps 1
+/// and 4 of a product are a sparse product and a sparse transposed product.
+type RowGradients = SparseVectors;
+
+impl SparseVectors {
+    fn empty() -> Self {
+        Self {
+            start: vec![0],
+            entries: Vec::new(),
+        }
+    }
+
+    /// Closes the vector recorded since the last one (`pairs` are all the entries).
+    fn close(start: &mut Vec<usize>, pairs: &mut Vec<(usize, f64)>) {
+        merge_repeats(pairs, start[start.len() - 1]);
+        start.push(pairs.len());
+    }
+
+    /// `g(s,a)` of every row, [`RowGradients`].
+    fn row_gradients(model: &CompiledModel, point: &FixedPoint) -> Result<Self> {
+        let Self {
+            mut start,
+            mut entries,
+        } = Self::empty();
         let mut sink = CostGradient::record(model.parameters(), &mut entries);
-        model.for_each_cost_gradient(
+        model.for_each_bellman_gradient(
             &mut sink,
             |r| {
-                if policy[r] > NEGLIGIBLE_WEIGHT {
+                if point.policy[r] > NEGLIGIBLE_WEIGHT {
                     1.0
                 } else {
                     0.0
@@ -206,11 +229,10 @@ impl RowGradients {
             },
             |_, sink| {
                 if let Some(pairs) = sink.recorded() {
-                    let first = start[start.len() - 1];
-                    merge_repeats(pairs, first);
-                    start.push(pairs.len());
+                    Self::close(&mut start, pairs);
                 }
             },
+            transition_terms(model, point),
         )?;
         Ok(Self { start, entries })
     }
@@ -219,16 +241,82 @@ impl RowGradients {
         &self.entries[self.start[r]..self.start[r + 1]]
     }
 
-    /// `∂c̄(r)·x`.
+    /// `v_r·x`.
     fn dot(&self, r: usize, x: &[f64]) -> f64 {
         self.row(r).iter().map(|&(c, g)| g * x[c]).sum()
     }
 
-    /// `out += weight ∂c̄(r)`.
+    /// `out += weight v_r`.
     fn add_scaled(&self, r: usize, weight: f64, out: &mut [f64]) {
         for &(c, g) in self.row(r) {
             out[c] += weight * g;
         }
+    }
+}
+
+/// The per-entry `∂c(s,a,s')/∂θ` and `∂p(s'|s,a)/∂θ` of the parameter-dependent rows the
+/// policy takes (weight above [`NEGLIGIBLE_WEIGHT`]), read once when the operator is built:
+/// the terms `ṗ ∂c + ∂p (ċ + (γ/β) ṗ/p + γ V̇)` of `ġ` and the `μ ṗ` of `Ṗ_μ` (module docs).
+struct DependentEntries {
+    /// The rows, ascending.
+    rows: Vec<usize>,
+    /// The entries of `rows[i]` are items `first[i]..first[i + 1]`, in the compiled order.
+    first: Vec<usize>,
+    cost: SparseVectors,
+    prob: SparseVectors,
+}
+
+impl DependentEntries {
+    /// `∂p_k` as the row's [`transition_gradient_row`](crate::ParaSdm::transition_gradient_row)
+    /// with the factor 1 on entry `k` and 0 on the others (a model may override the row form
+    /// only).
+    fn new(model: &CompiledModel, policy: &[f64]) -> Result<Self> {
+        let rows: Vec<usize> = (0..model.num_rows())
+            .filter(|&r| model.row_depends_on_parameters(r) && policy[r] > NEGLIGIBLE_WEIGHT)
+            .collect();
+        let (mut cost, mut prob) = (SparseVectors::empty(), SparseVectors::empty());
+        let mut first = vec![0];
+        let layout = model.parameters();
+        let (mut successors, mut factors) = (Vec::new(), Vec::new());
+        for &r in &rows {
+            let (s, a) = (model.row_state(r), model.row_action(r));
+            successors.clear();
+            successors.extend(model.entries(r).map(|k| model.successor(k)));
+            for (i, &next) in successors.iter().enumerate() {
+                let mut sink = CostGradient::record(layout, &mut cost.entries);
+                model.model().cost_gradient(s, a, next, layout, &mut sink);
+                let cost_fault = sink.take_fault();
+                factors.clear();
+                factors.resize(successors.len(), 0.0);
+                factors[i] = 1.0;
+                let mut sink = CostGradient::record(layout, &mut prob.entries);
+                model.model().transition_gradient_row(
+                    s,
+                    a,
+                    &successors,
+                    &factors,
+                    layout,
+                    &mut sink,
+                );
+                if let Some(reason) = cost_fault.or_else(|| sink.take_fault()) {
+                    return Err(Error::BadGradient {
+                        state: s,
+                        action: a,
+                        next,
+                        reason,
+                    });
+                }
+                SparseVectors::close(&mut cost.start, &mut cost.entries);
+                SparseVectors::close(&mut prob.start, &mut prob.entries);
+            }
+            first.push(cost.start.len() - 1);
+        }
+        Ok(Self {
+            rows,
+            first,
+            cost,
+            prob,
+        })
     }
 }
 
@@ -268,8 +356,10 @@ struct Work {
     w_dot: Vec<f64>,
     /// The product.
     out: Vec<f64>,
-    /// `Σ w μ (∂²c̄) d`.
+    /// `Σ w μ (∂²c̄) d`, then with the transitions' `Σ w μ (∂²p d) f`.
     curvature: Vec<f64>,
+    /// `Σ w μ (∂²p d) f` of the parameter-dependent rows.
+    transition_curvature: Vec<f64>,
     /// The cost gradient at `θ - h d` (central differences).
     backward: Vec<f64>,
     /// `θ ± h d` (central differences).
@@ -284,9 +374,10 @@ struct Work {
 /// cost gradients and one pass over the transitions' cost curvature.
 pub struct Hessian<'s, 'm> {
     solver: &'s mut SoftSolver<'m>,
-    point: GibbsPoint,
+    point: FixedPoint,
     occupancy: Vec<f64>,
     row_gradients: RowGradients,
+    dependent: DependentEntries,
     manipulable: Vec<usize>,
     prescribed: Vec<usize>,
     /// Whether each θ component belongs to a manipulable block.
@@ -349,20 +440,11 @@ impl<'m> SoftSolver<'m> {
     /// [`hessian`](Self::hessian) at `point`, a fixed point of this solver at its present
     /// parameters and β.
     pub(crate) fn hessian_at(&mut self, point: &FixedPoint) -> Result<Hessian<'_, 'm>> {
-        if self.model().transitions_depend_on_parameters() {
-            return Err(Error::Unsupported {
-                what: "second derivatives of parameter-dependent transitions",
-                instead: "use central differences of the adjoint gradient (the tracking law \
-                          does for such models)",
-            });
-        }
         let occupancy = self.occupancy_at(&point.policy, &point.values)?;
-        let point = GibbsPoint {
-            beta: point.beta,
-            policy: point.policy.clone(),
-        };
+        let point = point.clone();
         let model = self.model();
-        let row_gradients = RowGradients::new(model, &point.policy)?;
+        let row_gradients = RowGradients::row_gradients(model, &point)?;
+        let dependent = DependentEntries::new(model, &point.policy)?;
         let layout = model.parameters();
         let (n, rows, p) = (model.num_states(), model.num_rows(), layout.len());
         let manipulable = layout.components_with(Role::Manipulable);
@@ -378,6 +460,7 @@ impl<'m> SoftSolver<'m> {
             w_dot: vec![0.0; n],
             out: vec![0.0; p],
             curvature: vec![0.0; p],
+            transition_curvature: vec![0.0; p],
             backward: vec![0.0; p],
             probe: layout.clone(),
             terms: Vec::new(),
@@ -387,6 +470,7 @@ impl<'m> SoftSolver<'m> {
             point,
             occupancy,
             row_gradients,
+            dependent,
             manipulable,
             prescribed,
             is_manipulable,
@@ -417,7 +501,7 @@ impl Hessian<'_, '_> {
 
     /// `∂𝒱/∂θ` for every component, from the occupancy already solved for (no new solve).
     pub fn gradient(&self) -> Result<Vec<f64>> {
-        occupancy_gradient(self.solver.model(), &self.point.policy, &self.occupancy)
+        occupancy_gradient(self.solver.model(), &self.point, &self.occupancy)
     }
 
     /// `(∇²𝒱) d` over all of θ; `direction` is laid out like θ.
@@ -441,7 +525,8 @@ impl Hessian<'_, '_> {
     /// only the rows whose cost gradient touches component `j` (a transition's cost curvature
     /// lies in the blocks its [`cost_gradient`](crate::ParaSdm::cost_gradient) writes). Where
     /// a transition supplies no exact curvature the products are taken one by one, with the
-    /// central differences of [`CurvatureRoute::CentralDifferences`].
+    /// central differences of [`CurvatureRoute::CentralDifferences`]; so they are where some
+    /// row the policy takes depends on θ.
     ///
     /// ```
     /// use parasdm::models::relay::RelayNetwork;
@@ -529,8 +614,12 @@ impl Hessian<'_, '_> {
     /// four steps of the module docs for the directions `e_j` of the manipulable components
     /// and, with `kappa`, the prescribed velocities (scaled to `‖·‖_∞ = 1` like every
     /// direction of a product), each state's or row's `k` values contiguous. `None` when some
-    /// transition has no exact curvature.
+    /// transition has no exact curvature, and for models whose transitions depend on θ (their
+    /// products carry the per-entry terms of [`DependentEntries`], taken one by one).
     fn batch(&mut self, kappa: Option<&[f64]>) -> Result<Option<BlockAndMixed>> {
+        if !self.dependent.rows.is_empty() {
+            return Ok(None);
+        }
         let m = self.manipulable.len();
         let p = self.is_manipulable.len();
         let mut along = vec![0.0; p];
@@ -946,6 +1035,29 @@ impl Hessian<'_, '_> {
                 }
             }
         }
+        // the dependent rows: γ w μ ṗ into the same right-hand side, and
+        // w μ (ṗ ∂c + ∂p (ċ + (γ/β) ṗ/p + γ V̇)) of ġ into the product
+        let dependent = &self.dependent;
+        let gamma_over_beta = gamma / self.point.beta;
+        for (i, &r) in dependent.rows.iter().enumerate() {
+            let weight = w[model.row_state(r)] * policy[r];
+            for (j, k) in (dependent.first[i]..dependent.first[i + 1]).zip(model.entries(r)) {
+                let next = model.successor(k);
+                let p_dot = dependent.prob.dot(j, &work.unit);
+                let c_dot = dependent.cost.dot(j, &work.unit);
+                work.rhs[next] += gamma * weight * p_dot;
+                let p = model.probability(k);
+                // at p = 0 also ∂p = 0 (p ≥ 0 around θ): the entropy term is dropped
+                let entropy = if p > 0.0 {
+                    gamma_over_beta * p_dot / p
+                } else {
+                    0.0
+                };
+                let factor = c_dot + entropy + gamma * work.v_dot[next];
+                dependent.cost.add_scaled(j, weight * p_dot, &mut work.out);
+                dependent.prob.add_scaled(j, weight * factor, &mut work.out);
+            }
+        }
         // 3. adjoint: (I - γP_μ)ᵀ ẇ = γ Ṗ_μᵀ w
         let tol = linear_tolerance(tolerance, gamma, &work.rhs);
         work.w_dot.copy_from_slice(&work.rhs);
@@ -965,9 +1077,74 @@ impl Hessian<'_, '_> {
         Ok(())
     }
 
-    /// `work.curvature = Σ w μ (∂²c̄) d` along `work.unit`, exactly where the model allows it
-    /// for the components `rows` asks for, else by central differences of the gradient.
+    /// `work.curvature = Σ w μ ġ` less its first-order parts along `work.unit`: the cost's
+    /// `Σ w μ p (∂²c) d` and the dependent rows' `Σ w μ (∂²p d) f`, each exactly where the model
+    /// allows it, else by central differences (the less exact route is returned).
     fn curvature_term(&mut self, rows: Rows) -> Result<CurvatureRoute> {
+        let cost = self.cost_curvature(rows)?;
+        let transitions = self.transition_curvature()?;
+        let work = &mut self.work;
+        for (c, t) in work.curvature.iter_mut().zip(&work.transition_curvature) {
+            *c += t;
+        }
+        Ok(cost.worst(transitions))
+    }
+
+    /// `work.transition_curvature = Σ w μ Σ_k f_k (∂²p_k d)` over the dependent rows along
+    /// `work.unit`, `f = c + (γ/β) log p + γ V`: from the model's
+    /// [`transition_hessian_row`](crate::ParaSdm::transition_hessian_row), else by central
+    /// differences of the rows' `Σ_k f_k ∂p_k` at `θ ± h d̂` (the factors held fixed).
+    fn transition_curvature(&mut self) -> Result<CurvatureRoute> {
+        let work = &mut self.work;
+        work.transition_curvature.fill(0.0);
+        let rows = &self.dependent.rows;
+        if rows.is_empty() {
+            return Ok(CurvatureRoute::Exact);
+        }
+        let (policy, w) = (&self.point.policy, &self.occupancy);
+        let model = self.solver.model();
+        let weight = |r: usize| w[model.row_state(r)] * policy[r];
+        let terms = transition_terms(model, &self.point);
+        let found = {
+            let mut sink =
+                CostGradient::accumulate(model.parameters(), &mut work.transition_curvature);
+            model.for_each_transition_curvature(
+                rows.iter().copied(),
+                &mut sink,
+                weight,
+                terms,
+                &work.unit,
+            )?
+        };
+        if found == Curvature::Supplied {
+            return Ok(CurvatureRoute::Exact);
+        }
+        let theta = model.parameters().as_slice();
+        let step = central_step(theta);
+        for (sign, target) in [
+            (1.0, &mut work.transition_curvature),
+            (-1.0, &mut work.backward),
+        ] {
+            displace(&mut work.probe, theta, &work.unit, sign * step);
+            target.fill(0.0);
+            let mut sink = CostGradient::accumulate(model.parameters(), target);
+            model.for_each_transition_gradient_at(
+                rows.iter().copied(),
+                &work.probe,
+                &mut sink,
+                weight,
+                terms,
+            )?;
+        }
+        for (c, b) in work.transition_curvature.iter_mut().zip(&work.backward) {
+            *c = (*c - b) / (2.0 * step);
+        }
+        Ok(CurvatureRoute::CentralDifferences { step })
+    }
+
+    /// `work.curvature = Σ w μ p (∂²c) d` along `work.unit`, exactly where the model allows it
+    /// for the components `rows` asks for, else by central differences of the gradient.
+    fn cost_curvature(&mut self, rows: Rows) -> Result<CurvatureRoute> {
         let policy = &self.point.policy;
         let w = &self.occupancy;
         let model = self.solver.model();
@@ -999,17 +1176,9 @@ impl Hessian<'_, '_> {
             return Ok(CurvatureRoute::Exact);
         }
         let theta = model.parameters().as_slice();
-        let step = CURVATURE_STEP * theta.iter().fold(1.0f64, |m, x| m.max(x.abs()));
+        let step = central_step(theta);
         for (sign, target) in [(1.0, &mut work.curvature), (-1.0, &mut work.backward)] {
-            for ((p, t), d) in work
-                .probe
-                .as_mut_slice()
-                .iter_mut()
-                .zip(theta)
-                .zip(&work.unit)
-            {
-                *p = t + sign * step * d;
-            }
+            displace(&mut work.probe, theta, &work.unit, sign * step);
             target.fill(0.0);
             let mut sink = CostGradient::accumulate(model.parameters(), target);
             model.for_each_cost_gradient_at(&work.probe, &mut sink, weight, |_, _| {})?;
@@ -1018,6 +1187,18 @@ impl Hessian<'_, '_> {
             *c = (*c - b) / (2.0 * step);
         }
         Ok(CurvatureRoute::CentralDifferences { step })
+    }
+}
+
+/// The step `h` = [`CURVATURE_STEP`]` · max(1, ‖θ‖_∞)` of the central differences.
+fn central_step(theta: &[f64]) -> f64 {
+    CURVATURE_STEP * theta.iter().fold(1.0f64, |m, x| m.max(x.abs()))
+}
+
+/// `probe = θ + x d`.
+fn displace(probe: &mut Parameters, theta: &[f64], direction: &[f64], x: f64) {
+    for ((p, t), d) in probe.as_mut_slice().iter_mut().zip(theta).zip(direction) {
+        *p = t + x * d;
     }
 }
 

@@ -54,17 +54,7 @@ impl SoftSolver<'_> {
     /// parameters.
     pub(crate) fn gradient_at(&mut self, sol: &FixedPoint) -> Result<Vec<f64>> {
         let w = self.occupancy_at(&sol.policy, &sol.values)?;
-        let model = self.model();
-        let layout = model.parameters();
-        let mut grad = vec![0.0; layout.len()];
-        let mut sink = CostGradient::accumulate(layout, &mut grad);
-        model.for_each_bellman_gradient(
-            &mut sink,
-            |r| w[model.row_state(r)] * sol.policy[r],
-            |_, _| {},
-            transition_terms(model, sol),
-        )?;
-        Ok(grad)
+        occupancy_gradient(self.model(), sol, &w)
     }
 
     /// The discounted state occupancy `w = (I - γP_μ)⁻ᵀ ρ` of the solution's policy: `𝒱 = Σ_s
@@ -198,14 +188,18 @@ fn transition_terms<'a>(model: &CompiledModel, sol: &'a FixedPoint) -> Transitio
     }
 }
 
-/// `∂𝒱/∂θ = Σ_{s,a} w(s) μ(a|s) ∂c̄(s,a)/∂θ` from the occupancy `w` of the policy `μ`, with
-/// the transitions held constant (the second-order adjoint's first-order part; it refuses
-/// models with parameter-dependent transitions).
-fn occupancy_gradient(model: &CompiledModel, policy: &[f64], w: &[f64]) -> Result<Vec<f64>> {
+/// `∂𝒱/∂θ = Σ_{s,a} w(s) μ(a|s) ∂Λ(s,a)/∂θ` from the occupancy `w` of the fixed point `sol`'s
+/// policy μ (with the ∂p terms of parameter-dependent rows, docs/math.md §9).
+fn occupancy_gradient(model: &CompiledModel, sol: &FixedPoint, w: &[f64]) -> Result<Vec<f64>> {
     let layout = model.parameters();
     let mut grad = vec![0.0; layout.len()];
     let mut sink = CostGradient::accumulate(layout, &mut grad);
-    model.for_each_cost_gradient(&mut sink, |r| w[model.row_state(r)] * policy[r], |_, _| {})?;
+    model.for_each_bellman_gradient(
+        &mut sink,
+        |r| w[model.row_state(r)] * sol.policy[r],
+        |_, _| {},
+        transition_terms(model, sol),
+    )?;
     Ok(grad)
 }
 

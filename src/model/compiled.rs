@@ -568,7 +568,9 @@ impl<'m> CompiledModel<'m> {
     }
 
     /// Calls the model's cost gradient for every entry, with weight `row_weight(r) · p`:
-    /// the sink accumulates `Σ_r row_weight(r) Σ_k p_k ∂c_k/∂θ`.
+    /// the sink accumulates `Σ_r row_weight(r) Σ_k p_k ∂c_k/∂θ` (the envelope gradient with
+    /// the transitions held constant, a test's reference).
+    #[cfg(test)]
     pub(crate) fn for_each_cost_gradient(
         &self,
         sink: &mut CostGradient,
@@ -578,8 +580,9 @@ impl<'m> CompiledModel<'m> {
         self.for_each_cost_gradient_at(&self.params, sink, row_weight, after_row)
     }
 
-    /// [`for_each_cost_gradient`](Self::for_each_cost_gradient) with the model's gradient
-    /// evaluated at `params` (same layout) instead of the current parameters.
+    /// Calls the model's cost gradient for every entry, evaluated at `params` (same layout),
+    /// with weight `row_weight(r) · p` (the present `p`): the sink accumulates
+    /// `Σ_r row_weight(r) Σ_k p_k ∂c_k/∂θ(params)`.
     pub(crate) fn for_each_cost_gradient_at(
         &self,
         params: &Parameters,
@@ -601,7 +604,8 @@ impl<'m> CompiledModel<'m> {
     ///
     /// (the second part only for parameter-dependent rows; at `p = 0` the `log p` factor is
     /// dropped: there `∂p = 0`, since `p ≥ 0` around θ). Equals
-    /// [`for_each_cost_gradient`](Self::for_each_cost_gradient) when no row depends on θ.
+    /// [`for_each_cost_gradient_at`](Self::for_each_cost_gradient_at) the present parameters
+    /// when no row depends on θ.
     pub(crate) fn for_each_bellman_gradient(
         &self,
         sink: &mut CostGradient,
@@ -737,40 +741,155 @@ impl<'m> CompiledModel<'m> {
                 }
             }
             if let Some(terms) = transitions.filter(|_| self.row_dependent[r]) {
-                if w != 0.0 || terms.extra.is_some() {
-                    successors.clear();
-                    factors.clear();
-                    for k in self.entries(r) {
-                        let next = self.successor(k);
-                        let p = self.prob[k];
-                        let entropy = if p > 0.0 { p.ln() } else { 0.0 };
-                        let own = self.cost[k]
-                            + terms.gamma_over_beta * entropy
-                            + self.gamma * terms.values[next];
-                        let extra = terms.extra.map_or(0.0, |f| f(r, k));
-                        successors.push(next);
-                        factors.push(w * own + extra);
-                    }
-                    if factors.iter().any(|&f| f != 0.0) {
-                        sink.set_weight(1.0);
-                        self.model.transition_gradient_row(
-                            s,
-                            a,
-                            &successors,
-                            &factors,
-                            &self.params,
-                            sink,
-                        );
-                        let first = successors.first().copied().unwrap_or(s);
-                        if let Some(e) = fault(sink, s, a, first, "in the row's ∂p/∂θ: ") {
-                            return Err(e);
-                        }
+                if (w != 0.0 || terms.extra.is_some())
+                    && self.row_factors(r, w, &terms, &mut successors, &mut factors)
+                {
+                    sink.set_weight(1.0);
+                    self.model.transition_gradient_row(
+                        s,
+                        a,
+                        &successors,
+                        &factors,
+                        &self.params,
+                        sink,
+                    );
+                    let first = successors.first().copied().unwrap_or(s);
+                    if let Some(e) = fault(sink, s, a, first, "in the row's ∂p/∂θ: ") {
+                        return Err(e);
                     }
                 }
             }
             after_row(r, sink);
         }
         Ok(())
+    }
+
+    /// Fills the successors of row `r` and the factors of their `∂p`: `weight` times
+    /// `c + (γ/β) log p + γ V(s')` (the `log p` left out at `p = 0`) plus the terms' `extra`.
+    /// Returns whether some factor is non-zero.
+    fn row_factors(
+        &self,
+        r: usize,
+        weight: f64,
+        terms: &TransitionTerms,
+        successors: &mut Vec<usize>,
+        factors: &mut Vec<f64>,
+    ) -> bool {
+        successors.clear();
+        factors.clear();
+        for k in self.entries(r) {
+            let next = self.successor(k);
+            let p = self.prob[k];
+            let entropy = if p > 0.0 { p.ln() } else { 0.0 };
+            let own =
+                self.cost[k] + terms.gamma_over_beta * entropy + self.gamma * terms.values[next];
+            let extra = terms.extra.map_or(0.0, |f| f(r, k));
+            successors.push(next);
+            factors.push(weight * own + extra);
+        }
+        factors.iter().any(|&f| f != 0.0)
+    }
+
+    /// Adds `Σ_r row_weight(r) Σ_k f_k (∂²p_k/∂θ²) d` over the parameter-dependent rows
+    /// among `rows`, `f_k = c + (γ/β) log p + γ V(s')` at the present parameters (docs/math.md
+    /// §9), each row's product from the model's
+    /// [`transition_hessian_row`](ParaSdm::transition_hessian_row). Stops at the first row
+    /// that supplies none and reports [`Curvature::Missing`] (the sink then holds a partial
+    /// sum).
+    pub(crate) fn for_each_transition_curvature(
+        &self,
+        rows: impl IntoIterator<Item = usize>,
+        sink: &mut CostGradient,
+        row_weight: impl FnMut(usize) -> f64,
+        terms: TransitionTerms,
+        direction: &[f64],
+    ) -> Result<Curvature> {
+        let supplied = self.visit_dependent_rows(
+            rows,
+            sink,
+            row_weight,
+            terms,
+            |s, a, successors, factors, sink| {
+                self.model.transition_hessian_row(
+                    s,
+                    a,
+                    successors,
+                    factors,
+                    &self.params,
+                    direction,
+                    sink,
+                )
+            },
+        )?;
+        Ok(if supplied {
+            Curvature::Supplied
+        } else {
+            Curvature::Missing
+        })
+    }
+
+    /// Adds `Σ_r row_weight(r) Σ_k f_k ∂p_k/∂θ` over the parameter-dependent rows among
+    /// `rows`, the derivatives evaluated at `params` (same layout) and the factors `f_k` at
+    /// the present parameters: the central differences of
+    /// [`for_each_transition_curvature`](Self::for_each_transition_curvature).
+    pub(crate) fn for_each_transition_gradient_at(
+        &self,
+        rows: impl IntoIterator<Item = usize>,
+        params: &Parameters,
+        sink: &mut CostGradient,
+        row_weight: impl FnMut(usize) -> f64,
+        terms: TransitionTerms,
+    ) -> Result<()> {
+        self.visit_dependent_rows(
+            rows,
+            sink,
+            row_weight,
+            terms,
+            |s, a, successors, factors, sink| {
+                self.model
+                    .transition_gradient_row(s, a, successors, factors, params, sink);
+                true
+            },
+        )?;
+        Ok(())
+    }
+
+    /// Calls `visit(s, a, successors, factors, sink)` (sink weight 1) for every
+    /// parameter-dependent row among `rows` with a non-zero factor, the factors those of
+    /// [`row_factors`](Self::row_factors) with `row_weight(r)`, until `visit` returns `false`
+    /// (then `false`). Turns a fault the sink noted into [`Error::BadGradient`].
+    fn visit_dependent_rows(
+        &self,
+        rows: impl IntoIterator<Item = usize>,
+        sink: &mut CostGradient,
+        mut row_weight: impl FnMut(usize) -> f64,
+        terms: TransitionTerms,
+        mut visit: impl FnMut(usize, usize, &[usize], &[f64], &mut CostGradient) -> bool,
+    ) -> Result<bool> {
+        let (mut successors, mut factors) = (Vec::new(), Vec::new());
+        for r in rows.into_iter().filter(|&r| self.row_dependent[r]) {
+            let w = row_weight(r);
+            if w == 0.0 || !self.row_factors(r, w, &terms, &mut successors, &mut factors) {
+                continue;
+            }
+            let (s, a) = (self.row_state(r), self.row_action(r));
+            sink.set_weight(1.0);
+            let go_on = visit(s, a, &successors, &factors, sink);
+            if let Some(reason) = sink.take_fault() {
+                return Err(Error::BadGradient {
+                    state: s,
+                    action: a,
+                    next: successors.first().copied().unwrap_or(s),
+                    reason: format!(
+                        "in the row's ∂p/∂θ or its derivative along a direction: {reason}"
+                    ),
+                });
+            }
+            if !go_on {
+                return Ok(false);
+            }
+        }
+        Ok(true)
     }
 }
 

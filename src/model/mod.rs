@@ -120,6 +120,34 @@ pub trait ParaSdm {
         grad.set_weight(weight);
     }
 
+    /// Adds the directional derivative of the row's vector-Jacobian product along `direction`
+    /// (laid out like `params`), with the factors held fixed,
+    ///
+    /// $$\sum_k f_k\,\Big(\frac{\partial^2 p(s'_k|s,a;\theta)}{\partial\theta^2}\Big)\,d,$$
+    ///
+    /// to `grad` and returns `true`; or returns `false` without touching `grad` (the
+    /// default). Hessian-vector products of `𝒱` for a row that
+    /// [depends on the parameters](Self::transitions_depend_on_parameters) need it
+    /// ([`gradient::hessian`](crate::gradient::hessian), docs/math.md §9). Where a row returns
+    /// `false` the engine takes, for the whole product, central differences of
+    /// [`transition_gradient_row`](Self::transition_gradient_row) along the direction (the same
+    /// factors, θ ± h d̂: cheap and local, two row products per row, reported as
+    /// [`CurvatureRoute::CentralDifferences`](crate::gradient::hessian::CurvatureRoute)).
+    #[allow(clippy::too_many_arguments)]
+    fn transition_hessian_row(
+        &self,
+        s: usize,
+        a: usize,
+        successors: &[usize],
+        factors: &[f64],
+        params: &Parameters,
+        direction: &[f64],
+        grad: &mut CostGradient,
+    ) -> bool {
+        let _ = (s, a, successors, factors, params, direction, grad);
+        false
+    }
+
     /// Layout, roles and initial values of the parameters. Default: none.
     fn parameters(&self) -> Parameters {
         Parameters::none(self.num_states(), self.num_actions())

@@ -225,6 +225,54 @@ impl ParaSdm for RandomTransitionModel {
         grad.add_block(Owner::Environment(0), &d[..2]);
         grad.add_eta(a, &d[2..]);
     }
+    /// Exact: ℓ is linear in θ, so along `d` with `ℓ̇_j = ∂ℓ_j·d`,
+    /// `ṗ_j = p_j (ℓ̇_j - Σ_i p_i ℓ̇_i)` and the product's change is
+    /// `Σ_j [ṗ_j (f_j - f̄) - p_j Σ_i ṗ_i f_i] ∂ℓ_j`.
+    fn transition_hessian_row(
+        &self,
+        s: usize,
+        a: usize,
+        successors: &[usize],
+        factors: &[f64],
+        p: &Parameters,
+        direction: &[f64],
+        grad: &mut CostGradient,
+    ) -> bool {
+        let Some((row, len)) = self.softmax_row(s, a, p) else {
+            // a row too wide to re-weight keeps its constant probabilities
+            return true;
+        };
+        let row = &row[..len];
+        let factor_of = |next: usize| {
+            successors
+                .iter()
+                .position(|&t| t == next)
+                .map_or(0.0, |i| factors[i])
+        };
+        let (zeta, wind, eta) = (p.zeta_offset(s), p.environment_offset(0), p.eta_offset(a));
+        let logit_dot = |t: usize| {
+            let [u0, u1, v] = Self::logit_slope(s, a, t);
+            u0 * (direction[zeta] + direction[wind])
+                + u1 * (direction[zeta + 1] + direction[wind + 1])
+                + v * direction[eta]
+        };
+        let mean_dot: f64 = row.iter().map(|&(t, pt)| pt * logit_dot(t)).sum();
+        let p_dot = |t: usize, pt: f64| pt * (logit_dot(t) - mean_dot);
+        let mean: f64 = row.iter().map(|&(t, pt)| pt * factor_of(t)).sum();
+        let mean_change: f64 = row.iter().map(|&(t, pt)| p_dot(t, pt) * factor_of(t)).sum();
+        let mut d = [0.0; 3];
+        for &(t, pt) in row {
+            let weight = p_dot(t, pt) * (factor_of(t) - mean) - pt * mean_change;
+            let slope = Self::logit_slope(s, a, t);
+            for c in 0..3 {
+                d[c] += weight * slope[c];
+            }
+        }
+        grad.add_zeta(s, &d[..2]);
+        grad.add_block(Owner::Environment(0), &d[..2]);
+        grad.add_eta(a, &d[2..]);
+        true
+    }
     fn parameters(&self) -> Parameters {
         self.params.clone()
     }
@@ -240,6 +288,17 @@ impl ParaSdm for RandomTransitionModel {
         grad: &mut CostGradient,
     ) {
         self.base.cost_gradient(s, a, next, p, grad)
+    }
+    fn cost_hessian_vector(
+        &self,
+        s: usize,
+        a: usize,
+        next: usize,
+        p: &Parameters,
+        direction: &[f64],
+        out: &mut CostGradient,
+    ) -> bool {
+        self.base.cost_hessian_vector(s, a, next, p, direction, out)
     }
     fn prescribed_velocity(&self, p: &Parameters, t: f64, velocity: &mut [f64]) {
         self.base.prescribed_velocity(p, t, velocity);

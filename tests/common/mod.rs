@@ -3,6 +3,7 @@
 #![allow(dead_code)]
 
 pub mod cli;
+pub mod curvature;
 pub mod strategies;
 
 use parasdm::capacity::Constraint;
