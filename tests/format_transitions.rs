@@ -3,7 +3,11 @@
 //! finite differences of the free energy, a softmax row likewise, and the JSON paths of bad
 //! rows.
 
+mod common;
+
+use common::curvature::{assert_close, fd_product, products, random_vector, WithoutRowCurvature};
 use parasdm::format::{self, FormatError, ModelFile};
+use parasdm::hessian::CurvatureRoute;
 use parasdm::{ParaSdm, Parameters, SoftSettings, SoftSolver};
 use serde_json::{json, Value};
 
@@ -163,6 +167,27 @@ fn a_softmax_row_has_exact_gradients() {
         assert!((p - expected[i]).abs() < 1e-14, "{row:?} vs {expected:?}");
     }
     check_gradient(&model, &params);
+}
+
+#[test]
+fn a_softmax_row_has_exact_second_derivatives() {
+    // the rest (the intended facility) and the softmax entries, at ε = 0.4
+    let model = compile(&softmax_file(0.4)).unwrap();
+    let len = model.parameters().len();
+    for seed in 0..3 {
+        let d = random_vector(len, seed);
+        let (hv, route) = products(&model, BETA, &[&d]);
+        assert_eq!(route, CurvatureRoute::Exact);
+        let fd = fd_product(&model, BETA, &d, 1e-3);
+        assert_close(&hv[0], &fd, 1e-6, "softmax row: H d vs finite differences");
+        let (differenced, _) = products(&WithoutRowCurvature(&model), BETA, &[&d]);
+        assert_close(
+            &differenced[0],
+            &hv[0],
+            1e-7,
+            "softmax row: exact vs differenced",
+        );
+    }
 }
 
 fn problem_paths(e: FormatError) -> Vec<String> {

@@ -8,7 +8,9 @@
 
 mod common;
 
-use common::curvature::{assert_close, dot, fd_product, max_abs, random_vector, settings};
+use common::curvature::{
+    assert_close, dot, fd_product, max_abs, products, random_vector, settings, WithoutRowCurvature,
+};
 use common::strategies::random_spec;
 use parasdm::format::{self, ModelFile};
 use parasdm::hessian::CurvatureRoute;
@@ -36,19 +38,6 @@ fn model_of(
     RandomTransitionModel::new(RandomModel::new(spec), share, depth, wind)
 }
 
-/// `(∇²𝒱) d` for each direction, and the curvature route of the last, at the model's own
-/// parameters.
-fn products(model: &dyn ParaSdm, directions: &[&[f64]]) -> (Vec<Vec<f64>>, CurvatureRoute) {
-    let mut solver = SoftSolver::new(model, BETA, settings(LinearSolver::SparseLu)).unwrap();
-    solver.solve().unwrap();
-    let mut hessian = solver.hessian().unwrap();
-    let out = directions
-        .iter()
-        .map(|d| hessian.product(d).unwrap())
-        .collect();
-    (out, hessian.curvature_route())
-}
-
 proptest! {
     #![proptest_config(ProptestConfig { cases: 20, ..ProptestConfig::default() })]
 
@@ -57,7 +46,7 @@ proptest! {
         let model = model_of(spec);
         let len = model.parameters().len();
         let (d, e) = (random_vector(len, seed), random_vector(len, seed ^ 0x5eed));
-        let (hv, route) = products(&model, &[&d, &e]);
+        let (hv, route) = products(&model, BETA, &[&d, &e]);
         prop_assert_eq!(route, CurvatureRoute::Exact);
         let fd = fd_product(&model, BETA, &d, 1e-3);
         assert_close(&hv[0], &fd, 1e-6, "H d vs finite differences of the gradient");
@@ -74,11 +63,11 @@ proptest! {
     ) {
         let model = model_of(spec);
         let d = random_vector(model.parameters().len(), seed);
-        let (exact, route) = products(&model, &[&d]);
+        let (exact, route) = products(&model, BETA, &[&d]);
         prop_assert_eq!(route, CurvatureRoute::Exact);
         // PerSuccessor supplies neither the row curvature nor the cost's: both are taken by
         // central differences
-        let (differenced, route) = products(&PerSuccessor(&model), &[&d]);
+        let (differenced, route) = products(&PerSuccessor(&model), BETA, &[&d]);
         let is_differenced = matches!(route, CurvatureRoute::CentralDifferences { .. });
         prop_assert!(is_differenced, "{:?}", route);
         assert_close(&differenced[0], &exact[0], 1e-7, "differenced vs exact curvature");
@@ -130,15 +119,21 @@ fn the_rain_model_products_match_finite_differences() {
     let len = model.parameters().len();
     for seed in 0..3 {
         let d = random_vector(len, seed);
-        let (hv, route) = products(&model, &[&d]);
-        assert!(
-            matches!(
-                route,
-                CurvatureRoute::Exact | CurvatureRoute::CentralDifferences { .. }
-            ),
-            "{route:?}"
-        );
+        let (hv, route) = products(&model, BETA, &[&d]);
+        assert_eq!(route, CurvatureRoute::Exact);
         let fd = fd_product(&model, BETA, &d, 1e-4);
         assert_close(&hv[0], &fd, 1e-6, "rain model: H d vs finite differences");
+        // the links' exact curvature against central differences of their row gradient
+        let (differenced, route) = products(&WithoutRowCurvature(&model), BETA, &[&d]);
+        assert!(
+            matches!(route, CurvatureRoute::CentralDifferences { .. }),
+            "{route:?}"
+        );
+        assert_close(
+            &differenced[0],
+            &hv[0],
+            1e-7,
+            "rain model: exact vs differenced",
+        );
     }
 }

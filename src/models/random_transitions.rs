@@ -138,6 +138,37 @@ impl RandomTransitionModel {
     }
 }
 
+/// The factor of successor `next` (0 if it is not listed).
+fn factor_of(successors: &[usize], factors: &[f64], next: usize) -> f64 {
+    successors
+        .iter()
+        .position(|&t| t == next)
+        .map_or(0.0, |i| factors[i])
+}
+
+impl RandomTransitionModel {
+    /// Adds `Σ_j weight(s'_j, p_j) ∂ℓ_j/∂θ` over the row's re-weighted successors.
+    fn add_logit_combination(
+        s: usize,
+        a: usize,
+        row: &[(usize, f64)],
+        weight: impl Fn(usize, f64) -> f64,
+        grad: &mut CostGradient,
+    ) {
+        let mut d = [0.0; 3];
+        for &(t, pt) in row {
+            let w = weight(t, pt);
+            let slope = Self::logit_slope(s, a, t);
+            for c in 0..3 {
+                d[c] += w * slope[c];
+            }
+        }
+        grad.add_zeta(s, &d[..2]);
+        grad.add_block(Owner::Environment(0), &d[..2]);
+        grad.add_eta(a, &d[2..]);
+    }
+}
+
 impl ParaSdm for RandomTransitionModel {
     fn num_states(&self) -> usize {
         self.base.num_states()
@@ -206,24 +237,10 @@ impl ParaSdm for RandomTransitionModel {
         let Some((row, len)) = self.softmax_row(s, a, p) else {
             return;
         };
-        let factor_of = |next: usize| {
-            successors
-                .iter()
-                .position(|&t| t == next)
-                .map_or(0.0, |i| factors[i])
-        };
-        let mean: f64 = row[..len].iter().map(|&(t, pt)| pt * factor_of(t)).sum();
-        let mut d = [0.0; 3];
-        for &(t, pt) in &row[..len] {
-            let weight = pt * (factor_of(t) - mean);
-            let slope = Self::logit_slope(s, a, t);
-            for c in 0..3 {
-                d[c] += weight * slope[c];
-            }
-        }
-        grad.add_zeta(s, &d[..2]);
-        grad.add_block(Owner::Environment(0), &d[..2]);
-        grad.add_eta(a, &d[2..]);
+        let row = &row[..len];
+        let factor = |next: usize| factor_of(successors, factors, next);
+        let mean: f64 = row.iter().map(|&(t, pt)| pt * factor(t)).sum();
+        Self::add_logit_combination(s, a, row, |t, pt| pt * (factor(t) - mean), grad);
     }
     /// Exact: ℓ is linear in θ, so along `d` with `ℓ̇_j = ∂ℓ_j·d`,
     /// `ṗ_j = p_j (ℓ̇_j - Σ_i p_i ℓ̇_i)` and the product's change is
@@ -243,12 +260,7 @@ impl ParaSdm for RandomTransitionModel {
             return true;
         };
         let row = &row[..len];
-        let factor_of = |next: usize| {
-            successors
-                .iter()
-                .position(|&t| t == next)
-                .map_or(0.0, |i| factors[i])
-        };
+        let factor = |next: usize| factor_of(successors, factors, next);
         let (zeta, wind, eta) = (p.zeta_offset(s), p.environment_offset(0), p.eta_offset(a));
         let logit_dot = |t: usize| {
             let [u0, u1, v] = Self::logit_slope(s, a, t);
@@ -258,19 +270,10 @@ impl ParaSdm for RandomTransitionModel {
         };
         let mean_dot: f64 = row.iter().map(|&(t, pt)| pt * logit_dot(t)).sum();
         let p_dot = |t: usize, pt: f64| pt * (logit_dot(t) - mean_dot);
-        let mean: f64 = row.iter().map(|&(t, pt)| pt * factor_of(t)).sum();
-        let mean_change: f64 = row.iter().map(|&(t, pt)| p_dot(t, pt) * factor_of(t)).sum();
-        let mut d = [0.0; 3];
-        for &(t, pt) in row {
-            let weight = p_dot(t, pt) * (factor_of(t) - mean) - pt * mean_change;
-            let slope = Self::logit_slope(s, a, t);
-            for c in 0..3 {
-                d[c] += weight * slope[c];
-            }
-        }
-        grad.add_zeta(s, &d[..2]);
-        grad.add_block(Owner::Environment(0), &d[..2]);
-        grad.add_eta(a, &d[2..]);
+        let mean: f64 = row.iter().map(|&(t, pt)| pt * factor(t)).sum();
+        let mean_change: f64 = row.iter().map(|&(t, pt)| p_dot(t, pt) * factor(t)).sum();
+        let weight = |t, pt| p_dot(t, pt) * (factor(t) - mean) - pt * mean_change;
+        Self::add_logit_combination(s, a, row, weight, grad);
         true
     }
     fn parameters(&self) -> Parameters {

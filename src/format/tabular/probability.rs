@@ -424,3 +424,211 @@ fn add_entry_gradient(view: &RowView, row: &Row, i: usize, scale: f64, grad: &mu
         }
     }
 }
+
+/// Adds `Σ_i f_i (∂²p_i/∂θ²) d` of the row to `grad`, `f_i` the factor of successor `i`
+/// (`factor_of`): exact for every expression. The rest `p_r = 1 − Σ_{i≠r} p_i` moves the
+/// factor of every other successor to `f_i − f_r`; a softmax group is taken as a whole.
+pub(super) fn add_probability_curvature(
+    sdm: &TabularSdm,
+    (s, a): (usize, usize),
+    row: &Row,
+    factor_of: impl Fn(usize) -> f64,
+    p: &Parameters,
+    direction: &[f64],
+    grad: &mut CostGradient,
+) {
+    let view = RowView { sdm, s, a, p };
+    let rest = row
+        .probs
+        .iter()
+        .position(|q| *q == Prob::Rest)
+        .map_or(0.0, |r| factor_of(row.to[r].0));
+    let factors: Vec<f64> = row
+        .to
+        .iter()
+        .zip(&row.probs)
+        .map(|(&(next, _), q)| match q {
+            Prob::Rest | Prob::Constant(_) => 0.0,
+            _ => factor_of(next) - rest,
+        })
+        .collect();
+    for (i, q) in row.probs.iter().enumerate() {
+        if let (Prob::Link(link), f) = (q, factors[i]) {
+            if f != 0.0 {
+                add_link_curvature(&view, link, row.to[i].0, f, direction, grad);
+            }
+        }
+    }
+    add_softmax_curvature(&view, row, &factors, direction, grad);
+}
+
+/// `f (∂²p d)` of a link `p = g q`, `g = e^{−‖x−y‖²/R²}`, `q = 1 − α h`:
+/// `∂²p d = q (∂²g d) + ġ ∂q + q̇ ∂g + g (∂²q d)`, each part over the local vector
+/// `[x, y, c, r, α]` (docs/math.md §9).
+fn add_link_curvature(
+    view: &RowView,
+    link: &Link,
+    next: usize,
+    f: f64,
+    direction: &[f64],
+    grad: &mut CostGradient,
+) {
+    let l = view.link_parts(link, next);
+    let (xv, yv) = (view.block(link.x, next), view.block(link.y, next));
+    let (xo, yo) = (view.owner(link.x, next), view.owner(link.y, next));
+    let block_of = |o: Owner| view.p.block_range(o).map(|r| &direction[r]);
+    let (Some(dx), Some(dy)) = (block_of(xo), block_of(yo)) else {
+        return;
+    };
+    let d = xv.len();
+    let k = link.inv_r2;
+    // g: ∂g = −g k ∂D, D = ‖u‖², u = x − y
+    let u: Vec<f64> = (0..d).map(|i| xv[i] - yv[i]).collect();
+    let du: Vec<f64> = (0..d).map(|i| dx[i] - dy[i]).collect();
+    let d_dot: f64 = 2.0 * (0..d).map(|i| u[i] * du[i]).sum::<f64>();
+    let g_dot = -l.g * k * d_dot;
+    let n = 3 * d + 2;
+    let (mut grad_g, mut hess_g) = (vec![0.0; n], vec![0.0; n]);
+    for i in 0..d {
+        grad_g[i] = -2.0 * l.g * k * u[i];
+        grad_g[d + i] = -grad_g[i];
+        // ∂²g d = −ġ k ∂D − g k ∂²D d, ∂²D d = ±2 δu
+        hess_g[i] = -g_dot * k * 2.0 * u[i] - l.g * k * 2.0 * du[i];
+        hess_g[d + i] = -hess_g[i];
+    }
+    let mut total = vec![0.0; n];
+    let cell = l.cell.map(|(e, q, r, w)| {
+        let values = view.p.environment(e);
+        (e, q, r, w, values)
+    });
+    match cell {
+        None => total.copy_from_slice(&hess_g),
+        Some((e, q_dist, r, w, values)) => {
+            let Some(dc) = view
+                .p
+                .block_range(Owner::Environment(e))
+                .map(|b| &direction[b])
+            else {
+                return;
+            };
+            let (dr, d_alpha) = (dc[d], dc[d + 1]);
+            let alpha = l.alpha;
+            // Q = ‖m − c‖², m = (x + y)/2: ∂Q = [ν, ν, −2ν, 0, 0], ∂²Q d = [ν̇, ν̇, −2ν̇, 0, 0]
+            let nu: Vec<f64> = (0..d).map(|i| 0.5 * (xv[i] + yv[i]) - values[i]).collect();
+            let nu_dot: Vec<f64> = (0..d).map(|i| 0.5 * (dx[i] + dy[i]) - dc[i]).collect();
+            let q_dot: f64 = 2.0 * (0..d).map(|i| nu[i] * nu_dot[i]).sum::<f64>();
+            let (mut grad_q_dist, mut hess_q_dist) = (vec![0.0; n], vec![0.0; n]);
+            for i in 0..d {
+                for (slot, scale) in [(i, 1.0), (d + i, 1.0), (2 * d + i, -2.0)] {
+                    grad_q_dist[slot] = scale * nu[i];
+                    hess_q_dist[slot] = scale * nu_dot[i];
+                }
+            }
+            // z = r/(2w) − Q/(2rw)
+            let (ir, iw) = (1.0 / r, 1.0 / w);
+            let z_r = 0.5 * iw + 0.5 * q_dist * ir * ir * iw;
+            let z_dot = -0.5 * q_dot * ir * iw + dr * z_r;
+            let mut grad_z: Vec<f64> = grad_q_dist.iter().map(|v| -0.5 * v * ir * iw).collect();
+            grad_z[3 * d] = z_r;
+            // ∂²z d = −∂²Q d/(2rw) + ∂Q dr/(2r²w) + e_r (Q̇/(2r²w) − dr Q/(r³w))
+            let mut hess_z: Vec<f64> = (0..n)
+                .map(|j| -0.5 * hess_q_dist[j] * ir * iw + 0.5 * grad_q_dist[j] * dr * ir * ir * iw)
+                .collect();
+            hess_z[3 * d] += 0.5 * q_dot * ir * ir * iw - dr * q_dist * ir * ir * ir * iw;
+            // h = σ(z)
+            let h1 = l.h * (1.0 - l.h);
+            let h2 = h1 * (1.0 - 2.0 * l.h);
+            let h_dot = h1 * z_dot;
+            // q = 1 − α h: ∂q = −h e_α − α h' ∂z, q̇ = −h dα − α ḣ,
+            // ∂²q d = −ḣ e_α − dα h' ∂z − α (h'' ż ∂z + h' ∂²z d)
+            let alpha_slot = 3 * d + 1;
+            let mut grad_q: Vec<f64> = grad_z.iter().map(|v| -alpha * h1 * v).collect();
+            grad_q[alpha_slot] -= l.h;
+            let q_dot_link = -l.h * d_alpha - alpha * h_dot;
+            let mut hess_q: Vec<f64> = (0..n)
+                .map(|j| {
+                    -d_alpha * h1 * grad_z[j] - alpha * (h2 * z_dot * grad_z[j] + h1 * hess_z[j])
+                })
+                .collect();
+            hess_q[alpha_slot] -= h_dot;
+            let q = 1.0 - alpha * l.h;
+            for j in 0..n {
+                total[j] =
+                    q * hess_g[j] + g_dot * grad_q[j] + q_dot_link * grad_g[j] + l.g * hess_q[j];
+            }
+            let on_cell: Vec<f64> = total[2 * d..].iter().map(|v| f * v).collect();
+            grad.add_block(Owner::Environment(e), &on_cell);
+        }
+    }
+    let on_x: Vec<f64> = total[..d].iter().map(|v| f * v).collect();
+    let on_y: Vec<f64> = total[d..2 * d].iter().map(|v| f * v).collect();
+    grad.add_block(xo, &on_x);
+    grad.add_block(yo, &on_y);
+}
+
+/// `Σ_i f_i w_i (∂²σ_i d)` of the row's softmax successors (`w_i` their weights ε), with
+/// `G_k = f_k w_k` over the group (0 for the intended successor if it is no softmax entry):
+/// the derivative of `Σ_k σ_k (G_k − Ḡ) ∂ℓ_k` along d,
+/// `Σ_k [σ̇_k (G_k − Ḡ) − σ_k Σ_i σ̇_i G_i] ∂ℓ_k + σ_k (G_k − Ḡ) (∂²ℓ_k d)`,
+/// `σ̇_k = σ_k (ℓ̇_k − Σ_i σ_i ℓ̇_i)`, `ℓ_k = −(a ‖ζ_s − ζ_k‖² + b ‖ζ_j − ζ_k‖²)/T`.
+fn add_softmax_curvature(
+    view: &RowView,
+    row: &Row,
+    factors: &[f64],
+    direction: &[f64],
+    grad: &mut CostGradient,
+) {
+    let Some((to, a, b, t)) = row.probs.iter().find_map(softmax_spec) else {
+        return;
+    };
+    let (w, total) = view.softmax_weights(row);
+    let zeta_dir = |k: usize| {
+        view.p
+            .block_range(Owner::State(k))
+            .map_or(&[][..], |r| &direction[r])
+    };
+    let s = view.s;
+    // ℓ̇_k = −(2a (ζ_s − ζ_k)·(d_s − d_k) + 2b (ζ_j − ζ_k)·(d_j − d_k))/T
+    let pair_dot = |i: usize, k: usize| -> f64 {
+        let (zi, zk) = (view.p.zeta(i), view.p.zeta(k));
+        let (di, dk) = (zeta_dir(i), zeta_dir(k));
+        (0..zi.len())
+            .map(|c| 2.0 * (zi[c] - zk[c]) * (di[c] - dk[c]))
+            .sum()
+    };
+    let group: Vec<(usize, f64, f64, f64)> = row
+        .to
+        .iter()
+        .zip(&row.probs)
+        .enumerate()
+        .filter(|(i, _)| w[*i] > 0.0)
+        .map(|(i, (&(k, _), q))| {
+            let sigma = w[i] / total;
+            let g = match *q {
+                Prob::Softmax { weight, .. } => factors[i] * weight,
+                _ => 0.0,
+            };
+            let logit_dot = -(a * pair_dot(s, k) + b * pair_dot(to, k)) / t;
+            (k, sigma, g, logit_dot)
+        })
+        .collect();
+    let mean_dot: f64 = group.iter().map(|&(_, sg, _, ld)| sg * ld).sum();
+    let mean_g: f64 = group.iter().map(|&(_, sg, g, _)| sg * g).sum();
+    let sigma_dot = |sg: f64, ld: f64| sg * (ld - mean_dot);
+    let mean_change: f64 = group
+        .iter()
+        .map(|&(_, sg, g, ld)| sigma_dot(sg, ld) * g)
+        .sum();
+    let (zs, zj) = (view.p.zeta(s), view.p.zeta(to));
+    for &(k, sg, g, ld) in &group {
+        let c1 = sigma_dot(sg, ld) * (g - mean_g) - sg * mean_change;
+        let c2 = sg * (g - mean_g);
+        let zk = view.p.zeta(k);
+        let (os, oj, ok) = (Owner::State(s), Owner::State(to), Owner::State(k));
+        // ∂ℓ_k: the gradients of −a/T ‖ζ_s − ζ_k‖² and −b/T ‖ζ_j − ζ_k‖²
+        grad.add_squared_distance(os, zs, ok, zk, -c1 * a / t);
+        grad.add_squared_distance(oj, zj, ok, zk, -c1 * b / t);
+        grad.add_squared_distance_curvature(os, ok, -c2 * a / t, direction);
+        grad.add_squared_distance_curvature(oj, ok, -c2 * b / t, direction);
+    }
+}

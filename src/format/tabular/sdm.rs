@@ -2,7 +2,9 @@
 //! `tabular` kind.
 
 use super::super::summary::ModelSummary;
-use super::probability::{add_probability_gradient, row_probabilities, Prob};
+use super::probability::{
+    add_probability_curvature, add_probability_gradient, row_probabilities, Prob,
+};
 use super::Endpoint;
 use crate::capacity::Constraint;
 use crate::dynamics::motion::Dynamics;
@@ -246,6 +248,31 @@ impl ParaSdm for TabularSdm {
         if let Some(row) = self.table.get(s, a).filter(|row| row.dependent) {
             add_probability_gradient(self, (s, a), row, next, params, grad);
         }
+    }
+
+    /// Exact for every expression (docs/math.md §9): constants have none, a link's is that
+    /// of `e^{−‖x−y‖²/R²} (1 − α σ(z))`, a softmax group's is taken as a whole, and the
+    /// rest's is minus the others'.
+    fn transition_hessian_row(
+        &self,
+        s: usize,
+        a: usize,
+        successors: &[usize],
+        factors: &[f64],
+        params: &Parameters,
+        direction: &[f64],
+        grad: &mut CostGradient,
+    ) -> bool {
+        if let Some(row) = self.table.get(s, a).filter(|row| row.dependent) {
+            let factor_of = |next: usize| {
+                successors
+                    .iter()
+                    .position(|&t| t == next)
+                    .map_or(0.0, |i| factors[i])
+            };
+            add_probability_curvature(self, (s, a), row, factor_of, params, direction, grad);
+        }
+        true
     }
 
     fn parameters(&self) -> Parameters {
