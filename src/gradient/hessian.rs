@@ -27,8 +27,10 @@
 //! depend on θ, the second derivative of their probabilities contracted with the factors
 //! ([`ParaSdm::transition_hessian_row`](crate::ParaSdm::transition_hessian_row)); where a
 //! model supplies neither, see [`CurvatureRoute`]. The other terms come from the per-entry
-//! `∂c` and `∂p` of the dependent rows, read once when the operator is built. [`SoftSolver::hessian`] assembles and factors
-//! `I - γP_μ` once; every product of the [`Hessian`] it returns re-uses that factorisation.
+//! `∂c` and `∂p` of the dependent rows, read once when the operator is built.
+//!
+//! [`SoftSolver::hessian`] assembles and factors `I - γP_μ` once; every product of the
+//! [`Hessian`] it returns re-uses that factorisation.
 //! For the tracking law (docs/math.md §8), with θ₂ the manipulable and θ₁ the prescribed
 //! components, it gives the dense block `H = ∂²𝒱/∂θ₂²` ([`Hessian::manipulable_block`]), the
 //! mixed product `M κ = (∂²𝒱/∂θ₂∂θ₁) κ` ([`Hessian::mixed_product`]) and conjugate gradients
