@@ -265,7 +265,7 @@ pub trait NamedModel: ParaSdm + std::fmt::Debug {
     fn constraint_label(&self, j: usize) -> String {
         format!("#{j}")
     }
-    /// The names of the states and actions `error` names by index ([`Error::subjects`]), as
+    /// The names of the states and actions `error` names by index ([`Error::subjects`](crate::Error::subjects)), as
     /// `state 3 is "u4", state 7 is "uav2", action 1 is "via uav2"` (at most
     /// [`NAMED_SUBJECTS`] of each); `None` if it names none.
     fn name_subjects(&self, error: &crate::Error) -> Option<String> {

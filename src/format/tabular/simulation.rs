@@ -225,7 +225,7 @@ fn node_order(model: &TabularSdm) -> (Vec<usize>, Vec<usize>, Option<usize>) {
 
 /// The frames of `sim` as positions and first hops for [`crate::render::svg`] (empty unless
 /// the states' parameters are positions `[x, y]`): sources, relays and the base as in
-/// [`node_order`] (terminal states other than the first are not drawn).
+/// `node_order` (terminal states other than the first are not drawn).
 pub fn tabular_frames(model: &TabularSdm, sim: &Simulation) -> Vec<NetworkFrame> {
     let (sources, relays, base) = node_order(model);
     if sources.is_empty() && relays.is_empty() {
