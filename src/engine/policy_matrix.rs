@@ -101,19 +101,20 @@ impl PolicyMatrix {
         if self.rows.len() != self.cost.len() {
             return;
         }
-        let (arrays, gamma) = (model.rows_ref(), model.gamma());
+        let row_cost = model.rows_ref().row_cost;
         let rows = &self.rows;
         chunked(self.parallel, &mut self.cost, |lo, out| {
-            for (i, (c, &r)) in out.iter_mut().zip(&rows[lo..]).enumerate() {
-                *c = match r {
-                    NO_ROW => 0.0,
-                    r if closed_form(&arrays.succ[arrays.entries(r as usize)], lo + i, gamma) => {
-                        arrays.row_cost[r as usize] / (1.0 - gamma)
-                    }
-                    r => arrays.row_cost[r as usize],
+            for (c, &r) in out.iter_mut().zip(&rows[lo..]) {
+                *c = if r == NO_ROW {
+                    0.0
+                } else {
+                    row_cost[r as usize]
                 };
             }
         });
+        for &s in &self.closed {
+            self.cost[s as usize] /= 1.0 - self.gamma;
+        }
     }
 
     /// Whether the sweeps and assemblies run in parallel.

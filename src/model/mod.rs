@@ -11,6 +11,16 @@ pub use compiled::CompiledModel;
 pub use exclusion::{Exclusion, ExclusionConstraint, Zone};
 pub use params::{CostGradient, Owner, Parameters, Role};
 
+/// The factor `f_k` of successor `next` in the row products
+/// [`ParaSdm::transition_gradient_row`] and [`ParaSdm::transition_hessian_row`] are given
+/// (0 if `next` is not listed).
+pub(crate) fn factor_of(successors: &[usize], factors: &[f64], next: usize) -> f64 {
+    successors
+        .iter()
+        .position(|&t| t == next)
+        .map_or(0.0, |i| factors[i])
+}
+
 /// A parameterized sequential decision-making problem (docs/math.md §1).
 ///
 /// States are `0..num_states()`, actions `0..num_actions()`. The engine reads the structure

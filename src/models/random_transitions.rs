@@ -13,7 +13,7 @@
 //! and 0 otherwise. The derivatives are exact: `∂p_j = p_j (∂ℓ_j - Σ_i p_i ∂ℓ_i)`.
 
 use crate::model::params::{CostGradient, Owner, Parameters, Role};
-use crate::model::ParaSdm;
+use crate::model::{factor_of, ParaSdm};
 use crate::models::random::RandomModel;
 
 /// The widest row [`RandomTransitionModel`] re-weights (wider rows keep their probabilities).
@@ -136,14 +136,6 @@ impl RandomTransitionModel {
         out[..succ.len()].iter_mut().for_each(|e| e.1 /= total);
         Some((out, succ.len()))
     }
-}
-
-/// The factor of successor `next` (0 if it is not listed).
-fn factor_of(successors: &[usize], factors: &[f64], next: usize) -> f64 {
-    successors
-        .iter()
-        .position(|&t| t == next)
-        .map_or(0.0, |i| factors[i])
 }
 
 impl RandomTransitionModel {

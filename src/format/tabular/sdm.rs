@@ -8,6 +8,7 @@ use super::probability::{
 use super::Endpoint;
 use crate::capacity::Constraint;
 use crate::dynamics::motion::Dynamics;
+use crate::model::factor_of;
 use crate::model::geometry::squared_distance;
 use crate::{CostGradient, Owner, ParaSdm, Parameters, Role};
 
@@ -264,12 +265,7 @@ impl ParaSdm for TabularSdm {
         grad: &mut CostGradient,
     ) -> bool {
         if let Some(row) = self.table.get(s, a).filter(|row| row.dependent) {
-            let factor_of = |next: usize| {
-                successors
-                    .iter()
-                    .position(|&t| t == next)
-                    .map_or(0.0, |i| factors[i])
-            };
+            let factor_of = |next: usize| factor_of(successors, factors, next);
             add_probability_curvature(self, (s, a), row, factor_of, params, direction, grad);
         }
         true
