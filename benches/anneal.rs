@@ -21,7 +21,8 @@
 //!   4 to 20 cells);
 //! * `scale`: wall time of annealing 1,000 users and 20 cells (run with one rayon thread);
 //! * `routes`: the whole anneal solved by strongly connected components against the
-//!   whole-model route, in the same run, on clustering (the last of `--points`, the last of
+//!   whole-model route and against plain centroid rounds (no over-relaxation, the rounds
+//!   before `AnnealSettings::max_relaxation`), in the same run, on clustering (the last of `--points`, the last of
 //!   `--k`: 10,000 points, K = 20) and small cells (the last of `--users` and `--cells`:
 //!   1,000 users, 20 cells), with the best of 10 k-means++ restarts beside clustering (run
 //!   with one rayon thread).
@@ -29,7 +30,8 @@
 //! `--users=a,b` replaces the user counts of `cells`, `--points=a,b` the point counts of
 //! `clustering`, `--cells=a,b` the cell counts of `cells` and `--k=a,b` the K of `clustering`.
 //! Annealing settings: `--beta-min=`, `--beta-max=`, `--growth=`, `--perturbation=`,
-//! `--rounds=` (centroid rounds per β), `--lu` / `--krylov` (policy-evaluation solver);
+//! `--rounds=` (centroid rounds per β), `--relaxation=` (largest over-relaxation of the
+//! centroid rounds, 1: plain rounds), `--lu` / `--krylov` (policy-evaluation solver);
 //! `--seeds=N` runs clustering with perturbation seeds 0..N and reports every single-run
 //! ratio (seed 0, the worst and the best in the table, all of them below it); `--spread-init` starts the facilities at
 //! farthest-point positions instead of the centroid; `--random-split` kicks every
@@ -99,6 +101,8 @@ fn options() -> Options {
             o.settings.perturbation = v.parse().expect("a number");
         } else if let Some(v) = arg.strip_prefix("--rounds=") {
             o.settings.max_parameter_iterations = v.parse().expect("a count");
+        } else if let Some(v) = arg.strip_prefix("--relaxation=") {
+            o.settings.max_relaxation = v.parse().expect("a number");
         } else if let Some(v) = arg.strip_prefix("--seeds=") {
             o.seeds = v.parse().expect("a count");
         } else if let Some(v) = arg.strip_prefix("--sweep-max=") {
@@ -313,8 +317,8 @@ fn scale(o: &Options) {
 fn routes(o: &Options) {
     let threads = std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "unset".into());
     println!("## Routes: by components vs the whole model (RAYON_NUM_THREADS = {threads})\n");
-    println!("| instance | route | β steps | wall time (s) | hard cost | time / components route | hard cost / components route |");
-    println!("|---|---|---:|---:|---:|---:|---:|");
+    println!("| instance | route | β steps | centroid rounds | wall time (s) | hard cost | time / first row | hard cost / first row |");
+    println!("|---|---|---:|---:|---:|---:|---:|---:|");
     let (n, k) = (
         *o.points.last().unwrap_or(&10_000),
         *o.k.last().unwrap_or(&20),
@@ -332,13 +336,19 @@ fn routes(o: &Options) {
     ];
     for (name, model) in instances {
         let mut first: Option<(f64, f64)> = None;
-        for route in [Decomposition::Components, Decomposition::WholeModel] {
-            let mut settings = o.settings;
+        let variants = [
+            (Decomposition::Components, o.settings.max_relaxation),
+            (Decomposition::Components, 1.0),
+            (Decomposition::WholeModel, o.settings.max_relaxation),
+        ];
+        for (route, relaxation) in variants {
+            let mut settings = o.settings.max_relaxation(relaxation);
             settings.soft = settings.soft.decomposition(route);
             let (r, t) = run_anneal(model, &settings);
             let (t0, j0) = *first.get_or_insert((t, r.hard.cost));
+            let rounds: usize = r.log.iter().map(|s| s.parameter_iterations).sum();
             println!(
-                "| {name} | {route:?} | {} | {t:.3} | {:.4} | {:.2} | {:.9} |",
+                "| {name} | {route:?}, ω ≤ {relaxation} | {} | {rounds} | {t:.3} | {:.4} | {:.2} | {:.9} |",
                 r.log.len(),
                 r.hard.cost,
                 t / t0,

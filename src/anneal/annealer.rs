@@ -260,7 +260,7 @@ impl<'s> Run<'s> {
         exclusion: Option<PlacedExclusion<'s>>,
     ) -> Result<Self> {
         let params = solver.model().parameters().clone();
-        let squared = declares_squared_distances(solver.model());
+        let squared = declares_squared_distances(solver.model())?;
         let update = match settings.update {
             ParameterUpdate::Auto if squared => ParameterUpdate::Centroid,
             ParameterUpdate::Auto => ParameterUpdate::Gradient,

@@ -15,46 +15,43 @@ use super::{split, AnnealSettings};
 use crate::error::{Error, Result};
 use crate::model::compiled::CompiledModel;
 use crate::model::exclusion::PlacedExclusion;
-use crate::model::params::{Owner, Parameters, Role};
+use crate::model::distances::SquaredDistances;
+use crate::model::params::{Parameters, Role};
+use std::sync::Arc;
 use crate::solver::Drivable;
 
-/// Whether every transition of `model` declares its cost as weighted squared distances.
-pub(super) fn declares_squared_distances(model: &CompiledModel) -> bool {
-    // with transitions that move with θ the flows are no longer fixed weights of the
-    // squared distances, and the weighted centroid is not the block minimiser (docs/math.md §9)
-    if model.transitions_depend_on_parameters() {
-        return false;
-    }
-    let mut terms = Vec::new();
-    (0..model.num_rows()).all(|r| {
-        model.entries(r).all(|k| {
-            terms.clear();
-            model.model().squared_distance_terms(
-                model.row_state(r),
-                model.row_action(r),
-                model.successor(k),
-                &mut terms,
-            )
-        })
+/// Whether every transition of `model` declares its cost as weighted squared distances
+/// (compiled once per model, [`CompiledModel::squared_distances`]).
+pub(super) fn declares_squared_distances(model: &CompiledModel) -> Result<bool> {
+    Ok(model.squared_distances()?.is_some())
+}
+
+/// The compiled squared-distance terms, which the centroid update needs.
+fn terms_of(model: &CompiledModel) -> Result<Arc<SquaredDistances>> {
+    model.squared_distances()?.ok_or_else(|| Error::InvalidSetting {
+        name: "update",
+        reason: "the centroid update needs a model that implements squared_distance_terms for every transition".into(),
     })
 }
 
-fn block_offset(params: &Parameters, owner: Owner) -> Result<(usize, usize)> {
-    match params.block_range(owner) {
-        Some(range) => Ok((range.start, range.len())),
-        None => Err(Error::ParameterMismatch {
-            reason: format!("squared-distance term names {owner:?}, which is out of range"),
-        }),
-    }
-}
-
-fn is_manipulable(params: &Parameters, owner: Owner) -> bool {
-    params.role(owner) == Some(Role::Manipulable)
-}
+/// The factor by which the over-relaxation `ω` of [`centroid_rounds`] grows after each kept
+/// over-relaxed round.
+const RELAXATION_GROWTH: f64 = 2.0;
 
 /// Centroid rounds at one β: flows → exact block minimisation (projected onto `exclusion`'s
 /// feasible set, if given) → re-solve, until θ₂ settles. Starts from, and leaves, a solved
 /// `solver`; returns the rounds taken.
+///
+/// Near a critical β the rounds (a bound optimisation, like EM) converge slowly along one
+/// direction: each round then first tries the **over-relaxed** step
+/// `θ + ω (T(θ) - θ)`, `T(θ)` the block minimiser, and keeps it if `𝒱` did not rise
+/// (`ω` doubles after each kept step, up to [`AnnealSettings::max_relaxation`]); otherwise it takes the
+/// plain step `T(θ)` (which cannot raise `𝒱`) and `ω` starts again from
+/// [`RELAXATION_GROWTH`] (adaptive over-relaxed bound optimisation, Salakhutdinov & Roweis,
+/// ICML 2003). Every round therefore keeps `𝒱` non-increasing, and the rounds stop where
+/// `‖T(θ) - θ‖` falls below the tolerance, at a fixed point of `T` as before. No
+/// over-relaxation with exclusion constraints (the projection would break that test), nor
+/// with `max_relaxation = 1`.
 pub(super) fn centroid_rounds<'m, S: Drivable<'m>>(
     solver: &mut S,
     params: &mut Parameters,
@@ -62,12 +59,19 @@ pub(super) fn centroid_rounds<'m, S: Drivable<'m>>(
     (settings, exclusion): (&AnnealSettings, Option<&PlacedExclusion>),
     scale: f64,
 ) -> Result<usize> {
+    let max_relaxation = if exclusion.is_none() {
+        settings.max_relaxation
+    } else {
+        1.0
+    };
+    let mut relaxation = RELAXATION_GROWTH.min(max_relaxation);
     for round in 1..=settings.max_parameter_iterations {
         let w = match solver.occupancy() {
             Ok(w) => w,
             Err(e) if critical_or_singular(&e) => return Ok(round),
             Err(e) => return Err(e),
         };
+        let free_energy = solver.solution()?.as_ref().free_energy;
         let before: Vec<f64> = manipulable.iter().map(|&i| params.as_slice()[i]).collect();
         minimise_quadratic(
             solver.model(),
@@ -77,11 +81,34 @@ pub(super) fn centroid_rounds<'m, S: Drivable<'m>>(
             1e-3 * settings.parameter_tolerance * scale,
             200,
         )?;
+        let target: Vec<f64> = manipulable.iter().map(|&i| params.as_slice()[i]).collect();
+        let step = norm(target.iter().zip(&before).map(|(t, b)| t - b));
+        if relaxation > 1.0 {
+            for ((&i, b), t) in manipulable.iter().zip(&before).zip(&target) {
+                params.as_mut_slice()[i] = b + relaxation * (t - b);
+            }
+            solver.set_parameters(params)?;
+            let kept = match solver.solve() {
+                Ok(s) => s.as_ref().free_energy <= free_energy,
+                Err(e) if critical_or_singular(&e) => false,
+                Err(e) => return Err(e),
+            };
+            if std::env::var("RELAX_LOG").is_ok() { eprintln!("omega {relaxation} kept {kept} step {step:.3e}"); }
+            if kept {
+                relaxation = (relaxation * RELAXATION_GROWTH).min(max_relaxation);
+                if step <= settings.parameter_tolerance * scale {
+                    return Ok(round);
+                }
+                continue;
+            }
+            relaxation = (relaxation / (RELAXATION_GROWTH * RELAXATION_GROWTH))
+                .max(RELAXATION_GROWTH)
+                .min(max_relaxation);
+        }
         // With γ = 1, relays pulled together can close a cycle whose path entropy beats its
         // cost (𝒱 = -∞, see [`near_critical`](super::annealer::near_critical)). Every point
         // between the old and new θ₂ still satisfies F(μ, θ) ≤ F(μ, θ_old) (Q is convex), so
         // halving the step keeps 𝒱 non-increasing.
-        let target: Vec<f64> = manipulable.iter().map(|&i| params.as_slice()[i]).collect();
         let mut fraction = 1.0;
         let moved_to_finite = loop {
             for ((&i, b), t) in manipulable.iter().zip(&before).zip(&target) {
@@ -120,6 +147,21 @@ pub(super) fn centroid_rounds<'m, S: Drivable<'m>>(
     Ok(settings.max_parameter_iterations)
 }
 
+/// The offsets of the manipulable blocks in θ order, and for each offset in θ the index of
+/// the manipulable block starting there (`usize::MAX` elsewhere).
+fn manipulable_slots(params: &Parameters) -> (Vec<usize>, Vec<usize>) {
+    let blocks: Vec<usize> = params
+        .blocks()
+        .filter(|(_, role, range)| *role == Role::Manipulable && !range.is_empty())
+        .map(|(_, _, range)| range.start)
+        .collect();
+    let mut slot = vec![usize::MAX; params.len()];
+    for (j, &o) in blocks.iter().enumerate() {
+        slot[o] = j;
+    }
+    (blocks, slot)
+}
+
 /// Moves the manipulable blocks to the exact minimiser of the quadratic
 /// `Σ ν(s,a,s') Σ_i w_i ‖θ_{A_i} - θ_{B_i}‖²` with the flows `ν = w(s) μ(a|s) p(s'|s,a)` held
 /// fixed (Gauss–Seidel over blocks, each update `θ_j ← Σ c θ_other / Σ c` exact), to `tolerance`.
@@ -131,45 +173,49 @@ pub(super) fn minimise_quadratic(
     tolerance: f64,
     max_sweeps: usize,
 ) -> Result<()> {
-    let (neighbours, dim) = flow_neighbours(model, w, policy, params)?;
-    // the neighbours that do not move in the sweeps (fixed blocks, or manipulable ones
-    // without terms) enter each update as one constant: Σ c θ_o and Σ c
+    let terms = terms_of(model)?;
+    let dim = terms.dim();
+    let (blocks, slot) = manipulable_slots(params);
+    // per block: Σ c, Σ_fixed c θ_o (the neighbours that do not move enter as one constant)
+    // and the moving neighbours (offset, c)
+    let mut total = vec![0.0; blocks.len()];
+    let mut fixed = vec![0.0; blocks.len() * dim];
+    let mut moving: Vec<Vec<(usize, f64)>> = vec![Vec::new(); blocks.len()];
     let x = params.as_slice();
-    // (block, Σ c, Σ_fixed c θ_o, the moving neighbours)
-    type Update = (usize, f64, Vec<f64>, Vec<(usize, f64)>);
-    let reduced: Vec<Update> = neighbours
-        .iter()
-        .filter_map(|(&j, list)| {
-            let total: f64 = list.iter().map(|(_, c)| c).sum();
-            if total <= 0.0 {
-                return None;
+    let mut add = |j: usize, other: usize, coef: f64| {
+        total[j] += coef;
+        if slot[other] == usize::MAX {
+            for (f, v) in fixed[j * dim..(j + 1) * dim].iter_mut().zip(&x[other..]) {
+                *f += coef * v;
             }
-            let mut fixed = vec![0.0; dim];
-            let mut moving = Vec::new();
-            for &(o, c) in list {
-                if neighbours.contains_key(&o) {
-                    moving.push((o, c));
-                } else {
-                    for (d, f) in fixed.iter_mut().enumerate() {
-                        *f += c * x[o + d];
-                    }
-                }
-            }
-            Some((j, total, fixed, moving))
-        })
-        .collect();
+        } else {
+            moving[j].push((other, coef));
+        }
+    };
+    terms.for_each_flow_term(model, w, policy, |a, b, coef| {
+        if slot[a] != usize::MAX {
+            add(slot[a], b, coef);
+        }
+        if slot[b] != usize::MAX {
+            add(slot[b], a, coef);
+        }
+    });
     // Gauss–Seidel on the quadratic: each block update is its exact minimiser
     for _ in 0..max_sweeps {
         let mut change = 0.0f64;
-        for (j, total, fixed, moving) in &reduced {
-            for (d, f) in fixed.iter().enumerate() {
-                let x = (f + moving
-                    .iter()
-                    .map(|&(o, c)| c * params.as_slice()[o + d])
-                    .sum::<f64>())
-                    / total;
-                change = change.max((x - params.as_slice()[j + d]).abs());
-                params.as_mut_slice()[j + d] = x;
+        for (j, &o) in blocks.iter().enumerate() {
+            if total[j] <= 0.0 {
+                continue;
+            }
+            for d in 0..dim {
+                let x = (fixed[j * dim + d]
+                    + moving[j]
+                        .iter()
+                        .map(|&(n, c)| c * params.as_slice()[n + d])
+                        .sum::<f64>())
+                    / total[j];
+                change = change.max((x - params.as_slice()[o + d]).abs());
+                params.as_mut_slice()[o + d] = x;
             }
         }
         if change <= tolerance {
@@ -188,44 +234,62 @@ pub(super) fn flow_neighbours(
     policy: &[f64],
     params: &Parameters,
 ) -> Result<(split::Neighbours, usize)> {
-    let mut terms = Vec::new();
+    let terms = terms_of(model)?;
     let mut neighbours = split::Neighbours::new();
-    let mut dim = 0;
-    for r in 0..model.num_rows() {
-        let flow_row = w[model.row_state(r)] * policy[r];
-        if flow_row == 0.0 {
-            continue;
+    let (_, slot) = manipulable_slots(params);
+    terms.for_each_flow_term(model, w, policy, |a, b, coef| {
+        if slot[a] != usize::MAX {
+            neighbours.entry(a).or_default().push((b, coef));
         }
-        for k in model.entries(r) {
-            terms.clear();
-            model.model().squared_distance_terms(
-                model.row_state(r),
-                model.row_action(r),
-                model.successor(k),
-                &mut terms,
-            );
-            for &(a, b, weight) in terms.iter() {
-                let coef = flow_row * model.probability(k) * weight;
-                if a == b || coef == 0.0 {
-                    continue;
+        if slot[b] != usize::MAX {
+            neighbours.entry(b).or_default().push((a, coef));
+        }
+    });
+    Ok((neighbours, terms.dim()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::models::clustering::Clustering;
+    use proptest::prelude::*;
+    use rand::{RngExt, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(32))]
+
+        /// The block minimiser of clustering's quadratic is the closed-form weighted
+        /// centroid `y_a = Σ_i w_i μ(a|i) x_i / Σ_i w_i μ(a|i)` of every facility.
+        #[test]
+        fn the_block_minimiser_of_clustering_is_the_weighted_centroid(seed in 0u64..1_000_000) {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let n = 1 + rng.random_range(0..40);
+            let k = 1 + rng.random_range(0..6);
+            let points: Vec<[f64; 2]> = (0..n)
+                .map(|_| [10.0 * rng.random::<f64>(), 10.0 * rng.random::<f64>()])
+                .collect();
+            let model = Clustering::new(&points, k).unwrap();
+            let compiled = CompiledModel::new(&model).unwrap();
+            let w: Vec<f64> = (0..compiled.num_states()).map(|_| rng.random::<f64>()).collect();
+            let policy: Vec<f64> = (0..compiled.num_rows()).map(|_| rng.random::<f64>()).collect();
+            let mut params = compiled.parameters().clone();
+            minimise_quadratic(&compiled, &w, &policy, &mut params, 0.0, 1).unwrap();
+            for a in 0..k {
+                let (mut mass, mut sum) = (0.0, [0.0; 2]);
+                for r in 0..compiled.num_rows() {
+                    if compiled.row_action(r) == a {
+                        let (i, nu) = (compiled.row_state(r), w[compiled.row_state(r)] * policy[r]);
+                        mass += nu;
+                        sum[0] += nu * points[i][0];
+                        sum[1] += nu * points[i][1];
+                    }
                 }
-                let ((oa, da), (ob, db)) = (block_offset(params, a)?, block_offset(params, b)?);
-                if da != db {
-                    return Err(Error::ParameterMismatch {
-                        reason: format!(
-                            "squared distance between {a:?} (dim {da}) and {b:?} (dim {db})"
-                        ),
-                    });
-                }
-                dim = da;
-                if is_manipulable(params, a) {
-                    neighbours.entry(oa).or_default().push((ob, coef));
-                }
-                if is_manipulable(params, b) {
-                    neighbours.entry(ob).or_default().push((oa, coef));
+                for d in 0..2 {
+                    let expected = sum[d] / mass;
+                    prop_assert!((params.eta(a)[d] - expected).abs() <= 1e-12 * (1.0 + expected.abs()));
                 }
             }
         }
     }
-    Ok((neighbours, dim))
 }

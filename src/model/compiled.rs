@@ -15,7 +15,8 @@
 
 use crate::engine::components::Components;
 use crate::error::{Error, Result};
-use crate::model::params::{CostGradient, Owner, Parameters};
+use crate::model::distances::SquaredDistances;
+use crate::model::params::{CostGradient, Owner, Parameters, Role};
 use crate::model::ParaSdm;
 use std::sync::{Arc, OnceLock};
 
@@ -85,6 +86,14 @@ pub struct CompiledModel<'m> {
     /// support is fixed at compile time: moving the parameters changes costs and the
     /// probabilities of parameter-dependent rows, never the successor sets).
     components: OnceLock<Arc<Components>>,
+    /// The squared-distance terms of every entry (`None`: some entry declares none), read
+    /// on first use (they are structural, like the successor sets).
+    squared_distances: OnceLock<Result<Option<Arc<SquaredDistances>>>>,
+    /// `c₀ = c - Σ w ‖θ_A - θ_B‖²` of every entry at the parameters of the last full cost
+    /// evaluation (empty until squared-distance terms are compiled): free of manipulable
+    /// parameters, so the costs after a move of manipulable blocks alone are `c₀` plus the
+    /// terms, without a call to the model's `cost`.
+    cost_rest: Vec<f64>,
 }
 
 /// `p log p`, with its limit 0 at `p = 0`.
@@ -127,6 +136,20 @@ fn check_index(what: &'static str, index: usize, len: usize) -> Result<()> {
         Ok(())
     } else {
         Err(Error::IndexOutOfRange { what, index, len })
+    }
+}
+
+/// A cost must be finite: [`Error::NonFiniteCost`] otherwise.
+fn check_cost(value: f64, (state, action, next): (usize, usize, usize)) -> Result<()> {
+    if value.is_finite() {
+        Ok(())
+    } else {
+        Err(Error::NonFiniteCost {
+            state,
+            action,
+            next,
+            value,
+        })
     }
 }
 
@@ -283,6 +306,8 @@ impl<'m> CompiledModel<'m> {
             refresh_slot: vec![u32::MAX; n],
             params,
             components: OnceLock::new(),
+            squared_distances: OnceLock::new(),
+            cost_rest: Vec::new(),
         };
         compiled.fill_row_entropy();
         compiled.evaluate_costs()?;
@@ -350,21 +375,48 @@ impl<'m> CompiledModel<'m> {
         Ok(())
     }
 
-    /// `cost[k] = c(s,a,s')` and `row_cost[r] = Σ p c` at the current parameters.
+    /// `cost[k] = c(s,a,s')` and `row_cost[r] = Σ p c` at the current parameters, from the
+    /// model's [`cost`](ParaSdm::cost) (and, once squared-distance terms are compiled, the
+    /// rest `c₀` of every cost without them).
     fn evaluate_costs(&mut self) -> Result<()> {
+        let terms = match self.squared_distances.get() {
+            Some(Ok(Some(terms))) => Some(Arc::clone(terms)),
+            _ => None,
+        };
+        if terms.is_some() {
+            self.cost_rest.resize(self.succ.len(), 0.0);
+        }
         for r in 0..self.num_rows() {
             let (s, a) = (self.row_state[r] as usize, self.row_action[r] as usize);
             let mut acc = 0.0;
             for k in self.entries(r) {
                 let next = self.succ[k] as usize;
                 let c = self.model.cost(s, a, next, &self.params);
+                check_cost(c, (s, a, next))?;
+                self.cost[k] = c;
+                if let Some(terms) = &terms {
+                    self.cost_rest[k] = c - terms.entry_cost(k, self.params.as_slice());
+                }
+                acc += self.prob[k] * c;
+            }
+            self.row_cost[r] = acc;
+        }
+        Ok(())
+    }
+
+    /// The costs `c_k = c₀_k + Σ_i w_i ‖θ_{A_i} - θ_{B_i}‖²` from the compiled
+    /// squared-distance terms and the rest `c₀` of the last full evaluation, and the row
+    /// costs; valid while only manipulable blocks moved since then.
+    fn evaluate_squared_distance_costs(&mut self, terms: &SquaredDistances) -> Result<()> {
+        let x = self.params.as_slice();
+        for r in 0..self.row_state.len() {
+            let mut acc = 0.0;
+            let entries = self.row_entries[r] as usize..self.row_entries[r + 1] as usize;
+            for k in entries {
+                let c = self.cost_rest[k] + terms.entry_cost(k, x);
                 if !c.is_finite() {
-                    return Err(Error::NonFiniteCost {
-                        state: s,
-                        action: a,
-                        next,
-                        value: c,
-                    });
+                    let (s, a) = (self.row_state[r] as usize, self.row_action[r] as usize);
+                    check_cost(c, (s, a, self.succ[k] as usize))?;
                 }
                 self.cost[k] = c;
                 acc += self.prob[k] * c;
@@ -372,6 +424,33 @@ impl<'m> CompiledModel<'m> {
             self.row_cost[r] = acc;
         }
         Ok(())
+    }
+
+    /// The squared-distance terms of every entry, compiled on first use, or `None` where
+    /// some entry declares none or the transitions move with θ
+    /// ([`SquaredDistances::compile`]).
+    pub(crate) fn squared_distances(&self) -> Result<Option<Arc<SquaredDistances>>> {
+        self.squared_distances
+            .get_or_init(|| SquaredDistances::compile(self).map(|t| t.map(Arc::new)))
+            .clone()
+    }
+
+    /// The compiled squared-distance terms, if compiled and declared, when `params` differs
+    /// from the present parameters in manipulable blocks only (same roles): the costs at
+    /// `params` are then those terms plus the stored rest `c₀`.
+    fn squared_distance_shortcut(&self, params: &Parameters) -> Option<Arc<SquaredDistances>> {
+        let terms = match self.squared_distances.get() {
+            Some(Ok(Some(terms))) if self.cost_rest.len() == self.succ.len() => terms,
+            _ => return None,
+        };
+        let (old, new) = (self.params.as_slice(), params.as_slice());
+        let only_manipulable_moved = self.params.blocks().zip(params.blocks()).all(
+            |((_, role, range), (_, new_role, _))| {
+                role == new_role
+                    && (role == Role::Manipulable || old[range.clone()] == new[range])
+            },
+        );
+        only_manipulable_moved.then(|| Arc::clone(terms))
     }
 
     /// With γ = 1 every non-terminal state must reach a terminal state under some policy.
@@ -414,10 +493,22 @@ impl<'m> CompiledModel<'m> {
     /// parameter-dependent rows and re-evaluates every cost. On an error (a row off the
     /// simplex, [`Error::TransitionOffSimplex`]; a non-finite cost) the previous parameters
     /// stay in force.
+    ///
+    /// Once the engine has compiled the model's
+    /// [`squared_distance_terms`](ParaSdm::squared_distance_terms) (annealing by the
+    /// centroid update does), a move of manipulable blocks alone re-evaluates the costs as
+    /// `c₀ + Σ_i w_i ‖θ_{A_i} - θ_{B_i}‖²` from those terms, `c₀` being the rest of each
+    /// cost at the last call of [`cost`](ParaSdm::cost) (free of manipulable parameters, as
+    /// the declaration says).
     pub fn set_parameters(&mut self, params: &Parameters) -> Result<()> {
         self.params.check_same_layout(params)?;
+        let shortcut = self.squared_distance_shortcut(params);
         let previous = std::mem::replace(&mut self.params, params.clone());
-        if let Err(e) = self.refresh_at_current() {
+        let refreshed = match shortcut {
+            Some(terms) => self.evaluate_squared_distance_costs(&terms),
+            None => self.refresh_at_current(),
+        };
+        if let Err(e) = refreshed {
             self.params = previous;
             self.refresh_at_current()?;
             return Err(e);

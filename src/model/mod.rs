@@ -3,6 +3,7 @@
 //! the [`CompiledModel`] the solvers read it through.
 
 pub(crate) mod compiled;
+pub(crate) mod distances;
 pub mod exclusion;
 pub mod geometry;
 pub(crate) mod params;

@@ -1,0 +1,354 @@
+//! The squared-distance terms of a model's costs (docs/math.md §6), read once per compiled
+//! model into flat arrays: for every transition entry `k` the terms `(A_i, B_i, w_i)` of
+//!
+//! $$c_k(\theta) = c_{0,k} + \sum_i w_i\,\lVert\theta_{A_i} - \theta_{B_i}\rVert^2,$$
+//!
+//! with the blocks named by their offsets in θ. The centroid update's quadratic
+//! `Σ_k ν_k Σ_i w_i ‖θ_{A_i} - θ_{B_i}‖²` (flows `ν_k = w(s) μ(a|s) p_k`) is then one pass
+//! over these arrays instead of one [`ParaSdm::squared_distance_terms`](crate::ParaSdm::squared_distance_terms)
+//! call per entry, and so are the costs when only manipulable blocks move
+//! ([`CompiledModel::set_parameters`]).
+
+use super::compiled::CompiledModel;
+use super::params::{Owner, Parameters};
+use crate::error::{Error, Result};
+
+/// One term `w ‖θ_a - θ_b‖²` of an entry's cost, the blocks by their offsets in θ (`a ≠ b`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Term {
+    /// Offset of the first block.
+    pub a: u32,
+    /// Offset of the second block.
+    pub b: u32,
+    /// The weight `w`.
+    pub weight: f64,
+}
+
+/// The squared-distance terms of every transition entry of a compiled model (see the module
+/// docs); all blocks that appear in them have one dimension.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct SquaredDistances {
+    dim: usize,
+    /// The terms of entry `k` are `terms[starts[k]..starts[k + 1]]`.
+    starts: Vec<u32>,
+    terms: Vec<Term>,
+}
+
+fn block_offset(params: &Parameters, owner: Owner) -> Result<(u32, usize)> {
+    match params.block_range(owner) {
+        Some(range) => Ok((u32::try_from(range.start).unwrap_or(u32::MAX), range.len())),
+        None => Err(Error::ParameterMismatch {
+            reason: format!("squared-distance term names {owner:?}, which is out of range"),
+        }),
+    }
+}
+
+impl SquaredDistances {
+    /// The terms of every entry of `model`, or `None` where some transition declares none
+    /// (or the transitions move with θ: the flows are then no fixed weights of the squared
+    /// distances, docs/math.md §9). A term between blocks of different dimensions, or naming
+    /// a block out of range, is an [`Error::ParameterMismatch`].
+    pub(crate) fn compile(model: &CompiledModel) -> Result<Option<Self>> {
+        if model.transitions_depend_on_parameters() {
+            return Ok(None);
+        }
+        let params = model.parameters();
+        let mut found = Vec::new();
+        let mut starts = Vec::with_capacity(model.num_entries() + 1);
+        let mut terms = Vec::with_capacity(model.num_entries());
+        let mut dim = None;
+        starts.push(0);
+        for r in 0..model.num_rows() {
+            let (s, a) = (model.row_state(r), model.row_action(r));
+            for k in model.entries(r) {
+                found.clear();
+                let next = model.successor(k);
+                if !model
+                    .model()
+                    .squared_distance_terms(s, a, next, &mut found)
+                {
+                    return Ok(None);
+                }
+                for &(x, y, weight) in &found {
+                    if x == y {
+                        continue;
+                    }
+                    let ((ox, dx), (oy, dy)) = (block_offset(params, x)?, block_offset(params, y)?);
+                    if dx != dy || dim.is_some_and(|d| d != dx) {
+                        return Err(Error::ParameterMismatch {
+                            reason: format!(
+                                "squared distance between {x:?} (dim {dx}) and {y:?} (dim {dy}), other terms of dim {}",
+                                dim.unwrap_or(dx)
+                            ),
+                        });
+                    }
+                    dim = Some(dx);
+                    terms.push(Term {
+                        a: ox,
+                        b: oy,
+                        weight,
+                    });
+                }
+                starts.push(u32::try_from(terms.len()).map_err(|_| Error::InvalidModel {
+                    what: "squared-distance terms",
+                    reason: "more than 2³² terms".into(),
+                })?);
+            }
+        }
+        Ok(Some(Self {
+            dim: dim.unwrap_or(0),
+            starts,
+            terms,
+        }))
+    }
+
+    /// The dimension of the blocks in the terms (0 if there are none).
+    pub(crate) fn dim(&self) -> usize {
+        self.dim
+    }
+
+    /// The terms of entry `k`.
+    #[inline]
+    pub(crate) fn terms(&self, k: usize) -> &[Term] {
+        &self.terms[self.starts[k] as usize..self.starts[k + 1] as usize]
+    }
+
+    /// `Σ_i w_i ‖θ_{A_i} - θ_{B_i}‖²` of entry `k` at the parameter vector `x`.
+    #[inline]
+    pub(crate) fn entry_cost(&self, k: usize, x: &[f64]) -> f64 {
+        let dim = self.dim;
+        self.terms(k)
+            .iter()
+            .map(|t| {
+                let (a, b) = (&x[t.a as usize..][..dim], &x[t.b as usize..][..dim]);
+                t.weight * a.iter().zip(b).map(|(p, q)| (p - q) * (p - q)).sum::<f64>()
+            })
+            .sum()
+    }
+
+    /// Calls `f(a, b, c)` for every term with a non-zero coefficient `c = ν_k w_i` of the
+    /// quadratic `Σ_k ν_k Σ_i w_i ‖θ_{A_i} - θ_{B_i}‖²`, the flows
+    /// `ν_k = w(s) μ(a|s) p(s'|s,a)` of occupancy `w` and policy `policy` (per row).
+    pub(crate) fn for_each_flow_term(
+        &self,
+        model: &CompiledModel,
+        w: &[f64],
+        policy: &[f64],
+        mut f: impl FnMut(usize, usize, f64),
+    ) {
+        for (r, &mu) in policy.iter().enumerate().take(model.num_rows()) {
+            let flow_row = w[model.row_state(r)] * mu;
+            if flow_row == 0.0 {
+                continue;
+            }
+            for k in model.entries(r) {
+                let flow = flow_row * model.probability(k);
+                for t in self.terms(k) {
+                    let coef = flow * t.weight;
+                    if coef != 0.0 {
+                        f(t.a as usize, t.b as usize, coef);
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::params::CostGradient;
+    use crate::models::clustering::Clustering;
+    use crate::models::relay::RelayNetwork;
+    use crate::ParaSdm;
+    use proptest::prelude::*;
+    use rand::{RngExt, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// Clustering with a rest `c₀ = 3 + x_i[0]/2` that depends on the (fixed) points.
+    struct Offset(Clustering);
+
+    impl ParaSdm for Offset {
+        fn num_states(&self) -> usize {
+            self.0.num_states()
+        }
+        fn num_actions(&self) -> usize {
+            self.0.num_actions()
+        }
+        fn discount(&self) -> f64 {
+            1.0
+        }
+        fn is_terminal(&self, s: usize) -> bool {
+            self.0.is_terminal(s)
+        }
+        fn admissible_actions(&self, s: usize, out: &mut Vec<usize>) {
+            self.0.admissible_actions(s, out)
+        }
+        fn transitions(&self, s: usize, a: usize, p: &Parameters, out: &mut Vec<(usize, f64)>) {
+            self.0.transitions(s, a, p, out)
+        }
+        fn parameters(&self) -> Parameters {
+            self.0.parameters()
+        }
+        fn cost(&self, s: usize, a: usize, next: usize, p: &Parameters) -> f64 {
+            3.0 + 0.5 * p.zeta(s)[0] + self.0.cost(s, a, next, p)
+        }
+        fn cost_gradient(&self, _: usize, _: usize, _: usize, _: &Parameters, _: &mut CostGradient) {
+        }
+        fn squared_distance_terms(
+            &self,
+            s: usize,
+            a: usize,
+            next: usize,
+            out: &mut Vec<(Owner, Owner, f64)>,
+        ) -> bool {
+            self.0.squared_distance_terms(s, a, next, out)
+        }
+    }
+
+    fn points(n: usize, rng: &mut ChaCha8Rng) -> Vec<[f64; 2]> {
+        (0..n)
+            .map(|_| [100.0 * rng.random::<f64>(), 100.0 * rng.random::<f64>()])
+            .collect()
+    }
+
+    /// Moves every component of the blocks with role `role` by up to ±`size`.
+    fn shake(params: &mut Parameters, role: Role, size: f64, rng: &mut ChaCha8Rng) {
+        for i in params.components_with(role) {
+            params.as_mut_slice()[i] += size * (2.0 * rng.random::<f64>() - 1.0);
+        }
+    }
+
+    /// Every compiled cost against the model's own `cost` at the compiled parameters.
+    fn max_cost_error(model: &dyn ParaSdm, compiled: &CompiledModel) -> f64 {
+        let p = compiled.parameters();
+        let mut worst = 0.0f64;
+        for r in 0..compiled.num_rows() {
+            let (s, a) = (compiled.row_state(r), compiled.row_action(r));
+            let mut row = 0.0;
+            for k in compiled.entries(r) {
+                let c = model.cost(s, a, compiled.successor(k), p);
+                worst = worst.max((compiled.cost(k) - c).abs() / (1.0 + c.abs()));
+                row += compiled.probability(k) * c;
+            }
+            worst = worst.max((compiled.row_cost(r) - row).abs() / (1.0 + row.abs()));
+        }
+        worst
+    }
+
+    /// Five rounds of moves (manipulable blocks, or every block with `all`), each checked.
+    fn check_moves(model: &dyn ParaSdm, seed: u64, all: bool) {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut compiled = CompiledModel::new(model).unwrap();
+        assert!(compiled.squared_distances().unwrap().is_some());
+        let mut params = compiled.parameters().clone();
+        for _ in 0..5 {
+            shake(&mut params, Role::Manipulable, 30.0, &mut rng);
+            if all {
+                shake(&mut params, Role::Fixed, 30.0, &mut rng);
+            }
+            compiled.set_parameters(&params).unwrap();
+            let error = max_cost_error(model, &compiled);
+            assert!(error <= 1e-13, "relative cost error {error:e}");
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(24))]
+
+        #[test]
+        fn costs_from_the_terms_equal_the_models_costs(seed in 0u64..1_000_000, all in any::<bool>()) {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let pts = points(1 + rng.random_range(0..30), &mut rng);
+            let k = 1 + rng.random_range(0..6);
+            let clustering = Clustering::new(&pts, k).unwrap();
+            check_moves(&clustering, seed, all);
+            check_moves(&Offset(clustering), seed, all);
+            let cells = RelayNetwork::small_cells(&pts, [0.0, 0.0], k).unwrap();
+            check_moves(&cells, seed, all);
+        }
+
+        #[test]
+        fn flow_terms_equal_the_per_entry_declarations(seed in 0u64..1_000_000) {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let pts = points(1 + rng.random_range(0..20), &mut rng);
+            let model = RelayNetwork::small_cells(&pts, [0.0, 0.0], 1 + rng.random_range(0..5)).unwrap();
+            let compiled = CompiledModel::new(&model).unwrap();
+            let terms = compiled.squared_distances().unwrap().unwrap();
+            let w: Vec<f64> = (0..compiled.num_states()).map(|_| rng.random::<f64>()).collect();
+            let policy: Vec<f64> = (0..compiled.num_rows()).map(|_| rng.random::<f64>()).collect();
+            // reference: one model call per entry, summed by pair of blocks
+            let p = compiled.parameters();
+            let mut expected = std::collections::BTreeMap::<(usize, usize), f64>::new();
+            let mut found = Vec::new();
+            for r in 0..compiled.num_rows() {
+                for k in compiled.entries(r) {
+                    found.clear();
+                    model.squared_distance_terms(compiled.row_state(r), compiled.row_action(r), compiled.successor(k), &mut found);
+                    for &(a, b, weight) in &found {
+                        let pair = (p.block_range(a).unwrap().start, p.block_range(b).unwrap().start);
+                        *expected.entry(pair).or_default() += w[compiled.row_state(r)] * policy[r] * compiled.probability(k) * weight;
+                    }
+                }
+            }
+            let mut got = std::collections::BTreeMap::<(usize, usize), f64>::new();
+            terms.for_each_flow_term(&compiled, &w, &policy, |a, b, c| *got.entry((a, b)).or_default() += c);
+            prop_assert_eq!(got.len(), expected.len());
+            for (pair, c) in &expected {
+                prop_assert!((got[pair] - c).abs() <= 1e-12 * c.abs(), "{:?}: {} vs {}", pair, got[pair], c);
+            }
+        }
+    }
+
+    #[test]
+    fn terms_of_different_dimensions_are_refused() {
+        struct Mixed(Clustering);
+        impl ParaSdm for Mixed {
+            fn num_states(&self) -> usize {
+                self.0.num_states()
+            }
+            fn num_actions(&self) -> usize {
+                self.0.num_actions()
+            }
+            fn discount(&self) -> f64 {
+                1.0
+            }
+            fn is_terminal(&self, s: usize) -> bool {
+                self.0.is_terminal(s)
+            }
+            fn admissible_actions(&self, s: usize, out: &mut Vec<usize>) {
+                self.0.admissible_actions(s, out)
+            }
+            fn transitions(&self, s: usize, a: usize, p: &Parameters, out: &mut Vec<(usize, f64)>) {
+                self.0.transitions(s, a, p, out)
+            }
+            fn parameters(&self) -> Parameters {
+                let mut p = self.0.parameters();
+                p.add_environment("wind", &[1.0, 2.0, 3.0], Role::Fixed).unwrap();
+                p
+            }
+            fn cost(&self, s: usize, a: usize, next: usize, p: &Parameters) -> f64 {
+                self.0.cost(s, a, next, p)
+            }
+            fn cost_gradient(&self, _: usize, _: usize, _: usize, _: &Parameters, _: &mut CostGradient) {
+            }
+            fn squared_distance_terms(
+                &self,
+                s: usize,
+                a: usize,
+                _: usize,
+                out: &mut Vec<(Owner, Owner, f64)>,
+            ) -> bool {
+                out.push((Owner::Environment(0), Owner::Action(a), 1.0));
+                out.push((Owner::State(s), Owner::Action(a), 1.0));
+                true
+            }
+        }
+        let model = Mixed(Clustering::new(&[[0.0, 0.0], [1.0, 1.0]], 2).unwrap());
+        let compiled = CompiledModel::new(&model).unwrap();
+        assert!(matches!(
+            compiled.squared_distances(),
+            Err(Error::ParameterMismatch { .. })
+        ));
+    }
+}
