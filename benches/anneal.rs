@@ -21,8 +21,8 @@
 //!   4 to 20 cells);
 //! * `scale`: wall time of annealing 1,000 users and 20 cells (run with one rayon thread);
 //! * `routes`: the whole anneal solved by strongly connected components against the
-//!   whole-model route and against plain centroid rounds (no over-relaxation, the rounds
-//!   before `AnnealSettings::max_relaxation`), in the same run, on clustering (the last of `--points`, the last of
+//!   whole-model route and against plain centroid rounds (no acceleration, the rounds
+//!   before `AnnealSettings::acceleration_depth`), in the same run, on clustering (the last of `--points`, the last of
 //!   `--k`: 10,000 points, K = 20) and small cells (the last of `--users` and `--cells`:
 //!   1,000 users, 20 cells), with the best of 10 k-means++ restarts beside clustering (run
 //!   with one rayon thread).
@@ -30,8 +30,8 @@
 //! `--users=a,b` replaces the user counts of `cells`, `--points=a,b` the point counts of
 //! `clustering`, `--cells=a,b` the cell counts of `cells` and `--k=a,b` the K of `clustering`.
 //! Annealing settings: `--beta-min=`, `--beta-max=`, `--growth=`, `--perturbation=`,
-//! `--rounds=` (centroid rounds per β), `--relaxation=` (largest over-relaxation of the
-//! centroid rounds, 1: plain rounds), `--lu` / `--krylov` (policy-evaluation solver);
+//! `--rounds=` (centroid rounds per β), `--depth=` (depth of the Anderson acceleration of
+//! the centroid rounds, 0: plain rounds), `--lu` / `--krylov` (policy-evaluation solver);
 //! `--seeds=N` runs clustering with perturbation seeds 0..N and reports every single-run
 //! ratio (seed 0, the worst and the best in the table, all of them below it); `--spread-init` starts the facilities at
 //! farthest-point positions instead of the centroid; `--random-split` kicks every
@@ -101,8 +101,8 @@ fn options() -> Options {
             o.settings.perturbation = v.parse().expect("a number");
         } else if let Some(v) = arg.strip_prefix("--rounds=") {
             o.settings.max_parameter_iterations = v.parse().expect("a count");
-        } else if let Some(v) = arg.strip_prefix("--relaxation=") {
-            o.settings.max_relaxation = v.parse().expect("a number");
+        } else if let Some(v) = arg.strip_prefix("--depth=") {
+            o.settings.acceleration_depth = v.parse().expect("a count");
         } else if let Some(v) = arg.strip_prefix("--seeds=") {
             o.seeds = v.parse().expect("a count");
         } else if let Some(v) = arg.strip_prefix("--sweep-max=") {
@@ -337,18 +337,18 @@ fn routes(o: &Options) {
     for (name, model) in instances {
         let mut first: Option<(f64, f64)> = None;
         let variants = [
-            (Decomposition::Components, o.settings.max_relaxation),
-            (Decomposition::Components, 1.0),
-            (Decomposition::WholeModel, o.settings.max_relaxation),
+            (Decomposition::Components, o.settings.acceleration_depth),
+            (Decomposition::Components, 0),
+            (Decomposition::WholeModel, o.settings.acceleration_depth),
         ];
-        for (route, relaxation) in variants {
-            let mut settings = o.settings.max_relaxation(relaxation);
+        for (route, depth) in variants {
+            let mut settings = o.settings.acceleration_depth(depth);
             settings.soft = settings.soft.decomposition(route);
             let (r, t) = run_anneal(model, &settings);
             let (t0, j0) = *first.get_or_insert((t, r.hard.cost));
             let rounds: usize = r.log.iter().map(|s| s.parameter_iterations).sum();
             println!(
-                "| {name} | {route:?}, ω ≤ {relaxation} | {} | {rounds} | {t:.3} | {:.4} | {:.2} | {:.9} |",
+                "| {name} | {route:?}, depth {depth} | {} | {rounds} | {t:.3} | {:.4} | {:.2} | {:.9} |",
                 r.log.len(),
                 r.hard.cost,
                 t / t0,

@@ -10,15 +10,16 @@
 //! `c‖θ_j - m‖² + const`, so its minimiser over any closed set is the set's point nearest to
 //! `m`.
 
+use super::anderson::Anderson;
 use super::annealer::{critical_or_singular, norm};
 use super::{split, AnnealSettings};
 use crate::error::{Error, Result};
 use crate::model::compiled::CompiledModel;
-use crate::model::exclusion::PlacedExclusion;
 use crate::model::distances::SquaredDistances;
+use crate::model::exclusion::PlacedExclusion;
 use crate::model::params::{Parameters, Role};
-use std::sync::Arc;
 use crate::solver::Drivable;
+use std::sync::Arc;
 
 /// Whether every transition of `model` declares its cost as weighted squared distances
 /// (compiled once per model, [`CompiledModel::squared_distances`]).
@@ -34,24 +35,17 @@ fn terms_of(model: &CompiledModel) -> Result<Arc<SquaredDistances>> {
     })
 }
 
-/// The factor by which the over-relaxation `ω` of [`centroid_rounds`] grows after each kept
-/// over-relaxed round.
-const RELAXATION_GROWTH: f64 = 2.0;
-
 /// Centroid rounds at one β: flows → exact block minimisation (projected onto `exclusion`'s
 /// feasible set, if given) → re-solve, until θ₂ settles. Starts from, and leaves, a solved
 /// `solver`; returns the rounds taken.
 ///
-/// Near a critical β the rounds (a bound optimisation, like EM) converge slowly along one
-/// direction: each round then first tries the **over-relaxed** step
-/// `θ + ω (T(θ) - θ)`, `T(θ)` the block minimiser, and keeps it if `𝒱` did not rise
-/// (`ω` doubles after each kept step, up to [`AnnealSettings::max_relaxation`]); otherwise it takes the
-/// plain step `T(θ)` (which cannot raise `𝒱`) and `ω` starts again from
-/// [`RELAXATION_GROWTH`] (adaptive over-relaxed bound optimisation, Salakhutdinov & Roweis,
-/// ICML 2003). Every round therefore keeps `𝒱` non-increasing, and the rounds stop where
+/// Near a critical β the rounds (a bound optimisation, like EM) converge slowly: each round
+/// therefore first tries the [`Anderson`] step from the last
+/// [`AnnealSettings::acceleration_depth`] rounds and keeps it if `𝒱` did not rise; otherwise
+/// it takes the plain step `T(θ)` (the block minimiser, which cannot raise `𝒱`) and the
+/// history starts again. Every round keeps `𝒱` non-increasing, and the rounds stop where
 /// `‖T(θ) - θ‖` falls below the tolerance, at a fixed point of `T` as before. No
-/// over-relaxation with exclusion constraints (the projection would break that test), nor
-/// with `max_relaxation = 1`.
+/// acceleration with exclusion constraints (the projected step is the test there).
 pub(super) fn centroid_rounds<'m, S: Drivable<'m>>(
     solver: &mut S,
     params: &mut Parameters,
@@ -59,12 +53,12 @@ pub(super) fn centroid_rounds<'m, S: Drivable<'m>>(
     (settings, exclusion): (&AnnealSettings, Option<&PlacedExclusion>),
     scale: f64,
 ) -> Result<usize> {
-    let max_relaxation = if exclusion.is_none() {
-        settings.max_relaxation
+    let depth = if exclusion.is_none() {
+        settings.acceleration_depth
     } else {
-        1.0
+        0
     };
-    let mut relaxation = RELAXATION_GROWTH.min(max_relaxation);
+    let mut anderson = Anderson::new(depth);
     for round in 1..=settings.max_parameter_iterations {
         let w = match solver.occupancy() {
             Ok(w) => w,
@@ -82,10 +76,10 @@ pub(super) fn centroid_rounds<'m, S: Drivable<'m>>(
             200,
         )?;
         let target: Vec<f64> = manipulable.iter().map(|&i| params.as_slice()[i]).collect();
-        let step = norm(target.iter().zip(&before).map(|(t, b)| t - b));
-        if relaxation > 1.0 {
-            for ((&i, b), t) in manipulable.iter().zip(&before).zip(&target) {
-                params.as_mut_slice()[i] = b + relaxation * (t - b);
+        let residual: Vec<f64> = target.iter().zip(&before).map(|(t, b)| t - b).collect();
+        if let Some(trial) = anderson.trial(&before, &residual) {
+            for (&i, x) in manipulable.iter().zip(&trial) {
+                params.as_mut_slice()[i] = *x;
             }
             solver.set_parameters(params)?;
             let kept = match solver.solve() {
@@ -93,17 +87,13 @@ pub(super) fn centroid_rounds<'m, S: Drivable<'m>>(
                 Err(e) if critical_or_singular(&e) => false,
                 Err(e) => return Err(e),
             };
-            if std::env::var("RELAX_LOG").is_ok() { eprintln!("omega {relaxation} kept {kept} step {step:.3e}"); }
             if kept {
-                relaxation = (relaxation * RELAXATION_GROWTH).min(max_relaxation);
-                if step <= settings.parameter_tolerance * scale {
+                if norm(residual.iter().copied()) <= settings.parameter_tolerance * scale {
                     return Ok(round);
                 }
                 continue;
             }
-            relaxation = (relaxation / (RELAXATION_GROWTH * RELAXATION_GROWTH))
-                .max(RELAXATION_GROWTH)
-                .min(max_relaxation);
+            anderson.restart(&before, &residual);
         }
         // With γ = 1, relays pulled together can close a cycle whose path entropy beats its
         // cost (𝒱 = -∞, see [`near_critical`](super::annealer::near_critical)). Every point
@@ -285,9 +275,9 @@ mod tests {
                         sum[1] += nu * points[i][1];
                     }
                 }
-                for d in 0..2 {
-                    let expected = sum[d] / mass;
-                    prop_assert!((params.eta(a)[d] - expected).abs() <= 1e-12 * (1.0 + expected.abs()));
+                for (y, s) in params.eta(a).iter().zip(sum) {
+                    let expected = s / mass;
+                    prop_assert!((y - expected).abs() <= 1e-12 * (1.0 + expected.abs()));
                 }
             }
         }

@@ -40,6 +40,7 @@
 //! The loop runs on any [`FixedPointSolver`](crate::FixedPointSolver): the plain soft fixed
 //! point, or with [`Annealer::constraints`] the capacity-constrained one.
 
+mod anderson;
 mod annealer;
 mod centroid;
 mod descent;

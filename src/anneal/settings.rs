@@ -63,10 +63,10 @@ pub struct AnnealSettings {
     pub max_parameter_iterations: usize,
     /// Stop the rounds at a β when the parameters move less than this, relative to their spread.
     pub parameter_tolerance: f64,
-    /// Largest over-relaxation factor `ω ≥ 1` of the centroid rounds: a round first tries
-    /// `θ + ω (T(θ) - θ)` (`T` the block minimiser) and keeps it where `𝒱` does not rise,
-    /// doubling `ω` after each kept step (docs/math.md §6). 1: plain rounds `θ ← T(θ)`.
-    pub max_relaxation: f64,
+    /// Depth `m` of the Anderson acceleration of the centroid rounds: a round first tries
+    /// the Anderson step from the last `m` rounds and keeps it where `𝒱` does not rise
+    /// (docs/math.md §6). 0: plain rounds `θ ← T(θ)`.
+    pub acceleration_depth: usize,
     /// Two manipulable blocks closer than this (relative to the spread) count as one position.
     pub distinct_tolerance: f64,
     /// After `beta_max`, polish the parameters on the hard objective (alternate optimal
@@ -97,7 +97,7 @@ impl Default for AnnealSettings {
             update: ParameterUpdate::Auto,
             max_parameter_iterations: 100,
             parameter_tolerance: 1e-7,
-            max_relaxation: 64.0,
+            acceleration_depth: 5,
             distinct_tolerance: 1e-3,
             hard_polish: true,
             resume_after_relocation: true,
@@ -118,7 +118,7 @@ setters!(AnnealSettings {
     update: ParameterUpdate,
     max_parameter_iterations: usize,
     parameter_tolerance: f64,
-    max_relaxation: f64,
+    acceleration_depth: usize,
     distinct_tolerance: f64,
     hard_polish: bool,
     resume_after_relocation: bool,
@@ -153,9 +153,6 @@ impl AnnealSettings {
         }
         if !(self.parameter_tolerance > 0.0 && self.distinct_tolerance > 0.0) {
             return bad("parameter_tolerance", "tolerances must be positive");
-        }
-        if !(self.max_relaxation >= 1.0 && self.max_relaxation.is_finite()) {
-            return bad("max_relaxation", "must be finite and at least 1");
         }
         self.soft.validate()?;
         self.policy.validate()

@@ -446,8 +446,7 @@ impl<'m> CompiledModel<'m> {
         let (old, new) = (self.params.as_slice(), params.as_slice());
         let only_manipulable_moved = self.params.blocks().zip(params.blocks()).all(
             |((_, role, range), (_, new_role, _))| {
-                role == new_role
-                    && (role == Role::Manipulable || old[range.clone()] == new[range])
+                role == new_role && (role == Role::Manipulable || old[range.clone()] == new[range])
             },
         );
         only_manipulable_moved.then(|| Arc::clone(terms))

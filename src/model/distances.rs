@@ -63,10 +63,7 @@ impl SquaredDistances {
             for k in model.entries(r) {
                 found.clear();
                 let next = model.successor(k);
-                if !model
-                    .model()
-                    .squared_distance_terms(s, a, next, &mut found)
-                {
+                if !model.model().squared_distance_terms(s, a, next, &mut found) {
                     return Ok(None);
                 }
                 for &(x, y, weight) in &found {
@@ -157,7 +154,7 @@ impl SquaredDistances {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::params::CostGradient;
+    use crate::model::params::{CostGradient, Role};
     use crate::models::clustering::Clustering;
     use crate::models::relay::RelayNetwork;
     use crate::ParaSdm;
@@ -165,8 +162,10 @@ mod tests {
     use rand::{RngExt, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
-    /// Clustering with a rest `c₀ = 3 + x_i[0]/2` that depends on the (fixed) points.
-    struct Offset(Clustering);
+    /// Clustering with a rest `c₀ = 3 + x_i[0]/2` that depends on the (fixed) points; with
+    /// `true`, a second, three-dimensional environment block and a term between it and a
+    /// facility (two dimensions).
+    struct Offset(Clustering, bool);
 
     impl ParaSdm for Offset {
         fn num_states(&self) -> usize {
@@ -188,12 +187,24 @@ mod tests {
             self.0.transitions(s, a, p, out)
         }
         fn parameters(&self) -> Parameters {
-            self.0.parameters()
+            let mut p = self.0.parameters();
+            if self.1 {
+                p.add_environment("wind", &[1.0, 2.0, 3.0], Role::Fixed)
+                    .unwrap();
+            }
+            p
         }
         fn cost(&self, s: usize, a: usize, next: usize, p: &Parameters) -> f64 {
             3.0 + 0.5 * p.zeta(s)[0] + self.0.cost(s, a, next, p)
         }
-        fn cost_gradient(&self, _: usize, _: usize, _: usize, _: &Parameters, _: &mut CostGradient) {
+        fn cost_gradient(
+            &self,
+            _: usize,
+            _: usize,
+            _: usize,
+            _: &Parameters,
+            _: &mut CostGradient,
+        ) {
         }
         fn squared_distance_terms(
             &self,
@@ -202,6 +213,9 @@ mod tests {
             next: usize,
             out: &mut Vec<(Owner, Owner, f64)>,
         ) -> bool {
+            if self.1 {
+                out.push((Owner::Environment(0), Owner::Action(a), 1.0));
+            }
             self.0.squared_distance_terms(s, a, next, out)
         }
     }
@@ -263,7 +277,7 @@ mod tests {
             let k = 1 + rng.random_range(0..6);
             let clustering = Clustering::new(&pts, k).unwrap();
             check_moves(&clustering, seed, all);
-            check_moves(&Offset(clustering), seed, all);
+            check_moves(&Offset(clustering, false), seed, all);
             let cells = RelayNetwork::small_cells(&pts, [0.0, 0.0], k).unwrap();
             check_moves(&cells, seed, all);
         }
@@ -302,49 +316,7 @@ mod tests {
 
     #[test]
     fn terms_of_different_dimensions_are_refused() {
-        struct Mixed(Clustering);
-        impl ParaSdm for Mixed {
-            fn num_states(&self) -> usize {
-                self.0.num_states()
-            }
-            fn num_actions(&self) -> usize {
-                self.0.num_actions()
-            }
-            fn discount(&self) -> f64 {
-                1.0
-            }
-            fn is_terminal(&self, s: usize) -> bool {
-                self.0.is_terminal(s)
-            }
-            fn admissible_actions(&self, s: usize, out: &mut Vec<usize>) {
-                self.0.admissible_actions(s, out)
-            }
-            fn transitions(&self, s: usize, a: usize, p: &Parameters, out: &mut Vec<(usize, f64)>) {
-                self.0.transitions(s, a, p, out)
-            }
-            fn parameters(&self) -> Parameters {
-                let mut p = self.0.parameters();
-                p.add_environment("wind", &[1.0, 2.0, 3.0], Role::Fixed).unwrap();
-                p
-            }
-            fn cost(&self, s: usize, a: usize, next: usize, p: &Parameters) -> f64 {
-                self.0.cost(s, a, next, p)
-            }
-            fn cost_gradient(&self, _: usize, _: usize, _: usize, _: &Parameters, _: &mut CostGradient) {
-            }
-            fn squared_distance_terms(
-                &self,
-                s: usize,
-                a: usize,
-                _: usize,
-                out: &mut Vec<(Owner, Owner, f64)>,
-            ) -> bool {
-                out.push((Owner::Environment(0), Owner::Action(a), 1.0));
-                out.push((Owner::State(s), Owner::Action(a), 1.0));
-                true
-            }
-        }
-        let model = Mixed(Clustering::new(&[[0.0, 0.0], [1.0, 1.0]], 2).unwrap());
+        let model = Offset(Clustering::new(&[[0.0, 0.0], [1.0, 1.0]], 2).unwrap(), true);
         let compiled = CompiledModel::new(&model).unwrap();
         assert!(matches!(
             compiled.squared_distances(),
