@@ -26,6 +26,10 @@
 //! `--quick` uses 20 output times in `compare`, a horizon of 2 in `monotone`, 5 repetitions
 //! in `step` and frames every 1.5 (11) in `rain`.
 
+#[path = "common/memory.rs"]
+mod memory;
+
+use memory::peak_memory_mb;
 use parasdm::anneal::{AnnealSettings, Annealer};
 use parasdm::dynamics::feedback;
 use parasdm::dynamics::frame_by_frame::{frame_by_frame, hard_cost_at, matched_jump};
@@ -307,18 +311,6 @@ fn step_times(
     }
     times.sort_by(f64::total_cmp);
     Ok((times, stats(&sweeps).0, entries))
-}
-
-/// The process's peak resident memory so far in MB (`VmHWM` of /proc/self/status; 0 where
-/// that is not available).
-fn peak_memory_mb() -> f64 {
-    std::fs::read_to_string("/proc/self/status")
-        .ok()
-        .and_then(|status| {
-            let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
-            line.split_whitespace().nth(1)?.parse::<f64>().ok()
-        })
-        .map_or(0.0, |kb| kb / 1024.0)
 }
 
 /// Euler step of the control-step benchmark.

@@ -11,15 +11,24 @@
 //! the same flat arrays), `solve` (value vs policy iteration to residual 1e-9), `gradient`
 //! (adjoint vs per-parameter gradient), `parallel` (rayon vs serial sweep over sizes),
 //! `hessian` (one Hessian-vector product and the dense 40 × 40 block against one gradient on
-//! the 1,000-user, 20-UAV network).
-//! `--sizes=a,b,…` replaces the state counts of `sweep`, `solve` and `parallel`;
+//! the 1,000-user, 20-UAV network), `growth` (hard policy iteration on both cores from 10⁴ to
+//! 10⁷ states: time per transition entry and peak memory; not in the default set).
+//! `--sizes=a,b,…` replaces the state counts of `sweep`, `solve`, `parallel` and `growth`;
 //! `--components=a,b,…` the parameter counts of `gradient`. The environment variable
 //! `PARASDM_BENCH_ARGS` is read as extra arguments. Every figure is the median of repeated runs.
 
+#[path = "common/memory.rs"]
+mod memory;
+
+use memory::peak_memory_mb;
+use parasdm::hard::HardMethod;
 use parasdm::models::random::{RandomModel, RandomModelSpec};
 use parasdm::models::uav::UavScenario;
 use parasdm::soft::{LinearSolver, Method};
-use parasdm::{CostGradient, Decomposition, ParaSdm, Parameters, Role, SoftSettings, SoftSolver};
+use parasdm::{
+    CostGradient, Decomposition, HardSettings, HardSolver, ParaSdm, Parameters, Role, SoftSettings,
+    SoftSolver,
+};
 use std::hint::black_box;
 use std::time::{Duration, Instant};
 
@@ -66,10 +75,14 @@ fn options() -> Options {
             o.quick = true;
         } else if a.starts_with('-') {
             // cargo passes `--bench`; ignore other flags
-        } else if ["sweep", "solve", "gradient", "parallel", "hessian"].contains(&a.as_str()) {
+        } else if [
+            "sweep", "solve", "gradient", "parallel", "hessian", "growth",
+        ]
+        .contains(&a.as_str())
+        {
             o.sections.push(a);
         } else {
-            panic!("unknown section {a:?} (sweep, solve, gradient, parallel, hessian)");
+            panic!("unknown section {a:?} (sweep, solve, gradient, parallel, hessian, growth)");
         }
     }
     if o.sections.is_empty() {
@@ -629,6 +642,53 @@ fn hessian_section(o: &Options) {
     );
 }
 
+/// Hard policy iteration (both cores, tolerance 1e-9, from V = 0) on random models of
+/// growing size: the peer comparison's shape, 4 of 4 actions per state, 4 successors per
+/// row, γ = 0.95, one terminal state.
+fn growth_section(o: &Options) {
+    let sizes = o.sizes.clone().unwrap_or(if o.quick {
+        vec![10_000, 100_000]
+    } else {
+        vec![10_000, 100_000, 1_000_000, 10_000_000]
+    });
+    println!("\n### Growth: hard policy iteration on both cores, random models\n");
+    println!(
+        "4 of 4 actions per state, 4 successors per row, γ = 0.95, one terminal state; \
+         tolerance 1e-9 from V = 0 in one reused `HardSolver` (warm start cleared); median of 3 \
+         solves (1 from 10⁷ states). Peak memory: the process's resident peak after the size \
+         (sizes run in increasing order).\n"
+    );
+    println!("| states | entries | build (s) | compile and set-up (s) | PI steps | solve (s) | ns / entry | ns / entry / step | peak MB |");
+    println!("|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    for &n in &sizes {
+        let start = Instant::now();
+        let model = random_model(n, 0.95, 1);
+        let build = start.elapsed().as_secs_f64();
+        let settings = HardSettings::default()
+            .method(HardMethod::PolicyIteration)
+            .parallel(true)
+            .tolerance(1e-9);
+        let start = Instant::now();
+        let mut solver = HardSolver::new(&model, settings).expect("a random model compiles");
+        let compile = start.elapsed().as_secs_f64();
+        let entries = solver.model().num_entries();
+        let reps = if n >= 10_000_000 { 1 } else { 3 };
+        let (seconds, steps) = time_runs(reps, || {
+            solver.clear_warm_start();
+            solver
+                .solve()
+                .expect("policy iteration converges")
+                .iterations
+        });
+        let per_entry = seconds * 1e9 / entries as f64;
+        println!(
+            "| {n} | {entries} | {build:.2} | {compile:.2} | {steps} | {seconds:.3} | {per_entry:.2} | {:.2} | {:.0} |",
+            per_entry / steps.max(1) as f64,
+            peak_memory_mb()
+        );
+    }
+}
+
 fn main() {
     let o = options();
     machine();
@@ -640,6 +700,7 @@ fn main() {
             "solve" => solve_section(&o),
             "gradient" => gradient_section(&o),
             "hessian" => hessian_section(&o),
+            "growth" => growth_section(&o),
             _ => unreachable!("checked by options()"),
         }
     }

@@ -18,6 +18,7 @@ exporter (``cargo build --release --example export_mdp``); then, from the reposi
 """
 
 import argparse
+import concurrent.futures
 import json
 import multiprocessing
 import os
@@ -147,8 +148,15 @@ def sweep_figures(args):
     grid = [{"generate.seed": s, "beta": beta} for s in range(1, args.scenarios + 1)]
     parasdm.sweep(model, grid[:2], workers=2)  # warm the file cache, not timed
     t = time.perf_counter()
-    local = parasdm.sweep(model, grid, workers=2)
+    local = parasdm.sweep(model, grid, workers=2)  # starts (and stops) its own pool
     local_s = time.perf_counter() - t
+    context = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(max_workers=2, mp_context=context,
+                                                initializer=parasdm._sweep._init_worker) as pool:
+        parasdm.sweep(model, grid[:2], executor=pool)  # workers up, not timed (as for Ray)
+        t = time.perf_counter()
+        warm = parasdm.sweep(model, grid, executor=pool)
+        warm_s = time.perf_counter() - t
     import ray
     t = time.perf_counter()
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
@@ -158,11 +166,12 @@ def sweep_figures(args):
     on_ray = parasdm.sweep(model, grid, executor=ray)
     ray_s = time.perf_counter() - t
     ray.shutdown()
-    same = all(a[1] == b[1] for a, b in zip(local, on_ray))
+    same = all(a[1] == b[1] == c[1] for a, b, c in zip(local, warm, on_ray))
     print("## Sweep throughput, bundled UAV network (40 users, 4 UAVs), %d seeds" % len(grid))
     print("| executor | seconds | scenarios / s |")
     print("|---|---:|---:|")
-    print("| local process pool, 2 workers | %.2f | %.2f |" % (local_s, len(grid) / local_s))
+    print("| local process pool, 2 workers, started by the call | %.2f | %.2f |" % (local_s, len(grid) / local_s))
+    print("| local process pool, 2 workers, already running | %.2f | %.2f |" % (warm_s, len(grid) / warm_s))
     print("| Ray, local cluster of 2 CPUs | %.2f | %.2f |" % (ray_s, len(grid) / ray_s))
     print("ray.init: %.2f s; the same results on both: %s" % (start_s, same))
 
