@@ -18,6 +18,8 @@ Conventions, and how they map onto parasdm's (docs/math.md §2):
   entropy of the successors, docs/math.md §2).
 """
 
+import functools
+
 import numpy as np
 import scipy.sparse as sp
 
@@ -43,8 +45,9 @@ class DPSolveResult(dict):
     state), ``num_iter`` (policy-iteration steps, value-iteration sweeps, or
     modified-policy-iteration backups), ``residual`` (the final Bellman residual
     ``‖T v - v‖_∞``), ``method``, ``epsilon``, ``max_iter``, ``P_sigma`` (the transition
-    matrix of ``sigma``, ``scipy.sparse.csr_matrix``), and ``mc``: QuantEcon's
-    ``MarkovChain`` of ``P_sigma``, built on first access (it needs ``quantecon``).
+    matrix of ``sigma``, ``scipy.sparse.csr_matrix``) and ``mc`` (QuantEcon's
+    ``MarkovChain`` of ``P_sigma``; it needs ``quantecon``), both built on first access
+    (``res.P_sigma`` or ``res["P_sigma"]``; ``dict.get`` and ``in`` see them only after it).
     Hard solves add ``timings``: the seconds the call spent compiling the arrays into the
     engine's sparse form (``"compile"``: 0 with the arrays the constructor compiled, see
     :class:`DiscreteMDP`) and solving (``"solve"``).
@@ -54,14 +57,24 @@ class DPSolveResult(dict):
     solve).
     """
 
-    def __getattr__(self, name):
-        if name == "mc" and "mc" not in self:
+    _policy_matrix = None  # builds P_sigma on first access (set by DiscreteMDP.solve)
+
+    def __missing__(self, key):
+        if key == "P_sigma" and self._policy_matrix is not None:
+            value = self._policy_matrix()
+        elif key == "mc" and "sigma" in self:
             try:
                 import quantecon
             except ImportError as e:
                 raise ImportError("DPSolveResult.mc is QuantEcon's MarkovChain: install quantecon "
                                   "(P_sigma is the same chain as a scipy.sparse matrix)") from e
-            self["mc"] = quantecon.MarkovChain(self["P_sigma"])
+            value = quantecon.MarkovChain(self["P_sigma"])
+        else:
+            raise KeyError(key)
+        dict.__setitem__(self, key, value)
+        return value
+
+    def __getattr__(self, name):
         try:
             return self[name]
         except KeyError:
@@ -71,11 +84,20 @@ class DPSolveResult(dict):
         self[name] = value
 
     def __dir__(self):
-        return list(self.keys()) + ["mc"]
+        return sorted(set(self.keys()) | {"P_sigma", "mc"})
 
     def __reduce__(self):
+        if self._policy_matrix is not None:
+            self["P_sigma"]  # built now: the pickle does not carry the MDP it comes from
         state = {k: v for k, v in self.items() if k != "mc"}
         return (DPSolveResult, (state,))
+
+
+def _result(mdp, sigma, **fields):
+    """A :class:`DPSolveResult` of ``mdp`` whose ``P_sigma`` is built on first access."""
+    result = DPSolveResult(sigma=sigma, **fields)
+    object.__setattr__(result, "_policy_matrix", functools.partial(mdp.policy_matrix, sigma))
+    return result
 
 
 class DiscreteMDP:
@@ -182,10 +204,9 @@ class DiscreteMDP:
             v_init = np.ascontiguousarray(v_init, dtype=float)
         v, sigma, num_iter, residual, (compile_s, solve_s) = self._native.solve_hard(
             method_name, float(tolerance), max_iter, int(k), v_init, bool(parallel))
-        return DPSolveResult(v=v, sigma=sigma, num_iter=num_iter, residual=residual,
-                             method=method_name, epsilon=epsilon, max_iter=max_iter,
-                             P_sigma=self.policy_matrix(sigma),
-                             timings={"compile": compile_s, "solve": solve_s})
+        return _result(self, sigma, v=v, num_iter=num_iter, residual=residual,
+                       method=method_name, epsilon=epsilon, max_iter=max_iter,
+                       timings={"compile": compile_s, "solve": solve_s})
 
     def _solve_soft(self, inverse_temperature, tolerance, max_iter, parallel):
         tolerance = 1e-10 if tolerance is None else float(tolerance)
@@ -194,12 +215,11 @@ class DiscreteMDP:
         policy = np.zeros((self.num_states, self.num_actions))
         policy[self.s_indices, self.a_indices] = mu
         weights = self._weights()
-        return DPSolveResult(v=v, sigma=sigma, num_iter=num_iter, residual=residual,
-                             method="soft", epsilon=None, max_iter=max_iter,
-                             P_sigma=self.policy_matrix(sigma), policy=policy,
-                             inverse_temperature=inverse_temperature,
-                             free_energy=float(weights @ v),
-                             reward_gradient=gradient.reshape(self.num_states, self.num_actions))
+        return _result(self, sigma, v=v, num_iter=num_iter, residual=residual,
+                       method="soft", epsilon=None, max_iter=max_iter, policy=policy,
+                       inverse_temperature=inverse_temperature,
+                       free_energy=float(weights @ v),
+                       reward_gradient=gradient.reshape(self.num_states, self.num_actions))
 
     def _weights(self):
         return np.ones(self.num_states) if self._weights_given is None else self._weights_given

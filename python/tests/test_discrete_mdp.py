@@ -196,3 +196,19 @@ def test_a_solve_while_another_thread_solves_gets_its_own_compile():
 def _long_instance():
     R, Q, s_idx, a_idx = random_sa_mdp(1, 1500, 4, successors=4, feasible=1.0)
     return R, Q, 0.999, s_idx, a_idx
+
+
+def test_policy_matrix_is_built_on_first_access_and_pickles():
+    import pickle
+
+    n, m = 30, 3
+    R, Q, s_idx, a_idx = random_sa_mdp(11, n, m, successors=3)
+    res = parasdm.DiscreteMDP(R, Q, 0.9, s_idx, a_idx).solve()
+    assert "P_sigma" not in res and "P_sigma" in dir(res)
+    # the rows of Q that the policy picks, found here from the pair indices
+    pair = {(s, a): i for i, (s, a) in enumerate(zip(s_idx, a_idx))}
+    expected = np.vstack([Q[pair[(s, res.sigma[s])]].toarray() for s in range(n)])
+    copy = pickle.loads(pickle.dumps(res))  # before any access: built for the pickle
+    for P in (res["P_sigma"], res.P_sigma, copy.P_sigma):
+        np.testing.assert_array_equal(P.toarray(), expected)
+    assert "P_sigma" in res
