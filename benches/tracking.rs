@@ -9,13 +9,22 @@
 //!
 //! Sections:
 //! * `laws`: both laws on `models/uav-network.json` (40 users, 4 UAVs, RK4 Δt = 0.01, speed
-//!   limit 2, horizon 4) against the exact local optimum (damped Newton to ‖F‖ ≤ 1e-12 at
-//!   1,000 sample times, each from the last): share of saturated steps, median ‖F‖ for
+//!   limit 2, horizon 4) against the exact local optimum (`LocalOptimizer`: damped Newton to
+//!   ‖F‖ ≤ 1e-12 at 1,000 sample times, each from the last): share of saturated steps, median ‖F‖ for
 //!   t ≥ 0.5, each UAV's flown length `Σ‖Δθ‖` over the RK4 steps (frames at every step)
 //!   against the optimum's path length, mean hard cost at the 0.1 frames; a run that starts
 //!   away from the optimum (the first law's first ‖F‖ ≤ 1e-3 after t = 0.5) is compared from
-//!   that time on; `--model=FILE` runs another model file without policy constraints (its
-//!   own step, horizon and speed limit);
+//!   that time on; `--model=FILE` runs another model file (its own step, horizon and speed
+//!   limit; with policy constraints the optimum is that of the constrained `𝒱`, the hard cost
+//!   that of the constrained policy's most probable actions, and the table adds each law's
+//!   worst constraint excess); `--samples=N` takes the optimum at N + 1 sample times;
+//! * `bound`: what any law under the speed limit could reach on the file of `laws`: the
+//!   frames 0.1 apart with each UAV's move between frames at most 0.1 × the speed limit (a
+//!   relaxation every speed-limited path satisfies, the first frame the annealed start),
+//!   minimising the frames' mean `𝒱` at the file's β (`--bound-beta=B`: at β = B instead)
+//!   by projected gradient, from the Newton reference's frames projected and from the
+//!   tracking run's; their mean hard cost against the Newton reference's, and the frames where
+//!   the gaps are;
 //! * `step`: one control step (warm-started Bellman solve, adjoint, and for the tracking law
 //!   the dense `H`, `Mκ` and the solve) for 1,000 users and 20 UAVs on one thread, both laws;
 //! * `sampled`: the sampled-data law on a smooth instance (6 users on circles and lines, one
@@ -23,13 +32,16 @@
 //!   with and without prediction, and the log–log slopes.
 
 use parasdm::dynamics::frame_by_frame::hard_cost_at;
+use parasdm::capacity::Constraint;
 use parasdm::dynamics::{
-    feedback, tracking, ControlLaw, Dynamics, Integrator, Sampling, Simulation, SimulationSettings,
-    Simulator, Stop,
+    feedback, tracking, ControlLaw, Dynamics, Integrator, LocalOptimizer, Sampling, Simulation,
+    SimulationSettings, Simulator, Stop,
 };
 use parasdm::models::relay::RelayNetwork;
 use parasdm::models::uav::{UavMotion, UavScenario};
-use parasdm::{format, ParaSdm, Parameters, Role, SoftSettings, SoftSolver};
+use parasdm::{
+    format, ConstrainedSettings, ConstrainedSolver, ParaSdm, Role, SoftSettings, SoftSolver,
+};
 use std::time::Instant;
 
 struct Options {
@@ -39,6 +51,10 @@ struct Options {
     gains: Vec<f64>,
     /// `--model=FILE`: the model file of `laws` (default: `models/uav-network.json`).
     model: Option<String>,
+    /// `--samples=N`: the exact optimum's sample times in `laws` and `bound` (default 1,000).
+    samples: Option<usize>,
+    /// `--bound-beta=B`: the β of `bound`'s objective (default: the file's).
+    bound_beta: Option<f64>,
 }
 
 fn options() -> Options {
@@ -47,6 +63,8 @@ fn options() -> Options {
         quick: false,
         gains: Vec::new(),
         model: None,
+        samples: None,
+        bound_beta: None,
     };
     for arg in std::env::args().skip(1) {
         match arg.as_str() {
@@ -55,6 +73,14 @@ fn options() -> Options {
             s if s.starts_with("--gain=") => match s["--gain=".len()..].parse() {
                 Ok(k) => o.gains.push(k),
                 Err(_) => eprintln!("ignoring {s}: not a number"),
+            },
+            s if s.starts_with("--samples=") => match s["--samples=".len()..].parse() {
+                Ok(n) if n > 0 => o.samples = Some(n),
+                _ => eprintln!("ignoring {s}: not a positive count"),
+            },
+            s if s.starts_with("--bound-beta=") => match s["--bound-beta=".len()..].parse() {
+                Ok(b) if b > 0.0 => o.bound_beta = Some(b),
+                _ => eprintln!("ignoring {s}: not a positive number"),
             },
             s if s.starts_with("--model=") => o.model = Some(s["--model=".len()..].to_string()),
             s if !s.starts_with('-') => o.sections.push(s.to_string()),
@@ -71,67 +97,6 @@ fn norm(v: &[f64]) -> f64 {
 fn median(mut x: Vec<f64>) -> f64 {
     x.sort_by(f64::total_cmp);
     x.get(x.len() / 2).copied().unwrap_or(f64::NAN)
-}
-
-/// Damped Newton on `𝒱` over the manipulable components at the prescribed ones of `theta`,
-/// from `theta`'s own: Levenberg–Marquardt shift of the tracking law's rule, backtracking on
-/// `𝒱`; stops at `‖F‖ ≤ 1e-12` or when a step no longer lowers `𝒱`. Returns θ at the
-/// optimum and its `‖F‖`.
-fn newton(model: &dyn ParaSdm, beta: f64, theta: &[f64]) -> parasdm::Result<(Vec<f64>, f64)> {
-    let settings = SoftSettings::default().tolerance(1e-14);
-    let layout: Parameters = model.parameters();
-    let comps = layout.components_with(Role::Manipulable);
-    let mut p = layout.clone();
-    let mut solver = SoftSolver::new(model, beta, settings)?;
-    let mut at = |x: &[f64], solver: &mut SoftSolver| -> parasdm::Result<f64> {
-        p.as_mut_slice().copy_from_slice(x);
-        solver.set_parameters(&p)?;
-        Ok(solver.solve()?.fixed_point.free_energy)
-    };
-    let mut x = theta.to_vec();
-    let mut value = at(&x, &mut solver)?;
-    let mut residual = f64::INFINITY;
-    for _ in 0..60 {
-        let mut h = solver.hessian()?;
-        let g = h.gradient()?;
-        let f: Vec<f64> = comps.iter().map(|&i| g[i]).collect();
-        residual = norm(&f);
-        if residual <= 1e-12 {
-            break;
-        }
-        let block = h.manipulable_block()?;
-        let mut step = vec![0.0; f.len()];
-        let zero = vec![0.0; f.len()];
-        if tracking(block.matrix.as_ref(), &zero, &f, 1.0, &mut step).is_none() {
-            break;
-        }
-        let mut t = 1.0;
-        let accepted = loop {
-            let trial: Vec<f64> = {
-                let mut y = x.clone();
-                for (&i, s) in comps.iter().zip(&step) {
-                    y[i] += t * s;
-                }
-                y
-            };
-            let v = at(&trial, &mut solver)?;
-            if v <= value {
-                break Some((trial, v));
-            }
-            t *= 0.5;
-            if t < 1e-8 {
-                break None;
-            }
-        };
-        match accepted {
-            Some((y, v)) => (x, value) = (y, v),
-            None => {
-                at(&x, &mut solver)?;
-                break;
-            }
-        }
-    }
-    Ok((x, residual))
 }
 
 /// The prescribed components at `t`, linear between the frames (exact for the constant
@@ -151,7 +116,80 @@ fn prescribed_at(sim: &Simulation, t: f64) -> Vec<f64> {
         .collect()
 }
 
-fn laws(o: &Options) -> parasdm::Result<()> {
+/// The exact local optimum along `sim`'s prescribed motion: [`LocalOptimizer`] at `samples + 1`
+/// times evenly over `span`, from `start` at the first and from the last optimum at each
+/// next. Returns the `(t, θ)` samples and the worst final `‖F‖`.
+fn newton_path(
+    model: &dyn ParaSdm,
+    constraints: &[Constraint],
+    beta: f64,
+    sim: &Simulation,
+    start: &[f64],
+    (t0, t1): (f64, f64),
+    samples: usize,
+) -> parasdm::Result<(Vec<(f64, Vec<f64>)>, f64)> {
+    let prescribed = model.parameters().components_with(Role::Prescribed);
+    let mut newton = LocalOptimizer::new(model, constraints, beta)?;
+    let mut optimum = Vec::with_capacity(samples + 1);
+    let mut worst_residual = 0.0f64;
+    let mut x = start.to_vec();
+    for k in 0..=samples {
+        let t = t0 + (t1 - t0) * k as f64 / samples as f64;
+        let at = prescribed_at(sim, t);
+        for &i in &prescribed {
+            x[i] = at[i];
+        }
+        let found = newton.optimum(&x)?;
+        worst_residual = worst_residual.max(found.residual);
+        x = found.parameters;
+        optimum.push((t, x.clone()));
+    }
+    Ok((optimum, worst_residual))
+}
+
+/// The hard cost of the laws' table at θ: the cost of the arg-min policy of the soft solution
+/// at a large β; under policy constraints, of the constrained solution's most probable
+/// actions at that β (its solver kept, warm-started along a trajectory).
+struct HardCost<'m> {
+    model: &'m dyn ParaSdm,
+    beta: f64,
+    constrained: Option<ConstrainedSolver<'m>>,
+}
+
+impl<'m> HardCost<'m> {
+    fn new(model: &'m dyn ParaSdm, constraints: &[Constraint], beta: f64) -> parasdm::Result<Self> {
+        let constrained = if constraints.is_empty() {
+            None
+        } else {
+            Some(ConstrainedSolver::new(
+                model,
+                constraints,
+                beta,
+                ConstrainedSettings::default(),
+            )?)
+        };
+        Ok(Self {
+            model,
+            beta,
+            constrained,
+        })
+    }
+
+    fn at(&mut self, theta: &[f64]) -> parasdm::Result<f64> {
+        let Some(solver) = self.constrained.as_mut() else {
+            return hard_cost_at(self.model, theta, self.beta, SoftSettings::default());
+        };
+        let mut p = self.model.parameters();
+        p.as_mut_slice().copy_from_slice(theta);
+        solver.set_parameters(&p)?;
+        solver.solve()?;
+        Ok(solver.hard_evaluation()?.cost)
+    }
+}
+
+/// The model file of `laws` and `bound` (`--model=FILE`, default `models/uav-network.json`):
+/// its path, the file and the built model.
+fn model_file(o: &Options) -> parasdm::Result<(String, format::ModelFile, Box<dyn format::NamedModel>)> {
     let default = concat!(env!("CARGO_MANIFEST_DIR"), "/models/uav-network.json");
     let path = o.model.as_deref().unwrap_or(default);
     let invalid = |e: format::FormatError| parasdm::Error::InvalidArgument {
@@ -160,14 +198,13 @@ fn laws(o: &Options) -> parasdm::Result<()> {
     };
     let file = format::load(path).map_err(invalid)?;
     let built = file.build().map_err(invalid)?;
-    if !built.constraints().is_empty() {
-        return Err(parasdm::Error::InvalidArgument {
-            name: "model file",
-            reason: format!(
-                "{path} has policy constraints; the exact optimum here is unconstrained Newton"
-            ),
-        });
-    }
+    Ok((path.to_string(), file, built))
+}
+
+fn laws(o: &Options) -> parasdm::Result<()> {
+    let (path, file, built) = model_file(o)?;
+    let path = path.as_str();
+    let constraints = built.constraints();
     let model = built.as_sdm();
     let base = format::simulation_settings_from(file.solver());
     let dt: f64 = match base.integrator {
@@ -180,7 +217,6 @@ fn laws(o: &Options) -> parasdm::Result<()> {
         .filter(|(_, r, _)| *r == Role::Manipulable)
         .map(|(_, _, r)| r)
         .collect();
-    let prescribed = layout.components_with(Role::Prescribed);
     let mut rows = Vec::new();
     let mut laws: Vec<ControlLaw> = o
         .gains
@@ -197,7 +233,10 @@ fn laws(o: &Options) -> parasdm::Result<()> {
     for law in laws {
         let settings = base.law(law).output_interval(dt);
         let clock = Instant::now();
-        let sim = Simulator::new(model).settings(settings).run()?;
+        let sim = Simulator::new(model)
+            .settings(settings)
+            .constraints(constraints)
+            .run()?;
         let wall = clock.elapsed().as_secs_f64();
         if sim.stop != Stop::Horizon {
             println!("{law} stopped early: {:?}", sim.stop);
@@ -222,29 +261,17 @@ fn laws(o: &Options) -> parasdm::Result<()> {
     };
     let from_t0 = |t: f64| t >= t0 - 1e-9;
     // the exact local optimum, from the first law's positions at t0, every `spacing`
-    let spacing = if o.quick { 0.02 } else { 0.004 };
-    let samples = ((horizon - t0) / spacing).round() as usize;
+    let samples = o.samples.unwrap_or(if o.quick { 200 } else { 1000 });
+    let spacing = (horizon - t0) / samples as f64;
     let clock = Instant::now();
-    let mut optimum = Vec::with_capacity(samples + 1);
-    let mut worst_residual = 0.0f64;
-    let mut x = sim
+    let start = &sim
         .frames
         .iter()
         .find(|f| from_t0(f.t))
         .unwrap_or(&sim.frames[0])
-        .parameters
-        .clone();
-    for k in 0..=samples {
-        let t = t0 + spacing * k as f64;
-        let at = prescribed_at(sim, t);
-        for &i in &prescribed {
-            x[i] = at[i];
-        }
-        let (y, residual) = newton(model, base.beta, &x)?;
-        worst_residual = worst_residual.max(residual);
-        x = y;
-        optimum.push((t, x.clone()));
-    }
+        .parameters;
+    let (optimum, worst_residual) =
+        newton_path(model, constraints, base.beta, sim, start, (t0, horizon), samples)?;
     let newton_wall = clock.elapsed().as_secs_f64();
     let path_length = |path: &mut dyn Iterator<Item = &Vec<f64>>| -> Vec<f64> {
         let points: Vec<&Vec<f64>> = path.collect();
@@ -261,13 +288,13 @@ fn laws(o: &Options) -> parasdm::Result<()> {
     let optimum_length = path_length(&mut optimum.iter().map(|(_, x)| x));
     // hard cost at the 0.1 frames: both laws and the Newton optimum (every 25th sample)
     let stride = ((0.1 / dt).round() as usize).max(1);
-    let soft = SoftSettings::default();
     let hard_beta = 1e4;
+    let mut hard = HardCost::new(model, constraints, hard_beta)?;
     let newton_stride = (0.1 / spacing).round() as usize;
     let newton_cost: Vec<f64> = optimum
         .iter()
         .step_by(newton_stride.max(1))
-        .map(|(_, x)| hard_cost_at(model, x, hard_beta, soft))
+        .map(|(_, x)| hard.at(x))
         .collect::<parasdm::Result<_>>()?;
     let mean = |x: &[f64]| x.iter().sum::<f64>() / x.len() as f64;
     println!(
@@ -279,7 +306,7 @@ fn laws(o: &Options) -> parasdm::Result<()> {
         base.beta
     );
     println!(
-        "Compared from t = {t0:.1}{}. Exact local optimum: damped Newton at {} sample times, each from the last (worst final ‖F‖ {worst_residual:.1e}, {newton_wall:.1} s); its path length per UAV {:?}. Hard cost: arg-min policy at β = {hard_beta:.0e} at the {} frames 0.1 apart; the Newton optimum's mean hard cost {:.6}.\n",
+        "Compared from t = {t0:.1}{}. Exact local optimum: damped Newton at {} sample times, each from the last (worst final ‖F‖ {worst_residual:.1e}, {newton_wall:.1} s); its path length per UAV {:?}. Hard cost: {} at β = {hard_beta:.0e} at the {} frames 0.1 apart; the Newton optimum's mean hard cost {:.6}.\n",
         if t0 > 0.0 {
             format!(" (the first law's run acquires the optimum, ‖F‖ ≤ 1e-3, at t = {acquired:.2})")
         } else {
@@ -287,6 +314,11 @@ fn laws(o: &Options) -> parasdm::Result<()> {
         },
         samples + 1,
         optimum_length.iter().map(|l| format!("{l:.3}")).collect::<Vec<_>>(),
+        if constraints.is_empty() {
+            "arg-min policy"
+        } else {
+            "the most probable actions of the constrained policy"
+        },
         newton_cost.len(),
         mean(&newton_cost)
     );
@@ -302,8 +334,13 @@ fn laws(o: &Options) -> parasdm::Result<()> {
     };
     // ‖F‖ and the distance to the optimum after the first 0.5 of the compared window
     let late_from = t0 + 0.5;
-    println!("| law | wall (s) | steps | saturated steps | regularised steps | median ‖F‖, t ≥ {late_from:.1} | distance to the optimum per UAV, t ≥ {late_from:.1}: median / max | flown length per UAV | flown / optimum's path, per UAV | mean hard cost | vs Newton optimum |");
-    println!("|---|---:|---:|---:|---:|---:|---|---|---|---:|---:|");
+    let (capacity_head, capacity_rule) = if constraints.is_empty() {
+        ("", "")
+    } else {
+        (" worst constraint excess |", "---:|")
+    };
+    println!("| law | wall (s) | steps | saturated steps | regularised steps | median ‖F‖, t ≥ {late_from:.1} | distance to the optimum per UAV, t ≥ {late_from:.1}: median / max | flown length per UAV | flown / optimum's path, per UAV | mean hard cost | vs Newton optimum |{capacity_head}");
+    println!("|---|---:|---:|---:|---:|---:|---|---|---|---:|---:|{capacity_rule}");
     for (law, sim, wall) in &rows {
         let saturated = sim.steps.iter().filter(|s| s.saturated).count();
         let regularised = sim.steps.iter().filter(|s| s.hessian_regularised).count();
@@ -349,10 +386,20 @@ fn laws(o: &Options) -> parasdm::Result<()> {
             .iter()
             .filter(|f| from_t0(f.t))
             .step_by(stride)
-            .map(|f| hard_cost_at(model, &f.parameters, hard_beta, soft))
+            .map(|f| hard.at(&f.parameters))
             .collect::<parasdm::Result<_>>()?;
+        let excess = if constraints.is_empty() {
+            String::new()
+        } else {
+            let worst = sim
+                .steps
+                .iter()
+                .filter_map(|s| s.constraint_excess)
+                .fold(f64::NEG_INFINITY, f64::max);
+            format!(" {worst:.1e} |")
+        };
         println!(
-            "| {law} | {wall:.2} | {} | {saturated} ({:.1} %) | {regularised} | {:.2e} | {} | {:?} | {:?} | {:.6} | {:+.4} % |",
+            "| {law} | {wall:.2} | {} | {saturated} ({:.1} %) | {regularised} | {:.2e} | {} | {:?} | {:?} | {:.6} | {:+.4} % |{excess}",
             sim.steps.len(),
             100.0 * saturated as f64 / sim.steps.len() as f64,
             median(late),
@@ -578,8 +625,9 @@ fn sampled(_: &Options) -> parasdm::Result<()> {
                 .integrator(Integrator::Rk4 { step: 5e-3 });
             let sim = Simulator::new(&model).settings(settings).run()?;
             let mut worst = 0.0f64;
+            let mut newton = LocalOptimizer::new(&model, &[], beta)?;
             for fr in sim.frames.iter().filter(|f| f.t >= 1.0 - 1e-9) {
-                let (x, _) = newton(&model, beta, &fr.parameters)?;
+                let x = newton.optimum(&fr.parameters)?.parameters;
                 let off: Vec<f64> = comps.iter().map(|&i| fr.parameters[i] - x[i]).collect();
                 worst = worst.max(norm(&off));
             }
@@ -608,11 +656,398 @@ fn sampled(_: &Options) -> parasdm::Result<()> {
     Ok(())
 }
 
+/// The frames' speed-limit constraints of `bound`: `‖x_{k+1,b} - x_{k,b}‖ ≤ r` for every
+/// manipulable block `b` and frame `k` (`x_0` fixed), on the free frames `x_1 … x_K`, each
+/// the manipulable components of one frame in θ order.
+struct FrameSteps {
+    /// The block ranges within a frame's manipulable components.
+    blocks: Vec<std::ops::Range<usize>>,
+    /// `x_0`'s manipulable components.
+    first: Vec<f64>,
+    radius: f64,
+}
+
+impl FrameSteps {
+    /// The Euclidean projection of the pairs `(k, k + 1)` with `k ≡ parity (mod 2)` onto
+    /// their constraints (independent pairs: closed form; the pair with the fixed `x_0`
+    /// moves `x_1` only).
+    fn project_pairs(&self, x: &mut [Vec<f64>], parity: usize) {
+        for k in (parity..=x.len()).step_by(2) {
+            // pair (x_k, x_{k+1}) in the full numbering, x_0 fixed
+            if k + 1 > x.len() {
+                break;
+            }
+            for b in &self.blocks {
+                let a: Vec<f64> = if k == 0 {
+                    self.first[b.clone()].to_vec()
+                } else {
+                    x[k - 1][b.clone()].to_vec()
+                };
+                let next = &x[k][b.clone()];
+                let d: Vec<f64> = next.iter().zip(&a).map(|(n, a)| n - a).collect();
+                let length = norm(&d);
+                if length <= self.radius {
+                    continue;
+                }
+                if k == 0 {
+                    for (j, i) in b.clone().enumerate() {
+                        x[0][i] = a[j] + d[j] * self.radius / length;
+                    }
+                } else {
+                    let shift = 0.5 * (length - self.radius) / length;
+                    for (j, i) in b.clone().enumerate() {
+                        x[k - 1][i] += shift * d[j];
+                        x[k][i] -= shift * d[j];
+                    }
+                }
+            }
+        }
+    }
+
+    /// The largest `‖x_{k+1,b} - x_{k,b}‖ - r` (≤ 0 feasible).
+    fn violation(&self, x: &[Vec<f64>]) -> f64 {
+        let mut worst = f64::NEG_INFINITY;
+        for k in 0..x.len() {
+            let a = if k == 0 { &self.first } else { &x[k - 1] };
+            for b in &self.blocks {
+                let d: Vec<f64> = b.clone().map(|i| x[k][i] - a[i]).collect();
+                worst = worst.max(norm(&d) - self.radius);
+            }
+        }
+        worst
+    }
+
+    /// The Euclidean projection of `y` onto the constraints: Dykstra's algorithm between the
+    /// even pairs and the odd pairs (each set's projection in closed form).
+    fn project(&self, y: &[Vec<f64>]) -> Vec<Vec<f64>> {
+        let mut x = y.to_vec();
+        let zero = || vec![vec![0.0; y[0].len()]; y.len()];
+        let (mut p, mut q) = (zero(), zero());
+        for _ in 0..20_000 {
+            let previous = x.clone();
+            let mut z: Vec<Vec<f64>> = x
+                .iter()
+                .zip(&p)
+                .map(|(a, b)| a.iter().zip(b).map(|(a, b)| a + b).collect())
+                .collect();
+            let before = z.clone();
+            self.project_pairs(&mut z, 0);
+            for ((pk, bk), zk) in p.iter_mut().zip(&before).zip(&z) {
+                for ((pi, bi), zi) in pk.iter_mut().zip(bk).zip(zk) {
+                    *pi = bi - zi;
+                }
+            }
+            let mut w: Vec<Vec<f64>> = z
+                .iter()
+                .zip(&q)
+                .map(|(a, b)| a.iter().zip(b).map(|(a, b)| a + b).collect())
+                .collect();
+            let before = w.clone();
+            self.project_pairs(&mut w, 1);
+            for ((qk, bk), wk) in q.iter_mut().zip(&before).zip(&w) {
+                for ((qi, bi), wi) in qk.iter_mut().zip(bk).zip(wk) {
+                    *qi = bi - wi;
+                }
+            }
+            x = w;
+            let moved = x
+                .iter()
+                .zip(&previous)
+                .flat_map(|(a, b)| a.iter().zip(b).map(|(a, b)| (a - b).abs()))
+                .fold(0.0, f64::max);
+            if moved <= 1e-12 && self.violation(&x) <= 1e-10 {
+                break;
+            }
+        }
+        x
+    }
+}
+
+/// The mean of the frames' `𝒱` at `beta` and its gradient over the free frames' manipulable
+/// components (one solver per frame, warm-started from its last solve).
+struct FrameObjective<'m> {
+    solvers: Vec<SoftSolver<'m>>,
+    /// The frames' full parameter vectors (prescribed components fixed).
+    frames: Vec<Vec<f64>>,
+    manipulable: Vec<usize>,
+}
+
+impl<'m> FrameObjective<'m> {
+    fn new(model: &'m dyn ParaSdm, beta: f64, frames: Vec<Vec<f64>>) -> parasdm::Result<Self> {
+        let solvers = frames
+            .iter()
+            .map(|_| SoftSolver::new(model, beta, SoftSettings::default().tolerance(1e-13)))
+            .collect::<parasdm::Result<_>>()?;
+        Ok(Self {
+            solvers,
+            manipulable: model.parameters().components_with(Role::Manipulable),
+            frames,
+        })
+    }
+
+    /// The mean `𝒱` over every frame (`x_0` included) with the free frames at `x`, and the
+    /// gradient with respect to `x`.
+    fn at(&mut self, x: &[Vec<f64>]) -> parasdm::Result<(f64, Vec<Vec<f64>>)> {
+        let frames = self.frames_at(x);
+        self.over(&frames)
+    }
+
+    /// The mean `𝒱` over `frames` (full parameter vectors) and its gradient with respect to
+    /// the manipulable components of all but the first.
+    fn over(&mut self, frames: &[Vec<f64>]) -> parasdm::Result<(f64, Vec<Vec<f64>>)> {
+        let n = frames.len() as f64;
+        let (mut total, mut gradient) = (0.0, Vec::with_capacity(frames.len()));
+        for (k, (solver, frame)) in self.solvers.iter_mut().zip(frames).enumerate() {
+            let mut p = solver.model().parameters().clone();
+            p.as_mut_slice().copy_from_slice(frame);
+            solver.set_parameters(&p)?;
+            total += solver.solve()?.fixed_point.free_energy;
+            if k > 0 {
+                let g = solver.gradient()?;
+                gradient.push(self.manipulable.iter().map(|&i| g[i] / n).collect());
+            }
+        }
+        Ok((total / n, gradient))
+    }
+
+    /// The full parameter vectors of the frames with the free ones at `x`.
+    fn frames_at(&self, x: &[Vec<f64>]) -> Vec<Vec<f64>> {
+        let mut frames = self.frames.clone();
+        for (frame, xk) in frames.iter_mut().skip(1).zip(x) {
+            for (&i, v) in self.manipulable.iter().zip(xk) {
+                frame[i] = *v;
+            }
+        }
+        frames
+    }
+}
+
+/// Projected gradient on `objective` over the constraints `steps` from `start` (projected
+/// first): the step `x⁺ = P(x - s∇f)` with `s` halved until
+/// `f(x⁺) ≤ f(x) + ∇f·(x⁺ - x) + ‖x⁺ - x‖²/(2s)` and doubled after each accepted step;
+/// stops when `f` falls by less than 1e-13 relative over 20 steps, or after `max_steps`.
+/// Returns the free frames, `f` and the steps taken.
+fn projected_gradient(
+    objective: &mut FrameObjective,
+    steps: &FrameSteps,
+    start: &[Vec<f64>],
+    max_steps: usize,
+) -> parasdm::Result<(Vec<Vec<f64>>, f64, usize)> {
+    let mut x = steps.project(start);
+    let (mut value, mut gradient) = objective.at(&x)?;
+    let mut s = 1.0;
+    let mut history = vec![value];
+    let mut taken = 0;
+    while taken < max_steps {
+        let accepted = loop {
+            let trial: Vec<Vec<f64>> = x
+                .iter()
+                .zip(&gradient)
+                .map(|(a, g)| a.iter().zip(g).map(|(a, g)| a - s * g).collect())
+                .collect();
+            let trial = steps.project(&trial);
+            let (v, g) = objective.at(&trial)?;
+            let (mut linear, mut square) = (0.0, 0.0);
+            for ((t, a), gk) in trial.iter().zip(&x).zip(&gradient) {
+                for ((t, a), g) in t.iter().zip(a).zip(gk) {
+                    linear += g * (t - a);
+                    square += (t - a) * (t - a);
+                }
+            }
+            if v <= value + linear + square / (2.0 * s) {
+                break Some((trial, v, g));
+            }
+            s *= 0.5;
+            if s < 1e-12 {
+                break None;
+            }
+        };
+        let Some((y, v, g)) = accepted else { break };
+        (x, value, gradient) = (y, v, g);
+        taken += 1;
+        s *= 2.0;
+        history.push(value);
+        if history.len() > 20 {
+            let old = history[history.len() - 21];
+            if old - value <= 1e-13 * value.abs() {
+                break;
+            }
+        }
+    }
+    Ok((x, value, taken))
+}
+
+fn bound(o: &Options) -> parasdm::Result<()> {
+    let (path, file, built) = model_file(o)?;
+    if !built.constraints().is_empty() {
+        return Err(parasdm::Error::InvalidArgument {
+            name: "model file",
+            reason: format!("{path}: the bound is for models without policy constraints"),
+        });
+    }
+    let model = built.as_sdm();
+    let base = format::simulation_settings_from(file.solver());
+    let limit = base.speed_limit.ok_or(parasdm::Error::InvalidArgument {
+        name: "model file",
+        reason: format!("{path} has no speed limit"),
+    })?;
+    let dt: f64 = match base.integrator {
+        Integrator::Rk4 { step } | Integrator::Euler { step } => step,
+        Integrator::Adaptive { .. } => 0.01,
+    };
+    let horizon = base.horizon;
+    let objective_beta = o.bound_beta.unwrap_or(base.beta);
+    let layout = model.parameters();
+    let manipulable = layout.components_with(Role::Manipulable);
+    // the frame blocks as ranges of a frame's manipulable components
+    let mut blocks = Vec::new();
+    let mut start = 0;
+    for (_, role, r) in layout.blocks() {
+        if role == Role::Manipulable {
+            blocks.push(start..start + r.len());
+            start += r.len();
+        }
+    }
+    let sim = Simulator::new(model)
+        .settings(base.output_interval(dt))
+        .run()?;
+    let frame_gap = 0.1;
+    let stride = (frame_gap / dt).round() as usize;
+    let run_frames: Vec<Vec<f64>> = sim
+        .frames
+        .iter()
+        .step_by(stride)
+        .map(|f| f.parameters.clone())
+        .collect();
+    let samples = o.samples.unwrap_or(if o.quick { 200 } else { 1000 });
+    let (optimum, worst_residual) = newton_path(
+        model,
+        &[],
+        base.beta,
+        &sim,
+        &sim.frames[0].parameters,
+        (0.0, horizon),
+        samples,
+    )?;
+    let newton_stride = (samples as f64 * frame_gap / horizon).round() as usize;
+    let newton_frames: Vec<Vec<f64>> = optimum
+        .iter()
+        .step_by(newton_stride)
+        .map(|(_, x)| x.clone())
+        .collect();
+    let manipulable_of = |frames: &[Vec<f64>]| -> Vec<Vec<f64>> {
+        frames[1..]
+            .iter()
+            .map(|f| manipulable.iter().map(|&i| f[i]).collect())
+            .collect()
+    };
+    let steps = FrameSteps {
+        blocks,
+        first: manipulable.iter().map(|&i| run_frames[0][i]).collect(),
+        radius: frame_gap * limit,
+    };
+    let hard_beta = 1e4;
+    let mut hard = HardCost::new(model, &[], hard_beta)?;
+    let mut hard_costs = |frames: &[Vec<f64>]| -> parasdm::Result<Vec<f64>> {
+        frames.iter().map(|x| hard.at(x)).collect()
+    };
+    let mean = |x: &[f64]| x.iter().sum::<f64>() / x.len() as f64;
+    let newton_hard = hard_costs(&newton_frames)?;
+    let run_hard = hard_costs(&run_frames)?;
+    // the first frame fixed at the annealed start, the others' prescribed parts the run's
+    let mut objective = FrameObjective::new(model, objective_beta, run_frames.clone())?;
+    let (newton_value, _) = objective.over(&newton_frames)?;
+    let (run_value, _) = objective.over(&run_frames)?;
+    println!(
+        "\n### A bound on any speed-limited law ({}: {} frames {frame_gap} apart, ‖Δθ‖ ≤ {} per UAV between frames, objective the frames' mean 𝒱 at β = {objective_beta})\n",
+        path.strip_prefix(concat!(env!("CARGO_MANIFEST_DIR"), "/"))
+            .unwrap_or(&path),
+        run_frames.len(),
+        steps.radius
+    );
+    println!(
+        "Newton reference: {} samples (worst final ‖F‖ {worst_residual:.1e}); its frames violate the step bound by up to {:.3}; the tracking run ({}) by {:.1e}. Hard cost: arg-min policy at β = {hard_beta:.0e}.\n",
+        samples + 1,
+        steps.violation(&manipulable_of(&newton_frames)).max(0.0),
+        base.law,
+        steps.violation(&manipulable_of(&run_frames)).max(0.0)
+    );
+    println!("| frames | steps | wall (s) | mean 𝒱 | vs Newton | mean hard cost | vs Newton |");
+    println!("|---|---:|---:|---:|---:|---:|---:|");
+    let row = |name: &str, taken: usize, wall: f64, value: f64, cost: &[f64]| {
+        println!(
+            "| {name} | {taken} | {wall:.1} | {value:.6} | {:+.4} % | {:.6} | {:+.4} % |",
+            100.0 * (value / newton_value - 1.0),
+            mean(cost),
+            100.0 * (mean(cost) / mean(&newton_hard) - 1.0)
+        );
+    };
+    row("Newton reference (infeasible)", 0, 0.0, newton_value, &newton_hard);
+    row(&format!("tracking run, {}", base.law), 0, 0.0, run_value, &run_hard);
+    let max_steps = if o.quick { 100 } else { 2000 };
+    let mut relaxed = Vec::new();
+    for (name, start) in [
+        ("relaxation from the Newton reference projected", &newton_frames),
+        ("relaxation from the tracking run", &run_frames),
+    ] {
+        let clock = Instant::now();
+        let (x, value, taken) =
+            projected_gradient(&mut objective, &steps, &manipulable_of(start), max_steps)?;
+        let frames = objective.frames_at(&x);
+        let cost = hard_costs(&frames)?;
+        row(name, taken, clock.elapsed().as_secs_f64(), value, &cost);
+        relaxed.push(cost);
+    }
+    // where the gaps are: the frames with the largest hard-cost excess over the Newton frames
+    let best = relaxed
+        .iter()
+        .min_by(|a, b| mean(a).total_cmp(&mean(b)))
+        .cloned()
+        .unwrap_or_default();
+    let mut worst: Vec<(usize, f64, f64)> = (0..newton_hard.len())
+        .map(|k| (k, best[k] - newton_hard[k], run_hard[k] - best[k]))
+        .collect();
+    worst.sort_by(|a, b| b.1.total_cmp(&a.1));
+    let listed: Vec<String> = worst
+        .iter()
+        .take(8)
+        .map(|(k, a, b)| {
+            format!(
+                "t = {:.1}: {a:+.4} (the run {b:+.4} more)",
+                *k as f64 * frame_gap
+            )
+        })
+        .collect();
+    println!(
+        "\nFrames where the best relaxation's hard cost exceeds the Newton frames' most (per frame, the sum over frames is {:.4}; the tracking run's excess over the relaxation in brackets): {}\n",
+        worst.iter().map(|w| w.1).sum::<f64>(),
+        listed.join("; ")
+    );
+    let mut run_worst = worst.clone();
+    run_worst.sort_by(|a, b| b.2.total_cmp(&a.2));
+    let listed: Vec<String> = run_worst
+        .iter()
+        .take(8)
+        .map(|(k, _, b)| format!("t = {:.1}: {b:+.4}", *k as f64 * frame_gap))
+        .collect();
+    println!(
+        "Frames where the tracking run's hard cost exceeds the best relaxation's most (sum {:.4}): {}\n",
+        run_worst.iter().map(|w| w.2).sum::<f64>(),
+        listed.join("; ")
+    );
+    Ok(())
+}
+
 fn main() {
     let o = options();
     let wants = |s: &str| o.sections.is_empty() || o.sections.iter().any(|x| x == s);
     type Section = fn(&Options) -> parasdm::Result<()>;
-    let sections: [(&str, Section); 3] = [("laws", laws), ("step", step), ("sampled", sampled)];
+    let sections: [(&str, Section); 4] = [
+        ("laws", laws),
+        ("bound", bound),
+        ("step", step),
+        ("sampled", sampled),
+    ];
     for (name, run) in sections {
         if wants(name) {
             if let Err(e) = run(&o) {

@@ -2,15 +2,20 @@
 //! (finite differences of `F`, each from a fresh solve along the trajectory), the control
 //! tending to the optimum's own velocity (against Newton's optimum at each time), the
 //! regularisation where `H` is indefinite, the direction kept by the speed limit, the
-//! sampled-data form's order in `h`, and the bundled moving models under the new law.
+//! sampled-data form's order in `h`, the bundled moving models under the new law, and the
+//! exact local optimum it is measured against (with and without capacities).
 
 use faer::Mat;
+use parasdm::capacity::Constraint;
 use parasdm::dynamics::{
-    tracking, ControlLaw, Dynamics, Integrator, Sampling, Simulation, SimulationSettings,
-    Simulator, Stop, RIDGE,
+    tracking, ControlLaw, Dynamics, Integrator, LocalOptimizer, Sampling, Simulation,
+    SimulationSettings, Simulator, Stop, RIDGE,
 };
 use parasdm::models::relay::RelayNetwork;
-use parasdm::{format, ParaSdm, Parameters, Role, SoftSettings, SoftSolver};
+use parasdm::{
+    format, ConstrainedSettings, ConstrainedSolver, ParaSdm, Parameters, Role, SoftSettings,
+    SoftSolver,
+};
 
 const BETA: f64 = 1.0;
 
@@ -523,4 +528,110 @@ fn the_capacity_model_runs_under_the_tracking_law() {
         assert!(s.constraint_excess.unwrap() <= 1e-6, "{s:?}");
         assert!(s.grad_norm.is_finite() && s.control_norm.is_finite());
     }
+}
+
+/// Two pairs of still users, two UAVs, a base below: UAV 1 (state 4) naturally relays both
+/// users of the left pair.
+fn two_pairs() -> RelayNetwork {
+    let users = [[0.0, 1.0], [0.5, 1.3], [3.0, 1.0], [3.3, 0.7]];
+    RelayNetwork::uav(
+        &users,
+        vec![None; 4],
+        [1.6, -3.0],
+        None,
+        vec![[0.6, 0.2], [2.4, 0.3]],
+    )
+    .unwrap()
+}
+
+/// `∂𝒱/∂θ₂` by central differences of `𝒱` from fresh solves (`free_energy` at a full θ):
+/// no adjoint involved.
+fn differences_of(free_energy: &mut dyn FnMut(&[f64]) -> f64, theta: &[f64], comps: &[usize]) -> Vec<f64> {
+    let step = 1e-4;
+    comps
+        .iter()
+        .map(|&i| {
+            let mut x = theta.to_vec();
+            x[i] += step;
+            let up = free_energy(&x);
+            x[i] -= 2.0 * step;
+            (up - free_energy(&x)) / (2.0 * step)
+        })
+        .collect()
+}
+
+/// Without constraints the local optimum of `LocalOptimizer` is the stationary point the
+/// test's own Newton (Cholesky with a doubling shift, no line search) finds, and central
+/// differences of `𝒱` vanish there (while they do not at the start).
+#[test]
+fn the_local_optimum_is_stationary_by_differences_of_the_free_energy() {
+    let model = two_pairs();
+    let comps = model.parameters().components_with(Role::Manipulable);
+    let start = model.parameters().as_slice().to_vec();
+    let found = LocalOptimizer::new(&model, &[], BETA)
+        .unwrap()
+        .optimum(&start)
+        .unwrap();
+    assert!(found.residual <= 1e-10, "{found:?}");
+    assert!(found.steps >= 2);
+    let reference = newton_optimum(&model, &start);
+    for (&i, r) in comps.iter().zip(&reference) {
+        assert!((found.parameters[i] - r).abs() < 1e-8, "{found:?} vs {reference:?}");
+    }
+    let mut free_energy = |x: &[f64]| {
+        let mut s = SoftSolver::new(&model, BETA, SoftSettings::default().tolerance(1e-13)).unwrap();
+        let mut p = model.parameters();
+        p.as_mut_slice().copy_from_slice(x);
+        s.set_parameters(&p).unwrap();
+        s.solve().unwrap().fixed_point.free_energy
+    };
+    assert!(norm(&differences_of(&mut free_energy, &start, &comps)) > 1e-2);
+    let at = differences_of(&mut free_energy, &found.parameters, &comps);
+    assert!(norm(&at) < 1e-6, "{at:?}");
+}
+
+/// Under a capacity that binds (UAV 1 may relay 1.2 users' worth, it would relay about 2)
+/// the local optimum is that of the constrained `𝒱`: the exact constrained gradient of a
+/// fresh solve and central differences of the constrained `𝒱` vanish there, the capacity
+/// holds, and the optimum is not the unconstrained one.
+#[test]
+fn the_constrained_local_optimum_is_stationary_for_the_constrained_free_energy() {
+    let model = two_pairs();
+    let caps = [Constraint::Capacity {
+        state: 4,
+        capacity: 1.2,
+    }];
+    let comps = model.parameters().components_with(Role::Manipulable);
+    let start = model.parameters().as_slice().to_vec();
+    let found = LocalOptimizer::new(&model, &caps, BETA)
+        .unwrap()
+        .tolerance(1e-9)
+        .unwrap()
+        .optimum(&start)
+        .unwrap();
+    assert!(found.residual <= 1e-6, "{found:?}");
+    let mut solver =
+        ConstrainedSolver::new(&model, &caps, BETA, ConstrainedSettings::default()).unwrap();
+    let mut at = |x: &[f64], solver: &mut ConstrainedSolver| {
+        let mut p = model.parameters();
+        p.as_mut_slice().copy_from_slice(x);
+        solver.set_parameters(&p).unwrap();
+        let solution = solver.solve().unwrap().clone();
+        (solution, solver.gradient().unwrap())
+    };
+    let (solution, gradient) = at(&found.parameters, &mut solver);
+    assert!(solution.loads[0] <= 1.2 + 1e-6 && solution.prices[0] > 1e-3, "{solution:?}");
+    let f: Vec<f64> = comps.iter().map(|&i| gradient[i]).collect();
+    assert!(norm(&f) <= 1e-6, "{f:?}");
+    let mut free_energy = |x: &[f64]| at(x, &mut solver).0.fixed_point.free_energy;
+    assert!(norm(&differences_of(&mut free_energy, &start, &comps)) > 1e-2);
+    let fd = differences_of(&mut free_energy, &found.parameters, &comps);
+    assert!(norm(&fd) < 1e-5, "{fd:?}");
+    let free = newton_optimum(&model, &start);
+    let apart: Vec<f64> = comps
+        .iter()
+        .zip(&free)
+        .map(|(&i, x)| found.parameters[i] - x)
+        .collect();
+    assert!(norm(&apart) > 1e-2, "{apart:?}");
 }

@@ -21,6 +21,9 @@
 //! saturated law switches direction as `F` crosses 0, so an error-controlled step chatters
 //! there: use a fixed-step integrator with a speed limit.
 //!
+//! [`LocalOptimizer`] finds the exact local optimum the tracking law follows (damped Newton
+//! at frozen prescribed parameters, with or without constraints).
+//!
 //! With the `test-helpers` feature, `frame_by_frame` holds the reference the law is measured
 //! against in the benchmarks: re-annealing every frame from scratch.
 
@@ -30,6 +33,7 @@ pub mod frame_by_frame;
 mod integrator;
 pub(crate) mod law;
 pub(crate) mod motion;
+mod optimum;
 mod record;
 mod settings;
 mod simulator;
@@ -37,6 +41,7 @@ pub(crate) mod tracking;
 
 pub use law::{feedback, ControlLaw, Sampling, DEFAULT_TRACKING_GAIN};
 pub use motion::{Dynamics, Waypoint};
+pub use optimum::{LocalOptimizer, LocalOptimum};
 pub use record::{Frame, Simulation, StepRecord, Stop};
 pub use settings::{Integrator, SimulationSettings};
 pub use simulator::Simulator;
