@@ -996,44 +996,27 @@ fn bound(o: &Options) -> parasdm::Result<()> {
         let frames = objective.frames_at(&x);
         let cost = hard_costs(&frames)?;
         row(name, taken, clock.elapsed().as_secs_f64(), value, &cost);
-        relaxed.push(cost);
+        relaxed.push((cost, steps.violation(&x).max(0.0)));
     }
-    // where the gaps are: the frames with the largest hard-cost excess over the Newton frames
+    // where the gaps are: every frame's hard cost against the Newton frame's
     let best = relaxed
         .iter()
-        .min_by(|a, b| mean(a).total_cmp(&mean(b)))
+        .min_by(|a, b| mean(&a.0).total_cmp(&mean(&b.0)))
         .cloned()
         .unwrap_or_default();
-    let mut worst: Vec<(usize, f64, f64)> = (0..newton_hard.len())
-        .map(|k| (k, best[k] - newton_hard[k], run_hard[k] - best[k]))
-        .collect();
-    worst.sort_by(|a, b| b.1.total_cmp(&a.1));
-    let listed: Vec<String> = worst
-        .iter()
-        .take(8)
-        .map(|(k, a, b)| {
-            format!(
-                "t = {:.1}: {a:+.4} (the run {b:+.4} more)",
-                *k as f64 * frame_gap
-            )
-        })
-        .collect();
     println!(
-        "\nFrames where the best relaxation's hard cost exceeds the Newton frames' most (per frame, the sum over frames is {:.4}; the tracking run's excess over the relaxation in brackets): {}\n",
-        worst.iter().map(|w| w.1).sum::<f64>(),
-        listed.join("; ")
-    );
-    let mut run_worst = worst.clone();
-    run_worst.sort_by(|a, b| b.2.total_cmp(&a.2));
-    let listed: Vec<String> = run_worst
-        .iter()
-        .take(8)
-        .map(|(k, _, b)| format!("t = {:.1}: {b:+.4}", *k as f64 * frame_gap))
-        .collect();
-    println!(
-        "Frames where the tracking run's hard cost exceeds the best relaxation's most (sum {:.4}): {}\n",
-        run_worst.iter().map(|w| w.2).sum::<f64>(),
-        listed.join("; ")
+        "\nBest relaxation: largest step-bound excess {:.1e}. Per frame, hard cost minus the Newton frame's (t: tracking run, best relaxation), where either differs by more than 1e-3: {}\n",
+        best.1,
+        (0..newton_hard.len())
+            .filter(|&k| (run_hard[k] - newton_hard[k]).abs().max((best.0[k] - newton_hard[k]).abs()) > 1e-3)
+            .map(|k| format!(
+                "{:.1}: {:+.3}, {:+.3}",
+                k as f64 * frame_gap,
+                run_hard[k] - newton_hard[k],
+                best.0[k] - newton_hard[k]
+            ))
+            .collect::<Vec<_>>()
+            .join("; ")
     );
     Ok(())
 }
