@@ -31,8 +31,8 @@
 //!   UAV): error at the samples against Newton's optimum for h ∈ {0.2, 0.1, 0.05, 0.025},
 //!   with and without prediction, and the log–log slopes.
 
-use parasdm::dynamics::frame_by_frame::hard_cost_at;
 use parasdm::capacity::Constraint;
+use parasdm::dynamics::frame_by_frame::hard_cost_at;
 use parasdm::dynamics::{
     feedback, tracking, ControlLaw, Dynamics, Integrator, LocalOptimizer, Sampling, Simulation,
     SimulationSettings, Simulator, Stop,
@@ -189,7 +189,9 @@ impl<'m> HardCost<'m> {
 
 /// The model file of `laws` and `bound` (`--model=FILE`, default `models/uav-network.json`):
 /// its path, the file and the built model.
-fn model_file(o: &Options) -> parasdm::Result<(String, format::ModelFile, Box<dyn format::NamedModel>)> {
+fn model_file(
+    o: &Options,
+) -> parasdm::Result<(String, format::ModelFile, Box<dyn format::NamedModel>)> {
     let default = concat!(env!("CARGO_MANIFEST_DIR"), "/models/uav-network.json");
     let path = o.model.as_deref().unwrap_or(default);
     let invalid = |e: format::FormatError| parasdm::Error::InvalidArgument {
@@ -270,8 +272,15 @@ fn laws(o: &Options) -> parasdm::Result<()> {
         .find(|f| from_t0(f.t))
         .unwrap_or(&sim.frames[0])
         .parameters;
-    let (optimum, worst_residual) =
-        newton_path(model, constraints, base.beta, sim, start, (t0, horizon), samples)?;
+    let (optimum, worst_residual) = newton_path(
+        model,
+        constraints,
+        base.beta,
+        sim,
+        start,
+        (t0, horizon),
+        samples,
+    )?;
     let newton_wall = clock.elapsed().as_secs_f64();
     let path_length = |path: &mut dyn Iterator<Item = &Vec<f64>>| -> Vec<f64> {
         let points: Vec<&Vec<f64>> = path.collect();
@@ -717,6 +726,29 @@ impl FrameSteps {
         worst
     }
 
+    /// One half of Dykstra's iteration: the projection of `x + correction` onto the pairs
+    /// of `parity`, and the new correction (what that projection removed).
+    fn dykstra_step(
+        &self,
+        x: &[Vec<f64>],
+        correction: &mut [Vec<f64>],
+        parity: usize,
+    ) -> Vec<Vec<f64>> {
+        let shifted: Vec<Vec<f64>> = x
+            .iter()
+            .zip(&*correction)
+            .map(|(a, b)| a.iter().zip(b).map(|(a, b)| a + b).collect())
+            .collect();
+        let mut projected = shifted.clone();
+        self.project_pairs(&mut projected, parity);
+        for ((c, s), p) in correction.iter_mut().zip(&shifted).zip(&projected) {
+            for ((ci, si), pi) in c.iter_mut().zip(s).zip(p) {
+                *ci = si - pi;
+            }
+        }
+        projected
+    }
+
     /// The Euclidean projection of `y` onto the constraints: Dykstra's algorithm between the
     /// even pairs and the odd pairs (each set's projection in closed form).
     fn project(&self, y: &[Vec<f64>]) -> Vec<Vec<f64>> {
@@ -725,31 +757,8 @@ impl FrameSteps {
         let (mut p, mut q) = (zero(), zero());
         for _ in 0..20_000 {
             let previous = x.clone();
-            let mut z: Vec<Vec<f64>> = x
-                .iter()
-                .zip(&p)
-                .map(|(a, b)| a.iter().zip(b).map(|(a, b)| a + b).collect())
-                .collect();
-            let before = z.clone();
-            self.project_pairs(&mut z, 0);
-            for ((pk, bk), zk) in p.iter_mut().zip(&before).zip(&z) {
-                for ((pi, bi), zi) in pk.iter_mut().zip(bk).zip(zk) {
-                    *pi = bi - zi;
-                }
-            }
-            let mut w: Vec<Vec<f64>> = z
-                .iter()
-                .zip(&q)
-                .map(|(a, b)| a.iter().zip(b).map(|(a, b)| a + b).collect())
-                .collect();
-            let before = w.clone();
-            self.project_pairs(&mut w, 1);
-            for ((qk, bk), wk) in q.iter_mut().zip(&before).zip(&w) {
-                for ((qi, bi), wi) in qk.iter_mut().zip(bk).zip(wk) {
-                    *qi = bi - wi;
-                }
-            }
-            x = w;
+            let z = self.dykstra_step(&x, &mut p, 0);
+            x = self.dykstra_step(&z, &mut q, 1);
             let moved = x
                 .iter()
                 .zip(&previous)
@@ -982,12 +991,27 @@ fn bound(o: &Options) -> parasdm::Result<()> {
             100.0 * (mean(cost) / mean(&newton_hard) - 1.0)
         );
     };
-    row("Newton reference (infeasible)", 0, 0.0, newton_value, &newton_hard);
-    row(&format!("tracking run, {}", base.law), 0, 0.0, run_value, &run_hard);
+    row(
+        "Newton reference (infeasible)",
+        0,
+        0.0,
+        newton_value,
+        &newton_hard,
+    );
+    row(
+        &format!("tracking run, {}", base.law),
+        0,
+        0.0,
+        run_value,
+        &run_hard,
+    );
     let max_steps = if o.quick { 100 } else { 2000 };
     let mut relaxed = Vec::new();
     for (name, start) in [
-        ("relaxation from the Newton reference projected", &newton_frames),
+        (
+            "relaxation from the Newton reference projected",
+            &newton_frames,
+        ),
         ("relaxation from the tracking run", &run_frames),
     ] {
         let clock = Instant::now();

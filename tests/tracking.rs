@@ -546,7 +546,11 @@ fn two_pairs() -> RelayNetwork {
 
 /// `∂𝒱/∂θ₂` by central differences of `𝒱` from fresh solves (`free_energy` at a full θ):
 /// no adjoint involved.
-fn differences_of(free_energy: &mut dyn FnMut(&[f64]) -> f64, theta: &[f64], comps: &[usize]) -> Vec<f64> {
+fn differences_of(
+    free_energy: &mut dyn FnMut(&[f64]) -> f64,
+    theta: &[f64],
+    comps: &[usize],
+) -> Vec<f64> {
     let step = 1e-4;
     comps
         .iter()
@@ -576,10 +580,14 @@ fn the_local_optimum_is_stationary_by_differences_of_the_free_energy() {
     assert!(found.steps >= 2);
     let reference = newton_optimum(&model, &start);
     for (&i, r) in comps.iter().zip(&reference) {
-        assert!((found.parameters[i] - r).abs() < 1e-8, "{found:?} vs {reference:?}");
+        assert!(
+            (found.parameters[i] - r).abs() < 1e-8,
+            "{found:?} vs {reference:?}"
+        );
     }
     let mut free_energy = |x: &[f64]| {
-        let mut s = SoftSolver::new(&model, BETA, SoftSettings::default().tolerance(1e-13)).unwrap();
+        let mut s =
+            SoftSolver::new(&model, BETA, SoftSettings::default().tolerance(1e-13)).unwrap();
         let mut p = model.parameters();
         p.as_mut_slice().copy_from_slice(x);
         s.set_parameters(&p).unwrap();
@@ -620,7 +628,10 @@ fn the_constrained_local_optimum_is_stationary_for_the_constrained_free_energy()
         (solution, solver.gradient().unwrap())
     };
     let (solution, gradient) = at(&found.parameters, &mut solver);
-    assert!(solution.loads[0] <= 1.2 + 1e-6 && solution.prices[0] > 1e-3, "{solution:?}");
+    assert!(
+        solution.loads[0] <= 1.2 + 1e-6 && solution.prices[0] > 1e-3,
+        "{solution:?}"
+    );
     let f: Vec<f64> = comps.iter().map(|&i| gradient[i]).collect();
     assert!(norm(&f) <= 1e-6, "{f:?}");
     let mut free_energy = |x: &[f64]| at(x, &mut solver).0.fixed_point.free_energy;
