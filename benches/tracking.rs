@@ -1020,7 +1020,7 @@ fn bound(o: &Options) -> parasdm::Result<()> {
         let frames = objective.frames_at(&x);
         let cost = hard_costs(&frames)?;
         row(name, taken, clock.elapsed().as_secs_f64(), value, &cost);
-        relaxed.push((cost, steps.violation(&x).max(0.0)));
+        relaxed.push((cost, steps.violation(&x).max(0.0), frames));
     }
     // where the gaps are: every frame's hard cost against the Newton frame's
     let best = relaxed
@@ -1038,6 +1038,34 @@ fn bound(o: &Options) -> parasdm::Result<()> {
                 k as f64 * frame_gap,
                 run_hard[k] - newton_hard[k],
                 best.0[k] - newton_hard[k]
+            ))
+            .collect::<Vec<_>>()
+            .join("; ")
+    );
+    // are the relaxation's frames near other local optima? Newton from each, per frame
+    let mut newton = LocalOptimizer::new(model, &[], base.beta)?;
+    let polished: Vec<Vec<f64>> = best
+        .2
+        .iter()
+        .map(|x| newton.optimum(x).map(|o| o.parameters))
+        .collect::<parasdm::Result<_>>()?;
+    let polished_hard = hard_costs(&polished)?;
+    println!(
+        "Newton from each of the best relaxation's frames (the local optimum nearest it): mean hard cost {:.6} ({:+.4} % against the reference); per frame, minus the Newton frame's, where it differs by more than 1e-3 (t: difference, distance from the relaxed frame): {}\n",
+        mean(&polished_hard),
+        100.0 * (mean(&polished_hard) / mean(&newton_hard) - 1.0),
+        (0..newton_hard.len())
+            .filter(|&k| (polished_hard[k] - newton_hard[k]).abs() > 1e-3)
+            .map(|k| format!(
+                "{:.1}: {:+.3}, {:.3}",
+                k as f64 * frame_gap,
+                polished_hard[k] - newton_hard[k],
+                norm(
+                    &manipulable
+                        .iter()
+                        .map(|&i| polished[k][i] - best.2[k][i])
+                        .collect::<Vec<_>>()
+                )
             ))
             .collect::<Vec<_>>()
             .join("; ")
