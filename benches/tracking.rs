@@ -116,6 +116,9 @@ fn prescribed_at(sim: &Simulation, t: f64) -> Vec<f64> {
         .collect()
 }
 
+/// `(t, θ)` at sample times.
+type Samples = Vec<(f64, Vec<f64>)>;
+
 /// The exact local optimum along `sim`'s prescribed motion: [`LocalOptimizer`] at `samples + 1`
 /// times evenly over `span`, from `start` at the first and from the last optimum at each
 /// next. Returns the `(t, θ)` samples and the worst final `‖F‖`.
@@ -127,7 +130,7 @@ fn newton_path(
     start: &[f64],
     (t0, t1): (f64, f64),
     samples: usize,
-) -> parasdm::Result<(Vec<(f64, Vec<f64>)>, f64)> {
+) -> parasdm::Result<(Samples, f64)> {
     let prescribed = model.parameters().components_with(Role::Prescribed);
     let mut newton = LocalOptimizer::new(model, constraints, beta)?;
     let mut optimum = Vec::with_capacity(samples + 1);

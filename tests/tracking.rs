@@ -530,18 +530,10 @@ fn the_capacity_model_runs_under_the_tracking_law() {
     }
 }
 
-/// Two pairs of still users, two UAVs, a base below: UAV 1 (state 4) naturally relays both
-/// users of the left pair.
-fn two_pairs() -> RelayNetwork {
-    let users = [[0.0, 1.0], [0.5, 1.3], [3.0, 1.0], [3.3, 0.7]];
-    RelayNetwork::uav(
-        &users,
-        vec![None; 4],
-        [1.6, -3.0],
-        None,
-        vec![[0.6, 0.2], [2.4, 0.3]],
-    )
-    .unwrap()
+/// Two still users and one UAV above a base: unconstrained, the UAV relays both users.
+fn two_users() -> RelayNetwork {
+    let users = [[0.0, 1.0], [0.5, 1.3]];
+    RelayNetwork::uav(&users, vec![None; 2], [1.0, -3.0], None, vec![[0.9, 0.1]]).unwrap()
 }
 
 /// `∂𝒱/∂θ₂` by central differences of `𝒱` from fresh solves (`free_energy` at a full θ):
@@ -569,7 +561,7 @@ fn differences_of(
 /// differences of `𝒱` vanish there (while they do not at the start).
 #[test]
 fn the_local_optimum_is_stationary_by_differences_of_the_free_energy() {
-    let model = two_pairs();
+    let model = two_users();
     let comps = model.parameters().components_with(Role::Manipulable);
     let start = model.parameters().as_slice().to_vec();
     let found = LocalOptimizer::new(&model, &[], BETA)
@@ -598,15 +590,15 @@ fn the_local_optimum_is_stationary_by_differences_of_the_free_energy() {
     assert!(norm(&at) < 1e-6, "{at:?}");
 }
 
-/// Under a capacity that binds (UAV 1 may relay 1.2 users' worth, it would relay about 2)
+/// Under a capacity that binds (the UAV may relay 1.2 users' worth, it would relay about 2)
 /// the local optimum is that of the constrained `𝒱`: the exact constrained gradient of a
 /// fresh solve and central differences of the constrained `𝒱` vanish there, the capacity
 /// holds, and the optimum is not the unconstrained one.
 #[test]
 fn the_constrained_local_optimum_is_stationary_for_the_constrained_free_energy() {
-    let model = two_pairs();
+    let model = two_users();
     let caps = [Constraint::Capacity {
-        state: 4,
+        state: 2,
         capacity: 1.2,
     }];
     let comps = model.parameters().components_with(Role::Manipulable);
@@ -620,7 +612,7 @@ fn the_constrained_local_optimum_is_stationary_for_the_constrained_free_energy()
     assert!(found.residual <= 1e-6, "{found:?}");
     let mut solver =
         ConstrainedSolver::new(&model, &caps, BETA, ConstrainedSettings::default()).unwrap();
-    let mut at = |x: &[f64], solver: &mut ConstrainedSolver| {
+    let at = |x: &[f64], solver: &mut ConstrainedSolver| {
         let mut p = model.parameters();
         p.as_mut_slice().copy_from_slice(x);
         solver.set_parameters(&p).unwrap();

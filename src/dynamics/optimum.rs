@@ -35,10 +35,10 @@ pub struct LocalOptimum {
     pub steps: usize,
 }
 
-/// The solver [`LocalOptimizer`] runs on.
+/// The solver [`LocalOptimizer`] runs on (boxed: the two differ in size by a kilobyte).
 enum Inner<'m> {
-    Soft(SoftSolver<'m>),
-    Constrained(ConstrainedSolver<'m>),
+    Soft(Box<SoftSolver<'m>>),
+    Constrained(Box<ConstrainedSolver<'m>>),
 }
 
 /// Damped Newton for the local optimum of the manipulable parameters at frozen prescribed
@@ -79,18 +79,18 @@ impl<'m> LocalOptimizer<'m> {
     /// constrained solver's default tolerance.
     pub fn new(model: &'m dyn ParaSdm, constraints: &[Constraint], beta: f64) -> Result<Self> {
         let inner = if constraints.is_empty() {
-            Inner::Soft(SoftSolver::new(
+            Inner::Soft(Box::new(SoftSolver::new(
                 model,
                 beta,
                 SoftSettings::default().tolerance(1e-14),
-            )?)
+            )?))
         } else {
-            Inner::Constrained(ConstrainedSolver::new(
+            Inner::Constrained(Box::new(ConstrainedSolver::new(
                 model,
                 constraints,
                 beta,
                 ConstrainedSettings::default(),
-            )?)
+            )?))
         };
         let params = model.parameters();
         Ok(Self {
@@ -125,8 +125,10 @@ impl<'m> LocalOptimizer<'m> {
         let (tolerance, max_steps) = (self.tolerance, self.max_steps);
         let (params, manipulable) = (&mut self.params, &self.manipulable);
         match &mut self.inner {
-            Inner::Soft(s) => newton(s, params, manipulable, theta, tolerance, max_steps),
-            Inner::Constrained(s) => newton(s, params, manipulable, theta, tolerance, max_steps),
+            Inner::Soft(s) => newton(&mut **s, params, manipulable, theta, tolerance, max_steps),
+            Inner::Constrained(s) => {
+                newton(&mut **s, params, manipulable, theta, tolerance, max_steps)
+            }
         }
     }
 }
