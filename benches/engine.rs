@@ -654,12 +654,14 @@ fn growth_section(o: &Options) {
     println!("\n### Growth: hard policy iteration on both cores, random models\n");
     println!(
         "4 of 4 actions per state, 4 successors per row, γ = 0.95, one terminal state; \
-         tolerance 1e-9 from V = 0 in one reused `HardSolver` (warm start cleared); median of 3 \
-         solves (1 from 10⁷ states). Peak memory: the process's resident peak after the size \
-         (sizes run in increasing order).\n"
+         tolerance 1e-9 from V = 0 in one reused `HardSolver` (warm start cleared). The first \
+         solve also pays the one-off analysis of the compiled model (its components, kept for \
+         every later solve); later: median of 2 more solves (1 from 10⁷ states), the per-entry \
+         figures from them. Peak memory: the process's resident peak after the size (sizes \
+         run in increasing order).\n"
     );
-    println!("| states | entries | build (s) | compile and set-up (s) | PI steps | solve (s) | ns / entry | ns / entry / step | peak MB |");
-    println!("|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    println!("| states | entries | build (s) | compile and set-up (s) | first solve (s) | PI steps | later solves (s) | ns / entry | ns / entry / step | peak MB |");
+    println!("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
     for &n in &sizes {
         let start = Instant::now();
         let model = random_model(n, 0.95, 1);
@@ -672,17 +674,19 @@ fn growth_section(o: &Options) {
         let mut solver = HardSolver::new(&model, settings).expect("a random model compiles");
         let compile = start.elapsed().as_secs_f64();
         let entries = solver.model().num_entries();
-        let reps = if n >= 10_000_000 { 1 } else { 3 };
-        let (seconds, steps) = time_runs(reps, || {
+        let mut solve = || {
             solver.clear_warm_start();
             solver
                 .solve()
                 .expect("policy iteration converges")
                 .iterations
-        });
+        };
+        let (first, _) = time_runs(1, &mut solve);
+        let reps = if n >= 10_000_000 { 1 } else { 2 };
+        let (seconds, steps) = time_runs(reps, &mut solve);
         let per_entry = seconds * 1e9 / entries as f64;
         println!(
-            "| {n} | {entries} | {build:.2} | {compile:.2} | {steps} | {seconds:.3} | {per_entry:.2} | {:.2} | {:.0} |",
+            "| {n} | {entries} | {build:.2} | {compile:.2} | {first:.3} | {steps} | {seconds:.3} | {per_entry:.2} | {:.2} | {:.0} |",
             per_entry / steps.max(1) as f64,
             peak_memory_mb()
         );
