@@ -54,12 +54,76 @@ impl Decomposition {
             Self::Components => true,
             Self::WholeModel => false,
             Self::Auto if linear_solver != LinearSolver::Auto => false,
+            // a giant component decides it without the decomposition (random sparse models)
+            Self::Auto if model.has_giant_component() => false,
             Self::Auto => {
                 let largest = model.components().largest_cyclic();
                 largest <= DENSE_BLOCK_MAX && 2 * largest <= model.num_states()
             }
         }
     }
+}
+
+/// Passes of [`giant_component_of_first_state`]'s backward marking before it gives up.
+const GIANT_PASSES: usize = 16;
+
+/// Whether the strongly connected component of state 0 is cyclic and holds more than half of
+/// the states (then it is the largest cyclic component, and `Auto` keeps the whole model).
+///
+/// The component is `F ∩ B`: `F` the states reachable from 0 (a graph search), `B` those that
+/// reach 0, found by in-place passes in state order that mark a state of `F` with a marked
+/// successor (every state on a path from a state of `F` to 0 is in `F`). The reads of a pass
+/// are independent of each other, unlike the chain of dependent reads of Tarjan's depth-first
+/// search, so on large random models this costs a few sweeps where the decomposition costs
+/// far more. It stops as soon as the count passes half of the states, and answers `false`
+/// (undecided: the caller computes the decomposition) when a pass marks nothing new or after
+/// [`GIANT_PASSES`] passes.
+pub(crate) fn giant_component_of_first_state(model: &CompiledModel) -> bool {
+    let n = model.num_states();
+    if n < 2 {
+        return false;
+    }
+    let rows = model.rows_ref();
+    let edges = |s: usize| {
+        let r = rows.rows(s);
+        rows.row_entries[r.start] as usize..rows.row_entries[r.end] as usize
+    };
+    let mut forward = vec![false; n];
+    let mut stack = vec![0u32];
+    forward[0] = true;
+    let mut reached = 1usize;
+    while let Some(s) = stack.pop() {
+        for k in edges(s as usize) {
+            let t = model.successor(k);
+            if !forward[t] {
+                forward[t] = true;
+                reached += 1;
+                stack.push(t as u32);
+            }
+        }
+    }
+    if 2 * reached <= n {
+        return false;
+    }
+    let mut backward = vec![false; n];
+    backward[0] = true;
+    let mut count = 1usize;
+    for _ in 0..GIANT_PASSES {
+        let before = count;
+        for s in 0..n {
+            if forward[s] && !backward[s] && edges(s).any(|k| backward[model.successor(k)]) {
+                backward[s] = true;
+                count += 1;
+            }
+        }
+        if count >= 2 && 2 * count > n {
+            return true;
+        }
+        if count == before {
+            return false;
+        }
+    }
+    false
 }
 
 /// A state never reached by the search yet.
@@ -394,6 +458,59 @@ mod tests {
                 }
             }
         }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 64, ..ProptestConfig::default() })]
+
+        /// The shortcut never claims a giant component the decomposition does not have, and
+        /// `Auto` decides as the decomposition alone would.
+        #[test]
+        fn giant_component_shortcut_agrees_with_the_decomposition(
+            states in 2usize..80,
+            successors in 1usize..4,
+            terminal in 0usize..2,
+            seed in any::<u64>(),
+        ) {
+            let random = RandomModel::new(RandomModelSpec {
+                states, actions_per_state: 2, actions: 3, successors_per_row: successors,
+                terminal_states: terminal, discount: 0.9, distance_weight: 0.3, seed,
+            });
+            let model = CompiledModel::new(&random).unwrap();
+            let comps = Components::new(&model);
+            let largest = comps.largest_cyclic();
+            let giant = 2 * largest > states;
+            if giant_component_of_first_state(&model) {
+                prop_assert!(giant);
+                prop_assert_eq!(comps.states(comps.component_of(0)).len(), largest);
+            }
+            prop_assert_eq!(model.has_giant_component(), giant);
+            let fresh = CompiledModel::new(&random).unwrap();
+            prop_assert_eq!(
+                Decomposition::Auto.by_components(&fresh, LinearSolver::Auto),
+                largest <= DENSE_BLOCK_MAX && 2 * largest <= states
+            );
+        }
+    }
+
+    /// On a random model with one giant component the shortcut decides (the decomposition is
+    /// not computed), and it agrees with the decomposition.
+    #[test]
+    fn giant_component_of_a_random_model_is_found_without_the_decomposition() {
+        let random = RandomModel::new(RandomModelSpec {
+            states: 2_000,
+            actions_per_state: 4,
+            actions: 4,
+            successors_per_row: 4,
+            terminal_states: 1,
+            discount: 0.95,
+            distance_weight: 0.1,
+            seed: 7,
+        });
+        let model = CompiledModel::new(&random).unwrap();
+        assert!(giant_component_of_first_state(&model));
+        assert!(!Decomposition::Auto.by_components(&model, LinearSolver::Auto));
+        assert!(2 * Components::new(&model).largest_cyclic() > 2_000);
     }
 
     /// A chain of 200,000 states (a recursive search would overflow the stack).

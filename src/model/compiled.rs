@@ -86,6 +86,9 @@ pub struct CompiledModel<'m> {
     /// support is fixed at compile time: moving the parameters changes costs and the
     /// probabilities of parameter-dependent rows, never the successor sets).
     components: OnceLock<Arc<Components>>,
+    /// Whether one cyclic component holds more than half of the states (see
+    /// [`has_giant_component`](Self::has_giant_component)), found once.
+    giant_component: OnceLock<bool>,
     /// The squared-distance terms of every entry (`None`: some entry declares none), read
     /// on first use (they are structural, like the successor sets).
     squared_distances: OnceLock<Result<Option<Arc<SquaredDistances>>>>,
@@ -306,6 +309,7 @@ impl<'m> CompiledModel<'m> {
             refresh_slot: vec![u32::MAX; n],
             params,
             components: OnceLock::new(),
+            giant_component: OnceLock::new(),
             squared_distances: OnceLock::new(),
             cost_rest: Vec::new(),
         };
@@ -637,6 +641,22 @@ impl<'m> CompiledModel<'m> {
 
     /// The strongly connected components of the support graph in reverse topological order
     /// (docs/math.md §10), computed once per compiled model.
+    /// Whether one cyclic component of the support graph holds more than half of the states:
+    /// from the decomposition if it is already computed, else by the cheaper
+    /// [`giant_component_of_first_state`](crate::engine::components::giant_component_of_first_state)
+    /// (a `false` from it falls back to the decomposition). Found once per compiled model.
+    pub(crate) fn has_giant_component(&self) -> bool {
+        *self
+            .giant_component
+            .get_or_init(|| match self.components.get() {
+                Some(components) => 2 * components.largest_cyclic() > self.num_states(),
+                None => {
+                    crate::engine::components::giant_component_of_first_state(self)
+                        || 2 * self.components().largest_cyclic() > self.num_states()
+                }
+            })
+    }
+
     pub(crate) fn components(&self) -> Arc<Components> {
         Arc::clone(
             self.components
