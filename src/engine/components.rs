@@ -54,12 +54,10 @@ impl Decomposition {
             Self::Components => true,
             Self::WholeModel => false,
             Self::Auto if linear_solver != LinearSolver::Auto => false,
-            // a giant component decides it without the decomposition (random sparse models)
+            // a giant component decides it, often without the decomposition (random sparse
+            // models); past it, the largest cyclic component holds at most half of the states
             Self::Auto if model.has_giant_component() => false,
-            Self::Auto => {
-                let largest = model.components().largest_cyclic();
-                largest <= DENSE_BLOCK_MAX && 2 * largest <= model.num_states()
-            }
+            Self::Auto => model.components().largest_cyclic() <= DENSE_BLOCK_MAX,
         }
     }
 }

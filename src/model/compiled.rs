@@ -639,8 +639,6 @@ impl<'m> CompiledModel<'m> {
         self.row_plogp[r]
     }
 
-    /// The strongly connected components of the support graph in reverse topological order
-    /// (docs/math.md §10), computed once per compiled model.
     /// Whether one cyclic component of the support graph holds more than half of the states:
     /// from the decomposition if it is already computed, else by the cheaper
     /// [`giant_component_of_first_state`](crate::engine::components::giant_component_of_first_state)
@@ -657,6 +655,8 @@ impl<'m> CompiledModel<'m> {
             })
     }
 
+    /// The strongly connected components of the support graph in reverse topological order
+    /// (docs/math.md §10), computed once per compiled model.
     pub(crate) fn components(&self) -> Arc<Components> {
         Arc::clone(
             self.components

@@ -10,6 +10,7 @@
 //! ([`CompiledModel::set_parameters`]).
 
 use super::compiled::CompiledModel;
+use super::geometry::squared_distance;
 use super::params::{Owner, Parameters};
 use crate::error::{Error, Result};
 
@@ -35,12 +36,16 @@ pub(crate) struct SquaredDistances {
 }
 
 fn block_offset(params: &Parameters, owner: Owner) -> Result<(u32, usize)> {
-    match params.block_range(owner) {
-        Some(range) => Ok((u32::try_from(range.start).unwrap_or(u32::MAX), range.len())),
-        None => Err(Error::ParameterMismatch {
+    let range = params
+        .block_range(owner)
+        .ok_or_else(|| Error::ParameterMismatch {
             reason: format!("squared-distance term names {owner:?}, which is out of range"),
-        }),
-    }
+        })?;
+    let offset = u32::try_from(range.start).map_err(|_| Error::InvalidModel {
+        what: "squared-distance terms",
+        reason: format!("{owner:?} starts past 2³² parameters"),
+    })?;
+    Ok((offset, range.len()))
 }
 
 impl SquaredDistances {
@@ -118,7 +123,7 @@ impl SquaredDistances {
             .iter()
             .map(|t| {
                 let (a, b) = (&x[t.a as usize..][..dim], &x[t.b as usize..][..dim]);
-                t.weight * a.iter().zip(b).map(|(p, q)| (p - q) * (p - q)).sum::<f64>()
+                t.weight * squared_distance(a, b)
             })
             .sum()
     }
