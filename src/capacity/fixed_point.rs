@@ -592,6 +592,10 @@ impl<'m> ConstrainedSolver<'m> {
         };
         let layout = model.parameters();
         let mut grad = vec![0.0; layout.len()];
+        // the capacity terms act through ∂p only: none where the terms apply
+        if model.squared_distance_gradient(|r| weight[r], &mut grad)? {
+            return Ok(grad);
+        }
         let mut sink = CostGradient::accumulate(layout, &mut grad);
         let terms = TransitionTerms {
             values: &sol.fixed_point.values,

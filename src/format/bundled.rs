@@ -211,6 +211,9 @@ impl<M: ParaSdm> ParaSdm for Named<M> {
     ) -> bool {
         self.model.squared_distance_terms(s, a, next, out)
     }
+    fn squared_distance_rest_is_constant(&self) -> bool {
+        self.model.squared_distance_rest_is_constant()
+    }
     fn state_weight(&self, s: usize) -> f64 {
         self.model.state_weight(s)
     }

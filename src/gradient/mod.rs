@@ -193,10 +193,14 @@ fn transition_terms<'a>(model: &CompiledModel, sol: &'a FixedPoint) -> Transitio
 fn occupancy_gradient(model: &CompiledModel, sol: &FixedPoint, w: &[f64]) -> Result<Vec<f64>> {
     let layout = model.parameters();
     let mut grad = vec![0.0; layout.len()];
+    let row_weight = |r| w[model.row_state(r)] * sol.policy[r];
+    if model.squared_distance_gradient(row_weight, &mut grad)? {
+        return Ok(grad);
+    }
     let mut sink = CostGradient::accumulate(layout, &mut grad);
     model.for_each_bellman_gradient(
         &mut sink,
-        |r| w[model.row_state(r)] * sol.policy[r],
+        row_weight,
         |_, _| {},
         transition_terms(model, sol),
     )?;

@@ -387,9 +387,6 @@ impl<'m> CompiledModel<'m> {
             Some(Ok(Some(terms))) => Some(Arc::clone(terms)),
             _ => None,
         };
-        if terms.is_some() {
-            self.cost_rest.resize(self.succ.len(), 0.0);
-        }
         for r in 0..self.num_rows() {
             let (s, a) = (self.row_state[r] as usize, self.row_action[r] as usize);
             let mut acc = 0.0;
@@ -398,12 +395,17 @@ impl<'m> CompiledModel<'m> {
                 let c = self.model.cost(s, a, next, &self.params);
                 check_cost(c, (s, a, next))?;
                 self.cost[k] = c;
-                if let Some(terms) = &terms {
-                    self.cost_rest[k] = c - terms.entry_cost(k, self.params.as_slice());
-                }
                 acc += self.prob[k] * c;
             }
             self.row_cost[r] = acc;
+        }
+        if let Some(terms) = terms {
+            // c₀ = c - Σ_i w_i ‖θ_{A_i} - θ_{B_i}‖²
+            self.cost_rest.resize(self.succ.len(), 0.0);
+            terms.entry_costs(self.params.as_slice(), &mut self.cost_rest);
+            for (rest, &c) in self.cost_rest.iter_mut().zip(&self.cost) {
+                *rest = c - *rest;
+            }
         }
         Ok(())
     }
@@ -412,12 +414,12 @@ impl<'m> CompiledModel<'m> {
     /// squared-distance terms and the rest `c₀` of the last full evaluation, and the row
     /// costs; valid while only manipulable blocks moved since then.
     fn evaluate_squared_distance_costs(&mut self, terms: &SquaredDistances) -> Result<()> {
-        let x = self.params.as_slice();
+        terms.entry_costs(self.params.as_slice(), &mut self.cost);
         for r in 0..self.row_state.len() {
             let mut acc = 0.0;
             let entries = self.row_entries[r] as usize..self.row_entries[r + 1] as usize;
             for k in entries {
-                let c = self.cost_rest[k] + terms.entry_cost(k, x);
+                let c = self.cost_rest[k] + self.cost[k];
                 if !c.is_finite() {
                     let (s, a) = (self.row_state[r] as usize, self.row_action[r] as usize);
                     check_cost(c, (s, a, self.succ[k] as usize))?;
@@ -440,20 +442,52 @@ impl<'m> CompiledModel<'m> {
     }
 
     /// The compiled squared-distance terms, if compiled and declared, when `params` differs
-    /// from the present parameters in manipulable blocks only (same roles): the costs at
-    /// `params` are then those terms plus the stored rest `c₀`.
+    /// from the present parameters in manipulable blocks only, or anywhere when the model
+    /// declares the rest `c₀` constant
+    /// ([`squared_distance_rest_is_constant`](ParaSdm::squared_distance_rest_is_constant)),
+    /// the roles unchanged: the costs at `params` are then those terms plus the stored `c₀`.
     fn squared_distance_shortcut(&self, params: &Parameters) -> Option<Arc<SquaredDistances>> {
         let terms = match self.squared_distances.get() {
             Some(Ok(Some(terms))) if self.cost_rest.len() == self.succ.len() => terms,
             _ => return None,
         };
+        let constant_rest = self.model.squared_distance_rest_is_constant();
         let (old, new) = (self.params.as_slice(), params.as_slice());
-        let only_manipulable_moved = self.params.blocks().zip(params.blocks()).all(
+        let rest_unchanged = self.params.blocks().zip(params.blocks()).all(
             |((_, role, range), (_, new_role, _))| {
-                role == new_role && (role == Role::Manipulable || old[range.clone()] == new[range])
+                role == new_role
+                    && (constant_rest
+                        || role == Role::Manipulable
+                        || old[range.clone()] == new[range])
             },
         );
-        only_manipulable_moved.then(|| Arc::clone(terms))
+        rest_unchanged.then(|| Arc::clone(terms))
+    }
+
+    /// `grad = Σ_r row_weight(r) Σ_k p_k ∂c_k/∂θ` from the compiled squared-distance terms
+    /// (compiled on first use) when the model declares them for every transition and the
+    /// rest of its costs constant
+    /// ([`squared_distance_rest_is_constant`](ParaSdm::squared_distance_rest_is_constant));
+    /// returns whether it did. Otherwise, or should a component come out non-finite, `grad` is
+    /// zero (the per-transition route then reports the transition at fault).
+    pub(crate) fn squared_distance_gradient(
+        &self,
+        row_weight: impl FnMut(usize) -> f64,
+        grad: &mut [f64],
+    ) -> Result<bool> {
+        grad.fill(0.0);
+        if !self.model.squared_distance_rest_is_constant() {
+            return Ok(false);
+        }
+        let Some(terms) = self.squared_distances()? else {
+            return Ok(false);
+        };
+        terms.add_gradient(self, row_weight, self.params.as_slice(), grad);
+        if !grad.iter().all(|g| g.is_finite()) {
+            grad.fill(0.0);
+            return Ok(false);
+        }
+        Ok(true)
     }
 
     /// With γ = 1 every non-terminal state must reach a terminal state under some policy.

@@ -9,7 +9,7 @@
 //! call per entry, and so are the costs when only manipulable blocks move
 //! ([`CompiledModel::set_parameters`]).
 
-use super::compiled::CompiledModel;
+use super::compiled::{CompiledModel, RowsRef};
 use super::geometry::squared_distance;
 use super::params::{Owner, Parameters};
 use crate::error::{Error, Result};
@@ -115,17 +115,30 @@ impl SquaredDistances {
         &self.terms[self.starts[k] as usize..self.starts[k + 1] as usize]
     }
 
-    /// `Σ_i w_i ‖θ_{A_i} - θ_{B_i}‖²` of entry `k` at the parameter vector `x`.
-    #[inline]
-    pub(crate) fn entry_cost(&self, k: usize, x: &[f64]) -> f64 {
-        let dim = self.dim;
-        self.terms(k)
-            .iter()
-            .map(|t| {
-                let (a, b) = (&x[t.a as usize..][..dim], &x[t.b as usize..][..dim]);
-                t.weight * squared_distance(a, b)
-            })
-            .sum()
+    /// `out[k] = Σ_i w_i ‖θ_{A_i} - θ_{B_i}‖²` of every entry `k` at the parameter vector `x`.
+    pub(crate) fn entry_costs(&self, x: &[f64], out: &mut [f64]) {
+        match self.dim {
+            1 => self.entry_costs_in::<1>(x, out),
+            2 => self.entry_costs_in::<2>(x, out),
+            3 => self.entry_costs_in::<3>(x, out),
+            _ => self.entry_costs_in::<0>(x, out),
+        }
+    }
+
+    /// [`entry_costs`](Self::entry_costs) with the blocks' dimension `D` known to the
+    /// compiler (`D = 0`: the dimension read at run time).
+    fn entry_costs_in<const D: usize>(&self, x: &[f64], out: &mut [f64]) {
+        let dim = if D == 0 { self.dim } else { D };
+        for (c, k) in out.iter_mut().zip(self.starts.windows(2)) {
+            let terms = &self.terms[k[0] as usize..k[1] as usize];
+            *c = terms
+                .iter()
+                .map(|t| {
+                    let (a, b) = (&x[t.a as usize..][..dim], &x[t.b as usize..][..dim]);
+                    t.weight * squared_distance(a, b)
+                })
+                .sum();
+        }
     }
 
     /// Calls `f(a, b, c)` for every term with a non-zero coefficient `c = ν_k w_i` of the
@@ -136,15 +149,70 @@ impl SquaredDistances {
         model: &CompiledModel,
         w: &[f64],
         policy: &[f64],
+        f: impl FnMut(usize, usize, f64),
+    ) {
+        let rows = model.num_rows().min(policy.len());
+        self.for_each_weighted_term(model, rows, |r| w[model.row_state(r)] * policy[r], f);
+    }
+
+    /// `grad += Σ_r row_weight(r) Σ_k p_k ∂c_k/∂θ` at the parameter vector `x` for costs
+    /// `c_k = c₀ + Σ_i w_i ‖θ_{A_i} - θ_{B_i}‖²` with a constant `c₀`: each term adds
+    /// `2 ν w_i (θ_{A_i} - θ_{B_i})` to block `A_i` and its negative to block `B_i`, with
+    /// `ν = row_weight(r) p_k`.
+    pub(crate) fn add_gradient(
+        &self,
+        model: &CompiledModel,
+        row_weight: impl FnMut(usize) -> f64,
+        x: &[f64],
+        grad: &mut [f64],
+    ) {
+        match self.dim {
+            1 => self.add_gradient_in::<1>(model, row_weight, x, grad),
+            2 => self.add_gradient_in::<2>(model, row_weight, x, grad),
+            3 => self.add_gradient_in::<3>(model, row_weight, x, grad),
+            _ => self.add_gradient_in::<0>(model, row_weight, x, grad),
+        }
+    }
+
+    /// [`add_gradient`](Self::add_gradient) with the blocks' dimension `D` known to the
+    /// compiler (`D = 0`: the dimension read at run time).
+    fn add_gradient_in<const D: usize>(
+        &self,
+        model: &CompiledModel,
+        row_weight: impl FnMut(usize) -> f64,
+        x: &[f64],
+        grad: &mut [f64],
+    ) {
+        let dim = if D == 0 { self.dim } else { D };
+        self.for_each_weighted_term(model, model.num_rows(), row_weight, |a, b, coef| {
+            for i in 0..dim {
+                let g = 2.0 * coef * (x[a + i] - x[b + i]);
+                grad[a + i] += g;
+                grad[b + i] -= g;
+            }
+        });
+    }
+
+    /// Calls `f(a, b, c)` for every term with a non-zero coefficient `c = ν_k w_i`,
+    /// `ν_k = row_weight(r) p(s'|s,a)`, of the rows `0..rows`.
+    fn for_each_weighted_term(
+        &self,
+        model: &CompiledModel,
+        rows: usize,
+        mut row_weight: impl FnMut(usize) -> f64,
         mut f: impl FnMut(usize, usize, f64),
     ) {
-        for (r, &mu) in policy.iter().enumerate().take(model.num_rows()) {
-            let flow_row = w[model.row_state(r)] * mu;
+        let RowsRef {
+            row_entries, prob, ..
+        } = model.rows_ref();
+        for (r, k) in row_entries.windows(2).take(rows).enumerate() {
+            let flow_row = row_weight(r);
             if flow_row == 0.0 {
                 continue;
             }
-            for k in model.entries(r) {
-                let flow = flow_row * model.probability(k);
+            let (k0, k1) = (k[0] as usize, k[1] as usize);
+            for (&p, k) in prob[k0..k1].iter().zip(k0..) {
+                let flow = flow_row * p;
                 for t in self.terms(k) {
                     let coef = flow * t.weight;
                     if coef != 0.0 {
@@ -265,6 +333,7 @@ mod tests {
             shake(&mut params, Role::Manipulable, 30.0, &mut rng);
             if all {
                 shake(&mut params, Role::Fixed, 30.0, &mut rng);
+                shake(&mut params, Role::Prescribed, 30.0, &mut rng);
             }
             compiled.set_parameters(&params).unwrap();
             let error = max_cost_error(model, &compiled);
@@ -316,6 +385,59 @@ mod tests {
             for (pair, c) in &expected {
                 prop_assert!((got[pair] - c).abs() <= 1e-12 * c.abs(), "{:?}: {} vs {}", pair, got[pair], c);
             }
+        }
+    }
+
+    /// The gradient from the terms against one `cost_gradient` call per entry, for random
+    /// row weights and parameters; `None` when the model has no such gradient.
+    fn gradient_error(model: &dyn ParaSdm, seed: u64) -> Option<f64> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut compiled = CompiledModel::new(model).unwrap();
+        let mut params = compiled.parameters().clone();
+        for role in [Role::Manipulable, Role::Prescribed, Role::Fixed] {
+            shake(&mut params, role, 30.0, &mut rng);
+        }
+        compiled.set_parameters(&params).unwrap();
+        let weight: Vec<f64> = (0..compiled.num_rows())
+            .map(|_| rng.random::<f64>())
+            .collect();
+        let mut fast = vec![f64::NAN; params.len()];
+        if !compiled
+            .squared_distance_gradient(|r| weight[r], &mut fast)
+            .unwrap()
+        {
+            assert!(fast.iter().all(|&g| g == 0.0));
+            return None;
+        }
+        let mut reference = vec![0.0; params.len()];
+        let mut sink = CostGradient::accumulate(compiled.parameters(), &mut reference);
+        compiled
+            .for_each_cost_gradient(&mut sink, |r| weight[r], |_, _| {})
+            .unwrap();
+        let scale = reference.iter().fold(1.0f64, |m, g| m.max(g.abs()));
+        let worst = fast
+            .iter()
+            .zip(&reference)
+            .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+        Some(worst / scale)
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(24))]
+
+        #[test]
+        fn gradient_from_the_terms_equals_the_per_entry_gradients(seed in 0u64..1_000_000) {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let pts = points(1 + rng.random_range(0..30), &mut rng);
+            let k = 1 + rng.random_range(0..6);
+            let clustering = Clustering::new(&pts, k).unwrap();
+            let cells = RelayNetwork::small_cells(&pts, [0.0, 0.0], k).unwrap();
+            for model in [&clustering as &dyn ParaSdm, &cells] {
+                let error = gradient_error(model, seed);
+                prop_assert!(error.is_some_and(|e| e <= 1e-13), "relative error {:?}", error);
+            }
+            // a rest that depends on the points: not declared constant, no shortcut
+            prop_assert_eq!(gradient_error(&Offset(clustering, false), seed), None);
         }
     }
 

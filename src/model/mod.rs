@@ -229,6 +229,18 @@ pub trait ParaSdm {
         false
     }
 
+    /// Whether the rest `c₀` of every cost beyond its
+    /// [`squared_distance_terms`](Self::squared_distance_terms) is a constant, free of every
+    /// parameter (not only of the manipulable ones), so that the cost's gradient is that of
+    /// its terms alone, `2 w_i (θ_{A_i} - θ_{B_i})` on block `A_i` and its negative on `B_i`.
+    /// The engine then computes the gradient's cost part, and the costs after any move of θ,
+    /// from the compiled terms in one pass over flat arrays instead of one
+    /// [`cost_gradient`](Self::cost_gradient) and one [`cost`](Self::cost) call per
+    /// transition. Read only when every transition declares its terms. Default: `false`.
+    fn squared_distance_rest_is_constant(&self) -> bool {
+        false
+    }
+
     /// Weight `ρ_s ≥ 0` of state `s` in the Lyapunov function `𝒱 = Σ_s ρ_s V*(s)`. Default 1.
     fn state_weight(&self, s: usize) -> f64 {
         let _ = s;

@@ -203,4 +203,7 @@ impl ParaSdm for Clustering {
         out.push((Owner::State(s), Owner::Action(a), 1.0));
         true
     }
+    fn squared_distance_rest_is_constant(&self) -> bool {
+        true
+    }
 }

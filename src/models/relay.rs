@@ -269,6 +269,9 @@ impl ParaSdm for RelayNetwork {
         out.push((Owner::State(s), Owner::State(next), 1.0));
         true
     }
+    fn squared_distance_rest_is_constant(&self) -> bool {
+        true
+    }
     fn prescribed_velocity(&self, p: &Parameters, t: f64, velocity: &mut [f64]) {
         let endpoints = (0..self.users.len()).chain(std::iter::once(self.base_state()));
         for (s, law) in endpoints.zip(&self.motion) {
