@@ -19,6 +19,10 @@
 //!   20 UAVs (`--step-sizes=users:uavs,...` for others, e.g. `100:20,1000:20,10000:20,100000:100`
 //!   for the growth table; past 10,000 users only the components route runs), with the time
 //!   per transition entry and the process's peak resident memory after each size;
+//! * `city`: annealing the t = 0 snapshot of a large UAV scenario (`--city=users:uavs,...`,
+//!   default 100,000 users and 100 UAVs, 10,000 and 20 with `--quick`; run with one rayon
+//!   thread): wall time, β steps,
+//!   parameter rounds, hard cost and the process's peak resident memory;
 //! * `rain`: the UAV network in moving rain (`models/uav-rain.json`: parameter-dependent
 //!   transitions, a drifting rain cell) under the file's tracking law against frame-by-frame
 //!   re-annealing at the same output times: wall time and hard cost at every output time.
@@ -44,6 +48,18 @@ struct Options {
     quick: bool,
     /// `(users, UAVs)` of the `step` section.
     step_sizes: Vec<(usize, usize)>,
+    /// `(users, UAVs)` of the `city` section.
+    city_sizes: Vec<(usize, usize)>,
+}
+
+/// `users:uavs,...` as pairs (malformed pairs left out).
+fn size_pairs(list: &str) -> Vec<(usize, usize)> {
+    list.split(',')
+        .filter_map(|pair| {
+            let (users, uavs) = pair.split_once(':')?;
+            Some((users.trim().parse().ok()?, uavs.trim().parse().ok()?))
+        })
+        .collect()
 }
 
 fn options() -> Options {
@@ -51,16 +67,15 @@ fn options() -> Options {
         sections: Vec::new(),
         quick: false,
         step_sizes: vec![(1000, 20)],
+        city_sizes: Vec::new(),
     };
     for arg in std::env::args().skip(1) {
         if let Some(list) = arg.strip_prefix("--step-sizes=") {
-            o.step_sizes = list
-                .split(',')
-                .filter_map(|pair| {
-                    let (users, uavs) = pair.split_once(':')?;
-                    Some((users.trim().parse().ok()?, uavs.trim().parse().ok()?))
-                })
-                .collect();
+            o.step_sizes = size_pairs(list);
+            continue;
+        }
+        if let Some(list) = arg.strip_prefix("--city=") {
+            o.city_sizes = size_pairs(list);
             continue;
         }
         match arg.as_str() {
@@ -69,6 +84,13 @@ fn options() -> Options {
             s if !s.starts_with('-') => o.sections.push(s.to_string()),
             other => eprintln!("ignoring unknown argument {other}"),
         }
+    }
+    if o.city_sizes.is_empty() {
+        o.city_sizes = vec![if o.quick {
+            (10_000, 20)
+        } else {
+            (100_000, 100)
+        }];
     }
     o
 }
@@ -360,6 +382,41 @@ fn step(o: &Options) -> parasdm::Result<()> {
     Ok(())
 }
 
+/// Annealing of the t = 0 snapshot of the `--city` scenarios.
+fn city(o: &Options) -> parasdm::Result<()> {
+    println!(
+        "\n### Annealing a large UAV scenario's t = 0 snapshot (default settings, {} threads)\n",
+        rayon::current_num_threads()
+    );
+    println!("| users | UAVs | transition entries | build (s) | anneal (s) | β steps | parameter rounds | hard cost | peak MB |");
+    println!("|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    for &(users, uavs) in &o.city_sizes {
+        let clock = Instant::now();
+        let scenario = UavScenario {
+            users,
+            uavs,
+            motion: UavMotion::Random { speed: 0.5 },
+            ..UavScenario::default()
+        };
+        let snapshot = scenario.snapshot()?;
+        let build = clock.elapsed().as_secs_f64();
+        let entries = parasdm::CompiledModel::new(&snapshot)?.num_entries();
+        let clock = Instant::now();
+        let placed = Annealer::new(&snapshot)
+            .settings(AnnealSettings::default())
+            .run()?;
+        let seconds = clock.elapsed().as_secs_f64();
+        let rounds: usize = placed.log.iter().map(|s| s.parameter_iterations).sum();
+        println!(
+            "| {users} | {uavs} | {entries} | {build:.2} | {seconds:.1} | {} | {rounds} | {:.4} | {:.0} |",
+            placed.log.len(),
+            placed.hard.cost,
+            peak_memory_mb()
+        );
+    }
+    Ok(())
+}
+
 /// The rain model under its file's law against frame-by-frame re-annealing.
 fn rain(o: &Options) -> parasdm::Result<()> {
     use parasdm::format::{self, ModelFile};
@@ -432,10 +489,11 @@ fn main() {
     let o = options();
     let wants = |s: &str| o.sections.is_empty() || o.sections.iter().any(|x| x == s);
     type Section = fn(&Options) -> parasdm::Result<()>;
-    let sections: [(&str, Section); 4] = [
+    let sections: [(&str, Section); 5] = [
         ("compare", compare),
         ("monotone", monotone),
         ("step", step),
+        ("city", city),
         ("rain", rain),
     ];
     for (name, run) in sections {

@@ -412,7 +412,8 @@ impl<'m> CompiledModel<'m> {
 
     /// The costs `c_k = c₀_k + Σ_i w_i ‖θ_{A_i} - θ_{B_i}‖²` from the compiled
     /// squared-distance terms and the rest `c₀` of the last full evaluation, and the row
-    /// costs; valid while only manipulable blocks moved since then.
+    /// costs; valid while only manipulable blocks moved since then, or any block when the
+    /// model declares `c₀` constant.
     fn evaluate_squared_distance_costs(&mut self, terms: &SquaredDistances) -> Result<()> {
         terms.entry_costs(self.params.as_slice(), &mut self.cost);
         for r in 0..self.row_state.len() {

@@ -7,7 +7,9 @@
 //! `Σ_k ν_k Σ_i w_i ‖θ_{A_i} - θ_{B_i}‖²` (flows `ν_k = w(s) μ(a|s) p_k`) is then one pass
 //! over these arrays instead of one [`ParaSdm::squared_distance_terms`](crate::ParaSdm::squared_distance_terms)
 //! call per entry, and so are the costs when only manipulable blocks move
-//! ([`CompiledModel::set_parameters`]).
+//! ([`CompiledModel::set_parameters`]). When the model declares `c₀` constant
+//! ([`ParaSdm::squared_distance_rest_is_constant`](crate::ParaSdm::squared_distance_rest_is_constant)),
+//! the costs after any move and the gradient's cost part come from them too.
 
 use super::compiled::{CompiledModel, RowsRef};
 use super::geometry::squared_distance;
