@@ -34,8 +34,8 @@
 use parasdm::capacity::Constraint;
 use parasdm::dynamics::frame_by_frame::hard_cost_at;
 use parasdm::dynamics::{
-    feedback, tracking, ControlLaw, Dynamics, Integrator, LocalOptimizer, Sampling, Simulation,
-    SimulationSettings, Simulator, Stop,
+    feedback, tracking, BranchSearch, ControlLaw, Dynamics, Integrator, LocalOptimizer, Sampling,
+    Simulation, SimulationSettings, Simulator, Stop,
 };
 use parasdm::models::relay::RelayNetwork;
 use parasdm::models::uav::{UavMotion, UavScenario};
@@ -55,6 +55,9 @@ struct Options {
     samples: Option<usize>,
     /// `--bound-beta=B`: the β of `bound`'s objective (default: the file's).
     bound_beta: Option<f64>,
+    /// `--branch`: a row of `laws` for each tracking law with a branch search every 0.1 (`--branch-margin=M`: its margin; `--branch-starts=anneal|relocations`: one kind
+    /// of candidates only).
+    branch: Option<BranchSearch>,
 }
 
 fn options() -> Options {
@@ -65,6 +68,7 @@ fn options() -> Options {
         model: None,
         samples: None,
         bound_beta: None,
+        branch: None,
     };
     for arg in std::env::args().skip(1) {
         match arg.as_str() {
@@ -83,6 +87,22 @@ fn options() -> Options {
                 _ => eprintln!("ignoring {s}: not a positive number"),
             },
             s if s.starts_with("--model=") => o.model = Some(s["--model=".len()..].to_string()),
+            "--branch" => o.branch = Some(o.branch.unwrap_or(BranchSearch::every(0.1))),
+            s if s.starts_with("--branch-margin=") => match s["--branch-margin=".len()..].parse() {
+                Ok(m) => o.branch = Some(o.branch.unwrap_or(BranchSearch::every(0.1)).margin(m)),
+                Err(_) => eprintln!("ignoring {s}: not a number"),
+            },
+            s if s.starts_with("--branch-starts=") => {
+                let search = o.branch.unwrap_or(BranchSearch::every(0.1));
+                o.branch = match &s["--branch-starts=".len()..] {
+                    "anneal" => Some(search.relocations(false)),
+                    "relocations" => Some(search.anneal(false)),
+                    other => {
+                        eprintln!("ignoring --branch-starts={other}: anneal or relocations");
+                        Some(search)
+                    }
+                };
+            }
             s if !s.starts_with('-') => o.sections.push(s.to_string()),
             other => eprintln!("ignoring unknown argument {other}"),
         }
@@ -235,8 +255,33 @@ fn laws(o: &Options) -> parasdm::Result<()> {
         laws.push(base.law);
     }
     laws.push(ControlLaw::Lyapunov { k0: 1.0 });
-    for law in laws {
-        let settings = base.law(law).output_interval(dt);
+    let mut runs: Vec<(String, SimulationSettings)> = laws
+        .iter()
+        .map(|&law| (law.to_string(), base.law(law).branch_search(None)))
+        .collect();
+    // with `--branch`, each tracking law once more with the search
+    for &law in laws
+        .iter()
+        .filter(|l| matches!(l, ControlLaw::Tracking { .. }))
+    {
+        let Some(search) = o.branch else { break };
+        runs.push((
+            format!(
+                "{law}, branch search every {} (margin {:e}{}{})",
+                search.period,
+                search.margin,
+                if search.anneal { ", annealing" } else { "" },
+                if search.relocations {
+                    ", relocations"
+                } else {
+                    ""
+                }
+            ),
+            base.law(law).branch_search(Some(search)),
+        ));
+    }
+    for (label, settings) in runs {
+        let settings = settings.output_interval(dt);
         let clock = Instant::now();
         let sim = Simulator::new(model)
             .settings(settings)
@@ -244,15 +289,15 @@ fn laws(o: &Options) -> parasdm::Result<()> {
             .run()?;
         let wall = clock.elapsed().as_secs_f64();
         if sim.stop != Stop::Horizon {
-            println!("{law} stopped early: {:?}", sim.stop);
+            println!("{label} stopped early: {:?}", sim.stop);
         }
-        rows.push((law, sim, wall));
+        rows.push((label, settings.law, sim, wall));
     }
     // the comparison starts at t0 = 0, or, when the first law's run starts away from the
     // optimum (its first step with ‖F‖ ≤ 1e-3 after t = 0.5), at that step rounded up to the
     // 0.1 frames: before it the laws acquire the optimum, and Newton from the t = 0 positions
     // would follow another local optimum
-    let sim = &rows[0].1;
+    let sim = &rows[0].2;
     let horizon = base.horizon;
     let acquired = sim
         .steps
@@ -353,7 +398,7 @@ fn laws(o: &Options) -> parasdm::Result<()> {
     };
     println!("| law | wall (s) | steps | saturated steps | regularised steps | median ‖F‖, t ≥ {late_from:.1} | distance to the optimum per UAV, t ≥ {late_from:.1}: median / max | flown length per UAV | flown / optimum's path, per UAV | mean hard cost | vs Newton optimum |{capacity_head}");
     println!("|---|---:|---:|---:|---:|---:|---|---|---|---:|---:|{capacity_rule}");
-    for (law, sim, wall) in &rows {
+    for (label, law, sim, wall) in &rows {
         let saturated = sim.steps.iter().filter(|s| s.saturated).count();
         let regularised = sim.steps.iter().filter(|s| s.hessian_regularised).count();
         let late: Vec<f64> = sim
@@ -411,7 +456,7 @@ fn laws(o: &Options) -> parasdm::Result<()> {
             format!(" {worst:.1e} |")
         };
         println!(
-            "| {law} | {wall:.2} | {} | {saturated} ({:.1} %) | {regularised} | {:.2e} | {} | {:?} | {:?} | {:.6} | {:+.4} % |{excess}",
+            "| {label} | {wall:.2} | {} | {saturated} ({:.1} %) | {regularised} | {:.2e} | {} | {:?} | {:?} | {:.6} | {:+.4} % |{excess}",
             sim.steps.len(),
             100.0 * saturated as f64 / sim.steps.len() as f64,
             median(late),
@@ -436,7 +481,7 @@ fn laws(o: &Options) -> parasdm::Result<()> {
                     }
                 )
             })
-            .take(12)
+            .take(if sim.switching_steps > 0 { 60 } else { 12 })
             .collect();
         if matches!(law, ControlLaw::Tracking { .. }) {
             // where the flying beyond the optimum's path happens: 0.1 windows with an excess
@@ -479,9 +524,95 @@ fn laws(o: &Options) -> parasdm::Result<()> {
                 excess.join("; ")
             );
         }
+        if !sim.branch_switches.is_empty() || sim.switching_steps > 0 {
+            // per switch: when ‖F‖ is back at 1e-3 on the new branch, after the transfer
+            let settled = |from: f64| {
+                sim.steps
+                    .iter()
+                    .skip_while(|s| s.t <= from + 1e-9 || s.branch_switching)
+                    .find(|s| s.grad_norm <= 1e-3)
+                    .map_or("never".to_string(), |s| format!("{:.2}", s.t))
+            };
+            let switches: Vec<String> = sim
+                .branch_switches
+                .iter()
+                .map(|s| {
+                    format!(
+                        "t = {:.2} (𝒱 lower by {:.4}, largest move {:.3}, ‖F‖ ≤ 1e-3 again at t = {})",
+                        s.t,
+                        s.gain,
+                        s.distance,
+                        settled(s.t)
+                    )
+                })
+                .collect();
+            let trace: Vec<String> = sim
+                .steps
+                .iter()
+                .filter(|s| s.t >= late_from)
+                .step_by(5)
+                .map(|s| {
+                    let mark = if s.branch_switching { "*" } else { "" };
+                    format!("{:.2}: {:.1e}{mark}", s.t, s.grad_norm)
+                })
+                .collect();
+            println!(
+                "\n‖F‖ every 5th step from t = {late_from:.1} (* switching): {}",
+                trace.join(", ")
+            );
+            let steps: Vec<String> = sim
+                .steps
+                .iter()
+                .filter(|s| s.branch_switching)
+                .map(|s| format!("{:.2}", s.t))
+                .collect();
+            let tracked: Vec<f64> = sim
+                .steps
+                .iter()
+                .filter(|s| s.t >= late_from && !s.branch_switching)
+                .map(|s| s.grad_norm)
+                .collect();
+            let saturated_tracking = sim
+                .steps
+                .iter()
+                .filter(|s| s.saturated && !s.branch_switching)
+                .count();
+            println!(
+                "\nBranch switches: {}; {} switching steps, t = {}\n\nOutside the switching steps: median ‖F‖, t ≥ {late_from:.1}, {:.2e} ({} steps); saturated {saturated_tracking} of {} steps ({:.1} % of the run), saturated switching steps {}\n",
+                switches.join(", "),
+                sim.switching_steps,
+                steps.join(", "),
+                median(tracked.clone()),
+                tracked.len(),
+                sim.steps.len() - sim.switching_steps,
+                100.0 * saturated_tracking as f64 / sim.steps.len() as f64,
+                saturated - saturated_tracking
+            );
+            // the branches the run follows: Newton from each of its frames (one per step) outside
+            // the transfers, so that each switch counts as the straight line from the old
+            // branch's optimum to the new one's (the least any flight there covers)
+            let mut newton = LocalOptimizer::new(model, constraints, base.beta)?;
+            let own: Vec<Vec<f64>> = sim
+                .frames
+                .iter()
+                .enumerate()
+                .filter(|(k, f)| from_t0(f.t) && (*k == 0 || !sim.steps[k - 1].branch_switching))
+                .map(|(_, f)| newton.optimum(&f.parameters).map(|o| o.parameters))
+                .collect::<parasdm::Result<_>>()?;
+            let own_length = path_length(&mut own.iter());
+            println!(
+                "Against the branches it follows (Newton from each of its frames outside the transfers, a switch as the straight line between the branches; path per UAV {:?}): flown / that path {:?}\n",
+                own_length.iter().map(|l| format!("{l:.3}")).collect::<Vec<_>>(),
+                flown
+                    .iter()
+                    .zip(&own_length)
+                    .map(|(a, b)| format!("{:.2}", a / b))
+                    .collect::<Vec<_>>()
+            );
+        }
         if !causes.is_empty() && matches!(law, ControlLaw::Tracking { .. }) {
             println!(
-                "\nSaturated tracking steps (first 12): {}\n",
+                "\nSaturated tracking steps (first 12, or 60 with a branch search): {}\n",
                 causes.join(", ")
             );
         }

@@ -4,7 +4,7 @@
 
 use std::path::{Path, PathBuf};
 
-use parasdm::dynamics::{ControlLaw, Simulation, SimulationSettings, Stop};
+use parasdm::dynamics::{BranchSearch, ControlLaw, Simulation, SimulationSettings, Stop};
 use parasdm::format::{self, LawSpec, ModelFile, NamedModel, SimulationReport, SolverSection};
 use parasdm::model::Zone;
 use parasdm::render::svg::{Labels, NetworkFrame};
@@ -51,6 +51,17 @@ pub struct SimulateArgs {
     /// Sampling period h of the tracking law (overrides solver.sampling_period)
     #[arg(long, allow_negative_numbers = true)]
     pub sampling_period: Option<f64>,
+    /// Search for lower branches of local optima every PERIOD and fly to them (the
+    /// continuous tracking law; overrides solver.branch_search's period)
+    #[arg(long, value_name = "PERIOD", allow_negative_numbers = true)]
+    pub branch_search: Option<f64>,
+    /// Relative margin of the branch search's switching rule (overrides
+    /// solver.branch_search.margin; default 1e-4)
+    #[arg(long, value_name = "M", allow_negative_numbers = true)]
+    pub branch_margin: Option<f64>,
+    /// No branch search, even where the file asks for one
+    #[arg(long, conflicts_with_all = ["branch_search", "branch_margin"])]
+    pub no_branch_search: bool,
     /// Gain K0 of the Lyapunov law (overrides solver.k0)
     #[arg(long, allow_negative_numbers = true)]
     pub k0: Option<f64>,
@@ -87,6 +98,7 @@ fn settings(args: &SimulateArgs, parsed: &ModelFile) -> Result<SimulationSetting
     let section = parsed.solver();
     let mut settings = format::simulation_settings_from(section);
     settings.law = law(args, section)?;
+    settings.branch_search = branch_search(args, section, settings.law)?;
     if let Some(route) = args.route {
         settings.policy.route = route;
     }
@@ -135,6 +147,43 @@ fn law(args: &SimulateArgs, section: Option<&SolverSection>) -> Result<ControlLa
     sec.sampling_period = args.sampling_period.or(sec.sampling_period);
     sec.k0 = args.k0.or(sec.k0);
     Ok(format::law_from(&sec))
+}
+
+/// The file's branch search with `--branch-search`, `--branch-margin` and
+/// `--no-branch-search`: only under the continuous tracking law (a file's search is dropped
+/// with `--law lyapunov` or `--sampling-period`, a flag of it is then an error).
+fn branch_search(
+    args: &SimulateArgs,
+    section: Option<&SolverSection>,
+    law: ControlLaw,
+) -> Result<Option<BranchSearch>, Failure> {
+    let flagged = args.branch_search.is_some() || args.branch_margin.is_some();
+    if !matches!(law, ControlLaw::Tracking { sampling: None, .. }) {
+        if flagged {
+            eprintln!("error: --branch-search and --branch-margin belong to the continuous tracking law (no --law lyapunov, no --sampling-period)");
+            return Err(Failure(2));
+        }
+        return Ok(None);
+    }
+    if args.no_branch_search {
+        return Ok(None);
+    }
+    let file = section
+        .and_then(|s| s.branch_search.as_ref())
+        .map(format::branch_search_from);
+    let search = match (args.branch_search, file) {
+        (Some(period), Some(file)) => Some(file.period(period)),
+        (Some(period), None) => Some(BranchSearch::every(period)),
+        (None, file) => file,
+    };
+    match (search, args.branch_margin) {
+        (Some(search), Some(margin)) => Ok(Some(search.margin(margin))),
+        (None, Some(_)) => {
+            eprintln!("error: --branch-margin needs --branch-search PERIOD (or the file's solver.branch_search)");
+            Err(Failure(2))
+        }
+        (search, None) => Ok(search),
+    }
 }
 
 /// Indices of the frames nearest to `times` (default: first, middle, last); a time after the

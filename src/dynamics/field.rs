@@ -3,6 +3,7 @@
 //! the tracking law `H` and `Mκ`), then, in this order, the control law, the per-block
 //! speed limit and the exclusion constraints' velocity filter.
 
+use super::branch::Transfer;
 use super::law::Sampling;
 use super::law::{LawInput, LawOutput};
 use super::tracking::tracking;
@@ -32,6 +33,8 @@ pub(super) struct Rate {
     pub(super) tracking: Option<TrackingStep>,
     /// Whether the tracking law regularised `H` or fell back to the Lyapunov law.
     pub(super) regularised: bool,
+    /// Whether the field flew a transfer to a lower branch ([`Transfer`]) instead of the law.
+    pub(super) switching: bool,
     /// Whether the exclusion constraints' filter changed `u`.
     pub(super) filtered: bool,
     /// With exclusion constraints: the worst constraint margin at the point (≥ 0 feasible).
@@ -77,6 +80,8 @@ pub(super) struct Field<'s, S> {
     settings: &'s SimulationSettings,
     /// The exclusion constraints on the manipulable blocks, if any.
     exclusion: Option<PlacedExclusion<'s>>,
+    /// The transfer to a lower branch under way, if any (a branch search's switch).
+    pub(super) transfer: Option<Transfer>,
     /// Right-hand-side evaluations so far.
     pub(super) evaluations: usize,
     /// Solver work so far ([`Drivable::sweeps`]).
@@ -114,6 +119,7 @@ impl<'m, 's, S: Drivable<'m>> Field<'s, S> {
             bounds,
             settings,
             exclusion,
+            transfer: None,
             evaluations: 0,
             sweeps: 0,
         }
@@ -200,27 +206,46 @@ impl<'m, 's, S: Drivable<'m>> Field<'s, S> {
     /// velocity the controller holds from the sample at `t` on.
     pub(super) fn rate(&mut self, theta: &[f64], t: f64) -> Result<Rate> {
         let law = self.settings.law;
-        let point = self.evaluate(theta, t, law.needs_curvature())?;
+        // a transfer flies towards its target: no H needed
+        let transfer = match (&self.transfer, law) {
+            (Some(transfer), ControlLaw::Tracking { gain, .. }) => Some((transfer.clone(), gain)),
+            _ => None,
+        };
+        let point = self.evaluate(theta, t, law.needs_curvature() && transfer.is_none())?;
         let mut u = vec![0.0; point.f.len()];
-        let (output, point) = match law {
-            ControlLaw::Tracking {
-                sampling: Some(sampling),
-                ..
-            } => self.sampled_control(theta, t, sampling, point, &mut u)?,
-            _ => {
-                let output = law.control(
-                    &LawInput {
-                        f: &point.f,
-                        alpha: point.alpha,
-                        curvature: point.curvature.as_ref().map(|(h, mk)| (h, mk.as_slice())),
-                        limit: self
-                            .settings
-                            .speed_limit
-                            .map(|limit| (self.control_blocks.as_slice(), limit)),
-                    },
-                    &mut u,
-                );
-                (output, point)
+        let (output, point) = if let Some((transfer, gain)) = &transfer {
+            let present: Vec<f64> = self.manipulable.iter().map(|&i| theta[i]).collect();
+            let limit = self.settings.speed_limit.unwrap_or(f64::INFINITY);
+            let limited =
+                transfer.control(&present, t, *gain, (&self.control_blocks, limit), &mut u);
+            let output = LawOutput {
+                predicted: point.alpha + point.f.iter().zip(&u).map(|(f, u)| f * u).sum::<f64>(),
+                tracking: None,
+                regularised: false,
+                limited,
+            };
+            (output, point)
+        } else {
+            match law {
+                ControlLaw::Tracking {
+                    sampling: Some(sampling),
+                    ..
+                } => self.sampled_control(theta, t, sampling, point, &mut u)?,
+                _ => {
+                    let output = law.control(
+                        &LawInput {
+                            f: &point.f,
+                            alpha: point.alpha,
+                            curvature: point.curvature.as_ref().map(|(h, mk)| (h, mk.as_slice())),
+                            limit: self
+                                .settings
+                                .speed_limit
+                                .map(|limit| (self.control_blocks.as_slice(), limit)),
+                        },
+                        &mut u,
+                    );
+                    (output, point)
+                }
             }
         };
         let LawOutput {
@@ -258,6 +283,7 @@ impl<'m, 's, S: Drivable<'m>> Field<'s, S> {
             saturated,
             regularised,
             tracking,
+            switching: transfer.is_some(),
             filtered,
             exclusion_margin: self.exclusion.as_ref().and_then(|e| e.worst_margin(theta)),
             constraint: point.constraint,

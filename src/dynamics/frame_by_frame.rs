@@ -29,14 +29,13 @@
 //! # Ok::<(), parasdm::Error>(())
 //! ```
 
+use super::branch::assignment;
 use crate::anneal::{AnnealSettings, Annealer};
 use crate::error::{Error, Result};
 use crate::model::geometry::squared_distance;
 use crate::model::params::{Parameters, Role};
 use crate::model::ParaSdm;
 use crate::soft::{SoftSettings, SoftSolver};
-use ordered_float::OrderedFloat;
-use pathfinding::prelude::{kuhn_munkres_min, Matrix};
 use std::time::Instant;
 
 /// One re-annealed frame.
@@ -92,19 +91,6 @@ fn manipulable_blocks(params: &Parameters) -> Vec<std::ops::Range<usize>> {
         .filter(|(_, role, _)| *role == Role::Manipulable)
         .map(|(_, _, r)| r)
         .collect()
-}
-
-/// The permutation σ of `0..k` minimising `Σ_j ‖b_{σ(j)} - a_j‖²` for `k` blocks in each of
-/// `a` and `b` (`None` if a distance is not finite: Kuhn–Munkres may not terminate on NaN or
-/// ∞).
-fn assignment(a: &[Vec<f64>], b: &[Vec<f64>]) -> Option<Vec<usize>> {
-    let k = a.len();
-    let d2 = |(i, j): (usize, usize)| squared_distance(&a[i], &b[j]);
-    let weights = Matrix::from_fn(k, k, |ij| OrderedFloat(d2(ij)));
-    if weights.values().any(|d| !d.is_finite()) {
-        return None;
-    }
-    Some(kuhn_munkres_min(&weights).1)
 }
 
 /// `max_j ‖b_{σ(j)} - a_j‖` under the matching σ described in the module docs, over the first

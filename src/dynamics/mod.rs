@@ -27,6 +27,7 @@
 //! With the `test-helpers` feature, `frame_by_frame` holds the reference the law is measured
 //! against in the benchmarks: re-annealing every frame from scratch.
 
+mod branch;
 mod field;
 #[cfg(any(test, feature = "test-helpers"))]
 pub mod frame_by_frame;
@@ -39,6 +40,7 @@ mod settings;
 mod simulator;
 pub(crate) mod tracking;
 
+pub use branch::{BranchSearch, BranchSwitch, SAME_BRANCH};
 pub use law::{feedback, ControlLaw, Sampling, DEFAULT_TRACKING_GAIN};
 pub use motion::{Dynamics, Waypoint};
 pub use optimum::{LocalOptimizer, LocalOptimum};

@@ -17,6 +17,7 @@ use crate::model::params::{Parameters, Role};
 use crate::model::ParaSdm;
 use crate::soft::{SoftSettings, SoftSolver};
 use crate::solver::{Drivable, FixedPointSolver};
+use faer::Mat;
 
 /// Smallest backtracking factor tried before a Newton step counts as failed.
 const SMALLEST_STEP: f64 = 1e-8;
@@ -113,6 +114,48 @@ impl<'m> LocalOptimizer<'m> {
     /// tolerance, the step cap, or a step along which `𝒱` no longer falls (the solve's
     /// accuracy reached); the result says how far it got.
     pub fn optimum(&mut self, theta: &[f64]) -> Result<LocalOptimum> {
+        self.check(theta)?;
+        let (tolerance, max_steps) = (self.tolerance, self.max_steps);
+        let (params, manipulable) = (&mut self.params, &self.manipulable);
+        match &mut self.inner {
+            Inner::Soft(s) => newton(&mut **s, params, manipulable, theta, tolerance, max_steps),
+            Inner::Constrained(s) => {
+                newton(&mut **s, params, manipulable, theta, tolerance, max_steps)
+            }
+        }
+    }
+}
+
+impl LocalOptimizer<'_> {
+    /// `H = ∂²𝒱/∂θ₂²` and `Mκ = (∂²𝒱/∂θ₂∂θ₁)κ` at `theta` (full parameter vector; `kappa`
+    /// laid out like it), as the tracking law takes them: the local optimum's own velocity
+    /// there is `-H⁻¹Mκ`, and `H ≻ 0` says it is a strict local minimum.
+    pub fn curvature(&mut self, theta: &[f64], kappa: &[f64]) -> Result<(Mat<f64>, Vec<f64>)> {
+        self.check(theta)?;
+        if kappa.len() != theta.len() {
+            return Err(Error::ParameterMismatch {
+                reason: format!(
+                    "κ has {} components, the model {}",
+                    kappa.len(),
+                    theta.len()
+                ),
+            });
+        }
+        let params = &mut self.params;
+        match &mut self.inner {
+            Inner::Soft(s) => {
+                free_energy_at(&mut **s, params, theta)?;
+                s.tracking_curvature(params, kappa)
+            }
+            Inner::Constrained(s) => {
+                free_energy_at(&mut **s, params, theta)?;
+                s.tracking_curvature(params, kappa)
+            }
+        }
+    }
+
+    /// Refuses a start of the wrong length or with a non-finite component.
+    fn check(&self, theta: &[f64]) -> Result<()> {
         if theta.len() != self.params.len() || theta.iter().any(|x| !x.is_finite()) {
             return Err(Error::ParameterMismatch {
                 reason: format!(
@@ -122,14 +165,7 @@ impl<'m> LocalOptimizer<'m> {
                 ),
             });
         }
-        let (tolerance, max_steps) = (self.tolerance, self.max_steps);
-        let (params, manipulable) = (&mut self.params, &self.manipulable);
-        match &mut self.inner {
-            Inner::Soft(s) => newton(&mut **s, params, manipulable, theta, tolerance, max_steps),
-            Inner::Constrained(s) => {
-                newton(&mut **s, params, manipulable, theta, tolerance, max_steps)
-            }
-        }
+        Ok(())
     }
 }
 

@@ -56,6 +56,11 @@ pub struct StepRecord {
     /// end of the step (a position slides along a constraint's boundary).
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub filtered: bool,
+    /// With a [`BranchSearch`](super::BranchSearch): whether the step ended in a transfer to
+    /// a lower branch (the law flew towards the new branch's optimum instead of tracking the
+    /// present one).
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub branch_switching: bool,
 }
 
 /// The state of the network at an output time.
@@ -120,4 +125,10 @@ pub struct Simulation {
     pub exclusion_violations: usize,
     /// Accepted steps whose end the exclusion filter acted on.
     pub filtered_steps: usize,
+    /// With a [`BranchSearch`](super::BranchSearch): every switch to a lower branch, in time
+    /// order; empty without.
+    pub branch_switches: Vec<super::BranchSwitch>,
+    /// Accepted steps that ended in a transfer to a lower branch
+    /// ([`StepRecord::branch_switching`]).
+    pub switching_steps: usize,
 }

@@ -1,6 +1,7 @@
 //! The settings of a closed-loop simulation: the law, the horizon and output times, the
 //! integrator and the thresholds that report the law's blow-up.
 
+use super::branch::BranchSearch;
 use super::law::ControlLaw;
 use crate::capacity::PolicySettings;
 use crate::error::{Compact, Error, Result};
@@ -67,6 +68,9 @@ pub struct SimulationSettings {
     pub max_steps: usize,
     /// Report the Taylor predictor's error at every accepted step (docs/math.md §5).
     pub taylor: bool,
+    /// Under the continuous tracking law: search for lower branches of local optima at
+    /// intervals and fly to them ([`BranchSearch`]); `None`: follow the branch it is on.
+    pub branch_search: Option<BranchSearch>,
     /// How each soft fixed point is solved.
     pub soft: SoftSettings,
     /// How the constrained policies are computed (route, tolerances) when the simulator has
@@ -90,6 +94,7 @@ impl Default for SimulationSettings {
             min_step: 1e-12,
             max_steps: 200_000,
             taylor: false,
+            branch_search: None,
             soft: SoftSettings::default(),
             policy: PolicySettings::default(),
         }
@@ -107,6 +112,7 @@ setters!(SimulationSettings {
     min_step: f64,
     max_steps: usize,
     taylor: bool,
+    branch_search: Option<BranchSearch>,
     soft: SoftSettings,
     policy: PolicySettings,
 });
@@ -114,7 +120,8 @@ setters!(SimulationSettings {
 impl SimulationSettings {
     /// Checks every setting: β, the law's gains, a positive finite horizon, an output
     /// interval within it, positive integrator steps or tolerances, a positive speed limit
-    /// and blow-up thresholds, and the soft and policy solvers' settings.
+    /// and blow-up thresholds, a branch search only under the continuous tracking law, and
+    /// the soft and policy solvers' settings.
     pub fn validate(&self) -> Result<()> {
         let bad = |name: &'static str, reason: &str| {
             Err(Error::InvalidSetting {
@@ -169,6 +176,15 @@ impl SimulationSettings {
                     self.max_steps
                 ),
             });
+        }
+        if let Some(search) = &self.branch_search {
+            search.validate()?;
+            if !matches!(self.law, ControlLaw::Tracking { sampling: None, .. }) {
+                return bad(
+                    "branch_search",
+                    "is an option of the continuous tracking law (not of the sampled form or the Lyapunov law)",
+                );
+            }
         }
         self.soft.validate()?;
         self.policy.validate()

@@ -4,6 +4,7 @@
 
 use std::time::Instant;
 
+use super::branch::{BranchSearcher, Outcome};
 use super::field::{Field, Rate};
 use super::integrator::{advance, Step, MAX_REJECTIONS};
 use super::{Integrator, Simulation, SimulationSettings, StepRecord, Stop};
@@ -143,10 +144,15 @@ impl<'a> Simulator<'a> {
         if let Some(p) = &placed {
             p.check(start.as_slice())?;
         }
+        let searcher = settings
+            .branch_search
+            .map(|search| BranchSearcher::new(model, constraints, exclusion, settings.beta, search))
+            .transpose()?;
         if constraints.is_empty() {
             let solver = SoftSolver::new(model, settings.beta, settings.soft)?;
             return simulate(
                 Field::new(solver, Vec::new(), &settings, placed),
+                searcher,
                 &mut *observer,
             );
         }
@@ -170,14 +176,17 @@ impl<'a> Simulator<'a> {
         let solver = ConstrainedSolver::new(model, constraints, settings.beta, constrained)?;
         simulate(
             Field::new(solver, bounds, &settings, placed),
+            searcher,
             &mut *observer,
         )
     }
 }
 
-/// The closed loop on the field of any fixed-point solver.
+/// The closed loop on the field of any fixed-point solver, with the branch search of
+/// `searcher` at its search times.
 fn simulate<'m, S: Drivable<'m>>(
     mut field: Field<'_, S>,
+    mut searcher: Option<BranchSearcher<'_>>,
     observer: &mut dyn FnMut(&StepRecord),
 ) -> Result<Simulation> {
     let settings = *field.settings();
@@ -192,6 +201,7 @@ fn simulate<'m, S: Drivable<'m>>(
     let mut guarantee_voided = rate.saturated;
     let mut rejected = 0;
     let (mut exclusion_violations, mut filtered_steps) = (0, 0);
+    let (mut branch_switches, mut switching_steps) = (Vec::new(), 0);
     let mut h = match (settings.law.sampling(), settings.integrator) {
         (Some(sampling), _) => sampling.period,
         (None, Integrator::Adaptive { .. }) => settings.output_interval * 1e-2,
@@ -274,6 +284,7 @@ fn simulate<'m, S: Drivable<'m>>(
             constraint_excess: new_rate.constraint.as_ref().map(|c| c.excess),
             exclusion_margin: new_rate.exclusion_margin,
             filtered: new_rate.filtered,
+            branch_switching: new_rate.switching,
         };
         exclusion_violations += usize::from(
             record
@@ -281,6 +292,7 @@ fn simulate<'m, S: Drivable<'m>>(
                 .is_some_and(|m| !(m >= -FEASIBILITY_TOLERANCE)),
         );
         filtered_steps += usize::from(record.filtered);
+        switching_steps += usize::from(record.branch_switching);
         observer(&record);
         steps.push(record);
         t = t_new;
@@ -295,6 +307,23 @@ fn simulate<'m, S: Drivable<'m>>(
             frames.push(field.frame(t, &theta, &rate));
             next_output = output_time(frames.len());
         }
+        if let Some(searcher) = searcher.as_mut().filter(|s| s.due(t) && t < end) {
+            let kappa = field.prescribed_velocity(&theta, t)?;
+            let outcome = searcher.search(&theta, t, &kappa, field.transfer.as_ref())?;
+            let changed = outcome != Outcome::Keep;
+            match outcome {
+                Outcome::Keep => {}
+                Outcome::Switch(transfer, switch) => {
+                    field.transfer = Some(transfer);
+                    branch_switches.push(switch);
+                }
+                Outcome::Retarget(transfer) => field.transfer = Some(transfer),
+                Outcome::End => field.transfer = None,
+            }
+            if changed {
+                rate = field.rate(&theta, t)?;
+            }
+        }
     };
     Ok(Simulation {
         steps,
@@ -305,6 +334,8 @@ fn simulate<'m, S: Drivable<'m>>(
         rejected,
         exclusion_violations,
         filtered_steps,
+        branch_switches,
+        switching_steps,
     })
 }
 

@@ -73,7 +73,7 @@ pub use report::{
     anneal_report, solve_report, solve_report_with, ConstraintRecord, NamedMap, SolveReport,
 };
 pub use run::{anneals, set_horizon, simulator, solve_file, SolveOptions};
-pub use settings::{AnnealingSpec, IntegratorSpec, LawSpec, SolverSection};
+pub use settings::{AnnealingSpec, BranchSearchSpec, IntegratorSpec, LawSpec, SolverSection};
 pub use simulation::{report_with_frames, steps_csv, SimulationReport};
 pub use summary::ModelSummary;
 pub use tabular::{
@@ -83,8 +83,8 @@ pub use tabular::{
     TabularSdm, TransitionSpec, Waypoint, DEFAULT_EDGE, DEFAULT_EPSILON,
 };
 pub use uav::{
-    law_from, network_frames, simulation_report, simulation_settings_from, FrameRow, GenerateSpec,
-    MovingPoint, Placement, UavNetworkKind, UavNetworkModel,
+    branch_search_from, law_from, network_frames, simulation_report, simulation_settings_from,
+    FrameRow, GenerateSpec, MovingPoint, Placement, UavNetworkKind, UavNetworkModel,
 };
 
 use crate::capacity::Constraint;

@@ -28,7 +28,7 @@ pub struct AnnealingSpec {
 
 /// Default solver settings stored in a model file; command-line flags override each one.
 ///
-/// `law`, `gain`, `sampling_period`, `k0`, `time_step`, `horizon`, `integrator`,
+/// `law`, `gain`, `sampling_period`, `branch_search`, `k0`, `time_step`, `horizon`, `integrator`,
 /// `output_interval` and `speed_limit` are read by `parasdm simulate` (`uav_network` files,
 /// moving `clustering` files); `parasdm solve` ignores them.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
@@ -60,6 +60,11 @@ pub struct SolverSection {
     /// holds that velocity for the period (default: continuous).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub sampling_period: Option<f64>,
+    /// Branch search of the continuous tracking law: every `period`, look for a lower
+    /// branch of local optima (annealing from scratch, each UAV moved onto another) and fly
+    /// to it at bounded speed (default: none).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub branch_search: Option<BranchSearchSpec>,
     /// Gain K0 > 0 of the Lyapunov feedback law u(F) (`"law": "lyapunov"`; default 1).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub k0: Option<f64>,
@@ -82,6 +87,25 @@ pub struct SolverSection {
     /// Route of the constrained policy solves (files with constraints). Default: `fast`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub route: Option<PolicyRoute>,
+}
+
+/// The tracking law's search for lower branches of local optima (docs/math.md §8): every
+/// `period`, Newton from the candidates' starts; a switch where a strict local minimum's `𝒱`
+/// is lower than the tracked one's by more than `margin` (relative).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct BranchSearchSpec {
+    /// Search every `period` (> 0) time units.
+    pub period: f64,
+    /// Relative margin ≥ 0 of the switching rule (default 1e-4).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub margin: Option<f64>,
+    /// Newton from a deterministic-annealing run from scratch (default true).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub anneal: Option<bool>,
+    /// Newton from each UAV moved onto each other one (default true).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub relocations: Option<bool>,
 }
 
 /// The control law of a closed-loop simulation (docs/math.md §4 and §8).
@@ -152,15 +176,31 @@ impl SolverSection {
                  (solver.law, default \"tracking\"): set \"law\": \"lyapunov\", or give the \
                  tracking law's gain as \"gain\"",
             )),
-            LawSpec::Lyapunov if self.gain.is_some() || self.sampling_period.is_some() => Some((
-                if self.gain.is_some() {
-                    "gain"
-                } else {
-                    "sampling_period"
-                },
-                "gain and sampling_period belong to the tracking law, but this file runs the \
-                 Lyapunov law (\"law\": \"lyapunov\", whose gain is \"k0\")",
-            )),
+            LawSpec::Lyapunov
+                if self.gain.is_some()
+                    || self.sampling_period.is_some()
+                    || self.branch_search.is_some() =>
+            {
+                Some((
+                    if self.gain.is_some() {
+                        "gain"
+                    } else if self.sampling_period.is_some() {
+                        "sampling_period"
+                    } else {
+                        "branch_search"
+                    },
+                    "gain, sampling_period and branch_search belong to the tracking law, but \
+                     this file runs the Lyapunov law (\"law\": \"lyapunov\", whose gain is \
+                     \"k0\")",
+                ))
+            }
+            LawSpec::Tracking if self.sampling_period.is_some() && self.branch_search.is_some() => {
+                Some((
+                    "branch_search",
+                    "branch_search is an option of the continuous tracking law: drop \
+                     sampling_period, or the branch search",
+                ))
+            }
             _ => None,
         };
         if let Some((field, reason)) = misplaced {
@@ -190,6 +230,23 @@ impl SolverSection {
             "the speed limit",
             self.speed_limit,
         );
+        if let Some(b) = &self.branch_search {
+            let p = format!("{path}.branch_search");
+            positive(
+                problems,
+                &format!("{p}.period"),
+                "the search period",
+                Some(b.period),
+            );
+            if let Some(m) = b.margin {
+                if !(m.is_finite() && m >= 0.0) {
+                    problems.push(Problem::new(
+                        format!("{p}.margin"),
+                        format!("the margin must be finite and ≥ 0, got {m}"),
+                    ));
+                }
+            }
+        }
         if let Some(a) = &self.annealing {
             let p = format!("{path}.annealing");
             positive(

@@ -47,14 +47,15 @@ use super::exclusion::{
 };
 use super::limits;
 use super::report::{constraint_records, ConstraintRecord, NamedMap};
-use super::settings::{IntegratorSpec, LawSpec, SolverSection};
+use super::settings::{BranchSearchSpec, IntegratorSpec, LawSpec, SolverSection};
 use super::simulation::{frames_with_parameters, report_with_frames, SimulationReport};
 use super::{FormatVersion, NamedModel};
 use crate::anneal::{AnnealSettings, Annealer};
 use crate::capacity::Constraint;
 use crate::dynamics::motion::Dynamics;
 use crate::dynamics::{
-    ControlLaw, Integrator, Sampling, Simulation, SimulationSettings, DEFAULT_TRACKING_GAIN,
+    BranchSearch, ControlLaw, Integrator, Sampling, Simulation, SimulationSettings,
+    DEFAULT_TRACKING_GAIN,
 };
 use crate::model::exclusion::Exclusion;
 use crate::model::params::Role;
@@ -524,9 +525,25 @@ pub fn law_from(sec: &SolverSection) -> ControlLaw {
     }
 }
 
+/// The branch search of a `"solver"` section's `branch_search` (the defaults of
+/// [`BranchSearch::every`] where absent).
+pub fn branch_search_from(spec: &BranchSearchSpec) -> BranchSearch {
+    let mut search = BranchSearch::every(spec.period);
+    if let Some(m) = spec.margin {
+        search = search.margin(m);
+    }
+    if let Some(a) = spec.anneal {
+        search = search.anneal(a);
+    }
+    if let Some(r) = spec.relocations {
+        search = search.relocations(r);
+    }
+    search
+}
+
 /// Simulation settings from a file's `"solver"` section (defaults of
 /// [`SimulationSettings`] where absent): the law ([`law_from`]), `horizon`, `output_interval` (default
-/// horizon / 20), `speed_limit`, `integrator` with `time_step` (default 1e-2) for `euler` and
+/// horizon / 20), `speed_limit`, `branch_search` ([`branch_search_from`]), `integrator` with `time_step` (default 1e-2) for `euler` and
 /// `rk4`, and the Bellman settings of [`settings_from`](super::settings_from) (β default 10).
 pub fn simulation_settings_from(section: Option<&SolverSection>) -> SimulationSettings {
     let mut s = SimulationSettings::default().soft(super::settings_from(section));
@@ -538,6 +555,7 @@ pub fn simulation_settings_from(section: Option<&SolverSection>) -> SimulationSe
         return s;
     };
     s.law = law_from(sec);
+    s.branch_search = sec.branch_search.as_ref().map(branch_search_from);
     if let Some(h) = sec.horizon {
         s.horizon = h;
     }

@@ -1,0 +1,261 @@
+//! The tracking law's branch search (docs/math.md §8): on a clustering instance with two
+//! known branches of local optima, the search finds the strictly lower one, the law flies
+//! there within the speed limit and then tracks it; with a margin larger than the gap it
+//! stays; the record counts the switch and its steps. The branches are checked against the
+//! closed-form centroids of their clusters, not against the search's own output.
+
+use parasdm::dynamics::{
+    BranchSearch, ControlLaw, Dynamics, Integrator, Simulation, SimulationSettings, Simulator,
+};
+use parasdm::models::clustering::Clustering;
+use parasdm::{Error, ParaSdm, Role, SoftSettings, SoftSolver};
+
+const BETA: f64 = 1.0;
+const LIMIT: f64 = 2.0;
+const STEP: f64 = 0.02;
+
+/// Three clusters on the x axis: three points at x = -5, one at 0 (walking slowly up), one
+/// at 5; two facilities. Two branches of local optima: A = {L | M, R} (one facility at -5,
+/// one at the centroid of M and R, hard cost about 12.5) and B = {L, M | R} (at -3.75 and
+/// 5, about 18.75). The facilities start on B.
+fn two_branches() -> Clustering {
+    let points = [
+        [-5.0, 0.0],
+        [-5.0, 0.2],
+        [-5.0, -0.2],
+        [0.0, 0.0],
+        [5.0, 0.0],
+    ];
+    let walk = Dynamics::ConstantVelocity {
+        velocity: vec![0.0, 0.05],
+    };
+    Clustering::with_facilities(&points, vec![[-3.75, 0.0], [5.0, 0.0]])
+        .unwrap()
+        .with_motion(vec![None, None, None, Some(walk), None])
+        .unwrap()
+}
+
+fn settings(search: Option<BranchSearch>) -> SimulationSettings {
+    SimulationSettings::default()
+        .beta(BETA)
+        .horizon(2.0)
+        .output_interval(STEP)
+        .integrator(Integrator::Rk4 { step: STEP })
+        .speed_limit(Some(LIMIT))
+        .law(ControlLaw::Tracking {
+            gain: 10.0,
+            sampling: None,
+        })
+        .branch_search(search)
+}
+
+fn run(model: &Clustering, search: Option<BranchSearch>) -> Simulation {
+    Simulator::new(model)
+        .settings(settings(search))
+        .run()
+        .unwrap()
+}
+
+/// The facilities' positions in a frame's parameters.
+fn facilities(model: &Clustering, theta: &[f64]) -> Vec<[f64; 2]> {
+    let mut params = model.parameters();
+    params.as_mut_slice().copy_from_slice(theta);
+    model.facility_positions(&params)
+}
+
+/// `𝒱` at θ, from a fresh solve.
+fn free_energy(model: &Clustering, theta: &[f64]) -> f64 {
+    let mut solver = SoftSolver::new(model, BETA, SoftSettings::default()).unwrap();
+    let mut params = model.parameters();
+    params.as_mut_slice().copy_from_slice(theta);
+    solver.set_parameters(&params).unwrap();
+    solver.solve().unwrap().as_ref().free_energy
+}
+
+/// The largest move of a facility between consecutive frames (one per RK4 step).
+fn fastest_move(model: &Clustering, sim: &Simulation) -> f64 {
+    sim.frames
+        .windows(2)
+        .flat_map(|w| {
+            let (a, b) = (
+                facilities(model, &w[0].parameters),
+                facilities(model, &w[1].parameters),
+            );
+            a.into_iter()
+                .zip(b)
+                .map(|(p, q)| (p[0] - q[0]).hypot(p[1] - q[1]))
+                .collect::<Vec<_>>()
+        })
+        .fold(0.0, f64::max)
+}
+
+#[test]
+fn the_search_finds_the_lower_branch_and_the_law_flies_there_within_the_speed_limit() {
+    let model = two_branches();
+    let sim = run(&model, Some(BranchSearch::every(0.1)));
+    // one switch, at the first search, to a branch lower by about 12.5/18.75 - 1
+    assert_eq!(sim.branch_switches.len(), 1, "{:?}", sim.branch_switches);
+    let switch = sim.branch_switches[0];
+    assert!((switch.t - 0.1).abs() < 1e-9, "switched at {}", switch.t);
+    assert!(
+        switch.gain > 5.0 && switch.gain < 7.5,
+        "gain {}",
+        switch.gain
+    );
+    // the flight: every step within the speed limit, so the far facility (2.5 from its
+    // position on B to A's) arrives no sooner than 2.5 / LIMIT after the switch
+    assert!(fastest_move(&model, &sim) <= LIMIT * STEP * (1.0 + 1e-9));
+    let arrival = sim
+        .frames
+        .iter()
+        .find(|f| (facilities(&model, &f.parameters)[1][0] - 2.5).abs() < 0.05)
+        .map(|f| f.t)
+        .expect("the far facility never reached branch A");
+    assert!(
+        arrival >= switch.t + 2.45 / LIMIT - 1e-9,
+        "arrived at {arrival}"
+    );
+    let flagged = sim.steps.iter().filter(|s| s.branch_switching).count();
+    assert_eq!(flagged, sim.switching_steps);
+    assert!(sim.switching_steps > 0);
+    // the transfer is one run of steps right after the switch, flown at the limit
+    let first = sim.steps.iter().position(|s| s.branch_switching).unwrap();
+    assert!(sim.steps[first..first + sim.switching_steps]
+        .iter()
+        .all(|s| s.branch_switching));
+    assert!(sim.steps[first].saturated);
+    // at the end: on branch A, the facilities at the centroids of {L} and {M, R} (β = 1 puts
+    // a weight below e^-6 on the other facility: centroids to about 1e-2)
+    let last = sim.frames.last().unwrap();
+    let mut end = facilities(&model, &last.parameters);
+    end.sort_by(|p, q| p[0].total_cmp(&q[0]));
+    let m_y = 0.05 * last.t;
+    let expected = [[-5.0, 0.0], [2.5, 0.5 * m_y]];
+    for (p, q) in end.iter().zip(&expected) {
+        assert!(
+            (p[0] - q[0]).hypot(p[1] - q[1]) < 2e-2,
+            "{end:?} vs {expected:?}"
+        );
+    }
+    // and tracked there: F small, 𝒱 below the start's branch at the same time
+    assert!(sim.steps.last().unwrap().grad_norm < 1e-3);
+    let mut on_b = last.parameters.clone();
+    let layout = model.parameters();
+    let comps = layout.components_with(Role::Manipulable);
+    for (&i, x) in comps.iter().zip([-3.75, 0.0, 5.0, 0.0]) {
+        on_b[i] = x;
+    }
+    assert!(free_energy(&model, &last.parameters) < free_energy(&model, &on_b) - 5.0);
+}
+
+#[test]
+fn with_a_margin_above_the_gap_the_law_stays_on_its_branch() {
+    let model = two_branches();
+    // the gap is a third of 𝒱 on B: a margin of a half never switches
+    let sim = run(&model, Some(BranchSearch::every(0.1).margin(0.5)));
+    assert!(sim.branch_switches.is_empty());
+    assert_eq!(sim.switching_steps, 0);
+    assert!(sim.steps.iter().all(|s| !s.branch_switching));
+    // the same run as without the search
+    let plain = run(&model, None);
+    let (a, b) = (sim.frames.last().unwrap(), plain.frames.last().unwrap());
+    let gap = a
+        .parameters
+        .iter()
+        .zip(&b.parameters)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max);
+    assert!(gap < 1e-12, "{gap}");
+    let end = facilities(&model, &a.parameters);
+    assert!((end[1][0] - 5.0).abs() < 1e-2, "{end:?}");
+}
+
+#[test]
+fn relocations_alone_find_the_lower_branch() {
+    let model = two_branches();
+    let sim = run(&model, Some(BranchSearch::every(0.1).anneal(false)));
+    assert_eq!(sim.branch_switches.len(), 1);
+    let mut end = facilities(&model, &sim.frames.last().unwrap().parameters);
+    end.sort_by(|p, q| p[0].total_cmp(&q[0]));
+    assert!(
+        (end[0][0] + 5.0).abs() < 2e-2 && (end[1][0] - 2.5).abs() < 2e-2,
+        "{end:?}"
+    );
+}
+
+#[test]
+fn the_branch_search_is_refused_outside_the_continuous_tracking_law() {
+    let search = Some(BranchSearch::every(0.1));
+    let lyapunov = settings(search).law(ControlLaw::Lyapunov { k0: 1.0 });
+    assert!(matches!(
+        lyapunov.validate(),
+        Err(Error::InvalidSetting {
+            name: "branch_search",
+            ..
+        })
+    ));
+    assert!(settings(Some(BranchSearch::every(-1.0)))
+        .validate()
+        .is_err());
+    assert!(settings(Some(BranchSearch::every(0.1).margin(f64::NAN)))
+        .validate()
+        .is_err());
+    assert!(settings(search).validate().is_ok());
+}
+
+/// A `uav_network` file with the given `solver` section.
+fn uav_file(solver: serde_json::Value) -> String {
+    serde_json::json!({
+        "format": "parasdm/1", "kind": "uav_network", "name": "two-uavs",
+        "generate": {"users": 6, "uavs": 2, "seed": 4},
+        "placement": "spread",
+        "solver": solver
+    })
+    .to_string()
+}
+
+#[test]
+fn the_file_format_reads_the_branch_search_and_names_bad_fields_by_path() {
+    use parasdm::format::{self, ModelFile};
+    let text = uav_file(
+        serde_json::json!({"branch_search": {"period": 0.2, "margin": 1e-3, "anneal": false}}),
+    );
+    let ModelFile::UavNetwork(spec) = format::parse(&text).unwrap() else {
+        panic!("not a uav_network file");
+    };
+    let settings = format::simulation_settings_from(spec.solver.as_ref());
+    let search = settings.branch_search.expect("the file's branch search");
+    assert_eq!(
+        (
+            search.period,
+            search.margin,
+            search.anneal,
+            search.relocations
+        ),
+        (0.2, 1e-3, false, true)
+    );
+    assert!(settings.validate().is_ok());
+    for (solver, path) in [
+        (
+            serde_json::json!({"branch_search": {"period": 0.1, "margin": -1.0}}),
+            "solver.branch_search.margin",
+        ),
+        (
+            serde_json::json!({"branch_search": {"period": 0.0}}),
+            "solver.branch_search.period",
+        ),
+        (
+            serde_json::json!({"law": "lyapunov", "branch_search": {"period": 0.1}}),
+            "solver.branch_search",
+        ),
+        (
+            serde_json::json!({"sampling_period": 0.1, "branch_search": {"period": 0.1}}),
+            "solver.branch_search",
+        ),
+    ] {
+        let error = format::parse(&uav_file(solver.clone()))
+            .unwrap_err()
+            .to_string();
+        assert!(error.contains(path), "{solver}: {error}");
+    }
+}
