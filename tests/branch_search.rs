@@ -207,7 +207,7 @@ fn the_branch_search_is_refused_outside_the_continuous_tracking_law() {
 fn uav_file(solver: serde_json::Value) -> String {
     serde_json::json!({
         "format": "parasdm/1", "kind": "uav_network", "name": "two-uavs",
-        "generate": {"users": 6, "uavs": 2, "seed": 4},
+        "generate": {"users": 6, "uavs": 2, "seed": 4, "motion": {"random": {"speed": 0.5}}},
         "placement": "spread",
         "solver": solver
     })
@@ -253,9 +253,10 @@ fn the_file_format_reads_the_branch_search_and_names_bad_fields_by_path() {
             "solver.branch_search",
         ),
     ] {
-        let error = format::parse(&uav_file(solver.clone()))
-            .unwrap_err()
-            .to_string();
+        let ModelFile::UavNetwork(spec) = format::parse(&uav_file(solver.clone())).unwrap() else {
+            panic!("not a uav_network file");
+        };
+        let error = spec.compile().unwrap_err().to_string();
         assert!(error.contains(path), "{solver}: {error}");
     }
 }

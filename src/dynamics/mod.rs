@@ -22,7 +22,9 @@
 //! there: use a fixed-step integrator with a speed limit.
 //!
 //! [`LocalOptimizer`] finds the exact local optimum the tracking law follows (damped Newton
-//! at frozen prescribed parameters, with or without constraints).
+//! at frozen prescribed parameters, with or without constraints). With a [`BranchSearch`]
+//! ([`SimulationSettings::branch_search`]) the tracking law looks for lower branches of local
+//! optima at intervals and flies to them at bounded speed.
 //!
 //! With the `test-helpers` feature, `frame_by_frame` holds the reference the law is measured
 //! against in the benchmarks: re-annealing every frame from scratch.

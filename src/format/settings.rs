@@ -144,6 +144,17 @@ fn positive(problems: &mut Vec<Problem>, path: &str, what: &str, value: Option<f
     }
 }
 
+fn non_negative(problems: &mut Vec<Problem>, path: &str, what: &str, value: Option<f64>) {
+    if let Some(v) = value {
+        if !(v.is_finite() && v >= 0.0) {
+            problems.push(Problem::new(
+                path,
+                format!("{what} must be finite and ≥ 0, got {v}"),
+            ));
+        }
+    }
+}
+
 impl SolverSection {
     /// Appends every problem of this section to `problems`; `path` is the section's path.
     pub fn validate(&self, path: &str, problems: &mut Vec<Problem>) {
@@ -238,14 +249,7 @@ impl SolverSection {
                 "the search period",
                 Some(b.period),
             );
-            if let Some(m) = b.margin {
-                if !(m.is_finite() && m >= 0.0) {
-                    problems.push(Problem::new(
-                        format!("{p}.margin"),
-                        format!("the margin must be finite and ≥ 0, got {m}"),
-                    ));
-                }
-            }
+            non_negative(problems, &format!("{p}.margin"), "the margin", b.margin);
         }
         if let Some(a) = &self.annealing {
             let p = format!("{path}.annealing");
@@ -279,14 +283,12 @@ impl SolverSection {
                     ),
                 ));
             }
-            if let Some(x) = a.perturbation {
-                if !(x.is_finite() && x >= 0.0) {
-                    problems.push(Problem::new(
-                        format!("{p}.perturbation"),
-                        format!("the perturbation must be finite and ≥ 0, got {x}"),
-                    ));
-                }
-            }
+            non_negative(
+                problems,
+                &format!("{p}.perturbation"),
+                "the perturbation",
+                a.perturbation,
+            );
         }
     }
 }
