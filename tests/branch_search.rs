@@ -4,6 +4,9 @@
 //! stays; the record counts the switch and its steps. The branches are checked against the
 //! closed-form centroids of their clusters, not against the search's own output.
 
+mod common;
+
+use common::cli::{code, json_of, parasdm, scratch, stderr, write};
 use parasdm::dynamics::{
     BranchSearch, ControlLaw, Dynamics, Integrator, Simulation, SimulationSettings, Simulator,
 };
@@ -258,5 +261,53 @@ fn the_file_format_reads_the_branch_search_and_names_bad_fields_by_path() {
         };
         let error = spec.compile().unwrap_err().to_string();
         assert!(error.contains(path), "{solver}: {error}");
+    }
+}
+
+#[test]
+fn the_cli_flags_set_the_branch_search_and_refuse_it_outside_the_continuous_law() {
+    let dir = scratch("branch-search-flags");
+    let solver = serde_json::json!({
+        "horizon": 0.3, "integrator": "rk4", "time_step": 0.05, "output_interval": 0.05,
+        "speed_limit": 2.0
+    });
+    let doc: serde_json::Value = serde_json::from_str(&uav_file(solver)).unwrap();
+    let file = write(&dir, "two-uavs.json", &doc);
+    let run = json_of(&parasdm(&[
+        "simulate",
+        &file,
+        "--quiet",
+        "--branch-search",
+        "0.1",
+        "--branch-margin",
+        "1e-3",
+    ]));
+    assert_eq!(run["stop"]["kind"], "horizon");
+    let steps = run["steps"].as_array().unwrap();
+    assert_eq!(steps.len(), 6);
+    // the flag is present only where a step flew a transfer
+    assert!(steps
+        .iter()
+        .all(|s| s["branch_switching"].is_null() || s["branch_switching"] == true));
+    for (flags, needle) in [
+        (vec!["--branch-margin", "0.1"], "--branch-search"),
+        (
+            vec!["--branch-search", "0.1", "--law", "lyapunov"],
+            "continuous tracking law",
+        ),
+        (
+            vec!["--branch-search", "0.1", "--sampling-period", "0.1"],
+            "continuous tracking law",
+        ),
+        (
+            vec!["--branch-search", "0.1", "--no-branch-search"],
+            "--no-branch-search",
+        ),
+    ] {
+        let mut args = vec!["simulate", file.as_str(), "--quiet"];
+        args.extend(&flags);
+        let out = parasdm(&args);
+        assert_eq!(code(&out), 2, "{flags:?}");
+        assert!(stderr(&out).contains(needle), "{flags:?}: {}", stderr(&out));
     }
 }
