@@ -213,39 +213,32 @@ impl<'m, 's, S: Drivable<'m>> Field<'s, S> {
         };
         let point = self.evaluate(theta, t, law.needs_curvature() && transfer.is_none())?;
         let mut u = vec![0.0; point.f.len()];
-        let (output, point) = if let Some((transfer, gain)) = &transfer {
-            let present: Vec<f64> = self.manipulable.iter().map(|&i| theta[i]).collect();
-            let limit = self.settings.speed_limit.unwrap_or(f64::INFINITY);
-            let limited =
-                transfer.control(&present, t, *gain, (&self.control_blocks, limit), &mut u);
-            let output = LawOutput {
-                predicted: point.alpha + point.f.iter().zip(&u).map(|(f, u)| f * u).sum::<f64>(),
-                tracking: None,
-                regularised: false,
-                limited,
-            };
-            (output, point)
-        } else {
-            match law {
+        let (output, point) = match (&transfer, law) {
+            (Some((transfer, gain)), _) => {
+                let output = self.transfer_control(transfer, *gain, theta, t, &point, &mut u);
+                (output, point)
+            }
+            (
+                None,
                 ControlLaw::Tracking {
                     sampling: Some(sampling),
                     ..
-                } => self.sampled_control(theta, t, sampling, point, &mut u)?,
-                _ => {
-                    let output = law.control(
-                        &LawInput {
-                            f: &point.f,
-                            alpha: point.alpha,
-                            curvature: point.curvature.as_ref().map(|(h, mk)| (h, mk.as_slice())),
-                            limit: self
-                                .settings
-                                .speed_limit
-                                .map(|limit| (self.control_blocks.as_slice(), limit)),
-                        },
-                        &mut u,
-                    );
-                    (output, point)
-                }
+                },
+            ) => self.sampled_control(theta, t, sampling, point, &mut u)?,
+            (None, _) => {
+                let output = law.control(
+                    &LawInput {
+                        f: &point.f,
+                        alpha: point.alpha,
+                        curvature: point.curvature.as_ref().map(|(h, mk)| (h, mk.as_slice())),
+                        limit: self
+                            .settings
+                            .speed_limit
+                            .map(|limit| (self.control_blocks.as_slice(), limit)),
+                    },
+                    &mut u,
+                );
+                (output, point)
             }
         };
         let LawOutput {
@@ -288,6 +281,28 @@ impl<'m, 's, S: Drivable<'m>> Field<'s, S> {
             exclusion_margin: self.exclusion.as_ref().and_then(|e| e.worst_margin(theta)),
             constraint: point.constraint,
         })
+    }
+
+    /// The control of a transfer to a lower branch at `(θ, t)`, `point` its evaluation
+    /// ([`Transfer::control`] under the speed limit, all blocks scaled by one factor).
+    fn transfer_control(
+        &self,
+        transfer: &Transfer,
+        gain: f64,
+        theta: &[f64],
+        t: f64,
+        point: &Point,
+        u: &mut [f64],
+    ) -> LawOutput {
+        let present: Vec<f64> = self.manipulable.iter().map(|&i| theta[i]).collect();
+        let limit = self.settings.speed_limit.unwrap_or(f64::INFINITY);
+        let limited = transfer.control(&present, t, gain, (&self.control_blocks, limit), u);
+        LawOutput {
+            predicted: point.alpha + point.f.iter().zip(&*u).map(|(f, u)| f * u).sum::<f64>(),
+            tracking: None,
+            regularised: false,
+            limited,
+        }
     }
 
     /// Moves the manipulable blocks of `theta` onto the exclusion constraints' feasible set
