@@ -18,6 +18,10 @@
 //!   limit; with policy constraints the optimum is that of the constrained `𝒱`, the hard cost
 //!   that of the constrained policy's most probable actions, and the table adds each law's
 //!   worst constraint excess); `--samples=N` takes the optimum at N + 1 sample times;
+//!   `--branch` adds each tracking law with a branch search every 0.1 (`dynamics::BranchSearch`;
+//!   `--branch-margin=M`, `--branch-transfer-gain=K`, `--branch-starts=anneal|relocations`),
+//!   with its switches, the figures outside the transfers and the path of the branches it
+//!   follows;
 //! * `bound`: what any law under the speed limit could reach on the file of `laws`: the
 //!   frames 0.1 apart with each UAV's move between frames at most 0.1 × the speed limit (a
 //!   relaxation every speed-limited path satisfies, the first frame the annealed start),
@@ -55,8 +59,9 @@ struct Options {
     samples: Option<usize>,
     /// `--bound-beta=B`: the β of `bound`'s objective (default: the file's).
     bound_beta: Option<f64>,
-    /// `--branch`: a row of `laws` for each tracking law with a branch search every 0.1 (`--branch-margin=M`: its margin; `--branch-starts=anneal|relocations`: one kind
-    /// of candidates only).
+    /// `--branch`: a row of `laws` for each tracking law with a branch search every 0.1
+    /// (`--branch-margin=M`: its margin; `--branch-transfer-gain=K`: the transfer's gain;
+    /// `--branch-starts=anneal|relocations`: one kind of candidates only).
     branch: Option<BranchSearch>,
 }
 
@@ -92,6 +97,15 @@ fn options() -> Options {
                 Ok(m) => o.branch = Some(o.branch.unwrap_or(BranchSearch::every(0.1)).margin(m)),
                 Err(_) => eprintln!("ignoring {s}: not a number"),
             },
+            s if s.starts_with("--branch-transfer-gain=") => {
+                match s["--branch-transfer-gain=".len()..].parse() {
+                    Ok(k) => {
+                        let search = o.branch.unwrap_or(BranchSearch::every(0.1));
+                        o.branch = Some(search.transfer_gain(Some(k)));
+                    }
+                    Err(_) => eprintln!("ignoring {s}: not a number"),
+                }
+            }
             s if s.starts_with("--branch-starts=") => {
                 let search = o.branch.unwrap_or(BranchSearch::every(0.1));
                 o.branch = match &s["--branch-starts=".len()..] {
@@ -267,9 +281,12 @@ fn laws(o: &Options) -> parasdm::Result<()> {
         let Some(search) = o.branch else { break };
         runs.push((
             format!(
-                "{law}, branch search every {} (margin {:e}{}{})",
+                "{law}, branch search every {} (margin {:e}{}{}{})",
                 search.period,
                 search.margin,
+                search
+                    .transfer_gain
+                    .map_or(String::new(), |k| format!(", transfer gain {k}")),
                 if search.anneal { ", annealing" } else { "" },
                 if search.relocations {
                     ", relocations"

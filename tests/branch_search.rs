@@ -108,12 +108,7 @@ fn the_search_finds_the_lower_branch_and_the_law_flies_there_within_the_speed_li
     // the flight: every step within the speed limit, so the far facility (2.5 from its
     // position on B to A's) arrives no sooner than 2.5 / LIMIT after the switch
     assert!(fastest_move(&model, &sim) <= LIMIT * STEP * (1.0 + 1e-9));
-    let arrival = sim
-        .frames
-        .iter()
-        .find(|f| (facilities(&model, &f.parameters)[1][0] - 2.5).abs() < 0.05)
-        .map(|f| f.t)
-        .expect("the far facility never reached branch A");
+    let arrival = arrival(&model, &sim);
     assert!(
         arrival >= switch.t + 2.45 / LIMIT - 1e-9,
         "arrived at {arrival}"
@@ -173,6 +168,41 @@ fn with_a_margin_above_the_gap_the_law_stays_on_its_branch() {
     assert!((end[1][0] - 5.0).abs() < 1e-2, "{end:?}");
 }
 
+/// When the far facility (from 5 on branch B to 2.5 on A) is first within 0.05 of A's.
+fn arrival(model: &Clustering, sim: &Simulation) -> f64 {
+    sim.frames
+        .iter()
+        .find(|f| (facilities(model, &f.parameters)[1][0] - 2.5).abs() < 0.05)
+        .map(|f| f.t)
+        .expect("the far facility never reached branch A")
+}
+
+#[test]
+fn a_lower_transfer_gain_flies_the_transfer_below_the_limit() {
+    let model = two_branches();
+    let fast = run(&model, Some(BranchSearch::every(0.1)));
+    let slow = run(
+        &model,
+        Some(BranchSearch::every(0.1).transfer_gain(Some(0.5))),
+    );
+    assert_eq!(slow.branch_switches.len(), 1);
+    let first = |sim: &Simulation| sim.steps.iter().position(|s| s.branch_switching).unwrap();
+    // K = 10: u = K (x - θ₂) asks 25 for the far facility 2.5 away, cut to the limit;
+    // K = 0.5 asks 1.25, below it: over the first switching step the distance e to A's
+    // position shrinks by e (1 - e^{-0.5 Δt}) ≈ 0.025, not by LIMIT Δt = 0.04
+    assert!(fast.steps[first(&fast)].saturated);
+    assert!(slow
+        .steps
+        .iter()
+        .all(|s| !(s.branch_switching && s.saturated)));
+    let far = |sim: &Simulation, k: usize| facilities(&model, &sim.frames[k].parameters)[1];
+    let k = first(&slow);
+    let (a, b) = (far(&slow, k), far(&slow, k + 1));
+    let moved = (a[0] - b[0]).hypot(a[1] - b[1]);
+    let expected = (a[0] - 2.5).abs() * (1.0 - (-0.5 * STEP).exp());
+    assert!((moved - expected).abs() < 2e-3, "{moved} vs {expected}");
+}
+
 #[test]
 fn relocations_alone_find_the_lower_branch() {
     let model = two_branches();
@@ -203,6 +233,11 @@ fn the_branch_search_is_refused_outside_the_continuous_tracking_law() {
     assert!(settings(Some(BranchSearch::every(0.1).margin(f64::NAN)))
         .validate()
         .is_err());
+    assert!(
+        settings(Some(BranchSearch::every(0.1).transfer_gain(Some(0.0))))
+            .validate()
+            .is_err()
+    );
     assert!(settings(search).validate().is_ok());
 }
 
@@ -221,7 +256,7 @@ fn uav_file(solver: serde_json::Value) -> String {
 fn the_file_format_reads_the_branch_search_and_names_bad_fields_by_path() {
     use parasdm::format::{self, ModelFile};
     let text = uav_file(
-        serde_json::json!({"branch_search": {"period": 0.2, "margin": 1e-3, "anneal": false}}),
+        serde_json::json!({"branch_search": {"period": 0.2, "margin": 1e-3, "anneal": false, "transfer_gain": 4.0}}),
     );
     let ModelFile::UavNetwork(spec) = format::parse(&text).unwrap() else {
         panic!("not a uav_network file");
@@ -237,6 +272,7 @@ fn the_file_format_reads_the_branch_search_and_names_bad_fields_by_path() {
         ),
         (0.2, 1e-3, false, true)
     );
+    assert_eq!(search.transfer_gain, Some(4.0));
     assert!(settings.validate().is_ok());
     for (solver, path) in [
         (
@@ -246,6 +282,10 @@ fn the_file_format_reads_the_branch_search_and_names_bad_fields_by_path() {
         (
             serde_json::json!({"branch_search": {"period": 0.0}}),
             "solver.branch_search.period",
+        ),
+        (
+            serde_json::json!({"branch_search": {"period": 0.1, "transfer_gain": -2.0}}),
+            "solver.branch_search.transfer_gain",
         ),
         (
             serde_json::json!({"law": "lyapunov", "branch_search": {"period": 0.1}}),

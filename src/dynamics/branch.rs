@@ -29,6 +29,7 @@
 //!
 //! $$u = v + K\,\big(x(t) - \theta_2\big),$$
 //!
+//! (`K` the law's gain, or [`BranchSearch::transfer_gain`]),
 //! all blocks scaled by one factor so that the fastest is within the speed limit (the
 //! direction of the whole move kept: every block arrives together). At every search time of
 //! the transfer the target is re-solved (Newton from `x(t)`): the transfer ends when Newton
@@ -82,6 +83,9 @@ pub struct BranchSearch {
     pub relocations: bool,
     /// The annealing run's settings.
     pub annealing: AnnealSettings,
+    /// The gain `K` of the transfer's `u = v + K (x(t) - θ₂)` (> 0; `None`: the tracking
+    /// law's gain). A lower gain flies the transfer slower than the limit for longer.
+    pub transfer_gain: Option<f64>,
 }
 
 impl BranchSearch {
@@ -93,12 +97,16 @@ impl BranchSearch {
             anneal: true,
             relocations: true,
             annealing: AnnealSettings::default(),
+            transfer_gain: None,
         }
     }
 
-    /// Checks the period, the margin and the annealing settings.
+    /// Checks the period, the margin, the transfer's gain and the annealing settings.
     pub fn validate(&self) -> Result<()> {
         positive_finite("branch_search.period", self.period)?;
+        if let Some(gain) = self.transfer_gain {
+            positive_finite("branch_search.transfer_gain", gain)?;
+        }
         if !(self.margin >= 0.0 && self.margin.is_finite()) {
             return Err(Error::InvalidSetting {
                 name: "branch_search.margin",
@@ -115,6 +123,7 @@ setters!(BranchSearch {
     anneal: bool,
     relocations: bool,
     annealing: AnnealSettings,
+    transfer_gain: Option<f64>,
 });
 
 /// A switch of the tracked branch (an entry of

@@ -208,7 +208,14 @@ impl<'m, 's, S: Drivable<'m>> Field<'s, S> {
         let law = self.settings.law;
         // a transfer flies towards its target: no H needed
         let transfer = match (&self.transfer, law) {
-            (Some(transfer), ControlLaw::Tracking { gain, .. }) => Some((transfer.clone(), gain)),
+            (Some(transfer), ControlLaw::Tracking { gain, .. }) => {
+                let gain = self
+                    .settings
+                    .branch_search
+                    .and_then(|b| b.transfer_gain)
+                    .unwrap_or(gain);
+                Some((transfer.clone(), gain))
+            }
             _ => None,
         };
         let point = self.evaluate(theta, t, law.needs_curvature() && transfer.is_none())?;

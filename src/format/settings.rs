@@ -106,6 +106,9 @@ pub struct BranchSearchSpec {
     /// Newton from each UAV moved onto each other one (default true).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub relocations: Option<bool>,
+    /// Gain > 0 of the flight to a new branch, `u = v + K (x(t) - θ₂)` (default: `gain`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub transfer_gain: Option<f64>,
 }
 
 /// The control law of a closed-loop simulation (docs/math.md §4 and §8).
@@ -250,6 +253,12 @@ impl SolverSection {
                 Some(b.period),
             );
             non_negative(problems, &format!("{p}.margin"), "the margin", b.margin);
+            positive(
+                problems,
+                &format!("{p}.transfer_gain"),
+                "the transfer's gain",
+                b.transfer_gain,
+            );
         }
         if let Some(a) = &self.annealing {
             let p = format!("{path}.annealing");

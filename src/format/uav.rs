@@ -538,7 +538,7 @@ pub fn branch_search_from(spec: &BranchSearchSpec) -> BranchSearch {
     if let Some(r) = spec.relocations {
         search = search.relocations(r);
     }
-    search
+    search.transfer_gain(spec.transfer_gain)
 }
 
 /// Simulation settings from a file's `"solver"` section (defaults of
