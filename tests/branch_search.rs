@@ -321,6 +321,8 @@ fn the_cli_flags_set_the_branch_search_and_refuse_it_outside_the_continuous_law(
         "0.1",
         "--branch-margin",
         "1e-3",
+        "--branch-transfer-gain",
+        "5",
     ]));
     assert_eq!(run["stop"]["kind"], "horizon");
     let steps = run["steps"].as_array().unwrap();
@@ -331,6 +333,11 @@ fn the_cli_flags_set_the_branch_search_and_refuse_it_outside_the_continuous_law(
         .all(|s| s["branch_switching"].is_null() || s["branch_switching"] == true));
     for (flags, needle) in [
         (vec!["--branch-margin", "0.1"], "--branch-search"),
+        (vec!["--branch-transfer-gain", "5"], "--branch-search"),
+        (
+            vec!["--branch-search", "0.1", "--branch-transfer-gain", "-1"],
+            "transfer_gain",
+        ),
         (
             vec!["--branch-search", "0.1", "--law", "lyapunov"],
             "continuous tracking law",

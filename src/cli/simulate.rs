@@ -59,8 +59,12 @@ pub struct SimulateArgs {
     /// solver.branch_search.margin; default 1e-4)
     #[arg(long, value_name = "M", allow_negative_numbers = true)]
     pub branch_margin: Option<f64>,
+    /// Gain of the branch search's flight to a new branch (overrides
+    /// solver.branch_search.transfer_gain; default the tracking law's gain)
+    #[arg(long, value_name = "K", allow_negative_numbers = true)]
+    pub branch_transfer_gain: Option<f64>,
     /// No branch search, even where the file asks for one
-    #[arg(long, conflicts_with_all = ["branch_search", "branch_margin"])]
+    #[arg(long, conflicts_with_all = ["branch_search", "branch_margin", "branch_transfer_gain"])]
     pub no_branch_search: bool,
     /// Gain K0 of the Lyapunov law (overrides solver.k0)
     #[arg(long, allow_negative_numbers = true)]
@@ -149,18 +153,20 @@ fn law(args: &SimulateArgs, section: Option<&SolverSection>) -> Result<ControlLa
     Ok(format::law_from(&sec))
 }
 
-/// The file's branch search with `--branch-search`, `--branch-margin` and
-/// `--no-branch-search`: only under the continuous tracking law (a file's search is dropped
+/// The file's branch search with `--branch-search`, `--branch-margin`,
+/// `--branch-transfer-gain` and `--no-branch-search`: only under the continuous tracking law (a file's search is dropped
 /// with `--law lyapunov` or `--sampling-period`, a flag of it is then an error).
 fn branch_search(
     args: &SimulateArgs,
     section: Option<&SolverSection>,
     law: ControlLaw,
 ) -> Result<Option<BranchSearch>, Failure> {
-    let flagged = args.branch_search.is_some() || args.branch_margin.is_some();
+    let flagged = args.branch_search.is_some()
+        || args.branch_margin.is_some()
+        || args.branch_transfer_gain.is_some();
     if !matches!(law, ControlLaw::Tracking { sampling: None, .. }) {
         if flagged {
-            eprintln!("error: --branch-search and --branch-margin belong to the continuous tracking law (no --law lyapunov, no --sampling-period)");
+            eprintln!("error: --branch-search, --branch-margin and --branch-transfer-gain belong to the continuous tracking law (no --law lyapunov, no --sampling-period)");
             return Err(Failure(2));
         }
         return Ok(None);
@@ -176,13 +182,21 @@ fn branch_search(
         (Some(period), None) => Some(BranchSearch::every(period)),
         (None, file) => file,
     };
-    match (search, args.branch_margin) {
-        (Some(search), Some(margin)) => Ok(Some(search.margin(margin))),
-        (None, Some(_)) => {
-            eprintln!("error: --branch-margin needs --branch-search PERIOD (or the file's solver.branch_search)");
+    match search {
+        Some(mut search) => {
+            if let Some(margin) = args.branch_margin {
+                search = search.margin(margin);
+            }
+            if let Some(gain) = args.branch_transfer_gain {
+                search = search.transfer_gain(Some(gain));
+            }
+            Ok(Some(search))
+        }
+        None if flagged => {
+            eprintln!("error: --branch-margin and --branch-transfer-gain need --branch-search PERIOD (or the file's solver.branch_search)");
             Err(Failure(2))
         }
-        (search, None) => Ok(search),
+        None => Ok(None),
     }
 }
 
