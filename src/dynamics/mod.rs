@@ -22,11 +22,14 @@
 //! there: use a fixed-step integrator with a speed limit.
 //!
 //! [`LocalOptimizer`] finds the exact local optimum the tracking law follows (damped Newton
-//! at frozen prescribed parameters, with or without constraints).
+//! at frozen prescribed parameters, with or without constraints). With a [`BranchSearch`]
+//! ([`SimulationSettings::branch_search`]) the tracking law looks for lower branches of local
+//! optima at intervals and flies to them at bounded speed.
 //!
 //! With the `test-helpers` feature, `frame_by_frame` holds the reference the law is measured
 //! against in the benchmarks: re-annealing every frame from scratch.
 
+mod branch;
 mod field;
 #[cfg(any(test, feature = "test-helpers"))]
 pub mod frame_by_frame;
@@ -39,6 +42,7 @@ mod settings;
 mod simulator;
 pub(crate) mod tracking;
 
+pub use branch::{BranchSearch, BranchSwitch, SAME_BRANCH};
 pub use law::{feedback, ControlLaw, Sampling, DEFAULT_TRACKING_GAIN};
 pub use motion::{Dynamics, Waypoint};
 pub use optimum::{LocalOptimizer, LocalOptimum};
