@@ -25,7 +25,8 @@
 //!   before `AnnealSettings::acceleration_depth`), in the same run, on clustering (the last of `--points`, the last of
 //!   `--k`: 10,000 points, K = 20) and small cells (the last of `--users` and `--cells`:
 //!   1,000 users, 20 cells), with the best of 10 k-means++ restarts beside clustering (run
-//!   with one rayon thread).
+//!   with one rayon thread); `--variants=N` runs only the first N of the three variants,
+//!   `--instances=clustering` (or `cells`) only one of the two instances.
 //!
 //! `--users=a,b` replaces the user counts of `cells`, `--points=a,b` the point counts of
 //! `clustering`, `--cells=a,b` the cell counts of `cells` and `--k=a,b` the K of `clustering`.
@@ -59,6 +60,10 @@ struct Options {
     spread_init: bool,
     seeds: u64,
     sweep_max: usize,
+    /// `routes`: how many of its variants to run per instance (all three by default).
+    variants: usize,
+    /// `routes`: the instances to run (`clustering`, `cells`; both by default).
+    instances: Vec<String>,
 }
 
 fn list(value: &str) -> Vec<usize> {
@@ -81,6 +86,8 @@ fn options() -> Options {
         spread_init: false,
         seeds: 1,
         sweep_max: usize::MAX,
+        variants: usize::MAX,
+        instances: vec!["clustering".into(), "cells".into()],
     };
     for arg in std::env::args().skip(1) {
         if let Some(v) = arg.strip_prefix("--users=") {
@@ -107,6 +114,10 @@ fn options() -> Options {
             o.seeds = v.parse().expect("a count");
         } else if let Some(v) = arg.strip_prefix("--sweep-max=") {
             o.sweep_max = v.parse().expect("a count");
+        } else if let Some(v) = arg.strip_prefix("--variants=") {
+            o.variants = v.parse().expect("a count");
+        } else if let Some(v) = arg.strip_prefix("--instances=") {
+            o.instances = v.split(',').map(str::to_string).collect();
         } else if arg == "--no-resume" {
             o.settings.resume_after_relocation = false;
         } else if arg == "--random-split" {
@@ -330,18 +341,29 @@ fn routes(o: &Options) {
         *o.cells.last().unwrap_or(&20),
     );
     let net = cell_instance(users, cells);
-    let instances: [(String, &dyn parasdm::ParaSdm); 2] = [
-        (format!("clustering {n} points, K = {k}"), &clustering),
-        (format!("small cells {users} users, {cells} cells"), &net),
+    let instances: [(&str, String, &dyn parasdm::ParaSdm); 2] = [
+        (
+            "clustering",
+            format!("clustering {n} points, K = {k}"),
+            &clustering,
+        ),
+        (
+            "cells",
+            format!("small cells {users} users, {cells} cells"),
+            &net,
+        ),
     ];
-    for (name, model) in instances {
+    for (_, name, model) in instances
+        .into_iter()
+        .filter(|(key, _, _)| o.instances.iter().any(|i| i == key))
+    {
         let mut first: Option<(f64, f64)> = None;
         let variants = [
             (Decomposition::Components, o.settings.acceleration_depth),
             (Decomposition::Components, 0),
             (Decomposition::WholeModel, o.settings.acceleration_depth),
         ];
-        for (route, depth) in variants {
+        for &(route, depth) in variants.iter().take(o.variants) {
             let mut settings = o.settings.acceleration_depth(depth);
             settings.soft = settings.soft.decomposition(route);
             let (r, t) = run_anneal(model, &settings);

@@ -220,7 +220,7 @@ impl<'m> Drivable<'m> for SoftSolver<'m> {
         Ok((block.matrix, m_kappa))
     }
     fn policy_occupancy(&mut self, policy: &[f64], values: &[f64]) -> Result<Vec<f64>> {
-        self.occupancy_at(policy, values)
+        self.flow_occupancy(policy, values)
     }
     /// The optimal deterministic routes (classical policy iteration, reusing the solver's
     /// policy evaluator).

@@ -1,5 +1,5 @@
 //! Solving by strongly connected components (docs/math.md §10) against the whole-model route:
-//! values, policy, free energy 𝒱 and gradient agree to 1e-10 on random layered models
+//! values, policy, free energy 𝒱, gradient and occupancy agree to 1e-10 on random layered models
 //! (every component trivial), random cyclic ones (one giant component) and models made of
 //! many small cycles; divergence at γ = 1 is reported for a state of the divergent component.
 
@@ -132,6 +132,7 @@ struct Run {
     policy: Vec<f64>,
     free_energy: f64,
     gradient: Vec<f64>,
+    occupancy: Vec<f64>,
     hard_cost: f64,
     route: Decomposition,
 }
@@ -148,6 +149,7 @@ fn run(model: &dyn ParaSdm, beta: f64, decomposition: Decomposition, method: Met
         policy: sol.fixed_point.policy,
         free_energy: sol.fixed_point.free_energy,
         gradient: solver.gradient().unwrap(),
+        occupancy: solver.occupancy().unwrap(),
         hard_cost: solver.hard_evaluation().unwrap().cost,
         route: solver.decomposition(),
     }
@@ -173,6 +175,8 @@ fn agree(model: &dyn ParaSdm, beta: f64, method: Method) {
     assert_close("μ", &by.policy, &whole.policy, 1e-10);
     assert_close("𝒱", &[by.free_energy], &[whole.free_energy], 1e-10);
     assert_close("∂𝒱/∂θ", &by.gradient, &whole.gradient, 1e-10);
+    // by components one pass in topological order, on the whole model the policy evaluator
+    assert_close("w", &by.occupancy, &whole.occupancy, 1e-10);
     assert_close("hard cost", &[by.hard_cost], &[whole.hard_cost], 1e-10);
 }
 

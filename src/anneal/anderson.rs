@@ -49,6 +49,13 @@ impl Anderson {
     /// The next trial from the iterate `x` and its residual `f = T(x) - x`, or `None` where
     /// it is the plain step `x + f` (no history yet, or a singular least-squares problem).
     pub(super) fn trial(&mut self, x: &[f64], f: &[f64]) -> Option<Vec<f64>> {
+        self.record(x, f);
+        self.extrapolate(x, f)
+    }
+
+    /// Adds the iterate `x` and its residual `f` to the history without a trial (a round
+    /// that takes the plain step anyway).
+    pub(super) fn record(&mut self, x: &[f64], f: &[f64]) {
         if let Some((xp, fp)) = self.last.take() {
             if self.depth > 0 {
                 self.dx
@@ -62,6 +69,10 @@ impl Anderson {
             }
         }
         self.last = Some((x.to_vec(), f.to_vec()));
+    }
+
+    /// The Anderson step from `(x, f)`, the last pair recorded, and the history.
+    fn extrapolate(&self, x: &[f64], f: &[f64]) -> Option<Vec<f64>> {
         let m = self.df.len();
         if m == 0 {
             return None;

@@ -21,6 +21,10 @@ use crate::model::params::{Parameters, Role};
 use crate::solver::Drivable;
 use std::sync::Arc;
 
+/// Most plain rounds between an Anderson trial that raised `𝒱` and the next trial: after
+/// each dropped trial the pause doubles (1, 2, 4, …) up to this, and a kept trial resets it.
+const MAX_PAUSE: usize = 8;
+
 /// Whether every transition of `model` declares its cost as weighted squared distances
 /// (compiled once per model, [`CompiledModel::squared_distances`]).
 pub(super) fn declares_squared_distances(model: &CompiledModel) -> Result<bool> {
@@ -42,8 +46,11 @@ fn terms_of(model: &CompiledModel) -> Result<Arc<SquaredDistances>> {
 /// Near a critical β the rounds (a bound optimisation, like EM) converge slowly: each round
 /// therefore first tries the [`Anderson`] step from the last
 /// [`AnnealSettings::acceleration_depth`] rounds and keeps it if `𝒱` did not rise; otherwise
-/// it takes the plain step `T(θ)` (the block minimiser, which cannot raise `𝒱`) and the
-/// history starts again. Every round keeps `𝒱` non-increasing, and the rounds stop where
+/// it takes the plain step `T(θ)` (the block minimiser, which cannot raise `𝒱`), the
+/// history starts again and the next trials wait: 1 plain round after the first dropped
+/// trial, twice as many after each further one in a row (at most [`MAX_PAUSE`]). While the
+/// rounds escape a saddle (a fresh split widening, where the extrapolation points back to the
+/// coincident pair and every trial raises `𝒱`) this spares a solve per round. Every round keeps `𝒱` non-increasing, and the rounds stop where
 /// `‖T(θ) - θ‖` falls below the tolerance, at a fixed point of `T` as before. No
 /// acceleration with exclusion constraints (the projected step is the test there).
 pub(super) fn centroid_rounds<'m, S: Drivable<'m>>(
@@ -59,6 +66,8 @@ pub(super) fn centroid_rounds<'m, S: Drivable<'m>>(
         0
     };
     let mut anderson = Anderson::new(depth);
+    // plain rounds left before the next trial, and how many follow the next dropped trial
+    let (mut pause, mut backoff) = (0, 1);
     for round in 1..=settings.max_parameter_iterations {
         let w = match solver.occupancy() {
             Ok(w) => w,
@@ -77,7 +86,14 @@ pub(super) fn centroid_rounds<'m, S: Drivable<'m>>(
         )?;
         let target: Vec<f64> = manipulable.iter().map(|&i| params.as_slice()[i]).collect();
         let residual: Vec<f64> = target.iter().zip(&before).map(|(t, b)| t - b).collect();
-        if let Some(trial) = anderson.trial(&before, &residual) {
+        let trial = if pause == 0 {
+            anderson.trial(&before, &residual)
+        } else {
+            pause -= 1;
+            anderson.record(&before, &residual);
+            None
+        };
+        if let Some(trial) = trial {
             for (&i, x) in manipulable.iter().zip(&trial) {
                 params.as_mut_slice()[i] = *x;
             }
@@ -88,12 +104,14 @@ pub(super) fn centroid_rounds<'m, S: Drivable<'m>>(
                 Err(e) => return Err(e),
             };
             if kept {
+                backoff = 1;
                 if norm(residual.iter().copied()) <= settings.parameter_tolerance * scale {
                     return Ok(round);
                 }
                 continue;
             }
             anderson.restart(&before, &residual);
+            (pause, backoff) = (backoff, (2 * backoff).min(MAX_PAUSE));
         }
         // With γ = 1, relays pulled together can close a cycle whose path entropy beats its
         // cost (𝒱 = -∞, see [`near_critical`](super::annealer::near_critical)). Every point
@@ -168,28 +186,28 @@ pub(super) fn minimise_quadratic(
     let (blocks, slot) = manipulable_slots(params);
     // per block: Σ c, Σ_fixed c θ_o (the neighbours that do not move enter as one constant)
     // and the moving neighbours (offset, c)
-    let mut total = vec![0.0; blocks.len()];
-    let mut fixed = vec![0.0; blocks.len() * dim];
-    let mut moving: Vec<Vec<(usize, f64)>> = vec![Vec::new(); blocks.len()];
-    let x = params.as_slice();
-    let mut add = |j: usize, other: usize, coef: f64| {
-        total[j] += coef;
-        if slot[other] == usize::MAX {
-            for (f, v) in fixed[j * dim..(j + 1) * dim].iter_mut().zip(&x[other..]) {
-                *f += coef * v;
-            }
-        } else {
-            moving[j].push((other, coef));
-        }
+    let mut quadratic = BlockQuadratic {
+        dim,
+        total: vec![0.0; blocks.len()],
+        fixed: vec![0.0; blocks.len() * dim],
+        moving: vec![Vec::new(); blocks.len()],
     };
+    let x = params.as_slice();
     terms.for_each_flow_term(model, w, policy, |a, b, coef| {
-        if slot[a] != usize::MAX {
-            add(slot[a], b, coef);
+        let (sa, sb) = (slot[a], slot[b]);
+        if sa != usize::MAX {
+            quadratic.add(sa, b, sb, coef, x);
         }
-        if slot[b] != usize::MAX {
-            add(slot[b], a, coef);
+        if sb != usize::MAX {
+            quadratic.add(sb, a, sa, coef, x);
         }
     });
+    let BlockQuadratic {
+        total,
+        fixed,
+        moving,
+        ..
+    } = quadratic;
     // Gauss–Seidel on the quadratic: each block update is its exact minimiser
     for _ in 0..max_sweeps {
         let mut change = 0.0f64;
@@ -213,6 +231,39 @@ pub(super) fn minimise_quadratic(
         }
     }
     Ok(())
+}
+
+/// The quadratic of [`minimise_quadratic`] per manipulable block `j`: `Σ c` (`total[j]`),
+/// `Σ c θ_other` over the neighbours that do not move (`fixed[j dim..(j + 1) dim]`) and the
+/// moving neighbours `(offset, c)`.
+struct BlockQuadratic {
+    dim: usize,
+    total: Vec<f64>,
+    fixed: Vec<f64>,
+    moving: Vec<Vec<(usize, f64)>>,
+}
+
+impl BlockQuadratic {
+    /// Adds the term `c ‖θ_j - θ_other‖²` to block `j`; `other_slot` is the other block's
+    /// index if it moves (`usize::MAX` if not), `x` the parameters.
+    #[inline(always)]
+    fn add(&mut self, j: usize, other: usize, other_slot: usize, coef: f64, x: &[f64]) {
+        self.total[j] += coef;
+        if other_slot != usize::MAX {
+            self.moving[j].push((other, coef));
+            return;
+        }
+        let dim = self.dim;
+        let fixed = &mut self.fixed[j * dim..(j + 1) * dim];
+        if dim == 2 {
+            fixed[0] += coef * x[other];
+            fixed[1] += coef * x[other + 1];
+        } else {
+            for (f, v) in fixed.iter_mut().zip(&x[other..]) {
+                *f += coef * v;
+            }
+        }
+    }
 }
 
 /// The coefficients of the quadratic `Σ ν(s,a,s') Σ_i w_i ‖θ_{A_i} - θ_{B_i}‖²` of

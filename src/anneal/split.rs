@@ -347,11 +347,12 @@ impl Splitter {
                 continue;
             };
             self.parked.remove(&copy);
-            let v = &groups.principals[i].1;
+            let (lambda, v) = &groups.principals[i];
+            let half = pitchfork_half_separation(*lambda, beta).max(0.5 * size);
             let o = g.members[0];
             for (d, (c, vd)) in g.centre.iter().zip(v).enumerate() {
-                params.as_mut_slice()[o + d] = c + 0.5 * size * vd;
-                params.as_mut_slice()[copy + d] = c - 0.5 * size * vd;
+                params.as_mut_slice()[o + d] = c + half * vd;
+                params.as_mut_slice()[copy + d] = c - half * vd;
             }
             split[i] = true;
             report.split += 1;
@@ -360,6 +361,27 @@ impl Splitter {
             .filter(|&i| !split[i])
             .map(|i| groups.groups[i].members[0])
             .collect();
+    }
+}
+
+/// The half-separation `y` of the two codevectors of a symmetric split at `β` past the
+/// critical `β_c = 1/(2λ)` of a cluster whose flow has variance `λ` along the split, for a
+/// Gaussian cluster (the pitchfork of deterministic annealing): the pair `±y` is a fixed point
+/// of the centroid round when `y = E[x tanh(2βxy)]`, and the cubic expansion of `tanh` with
+/// `E[x⁴] = 3λ²` gives
+///
+/// $$y = \sqrt{\lambda}\,\frac{\sqrt{u - 1}}{u^{3/2}}, \qquad u = 2\beta\lambda = \beta/\beta_c$$
+///
+/// (0 at or below `β_c`). A split placed there starts near the new branch instead of at a
+/// tiny separation that the rounds, whose unstable mode grows only by the factor `u` per
+/// round, take tens of rounds to widen; clusters with lighter tails than the Gaussian
+/// (`E[x⁴] < 3λ²`, e.g. two separated blobs) branch wider, so this is an underestimate there.
+fn pitchfork_half_separation(lambda: f64, beta: f64) -> f64 {
+    let u = 2.0 * beta * lambda;
+    if u > 1.0 && u.is_finite() {
+        lambda.sqrt() * (u - 1.0).sqrt() / u.powf(1.5)
+    } else {
+        0.0
     }
 }
 
@@ -497,6 +519,40 @@ pub(super) fn relocate<'m, S: Drivable<'m>>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The pitchfork half-separation is a fixed point of the symmetric centroid round
+    /// `y = E[x tanh(2βxy)]` of a Gaussian of variance λ to third order in `y`: checked by
+    /// quadrature of that expectation (independent of the closed form) just past `β_c`,
+    /// where the cubic expansion is accurate.
+    #[test]
+    fn pitchfork_half_separation_is_a_fixed_point_of_the_gaussian_round() {
+        let lambda: f64 = 9.0;
+        let sigma = lambda.sqrt();
+        for u in [1.01, 1.03] {
+            let beta = u / (2.0 * lambda);
+            let y = pitchfork_half_separation(lambda, beta);
+            // E[x tanh(2βxy)] for x ~ N(0, λ) by the midpoint rule on ±10σ
+            let n = 200_000;
+            let h = 20.0 * sigma / n as f64;
+            let round: f64 = (0..n)
+                .map(|i| {
+                    let x = -10.0 * sigma + (i as f64 + 0.5) * h;
+                    let density = (-x * x / (2.0 * lambda)).exp()
+                        / (2.0 * std::f64::consts::PI * lambda).sqrt();
+                    h * density * x * (2.0 * beta * x * y).tanh()
+                })
+                .sum();
+            // the fixed point to the order of the expansion: the quintic term of tanh leaves
+            // 2(u - 1)²/u relative (a y off by 10 % would leave about 0.2 (u - 1))
+            assert!(
+                (round - y).abs() <= 3.0 * (u - 1.0).powi(2) * y,
+                "u = {u}: {round} vs {y}"
+            );
+            assert!(y > 0.0);
+        }
+        assert_eq!(pitchfork_half_separation(lambda, 0.5 / lambda), 0.0);
+        assert_eq!(pitchfork_half_separation(lambda, 0.1 / lambda), 0.0);
+    }
 
     #[test]
     fn principal_eigenpair_of_a_rotated_ellipse() {

@@ -54,6 +54,11 @@ pub(crate) fn divergence_cause(model: &CompiledModel) -> DivergenceCause {
 fn closed_nonpositive_set(model: &CompiledModel) -> Vec<usize> {
     let n = model.num_states();
     let rows = model.num_rows();
+    // every state of the set needs a row with c̄ ≤ 0: without one the set is empty (the
+    // common case, positive costs, without the reverse index)
+    if (0..rows).all(|r| model.row_cost(r) > 0.0) {
+        return Vec::new();
+    }
     let mut in_set: Vec<bool> = (0..n).map(|s| !model.is_terminal(s)).collect();
     let live = |k: usize| model.probability(k) > 0.0;
     // successors of each row outside the set; a row qualifies while it is 0 and c̄ ≤ 0

@@ -59,9 +59,12 @@ impl SoftSolver<'_> {
 
     /// The discounted state occupancy `w = (I - γP_μ)⁻ᵀ ρ` of the solution's policy: `𝒱 = Σ_s
     /// w(s) r_μ(s)`, so `w(s) μ(a|s) p(s'|s,a)` is the flow through each transition.
+    ///
+    /// By components (docs/math.md §10) it is one pass over the rows in the components'
+    /// order, without the policy matrix ([`SoftSolver::flow_occupancy`]).
     pub fn occupancy(&mut self) -> Result<Vec<f64>> {
         self.with_solution(|solver, sol| {
-            solver.occupancy_at(&sol.fixed_point.policy, &sol.fixed_point.values)
+            solver.flow_occupancy(&sol.fixed_point.policy, &sol.fixed_point.values)
         })
     }
 
@@ -75,18 +78,24 @@ impl SoftSolver<'_> {
         let tol = linear_tolerance(self.settings().tolerance, self.model().gamma(), &rho);
         let (_, evaluator) = self.model_and_evaluator()?;
         evaluator.solve(&rho, &mut w, true, tol)?;
-        // an occupancy is non-negative; rounding in a nearly singular system (γ = 1 close to
-        // a critical β) can break that, and every gradient built on it would be garbage
+        self.check_occupancy(&w, values)?;
+        Ok(w)
+    }
+
+    /// An occupancy is non-negative; rounding in a nearly singular system (γ = 1 close to a
+    /// critical β) can break that, and every gradient built on it would be garbage: a
+    /// negative entry is reported as the divergence of `values`.
+    pub(crate) fn check_occupancy(&self, w: &[f64], values: &[f64]) -> Result<()> {
         let scale = w.iter().fold(1.0f64, |m, x| m.max(x.abs()));
-        if let Some(state) = w.iter().position(|x| !(*x >= -1e-9 * scale)) {
-            return Err(Error::Divergence {
+        match w.iter().position(|x| !(*x >= -1e-9 * scale)) {
+            None => Ok(()),
+            Some(state) => Err(Error::Divergence {
                 beta: self.beta(),
                 state,
                 value: values[state],
                 cause: divergence_cause(self.model()),
-            });
+            }),
         }
-        Ok(w)
     }
 
     /// The paper's per-parameter recursion at the solution: one solve of

@@ -412,20 +412,18 @@ impl<'m> CompiledModel<'m> {
     /// squared-distance terms and the rest `c₀` of the last full evaluation, and the row
     /// costs; valid while only manipulable blocks moved since then.
     fn evaluate_squared_distance_costs(&mut self, terms: &SquaredDistances) -> Result<()> {
-        let x = self.params.as_slice();
-        for r in 0..self.row_state.len() {
-            let mut acc = 0.0;
-            let entries = self.row_entries[r] as usize..self.row_entries[r + 1] as usize;
-            for k in entries {
-                let c = self.cost_rest[k] + terms.entry_cost(k, x);
-                if !c.is_finite() {
-                    let (s, a) = (self.row_state[r] as usize, self.row_action[r] as usize);
-                    check_cost(c, (s, a, self.succ[k] as usize))?;
-                }
-                self.cost[k] = c;
-                acc += self.prob[k] * c;
+        terms.costs_into(
+            self.params.as_slice(),
+            (&self.cost_rest, &self.prob, &self.row_entries),
+            &mut self.cost,
+            &mut self.row_cost,
+        );
+        // a non-finite cost leaves its row cost non-finite (p > 0 on every entry)
+        for r in (0..self.row_cost.len()).filter(|&r| !self.row_cost[r].is_finite()) {
+            let (s, a) = (self.row_state[r] as usize, self.row_action[r] as usize);
+            for k in self.entries(r) {
+                check_cost(self.cost[k], (s, a, self.succ[k] as usize))?;
             }
-            self.row_cost[r] = acc;
         }
         Ok(())
     }

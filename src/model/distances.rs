@@ -128,6 +128,51 @@ impl SquaredDistances {
             .sum()
     }
 
+    /// The costs `cost[k] = rest[k] + Σ_i w_i ‖θ_{A_i} - θ_{B_i}‖²` of every entry at the
+    /// parameter vector `x` and the row costs `row_cost[r] = Σ_k p_k cost[k]` of the rows
+    /// `row_entries` delimits (`prob` the entries' probabilities), in one pass; the blocks'
+    /// dimension is fixed at compile time for the common dimensions 1 to 3.
+    pub(crate) fn costs_into(
+        &self,
+        x: &[f64],
+        (rest, prob, row_entries): (&[f64], &[f64], &[u32]),
+        cost: &mut [f64],
+        row_cost: &mut [f64],
+    ) {
+        let rows = (rest, prob, row_entries);
+        match self.dim {
+            1 => self.costs_of_dim::<1>(x, rows, cost, row_cost),
+            2 => self.costs_of_dim::<2>(x, rows, cost, row_cost),
+            3 => self.costs_of_dim::<3>(x, rows, cost, row_cost),
+            _ => self.costs_of_dim::<0>(x, rows, cost, row_cost),
+        }
+    }
+
+    /// [`costs_into`](Self::costs_into) for blocks of dimension `D` (0: `self.dim`, known only
+    /// at run time).
+    fn costs_of_dim<const D: usize>(
+        &self,
+        x: &[f64],
+        (rest, prob, row_entries): (&[f64], &[f64], &[u32]),
+        cost: &mut [f64],
+        row_cost: &mut [f64],
+    ) {
+        let dim = if D == 0 { self.dim } else { D };
+        for (rc, ends) in row_cost.iter_mut().zip(row_entries.windows(2)) {
+            let mut acc = 0.0;
+            for k in ends[0] as usize..ends[1] as usize {
+                let mut c = rest[k];
+                for t in &self.terms[self.starts[k] as usize..self.starts[k + 1] as usize] {
+                    let (a, b) = (&x[t.a as usize..][..dim], &x[t.b as usize..][..dim]);
+                    c += t.weight * squared_distance(a, b);
+                }
+                cost[k] = c;
+                acc += prob[k] * c;
+            }
+            *rc = acc;
+        }
+    }
+
     /// Calls `f(a, b, c)` for every term with a non-zero coefficient `c = ν_k w_i` of the
     /// quadratic `Σ_k ν_k Σ_i w_i ‖θ_{A_i} - θ_{B_i}‖²`, the flows
     /// `ν_k = w(s) μ(a|s) p(s'|s,a)` of occupancy `w` and policy `policy` (per row).
@@ -138,17 +183,22 @@ impl SquaredDistances {
         policy: &[f64],
         mut f: impl FnMut(usize, usize, f64),
     ) {
-        for (r, &mu) in policy.iter().enumerate().take(model.num_rows()) {
-            let flow_row = w[model.row_state(r)] * mu;
-            if flow_row == 0.0 {
-                continue;
-            }
-            for k in model.entries(r) {
-                let flow = flow_row * model.probability(k);
-                for t in self.terms(k) {
-                    let coef = flow * t.weight;
-                    if coef != 0.0 {
-                        f(t.a as usize, t.b as usize, coef);
+        let rows = model.rows_ref();
+        let states = model.num_states().min(w.len());
+        for (s, &ws) in w.iter().enumerate().take(states) {
+            // (the rows of a state are contiguous, and the policy has one entry per row)
+            for r in rows.rows(s).take_while(|&r| r < policy.len()) {
+                let flow_row = ws * policy[r];
+                if flow_row == 0.0 {
+                    continue;
+                }
+                for k in rows.entries(r) {
+                    let flow = flow_row * rows.prob[k];
+                    for t in &self.terms[self.starts[k] as usize..self.starts[k + 1] as usize] {
+                        let coef = flow * t.weight;
+                        if coef != 0.0 {
+                            f(t.a as usize, t.b as usize, coef);
+                        }
                     }
                 }
             }

@@ -111,6 +111,77 @@ impl SoftSolver<'_> {
         })
     }
 
+    /// The occupancy `w = (I - γP_π)⁻ᵀ ρ` of the row policy `policy` (as
+    /// [`occupancy_at`](Self::occupancy_at)), by components without assembling `I - γP_π`
+    /// (docs/math.md §10): in topological order (sources first) every flow into a component
+    /// comes from components already done, so a trivial state's `w(s)` is final when its step
+    /// comes and it pushes `γ w(s) π(a|s) p(s'|s,a)` to its successors, while a cyclic
+    /// component first solves `(I - γP_π)_{CC}ᵀ w_C = ρ_C + inflow` by the LU of its block
+    /// and then pushes its flows out of the component. One pass over the rows with
+    /// non-zero weight.
+    pub(crate) fn occupancy_by_components(
+        &self,
+        policy: &[f64],
+        values: &[f64],
+    ) -> Result<Vec<f64>> {
+        let comps = self.model.components();
+        let rows = self.model.rows_ref();
+        let gamma = self.model.gamma();
+        let mut w = self.model.weights().to_vec();
+        // pushes γ w(s) π p along the entries of `s` that `outside` keeps
+        let push = |w: &mut [f64], s: usize, outside: &dyn Fn(usize) -> bool| {
+            let ws = gamma * w[s];
+            if ws == 0.0 {
+                return;
+            }
+            for r in rows.rows(s) {
+                let flow = ws * policy[r];
+                if flow == 0.0 {
+                    continue;
+                }
+                for k in rows.entries(r) {
+                    let t = rows.succ[k] as usize;
+                    if outside(t) {
+                        w[t] += flow * rows.prob[k];
+                    }
+                }
+            }
+        };
+        let mut block = Vec::new();
+        for &step in comps.schedule().iter().rev() {
+            match step {
+                Step::Trivial { first, end } => {
+                    for s in first as usize..end as usize {
+                        push(&mut w, s, &|_| true);
+                    }
+                }
+                Step::Cyclic(c) => {
+                    let (c, states) = (c as usize, comps.states(c as usize));
+                    block.clear();
+                    block.extend(states.iter().map(|&s| w[s as usize]));
+                    BlockFactor::new(&self.model, &comps, c, policy)?
+                        .solve_in_place(&mut block, true);
+                    for (&s, &x) in states.iter().zip(&block) {
+                        w[s as usize] = x;
+                    }
+                    for &s in states {
+                        push(&mut w, s as usize, &|t| comps.component_of(t) != c);
+                    }
+                }
+            }
+        }
+        if let Some(s) = w.iter().position(|x| !x.is_finite()) {
+            return Err(Error::LinearSolve {
+                reason: format!(
+                    "the occupancy system of a component is singular: w({s}) = {}",
+                    w[s]
+                ),
+            });
+        }
+        self.check_occupancy(&w, values)?;
+        Ok(w)
+    }
+
     /// [`Error::Divergence`] naming the state of `states` whose value (in `values`, same
     /// order) is non-finite or else largest in magnitude.
     fn divergence_in(&self, states: &[u32], values: &[f64]) -> Error {

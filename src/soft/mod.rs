@@ -338,6 +338,19 @@ impl<'m> SoftSolver<'m> {
         Ok(self.solution.insert(solution))
     }
 
+    /// The occupancy `(I - γP_π)⁻ᵀ ρ` of the row policy `policy` at the present parameters
+    /// (`values` are quoted if it is negative, [`occupancy_at`](Self::occupancy_at)): by
+    /// components when the solver works by components (one pass over the rows, without the
+    /// policy matrix), else by the policy evaluator. Leaves the evaluator's matrix as it was
+    /// or, on the whole-model route, at `policy`'s.
+    pub(crate) fn flow_occupancy(&mut self, policy: &[f64], values: &[f64]) -> Result<Vec<f64>> {
+        if self.decomposition() == Decomposition::Components {
+            self.occupancy_by_components(policy, values)
+        } else {
+            self.occupancy_at(policy, values)
+        }
+    }
+
     /// The route [`solve`](Self::solve) takes with the present settings:
     /// [`Decomposition::Components`] or [`Decomposition::WholeModel`] (`Auto` resolved).
     pub fn decomposition(&self) -> Decomposition {
