@@ -31,7 +31,8 @@
 //! `--users=a,b` replaces the user counts of `cells`, `--points=a,b` the point counts of
 //! `clustering`, `--cells=a,b` the cell counts of `cells` and `--k=a,b` the K of `clustering`.
 //! Annealing settings: `--beta-min=`, `--beta-max=`, `--growth=`, `--perturbation=`,
-//! `--rounds=` (centroid rounds per β), `--depth=` (depth of the Anderson acceleration of
+//! `--rounds=` (centroid rounds per β), `--tolerance=` (their stopping tolerance, relative
+//! to the spread), `--depth=` (depth of the Anderson acceleration of
 //! the centroid rounds, 0: plain rounds), `--lu` / `--krylov` (policy-evaluation solver);
 //! `--seeds=N` runs clustering with perturbation seeds 0..N and reports every single-run
 //! ratio (seed 0, the worst and the best in the table, all of them below it); `--spread-init` starts the facilities at
@@ -108,6 +109,8 @@ fn options() -> Options {
             o.settings.perturbation = v.parse().expect("a number");
         } else if let Some(v) = arg.strip_prefix("--rounds=") {
             o.settings.max_parameter_iterations = v.parse().expect("a count");
+        } else if let Some(v) = arg.strip_prefix("--tolerance=") {
+            o.settings.parameter_tolerance = v.parse().expect("a number");
         } else if let Some(v) = arg.strip_prefix("--depth=") {
             o.settings.acceleration_depth = v.parse().expect("a count");
         } else if let Some(v) = arg.strip_prefix("--seeds=") {

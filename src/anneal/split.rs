@@ -21,7 +21,9 @@
 //!    `β_c = 1/(2λ_max(C_g))` (for a one-hop squared-distance cost, e.g. clustering, exactly
 //!    where a single codevector stops being a minimum of `𝒱`; for multi-hop costs the same
 //!    test on the one-hop part) takes a parked copy, and the two are placed at
-//!    `θ_g ± (δ/2) v` along the principal eigenvector `v` of `C_g`; earliest `β_c` (largest
+//!    `θ_g ± y v` along the principal eigenvector `v` of `C_g`, `y` the larger of `δ/2` and
+//!    the pitchfork half-separation of a Gaussian cluster at this β (where the split settles,
+//!    `pitchfork_half_separation`); earliest `β_c` (largest
 //!    `λ_max`) first. A facility with another one closer than the critical length
 //!    `1/√(2β)` is not yet **resolved** (the two halves of a fresh split separate slowly
 //!    near the critical β, and until then their covariances still look like their parent's)

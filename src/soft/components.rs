@@ -361,7 +361,7 @@ impl SoftSolver<'_> {
         let states = comps.states(c);
         if warm {
             let h: Vec<f64> = states.iter().map(|&s| self.v[s as usize]).collect();
-            if self.partition_with(comps, c, &h).is_ok() {
+            if let Ok(true) = self.partition_with(comps, c, &h) {
                 return Ok(());
             }
         }
@@ -386,12 +386,22 @@ impl SoftSolver<'_> {
         for (&s, &x) in states.iter().zip(&saved) {
             self.v[s as usize] = x;
         }
-        self.partition_with(comps, c, &h)
+        if self.partition_with(comps, c, &h)? {
+            return Ok(());
+        }
+        Err(Error::Divergence {
+            beta: self.beta,
+            state: states[0] as usize,
+            value: f64::NEG_INFINITY,
+            cause: divergence_cause(&self.model),
+        })
     }
 
     /// [`partition_component`](Self::partition_component) with the reference `h` (in the
-    /// component's order).
-    fn partition_with(&mut self, comps: &Components, c: usize, h: &[f64]) -> Result<()> {
+    /// component's order): `false` where the system has no positive solution (the free
+    /// energy diverges; the caller names the cause, which costs a pass over the model, only
+    /// when it reports it).
+    fn partition_with(&mut self, comps: &Components, c: usize, h: &[f64]) -> Result<bool> {
         let states = comps.states(c);
         let beta = self.beta;
         let mut exits = Vec::with_capacity(states.len());
@@ -423,17 +433,12 @@ impl SoftSolver<'_> {
         factor.solve_in_place(&mut exits, false);
         let positive = |y: &[f64]| y.iter().all(|v| *v > 0.0 && v.is_finite());
         if !(positive(&x) && positive(&exits)) {
-            return Err(Error::Divergence {
-                beta,
-                state: states[0] as usize,
-                value: f64::NEG_INFINITY,
-                cause: divergence_cause(&self.model),
-            });
+            return Ok(false);
         }
         for ((&s, &hs), &z) in states.iter().zip(h).zip(&exits) {
             self.v[s as usize] = hs - z.ln() / beta;
         }
-        Ok(())
+        Ok(true)
     }
 
     /// `tv = T(v)` and `lambda = Λ(v)` on `states`; returns `max |T(v) - v|` over them.
