@@ -50,9 +50,10 @@ fn terms_of(model: &CompiledModel) -> Result<Arc<SquaredDistances>> {
 /// history starts again and the next trials wait: 1 plain round after the first dropped
 /// trial, twice as many after each further one in a row (at most [`MAX_PAUSE`]). While the
 /// rounds escape a saddle (a fresh split widening, where the extrapolation points back to the
-/// coincident pair and every trial raises `𝒱`) this spares a solve per round. Every round keeps `𝒱` non-increasing, and the rounds stop where
-/// `‖T(θ) - θ‖` falls below the tolerance, at a fixed point of `T` as before. No
-/// acceleration with exclusion constraints (the projected step is the test there).
+/// coincident pair and every trial raises `𝒱`) this spares a solve per round. Every round
+/// keeps `𝒱` non-increasing, and the rounds stop where `‖T(θ) - θ‖` falls below the
+/// tolerance, at a fixed point of `T` as before. No acceleration with exclusion constraints
+/// (the projected step is the test there).
 pub(super) fn centroid_rounds<'m, S: Drivable<'m>>(
     solver: &mut S,
     params: &mut Parameters,

@@ -369,6 +369,64 @@ mod tests {
         }
     }
 
+    /// The one-pass costs and row costs of every block dimension (1 to 3 fixed at compile
+    /// time, others at run time) against the per-entry sum of `entry_cost` and the rows'
+    /// probability-weighted sums.
+    #[test]
+    fn costs_and_row_costs_in_one_pass_equal_the_per_entry_sums() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        for dim in 1..=5usize {
+            let blocks = 7;
+            let x: Vec<f64> = (0..blocks * dim)
+                .map(|_| rng.random::<f64>() * 10.0 - 5.0)
+                .collect();
+            let (mut starts, mut terms) = (vec![0u32], Vec::new());
+            let entries = 40;
+            for _ in 0..entries {
+                for _ in 0..rng.random_range(0..3) {
+                    let a = rng.random_range(0..blocks);
+                    let b = (a + 1 + rng.random_range(0..blocks - 1)) % blocks;
+                    terms.push(Term {
+                        a: (a * dim) as u32,
+                        b: (b * dim) as u32,
+                        weight: rng.random::<f64>(),
+                    });
+                }
+                starts.push(terms.len() as u32);
+            }
+            let sq = SquaredDistances { dim, starts, terms };
+            let rest: Vec<f64> = (0..entries).map(|_| rng.random::<f64>()).collect();
+            let prob: Vec<f64> = (0..entries).map(|_| rng.random::<f64>()).collect();
+            // rows of 1 to 4 entries
+            let mut row_entries = vec![0u32];
+            while (*row_entries.last().unwrap() as usize) < entries {
+                let next =
+                    (*row_entries.last().unwrap() as usize + rng.random_range(1..5)).min(entries);
+                row_entries.push(next as u32);
+            }
+            let rows = row_entries.len() - 1;
+            let (mut cost, mut row_cost) = (vec![0.0; entries], vec![0.0; rows]);
+            sq.costs_into(&x, (&rest, &prob, &row_entries), &mut cost, &mut row_cost);
+            for k in 0..entries {
+                let expected = rest[k] + sq.entry_cost(k, &x);
+                assert!(
+                    (cost[k] - expected).abs() <= 1e-12 * (1.0 + expected.abs()),
+                    "dim {dim}, entry {k}"
+                );
+            }
+            for r in 0..rows {
+                let (lo, hi) = (row_entries[r] as usize, row_entries[r + 1] as usize);
+                let expected: f64 = (lo..hi)
+                    .map(|k| prob[k] * (rest[k] + sq.entry_cost(k, &x)))
+                    .sum();
+                assert!(
+                    (row_cost[r] - expected).abs() <= 1e-12 * (1.0 + expected.abs()),
+                    "dim {dim}, row {r}"
+                );
+            }
+        }
+    }
+
     #[test]
     fn terms_of_different_dimensions_are_refused() {
         let model = Offset(Clustering::new(&[[0.0, 0.0], [1.0, 1.0]], 2).unwrap(), true);
