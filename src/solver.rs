@@ -93,6 +93,9 @@ pub(crate) trait Drivable<'m>: FixedPointSolver<'m> {
     /// The best deterministic routes this solver can name at the present θ, with their hard
     /// cost (the re-routing step of annealing's hard polish).
     fn best_routes(&mut self) -> Result<HardEvaluation>;
+    /// Whether the solves' divergences name their cause (a pass over the model); off for a
+    /// series of trial solves whose divergences are dropped. (Only [`SoftSolver`] skips it.)
+    fn set_divergence_diagnosis(&mut self, _on: bool) {}
     /// The work of the solve that gave `solution`: Bellman backups, or outer iterations
     /// (each one backup and one policy evaluation) with constraints.
     fn sweeps(solution: &Self::Solution) -> usize;
@@ -208,6 +211,9 @@ impl<'m> FixedPointSolver<'m> for SoftSolver<'m> {
 
 impl<'m> Drivable<'m> for SoftSolver<'m> {
     const RELOCATABLE: bool = true;
+    fn set_divergence_diagnosis(&mut self, on: bool) {
+        SoftSolver::set_divergence_diagnosis(self, on)
+    }
     /// By the second-order adjoint (with the ∂p terms where transitions depend on θ,
     /// docs/math.md §9).
     fn tracking_curvature(

@@ -99,8 +99,12 @@ pub(super) fn centroid_rounds<'m, S: Drivable<'m>>(
                 params.as_mut_slice()[i] = *x;
             }
             solver.set_parameters(params)?;
-            let kept = match solver.solve() {
-                Ok(s) => s.as_ref().free_energy <= free_energy,
+            // (a divergence drops the trial: no diagnosis for it)
+            solver.set_divergence_diagnosis(false);
+            let solved = solver.solve().map(|s| s.as_ref().free_energy);
+            solver.set_divergence_diagnosis(true);
+            let kept = match solved {
+                Ok(f) => f <= free_energy,
                 Err(e) if critical_or_singular(&e) => false,
                 Err(e) => return Err(e),
             };
@@ -118,8 +122,10 @@ pub(super) fn centroid_rounds<'m, S: Drivable<'m>>(
         // cost (𝒱 = -∞, see [`near_critical`](super::annealer::near_critical)). Every point
         // between the old and new θ₂ still satisfies F(μ, θ) ≤ F(μ, θ_old) (Q is convex), so
         // halving the step keeps 𝒱 non-increasing.
+        // (the divergences met on the way are dropped: no diagnosis for them)
+        solver.set_divergence_diagnosis(false);
         let mut fraction = 1.0;
-        let moved_to_finite = loop {
+        let mut halve = || loop {
             for ((&i, b), t) in manipulable.iter().zip(&before).zip(&target) {
                 params.as_mut_slice()[i] = b + fraction * (t - b);
             }
@@ -128,12 +134,15 @@ pub(super) fn centroid_rounds<'m, S: Drivable<'m>>(
             }
             solver.set_parameters(params)?;
             match solver.solve() {
-                Ok(_) => break true,
+                Ok(_) => break Ok(true),
                 Err(e) if critical_or_singular(&e) && fraction > 1e-6 => fraction *= 0.5,
-                Err(e) if critical_or_singular(&e) => break false,
-                Err(e) => return Err(e),
+                Err(e) if critical_or_singular(&e) => break Ok(false),
+                Err(e) => break Err(e),
             }
         };
+        let moved_to_finite = halve();
+        solver.set_divergence_diagnosis(true);
+        let moved_to_finite = moved_to_finite?;
         if !moved_to_finite {
             // no finite move: stay put at this β
             for (&i, b) in manipulable.iter().zip(&before) {

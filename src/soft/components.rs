@@ -26,7 +26,6 @@ use super::{
 use crate::engine::bellman;
 use crate::engine::block_triangular::BlockFactor;
 use crate::engine::components::{Components, Step};
-use crate::engine::divergence::divergence_cause;
 use crate::error::{Error, Result};
 
 /// What the components' solves add up to.
@@ -190,7 +189,7 @@ impl SoftSolver<'_> {
             beta: self.beta,
             state: states[i] as usize,
             value: values[i],
-            cause: divergence_cause(&self.model),
+            cause: self.divergence_cause(),
         }
     }
 
@@ -393,7 +392,7 @@ impl SoftSolver<'_> {
             beta: self.beta,
             state: states[0] as usize,
             value: f64::NEG_INFINITY,
-            cause: divergence_cause(&self.model),
+            cause: self.divergence_cause(),
         })
     }
 
@@ -534,5 +533,39 @@ impl SoftSolver<'_> {
             let values = self.component_values(states);
             Err(self.divergence_in(states, &values))
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::error::{DivergenceCause, Error};
+    use crate::models::relay::RelayNetwork;
+    use crate::{Decomposition, Role, SoftSettings, SoftSolver};
+
+    fn cause(solver: &mut SoftSolver) -> DivergenceCause {
+        match solver.solve() {
+            Err(Error::Divergence { cause, .. }) => cause,
+            other => panic!("expected a divergence, got {other:?}"),
+        }
+    }
+
+    /// Two coincident relays hop to each other at cost 0, a loop of non-positive cost that
+    /// diverges at every β: the diagnosis names it; switched off, the divergence is still
+    /// reported but without it; switched on again, named again.
+    #[test]
+    fn divergences_name_their_cause_unless_the_diagnosis_is_off() {
+        let relays = vec![[1.0, 0.0], [1.0, 0.0]];
+        let net = RelayNetwork::new(&[[0.0, 0.0]], relays, [3.0, 0.0], 1.0, Role::Fixed).unwrap();
+        let settings = SoftSettings::default().decomposition(Decomposition::Components);
+        let mut solver = SoftSolver::new(&net, 2.0, settings).unwrap();
+        let named = cause(&mut solver);
+        assert!(
+            matches!(named, DivergenceCause::NonPositiveCycle { .. }),
+            "{named:?}"
+        );
+        solver.set_divergence_diagnosis(false);
+        assert_eq!(cause(&mut solver), DivergenceCause::Entropy);
+        solver.set_divergence_diagnosis(true);
+        assert_eq!(cause(&mut solver), named);
     }
 }

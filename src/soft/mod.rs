@@ -43,7 +43,7 @@ use crate::engine::bellman::{self, Temperature};
 use crate::engine::divergence::divergence_cause;
 use crate::engine::evaluation::PolicyEvaluator;
 use crate::engine::partition;
-use crate::error::{Error, Result};
+use crate::error::{DivergenceCause, Error, Result};
 use crate::hard::{self, solve_hard_with, HardEvaluation, HardSettings};
 use crate::model::compiled::CompiledModel;
 use crate::model::params::Parameters;
@@ -100,6 +100,8 @@ pub struct SoftSolver<'m> {
     known_to_exist: bool,
     /// Scratch rows of the hard reference of the partition function by components.
     hard_rows: Vec<u32>,
+    /// Whether a divergence names its cause ([`set_divergence_diagnosis`](Self::set_divergence_diagnosis)).
+    diagnose: bool,
     /// The `Λ` and policy buffers of the last dropped solution, which the next solution
     /// takes over instead of allocating (see [`fixed_point`](Self::fixed_point)).
     spare: (Vec<f64>, Vec<f64>),
@@ -157,6 +159,7 @@ impl<'m> SoftSolver<'m> {
             exact_existence: model.gamma() == 1.0 && partition::is_deterministic(&model),
             known_to_exist: false,
             hard_rows: Vec::new(),
+            diagnose: true,
             spare: (Vec::new(), Vec::new()),
             model,
         })
@@ -283,7 +286,24 @@ impl<'m> SoftSolver<'m> {
             beta: self.beta,
             state,
             value: v[state],
-            cause: divergence_cause(&self.model),
+            cause: self.divergence_cause(),
+        }
+    }
+
+    /// Whether the solves' [`Error::Divergence`] name their cause (on by default). The
+    /// diagnosis is a pass over the model; a caller that drops the divergences of a series
+    /// of trial solves (the annealer's step halving near a critical β) turns it off for them,
+    /// and their errors then say [`DivergenceCause::Entropy`] without looking.
+    pub(crate) fn set_divergence_diagnosis(&mut self, on: bool) {
+        self.diagnose = on;
+    }
+
+    /// The cause a divergence of the present model names ([`set_divergence_diagnosis`](Self::set_divergence_diagnosis)).
+    fn divergence_cause(&self) -> DivergenceCause {
+        if self.diagnose {
+            divergence_cause(&self.model)
+        } else {
+            DivergenceCause::Entropy
         }
     }
 
