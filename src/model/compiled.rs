@@ -387,6 +387,9 @@ impl<'m> CompiledModel<'m> {
             Some(Ok(Some(terms))) => Some(Arc::clone(terms)),
             _ => None,
         };
+        if terms.is_some() {
+            self.cost_rest.resize(self.succ.len(), 0.0);
+        }
         for r in 0..self.num_rows() {
             let (s, a) = (self.row_state[r] as usize, self.row_action[r] as usize);
             let mut acc = 0.0;
@@ -395,17 +398,12 @@ impl<'m> CompiledModel<'m> {
                 let c = self.model.cost(s, a, next, &self.params);
                 check_cost(c, (s, a, next))?;
                 self.cost[k] = c;
+                if let Some(terms) = &terms {
+                    self.cost_rest[k] = c - terms.entry_cost(k, self.params.as_slice());
+                }
                 acc += self.prob[k] * c;
             }
             self.row_cost[r] = acc;
-        }
-        if let Some(terms) = terms {
-            // c₀ = c - Σ_i w_i ‖θ_{A_i} - θ_{B_i}‖²
-            self.cost_rest.resize(self.succ.len(), 0.0);
-            terms.entry_costs(self.params.as_slice(), &mut self.cost_rest);
-            for (rest, &c) in self.cost_rest.iter_mut().zip(&self.cost) {
-                *rest = c - *rest;
-            }
         }
         Ok(())
     }
@@ -415,20 +413,18 @@ impl<'m> CompiledModel<'m> {
     /// costs; valid while only manipulable blocks moved since then, or any block when the
     /// model declares `c₀` constant.
     fn evaluate_squared_distance_costs(&mut self, terms: &SquaredDistances) -> Result<()> {
-        terms.entry_costs(self.params.as_slice(), &mut self.cost);
-        for r in 0..self.row_state.len() {
-            let mut acc = 0.0;
-            let entries = self.row_entries[r] as usize..self.row_entries[r + 1] as usize;
-            for k in entries {
-                let c = self.cost_rest[k] + self.cost[k];
-                if !c.is_finite() {
-                    let (s, a) = (self.row_state[r] as usize, self.row_action[r] as usize);
-                    check_cost(c, (s, a, self.succ[k] as usize))?;
-                }
-                self.cost[k] = c;
-                acc += self.prob[k] * c;
+        terms.costs_into(
+            self.params.as_slice(),
+            (&self.cost_rest, &self.prob, &self.row_entries),
+            &mut self.cost,
+            &mut self.row_cost,
+        );
+        // a non-finite cost leaves its row cost non-finite (p > 0 on every entry)
+        for r in (0..self.row_cost.len()).filter(|&r| !self.row_cost[r].is_finite()) {
+            let (s, a) = (self.row_state[r] as usize, self.row_action[r] as usize);
+            for k in self.entries(r) {
+                check_cost(self.cost[k], (s, a, self.succ[k] as usize))?;
             }
-            self.row_cost[r] = acc;
         }
         Ok(())
     }

@@ -117,29 +117,61 @@ impl SquaredDistances {
         &self.terms[self.starts[k] as usize..self.starts[k + 1] as usize]
     }
 
-    /// `out[k] = Σ_i w_i ‖θ_{A_i} - θ_{B_i}‖²` of every entry `k` at the parameter vector `x`.
-    pub(crate) fn entry_costs(&self, x: &[f64], out: &mut [f64]) {
+    /// `Σ_i w_i ‖θ_{A_i} - θ_{B_i}‖²` of entry `k` at the parameter vector `x`.
+    #[inline]
+    pub(crate) fn entry_cost(&self, k: usize, x: &[f64]) -> f64 {
+        let dim = self.dim;
+        self.terms(k)
+            .iter()
+            .map(|t| {
+                let (a, b) = (&x[t.a as usize..][..dim], &x[t.b as usize..][..dim]);
+                t.weight * squared_distance(a, b)
+            })
+            .sum()
+    }
+
+    /// The costs `cost[k] = rest[k] + Σ_i w_i ‖θ_{A_i} - θ_{B_i}‖²` of every entry at the
+    /// parameter vector `x` and the row costs `row_cost[r] = Σ_k p_k cost[k]` of the rows
+    /// `row_entries` delimits (`prob` the entries' probabilities), in one pass; the blocks'
+    /// dimension is fixed at compile time for the common dimensions 1 to 3.
+    pub(crate) fn costs_into(
+        &self,
+        x: &[f64],
+        (rest, prob, row_entries): (&[f64], &[f64], &[u32]),
+        cost: &mut [f64],
+        row_cost: &mut [f64],
+    ) {
+        let rows = (rest, prob, row_entries);
         match self.dim {
-            1 => self.entry_costs_in::<1>(x, out),
-            2 => self.entry_costs_in::<2>(x, out),
-            3 => self.entry_costs_in::<3>(x, out),
-            _ => self.entry_costs_in::<0>(x, out),
+            1 => self.costs_of_dim::<1>(x, rows, cost, row_cost),
+            2 => self.costs_of_dim::<2>(x, rows, cost, row_cost),
+            3 => self.costs_of_dim::<3>(x, rows, cost, row_cost),
+            _ => self.costs_of_dim::<0>(x, rows, cost, row_cost),
         }
     }
 
-    /// [`entry_costs`](Self::entry_costs) with the blocks' dimension `D` known to the
-    /// compiler (`D = 0`: the dimension read at run time).
-    fn entry_costs_in<const D: usize>(&self, x: &[f64], out: &mut [f64]) {
+    /// [`costs_into`](Self::costs_into) for blocks of dimension `D` (0: `self.dim`, known only
+    /// at run time).
+    fn costs_of_dim<const D: usize>(
+        &self,
+        x: &[f64],
+        (rest, prob, row_entries): (&[f64], &[f64], &[u32]),
+        cost: &mut [f64],
+        row_cost: &mut [f64],
+    ) {
         let dim = if D == 0 { self.dim } else { D };
-        for (c, k) in out.iter_mut().zip(self.starts.windows(2)) {
-            let terms = &self.terms[k[0] as usize..k[1] as usize];
-            *c = terms
-                .iter()
-                .map(|t| {
+        for (rc, ends) in row_cost.iter_mut().zip(row_entries.windows(2)) {
+            let mut acc = 0.0;
+            for k in ends[0] as usize..ends[1] as usize {
+                let mut c = rest[k];
+                for t in &self.terms[self.starts[k] as usize..self.starts[k + 1] as usize] {
                     let (a, b) = (&x[t.a as usize..][..dim], &x[t.b as usize..][..dim]);
-                    t.weight * squared_distance(a, b)
-                })
-                .sum();
+                    c += t.weight * squared_distance(a, b);
+                }
+                cost[k] = c;
+                acc += prob[k] * c;
+            }
+            *rc = acc;
         }
     }
 
@@ -151,10 +183,19 @@ impl SquaredDistances {
         model: &CompiledModel,
         w: &[f64],
         policy: &[f64],
-        f: impl FnMut(usize, usize, f64),
+        mut f: impl FnMut(usize, usize, f64),
     ) {
-        let rows = model.num_rows().min(policy.len());
-        self.for_each_weighted_term(model, rows, |r| w[model.row_state(r)] * policy[r], f);
+        let rows = model.rows_ref();
+        let states = model.num_states().min(w.len());
+        for (s, &ws) in w.iter().enumerate().take(states) {
+            // (the rows of a state are contiguous, and the policy has one entry per row)
+            for r in rows.rows(s).take_while(|&r| r < policy.len()) {
+                let flow_row = ws * policy[r];
+                if flow_row != 0.0 {
+                    self.for_each_row_term(&rows, r, flow_row, &mut f);
+                }
+            }
+        }
     }
 
     /// `grad += Σ_r row_weight(r) Σ_k p_k ∂c_k/∂θ` at the parameter vector `x` for costs
@@ -181,45 +222,43 @@ impl SquaredDistances {
     fn add_gradient_in<const D: usize>(
         &self,
         model: &CompiledModel,
-        row_weight: impl FnMut(usize) -> f64,
+        mut row_weight: impl FnMut(usize) -> f64,
         x: &[f64],
         grad: &mut [f64],
     ) {
         let dim = if D == 0 { self.dim } else { D };
-        self.for_each_weighted_term(model, model.num_rows(), row_weight, |a, b, coef| {
+        let rows = model.rows_ref();
+        let mut add = |a: usize, b: usize, coef: f64| {
             for i in 0..dim {
                 let g = 2.0 * coef * (x[a + i] - x[b + i]);
                 grad[a + i] += g;
                 grad[b + i] -= g;
             }
-        });
+        };
+        for r in 0..model.num_rows() {
+            let flow_row = row_weight(r);
+            if flow_row != 0.0 {
+                self.for_each_row_term(&rows, r, flow_row, &mut add);
+            }
+        }
     }
 
-    /// Calls `f(a, b, c)` for every term with a non-zero coefficient `c = ν_k w_i`,
-    /// `ν_k = row_weight(r) p(s'|s,a)`, of the rows `0..rows`.
-    fn for_each_weighted_term(
+    /// Calls `f(a, b, c)` for every term of row `r`'s entries with a non-zero coefficient
+    /// `c = flow_row · p_k w_i`.
+    #[inline]
+    fn for_each_row_term(
         &self,
-        model: &CompiledModel,
-        rows: usize,
-        mut row_weight: impl FnMut(usize) -> f64,
-        mut f: impl FnMut(usize, usize, f64),
+        rows: &RowsRef,
+        r: usize,
+        flow_row: f64,
+        f: &mut impl FnMut(usize, usize, f64),
     ) {
-        let RowsRef {
-            row_entries, prob, ..
-        } = model.rows_ref();
-        for (r, k) in row_entries.windows(2).take(rows).enumerate() {
-            let flow_row = row_weight(r);
-            if flow_row == 0.0 {
-                continue;
-            }
-            let (k0, k1) = (k[0] as usize, k[1] as usize);
-            for (&p, k) in prob[k0..k1].iter().zip(k0..) {
-                let flow = flow_row * p;
-                for t in self.terms(k) {
-                    let coef = flow * t.weight;
-                    if coef != 0.0 {
-                        f(t.a as usize, t.b as usize, coef);
-                    }
+        for k in rows.entries(r) {
+            let flow = flow_row * rows.prob[k];
+            for t in &self.terms[self.starts[k] as usize..self.starts[k + 1] as usize] {
+                let coef = flow * t.weight;
+                if coef != 0.0 {
+                    f(t.a as usize, t.b as usize, coef);
                 }
             }
         }
@@ -386,6 +425,64 @@ mod tests {
             prop_assert_eq!(got.len(), expected.len());
             for (pair, c) in &expected {
                 prop_assert!((got[pair] - c).abs() <= 1e-12 * c.abs(), "{:?}: {} vs {}", pair, got[pair], c);
+            }
+        }
+    }
+
+    /// The one-pass costs and row costs of every block dimension (1 to 3 fixed at compile
+    /// time, others at run time) against the per-entry sum of `entry_cost` and the rows'
+    /// probability-weighted sums.
+    #[test]
+    fn costs_and_row_costs_in_one_pass_equal_the_per_entry_sums() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        for dim in 1..=5usize {
+            let blocks = 7;
+            let x: Vec<f64> = (0..blocks * dim)
+                .map(|_| rng.random::<f64>() * 10.0 - 5.0)
+                .collect();
+            let (mut starts, mut terms) = (vec![0u32], Vec::new());
+            let entries = 40;
+            for _ in 0..entries {
+                for _ in 0..rng.random_range(0..3) {
+                    let a = rng.random_range(0..blocks);
+                    let b = (a + 1 + rng.random_range(0..blocks - 1)) % blocks;
+                    terms.push(Term {
+                        a: (a * dim) as u32,
+                        b: (b * dim) as u32,
+                        weight: rng.random::<f64>(),
+                    });
+                }
+                starts.push(terms.len() as u32);
+            }
+            let sq = SquaredDistances { dim, starts, terms };
+            let rest: Vec<f64> = (0..entries).map(|_| rng.random::<f64>()).collect();
+            let prob: Vec<f64> = (0..entries).map(|_| rng.random::<f64>()).collect();
+            // rows of 1 to 4 entries
+            let mut row_entries = vec![0u32];
+            while (*row_entries.last().unwrap() as usize) < entries {
+                let next =
+                    (*row_entries.last().unwrap() as usize + rng.random_range(1..5)).min(entries);
+                row_entries.push(next as u32);
+            }
+            let rows = row_entries.len() - 1;
+            let (mut cost, mut row_cost) = (vec![0.0; entries], vec![0.0; rows]);
+            sq.costs_into(&x, (&rest, &prob, &row_entries), &mut cost, &mut row_cost);
+            for k in 0..entries {
+                let expected = rest[k] + sq.entry_cost(k, &x);
+                assert!(
+                    (cost[k] - expected).abs() <= 1e-12 * (1.0 + expected.abs()),
+                    "dim {dim}, entry {k}"
+                );
+            }
+            for r in 0..rows {
+                let (lo, hi) = (row_entries[r] as usize, row_entries[r + 1] as usize);
+                let expected: f64 = (lo..hi)
+                    .map(|k| prob[k] * (rest[k] + sq.entry_cost(k, &x)))
+                    .sum();
+                assert!(
+                    (row_cost[r] - expected).abs() <= 1e-12 * (1.0 + expected.abs()),
+                    "dim {dim}, row {r}"
+                );
             }
         }
     }

@@ -26,7 +26,6 @@ use super::{
 use crate::engine::bellman;
 use crate::engine::block_triangular::BlockFactor;
 use crate::engine::components::{Components, Step};
-use crate::engine::divergence::divergence_cause;
 use crate::error::{Error, Result};
 
 /// What the components' solves add up to.
@@ -111,6 +110,77 @@ impl SoftSolver<'_> {
         })
     }
 
+    /// The occupancy `w = (I - γP_π)⁻ᵀ ρ` of the row policy `policy` (as
+    /// [`occupancy_at`](Self::occupancy_at)), by components without assembling `I - γP_π`
+    /// (docs/math.md §10): in topological order (sources first) every flow into a component
+    /// comes from components already done, so a trivial state's `w(s)` is final when its step
+    /// comes and it pushes `γ w(s) π(a|s) p(s'|s,a)` to its successors, while a cyclic
+    /// component first solves `(I - γP_π)_{CC}ᵀ w_C = ρ_C + inflow` by the LU of its block
+    /// and then pushes its flows out of the component. One pass over the rows with
+    /// non-zero weight.
+    pub(crate) fn occupancy_by_components(
+        &self,
+        policy: &[f64],
+        values: &[f64],
+    ) -> Result<Vec<f64>> {
+        let comps = self.model.components();
+        let rows = self.model.rows_ref();
+        let gamma = self.model.gamma();
+        let mut w = self.model.weights().to_vec();
+        // pushes γ w(s) π p along the entries of `s` that `outside` keeps
+        let push = |w: &mut [f64], s: usize, outside: &dyn Fn(usize) -> bool| {
+            let ws = gamma * w[s];
+            if ws == 0.0 {
+                return;
+            }
+            for r in rows.rows(s) {
+                let flow = ws * policy[r];
+                if flow == 0.0 {
+                    continue;
+                }
+                for k in rows.entries(r) {
+                    let t = rows.succ[k] as usize;
+                    if outside(t) {
+                        w[t] += flow * rows.prob[k];
+                    }
+                }
+            }
+        };
+        let mut block = Vec::new();
+        for &step in comps.schedule().iter().rev() {
+            match step {
+                Step::Trivial { first, end } => {
+                    for s in first as usize..end as usize {
+                        push(&mut w, s, &|_| true);
+                    }
+                }
+                Step::Cyclic(c) => {
+                    let (c, states) = (c as usize, comps.states(c as usize));
+                    block.clear();
+                    block.extend(states.iter().map(|&s| w[s as usize]));
+                    BlockFactor::new(&self.model, &comps, c, policy)?
+                        .solve_in_place(&mut block, true);
+                    for (&s, &x) in states.iter().zip(&block) {
+                        w[s as usize] = x;
+                    }
+                    for &s in states {
+                        push(&mut w, s as usize, &|t| comps.component_of(t) != c);
+                    }
+                }
+            }
+        }
+        if let Some(s) = w.iter().position(|x| !x.is_finite()) {
+            return Err(Error::LinearSolve {
+                reason: format!(
+                    "the occupancy system of a component is singular: w({s}) = {}",
+                    w[s]
+                ),
+            });
+        }
+        self.check_occupancy(&w, values)?;
+        Ok(w)
+    }
+
     /// [`Error::Divergence`] naming the state of `states` whose value (in `values`, same
     /// order) is non-finite or else largest in magnitude.
     fn divergence_in(&self, states: &[u32], values: &[f64]) -> Error {
@@ -119,7 +189,7 @@ impl SoftSolver<'_> {
             beta: self.beta,
             state: states[i] as usize,
             value: values[i],
-            cause: divergence_cause(&self.model),
+            cause: self.divergence_cause(),
         }
     }
 
@@ -290,7 +360,7 @@ impl SoftSolver<'_> {
         let states = comps.states(c);
         if warm {
             let h: Vec<f64> = states.iter().map(|&s| self.v[s as usize]).collect();
-            if self.partition_with(comps, c, &h).is_ok() {
+            if let Ok(true) = self.partition_with(comps, c, &h) {
                 return Ok(());
             }
         }
@@ -315,12 +385,22 @@ impl SoftSolver<'_> {
         for (&s, &x) in states.iter().zip(&saved) {
             self.v[s as usize] = x;
         }
-        self.partition_with(comps, c, &h)
+        if self.partition_with(comps, c, &h)? {
+            return Ok(());
+        }
+        Err(Error::Divergence {
+            beta: self.beta,
+            state: states[0] as usize,
+            value: f64::NEG_INFINITY,
+            cause: self.divergence_cause(),
+        })
     }
 
     /// [`partition_component`](Self::partition_component) with the reference `h` (in the
-    /// component's order).
-    fn partition_with(&mut self, comps: &Components, c: usize, h: &[f64]) -> Result<()> {
+    /// component's order): `false` where the system has no positive solution (the free
+    /// energy diverges; the caller names the cause, which costs a pass over the model, only
+    /// when it reports it).
+    fn partition_with(&mut self, comps: &Components, c: usize, h: &[f64]) -> Result<bool> {
         let states = comps.states(c);
         let beta = self.beta;
         let mut exits = Vec::with_capacity(states.len());
@@ -352,17 +432,12 @@ impl SoftSolver<'_> {
         factor.solve_in_place(&mut exits, false);
         let positive = |y: &[f64]| y.iter().all(|v| *v > 0.0 && v.is_finite());
         if !(positive(&x) && positive(&exits)) {
-            return Err(Error::Divergence {
-                beta,
-                state: states[0] as usize,
-                value: f64::NEG_INFINITY,
-                cause: divergence_cause(&self.model),
-            });
+            return Ok(false);
         }
         for ((&s, &hs), &z) in states.iter().zip(h).zip(&exits) {
             self.v[s as usize] = hs - z.ln() / beta;
         }
-        Ok(())
+        Ok(true)
     }
 
     /// `tv = T(v)` and `lambda = Λ(v)` on `states`; returns `max |T(v) - v|` over them.
@@ -458,5 +533,39 @@ impl SoftSolver<'_> {
             let values = self.component_values(states);
             Err(self.divergence_in(states, &values))
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::error::{DivergenceCause, Error};
+    use crate::models::relay::RelayNetwork;
+    use crate::{Decomposition, Role, SoftSettings, SoftSolver};
+
+    fn cause(solver: &mut SoftSolver) -> DivergenceCause {
+        match solver.solve() {
+            Err(Error::Divergence { cause, .. }) => cause,
+            other => panic!("expected a divergence, got {other:?}"),
+        }
+    }
+
+    /// Two coincident relays hop to each other at cost 0, a loop of non-positive cost that
+    /// diverges at every β: the diagnosis names it; switched off, the divergence is still
+    /// reported but without it; switched on again, named again.
+    #[test]
+    fn divergences_name_their_cause_unless_the_diagnosis_is_off() {
+        let relays = vec![[1.0, 0.0], [1.0, 0.0]];
+        let net = RelayNetwork::new(&[[0.0, 0.0]], relays, [3.0, 0.0], 1.0, Role::Fixed).unwrap();
+        let settings = SoftSettings::default().decomposition(Decomposition::Components);
+        let mut solver = SoftSolver::new(&net, 2.0, settings).unwrap();
+        let named = cause(&mut solver);
+        assert!(
+            matches!(named, DivergenceCause::NonPositiveCycle { .. }),
+            "{named:?}"
+        );
+        solver.set_divergence_diagnosis(false);
+        assert_eq!(cause(&mut solver), DivergenceCause::Entropy);
+        solver.set_divergence_diagnosis(true);
+        assert_eq!(cause(&mut solver), named);
     }
 }
