@@ -120,7 +120,13 @@ impl SquaredDistances {
     /// `Σ_i w_i ‖θ_{A_i} - θ_{B_i}‖²` of entry `k` at the parameter vector `x`.
     #[inline]
     pub(crate) fn entry_cost(&self, k: usize, x: &[f64]) -> f64 {
-        let dim = self.dim;
+        self.entry_cost_in(k, x, self.dim)
+    }
+
+    /// [`entry_cost`](Self::entry_cost) for blocks of dimension `dim` (a constant where the
+    /// caller's is one).
+    #[inline(always)]
+    fn entry_cost_in(&self, k: usize, x: &[f64], dim: usize) -> f64 {
         self.terms(k)
             .iter()
             .map(|t| {
@@ -163,11 +169,7 @@ impl SquaredDistances {
         for (rc, ends) in row_cost.iter_mut().zip(row_entries.windows(2)) {
             let mut acc = 0.0;
             for k in ends[0] as usize..ends[1] as usize {
-                let mut c = rest[k];
-                for t in &self.terms[self.starts[k] as usize..self.starts[k + 1] as usize] {
-                    let (a, b) = (&x[t.a as usize..][..dim], &x[t.b as usize..][..dim]);
-                    c += t.weight * squared_distance(a, b);
-                }
+                let c = rest[k] + self.entry_cost_in(k, x, dim);
                 cost[k] = c;
                 acc += prob[k] * c;
             }
