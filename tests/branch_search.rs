@@ -357,4 +357,35 @@ fn the_cli_flags_set_the_branch_search_and_refuse_it_outside_the_continuous_law(
         assert_eq!(code(&out), 2, "{flags:?}");
         assert!(stderr(&out).contains(needle), "{flags:?}: {}", stderr(&out));
     }
+    // a file's search under another law: the run goes without it and says so
+    let searching = serde_json::json!({
+        "horizon": 0.1, "integrator": "rk4", "time_step": 0.05, "output_interval": 0.05,
+        "branch_search": {"period": 0.1}
+    });
+    let doc: serde_json::Value = serde_json::from_str(&uav_file(searching)).unwrap();
+    let file = write(&dir, "two-uavs-searching.json", &doc);
+    for flags in [vec!["--law", "lyapunov"], vec!["--sampling-period", "0.05"]] {
+        let mut args = vec!["simulate", file.as_str(), "--quiet"];
+        args.extend(&flags);
+        let out = parasdm(&args);
+        assert_eq!(code(&out), 0, "{flags:?}: {}", stderr(&out));
+        assert!(
+            stderr(&out).contains("goes without it"),
+            "{flags:?}: {}",
+            stderr(&out)
+        );
+        assert!(json_of(&out)["steps"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|s| s["branch_switching"].is_null()));
+    }
+    // the same file under its own law: no note
+    let out = parasdm(&["simulate", file.as_str(), "--quiet"]);
+    assert_eq!(code(&out), 0, "{}", stderr(&out));
+    assert!(
+        !stderr(&out).contains("goes without it"),
+        "{}",
+        stderr(&out)
+    );
 }

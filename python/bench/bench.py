@@ -95,7 +95,39 @@ def mdp_figures(args):
     fastest = min(peers, key=lambda m: peers[m][0])
     print("QuantEcon's fastest: %s, %s%.1f× the DiscreteMDP call" % (
         fastest, "" if peers[fastest][2] else "≥ ", peers[fastest][0] / wall))
-    return peers[fastest][0] / wall
+    if not peers[fastest][2]:
+        return peers[fastest][0] / wall
+    # the fastest method again, in this process, alternating with the DiscreteMDP call so that
+    # both meet the same load; as many rounds as the budget allows (at most --repeats)
+    rounds = max(1, min(args.repeats, int(args.qe_budget / peers[fastest][0])))
+    qe_s, ours_s = interleaved(str(directory), fastest, solve, rounds)
+    print("| %s in this process, alternating with the call (best of %d) | %.3f s | %.1f× the call (%.4f s) |"
+          % (fastest, rounds, qe_s, qe_s / ours_s, ours_s), flush=True)
+    return qe_s / ours_s
+
+
+def interleaved(directory, method, solve, rounds):
+    """The shortest of `rounds` runs of QuantEcon's `method` (to epsilon = 1e-8 unless policy
+    iteration) and of `solve`, run one after the other in this process; each QuantEcon run is
+    checked against the reference values."""
+    import quantecon as qe
+    warnings.simplefilter("ignore")
+    header, d = load(directory)
+    q = sp.csr_matrix((d["prob"], d["succ"], d["ptr"]), shape=(header["rows"], header["states"]))
+    ddp = qe.markov.DiscreteDP(d["reward"], q, header["discount"], d["s"], d["a"])
+    kwargs = {} if method == "policy_iteration" else {"epsilon": 1e-8}
+    ddp.solve(method=method, max_iter=1, **kwargs)  # numba's JIT, outside the timing
+    qe_times, our_times = [], []
+    for _ in range(rounds):
+        t = time.perf_counter()
+        res = ddp.solve(method=method, **kwargs)
+        qe_times.append(time.perf_counter() - t)
+        if np.max(np.abs(-res.v - d["v_ref"])) >= 1e-6:
+            raise RuntimeError("QuantEcon's %s missed the reference values" % method)
+        t = time.perf_counter()
+        solve()
+        our_times.append(time.perf_counter() - t)
+    return min(qe_times), min(our_times)
 
 
 def bounded_peer(directory, method, budget):

@@ -155,7 +155,7 @@ fn law(args: &SimulateArgs, section: Option<&SolverSection>) -> Result<ControlLa
 
 /// The file's branch search with `--branch-search`, `--branch-margin`,
 /// `--branch-transfer-gain` and `--no-branch-search`: only under the continuous tracking law (a file's search is dropped
-/// with `--law lyapunov` or `--sampling-period`, a flag of it is then an error).
+/// with a note on stderr under `--law lyapunov` or `--sampling-period`, a flag of it is then an error).
 fn branch_search(
     args: &SimulateArgs,
     section: Option<&SolverSection>,
@@ -168,6 +168,9 @@ fn branch_search(
         if flagged {
             eprintln!("error: --branch-search, --branch-margin and --branch-transfer-gain belong to the continuous tracking law (no --law lyapunov, no --sampling-period)");
             return Err(Failure(2));
+        }
+        if section.is_some_and(|s| s.branch_search.is_some()) {
+            eprintln!("note: the file's solver.branch_search runs under the continuous tracking law only; this run (--law lyapunov or --sampling-period) goes without it");
         }
         return Ok(None);
     }
