@@ -4,7 +4,8 @@
    ``examples/export_mdp.rs``: 4 actions, 4 successors per row, γ = 0.95) against parasdm's
    own Rust solve of the same model (the ``export_mdp`` binary's re-timing, run from here)
    and against QuantEcon's fastest method, each QuantEcon method in a child process bounded to
-   a time budget (``--qe-budget``; a run stopped by it gives a lower bound); the conversion of
+   a time budget (``--qe-budget``; a run stopped by it gives a lower bound), the fastest one
+   again in this process (its own loop, then alternating with the call); the conversion of
    the inputs (numpy/scipy → the engine's arrays, and the engine's compile, done once by the
    constructor and kept) is reported separately.
 2. Sweep throughput: scenarios per second of the bundled UAV network (the t = 0 placement
@@ -97,19 +98,23 @@ def mdp_figures(args):
         fastest, "" if peers[fastest][2] else "≥ ", peers[fastest][0] / wall))
     if not peers[fastest][2]:
         return peers[fastest][0] / wall
-    # the fastest method again, in this process, alternating with the DiscreteMDP call so that
-    # both meet the same load; as many rounds as the budget allows (at most --repeats)
+    # the fastest method again, in this process: best of as many runs as the budget allows (at
+    # most --repeats) in a loop of its own, then the DiscreteMDP call's loop right after it, then
+    # the two alternating (each run of either after a run of the other: cold caches)
     rounds = max(1, min(args.repeats, int(args.qe_budget / peers[fastest][0])))
-    qe_s, ours_s = interleaved(str(directory), fastest, solve, rounds)
-    print("| %s in this process, alternating with the call (best of %d) | %.3f s | %.1f× the call (%.4f s) |"
-          % (fastest, rounds, qe_s, qe_s / ours_s, ours_s), flush=True)
-    return qe_s / ours_s
+    runs = in_process(str(directory), fastest, solve, rounds, args.repeats)
+    print("| in this process | QuantEcon's %s (s) | DiscreteMDP call (s) | ratio |" % fastest)
+    print("|---|---:|---:|---:|")
+    for name, (qe_s, ours_s) in runs.items():
+        print("| %s | %.3f | %.4f | %.1f× |" % (name, qe_s, ours_s, qe_s / ours_s), flush=True)
+    return runs
 
 
-def interleaved(directory, method, solve, rounds):
-    """The shortest of `rounds` runs of QuantEcon's `method` (to epsilon = 1e-8 unless policy
-    iteration) and of `solve`, run one after the other in this process; each QuantEcon run is
-    checked against the reference values."""
+def in_process(directory, method, solve, rounds, repeats):
+    """QuantEcon's `method` (to epsilon = 1e-8 unless policy iteration) and `solve` in this
+    process: the shortest of `rounds` runs of QuantEcon in a loop of its own and of `repeats`
+    calls of `solve` right after it; then the shortest of `rounds` of each run alternately.
+    Each QuantEcon run is checked against the reference values."""
     import quantecon as qe
     warnings.simplefilter("ignore")
     header, d = load(directory)
@@ -117,17 +122,19 @@ def interleaved(directory, method, solve, rounds):
     ddp = qe.markov.DiscreteDP(d["reward"], q, header["discount"], d["s"], d["a"])
     kwargs = {} if method == "policy_iteration" else {"epsilon": 1e-8}
     ddp.solve(method=method, max_iter=1, **kwargs)  # numba's JIT, outside the timing
-    qe_times, our_times = [], []
-    for _ in range(rounds):
-        t = time.perf_counter()
+
+    def peer():
         res = ddp.solve(method=method, **kwargs)
-        qe_times.append(time.perf_counter() - t)
         if np.max(np.abs(-res.v - d["v_ref"])) >= 1e-6:
             raise RuntimeError("QuantEcon's %s missed the reference values" % method)
-        t = time.perf_counter()
-        solve()
-        our_times.append(time.perf_counter() - t)
-    return min(qe_times), min(our_times)
+
+    own_loops = (best(rounds, peer)[0], best(repeats, solve)[0])
+    qe_times, our_times = [], []
+    for _ in range(rounds):
+        qe_times.append(best(1, peer)[0])
+        our_times.append(best(1, solve)[0])
+    return {"each in a loop of its own": own_loops,
+            "alternating (cold caches)": (min(qe_times), min(our_times))}
 
 
 def bounded_peer(directory, method, budget):
