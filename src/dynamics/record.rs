@@ -5,6 +5,7 @@ use serde::Serialize;
 
 /// One accepted integration step (serialised as a row of `parasdm simulate`'s `steps`).
 #[derive(Debug, Clone, PartialEq, Serialize)]
+#[non_exhaustive]
 pub struct StepRecord {
     /// Time at the end of the step.
     pub t: f64,
@@ -65,6 +66,7 @@ pub struct StepRecord {
 
 /// The state of the network at an output time.
 #[derive(Debug, Clone, PartialEq)]
+#[non_exhaustive]
 pub struct Frame {
     /// Time.
     pub t: f64,
@@ -107,6 +109,7 @@ pub enum Stop {
 
 /// What a [`Simulator`](super::Simulator) run recorded.
 #[derive(Debug, Clone)]
+#[non_exhaustive]
 pub struct Simulation {
     /// Accepted steps.
     pub steps: Vec<StepRecord>,
