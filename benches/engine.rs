@@ -12,8 +12,11 @@
 //! (adjoint vs per-parameter gradient), `parallel` (rayon vs serial sweep over sizes),
 //! `hessian` (one Hessian-vector product and the dense 40 × 40 block against one gradient on
 //! the 1,000-user, 20-UAV network), `growth` (hard policy iteration on both cores from 10⁴ to
-//! 10⁷ states: time per transition entry and peak memory; not in the default set).
-//! `--sizes=a,b,…` replaces the state counts of `sweep`, `solve`, `parallel` and `growth`;
+//! 10⁷ states: time per transition entry and peak memory; not in the default set), `route`
+//! (hard and soft policy iteration on random models, one giant component, with the route
+//! `Decomposition::Auto` takes against the whole-model route forced; not in the default set).
+//! `--sizes=a,b,…` replaces the state counts of `sweep`, `solve`, `parallel`, `growth` and
+//! `route`;
 //! `--components=a,b,…` the parameter counts of `gradient`. The environment variable
 //! `PARASDM_BENCH_ARGS` is read as extra arguments. Every figure is the median of repeated runs.
 
@@ -76,13 +79,15 @@ fn options() -> Options {
         } else if a.starts_with('-') {
             // cargo passes `--bench`; ignore other flags
         } else if [
-            "sweep", "solve", "gradient", "parallel", "hessian", "growth",
+            "sweep", "solve", "gradient", "parallel", "hessian", "growth", "route",
         ]
         .contains(&a.as_str())
         {
             o.sections.push(a);
         } else {
-            panic!("unknown section {a:?} (sweep, solve, gradient, parallel, hessian, growth)");
+            panic!(
+                "unknown section {a:?} (sweep, solve, gradient, parallel, hessian, growth, route)"
+            );
         }
     }
     if o.sections.is_empty() {
@@ -432,13 +437,7 @@ fn solve_row(n: usize, terminal: usize, gamma: f64) {
         solver.solve().unwrap();
         solver.into_solution().unwrap()
     });
-    let dv = vi
-        .fixed_point
-        .values
-        .iter()
-        .zip(&pi.fixed_point.values)
-        .map(|(a, b)| (a - b).abs())
-        .fold(0.0, f64::max);
+    let dv = max_abs_difference(&vi.fixed_point.values, &pi.fixed_point.values);
     let choice = pi
         .linear_solver
         .expect("policy iteration solves linear systems");
@@ -693,6 +692,95 @@ fn growth_section(o: &Options) {
     }
 }
 
+/// Hard and soft policy iteration (two threads, tolerance 1e-9, from `V = 0` in one reused
+/// solver each) on random models, which are one giant component: `Decomposition::Auto`
+/// against `Decomposition::WholeModel` forced, the two timed in alternating batches
+/// ([`time_per_call`]) so that the load of other processes meets both alike.
+fn route_section(o: &Options) {
+    let sizes = o.sizes.clone().unwrap_or(if o.quick {
+        vec![10_000]
+    } else {
+        vec![10_000, 100_000]
+    });
+    let reps = if o.quick { 5 } else { 21 };
+    println!("\n### The route of `Decomposition::Auto` on one giant component\n");
+    println!(
+        "Random models (4 of 4 actions, 4 successors per row, γ = 0.95, one terminal state), \
+         policy iteration on both cores to 1e-9 from V = 0 in one reused solver per route; \
+         median seconds per solve over {reps} rounds, each round one batch of solves of \
+         either route in turn.\n"
+    );
+    println!(
+        "| states | solver | Auto (s) | whole model forced (s) | Auto / forced | max abs ΔV |"
+    );
+    println!("|---:|---|---:|---:|---:|---:|");
+    for &n in &sizes {
+        let model = random_model(n, 0.95, 1);
+        let hard = |decomposition| {
+            let settings = HardSettings::default()
+                .method(HardMethod::PolicyIteration)
+                .parallel(true)
+                .tolerance(1e-9)
+                .decomposition(decomposition);
+            HardSolver::new(&model, settings).expect("a random model compiles")
+        };
+        let (mut auto, mut whole) = (hard(Decomposition::Auto), hard(Decomposition::WholeModel));
+        let solve = |solver: &mut HardSolver| {
+            solver.clear_warm_start();
+            solver.solve().expect("policy iteration converges")
+        };
+        let dv = max_abs_difference(
+            &solve(&mut auto).evaluation.values,
+            &solve(&mut whole).evaluation.values,
+        );
+        let t = time_per_call(
+            reps,
+            &mut [&mut || drop(solve(&mut auto)), &mut || {
+                drop(solve(&mut whole))
+            }],
+        );
+        println!(
+            "| {n} | hard | {:.4} | {:.4} | {:.3} | {dv:.1e} |",
+            t[0],
+            t[1],
+            t[0] / t[1]
+        );
+        let soft = |decomposition| {
+            let settings = settings(Method::PolicyIteration, true).decomposition(decomposition);
+            SoftSolver::new(&model, BETA, settings).expect("a random model compiles")
+        };
+        let (mut auto, mut whole) = (soft(Decomposition::Auto), soft(Decomposition::WholeModel));
+        let solve = |solver: &mut SoftSolver| {
+            solver.clear_warm_start();
+            solver.solve().expect("soft policy iteration converges");
+        };
+        solve(&mut auto);
+        solve(&mut whole);
+        let dv = max_abs_difference(
+            &auto.solution().expect("solved").fixed_point.values,
+            &whole.solution().expect("solved").fixed_point.values,
+        );
+        let t = time_per_call(
+            reps,
+            &mut [&mut || solve(&mut auto), &mut || solve(&mut whole)],
+        );
+        println!(
+            "| {n} | soft (β = {BETA}) | {:.4} | {:.4} | {:.3} | {dv:.1e} |",
+            t[0],
+            t[1],
+            t[0] / t[1]
+        );
+    }
+}
+
+/// `max_i |a_i - b_i|`.
+fn max_abs_difference(a: &[f64], b: &[f64]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max)
+}
+
 fn main() {
     let o = options();
     machine();
@@ -705,6 +793,7 @@ fn main() {
             "gradient" => gradient_section(&o),
             "hessian" => hessian_section(&o),
             "growth" => growth_section(&o),
+            "route" => route_section(&o),
             _ => unreachable!("checked by options()"),
         }
     }
