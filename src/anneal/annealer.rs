@@ -12,6 +12,7 @@ use super::{
     AnnealResult, AnnealSettings, AnnealStep, ParameterUpdate, PhaseTransition, Splitting,
 };
 use crate::capacity::{ConstrainedSettings, ConstrainedSolver, Constraint};
+use crate::engine::layered::LayeredPass;
 use crate::error::{Error, Result};
 use crate::model::exclusion::{Exclusion, PlacedExclusion};
 use crate::model::params::{Parameters, Role};
@@ -249,6 +250,11 @@ struct Run<'s> {
     split_report: SplitReport,
     /// `∂𝒱/∂θ` at the last step's solution (`None` where it could not be resolved).
     gradient: Option<Vec<f64>>,
+    /// The one-pass evaluation of an acyclic model solved by components (docs/math.md §10),
+    /// which the centroid rounds and the hard polish use instead of the solver when the
+    /// fixed point is the plain soft one (no capacity constraints) and no exclusion
+    /// constraints apply.
+    layered: Option<LayeredPass>,
     notes: Vec<String>,
 }
 
@@ -272,7 +278,18 @@ impl<'s> Run<'s> {
             }
             other => other,
         };
+        let by_components = settings
+            .soft
+            .decomposition
+            .by_components(solver.model(), settings.soft.linear_solver);
+        let layered = if update == ParameterUpdate::Centroid && exclusion.is_none() && by_components
+        {
+            LayeredPass::new(solver.model())?
+        } else {
+            None
+        };
         Ok(Self {
+            layered,
             settings,
             exclusion,
             manipulable: params.components_with(Role::Manipulable),
@@ -319,12 +336,16 @@ impl<'s> Run<'s> {
     /// and to a solved `solver`; returns the rounds or line-search steps taken.
     fn update_parameters<'m, S: Drivable<'m>>(&mut self, solver: &mut S) -> Result<usize> {
         let setup = (self.settings, self.exclusion.as_ref());
+        let layered = self
+            .layered
+            .as_mut()
+            .filter(|_| plain_fixed_point(&*solver));
         match self.update {
             ParameterUpdate::Centroid => centroid_rounds(
                 solver,
                 &mut self.params,
                 &self.manipulable,
-                setup,
+                (setup.0, setup.1, layered),
                 self.scale,
             ),
             _ => gradient_descent(
@@ -598,11 +619,15 @@ impl<'s> Run<'s> {
                 relocated_critical_beta: None,
             });
         }
+        let layered = self
+            .layered
+            .as_mut()
+            .filter(|_| plain_fixed_point(&*solver));
         let polished = hard_polish(
             solver,
             &mut self.params,
             hard,
-            (self.settings, self.exclusion.as_ref()),
+            (self.settings, self.exclusion.as_ref(), layered),
             self.scale,
             &mut self.notes,
         )?;
@@ -722,6 +747,14 @@ impl<'s> Run<'s> {
             notes: self.notes,
         })
     }
+}
+
+/// Whether `solver` holds a solution of the plain soft fixed point (no capacity
+/// constraints), which the [`LayeredPass`] evaluates.
+fn plain_fixed_point<'m, S: Drivable<'m>>(solver: &S) -> bool {
+    solver
+        .solution()
+        .is_ok_and(|solution| S::constraint_state(solution).is_none())
 }
 
 /// A solve that failed because the parameters sit at or past the critical point of γ = 1

@@ -13,6 +13,7 @@
 use super::anderson::Anderson;
 use super::annealer::{critical_or_singular, norm};
 use super::{split, AnnealSettings};
+use crate::engine::layered::{LayeredPass, Objective};
 use crate::error::{Error, Result};
 use crate::model::compiled::CompiledModel;
 use crate::model::distances::SquaredDistances;
@@ -58,9 +59,18 @@ pub(super) fn centroid_rounds<'m, S: Drivable<'m>>(
     solver: &mut S,
     params: &mut Parameters,
     manipulable: &[usize],
-    (settings, exclusion): (&AnnealSettings, Option<&PlacedExclusion>),
+    (settings, exclusion, layered): (
+        &AnnealSettings,
+        Option<&PlacedExclusion>,
+        Option<&mut LayeredPass>,
+    ),
     scale: f64,
 ) -> Result<usize> {
+    if let (Some(pass), None) = (layered, exclusion) {
+        if let Some(rounds) = layered_rounds(solver, pass, params, manipulable, settings, scale)? {
+            return Ok(rounds);
+        }
+    }
     let depth = if exclusion.is_none() {
         settings.acceleration_depth
     } else {
@@ -165,6 +175,96 @@ pub(super) fn centroid_rounds<'m, S: Drivable<'m>>(
     Ok(settings.max_parameter_iterations)
 }
 
+/// [`centroid_rounds`] by the [`LayeredPass`] of an acyclic model (docs/math.md §10): at
+/// each point θ one pass gives both `𝒱(θ)` and the quadratic of the flows at θ, so a round
+/// is one pass instead of an occupancy, a flow pass, a cost re-evaluation and a solve (the
+/// same rounds, the same Anderson trials and stopping rule; no step halving, since the soft
+/// values of an acyclic model with finite costs are finite). The solver is not touched
+/// during the rounds; it is moved to the final θ and solved there at the end. No exclusion
+/// constraints and no capacity constraints (the pass is the plain soft fixed point).
+/// `None` (nothing moved) if the pass does not evaluate at the start.
+fn layered_rounds<'m, S: Drivable<'m>>(
+    solver: &mut S,
+    pass: &mut LayeredPass,
+    params: &mut Parameters,
+    manipulable: &[usize],
+    settings: &AnnealSettings,
+    scale: f64,
+) -> Result<Option<usize>> {
+    if solver.model().squared_distance_rest().is_none() {
+        // the rest c₀ of the costs comes with their next full evaluation
+        solver.set_parameters(params)?;
+        solver.solve()?;
+    }
+    let beta = solver.beta();
+    let dim = terms_of(solver.model())?.dim();
+    let (mut quadratic, mut trial_quadratic) = (
+        BlockQuadratic::new(params, dim),
+        BlockQuadratic::new(params, dim),
+    );
+    let evaluate = |pass: &mut LayeredPass, q: &mut BlockQuadratic, params: &Parameters| {
+        q.clear();
+        let x = params.as_slice();
+        pass.run(solver.model(), x, Objective::Soft(beta), |a, b, c| {
+            q.add(a, b, c, x)
+        })
+    };
+    let mut anderson = Anderson::new(settings.acceleration_depth);
+    let (mut pause, mut backoff) = (0, 1);
+    let mut rounds = settings.max_parameter_iterations;
+    let mut free_energy = evaluate(pass, &mut quadratic, params);
+    if free_energy.is_none() {
+        return Ok(None);
+    }
+    for round in 1..=settings.max_parameter_iterations {
+        let Some(at_start) = free_energy else {
+            // a value that is not finite: the solver's route names the cause
+            rounds = round;
+            break;
+        };
+        let before: Vec<f64> = manipulable.iter().map(|&i| params.as_slice()[i]).collect();
+        quadratic.minimise(params, 1e-3 * settings.parameter_tolerance * scale, 200);
+        let target: Vec<f64> = manipulable.iter().map(|&i| params.as_slice()[i]).collect();
+        let residual: Vec<f64> = target.iter().zip(&before).map(|(t, b)| t - b).collect();
+        let trial = if pause == 0 {
+            anderson.trial(&before, &residual)
+        } else {
+            pause -= 1;
+            anderson.record(&before, &residual);
+            None
+        };
+        if let Some(trial) = trial {
+            for (&i, x) in manipulable.iter().zip(&trial) {
+                params.as_mut_slice()[i] = *x;
+            }
+            let at_trial = evaluate(pass, &mut trial_quadratic, params);
+            if at_trial.is_some_and(|f| f <= at_start) {
+                std::mem::swap(&mut quadratic, &mut trial_quadratic);
+                free_energy = at_trial;
+                backoff = 1;
+                if norm(residual.iter().copied()) <= settings.parameter_tolerance * scale {
+                    rounds = round;
+                    break;
+                }
+                continue;
+            }
+            anderson.restart(&before, &residual);
+            (pause, backoff) = (backoff, (2 * backoff).min(MAX_PAUSE));
+        }
+        for (&i, t) in manipulable.iter().zip(&target) {
+            params.as_mut_slice()[i] = *t;
+        }
+        if norm(residual.iter().copied()) <= settings.parameter_tolerance * scale {
+            rounds = round;
+            break;
+        }
+        free_energy = evaluate(pass, &mut quadratic, params);
+    }
+    solver.set_parameters(params)?;
+    solver.solve()?;
+    Ok(Some(rounds))
+}
+
 /// The offsets of the manipulable blocks in θ order, and for each offset in θ the index of
 /// the manipulable block starting there (`usize::MAX` elsewhere).
 fn manipulable_slots(params: &Parameters) -> (Vec<usize>, Vec<usize>) {
@@ -192,72 +292,67 @@ pub(super) fn minimise_quadratic(
     max_sweeps: usize,
 ) -> Result<()> {
     let terms = terms_of(model)?;
-    let dim = terms.dim();
-    let (blocks, slot) = manipulable_slots(params);
-    // per block: Σ c, Σ_fixed c θ_o (the neighbours that do not move enter as one constant)
-    // and the moving neighbours (offset, c)
-    let mut quadratic = BlockQuadratic {
-        dim,
-        total: vec![0.0; blocks.len()],
-        fixed: vec![0.0; blocks.len() * dim],
-        moving: vec![Vec::new(); blocks.len()],
-    };
+    let mut quadratic = BlockQuadratic::new(params, terms.dim());
     let x = params.as_slice();
-    terms.for_each_flow_term(model, w, policy, |a, b, coef| {
-        let (sa, sb) = (slot[a], slot[b]);
-        if sa != usize::MAX {
-            quadratic.add(sa, b, sb, coef, x);
-        }
-        if sb != usize::MAX {
-            quadratic.add(sb, a, sa, coef, x);
-        }
-    });
-    let BlockQuadratic {
-        total,
-        fixed,
-        moving,
-        ..
-    } = quadratic;
-    // Gauss–Seidel on the quadratic: each block update is its exact minimiser
-    for _ in 0..max_sweeps {
-        let mut change = 0.0f64;
-        for (j, &o) in blocks.iter().enumerate() {
-            if total[j] <= 0.0 {
-                continue;
-            }
-            for d in 0..dim {
-                let x = (fixed[j * dim + d]
-                    + moving[j]
-                        .iter()
-                        .map(|&(n, c)| c * params.as_slice()[n + d])
-                        .sum::<f64>())
-                    / total[j];
-                change = change.max((x - params.as_slice()[o + d]).abs());
-                params.as_mut_slice()[o + d] = x;
-            }
-        }
-        if change <= tolerance {
-            break;
-        }
-    }
+    terms.for_each_flow_term(model, w, policy, |a, b, coef| quadratic.add(a, b, coef, x));
+    quadratic.minimise(params, tolerance, max_sweeps);
     Ok(())
 }
 
-/// The quadratic of [`minimise_quadratic`] per manipulable block `j`: `Σ c` (`total[j]`),
-/// `Σ c θ_other` over the neighbours that do not move (`fixed[j dim..(j + 1) dim]`) and the
-/// moving neighbours `(offset, c)`.
-struct BlockQuadratic {
+/// The quadratic `Σ c ‖θ_a - θ_b‖²` of the centroid update per manipulable block `j`: `Σ c`
+/// (`total[j]`), `Σ c θ_other` over the neighbours that do not move
+/// (`fixed[j dim..(j + 1) dim]`) and the moving neighbours `(offset, c)`.
+#[derive(Debug, Clone)]
+pub(super) struct BlockQuadratic {
     dim: usize,
+    /// The offsets of the manipulable blocks in θ order, and for each offset in θ the index
+    /// of the manipulable block starting there (`usize::MAX` elsewhere).
+    blocks: Vec<usize>,
+    slot: Vec<usize>,
     total: Vec<f64>,
     fixed: Vec<f64>,
     moving: Vec<Vec<(usize, f64)>>,
 }
 
 impl BlockQuadratic {
+    /// The empty quadratic of the manipulable blocks of `params` (blocks of dimension `dim`).
+    pub(super) fn new(params: &Parameters, dim: usize) -> Self {
+        let (blocks, slot) = manipulable_slots(params);
+        let m = blocks.len();
+        Self {
+            dim,
+            blocks,
+            slot,
+            total: vec![0.0; m],
+            fixed: vec![0.0; m * dim],
+            moving: vec![Vec::new(); m],
+        }
+    }
+
+    /// Empties the quadratic (keeping its buffers).
+    pub(super) fn clear(&mut self) {
+        self.total.fill(0.0);
+        self.fixed.fill(0.0);
+        self.moving.iter_mut().for_each(Vec::clear);
+    }
+
+    /// Adds the term `c ‖θ_a - θ_b‖²` (blocks by offset) to whichever of its blocks move;
+    /// `x` the parameters (the positions of the blocks that do not move).
+    #[inline(always)]
+    pub(super) fn add(&mut self, a: usize, b: usize, coef: f64, x: &[f64]) {
+        let (sa, sb) = (self.slot[a], self.slot[b]);
+        if sa != usize::MAX {
+            self.add_to(sa, b, sb, coef, x);
+        }
+        if sb != usize::MAX {
+            self.add_to(sb, a, sa, coef, x);
+        }
+    }
+
     /// Adds the term `c ‖θ_j - θ_other‖²` to block `j`; `other_slot` is the other block's
     /// index if it moves (`usize::MAX` if not), `x` the parameters.
     #[inline(always)]
-    fn add(&mut self, j: usize, other: usize, other_slot: usize, coef: f64, x: &[f64]) {
+    fn add_to(&mut self, j: usize, other: usize, other_slot: usize, coef: f64, x: &[f64]) {
         self.total[j] += coef;
         if other_slot != usize::MAX {
             self.moving[j].push((other, coef));
@@ -274,6 +369,34 @@ impl BlockQuadratic {
             }
         }
     }
+
+    /// Moves the manipulable blocks of `params` to the minimiser: Gauss–Seidel on the
+    /// quadratic, each block update its exact minimiser, until no coordinate moves by more
+    /// than `tolerance` or after `max_sweeps` sweeps.
+    pub(super) fn minimise(&self, params: &mut Parameters, tolerance: f64, max_sweeps: usize) {
+        let dim = self.dim;
+        for _ in 0..max_sweeps {
+            let mut change = 0.0f64;
+            for (j, &o) in self.blocks.iter().enumerate() {
+                if self.total[j] <= 0.0 {
+                    continue;
+                }
+                for d in 0..dim {
+                    let x = (self.fixed[j * dim + d]
+                        + self.moving[j]
+                            .iter()
+                            .map(|&(n, c)| c * params.as_slice()[n + d])
+                            .sum::<f64>())
+                        / self.total[j];
+                    change = change.max((x - params.as_slice()[o + d]).abs());
+                    params.as_mut_slice()[o + d] = x;
+                }
+            }
+            if change <= tolerance {
+                break;
+            }
+        }
+    }
 }
 
 /// The coefficients of the quadratic `Σ ν(s,a,s') Σ_i w_i ‖θ_{A_i} - θ_{B_i}‖²` of
@@ -286,16 +409,22 @@ pub(super) fn flow_neighbours(
     params: &Parameters,
 ) -> Result<(split::Neighbours, usize)> {
     let terms = terms_of(model)?;
-    let mut neighbours = split::Neighbours::new();
-    let (_, slot) = manipulable_slots(params);
+    let (blocks, slot) = manipulable_slots(params);
+    // (per block by its index, then keyed by offset: no map lookup per term)
+    let mut lists: Vec<Vec<(usize, f64)>> = vec![Vec::new(); blocks.len()];
     terms.for_each_flow_term(model, w, policy, |a, b, coef| {
         if slot[a] != usize::MAX {
-            neighbours.entry(a).or_default().push((b, coef));
+            lists[slot[a]].push((b, coef));
         }
         if slot[b] != usize::MAX {
-            neighbours.entry(b).or_default().push((a, coef));
+            lists[slot[b]].push((a, coef));
         }
     });
+    let neighbours = blocks
+        .into_iter()
+        .zip(lists)
+        .filter(|(_, list)| !list.is_empty())
+        .collect();
     Ok((neighbours, terms.dim()))
 }
 

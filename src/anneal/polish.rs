@@ -2,8 +2,9 @@
 //! cost to a stationary point at rounding level, then facility relocation.
 
 use super::annealer::{critical_or_singular, near_critical};
-use super::centroid::minimise_quadratic;
+use super::centroid::{minimise_quadratic, BlockQuadratic};
 use super::{split, AnnealSettings};
+use crate::engine::layered::{LayeredPass, Objective};
 use crate::error::{Error, Result};
 use crate::hard::HardEvaluation;
 use crate::model::exclusion::PlacedExclusion;
@@ -39,7 +40,11 @@ pub(super) fn hard_polish<'m, S: Drivable<'m>>(
     solver: &mut S,
     params: &mut Parameters,
     hard: HardEvaluation,
-    (settings, exclusion): (&AnnealSettings, Option<&PlacedExclusion>),
+    (settings, exclusion, mut layered): (
+        &AnnealSettings,
+        Option<&PlacedExclusion>,
+        Option<&mut LayeredPass>,
+    ),
     scale: f64,
     notes: &mut Vec<String>,
 ) -> Result<Polished<S::Solution>> {
@@ -61,10 +66,17 @@ pub(super) fn hard_polish<'m, S: Drivable<'m>>(
         Err(e) => return Err(e),
     };
     let rounds = settings.max_parameter_iterations.max(POLISH_MIN_ROUNDS);
-    let best = lloyd(solver, params, best, values, (rounds, exclusion), scale)?;
+    let best = lloyd(
+        solver,
+        params,
+        best,
+        values,
+        (rounds, exclusion, layered.as_deref_mut()),
+        scale,
+    )?;
     let polished = best.cost;
     let (best, relocated_critical_beta) = if S::RELOCATABLE && exclusion.is_none() {
-        split::relocate(solver, params, best, values, settings, scale)?
+        split::relocate(solver, params, best, values, (settings, layered), scale)?
     } else {
         (best, None)
     };
@@ -139,9 +151,14 @@ pub(super) fn lloyd<'m, S: Drivable<'m>>(
     params: &mut Parameters,
     mut best: HardEvaluation,
     values: &[f64],
-    (rounds, exclusion): (usize, Option<&PlacedExclusion>),
+    (rounds, exclusion, layered): (usize, Option<&PlacedExclusion>, Option<&mut LayeredPass>),
     scale: f64,
 ) -> Result<HardEvaluation> {
+    if let (Some(pass), None) = (layered, exclusion) {
+        if let Some(h) = layered_lloyd(solver, pass, params, rounds, scale)? {
+            return Ok(h);
+        }
+    }
     let tolerance = POLISH_ULPS * f64::EPSILON * scale;
     for _ in 0..rounds {
         let (routes, w) = match route_flows(solver, &best, values) {
@@ -178,6 +195,62 @@ pub(super) fn lloyd<'m, S: Drivable<'m>>(
         }
     }
     Ok(best)
+}
+
+/// [`lloyd`] by the [`LayeredPass`] of an acyclic model (docs/math.md §10): at each point
+/// θ one hard pass gives the optimal routes, their cost and the quadratic of their flows, so
+/// a Lloyd round is one pass (instead of the route flows, a flow pass, a cost re-evaluation
+/// and a classical route solve). The same rounds: move to the minimiser, keep the move while
+/// the hard cost falls. Leaves the solver at the final parameters (without a solution) and
+/// returns the optimal routes there; `None` (parameters unchanged) if a pass meets a value
+/// that is not finite.
+fn layered_lloyd<'m, S: Drivable<'m>>(
+    solver: &mut S,
+    pass: &mut LayeredPass,
+    params: &mut Parameters,
+    rounds: usize,
+    scale: f64,
+) -> Result<Option<HardEvaluation>> {
+    let tolerance = POLISH_ULPS * f64::EPSILON * scale;
+    let (mut quadratic, mut trial) = (
+        BlockQuadratic::new(params, pass.dim()),
+        BlockQuadratic::new(params, pass.dim()),
+    );
+    let evaluate = |pass: &mut LayeredPass, q: &mut BlockQuadratic, params: &Parameters| {
+        q.clear();
+        let x = params.as_slice();
+        pass.run(solver.model(), x, Objective::Hard, |a, b, c| {
+            q.add(a, b, c, x)
+        })
+    };
+    let Some(mut cost) = evaluate(pass, &mut quadratic, params) else {
+        return Ok(None);
+    };
+    let mut last_pass_at_params = true;
+    for _ in 0..rounds {
+        let before = params.clone();
+        quadratic.minimise(params, tolerance, POLISH_MAX_SWEEPS);
+        match evaluate(pass, &mut trial, params) {
+            Some(c) if c < cost => {
+                cost = c;
+                std::mem::swap(&mut quadratic, &mut trial);
+            }
+            _ => {
+                *params = before;
+                last_pass_at_params = false;
+                break;
+            }
+        }
+    }
+    if !last_pass_at_params {
+        // the routes of the kept parameters (the same pass as before, so the same cost)
+        match evaluate(pass, &mut trial, params) {
+            Some(c) => cost = c,
+            None => return Ok(None),
+        }
+    }
+    solver.set_parameters(params)?;
+    Ok(Some(pass.hard_evaluation(solver.model(), cost)))
 }
 
 /// A classical route solve or its flows failed because the parameters admit no proper

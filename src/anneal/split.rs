@@ -38,6 +38,7 @@ use std::collections::{BTreeMap, BTreeSet};
 use super::centroid::flow_neighbours;
 use super::polish::{lloyd, no_routes, route_flows, POLISH_MIN_ROUNDS};
 use super::AnnealSettings;
+use crate::engine::layered::{LayeredPass, Objective};
 use crate::error::Result;
 use crate::hard::HardEvaluation;
 use crate::model::params::{Parameters, Role};
@@ -410,7 +411,7 @@ pub(super) fn relocate<'m, S: Drivable<'m>>(
     params: &mut Parameters,
     mut best: HardEvaluation,
     values: &[f64],
-    settings: &AnnealSettings,
+    (settings, mut layered): (&AnnealSettings, Option<&mut LayeredPass>),
     scale: f64,
 ) -> Result<(HardEvaluation, Option<f64>)> {
     let blocks: Vec<(usize, usize)> = params
@@ -450,11 +451,24 @@ pub(super) fn relocate<'m, S: Drivable<'m>>(
         for (b, &(o, dim)) in blocks.iter().enumerate() {
             let saved = params.as_slice()[o..o + dim].to_vec();
             params.as_mut_slice()[o] += far;
-            solver.set_parameters(params)?;
-            let loss = match solver.best_routes() {
-                Ok(h) => h.cost - best.cost,
-                Err(e) if no_routes(&e) => f64::INFINITY,
-                Err(e) => return Err(e),
+            let parked = layered.as_deref_mut().and_then(|pass| {
+                pass.run(
+                    solver.model(),
+                    params.as_slice(),
+                    Objective::Hard,
+                    |_, _, _| {},
+                )
+            });
+            let loss = match parked {
+                Some(cost) => cost - best.cost,
+                None => {
+                    solver.set_parameters(params)?;
+                    match solver.best_routes() {
+                        Ok(h) => h.cost - best.cost,
+                        Err(e) if no_routes(&e) => f64::INFINITY,
+                        Err(e) => return Err(e),
+                    }
+                }
             };
             params.as_mut_slice()[o..o + dim].copy_from_slice(&saved);
             losses.push((b, loss));
@@ -480,13 +494,19 @@ pub(super) fn relocate<'m, S: Drivable<'m>>(
                     params.as_mut_slice()[or + d] = y - step * vd;
                 }
                 solver.set_parameters(params)?;
-                let trial = match solver.best_routes() {
+                // (the layered Lloyd rounds find the routes at the start themselves)
+                let start = if layered.is_some() {
+                    Ok(best.clone())
+                } else {
+                    solver.best_routes()
+                };
+                let trial = match start {
                     Ok(h) => Some(lloyd(
                         solver,
                         params,
                         h,
                         values,
-                        (TRIAL_ROUNDS, None),
+                        (TRIAL_ROUNDS, None, layered.as_deref_mut()),
                         scale,
                     )?),
                     Err(e) if no_routes(&e) => None,
@@ -514,7 +534,7 @@ pub(super) fn relocate<'m, S: Drivable<'m>>(
         }
     }
     let rounds = settings.max_parameter_iterations.max(POLISH_MIN_ROUNDS);
-    let best = lloyd(solver, params, best, values, (rounds, None), scale)?;
+    let best = lloyd(solver, params, best, values, (rounds, None, layered), scale)?;
     Ok((best, critical))
 }
 

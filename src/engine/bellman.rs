@@ -312,7 +312,7 @@ pub(crate) fn exp_in_place(xs: &mut [f64]) {
 
 /// `zs[i] ← ln zs[i]` for arguments `≥ 1` by [`ln_at_least_one`], with AVX2 when the CPU
 /// has it.
-fn ln_in_place(zs: &mut [f64]) {
+pub(crate) fn ln_in_place(zs: &mut [f64]) {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU supports AVX2, checked just above.

@@ -12,6 +12,7 @@ pub(crate) mod divergence;
 pub(crate) mod elimination;
 pub mod evaluation;
 pub(crate) mod krylov;
+pub(crate) mod layered;
 pub(crate) mod lu;
 pub(crate) mod partition;
 pub(crate) mod policy_matrix;

@@ -438,6 +438,16 @@ impl<'m> CompiledModel<'m> {
             .clone()
     }
 
+    /// The rest `c₀_k = c_k - Σ_i w_i ‖θ_{A_i} - θ_{B_i}‖²` of every entry's cost at the
+    /// last full cost evaluation, once the squared-distance terms are compiled and such an
+    /// evaluation has run since (`None` before): the costs at any θ that differs from the
+    /// present parameters in manipulable blocks only (any block when the model declares `c₀`
+    /// constant) are `c₀` plus the terms.
+    pub(crate) fn squared_distance_rest(&self) -> Option<&[f64]> {
+        let compiled = matches!(self.squared_distances.get(), Some(Ok(Some(_))));
+        (compiled && self.cost_rest.len() == self.succ.len()).then_some(&self.cost_rest[..])
+    }
+
     /// The compiled squared-distance terms, if compiled and declared, when `params` differs
     /// from the present parameters in manipulable blocks only, or anywhere when the model
     /// declares the rest `c₀` constant

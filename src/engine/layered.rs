@@ -1,0 +1,647 @@
+//! One streaming pass over an acyclic model whose costs are compiled squared-distance terms
+//! (docs/math.md §10, "Layers"; docs/annealing.md, "One pass per round").
+//!
+//! When every strongly connected component is trivial, the layered schedule solves the soft
+//! (or hard) fixed point exactly in one backup per run of states, and the states that no
+//! entry enters (the **sources**: points, users) have the occupancy `w(s) = ρ(s)` before
+//! anything is solved. So one pass in schedule order can, state by state, evaluate the costs
+//! `c_k = c₀_k + Σ_i w_i ‖θ_{A_i} - θ_{B_i}‖²` at a parameter vector θ, back the state up,
+//!
+//! $$\Lambda(s,a) = \textstyle\sum_k p_k\,c_k + \tfrac{\gamma}{\beta}\sum_k p_k\log p_k
+//!   + \gamma\sum_k p_k V(s'_k),\qquad
+//! V(s) = m - \tfrac{\gamma}{\beta}\log\sum_a e^{-\frac{\beta}{\gamma}(\Lambda(s,a) - m)}$$
+//!
+//! (hard: `V(s) = min_a Σ_k p_k (c_k + γ V(s'_k))`, the first minimising action), take its
+//! Gibbs policy `μ` (hard: the arg-min) and, for a source, hand every flow
+//! `ν_k = w(s) μ(a|s) p_k` of its entries to the caller's sink term by term (coefficient
+//! `ν_k w_i` of `‖θ_{A_i} - θ_{B_i}‖²`, the centroid update's quadratic) and push `γ ν_k` into
+//! the occupancy of the successor — without storing a cost, `Λ`, policy or occupancy per
+//! entry. The few entered states (a terminal, relays) keep their policy, and a second pass
+//! over them in the opposite order (sources first) finishes their occupancy and flows.
+//!
+//! The pass reads the compiled model's rows and terms and the rest `c₀` of its last full cost
+//! evaluation: it is exact for any θ that differs from the compiled parameters in
+//! manipulable blocks only (or in any block when the model declares `c₀` constant), and it
+//! agrees with the solver's route (costs, layered backup, occupancy, flow terms) to rounding.
+
+use std::sync::Arc;
+
+use crate::engine::bellman::{exp_in_place, expected_value, ln_in_place, Temperature};
+use crate::engine::components::Step;
+use crate::engine::policy_matrix::NO_ROW;
+use crate::error::Result;
+use crate::hard::HardEvaluation;
+use crate::model::compiled::CompiledModel;
+use crate::model::distances::SquaredDistances;
+
+/// States per block of the soft pass: their `Λ` and exponentials stay in L1.
+const BLOCK_STATES: usize = 64;
+
+/// Which fixed point a [`LayeredPass`] evaluates.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) enum Objective {
+    /// The soft fixed point at this β (the free energy `𝒱 = Σ ρ V`).
+    Soft(f64),
+    /// The hard (β → ∞) fixed point: optimal deterministic routes, the hard cost.
+    Hard,
+}
+
+/// The schedule and buffers of the pass (see the module docs), for one compiled model.
+#[derive(Debug, Clone)]
+pub(crate) struct LayeredPass {
+    terms: Arc<SquaredDistances>,
+    /// The runs of trivial states, in schedule order.
+    runs: Vec<(u32, u32)>,
+    /// Whether some entry enters each state and it has rows (the states whose occupancy a
+    /// pass accumulates; the others are sources, or terminal).
+    entered: Vec<bool>,
+    /// `V` of every state at the last pass.
+    values: Vec<f64>,
+    /// The occupancy `w`, accumulated during a pass.
+    occupancy: Vec<f64>,
+    /// `μ` of the rows of entered states (soft), indexed by row.
+    policy: Vec<f64>,
+    /// The chosen row of every state at the last hard pass ([`NO_ROW`] at terminal states).
+    routes: Vec<u32>,
+    /// Block buffers of the soft pass: `Λ`, the shifted exponents and the per-state sums.
+    lambda: Vec<f64>,
+    shifted: Vec<f64>,
+    sums: Vec<f64>,
+}
+
+impl LayeredPass {
+    /// The pass of `model`, or `None` where it does not apply: a cyclic component, or costs
+    /// that are not all compiled squared-distance terms.
+    pub(crate) fn new(model: &CompiledModel) -> Result<Option<Self>> {
+        let Some(terms) = model.squared_distances()? else {
+            return Ok(None);
+        };
+        let comps = model.components();
+        if comps.largest_cyclic() > 0 {
+            return Ok(None);
+        }
+        let runs = comps
+            .schedule()
+            .iter()
+            .filter_map(|step| match *step {
+                Step::Trivial { first, end } => Some((first, end)),
+                Step::Cyclic(_) => None,
+            })
+            .collect();
+        let (n, rows) = (model.num_states(), model.num_rows());
+        // (a terminal state has no rows: no flows leave it, and none need reach it)
+        let rows_ref = model.rows_ref();
+        let mut entered = vec![false; n];
+        for &t in rows_ref.succ {
+            entered[t as usize] = !rows_ref.rows(t as usize).is_empty();
+        }
+        Ok(Some(Self {
+            terms,
+            runs,
+            entered,
+            values: vec![0.0; n],
+            occupancy: vec![0.0; n],
+            policy: vec![0.0; rows],
+            routes: vec![NO_ROW; n],
+            lambda: Vec::new(),
+            shifted: Vec::new(),
+            sums: Vec::new(),
+        }))
+    }
+
+    /// The dimension of the blocks in the squared-distance terms.
+    pub(crate) fn dim(&self) -> usize {
+        self.terms.dim()
+    }
+
+    /// One pass at the parameter vector `x` (laid out like `model`'s parameters): the values
+    /// of `objective` in every state, whose weighted sum `Σ_s ρ_s V(s)` it returns, and
+    /// `flow(a, b, c)` for every squared-distance term with a non-zero coefficient
+    /// `c = w(s) μ(a|s) p_k w_i` under the pass's policy and occupancy. `None` (and no
+    /// complete set of flows) if a value is not finite, or if the rest `c₀` of the costs is
+    /// not available (no full cost evaluation since the terms were compiled).
+    pub(crate) fn run(
+        &mut self,
+        model: &CompiledModel,
+        x: &[f64],
+        objective: Objective,
+        mut flow: impl FnMut(usize, usize, f64),
+    ) -> Option<f64> {
+        let rest = model.squared_distance_rest()?;
+        self.occupancy.copy_from_slice(model.weights());
+        let runs = std::mem::take(&mut self.runs);
+        for &(first, end) in &runs {
+            let (first, end) = (first as usize, end as usize);
+            match (objective, self.terms.dim()) {
+                (Objective::Soft(beta), 2) => {
+                    self.soft_run::<2>(model, rest, x, beta, first..end, &mut flow)
+                }
+                (Objective::Soft(beta), _) => {
+                    self.soft_run::<0>(model, rest, x, beta, first..end, &mut flow)
+                }
+                (Objective::Hard, 2) => self.hard_run::<2>(model, rest, x, first..end, &mut flow),
+                (Objective::Hard, _) => self.hard_run::<0>(model, rest, x, first..end, &mut flow),
+            }
+        }
+        // the entered states, sources first: their occupancy is final when their run comes
+        let rows = model.rows_ref();
+        let gamma = model.gamma();
+        for &(first, end) in runs.iter().rev() {
+            for s in first as usize..end as usize {
+                if !self.entered[s] {
+                    continue;
+                }
+                for r in rows.rows(s) {
+                    let mu = match objective {
+                        Objective::Soft(_) => self.policy[r],
+                        Objective::Hard => f64::from(u8::from(self.routes[s] as usize == r)),
+                    };
+                    let ws = self.occupancy[s] * mu;
+                    if ws != 0.0 {
+                        push_flows(
+                            &self.terms,
+                            rows.entries(r),
+                            (rows.succ, rows.prob),
+                            ws,
+                            (gamma, &self.entered),
+                            &mut self.occupancy,
+                            &mut flow,
+                        );
+                    }
+                }
+            }
+        }
+        self.runs = runs;
+        let total: f64 = self
+            .values
+            .iter()
+            .zip(model.weights())
+            .map(|(v, w)| v * w)
+            .sum();
+        total.is_finite().then_some(total)
+    }
+
+    /// The soft backup of the states `range` (one run: every successor already has its
+    /// value), their policy and, for the sources, their flows (blocks dimension `D`, 0: read
+    /// at run time).
+    fn soft_run<const D: usize>(
+        &mut self,
+        model: &CompiledModel,
+        rest: &[f64],
+        x: &[f64],
+        beta: f64,
+        range: std::ops::Range<usize>,
+        flow: &mut impl FnMut(usize, usize, f64),
+    ) {
+        let rows = model.rows_ref();
+        let t = Temperature::new(model.gamma(), beta);
+        let (gamma, gob, bog) = (t.gamma, t.gamma_over_beta, t.beta_over_gamma);
+        for b in range.clone().step_by(BLOCK_STATES) {
+            let be = (b + BLOCK_STATES).min(range.end);
+            let (rb0, rb1) = (rows.state_rows[b] as usize, rows.state_rows[be] as usize);
+            // Λ of every row of the block, in one pass over its entries
+            self.lambda.clear();
+            for r in rb0..rb1 {
+                let entries = rows.entries(r);
+                let mut cost = 0.0;
+                for k in entries.clone() {
+                    cost += rows.prob[k] * (rest[k] + entry_cost::<D>(&self.terms, k, x));
+                }
+                let (succ, prob) = (&rows.succ[entries.clone()], &rows.prob[entries]);
+                let values = &self.values;
+                let ev = expected_value(prob, succ, |next| values[next as usize]);
+                self.lambda
+                    .push(cost + gob * rows.row_plogp[r] + gamma * ev);
+            }
+            // per state the minimum m (in `values` until the end of the block) and the
+            // shifted exponents of its rows
+            self.shifted.clear();
+            for s in b..be {
+                let q = &self.lambda
+                    [rows.state_rows[s] as usize - rb0..rows.state_rows[s + 1] as usize - rb0];
+                let m = q
+                    .iter()
+                    .fold(f64::INFINITY, |m, &x| if x < m { x } else { m });
+                self.values[s] = m;
+                self.shifted.extend(q.iter().map(|&x| -bog * (x - m)));
+            }
+            exp_in_place(&mut self.shifted);
+            self.sums.clear();
+            for s in b..be {
+                let local =
+                    rows.state_rows[s] as usize - rb0..rows.state_rows[s + 1] as usize - rb0;
+                let z = if local.is_empty() {
+                    1.0
+                } else {
+                    self.shifted[local.clone()].iter().sum::<f64>()
+                };
+                self.sums.push(z);
+                // μ = e / Σ e: kept for an entered state, its flows at once for a source
+                let inv = 1.0 / z;
+                if self.entered[s] {
+                    for (r, &e) in (rb0 + local.start..).zip(&self.shifted[local]) {
+                        self.policy[r] = e * inv;
+                    }
+                    continue;
+                }
+                let w = self.occupancy[s];
+                if w == 0.0 {
+                    continue;
+                }
+                for (r, &e) in (rb0 + local.start..).zip(&self.shifted[local]) {
+                    let ws = w * (e * inv);
+                    if ws != 0.0 {
+                        push_flows(
+                            &self.terms,
+                            rows.entries(r),
+                            (rows.succ, rows.prob),
+                            ws,
+                            (gamma, &self.entered),
+                            &mut self.occupancy,
+                            flow,
+                        );
+                    }
+                }
+            }
+            ln_in_place(&mut self.sums);
+            for (s, log_z) in (b..be).zip(&self.sums) {
+                if rows.state_rows[s] == rows.state_rows[s + 1] {
+                    self.values[s] = 0.0;
+                } else {
+                    self.values[s] -= gob * log_z;
+                }
+            }
+        }
+    }
+
+    /// The hard backup of the states `range` (the first action of least `Σ p (c + γV)`) and,
+    /// for the sources, the flows of the chosen rows.
+    fn hard_run<const D: usize>(
+        &mut self,
+        model: &CompiledModel,
+        rest: &[f64],
+        x: &[f64],
+        range: std::ops::Range<usize>,
+        flow: &mut impl FnMut(usize, usize, f64),
+    ) {
+        let rows = model.rows_ref();
+        let gamma = model.gamma();
+        for s in range {
+            let (mut best, mut chosen) = (f64::INFINITY, NO_ROW);
+            for r in rows.rows(s) {
+                let entries = rows.entries(r);
+                let mut cost = 0.0;
+                for k in entries.clone() {
+                    cost += rows.prob[k] * (rest[k] + entry_cost::<D>(&self.terms, k, x));
+                }
+                let (succ, prob) = (&rows.succ[entries.clone()], &rows.prob[entries]);
+                let values = &self.values;
+                let q = cost + gamma * expected_value(prob, succ, |next| values[next as usize]);
+                if chosen == NO_ROW || q < best {
+                    (best, chosen) = (q, r as u32);
+                }
+            }
+            self.routes[s] = chosen;
+            if chosen == NO_ROW {
+                self.values[s] = 0.0;
+                continue;
+            }
+            self.values[s] = best;
+            let w = self.occupancy[s];
+            if !self.entered[s] && w != 0.0 {
+                let r = chosen as usize;
+                push_flows(
+                    &self.terms,
+                    rows.entries(r),
+                    (rows.succ, rows.prob),
+                    w,
+                    (gamma, &self.entered),
+                    &mut self.occupancy,
+                    flow,
+                );
+            }
+        }
+    }
+
+    /// The routes of the last [`Objective::Hard`] pass as a hard evaluation of `model`, whose
+    /// cost is `cost` (the value that pass returned).
+    pub(crate) fn hard_evaluation(&self, model: &CompiledModel, cost: f64) -> HardEvaluation {
+        HardEvaluation {
+            policy: self
+                .routes
+                .iter()
+                .map(|&r| (r != NO_ROW).then(|| model.row_action(r as usize)))
+                .collect(),
+            values: self.values.clone(),
+            cost,
+        }
+    }
+}
+
+/// `Σ_i w_i ‖θ_{A_i} - θ_{B_i}‖²` of entry `k` at `x`, for blocks of dimension `D` (0: read at
+/// run time), in the order of [`SquaredDistances::entry_cost`] (a loop the compiler keeps
+/// inline in the pass).
+#[inline(always)]
+fn entry_cost<const D: usize>(terms: &SquaredDistances, k: usize, x: &[f64]) -> f64 {
+    let dim = if D == 0 { terms.dim() } else { D };
+    let mut sum = 0.0;
+    for t in terms.terms(k) {
+        let (a, b) = (t.a as usize, t.b as usize);
+        let mut d2 = 0.0;
+        for i in 0..dim {
+            let d = x[a + i] - x[b + i];
+            d2 += d * d;
+        }
+        sum += t.weight * d2;
+    }
+    sum
+}
+
+/// The flows of one row of flow `ws = w(s) μ(a|s)`: `γ ws p_k` into the occupancy of each
+/// successor that is `entered`, and `flow(a, b, ws p_k w_i)` for each of the entries' terms
+/// with a non-zero coefficient.
+#[inline(always)]
+fn push_flows(
+    terms: &SquaredDistances,
+    entries: std::ops::Range<usize>,
+    (succ, prob): (&[u32], &[f64]),
+    ws: f64,
+    (gamma, entered): (f64, &[bool]),
+    occupancy: &mut [f64],
+    flow: &mut impl FnMut(usize, usize, f64),
+) {
+    for k in entries {
+        let f = ws * prob[k];
+        let t = succ[k] as usize;
+        if entered[t] {
+            occupancy[t] += gamma * f;
+        }
+        for t in terms.terms(k) {
+            let coef = f * t.weight;
+            if coef != 0.0 {
+                flow(t.a as usize, t.b as usize, coef);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::hard::{solve_hard, HardSettings};
+    use crate::model::params::{CostGradient, Owner, Parameters, Role};
+    use crate::models::clustering::Clustering;
+    use crate::models::relay::RelayNetwork;
+    use crate::{Decomposition, ParaSdm, SoftSettings, SoftSolver};
+    use proptest::prelude::*;
+    use rand::{RngExt, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+    use std::collections::BTreeMap;
+
+    /// A random acyclic layered model: state 0 terminal, every other state has 1 to 3 of the
+    /// actions, each going to 1 to 3 states of lower index with random probabilities; the
+    /// cost of `(s, a, s')` is a constant `c₀ ∈ [0, 1)` plus `w₁ ‖ζ_s - η_a‖² + w₂ ‖η_a - ζ_{s'}‖²`
+    /// (facilities `η_a` manipulable).
+    struct Layers {
+        rows: Vec<Vec<(usize, Vec<(usize, f64)>)>>,
+        points: Vec<[f64; 2]>,
+        facilities: Vec<[f64; 2]>,
+        weights: (f64, f64),
+    }
+
+    impl Layers {
+        fn new(n: usize, m: usize, rng: &mut ChaCha8Rng) -> Self {
+            let mut rows = vec![Vec::new()];
+            for s in 1..n {
+                let mut actions: Vec<usize> = (0..m).collect();
+                let keep = 1 + rng.random_range(0..m.min(3));
+                let mut own = Vec::new();
+                for _ in 0..keep {
+                    let a = actions.swap_remove(rng.random_range(0..actions.len()));
+                    let mut next: Vec<usize> = Vec::new();
+                    for _ in 0..1 + rng.random_range(0..3) {
+                        let t = rng.random_range(0..s);
+                        if !next.contains(&t) {
+                            next.push(t);
+                        }
+                    }
+                    let raw: Vec<f64> = next.iter().map(|_| 0.1 + rng.random::<f64>()).collect();
+                    let sum: f64 = raw.iter().sum();
+                    own.push((
+                        a,
+                        next.into_iter().zip(raw.iter().map(|p| p / sum)).collect(),
+                    ));
+                }
+                own.sort_by_key(|(a, _)| *a);
+                rows.push(own);
+            }
+            let mut coordinate = || [20.0 * rng.random::<f64>(), 20.0 * rng.random::<f64>()];
+            let points = (0..n).map(|_| coordinate()).collect();
+            let facilities = (0..m).map(|_| coordinate()).collect();
+            Self {
+                rows,
+                points,
+                facilities,
+                weights: (1.0, 0.3),
+            }
+        }
+
+        fn rest(s: usize, a: usize, next: usize) -> f64 {
+            ((s * 31 + a * 17 + next * 7) % 13) as f64 / 13.0
+        }
+    }
+
+    impl ParaSdm for Layers {
+        fn num_states(&self) -> usize {
+            self.points.len()
+        }
+        fn num_actions(&self) -> usize {
+            self.facilities.len()
+        }
+        fn discount(&self) -> f64 {
+            0.9
+        }
+        fn is_terminal(&self, s: usize) -> bool {
+            s == 0
+        }
+        fn admissible_actions(&self, s: usize, out: &mut Vec<usize>) {
+            out.extend(self.rows[s].iter().map(|(a, _)| *a));
+        }
+        fn transitions(&self, s: usize, a: usize, _: &Parameters, out: &mut Vec<(usize, f64)>) {
+            if let Some((_, row)) = self.rows[s].iter().find(|(b, _)| *b == a) {
+                out.extend(row);
+            }
+        }
+        fn parameters(&self) -> Parameters {
+            let mut p = Parameters::new(self.num_states(), 2, self.num_actions(), 2);
+            for (i, x) in self.points.iter().enumerate() {
+                p.zeta_mut(i).copy_from_slice(x);
+            }
+            for (a, y) in self.facilities.iter().enumerate() {
+                p.eta_mut(a).copy_from_slice(y);
+                p.set_action_role(a, Role::Manipulable);
+            }
+            p
+        }
+        fn cost(&self, s: usize, a: usize, next: usize, p: &Parameters) -> f64 {
+            let d2 = |x: &[f64], y: &[f64]| (x[0] - y[0]).powi(2) + (x[1] - y[1]).powi(2);
+            Self::rest(s, a, next)
+                + self.weights.0 * d2(p.zeta(s), p.eta(a))
+                + self.weights.1 * d2(p.eta(a), p.zeta(next))
+        }
+        fn cost_gradient(
+            &self,
+            s: usize,
+            a: usize,
+            n: usize,
+            p: &Parameters,
+            g: &mut CostGradient,
+        ) {
+            let (y, x, z) = (Owner::Action(a), Owner::State(s), Owner::State(n));
+            g.add_squared_distance(y, p.eta(a), x, p.zeta(s), self.weights.0);
+            g.add_squared_distance(y, p.eta(a), z, p.zeta(n), self.weights.1);
+        }
+        fn squared_distance_terms(
+            &self,
+            s: usize,
+            a: usize,
+            next: usize,
+            out: &mut Vec<(Owner, Owner, f64)>,
+        ) -> bool {
+            out.push((Owner::State(s), Owner::Action(a), self.weights.0));
+            out.push((Owner::Action(a), Owner::State(next), self.weights.1));
+            true
+        }
+        fn squared_distance_rest_is_constant(&self) -> bool {
+            true
+        }
+    }
+
+    /// The model compiled at its own parameters with the rest `c₀` read, and its pass.
+    fn compiled_pass(model: &dyn ParaSdm) -> (CompiledModel<'_>, LayeredPass) {
+        let mut compiled = CompiledModel::new(model).unwrap();
+        compiled.squared_distances().unwrap().unwrap();
+        let own = compiled.parameters().clone();
+        compiled.set_parameters(&own).unwrap();
+        let pass = LayeredPass::new(&compiled).unwrap().expect("acyclic");
+        (compiled, pass)
+    }
+
+    fn moved(model: &dyn ParaSdm, rng: &mut ChaCha8Rng) -> Parameters {
+        let mut p = model.parameters();
+        for i in p.components_with(Role::Manipulable) {
+            p.as_mut_slice()[i] += 10.0 * (2.0 * rng.random::<f64>() - 1.0);
+        }
+        p
+    }
+
+    fn close(a: f64, b: f64) -> bool {
+        (a - b).abs() <= 1e-10 * (1.0 + a.abs().max(b.abs()))
+    }
+
+    /// The pass at moved parameters against the solver's route there: the soft free energy
+    /// and the flow terms of the occupancy and Gibbs policy of a solve by components (and the
+    /// whole model's free energy), the hard cost and routes of a classical solve.
+    fn check(model: &dyn ParaSdm, beta: f64, seed: u64) -> std::result::Result<(), TestCaseError> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let (compiled, mut pass) = compiled_pass(model);
+        let params = moved(model, &mut rng);
+        let mut flows = BTreeMap::<(usize, usize), f64>::new();
+        let free = pass
+            .run(
+                &compiled,
+                params.as_slice(),
+                Objective::Soft(beta),
+                |a, b, c| *flows.entry((a, b)).or_default() += c,
+            )
+            .expect("finite");
+        for route in [Decomposition::Components, Decomposition::WholeModel] {
+            let settings = SoftSettings::default().decomposition(route);
+            let mut solver = SoftSolver::new(model, beta, settings).unwrap();
+            solver.set_parameters(&params).unwrap();
+            let reference = solver.solve().unwrap().fixed_point.free_energy;
+            prop_assert!(
+                close(free, reference),
+                "{:?}: {} vs {}",
+                route,
+                free,
+                reference
+            );
+            let w = solver.occupancy().unwrap();
+            let policy = solver.solution().unwrap().fixed_point.policy.clone();
+            let terms = solver.model().squared_distances().unwrap().unwrap();
+            let mut expected = BTreeMap::<(usize, usize), f64>::new();
+            terms.for_each_flow_term(solver.model(), &w, &policy, |a, b, c| {
+                *expected.entry((a, b)).or_default() += c
+            });
+            prop_assert_eq!(flows.len(), expected.len());
+            for (pair, c) in &expected {
+                prop_assert!(
+                    close(flows[pair], *c),
+                    "{:?}: {} vs {}",
+                    pair,
+                    flows[pair],
+                    c
+                );
+            }
+        }
+        let hard = pass
+            .run(&compiled, params.as_slice(), Objective::Hard, |_, _, _| {})
+            .expect("finite");
+        let mut at = CompiledModel::new(model).unwrap();
+        at.set_parameters(&params).unwrap();
+        let reference = solve_hard(&at, &HardSettings::default())
+            .unwrap()
+            .evaluation;
+        prop_assert!(
+            close(hard, reference.cost),
+            "{} vs {}",
+            hard,
+            reference.cost
+        );
+        let evaluation = pass.hard_evaluation(&compiled, hard);
+        prop_assert_eq!(&evaluation.policy, &reference.policy);
+        for (v, r) in evaluation.values.iter().zip(&reference.values) {
+            prop_assert!(close(*v, *r), "{} vs {}", v, r);
+        }
+        Ok(())
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(32))]
+
+        #[test]
+        fn the_pass_agrees_with_the_solvers_on_random_layered_models(
+            n in 2usize..40,
+            m in 1usize..5,
+            log_beta in -3.0f64..1.0,
+            seed in any::<u64>(),
+        ) {
+            let model = Layers::new(n, m, &mut ChaCha8Rng::seed_from_u64(seed));
+            check(&model, 10f64.powf(log_beta), seed)?;
+        }
+
+        #[test]
+        fn the_pass_agrees_with_the_solvers_on_clustering(
+            n in 1usize..60,
+            k in 1usize..7,
+            log_beta in -3.0f64..1.0,
+            seed in any::<u64>(),
+        ) {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let points: Vec<[f64; 2]> =
+                (0..n).map(|_| [30.0 * rng.random::<f64>(), 30.0 * rng.random::<f64>()]).collect();
+            let model = Clustering::new(&points, k).unwrap();
+            check(&model, 10f64.powf(log_beta), seed)?;
+        }
+    }
+
+    /// A model with a cyclic component (relays that hop to each other) has no pass.
+    #[test]
+    fn cyclic_models_have_no_pass() {
+        let cells = RelayNetwork::small_cells(&[[0.0, 0.0], [5.0, 1.0], [9.0, 4.0]], [0.0, 0.0], 2)
+            .unwrap();
+        let compiled = CompiledModel::new(&cells).unwrap();
+        assert!(LayeredPass::new(&compiled).unwrap().is_none());
+    }
+}
