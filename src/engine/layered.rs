@@ -7,16 +7,16 @@
 //! anything is solved. So one pass in schedule order can, state by state, evaluate the costs
 //! `c_k = c₀_k + Σ_i w_i ‖θ_{A_i} - θ_{B_i}‖²` at a parameter vector θ, back the state up,
 //!
-//! $$\Lambda(s,a) = \textstyle\sum_k p_k\,c_k + \tfrac{\gamma}{\beta}\sum_k p_k\log p_k
-//!   + \gamma\sum_k p_k V(s'_k),\qquad
+//! $$\Lambda(s,a) = \textstyle\sum_k p_k\,c_k + \tfrac{\gamma}{\beta}\sum_k p_k\log p_k \,+\,
+//! \gamma\sum_k p_k V(s'_k),\qquad
 //! V(s) = m - \tfrac{\gamma}{\beta}\log\sum_a e^{-\frac{\beta}{\gamma}(\Lambda(s,a) - m)}$$
 //!
 //! (hard: `V(s) = min_a Σ_k p_k (c_k + γ V(s'_k))`, the first minimising action), take its
 //! Gibbs policy `μ` (hard: the arg-min) and, for a source, hand every flow
 //! `ν_k = w(s) μ(a|s) p_k` of its entries to the caller's sink term by term (coefficient
 //! `ν_k w_i` of `‖θ_{A_i} - θ_{B_i}‖²`, the centroid update's quadratic) and push `γ ν_k` into
-//! the occupancy of the successor — without storing a cost, `Λ`, policy or occupancy per
-//! entry. The few entered states (a terminal, relays) keep their policy, and a second pass
+//! the occupancy of the successor — without arrays of costs, `Λ`, policy or occupancy
+//! over the model's entries (the costs and `Λ` of a block of 64 states stay in L1). The few entered states (a terminal, relays) keep their policy, and a second pass
 //! over them in the opposite order (sources first) finishes their occupancy and flows.
 //!
 //! The pass reads the compiled model's rows and terms and the rest `c₀` of its last full cost
@@ -63,7 +63,8 @@ pub(crate) struct LayeredPass {
     policy: Vec<f64>,
     /// The chosen row of every state at the last hard pass ([`NO_ROW`] at terminal states).
     routes: Vec<u32>,
-    /// Block buffers of the soft pass: `Λ`, the shifted exponents and the per-state sums.
+    /// Block buffers: the entries' costs, `Λ`, the shifted exponents and the per-state sums.
+    costs: Vec<f64>,
     lambda: Vec<f64>,
     shifted: Vec<f64>,
     sums: Vec<f64>,
@@ -103,6 +104,7 @@ impl LayeredPass {
             occupancy: vec![0.0; n],
             policy: vec![0.0; rows],
             routes: vec![NO_ROW; n],
+            costs: Vec::new(),
             lambda: Vec::new(),
             shifted: Vec::new(),
             sums: Vec::new(),
@@ -199,20 +201,7 @@ impl LayeredPass {
         for b in range.clone().step_by(BLOCK_STATES) {
             let be = (b + BLOCK_STATES).min(range.end);
             let (rb0, rb1) = (rows.state_rows[b] as usize, rows.state_rows[be] as usize);
-            // Λ of every row of the block, in one pass over its entries
-            self.lambda.clear();
-            for r in rb0..rb1 {
-                let entries = rows.entries(r);
-                let mut cost = 0.0;
-                for k in entries.clone() {
-                    cost += rows.prob[k] * (rest[k] + entry_cost::<D>(&self.terms, k, x));
-                }
-                let (succ, prob) = (&rows.succ[entries.clone()], &rows.prob[entries]);
-                let values = &self.values;
-                let ev = expected_value(prob, succ, |next| values[next as usize]);
-                self.lambda
-                    .push(cost + gob * rows.row_plogp[r] + gamma * ev);
-            }
+            self.block_lambda::<D>(model, rest, x, rb0..rb1, gob);
             // per state the minimum m (in `values` until the end of the block) and the
             // shifted exponents of its rows
             self.shifted.clear();
@@ -286,40 +275,78 @@ impl LayeredPass {
     ) {
         let rows = model.rows_ref();
         let gamma = model.gamma();
-        for s in range {
-            let (mut best, mut chosen) = (f64::INFINITY, NO_ROW);
-            for r in rows.rows(s) {
-                let entries = rows.entries(r);
-                let mut cost = 0.0;
-                for k in entries.clone() {
-                    cost += rows.prob[k] * (rest[k] + entry_cost::<D>(&self.terms, k, x));
+        for b in range.clone().step_by(BLOCK_STATES) {
+            let be = (b + BLOCK_STATES).min(range.end);
+            let rb0 = rows.state_rows[b] as usize;
+            self.block_lambda::<D>(model, rest, x, rb0..rows.state_rows[be] as usize, 0.0);
+            for s in b..be {
+                let (mut best, mut chosen) = (f64::INFINITY, NO_ROW);
+                for r in rows.rows(s) {
+                    let q = self.lambda[r - rb0];
+                    if chosen == NO_ROW || q < best {
+                        (best, chosen) = (q, r as u32);
+                    }
                 }
-                let (succ, prob) = (&rows.succ[entries.clone()], &rows.prob[entries]);
-                let values = &self.values;
-                let q = cost + gamma * expected_value(prob, succ, |next| values[next as usize]);
-                if chosen == NO_ROW || q < best {
-                    (best, chosen) = (q, r as u32);
+                self.routes[s] = chosen;
+                if chosen == NO_ROW {
+                    self.values[s] = 0.0;
+                    continue;
+                }
+                self.values[s] = best;
+                let w = self.occupancy[s];
+                if !self.entered[s] && w != 0.0 {
+                    let r = chosen as usize;
+                    push_flows(
+                        &self.terms,
+                        rows.entries(r),
+                        (rows.succ, rows.prob),
+                        w,
+                        (gamma, &self.entered),
+                        &mut self.occupancy,
+                        flow,
+                    );
                 }
             }
-            self.routes[s] = chosen;
-            if chosen == NO_ROW {
-                self.values[s] = 0.0;
-                continue;
+        }
+    }
+
+    /// `Λ` of the rows `rows` (of one block of a run) into `lambda`:
+    /// `Σ_k p_k c_k + gob Σ_k p_k log p_k + γ Σ_k p_k V(s'_k)` (`gob = γ/β`, 0 for the hard
+    /// backup), the costs `c_k = c₀_k + Σ_i w_i ‖θ_{A_i} - θ_{B_i}‖²` first for all the
+    /// rows' (contiguous) entries, then summed per row as the compiled row costs are.
+    #[inline(always)]
+    fn block_lambda<const D: usize>(
+        &mut self,
+        model: &CompiledModel,
+        rest: &[f64],
+        x: &[f64],
+        rows: std::ops::Range<usize>,
+        gob: f64,
+    ) {
+        let all = model.rows_ref();
+        let gamma = model.gamma();
+        let (k0, k1) = (
+            all.row_entries[rows.start] as usize,
+            all.row_entries[rows.end] as usize,
+        );
+        self.costs.resize(k1 - k0, 0.0);
+        let terms = &self.terms;
+        for ((c, &c0), k) in self.costs.iter_mut().zip(&rest[k0..k1]).zip(k0..) {
+            *c = c0 + entry_cost::<D>(terms, k, x);
+        }
+        self.lambda.resize(rows.len(), 0.0);
+        let values = &self.values;
+        let row_ends = all.row_entries[rows.start..=rows.end].windows(2);
+        let plogp = &all.row_plogp[rows];
+        for ((q, ends), &plogp) in self.lambda.iter_mut().zip(row_ends).zip(plogp) {
+            let (e0, e1) = (ends[0] as usize, ends[1] as usize);
+            let (prob, succ) = (&all.prob[e0..e1], &all.succ[e0..e1]);
+            let mut cost = 0.0;
+            for (p, c) in prob.iter().zip(&self.costs[e0 - k0..e1 - k0]) {
+                cost += p * c;
             }
-            self.values[s] = best;
-            let w = self.occupancy[s];
-            if !self.entered[s] && w != 0.0 {
-                let r = chosen as usize;
-                push_flows(
-                    &self.terms,
-                    rows.entries(r),
-                    (rows.succ, rows.prob),
-                    w,
-                    (gamma, &self.entered),
-                    &mut self.occupancy,
-                    flow,
-                );
-            }
+            let ev = expected_value(prob, succ, |next| values[next as usize]);
+            *q = cost + gob * plogp + gamma * ev;
         }
     }
 
@@ -398,12 +425,15 @@ mod tests {
     use rand_chacha::ChaCha8Rng;
     use std::collections::BTreeMap;
 
+    type Row = (usize, Vec<(usize, f64)>);
+
     /// A random acyclic layered model: state 0 terminal, every other state has 1 to 3 of the
     /// actions, each going to 1 to 3 states of lower index with random probabilities; the
     /// cost of `(s, a, s')` is a constant `c₀ ∈ [0, 1)` plus `w₁ ‖ζ_s - η_a‖² + w₂ ‖η_a - ζ_{s'}‖²`
     /// (facilities `η_a` manipulable).
     struct Layers {
-        rows: Vec<Vec<(usize, Vec<(usize, f64)>)>>,
+        /// Per state, its rows: the action and its successors with their probabilities.
+        rows: Vec<Vec<Row>>,
         points: Vec<[f64; 2]>,
         facilities: Vec<[f64; 2]>,
         weights: (f64, f64),
