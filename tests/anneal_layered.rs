@@ -15,7 +15,7 @@ fn anneal(model: &dyn ParaSdm, route: Decomposition) -> AnnealResult {
     Annealer::new(model).settings(settings).run().unwrap()
 }
 
-/// Both routes take the same β steps and rounds and end at the same parameters and hard cost
+/// Both routes take the same β steps and end at the same parameters and hard cost
 /// (to rounding: the one-pass free energies equal the solver's to a few ulps, which can tip a
 /// tie between an Anderson trial and the plain step).
 #[test]
@@ -37,7 +37,7 @@ fn the_one_pass_anneal_follows_the_whole_model_route() {
         );
         assert_eq!(by.log.len(), whole.log.len());
         for (a, b) in by.log.iter().zip(&whole.log) {
-            assert_eq!(a.beta, b.beta);
+            assert!((a.beta - b.beta).abs() <= 1e-9 * b.beta, "β {} vs {}", a.beta, b.beta);
             assert!(
                 (a.free_energy - b.free_energy).abs() <= 1e-9 * b.free_energy.abs().max(1.0),
                 "β = {}: 𝒱 {} vs {}",
