@@ -37,7 +37,12 @@ fn the_one_pass_anneal_follows_the_whole_model_route() {
         );
         assert_eq!(by.log.len(), whole.log.len());
         for (a, b) in by.log.iter().zip(&whole.log) {
-            assert!((a.beta - b.beta).abs() <= 1e-9 * b.beta, "β {} vs {}", a.beta, b.beta);
+            assert!(
+                (a.beta - b.beta).abs() <= 1e-9 * b.beta,
+                "β {} vs {}",
+                a.beta,
+                b.beta
+            );
             assert!(
                 (a.free_energy - b.free_energy).abs() <= 1e-9 * b.free_energy.abs().max(1.0),
                 "β = {}: 𝒱 {} vs {}",

@@ -54,7 +54,8 @@ fn terms_of(model: &CompiledModel) -> Result<Arc<SquaredDistances>> {
 /// coincident pair and every trial raises `𝒱`) this spares a solve per round. Every round
 /// keeps `𝒱` non-increasing, and the rounds stop where `‖T(θ) - θ‖` falls below the
 /// tolerance, at a fixed point of `T` as before. No acceleration with exclusion constraints
-/// (the projected step is the test there).
+/// (the projected step is the test there). With `layered` (an acyclic model, no exclusion
+/// constraints) the same rounds run by one pass each ([`layered_rounds`]).
 pub(super) fn centroid_rounds<'m, S: Drivable<'m>>(
     solver: &mut S,
     params: &mut Parameters,
@@ -76,9 +77,7 @@ pub(super) fn centroid_rounds<'m, S: Drivable<'m>>(
     } else {
         0
     };
-    let mut anderson = Anderson::new(depth);
-    // plain rounds left before the next trial, and how many follow the next dropped trial
-    let (mut pause, mut backoff) = (0, 1);
+    let mut trials = Trials::new(depth);
     for round in 1..=settings.max_parameter_iterations {
         let w = match solver.occupancy() {
             Ok(w) => w,
@@ -95,19 +94,8 @@ pub(super) fn centroid_rounds<'m, S: Drivable<'m>>(
             1e-3 * settings.parameter_tolerance * scale,
             200,
         )?;
-        let target: Vec<f64> = manipulable.iter().map(|&i| params.as_slice()[i]).collect();
-        let residual: Vec<f64> = target.iter().zip(&before).map(|(t, b)| t - b).collect();
-        let trial = if pause == 0 {
-            anderson.trial(&before, &residual)
-        } else {
-            pause -= 1;
-            anderson.record(&before, &residual);
-            None
-        };
-        if let Some(trial) = trial {
-            for (&i, x) in manipulable.iter().zip(&trial) {
-                params.as_mut_slice()[i] = *x;
-            }
+        let (target, residual, trial) = trials.after_minimiser(manipulable, params, &before);
+        if trial {
             solver.set_parameters(params)?;
             // (a divergence drops the trial: no diagnosis for it)
             solver.set_divergence_diagnosis(false);
@@ -119,14 +107,13 @@ pub(super) fn centroid_rounds<'m, S: Drivable<'m>>(
                 Err(e) => return Err(e),
             };
             if kept {
-                backoff = 1;
+                trials.kept();
                 if norm(residual.iter().copied()) <= settings.parameter_tolerance * scale {
                     return Ok(round);
                 }
                 continue;
             }
-            anderson.restart(&before, &residual);
-            (pause, backoff) = (backoff, (2 * backoff).min(MAX_PAUSE));
+            trials.dropped(&before, &residual);
         }
         // With γ = 1, relays pulled together can close a cycle whose path entropy beats its
         // cost (𝒱 = -∞, see [`near_critical`](super::annealer::near_critical)). Every point
@@ -175,6 +162,63 @@ pub(super) fn centroid_rounds<'m, S: Drivable<'m>>(
     Ok(settings.max_parameter_iterations)
 }
 
+/// The Anderson trials of the centroid rounds and their pause after dropped trials (see
+/// [`centroid_rounds`]).
+struct Trials {
+    anderson: Anderson,
+    /// Plain rounds left before the next trial.
+    pause: usize,
+    /// How many plain rounds follow the next dropped trial.
+    backoff: usize,
+}
+
+impl Trials {
+    fn new(depth: usize) -> Self {
+        Self {
+            anderson: Anderson::new(depth),
+            pause: 0,
+            backoff: 1,
+        }
+    }
+
+    /// After the block minimiser moved the `manipulable` components of `params` from
+    /// `before` to `T(θ)`: returns `T(θ)`, the residual `T(θ) - θ` and whether an Anderson
+    /// trial is due, in which case `params` now holds the trial point (else `T(θ)`).
+    fn after_minimiser(
+        &mut self,
+        manipulable: &[usize],
+        params: &mut Parameters,
+        before: &[f64],
+    ) -> (Vec<f64>, Vec<f64>, bool) {
+        let target: Vec<f64> = manipulable.iter().map(|&i| params.as_slice()[i]).collect();
+        let residual: Vec<f64> = target.iter().zip(before).map(|(t, b)| t - b).collect();
+        let trial = if self.pause == 0 {
+            self.anderson.trial(before, &residual)
+        } else {
+            self.pause -= 1;
+            self.anderson.record(before, &residual);
+            None
+        };
+        let due = trial.is_some();
+        for (&i, x) in manipulable.iter().zip(trial.iter().flatten()) {
+            params.as_mut_slice()[i] = *x;
+        }
+        (target, residual, due)
+    }
+
+    /// The trial was kept: the next trial's pause starts again from one round.
+    fn kept(&mut self) {
+        self.backoff = 1;
+    }
+
+    /// The trial raised `𝒱` (or diverged): the history starts again from `before` and its
+    /// `residual`, and the next trials wait.
+    fn dropped(&mut self, before: &[f64], residual: &[f64]) {
+        self.anderson.restart(before, residual);
+        (self.pause, self.backoff) = (self.backoff, (2 * self.backoff).min(MAX_PAUSE));
+    }
+}
+
 /// [`centroid_rounds`] by the [`LayeredPass`] of an acyclic model (docs/math.md §10): at
 /// each point θ one pass gives both `𝒱(θ)` and the quadratic of the flows at θ, so a round
 /// is one pass instead of an occupancy, a flow pass, a cost re-evaluation and a solve (the
@@ -209,8 +253,7 @@ fn layered_rounds<'m, S: Drivable<'m>>(
             q.add(a, b, c, x)
         })
     };
-    let mut anderson = Anderson::new(settings.acceleration_depth);
-    let (mut pause, mut backoff) = (0, 1);
+    let mut trials = Trials::new(settings.acceleration_depth);
     let mut rounds = settings.max_parameter_iterations;
     let mut free_energy = evaluate(pass, &mut quadratic, params);
     if free_energy.is_none() {
@@ -224,32 +267,20 @@ fn layered_rounds<'m, S: Drivable<'m>>(
         };
         let before: Vec<f64> = manipulable.iter().map(|&i| params.as_slice()[i]).collect();
         quadratic.minimise(params, 1e-3 * settings.parameter_tolerance * scale, 200);
-        let target: Vec<f64> = manipulable.iter().map(|&i| params.as_slice()[i]).collect();
-        let residual: Vec<f64> = target.iter().zip(&before).map(|(t, b)| t - b).collect();
-        let trial = if pause == 0 {
-            anderson.trial(&before, &residual)
-        } else {
-            pause -= 1;
-            anderson.record(&before, &residual);
-            None
-        };
-        if let Some(trial) = trial {
-            for (&i, x) in manipulable.iter().zip(&trial) {
-                params.as_mut_slice()[i] = *x;
-            }
+        let (target, residual, trial) = trials.after_minimiser(manipulable, params, &before);
+        if trial {
             let at_trial = evaluate(pass, &mut trial_quadratic, params);
             if at_trial.is_some_and(|f| f <= at_start) {
                 std::mem::swap(&mut quadratic, &mut trial_quadratic);
                 free_energy = at_trial;
-                backoff = 1;
+                trials.kept();
                 if norm(residual.iter().copied()) <= settings.parameter_tolerance * scale {
                     rounds = round;
                     break;
                 }
                 continue;
             }
-            anderson.restart(&before, &residual);
-            (pause, backoff) = (backoff, (2 * backoff).min(MAX_PAUSE));
+            trials.dropped(&before, &residual);
         }
         for (&i, t) in manipulable.iter().zip(&target) {
             params.as_mut_slice()[i] = *t;
