@@ -18,7 +18,8 @@
 //! * `step`: one control step (warm-started Bellman solve, adjoint, u) for 1,000 users and
 //!   20 UAVs (`--step-sizes=users:uavs,...` for others, e.g. `100:20,1000:20,10000:20,100000:100`
 //!   for the growth table; past 10,000 users only the components route runs), with the time
-//!   per transition entry and the process's peak resident memory after each size;
+//!   per transition entry, the process's peak resident memory after each size and the
+//!   median of each phase (moving θ, solve, gradient, law);
 //! * `city`: annealing the t = 0 snapshot of a large UAV scenario (`--city=users:uavs,...`,
 //!   default 100,000 users and 100 UAVs, 10,000 and 20 with `--quick`; run with one rayon
 //!   thread): wall time, β steps,
@@ -290,13 +291,21 @@ fn monotone(o: &Options) -> parasdm::Result<()> {
     Ok(())
 }
 
-/// Times of `reps` warm-started control steps (after a cold one) on `model` by `route`, and
-/// their mean Bellman backups.
+/// The timed control steps of one route: whole steps (sorted), the median of each phase
+/// (moving θ, the solve, the gradient, the law), mean Bellman backups, transition entries.
+struct StepTimes {
+    times: Vec<f64>,
+    phases: [f64; 4],
+    sweeps: f64,
+    entries: usize,
+}
+
+/// Times of `reps` warm-started control steps (after a cold one) on `model` by `route`.
 fn step_times(
     model: &parasdm::models::relay::RelayNetwork,
     route: Decomposition,
     reps: usize,
-) -> parasdm::Result<(Vec<f64>, f64, usize)> {
+) -> parasdm::Result<StepTimes> {
     let settings = SoftSettings::default().decomposition(route);
     let mut solver = SoftSolver::new(model, 10.0, settings)?;
     let entries = solver.model().num_entries();
@@ -306,12 +315,16 @@ fn step_times(
     let mut theta_dot = vec![0.0; params.len()];
     let dt = STEP_DT;
     let mut times = Vec::new();
+    let mut phases: [Vec<f64>; 4] = Default::default();
     let mut sweeps = Vec::new();
     for rep in 0..=reps {
         let clock = Instant::now();
         solver.set_parameters(&params)?;
+        let moved = clock.elapsed().as_secs_f64();
         let sweeps_of_solve = solver.solve()?.sweeps;
+        let solved = clock.elapsed().as_secs_f64();
         let grad = solver.gradient()?;
+        let differentiated = clock.elapsed().as_secs_f64();
         theta_dot.iter_mut().for_each(|v| *v = 0.0);
         model.prescribed_velocity(&params, rep as f64 * dt, &mut theta_dot);
         let alpha: f64 = prescribed.iter().map(|&i| grad[i] * theta_dot[i]).sum();
@@ -319,6 +332,12 @@ fn step_times(
         let mut u = vec![0.0; f.len()];
         feedback(&f, alpha, 1.0, &mut u);
         let elapsed = clock.elapsed().as_secs_f64();
+        let split = [
+            moved,
+            solved - moved,
+            differentiated - solved,
+            elapsed - differentiated,
+        ];
         for (&i, ui) in manipulable.iter().zip(&u) {
             theta_dot[i] = *ui;
         }
@@ -329,10 +348,22 @@ fn step_times(
             // the first solve is cold
             times.push(elapsed);
             sweeps.push(sweeps_of_solve as f64);
+            for (phase, t) in phases.iter_mut().zip(split) {
+                phase.push(t);
+            }
         }
     }
     times.sort_by(f64::total_cmp);
-    Ok((times, stats(&sweeps).0, entries))
+    let median = |x: &mut Vec<f64>| {
+        x.sort_by(f64::total_cmp);
+        x[x.len() / 2]
+    };
+    Ok(StepTimes {
+        times,
+        phases: phases.each_mut().map(median),
+        sweeps: stats(&sweeps).0,
+        entries,
+    })
 }
 
 /// Euler step of the control-step benchmark.
@@ -344,8 +375,8 @@ fn step(o: &Options) -> parasdm::Result<()> {
         "\n### One control step (β = 10, warm-started, Euler Δt = {STEP_DT}, {} threads)\n",
         rayon::current_num_threads()
     );
-    println!("| users | UAVs | route | steps | median (ms) | mean (ms) | min (ms) | max (ms) | mean Bellman backups | median / components route | entries | median ns / entry | peak MB |");
-    println!("|---:|---:|---|---|---|---|---|---|---|---|---:|---:|---:|");
+    println!("| users | UAVs | route | steps | median (ms) | mean (ms) | min (ms) | max (ms) | mean Bellman backups | median / components route | entries | median ns / entry | peak MB | median move / solve / gradient / law (ms) |");
+    println!("|---:|---:|---|---|---|---|---|---|---|---|---:|---:|---:|---|");
     for &(users, uavs) in &o.step_sizes {
         let scenario = UavScenario {
             users,
@@ -362,12 +393,18 @@ fn step(o: &Options) -> parasdm::Result<()> {
         };
         for &route in routes {
             let reps = if users > 10_000 { reps.min(10) } else { reps };
-            let (times, sweeps, entries) = step_times(&model, route, reps)?;
+            let StepTimes {
+                times,
+                phases,
+                sweeps,
+                entries,
+            } = step_times(&model, route, reps)?;
             let (mean, min, max) = stats(&times);
             let median = times[times.len() / 2];
             let base = *first.get_or_insert(median);
+            let [moving, solving, gradient, law] = phases.map(|t| 1e3 * t);
             println!(
-                "| {users} | {uavs} | {route:?} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {sweeps:.1} | {:.2} | {entries} | {:.1} | {:.0} |",
+                "| {users} | {uavs} | {route:?} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {sweeps:.1} | {:.2} | {entries} | {:.1} | {:.0} | {moving:.3} / {solving:.3} / {gradient:.3} / {law:.3} |",
                 times.len(),
                 1e3 * median,
                 1e3 * mean,

@@ -226,7 +226,7 @@ impl<'m> Drivable<'m> for SoftSolver<'m> {
         Ok((block.matrix, m_kappa))
     }
     fn policy_occupancy(&mut self, policy: &[f64], values: &[f64]) -> Result<Vec<f64>> {
-        self.flow_occupancy(policy, values)
+        self.flow_occupancy(policy, values, false)
     }
     /// The optimal deterministic routes (classical policy iteration, reusing the solver's
     /// policy evaluator).

@@ -26,7 +26,7 @@ use crate::engine::divergence::divergence_cause;
 use crate::error::{Error, Result};
 use crate::model::compiled::{CompiledModel, TransitionTerms};
 use crate::model::params::CostGradient;
-use crate::soft::{linear_tolerance, FixedPoint, SoftSolver};
+use crate::soft::{linear_tolerance, Decomposition, FixedPoint, SoftSolver};
 use faer::Mat;
 
 /// Per-component derivatives from [`SoftSolver::gradient_per_parameter`].
@@ -52,8 +52,19 @@ impl SoftSolver<'_> {
 
     /// [`gradient`](Self::gradient) at `sol`, a fixed point of this solver at its present
     /// parameters.
+    ///
+    /// By components (docs/math.md §10) the occupancy is one pass over the rows in the
+    /// components' order, which also adds the cost terms of the gradient when they are
+    /// compiled squared distances ([`SoftSolver::gradient_by_components`]).
     pub(crate) fn gradient_at(&mut self, sol: &FixedPoint) -> Result<Vec<f64>> {
-        let w = self.occupancy_at(&sol.policy, &sol.values)?;
+        let w = if self.decomposition() == Decomposition::Components {
+            if let Some(grad) = self.gradient_by_components(sol)? {
+                return Ok(grad);
+            }
+            self.occupancy_by_components(&sol.policy, &sol.values, true)?
+        } else {
+            self.occupancy_at(&sol.policy, &sol.values)?
+        };
         occupancy_gradient(self.model(), sol, &w)
     }
 
@@ -64,7 +75,7 @@ impl SoftSolver<'_> {
     /// order, without the policy matrix ([`SoftSolver::flow_occupancy`]).
     pub fn occupancy(&mut self) -> Result<Vec<f64>> {
         self.with_solution(|solver, sol| {
-            solver.flow_occupancy(&sol.fixed_point.policy, &sol.fixed_point.values)
+            solver.flow_occupancy(&sol.fixed_point.policy, &sol.fixed_point.values, true)
         })
     }
 

@@ -95,8 +95,12 @@ pub struct CompiledModel<'m> {
     /// `c₀ = c - Σ w ‖θ_A - θ_B‖²` of every entry at the parameters of the last full cost
     /// evaluation (empty until squared-distance terms are compiled): free of manipulable
     /// parameters, so the costs after a move of manipulable blocks alone are `c₀` plus the
-    /// terms, without a call to the model's `cost`.
+    /// terms, without a call to the model's `cost`. Emptied when every entry's `c₀` is 0
+    /// (`cost_rest_is_zero`).
     cost_rest: Vec<f64>,
+    /// Whether the last full cost evaluation found `c₀ = 0` for every entry (the costs are
+    /// their squared-distance terms alone; `cost_rest` is then empty).
+    cost_rest_is_zero: bool,
 }
 
 /// `p log p`, with its limit 0 at `p = 0`.
@@ -312,6 +316,7 @@ impl<'m> CompiledModel<'m> {
             giant_component: OnceLock::new(),
             squared_distances: OnceLock::new(),
             cost_rest: Vec::new(),
+            cost_rest_is_zero: false,
         };
         compiled.fill_row_entropy();
         compiled.evaluate_costs()?;
@@ -387,6 +392,7 @@ impl<'m> CompiledModel<'m> {
             Some(Ok(Some(terms))) => Some(Arc::clone(terms)),
             _ => None,
         };
+        self.cost_rest_is_zero = false;
         if terms.is_some() {
             self.cost_rest.resize(self.succ.len(), 0.0);
         }
@@ -405,6 +411,10 @@ impl<'m> CompiledModel<'m> {
             }
             self.row_cost[r] = acc;
         }
+        self.cost_rest_is_zero = terms.is_some() && self.cost_rest.iter().all(|&c| c == 0.0);
+        if self.cost_rest_is_zero {
+            self.cost_rest = Vec::new();
+        }
         Ok(())
     }
 
@@ -413,12 +423,15 @@ impl<'m> CompiledModel<'m> {
     /// costs; valid while only manipulable blocks moved since then, or any block when the
     /// model declares `c₀` constant.
     fn evaluate_squared_distance_costs(&mut self, terms: &SquaredDistances) -> Result<()> {
-        terms.costs_into(
+        let finite = terms.costs_into(
             self.params.as_slice(),
             (&self.cost_rest, &self.prob, &self.row_entries),
             &mut self.cost,
             &mut self.row_cost,
         );
+        if finite {
+            return Ok(());
+        }
         // a non-finite cost leaves its row cost non-finite (p > 0 on every entry)
         for r in (0..self.row_cost.len()).filter(|&r| !self.row_cost[r].is_finite()) {
             let (s, a) = (self.row_state[r] as usize, self.row_action[r] as usize);
@@ -445,7 +458,11 @@ impl<'m> CompiledModel<'m> {
     /// the roles unchanged: the costs at `params` are then those terms plus the stored `c₀`.
     fn squared_distance_shortcut(&self, params: &Parameters) -> Option<Arc<SquaredDistances>> {
         let terms = match self.squared_distances.get() {
-            Some(Ok(Some(terms))) if self.cost_rest.len() == self.succ.len() => terms,
+            Some(Ok(Some(terms)))
+                if self.cost_rest_is_zero || self.cost_rest.len() == self.succ.len() =>
+            {
+                terms
+            }
             _ => return None,
         };
         let constant_rest = self.model.squared_distance_rest_is_constant();

@@ -16,6 +16,10 @@ use super::geometry::squared_distance;
 use super::params::{Owner, Parameters};
 use crate::error::{Error, Result};
 
+/// [`SquaredDistances::costs_into`] splits its rows in two parallel tasks while they hold
+/// more entries than this.
+const COST_CHUNK_ENTRIES: usize = 1 << 16;
+
 /// One term `w ‖θ_a - θ_b‖²` of an entry's cost, the blocks by their offsets in θ (`a ≠ b`).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(crate) struct Term {
@@ -32,7 +36,8 @@ pub(crate) struct Term {
 #[derive(Debug, Clone, PartialEq)]
 pub(crate) struct SquaredDistances {
     dim: usize,
-    /// The terms of entry `k` are `terms[starts[k]..starts[k + 1]]`.
+    /// The terms of entry `k` are `terms[starts[k]..starts[k + 1]]`; empty when every entry
+    /// has exactly one term, `terms[k]` (relay networks, clustering).
     starts: Vec<u32>,
     terms: Vec<Term>,
 }
@@ -99,6 +104,14 @@ impl SquaredDistances {
                 })?);
             }
         }
+        let one_each = terms.len() + 1 == starts.len()
+            && starts
+                .iter()
+                .enumerate()
+                .all(|(k, &start)| start as usize == k);
+        if one_each {
+            starts = Vec::new();
+        }
         Ok(Some(Self {
             dim: dim.unwrap_or(0),
             starts,
@@ -114,7 +127,11 @@ impl SquaredDistances {
     /// The terms of entry `k`.
     #[inline]
     pub(crate) fn terms(&self, k: usize) -> &[Term] {
-        &self.terms[self.starts[k] as usize..self.starts[k + 1] as usize]
+        if self.starts.is_empty() {
+            std::slice::from_ref(&self.terms[k])
+        } else {
+            &self.terms[self.starts[k] as usize..self.starts[k + 1] as usize]
+        }
     }
 
     /// `Σ_i w_i ‖θ_{A_i} - θ_{B_i}‖²` of entry `k` at the parameter vector `x`.
@@ -137,44 +154,71 @@ impl SquaredDistances {
     }
 
     /// The costs `cost[k] = rest[k] + Σ_i w_i ‖θ_{A_i} - θ_{B_i}‖²` of every entry at the
-    /// parameter vector `x` and the row costs `row_cost[r] = Σ_k p_k cost[k]` of the rows
-    /// `row_entries` delimits (`prob` the entries' probabilities), in one pass; the blocks'
-    /// dimension is fixed at compile time for the common dimensions 1 to 3.
+    /// parameter vector `x` (an empty `rest`: zero for every entry) and the row costs
+    /// `row_cost[r] = Σ_k p_k cost[k]` of the rows `row_entries` delimits (`prob` the
+    /// entries' probabilities), in one pass; returns whether every row cost is finite. The
+    /// blocks' dimension is fixed at compile time for the common dimensions 1 to 3. Large
+    /// models are split by rows among the rayon threads ([`COST_CHUNK_ENTRIES`]).
     pub(crate) fn costs_into(
         &self,
         x: &[f64],
         (rest, prob, row_entries): (&[f64], &[f64], &[u32]),
         cost: &mut [f64],
         row_cost: &mut [f64],
-    ) {
+    ) -> bool {
+        let rows = row_cost.len();
+        let first = row_entries[0] as usize;
+        let entries = row_entries[rows] as usize - first;
+        if entries > COST_CHUNK_ENTRIES && rows > 1 {
+            // rows `..mid` and their entries `..split` in one task, the rest in the other
+            let mid = rows / 2;
+            let split = row_entries[mid] as usize - first;
+            let (cost_a, cost_b) = cost.split_at_mut(split);
+            let (row_cost_a, row_cost_b) = row_cost.split_at_mut(mid);
+            let (a, b) = rayon::join(
+                || self.costs_into(x, (rest, prob, &row_entries[..=mid]), cost_a, row_cost_a),
+                || self.costs_into(x, (rest, prob, &row_entries[mid..]), cost_b, row_cost_b),
+            );
+            return a && b;
+        }
         let rows = (rest, prob, row_entries);
-        match self.dim {
-            1 => self.costs_of_dim::<1>(x, rows, cost, row_cost),
-            2 => self.costs_of_dim::<2>(x, rows, cost, row_cost),
-            3 => self.costs_of_dim::<3>(x, rows, cost, row_cost),
-            _ => self.costs_of_dim::<0>(x, rows, cost, row_cost),
+        match (self.dim, rest.is_empty()) {
+            (1, false) => self.costs_of_dim::<1, true>(x, rows, cost, row_cost),
+            (2, false) => self.costs_of_dim::<2, true>(x, rows, cost, row_cost),
+            (3, false) => self.costs_of_dim::<3, true>(x, rows, cost, row_cost),
+            (_, false) => self.costs_of_dim::<0, true>(x, rows, cost, row_cost),
+            (1, true) => self.costs_of_dim::<1, false>(x, rows, cost, row_cost),
+            (2, true) => self.costs_of_dim::<2, false>(x, rows, cost, row_cost),
+            (3, true) => self.costs_of_dim::<3, false>(x, rows, cost, row_cost),
+            (_, true) => self.costs_of_dim::<0, false>(x, rows, cost, row_cost),
         }
     }
 
     /// [`costs_into`](Self::costs_into) for blocks of dimension `D` (0: `self.dim`, known only
-    /// at run time).
-    fn costs_of_dim<const D: usize>(
+    /// at run time), with the rest read from `rest` (`REST`) or zero.
+    fn costs_of_dim<const D: usize, const REST: bool>(
         &self,
         x: &[f64],
         (rest, prob, row_entries): (&[f64], &[f64], &[u32]),
         cost: &mut [f64],
         row_cost: &mut [f64],
-    ) {
+    ) -> bool {
         let dim = if D == 0 { self.dim } else { D };
+        // `cost` starts at the first entry of the rows, `rest` and `prob` at entry 0
+        let base = row_entries[0] as usize;
+        let mut finite = true;
         for (rc, ends) in row_cost.iter_mut().zip(row_entries.windows(2)) {
             let mut acc = 0.0;
             for k in ends[0] as usize..ends[1] as usize {
-                let c = rest[k] + self.entry_cost_in(k, x, dim);
-                cost[k] = c;
+                let own = self.entry_cost_in(k, x, dim);
+                let c = if REST { rest[k] + own } else { own };
+                cost[k - base] = c;
                 acc += prob[k] * c;
             }
             *rc = acc;
+            finite &= acc.is_finite();
         }
+        finite
     }
 
     /// Calls `f(a, b, c)` for every term with a non-zero coefficient `c = ν_k w_i` of the
@@ -228,21 +272,25 @@ impl SquaredDistances {
         x: &[f64],
         grad: &mut [f64],
     ) {
-        let dim = if D == 0 { self.dim } else { D };
         let rows = model.rows_ref();
-        let mut add = |a: usize, b: usize, coef: f64| {
-            for i in 0..dim {
-                let g = 2.0 * coef * (x[a + i] - x[b + i]);
-                grad[a + i] += g;
-                grad[b + i] -= g;
-            }
-        };
+        let entry = EntryGradient::<D> { terms: self, x };
         for r in 0..model.num_rows() {
             let flow_row = row_weight(r);
             if flow_row != 0.0 {
-                self.for_each_row_term(&rows, r, flow_row, &mut add);
+                for k in rows.entries(r) {
+                    entry.add(k, flow_row * rows.prob[k], grad);
+                }
             }
         }
+    }
+
+    /// The gradient's cost part entry by entry at the parameter vector `x`, for blocks of
+    /// dimension `D` (0: read at run time); see [`EntryGradient`].
+    pub(crate) fn entry_gradient<'a, const D: usize>(
+        &'a self,
+        x: &'a [f64],
+    ) -> EntryGradient<'a, D> {
+        EntryGradient { terms: self, x }
     }
 
     /// Calls `f(a, b, c)` for every term of row `r`'s entries with a non-zero coefficient
@@ -257,10 +305,45 @@ impl SquaredDistances {
     ) {
         for k in rows.entries(r) {
             let flow = flow_row * rows.prob[k];
-            for t in &self.terms[self.starts[k] as usize..self.starts[k + 1] as usize] {
+            for t in self.terms(k) {
                 let coef = flow * t.weight;
                 if coef != 0.0 {
                     f(t.a as usize, t.b as usize, coef);
+                }
+            }
+        }
+    }
+}
+
+/// The cost part of the gradient, one transition entry at a time: an entry `k` with flow
+/// `ν` (its weight `w(s) μ(a|s) p_k`) adds, for each of its terms,
+///
+/// $$\nabla_{\theta_{A_i}} \mathrel{+}= 2\nu w_i(\theta_{A_i} - \theta_{B_i}),\qquad
+///   \nabla_{\theta_{B_i}} \mathrel{-}= 2\nu w_i(\theta_{A_i} - \theta_{B_i}),$$
+///
+/// so that a pass that already visits every entry with its flow (the occupancy by
+/// components, docs/math.md §10) adds the gradient on the way. `D` is the blocks' dimension
+/// fixed at compile time (0: read at run time).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct EntryGradient<'a, const D: usize> {
+    terms: &'a SquaredDistances,
+    x: &'a [f64],
+}
+
+impl<const D: usize> EntryGradient<'_, D> {
+    /// Adds entry `k`'s terms with flow `flow` to `grad` (terms of zero coefficient skipped).
+    #[inline(always)]
+    pub(crate) fn add(&self, k: usize, flow: f64, grad: &mut [f64]) {
+        let dim = if D == 0 { self.terms.dim } else { D };
+        let x = self.x;
+        for t in self.terms.terms(k) {
+            let coef = flow * t.weight;
+            if coef != 0.0 {
+                let (a, b) = (t.a as usize, t.b as usize);
+                for i in 0..dim {
+                    let g = 2.0 * coef * (x[a + i] - x[b + i]);
+                    grad[a + i] += g;
+                    grad[b + i] -= g;
                 }
             }
         }
@@ -431,6 +514,17 @@ mod tests {
         }
     }
 
+    /// A model of more than twice [`COST_CHUNK_ENTRIES`] entries, whose one-pass costs are
+    /// split by rows among rayon tasks: still the model's own costs after every move.
+    #[test]
+    fn costs_split_among_tasks_equal_the_models_costs() {
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let pts = points(1_400, &mut rng);
+        let cells = RelayNetwork::small_cells(&pts, [0.0, 0.0], 100).unwrap();
+        assert!(CompiledModel::new(&cells).unwrap().num_entries() > 2 * COST_CHUNK_ENTRIES);
+        check_moves(&cells, 9, true);
+    }
+
     /// The one-pass costs and row costs of every block dimension (1 to 3 fixed at compile
     /// time, others at run time) against the per-entry sum of `entry_cost` and the rows'
     /// probability-weighted sums.
@@ -468,7 +562,7 @@ mod tests {
             }
             let rows = row_entries.len() - 1;
             let (mut cost, mut row_cost) = (vec![0.0; entries], vec![0.0; rows]);
-            sq.costs_into(&x, (&rest, &prob, &row_entries), &mut cost, &mut row_cost);
+            assert!(sq.costs_into(&x, (&rest, &prob, &row_entries), &mut cost, &mut row_cost));
             for k in 0..entries {
                 let expected = rest[k] + sq.entry_cost(k, &x);
                 assert!(

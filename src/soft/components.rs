@@ -19,9 +19,10 @@
 //! `MAX_EXPECTED_STEPS` steps per state of the model, `(I - P_μ)_{CC} L = 1`, is
 //! [`Error::Divergence`] naming a state of `C`.
 
+use super::flows::{BlockFactors, Flows, NoTerms};
 use super::{
-    runaway_index, Method, SoftSolution, SoftSolver, DISCOUNTED_STALL_STEPS, DRIFT_WINDOW,
-    MAX_EXPECTED_STEPS, STALL_STEPS,
+    runaway_index, FixedPoint, Method, SoftSolution, SoftSolver, DISCOUNTED_STALL_STEPS,
+    DRIFT_WINDOW, MAX_EXPECTED_STEPS, STALL_STEPS,
 };
 use crate::engine::bellman;
 use crate::engine::block_triangular::BlockFactor;
@@ -112,73 +113,69 @@ impl SoftSolver<'_> {
 
     /// The occupancy `w = (I - γP_π)⁻ᵀ ρ` of the row policy `policy` (as
     /// [`occupancy_at`](Self::occupancy_at)), by components without assembling `I - γP_π`
-    /// (docs/math.md §10): in topological order (sources first) every flow into a component
-    /// comes from components already done, so a trivial state's `w(s)` is final when its step
-    /// comes and it pushes `γ w(s) π(a|s) p(s'|s,a)` to its successors, while a cyclic
-    /// component first solves `(I - γP_π)_{CC}ᵀ w_C = ρ_C + inflow` by the LU of its block
-    /// and then pushes its flows out of the component. One pass over the rows with
-    /// non-zero weight.
+    /// (docs/math.md §10; the `flows` module). `at_solution` says that `policy` is the
+    /// solution's: the block factors of its cyclic components are then those the solve
+    /// left, or kept for the next call.
     pub(crate) fn occupancy_by_components(
-        &self,
+        &mut self,
         policy: &[f64],
         values: &[f64],
+        at_solution: bool,
     ) -> Result<Vec<f64>> {
-        let comps = self.model.components();
-        let rows = self.model.rows_ref();
-        let gamma = self.model.gamma();
-        let mut w = self.model.weights().to_vec();
-        // pushes γ w(s) π p along the entries of `s` that `outside` keeps
-        let push = |w: &mut [f64], s: usize, outside: &dyn Fn(usize) -> bool| {
-            let ws = gamma * w[s];
-            if ws == 0.0 {
-                return;
-            }
-            for r in rows.rows(s) {
-                let flow = ws * policy[r];
-                if flow == 0.0 {
-                    continue;
-                }
-                for k in rows.entries(r) {
-                    let t = rows.succ[k] as usize;
-                    if outside(t) {
-                        w[t] += flow * rows.prob[k];
-                    }
-                }
-            }
+        let mut fresh = BlockFactors::default();
+        let factors = if at_solution {
+            &mut self.block_factors
+        } else {
+            &mut fresh
         };
-        let mut block = Vec::new();
-        for &step in comps.schedule().iter().rev() {
-            match step {
-                Step::Trivial { first, end } => {
-                    for s in first as usize..end as usize {
-                        push(&mut w, s, &|_| true);
-                    }
-                }
-                Step::Cyclic(c) => {
-                    let (c, states) = (c as usize, comps.states(c as usize));
-                    block.clear();
-                    block.extend(states.iter().map(|&s| w[s as usize]));
-                    BlockFactor::new(&self.model, &comps, c, policy)?
-                        .solve_in_place(&mut block, true);
-                    for (&s, &x) in states.iter().zip(&block) {
-                        w[s as usize] = x;
-                    }
-                    for &s in states {
-                        push(&mut w, s as usize, &|t| comps.component_of(t) != c);
-                    }
-                }
-            }
-        }
-        if let Some(s) = w.iter().position(|x| !x.is_finite()) {
-            return Err(Error::LinearSolve {
-                reason: format!(
-                    "the occupancy system of a component is singular: w({s}) = {}",
-                    w[s]
-                ),
-            });
-        }
+        let flows = Flows {
+            model: &self.model,
+            policy,
+            parallel: self.settings.parallel,
+        };
+        let w = flows.run(factors, &mut self.flow_scratch, &NoTerms, &mut [])?;
         self.check_occupancy(&w, values)?;
         Ok(w)
+    }
+
+    /// The adjoint gradient `∂𝒱/∂θ` of the solution `point` in the same pass as its
+    /// occupancy (docs/math.md §3, §10), when the model's costs are squared distances with a
+    /// constant rest ([`CompiledModel::squared_distance_gradient`]'s condition): `None`
+    /// otherwise, or should a component come out non-finite (the caller's per-transition
+    /// route then names the transition at fault).
+    pub(crate) fn gradient_by_components(
+        &mut self,
+        point: &FixedPoint,
+    ) -> Result<Option<Vec<f64>>> {
+        if !self.model.model().squared_distance_rest_is_constant() {
+            return Ok(None);
+        }
+        let Some(terms) = self.model.squared_distances()? else {
+            return Ok(None);
+        };
+        let Self {
+            model,
+            settings,
+            block_factors,
+            flow_scratch,
+            ..
+        } = self;
+        let x = model.parameters().as_slice();
+        let mut grad = vec![0.0; x.len()];
+        let flows = Flows {
+            model,
+            policy: &point.policy,
+            parallel: settings.parallel,
+        };
+        let (factors, scratch) = (block_factors, flow_scratch);
+        let w = match terms.dim() {
+            1 => flows.run(factors, scratch, &terms.entry_gradient::<1>(x), &mut grad),
+            2 => flows.run(factors, scratch, &terms.entry_gradient::<2>(x), &mut grad),
+            3 => flows.run(factors, scratch, &terms.entry_gradient::<3>(x), &mut grad),
+            _ => flows.run(factors, scratch, &terms.entry_gradient::<0>(x), &mut grad),
+        }?;
+        self.check_occupancy(&w, &point.values)?;
+        Ok(grad.iter().all(|g| g.is_finite()).then_some(grad))
     }
 
     /// [`Error::Divergence`] naming the state of `states` whose value (in `values`, same
@@ -525,7 +522,11 @@ impl SoftSolver<'_> {
         let states = comps.states(c);
         self.gibbs_component(states, true);
         let mut steps = vec![1.0; states.len()];
-        BlockFactor::new(&self.model, comps, c, &self.policy)?.solve_in_place(&mut steps, false);
+        let factor = BlockFactor::new(&self.model, comps, c, &self.policy)?;
+        factor.solve_in_place(&mut steps, false);
+        // the block at the component's final policy: the occupancy and gradient at the
+        // solution reuse it
+        self.block_factors.insert(c as u32, factor);
         let limit = MAX_EXPECTED_STEPS * self.model.num_states() as f64;
         if steps.iter().all(|x| x.abs() <= limit) {
             Ok(())

@@ -29,6 +29,7 @@
 //! the warm start of that next solve.
 
 mod components;
+mod flows;
 mod settings;
 mod solution;
 
@@ -105,6 +106,11 @@ pub struct SoftSolver<'m> {
     /// The `Λ` and policy buffers of the last dropped solution, which the next solution
     /// takes over instead of allocating (see [`fixed_point`](Self::fixed_point)).
     spare: (Vec<f64>, Vec<f64>),
+    /// By components: the block factors of cyclic components at the solution's policy
+    /// (those the solve computed, and those the occupancy added), dropped with it.
+    block_factors: flows::BlockFactors,
+    /// Per-thread buffers of the occupancy by components.
+    flow_scratch: flows::FlowScratch,
 }
 
 impl std::fmt::Debug for SoftSolver<'_> {
@@ -143,7 +149,7 @@ impl<'m> SoftSolver<'m> {
     ) -> Result<Self> {
         check_beta(beta)?;
         settings.validate()?;
-        let (n, rows) = (model.num_states(), model.num_rows());
+        let n = model.num_states();
         Ok(Self {
             beta,
             settings,
@@ -152,8 +158,8 @@ impl<'m> SoftSolver<'m> {
             solution: None,
             v: vec![0.0; n],
             tv: vec![0.0; n],
-            lambda: vec![0.0; rows],
-            policy: vec![0.0; rows],
+            lambda: Vec::new(),
+            policy: Vec::new(),
             rhs: vec![0.0; n],
             checkpoint: Vec::new(),
             exact_existence: model.gamma() == 1.0 && partition::is_deterministic(&model),
@@ -161,6 +167,8 @@ impl<'m> SoftSolver<'m> {
             hard_rows: Vec::new(),
             diagnose: true,
             spare: (Vec::new(), Vec::new()),
+            block_factors: flows::BlockFactors::default(),
+            flow_scratch: flows::FlowScratch::default(),
             model,
         })
     }
@@ -211,6 +219,7 @@ impl<'m> SoftSolver<'m> {
 
     /// Drops the solution, keeping its `Λ` and policy buffers for the next one.
     fn drop_solution(&mut self) {
+        self.block_factors.clear();
         if let Some(solution) = self.solution.take() {
             let point = solution.fixed_point;
             self.spare = (point.lambda, point.policy);
@@ -323,6 +332,7 @@ impl<'m> SoftSolver<'m> {
     /// The solver keeps the solution (see the module docs); a failed solve leaves none.
     pub fn solve(&mut self) -> Result<&SoftSolution> {
         self.drop_solution();
+        self.take_work_buffers();
         let warm = self.warm.take();
         self.known_to_exist = false;
         let mut by_components = None;
@@ -340,7 +350,11 @@ impl<'m> SoftSolver<'m> {
         }
         let result = match by_components {
             Some(result) => result,
-            None => self.solve_whole_model(warm),
+            None => {
+                // (a failed attempt by components may have left factors of its policies)
+                self.block_factors.clear();
+                self.solve_whole_model(warm)
+            }
         };
         let mut solution = result?;
         let point = &mut solution.fixed_point;
@@ -361,11 +375,17 @@ impl<'m> SoftSolver<'m> {
     /// The occupancy `(I - γP_π)⁻ᵀ ρ` of the row policy `policy` at the present parameters
     /// (`values` are quoted if it is negative, [`occupancy_at`](Self::occupancy_at)): by
     /// components when the solver works by components (one pass over the rows, without the
-    /// policy matrix), else by the policy evaluator. Leaves the evaluator's matrix as it was
-    /// or, on the whole-model route, at `policy`'s.
-    pub(crate) fn flow_occupancy(&mut self, policy: &[f64], values: &[f64]) -> Result<Vec<f64>> {
+    /// policy matrix; `at_solution` says that `policy` is the solution's, whose block
+    /// factors it then reuses), else by the policy evaluator. Leaves the evaluator's matrix
+    /// as it was or, on the whole-model route, at `policy`'s.
+    pub(crate) fn flow_occupancy(
+        &mut self,
+        policy: &[f64],
+        values: &[f64],
+        at_solution: bool,
+    ) -> Result<Vec<f64>> {
         if self.decomposition() == Decomposition::Components {
-            self.occupancy_by_components(policy, values)
+            self.occupancy_by_components(policy, values, at_solution)
         } else {
             self.occupancy_at(policy, values)
         }
@@ -501,6 +521,7 @@ impl<'m> SoftSolver<'m> {
 
     /// `v ← V_μ` for the uniform policy `μ(a|s) = 1/|A(s)|`.
     fn evaluate_uniform_policy(&mut self) -> Result<()> {
+        self.take_work_buffers();
         for s in 0..self.model.num_states() {
             let rows = self.model.rows(s);
             let share = 1.0 / rows.len().max(1) as f64;
@@ -547,6 +568,7 @@ impl<'m> SoftSolver<'m> {
 
     /// `tv = T(v)`, `lambda = Λ(v)`; returns the residual.
     fn backup(&mut self) -> f64 {
+        self.take_work_buffers();
         let t = self.temperature();
         bellman::soft_backup(
             &self.model,
@@ -606,23 +628,30 @@ impl<'m> SoftSolver<'m> {
         })
     }
 
+    /// Gives the solver its working `Λ` and policy buffers, one entry per row, if it holds
+    /// none: those of the last dropped solution (every solve writes both in full before
+    /// reading them), else new ones.
+    fn take_work_buffers(&mut self) {
+        let rows = self.model.num_rows();
+        if self.lambda.len() != rows || self.policy.len() != rows {
+            (self.lambda, self.policy) = std::mem::take(&mut self.spare);
+            self.lambda.resize(rows, 0.0);
+            self.policy.resize(rows, 0.0);
+        }
+    }
+
     /// The fixed point `T(v)`, `Λ(v)` and the policy μ (not its logarithm) of the last
     /// backup; the free energy is filled in by [`solve`](Self::solve).
     ///
-    /// The solution takes the solver's `Λ` and policy buffers, which get those of the last
-    /// dropped solution in exchange (every solve writes both in full before reading them).
+    /// The solution takes the solver's `Λ` and policy buffers, which the solver gets back
+    /// when the solution is dropped ([`take_work_buffers`](Self::take_work_buffers)): one
+    /// copy of each per row lives, not two.
     fn fixed_point(&mut self, iterations: usize, residual: f64) -> FixedPoint {
-        let rows = self.model.num_rows();
-        let (mut lambda, mut policy) = std::mem::take(&mut self.spare);
-        lambda.resize(rows, 0.0);
-        policy.resize(rows, 0.0);
-        std::mem::swap(&mut lambda, &mut self.lambda);
-        std::mem::swap(&mut policy, &mut self.policy);
         FixedPoint {
             beta: self.beta,
             values: self.tv.clone(),
-            lambda,
-            policy,
+            lambda: std::mem::take(&mut self.lambda),
+            policy: std::mem::take(&mut self.policy),
             free_energy: 0.0,
             iterations,
             residual,
