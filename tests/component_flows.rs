@@ -16,7 +16,8 @@ use rand_chacha::ChaCha8Rng;
 /// successors among a core of `core` states and the terminal state; the core's rows hop
 /// within the core (a cyclic component when `core ≥ 2`) and reach the terminal state with
 /// probability at least 0.2. Every cost is `c₀(s,a) + w(s,a) ‖ζ_s - ζ_{s'}‖²` with a
-/// constant `c₀`, declared as squared-distance terms.
+/// constant `c₀`, declared as squared-distance terms; `w` is random, or 0.7 for every row
+/// (`uniform`).
 struct Layered {
     users: usize,
     core: usize,
@@ -50,7 +51,14 @@ fn random_row(
 }
 
 impl Layered {
-    fn new(users: usize, core: usize, actions: usize, gamma: f64, seed: u64) -> Self {
+    fn new(
+        users: usize,
+        core: usize,
+        actions: usize,
+        gamma: f64,
+        seed: u64,
+        uniform: bool,
+    ) -> Self {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let n = users + core + 1;
         let terminal = n - 1;
@@ -89,7 +97,8 @@ impl Layered {
             };
             params.set_state_role(s, role);
             rest.push((0..actions).map(|_| rng.random::<f64>()).collect());
-            weight.push((0..actions).map(|_| 0.1 + rng.random::<f64>()).collect());
+            let random = (0..actions).map(|_| 0.1 + rng.random::<f64>());
+            weight.push(random.map(|w| if uniform { 0.7 } else { w }).collect());
         }
         Self {
             users,
@@ -229,7 +238,8 @@ fn agree(model: &dyn ParaSdm, beta: f64, seed: u64) {
 proptest! {
     #![proptest_config(ProptestConfig { cases: 32, ..ProptestConfig::default() })]
 
-    /// Random layered models with a cyclic core (or none, `core = 1`), γ < 1 and γ = 1.
+    /// Random layered models with a cyclic core (or none, `core = 1`), γ < 1 and γ = 1,
+    /// random or equal term weights.
     #[test]
     fn fused_gradient_agrees_with_the_whole_model_and_per_parameter(
         users in 1usize..60,
@@ -237,9 +247,10 @@ proptest! {
         actions in 1usize..4,
         gamma in prop_oneof![Just(0.9), Just(1.0)],
         beta in prop_oneof![Just(0.3), Just(3.0)],
+        uniform in any::<bool>(),
         seed in any::<u64>(),
     ) {
-        let model = Layered::new(users, core, actions, gamma, seed);
+        let model = Layered::new(users, core, actions, gamma, seed, uniform);
         agree(&model, beta, seed);
     }
 }

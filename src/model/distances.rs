@@ -20,15 +20,14 @@ use crate::error::{Error, Result};
 /// more entries than this.
 const COST_CHUNK_ENTRIES: usize = 1 << 16;
 
-/// One term `w ‖θ_a - θ_b‖²` of an entry's cost, the blocks by their offsets in θ (`a ≠ b`).
+/// The blocks of one term `w ‖θ_a - θ_b‖²` of an entry's cost, by their offsets in θ
+/// (`a ≠ b`); its weight is kept apart ([`SquaredDistances`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(crate) struct Term {
     /// Offset of the first block.
     pub a: u32,
     /// Offset of the second block.
     pub b: u32,
-    /// The weight `w`.
-    pub weight: f64,
 }
 
 /// The squared-distance terms of every transition entry of a compiled model (see the module
@@ -40,6 +39,10 @@ pub(crate) struct SquaredDistances {
     /// has exactly one term, `terms[k]` (relay networks, clustering).
     starts: Vec<u32>,
     terms: Vec<Term>,
+    /// The weight of each term; empty when all terms weigh `weight` (relay networks and
+    /// clustering: 1), which then saves a read per term in every pass.
+    weights: Vec<f64>,
+    weight: f64,
 }
 
 fn block_offset(params: &Parameters, owner: Owner) -> Result<(u32, usize)> {
@@ -68,6 +71,7 @@ impl SquaredDistances {
         let mut found = Vec::new();
         let mut starts = Vec::with_capacity(model.num_entries() + 1);
         let mut terms = Vec::with_capacity(model.num_entries());
+        let mut weights = Vec::with_capacity(model.num_entries());
         let mut dim = None;
         starts.push(0);
         for r in 0..model.num_rows() {
@@ -92,11 +96,8 @@ impl SquaredDistances {
                         });
                     }
                     dim = Some(dx);
-                    terms.push(Term {
-                        a: ox,
-                        b: oy,
-                        weight,
-                    });
+                    terms.push(Term { a: ox, b: oy });
+                    weights.push(weight);
                 }
                 starts.push(u32::try_from(terms.len()).map_err(|_| Error::InvalidModel {
                     what: "squared-distance terms",
@@ -112,11 +113,23 @@ impl SquaredDistances {
         if one_each {
             starts = Vec::new();
         }
-        Ok(Some(Self {
-            dim: dim.unwrap_or(0),
+        Ok(Some(Self::new(dim.unwrap_or(0), starts, terms, weights)))
+    }
+
+    /// The terms `terms[starts[k]..starts[k + 1]]` of each entry `k` (`starts` empty: one
+    /// each) with their `weights`, kept as one weight when all are equal.
+    fn new(dim: usize, starts: Vec<u32>, terms: Vec<Term>, mut weights: Vec<f64>) -> Self {
+        let weight = weights.first().copied().unwrap_or(0.0);
+        if weights.iter().all(|&w| w == weight) {
+            weights = Vec::new();
+        }
+        Self {
+            dim,
             starts,
             terms,
-        }))
+            weights,
+            weight,
+        }
     }
 
     /// The dimension of the blocks in the terms (0 if there are none).
@@ -124,13 +137,26 @@ impl SquaredDistances {
         self.dim
     }
 
-    /// The terms of entry `k`.
-    #[inline]
-    pub(crate) fn terms(&self, k: usize) -> &[Term] {
+    /// The indices of entry `k`'s terms.
+    #[inline(always)]
+    fn term_range(&self, k: usize) -> std::ops::Range<usize> {
         if self.starts.is_empty() {
-            std::slice::from_ref(&self.terms[k])
+            k..k + 1
         } else {
-            &self.terms[self.starts[k] as usize..self.starts[k + 1] as usize]
+            self.starts[k] as usize..self.starts[k + 1] as usize
+        }
+    }
+
+    /// Calls `f(term, weight)` for each term of entry `k`.
+    #[inline(always)]
+    fn for_each_term(&self, k: usize, mut f: impl FnMut(Term, f64)) {
+        for i in self.term_range(k) {
+            let weight = if self.weights.is_empty() {
+                self.weight
+            } else {
+                self.weights[i]
+            };
+            f(self.terms[i], weight);
         }
     }
 
@@ -144,13 +170,12 @@ impl SquaredDistances {
     /// caller's is one).
     #[inline(always)]
     fn entry_cost_in(&self, k: usize, x: &[f64], dim: usize) -> f64 {
-        self.terms(k)
-            .iter()
-            .map(|t| {
-                let (a, b) = (&x[t.a as usize..][..dim], &x[t.b as usize..][..dim]);
-                t.weight * squared_distance(a, b)
-            })
-            .sum()
+        let mut sum = 0.0;
+        self.for_each_term(k, |t, weight| {
+            let (a, b) = (&x[t.a as usize..][..dim], &x[t.b as usize..][..dim]);
+            sum += weight * squared_distance(a, b);
+        });
+        sum
     }
 
     /// The costs `cost[k] = rest[k] + Σ_i w_i ‖θ_{A_i} - θ_{B_i}‖²` of every entry at the
@@ -305,12 +330,12 @@ impl SquaredDistances {
     ) {
         for k in rows.entries(r) {
             let flow = flow_row * rows.prob[k];
-            for t in self.terms(k) {
-                let coef = flow * t.weight;
+            self.for_each_term(k, |t, weight| {
+                let coef = flow * weight;
                 if coef != 0.0 {
                     f(t.a as usize, t.b as usize, coef);
                 }
-            }
+            });
         }
     }
 }
@@ -336,8 +361,8 @@ impl<const D: usize> EntryGradient<'_, D> {
     pub(crate) fn add(&self, k: usize, flow: f64, grad: &mut [f64]) {
         let dim = if D == 0 { self.terms.dim } else { D };
         let x = self.x;
-        for t in self.terms.terms(k) {
-            let coef = flow * t.weight;
+        self.terms.for_each_term(k, |t, weight| {
+            let coef = flow * weight;
             if coef != 0.0 {
                 let (a, b) = (t.a as usize, t.b as usize);
                 for i in 0..dim {
@@ -346,7 +371,7 @@ impl<const D: usize> EntryGradient<'_, D> {
                     grad[b + i] -= g;
                 }
             }
-        }
+        });
     }
 }
 
@@ -536,7 +561,7 @@ mod tests {
             let x: Vec<f64> = (0..blocks * dim)
                 .map(|_| rng.random::<f64>() * 10.0 - 5.0)
                 .collect();
-            let (mut starts, mut terms) = (vec![0u32], Vec::new());
+            let (mut starts, mut terms, mut weights) = (vec![0u32], Vec::new(), Vec::new());
             let entries = 40;
             for _ in 0..entries {
                 for _ in 0..rng.random_range(0..3) {
@@ -545,12 +570,12 @@ mod tests {
                     terms.push(Term {
                         a: (a * dim) as u32,
                         b: (b * dim) as u32,
-                        weight: rng.random::<f64>(),
                     });
+                    weights.push(rng.random::<f64>());
                 }
                 starts.push(terms.len() as u32);
             }
-            let sq = SquaredDistances { dim, starts, terms };
+            let sq = SquaredDistances::new(dim, starts, terms, weights);
             let rest: Vec<f64> = (0..entries).map(|_| rng.random::<f64>()).collect();
             let prob: Vec<f64> = (0..entries).map(|_| rng.random::<f64>()).collect();
             // rows of 1 to 4 entries

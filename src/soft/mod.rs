@@ -103,8 +103,9 @@ pub struct SoftSolver<'m> {
     hard_rows: Vec<u32>,
     /// Whether a divergence names its cause ([`set_divergence_diagnosis`](Self::set_divergence_diagnosis)).
     diagnose: bool,
-    /// The `Λ` and policy buffers of the last dropped solution, which the next solution
-    /// takes over instead of allocating (see [`fixed_point`](Self::fixed_point)).
+    /// The `Λ` and policy buffers of the last dropped solution, which the solver takes back
+    /// as its working buffers instead of allocating (see
+    /// [`take_work_buffers`](Self::take_work_buffers)).
     spare: (Vec<f64>, Vec<f64>),
     /// By components: the block factors of cyclic components at the solution's policy
     /// (those the solve computed, and those the occupancy added), dropped with it.
