@@ -16,15 +16,18 @@ use super::geometry::squared_distance;
 use super::params::{Owner, Parameters};
 use crate::error::{Error, Result};
 
-/// One term `w ‖θ_a - θ_b‖²` of an entry's cost, the blocks by their offsets in θ (`a ≠ b`).
+/// [`SquaredDistances::costs_into`] splits its rows in two parallel tasks while they hold
+/// more entries than this.
+const COST_CHUNK_ENTRIES: usize = 1 << 16;
+
+/// The blocks of one term `w ‖θ_a - θ_b‖²` of an entry's cost, by their offsets in θ
+/// (`a ≠ b`); its weight is kept apart ([`SquaredDistances`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(crate) struct Term {
     /// Offset of the first block.
     pub a: u32,
     /// Offset of the second block.
     pub b: u32,
-    /// The weight `w`.
-    pub weight: f64,
 }
 
 /// The squared-distance terms of every transition entry of a compiled model (see the module
@@ -32,9 +35,14 @@ pub(crate) struct Term {
 #[derive(Debug, Clone, PartialEq)]
 pub(crate) struct SquaredDistances {
     dim: usize,
-    /// The terms of entry `k` are `terms[starts[k]..starts[k + 1]]`.
+    /// The terms of entry `k` are `terms[starts[k]..starts[k + 1]]`; empty when every entry
+    /// has exactly one term, `terms[k]` (relay networks, clustering).
     starts: Vec<u32>,
     terms: Vec<Term>,
+    /// The weight of each term; empty when all terms weigh `weight` (relay networks and
+    /// clustering: 1), which then saves a read per term in every pass.
+    weights: Vec<f64>,
+    weight: f64,
 }
 
 fn block_offset(params: &Parameters, owner: Owner) -> Result<(u32, usize)> {
@@ -63,6 +71,7 @@ impl SquaredDistances {
         let mut found = Vec::new();
         let mut starts = Vec::with_capacity(model.num_entries() + 1);
         let mut terms = Vec::with_capacity(model.num_entries());
+        let mut weights = Vec::with_capacity(model.num_entries());
         let mut dim = None;
         starts.push(0);
         for r in 0..model.num_rows() {
@@ -87,11 +96,8 @@ impl SquaredDistances {
                         });
                     }
                     dim = Some(dx);
-                    terms.push(Term {
-                        a: ox,
-                        b: oy,
-                        weight,
-                    });
+                    terms.push(Term { a: ox, b: oy });
+                    weights.push(weight);
                 }
                 starts.push(u32::try_from(terms.len()).map_err(|_| Error::InvalidModel {
                     what: "squared-distance terms",
@@ -99,11 +105,31 @@ impl SquaredDistances {
                 })?);
             }
         }
-        Ok(Some(Self {
-            dim: dim.unwrap_or(0),
+        let one_each = terms.len() + 1 == starts.len()
+            && starts
+                .iter()
+                .enumerate()
+                .all(|(k, &start)| start as usize == k);
+        if one_each {
+            starts = Vec::new();
+        }
+        Ok(Some(Self::new(dim.unwrap_or(0), starts, terms, weights)))
+    }
+
+    /// The terms `terms[starts[k]..starts[k + 1]]` of each entry `k` (`starts` empty: one
+    /// each) with their `weights`, kept as one weight when all are equal.
+    fn new(dim: usize, starts: Vec<u32>, terms: Vec<Term>, mut weights: Vec<f64>) -> Self {
+        let weight = weights.first().copied().unwrap_or(0.0);
+        if weights.iter().all(|&w| w == weight) {
+            weights = Vec::new();
+        }
+        Self {
+            dim,
             starts,
             terms,
-        }))
+            weights,
+            weight,
+        }
     }
 
     /// The dimension of the blocks in the terms (0 if there are none).
@@ -111,10 +137,27 @@ impl SquaredDistances {
         self.dim
     }
 
-    /// The terms of entry `k`.
-    #[inline]
-    pub(crate) fn terms(&self, k: usize) -> &[Term] {
-        &self.terms[self.starts[k] as usize..self.starts[k + 1] as usize]
+    /// The indices of entry `k`'s terms.
+    #[inline(always)]
+    fn term_range(&self, k: usize) -> std::ops::Range<usize> {
+        if self.starts.is_empty() {
+            k..k + 1
+        } else {
+            self.starts[k] as usize..self.starts[k + 1] as usize
+        }
+    }
+
+    /// Calls `f(term, weight)` for each term of entry `k`.
+    #[inline(always)]
+    fn for_each_term(&self, k: usize, mut f: impl FnMut(Term, f64)) {
+        for i in self.term_range(k) {
+            let weight = if self.weights.is_empty() {
+                self.weight
+            } else {
+                self.weights[i]
+            };
+            f(self.terms[i], weight);
+        }
     }
 
     /// `Σ_i w_i ‖θ_{A_i} - θ_{B_i}‖²` of entry `k` at the parameter vector `x`.
@@ -127,54 +170,80 @@ impl SquaredDistances {
     /// caller's is one).
     #[inline(always)]
     fn entry_cost_in(&self, k: usize, x: &[f64], dim: usize) -> f64 {
-        self.terms(k)
-            .iter()
-            .map(|t| {
-                let (a, b) = (&x[t.a as usize..][..dim], &x[t.b as usize..][..dim]);
-                t.weight * squared_distance(a, b)
-            })
-            .sum()
+        let mut sum = 0.0;
+        self.for_each_term(k, |t, weight| {
+            let (a, b) = (&x[t.a as usize..][..dim], &x[t.b as usize..][..dim]);
+            sum += weight * squared_distance(a, b);
+        });
+        sum
     }
 
     /// The costs `cost[k] = rest[k] + Σ_i w_i ‖θ_{A_i} - θ_{B_i}‖²` of every entry at the
-    /// parameter vector `x` and the row costs `row_cost[r] = Σ_k p_k cost[k]` of the rows
-    /// `row_entries` delimits (`prob` the entries' probabilities), in one pass; the blocks'
-    /// dimension is fixed at compile time for the common dimensions 1 to 3.
+    /// parameter vector `x` (an empty `rest`: zero for every entry) and the row costs
+    /// `row_cost[r] = Σ_k p_k cost[k]` of the rows `row_entries` delimits (`prob` the
+    /// entries' probabilities), in one pass; returns whether every row cost is finite. The
+    /// blocks' dimension is fixed at compile time for the common dimensions 1 to 3. Large
+    /// models are split by rows among the rayon threads ([`COST_CHUNK_ENTRIES`]).
     pub(crate) fn costs_into(
         &self,
         x: &[f64],
         (rest, prob, row_entries): (&[f64], &[f64], &[u32]),
         cost: &mut [f64],
         row_cost: &mut [f64],
-    ) {
+    ) -> bool {
+        let rows = row_cost.len();
+        let first = row_entries[0] as usize;
+        let entries = row_entries[rows] as usize - first;
+        if entries > COST_CHUNK_ENTRIES && rows > 1 {
+            // rows `..mid` and their entries `..split` in one task, the rest in the other
+            let mid = rows / 2;
+            let split = row_entries[mid] as usize - first;
+            let (cost_a, cost_b) = cost.split_at_mut(split);
+            let (row_cost_a, row_cost_b) = row_cost.split_at_mut(mid);
+            let (a, b) = rayon::join(
+                || self.costs_into(x, (rest, prob, &row_entries[..=mid]), cost_a, row_cost_a),
+                || self.costs_into(x, (rest, prob, &row_entries[mid..]), cost_b, row_cost_b),
+            );
+            return a && b;
+        }
         let rows = (rest, prob, row_entries);
-        match self.dim {
-            1 => self.costs_of_dim::<1>(x, rows, cost, row_cost),
-            2 => self.costs_of_dim::<2>(x, rows, cost, row_cost),
-            3 => self.costs_of_dim::<3>(x, rows, cost, row_cost),
-            _ => self.costs_of_dim::<0>(x, rows, cost, row_cost),
+        match (self.dim, rest.is_empty()) {
+            (1, false) => self.costs_of_dim::<1, true>(x, rows, cost, row_cost),
+            (2, false) => self.costs_of_dim::<2, true>(x, rows, cost, row_cost),
+            (3, false) => self.costs_of_dim::<3, true>(x, rows, cost, row_cost),
+            (_, false) => self.costs_of_dim::<0, true>(x, rows, cost, row_cost),
+            (1, true) => self.costs_of_dim::<1, false>(x, rows, cost, row_cost),
+            (2, true) => self.costs_of_dim::<2, false>(x, rows, cost, row_cost),
+            (3, true) => self.costs_of_dim::<3, false>(x, rows, cost, row_cost),
+            (_, true) => self.costs_of_dim::<0, false>(x, rows, cost, row_cost),
         }
     }
 
     /// [`costs_into`](Self::costs_into) for blocks of dimension `D` (0: `self.dim`, known only
-    /// at run time).
-    fn costs_of_dim<const D: usize>(
+    /// at run time), with the rest read from `rest` (`REST`) or zero.
+    fn costs_of_dim<const D: usize, const REST: bool>(
         &self,
         x: &[f64],
         (rest, prob, row_entries): (&[f64], &[f64], &[u32]),
         cost: &mut [f64],
         row_cost: &mut [f64],
-    ) {
+    ) -> bool {
         let dim = if D == 0 { self.dim } else { D };
+        // `cost` starts at the first entry of the rows, `rest` and `prob` at entry 0
+        let base = row_entries[0] as usize;
+        let mut finite = true;
         for (rc, ends) in row_cost.iter_mut().zip(row_entries.windows(2)) {
             let mut acc = 0.0;
             for k in ends[0] as usize..ends[1] as usize {
-                let c = rest[k] + self.entry_cost_in(k, x, dim);
-                cost[k] = c;
+                let own = self.entry_cost_in(k, x, dim);
+                let c = if REST { rest[k] + own } else { own };
+                cost[k - base] = c;
                 acc += prob[k] * c;
             }
             *rc = acc;
+            finite &= acc.is_finite();
         }
+        finite
     }
 
     /// Calls `f(a, b, c)` for every term with a non-zero coefficient `c = ν_k w_i` of the
@@ -228,21 +297,25 @@ impl SquaredDistances {
         x: &[f64],
         grad: &mut [f64],
     ) {
-        let dim = if D == 0 { self.dim } else { D };
         let rows = model.rows_ref();
-        let mut add = |a: usize, b: usize, coef: f64| {
-            for i in 0..dim {
-                let g = 2.0 * coef * (x[a + i] - x[b + i]);
-                grad[a + i] += g;
-                grad[b + i] -= g;
-            }
-        };
+        let entry = EntryGradient::<D> { terms: self, x };
         for r in 0..model.num_rows() {
             let flow_row = row_weight(r);
             if flow_row != 0.0 {
-                self.for_each_row_term(&rows, r, flow_row, &mut add);
+                for k in rows.entries(r) {
+                    entry.add(k, flow_row * rows.prob[k], grad);
+                }
             }
         }
+    }
+
+    /// The gradient's cost part entry by entry at the parameter vector `x`, for blocks of
+    /// dimension `D` (0: read at run time); see [`EntryGradient`].
+    pub(crate) fn entry_gradient<'a, const D: usize>(
+        &'a self,
+        x: &'a [f64],
+    ) -> EntryGradient<'a, D> {
+        EntryGradient { terms: self, x }
     }
 
     /// Calls `f(a, b, c)` for every term of row `r`'s entries with a non-zero coefficient
@@ -257,13 +330,48 @@ impl SquaredDistances {
     ) {
         for k in rows.entries(r) {
             let flow = flow_row * rows.prob[k];
-            for t in &self.terms[self.starts[k] as usize..self.starts[k + 1] as usize] {
-                let coef = flow * t.weight;
+            self.for_each_term(k, |t, weight| {
+                let coef = flow * weight;
                 if coef != 0.0 {
                     f(t.a as usize, t.b as usize, coef);
                 }
-            }
+            });
         }
+    }
+}
+
+/// The cost part of the gradient, one transition entry at a time: an entry `k` with flow
+/// `ν` (its weight `w(s) μ(a|s) p_k`) adds, for each of its terms,
+///
+/// $$\nabla_{\theta_{A_i}} \mathrel{+}= 2\nu w_i(\theta_{A_i} - \theta_{B_i}),\qquad
+///   \nabla_{\theta_{B_i}} \mathrel{-}= 2\nu w_i(\theta_{A_i} - \theta_{B_i}),$$
+///
+/// so that a pass that already visits every entry with its flow (the occupancy by
+/// components, docs/math.md §10) adds the gradient on the way. `D` is the blocks' dimension
+/// fixed at compile time (0: read at run time).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct EntryGradient<'a, const D: usize> {
+    terms: &'a SquaredDistances,
+    x: &'a [f64],
+}
+
+impl<const D: usize> EntryGradient<'_, D> {
+    /// Adds entry `k`'s terms with flow `flow` to `grad` (terms of zero coefficient skipped).
+    #[inline(always)]
+    pub(crate) fn add(&self, k: usize, flow: f64, grad: &mut [f64]) {
+        let dim = if D == 0 { self.terms.dim } else { D };
+        let x = self.x;
+        self.terms.for_each_term(k, |t, weight| {
+            let coef = flow * weight;
+            if coef != 0.0 {
+                let (a, b) = (t.a as usize, t.b as usize);
+                for i in 0..dim {
+                    let g = 2.0 * coef * (x[a + i] - x[b + i]);
+                    grad[a + i] += g;
+                    grad[b + i] -= g;
+                }
+            }
+        });
     }
 }
 
@@ -431,6 +539,17 @@ mod tests {
         }
     }
 
+    /// A model of more than twice [`COST_CHUNK_ENTRIES`] entries, whose one-pass costs are
+    /// split by rows among rayon tasks: still the model's own costs after every move.
+    #[test]
+    fn costs_split_among_tasks_equal_the_models_costs() {
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let pts = points(1_400, &mut rng);
+        let cells = RelayNetwork::small_cells(&pts, [0.0, 0.0], 100).unwrap();
+        assert!(CompiledModel::new(&cells).unwrap().num_entries() > 2 * COST_CHUNK_ENTRIES);
+        check_moves(&cells, 9, true);
+    }
+
     /// The one-pass costs and row costs of every block dimension (1 to 3 fixed at compile
     /// time, others at run time) against the per-entry sum of `entry_cost` and the rows'
     /// probability-weighted sums.
@@ -442,7 +561,7 @@ mod tests {
             let x: Vec<f64> = (0..blocks * dim)
                 .map(|_| rng.random::<f64>() * 10.0 - 5.0)
                 .collect();
-            let (mut starts, mut terms) = (vec![0u32], Vec::new());
+            let (mut starts, mut terms, mut weights) = (vec![0u32], Vec::new(), Vec::new());
             let entries = 40;
             for _ in 0..entries {
                 for _ in 0..rng.random_range(0..3) {
@@ -451,12 +570,12 @@ mod tests {
                     terms.push(Term {
                         a: (a * dim) as u32,
                         b: (b * dim) as u32,
-                        weight: rng.random::<f64>(),
                     });
+                    weights.push(rng.random::<f64>());
                 }
                 starts.push(terms.len() as u32);
             }
-            let sq = SquaredDistances { dim, starts, terms };
+            let sq = SquaredDistances::new(dim, starts, terms, weights);
             let rest: Vec<f64> = (0..entries).map(|_| rng.random::<f64>()).collect();
             let prob: Vec<f64> = (0..entries).map(|_| rng.random::<f64>()).collect();
             // rows of 1 to 4 entries
@@ -468,7 +587,7 @@ mod tests {
             }
             let rows = row_entries.len() - 1;
             let (mut cost, mut row_cost) = (vec![0.0; entries], vec![0.0; rows]);
-            sq.costs_into(&x, (&rest, &prob, &row_entries), &mut cost, &mut row_cost);
+            assert!(sq.costs_into(&x, (&rest, &prob, &row_entries), &mut cost, &mut row_cost));
             for k in 0..entries {
                 let expected = rest[k] + sq.entry_cost(k, &x);
                 assert!(
