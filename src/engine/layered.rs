@@ -331,8 +331,14 @@ impl LayeredPass {
         );
         self.costs.resize(k1 - k0, 0.0);
         let terms = &self.terms;
-        for ((c, &c0), k) in self.costs.iter_mut().zip(&rest[k0..k1]).zip(k0..) {
-            *c = c0 + entry_cost::<D>(terms, k, x);
+        if rest.is_empty() {
+            for (c, k) in self.costs.iter_mut().zip(k0..) {
+                *c = terms.entry_cost_of_dim::<D>(k, x);
+            }
+        } else {
+            for ((c, &c0), k) in self.costs.iter_mut().zip(&rest[k0..k1]).zip(k0..) {
+                *c = c0 + terms.entry_cost_of_dim::<D>(k, x);
+            }
         }
         self.lambda.resize(rows.len(), 0.0);
         let values = &self.values;
@@ -365,25 +371,6 @@ impl LayeredPass {
     }
 }
 
-/// `Σ_i w_i ‖θ_{A_i} - θ_{B_i}‖²` of entry `k` at `x`, for blocks of dimension `D` (0: read at
-/// run time), in the order of [`SquaredDistances::entry_cost`] (a loop the compiler keeps
-/// inline in the pass).
-#[inline(always)]
-fn entry_cost<const D: usize>(terms: &SquaredDistances, k: usize, x: &[f64]) -> f64 {
-    let dim = if D == 0 { terms.dim() } else { D };
-    let mut sum = 0.0;
-    for t in terms.terms(k) {
-        let (a, b) = (t.a as usize, t.b as usize);
-        let mut d2 = 0.0;
-        for i in 0..dim {
-            let d = x[a + i] - x[b + i];
-            d2 += d * d;
-        }
-        sum += t.weight * d2;
-    }
-    sum
-}
-
 /// The flows of one row of flow `ws = w(s) μ(a|s)`: `γ ws p_k` into the occupancy of each
 /// successor that is `entered`, and `flow(a, b, ws p_k w_i)` for each of the entries' terms
 /// with a non-zero coefficient.
@@ -403,12 +390,12 @@ fn push_flows(
         if entered[t] {
             occupancy[t] += gamma * f;
         }
-        for t in terms.terms(k) {
-            let coef = f * t.weight;
+        terms.for_each_term(k, |t, weight| {
+            let coef = f * weight;
             if coef != 0.0 {
                 flow(t.a as usize, t.b as usize, coef);
             }
-        }
+        });
     }
 }
 

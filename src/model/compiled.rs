@@ -455,10 +455,15 @@ impl<'m> CompiledModel<'m> {
     /// last full cost evaluation, once the squared-distance terms are compiled and such an
     /// evaluation has run since (`None` before): the costs at any θ that differs from the
     /// present parameters in manipulable blocks only (any block when the model declares `c₀`
-    /// constant) are `c₀` plus the terms.
+    /// constant) are `c₀` plus the terms. An empty slice: `c₀` is zero for every entry.
     pub(crate) fn squared_distance_rest(&self) -> Option<&[f64]> {
         let compiled = matches!(self.squared_distances.get(), Some(Ok(Some(_))));
-        (compiled && self.cost_rest.len() == self.succ.len()).then_some(&self.cost_rest[..])
+        (compiled && self.cost_rest_read()).then_some(&self.cost_rest[..])
+    }
+
+    /// Whether a full cost evaluation read the rest `c₀` since the terms were compiled.
+    fn cost_rest_read(&self) -> bool {
+        self.cost_rest_is_zero || self.cost_rest.len() == self.succ.len()
     }
 
     /// The compiled squared-distance terms, if compiled and declared, when `params` differs
@@ -468,11 +473,7 @@ impl<'m> CompiledModel<'m> {
     /// the roles unchanged: the costs at `params` are then those terms plus the stored `c₀`.
     fn squared_distance_shortcut(&self, params: &Parameters) -> Option<Arc<SquaredDistances>> {
         let terms = match self.squared_distances.get() {
-            Some(Ok(Some(terms)))
-                if self.cost_rest_is_zero || self.cost_rest.len() == self.succ.len() =>
-            {
-                terms
-            }
+            Some(Ok(Some(terms))) if self.cost_rest_read() => terms,
             _ => return None,
         };
         let constant_rest = self.model.squared_distance_rest_is_constant();

@@ -149,7 +149,7 @@ impl SquaredDistances {
 
     /// Calls `f(term, weight)` for each term of entry `k`.
     #[inline(always)]
-    fn for_each_term(&self, k: usize, mut f: impl FnMut(Term, f64)) {
+    pub(crate) fn for_each_term(&self, k: usize, mut f: impl FnMut(Term, f64)) {
         for i in self.term_range(k) {
             let weight = if self.weights.is_empty() {
                 self.weight
@@ -164,6 +164,13 @@ impl SquaredDistances {
     #[inline]
     pub(crate) fn entry_cost(&self, k: usize, x: &[f64]) -> f64 {
         self.entry_cost_in(k, x, self.dim)
+    }
+
+    /// [`entry_cost`](Self::entry_cost) for blocks of dimension `D` fixed at compile time (0:
+    /// read at run time), for passes that keep it inline.
+    #[inline(always)]
+    pub(crate) fn entry_cost_of_dim<const D: usize>(&self, k: usize, x: &[f64]) -> f64 {
+        self.entry_cost_in(k, x, if D == 0 { self.dim } else { D })
     }
 
     /// [`entry_cost`](Self::entry_cost) for blocks of dimension `dim` (a constant where the
