@@ -310,3 +310,75 @@ fn users_layer_split_among_threads_agrees_with_one_thread() {
     assert_close("w", &two.occupancy, &whole.occupancy, 1e-10);
     assert_close("∂𝒱/∂θ", &two.gradient, &whole.gradient, 1e-10);
 }
+
+/// [`Layered`] with a rest that moves with the users' prescribed positions, `0.5 x_s[0]`,
+/// while it still declares the rest constant.
+struct DriftingRest(Layered);
+
+impl ParaSdm for DriftingRest {
+    fn num_states(&self) -> usize {
+        self.0.num_states()
+    }
+    fn num_actions(&self) -> usize {
+        self.0.num_actions()
+    }
+    fn discount(&self) -> f64 {
+        self.0.discount()
+    }
+    fn is_terminal(&self, s: usize) -> bool {
+        self.0.is_terminal(s)
+    }
+    fn admissible_actions(&self, s: usize, out: &mut Vec<usize>) {
+        self.0.admissible_actions(s, out)
+    }
+    fn transitions(&self, s: usize, a: usize, p: &Parameters, out: &mut Vec<(usize, f64)>) {
+        self.0.transitions(s, a, p, out)
+    }
+    fn parameters(&self) -> Parameters {
+        self.0.parameters()
+    }
+    fn cost(&self, s: usize, a: usize, next: usize, p: &Parameters) -> f64 {
+        self.0.cost(s, a, next, p) + 0.5 * p.zeta(s)[0]
+    }
+    fn cost_gradient(&self, s: usize, a: usize, next: usize, p: &Parameters, g: &mut CostGradient) {
+        self.0.cost_gradient(s, a, next, p, g);
+        g.add_zeta(s, &[0.5, 0.0]);
+    }
+    fn squared_distance_terms(
+        &self,
+        s: usize,
+        a: usize,
+        next: usize,
+        out: &mut Vec<(Owner, Owner, f64)>,
+    ) -> bool {
+        self.0.squared_distance_terms(s, a, next, out)
+    }
+    fn squared_distance_rest_is_constant(&self) -> bool {
+        true
+    }
+}
+
+/// A model that declares the rest of its costs constant has the declaration checked as its
+/// terms are compiled (by the first gradient here): a rest that moves with θ is a typed error
+/// naming a transition, where the honest model's gradient is computed.
+#[test]
+fn a_rest_declared_constant_that_moves_is_an_error() {
+    let gradient = |model: &dyn ParaSdm| {
+        let mut solver = SoftSolver::new(model, 1.0, SoftSettings::default()).unwrap();
+        solver.solve().unwrap();
+        solver.gradient().map(|g| g.to_vec())
+    };
+    assert!(gradient(&Layered::new(6, 3, 2, 0.9, 7, true)).is_ok());
+    let error = gradient(&DriftingRest(Layered::new(6, 3, 2, 0.9, 7, true))).unwrap_err();
+    assert!(
+        matches!(
+            error,
+            parasdm::Error::InvalidModel {
+                what: "squared_distance_rest_is_constant",
+                ..
+            }
+        ),
+        "{error}"
+    );
+    assert!(error.to_string().contains("transition ("), "{error}");
+}

@@ -418,6 +418,42 @@ impl<'m> CompiledModel<'m> {
         Ok(())
     }
 
+    /// Checks the model's declaration that the rest `c₀ = c - Σ_i w_i ‖θ_{A_i} - θ_{B_i}‖²`
+    /// of every cost is a constant
+    /// ([`squared_distance_rest_is_constant`](ParaSdm::squared_distance_rest_is_constant)),
+    /// on which the gradient and the costs after a move of any block rely, as the terms are
+    /// compiled: `c₀` of every entry at θ' (each parameter `x` moved by
+    /// `(1 + |x|) (0.05 + 0.01 (j mod 7))`, `j` its index) must be that at the present
+    /// parameters to rounding. An entry whose cost is not finite at θ' is skipped.
+    fn check_constant_rest(&self, terms: &SquaredDistances) -> Result<()> {
+        let mut moved = self.params.clone();
+        for (j, x) in moved.as_mut_slice().iter_mut().enumerate() {
+            *x += (1.0 + x.abs()) * (0.05 + 0.01 * (j % 7) as f64);
+        }
+        for r in 0..self.num_rows() {
+            let (s, a) = (self.row_state[r] as usize, self.row_action[r] as usize);
+            for k in self.entries(r) {
+                let next = self.succ[k] as usize;
+                let c = self.model.cost(s, a, next, &moved);
+                if !c.is_finite() {
+                    continue;
+                }
+                let rest = c - terms.entry_cost(k, moved.as_slice());
+                let now = self.cost[k];
+                let before = now - terms.entry_cost(k, self.params.as_slice());
+                if !((rest - before).abs() <= 1e-9 * (1.0 + c.abs() + now.abs())) {
+                    return Err(Error::InvalidModel {
+                        what: "squared_distance_rest_is_constant",
+                        reason: format!(
+                            "the model declares the rest of its costs beyond their squared-distance terms constant, but at transition ({s}, {a}, {next}) it moves from {before} to {rest} when the parameters move: return false from squared_distance_rest_is_constant, or leave the parameters out of that rest"
+                        ),
+                    });
+                }
+            }
+        }
+        Ok(())
+    }
+
     /// The costs `c_k = c₀_k + Σ_i w_i ‖θ_{A_i} - θ_{B_i}‖²` from the compiled
     /// squared-distance terms and the rest `c₀` of the last full evaluation, and the row
     /// costs; valid while only manipulable blocks moved since then, or any block when the
@@ -447,7 +483,15 @@ impl<'m> CompiledModel<'m> {
     /// ([`SquaredDistances::compile`]).
     pub(crate) fn squared_distances(&self) -> Result<Option<Arc<SquaredDistances>>> {
         self.squared_distances
-            .get_or_init(|| SquaredDistances::compile(self).map(|t| t.map(Arc::new)))
+            .get_or_init(|| {
+                let terms = SquaredDistances::compile(self)?;
+                if let Some(terms) = &terms {
+                    if self.model.squared_distance_rest_is_constant() {
+                        self.check_constant_rest(terms)?;
+                    }
+                }
+                Ok(terms.map(Arc::new))
+            })
             .clone()
     }
 

@@ -236,7 +236,11 @@ pub trait ParaSdm {
     /// The engine then computes the gradient's cost part, and the costs after any move of θ,
     /// from the compiled terms in one pass over flat arrays instead of one
     /// [`cost_gradient`](Self::cost_gradient) and one [`cost`](Self::cost) call per
-    /// transition. Read only when every transition declares its terms. Default: `false`.
+    /// transition. Read only when every transition declares its terms; checked once per
+    /// compiled model at a perturbed θ (a rest that moves is an [`Error::InvalidModel`]).
+    /// Default: `false`.
+    ///
+    /// [`Error::InvalidModel`]: crate::Error::InvalidModel
     fn squared_distance_rest_is_constant(&self) -> bool {
         false
     }
