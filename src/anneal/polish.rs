@@ -204,7 +204,7 @@ pub(super) fn lloyd<'m, S: Drivable<'m>>(
 /// the hard cost falls. Leaves the solver at the final parameters (without a solution) and
 /// returns the optimal routes there; `None` (parameters unchanged) if a pass meets a value
 /// that is not finite.
-fn layered_lloyd<'m, S: Drivable<'m>>(
+pub(super) fn layered_lloyd<'m, S: Drivable<'m>>(
     solver: &mut S,
     pass: &mut LayeredPass,
     params: &mut Parameters,

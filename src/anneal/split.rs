@@ -36,7 +36,7 @@
 use std::collections::{BTreeMap, BTreeSet};
 
 use super::centroid::flow_neighbours;
-use super::polish::{lloyd, no_routes, route_flows, POLISH_MIN_ROUNDS};
+use super::polish::{layered_lloyd, lloyd, no_routes, route_flows, POLISH_MIN_ROUNDS};
 use super::AnnealSettings;
 use crate::engine::layered::{LayeredPass, Objective};
 use crate::error::Result;
@@ -494,23 +494,27 @@ pub(super) fn relocate<'m, S: Drivable<'m>>(
                     params.as_mut_slice()[or + d] = y - step * vd;
                 }
                 solver.set_parameters(params)?;
-                // (the layered Lloyd rounds find the routes at the start themselves)
-                let start = if layered.is_some() {
-                    Ok(best.clone())
-                } else {
-                    solver.best_routes()
+                // the layered Lloyd rounds find the routes at the start themselves; the
+                // solver's rounds (also where a pass meets a value that is not finite) start
+                // from the solver's routes there
+                let layered_trial = match layered.as_deref_mut() {
+                    Some(pass) => layered_lloyd(solver, pass, params, TRIAL_ROUNDS, scale)?,
+                    None => None,
                 };
-                let trial = match start {
-                    Ok(h) => Some(lloyd(
-                        solver,
-                        params,
-                        h,
-                        values,
-                        (TRIAL_ROUNDS, None, layered.as_deref_mut()),
-                        scale,
-                    )?),
-                    Err(e) if no_routes(&e) => None,
-                    Err(e) => return Err(e),
+                let trial = match layered_trial {
+                    Some(h) => Some(h),
+                    None => match solver.best_routes() {
+                        Ok(h) => Some(lloyd(
+                            solver,
+                            params,
+                            h,
+                            values,
+                            (TRIAL_ROUNDS, None, None),
+                            scale,
+                        )?),
+                        Err(e) if no_routes(&e) => None,
+                        Err(e) => return Err(e),
+                    },
                 };
                 match trial {
                     Some(h) if h.cost < best.cost - 1e-12 * best.cost.abs() => {

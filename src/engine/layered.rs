@@ -390,12 +390,7 @@ fn push_flows(
         if entered[t] {
             occupancy[t] += gamma * f;
         }
-        terms.for_each_term(k, |t, weight| {
-            let coef = f * weight;
-            if coef != 0.0 {
-                flow(t.a as usize, t.b as usize, coef);
-            }
-        });
+        terms.for_each_entry_flow_term(k, f, flow);
     }
 }
 

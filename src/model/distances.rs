@@ -149,7 +149,7 @@ impl SquaredDistances {
 
     /// Calls `f(term, weight)` for each term of entry `k`.
     #[inline(always)]
-    pub(crate) fn for_each_term(&self, k: usize, mut f: impl FnMut(Term, f64)) {
+    fn for_each_term(&self, k: usize, mut f: impl FnMut(Term, f64)) {
         for i in self.term_range(k) {
             let weight = if self.weights.is_empty() {
                 self.weight
@@ -336,14 +336,25 @@ impl SquaredDistances {
         f: &mut impl FnMut(usize, usize, f64),
     ) {
         for k in rows.entries(r) {
-            let flow = flow_row * rows.prob[k];
-            self.for_each_term(k, |t, weight| {
-                let coef = flow * weight;
-                if coef != 0.0 {
-                    f(t.a as usize, t.b as usize, coef);
-                }
-            });
+            self.for_each_entry_flow_term(k, flow_row * rows.prob[k], f);
         }
+    }
+
+    /// Calls `f(a, b, c)` for every term of entry `k` with a non-zero coefficient
+    /// `c = flow · w_i`, `flow` the entry's flow `ν_k`.
+    #[inline(always)]
+    pub(crate) fn for_each_entry_flow_term(
+        &self,
+        k: usize,
+        flow: f64,
+        f: &mut impl FnMut(usize, usize, f64),
+    ) {
+        self.for_each_term(k, |t, weight| {
+            let coef = flow * weight;
+            if coef != 0.0 {
+                f(t.a as usize, t.b as usize, coef);
+            }
+        });
     }
 }
 
