@@ -24,6 +24,10 @@
 //! [`ParaSdm::state_weight`], default 1; the Lyapunov function of the dynamic problems),
 //! reported as [`FixedPoint::free_energy`].
 //!
+//! A model that wraps another one and changes a few of its methods (other weights, other
+//! initial parameters, a cost added) writes every other method with
+//! [`forward_para_sdm!`].
+//!
 //! # What each solver computes
 //!
 //! **Soft Bellman** ([`SoftSolver`], [`mod@soft`]; compiled sparse form [`CompiledModel`]):

@@ -316,42 +316,14 @@ fn users_layer_split_among_threads_agrees_with_one_thread() {
 struct DriftingRest(Layered);
 
 impl ParaSdm for DriftingRest {
-    fn num_states(&self) -> usize {
-        self.0.num_states()
-    }
-    fn num_actions(&self) -> usize {
-        self.0.num_actions()
-    }
-    fn discount(&self) -> f64 {
-        self.0.discount()
-    }
-    fn is_terminal(&self, s: usize) -> bool {
-        self.0.is_terminal(s)
-    }
-    fn admissible_actions(&self, s: usize, out: &mut Vec<usize>) {
-        self.0.admissible_actions(s, out)
-    }
-    fn transitions(&self, s: usize, a: usize, p: &Parameters, out: &mut Vec<(usize, f64)>) {
-        self.0.transitions(s, a, p, out)
-    }
-    fn parameters(&self) -> Parameters {
-        self.0.parameters()
-    }
+    parasdm::forward_para_sdm!(0, except cost, cost_gradient, squared_distance_rest_is_constant);
+
     fn cost(&self, s: usize, a: usize, next: usize, p: &Parameters) -> f64 {
         self.0.cost(s, a, next, p) + 0.5 * p.zeta(s)[0]
     }
     fn cost_gradient(&self, s: usize, a: usize, next: usize, p: &Parameters, g: &mut CostGradient) {
         self.0.cost_gradient(s, a, next, p, g);
         g.add_zeta(s, &[0.5, 0.0]);
-    }
-    fn squared_distance_terms(
-        &self,
-        s: usize,
-        a: usize,
-        next: usize,
-        out: &mut Vec<(Owner, Owner, f64)>,
-    ) -> bool {
-        self.0.squared_distance_terms(s, a, next, out)
     }
     fn squared_distance_rest_is_constant(&self) -> bool {
         true

@@ -61,7 +61,7 @@ const RELOCATION_OFFSET: f64 = 0.25;
 
 /// The global search for lower branches of local optima at intervals, an option of the
 /// continuous tracking law ([`SimulationSettings::branch_search`](super::SimulationSettings::branch_search);
-/// see the [module docs](self) for the search, the switching rule and the transfer).
+/// docs/tracking.md and docs/math.md §8 give the search, the switching rule and the transfer).
 ///
 /// ```
 /// use parasdm::dynamics::BranchSearch;

@@ -43,7 +43,7 @@ enum Inner<'m> {
 }
 
 /// Damped Newton for the local optimum of the manipulable parameters at frozen prescribed
-/// ones (see the [module docs](self)); keeps its solver, so a sequence of calls along a
+/// ones (docs/math.md §8); keeps its solver, so a sequence of calls along a
 /// trajectory is warm-started.
 ///
 /// ```

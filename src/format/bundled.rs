@@ -19,7 +19,6 @@ use super::{FormatVersion, NamedModel};
 use crate::capacity::Constraint;
 use crate::dynamics::motion::Dynamics;
 use crate::model::exclusion::Exclusion;
-use crate::model::params::{CostGradient, Owner, Parameters};
 use crate::models::clustering::Clustering;
 use crate::models::relay::{spread_out, RelayNetwork};
 use crate::ParaSdm;
@@ -160,63 +159,7 @@ impl<M> Named<M> {
 }
 
 impl<M: ParaSdm> ParaSdm for Named<M> {
-    fn num_states(&self) -> usize {
-        self.model.num_states()
-    }
-    fn num_actions(&self) -> usize {
-        self.model.num_actions()
-    }
-    fn discount(&self) -> f64 {
-        self.model.discount()
-    }
-    fn is_terminal(&self, s: usize) -> bool {
-        self.model.is_terminal(s)
-    }
-    fn admissible_actions(&self, s: usize, out: &mut Vec<usize>) {
-        self.model.admissible_actions(s, out)
-    }
-    fn transitions(&self, s: usize, a: usize, p: &Parameters, out: &mut Vec<(usize, f64)>) {
-        self.model.transitions(s, a, p, out)
-    }
-    fn parameters(&self) -> Parameters {
-        self.model.parameters()
-    }
-    fn cost(&self, s: usize, a: usize, next: usize, p: &Parameters) -> f64 {
-        self.model.cost(s, a, next, p)
-    }
-    fn cost_gradient(&self, s: usize, a: usize, next: usize, p: &Parameters, g: &mut CostGradient) {
-        self.model.cost_gradient(s, a, next, p, g)
-    }
-    fn cost_hessian_vector(
-        &self,
-        s: usize,
-        a: usize,
-        next: usize,
-        p: &Parameters,
-        direction: &[f64],
-        out: &mut CostGradient,
-    ) -> bool {
-        self.model
-            .cost_hessian_vector(s, a, next, p, direction, out)
-    }
-    fn prescribed_velocity(&self, p: &Parameters, t: f64, velocity: &mut [f64]) {
-        self.model.prescribed_velocity(p, t, velocity)
-    }
-    fn squared_distance_terms(
-        &self,
-        s: usize,
-        a: usize,
-        next: usize,
-        out: &mut Vec<(Owner, Owner, f64)>,
-    ) -> bool {
-        self.model.squared_distance_terms(s, a, next, out)
-    }
-    fn squared_distance_rest_is_constant(&self) -> bool {
-        self.model.squared_distance_rest_is_constant()
-    }
-    fn state_weight(&self, s: usize) -> f64 {
-        self.model.state_weight(s)
-    }
+    crate::forward_para_sdm!(model);
 }
 
 impl<M: ParaSdm + std::fmt::Debug> NamedModel for Named<M> {

@@ -72,7 +72,7 @@ impl SoftSolver<'_> {
     /// w(s) r_μ(s)`, so `w(s) μ(a|s) p(s'|s,a)` is the flow through each transition.
     ///
     /// By components (docs/math.md §10) it is one pass over the rows in the components'
-    /// order, without the policy matrix ([`SoftSolver::flow_occupancy`]).
+    /// order, without the policy matrix.
     pub fn occupancy(&mut self) -> Result<Vec<f64>> {
         self.with_solution(|solver, sol| {
             solver.flow_occupancy(&sol.fixed_point.policy, &sol.fixed_point.values, true)

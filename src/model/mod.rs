@@ -5,6 +5,7 @@
 pub(crate) mod compiled;
 pub(crate) mod distances;
 pub mod exclusion;
+mod forward;
 pub mod geometry;
 pub(crate) mod params;
 

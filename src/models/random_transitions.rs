@@ -317,54 +317,6 @@ impl ParaSdm for RandomTransitionModel {
 pub struct PerSuccessor<'a>(pub &'a RandomTransitionModel);
 
 impl ParaSdm for PerSuccessor<'_> {
-    fn num_states(&self) -> usize {
-        self.0.num_states()
-    }
-    fn num_actions(&self) -> usize {
-        self.0.num_actions()
-    }
-    fn discount(&self) -> f64 {
-        self.0.discount()
-    }
-    fn is_terminal(&self, s: usize) -> bool {
-        self.0.is_terminal(s)
-    }
-    fn admissible_actions(&self, s: usize, out: &mut Vec<usize>) {
-        self.0.admissible_actions(s, out)
-    }
-    fn transitions(&self, s: usize, a: usize, p: &Parameters, out: &mut Vec<(usize, f64)>) {
-        self.0.transitions(s, a, p, out)
-    }
-    fn transitions_depend_on_parameters(&self, s: usize, a: usize) -> bool {
-        self.0.transitions_depend_on_parameters(s, a)
-    }
-    fn transition_gradient(
-        &self,
-        s: usize,
-        a: usize,
-        next: usize,
-        p: &Parameters,
-        grad: &mut CostGradient,
-    ) {
-        self.0.transition_gradient(s, a, next, p, grad)
-    }
-    fn parameters(&self) -> Parameters {
-        self.0.parameters()
-    }
-    fn cost(&self, s: usize, a: usize, next: usize, p: &Parameters) -> f64 {
-        self.0.cost(s, a, next, p)
-    }
-    fn cost_gradient(
-        &self,
-        s: usize,
-        a: usize,
-        next: usize,
-        p: &Parameters,
-        grad: &mut CostGradient,
-    ) {
-        self.0.cost_gradient(s, a, next, p, grad)
-    }
-    fn state_weight(&self, s: usize) -> f64 {
-        self.0.state_weight(s)
-    }
+    crate::forward_para_sdm!(0, except transition_gradient_row, transition_hessian_row,
+        cost_hessian_vector);
 }

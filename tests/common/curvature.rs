@@ -3,7 +3,7 @@
 
 use parasdm::hessian::CurvatureRoute;
 use parasdm::soft::LinearSolver;
-use parasdm::{CostGradient, ParaSdm, Parameters, SoftSettings, SoftSolver};
+use parasdm::{ParaSdm, SoftSettings, SoftSolver};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -76,75 +76,7 @@ pub fn fd_product(model: &dyn ParaSdm, beta: f64, d: &[f64], h: f64) -> Vec<f64>
 pub struct WithoutRowCurvature<'a>(pub &'a dyn ParaSdm);
 
 impl ParaSdm for WithoutRowCurvature<'_> {
-    fn num_states(&self) -> usize {
-        self.0.num_states()
-    }
-    fn num_actions(&self) -> usize {
-        self.0.num_actions()
-    }
-    fn discount(&self) -> f64 {
-        self.0.discount()
-    }
-    fn is_terminal(&self, s: usize) -> bool {
-        self.0.is_terminal(s)
-    }
-    fn admissible_actions(&self, s: usize, out: &mut Vec<usize>) {
-        self.0.admissible_actions(s, out)
-    }
-    fn transitions(&self, s: usize, a: usize, p: &Parameters, out: &mut Vec<(usize, f64)>) {
-        self.0.transitions(s, a, p, out)
-    }
-    fn transitions_depend_on_parameters(&self, s: usize, a: usize) -> bool {
-        self.0.transitions_depend_on_parameters(s, a)
-    }
-    fn transition_gradient(
-        &self,
-        s: usize,
-        a: usize,
-        n: usize,
-        p: &Parameters,
-        g: &mut CostGradient,
-    ) {
-        self.0.transition_gradient(s, a, n, p, g)
-    }
-    fn transition_gradient_row(
-        &self,
-        s: usize,
-        a: usize,
-        successors: &[usize],
-        factors: &[f64],
-        p: &Parameters,
-        g: &mut CostGradient,
-    ) {
-        self.0
-            .transition_gradient_row(s, a, successors, factors, p, g)
-    }
-    fn parameters(&self) -> Parameters {
-        self.0.parameters()
-    }
-    fn cost(&self, s: usize, a: usize, next: usize, p: &Parameters) -> f64 {
-        self.0.cost(s, a, next, p)
-    }
-    fn cost_gradient(&self, s: usize, a: usize, n: usize, p: &Parameters, g: &mut CostGradient) {
-        self.0.cost_gradient(s, a, n, p, g)
-    }
-    fn cost_hessian_vector(
-        &self,
-        s: usize,
-        a: usize,
-        next: usize,
-        p: &Parameters,
-        direction: &[f64],
-        out: &mut CostGradient,
-    ) -> bool {
-        self.0.cost_hessian_vector(s, a, next, p, direction, out)
-    }
-    fn prescribed_velocity(&self, p: &Parameters, t: f64, velocity: &mut [f64]) {
-        self.0.prescribed_velocity(p, t, velocity)
-    }
-    fn state_weight(&self, s: usize) -> f64 {
-        self.0.state_weight(s)
-    }
+    parasdm::forward_para_sdm!(0, except transition_hessian_row);
 }
 
 /// `(∇²𝒱) d` for each direction at the model's own parameters and β, and the curvature route

@@ -170,41 +170,14 @@ pub fn busiest_capacities(
     )
 }
 
-/// `model` with its initial parameters replaced by `at`: the model "built fresh" at `at`
-/// (the transition gradient is not forwarded: solvers of this wrapper differentiate nothing
-/// through the transitions).
+/// `model` with its initial parameters replaced by `at`: the model "built fresh" at `at`.
 pub struct At<'a, M: ParaSdm>(pub &'a M, pub Parameters);
 
 impl<M: ParaSdm> ParaSdm for At<'_, M> {
-    fn num_states(&self) -> usize {
-        self.0.num_states()
-    }
-    fn num_actions(&self) -> usize {
-        self.0.num_actions()
-    }
-    fn discount(&self) -> f64 {
-        self.0.discount()
-    }
-    fn is_terminal(&self, s: usize) -> bool {
-        self.0.is_terminal(s)
-    }
-    fn admissible_actions(&self, s: usize, out: &mut Vec<usize>) {
-        self.0.admissible_actions(s, out)
-    }
-    fn transitions(&self, s: usize, a: usize, p: &Parameters, out: &mut Vec<(usize, f64)>) {
-        self.0.transitions(s, a, p, out)
-    }
-    fn transitions_depend_on_parameters(&self, s: usize, a: usize) -> bool {
-        self.0.transitions_depend_on_parameters(s, a)
-    }
+    parasdm::forward_para_sdm!(0, except parameters);
+
     fn parameters(&self) -> Parameters {
         self.1.clone()
-    }
-    fn cost(&self, s: usize, a: usize, next: usize, p: &Parameters) -> f64 {
-        self.0.cost(s, a, next, p)
-    }
-    fn cost_gradient(&self, s: usize, a: usize, n: usize, p: &Parameters, g: &mut CostGradient) {
-        self.0.cost_gradient(s, a, n, p, g)
     }
 }
 
