@@ -28,8 +28,9 @@
 //!   transitions, a drifting rain cell) under the file's tracking law against frame-by-frame
 //!   re-annealing at the same output times: wall time and hard cost at every output time.
 //!
-//! `--quick` uses 20 output times in `compare`, a horizon of 2 in `monotone`, 5 repetitions
-//! in `step` and frames every 1.5 (11) in `rain`.
+//! `--quick` uses 20 output times in `compare`, a horizon of 2 in `monotone`, at least 5
+//! steps in `step` (at least 30 without it; small models get more, up to 0.2 s or 1,000
+//! steps) and frames every 1.5 (11) in `rain`.
 
 #[path = "common/memory.rs"]
 mod memory;
@@ -300,7 +301,10 @@ struct StepTimes {
     entries: usize,
 }
 
-/// Times of `reps` warm-started control steps (after a cold one) on `model` by `route`.
+/// Times of at least `reps` warm-started control steps (after a cold one) on `model` by
+/// `route`, more on small models: steps go on until they took [`STEP_MIN_SECONDS`] in all or
+/// [`STEP_MAX_REPS`] were timed (the first steps after the cold one are the slowest, and a
+/// median of a few of them overstates the time of a small model's step).
 fn step_times(
     model: &parasdm::models::relay::RelayNetwork,
     route: Decomposition,
@@ -317,7 +321,11 @@ fn step_times(
     let mut times = Vec::new();
     let mut phases: [Vec<f64>; 4] = Default::default();
     let mut sweeps = Vec::new();
-    for rep in 0..=reps {
+    let mut total = 0.0;
+    for rep in 0.. {
+        if rep > reps && (total >= STEP_MIN_SECONDS || rep > STEP_MAX_REPS) {
+            break;
+        }
         let clock = Instant::now();
         solver.set_parameters(&params)?;
         let moved = clock.elapsed().as_secs_f64();
@@ -346,6 +354,7 @@ fn step_times(
         }
         if rep > 0 {
             // the first solve is cold
+            total += elapsed;
             times.push(elapsed);
             sweeps.push(sweeps_of_solve as f64);
             for (phase, t) in phases.iter_mut().zip(split) {
@@ -368,6 +377,10 @@ fn step_times(
 
 /// Euler step of the control-step benchmark.
 const STEP_DT: f64 = 1e-3;
+/// The least time the timed steps of one size take in all (see [`step_times`]).
+const STEP_MIN_SECONDS: f64 = 0.2;
+/// The most steps timed for one size (the users and the UAVs move on with every step).
+const STEP_MAX_REPS: usize = 1000;
 
 fn step(o: &Options) -> parasdm::Result<()> {
     let reps = if o.quick { 5 } else { 30 };
