@@ -31,8 +31,9 @@ use crate::engine::components::Step;
 use crate::engine::policy_matrix::NO_ROW;
 use crate::error::Result;
 use crate::hard::HardEvaluation;
-use crate::model::compiled::CompiledModel;
+use crate::model::compiled::{CompiledModel, RowsRef};
 use crate::model::distances::SquaredDistances;
+use crate::model::geometry::squared_distance;
 
 /// States per block of the soft pass: their `Λ` and exponentials stay in L1.
 const BLOCK_STATES: usize = 64;
@@ -52,6 +53,9 @@ pub(crate) struct LayeredPass {
     terms: Arc<SquaredDistances>,
     /// The runs of trivial states, in schedule order.
     runs: Vec<(u32, u32)>,
+    /// Whether every row has one entry (entry `k` of row `r` is `r`) with one term (term
+    /// `r`): the pass then reads the rows' arrays directly, without their entry ranges.
+    one_each: bool,
     /// Whether some entry enters each state and it has rows (the states whose occupancy a
     /// pass accumulates; the others are sources, or terminal).
     entered: Vec<bool>,
@@ -92,6 +96,12 @@ impl LayeredPass {
         let (n, rows) = (model.num_states(), model.num_rows());
         // (a terminal state has no rows: no flows leave it, and none need reach it)
         let rows_ref = model.rows_ref();
+        let one_each = terms.one_term_each().is_some()
+            && rows_ref
+                .row_entries
+                .iter()
+                .enumerate()
+                .all(|(r, &k)| k as usize == r);
         let mut entered = vec![false; n];
         for &t in rows_ref.succ {
             entered[t as usize] = !rows_ref.rows(t as usize).is_empty();
@@ -99,6 +109,7 @@ impl LayeredPass {
         Ok(Some(Self {
             terms,
             runs,
+            one_each,
             entered,
             values: vec![0.0; n],
             occupancy: vec![0.0; n],
@@ -134,20 +145,41 @@ impl LayeredPass {
         let runs = std::mem::take(&mut self.runs);
         for &(first, end) in &runs {
             let (first, end) = (first as usize, end as usize);
-            match (objective, self.terms.dim()) {
-                (Objective::Soft(beta), 2) => {
-                    self.soft_run::<2>(model, rest, x, beta, first..end, &mut flow)
+            let range = first..end;
+            match (objective, self.terms.dim(), self.one_each) {
+                (Objective::Soft(beta), 2, true) => {
+                    self.soft_run::<2, true>(model, rest, x, beta, range, &mut flow)
                 }
-                (Objective::Soft(beta), _) => {
-                    self.soft_run::<0>(model, rest, x, beta, first..end, &mut flow)
+                (Objective::Soft(beta), 2, false) => {
+                    self.soft_run::<2, false>(model, rest, x, beta, range, &mut flow)
                 }
-                (Objective::Hard, 2) => self.hard_run::<2>(model, rest, x, first..end, &mut flow),
-                (Objective::Hard, _) => self.hard_run::<0>(model, rest, x, first..end, &mut flow),
+                (Objective::Soft(beta), _, true) => {
+                    self.soft_run::<0, true>(model, rest, x, beta, range, &mut flow)
+                }
+                (Objective::Soft(beta), _, false) => {
+                    self.soft_run::<0, false>(model, rest, x, beta, range, &mut flow)
+                }
+                (Objective::Hard, 2, true) => {
+                    self.hard_run::<2, true>(model, rest, x, range, &mut flow)
+                }
+                (Objective::Hard, 2, false) => {
+                    self.hard_run::<2, false>(model, rest, x, range, &mut flow)
+                }
+                (Objective::Hard, _, true) => {
+                    self.hard_run::<0, true>(model, rest, x, range, &mut flow)
+                }
+                (Objective::Hard, _, false) => {
+                    self.hard_run::<0, false>(model, rest, x, range, &mut flow)
+                }
             }
         }
         // the entered states, sources first: their occupancy is final when their run comes
         let rows = model.rows_ref();
-        let gamma = model.gamma();
+        let sink = Sink {
+            terms: &self.terms,
+            gamma: model.gamma(),
+            entered: &self.entered,
+        };
         for &(first, end) in runs.iter().rev() {
             for s in first as usize..end as usize {
                 if !self.entered[s] {
@@ -160,15 +192,7 @@ impl LayeredPass {
                     };
                     let ws = self.occupancy[s] * mu;
                     if ws != 0.0 {
-                        push_flows(
-                            &self.terms,
-                            rows.entries(r),
-                            (rows.succ, rows.prob),
-                            ws,
-                            (gamma, &self.entered),
-                            &mut self.occupancy,
-                            &mut flow,
-                        );
+                        sink.row::<false>(&rows, r, ws, &mut self.occupancy, &mut flow);
                     }
                 }
             }
@@ -185,8 +209,8 @@ impl LayeredPass {
 
     /// The soft backup of the states `range` (one run: every successor already has its
     /// value), their policy and, for the sources, their flows (blocks dimension `D`, 0: read
-    /// at run time).
-    fn soft_run<const D: usize>(
+    /// at run time; `ONE`: [`one_each`](Self::one_each)).
+    fn soft_run<const D: usize, const ONE: bool>(
         &mut self,
         model: &CompiledModel,
         rest: &[f64],
@@ -201,21 +225,29 @@ impl LayeredPass {
         for b in range.clone().step_by(BLOCK_STATES) {
             let be = (b + BLOCK_STATES).min(range.end);
             let (rb0, rb1) = (rows.state_rows[b] as usize, rows.state_rows[be] as usize);
-            self.block_lambda::<D>(model, rest, x, rb0..rb1, gob);
+            self.block_lambda::<D, ONE>(model, rest, x, rb0..rb1, gob);
             // per state the minimum m (in `values` until the end of the block) and the
             // shifted exponents of its rows
-            self.shifted.clear();
+            self.shifted.resize(rb1 - rb0, 0.0);
             for s in b..be {
-                let q = &self.lambda
-                    [rows.state_rows[s] as usize - rb0..rows.state_rows[s + 1] as usize - rb0];
+                let local =
+                    rows.state_rows[s] as usize - rb0..rows.state_rows[s + 1] as usize - rb0;
+                let q = &self.lambda[local.clone()];
                 let m = q
                     .iter()
                     .fold(f64::INFINITY, |m, &x| if x < m { x } else { m });
                 self.values[s] = m;
-                self.shifted.extend(q.iter().map(|&x| -bog * (x - m)));
+                for (e, &x) in self.shifted[local].iter_mut().zip(q) {
+                    *e = -bog * (x - m);
+                }
             }
             exp_in_place(&mut self.shifted);
             self.sums.clear();
+            let sink = Sink {
+                terms: &self.terms,
+                gamma,
+                entered: &self.entered,
+            };
             for s in b..be {
                 let local =
                     rows.state_rows[s] as usize - rb0..rows.state_rows[s + 1] as usize - rb0;
@@ -240,15 +272,7 @@ impl LayeredPass {
                 for (r, &e) in (rb0 + local.start..).zip(&self.shifted[local]) {
                     let ws = w * (e * inv);
                     if ws != 0.0 {
-                        push_flows(
-                            &self.terms,
-                            rows.entries(r),
-                            (rows.succ, rows.prob),
-                            ws,
-                            (gamma, &self.entered),
-                            &mut self.occupancy,
-                            flow,
-                        );
+                        sink.row::<ONE>(&rows, r, ws, &mut self.occupancy, flow);
                     }
                 }
             }
@@ -265,7 +289,7 @@ impl LayeredPass {
 
     /// The hard backup of the states `range` (the first action of least `Σ p (c + γV)`) and,
     /// for the sources, the flows of the chosen rows.
-    fn hard_run<const D: usize>(
+    fn hard_run<const D: usize, const ONE: bool>(
         &mut self,
         model: &CompiledModel,
         rest: &[f64],
@@ -278,7 +302,12 @@ impl LayeredPass {
         for b in range.clone().step_by(BLOCK_STATES) {
             let be = (b + BLOCK_STATES).min(range.end);
             let rb0 = rows.state_rows[b] as usize;
-            self.block_lambda::<D>(model, rest, x, rb0..rows.state_rows[be] as usize, 0.0);
+            self.block_lambda::<D, ONE>(model, rest, x, rb0..rows.state_rows[be] as usize, 0.0);
+            let sink = Sink {
+                terms: &self.terms,
+                gamma,
+                entered: &self.entered,
+            };
             for s in b..be {
                 let (mut best, mut chosen) = (f64::INFINITY, NO_ROW);
                 for r in rows.rows(s) {
@@ -295,16 +324,7 @@ impl LayeredPass {
                 self.values[s] = best;
                 let w = self.occupancy[s];
                 if !self.entered[s] && w != 0.0 {
-                    let r = chosen as usize;
-                    push_flows(
-                        &self.terms,
-                        rows.entries(r),
-                        (rows.succ, rows.prob),
-                        w,
-                        (gamma, &self.entered),
-                        &mut self.occupancy,
-                        flow,
-                    );
+                    sink.row::<ONE>(&rows, chosen as usize, w, &mut self.occupancy, flow);
                 }
             }
         }
@@ -313,9 +333,11 @@ impl LayeredPass {
     /// `Λ` of the rows `rows` (of one block of a run) into `lambda`:
     /// `Σ_k p_k c_k + gob Σ_k p_k log p_k + γ Σ_k p_k V(s'_k)` (`gob = γ/β`, 0 for the hard
     /// backup), the costs `c_k = c₀_k + Σ_i w_i ‖θ_{A_i} - θ_{B_i}‖²` first for all the
-    /// rows' (contiguous) entries, then summed per row as the compiled row costs are.
+    /// rows' (contiguous) entries, then summed per row as the compiled row costs are. With
+    /// `ONE` ([`one_each`](Self::one_each)) the same arithmetic row by row, entry and term
+    /// `r` of row `r`.
     #[inline(always)]
-    fn block_lambda<const D: usize>(
+    fn block_lambda<const D: usize, const ONE: bool>(
         &mut self,
         model: &CompiledModel,
         rest: &[f64],
@@ -325,12 +347,35 @@ impl LayeredPass {
     ) {
         let all = model.rows_ref();
         let gamma = model.gamma();
+        self.lambda.resize(rows.len(), 0.0);
+        let values = &self.values;
+        let terms = &self.terms;
+        if ONE {
+            let dim = if D == 0 { terms.dim() } else { D };
+            let one = terms.one_term_each().unwrap_or(&[]);
+            let r0 = rows.start;
+            let (prob, succ, plogp) = (
+                &all.prob[rows.clone()],
+                &all.succ[rows.clone()],
+                &all.row_plogp[rows.clone()],
+            );
+            for (i, q) in self.lambda.iter_mut().enumerate() {
+                let r = r0 + i;
+                let t = one[r];
+                let d2 = squared_distance(&x[t.a as usize..][..dim], &x[t.b as usize..][..dim]);
+                let own = 0.0 + terms.term_weight(r) * d2;
+                let c = if rest.is_empty() { own } else { rest[r] + own };
+                let p = prob[i];
+                let ev = p * values[succ[i] as usize];
+                *q = (0.0 + p * c) + gob * plogp[i] + gamma * ev;
+            }
+            return;
+        }
         let (k0, k1) = (
             all.row_entries[rows.start] as usize,
             all.row_entries[rows.end] as usize,
         );
         self.costs.resize(k1 - k0, 0.0);
-        let terms = &self.terms;
         if rest.is_empty() {
             for (c, k) in self.costs.iter_mut().zip(k0..) {
                 *c = terms.entry_cost_of_dim::<D>(k, x);
@@ -340,8 +385,6 @@ impl LayeredPass {
                 *c = c0 + terms.entry_cost_of_dim::<D>(k, x);
             }
         }
-        self.lambda.resize(rows.len(), 0.0);
-        let values = &self.values;
         let row_ends = all.row_entries[rows.start..=rows.end].windows(2);
         let plogp = &all.row_plogp[rows];
         for ((q, ends), &plogp) in self.lambda.iter_mut().zip(row_ends).zip(plogp) {
@@ -355,7 +398,6 @@ impl LayeredPass {
             *q = cost + gob * plogp + gamma * ev;
         }
     }
-
     /// The routes of the last [`Objective::Hard`] pass as a hard evaluation of `model`, whose
     /// cost is `cost` (the value that pass returned).
     pub(crate) fn hard_evaluation(&self, model: &CompiledModel, cost: f64) -> HardEvaluation {
@@ -371,26 +413,43 @@ impl LayeredPass {
     }
 }
 
-/// The flows of one row of flow `ws = w(s) μ(a|s)`: `γ ws p_k` into the occupancy of each
-/// successor that is `entered`, and `flow(a, b, ws p_k w_i)` for each of the entries' terms
-/// with a non-zero coefficient.
-#[inline(always)]
-fn push_flows(
-    terms: &SquaredDistances,
-    entries: std::ops::Range<usize>,
-    (succ, prob): (&[u32], &[f64]),
-    ws: f64,
-    (gamma, entered): (f64, &[bool]),
-    occupancy: &mut [f64],
-    flow: &mut impl FnMut(usize, usize, f64),
-) {
-    for k in entries {
-        let f = ws * prob[k];
-        let t = succ[k] as usize;
-        if entered[t] {
-            occupancy[t] += gamma * f;
+/// Where a pass hands the flows of a row: the terms, `γ` and which states are entered.
+struct Sink<'a> {
+    terms: &'a SquaredDistances,
+    gamma: f64,
+    entered: &'a [bool],
+}
+
+impl Sink<'_> {
+    /// The flows of row `r` with flow `ws = w(s) μ(a|s)`: `γ ws p_k` into the occupancy of
+    /// each successor that is entered, and `flow(a, b, ws p_k w_i)` for each of the row's
+    /// terms with a non-zero coefficient (`ONE`: entry and term `r` only, read directly).
+    #[inline(always)]
+    fn row<const ONE: bool>(
+        &self,
+        rows: &RowsRef,
+        r: usize,
+        ws: f64,
+        occupancy: &mut [f64],
+        flow: &mut impl FnMut(usize, usize, f64),
+    ) {
+        let entries = if ONE { r..r + 1 } else { rows.entries(r) };
+        for k in entries {
+            let f = ws * rows.prob[k];
+            let t = rows.succ[k] as usize;
+            if self.entered[t] {
+                occupancy[t] += self.gamma * f;
+            }
+            match self.terms.one_term_each() {
+                Some(one) if ONE => {
+                    let coef = f * self.terms.term_weight(k);
+                    if coef != 0.0 {
+                        flow(one[k].a as usize, one[k].b as usize, coef);
+                    }
+                }
+                _ => self.terms.for_each_entry_flow_term(k, f, flow),
+            }
         }
-        terms.for_each_entry_flow_term(k, f, flow);
     }
 }
 

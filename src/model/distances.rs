@@ -137,6 +137,23 @@ impl SquaredDistances {
         self.dim
     }
 
+    /// The terms when every entry has exactly one (entry `k`'s is `[k]`), for passes that
+    /// index the entries directly; `None` otherwise.
+    #[inline]
+    pub(crate) fn one_term_each(&self) -> Option<&[Term]> {
+        self.starts.is_empty().then_some(&self.terms[..])
+    }
+
+    /// The weight `w_i` of term `i`.
+    #[inline(always)]
+    pub(crate) fn term_weight(&self, i: usize) -> f64 {
+        if self.weights.is_empty() {
+            self.weight
+        } else {
+            self.weights[i]
+        }
+    }
+
     /// The indices of entry `k`'s terms.
     #[inline(always)]
     fn term_range(&self, k: usize) -> std::ops::Range<usize> {
