@@ -13,7 +13,7 @@
 use super::anderson::Anderson;
 use super::annealer::{critical_or_singular, norm};
 use super::{split, AnnealSettings};
-use crate::engine::layered::{LayeredPass, Objective};
+use crate::engine::layered::{FlowTerms, LayeredPass, Objective};
 use crate::error::{Error, Result};
 use crate::model::compiled::CompiledModel;
 use crate::model::distances::SquaredDistances;
@@ -249,9 +249,7 @@ fn layered_rounds<'m, S: Drivable<'m>>(
     let evaluate = |pass: &mut LayeredPass, q: &mut BlockQuadratic, params: &Parameters| {
         q.clear();
         let x = params.as_slice();
-        pass.run(solver.model(), x, Objective::Soft(beta), |a, b, c| {
-            q.add(a, b, c, x)
-        })
+        pass.run(solver.model(), x, Objective::Soft(beta), q.terms_at(x))
     };
     let mut trials = Trials::new(settings.acceleration_depth);
     let mut rounds = settings.max_parameter_iterations;
@@ -367,6 +365,12 @@ impl BlockQuadratic {
         self.moving.iter_mut().for_each(Vec::clear);
     }
 
+    /// The quadratic as the sink of a pass's flow terms, `x` the parameters (the positions
+    /// of the blocks that do not move).
+    pub(super) fn terms_at<'a>(&'a mut self, x: &'a [f64]) -> QuadraticTerms<'a> {
+        QuadraticTerms { quadratic: self, x }
+    }
+
     /// Adds the term `c ‖θ_a - θ_b‖²` (blocks by offset) to whichever of its blocks move;
     /// `x` the parameters (the positions of the blocks that do not move).
     #[inline(always)]
@@ -427,6 +431,20 @@ impl BlockQuadratic {
                 break;
             }
         }
+    }
+}
+
+/// A [`BlockQuadratic`] taking a pass's flow terms ([`BlockQuadratic::add`] at `x`), inlined
+/// into the pass.
+pub(super) struct QuadraticTerms<'a> {
+    quadratic: &'a mut BlockQuadratic,
+    x: &'a [f64],
+}
+
+impl FlowTerms for QuadraticTerms<'_> {
+    #[inline(always)]
+    fn add(&mut self, a: usize, b: usize, c: f64) {
+        self.quadratic.add(a, b, c, self.x);
     }
 }
 

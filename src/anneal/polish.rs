@@ -219,9 +219,7 @@ pub(super) fn layered_lloyd<'m, S: Drivable<'m>>(
     let evaluate = |pass: &mut LayeredPass, q: &mut BlockQuadratic, params: &Parameters| {
         q.clear();
         let x = params.as_slice();
-        pass.run(solver.model(), x, Objective::Hard, |a, b, c| {
-            q.add(a, b, c, x)
-        })
+        pass.run(solver.model(), x, Objective::Hard, q.terms_at(x))
     };
     let Some(mut cost) = evaluate(pass, &mut quadratic, params) else {
         return Ok(None);

@@ -451,7 +451,7 @@ fn exp_nonpositive(x: f64) -> f64 {
 
 /// Below this argument [`exp_nonpositive`] returns 0 (`e^{-708} ≈ 3.3e-308`, the smallest
 /// normal double being 2.2e-308).
-const EXP_FLUSH: f64 = -708.0;
+pub(crate) const EXP_FLUSH: f64 = -708.0;
 
 /// `μ(a|s) = e^{-(β/γ)(Λ(s,a) - V(s))}` for every row, with `V = T(v)` from the same backup
 /// (`V(s) ≤ min_a Λ(s,a)`, so every exponent is `≤ 0`: the vectorised [`exp_in_place`]).

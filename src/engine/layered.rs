@@ -26,13 +26,13 @@
 
 use std::sync::Arc;
 
-use crate::engine::bellman::{exp_in_place, expected_value, ln_in_place, Temperature};
+use crate::engine::bellman::{exp_in_place, expected_value, ln_in_place, Temperature, EXP_FLUSH};
 use crate::engine::components::Step;
 use crate::engine::policy_matrix::NO_ROW;
 use crate::error::Result;
 use crate::hard::HardEvaluation;
 use crate::model::compiled::{CompiledModel, RowsRef};
-use crate::model::distances::SquaredDistances;
+use crate::model::distances::{SquaredDistances, Term};
 use crate::model::geometry::squared_distance;
 
 /// States per block of the soft pass: their `Λ` and exponentials stay in L1.
@@ -72,6 +72,9 @@ pub(crate) struct LayeredPass {
     lambda: Vec<f64>,
     shifted: Vec<f64>,
     sums: Vec<f64>,
+    /// The rows of the block's exponents in `shifted`, and where each state's end.
+    kept: Vec<u32>,
+    kept_ends: Vec<u32>,
 }
 
 impl LayeredPass {
@@ -119,6 +122,8 @@ impl LayeredPass {
             lambda: Vec::new(),
             shifted: Vec::new(),
             sums: Vec::new(),
+            kept: Vec::new(),
+            kept_ends: Vec::new(),
         }))
     }
 
@@ -138,7 +143,7 @@ impl LayeredPass {
         model: &CompiledModel,
         x: &[f64],
         objective: Objective,
-        mut flow: impl FnMut(usize, usize, f64),
+        mut flow: impl FlowTerms,
     ) -> Option<f64> {
         let rest = model.squared_distance_rest()?;
         self.occupancy.copy_from_slice(model.weights());
@@ -217,7 +222,7 @@ impl LayeredPass {
         x: &[f64],
         beta: f64,
         range: std::ops::Range<usize>,
-        flow: &mut impl FnMut(usize, usize, f64),
+        flow: &mut impl FlowTerms,
     ) {
         let rows = model.rows_ref();
         let t = Temperature::new(model.gamma(), beta);
@@ -227,19 +232,25 @@ impl LayeredPass {
             let (rb0, rb1) = (rows.state_rows[b] as usize, rows.state_rows[be] as usize);
             self.block_lambda::<D, ONE>(model, rest, x, rb0..rb1, gob);
             // per state the minimum m (in `values` until the end of the block) and the
-            // shifted exponents of its rows
-            self.shifted.resize(rb1 - rb0, 0.0);
+            // shifted exponents of its rows, only those at or above the flush threshold of
+            // the exponential (below it `e = 0` exactly: no weight in the sums, no flow),
+            // each with its row
+            self.shifted.clear();
+            self.kept.clear();
+            self.kept_ends.clear();
             for s in b..be {
-                let local =
-                    rows.state_rows[s] as usize - rb0..rows.state_rows[s + 1] as usize - rb0;
-                let q = &self.lambda[local.clone()];
-                let m = q
-                    .iter()
-                    .fold(f64::INFINITY, |m, &x| if x < m { x } else { m });
+                let own = rows.state_rows[s] as usize..rows.state_rows[s + 1] as usize;
+                let q = &self.lambda[own.start - rb0..own.end - rb0];
+                let m = least(q);
                 self.values[s] = m;
-                for (e, &x) in self.shifted[local].iter_mut().zip(q) {
-                    *e = -bog * (x - m);
+                for (r, &x) in own.zip(q) {
+                    let a = -bog * (x - m);
+                    if !(a < EXP_FLUSH) {
+                        self.shifted.push(a);
+                        self.kept.push(r as u32);
+                    }
                 }
+                self.kept_ends.push(self.kept.len() as u32);
             }
             exp_in_place(&mut self.shifted);
             self.sums.clear();
@@ -248,20 +259,23 @@ impl LayeredPass {
                 gamma,
                 entered: &self.entered,
             };
-            for s in b..be {
-                let local =
-                    rows.state_rows[s] as usize - rb0..rows.state_rows[s + 1] as usize - rb0;
-                let z = if local.is_empty() {
+            let mut start = 0;
+            for (s, &end) in (b..be).zip(&self.kept_ends) {
+                let kept = start..end as usize;
+                start = end as usize;
+                let (e, kept) = (&self.shifted[kept.clone()], &self.kept[kept]);
+                let z = if e.is_empty() {
                     1.0
                 } else {
-                    self.shifted[local.clone()].iter().sum::<f64>()
+                    e.iter().sum::<f64>()
                 };
                 self.sums.push(z);
                 // μ = e / Σ e: kept for an entered state, its flows at once for a source
                 let inv = 1.0 / z;
                 if self.entered[s] {
-                    for (r, &e) in (rb0 + local.start..).zip(&self.shifted[local]) {
-                        self.policy[r] = e * inv;
+                    self.policy[rows.rows(s)].fill(0.0);
+                    for (&r, &e) in kept.iter().zip(e) {
+                        self.policy[r as usize] = e * inv;
                     }
                     continue;
                 }
@@ -269,10 +283,10 @@ impl LayeredPass {
                 if w == 0.0 {
                     continue;
                 }
-                for (r, &e) in (rb0 + local.start..).zip(&self.shifted[local]) {
+                for (&r, &e) in kept.iter().zip(e) {
                     let ws = w * (e * inv);
                     if ws != 0.0 {
-                        sink.row::<ONE>(&rows, r, ws, &mut self.occupancy, flow);
+                        sink.row::<ONE>(&rows, r as usize, ws, &mut self.occupancy, flow);
                     }
                 }
             }
@@ -295,7 +309,7 @@ impl LayeredPass {
         rest: &[f64],
         x: &[f64],
         range: std::ops::Range<usize>,
-        flow: &mut impl FnMut(usize, usize, f64),
+        flow: &mut impl FlowTerms,
     ) {
         let rows = model.rows_ref();
         let gamma = model.gamma();
@@ -309,22 +323,24 @@ impl LayeredPass {
                 entered: &self.entered,
             };
             for s in b..be {
-                let (mut best, mut chosen) = (f64::INFINITY, NO_ROW);
-                for r in rows.rows(s) {
-                    let q = self.lambda[r - rb0];
-                    if chosen == NO_ROW || q < best {
-                        (best, chosen) = (q, r as u32);
+                let own = rows.rows(s);
+                let Some((&first, others)) =
+                    self.lambda[own.start - rb0..own.end - rb0].split_first()
+                else {
+                    (self.routes[s], self.values[s]) = (NO_ROW, 0.0);
+                    continue;
+                };
+                let (mut best, mut chosen) = (first, own.start);
+                for (r, &q) in (own.start + 1..).zip(others) {
+                    if q < best {
+                        (best, chosen) = (q, r);
                     }
                 }
-                self.routes[s] = chosen;
-                if chosen == NO_ROW {
-                    self.values[s] = 0.0;
-                    continue;
-                }
+                self.routes[s] = chosen as u32;
                 self.values[s] = best;
                 let w = self.occupancy[s];
                 if !self.entered[s] && w != 0.0 {
-                    sink.row::<ONE>(&rows, chosen as usize, w, &mut self.occupancy, flow);
+                    sink.row::<ONE>(&rows, chosen, w, &mut self.occupancy, flow);
                 }
             }
         }
@@ -351,23 +367,29 @@ impl LayeredPass {
         let values = &self.values;
         let terms = &self.terms;
         if ONE {
-            let dim = if D == 0 { terms.dim() } else { D };
-            let one = terms.one_term_each().unwrap_or(&[]);
-            let r0 = rows.start;
+            let one = &terms.one_term_each().unwrap_or(&[])[rows.clone()];
             let (prob, succ, plogp) = (
                 &all.prob[rows.clone()],
                 &all.succ[rows.clone()],
                 &all.row_plogp[rows.clone()],
             );
-            for (i, q) in self.lambda.iter_mut().enumerate() {
-                let r = r0 + i;
-                let t = one[r];
-                let d2 = squared_distance(&x[t.a as usize..][..dim], &x[t.b as usize..][..dim]);
-                let own = 0.0 + terms.term_weight(r) * d2;
-                let c = if rest.is_empty() { own } else { rest[r] + own };
-                let p = prob[i];
-                let ev = p * values[succ[i] as usize];
-                *q = (0.0 + p * c) + gob * plogp[i] + gamma * ev;
+            let weight = |i: usize| terms.term_weight(rows.start + i);
+            let row_terms = one.iter().zip(prob).zip(succ).zip(plogp);
+            if rest.is_empty() {
+                for (i, (q, (((t, &p), &next), &plogp))) in
+                    self.lambda.iter_mut().zip(row_terms).enumerate()
+                {
+                    let own = 0.0 + weight(i) * block_distance::<D>(x, *t, terms.dim());
+                    *q = (0.0 + p * own) + gob * plogp + gamma * (p * values[next as usize]);
+                }
+            } else {
+                let rest = &rest[rows.clone()];
+                for (i, ((q, (((t, &p), &next), &plogp)), &c0)) in
+                    self.lambda.iter_mut().zip(row_terms).zip(rest).enumerate()
+                {
+                    let c = c0 + (0.0 + weight(i) * block_distance::<D>(x, *t, terms.dim()));
+                    *q = (0.0 + p * c) + gob * plogp + gamma * (p * values[next as usize]);
+                }
             }
             return;
         }
@@ -413,6 +435,46 @@ impl LayeredPass {
     }
 }
 
+/// Where a pass hands the terms `c ‖θ_a - θ_b‖²` of its flows (blocks by offset): any
+/// `FnMut(a, b, c)`, or a sink whose [`add`](Self::add) the pass inlines.
+pub(crate) trait FlowTerms {
+    /// Adds the term `c ‖θ_a - θ_b‖²`.
+    fn add(&mut self, a: usize, b: usize, c: f64);
+}
+
+impl<F: FnMut(usize, usize, f64)> FlowTerms for F {
+    #[inline(always)]
+    fn add(&mut self, a: usize, b: usize, c: f64) {
+        self(a, b, c)
+    }
+}
+
+/// The least of `q` (∞ if empty; NaN entries skipped), over four lanes: no chain of
+/// dependent comparisons through the whole slice.
+#[inline(always)]
+fn least(q: &[f64]) -> f64 {
+    let lesser = |m: f64, x: f64| if x < m { x } else { m };
+    let mut lanes = [f64::INFINITY; 4];
+    let mut chunks = q.chunks_exact(4);
+    for c in &mut chunks {
+        for (m, &x) in lanes.iter_mut().zip(c) {
+            *m = lesser(*m, x);
+        }
+    }
+    let m = chunks
+        .remainder()
+        .iter()
+        .fold(lanes[0], |m, &x| lesser(m, x));
+    lesser(lesser(m, lanes[1]), lesser(lanes[2], lanes[3]))
+}
+
+/// `‖θ_a - θ_b‖²` of the term `t`'s blocks (dimension `D`, 0: `dim`).
+#[inline(always)]
+fn block_distance<const D: usize>(x: &[f64], t: Term, dim: usize) -> f64 {
+    let dim = if D == 0 { dim } else { D };
+    squared_distance(&x[t.a as usize..][..dim], &x[t.b as usize..][..dim])
+}
+
 /// Where a pass hands the flows of a row: the terms, `γ` and which states are entered.
 struct Sink<'a> {
     terms: &'a SquaredDistances,
@@ -431,7 +493,7 @@ impl Sink<'_> {
         r: usize,
         ws: f64,
         occupancy: &mut [f64],
-        flow: &mut impl FnMut(usize, usize, f64),
+        flow: &mut impl FlowTerms,
     ) {
         let entries = if ONE { r..r + 1 } else { rows.entries(r) };
         for k in entries {
@@ -444,10 +506,12 @@ impl Sink<'_> {
                 Some(one) if ONE => {
                     let coef = f * self.terms.term_weight(k);
                     if coef != 0.0 {
-                        flow(one[k].a as usize, one[k].b as usize, coef);
+                        flow.add(one[k].a as usize, one[k].b as usize, coef);
                     }
                 }
-                _ => self.terms.for_each_entry_flow_term(k, f, flow),
+                _ => self
+                    .terms
+                    .for_each_entry_flow_term(k, f, &mut |a, b, c| flow.add(a, b, c)),
             }
         }
     }
@@ -471,17 +535,20 @@ mod tests {
     /// A random acyclic layered model: state 0 terminal, every other state has 1 to 3 of the
     /// actions, each going to 1 to 3 states of lower index with random probabilities; the
     /// cost of `(s, a, s')` is a constant `c₀ ∈ [0, 1)` plus `w₁ ‖ζ_s - η_a‖² + w₂ ‖η_a - ζ_{s'}‖²`
-    /// (facilities `η_a` manipulable).
+    /// (facilities `η_a` manipulable). With `one`, every row goes to one state (which may
+    /// have rows itself) and its cost is `c₀ + w_s ‖ζ_s - η_a‖²` alone, `w_s` varying with
+    /// `s`: the rows the pass reads directly.
     struct Layers {
         /// Per state, its rows: the action and its successors with their probabilities.
         rows: Vec<Vec<Row>>,
         points: Vec<[f64; 2]>,
         facilities: Vec<[f64; 2]>,
         weights: (f64, f64),
+        one: bool,
     }
 
     impl Layers {
-        fn new(n: usize, m: usize, rng: &mut ChaCha8Rng) -> Self {
+        fn new(n: usize, m: usize, one: bool, rng: &mut ChaCha8Rng) -> Self {
             let mut rows = vec![Vec::new()];
             for s in 1..n {
                 let mut actions: Vec<usize> = (0..m).collect();
@@ -490,7 +557,8 @@ mod tests {
                 for _ in 0..keep {
                     let a = actions.swap_remove(rng.random_range(0..actions.len()));
                     let mut next: Vec<usize> = Vec::new();
-                    for _ in 0..1 + rng.random_range(0..3) {
+                    let successors = if one { 1 } else { 1 + rng.random_range(0..3) };
+                    for _ in 0..successors {
                         let t = rng.random_range(0..s);
                         if !next.contains(&t) {
                             next.push(t);
@@ -514,11 +582,21 @@ mod tests {
                 points,
                 facilities,
                 weights: (1.0, 0.3),
+                one,
             }
         }
 
         fn rest(s: usize, a: usize, next: usize) -> f64 {
             ((s * 31 + a * 17 + next * 7) % 13) as f64 / 13.0
+        }
+
+        /// The weights of the terms `‖ζ_s - η_a‖²` and `‖η_a - ζ_{s'}‖²` of state `s`.
+        fn weights_of(&self, s: usize) -> (f64, f64) {
+            if self.one {
+                (0.5 + 0.25 * (s % 3) as f64, 0.0)
+            } else {
+                self.weights
+            }
         }
     }
 
@@ -556,9 +634,10 @@ mod tests {
         }
         fn cost(&self, s: usize, a: usize, next: usize, p: &Parameters) -> f64 {
             let d2 = |x: &[f64], y: &[f64]| (x[0] - y[0]).powi(2) + (x[1] - y[1]).powi(2);
+            let w = self.weights_of(s);
             Self::rest(s, a, next)
-                + self.weights.0 * d2(p.zeta(s), p.eta(a))
-                + self.weights.1 * d2(p.eta(a), p.zeta(next))
+                + w.0 * d2(p.zeta(s), p.eta(a))
+                + w.1 * d2(p.eta(a), p.zeta(next))
         }
         fn cost_gradient(
             &self,
@@ -569,8 +648,11 @@ mod tests {
             g: &mut CostGradient,
         ) {
             let (y, x, z) = (Owner::Action(a), Owner::State(s), Owner::State(n));
-            g.add_squared_distance(y, p.eta(a), x, p.zeta(s), self.weights.0);
-            g.add_squared_distance(y, p.eta(a), z, p.zeta(n), self.weights.1);
+            let w = self.weights_of(s);
+            g.add_squared_distance(y, p.eta(a), x, p.zeta(s), w.0);
+            if !self.one {
+                g.add_squared_distance(y, p.eta(a), z, p.zeta(n), w.1);
+            }
         }
         fn squared_distance_terms(
             &self,
@@ -579,8 +661,11 @@ mod tests {
             next: usize,
             out: &mut Vec<(Owner, Owner, f64)>,
         ) -> bool {
-            out.push((Owner::State(s), Owner::Action(a), self.weights.0));
-            out.push((Owner::Action(a), Owner::State(next), self.weights.1));
+            let w = self.weights_of(s);
+            out.push((Owner::State(s), Owner::Action(a), w.0));
+            if !self.one {
+                out.push((Owner::Action(a), Owner::State(next), w.1));
+            }
             true
         }
         fn squared_distance_rest_is_constant(&self) -> bool {
@@ -616,6 +701,15 @@ mod tests {
     fn check(model: &dyn ParaSdm, beta: f64, seed: u64) -> std::result::Result<(), TestCaseError> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let (compiled, mut pass) = compiled_pass(model);
+        // a pass elsewhere first: nothing of it may leak into the next
+        let elsewhere = moved(model, &mut rng);
+        pass.run(
+            &compiled,
+            elsewhere.as_slice(),
+            Objective::Soft(0.01 * beta),
+            |_, _, _| {},
+        )
+        .expect("finite");
         let params = moved(model, &mut rng);
         let mut flows = BTreeMap::<(usize, usize), f64>::new();
         let free = pass
@@ -688,7 +782,22 @@ mod tests {
             log_beta in -3.0f64..1.0,
             seed in any::<u64>(),
         ) {
-            let model = Layers::new(n, m, &mut ChaCha8Rng::seed_from_u64(seed));
+            let model = Layers::new(n, m, false, &mut ChaCha8Rng::seed_from_u64(seed));
+            check(&model, 10f64.powf(log_beta), seed)?;
+        }
+
+        /// Rows of one entry with one term (read directly by the pass), whose successors
+        /// may have rows of their own.
+        #[test]
+        fn the_pass_agrees_with_the_solvers_on_random_one_hop_rows(
+            n in 2usize..40,
+            m in 1usize..5,
+            log_beta in -3.0f64..1.0,
+            seed in any::<u64>(),
+        ) {
+            let model = Layers::new(n, m, true, &mut ChaCha8Rng::seed_from_u64(seed));
+            let compiled = CompiledModel::new(&model).unwrap();
+            prop_assert!(LayeredPass::new(&compiled).unwrap().unwrap().one_each);
             check(&model, 10f64.powf(log_beta), seed)?;
         }
 
