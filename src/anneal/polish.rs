@@ -7,6 +7,7 @@ use super::{split, AnnealSettings};
 use crate::engine::layered::{LayeredPass, Objective};
 use crate::error::{Error, Result};
 use crate::hard::HardEvaluation;
+use crate::model::compiled::CompiledModel;
 use crate::model::exclusion::PlacedExclusion;
 use crate::model::params::{Parameters, Role};
 use crate::solver::Drivable;
@@ -211,6 +212,23 @@ pub(super) fn layered_lloyd<'m, S: Drivable<'m>>(
     rounds: usize,
     scale: f64,
 ) -> Result<Option<HardEvaluation>> {
+    let Some(h) = pass_lloyd(solver.model(), pass, params, rounds, scale) else {
+        return Ok(None);
+    };
+    solver.set_parameters(params)?;
+    Ok(Some(h))
+}
+
+/// The rounds of [`layered_lloyd`] on `model` without touching a solver: the optimal routes
+/// at the final `params`, or `None` (parameters unchanged) if a pass meets a value that is
+/// not finite.
+pub(super) fn pass_lloyd(
+    model: &CompiledModel,
+    pass: &mut LayeredPass,
+    params: &mut Parameters,
+    rounds: usize,
+    scale: f64,
+) -> Option<HardEvaluation> {
     let tolerance = POLISH_ULPS * f64::EPSILON * scale;
     let (mut quadratic, mut trial) = (
         BlockQuadratic::new(params, pass.dim()),
@@ -219,11 +237,10 @@ pub(super) fn layered_lloyd<'m, S: Drivable<'m>>(
     let evaluate = |pass: &mut LayeredPass, q: &mut BlockQuadratic, params: &Parameters| {
         q.clear();
         let x = params.as_slice();
-        pass.run(solver.model(), x, Objective::Hard, q.terms_at(x))
+        pass.run(model, x, Objective::Hard, q.terms_at(x))
     };
-    let Some(mut cost) = evaluate(pass, &mut quadratic, params) else {
-        return Ok(None);
-    };
+    let start = params.clone();
+    let mut cost = evaluate(pass, &mut quadratic, params)?;
     let mut last_pass_at_params = true;
     for _ in 0..rounds {
         let before = params.clone();
@@ -244,11 +261,13 @@ pub(super) fn layered_lloyd<'m, S: Drivable<'m>>(
         // the routes of the kept parameters (the same pass as before, so the same cost)
         match evaluate(pass, &mut trial, params) {
             Some(c) => cost = c,
-            None => return Ok(None),
+            None => {
+                *params = start;
+                return None;
+            }
         }
     }
-    solver.set_parameters(params)?;
-    Ok(Some(pass.hard_evaluation(solver.model(), cost)))
+    Some(pass.hard_evaluation(model, cost))
 }
 
 /// A classical route solve or its flows failed because the parameters admit no proper

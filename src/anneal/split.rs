@@ -36,7 +36,7 @@
 use std::collections::{BTreeMap, BTreeSet};
 
 use super::centroid::flow_neighbours;
-use super::polish::{layered_lloyd, lloyd, no_routes, route_flows, POLISH_MIN_ROUNDS};
+use super::polish::{lloyd, no_routes, pass_lloyd, route_flows, POLISH_MIN_ROUNDS};
 use super::AnnealSettings;
 use crate::engine::layered::{LayeredPass, Objective};
 use crate::error::Result;
@@ -493,14 +493,17 @@ pub(super) fn relocate<'m, S: Drivable<'m>>(
                     params.as_mut_slice()[od + d] = y + step * vd;
                     params.as_mut_slice()[or + d] = y - step * vd;
                 }
-                solver.set_parameters(params)?;
-                // the layered Lloyd rounds find the routes at the start themselves; the
+                // the layered Lloyd rounds find the routes at the start themselves and leave
+                // the solver where it is (it is moved to the final parameters below); the
                 // solver's rounds (also where a pass meets a value that is not finite) start
                 // from the solver's routes there
-                let layered_trial = match layered.as_deref_mut() {
-                    Some(pass) => layered_lloyd(solver, pass, params, TRIAL_ROUNDS, scale)?,
-                    None => None,
-                };
+                let layered_trial = layered
+                    .as_deref_mut()
+                    .and_then(|pass| pass_lloyd(solver.model(), pass, params, TRIAL_ROUNDS, scale));
+                let solver_moved = layered_trial.is_none();
+                if solver_moved {
+                    solver.set_parameters(params)?;
+                }
                 let trial = match layered_trial {
                     Some(h) => Some(h),
                     None => match solver.best_routes() {
@@ -528,7 +531,9 @@ pub(super) fn relocate<'m, S: Drivable<'m>>(
                     }
                     _ => {
                         *params = before;
-                        solver.set_parameters(params)?;
+                        if solver_moved {
+                            solver.set_parameters(params)?;
+                        }
                     }
                 }
             }
@@ -537,6 +542,7 @@ pub(super) fn relocate<'m, S: Drivable<'m>>(
             break;
         }
     }
+    solver.set_parameters(params)?;
     let rounds = settings.max_parameter_iterations.max(POLISH_MIN_ROUNDS);
     let best = lloyd(solver, params, best, values, (rounds, None, layered), scale)?;
     Ok((best, critical))
