@@ -67,6 +67,9 @@ pub(crate) struct LayeredPass {
     policy: Vec<f64>,
     /// The chosen row of every state at the last hard pass ([`NO_ROW`] at terminal states).
     routes: Vec<u32>,
+    /// The bounds that let a hard pass keep a state's row without comparing its others
+    /// (`None` unless [`one_each`](Self::one_each)).
+    bounds: Option<Bounds>,
     /// Block buffers: the entries' costs, `Λ`, the shifted exponents and the per-state sums.
     costs: Vec<f64>,
     lambda: Vec<f64>,
@@ -109,6 +112,7 @@ impl LayeredPass {
         for &t in rows_ref.succ {
             entered[t as usize] = !rows_ref.rows(t as usize).is_empty();
         }
+        let bounds = one_each.then(|| Bounds::new(model, &terms, &entered));
         Ok(Some(Self {
             terms,
             runs,
@@ -118,6 +122,7 @@ impl LayeredPass {
             occupancy: vec![0.0; n],
             policy: vec![0.0; rows],
             routes: vec![NO_ROW; n],
+            bounds,
             costs: Vec::new(),
             lambda: Vec::new(),
             shifted: Vec::new(),
@@ -148,10 +153,23 @@ impl LayeredPass {
         let rest = model.squared_distance_rest()?;
         self.occupancy.copy_from_slice(model.weights());
         let runs = std::mem::take(&mut self.runs);
+        let bounded = match (&mut self.bounds, objective) {
+            (Some(bounds), Objective::Hard) if rest.is_empty() => {
+                bounds.advance(x, self.terms.dim());
+                true
+            }
+            _ => false,
+        };
         for &(first, end) in &runs {
             let (first, end) = (first as usize, end as usize);
             let range = first..end;
             match (objective, self.terms.dim(), self.one_each) {
+                (Objective::Hard, 2, true) if bounded => {
+                    self.hard_run_bounded::<2>(model, x, range, &mut flow)
+                }
+                (Objective::Hard, _, true) if bounded => {
+                    self.hard_run_bounded::<0>(model, x, range, &mut flow)
+                }
                 (Objective::Soft(beta), 2, true) => {
                     self.soft_run::<2, true>(model, rest, x, beta, range, &mut flow)
                 }
@@ -346,6 +364,77 @@ impl LayeredPass {
         }
     }
 
+    /// [`hard_run`](Self::hard_run) of rows of one entry with one term and no rest `c₀`,
+    /// where a [bounded](Bounds) state keeps its last row without the others being compared
+    /// when that row's distance is below the lower bound of theirs (the same `Λ`, values,
+    /// routes and flows, bit for bit).
+    fn hard_run_bounded<const D: usize>(
+        &mut self,
+        model: &CompiledModel,
+        x: &[f64],
+        range: std::ops::Range<usize>,
+        flow: &mut impl FlowTerms,
+    ) {
+        let rows = model.rows_ref();
+        let gamma = model.gamma();
+        let (terms, dim) = (&self.terms, self.terms.dim());
+        let one = terms.one_term_each().unwrap_or(&[]);
+        let Some(bounds) = self.bounds.as_mut() else {
+            return;
+        };
+        let sink = Sink {
+            terms,
+            gamma,
+            entered: &self.entered,
+        };
+        let values = &mut self.values;
+        for s in range {
+            let own = rows.rows(s);
+            let lambda = |r: usize, d2: f64, values: &[f64]| {
+                let own = 0.0 + terms.term_weight(r) * d2;
+                let next = values[rows.succ[r] as usize];
+                one_lambda(rows.prob[r], own, 0.0 * rows.row_plogp[r], gamma, next)
+            };
+            let last = bounds.chosen[s] as usize;
+            if bounds.bounded[s] && own.contains(&last) {
+                let d2 = block_distance::<D>(x, one[last], dim);
+                if d2.sqrt() < bounds.lower(s) {
+                    (self.routes[s], values[s]) = (last as u32, lambda(last, d2, values));
+                    let w = self.occupancy[s];
+                    if w != 0.0 {
+                        sink.row::<true>(&rows, last, w, &mut self.occupancy, flow);
+                    }
+                    continue;
+                }
+            }
+            if own.is_empty() {
+                (self.routes[s], values[s]) = (NO_ROW, 0.0);
+                continue;
+            }
+            self.costs.clear();
+            let (mut best, mut chosen) = (f64::INFINITY, own.start);
+            for r in own.clone() {
+                let d2 = block_distance::<D>(x, one[r], dim);
+                self.costs.push(d2);
+                let q = lambda(r, d2, values);
+                if r == own.start || q < best {
+                    (best, chosen) = (q, r);
+                }
+            }
+            self.routes[s] = chosen as u32;
+            values[s] = best;
+            if bounds.bounded[s] {
+                let others = (own.start..).zip(&self.costs).filter(|&(r, _)| r != chosen);
+                let second = others.fold(f64::INFINITY, |m, (_, &d2)| m.min(d2));
+                bounds.set(s, chosen, second.sqrt());
+            }
+            let w = self.occupancy[s];
+            if !self.entered[s] && w != 0.0 {
+                sink.row::<true>(&rows, chosen, w, &mut self.occupancy, flow);
+            }
+        }
+    }
+
     /// `Λ` of the rows `rows` (of one block of a run) into `lambda`:
     /// `Σ_k p_k c_k + gob Σ_k p_k log p_k + γ Σ_k p_k V(s'_k)` (`gob = γ/β`, 0 for the hard
     /// backup), the costs `c_k = c₀_k + Σ_i w_i ‖θ_{A_i} - θ_{B_i}‖²` first for all the
@@ -380,7 +469,7 @@ impl LayeredPass {
                     self.lambda.iter_mut().zip(row_terms).enumerate()
                 {
                     let own = 0.0 + weight(i) * block_distance::<D>(x, *t, terms.dim());
-                    *q = (0.0 + p * own) + gob * plogp + gamma * (p * values[next as usize]);
+                    *q = one_lambda(p, own, gob * plogp, gamma, values[next as usize]);
                 }
             } else {
                 let rest = &rest[rows.clone()];
@@ -388,7 +477,7 @@ impl LayeredPass {
                     self.lambda.iter_mut().zip(row_terms).zip(rest).enumerate()
                 {
                     let c = c0 + (0.0 + weight(i) * block_distance::<D>(x, *t, terms.dim()));
-                    *q = (0.0 + p * c) + gob * plogp + gamma * (p * values[next as usize]);
+                    *q = one_lambda(p, c, gob * plogp, gamma, values[next as usize]);
                 }
             }
             return;
@@ -446,6 +535,116 @@ impl<F: FnMut(usize, usize, f64)> FlowTerms for F {
     #[inline(always)]
     fn add(&mut self, a: usize, b: usize, c: f64) {
         self(a, b, c)
+    }
+}
+
+/// `Λ` of a row of one entry of probability `p` and cost `c` to a state of value `next`:
+/// `p c + gob Σ p log p + γ p V(s')` (`entropy = gob Σ p log p`), in the order of the
+/// general rows' arithmetic.
+#[inline(always)]
+fn one_lambda(p: f64, c: f64, entropy: f64, gamma: f64, next: f64) -> f64 {
+    (0.0 + p * c) + entropy + gamma * (p * next)
+}
+
+/// Relative margin of the lower bounds of [`Bounds`] against rounding.
+const BOUND_MARGIN: f64 = 1e-9;
+
+/// Hamerly's bounds for the hard pass (Hamerly, "Making k-means even faster", SDM 2010),
+/// for the **bounded** states: sources whose every row is one entry of probability `p` to a
+/// state without rows and one term `w ‖θ_A - θ_B‖²` with the same `α = p w > 0` for all the
+/// state's rows, so that (without a rest `c₀`) `Λ_r = α d_r²` plus constants and the first
+/// arg-min of `Λ` is that of the distances `d_r`. At each full evaluation of such a state
+/// the least distance `D` of its rows other than the chosen one is kept; between hard passes
+/// no distance changes by more than `δ = 2 max_j ‖Δθ_j‖` over the blocks `j` of the terms,
+/// so `D - Σ δ` stays a lower bound of theirs, and while the chosen row's distance is below
+/// it (by a relative margin) that row stays the first arg-min.
+#[derive(Debug, Clone)]
+struct Bounds {
+    bounded: Vec<bool>,
+    /// The block offsets that appear in the terms.
+    blocks: Vec<u32>,
+    /// The parameters of the last hard pass (empty before the first).
+    at: Vec<f64>,
+    /// `Σ δ` over the hard passes.
+    drift: f64,
+    /// Per state `D (1 - margin) + drift` at its last full evaluation (-∞: none), and the
+    /// row chosen there.
+    second: Vec<f64>,
+    chosen: Vec<u32>,
+}
+
+impl Bounds {
+    fn new(model: &CompiledModel, terms: &SquaredDistances, entered: &[bool]) -> Self {
+        let rows = model.rows_ref();
+        let one = terms.one_term_each().unwrap_or(&[]);
+        let n = model.num_states();
+        let bounded = (0..n)
+            .map(|s| {
+                let own = rows.rows(s);
+                let alpha = |r: usize| rows.prob[r] * terms.term_weight(r);
+                let first = own.start;
+                !entered[s]
+                    && own.len() >= 2
+                    && alpha(first) > 0.0
+                    && own.clone().all(|r| {
+                        alpha(r) == alpha(first) && rows.rows(rows.succ[r] as usize).is_empty()
+                    })
+            })
+            .collect();
+        let mut blocks: Vec<u32> = one.iter().flat_map(|t| [t.a, t.b]).collect();
+        blocks.sort_unstable();
+        blocks.dedup();
+        Self {
+            bounded,
+            blocks,
+            at: Vec::new(),
+            drift: 0.0,
+            second: vec![f64::NEG_INFINITY; n],
+            chosen: vec![NO_ROW; n],
+        }
+    }
+
+    /// A hard pass at `x` (blocks of dimension `dim`) begins: adds its `δ` to the drift (all
+    /// bounds dropped if `x` is the first or moved by a value that is not finite).
+    fn advance(&mut self, x: &[f64], dim: usize) {
+        let moved = if self.at.len() == x.len() {
+            self.blocks
+                .iter()
+                .map(|&o| {
+                    let o = o as usize;
+                    squared_distance(&x[o..o + dim], &self.at[o..o + dim])
+                })
+                .fold(0.0f64, f64::max)
+                .sqrt()
+        } else {
+            f64::INFINITY
+        };
+        let delta = 2.0 * moved * (1.0 + BOUND_MARGIN);
+        if delta.is_finite() && (self.drift + delta).is_finite() {
+            self.drift += delta;
+        } else {
+            self.second.fill(f64::NEG_INFINITY);
+            self.drift = 0.0;
+        }
+        self.at.clear();
+        self.at.extend_from_slice(x);
+    }
+
+    /// The lower bound of the distances of state `s`'s rows other than its last chosen one.
+    fn lower(&self, s: usize) -> f64 {
+        self.second[s] - self.drift
+    }
+
+    /// State `s` was evaluated in full and row `chosen` taken: `d` is the least distance of
+    /// its other rows.
+    fn set(&mut self, s: usize, chosen: usize, d: f64) {
+        self.chosen[s] = chosen as u32;
+        // (a bound too small to keep a margin above rounding is no bound)
+        self.second[s] = if d > 1e-100 {
+            d * (1.0 - BOUND_MARGIN) + self.drift
+        } else {
+            f64::NEG_INFINITY
+        };
     }
 }
 
@@ -813,6 +1012,72 @@ mod tests {
                 (0..n).map(|_| [30.0 * rng.random::<f64>(), 30.0 * rng.random::<f64>()]).collect();
             let model = Clustering::new(&points, k).unwrap();
             check(&model, 10f64.powf(log_beta), seed)?;
+        }
+    }
+
+    /// One hard pass of `pass` at `x`: its cost, routes, values and flow terms.
+    type HardOutcome = (
+        f64,
+        Vec<Option<usize>>,
+        Vec<f64>,
+        BTreeMap<(usize, usize), f64>,
+    );
+    fn hard_outcome(pass: &mut LayeredPass, compiled: &CompiledModel, x: &[f64]) -> HardOutcome {
+        let mut flows = BTreeMap::<(usize, usize), f64>::new();
+        let cost = pass
+            .run(compiled, x, Objective::Hard, |a, b, c| {
+                *flows.entry((a, b)).or_default() += c
+            })
+            .expect("finite");
+        let evaluation = pass.hard_evaluation(compiled, cost);
+        (cost, evaluation.policy, evaluation.values, flows)
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(32))]
+
+        /// A series of hard passes by one pass (whose bounds keep rows between passes) gives
+        /// bit for bit what a fresh pass gives at each point: facilities moved by steps of
+        /// every size, some made to coincide (ties), some moved back.
+        #[test]
+        fn hard_passes_in_series_agree_with_fresh_passes(
+            n in 1usize..80,
+            k in 1usize..7,
+            seed in any::<u64>(),
+        ) {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let mut coordinate = || [30.0 * rng.random::<f64>(), 30.0 * rng.random::<f64>()];
+            let points: Vec<[f64; 2]> = (0..n).map(|_| coordinate()).collect();
+            let facilities: Vec<[f64; 2]> = (0..k).map(|_| coordinate()).collect();
+            let model = Clustering::with_facilities(&points, facilities).unwrap();
+            let (compiled, mut pass) = compiled_pass(&model);
+            let mut x = compiled.parameters().as_slice().to_vec();
+            let eta = x.len() - 2 * k;
+            let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 1);
+            for _ in 0..16 {
+                for a in 0..k {
+                    let o = eta + 2 * a;
+                    match rng.random_range(0..6) {
+                        0 => {}
+                        1 => {
+                            let b = eta + 2 * rng.random_range(0..k);
+                            (x[o], x[o + 1]) = (x[b], x[b + 1]);
+                        }
+                        step => {
+                            let size = [0.0, 0.0, 1e-6, 0.05, 0.5, 8.0][step];
+                            x[o] += size * (2.0 * rng.random::<f64>() - 1.0);
+                            x[o + 1] += size * (2.0 * rng.random::<f64>() - 1.0);
+                        }
+                    }
+                }
+                let (_, mut fresh) = compiled_pass(&model);
+                let (cost, routes, values, flows) = hard_outcome(&mut pass, &compiled, &x);
+                let expected = hard_outcome(&mut fresh, &compiled, &x);
+                prop_assert_eq!(cost.to_bits(), expected.0.to_bits());
+                prop_assert_eq!(&routes, &expected.1);
+                prop_assert_eq!(&values, &expected.2);
+                prop_assert_eq!(&flows, &expected.3);
+            }
         }
     }
 
