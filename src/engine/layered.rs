@@ -744,6 +744,8 @@ mod tests {
         facilities: Vec<[f64; 2]>,
         weights: (f64, f64),
         one: bool,
+        /// The scale of the constants `c₀` (0: none).
+        rest_scale: f64,
     }
 
     impl Layers {
@@ -782,11 +784,12 @@ mod tests {
                 facilities,
                 weights: (1.0, 0.3),
                 one,
+                rest_scale: 1.0,
             }
         }
 
-        fn rest(s: usize, a: usize, next: usize) -> f64 {
-            ((s * 31 + a * 17 + next * 7) % 13) as f64 / 13.0
+        fn rest(&self, s: usize, a: usize, next: usize) -> f64 {
+            self.rest_scale * ((s * 31 + a * 17 + next * 7) % 13) as f64 / 13.0
         }
 
         /// The weights of the terms `‖ζ_s - η_a‖²` and `‖η_a - ζ_{s'}‖²` of state `s`.
@@ -834,9 +837,7 @@ mod tests {
         fn cost(&self, s: usize, a: usize, next: usize, p: &Parameters) -> f64 {
             let d2 = |x: &[f64], y: &[f64]| (x[0] - y[0]).powi(2) + (x[1] - y[1]).powi(2);
             let w = self.weights_of(s);
-            Self::rest(s, a, next)
-                + w.0 * d2(p.zeta(s), p.eta(a))
-                + w.1 * d2(p.eta(a), p.zeta(next))
+            self.rest(s, a, next) + w.0 * d2(p.zeta(s), p.eta(a)) + w.1 * d2(p.eta(a), p.zeta(next))
         }
         fn cost_gradient(
             &self,
@@ -1050,7 +1051,20 @@ mod tests {
             let points: Vec<[f64; 2]> = (0..n).map(|_| coordinate()).collect();
             let facilities: Vec<[f64; 2]> = (0..k).map(|_| coordinate()).collect();
             let model = Clustering::with_facilities(&points, facilities).unwrap();
-            let (compiled, mut pass) = compiled_pass(&model);
+            series(&model, k, seed)?;
+            // one-hop rows without c₀ whose successors may have rows: bounded sources
+            // (those whose rows all end at the terminal) beside others
+            let mut layers = Layers::new(n + 1, k, true, &mut ChaCha8Rng::seed_from_u64(seed));
+            layers.rest_scale = 0.0;
+            series(&layers, k, seed)?;
+        }
+    }
+
+    /// Hard passes at a series of moves of the `k` facilities (the last `k` blocks) by one
+    /// pass against fresh passes, bit for bit.
+    fn series(model: &dyn ParaSdm, k: usize, seed: u64) -> std::result::Result<(), TestCaseError> {
+        {
+            let (compiled, mut pass) = compiled_pass(model);
             let mut x = compiled.parameters().as_slice().to_vec();
             let eta = x.len() - 2 * k;
             let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 1);
@@ -1070,7 +1084,7 @@ mod tests {
                         }
                     }
                 }
-                let (_, mut fresh) = compiled_pass(&model);
+                let (_, mut fresh) = compiled_pass(model);
                 let (cost, routes, values, flows) = hard_outcome(&mut pass, &compiled, &x);
                 let expected = hard_outcome(&mut fresh, &compiled, &x);
                 prop_assert_eq!(cost.to_bits(), expected.0.to_bits());
@@ -1079,6 +1093,7 @@ mod tests {
                 prop_assert_eq!(&flows, &expected.3);
             }
         }
+        Ok(())
     }
 
     /// A model with a cyclic component (relays that hop to each other) has no pass.
