@@ -1034,14 +1034,31 @@ mod tests {
         (cost, evaluation.policy, evaluation.values, flows)
     }
 
+    /// One soft pass of `pass` at `x` and `beta`: its free energy and flow terms.
+    fn soft_outcome(
+        pass: &mut LayeredPass,
+        compiled: &CompiledModel,
+        x: &[f64],
+        beta: f64,
+    ) -> (f64, BTreeMap<(usize, usize), f64>) {
+        let mut flows = BTreeMap::<(usize, usize), f64>::new();
+        let free = pass
+            .run(compiled, x, Objective::Soft(beta), |a, b, c| {
+                *flows.entry((a, b)).or_default() += c
+            })
+            .expect("finite");
+        (free, flows)
+    }
+
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(32))]
 
-        /// A series of hard passes by one pass (whose bounds keep rows between passes) gives
-        /// bit for bit what a fresh pass gives at each point: facilities moved by steps of
-        /// every size, some made to coincide (ties), some moved back.
+        /// A series of soft (β from 1e-3 to 1e3) and hard passes by one pass (whose hard
+        /// bounds keep rows between passes) gives bit for bit what a fresh pass gives at
+        /// each point: facilities moved by steps of every size, some made to coincide
+        /// (ties), some moved back.
         #[test]
-        fn hard_passes_in_series_agree_with_fresh_passes(
+        fn passes_in_series_agree_with_fresh_passes(
             n in 1usize..80,
             k in 1usize..7,
             seed in any::<u64>(),
@@ -1060,8 +1077,8 @@ mod tests {
         }
     }
 
-    /// Hard passes at a series of moves of the `k` facilities (the last `k` blocks) by one
-    /// pass against fresh passes, bit for bit.
+    /// Soft and hard passes at a series of moves of the `k` facilities (the last `k` blocks)
+    /// by one pass against fresh passes, bit for bit.
     fn series(model: &dyn ParaSdm, k: usize, seed: u64) -> std::result::Result<(), TestCaseError> {
         {
             let (compiled, mut pass) = compiled_pass(model);
@@ -1084,6 +1101,12 @@ mod tests {
                         }
                     }
                 }
+                let (_, mut fresh) = compiled_pass(model);
+                let beta = 10f64.powf(6.0 * rng.random::<f64>() - 3.0);
+                let (free, flows) = soft_outcome(&mut pass, &compiled, &x, beta);
+                let expected = soft_outcome(&mut fresh, &compiled, &x, beta);
+                prop_assert_eq!(free.to_bits(), expected.0.to_bits());
+                prop_assert_eq!(&flows, &expected.1);
                 let (_, mut fresh) = compiled_pass(model);
                 let (cost, routes, values, flows) = hard_outcome(&mut pass, &compiled, &x);
                 let expected = hard_outcome(&mut fresh, &compiled, &x);
