@@ -23,6 +23,14 @@
 //! evaluation: it is exact for any θ that differs from the compiled parameters in
 //! manipulable blocks only (or in any block when the model declares `c₀` constant), and it
 //! agrees with the solver's route (costs, layered backup, occupancy, flow terms) to rounding.
+//!
+//! Where every row is one entry with one term (one-hop clustering) the pass reads entry and
+//! term `r` of row `r` directly. Only the exponents at or above the exponential's flush
+//! threshold are computed and visited (the others are exactly 0, and a sum of at least 1
+//! does not change without them). The hard pass keeps Hamerly's bounds between passes
+//! ([`Bounds`]): a source whose rows are one weighted distance each keeps its row, computed
+//! alone, while its distance stays below the lower bound of the others'. All three give the
+//! general arithmetic's results bit for bit.
 
 use std::sync::Arc;
 
