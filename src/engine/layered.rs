@@ -23,16 +23,25 @@
 //! evaluation: it is exact for any θ that differs from the compiled parameters in
 //! manipulable blocks only (or in any block when the model declares `c₀` constant), and it
 //! agrees with the solver's route (costs, layered backup, occupancy, flow terms) to rounding.
+//!
+//! Where every row is one entry with one term (one-hop clustering) the pass reads entry and
+//! term `r` of row `r` directly. Only the exponents at or above the exponential's flush
+//! threshold are computed and visited (the others are exactly 0, and a sum of at least 1
+//! does not change without them). The hard pass keeps Hamerly's bounds between passes
+//! ([`Bounds`]): a source whose rows are one weighted distance each keeps its row, computed
+//! alone, while its distance stays below the lower bound of the others'. All three give the
+//! general arithmetic's results bit for bit.
 
 use std::sync::Arc;
 
-use crate::engine::bellman::{exp_in_place, expected_value, ln_in_place, Temperature};
+use crate::engine::bellman::{exp_in_place, expected_value, ln_in_place, Temperature, EXP_FLUSH};
 use crate::engine::components::Step;
 use crate::engine::policy_matrix::NO_ROW;
 use crate::error::Result;
 use crate::hard::HardEvaluation;
-use crate::model::compiled::CompiledModel;
-use crate::model::distances::SquaredDistances;
+use crate::model::compiled::{CompiledModel, RowsRef};
+use crate::model::distances::{SquaredDistances, Term};
+use crate::model::geometry::squared_distance;
 
 /// States per block of the soft pass: their `Λ` and exponentials stay in L1.
 const BLOCK_STATES: usize = 64;
@@ -52,6 +61,9 @@ pub(crate) struct LayeredPass {
     terms: Arc<SquaredDistances>,
     /// The runs of trivial states, in schedule order.
     runs: Vec<(u32, u32)>,
+    /// Whether every row has one entry (entry `k` of row `r` is `r`) with one term (term
+    /// `r`): the pass then reads the rows' arrays directly, without their entry ranges.
+    one_each: bool,
     /// Whether some entry enters each state and it has rows (the states whose occupancy a
     /// pass accumulates; the others are sources, or terminal).
     entered: Vec<bool>,
@@ -63,11 +75,17 @@ pub(crate) struct LayeredPass {
     policy: Vec<f64>,
     /// The chosen row of every state at the last hard pass ([`NO_ROW`] at terminal states).
     routes: Vec<u32>,
+    /// The bounds that let a hard pass keep a state's row without comparing its others
+    /// (`None` unless [`one_each`](Self::one_each)).
+    bounds: Option<Bounds>,
     /// Block buffers: the entries' costs, `Λ`, the shifted exponents and the per-state sums.
     costs: Vec<f64>,
     lambda: Vec<f64>,
     shifted: Vec<f64>,
     sums: Vec<f64>,
+    /// The rows of the block's exponents in `shifted`, and where each state's end.
+    kept: Vec<u32>,
+    kept_ends: Vec<u32>,
 }
 
 impl LayeredPass {
@@ -92,22 +110,33 @@ impl LayeredPass {
         let (n, rows) = (model.num_states(), model.num_rows());
         // (a terminal state has no rows: no flows leave it, and none need reach it)
         let rows_ref = model.rows_ref();
+        let one_each = terms.one_term_each().is_some()
+            && rows_ref
+                .row_entries
+                .iter()
+                .enumerate()
+                .all(|(r, &k)| k as usize == r);
         let mut entered = vec![false; n];
         for &t in rows_ref.succ {
             entered[t as usize] = !rows_ref.rows(t as usize).is_empty();
         }
+        let bounds = one_each.then(|| Bounds::new(model, &terms, &entered));
         Ok(Some(Self {
             terms,
             runs,
+            one_each,
             entered,
             values: vec![0.0; n],
             occupancy: vec![0.0; n],
             policy: vec![0.0; rows],
             routes: vec![NO_ROW; n],
+            bounds,
             costs: Vec::new(),
             lambda: Vec::new(),
             shifted: Vec::new(),
             sums: Vec::new(),
+            kept: Vec::new(),
+            kept_ends: Vec::new(),
         }))
     }
 
@@ -127,27 +156,61 @@ impl LayeredPass {
         model: &CompiledModel,
         x: &[f64],
         objective: Objective,
-        mut flow: impl FnMut(usize, usize, f64),
+        mut flow: impl FlowTerms,
     ) -> Option<f64> {
         let rest = model.squared_distance_rest()?;
         self.occupancy.copy_from_slice(model.weights());
         let runs = std::mem::take(&mut self.runs);
+        let bounded = match (&mut self.bounds, objective) {
+            (Some(bounds), Objective::Hard) if rest.is_empty() => {
+                bounds.advance(x, self.terms.dim());
+                true
+            }
+            _ => false,
+        };
         for &(first, end) in &runs {
             let (first, end) = (first as usize, end as usize);
-            match (objective, self.terms.dim()) {
-                (Objective::Soft(beta), 2) => {
-                    self.soft_run::<2>(model, rest, x, beta, first..end, &mut flow)
+            let range = first..end;
+            match (objective, self.terms.dim(), self.one_each) {
+                (Objective::Hard, 2, true) if bounded => {
+                    self.hard_run_bounded::<2>(model, x, range, &mut flow)
                 }
-                (Objective::Soft(beta), _) => {
-                    self.soft_run::<0>(model, rest, x, beta, first..end, &mut flow)
+                (Objective::Hard, _, true) if bounded => {
+                    self.hard_run_bounded::<0>(model, x, range, &mut flow)
                 }
-                (Objective::Hard, 2) => self.hard_run::<2>(model, rest, x, first..end, &mut flow),
-                (Objective::Hard, _) => self.hard_run::<0>(model, rest, x, first..end, &mut flow),
+                (Objective::Soft(beta), 2, true) => {
+                    self.soft_run::<2, true>(model, rest, x, beta, range, &mut flow)
+                }
+                (Objective::Soft(beta), 2, false) => {
+                    self.soft_run::<2, false>(model, rest, x, beta, range, &mut flow)
+                }
+                (Objective::Soft(beta), _, true) => {
+                    self.soft_run::<0, true>(model, rest, x, beta, range, &mut flow)
+                }
+                (Objective::Soft(beta), _, false) => {
+                    self.soft_run::<0, false>(model, rest, x, beta, range, &mut flow)
+                }
+                (Objective::Hard, 2, true) => {
+                    self.hard_run::<2, true>(model, rest, x, range, &mut flow)
+                }
+                (Objective::Hard, 2, false) => {
+                    self.hard_run::<2, false>(model, rest, x, range, &mut flow)
+                }
+                (Objective::Hard, _, true) => {
+                    self.hard_run::<0, true>(model, rest, x, range, &mut flow)
+                }
+                (Objective::Hard, _, false) => {
+                    self.hard_run::<0, false>(model, rest, x, range, &mut flow)
+                }
             }
         }
         // the entered states, sources first: their occupancy is final when their run comes
         let rows = model.rows_ref();
-        let gamma = model.gamma();
+        let sink = Sink {
+            terms: &self.terms,
+            gamma: model.gamma(),
+            entered: &self.entered,
+        };
         for &(first, end) in runs.iter().rev() {
             for s in first as usize..end as usize {
                 if !self.entered[s] {
@@ -160,15 +223,7 @@ impl LayeredPass {
                     };
                     let ws = self.occupancy[s] * mu;
                     if ws != 0.0 {
-                        push_flows(
-                            &self.terms,
-                            rows.entries(r),
-                            (rows.succ, rows.prob),
-                            ws,
-                            (gamma, &self.entered),
-                            &mut self.occupancy,
-                            &mut flow,
-                        );
+                        sink.row::<false>(&rows, r, ws, &mut self.occupancy, &mut flow);
                     }
                 }
             }
@@ -185,15 +240,15 @@ impl LayeredPass {
 
     /// The soft backup of the states `range` (one run: every successor already has its
     /// value), their policy and, for the sources, their flows (blocks dimension `D`, 0: read
-    /// at run time).
-    fn soft_run<const D: usize>(
+    /// at run time; `ONE`: [`one_each`](Self::one_each)).
+    fn soft_run<const D: usize, const ONE: bool>(
         &mut self,
         model: &CompiledModel,
         rest: &[f64],
         x: &[f64],
         beta: f64,
         range: std::ops::Range<usize>,
-        flow: &mut impl FnMut(usize, usize, f64),
+        flow: &mut impl FlowTerms,
     ) {
         let rows = model.rows_ref();
         let t = Temperature::new(model.gamma(), beta);
@@ -201,35 +256,52 @@ impl LayeredPass {
         for b in range.clone().step_by(BLOCK_STATES) {
             let be = (b + BLOCK_STATES).min(range.end);
             let (rb0, rb1) = (rows.state_rows[b] as usize, rows.state_rows[be] as usize);
-            self.block_lambda::<D>(model, rest, x, rb0..rb1, gob);
+            self.block_lambda::<D, ONE>(model, rest, x, rb0..rb1, gob);
             // per state the minimum m (in `values` until the end of the block) and the
-            // shifted exponents of its rows
+            // shifted exponents of its rows, only those at or above the flush threshold of
+            // the exponential (below it `e = 0` exactly: no weight in the sums, no flow),
+            // each with its row
             self.shifted.clear();
+            self.kept.clear();
+            self.kept_ends.clear();
             for s in b..be {
-                let q = &self.lambda
-                    [rows.state_rows[s] as usize - rb0..rows.state_rows[s + 1] as usize - rb0];
-                let m = q
-                    .iter()
-                    .fold(f64::INFINITY, |m, &x| if x < m { x } else { m });
+                let own = rows.state_rows[s] as usize..rows.state_rows[s + 1] as usize;
+                let q = &self.lambda[own.start - rb0..own.end - rb0];
+                let m = least(q);
                 self.values[s] = m;
-                self.shifted.extend(q.iter().map(|&x| -bog * (x - m)));
+                for (r, &x) in own.zip(q) {
+                    let a = -bog * (x - m);
+                    if !(a < EXP_FLUSH) {
+                        self.shifted.push(a);
+                        self.kept.push(r as u32);
+                    }
+                }
+                self.kept_ends.push(self.kept.len() as u32);
             }
             exp_in_place(&mut self.shifted);
             self.sums.clear();
-            for s in b..be {
-                let local =
-                    rows.state_rows[s] as usize - rb0..rows.state_rows[s + 1] as usize - rb0;
-                let z = if local.is_empty() {
+            let sink = Sink {
+                terms: &self.terms,
+                gamma,
+                entered: &self.entered,
+            };
+            let mut start = 0;
+            for (s, &end) in (b..be).zip(&self.kept_ends) {
+                let kept = start..end as usize;
+                start = end as usize;
+                let (e, kept) = (&self.shifted[kept.clone()], &self.kept[kept]);
+                let z = if e.is_empty() {
                     1.0
                 } else {
-                    self.shifted[local.clone()].iter().sum::<f64>()
+                    e.iter().sum::<f64>()
                 };
                 self.sums.push(z);
                 // μ = e / Σ e: kept for an entered state, its flows at once for a source
                 let inv = 1.0 / z;
                 if self.entered[s] {
-                    for (r, &e) in (rb0 + local.start..).zip(&self.shifted[local]) {
-                        self.policy[r] = e * inv;
+                    self.policy[rows.rows(s)].fill(0.0);
+                    for (&r, &e) in kept.iter().zip(e) {
+                        self.policy[r as usize] = e * inv;
                     }
                     continue;
                 }
@@ -237,18 +309,10 @@ impl LayeredPass {
                 if w == 0.0 {
                     continue;
                 }
-                for (r, &e) in (rb0 + local.start..).zip(&self.shifted[local]) {
+                for (&r, &e) in kept.iter().zip(e) {
                     let ws = w * (e * inv);
                     if ws != 0.0 {
-                        push_flows(
-                            &self.terms,
-                            rows.entries(r),
-                            (rows.succ, rows.prob),
-                            ws,
-                            (gamma, &self.entered),
-                            &mut self.occupancy,
-                            flow,
-                        );
+                        sink.row::<ONE>(&rows, r as usize, ws, &mut self.occupancy, flow);
                     }
                 }
             }
@@ -265,47 +329,116 @@ impl LayeredPass {
 
     /// The hard backup of the states `range` (the first action of least `Σ p (c + γV)`) and,
     /// for the sources, the flows of the chosen rows.
-    fn hard_run<const D: usize>(
+    fn hard_run<const D: usize, const ONE: bool>(
         &mut self,
         model: &CompiledModel,
         rest: &[f64],
         x: &[f64],
         range: std::ops::Range<usize>,
-        flow: &mut impl FnMut(usize, usize, f64),
+        flow: &mut impl FlowTerms,
     ) {
         let rows = model.rows_ref();
         let gamma = model.gamma();
         for b in range.clone().step_by(BLOCK_STATES) {
             let be = (b + BLOCK_STATES).min(range.end);
             let rb0 = rows.state_rows[b] as usize;
-            self.block_lambda::<D>(model, rest, x, rb0..rows.state_rows[be] as usize, 0.0);
+            self.block_lambda::<D, ONE>(model, rest, x, rb0..rows.state_rows[be] as usize, 0.0);
+            let sink = Sink {
+                terms: &self.terms,
+                gamma,
+                entered: &self.entered,
+            };
             for s in b..be {
-                let (mut best, mut chosen) = (f64::INFINITY, NO_ROW);
-                for r in rows.rows(s) {
-                    let q = self.lambda[r - rb0];
-                    if chosen == NO_ROW || q < best {
-                        (best, chosen) = (q, r as u32);
+                let own = rows.rows(s);
+                let Some((&first, others)) =
+                    self.lambda[own.start - rb0..own.end - rb0].split_first()
+                else {
+                    (self.routes[s], self.values[s]) = (NO_ROW, 0.0);
+                    continue;
+                };
+                let (mut best, mut chosen) = (first, own.start);
+                for (r, &q) in (own.start + 1..).zip(others) {
+                    if q < best {
+                        (best, chosen) = (q, r);
                     }
                 }
-                self.routes[s] = chosen;
-                if chosen == NO_ROW {
-                    self.values[s] = 0.0;
-                    continue;
-                }
+                self.routes[s] = chosen as u32;
                 self.values[s] = best;
                 let w = self.occupancy[s];
                 if !self.entered[s] && w != 0.0 {
-                    let r = chosen as usize;
-                    push_flows(
-                        &self.terms,
-                        rows.entries(r),
-                        (rows.succ, rows.prob),
-                        w,
-                        (gamma, &self.entered),
-                        &mut self.occupancy,
-                        flow,
-                    );
+                    sink.row::<ONE>(&rows, chosen, w, &mut self.occupancy, flow);
                 }
+            }
+        }
+    }
+
+    /// [`hard_run`](Self::hard_run) of rows of one entry with one term and no rest `c₀`,
+    /// where a [bounded](Bounds) state keeps its last row without the others being compared
+    /// when that row's distance is below the lower bound of theirs (the same `Λ`, values,
+    /// routes and flows, bit for bit).
+    fn hard_run_bounded<const D: usize>(
+        &mut self,
+        model: &CompiledModel,
+        x: &[f64],
+        range: std::ops::Range<usize>,
+        flow: &mut impl FlowTerms,
+    ) {
+        let rows = model.rows_ref();
+        let gamma = model.gamma();
+        let (terms, dim) = (&self.terms, self.terms.dim());
+        let one = terms.one_term_each().unwrap_or(&[]);
+        let Some(bounds) = self.bounds.as_mut() else {
+            return;
+        };
+        let sink = Sink {
+            terms,
+            gamma,
+            entered: &self.entered,
+        };
+        let values = &mut self.values;
+        for s in range {
+            let own = rows.rows(s);
+            let lambda = |r: usize, d2: f64, values: &[f64]| {
+                let own = 0.0 + terms.term_weight(r) * d2;
+                let next = values[rows.succ[r] as usize];
+                one_lambda(rows.prob[r], own, 0.0 * rows.row_plogp[r], gamma, next)
+            };
+            let last = bounds.chosen[s] as usize;
+            if bounds.bounded[s] && own.contains(&last) {
+                let d2 = block_distance::<D>(x, one[last], dim);
+                if d2.sqrt() < bounds.lower(s) {
+                    (self.routes[s], values[s]) = (last as u32, lambda(last, d2, values));
+                    let w = self.occupancy[s];
+                    if w != 0.0 {
+                        sink.row::<true>(&rows, last, w, &mut self.occupancy, flow);
+                    }
+                    continue;
+                }
+            }
+            if own.is_empty() {
+                (self.routes[s], values[s]) = (NO_ROW, 0.0);
+                continue;
+            }
+            self.costs.clear();
+            let (mut best, mut chosen) = (f64::INFINITY, own.start);
+            for r in own.clone() {
+                let d2 = block_distance::<D>(x, one[r], dim);
+                self.costs.push(d2);
+                let q = lambda(r, d2, values);
+                if r == own.start || q < best {
+                    (best, chosen) = (q, r);
+                }
+            }
+            self.routes[s] = chosen as u32;
+            values[s] = best;
+            if bounds.bounded[s] {
+                let others = (own.start..).zip(&self.costs).filter(|&(r, _)| r != chosen);
+                let second = others.fold(f64::INFINITY, |m, (_, &d2)| m.min(d2));
+                bounds.set(s, chosen, second.sqrt());
+            }
+            let w = self.occupancy[s];
+            if !self.entered[s] && w != 0.0 {
+                sink.row::<true>(&rows, chosen, w, &mut self.occupancy, flow);
             }
         }
     }
@@ -313,9 +446,11 @@ impl LayeredPass {
     /// `Λ` of the rows `rows` (of one block of a run) into `lambda`:
     /// `Σ_k p_k c_k + gob Σ_k p_k log p_k + γ Σ_k p_k V(s'_k)` (`gob = γ/β`, 0 for the hard
     /// backup), the costs `c_k = c₀_k + Σ_i w_i ‖θ_{A_i} - θ_{B_i}‖²` first for all the
-    /// rows' (contiguous) entries, then summed per row as the compiled row costs are.
+    /// rows' (contiguous) entries, then summed per row as the compiled row costs are. With
+    /// `ONE` ([`one_each`](Self::one_each)) the same arithmetic row by row, entry and term
+    /// `r` of row `r`.
     #[inline(always)]
-    fn block_lambda<const D: usize>(
+    fn block_lambda<const D: usize, const ONE: bool>(
         &mut self,
         model: &CompiledModel,
         rest: &[f64],
@@ -325,12 +460,41 @@ impl LayeredPass {
     ) {
         let all = model.rows_ref();
         let gamma = model.gamma();
+        self.lambda.resize(rows.len(), 0.0);
+        let values = &self.values;
+        let terms = &self.terms;
+        if ONE {
+            let one = &terms.one_term_each().unwrap_or(&[])[rows.clone()];
+            let (prob, succ, plogp) = (
+                &all.prob[rows.clone()],
+                &all.succ[rows.clone()],
+                &all.row_plogp[rows.clone()],
+            );
+            let weight = |i: usize| terms.term_weight(rows.start + i);
+            let row_terms = one.iter().zip(prob).zip(succ).zip(plogp);
+            if rest.is_empty() {
+                for (i, (q, (((t, &p), &next), &plogp))) in
+                    self.lambda.iter_mut().zip(row_terms).enumerate()
+                {
+                    let own = 0.0 + weight(i) * block_distance::<D>(x, *t, terms.dim());
+                    *q = one_lambda(p, own, gob * plogp, gamma, values[next as usize]);
+                }
+            } else {
+                let rest = &rest[rows.clone()];
+                for (i, ((q, (((t, &p), &next), &plogp)), &c0)) in
+                    self.lambda.iter_mut().zip(row_terms).zip(rest).enumerate()
+                {
+                    let c = c0 + (0.0 + weight(i) * block_distance::<D>(x, *t, terms.dim()));
+                    *q = one_lambda(p, c, gob * plogp, gamma, values[next as usize]);
+                }
+            }
+            return;
+        }
         let (k0, k1) = (
             all.row_entries[rows.start] as usize,
             all.row_entries[rows.end] as usize,
         );
         self.costs.resize(k1 - k0, 0.0);
-        let terms = &self.terms;
         if rest.is_empty() {
             for (c, k) in self.costs.iter_mut().zip(k0..) {
                 *c = terms.entry_cost_of_dim::<D>(k, x);
@@ -340,8 +504,6 @@ impl LayeredPass {
                 *c = c0 + terms.entry_cost_of_dim::<D>(k, x);
             }
         }
-        self.lambda.resize(rows.len(), 0.0);
-        let values = &self.values;
         let row_ends = all.row_entries[rows.start..=rows.end].windows(2);
         let plogp = &all.row_plogp[rows];
         for ((q, ends), &plogp) in self.lambda.iter_mut().zip(row_ends).zip(plogp) {
@@ -355,7 +517,6 @@ impl LayeredPass {
             *q = cost + gob * plogp + gamma * ev;
         }
     }
-
     /// The routes of the last [`Objective::Hard`] pass as a hard evaluation of `model`, whose
     /// cost is `cost` (the value that pass returned).
     pub(crate) fn hard_evaluation(&self, model: &CompiledModel, cost: f64) -> HardEvaluation {
@@ -371,26 +532,195 @@ impl LayeredPass {
     }
 }
 
-/// The flows of one row of flow `ws = w(s) μ(a|s)`: `γ ws p_k` into the occupancy of each
-/// successor that is `entered`, and `flow(a, b, ws p_k w_i)` for each of the entries' terms
-/// with a non-zero coefficient.
+/// Where a pass hands the terms `c ‖θ_a - θ_b‖²` of its flows (blocks by offset): any
+/// `FnMut(a, b, c)`, or a sink whose [`add`](Self::add) the pass inlines.
+pub(crate) trait FlowTerms {
+    /// Adds the term `c ‖θ_a - θ_b‖²`.
+    fn add(&mut self, a: usize, b: usize, c: f64);
+}
+
+impl<F: FnMut(usize, usize, f64)> FlowTerms for F {
+    #[inline(always)]
+    fn add(&mut self, a: usize, b: usize, c: f64) {
+        self(a, b, c)
+    }
+}
+
+/// `Λ` of a row of one entry of probability `p` and cost `c` to a state of value `next`:
+/// `p c + gob Σ p log p + γ p V(s')` (`entropy = gob Σ p log p`), in the order of the
+/// general rows' arithmetic.
 #[inline(always)]
-fn push_flows(
-    terms: &SquaredDistances,
-    entries: std::ops::Range<usize>,
-    (succ, prob): (&[u32], &[f64]),
-    ws: f64,
-    (gamma, entered): (f64, &[bool]),
-    occupancy: &mut [f64],
-    flow: &mut impl FnMut(usize, usize, f64),
-) {
-    for k in entries {
-        let f = ws * prob[k];
-        let t = succ[k] as usize;
-        if entered[t] {
-            occupancy[t] += gamma * f;
+fn one_lambda(p: f64, c: f64, entropy: f64, gamma: f64, next: f64) -> f64 {
+    (0.0 + p * c) + entropy + gamma * (p * next)
+}
+
+/// Relative margin of the lower bounds of [`Bounds`] against rounding.
+const BOUND_MARGIN: f64 = 1e-9;
+
+/// Hamerly's bounds for the hard pass (Hamerly, "Making k-means even faster", SDM 2010),
+/// for the **bounded** states: sources whose every row is one entry of probability `p` to a
+/// state without rows and one term `w ‖θ_A - θ_B‖²` with the same `α = p w > 0` for all the
+/// state's rows, so that (without a rest `c₀`) `Λ_r = α d_r²` plus constants and the first
+/// arg-min of `Λ` is that of the distances `d_r`. At each full evaluation of such a state
+/// the least distance `D` of its rows other than the chosen one is kept; between hard passes
+/// no distance changes by more than `δ = 2 max_j ‖Δθ_j‖` over the blocks `j` of the terms,
+/// so `D - Σ δ` stays a lower bound of theirs, and while the chosen row's distance is below
+/// it (by a relative margin) that row stays the first arg-min.
+#[derive(Debug, Clone)]
+struct Bounds {
+    bounded: Vec<bool>,
+    /// The block offsets that appear in the terms.
+    blocks: Vec<u32>,
+    /// The parameters of the last hard pass (empty before the first).
+    at: Vec<f64>,
+    /// `Σ δ` over the hard passes.
+    drift: f64,
+    /// Per state `D (1 - margin) + drift` at its last full evaluation (-∞: none), and the
+    /// row chosen there.
+    second: Vec<f64>,
+    chosen: Vec<u32>,
+}
+
+impl Bounds {
+    fn new(model: &CompiledModel, terms: &SquaredDistances, entered: &[bool]) -> Self {
+        let rows = model.rows_ref();
+        let one = terms.one_term_each().unwrap_or(&[]);
+        let n = model.num_states();
+        let bounded = (0..n)
+            .map(|s| {
+                let own = rows.rows(s);
+                let alpha = |r: usize| rows.prob[r] * terms.term_weight(r);
+                let first = own.start;
+                !entered[s]
+                    && own.len() >= 2
+                    && alpha(first) > 0.0
+                    && own.clone().all(|r| {
+                        alpha(r) == alpha(first) && rows.rows(rows.succ[r] as usize).is_empty()
+                    })
+            })
+            .collect();
+        let mut blocks: Vec<u32> = one.iter().flat_map(|t| [t.a, t.b]).collect();
+        blocks.sort_unstable();
+        blocks.dedup();
+        Self {
+            bounded,
+            blocks,
+            at: Vec::new(),
+            drift: 0.0,
+            second: vec![f64::NEG_INFINITY; n],
+            chosen: vec![NO_ROW; n],
         }
-        terms.for_each_entry_flow_term(k, f, flow);
+    }
+
+    /// A hard pass at `x` (blocks of dimension `dim`) begins: adds its `δ` to the drift (all
+    /// bounds dropped if `x` is the first or moved by a value that is not finite).
+    fn advance(&mut self, x: &[f64], dim: usize) {
+        let moved = if self.at.len() == x.len() {
+            self.blocks
+                .iter()
+                .map(|&o| {
+                    let o = o as usize;
+                    squared_distance(&x[o..o + dim], &self.at[o..o + dim])
+                })
+                .fold(0.0f64, f64::max)
+                .sqrt()
+        } else {
+            f64::INFINITY
+        };
+        let delta = 2.0 * moved * (1.0 + BOUND_MARGIN);
+        if delta.is_finite() && (self.drift + delta).is_finite() {
+            self.drift += delta;
+        } else {
+            self.second.fill(f64::NEG_INFINITY);
+            self.drift = 0.0;
+        }
+        self.at.clear();
+        self.at.extend_from_slice(x);
+    }
+
+    /// The lower bound of the distances of state `s`'s rows other than its last chosen one.
+    fn lower(&self, s: usize) -> f64 {
+        self.second[s] - self.drift
+    }
+
+    /// State `s` was evaluated in full and row `chosen` taken: `d` is the least distance of
+    /// its other rows.
+    fn set(&mut self, s: usize, chosen: usize, d: f64) {
+        self.chosen[s] = chosen as u32;
+        // (a bound too small to keep a margin above rounding is no bound)
+        self.second[s] = if d > 1e-100 {
+            d * (1.0 - BOUND_MARGIN) + self.drift
+        } else {
+            f64::NEG_INFINITY
+        };
+    }
+}
+
+/// The least of `q` (∞ if empty; NaN entries skipped), over four lanes: no chain of
+/// dependent comparisons through the whole slice.
+#[inline(always)]
+fn least(q: &[f64]) -> f64 {
+    let lesser = |m: f64, x: f64| if x < m { x } else { m };
+    let mut lanes = [f64::INFINITY; 4];
+    let mut chunks = q.chunks_exact(4);
+    for c in &mut chunks {
+        for (m, &x) in lanes.iter_mut().zip(c) {
+            *m = lesser(*m, x);
+        }
+    }
+    let m = chunks
+        .remainder()
+        .iter()
+        .fold(lanes[0], |m, &x| lesser(m, x));
+    lesser(lesser(m, lanes[1]), lesser(lanes[2], lanes[3]))
+}
+
+/// `‖θ_a - θ_b‖²` of the term `t`'s blocks (dimension `D`, 0: `dim`).
+#[inline(always)]
+fn block_distance<const D: usize>(x: &[f64], t: Term, dim: usize) -> f64 {
+    let dim = if D == 0 { dim } else { D };
+    squared_distance(&x[t.a as usize..][..dim], &x[t.b as usize..][..dim])
+}
+
+/// Where a pass hands the flows of a row: the terms, `γ` and which states are entered.
+struct Sink<'a> {
+    terms: &'a SquaredDistances,
+    gamma: f64,
+    entered: &'a [bool],
+}
+
+impl Sink<'_> {
+    /// The flows of row `r` with flow `ws = w(s) μ(a|s)`: `γ ws p_k` into the occupancy of
+    /// each successor that is entered, and `flow(a, b, ws p_k w_i)` for each of the row's
+    /// terms with a non-zero coefficient (`ONE`: entry and term `r` only, read directly).
+    #[inline(always)]
+    fn row<const ONE: bool>(
+        &self,
+        rows: &RowsRef,
+        r: usize,
+        ws: f64,
+        occupancy: &mut [f64],
+        flow: &mut impl FlowTerms,
+    ) {
+        let entries = if ONE { r..r + 1 } else { rows.entries(r) };
+        for k in entries {
+            let f = ws * rows.prob[k];
+            let t = rows.succ[k] as usize;
+            if self.entered[t] {
+                occupancy[t] += self.gamma * f;
+            }
+            match self.terms.one_term_each() {
+                Some(one) if ONE => {
+                    let coef = f * self.terms.term_weight(k);
+                    if coef != 0.0 {
+                        flow.add(one[k].a as usize, one[k].b as usize, coef);
+                    }
+                }
+                _ => self
+                    .terms
+                    .for_each_entry_flow_term(k, f, &mut |a, b, c| flow.add(a, b, c)),
+            }
+        }
     }
 }
 
@@ -412,17 +742,22 @@ mod tests {
     /// A random acyclic layered model: state 0 terminal, every other state has 1 to 3 of the
     /// actions, each going to 1 to 3 states of lower index with random probabilities; the
     /// cost of `(s, a, s')` is a constant `c₀ ∈ [0, 1)` plus `w₁ ‖ζ_s - η_a‖² + w₂ ‖η_a - ζ_{s'}‖²`
-    /// (facilities `η_a` manipulable).
+    /// (facilities `η_a` manipulable). With `one`, every row goes to one state (which may
+    /// have rows itself) and its cost is `c₀ + w_s ‖ζ_s - η_a‖²` alone, `w_s` varying with
+    /// `s`: the rows the pass reads directly.
     struct Layers {
         /// Per state, its rows: the action and its successors with their probabilities.
         rows: Vec<Vec<Row>>,
         points: Vec<[f64; 2]>,
         facilities: Vec<[f64; 2]>,
         weights: (f64, f64),
+        one: bool,
+        /// The scale of the constants `c₀` (0: none).
+        rest_scale: f64,
     }
 
     impl Layers {
-        fn new(n: usize, m: usize, rng: &mut ChaCha8Rng) -> Self {
+        fn new(n: usize, m: usize, one: bool, rng: &mut ChaCha8Rng) -> Self {
             let mut rows = vec![Vec::new()];
             for s in 1..n {
                 let mut actions: Vec<usize> = (0..m).collect();
@@ -431,7 +766,8 @@ mod tests {
                 for _ in 0..keep {
                     let a = actions.swap_remove(rng.random_range(0..actions.len()));
                     let mut next: Vec<usize> = Vec::new();
-                    for _ in 0..1 + rng.random_range(0..3) {
+                    let successors = if one { 1 } else { 1 + rng.random_range(0..3) };
+                    for _ in 0..successors {
                         let t = rng.random_range(0..s);
                         if !next.contains(&t) {
                             next.push(t);
@@ -455,11 +791,22 @@ mod tests {
                 points,
                 facilities,
                 weights: (1.0, 0.3),
+                one,
+                rest_scale: 1.0,
             }
         }
 
-        fn rest(s: usize, a: usize, next: usize) -> f64 {
-            ((s * 31 + a * 17 + next * 7) % 13) as f64 / 13.0
+        fn rest(&self, s: usize, a: usize, next: usize) -> f64 {
+            self.rest_scale * ((s * 31 + a * 17 + next * 7) % 13) as f64 / 13.0
+        }
+
+        /// The weights of the terms `‖ζ_s - η_a‖²` and `‖η_a - ζ_{s'}‖²` of state `s`.
+        fn weights_of(&self, s: usize) -> (f64, f64) {
+            if self.one {
+                (0.5 + 0.25 * (s % 3) as f64, 0.0)
+            } else {
+                self.weights
+            }
         }
     }
 
@@ -497,9 +844,8 @@ mod tests {
         }
         fn cost(&self, s: usize, a: usize, next: usize, p: &Parameters) -> f64 {
             let d2 = |x: &[f64], y: &[f64]| (x[0] - y[0]).powi(2) + (x[1] - y[1]).powi(2);
-            Self::rest(s, a, next)
-                + self.weights.0 * d2(p.zeta(s), p.eta(a))
-                + self.weights.1 * d2(p.eta(a), p.zeta(next))
+            let w = self.weights_of(s);
+            self.rest(s, a, next) + w.0 * d2(p.zeta(s), p.eta(a)) + w.1 * d2(p.eta(a), p.zeta(next))
         }
         fn cost_gradient(
             &self,
@@ -510,8 +856,11 @@ mod tests {
             g: &mut CostGradient,
         ) {
             let (y, x, z) = (Owner::Action(a), Owner::State(s), Owner::State(n));
-            g.add_squared_distance(y, p.eta(a), x, p.zeta(s), self.weights.0);
-            g.add_squared_distance(y, p.eta(a), z, p.zeta(n), self.weights.1);
+            let w = self.weights_of(s);
+            g.add_squared_distance(y, p.eta(a), x, p.zeta(s), w.0);
+            if !self.one {
+                g.add_squared_distance(y, p.eta(a), z, p.zeta(n), w.1);
+            }
         }
         fn squared_distance_terms(
             &self,
@@ -520,8 +869,11 @@ mod tests {
             next: usize,
             out: &mut Vec<(Owner, Owner, f64)>,
         ) -> bool {
-            out.push((Owner::State(s), Owner::Action(a), self.weights.0));
-            out.push((Owner::Action(a), Owner::State(next), self.weights.1));
+            let w = self.weights_of(s);
+            out.push((Owner::State(s), Owner::Action(a), w.0));
+            if !self.one {
+                out.push((Owner::Action(a), Owner::State(next), w.1));
+            }
             true
         }
         fn squared_distance_rest_is_constant(&self) -> bool {
@@ -557,6 +909,15 @@ mod tests {
     fn check(model: &dyn ParaSdm, beta: f64, seed: u64) -> std::result::Result<(), TestCaseError> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let (compiled, mut pass) = compiled_pass(model);
+        // a pass elsewhere first: nothing of it may leak into the next
+        let elsewhere = moved(model, &mut rng);
+        pass.run(
+            &compiled,
+            elsewhere.as_slice(),
+            Objective::Soft(0.01 * beta),
+            |_, _, _| {},
+        )
+        .expect("finite");
         let params = moved(model, &mut rng);
         let mut flows = BTreeMap::<(usize, usize), f64>::new();
         let free = pass
@@ -629,7 +990,22 @@ mod tests {
             log_beta in -3.0f64..1.0,
             seed in any::<u64>(),
         ) {
-            let model = Layers::new(n, m, &mut ChaCha8Rng::seed_from_u64(seed));
+            let model = Layers::new(n, m, false, &mut ChaCha8Rng::seed_from_u64(seed));
+            check(&model, 10f64.powf(log_beta), seed)?;
+        }
+
+        /// Rows of one entry with one term (read directly by the pass), whose successors
+        /// may have rows of their own.
+        #[test]
+        fn the_pass_agrees_with_the_solvers_on_random_one_hop_rows(
+            n in 2usize..40,
+            m in 1usize..5,
+            log_beta in -3.0f64..1.0,
+            seed in any::<u64>(),
+        ) {
+            let model = Layers::new(n, m, true, &mut ChaCha8Rng::seed_from_u64(seed));
+            let compiled = CompiledModel::new(&model).unwrap();
+            prop_assert!(LayeredPass::new(&compiled).unwrap().unwrap().one_each);
             check(&model, 10f64.powf(log_beta), seed)?;
         }
 
@@ -646,6 +1022,109 @@ mod tests {
             let model = Clustering::new(&points, k).unwrap();
             check(&model, 10f64.powf(log_beta), seed)?;
         }
+    }
+
+    /// One hard pass of `pass` at `x`: its cost, routes, values and flow terms.
+    type HardOutcome = (
+        f64,
+        Vec<Option<usize>>,
+        Vec<f64>,
+        BTreeMap<(usize, usize), f64>,
+    );
+    fn hard_outcome(pass: &mut LayeredPass, compiled: &CompiledModel, x: &[f64]) -> HardOutcome {
+        let mut flows = BTreeMap::<(usize, usize), f64>::new();
+        let cost = pass
+            .run(compiled, x, Objective::Hard, |a, b, c| {
+                *flows.entry((a, b)).or_default() += c
+            })
+            .expect("finite");
+        let evaluation = pass.hard_evaluation(compiled, cost);
+        (cost, evaluation.policy, evaluation.values, flows)
+    }
+
+    /// One soft pass of `pass` at `x` and `beta`: its free energy and flow terms.
+    fn soft_outcome(
+        pass: &mut LayeredPass,
+        compiled: &CompiledModel,
+        x: &[f64],
+        beta: f64,
+    ) -> (f64, BTreeMap<(usize, usize), f64>) {
+        let mut flows = BTreeMap::<(usize, usize), f64>::new();
+        let free = pass
+            .run(compiled, x, Objective::Soft(beta), |a, b, c| {
+                *flows.entry((a, b)).or_default() += c
+            })
+            .expect("finite");
+        (free, flows)
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(32))]
+
+        /// A series of soft (β from 1e-3 to 1e3) and hard passes by one pass (whose hard
+        /// bounds keep rows between passes) gives bit for bit what a fresh pass gives at
+        /// each point: facilities moved by steps of every size, some made to coincide
+        /// (ties), some moved back.
+        #[test]
+        fn passes_in_series_agree_with_fresh_passes(
+            n in 1usize..80,
+            k in 1usize..7,
+            seed in any::<u64>(),
+        ) {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let mut coordinate = || [30.0 * rng.random::<f64>(), 30.0 * rng.random::<f64>()];
+            let points: Vec<[f64; 2]> = (0..n).map(|_| coordinate()).collect();
+            let facilities: Vec<[f64; 2]> = (0..k).map(|_| coordinate()).collect();
+            let model = Clustering::with_facilities(&points, facilities).unwrap();
+            series(&model, k, seed)?;
+            // one-hop rows without c₀ whose successors may have rows: bounded sources
+            // (those whose rows all end at the terminal) beside others
+            let mut layers = Layers::new(n + 1, k, true, &mut ChaCha8Rng::seed_from_u64(seed));
+            layers.rest_scale = 0.0;
+            series(&layers, k, seed)?;
+        }
+    }
+
+    /// Soft and hard passes at a series of moves of the `k` facilities (the last `k` blocks)
+    /// by one pass against fresh passes, bit for bit.
+    fn series(model: &dyn ParaSdm, k: usize, seed: u64) -> std::result::Result<(), TestCaseError> {
+        {
+            let (compiled, mut pass) = compiled_pass(model);
+            let mut x = compiled.parameters().as_slice().to_vec();
+            let eta = x.len() - 2 * k;
+            let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 1);
+            for _ in 0..16 {
+                for a in 0..k {
+                    let o = eta + 2 * a;
+                    match rng.random_range(0..6) {
+                        0 => {}
+                        1 => {
+                            let b = eta + 2 * rng.random_range(0..k);
+                            (x[o], x[o + 1]) = (x[b], x[b + 1]);
+                        }
+                        step => {
+                            let size = [0.0, 0.0, 1e-6, 0.05, 0.5, 8.0][step];
+                            x[o] += size * (2.0 * rng.random::<f64>() - 1.0);
+                            x[o + 1] += size * (2.0 * rng.random::<f64>() - 1.0);
+                        }
+                    }
+                }
+                let (_, mut fresh) = compiled_pass(model);
+                let beta = 10f64.powf(6.0 * rng.random::<f64>() - 3.0);
+                let (free, flows) = soft_outcome(&mut pass, &compiled, &x, beta);
+                let expected = soft_outcome(&mut fresh, &compiled, &x, beta);
+                prop_assert_eq!(free.to_bits(), expected.0.to_bits());
+                prop_assert_eq!(&flows, &expected.1);
+                let (_, mut fresh) = compiled_pass(model);
+                let (cost, routes, values, flows) = hard_outcome(&mut pass, &compiled, &x);
+                let expected = hard_outcome(&mut fresh, &compiled, &x);
+                prop_assert_eq!(cost.to_bits(), expected.0.to_bits());
+                prop_assert_eq!(&routes, &expected.1);
+                prop_assert_eq!(&values, &expected.2);
+                prop_assert_eq!(&flows, &expected.3);
+            }
+        }
+        Ok(())
     }
 
     /// A model with a cyclic component (relays that hop to each other) has no pass.
