@@ -16,7 +16,10 @@
 //! (hard and soft policy iteration on random models, one giant component, with the route
 //! `Decomposition::Auto` takes against the whole-model route forced; not in the default set).
 //! `--sizes=a,b,…` replaces the state counts of `sweep`, `solve`, `parallel`, `growth` and
-//! `route`;
+//! `route`, `peers`;
+//! `peers` (hard policy iteration on the peer comparison's instance, `bench/`: seed
+//! `2024 + states`, default 10⁵ states; cold solves in one reused `HardSolver`, on both cores
+//! and on one, best and median of `--repeats=N`, default 20; not in the default set);
 //! `--components=a,b,…` the parameter counts of `gradient`. The environment variable
 //! `PARASDM_BENCH_ARGS` is read as extra arguments. Every figure is the median of repeated runs.
 
@@ -44,6 +47,7 @@ struct Options {
     sections: Vec<String>,
     sizes: Option<Vec<usize>>,
     components: Option<Vec<usize>>,
+    repeats: Option<usize>,
     quick: bool,
 }
 
@@ -67,6 +71,7 @@ fn options() -> Options {
         sections: Vec::new(),
         sizes: None,
         components: None,
+        repeats: None,
         quick: false,
     };
     for a in args {
@@ -74,19 +79,21 @@ fn options() -> Options {
             o.sizes = Some(parse_list(v));
         } else if let Some(v) = a.strip_prefix("--components=") {
             o.components = Some(parse_list(v));
+        } else if let Some(v) = a.strip_prefix("--repeats=") {
+            o.repeats = parse_list(v).first().copied();
         } else if a == "--quick" {
             o.quick = true;
         } else if a.starts_with('-') {
             // cargo passes `--bench`; ignore other flags
         } else if [
-            "sweep", "solve", "gradient", "parallel", "hessian", "growth", "route",
+            "sweep", "solve", "gradient", "parallel", "hessian", "growth", "route", "peers",
         ]
         .contains(&a.as_str())
         {
             o.sections.push(a);
         } else {
             panic!(
-                "unknown section {a:?} (sweep, solve, gradient, parallel, hessian, growth, route)"
+                "unknown section {a:?} (sweep, solve, gradient, parallel, hessian, growth, route, peers)"
             );
         }
     }
@@ -150,7 +157,12 @@ fn time_runs<T>(reps: usize, mut f: impl FnMut() -> T) -> (f64, T) {
 
 /// The random sparse model of every section: 4 of 4 actions per state, 4 successors per row.
 fn random_model(states: usize, discount: f64, terminal_states: usize) -> RandomModel {
-    RandomModel::new(RandomModelSpec {
+    RandomModel::new(random_spec(states, discount, terminal_states))
+}
+
+/// The specification of [`random_model`].
+fn random_spec(states: usize, discount: f64, terminal_states: usize) -> RandomModelSpec {
+    RandomModelSpec {
         states,
         actions_per_state: 4,
         actions: 4,
@@ -159,7 +171,7 @@ fn random_model(states: usize, discount: f64, terminal_states: usize) -> RandomM
         discount,
         distance_weight: 0.1,
         seed: 2026,
-    })
+    }
 }
 
 fn settings(method: Method, parallel: bool) -> SoftSettings {
@@ -692,6 +704,53 @@ fn growth_section(o: &Options) {
     }
 }
 
+/// Hard policy iteration on the peer comparison's model (`examples/export_mdp.rs`: seed
+/// `2024 + states`, γ = 0.95, one terminal state) to a Bellman residual of 1e-9: cold solves
+/// in one reused `HardSolver`, on both cores and on one, best and median of `--repeats`.
+fn peers_section(o: &Options) {
+    let sizes = o.sizes.clone().unwrap_or(vec![100_000]);
+    let repeats = o.repeats.unwrap_or(if o.quick { 3 } else { 20 });
+    println!("\n### Hard policy iteration on the peer comparison's model\n");
+    println!(
+        "γ = 0.95, one terminal state, seed 2024 + states; tolerance 1e-9 from V = 0 in one \
+         reused `HardSolver` (warm start cleared); {repeats} solves per row.\n"
+    );
+    println!("| states | threads | best (s) | median (s) | PI steps |");
+    println!("|---:|---|---:|---:|---:|");
+    for &n in &sizes {
+        let model = RandomModel::new(RandomModelSpec {
+            seed: 2024 + n as u64,
+            ..random_spec(n, 0.95, 1)
+        });
+        for parallel in [true, false] {
+            let settings = HardSettings::default()
+                .method(HardMethod::PolicyIteration)
+                .parallel(parallel)
+                .tolerance(1e-9);
+            let mut solver = HardSolver::new(&model, settings).expect("a random model compiles");
+            let mut samples = Vec::with_capacity(repeats);
+            let mut steps = 0;
+            for _ in 0..repeats.max(1) {
+                solver.clear_warm_start();
+                let start = Instant::now();
+                let solution = solver.solve().expect("policy iteration converges");
+                samples.push(start.elapsed().as_secs_f64());
+                steps = solution.iterations;
+            }
+            let best = samples.iter().copied().fold(f64::INFINITY, f64::min);
+            let threads = if parallel {
+                format!("{}", rayon::current_num_threads())
+            } else {
+                "1".into()
+            };
+            println!(
+                "| {n} | {threads} | {best:.4} | {:.4} | {steps} |",
+                median(samples)
+            );
+        }
+    }
+}
+
 /// Hard and soft policy iteration (two threads, tolerance 1e-9, from `V = 0` in one reused
 /// solver each) on random models, which are one giant component: `Decomposition::Auto`
 /// against `Decomposition::WholeModel` forced, the two timed in alternating batches
@@ -794,6 +853,7 @@ fn main() {
             "hessian" => hessian_section(&o),
             "growth" => growth_section(&o),
             "route" => route_section(&o),
+            "peers" => peers_section(&o),
             _ => unreachable!("checked by options()"),
         }
     }
