@@ -37,6 +37,12 @@ use rayon::prelude::*;
 /// States per parallel task of [`ActiveRows::backup`].
 const CHUNK_STATES: usize = 1024;
 
+/// States per block of a chunk whose row offsets are checked at once: in a block where every
+/// state has the model's most rows and every row its widest width (on the random benchmark
+/// models all but a few blocks), the offsets follow from the block's first ones and are not
+/// read per state and row.
+const BLOCK_STATES: usize = 64;
+
 /// Relative slack on the elimination bound, far above the rounding of `Q_V` and `T(V)`.
 const BOUND_SLACK: f64 = 1e-9;
 
@@ -248,6 +254,8 @@ impl ActiveRows {
             succ,
             prob,
             row_cost,
+            most_rows,
+            widest_row,
             ..
         } = model.rows_ref();
         let gamma = model.gamma();
@@ -267,11 +275,11 @@ impl ActiveRows {
         // states, which is the length of `v` (asserted by `backup`; `v` is not read when
         // `ZERO`).
         let at = |next: u32| unsafe { *v.get_unchecked(next as usize) };
-        let q_of = |r: usize| {
+        // `Q_V` of row `r` with entries `k0..k1`
+        let q_of = |r: usize, (k0, k1): (usize, usize)| {
             if ZERO {
                 return row_cost[r];
             }
-            let (k0, k1) = (row_entries[r] as usize, row_entries[r + 1] as usize);
             row_cost[r] + gamma * expected_value(&prob[k0..k1], &succ[k0..k1], at)
         };
         let v_at = |s: usize| if ZERO { 0.0 } else { v[s] };
@@ -285,9 +293,30 @@ impl ActiveRows {
                 mut matrix,
             } = c;
             let mut st = ChunkStats::EMPTY;
+            // `(first state, its first row, that row's first entry)` of a full block
+            let mut full = None;
             for i in 0..out.len() {
                 let s = lo + i;
-                let (r0, r1) = (state_rows[s] as usize, state_rows[s + 1] as usize);
+                // a block's first state: are its offsets those of full rows throughout?
+                if i % BLOCK_STATES == 0 {
+                    let hi = (s + BLOCK_STATES).min(lo + out.len());
+                    let (rb, re) = (state_rows[s] as usize, state_rows[hi] as usize);
+                    let (kb, ke) = (row_entries[rb] as usize, row_entries[re] as usize);
+                    full = (re - rb == most_rows * (hi - s) && ke - kb == widest_row * (re - rb))
+                        .then_some((s, rb, kb));
+                }
+                // the rows of `s` and the entries of row `r`: from the offsets, or in a full
+                // block from its first ones
+                let (r0, r1) = match full {
+                    Some((sb, rb, _)) => (rb + most_rows * (s - sb), rb + most_rows * (s - sb + 1)),
+                    None => (state_rows[s] as usize, state_rows[s + 1] as usize),
+                };
+                let entries = |r: usize| match full {
+                    Some((_, rb, kb)) => {
+                        (kb + widest_row * (r - rb), kb + widest_row * (r - rb + 1))
+                    }
+                    None => (row_entries[r] as usize, row_entries[r + 1] as usize),
+                };
                 let row = &mut rows[i];
                 // the gap at the last backup's V is at least `lead - γ D_last`
                 let settles = lead[i] - gamma * drift_at_last > bound;
@@ -308,7 +337,7 @@ impl ActiveRows {
                     let from_matrix = matrix.as_ref().filter(|_| !ZERO);
                     match from_matrix.and_then(|mx| mx.policy_value(s, *row, v)) {
                         Some(q) => q,
-                        None => q_of(*row as usize),
+                        None => q_of(*row as usize, entries(*row as usize)),
                     }
                 } else {
                     // the minimiser, the runner-up and the current row's Q
@@ -317,7 +346,7 @@ impl ActiveRows {
                     // selects, not branches: which action wins is unpredictable (a NaN Q
                     // needs a NaN value, which the callers' finiteness checks catch)
                     for r in r0..r1 {
-                        let q = q_of(r);
+                        let q = q_of(r, entries(r));
                         let (lower, upper) = if q < m { (q, m) } else { (m, q) };
                         best = if q < m { r } else { best };
                         second = if upper < second { upper } else { second };
@@ -330,8 +359,7 @@ impl ActiveRows {
                         *row = best as u32;
                         // the new row's entries are in cache now: rewrite the policy matrix's row
                         if let Some(mx) = matrix.as_mut() {
-                            let (k0, k1) =
-                                (row_entries[best] as usize, row_entries[best + 1] as usize);
+                            let (k0, k1) = entries(best);
                             let (next, p) = (&succ[k0..k1], &prob[k0..k1]);
                             mx.replace(s, *row, next, p, row_cost[best], gamma);
                         }
@@ -393,10 +421,13 @@ impl ActiveRows {
         self.screened = st.screened;
         self.max_gap = st.max_gap;
         self.scale = st.scale;
-        // the next V starts from T(V): its move from V, `span(T(V) - V) ≤ high - low`
-        self.drift_at_last = drift;
-        self.drift = drift + (st.high - st.low);
-        self.drift_known = st.worst.is_finite();
+        // the next V starts from T(V): its move from V, `span(T(V) - V) ≤ high - low` (no
+        // drift is kept without screening, so that the leads are the gaps)
+        if self.screening {
+            self.drift_at_last = drift;
+            self.drift = drift + (st.high - st.low);
+            self.drift_known = st.worst.is_finite();
+        }
         self.bound = if self.enabled && st.worst.is_finite() {
             let bound = gamma * (st.high - st.low) / (1.0 - gamma);
             bound * (1.0 + BOUND_SLACK) + BOUND_SLACK * (1.0 + st.scale)
@@ -562,6 +593,80 @@ mod tests {
                 amplitude *= shrink;
             }
             prop_assert!(screened > 0);
+        }
+    }
+
+    /// The backups that take the row offsets of full blocks from their first ones
+    /// ([`BLOCK_STATES`]) give `T(V)` and greedy rows of `Q_V` summed straight from the model's
+    /// rows, on models where most blocks are full and some not (a terminal state without rows,
+    /// rows whose repeated successors were merged), with fewer actions per state than actions,
+    /// and on one with a single successor per row.
+    #[test]
+    fn full_blocks_back_up_as_the_model_rows_say() {
+        for (states, actions_per_state, successors, seed) in [
+            (4000, 4, 4, 1),
+            (3000, 3, 4, 2),
+            (5000, 2, 3, 3),
+            (700, 4, 1, 4),
+        ] {
+            let random = RandomModel::new(RandomModelSpec {
+                states,
+                actions_per_state,
+                actions: 5,
+                successors_per_row: successors,
+                terminal_states: 1,
+                discount: 0.9,
+                distance_weight: 0.3,
+                seed,
+            });
+            let model = CompiledModel::new(&random).unwrap();
+            let n = model.num_states();
+            let rows = model.rows_ref();
+            let full = |b: usize| {
+                let states = b * BLOCK_STATES..((b + 1) * BLOCK_STATES).min(n);
+                states
+                    .clone()
+                    .all(|s| model.rows(s).len() == rows.most_rows)
+                    && states
+                        .flat_map(|s| model.rows(s))
+                        .all(|r| model.entries(r).len() == rows.widest_row)
+            };
+            let blocks: Vec<bool> = (0..n.div_ceil(BLOCK_STATES)).map(full).collect();
+            assert!(
+                blocks.iter().any(|&f| f) && blocks.iter().any(|&f| !f),
+                "{blocks:?}"
+            );
+            let mut active = ActiveRows::new(&model, false, false);
+            let (mut tv, mut policy) = (vec![0.0; n], vec![NO_ROW; n]);
+            let mut v: Vec<f64> = (0..n)
+                .map(|s| {
+                    if model.is_terminal(s) {
+                        0.0
+                    } else {
+                        (s % 17) as f64
+                    }
+                })
+                .collect();
+            for _ in 0..3 {
+                active.backup(&model, None, &v, None, &mut tv, &mut policy, true);
+                let q = q_values(&model, &v);
+                for s in 0..n {
+                    let best = model.rows(s).map(|r| q[r]).fold(f64::INFINITY, f64::min);
+                    let expected = if best.is_finite() { best } else { 0.0 };
+                    assert!(
+                        (tv[s] - expected).abs() <= 1e-13 * (1.0 + expected.abs()),
+                        "state {s}"
+                    );
+                    match policy[s] {
+                        NO_ROW => assert!(model.rows(s).is_empty()),
+                        r => {
+                            assert_eq!(model.row_state(r as usize), s);
+                            assert!((q[r as usize] - best).abs() <= 1e-12 * (1.0 + best.abs()));
+                        }
+                    }
+                }
+                std::mem::swap(&mut v, &mut tv);
+            }
         }
     }
 
