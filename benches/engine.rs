@@ -704,9 +704,22 @@ fn growth_section(o: &Options) {
     }
 }
 
+/// The CPU time of this process's threads so far (the first field of each thread's
+/// `/proc/self/task/*/schedstat`, nanoseconds on a CPU), if the system reports it: unlike
+/// the wall time it does not count the time another process held the cores.
+fn cpu_seconds() -> Option<f64> {
+    let mut total = 0u64;
+    for task in std::fs::read_dir("/proc/self/task").ok()? {
+        let stat = std::fs::read_to_string(task.ok()?.path().join("schedstat")).ok()?;
+        total += stat.split_whitespace().next()?.parse::<u64>().ok()?;
+    }
+    Some(total as f64 * 1e-9)
+}
+
 /// Hard policy iteration on the peer comparison's model (`examples/export_mdp.rs`: seed
 /// `2024 + states`, γ = 0.95, one terminal state) to a Bellman residual of 1e-9: cold solves
-/// in one reused `HardSolver`, on both cores and on one, best and median of `--repeats`.
+/// in one reused `HardSolver`, on both cores and on one, best and median of `--repeats`, and
+/// the least CPU time of a solve (all threads, rayon's spinning included).
 fn peers_section(o: &Options) {
     let sizes = o.sizes.clone().unwrap_or(vec![100_000]);
     let repeats = o.repeats.unwrap_or(if o.quick { 3 } else { 20 });
@@ -715,8 +728,8 @@ fn peers_section(o: &Options) {
         "γ = 0.95, one terminal state, seed 2024 + states; tolerance 1e-9 from V = 0 in one \
          reused `HardSolver` (warm start cleared); {repeats} solves per row.\n"
     );
-    println!("| states | threads | best (s) | median (s) | PI steps |");
-    println!("|---:|---|---:|---:|---:|");
+    println!("| states | threads | best (s) | median (s) | least CPU time (s) | PI steps |");
+    println!("|---:|---|---:|---:|---:|---:|");
     for &n in &sizes {
         let model = RandomModel::new(RandomModelSpec {
             seed: 2024 + n as u64,
@@ -729,12 +742,16 @@ fn peers_section(o: &Options) {
                 .tolerance(1e-9);
             let mut solver = HardSolver::new(&model, settings).expect("a random model compiles");
             let mut samples = Vec::with_capacity(repeats);
-            let mut steps = 0;
+            let (mut steps, mut cpu) = (0, f64::INFINITY);
             for _ in 0..repeats.max(1) {
                 solver.clear_warm_start();
+                let cpu_start = cpu_seconds();
                 let start = Instant::now();
                 let solution = solver.solve().expect("policy iteration converges");
                 samples.push(start.elapsed().as_secs_f64());
+                if let (Some(a), Some(b)) = (cpu_start, cpu_seconds()) {
+                    cpu = cpu.min(b - a);
+                }
                 steps = solution.iterations;
             }
             let best = samples.iter().copied().fold(f64::INFINITY, f64::min);
@@ -744,7 +761,7 @@ fn peers_section(o: &Options) {
                 "1".into()
             };
             println!(
-                "| {n} | {threads} | {best:.4} | {:.4} | {steps} |",
+                "| {n} | {threads} | {best:.4} | {:.4} | {cpu:.4} | {steps} |",
                 median(samples)
             );
         }
