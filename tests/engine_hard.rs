@@ -159,9 +159,8 @@ proptest! {
     fn hard_routes_agree(spec in spec(), sweeps in 1usize..30) {
         let model = RandomModel::new(spec);
         let compiled = CompiledModel::new(&model).unwrap();
-        // the reference keeps every action and reads every row; the others drop the actions
-        // proven non-optimal and screen states by the drift of V
-        let vi = solve_hard(&compiled, &(hard(HardMethod::ValueIteration, LinearSolver::Auto)).action_elimination(false).screening(false)).unwrap();
+        // the reference keeps every action; the others drop the ones proven non-optimal
+        let vi = solve_hard(&compiled, &(hard(HardMethod::ValueIteration, LinearSolver::Auto)).action_elimination(false)).unwrap();
         let vi_eliminating = solve_hard(&compiled, &hard(HardMethod::ValueIteration, LinearSolver::Auto)).unwrap();
         let exact = solve_hard(&compiled, &hard(HardMethod::PolicyIteration, LinearSolver::SparseLu)).unwrap();
         let inexact = solve_hard(&compiled, &(hard(HardMethod::PolicyIteration, LinearSolver::Krylov)).sweep_order(SweepOrder::Jacobi)).unwrap();
@@ -170,14 +169,8 @@ proptest! {
         // than one rayon thread)
         let mixed = solve_hard(&compiled, &hard(HardMethod::PolicyIteration, LinearSolver::Krylov)).unwrap();
         let mpi = solve_hard(&compiled, &(hard(HardMethod::ModifiedPolicyIteration, LinearSolver::Auto)).partial_sweeps(sweeps)).unwrap();
-        // screening off: every row of the states not settled read in every backup
-        let unscreened = |settings: HardSettings| solve_hard(&compiled, &settings.screening(false)).unwrap();
-        let inexact_unscreened = unscreened(hard(HardMethod::PolicyIteration, LinearSolver::Krylov).sweep_order(SweepOrder::Jacobi));
-        let gauss_seidel_unscreened = unscreened(hard(HardMethod::PolicyIteration, LinearSolver::Krylov).sweep_order(SweepOrder::GaussSeidel));
-        let mpi_unscreened = unscreened(hard(HardMethod::ModifiedPolicyIteration, LinearSolver::Auto).partial_sweeps(sweeps));
-        let vi_unscreened = unscreened(hard(HardMethod::ValueIteration, LinearSolver::Auto));
         prop_assert_eq!(vi.eliminated_actions, 0);
-        for (name, sol) in [("eliminating value iteration", &vi_eliminating), ("LU policy iteration", &exact), ("inexact policy iteration", &inexact), ("Gauss-Seidel policy iteration", &gauss_seidel), ("Auto-order policy iteration", &mixed), ("modified policy iteration", &mpi), ("unscreened inexact policy iteration", &inexact_unscreened), ("unscreened Gauss-Seidel policy iteration", &gauss_seidel_unscreened), ("unscreened modified policy iteration", &mpi_unscreened), ("unscreened eliminating value iteration", &vi_unscreened)] {
+        for (name, sol) in [("eliminating value iteration", &vi_eliminating), ("LU policy iteration", &exact), ("inexact policy iteration", &inexact), ("Gauss-Seidel policy iteration", &gauss_seidel), ("Auto-order policy iteration", &mixed), ("modified policy iteration", &mpi)] {
             let d = max_rel(&sol.evaluation.values, &vi.evaluation.values);
             prop_assert!(d <= 1e-9, "{name} is {d:e} off value iteration");
             prop_assert!(sol.residual <= 1e-12, "{name}: residual {}", sol.residual);
@@ -187,22 +180,6 @@ proptest! {
         // plus a few for the tolerance, and modified PI no fewer than Howard's
         for sol in [&inexact, &gauss_seidel, &mixed] {
             prop_assert!(sol.iterations <= exact.iterations + 6, "{} vs {}", sol.iterations, exact.iterations);
-        }
-        // screening changes which rows are read, not the iterates beyond rounding: the same
-        // number of steps and the same greedy policy wherever it is clear under V*
-        for (screened, plain) in [(&inexact, &inexact_unscreened), (&gauss_seidel, &gauss_seidel_unscreened), (&mpi, &mpi_unscreened), (&vi_eliminating, &vi_unscreened)] {
-            prop_assert!(screened.iterations.abs_diff(plain.iterations) <= 1, "{} vs {} steps", screened.iterations, plain.iterations);
-            for s in 0..compiled.num_states() {
-                let (a, b) = (screened.evaluation.policy[s], plain.evaluation.policy[s]);
-                if a != b {
-                    // a tie under V*: both actions within the tolerance of the best
-                    let q = |action: Option<usize>| {
-                        let r = compiled.rows(s).find(|&r| Some(compiled.row_action(r)) == action).unwrap();
-                        compiled.row_cost(r) + compiled.gamma() * compiled.entries(r).map(|k| compiled.probability(k) * vi.evaluation.values[compiled.successor(k)]).sum::<f64>()
-                    };
-                    prop_assert!((q(a) - q(b)).abs() <= 1e-8 * (1.0 + q(b).abs()), "state {}: {:?} vs {:?}", s, a, b);
-                }
-            }
         }
         // (both on the whole model: by components the counts add up per component)
         let mpi_whole = solve_hard(&compiled, &(hard(HardMethod::ModifiedPolicyIteration, LinearSolver::Auto)).partial_sweeps(sweeps).decomposition(Decomposition::WholeModel)).unwrap();

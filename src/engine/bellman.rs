@@ -173,7 +173,6 @@ pub(crate) fn soft_backup_states(
         prob,
         row_cost,
         row_plogp,
-        ..
     } = model.rows_ref();
     assert_eq!(v.len(), model.num_states());
     // SAFETY: `CompiledModel::new` checks every successor index against the number of

@@ -16,17 +16,6 @@
 //! backup from then on is one row (of the policy matrix, when the caller has it). States
 //! with a runner-up within the bound keep all their actions. Late in policy iteration almost
 //! every state is settled.
-//!
-//! **Screening by the drift of `V`.** Between two backups `Q_V(s,a) = c̄(s,a) + γ Σ p V(s')`
-//! moves by `γ Σ p ΔV`, within `[γ min ΔV, γ max ΔV]`, so a runner-up gap `g` measured at `V`
-//! is still at least `g - γ span(V' - V)` at `V'` (`span x = max x - min x`). The backup keeps,
-//! per state, its gap at the last backup that read all its rows, and the callers report how
-//! far `V` moved between backups (the span of `T(V) - V` comes from the backup itself, that of
-//! an evaluation's change from its sweeps); a state whose gap exceeds `γ` times the spans
-//! accumulated since keeps its greedy row for sure, and its backup reads that row alone. This
-//! drops nothing: the next full read of the state measures its gap again. On the 10⁵-state
-//! benchmark model it spares most of the rows of the improvement steps just before action
-//! elimination settles the states (docs/benchmarks.md §5).
 
 use crate::engine::bellman::expected_value;
 use crate::engine::max_nan;
@@ -37,12 +26,6 @@ use rayon::prelude::*;
 /// States per parallel task of [`ActiveRows::backup`].
 const CHUNK_STATES: usize = 1024;
 
-/// States per block of a chunk whose row offsets are checked at once: in a block where every
-/// state has the model's most rows and every row its widest width (on the random benchmark
-/// models all but a few blocks), the offsets follow from the block's first ones and are not
-/// read per state and row.
-const BLOCK_STATES: usize = 64;
-
 /// Relative slack on the elimination bound, far above the rounding of `Q_V` and `T(V)`.
 const BOUND_SLACK: f64 = 1e-9;
 
@@ -52,36 +35,19 @@ const BOUND_SLACK: f64 = 1e-9;
 pub(crate) struct ActiveRows {
     /// State `s` keeps only its greedy row (all others proven non-optimal).
     settled: Vec<bool>,
-    /// `g(s) + γ D`: the runner-up gap `g(s) = min_{a ≠ σ(s)} Q_V(s,a) - T(V)(s)` of the last
-    /// backup that read all the rows of `s` (0 when the greedy row `σ(s)` is not the
-    /// minimiser, `∞` with one row) plus `γ` times the [`drift`](Self::drift) at that backup,
-    /// so that `lead(s) - γ D'` bounds the gap at a later `V` of drift `D'` from below.
-    lead: Vec<f64>,
-    /// `D`: the spans `span(ΔV)` of the moves of `V` since the reset, accumulated (a bound on
-    /// the span of `V' - V` between any two backups).
-    drift: f64,
-    /// The drift at the `V` of the last backup.
-    drift_at_last: f64,
-    /// Whether every move of `V` since the last backup is accounted for in `drift` (false
-    /// after a reset or a move of unknown size: then the next backup reads every row).
-    drift_known: bool,
+    /// `min_{a ≠ σ(s)} Q_V(s,a) - T(V)(s)` of the last backup (0 when the greedy row `σ(s)`
+    /// is not the minimiser, `∞` with one row).
+    runner_up: Vec<f64>,
     /// `γ(U - L)/(1 - γ)` of the last backup, with slack (`∞` before the first, with γ = 1, or
     /// when elimination is off).
     bound: f64,
     /// The largest runner-up gap of an unsettled state in the last backup: nothing settles
     /// while `bound ≥ max_gap`.
     max_gap: f64,
-    /// `max |T(V)|` of the last backup, the scale of the screening's rounding slack.
-    scale: f64,
     /// Rows dropped so far.
     eliminated: usize,
-    /// States screened in the last backup (read by the tests).
-    #[cfg_attr(not(test), allow(dead_code))]
-    screened: usize,
     /// Whether rows are dropped at all.
     enabled: bool,
-    /// Whether states are screened by the drift of `V`.
-    screening: bool,
 }
 
 /// What one [`ActiveRows::backup`] found.
@@ -102,12 +68,9 @@ struct ChunkStats {
     worst: f64,
     /// `max |T(V)|`, the scale of the rounding slack.
     scale: f64,
-    /// The largest runner-up gap of an unsettled state (`∞` when a state was screened).
     max_gap: f64,
     changed: usize,
     eliminated: usize,
-    /// States screened (their backup read the greedy row alone).
-    screened: usize,
     /// The change of the policy matrix's coarse norm from the rows rewritten.
     coarse_delta: f64,
 }
@@ -121,7 +84,6 @@ impl ChunkStats {
         max_gap: 0.0,
         changed: 0,
         eliminated: 0,
-        screened: 0,
         coarse_delta: 0.0,
     };
 
@@ -134,7 +96,6 @@ impl ChunkStats {
             max_gap: self.max_gap.max(o.max_gap),
             changed: self.changed + o.changed,
             eliminated: self.eliminated + o.eliminated,
-            screened: self.screened + o.screened,
             coarse_delta: self.coarse_delta + o.coarse_delta,
         }
     }
@@ -146,47 +107,35 @@ struct Chunk<'a> {
     out: &'a mut [f64],
     rows: &'a mut [u32],
     settled: &'a mut [bool],
-    lead: &'a mut [f64],
+    runner_up: &'a mut [f64],
     matrix: Option<PolicyRowsMut<'a>>,
 }
 
 impl ActiveRows {
-    /// No state settled; `enabled = false` never settles one, `screening = false` never
-    /// screens one.
+    /// No state settled; `enabled = false` never settles one.
     #[cfg(test)]
-    pub fn new(model: &CompiledModel, enabled: bool, screening: bool) -> Self {
+    pub fn new(model: &CompiledModel, enabled: bool) -> Self {
         let mut active = Self::default();
-        active.reset(model, enabled, screening);
+        active.reset(model, enabled);
         active
     }
 
-    /// Back to no state settled and no drift known, for `model` (reusing the buffers).
-    pub fn reset(&mut self, model: &CompiledModel, enabled: bool, screening: bool) {
+    /// Back to no state settled, for `model` (reusing the buffers).
+    pub fn reset(&mut self, model: &CompiledModel, enabled: bool) {
         let n = model.num_states();
         self.settled.clear();
         self.settled.resize(n, false);
-        self.lead.clear();
-        self.lead.resize(n, 0.0);
-        self.drift = 0.0;
-        self.drift_at_last = 0.0;
-        self.drift_known = false;
+        self.runner_up.clear();
+        self.runner_up.resize(n, 0.0);
         self.bound = f64::INFINITY;
         self.max_gap = 0.0;
-        self.scale = 0.0;
         self.eliminated = 0;
         self.enabled = enabled && model.gamma() < 1.0;
-        self.screening = screening;
     }
 
     /// Rows dropped so far.
     pub fn eliminated(&self) -> usize {
         self.eliminated
-    }
-
-    /// States screened by the drift of `V` in the last backup.
-    #[cfg(test)]
-    pub fn screened(&self) -> usize {
-        self.screened
     }
 
     /// Whether state `s` is settled on one action.
@@ -199,27 +148,20 @@ impl ActiveRows {
     /// over the rows in play, after settling the states whose runner-up the previous backup
     /// proved non-optimal. `policy` (the previous greedy rows, [`NO_ROW`] for none) is
     /// updated to the greedy rows; a state keeps its row unless another is better by more
-    /// than a relative `1e-12`, and a settled state keeps it for good. Settled states, and
-    /// states screened by the drift of `V` (see the module docs), read their row from
-    /// `matrix` when that holds the deterministic policy `policy` (the one just evaluated),
-    /// else from the model.
-    ///
-    /// `moved` bounds `span(v - T(v_last))`, how far `v` moved from the output `T(v_last)` of
-    /// the last backup (0 when `v` is that output); `None` when unknown, and then no state is
-    /// screened.
-    #[allow(clippy::too_many_arguments)]
+    /// than a relative `1e-12`, and a settled state keeps it for good. Settled states read
+    /// their row from `matrix` when that holds the deterministic policy `policy` (the one
+    /// just evaluated), else from the model.
     pub fn backup(
         &mut self,
         model: &CompiledModel,
         matrix: Option<&mut PolicyMatrix>,
         v: &[f64],
-        moved: Option<f64>,
         tv: &mut [f64],
         policy: &mut [u32],
         parallel: bool,
     ) -> Backup {
         assert_eq!(v.len(), model.num_states());
-        self.backup_with::<false>(model, matrix, v, moved, tv, policy, parallel)
+        self.backup_with::<false>(model, matrix, v, tv, policy, parallel)
     }
 
     /// [`backup`](Self::backup) of `V = 0`, where `Q_0(s,a) = c̄(s,a)` needs no transition
@@ -231,17 +173,15 @@ impl ActiveRows {
         policy: &mut [u32],
         parallel: bool,
     ) -> Backup {
-        self.backup_with::<true>(model, None, &[], None, tv, policy, parallel)
+        self.backup_with::<true>(model, None, &[], tv, policy, parallel)
     }
 
     /// The backup of `v`, or of `V = 0` when `ZERO` (then `v` is not read).
-    #[allow(clippy::too_many_arguments)]
     fn backup_with<const ZERO: bool>(
         &mut self,
         model: &CompiledModel,
         mut matrix: Option<&mut PolicyMatrix>,
         v: &[f64],
-        moved: Option<f64>,
         tv: &mut [f64],
         policy: &mut [u32],
         parallel: bool,
@@ -254,8 +194,6 @@ impl ActiveRows {
             succ,
             prob,
             row_cost,
-            most_rows,
-            widest_row,
             ..
         } = model.rows_ref();
         let gamma = model.gamma();
@@ -265,21 +203,15 @@ impl ActiveRows {
             f64::INFINITY
         };
         let may_settle = bound.is_finite();
-        // the drift at `v`: screening needs every move since the last backup accounted for
-        let moved = moved.filter(|d| self.drift_known && *d >= 0.0 && d.is_finite());
-        let screen = self.screening && !ZERO && moved.is_some();
-        let (drift, drift_at_last) = (self.drift + moved.unwrap_or(0.0), self.drift_at_last);
-        // a screened state's gap must exceed the rounding of the leads and Q values
-        let slack = BOUND_SLACK * (1.0 + self.scale);
         // SAFETY: `CompiledModel::new` checks every successor index against the number of
         // states, which is the length of `v` (asserted by `backup`; `v` is not read when
         // `ZERO`).
         let at = |next: u32| unsafe { *v.get_unchecked(next as usize) };
-        // `Q_V` of row `r` with entries `k0..k1`
-        let q_of = |r: usize, (k0, k1): (usize, usize)| {
+        let q_of = |r: usize| {
             if ZERO {
                 return row_cost[r];
             }
+            let (k0, k1) = (row_entries[r] as usize, row_entries[r + 1] as usize);
             row_cost[r] + gamma * expected_value(&prob[k0..k1], &succ[k0..k1], at)
         };
         let v_at = |s: usize| if ZERO { 0.0 } else { v[s] };
@@ -289,55 +221,26 @@ impl ActiveRows {
                 out,
                 rows,
                 settled,
-                lead,
+                runner_up,
                 mut matrix,
             } = c;
             let mut st = ChunkStats::EMPTY;
-            // `(first state, its first row, that row's first entry)` of a full block
-            let mut full = None;
             for i in 0..out.len() {
                 let s = lo + i;
-                // a block's first state: are its offsets those of full rows throughout?
-                if i % BLOCK_STATES == 0 {
-                    let hi = (s + BLOCK_STATES).min(lo + out.len());
-                    let (rb, re) = (state_rows[s] as usize, state_rows[hi] as usize);
-                    let (kb, ke) = (row_entries[rb] as usize, row_entries[re] as usize);
-                    full = (re - rb == most_rows * (hi - s) && ke - kb == widest_row * (re - rb))
-                        .then_some((s, rb, kb));
-                }
-                // the rows of `s` and the entries of row `r`: from the offsets, or in a full
-                // block from its first ones
-                let (r0, r1) = match full {
-                    Some((sb, rb, _)) => (rb + most_rows * (s - sb), rb + most_rows * (s - sb + 1)),
-                    None => (state_rows[s] as usize, state_rows[s + 1] as usize),
-                };
-                let entries = |r: usize| match full {
-                    Some((_, rb, kb)) => {
-                        (kb + widest_row * (r - rb), kb + widest_row * (r - rb + 1))
-                    }
-                    None => (row_entries[r] as usize, row_entries[r + 1] as usize),
-                };
+                let (r0, r1) = (state_rows[s] as usize, state_rows[s + 1] as usize);
                 let row = &mut rows[i];
-                // the gap at the last backup's V is at least `lead - γ D_last`
-                let settles = lead[i] - gamma * drift_at_last > bound;
-                if may_settle && !settled[i] && settles && *row != NO_ROW {
+                if may_settle && !settled[i] && runner_up[i] > bound && *row != NO_ROW {
                     settled[i] = true;
                     st.eliminated += r1 - r0 - 1;
                 }
-                // and at `v` at least `lead - γ D`: then the greedy row stays the strict minimiser
-                let screened = screen && !settled[i] && lead[i] - gamma * drift > slack;
                 let m = if r0 == r1 {
                     *row = NO_ROW;
                     0.0
-                } else if settled[i] || screened {
-                    if screened {
-                        st.max_gap = f64::INFINITY;
-                        st.screened += 1;
-                    }
+                } else if settled[i] {
                     let from_matrix = matrix.as_ref().filter(|_| !ZERO);
                     match from_matrix.and_then(|mx| mx.policy_value(s, *row, v)) {
                         Some(q) => q,
-                        None => q_of(*row as usize, entries(*row as usize)),
+                        None => q_of(*row as usize),
                     }
                 } else {
                     // the minimiser, the runner-up and the current row's Q
@@ -346,7 +249,7 @@ impl ActiveRows {
                     // selects, not branches: which action wins is unpredictable (a NaN Q
                     // needs a NaN value, which the callers' finiteness checks catch)
                     for r in r0..r1 {
-                        let q = q_of(r, entries(r));
+                        let q = q_of(r);
                         let (lower, upper) = if q < m { (q, m) } else { (m, q) };
                         best = if q < m { r } else { best };
                         second = if upper < second { upper } else { second };
@@ -359,13 +262,14 @@ impl ActiveRows {
                         *row = best as u32;
                         // the new row's entries are in cache now: rewrite the policy matrix's row
                         if let Some(mx) = matrix.as_mut() {
-                            let (k0, k1) = entries(best);
+                            let (k0, k1) =
+                                (row_entries[best] as usize, row_entries[best + 1] as usize);
                             let (next, p) = (&succ[k0..k1], &prob[k0..k1]);
                             mx.replace(s, *row, next, p, row_cost[best], gamma);
                         }
                     }
                     let gap = if *row == best as u32 { second - m } else { 0.0 };
-                    lead[i] = gap + gamma * drift;
+                    runner_up[i] = gap;
                     st.max_gap = if gap > st.max_gap { gap } else { st.max_gap };
                     m
                 };
@@ -397,14 +301,14 @@ impl ActiveRows {
             .chunks_mut(CHUNK_STATES)
             .zip(policy.chunks_mut(CHUNK_STATES))
             .zip(self.settled.chunks_mut(CHUNK_STATES))
-            .zip(self.lead.chunks_mut(CHUNK_STATES))
+            .zip(self.runner_up.chunks_mut(CHUNK_STATES))
             .enumerate()
-            .map(|(c, (((out, rows), settled), lead))| Chunk {
+            .map(|(c, (((out, rows), settled), runner_up))| Chunk {
                 lo: c * CHUNK_STATES,
                 out,
                 rows,
                 settled,
-                lead,
+                runner_up,
                 matrix: views.next(),
             })
             .collect();
@@ -418,16 +322,7 @@ impl ActiveRows {
             mx.rows_replaced(st.coarse_delta);
         }
         self.eliminated += st.eliminated;
-        self.screened = st.screened;
         self.max_gap = st.max_gap;
-        self.scale = st.scale;
-        // the next V starts from T(V): its move from V, `span(T(V) - V) ≤ high - low` (no
-        // drift is kept without screening, so that the leads are the gaps)
-        if self.screening {
-            self.drift_at_last = drift;
-            self.drift = drift + (st.high - st.low);
-            self.drift_known = st.worst.is_finite();
-        }
         self.bound = if self.enabled && st.worst.is_finite() {
             let bound = gamma * (st.high - st.low) / (1.0 - gamma);
             bound * (1.0 + BOUND_SLACK) + BOUND_SLACK * (1.0 + st.scale)
@@ -489,11 +384,11 @@ mod tests {
             }).unwrap();
             let q_star = q_values(&model, &exact.evaluation.values);
             let n = model.num_states();
-            let mut active = ActiveRows::new(&model, true, true);
+            let mut active = ActiveRows::new(&model, true);
             let (mut v, mut tv, mut policy) = (vec![0.0; n], vec![0.0; n], vec![NO_ROW; n]);
             let mut residual = f64::INFINITY;
             for _ in 0..20_000 {
-                residual = active.backup(&model, None, &v, Some(0.0), &mut tv, &mut policy, false).residual;
+                residual = active.backup(&model, None, &v, &mut tv, &mut policy, false).residual;
                 std::mem::swap(&mut v, &mut tv);
                 if residual <= 1e-11 {
                     break;
@@ -501,7 +396,7 @@ mod tests {
             }
             prop_assert!(residual <= 1e-11);
             // one more backup applies the last, tight bound
-            active.backup(&model, None, &v, Some(0.0), &mut tv, &mut policy, false);
+            active.backup(&model, None, &v, &mut tv, &mut policy, false);
             let mut settled = 0;
             for s in (0..n).filter(|&s| active.is_settled(s)) {
                 settled += 1;
@@ -531,145 +426,6 @@ mod tests {
         }
     }
 
-    proptest! {
-        #![proptest_config(ProptestConfig { cases: 48, ..ProptestConfig::default() })]
-
-        /// Screening by the drift of `V` gives the backups that read every row: along value
-        /// iteration with moves of `V` added after each backup (random, shrinking, so that
-        /// gaps near the accumulated drift meet states on both sides of it; a share of the
-        /// states' moves is left at 0), each backup with the moves' span reported has the
-        /// greedy rows, changed-state count and `T(V)` (to rounding) of the same backup with
-        /// screening off, and screens some states. Without elimination, which would make the
-        /// rows in play differ; with few states and successors, so that rows tie.
-        #[test]
-        fn screened_backups_are_the_full_backups(
-            states in 5usize..120,
-            actions in 2usize..5,
-            successors in 1usize..4,
-            discount in prop_oneof![Just(0.5), Just(0.9), Just(0.99)],
-            shrink in 0.05f64..0.6,
-            seed in any::<u64>(),
-        ) {
-            let model = RandomModel::new(RandomModelSpec {
-                states, actions_per_state: actions, actions, successors_per_row: successors,
-                terminal_states: 1, discount, distance_weight: 0.3, seed,
-            });
-            let model = CompiledModel::new(&model).unwrap();
-            let n = model.num_states();
-            let mut screening = ActiveRows::new(&model, false, true);
-            let mut full = ActiveRows::new(&model, false, false);
-            let (mut v, mut tv, mut tw) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
-            let (mut pa, mut pb) = (vec![NO_ROW; n], vec![NO_ROW; n]);
-            let mut rng = seed | 1;
-            let mut uniform = move || {
-                rng ^= rng << 13;
-                rng ^= rng >> 7;
-                rng ^= rng << 17;
-                (rng >> 11) as f64 / (1u64 << 53) as f64
-            };
-            let (mut moved, mut amplitude, mut screened) = (None, 1.0, 0);
-            for _ in 0..40 {
-                let a = screening.backup(&model, None, &v, moved, &mut tv, &mut pa, false);
-                let b = full.backup(&model, None, &v, moved, &mut tw, &mut pb, false);
-                prop_assert_eq!(&pa, &pb);
-                prop_assert_eq!(a.changed, b.changed);
-                for (x, y) in tv.iter().zip(&tw) {
-                    prop_assert!((x - y).abs() <= 1e-13 * (1.0 + y.abs()), "{x} vs {y}");
-                }
-                prop_assert_eq!(full.screened(), 0);
-                screened += screening.screened();
-                // V ← T(V) + δ, terminal states staying at 0
-                let (mut low, mut high) = (0.0f64, 0.0f64);
-                for (s, (x, &t)) in v.iter_mut().zip(&tv).enumerate() {
-                    let d = if model.is_terminal(s) || uniform() < 0.3 {
-                        0.0
-                    } else {
-                        amplitude * (2.0 * uniform() - 1.0)
-                    };
-                    (low, high) = (low.min(d), high.max(d));
-                    *x = t + d;
-                }
-                moved = Some(high - low);
-                amplitude *= shrink;
-            }
-            prop_assert!(screened > 0);
-        }
-    }
-
-    /// The backups that take the row offsets of full blocks from their first ones
-    /// ([`BLOCK_STATES`]) give `T(V)` and greedy rows of `Q_V` summed straight from the model's
-    /// rows, on models where most blocks are full and some not (a terminal state without rows,
-    /// rows whose repeated successors were merged), with fewer actions per state than actions,
-    /// and on one with a single successor per row.
-    #[test]
-    fn full_blocks_back_up_as_the_model_rows_say() {
-        for (states, actions_per_state, successors, seed) in [
-            (4000, 4, 4, 1),
-            (3000, 3, 4, 2),
-            (5000, 2, 3, 3),
-            (700, 4, 1, 4),
-        ] {
-            let random = RandomModel::new(RandomModelSpec {
-                states,
-                actions_per_state,
-                actions: 5,
-                successors_per_row: successors,
-                terminal_states: 1,
-                discount: 0.9,
-                distance_weight: 0.3,
-                seed,
-            });
-            let model = CompiledModel::new(&random).unwrap();
-            let n = model.num_states();
-            let rows = model.rows_ref();
-            let full = |b: usize| {
-                let states = b * BLOCK_STATES..((b + 1) * BLOCK_STATES).min(n);
-                states
-                    .clone()
-                    .all(|s| model.rows(s).len() == rows.most_rows)
-                    && states
-                        .flat_map(|s| model.rows(s))
-                        .all(|r| model.entries(r).len() == rows.widest_row)
-            };
-            let blocks: Vec<bool> = (0..n.div_ceil(BLOCK_STATES)).map(full).collect();
-            assert!(
-                blocks.iter().any(|&f| f) && blocks.iter().any(|&f| !f),
-                "{blocks:?}"
-            );
-            let mut active = ActiveRows::new(&model, false, false);
-            let (mut tv, mut policy) = (vec![0.0; n], vec![NO_ROW; n]);
-            let mut v: Vec<f64> = (0..n)
-                .map(|s| {
-                    if model.is_terminal(s) {
-                        0.0
-                    } else {
-                        (s % 17) as f64
-                    }
-                })
-                .collect();
-            for _ in 0..3 {
-                active.backup(&model, None, &v, None, &mut tv, &mut policy, true);
-                let q = q_values(&model, &v);
-                for s in 0..n {
-                    let best = model.rows(s).map(|r| q[r]).fold(f64::INFINITY, f64::min);
-                    let expected = if best.is_finite() { best } else { 0.0 };
-                    assert!(
-                        (tv[s] - expected).abs() <= 1e-13 * (1.0 + expected.abs()),
-                        "state {s}"
-                    );
-                    match policy[s] {
-                        NO_ROW => assert!(model.rows(s).is_empty()),
-                        r => {
-                            assert_eq!(model.row_state(r as usize), s);
-                            assert!((q[r as usize] - best).abs() <= 1e-12 * (1.0 + best.abs()));
-                        }
-                    }
-                }
-                std::mem::swap(&mut v, &mut tv);
-            }
-        }
-    }
-
     /// The backup of `V = 0` without transition entries is the backup of a zero vector.
     #[test]
     fn backup_of_zero_is_the_backup_of_zeros() {
@@ -680,17 +436,14 @@ mod tests {
         });
         let model = CompiledModel::new(&random).unwrap();
         let n = model.num_states();
-        let (mut a, mut b) = (
-            ActiveRows::new(&model, true, true),
-            ActiveRows::new(&model, true, true),
-        );
+        let (mut a, mut b) = (ActiveRows::new(&model, true), ActiveRows::new(&model, true));
         let (mut tv_a, mut tv_b) = (vec![1.0; n], vec![2.0; n]);
         let (mut pa, mut pb) = (vec![NO_ROW; n], vec![NO_ROW; n]);
         let ra = a.backup_of_zero(&model, &mut tv_a, &mut pa, true);
-        let rb = b.backup(&model, None, &vec![0.0; n], None, &mut tv_b, &mut pb, false);
+        let rb = b.backup(&model, None, &vec![0.0; n], &mut tv_b, &mut pb, false);
         assert_eq!((ra, &tv_a, &pa), (rb, &tv_b, &pb));
         assert_eq!((a.bound, a.max_gap), (b.bound, b.max_gap));
-        assert_eq!(a.lead, b.lead);
+        assert_eq!(a.runner_up, b.runner_up);
     }
 
     /// With γ = 1 (no bounds) and with elimination switched off nothing is dropped, and

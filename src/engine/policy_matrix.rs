@@ -71,7 +71,7 @@ pub(crate) struct PolicyMatrix {
     /// no entries, their diagonal `γ` left out of `M`.
     closed: Vec<u32>,
     /// `γ` of the deterministic policy held.
-    pub(super) gamma: f64,
+    gamma: f64,
     /// Whether `row_ptr` gives each state with a row as many slots as its widest row (and
     /// the others none), the layout of every deterministic assembly.
     deterministic_layout: bool,

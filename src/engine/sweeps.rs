@@ -6,29 +6,6 @@
 
 use crate::engine::max_nan;
 use crate::engine::policy_matrix::{dot_entries, PolicyMatrix, CHUNK};
-use crate::model::compiled::PROBABILITY_SUM_TOLERANCE;
-
-/// What an evaluation by sweeps did.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub(crate) struct Sweeps {
-    /// Sweeps run.
-    pub count: usize,
-    /// The change of the last sweep, `‖y - x‖_∞` (Jacobi) or `‖d‖_∞` (Gauss–Seidel).
-    pub change: f64,
-    /// A bound on `span(x_out - x_in) = max - min` of the change the evaluation made to `x`
-    /// (the sum of the spans of its sweeps and corrections), for the screening of the backups
-    /// (the `elimination` module).
-    pub drift: f64,
-}
-
-/// `max x - min x` over the values of a sweep's change folded into `(low, high)`.
-#[inline]
-fn spread((low, high): (f64, f64), x: f64) -> (f64, f64) {
-    (
-        if x < low { x } else { low },
-        if x > high { x } else { high },
-    )
-}
 
 impl PolicyMatrix {
     /// Adds the column-weight changes of the rows rewritten since the last Gauss–Seidel
@@ -58,16 +35,15 @@ impl PolicyMatrix {
     /// false` switches it off from the start (modified policy iteration's plain sweeps).
     ///
     /// Starts from `x`; stops when `‖y - x‖_∞ ≤ target` (then `x ← y`, whose residual is at
-    /// most `γ ‖y - x‖_∞`) or after `max_sweeps` (at least one). Returns the sweeps, the last
-    /// `‖y - x‖_∞` and a bound on the span of the change made to `x`: the spans of the sweeps'
-    /// changes `y - x` plus `|α| max q ≤ |α| γ (1 + 2·10⁻⁹)` for each correction (`q ≥ 0`).
+    /// most `γ ‖y - x‖_∞`) or after `max_sweeps` (at least one). Returns the sweeps and the
+    /// last `‖y - x‖_∞`.
     pub fn evaluate_by_sweeps(
         &mut self,
         x: &mut Vec<f64>,
         target: f64,
         max_sweeps: usize,
         deflate: bool,
-    ) -> Sweeps {
+    ) -> (usize, f64) {
         let n = self.dim();
         assert!(self.cost.len() == n && x.len() == n);
         let Self {
@@ -79,12 +55,9 @@ impl PolicyMatrix {
             coarse_norm,
             sweeps,
             parallel,
-            gamma,
             ..
         } = self;
         let (mut deflate, mut last) = (deflate && *coarse_norm > 0.0, f64::INFINITY);
-        let q_max = *gamma * (1.0 + 2.0 * PROBABILITY_SUM_TOLERANCE);
-        let mut drift = 0.0;
         // x of the sweep: the caller's at the first, then y + α q of the last one's y
         let mut alpha = None;
         let mut sweep = 0;
@@ -99,45 +72,35 @@ impl PolicyMatrix {
                     }
                 }
             };
-            // y = c + M x, with max |r|, Σ_u r and min and max of r
-            let kernel = |lo: usize, x: &[f64], out: &mut [f64]| {
+            // y = c + M x, with max |r| and Σ_u r
+            let kernel = |lo: usize, x: &[f64], out: &mut [f64]| -> (f64, f64) {
                 let hi = lo + out.len();
-                let (mut worst, mut sum, mut range) = (0.0f64, 0.0, (0.0, 0.0));
+                let (mut worst, mut sum) = (0.0f64, 0.0);
                 let rows = row_ptr[lo..=hi].windows(2).zip(&c[lo..hi]).zip(&x[lo..hi]);
                 for (yi, ((k, &cs), &xs)) in out.iter_mut().zip(rows) {
                     let (k0, k1) = (k[0] as usize, k[1] as usize);
                     *yi = cs + dot_entries(&val[k0..k1], &col[k0..k1], x);
                     let r = *yi - xs;
                     worst = max_nan(worst, r.abs());
-                    range = spread(range, r);
                     if k1 > k0 {
                         sum += r;
                     }
                 }
-                (worst, sum, range)
+                (worst, sum)
             };
-            let (worst, sum, (low, high)) = sweeps
+            let (worst, sum) = sweeps
                 .sweep(n, CHUNK, *parallel, refresh, kernel)
                 .into_iter()
-                .fold((0.0, 0.0, (0.0, 0.0)), |(w, t, r), (pw, ps, (pl, ph))| {
-                    (max_nan(w, pw), t + ps, spread(spread(r, pl), ph))
-                });
-            drift += high - low;
+                .fold((0.0, 0.0), |(w, t), (pw, ps)| (max_nan(w, pw), t + ps));
             if worst <= target || sweep >= max_sweeps || !worst.is_finite() {
                 sweeps.take_last_output(x);
                 break worst;
             }
             deflate &= worst <= last;
             last = worst;
-            let a = if deflate { sum / *coarse_norm } else { 0.0 };
-            drift += a.abs() * q_max;
-            alpha = Some(a);
+            alpha = Some(if deflate { sum / *coarse_norm } else { 0.0 });
         };
-        Sweeps {
-            count: sweep,
-            change: residual,
-            drift,
-        }
+        (sweep, residual)
     }
 
     /// Solves `(I - M) x = c_σ` for the deterministic policy last assembled by Gauss–Seidel
@@ -152,14 +115,13 @@ impl PolicyMatrix {
     /// sweep contracts by about 0.38 against 0.52 for the deflated Jacobi sweep.
     ///
     /// Starts from `x`; stops when `‖d‖_∞ ≤ target` or after `max_sweeps` (at least one).
-    /// Returns the sweeps, the last `‖d‖_∞` and a bound on the span of the change made to
-    /// `x`: the spans of the sweeps' changes `d` plus `|α|` for each correction.
+    /// Returns the sweeps and the last `‖d‖_∞`.
     pub fn evaluate_by_gauss_seidel(
         &mut self,
         x: &mut [f64],
         target: f64,
         max_sweeps: usize,
-    ) -> Sweeps {
+    ) -> (usize, f64) {
         let n = self.dim();
         assert!(self.cost.len() == n && x.len() == n);
         let rebuild = self.upper_mass.len() != n;
@@ -180,10 +142,10 @@ impl PolicyMatrix {
         // the weights are complete at `j` once rows `0..=j` are in: built during the first sweep
         let mut rebuild = rebuild;
         let (mut deflate, mut last) = (*coarse_norm > 0.0, f64::INFINITY);
-        let (mut sweep, mut drift) = (0, 0.0);
+        let mut sweep = 0;
         loop {
             sweep += 1;
-            let (mut worst, mut u_r, mut range) = (0.0f64, 0.0, (0.0, 0.0));
+            let (mut worst, mut u_r) = (0.0f64, 0.0);
             for s in 0..n {
                 let k = row_ptr[s] as usize..row_ptr[s + 1] as usize;
                 let (col, val) = (&col[k.clone()], &val[k]);
@@ -196,24 +158,17 @@ impl PolicyMatrix {
                 let d = new - x[s];
                 x[s] = new;
                 worst = max_nan(worst, d.abs());
-                range = spread(range, d);
                 u_r += upper_mass[s] * d;
             }
             rebuild = false;
-            drift += range.1 - range.0;
             if worst <= target || sweep >= max_sweeps || !worst.is_finite() {
-                return Sweeps {
-                    count: sweep,
-                    change: worst,
-                    drift,
-                };
+                return (sweep, worst);
             }
             // the sweep after the first correction carries it to the neighbours: not compared
             deflate &= sweep == 2 || worst <= last;
             last = worst;
             if deflate {
                 let alpha = u_r / *coarse_norm;
-                drift += alpha.abs();
                 for (s, xs) in x.iter_mut().enumerate() {
                     if row_ptr[s + 1] > row_ptr[s] {
                         *xs += alpha;
@@ -231,67 +186,6 @@ mod tests {
     use crate::engine::policy_matrix::tests::policy_rows;
     use crate::model::compiled::CompiledModel;
     use crate::models::random::{RandomModel, RandomModelSpec};
-
-    /// `max - min` of `b - a`.
-    fn span_of_change(a: &[f64], b: &[f64]) -> f64 {
-        let d = a.iter().zip(b).map(|(x, y)| y - x);
-        let (low, high) = d.fold((0.0, 0.0), spread);
-        high - low
-    }
-
-    /// The drift an evaluation reports bounds the span of the change it made to `x`, by
-    /// deflated Jacobi sweeps (on two threads too), plain ones and Gauss–Seidel sweeps, from a
-    /// start far from the policy's values and from one close to them; and it is not loose by
-    /// more than a factor of 10.
-    #[test]
-    fn the_reported_drift_bounds_the_change() {
-        let random = RandomModel::new(RandomModelSpec {
-            states: 2 * CHUNK + 300,
-            terminal_states: 2,
-            discount: 0.95,
-            seed: 8,
-            ..Default::default()
-        });
-        let model = CompiledModel::new(&random).unwrap();
-        let n = model.num_states();
-        let rows = policy_rows(&model, |r| r.start);
-        for parallel in [false, true] {
-            let mut m = PolicyMatrix::new(parallel);
-            m.assemble_deterministic(&model, &rows).unwrap();
-            for start in [0.0, 1.0] {
-                // far: from x = 0; close: from the values to 1e-6, moved by a wave
-                let mut x0 = vec![0.0; n];
-                if start > 0.0 {
-                    m.evaluate_by_sweeps(&mut x0, 1e-6, 500, true);
-                    for (s, x) in x0.iter_mut().enumerate() {
-                        if m.row_ptr[s + 1] > m.row_ptr[s] {
-                            *x += 1e-3 * (s as f64 * 0.37).sin();
-                        }
-                    }
-                }
-                for order in 0..3 {
-                    let mut x = x0.clone();
-                    let done = match order {
-                        0 => m.evaluate_by_sweeps(&mut x, 1e-9, 500, true),
-                        1 => m.evaluate_by_sweeps(&mut x, 0.0, 7, false),
-                        _ => m.evaluate_by_gauss_seidel(&mut x, 1e-9, 500),
-                    };
-                    let span = span_of_change(&x0, &x);
-                    assert!(span > 0.0);
-                    assert!(
-                        span <= done.drift * (1.0 + 1e-12),
-                        "order {order}, start {start}: span {span:e} > drift {:e}",
-                        done.drift
-                    );
-                    assert!(
-                        done.drift <= 10.0 * span,
-                        "{order}: {:e} vs {span:e}",
-                        done.drift
-                    );
-                }
-            }
-        }
-    }
 
     /// `‖c_σ + M x - x‖_∞` of the deterministic policy assembled in `m`.
     fn residual(m: &PolicyMatrix, x: &[f64]) -> f64 {
@@ -330,7 +224,7 @@ mod tests {
             })
         };
         let serial = solve(false, 1);
-        assert!(serial.1.change <= 1e-11 && serial.1.count < 500);
+        assert!(serial.1 .1 <= 1e-11 && serial.1 .0 < 500);
         assert!(serial.3 <= model.gamma() * 1e-11 * (1.0 + 1e-9) + 1e-13);
         for threads in [2, 3] {
             assert_eq!(solve(true, threads), serial, "{threads} threads");
@@ -362,15 +256,11 @@ mod tests {
                 .unwrap();
             for target in [1e-3, 1e-6, 1e-11] {
                 let mut x = vec![0.0; n];
-                let Sweeps {
-                    count: sweeps,
-                    change,
-                    ..
-                } = m.evaluate_by_gauss_seidel(&mut x, target, 500);
+                let (sweeps, change) = m.evaluate_by_gauss_seidel(&mut x, target, 500);
                 assert!(change <= target && sweeps < 500);
                 assert!(residual(&m, &x) <= model.gamma() * change * (1.0 + 1e-9) + 1e-13);
                 let mut y = vec![0.0; n];
-                let jacobi = m.evaluate_by_sweeps(&mut y, target, 500, true).count;
+                let (jacobi, _) = m.evaluate_by_sweeps(&mut y, target, 500, true);
                 assert!(
                     sweeps < jacobi,
                     "seed {seed}: {sweeps} vs {jacobi} sweeps to {target:e}"

@@ -90,11 +90,6 @@ pub struct HardSettings {
     /// `V*` to the tolerance; the residual is then over the actions in play, which certifies
     /// the same bound.
     pub action_elimination: bool,
-    /// Screen the states of each backup by the drift of `V` (exact, whatever γ): a state
-    /// whose runner-up gap, measured when its rows were last read, exceeds `γ` times the
-    /// spans `max ΔV - min ΔV` of the moves of `V` since, keeps its greedy row, and its backup
-    /// reads that row alone. The result is the same as without; only the rows read differ.
-    pub screening: bool,
     /// How policy iteration's evaluations sweep the policy operator (with
     /// [`LinearSolver::Krylov`], or `Auto` on large models; γ < 1).
     pub sweep_order: SweepOrder,
@@ -149,7 +144,6 @@ impl Default for HardSettings {
             linear_solver: LinearSolver::Auto,
             parallel: true,
             action_elimination: true,
-            screening: true,
             sweep_order: SweepOrder::Auto,
             decomposition: Decomposition::Auto,
         }
@@ -164,7 +158,6 @@ setters!(HardSettings {
     linear_solver: LinearSolver,
     parallel: bool,
     action_elimination: bool,
-    screening: bool,
     sweep_order: SweepOrder,
     decomposition: Decomposition,
 });
@@ -546,7 +539,7 @@ fn solve_in(
     tv.resize(n, 0.0);
     policy.clear();
     policy.resize(n, NO_ROW);
-    active.reset(model, settings.action_elimination, settings.screening);
+    active.reset(model, settings.action_elimination);
     // a cold solve refills the matrix (into the kept buffers) at its first assembly, as a new
     // one would; a warm one rewrites in place only the rows whose action changed since the
     // policy the matrix holds (whose costs `HardSolver::set_parameters` keeps current)
@@ -557,7 +550,7 @@ fn solve_in(
     // the first backup: of the warm start, or of V = 0 (which reads no transition entries)
     let first_backup = |active: &mut ActiveRows, v: &[f64], tv: &mut [f64], policy: &mut [u32]| {
         if warm {
-            active.backup(model, None, v, None, tv, policy, parallel)
+            active.backup(model, None, v, tv, policy, parallel)
         } else {
             active.backup_of_zero(model, tv, policy, parallel)
         }
@@ -590,14 +583,11 @@ fn solve_in(
             };
             let mut sweeper = (sweeps > 0).then_some(sweeper);
             let mut residual = f64::INFINITY;
-            // how far V moved from T(V) of the last backup (the partial sweeps' change)
-            let mut moved = 0.0;
             for it in 1..=settings.max_iterations {
                 residual = if it == 1 {
                     first_backup(active, v, tv, policy)
                 } else {
-                    let matrix = sweeper.as_deref_mut();
-                    active.backup(model, matrix, v, Some(moved), tv, policy, parallel)
+                    active.backup(model, sweeper.as_deref_mut(), v, tv, policy, parallel)
                 }
                 .residual;
                 overflow(tv)?;
@@ -608,7 +598,7 @@ fn solve_in(
                 if let Some(matrix) = sweeper.as_deref_mut() {
                     // V ← T_σ^k V
                     matrix.assemble_deterministic(model, policy)?;
-                    moved = matrix.evaluate_by_sweeps(v, 0.0, sweeps, false).drift;
+                    matrix.evaluate_by_sweeps(v, 0.0, sweeps, false);
                     overflow(v)?;
                 }
             }
@@ -663,31 +653,23 @@ fn solve_in(
                 } else {
                     final_residual
                 };
-                // how far the evaluation moved V from T(V) (unknown by LU or BiCGSTAB)
-                let moved = match sweeper.as_deref_mut() {
+                match sweeper.as_deref_mut() {
                     Some(matrix) => {
                         // deflated sweeps; BiCGSTAB from where they got if they are slow
                         matrix.assemble_deterministic(model, policy)?;
-                        let done = match settings.sweep_order.resolve(parallel) {
+                        let (_, r) = match settings.sweep_order.resolve(parallel) {
                             SweepOrder::GaussSeidel => {
                                 matrix.evaluate_by_gauss_seidel(v, target, MAX_SWEEPS)
                             }
                             _ => matrix.evaluate_by_sweeps(v, target, MAX_SWEEPS, true),
                         };
-                        if done.change <= target {
-                            Some(done.drift)
-                        } else {
+                        if !(r <= target) {
                             evaluate_rows(model, evaluator, policy, target, v)?;
-                            None
                         }
                     }
-                    None => {
-                        evaluate_rows(model, evaluator, policy, target, v)?;
-                        None
-                    }
-                };
-                let matrix = sweeper.as_deref_mut();
-                let step = active.backup(model, matrix, v, moved, tv, policy, parallel);
+                    None => evaluate_rows(model, evaluator, policy, target, v)?,
+                }
+                let step = active.backup(model, sweeper.as_deref_mut(), v, tv, policy, parallel);
                 if !(step.residual < last_step) {
                     forcing *= 0.1;
                 }

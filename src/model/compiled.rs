@@ -40,10 +40,6 @@ pub(crate) struct RowsRef<'a> {
     pub row_cost: &'a [f64],
     /// `Σ_s' p log p ≤ 0` of each row.
     pub row_plogp: &'a [f64],
-    /// The most rows of any state.
-    pub most_rows: usize,
-    /// The most entries of any row.
-    pub widest_row: usize,
 }
 
 impl RowsRef<'_> {
@@ -72,9 +68,6 @@ pub struct CompiledModel<'m> {
     row_action: Vec<u32>,
     /// Entries of row `r` are `row_entries[r]..row_entries[r+1]`.
     row_entries: Vec<u32>,
-    /// The most rows of any state and the most entries of any row.
-    most_rows: usize,
-    widest_row: usize,
     succ: Vec<u32>,
     prob: Vec<f64>,
     cost: Vec<f64>,
@@ -300,9 +293,6 @@ impl<'m> CompiledModel<'m> {
             state_rows.push(to_u32(row_action.len())?);
         }
         let rows = row_action.len();
-        let widest = |offsets: &[u32]| offsets.windows(2).map(|w| w[1] - w[0]).max();
-        let most_rows = widest(&state_rows).unwrap_or(0) as usize;
-        let widest_row = widest(&row_entries).unwrap_or(0) as usize;
         let mut compiled = Self {
             model,
             gamma,
@@ -312,8 +302,6 @@ impl<'m> CompiledModel<'m> {
             row_state,
             row_action,
             row_entries,
-            most_rows,
-            widest_row,
             cost: vec![0.0; succ.len()],
             succ,
             prob,
@@ -789,8 +777,6 @@ impl<'m> CompiledModel<'m> {
             prob: &self.prob,
             row_cost: &self.row_cost,
             row_plogp: &self.row_plogp,
-            most_rows: self.most_rows,
-            widest_row: self.widest_row,
         }
     }
 
