@@ -784,68 +784,95 @@ fn route_section(o: &Options) {
         "Random models (4 of 4 actions, 4 successors per row, γ = 0.95, one terminal state), \
          policy iteration on both cores to 1e-9 from V = 0 in one reused solver per route; \
          median seconds per solve over {reps} rounds, each round one batch of solves of \
-         either route in turn.\n"
+         either route in turn. Each comparison runs twice, the solver of either route built \
+         (and its buffers allocated) first: where the two orders disagree, memory placement, \
+         not the route, makes the difference.\n"
     );
     println!(
-        "| states | solver | Auto (s) | whole model forced (s) | Auto / forced | max abs ΔV |"
+        "| states | solver | built first | Auto (s) | whole model forced (s) | Auto / forced | max abs ΔV |"
     );
-    println!("|---:|---|---:|---:|---:|---:|");
+    println!("|---:|---|---|---:|---:|---:|---:|");
     for &n in &sizes {
         let model = random_model(n, 0.95, 1);
-        let hard = |decomposition| {
-            let settings = HardSettings::default()
-                .method(HardMethod::PolicyIteration)
-                .parallel(true)
-                .tolerance(1e-9)
-                .decomposition(decomposition);
-            HardSolver::new(&model, settings).expect("a random model compiles")
-        };
-        let (mut auto, mut whole) = (hard(Decomposition::Auto), hard(Decomposition::WholeModel));
-        let solve = |solver: &mut HardSolver| {
-            solver.clear_warm_start();
-            solver.solve().expect("policy iteration converges")
-        };
-        let dv = max_abs_difference(
-            &solve(&mut auto).evaluation.values,
-            &solve(&mut whole).evaluation.values,
-        );
-        let t = time_per_call(
-            reps,
-            &mut [&mut || drop(solve(&mut auto)), &mut || {
-                drop(solve(&mut whole))
-            }],
-        );
-        println!(
-            "| {n} | hard | {:.4} | {:.4} | {:.3} | {dv:.1e} |",
-            t[0],
-            t[1],
-            t[0] / t[1]
-        );
-        let soft = |decomposition| {
-            let settings = settings(Method::PolicyIteration, true).decomposition(decomposition);
-            SoftSolver::new(&model, BETA, settings).expect("a random model compiles")
-        };
-        let (mut auto, mut whole) = (soft(Decomposition::Auto), soft(Decomposition::WholeModel));
-        let solve = |solver: &mut SoftSolver| {
-            solver.clear_warm_start();
-            solver.solve().expect("soft policy iteration converges");
-        };
-        solve(&mut auto);
-        solve(&mut whole);
-        let dv = max_abs_difference(
-            &auto.solution().expect("solved").fixed_point.values,
-            &whole.solution().expect("solved").fixed_point.values,
-        );
-        let t = time_per_call(
-            reps,
-            &mut [&mut || solve(&mut auto), &mut || solve(&mut whole)],
-        );
-        println!(
-            "| {n} | soft (β = {BETA}) | {:.4} | {:.4} | {:.3} | {dv:.1e} |",
-            t[0],
-            t[1],
-            t[0] / t[1]
-        );
+        for auto_first in [true, false] {
+            let first = if auto_first { "Auto" } else { "whole model" };
+            let hard = |decomposition| {
+                let settings = HardSettings::default()
+                    .method(HardMethod::PolicyIteration)
+                    .parallel(true)
+                    .tolerance(1e-9)
+                    .decomposition(decomposition);
+                HardSolver::new(&model, settings).expect("a random model compiles")
+            };
+            let (mut auto, mut whole) = built_in_order(
+                auto_first,
+                || hard(Decomposition::Auto),
+                || hard(Decomposition::WholeModel),
+            );
+            let solve = |solver: &mut HardSolver| {
+                solver.clear_warm_start();
+                solver.solve().expect("policy iteration converges")
+            };
+            let dv = max_abs_difference(
+                &solve(&mut auto).evaluation.values,
+                &solve(&mut whole).evaluation.values,
+            );
+            let t = time_per_call(
+                reps,
+                &mut [&mut || drop(solve(&mut auto)), &mut || {
+                    drop(solve(&mut whole))
+                }],
+            );
+            println!(
+                "| {n} | hard | {first} | {:.4} | {:.4} | {:.3} | {dv:.1e} |",
+                t[0],
+                t[1],
+                t[0] / t[1]
+            );
+        }
+        for auto_first in [true, false] {
+            let first = if auto_first { "Auto" } else { "whole model" };
+            let soft = |decomposition| {
+                let settings = settings(Method::PolicyIteration, true).decomposition(decomposition);
+                SoftSolver::new(&model, BETA, settings).expect("a random model compiles")
+            };
+            let (mut auto, mut whole) = built_in_order(
+                auto_first,
+                || soft(Decomposition::Auto),
+                || soft(Decomposition::WholeModel),
+            );
+            let solve = |solver: &mut SoftSolver| {
+                solver.clear_warm_start();
+                solver.solve().expect("soft policy iteration converges");
+            };
+            solve(&mut auto);
+            solve(&mut whole);
+            let dv = max_abs_difference(
+                &auto.solution().expect("solved").fixed_point.values,
+                &whole.solution().expect("solved").fixed_point.values,
+            );
+            let t = time_per_call(
+                reps,
+                &mut [&mut || solve(&mut auto), &mut || solve(&mut whole)],
+            );
+            println!(
+                "| {n} | soft (β = {BETA}) | {first} | {:.4} | {:.4} | {:.3} | {dv:.1e} |",
+                t[0],
+                t[1],
+                t[0] / t[1]
+            );
+        }
+    }
+}
+
+/// `(a(), b())`, built in that order when `a_first`, else `b` first.
+fn built_in_order<A, B>(a_first: bool, a: impl FnOnce() -> A, b: impl FnOnce() -> B) -> (A, B) {
+    if a_first {
+        let a = a();
+        (a, b())
+    } else {
+        let b = b();
+        (a(), b)
     }
 }
 
