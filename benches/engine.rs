@@ -829,9 +829,6 @@ fn route_section(o: &Options) {
                 t[1],
                 t[0] / t[1]
             );
-        }
-        for auto_first in [true, false] {
-            let first = if auto_first { "Auto" } else { "whole model" };
             let soft = |decomposition| {
                 let settings = settings(Method::PolicyIteration, true).decomposition(decomposition);
                 SoftSolver::new(&model, BETA, settings).expect("a random model compiles")

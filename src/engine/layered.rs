@@ -161,48 +161,55 @@ impl LayeredPass {
         let rest = model.squared_distance_rest()?;
         self.occupancy.copy_from_slice(model.weights());
         let runs = std::mem::take(&mut self.runs);
-        let bounded = match (&mut self.bounds, objective) {
-            (Some(bounds), Objective::Hard) if rest.is_empty() => {
+        // the bounds, out of `self` while a hard pass without `c₀` uses them
+        let mut bounds = match (self.bounds.take(), objective) {
+            (Some(mut bounds), Objective::Hard) if rest.is_empty() => {
                 bounds.advance(x, self.terms.dim());
-                true
+                Some(bounds)
             }
-            _ => false,
+            (unused, _) => {
+                self.bounds = unused;
+                None
+            }
         };
         for &(first, end) in &runs {
             let (first, end) = (first as usize, end as usize);
             let range = first..end;
-            match (objective, self.terms.dim(), self.one_each) {
-                (Objective::Hard, 2, true) if bounded => {
-                    self.hard_run_bounded::<2>(model, x, range, &mut flow)
+            match (objective, self.terms.dim(), self.one_each, bounds.as_mut()) {
+                (Objective::Hard, 2, true, Some(bounds)) => {
+                    self.hard_run_bounded::<2>(model, x, range, bounds, &mut flow)
                 }
-                (Objective::Hard, _, true) if bounded => {
-                    self.hard_run_bounded::<0>(model, x, range, &mut flow)
+                (Objective::Hard, _, true, Some(bounds)) => {
+                    self.hard_run_bounded::<0>(model, x, range, bounds, &mut flow)
                 }
-                (Objective::Soft(beta), 2, true) => {
+                (Objective::Soft(beta), 2, true, _) => {
                     self.soft_run::<2, true>(model, rest, x, beta, range, &mut flow)
                 }
-                (Objective::Soft(beta), 2, false) => {
+                (Objective::Soft(beta), 2, false, _) => {
                     self.soft_run::<2, false>(model, rest, x, beta, range, &mut flow)
                 }
-                (Objective::Soft(beta), _, true) => {
+                (Objective::Soft(beta), _, true, _) => {
                     self.soft_run::<0, true>(model, rest, x, beta, range, &mut flow)
                 }
-                (Objective::Soft(beta), _, false) => {
+                (Objective::Soft(beta), _, false, _) => {
                     self.soft_run::<0, false>(model, rest, x, beta, range, &mut flow)
                 }
-                (Objective::Hard, 2, true) => {
+                (Objective::Hard, 2, true, _) => {
                     self.hard_run::<2, true>(model, rest, x, range, &mut flow)
                 }
-                (Objective::Hard, 2, false) => {
+                (Objective::Hard, 2, false, _) => {
                     self.hard_run::<2, false>(model, rest, x, range, &mut flow)
                 }
-                (Objective::Hard, _, true) => {
+                (Objective::Hard, _, true, _) => {
                     self.hard_run::<0, true>(model, rest, x, range, &mut flow)
                 }
-                (Objective::Hard, _, false) => {
+                (Objective::Hard, _, false, _) => {
                     self.hard_run::<0, false>(model, rest, x, range, &mut flow)
                 }
             }
+        }
+        if bounds.is_some() {
+            self.bounds = bounds;
         }
         // the entered states, sources first: their occupancy is final when their run comes
         let rows = model.rows_ref();
@@ -381,15 +388,13 @@ impl LayeredPass {
         model: &CompiledModel,
         x: &[f64],
         range: std::ops::Range<usize>,
+        bounds: &mut Bounds,
         flow: &mut impl FlowTerms,
     ) {
         let rows = model.rows_ref();
         let gamma = model.gamma();
         let (terms, dim) = (&self.terms, self.terms.dim());
         let one = terms.one_term_each().unwrap_or(&[]);
-        let Some(bounds) = self.bounds.as_mut() else {
-            return;
-        };
         let sink = Sink {
             terms,
             gamma,
